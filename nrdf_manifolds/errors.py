@@ -1,0 +1,27 @@
+"""Exceptions raised by nrdf-manifolds.
+
+Every error the library raises for bad input derives from :class:`NRDFError` and from the
+built-in exception a Python user would expect (``ValueError`` for bad values and shapes), so
+``except ValueError`` keeps working in user code.
+"""
+
+from __future__ import annotations
+
+__all__ = ["NRDFError", "PoseError", "HessianUnavailableError"]
+
+
+class NRDFError(Exception):
+    """Base class of every exception raised on purpose by nrdf-manifolds."""
+
+
+class PoseError(NRDFError, ValueError):
+    """A pose tensor has the wrong shape, the wrong number of joints, NaN/inf or non-unit joints."""
+
+
+class HessianUnavailableError(NRDFError, TypeError):
+    """The Riemannian Hessian is requested from a gradient variant that does not define one.
+
+    The paper's Prop. 2 direction is not the Riemannian gradient of any metric we expose, so no
+    Hessian is consistent with it; second-order solvers (pymanopt ``TrustRegions``) need
+    ``rgrad="exact"``.
+    """

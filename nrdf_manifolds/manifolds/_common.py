@@ -1,0 +1,37 @@
+"""Argument checks and the gradient-variant table shared by the geoopt and pymanopt adapters."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, Tuple
+
+import torch
+
+from ..math.sphere import project_tangent, prop2_direction
+
+__all__ = ["RGRAD_VARIANTS", "check_num_joints", "rgrad_function"]
+
+#: The two egrad2rgrad conversions: the paper's Prop. 2 direction and the exact Riemannian
+#: gradient (orthogonal projection). See DESIGN.md, section 3, for why both exist.
+RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
+
+_RGRAD: Dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
+    "prop2": prop2_direction,
+    "exact": project_tangent,
+}
+
+
+def check_num_joints(K: object) -> int:
+    """``K`` as a positive ``int``, or a ``ValueError``/``TypeError`` naming it."""
+    if isinstance(K, bool) or not isinstance(K, int):
+        raise TypeError(f"K (number of joints) must be a positive int, got {K!r}")
+    if K < 1:
+        raise ValueError(f"K (number of joints) must be a positive int, got {K}")
+    return K
+
+
+def rgrad_function(rgrad: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The ``(x, egrad) -> rgrad`` function for a variant name in :data:`RGRAD_VARIANTS`."""
+    try:
+        return _RGRAD[rgrad]
+    except (KeyError, TypeError):
+        raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {rgrad!r}") from None

@@ -1,0 +1,72 @@
+"""The math layer: quaternion algebra, per-joint sphere geometry, distances and input checks.
+
+Nothing here knows about geoopt or pymanopt; both manifold adapters are thin wrappers over it.
+"""
+
+from .distance import (
+    POSE_NORMS,
+    PoseNorm,
+    joint_distance,
+    joint_distance_squared,
+    pose_distance,
+    pose_distance_squared,
+    reduce_joint_distances,
+)
+from .quaternion import (
+    canonicalize,
+    from_matrix,
+    hemisphere_sign,
+    identity,
+    qconj,
+    qexp,
+    qlog,
+    qmul,
+    qnormalize,
+    qrotate,
+    random_quaternion,
+    to_matrix,
+)
+from .sphere import (
+    align,
+    midpoint,
+    project_tangent,
+    prop2_direction,
+    riemannian_hessian,
+    sphere_exp,
+    sphere_log,
+    sphere_retr,
+    transport_to_identity,
+)
+from .validation import validate_pose
+
+__all__ = [
+    "POSE_NORMS",
+    "PoseNorm",
+    "align",
+    "canonicalize",
+    "from_matrix",
+    "hemisphere_sign",
+    "identity",
+    "joint_distance",
+    "joint_distance_squared",
+    "midpoint",
+    "pose_distance",
+    "pose_distance_squared",
+    "project_tangent",
+    "prop2_direction",
+    "qconj",
+    "qexp",
+    "qlog",
+    "qmul",
+    "qnormalize",
+    "qrotate",
+    "random_quaternion",
+    "reduce_joint_distances",
+    "riemannian_hessian",
+    "sphere_exp",
+    "sphere_log",
+    "sphere_retr",
+    "to_matrix",
+    "transport_to_identity",
+    "validate_pose",
+]

@@ -1,0 +1,88 @@
+r"""Geodesic distances between joints and between poses, antipodally invariant.
+
+Per joint: :math:`d(q, p) = \arccos|\langle q, p\rangle| \in [0, \pi/2]` (Definition 5 of the
+paper), the arc length on :math:`S^3` and half the angle of the relative rotation. It is computed
+as :math:`\operatorname{atan2}(|v|, c)` with :math:`c = |\langle q,p\rangle|` and
+:math:`v = \pm p - c q`, which is accurate at ``d = 0`` (where ``arccos`` loses half the digits)
+and at ``d = pi/2``, with finite gradients at both.
+
+Pose distances over the K joints (the three used in the literature):
+
+* ``"l1"``: :math:`\sum_j d_j`, the paper's metric (Eq. 10, p = 1);
+* ``"mean"``: :math:`\frac1K \sum_j d_j`, what the paper's official code trains on;
+* ``"l2"``: :math:`\sqrt{\sum_j d_j^2}`, the Riemannian distance of the product manifold, the one
+  that matches ``expmap``/``logmap``/``norm``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Tuple
+
+import torch
+
+from .quaternion import atan2_ratio
+from .sphere import dot
+
+__all__ = [
+    "PoseNorm",
+    "POSE_NORMS",
+    "joint_distance",
+    "joint_distance_squared",
+    "pose_distance",
+    "pose_distance_squared",
+    "reduce_joint_distances",
+]
+
+PoseNorm = Literal["l1", "mean", "l2"]
+POSE_NORMS: Tuple[str, ...] = ("l1", "mean", "l2")
+
+
+def _sine_cosine(q: torch.Tensor, p: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``(v, c)``: the part of the nearer representative of ``p`` orthogonal to ``q`` and its
+    cosine ``c = |<q, p>| >= 0``, so that ``|v| = sin d`` and ``c = cos d``."""
+    inner = dot(q, p)
+    c = inner.abs()
+    v = torch.where(inner < 0, -p, p) - c * q
+    return v, c
+
+
+def joint_distance(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    r"""Per-joint geodesic distance :math:`\arccos|\langle q,p\rangle|`, shape ``(...)`` from
+    ``(..., 4)`` inputs.
+
+    At ``q = ±p`` the distance has a cone point; its gradient there is the zero subgradient.
+    """
+    v, c = _sine_cosine(q, p)
+    return torch.atan2(torch.linalg.vector_norm(v, dim=-1, keepdim=True), c).squeeze(-1)
+
+
+def joint_distance_squared(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    r"""Per-joint :math:`d(q,p)^2`, shape ``(...)``; smooth (twice differentiable) at ``q = ±p``,
+    unlike the square of :func:`joint_distance`, which second-order solvers need."""
+    v, c = _sine_cosine(q, p)
+    s2 = dot(v, v)
+    return (s2 * atan2_ratio(s2, c).square()).squeeze(-1)
+
+
+def reduce_joint_distances(d: torch.Tensor, norm: PoseNorm = "l2") -> torch.Tensor:
+    """Reduce per-joint distances ``(..., K)`` to pose distances ``(...)`` with ``norm`` in
+    ``"l1"`` (sum), ``"mean"`` or ``"l2"`` (root of the sum of squares)."""
+    if norm == "l1":
+        return d.sum(-1)
+    if norm == "mean":
+        return d.mean(-1)
+    if norm == "l2":
+        return torch.linalg.vector_norm(d, dim=-1)
+    raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+
+
+def pose_distance(x: torch.Tensor, y: torch.Tensor, norm: PoseNorm = "l2") -> torch.Tensor:
+    """Distance between poses ``(..., K, 4)``, shape ``(...)``; see the module docstring for
+    ``norm``. Invariant to flipping the sign of any joint of either pose."""
+    return reduce_joint_distances(joint_distance(x, y), norm)
+
+
+def pose_distance_squared(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    r"""Squared Riemannian (``"l2"``) distance :math:`\sum_j d_j^2` between poses
+    ``(..., K, 4)``, shape ``(...)``; smooth at ``x = y``."""
+    return joint_distance_squared(x, y).sum(-1)

@@ -1,0 +1,31 @@
+"""Shared fixtures: seeded generators, dtypes, batch shapes and the real-data folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+DTYPES = [torch.float32, torch.float64]
+BATCH_SHAPES = [(), (3,), (2, 5)]
+#: Loose/strict tolerances per dtype for comparisons against closed forms.
+ATOL = {torch.float32: 2e-5, torch.float64: 1e-10}
+
+
+@pytest.fixture
+def gen() -> torch.Generator:
+    return torch.Generator().manual_seed(1234)
+
+
+@pytest.fixture(params=DTYPES, ids=["f32", "f64"])
+def dtype(request) -> torch.dtype:
+    return request.param
+
+
+@pytest.fixture(params=BATCH_SHAPES, ids=lambda s: "batch" + "x".join(map(str, s)) if s else "single")
+def batch(request) -> tuple:
+    return request.param
