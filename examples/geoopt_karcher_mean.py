@@ -2,8 +2,12 @@
 
 The Karcher (Frechet) mean of poses p_1..p_N minimises f(x) = 1/(2N) sum_i dist(x, p_i)^2 on
 (S^3/{+-1})^K; its Riemannian gradient is -1/N sum_i Log_x(p_i). The script solves it with
-``RiemannianSGD`` (with and without momentum) and ``RiemannianAdam``, from a uniformly random
-start, and prints each solution's gradient norm and how far the solutions are from each other.
+``RiemannianSGD`` (with and without momentum) and ``RiemannianAdam`` and prints each solution's
+gradient norm and how far the solutions are from each other.
+
+The solvers start from the first data pose. A uniformly random start also works most of the time,
+but not always: on S^3/{+-1} the cost is not convex far from the data, and near the data's cut
+locus (poses a quarter turn of the quaternion away) it has spurious local minima.
 
     python examples/geoopt_karcher_mean.py [--joints 21] [--poses 64] [--rgrad exact|prop2]
 """
@@ -55,7 +59,7 @@ def solve(
     K = poses.shape[-2]
     manifold = ProductQuaternionExact(K, rgrad=rgrad)
     if start is None:
-        start = manifold.random(K, 4, dtype=poses.dtype, generator=torch.Generator().manual_seed(7))
+        start = poses[0]
     x = geoopt.ManifoldParameter(start.clone(), manifold=manifold)
     cls, kwargs = SOLVERS[solver]
     optimizer = cls([x], **kwargs)

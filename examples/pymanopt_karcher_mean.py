@@ -5,6 +5,10 @@ The cost f(x) = 1/(2N) sum_i dist(x, p_i)^2 is written in torch with
 solved by ``SteepestDescent``, ``ConjugateGradient`` and ``TrustRegions``. The script prints each
 solution's gradient norm and the distances between the solutions.
 
+The solvers start from the first data pose. A uniformly random start also works most of the time,
+but not always: on S^3/{+-1} the cost is not convex far from the data, and near the data's cut
+locus (poses a quarter turn of the quaternion away) it has spurious local minima.
+
     python examples/pymanopt_karcher_mean.py [--joints 21] [--poses 64]
 """
 
@@ -62,7 +66,7 @@ def solve(
     the final gradient norm and the iterations."""
     problem = make_problem(poses, rgrad)
     if start is None:
-        start = problem.manifold.random_point(np.random.default_rng(7))
+        start = poses[0].numpy()
     result = SOLVERS[solver](min_gradient_norm=tol, max_iterations=500, verbosity=0).run(
         problem, initial_point=start
     )
