@@ -134,10 +134,9 @@ class ProductQuaternion(geoopt.Manifold):
         return sphere_retr(x, u)
 
     def expmap(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        # ``u`` is projected first: geoopt's RiemannianSGD seeds its momentum buffer with the raw
-        # Euclidean gradient, so its first step hands us a non-tangent vector, which the closed
-        # form would turn into a point off the manifold. For tangent ``u`` this changes nothing.
-        return sphere_exp(x, project_tangent(x, u))
+        # sphere_exp uses only the tangent part of ``u``: geoopt's RiemannianSGD seeds its
+        # momentum with the raw Euclidean gradient, so its first step passes a non-tangent ``u``.
+        return sphere_exp(x, u)
 
     def logmap(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         return sphere_log(x, y)

@@ -1,10 +1,10 @@
 r"""Geodesic distances between joints and between poses, antipodally invariant.
 
 Per joint: :math:`d(q, p) = \arccos|\langle q, p\rangle| \in [0, \pi/2]` (Definition 5 of the
-paper), the arc length on :math:`S^3` and half the angle of the relative rotation. It is computed
-as :math:`\operatorname{atan2}(|v|, c)` with :math:`c = |\langle q,p\rangle|` and
-:math:`v = \pm p - c q`, which is accurate at ``d = 0`` (where ``arccos`` loses half the digits)
-and at ``d = pi/2``, with finite gradients at both.
+paper), the arc length on :math:`S^3` and half the angle of the relative rotation. It is never
+computed with ``arccos``, which loses half the digits at ``d = 0`` and has an infinite derivative
+there: :func:`joint_distance` uses the chord, :func:`joint_distance_squared` the sine and cosine,
+both accurate at ``d = 0`` and ``d = pi/2`` with finite gradients at both.
 
 Pose distances over the K joints (the three used in the literature):
 
@@ -50,10 +50,15 @@ def joint_distance(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     r"""Per-joint geodesic distance :math:`\arccos|\langle q,p\rangle|`, shape ``(...)`` from
     ``(..., 4)`` inputs.
 
-    At ``q = ±p`` the distance has a cone point; its gradient there is the zero subgradient.
+    Computed from the shorter chord, :math:`2\arcsin(\min(|q - p|, |q + p|)/2)`: the ``min``
+    picks the nearer representative of ``p`` without a sign test, and the chord is accurate at
+    small angles. At ``q = ±p`` the distance has a cone point; its gradient there is the zero
+    subgradient.
     """
-    v, c = _sine_cosine(q, p)
-    return torch.atan2(torch.linalg.vector_norm(v, dim=-1, keepdim=True), c).squeeze(-1)
+    chord = torch.minimum(
+        torch.linalg.vector_norm(q - p, dim=-1), torch.linalg.vector_norm(q + p, dim=-1)
+    )
+    return 2 * torch.asin((0.5 * chord).clamp(max=1))
 
 
 def joint_distance_squared(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:

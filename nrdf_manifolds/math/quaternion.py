@@ -40,13 +40,14 @@ __all__ = [
 
 IDENTITY: Tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
-# Below these squared angles the closed forms lose precision (or divide 0 by 0), so a Taylor
-# series in the squared angle takes over; the series' first omitted term is then below eps.
-_SERIES_BELOW = {torch.float16: 1e-3, torch.bfloat16: 1e-3, torch.float32: 1e-4, torch.float64: 1e-6}
+# Below these squared angles the closed forms lose precision (or divide 0 by 0), so a series in
+# the squared angle takes over; at these thresholds the series' first omitted term (theta^6) is
+# below the dtype's epsilon.
+_SERIES_BELOW = {torch.float16: 1e-2, torch.bfloat16: 1e-2, torch.float32: 1e-4, torch.float64: 1e-7}
 
 
 def _series_threshold(dtype: torch.dtype) -> float:
-    return _SERIES_BELOW.get(dtype, 1e-6)
+    return _SERIES_BELOW.get(dtype, 1e-7)
 
 
 def identity(
@@ -90,9 +91,10 @@ def qnormalize(q: torch.Tensor) -> torch.Tensor:
     norm = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     is_zero = norm == 0
     unit = q / torch.where(is_zero, torch.ones_like(norm), norm)
-    ident = torch.zeros_like(q)
-    ident[..., 0] = 1
-    return torch.where(is_zero, ident, unit)
+    # Only w changes for zero inputs; writing into the fresh output is safe for autograd, since
+    # the division's backward uses its inputs, not its output.
+    unit[..., :1] = torch.where(is_zero, torch.ones_like(norm), unit[..., :1])
+    return unit
 
 
 def hemisphere_sign(q: torch.Tensor) -> torch.Tensor:
@@ -114,14 +116,15 @@ def cos_sinc(theta2: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     r"""``(cos(theta), sin(theta) / theta)`` from the squared angle ``theta2 = theta**2``.
 
     Both are even in ``theta``, hence smooth functions of ``theta2``; below a dtype-dependent
-    threshold a Taylor series in ``theta2`` replaces the closed form so that values, first and
-    second derivatives stay finite at ``theta = 0``.
+    threshold the series :math:`1 - \theta^2/2 + \theta^4/24` and
+    :math:`1 - \theta^2/6 + \theta^4/120` replace the closed forms, so that values, first and
+    second derivatives stay finite and accurate at ``theta = 0``.
     """
     small = theta2 < _series_threshold(theta2.dtype)
-    t2 = torch.where(small, theta2, torch.zeros_like(theta2))
-    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
-    cos = torch.where(small, 1 - t2 / 2 + t2 * t2 / 24, torch.cos(theta))
-    sinc = torch.where(small, 1 - t2 / 6 + t2 * t2 / 120, torch.sin(theta) / theta)
+    # The floor keeps sqrt's derivative finite in the branch ``where`` discards (inf * 0 = NaN).
+    theta = torch.sqrt(theta2.clamp_min(torch.finfo(theta2.dtype).tiny))
+    cos = torch.where(small, 1 - theta2 * (0.5 - theta2 / 24), torch.cos(theta))
+    sinc = torch.where(small, 1 - theta2 * (1 / 6 - theta2 / 120), torch.sin(theta) / theta)
     return cos, sinc
 
 

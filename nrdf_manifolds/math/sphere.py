@@ -50,13 +50,20 @@ def align(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def sphere_exp(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    r"""Exponential map of :math:`S^3` per joint: :math:`x\cos|u| + u\,\sin|u|/|u|`.
+    r"""Exponential map of :math:`S^3` per joint: :math:`x\cos|v| + v\,\sin|v|/|v|` with ``v``
+    the tangent part :math:`u - \langle x, u\rangle x` of ``u``.
 
-    Equal to the paper's Lie form :math:`x \otimes \exp(\bar x \otimes u)` (Eq. 4) for tangent
-    ``u``, without the two quaternion products. Finite with finite gradients at ``u = 0``.
+    For tangent ``u`` (``v = u``) this is the paper's Lie form :math:`x \otimes \exp(\bar x
+    \otimes u)` (Eq. 4) without the two quaternion products. Taking the tangent part makes a
+    slightly non-tangent ``u`` (rounding, or geoopt's RiemannianSGD, whose momentum starts from
+    the raw Euclidean gradient) unable to pull the point off the manifold; it is folded into the
+    coefficients, :math:`x(\cos|v| - \langle x,u\rangle \operatorname{sinc}|v|) + u
+    \operatorname{sinc}|v|`, so it costs no extra pass over the tensor. Finite with finite
+    gradients at ``u = 0``.
     """
-    cos, sinc = cos_sinc(dot(u, u))
-    return x * cos + u * sinc
+    a = dot(x, u)
+    cos, sinc = cos_sinc((dot(u, u) - a * a).clamp_min(0))
+    return x * (cos - a * sinc) + u * sinc
 
 
 def sphere_retr(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
