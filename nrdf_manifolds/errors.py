@@ -7,7 +7,7 @@ built-in exception a Python user would expect (``ValueError`` for bad values and
 
 from __future__ import annotations
 
-__all__ = ["NRDFError", "PoseError", "HessianUnavailableError"]
+__all__ = ["NRDFError", "PoseError", "HessianUnavailableError", "BvhError"]
 
 
 class NRDFError(Exception):
@@ -24,4 +24,11 @@ class HessianUnavailableError(NRDFError, TypeError):
     The paper's Prop. 2 direction is not the Riemannian gradient of any metric we expose, so no
     Hessian is consistent with it; second-order solvers (pymanopt ``TrustRegions``) need
     ``rgrad="exact"``.
+    """
+
+
+class BvhError(NRDFError, ValueError):
+    """A BVH file is malformed: bad hierarchy, unknown channel, wrong value count, missing frames.
+
+    The message names the file and the 1-based line number where the problem was found.
     """

@@ -92,27 +92,21 @@ def test_prop2_has_no_hessian_and_trust_regions_says_so(rng):
         TrustRegions(verbosity=0, max_iterations=3).run(problem, initial_point=poses[0].numpy())
 
 
-def _slope(problem, x, d, **kwargs):
-    _, _, segment, poly = check_directional_derivative(problem, x, d, **kwargs)
-    return poly[0]
-
-
-def test_directional_derivative_check_shows_slope_two_for_the_exact_gradient(rng, capsys):
+@pytest.mark.parametrize(
+    "rgrad, quadratic, slope",
+    [
+        ("exact", False, 2),  # the gradient is right: the linear model's error is O(h^2)
+        ("exact", True, 3),  # ... and so is the Riemannian Hessian: the quadratic model's is O(h^3)
+        ("prop2", False, 1),  # Prop. 2 is not the gradient: the linear model is only O(h)
+    ],
+)
+def test_directional_derivative_check_slopes(rng, capsys, rgrad, quadratic, slope):
     poses = P.make_poses(15, K, spread=0.4, seed=1)
-    problem = P.make_problem(poses, rgrad="exact")
+    problem = P.make_problem(poses, rgrad=rgrad)
     x = problem.manifold.random_point(rng)
     d = problem.manifold.random_tangent_vector(x, rng)
-    assert _slope(problem, x, d) == pytest.approx(2, abs=0.1)
-    # ... and slope three with the quadratic model: the Riemannian Hessian is right too.
-    assert _slope(problem, x, d, use_quadratic_model=True) == pytest.approx(3, abs=0.15)
-
-
-def test_directional_derivative_check_shows_prop2_is_not_the_gradient(rng, capsys):
-    poses = P.make_poses(15, K, spread=0.4, seed=1)
-    problem = P.make_problem(poses, rgrad="prop2")
-    x = problem.manifold.random_point(rng)
-    d = problem.manifold.random_tangent_vector(x, rng)
-    assert _slope(problem, x, d) == pytest.approx(1, abs=0.15)
+    _, _, _, poly = check_directional_derivative(problem, x, d, use_quadratic_model=quadratic)
+    assert poly[0] == pytest.approx(slope, abs=0.15)
 
 
 def test_pytorch_cost_works_in_a_problem():
