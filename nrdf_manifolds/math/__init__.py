@@ -12,6 +12,7 @@ from .distance import (
     pose_distance_squared,
     reduce_joint_distances,
 )
+from .mean import chordal_mean, karcher_mean
 from .quaternion import (
     canonicalize,
     from_matrix,
@@ -44,11 +45,13 @@ __all__ = [
     "PoseNorm",
     "align",
     "canonicalize",
+    "chordal_mean",
     "from_matrix",
     "hemisphere_sign",
     "identity",
     "joint_distance",
     "joint_distance_squared",
+    "karcher_mean",
     "midpoint",
     "pose_distance",
     "pose_distance_squared",
