@@ -7,7 +7,7 @@ built-in exception a Python user would expect (``ValueError`` for bad values and
 
 from __future__ import annotations
 
-__all__ = ["NRDFError", "PoseError", "HessianUnavailableError", "BvhError"]
+__all__ = ["NRDFError", "PoseError", "PoseSetError", "HessianUnavailableError", "BvhError"]
 
 
 class NRDFError(Exception):
@@ -32,3 +32,8 @@ class BvhError(NRDFError, ValueError):
 
     The message names the file and the 1-based line number where the problem was found.
     """
+
+
+class PoseSetError(NRDFError, ValueError):
+    """A pose set file or its contents are invalid: missing, truncated, edited, or inconsistent
+    (shapes, non-unit quaternions, unknown joints). The message names the file when there is one."""

@@ -1,0 +1,47 @@
+"""The ``nrdf`` command line: one module per subcommand, each with ``add_parser`` and ``run``.
+
+Errors the user can fix (missing or malformed files, bad arguments) end the command with a one-line
+``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import List, Optional
+
+from .._version import __version__
+from ..errors import NRDFError
+from . import prepare, show
+
+COMMANDS = {"prepare": prepare, "show": show}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nrdf",
+        description="Neural Riemannian Distance Field pose priors: data preparation and tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"nrdf-manifolds {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module in COMMANDS.items():
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except (NRDFError, OSError) as exc:
+        message = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
+        print(f"nrdf {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"nrdf {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""``nrdf show``: draw poses of a pose set as skeletons (PNG)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..data.poseset import PoseSet
+from ..errors import PoseSetError
+
+
+def add_parser(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser("show", help="draw poses of a pose set", description="Draw poses of a pose set as stick figures in a PNG grid.")
+    p.add_argument("poseset", type=Path, help="pose set (.npz)")
+    p.add_argument("--index", type=int, nargs="+", default=[0], help="indices of the poses to draw")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--columns", type=int, default=5, help="poses per row")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..viz import draw_poses, save_figure
+
+    poses = PoseSet.load(args.poseset)
+    bad = [i for i in args.index if not -len(poses) <= i < len(poses)]
+    if bad:
+        raise PoseSetError(f"indices {bad} out of range for {len(poses)} poses")
+    titles = [f"{i}: {poses.clips[poses.clip_ids[i]]} @{poses.frame_ids[i]}" for i in args.index]
+    fig = draw_poses(poses.skeleton, poses.positions(list(args.index)), titles=titles, columns=args.columns)
+    save_figure(fig, args.out)
+    print(f"wrote {args.out} ({len(args.index)} poses)")
+    return 0

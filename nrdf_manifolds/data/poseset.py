@@ -1,0 +1,415 @@
+r"""Pose sets: the poses a prior is trained and evaluated on, with where each pose came from.
+
+A :class:`PoseSet` holds ``N`` poses of the ``K`` prior joints (every joint except the one
+carrying the global orientation and its fixed ancestors, see
+:meth:`~nrdf_manifolds.data.skeleton.Skeleton.prior_joints`) as local rotations
+``(N, K, 4)`` float32 ``(w, x, y, z)``, plus the skeleton, joint names, clip and frame of every
+pose, the frame rate and the split.
+
+Re-centring (DESIGN.md section 3a): with per-joint reference rotations :math:`r_j` (the Karcher
+mean of joint ``j`` over the set), the stored rotations are :math:`q'_j = \bar r_j \otimes q_j`.
+Left multiplication is an isometry, :math:`d(\bar r q, \bar r p) = d(q, p)`, so every distance and
+label is unchanged, while the data moves from the cut locus (raw BVH rotations reach 180 degrees)
+to small angles. The references are stored in the set; :meth:`PoseSet.local_quaternions` undoes
+the re-centring.
+
+Files are ``.npz`` archives read with ``allow_pickle=False`` (metadata as a JSON string),
+written atomically and validated on load.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .._version import __version__
+from ..errors import PoseSetError
+from ..io import atomic_path
+from ..math.mean import karcher_mean
+from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
+from ..math.sphere import sphere_exp, sphere_log
+from .bvh import Motion, load_bvh
+from .skeleton import Skeleton
+
+__all__ = ["PoseSet", "ASSETS", "resample", "read_splits", "angle_percentiles", "select_joints"]
+
+PathLike = Union[str, os.PathLike]
+_FORMAT = "nrdf_manifolds.PoseSet"
+_FORMAT_VERSION = 1
+_ASSET_DIR = Path(__file__).resolve().parents[1] / "assets"
+#: Shipped pose sets, by name (see ``nrdf_manifolds/assets/README.md`` for how they were made).
+ASSETS: Tuple[str, ...] = ("body-train", "body-val", "body-test", "hand-train", "hand-val")
+
+
+def resample(quaternions: torch.Tensor, fps: float, target_fps: float) -> torch.Tensor:
+    r"""Resample a clip of rotations ``(F, J, 4)`` from ``fps`` to ``target_fps`` by slerp.
+
+    Frame ``k`` of the result is at time ``k / target_fps``, for every such time within the clip;
+    it interpolates the two neighbouring frames along the shortest geodesic of
+    :math:`S^3/\{\pm1\}` (:math:`\operatorname{Exp}_{q_0}(s \operatorname{Log}_{q_0} q_1)`).
+    """
+    if fps <= 0 or target_fps <= 0:
+        raise ValueError(f"frame rates must be positive, got fps={fps}, target_fps={target_fps}")
+    frames = quaternions.shape[0]
+    if frames == 0 or abs(fps - target_fps) < 1e-9 * fps:
+        return quaternions
+    duration = (frames - 1) / fps
+    count = int(np.floor(duration * target_fps + 1e-9)) + 1
+    position = torch.arange(count, dtype=torch.float64) * (fps / target_fps)
+    lo = position.floor().long().clamp(max=frames - 1)
+    hi = (lo + 1).clamp(max=frames - 1)
+    s = (position - lo).to(quaternions.dtype)[:, None, None]
+    q0, q1 = quaternions[lo], quaternions[hi]
+    return canonicalize(qnormalize(sphere_exp(q0, s * sphere_log(q0, q1))))
+
+
+def read_splits(path: PathLike) -> Dict[str, str]:
+    """``{file name: split}`` from a tab-separated file with ``file`` and ``split`` columns."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh, delimiter="\t"))
+    except OSError as exc:
+        raise PoseSetError(f"{path}: cannot read splits file ({exc.strerror or exc})") from exc
+    if not rows or not {"file", "split"} <= set(rows[0]):
+        raise PoseSetError(f"{path}: a splits file needs tab-separated 'file' and 'split' columns")
+    return {row["file"]: row["split"] for row in rows}
+
+
+def angle_percentiles(quaternions: torch.Tensor, q: Sequence[float] = (50, 90, 100)) -> np.ndarray:
+    """Percentiles ``q`` of each joint's rotation angle ``2 arccos|w|`` in degrees, ``(K, len(q))``."""
+    w = quaternions[..., 0].abs().clamp(max=1).double()
+    angles = torch.rad2deg(2 * torch.arccos(w)).reshape(-1, quaternions.shape[-2])
+    return np.percentile(angles.numpy(), q, axis=0).T
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSet:
+    """``N`` poses of ``K`` prior joints with their provenance.
+
+    Attributes:
+        quaternions: ``(N, K, 4)`` float32 local rotations ``(w, x, y, z)``, re-centred when
+            :attr:`recentered` (then ``q'_j = conj(reference_j) (x) q_j``).
+        skeleton: the kinematic tree the poses belong to (the file's joints less fixed ancestors
+            of the orientation joint, e.g. Bandai's ``joint_Root``).
+        joint_names: the ``K`` joints of :attr:`quaternions`, in order (a subset of the skeleton).
+        clips: names of the source clips; ``clip_ids (N,)`` indexes them.
+        frame_ids: ``(N,)`` frame index of each pose in its clip at :attr:`fps`.
+        fps: frame rate of :attr:`frame_ids`.
+        split: ``"train"``, ``"val"``, ``"test"`` or ``"all"``.
+        reference: ``(K, 4)`` re-centring rotations (identity when not re-centred).
+        recentered: whether :attr:`quaternions` are re-centred.
+        provenance: free-form JSON-serialisable facts: source files, license, tool version.
+        display_rotation: ``(4,)`` global orientation used to draw the poses upright (the Karcher
+            mean of the orientation joint over the clips); not part of the prior.
+    """
+
+    quaternions: torch.Tensor
+    skeleton: Skeleton
+    joint_names: Tuple[str, ...]
+    clips: Tuple[str, ...]
+    clip_ids: np.ndarray
+    frame_ids: np.ndarray
+    fps: float
+    split: str = "all"
+    reference: Optional[torch.Tensor] = None
+    recentered: bool = False
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+    display_rotation: Optional[torch.Tensor] = None
+
+    def __post_init__(self) -> None:
+        q = torch.as_tensor(self.quaternions, dtype=torch.float32)
+        ref = identity(len(self.joint_names)) if self.reference is None else torch.as_tensor(self.reference, dtype=torch.float32)
+        object.__setattr__(self, "quaternions", q)
+        object.__setattr__(self, "reference", ref)
+        shown = identity() if self.display_rotation is None else torch.as_tensor(self.display_rotation, dtype=torch.float32)
+        object.__setattr__(self, "display_rotation", shown)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        object.__setattr__(self, "clips", tuple(self.clips))
+        object.__setattr__(self, "clip_ids", np.asarray(self.clip_ids, dtype=np.int32))
+        object.__setattr__(self, "frame_ids", np.asarray(self.frame_ids, dtype=np.int32))
+        problem = self._problem()
+        if problem:
+            raise PoseSetError(problem)
+
+    # ------------------------------------------------------------------ validation
+    def _problem(self) -> Optional[str]:
+        q, K = self.quaternions, len(self.joint_names)
+        if q.dim() != 3 or q.shape[1:] != (K, 4):
+            return f"quaternions should have shape (N, K={K}, 4), got {tuple(q.shape)}"
+        if not bool(torch.isfinite(q).all()):
+            return "quaternions contain NaN or infinite values"
+        off = (torch.linalg.vector_norm(q, dim=-1) - 1).abs()
+        if q.numel() and float(off.max()) > 1e-3:
+            return f"quaternions are not unit: {int((off > 1e-3).sum())} have | |q| - 1 | > 1e-3"
+        ref = self.reference
+        if ref.shape != (K, 4) or (K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3):
+            return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(self.reference.shape)}"
+        missing = [n for n in self.joint_names if n not in self.skeleton.names]
+        if missing:
+            return f"joint_names not in the skeleton: {missing}"
+        if len(set(self.joint_names)) != K:
+            return "joint_names must be unique"
+        N = q.shape[0]
+        if self.clip_ids.shape != (N,) or self.frame_ids.shape != (N,):
+            return f"clip_ids and frame_ids should have shape ({N},), got {self.clip_ids.shape} and {self.frame_ids.shape}"
+        if N and (self.clip_ids.min() < 0 or self.clip_ids.max() >= len(self.clips)):
+            return f"clip_ids must index the {len(self.clips)} clips"
+        if self.display_rotation.shape != (4,) or abs(float(self.display_rotation.norm()) - 1) > 1e-3:
+            return f"display_rotation should be one unit quaternion (4,), got shape {tuple(self.display_rotation.shape)}"
+        if not self.fps > 0:
+            return f"fps must be positive, got {self.fps}"
+        return None
+
+    # ------------------------------------------------------------------ views
+    def __len__(self) -> int:
+        return int(self.quaternions.shape[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"PoseSet({len(self)} poses, K={self.num_joints}, {len(self.clips)} clips, fps={self.fps:g}, "
+            f"split={self.split!r}, recentered={self.recentered})"
+        )
+
+    @property
+    def num_joints(self) -> int:
+        """``K``."""
+        return len(self.joint_names)
+
+    @property
+    def joint_indices(self) -> List[int]:
+        """Index in :attr:`skeleton` of each of the :attr:`joint_names`."""
+        return self.skeleton.indices(self.joint_names)
+
+    def local_quaternions(self) -> torch.Tensor:
+        """``(N, K, 4)`` rotations in the BVH rest-frame convention (re-centring undone)."""
+        if not self.recentered:
+            return self.quaternions
+        return canonicalize(qmul(self.reference, self.quaternions))
+
+    def full_quaternions(self, local: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """``(N, J, 4)`` rotations of every skeleton joint: the prior joints' from
+        :meth:`local_quaternions` (or ``local``), the identity for the others (global
+        orientation and fixed joints), ready for :meth:`Skeleton.forward_kinematics`."""
+        local = self.local_quaternions() if local is None else local
+        full = identity(*local.shape[:-2], len(self.skeleton), dtype=local.dtype)
+        full[..., self.joint_indices, :] = local
+        return full
+
+    def positions(self, index: Union[None, int, Sequence[int], slice] = None) -> torch.Tensor:
+        """Joint positions ``(n, J, 3)`` by forward kinematics, root at the origin, turned by
+        :attr:`display_rotation`."""
+        local = self.local_quaternions()
+        if index is not None:
+            local = local[index] if not isinstance(index, int) else local[index : index + 1]
+        full = self.full_quaternions(local)
+        return self.skeleton.forward_kinematics(full, root_rotations=self.display_rotation.expand(full.shape[0], 4))
+
+    def subset(self, index: Union[Sequence[int], np.ndarray, slice, torch.Tensor]) -> "PoseSet":
+        """The poses at ``index``, everything else shared."""
+        idx = torch.as_tensor(np.arange(len(self))[index] if isinstance(index, slice) else index, dtype=torch.long)
+        return replace(
+            self,
+            quaternions=self.quaternions[idx],
+            clip_ids=self.clip_ids[idx.numpy()],
+            frame_ids=self.frame_ids[idx.numpy()],
+        )
+
+    # ------------------------------------------------------------------ re-centring
+    def recenter(self, reference: Optional[torch.Tensor] = None) -> "PoseSet":
+        r"""A copy re-centred by ``reference (K, 4)`` (default: the per-joint Karcher mean of the
+        set's un-centred rotations): :math:`q'_j = \bar r_j \otimes q_j`, canonicalised."""
+        local = self.local_quaternions()
+        ref = karcher_mean(local) if reference is None else canonicalize(qnormalize(torch.as_tensor(reference, dtype=torch.float32)))
+        if ref.shape != (self.num_joints, 4):
+            raise PoseSetError(f"reference should have shape ({self.num_joints}, 4), got {tuple(ref.shape)}")
+        centred = canonicalize(qmul(qconj(ref), local))
+        return replace(self, quaternions=centred, reference=ref, recentered=True)
+
+    def angle_report(self) -> str:
+        """Per-joint rotation-angle percentiles (50/90/100, degrees) of the stored and of the BVH
+        rotations: how far re-centring moved the data from the 180-degree cut locus."""
+        raw = angle_percentiles(self.local_quaternions())
+        stored = angle_percentiles(self.quaternions)
+        lines = [f"{'joint':<16}{'BVH p50/p90/max':>22}{'stored p50/p90/max':>24}"]
+        for name, a, b in zip(self.joint_names, raw, stored):
+            lines.append(f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_motions(
+        cls,
+        motions: Sequence[Motion],
+        *,
+        joint_names: Optional[Sequence[str]] = None,
+        fps: Optional[float] = None,
+        split: str = "all",
+        clip_names: Optional[Sequence[str]] = None,
+        provenance: Optional[Mapping[str, Any]] = None,
+    ) -> "PoseSet":
+        """Stack clips of one skeleton into a pose set of their prior joints.
+
+        Args:
+            motions: clips with identical joint names and parents.
+            joint_names: the K joints to keep (default: the skeleton's :meth:`prior_joints`).
+            fps: resample every clip to this rate (default: the first clip's rate; clips at
+                another rate are then resampled to it).
+            clip_names: one name per clip (default: the file stems).
+        """
+        if not motions:
+            raise PoseSetError("no motions to build a pose set from")
+        first = motions[0].skeleton
+        for m in motions[1:]:
+            if m.skeleton.names != first.names or m.skeleton.parents != first.parents:
+                raise PoseSetError(f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set")
+        names = list(joint_names) if joint_names is not None else first.prior_joints()
+        fixed = first.ancestors(first.orientation_joint) if first.orientation_joint else []
+        skeleton = first.drop(fixed) if fixed else first
+        idx = first.indices(names)
+        fps = float(fps or motions[0].fps)
+        clips = list(clip_names) if clip_names is not None else [Path(m.path).stem if m.path else f"clip{i}" for i, m in enumerate(motions)]
+        orient = first.index(first.orientation_joint) if first.orientation_joint else None
+        quats, orients, clip_ids, frame_ids = [], [], [], []
+        for c, m in enumerate(motions):
+            q = resample(m.quaternions, m.fps, fps)
+            quats.append(q[:, idx])
+            if orient is not None:
+                orients.append(q[:, orient])
+            clip_ids.append(np.full(q.shape[0], c, dtype=np.int32))
+            frame_ids.append(np.arange(q.shape[0], dtype=np.int32))
+        return cls(
+            quaternions=torch.cat(quats),
+            skeleton=skeleton,
+            joint_names=tuple(names),
+            clips=tuple(clips),
+            clip_ids=np.concatenate(clip_ids),
+            frame_ids=np.concatenate(frame_ids),
+            fps=fps,
+            split=split,
+            provenance=dict(provenance or {}),
+            display_rotation=karcher_mean(torch.cat(orients)) if orients else None,
+        )
+
+    @classmethod
+    def from_bvh(
+        cls,
+        paths: Iterable[PathLike],
+        *,
+        fps: Optional[float] = None,
+        split: str = "all",
+        recenter: bool = False,
+        joint_names: Optional[Sequence[str]] = None,
+        progress: bool = False,
+        provenance: Optional[Mapping[str, Any]] = None,
+    ) -> "PoseSet":
+        """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set."""
+        paths = [Path(p) for p in paths]
+        # leave=False: the bar clears itself, also when a file fails, so an error stays one line.
+        with tqdm(paths, desc="reading BVH", unit="file", disable=not progress, leave=False) as bar:
+            motions = [load_bvh(p) for p in bar]
+        info = {"files": [p.name for p in paths], "library": f"nrdf-manifolds {__version__}"}
+        info.update(provenance or {})
+        out = cls.from_motions(motions, joint_names=joint_names, fps=fps, split=split, provenance=info)
+        return out.recenter() if recenter else out
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: PathLike) -> Path:
+        """Write an ``.npz`` (compressed, no pickled objects) atomically; returns the path."""
+        path = Path(path)
+        meta = {
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "skeleton": self.skeleton.to_dict(),
+            "joint_names": list(self.joint_names),
+            "clips": list(self.clips),
+            "fps": self.fps,
+            "split": self.split,
+            "recentered": self.recentered,
+            "provenance": dict(self.provenance),
+        }
+        arrays = {
+            "quaternions": self.quaternions.numpy(),
+            "reference": self.reference.numpy(),
+            "clip_ids": self.clip_ids,
+            "frame_ids": self.frame_ids,
+            "display_rotation": self.display_rotation.numpy(),
+            "meta": np.array(json.dumps(meta)),
+        }
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: PathLike) -> "PoseSet":
+        """Read and validate a pose set written by :meth:`save` (never unpickles)."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except FileNotFoundError:
+            raise PoseSetError(f"{path}: no such pose set file") from None
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise PoseSetError(f"{path}: not a readable pose set (.npz) file: {exc}") from exc
+        missing = {"quaternions", "reference", "clip_ids", "frame_ids", "meta"} - set(arrays)
+        if missing:
+            raise PoseSetError(f"{path}: not a pose set, missing arrays {sorted(missing)}")
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as exc:
+            raise PoseSetError(f"{path}: corrupted metadata ({exc})") from exc
+        if meta.get("format") != _FORMAT:
+            raise PoseSetError(f"{path}: not a pose set (format {meta.get('format')!r})")
+        if meta.get("version") != _FORMAT_VERSION:
+            raise PoseSetError(f"{path}: unsupported pose set version {meta.get('version')!r}")
+        try:
+            return cls(
+                quaternions=torch.from_numpy(arrays["quaternions"]),
+                skeleton=Skeleton.from_dict(meta["skeleton"]),
+                joint_names=tuple(meta["joint_names"]),
+                clips=tuple(meta["clips"]),
+                clip_ids=arrays["clip_ids"],
+                frame_ids=arrays["frame_ids"],
+                fps=float(meta["fps"]),
+                split=str(meta["split"]),
+                reference=torch.from_numpy(arrays["reference"]),
+                recentered=bool(meta["recentered"]),
+                provenance=meta.get("provenance", {}),
+                display_rotation=torch.from_numpy(arrays["display_rotation"]) if "display_rotation" in arrays else None,
+            )
+        except PoseSetError as exc:
+            raise PoseSetError(f"{path}: {exc}") from None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PoseSetError(f"{path}: malformed pose set: {exc}") from exc
+
+    @classmethod
+    def from_asset(cls, name: str) -> "PoseSet":
+        """A shipped pose set by name, one of :data:`ASSETS`."""
+        if name not in ASSETS:
+            raise PoseSetError(f"unknown pose set asset {name!r}; shipped: {', '.join(ASSETS)}")
+        return cls.load(_ASSET_DIR / f"{name}.npz")
+
+
+def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) -> torch.Tensor:
+    """Rotations ``(F or N, K, 4)`` of ``joint_names`` from a clip or a pose set, in that order.
+
+    From a :class:`PoseSet`, the BVH-convention rotations (re-centring undone). A missing joint
+    raises ``ValueError`` naming it.
+    """
+    if isinstance(source, PoseSet):
+        pos = {n: i for i, n in enumerate(source.joint_names)}
+        missing = [n for n in joint_names if n not in pos]
+        if missing:
+            raise PoseSetError(f"pose set has no joints {missing}; it has {list(source.joint_names)}")
+        return source.local_quaternions()[:, [pos[n] for n in joint_names]]
+    return source.quaternions[:, source.skeleton.indices(joint_names)]
+
