@@ -1,18 +1,28 @@
 """nrdf-manifolds: Neural Riemannian Distance Fields (NRDF, CVPR 2024) for geoopt and pymanopt.
 
 Layers, each depending only on the ones before it:
-``math`` (quaternions, sphere geometry, distances) -> ``manifolds`` (geoopt / pymanopt adapters).
+``math`` (quaternions, sphere geometry, distances) -> ``data`` (BVH, skeletons, pose sets) and
+``manifolds`` (geoopt / pymanopt adapters) -> ``sampling``/``knn``/``training_data`` -> ``cli``.
 """
 
-from . import math
+from . import data, math
 from ._version import __version__
-from .errors import HessianUnavailableError, NRDFError, PoseError
+from .data import Motion, PoseSet, Skeleton, load_bvh, write_bvh
+from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 
 __all__ = [
     "__version__",
+    "data",
     "math",
+    "BvhError",
     "HessianUnavailableError",
+    "Motion",
+    "PoseSet",
+    "PoseSetError",
+    "Skeleton",
+    "load_bvh",
+    "write_bvh",
     "NRDFError",
     "PoseError",
     "RGRAD_VARIANTS",

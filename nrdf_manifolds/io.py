@@ -23,17 +23,21 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
     """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
 
     The temporary file is created in the destination folder (``os.replace`` is atomic only within
-    one file system) with the permissions a plain ``open`` would give; on any exception it is
-    removed and ``path`` is left as it was. A missing destination folder is created.
+    one file system), flushed to disk before the rename, and given the permissions of the file it
+    replaces (or those a plain ``open`` would give); on any exception it is removed and ``path``
+    is left as it was. A missing destination folder is created.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    mode = path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_umask()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        os.chmod(tmp_path, 0o666 & ~_umask())
+        with open(tmp_path, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp_path, mode)
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)

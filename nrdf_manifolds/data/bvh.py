@@ -11,15 +11,16 @@ Conventions
   offset would put the hips twice as high).
 * ``End Site`` blocks are not joints; their offsets go to :attr:`Skeleton.end_sites`.
 
-The PyPI readers (``bvhio``, ``bvh``, ``pybvh``) were not used: none reports the line of a
-malformed input, and the project depends on no BVH package; the numpy reader below parses the
-whole ``/work/shared/data`` set (228 files, 65 MB) in a few seconds.
+Why not a PyPI reader: tried on malformed copies of a Bandai clip, ``bvh`` 0.3 silently
+returned 66 of 195 declared frames for a truncated file and accepted an unknown channel name;
+``bvhio`` 1.5.4 accepted the unknown channel and did not return within 20 s on the truncated
+file. Neither reports line numbers. The numpy reader below parses the project's 228 clips
+(65 MB) in about 3 s, a third of it in ``Rotation.from_euler``.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ..errors import BvhError
+from ..io import atomic_path
 from ..math.quaternion import canonicalize
 from .skeleton import JointRef, Skeleton
 
@@ -84,18 +86,11 @@ class Motion:
 
     def channel_columns(self, joint: JointRef) -> Dict[str, int]:
         """Column of each channel of ``joint`` in :attr:`values`, ``{'Zrotation': 3, ...}``."""
-        j = self.skeleton.index(joint)
-        start = sum(len(c) for c in self.channels[:j])
-        return {name: start + i for i, name in enumerate(self.channels[j])}
+        return _channel_columns(self.channels, self.skeleton.index(joint))
 
     def local_translations(self) -> np.ndarray:
         """``(F, J, 3)`` float64 local translations: offsets with position channels substituted."""
-        out = np.repeat(self.skeleton.offsets[None].astype(np.float64), self.num_frames, axis=0)
-        for j in range(len(self.skeleton)):
-            for name, col in self.channel_columns(j).items():
-                if name.endswith("position"):
-                    out[:, j, "XYZ".index(name[0])] = self.values[:, col]
-        return out
+        return _local_translations(self.skeleton.offsets, self.values, self.channels)
 
     def positions(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """``(F, J, 3)`` world joint positions, the file's own forward kinematics (all channels).
@@ -106,6 +101,20 @@ class Motion:
         quats = torch.from_numpy(_euler_to_quaternions(self.values, self.channels))
         translations = torch.from_numpy(self.local_translations())
         return self.skeleton.forward_kinematics(quats, offsets=translations).to(dtype)
+
+
+def _channel_columns(channels: Sequence[Tuple[str, ...]], joint: int) -> Dict[str, int]:
+    start = sum(len(c) for c in channels[:joint])
+    return {name: start + i for i, name in enumerate(channels[joint])}
+
+
+def _local_translations(offsets: np.ndarray, values: np.ndarray, channels) -> np.ndarray:
+    out = np.repeat(offsets[None].astype(np.float64), values.shape[0], axis=0)
+    for j in range(len(channels)):
+        for name, col in _channel_columns(channels, j).items():
+            if name.endswith("position"):
+                out[:, j, "XYZ".index(name[0])] = values[:, col]
+    return out
 
 
 def _fail(path: PathLike, line: int, message: str) -> BvhError:
@@ -379,7 +388,8 @@ def load_bvh(path: PathLike) -> Motion:
         OSError: the file cannot be read.
     """
     path = Path(path)
-    with open(path, "r", encoding="utf-8-sig", errors="replace", newline="") as f:
+    # surrogateescape keeps undecodable bytes, so the writer can copy the header byte for byte.
+    with open(path, "r", encoding="utf-8-sig", errors="surrogateescape", newline="") as f:
         text = f.read()
     lines = text.splitlines(keepends=True)
     names, parents, nodes, end_sites, motion_index = _parse_hierarchy(lines, path)
@@ -392,12 +402,23 @@ def load_bvh(path: PathLike) -> Motion:
     header = "".join(lines[:data_start])
     if header and not header.endswith(("\n", "\r")):
         header += "\n"
-    quats64 = torch.from_numpy(_euler_to_quaternions(values, channels))
-    motion = Motion(
+    quats = torch.from_numpy(_euler_to_quaternions(values, channels))
+    translations = torch.from_numpy(_local_translations(skeleton.offsets, values, channels))
+    root = _moving_joint(skeleton, values, channels)
+    if root is None:
+        root = skeleton.roots[0]
+    if root in skeleton.roots:
+        root_positions = translations[:, root]
+    else:
+        # World position: the ancestors (Bandai's joint_Root) may move or turn.
+        chain = sorted([root, *skeleton.ancestors(root)])
+        fk = skeleton.select(chain).forward_kinematics(quats[:, chain], offsets=translations[:, chain])
+        root_positions = fk[:, -1]
+    return Motion(
         skeleton=skeleton,
-        quaternions=canonicalize(quats64).to(torch.float32),
-        root_positions=torch.zeros(frames, 3),
-        root_index=skeleton.roots[0],
+        quaternions=canonicalize(quats).to(torch.float32),
+        root_positions=root_positions.to(torch.float32),
+        root_index=root,
         frame_time=frame_time,
         fps=_snap_fps(frame_time),
         channels=channels,
@@ -405,23 +426,9 @@ def load_bvh(path: PathLike) -> Motion:
         header=header,
         path=path,
     )
-    root = _moving_joint(motion)
-    if root is None:
-        root = skeleton.roots[0]
-    translations = torch.from_numpy(motion.local_translations())
-    if root in skeleton.roots:
-        root_pos = translations[:, root]
-    else:
-        # World position: the ancestors (Bandai's joint_Root) may move or turn.
-        chain = sorted([root, *skeleton.ancestors(root)])
-        fk = skeleton.select(chain).forward_kinematics(quats64[:, chain], offsets=translations[:, chain])
-        root_pos = fk[:, -1]
-    object.__setattr__(motion, "root_index", root)
-    object.__setattr__(motion, "root_positions", root_pos.to(torch.float32))
-    return motion
 
 
-def _moving_joint(motion: Motion) -> Optional[int]:
+def _moving_joint(skeleton: Skeleton, values: np.ndarray, channels) -> Optional[int]:
     """The joint whose translation drives the clip, or ``None`` when no position channel varies.
 
     Start at the first joint (file order) whose position channels vary and go down to a child
@@ -430,18 +437,17 @@ def _moving_joint(motion: Motion) -> Optional[int]:
     unrotated); this picks ``Hips`` either way. "Vary" means a range above 1e-6 of the largest
     offset: Bandai's constant channels wobble by 1e-12 cm of export noise.
     """
-    sk = motion.skeleton
-    tolerance = 1e-6 * max(float(np.abs(sk.offsets).max(initial=0.0)), 1e-12)
+    tolerance = 1e-6 * max(float(np.abs(skeleton.offsets).max(initial=0.0)), 1e-12)
 
     def moves(j: int) -> bool:
-        cols = [c for name, c in motion.channel_columns(j).items() if name.endswith("position")]
-        return bool(cols) and bool(np.ptp(motion.values[:, cols], axis=0).max() > tolerance)
+        cols = [c for name, c in _channel_columns(channels, j).items() if name.endswith("position")]
+        return bool(cols) and bool(np.ptp(values[:, cols], axis=0).max() > tolerance)
 
-    if motion.num_frames == 0:
+    if values.shape[0] == 0:
         return None
-    joint = next((j for j in range(len(sk)) if moves(j)), None)
+    joint = next((j for j in range(len(skeleton)) if moves(j)), None)
     while joint is not None:
-        child = next((c for c in sk.children(joint) if moves(c)), None)
+        child = next((c for c in skeleton.children(joint) if moves(c)), None)
         if child is None:
             return joint
         joint = child
@@ -481,24 +487,12 @@ def write_bvh(
         _replace_rotations(motion, values, quaternions, joints)
     newline = "\r\n" if motion.header.endswith("\r\n") else "\n"
     out_path = Path(out_path)
-    mode = out_path.stat().st_mode & 0o777 if out_path.exists() else 0o644
-    fd, tmp = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+    with atomic_path(out_path) as tmp:
+        with open(tmp, "w", encoding="utf-8", errors="surrogateescape", newline="") as f:
             f.write(motion.header)
             # repr is the shortest text that reads back to the same float: untouched channels
             # survive exactly.
             f.writelines(" ".join(map(repr, row)) + newline for row in values.tolist())
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, out_path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     return out_path
 
 

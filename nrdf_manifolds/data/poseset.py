@@ -128,10 +128,18 @@ class PoseSet:
 
     def __post_init__(self) -> None:
         q = torch.as_tensor(self.quaternions, dtype=torch.float32)
-        ref = identity(len(self.joint_names)) if self.reference is None else torch.as_tensor(self.reference, dtype=torch.float32)
+        ref = (
+            identity(len(self.joint_names))
+            if self.reference is None
+            else torch.as_tensor(self.reference, dtype=torch.float32)
+        )
         object.__setattr__(self, "quaternions", q)
         object.__setattr__(self, "reference", ref)
-        shown = identity() if self.display_rotation is None else torch.as_tensor(self.display_rotation, dtype=torch.float32)
+        shown = (
+            identity()
+            if self.display_rotation is None
+            else torch.as_tensor(self.display_rotation, dtype=torch.float32)
+        )
         object.__setattr__(self, "display_rotation", shown)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
         object.__setattr__(self, "clips", tuple(self.clips))
@@ -152,7 +160,9 @@ class PoseSet:
         if q.numel() and float(off.max()) > 1e-3:
             return f"quaternions are not unit: {int((off > 1e-3).sum())} have | |q| - 1 | > 1e-3"
         ref = self.reference
-        if ref.shape != (K, 4) or (K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3):
+        if ref.shape != (K, 4) or (
+            K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3
+        ):
             return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(self.reference.shape)}"
         missing = [n for n in self.joint_names if n not in self.skeleton.names]
         if missing:
@@ -212,11 +222,15 @@ class PoseSet:
         if index is not None:
             local = local[index] if not isinstance(index, int) else local[index : index + 1]
         full = self.full_quaternions(local)
-        return self.skeleton.forward_kinematics(full, root_rotations=self.display_rotation.expand(full.shape[0], 4))
+        return self.skeleton.forward_kinematics(
+            full, root_rotations=self.display_rotation.expand(full.shape[0], 4)
+        )
 
     def subset(self, index: Union[Sequence[int], np.ndarray, slice, torch.Tensor]) -> "PoseSet":
         """The poses at ``index``, everything else shared."""
-        idx = torch.as_tensor(np.arange(len(self))[index] if isinstance(index, slice) else index, dtype=torch.long)
+        idx = torch.as_tensor(
+            np.arange(len(self))[index] if isinstance(index, slice) else index, dtype=torch.long
+        )
         return replace(
             self,
             quaternions=self.quaternions[idx],
@@ -229,7 +243,11 @@ class PoseSet:
         r"""A copy re-centred by ``reference (K, 4)`` (default: the per-joint Karcher mean of the
         set's un-centred rotations): :math:`q'_j = \bar r_j \otimes q_j`, canonicalised."""
         local = self.local_quaternions()
-        ref = karcher_mean(local) if reference is None else canonicalize(qnormalize(torch.as_tensor(reference, dtype=torch.float32)))
+        ref = (
+            karcher_mean(local)
+            if reference is None
+            else canonicalize(qnormalize(torch.as_tensor(reference, dtype=torch.float32)))
+        )
         if ref.shape != (self.num_joints, 4):
             raise PoseSetError(f"reference should have shape ({self.num_joints}, 4), got {tuple(ref.shape)}")
         centred = canonicalize(qmul(qconj(ref), local))
@@ -242,7 +260,9 @@ class PoseSet:
         stored = angle_percentiles(self.quaternions)
         lines = [f"{'joint':<16}{'BVH p50/p90/max':>22}{'stored p50/p90/max':>24}"]
         for name, a, b in zip(self.joint_names, raw, stored):
-            lines.append(f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}")
+            lines.append(
+                f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}"
+            )
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ construction
@@ -271,13 +291,19 @@ class PoseSet:
         first = motions[0].skeleton
         for m in motions[1:]:
             if m.skeleton.names != first.names or m.skeleton.parents != first.parents:
-                raise PoseSetError(f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set")
+                raise PoseSetError(
+                    f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set"
+                )
         names = list(joint_names) if joint_names is not None else first.prior_joints()
         fixed = first.ancestors(first.orientation_joint) if first.orientation_joint else []
         skeleton = first.drop(fixed) if fixed else first
         idx = first.indices(names)
         fps = float(fps or motions[0].fps)
-        clips = list(clip_names) if clip_names is not None else [Path(m.path).stem if m.path else f"clip{i}" for i, m in enumerate(motions)]
+        clips = (
+            list(clip_names)
+            if clip_names is not None
+            else [Path(m.path).stem if m.path else f"clip{i}" for i, m in enumerate(motions)]
+        )
         orient = first.index(first.orientation_joint) if first.orientation_joint else None
         quats, orients, clip_ids, frame_ids = [], [], [], []
         for c, m in enumerate(motions):
@@ -384,7 +410,9 @@ class PoseSet:
                 reference=torch.from_numpy(arrays["reference"]),
                 recentered=bool(meta["recentered"]),
                 provenance=meta.get("provenance", {}),
-                display_rotation=torch.from_numpy(arrays["display_rotation"]) if "display_rotation" in arrays else None,
+                display_rotation=(
+                    torch.from_numpy(arrays["display_rotation"]) if "display_rotation" in arrays else None
+                ),
             )
         except PoseSetError as exc:
             raise PoseSetError(f"{path}: {exc}") from None
@@ -412,4 +440,3 @@ def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) ->
             raise PoseSetError(f"pose set has no joints {missing}; it has {list(source.joint_names)}")
         return source.local_quaternions()[:, [pos[n] for n in joint_names]]
     return source.quaternions[:, source.skeleton.indices(joint_names)]
-

@@ -11,7 +11,14 @@ import pytest
 import torch
 
 from nrdf_manifolds.data import load_bvh
-from nrdf_manifolds.data.poseset import ASSETS, PoseSet, angle_percentiles, read_splits, resample, select_joints
+from nrdf_manifolds.data.poseset import (
+    ASSETS,
+    PoseSet,
+    angle_percentiles,
+    read_splits,
+    resample,
+    select_joints,
+)
 from nrdf_manifolds.errors import PoseSetError
 from nrdf_manifolds.math import joint_distance, pose_distance
 
@@ -49,10 +56,14 @@ def test_recentering_is_an_isometry_and_leaves_the_cut_locus(body):
         torch.testing.assert_close(
             pose_distance(centred.quaternions[i], centred.quaternions[j], norm),
             pose_distance(body.quaternions[i], body.quaternions[j], norm),
-            atol=2e-5, rtol=1e-5,
+            atol=2e-5,
+            rtol=1e-5,
         )
     torch.testing.assert_close(
-        joint_distance(centred.local_quaternions(), body.quaternions), torch.zeros(len(body), 20), atol=5e-4, rtol=0
+        joint_distance(centred.local_quaternions(), body.quaternions),
+        torch.zeros(len(body), 20),
+        atol=5e-4,
+        rtol=0,
     )
     leg = body.joint_names.index("UpperLeg_L")
     before, after = angle_percentiles(body.quaternions), angle_percentiles(centred.quaternions)
@@ -147,7 +158,9 @@ def test_resample_hand_clip():
     q = motion.quaternions
     quarter = resample(q, 120, 30)
     assert quarter.shape[0] == (q.shape[0] - 1) // 4 + 1
-    torch.testing.assert_close(joint_distance(quarter, q[::4]), torch.zeros(quarter.shape[:2]), atol=1e-3, rtol=0)
+    torch.testing.assert_close(
+        joint_distance(quarter, q[::4]), torch.zeros(quarter.shape[:2]), atol=1e-3, rtol=0
+    )
     doubled = resample(q[:10], 120, 240)
     assert doubled.shape[0] == 19
     mid = joint_distance(doubled[1::2], q[:9])
@@ -193,7 +206,9 @@ def test_unknown_asset():
         PoseSet.from_asset("cat-train")
 
 
-@pytest.mark.skipif(not SHARED.is_dir(), reason="needs ../shared/data, the raw clips the assets were made from")
+@pytest.mark.skipif(
+    not SHARED.is_dir(), reason="needs ../shared/data, the raw clips the assets were made from"
+)
 def test_body_train_asset_matches_its_source_clips():
     poses = PoseSet.from_asset("body-train")
     splits = read_splits(SHARED / "bandai-1" / "splits.tsv")
@@ -202,7 +217,10 @@ def test_body_train_asset_matches_its_source_clips():
     motion = load_bvh(SHARED / "bandai-1" / f"{first}.bvh")
     local = poses.subset(np.flatnonzero(poses.clip_ids == 0)).local_quaternions()
     torch.testing.assert_close(
-        joint_distance(local, select_joints(motion, poses.joint_names)), torch.zeros(local.shape[:2]), atol=5e-4, rtol=0
+        joint_distance(local, select_joints(motion, poses.joint_names)),
+        torch.zeros(local.shape[:2]),
+        atol=5e-4,
+        rtol=0,
     )
     assert json.dumps(poses.provenance)  # provenance is plain JSON
     assert zipfile.is_zipfile(ASSET_DIR / "body-train.npz")
