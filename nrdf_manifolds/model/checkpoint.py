@@ -1,0 +1,148 @@
+"""NRDF checkpoints: weights as safetensors plus a JSON description, validated on load.
+
+A checkpoint is a folder with
+
+* ``model.safetensors``: the parameters and buffers (safetensors never executes code);
+* ``config.json``: format and version, the model configuration (joint names, parents, widths,
+  re-centring rotations), the skeleton, the library version, data provenance, metrics, and the
+  SHA-256 of the weights file, so that a weights file from another checkpoint, a truncated one or
+  an edited one is refused.
+
+Both files are written atomically, the weights first: a crash leaves either the old checkpoint
+or a weights file without a matching ``config.json`` (refused on load), never a half-written file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Dict, Mapping, Optional, Union
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from .._version import __version__
+from ..errors import NRDFError
+from ..io import atomic_path
+from .nrdf import NRDF, NRDFConfig
+
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
+
+_FORMAT = "nrdf_manifolds.NRDF"
+_FORMAT_VERSION = 1
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
+_PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
+PRETRAINED = ("body", "hand")
+
+
+class CheckpointError(NRDFError, ValueError):
+    """A checkpoint is missing, truncated, edited, or for another skeleton or K."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def save_checkpoint(
+    model: NRDF,
+    folder: Union[str, os.PathLike],
+    *,
+    skeleton: Optional[Mapping[str, Any]] = None,
+    provenance: Optional[Mapping[str, Any]] = None,
+    metrics: Optional[Mapping[str, Any]] = None,
+    extra_tensors: Optional[Mapping[str, torch.Tensor]] = None,
+) -> Path:
+    """Write ``model`` to ``folder`` (created if needed); returns the folder.
+
+    ``extra_tensors`` (e.g. optimiser state for resuming) are stored beside the weights under a
+    ``"train/"`` prefix and ignored by :func:`load_checkpoint`.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    for k, v in (extra_tensors or {}).items():
+        tensors[f"train/{k}"] = v.detach().contiguous().cpu()
+    with atomic_path(folder / WEIGHTS) as tmp:
+        save_file(tensors, str(tmp))
+    config = {
+        "format": _FORMAT,
+        "version": _FORMAT_VERSION,
+        "library": f"nrdf-manifolds {__version__}",
+        "model": model.config.to_dict(),
+        "skeleton": dict(skeleton) if skeleton is not None else None,
+        "provenance": dict(provenance or {}),
+        "metrics": dict(metrics or {}),
+        "weights_sha256": _sha256(folder / WEIGHTS),
+    }
+    with atomic_path(folder / CONFIG) as tmp:
+        tmp.write_text(json.dumps(config, indent=1))
+    return folder
+
+
+def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
+    """The validated ``config.json`` of a checkpoint folder."""
+    folder = Path(folder)
+    path = folder / CONFIG
+    if not folder.is_dir():
+        raise CheckpointError(f"{folder}: no such checkpoint folder")
+    try:
+        config = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{folder}: not a checkpoint (no {CONFIG})") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: unreadable or corrupted ({exc})") from exc
+    if not isinstance(config, dict) or config.get("format") != _FORMAT:
+        raise CheckpointError(f"{path}: not an NRDF checkpoint")
+    if config.get("version") != _FORMAT_VERSION:
+        raise CheckpointError(f"{path}: unsupported checkpoint version {config.get('version')!r}")
+    return config
+
+
+def load_checkpoint(
+    folder: Union[str, os.PathLike], *, with_extras: bool = False
+) -> Union[NRDF, tuple]:
+    """Rebuild the model saved in ``folder``; with ``with_extras`` also return the config dict
+    and the ``"train/"`` tensors. Never unpickles."""
+    folder = Path(folder)
+    config = read_config(folder)
+    weights = folder / WEIGHTS
+    if not weights.is_file():
+        raise CheckpointError(f"{folder}: weights file {WEIGHTS} is missing")
+    if _sha256(weights) != config.get("weights_sha256"):
+        raise CheckpointError(f"{weights}: does not match {CONFIG} (truncated, edited or from another checkpoint)")
+    try:
+        model = NRDF(NRDFConfig.from_dict(config["model"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{folder / CONFIG}: invalid model configuration ({exc})") from exc
+    try:
+        tensors = load_file(str(weights))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{weights}: unreadable weights ({exc})") from exc
+    state = {k: v for k, v in tensors.items() if not k.startswith("train/")}
+    expected = model.state_dict()
+    missing, unexpected = set(expected) - set(state), set(state) - set(expected)
+    if missing or unexpected:
+        raise CheckpointError(f"{weights}: parameters do not fit the configuration (missing {sorted(missing)}, unexpected {sorted(unexpected)})")
+    for k, v in state.items():
+        if v.shape != expected[k].shape:
+            raise CheckpointError(f"{weights}: {k} has shape {tuple(v.shape)}, the configuration needs {tuple(expected[k].shape)}")
+    model.load_state_dict(state)
+    model.eval()
+    if with_extras:
+        return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}
+    return model
+
+
+def pretrained_folder(name: str) -> Path:
+    """Folder of a shipped prior, ``"body"`` or ``"hand"``."""
+    if name not in PRETRAINED:
+        raise CheckpointError(f"unknown pretrained prior {name!r}; shipped: {', '.join(PRETRAINED)}")
+    return _PRETRAINED_DIR / name

@@ -1,0 +1,247 @@
+r"""The NRDF network: a distance field on the product of unit quaternions (paper Sec. 4.2).
+
+:math:`f_\phi(\theta) \ge 0` predicts the distance from a pose :math:`\theta = (q_1..q_K)` to
+the nearest pose of the training data; plausible poses are its zero level set.
+
+Architecture (the paper's hierarchical design, supplementary C.2, with two changes):
+
+1. **Re-centring inside the model.** Inputs are local rotations in the convention of the data it
+   was trained on (BVH rest frames, as :func:`~nrdf_manifolds.data.load_bvh` gives them); the
+   model applies the stored per-joint references, :math:`q'_j = \bar r_j \otimes q_j`, an
+   isometry that moves real data away from the cut locus (DESIGN.md section 3a).
+2. **Antipodally invariant features.** Each joint enters as the 10 upper-triangle entries of
+   :math:`q' q'^\top` (off-diagonal ones scaled by :math:`\sqrt 2`, so that Euclidean feature
+   distance is :math:`\sqrt{2 - 2\langle q,p\rangle^2}`). Flipping any joint's sign leaves the
+   output exactly unchanged, by construction rather than by hoping the data is canonical.
+
+Per-joint encoders run along the kinematic tree: :math:`e_j = \mathrm{MLP}_j([\phi(q'_j),
+e_{p(j)}])` (roots get zeros for the parent code); the concatenated codes go through an MLP
+decoder with a Softplus output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+from torch import nn
+
+from ..errors import PoseError
+from ..math.quaternion import qconj, qmul
+
+__all__ = ["NRDFConfig", "NRDF", "pose_features"]
+
+_ROW, _COL = torch.triu_indices(4, 4)
+_SCALE = torch.where(_ROW == _COL, 1.0, math.sqrt(2.0))
+
+
+def pose_features(q: torch.Tensor) -> torch.Tensor:
+    r"""Antipodally invariant features ``(..., 10)`` of unit quaternions ``(..., 4)``: the upper
+    triangle of :math:`q q^\top`, off-diagonal entries times :math:`\sqrt2`, so that
+    :math:`\lVert \phi(q) - \phi(p)\rVert^2 = \lVert qq^\top - pp^\top\rVert_F^2 = 2 - 2\langle q,
+    p\rangle^2` for unit inputs (DESIGN.md section 3b)."""
+    return q[..., _ROW] * q[..., _COL] * _SCALE.to(q)
+
+
+@dataclass(frozen=True)
+class NRDFConfig:
+    """Hyper-parameters and the skeleton facts a model needs (stored in its checkpoint).
+
+    Attributes:
+        joint_names: the ``K`` joints the model takes, in order.
+        parents: ``K`` parent indices *within these joints* (``-1`` for roots of the prior's
+            forest, e.g. the children of the left-out root).
+        encoder_hidden / encoder_out: per-joint encoder widths.
+        decoder: hidden widths of the decoder MLP.
+        reference: ``K`` re-centring quaternions ``(w, x, y, z)`` (identity if not re-centred).
+
+    Defaults: encoders 10+16 -> 32 -> 16 per joint and a 320 -> 512 -> 256 -> 128 -> 1 decoder
+    for K = 20, about 0.36 M parameters (1.4 MB): a forward and backward pass over a batch of
+    4096 poses takes tens of milliseconds on 2 CPU cores, so a million samples per epoch train in
+    minutes, while the validation error stops improving at widths above these (see the model
+    card). The official code's 1024-wide decoder (1.36 M parameters) is 4x slower for no gain here.
+    """
+
+    joint_names: Tuple[str, ...]
+    parents: Tuple[int, ...]
+    encoder_hidden: int = 32
+    encoder_out: int = 16
+    decoder: Tuple[int, ...] = (512, 256, 128)
+    reference: Optional[Tuple[Tuple[float, float, float, float], ...]] = None
+    extra: Dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        K = len(self.joint_names)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        object.__setattr__(self, "parents", tuple(int(p) for p in self.parents))
+        object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
+        if len(self.parents) != K:
+            raise ValueError(f"parents has {len(self.parents)} entries for {K} joints")
+        for j, p in enumerate(self.parents):
+            if not -1 <= p < j:
+                raise ValueError(f"parents[{j}] = {p}: each parent must precede its child within the prior's joints")
+        if self.reference is not None:
+            ref = tuple(tuple(float(c) for c in r) for r in self.reference)
+            if len(ref) != K or any(len(r) != 4 for r in ref):
+                raise ValueError(f"reference must hold {K} quaternions")
+            object.__setattr__(self, "reference", ref)
+        if min(self.encoder_hidden, self.encoder_out, *self.decoder) < 1:
+            raise ValueError("all widths must be positive")
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def to_dict(self) -> Dict[str, object]:
+        out = asdict(self)
+        out["joint_names"] = list(self.joint_names)
+        out["parents"] = list(self.parents)
+        out["decoder"] = list(self.decoder)
+        out["reference"] = None if self.reference is None else [list(r) for r in self.reference]
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Dict[str, object]) -> "NRDFConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown model configuration keys {sorted(unknown)}")
+        return cls(**data)  # type: ignore[arg-type]
+
+
+def _depth_levels(parents: Sequence[int]) -> List[List[int]]:
+    depth: List[int] = []
+    for p in parents:
+        depth.append(0 if p < 0 else depth[p] + 1)
+    return [[j for j, d in enumerate(depth) if d == level] for level in range(max(depth) + 1)]
+
+
+class NRDF(nn.Module):
+    """Neural Riemannian distance field for one skeleton (see the module docstring).
+
+    ``forward(poses (..., K, 4)) -> (...)`` non-negative distances. Inputs need not be
+    canonical (any joint's sign may be flipped) and are not re-normalised (pass unit
+    quaternions). ``model.joint_names`` says which joints it takes, in which order.
+    """
+
+    def __init__(self, config: NRDFConfig):
+        super().__init__()
+        self.config = config
+        K, H, E = config.num_joints, config.encoder_hidden, config.encoder_out
+        ref = torch.tensor(config.reference, dtype=torch.float32) if config.reference is not None else None
+        if ref is None:
+            ref = torch.zeros(K, 4)
+            ref[:, 0] = 1
+        self.register_buffer("reference", ref)
+        self.levels = _depth_levels(config.parents)
+        # Per-joint encoder weights in stacked tensors, so that each depth level of the tree is a
+        # single batched matmul instead of one small Linear per joint.
+        self.enc_w1 = nn.Parameter(torch.empty(K, 10 + E, H))
+        self.enc_b1 = nn.Parameter(torch.zeros(K, H))
+        self.enc_w2 = nn.Parameter(torch.empty(K, H, E))
+        self.enc_b2 = nn.Parameter(torch.zeros(K, E))
+        widths = [K * E, *config.decoder]
+        layers: List[nn.Module] = []
+        for a, b in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(a, b), nn.SiLU()]
+        layers.append(nn.Linear(widths[-1], 1))
+        self.decoder = nn.Sequential(*layers)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for w in (self.enc_w1, self.enc_w2):
+            fan_in = w.shape[1]
+            nn.init.uniform_(w, -1 / math.sqrt(fan_in), 1 / math.sqrt(fan_in))
+        nn.init.zeros_(self.enc_b1)
+        nn.init.zeros_(self.enc_b2)
+
+    @property
+    def joint_names(self) -> Tuple[str, ...]:
+        return self.config.joint_names
+
+    @property
+    def num_joints(self) -> int:
+        return self.config.num_joints
+
+    def extra_repr(self) -> str:
+        params = sum(p.numel() for p in self.parameters())
+        return f"K={self.num_joints}, parameters={params}"
+
+    def _check(self, poses: torch.Tensor) -> None:
+        K = self.num_joints
+        if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
+            raise PoseError(
+                f"NRDF for {K} joints expects poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}"
+            )
+
+    def encode(self, poses: torch.Tensor) -> torch.Tensor:
+        """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
+        self._check(poses)
+        centred = qmul(qconj(self.reference.to(poses)), poses)
+        feats = pose_features(centred)
+        K, E = self.num_joints, self.config.encoder_out
+        codes: List[Optional[torch.Tensor]] = [None] * K
+        parents = self.config.parents
+        zeros = feats.new_zeros(feats.shape[:-2] + (E,))
+        for level in self.levels:
+            parent_codes = torch.stack([codes[parents[j]] if parents[j] >= 0 else zeros for j in level], dim=-2)
+            x = torch.cat((feats[..., level, :], parent_codes), dim=-1)
+            h = nn.functional.silu(torch.einsum("...ji,jih->...jh", x, self.enc_w1[level]) + self.enc_b1[level])
+            out = nn.functional.silu(torch.einsum("...jh,jhe->...je", h, self.enc_w2[level]) + self.enc_b2[level])
+            for i, j in enumerate(level):
+                codes[j] = out[..., i, :]
+        return torch.stack(codes, dim=-2)  # type: ignore[arg-type]
+
+    def forward(self, poses: torch.Tensor) -> torch.Tensor:
+        codes = self.encode(poses)
+        return nn.functional.softplus(self.decoder(codes.flatten(-2))).squeeze(-1)
+
+    # ------------------------------------------------------------------ joints and files
+    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
+        """Raise a clear error unless ``names`` are exactly this model's joints, in order."""
+        names = tuple(names)
+        if names != self.joint_names:
+            missing = [n for n in self.joint_names if n not in names]
+            raise PoseError(
+                f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the model takes "
+                f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
+                + (f"; missing {missing}" if missing else "; same joints in another order")
+            )
+
+    def select(self, source) -> torch.Tensor:
+        """This model's joints ``(N, K, 4)`` from a :class:`~nrdf_manifolds.data.Motion` or a
+        :class:`~nrdf_manifolds.data.PoseSet` (BVH rest-frame rotations), in the model's order."""
+        from ..data.poseset import select_joints
+
+        return select_joints(source, self.joint_names)
+
+    def save(self, folder, **metadata) -> "object":
+        """Write a checkpoint folder (safetensors + JSON); see :mod:`nrdf_manifolds.model.checkpoint`."""
+        from .checkpoint import save_checkpoint
+
+        return save_checkpoint(self, folder, **metadata)
+
+    @classmethod
+    def load(cls, folder) -> "NRDF":
+        """Load and validate a checkpoint folder written by :meth:`save` (never unpickles)."""
+        from .checkpoint import load_checkpoint
+
+        return load_checkpoint(folder)
+
+    @classmethod
+    def from_pretrained(cls, name: str = "body") -> "NRDF":
+        """A shipped prior: ``"body"`` (Bandai Namco, 20 joints) or ``"hand"`` (ManipNet right
+        hand, 16 finger joints); see the model cards in ``nrdf_manifolds/assets/priors``."""
+        from .checkpoint import load_checkpoint, pretrained_folder
+
+        return load_checkpoint(pretrained_folder(name))
+
+    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``."""
+        with torch.enable_grad():
+            x = poses.detach().requires_grad_(True)
+            f = self(x)
+            (g,) = torch.autograd.grad(f.sum(), x)
+        return f.detach(), g
