@@ -12,9 +12,9 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
-from . import prepare, show
+from . import make_training_set, prepare, show, train
 
-COMMANDS = {"prepare": prepare, "show": show}
+COMMANDS = {"prepare": prepare, "show": show, "make-training-set": make_training_set, "train": train}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -11,8 +11,9 @@ Architecture (the paper's hierarchical design, supplementary C.2, with two chang
    isometry that moves real data away from the cut locus (DESIGN.md section 3a).
 2. **Antipodally invariant features.** Each joint enters as the 10 upper-triangle entries of
    :math:`q' q'^\top` (off-diagonal ones scaled by :math:`\sqrt 2`, so that Euclidean feature
-   distance is :math:`\sqrt{2 - 2\langle q,p\rangle^2}`). Flipping any joint's sign leaves the
-   output exactly unchanged, by construction rather than by hoping the data is canonical.
+   distance is :math:`\sqrt{2 - 2\langle q,p\rangle^2}`), standardised by a per-feature mean
+   and scale fixed from the training poses. Flipping any joint's sign leaves the output exactly
+   unchanged, by construction rather than by hoping the data is canonical.
 
 Per-joint encoders run along the kinematic tree: :math:`e_j = \mathrm{MLP}_j([\phi(q'_j),
 e_{p(j)}])` (roots get zeros for the parent code); the concatenated codes go through an MLP
@@ -70,6 +71,8 @@ class NRDFConfig:
     encoder_out: int = 16
     decoder: Tuple[int, ...] = (512, 256, 128)
     reference: Optional[Tuple[Tuple[float, float, float, float], ...]] = None
+    feature_mean: Optional[Tuple[Tuple[float, ...], ...]] = None
+    feature_scale: Optional[Tuple[Tuple[float, ...], ...]] = None
     extra: Dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -87,6 +90,13 @@ class NRDFConfig:
             if len(ref) != K or any(len(r) != 4 for r in ref):
                 raise ValueError(f"reference must hold {K} quaternions")
             object.__setattr__(self, "reference", ref)
+        for name in ("feature_mean", "feature_scale"):
+            value = getattr(self, name)
+            if value is not None:
+                value = tuple(tuple(float(c) for c in row) for row in value)
+                if len(value) != K or any(len(row) != 10 for row in value):
+                    raise ValueError(f"{name} must be ({K}, 10)")
+                object.__setattr__(self, name, value)
         if min(self.encoder_hidden, self.encoder_out, *self.decoder) < 1:
             raise ValueError("all widths must be positive")
 
@@ -99,7 +109,9 @@ class NRDFConfig:
         out["joint_names"] = list(self.joint_names)
         out["parents"] = list(self.parents)
         out["decoder"] = list(self.decoder)
-        out["reference"] = None if self.reference is None else [list(r) for r in self.reference]
+        for name in ("reference", "feature_mean", "feature_scale"):
+            value = getattr(self, name)
+            out[name] = None if value is None else [list(r) for r in value]
         return out
 
     @classmethod
@@ -135,6 +147,13 @@ class NRDF(nn.Module):
             ref = torch.zeros(K, 4)
             ref[:, 0] = 1
         self.register_buffer("reference", ref)
+        # Feature standardisation, fixed from the training poses: after re-centring the data sit
+        # near the identity, where most of the 10 features barely vary; unscaled, the network
+        # first spends many steps amplifying them.
+        mean = torch.tensor(config.feature_mean, dtype=torch.float32) if config.feature_mean is not None else torch.zeros(K, 10)
+        scale = torch.tensor(config.feature_scale, dtype=torch.float32) if config.feature_scale is not None else torch.ones(K, 10)
+        self.register_buffer("feature_mean", mean)
+        self.register_buffer("feature_scale", scale)
         self.levels = _depth_levels(config.parents)
         # Per-joint encoder weights in stacked tensors, so that each depth level of the tree is a
         # single batched matmul instead of one small Linear per joint.
@@ -180,7 +199,7 @@ class NRDF(nn.Module):
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
         centred = qmul(qconj(self.reference.to(poses)), poses)
-        feats = pose_features(centred)
+        feats = (pose_features(centred) - self.feature_mean) / self.feature_scale
         K, E = self.num_joints, self.config.encoder_out
         codes: List[Optional[torch.Tensor]] = [None] * K
         parents = self.config.parents

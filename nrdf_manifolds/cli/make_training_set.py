@@ -1,0 +1,54 @@
+"""``nrdf make-training-set``: noisy poses labelled with their distance to a pose set."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from ..sampling import METHODS
+
+
+def add_parser(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser(
+        "make-training-set",
+        help="sample noisy poses and label them by nearest-neighbour search",
+        description=(
+            "Draw noisy poses around a pose set (Alg. 1 or a baseline sampler), find each one's "
+            "nearest data pose (FAISS candidates re-ranked by the exact geodesic distance) and write "
+            "them with their per-joint distances. Resumes an interrupted run; runs under "
+            "torchrun --nproc_per_node=N with the same result."
+        ),
+    )
+    p.add_argument("poseset", help="pose set (.npz) or a shipped set's name, e.g. body-train")
+    p.add_argument("--out", type=Path, required=True, help="training set to write (.npz)")
+    p.add_argument("--label-set", default=None, help="label by the nearest pose of this set instead (validation: held-out poses around, training poses as labels)")
+    p.add_argument("--samples", type=int, required=True, help="number of noisy poses")
+    p.add_argument("--sampler", choices=METHODS, default="alg1", help="alg1 (the paper), posendf, flow-matching, gaussian (fine-tuning: normalised N(0, I))")
+    p.add_argument("--sigma", type=float, default=math.pi / 4, help="alg1: scale of the distance distribution (default pi/4)")
+    p.add_argument("--distribution", choices=("halfnormal", "exponential", "uniform"), default="halfnormal", help="alg1: distribution of the distance h")
+    p.add_argument("--candidates", type=int, default=1000, help="FAISS candidates re-ranked exactly per query")
+    p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here: FAISS is loaded only by the commands that search.
+    from ..training_data import BuildSettings, build_training_set
+
+    settings = BuildSettings(
+        samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
+        candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk,
+    )
+    start = time.perf_counter()
+    out = build_training_set(
+        args.poseset, args.out, settings, label_set=args.label_set, progress=not args.quiet, overwrite=args.overwrite
+    )
+    if out is not None and not args.quiet:
+        print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.metric}) in {time.perf_counter() - start:.1f} s")
+    return 0

@@ -1,0 +1,368 @@
+r"""Training an NRDF (paper Sec. 4.2 and supplementary C.2), on one process or under torchrun.
+
+Loss per batch: :math:`\operatorname{mean}|f(\hat\theta) - y| + \lambda\,\operatorname{mean}
+f(\theta)`, ``B`` noisy poses :math:`\hat\theta` with labels ``y`` (the distance to the nearest
+data pose under the chosen norm) and ``B * clean_fraction`` clean data poses kept at 0
+(the paper: 0.5 L1 + 0.1 on clean poses, i.e. :math:`\lambda = 0.2`). Adam with a cosine
+learning-rate decay. An optional second stage fine-tunes on the normalised
+:math:`\mathcal N(0, I)` poses (``--finetune``, the paper's second stage).
+
+Every epoch: validation (prediction error on held-out noisy poses binned by their true
+distance, predicted distance of held-out clean poses), a checkpoint with the optimiser and RNG
+state (an interrupted run resumes to the same weights as an uninterrupted one), a loss curve PNG.
+
+    python -m nrdf_manifolds.train TRAIN.npz --out DIR [--val VAL.npz] [--label l2|l1|mean]
+    torchrun --nproc_per_node=2 -m nrdf_manifolds.train TRAIN.npz --out DIR ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ._version import __version__
+from .errors import NRDFError
+from .math.distance import POSE_NORMS
+from .math.quaternion import qmul
+from .model.checkpoint import CONFIG, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
+from .model.nrdf import NRDF, NRDFConfig, pose_features
+from .training_data import TrainingSet
+from .data.skeleton import Skeleton
+
+__all__ = ["TrainSettings", "train", "add_arguments", "run", "main", "DISTANCE_BINS", "evaluate"]
+
+#: Edges (radians of the label norm) of the validation bins.
+DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, math.inf)
+
+
+class TrainingError(NRDFError, ValueError):
+    """Training cannot start or resume: bad settings, mismatched files or checkpoint."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Everything that determines a training run (recorded in the checkpoint)."""
+
+    label: str = "l2"
+    epochs: int = 10
+    finetune_epochs: int = 0
+    batch_size: int = 2048
+    clean_fraction: float = 0.25
+    clean_weight: float = 0.2
+    lr: float = 1e-3
+    min_lr: float = 1e-5
+    seed: int = 0
+    encoder_hidden: int = 32
+    encoder_out: int = 16
+    decoder: Sequence[int] = (512, 256, 128)
+    val_samples: int = 20000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
+        if self.label not in POSE_NORMS:
+            raise TrainingError(f"unknown label norm {self.label!r}; expected one of {POSE_NORMS}")
+        if self.epochs < 1 or self.batch_size < 1 or self.finetune_epochs < 0:
+            raise TrainingError("epochs and batch size must be positive")
+        if not 0 <= self.clean_fraction <= 1 or self.clean_weight < 0 or self.lr <= 0:
+            raise TrainingError("clean_fraction in [0, 1], clean_weight >= 0 and lr > 0 are required")
+
+
+# ---------------------------------------------------------------------------- data
+def _bvh_frame(ts: TrainingSet, poses: torch.Tensor) -> torch.Tensor:
+    """Poses stored in the training set's (re-centred) frame, back in the BVH convention the
+    model takes: :math:`r_j \\otimes q'_j`."""
+    return qmul(ts.reference, poses)
+
+
+def _prior_parents(ts: TrainingSet) -> List[int]:
+    skeleton = Skeleton.from_dict(ts.meta["poseset"]["skeleton"])
+    return list(skeleton.select(ts.joint_names).parents)
+
+
+# ---------------------------------------------------------------------------- evaluation
+@torch.no_grad()
+def evaluate(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int = 8192) -> Dict[str, Any]:
+    """Validation metrics: per distance bin the count, median absolute and median relative error
+    of the prediction on ``noisy`` (BVH-frame poses) against ``labels``; overall medians; and the
+    median prediction on ``clean`` poses."""
+    model.eval()
+
+    def predict(x):
+        return torch.cat([model(x[i : i + batch]) for i in range(0, x.shape[0], batch)]) if x.shape[0] else x.new_zeros(0)
+
+    pred = predict(noisy)
+    err = (pred - labels).abs()
+    rel = err / labels.clamp_min(1e-6)
+    bins = []
+    for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
+        mask = (labels >= lo) & (labels < hi)
+        if mask.any():
+            bins.append({"lo": lo, "hi": hi, "count": int(mask.sum()), "median_abs": float(err[mask].median()), "median_rel": float(rel[mask].median())})
+    clean_pred = predict(clean)
+    return {
+        "median_abs": float(err.median()) if err.numel() else float("nan"),
+        "median_rel": float(rel.median()) if rel.numel() else float("nan"),
+        "mean_abs": float(err.mean()) if err.numel() else float("nan"),
+        "median_label": float(labels.median()) if labels.numel() else float("nan"),
+        "clean_median": float(clean_pred.median()) if clean_pred.numel() else float("nan"),
+        "bins": bins,
+    }
+
+
+# ---------------------------------------------------------------------------- state
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> Dict[str, torch.Tensor]:
+    out = {}
+    for i, state in opt.state_dict()["state"].items():
+        for k, v in state.items():
+            out[f"opt/{i}/{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return out
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, tensors: Dict[str, torch.Tensor]) -> None:
+    sd = opt.state_dict()
+    state: Dict[int, Dict[str, torch.Tensor]] = {}
+    for key, v in tensors.items():
+        if key.startswith("opt/"):
+            _, i, k = key.split("/", 2)
+            state.setdefault(int(i), {})[k] = v
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def _lr_at(step: int, total: int, s: TrainSettings) -> float:
+    return s.min_lr + 0.5 * (s.lr - s.min_lr) * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+def _plot(history: List[Dict[str, Any]], path: Path) -> None:
+    from .viz import plt, save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    epochs = [h["epoch"] for h in history]
+    ax.semilogy(epochs, [h["train_loss"] for h in history], "o-", label="train loss")
+    if history and "val" in history[0]:
+        ax.semilogy(epochs, [h["val"]["mean_abs"] for h in history], "s-", label="val mean |error|")
+        ax.semilogy(epochs, [max(h["val"]["clean_median"], 1e-6) for h in history], "^-", label="val clean median f")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("radians")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------------- training
+def _distributed(device: str):
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, None
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size(), dist
+
+
+def train(
+    train_set: os.PathLike,
+    out: os.PathLike,
+    settings: TrainSettings,
+    *,
+    val_set: Optional[os.PathLike] = None,
+    finetune_set: Optional[os.PathLike] = None,
+    device: str = "cpu",
+    progress: bool = True,
+) -> Optional[NRDF]:
+    """Train (or resume training) an NRDF; the checkpoint folder ``out`` holds the result.
+
+    Returns the trained model on rank 0 (``None`` on other ranks under torchrun).
+    """
+    out = Path(out)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise TrainingError("--device cuda requested but CUDA is not available")
+    rank, world, dist = _distributed(device)
+    if device == "cuda" and world > 1:
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", rank)))
+    dev = torch.device(device)
+    ts = TrainingSet.load(train_set)
+    vs = TrainingSet.load(val_set) if val_set else None
+    fs = TrainingSet.load(finetune_set) if finetune_set else None
+    for other, name in ((vs, "--val"), (fs, "--finetune")):
+        if other is not None and other.joint_names != ts.joint_names:
+            raise TrainingError(f"{name} set has other joints than the training set")
+
+    run_facts = {
+        "settings": asdict(settings),
+        "train_set": {"path": Path(train_set).name, "samples": len(ts), "build": ts.meta["settings"], "poseset": ts.meta["poseset"]["fingerprint"]},
+        "val_set": Path(val_set).name if val_set else None,
+        "finetune_set": Path(finetune_set).name if finetune_set else None,
+        "world_size": world,
+    }
+    torch.manual_seed(settings.seed)
+    feats = pose_features(ts.clean)  # the stored (re-centred) frame, what the model sees
+    config = NRDFConfig(
+        joint_names=tuple(ts.joint_names),
+        parents=tuple(_prior_parents(ts)),
+        encoder_hidden=settings.encoder_hidden,
+        encoder_out=settings.encoder_out,
+        decoder=tuple(settings.decoder),
+        reference=tuple(tuple(r) for r in ts.reference.tolist()),
+        feature_mean=feats.mean(0).tolist(),
+        feature_scale=feats.std(0).clamp_min(1e-2).tolist(),
+    )
+    model = NRDF(config).to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    gen = torch.Generator().manual_seed(settings.seed + 1)
+    history: List[Dict[str, Any]] = []
+    start_epoch = 0
+
+    if (out / CONFIG).exists():
+        saved = read_config(out)
+        facts = saved.get("provenance", {}).get("training")
+        if facts != json.loads(json.dumps(run_facts)):
+            raise TrainingError(f"{out} holds a checkpoint of another training run; choose another --out or delete it")
+        loaded, cfg, extras = load_checkpoint(out, with_extras=True)
+        model.load_state_dict(loaded.state_dict())
+        _load_optimizer(opt, extras)
+        gen.set_state(extras["rng"].to(torch.uint8))
+        history = list(saved["metrics"].get("history", []))
+        start_epoch = int(extras["epoch"])
+        if rank == 0 and progress:
+            print(f"resuming {out} after epoch {start_epoch}", file=sys.stderr)
+
+    net = model
+    if dist is not None:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if device == "cuda" else None)
+
+    noisy = _bvh_frame(ts, ts.noisy)
+    labels = ts.labels(settings.label).float()
+    clean = _bvh_frame(ts, ts.clean)
+    stages = [(noisy, labels, settings.epochs)]
+    if fs is not None and settings.finetune_epochs:
+        stages.append((_bvh_frame(fs, fs.noisy), fs.labels(settings.label).float(), settings.finetune_epochs))
+    total_epochs = sum(e for *_, e in stages)
+    # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
+    # torchrun job always has a share of each batch.
+    steps_per_epoch = [max(1, x.shape[0] // settings.batch_size) for x, _, e in stages for _ in range(e)]
+    total_steps = sum(steps_per_epoch)
+
+    if vs is not None:
+        n_val = min(settings.val_samples, len(vs))
+        val_rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
+        val_noisy, val_labels = _bvh_frame(vs, vs.noisy[val_rows]), vs.labels(settings.label)[val_rows].float()
+        val_clean = _bvh_frame(vs, vs.around)
+    epoch_stage = [(x, y) for x, y, e in stages for _ in range(e)]
+
+    for epoch in range(start_epoch, total_epochs):
+        x_all, y_all = epoch_stage[epoch]
+        model.train()
+        perm = torch.randperm(x_all.shape[0], generator=gen)
+        step0 = sum(steps_per_epoch[:epoch])
+        losses = []
+        started = time.perf_counter()
+        n_batches = steps_per_epoch[epoch]
+        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{total_epochs}", unit="batch", disable=not progress or rank != 0, leave=False)
+        for b in bar:
+            rows = perm[b * settings.batch_size : (b + 1) * settings.batch_size]
+            n_clean = int(round(rows.numel() * settings.clean_fraction))
+            clean_rows = torch.randint(clean.shape[0], (n_clean,), generator=gen)
+            # Each rank takes its share of the global batch; DDP averages the gradients.
+            rows, clean_rows = rows[rank::world], clean_rows[rank::world]
+            for group in opt.param_groups:
+                group["lr"] = _lr_at(step0 + b, total_steps, settings)
+            xb, yb, cb = x_all[rows].to(dev), y_all[rows].to(dev), clean[clean_rows].to(dev)
+            pred = net(torch.cat((xb, cb)))
+            loss = (pred[: xb.shape[0]] - yb).abs().mean()
+            if cb.shape[0]:
+                loss = loss + settings.clean_weight * pred[xb.shape[0] :].mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+            if b % 20 == 0:
+                bar.set_postfix(loss=f"{losses[-1]:.4f}")
+        record: Dict[str, Any] = {
+            "epoch": epoch + 1,
+            "stage": "finetune" if epoch >= settings.epochs else "main",
+            "train_loss": float(np.mean(losses)),
+            "seconds": time.perf_counter() - started,
+            "samples_per_second": x_all.shape[0] * (1 + settings.clean_fraction) / max(time.perf_counter() - started, 1e-9),
+        }
+        if rank == 0:
+            if vs is not None:
+                record["val"] = evaluate(model, val_noisy.to(dev), val_labels.to(dev), val_clean.to(dev))
+            history.append(record)
+            extras = {"epoch": torch.tensor(epoch + 1), "rng": gen.get_state(), **_optimizer_tensors(opt)}
+            save_checkpoint(
+                model, out,
+                skeleton=ts.meta["poseset"]["skeleton"],
+                provenance={"training": run_facts, "data": ts.meta["poseset"]["provenance"]},
+                metrics={"history": history, "final": history[-1]},
+                extra_tensors=extras,
+            )
+            _plot(history, out / "loss.png")
+            if progress:
+                val = record.get("val")
+                text = f" val median rel {val['median_rel']:.3f} clean {val['clean_median']:.4f}" if val else ""
+                print(f"epoch {epoch + 1}/{total_epochs}: loss {record['train_loss']:.4f}{text} ({record['seconds']:.0f} s)", file=sys.stderr)
+        if dist is not None:
+            dist.barrier()
+    if rank != 0:
+        return None
+    return model.cpu().eval()
+
+
+# ---------------------------------------------------------------------------- command line
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = TrainSettings()
+    p.add_argument("train_set", type=Path, help="training set (.npz, from nrdf make-training-set)")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
+    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses labelled against the training poses")
+    p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
+    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs)
+    p.add_argument("--label", choices=POSE_NORMS, default=d.label, help="label norm: l2 (Riemannian), l1 (paper), mean (official code)")
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
+    p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch")
+    p.add_argument("--clean-weight", type=float, default=d.clean_weight, help="weight of the mean prediction on clean poses")
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden)
+    p.add_argument("--encoder-out", type=int, default=d.encoder_out)
+    p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = TrainSettings(
+        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0,
+        batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
+        lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
+        decoder=tuple(args.decoder),
+    )
+    model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
+    if model is not None and not args.quiet:
+        print(f"wrote {args.out}/{WEIGHTS} and {CONFIG}")
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """``python -m nrdf_manifolds.train`` (the same as ``nrdf train``)."""
+    from .cli import main as cli_main
+
+    return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

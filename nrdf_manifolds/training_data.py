@@ -1,0 +1,331 @@
+r"""Training sets for distance fields: noisy poses labelled with their distance to the data.
+
+For each noisy pose :math:`\hat\theta` (from :func:`nrdf_manifolds.sampling.sample`) the builder
+finds the nearest pose of the data set :math:`\mathcal D` under the chosen pose metric (FAISS
+candidates re-ranked by the exact geodesic distance, :class:`nrdf_manifolds.knn.PoseIndex`) and
+stores the per-joint distances :math:`d(\hat\theta_j, \theta^\star_j)` to it, so that any label
+norm (L2, L1 sum, mean; paper Eq. 15) can be derived later without a new search.
+
+The work is cut into chunks of ``chunk`` samples. Chunk ``c`` draws its samples from a generator
+seeded by ``(seed, c)`` alone, so the result does not depend on how the chunks are scheduled:
+an interrupted run resumes from the chunks already on disk, and ``torchrun --nproc_per_node=N``
+ranks each take every N-th chunk, with the same file as one process. Every chunk is written
+atomically to ``OUT.parts/``; the final ``OUT`` is written atomically when all are done, and the
+parts are removed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Union
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ._version import __version__
+from .data.poseset import ASSETS, PoseSet
+from .errors import NRDFError
+from .io import atomic_path
+from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
+from .sampling import METHODS as SAMPLERS
+from .sampling import Samples, sample
+
+if TYPE_CHECKING:
+    from .knn import PoseIndex
+
+__all__ = ["BuildSettings", "TrainingSet", "TrainingSetError", "build_training_set", "load_pose_set"]
+
+_FORMAT = "nrdf_manifolds.TrainingSet"
+_FORMAT_VERSION = 1
+_ARRAYS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
+
+
+class TrainingSetError(NRDFError, ValueError):
+    """A training set, its parts folder or its settings are invalid or inconsistent."""
+
+
+@dataclass(frozen=True)
+class BuildSettings:
+    """Everything that determines a training set's content (recorded in the file)."""
+
+    samples: int
+    sampler: str = "alg1"
+    sigma: float = math.pi / 4
+    distribution: str = "halfnormal"
+    candidates: int = 1000
+    metric: str = "l2"
+    seed: int = 0
+    chunk: int = 8192
+
+    def __post_init__(self) -> None:
+        if self.samples < 1:
+            raise TrainingSetError(f"--samples must be at least 1, got {self.samples}")
+        if self.sampler not in SAMPLERS:
+            raise TrainingSetError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
+        if self.metric not in POSE_NORMS:
+            raise TrainingSetError(f"unknown metric {self.metric!r}; expected one of {POSE_NORMS}")
+        if self.candidates < 1 or self.chunk < 1:
+            raise TrainingSetError("--candidates and --chunk must be positive")
+        if not self.sigma > 0:
+            raise TrainingSetError(f"--sigma must be positive, got {self.sigma}")
+
+    @property
+    def num_chunks(self) -> int:
+        return -(-self.samples // self.chunk)
+
+    def chunk_size(self, c: int) -> int:
+        return min(self.chunk, self.samples - c * self.chunk)
+
+
+def load_pose_set(name_or_path: Union[str, os.PathLike]) -> PoseSet:
+    """A pose set from a file, or a shipped one by name (``"body-train"`` ...)."""
+    path = Path(name_or_path)
+    if not path.exists() and str(name_or_path) in ASSETS:
+        return PoseSet.from_asset(str(name_or_path))
+    return PoseSet.load(path)
+
+
+def _fingerprint(poses: PoseSet) -> str:
+    return hashlib.sha256(poses.quaternions.numpy().tobytes()).hexdigest()[:16]
+
+
+def _sample_chunk(data: torch.Tensor, settings: BuildSettings, c: int) -> Samples:
+    gen = torch.Generator().manual_seed(settings.seed * 1_000_003 + c)
+    n = settings.chunk_size(c)
+    options: Dict[str, Any] = {}
+    if settings.sampler == "alg1":
+        options = {"distribution": settings.distribution, "sigma": settings.sigma}
+    return sample(data, n, method=settings.sampler, generator=gen, **options)
+
+
+def _label_chunk(index: "PoseIndex", data: torch.Tensor, samples: Samples, settings: BuildSettings) -> Dict[str, np.ndarray]:
+    _, nearest = index.query(samples.poses, k=1, candidates=settings.candidates)
+    nearest = nearest[:, 0].long()
+    per_joint = joint_distance(samples.poses, data[nearest])
+    dist = samples.distance if samples.distance is not None else torch.full((len(samples),), float("nan"))
+    return {
+        "noisy": samples.poses.float().numpy(),
+        "nearest": nearest.numpy().astype(np.int64),
+        "joint_distances": per_joint.float().numpy(),
+        "source": samples.source.numpy().astype(np.int64),
+        "source_distance": dist.float().numpy(),
+    }
+
+
+def _parts_dir(out: Path) -> Path:
+    return out.with_name(out.name + ".parts")
+
+
+def _write_json(path: Path, payload: Dict[str, Any]) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=1, sort_keys=True))
+
+
+def _distributed():
+    """``(rank, world, dist)`` under torchrun (gloo), else ``(0, 1, None)``."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, None
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return dist.get_rank(), dist.get_world_size(), dist
+
+
+def build_training_set(
+    poses: Union[PoseSet, str, os.PathLike],
+    out: Union[str, os.PathLike],
+    settings: BuildSettings,
+    *,
+    label_set: Union[None, PoseSet, str, os.PathLike] = None,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Optional[Path]:
+    """Build (or resume building) a training set; see the module docstring.
+
+    Samples are drawn around ``poses``; labels are distances to the nearest pose of
+    ``label_set`` (default: ``poses`` themselves). A validation set is built around held-out
+    poses with the training poses as ``label_set``: the field's zero set is the training data.
+
+    Under ``torchrun`` every rank must call this with the same arguments; rank 0 writes ``out``
+    and returns its path, the other ranks return ``None``.
+    """
+    from .knn import PoseIndex  # FAISS is loaded only when labels are built
+
+    out = Path(out)
+    rank, world, dist = _distributed()
+    around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
+    source = around if label_set is None else (load_pose_set(label_set) if not isinstance(label_set, PoseSet) else label_set)
+    if around.joint_names != source.joint_names:
+        raise TrainingSetError("the pose set and the label set have different joints")
+    if source.recentered != around.recentered or not torch.allclose(source.reference, around.reference, atol=1e-5):
+        raise TrainingSetError("the pose set and the label set are re-centred differently; prepare them with one --reference")
+    if out.exists() and not overwrite:
+        raise TrainingSetError(f"{out} exists; pass --overwrite to rebuild it")
+    parts = _parts_dir(out)
+    meta = {
+        "format": _FORMAT,
+        "version": _FORMAT_VERSION,
+        "settings": asdict(settings),
+        "poseset": {
+            "fingerprint": _fingerprint(source),
+            "joint_names": list(source.joint_names),
+            "skeleton": source.skeleton.to_dict(),
+            "recentered": source.recentered,
+            "split": source.split,
+            "clips": len(source.clips),
+            "provenance": dict(source.provenance),
+            "around": None if around is source else {"fingerprint": _fingerprint(around), "split": around.split},
+        },
+        "library": f"nrdf-manifolds {__version__}",
+    }
+    settings_file = parts / "settings.json"
+    if rank == 0:
+        parts.mkdir(parents=True, exist_ok=True)
+        if settings_file.exists():
+            previous = json.loads(settings_file.read_text())
+            if previous != meta:
+                raise TrainingSetError(
+                    f"{parts} holds parts of a build with other settings or data; delete it to start over"
+                )
+        else:
+            _write_json(settings_file, meta)
+    if dist is not None:
+        dist.barrier()
+
+    data = source.quaternions
+    centres = around.quaternions
+    if world > 1:
+        import faiss
+
+        faiss.omp_set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    index = PoseIndex(data, metric=settings.metric)
+    mine = [c for c in range(settings.num_chunks) if c % world == rank]
+    todo = [c for c in mine if not (parts / f"part-{c:05d}.npz").exists()]
+    bar = tqdm(
+        total=sum(settings.chunk_size(c) for c in mine),
+        initial=sum(settings.chunk_size(c) for c in mine if c not in todo),
+        desc=f"labelling samples{f' (rank {rank})' if world > 1 else ''}",
+        unit="pose",
+        disable=not progress,
+    )
+    with bar:
+        for c in todo:
+            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c), settings)
+            with atomic_path(parts / f"part-{c:05d}.npz") as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+            bar.update(settings.chunk_size(c))
+    if dist is not None:
+        dist.barrier()
+    if rank != 0:
+        return None
+    merged = {k: [] for k in _ARRAYS}
+    for c in range(settings.num_chunks):
+        with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
+            for k in _ARRAYS:
+                merged[k].append(part[k])
+    arrays = {k: np.concatenate(v) for k, v in merged.items()}
+    arrays["clean"] = data.numpy()
+    arrays["reference"] = source.reference.numpy()
+    if around is not source:
+        arrays["around"] = centres.numpy()
+    arrays["meta"] = np.array(json.dumps(meta))
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    shutil.rmtree(parts)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingSet:
+    """A built training set (see :func:`build_training_set`).
+
+    Attributes:
+        noisy: ``(n, K, 4)`` float32 noisy poses, in the frame of the pose set's stored
+            (re-centred, if it was) rotations.
+        nearest: ``(n,)`` index into :attr:`clean` of the nearest data pose under ``metric``.
+        joint_distances: ``(n, K)`` per-joint geodesic distances to that pose.
+        source: ``(n,)`` the pose each sample was drawn around (``-1`` for none), an index into
+            :attr:`around`.
+        source_distance: ``(n,)`` L2 pose distance to the source (NaN for none).
+        clean: ``(N, K, 4)`` the poses labels refer to (the field's data); ``reference (K, 4)``
+            their re-centring.
+        around: ``(M, K, 4)`` the poses the samples were drawn around: :attr:`clean` itself
+            unless the set was built with another ``label_set`` (validation sets).
+        meta: settings, pose-set facts (joint names, skeleton, fingerprint) and library version.
+    """
+
+    noisy: torch.Tensor
+    nearest: torch.Tensor
+    joint_distances: torch.Tensor
+    source: torch.Tensor
+    source_distance: torch.Tensor
+    clean: torch.Tensor
+    reference: torch.Tensor
+    meta: Dict[str, Any]
+    around: Optional[torch.Tensor] = None
+
+    def __post_init__(self) -> None:
+        if self.around is None:
+            object.__setattr__(self, "around", self.clean)
+
+    def __len__(self) -> int:
+        return int(self.noisy.shape[0])
+
+    @property
+    def settings(self) -> BuildSettings:
+        return BuildSettings(**self.meta["settings"])
+
+    @property
+    def joint_names(self) -> List[str]:
+        return list(self.meta["poseset"]["joint_names"])
+
+    def labels(self, norm: str = "l2") -> torch.Tensor:
+        """``(n,)`` distance to the nearest data pose under ``norm`` (``"l2"``, ``"l1"``,
+        ``"mean"``), from the stored per-joint distances."""
+        return reduce_joint_distances(self.joint_distances, norm)
+
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike]) -> "TrainingSet":
+        """Read and validate a training set (never unpickles)."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except FileNotFoundError:
+            raise TrainingSetError(f"{path}: no such training set") from None
+        except (OSError, ValueError, EOFError) as exc:
+            raise TrainingSetError(f"{path}: not a readable training set (.npz): {exc}") from exc
+        missing = set(_ARRAYS + ("clean", "reference", "meta")) - set(arrays)
+        if missing:
+            raise TrainingSetError(f"{path}: not a training set, missing arrays {sorted(missing)}")
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as exc:
+            raise TrainingSetError(f"{path}: corrupted metadata ({exc})") from exc
+        if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
+            raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
+        t: Dict[str, torch.Tensor] = {k: torch.from_numpy(v) for k, v in arrays.items() if k != "meta"}
+        n, K = t["noisy"].shape[0], len(meta["poseset"]["joint_names"])
+        shapes = {
+            "noisy": (n, K, 4), "nearest": (n,), "joint_distances": (n, K), "source": (n,),
+            "source_distance": (n,), "reference": (K, 4),
+        }
+        for key, shape in shapes.items():
+            if tuple(t[key].shape) != shape:
+                raise TrainingSetError(f"{path}: {key} should have shape {shape}, got {tuple(t[key].shape)}")
+        if t["clean"].dim() != 3 or t["clean"].shape[1:] != (K, 4):
+            raise TrainingSetError(f"{path}: clean should have shape (N, {K}, 4), got {tuple(t['clean'].shape)}")
+        if n and (int(t["nearest"].min()) < 0 or int(t["nearest"].max()) >= t["clean"].shape[0]):
+            raise TrainingSetError(f"{path}: nearest indices out of range")
+        if not bool(torch.isfinite(t["noisy"]).all() and torch.isfinite(t["joint_distances"]).all()):
+            raise TrainingSetError(f"{path}: NaN or infinite values in the samples")
+        return cls(meta=meta, **{k: t[k] for k in shapes}, clean=t["clean"], around=t.get("around"))

@@ -1,0 +1,237 @@
+"""PoseIndex (FAISS candidates + exact geodesic re-rank) against the exhaustive search, on real poses."""
+
+from __future__ import annotations
+
+import csv
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nrdf_manifolds.data import load_bvh
+from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.knn import IndexFileError, PoseIndex, exact_search, pose_features
+from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
+from nrdf_manifolds.sampling import sample
+
+CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))
+BANDAI1 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bandai-1"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    """Run this module's tensor work on one torch thread, restored afterwards.
+
+    Its tensors are small (blocks of ~1M elements), where a second thread gains little, and on a
+    machine shared with other busy processes torch's two-thread barriers stall: measured 63 s for
+    these tests with two threads next to one busy process, 13 s with one.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _body_poses(path: Path) -> torch.Tensor:
+    motion = load_bvh(path)
+    idx = [motion.skeleton.index(n) for n in motion.skeleton.prior_joints()]
+    return torch.as_tensor(motion.quaternions[:, idx])
+
+
+def _recall(found: torch.Tensor, reference: torch.Tensor) -> float:
+    """Share of queries whose distance equals the exhaustive search's (ties may pick other poses)."""
+    return float((found == reference).all(-1).float().mean())
+
+
+@pytest.fixture(scope="module")
+def poses() -> torch.Tensor:
+    """The shipped body clips, (333, 20, 4) float32; UpperLeg_L/R have |w| < 0.2 in every frame."""
+    return torch.cat([_body_poses(p) for p in BODY_CLIPS])
+
+
+@pytest.fixture(scope="module")
+def queries(poses) -> torch.Tensor:
+    return sample(poses, 1000, generator=torch.Generator().manual_seed(0)).poses  # alg1, sigma pi/4
+
+
+@pytest.fixture(scope="module")
+def reference(poses, queries):
+    return {m: exact_search(poses, queries, 5, metric=m) for m in ("l1", "l2", "mean")}
+
+
+@pytest.fixture(scope="module")
+def train_poses() -> torch.Tensor:
+    """bandai-1's training split (about 24k poses), when /work/shared is present."""
+    if not (BANDAI1 / "splits.tsv").is_file():
+        pytest.skip("bandai-1 not available")
+    with open(BANDAI1 / "splits.tsv") as fh:
+        files = [r["file"] for r in csv.DictReader(fh, delimiter="\t") if r["split"] == "train"]
+    return torch.cat([_body_poses(BANDAI1 / f) for f in files])
+
+
+# ---------------------------------------------------------------------------------- keys
+def test_qqT_keys_measure_sine_squared_and_ignore_signs(poses):
+    p, q = poses[:50].double(), random_quaternion(50, 20, generator=torch.Generator().manual_seed(1)).double()
+    key = (pose_features(p) - pose_features(q)).double().pow(2).sum(-1)
+    assert torch.allclose(key, 2 * joint_distance(p, q).sin().pow(2).sum(-1), atol=1e-5)
+    signs = torch.where(torch.rand(50, 20, 1) < 0.5, -1.0, 1.0).double()
+    assert torch.equal(pose_features(p * signs), pose_features(p))
+    assert pose_features(p, "raw").shape == (50, 80) and pose_features(p).shape == (50, 200)
+
+
+# ---------------------------------------------------------------------------------- search
+@pytest.mark.parametrize("metric", ["l1", "l2", "mean"])
+def test_index_matches_the_exhaustive_search(poses, queries, reference, metric):
+    index = PoseIndex(poses, metric=metric)
+    d, i = index.query(queries, k=5)
+    ref_d, ref_i = reference[metric]
+    assert d.shape == (1000, 5) and i.dtype == torch.int64
+    assert torch.equal(d, ref_d)  # N < candidates: every pose is re-ranked, bit for bit
+    assert torch.equal(pose_distance(queries[:, None], poses[i], metric), d)
+    # With 50 candidates of 333 poses the re-rank still finds the nearest almost always.
+    d50, _, certified = index.query(queries, k=1, candidates=50, return_certified=True)
+    assert _recall(d50, ref_d[:, :1]) >= (0.995 if metric != "l2" else 0.999)
+    assert torch.equal(d50[certified], ref_d[certified, :1])  # the certificate never lies
+    if metric == "l2":
+        assert certified.float().mean() > 0.9
+
+
+def test_index_matches_the_exhaustive_search_on_the_training_set(train_poses):
+    queries = sample(train_poses, 300, generator=torch.Generator().manual_seed(2)).poses
+    ref_d, _ = exact_search(train_poses, queries, 1, metric="l1")
+    index = PoseIndex(train_poses)  # default: l1, qqT keys, 1000 candidates
+    d, i = index.query(queries)
+    assert len(train_poses) > 20000
+    assert _recall(d, ref_d) >= 0.999
+    found = d == ref_d
+    assert torch.equal(d[found], ref_d[found])
+    d_l2, _, certified = index.query(queries, metric="l2", return_certified=True)
+    assert certified.float().mean() > 0.95
+    assert _recall(d_l2, exact_search(train_poses, queries, 1, metric="l2")[0]) >= 0.999
+
+
+def test_flipping_any_joint_of_a_query_returns_the_same_neighbour(poses, queries):
+    index = PoseIndex(poses)
+    signs = torch.where(torch.rand(queries.shape[:2] + (1,), generator=torch.Generator().manual_seed(3)) < 0.5, -1.0, 1.0)
+    for candidates in (10, 1000):
+        d, i = index.query(queries, candidates=candidates)
+        d_flip, i_flip = index.query(queries * signs, candidates=candidates)
+        assert torch.equal(i, i_flip) and torch.equal(d, d_flip)
+
+
+def test_raw_quaternion_keys_miss_neighbours_across_w_zero(poses, queries, reference):
+    # The data's UpperLeg joints straddle w = 0 (stored with w >= 0), so a nearby rotation can be
+    # stored as the far antipode: raw keys rank it low and more candidates do not save them.
+    assert (poses[:, [12, 16], 0].abs() < 0.2).all()
+    ref_d = reference["l1"][0][:, :1]
+    recall = {
+        feats: [_recall(PoseIndex(poses, features=feats).query(queries, candidates=c)[0], ref_d) for c in (10, 50, 100)]
+        for feats in ("qqT", "raw")
+    }
+    for qqT, raw in zip(recall["qqT"], recall["raw"]):
+        assert raw < qqT - 0.05, recall
+    assert recall["qqT"][-1] >= 0.999
+
+
+def test_exact_query_and_approximate_indexes(poses, queries, reference):
+    ref_d, ref_i = reference["l1"]
+    d, i = PoseIndex(poses).query(queries, k=5, exact=True)
+    assert torch.equal(d, ref_d)
+    # An IVF index probing one list returns fewer candidates than asked for some queries;
+    # those fall back to the exhaustive search, so nothing is infinite or missing.
+    ivf = PoseIndex(poses, factory="IVF16,Flat", nprobe=1)
+    d_ivf, i_ivf = ivf.query(queries, k=5, candidates=100)
+    assert torch.isfinite(d_ivf).all() and (i_ivf >= 0).all()
+    assert (d_ivf >= ref_d - 1e-6).all()
+    hnsw = PoseIndex(poses, factory="HNSW16", metric="l2")
+    d_h, _ = hnsw.query(queries, candidates=200)
+    assert _recall(d_h, reference["l2"][0][:, :1]) > 0.95
+
+
+def test_exact_search_chunks_agree(poses, queries):
+    a = exact_search(poses, queries[:40], 3, metric="l2")
+    b = exact_search(poses, queries[:40], 3, metric="l2", chunk=7)
+    assert torch.equal(a[0], b[0])
+    d64, _ = exact_search(poses.double(), queries[:40].double(), 3, metric="l2")
+    assert torch.allclose(d64, a[0].double(), atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------- persistence
+def test_save_load_round_trip(tmp_path, poses, queries):
+    index = PoseIndex(poses, metric="l2", features="qqT")
+    path = index.save(tmp_path / "sub" / "index.npz")
+    assert path.is_file() and [p.name for p in path.parent.iterdir()] == ["index.npz"]  # no temp left
+    loaded = PoseIndex.load(path)
+    assert (loaded.metric, loaded.features, loaded.factory, len(loaded), loaded.K) == ("l2", "qqT", "Flat", 333, 20)
+    assert torch.equal(loaded.poses, index.poses)
+    for a, b in zip(index.query(queries, k=3, candidates=50), loaded.query(queries, k=3, candidates=50)):
+        assert torch.equal(a, b)
+    with np.load(path, allow_pickle=False) as data:  # plain arrays only
+        assert {"poses", "faiss", "checksum"} <= set(data.files)
+    ivf = PoseIndex(poses, factory="IVF8,Flat", nprobe=3, features="raw")
+    loaded_ivf = PoseIndex.load(ivf.save(tmp_path / "ivf.npz"))
+    assert (loaded_ivf.nprobe, loaded_ivf.features) == (3, "raw")
+    assert torch.equal(ivf.query(queries[:50], candidates=20)[0], loaded_ivf.query(queries[:50], candidates=20)[0])
+
+
+def test_corrupted_files_raise_clear_errors(tmp_path, poses):
+    path = PoseIndex(poses).save(tmp_path / "index.npz")
+    blob = path.read_bytes()
+    with pytest.raises(FileNotFoundError, match="no PoseIndex file"):
+        PoseIndex.load(tmp_path / "missing.npz")
+    (tmp_path / "truncated.npz").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(IndexFileError, match="truncated.npz: not a readable PoseIndex"):
+        PoseIndex.load(tmp_path / "truncated.npz")
+    flipped = bytearray(blob)
+    flipped[len(blob) // 3] ^= 0xFF
+    (tmp_path / "flipped.npz").write_bytes(bytes(flipped))
+    with pytest.raises(IndexFileError, match="flipped.npz"):
+        PoseIndex.load(tmp_path / "flipped.npz")
+    (tmp_path / "text.npz").write_text("not an index")
+    with pytest.raises(IndexFileError, match="not a readable"):
+        PoseIndex.load(tmp_path / "text.npz")
+    # A well-formed archive whose contents were changed: the checksum catches it.
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["poses"] = arrays["poses"][::-1].copy()
+    np.savez(tmp_path / "edited.npz", **arrays)
+    with pytest.raises(IndexFileError, match="checksum"):
+        PoseIndex.load(tmp_path / "edited.npz")
+    del arrays["faiss"]
+    np.savez(tmp_path / "partial.npz", **arrays)
+    with pytest.raises(IndexFileError, match=r"missing entries \['faiss'\]"):
+        PoseIndex.load(tmp_path / "partial.npz")
+    assert issubclass(IndexFileError, ValueError)
+    with zipfile.ZipFile(path) as zf:
+        assert "checksum.npy" in zf.namelist()
+
+
+# ---------------------------------------------------------------------------------- bad input
+def test_bad_input_is_named(poses, queries):
+    index = PoseIndex(poses)
+    with pytest.raises(PoseError, match=r"K=20, 4\).*\(10, 21, 4\)"):
+        index.query(random_quaternion(10, 21))
+    with pytest.raises(PoseError, match="queries"):
+        index.query(queries[0])
+    with pytest.raises(PoseError, match="non-unit"):
+        index.query(2 * queries)
+    with pytest.raises(PoseError, match=r"\(5, 20, 3\)"):
+        PoseIndex(torch.randn(5, 20, 3))
+    with pytest.raises(PoseError, match="NaN"):
+        PoseIndex(torch.full((5, 20, 4), math.nan))
+    with pytest.raises(ValueError, match="exceeds"):
+        index.query(queries, k=334)
+    with pytest.raises(ValueError, match="metric"):
+        PoseIndex(poses, metric="linf")
+    with pytest.raises(ValueError, match="features"):
+        PoseIndex(poses, features="euler")
+    with pytest.raises(ValueError, match="factory"):
+        PoseIndex(poses, factory="NotAnIndex")
+    with pytest.raises(ValueError, match="candidates"):
+        index.query(queries, candidates=0)
+    with pytest.raises(PoseError, match="queries"):
+        exact_search(poses, random_quaternion(3, 19), 1)

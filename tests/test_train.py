@@ -1,0 +1,123 @@
+"""Training: a small model learns real distances, resumes exactly, and trains under torchrun."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.train import TrainingError, TrainSettings, train
+from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
+
+CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+SMALL = dict(encoder_hidden=16, encoder_out=8, decoder=(64, 32), batch_size=128, val_samples=2000)
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    """Real poses of two clips; validation on held-out noisy poses (another seed)."""
+    root = tmp_path_factory.mktemp("train")
+    poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
+    build_training_set(poses, root / "train.npz", BuildSettings(samples=6000, chunk=3000, candidates=100), progress=False)
+    build_training_set(poses, root / "val.npz", BuildSettings(samples=2000, chunk=2000, candidates=100, seed=1), progress=False)
+    return root / "train.npz", root / "val.npz"
+
+
+def test_a_small_model_beats_a_constant_predictor(sets, tmp_path):
+    train_set, val_set = sets
+    model = train(train_set, tmp_path / "m", TrainSettings(epochs=6, **SMALL), val_set=val_set, progress=False)
+    vs = TrainingSet.load(val_set)
+    from nrdf_manifolds.math import qmul
+
+    x = qmul(vs.reference, vs.noisy)
+    y = vs.labels("l2")
+    with torch.no_grad():
+        err = (model(x) - y).abs().mean()
+    constant = (y - y.median()).abs().mean()  # the best constant under L1
+    assert float(err) < 0.6 * float(constant), (float(err), float(constant))
+    history = read_config(tmp_path / "m")["metrics"]["history"]
+    assert len(history) == 6 and history[-1]["train_loss"] < history[0]["train_loss"]
+    assert {"bins", "clean_median", "median_rel"} <= set(history[-1]["val"])
+    assert (tmp_path / "m" / "loss.png").stat().st_size > 0
+
+
+def test_training_is_deterministic_and_resumes_to_the_same_weights(sets, tmp_path):
+    train_set, _ = sets
+    full = train(train_set, tmp_path / "full", TrainSettings(epochs=3, **SMALL), progress=False)
+    # An "interrupted" run: stop after 1 epoch, then continue the same run to 3 epochs.
+    first = TrainSettings(epochs=3, **SMALL)
+    part = tmp_path / "part"
+    train(train_set, part, TrainSettings(epochs=1, **SMALL), progress=False)
+    with pytest.raises(TrainingError, match="another training run"):
+        train(train_set, part, first, progress=False)  # other settings: refused, not mixed
+    import shutil
+
+    shutil.rmtree(part)
+    _train_interrupted(train_set, part, first, stop_after=1)
+    resumed = train(train_set, part, first, progress=False)
+    x = TrainingSet.load(train_set).noisy[:500]
+    assert torch.equal(resumed(x), full(x))
+    assert torch.equal(NRDF.load(part)(x), full(x))
+
+
+def _train_interrupted(train_set, out, settings, stop_after):
+    """Run ``train`` and stop it (as a kill would) right after ``stop_after`` checkpoints."""
+    import nrdf_manifolds.train as T
+
+    calls = {"n": 0}
+    original = T.save_checkpoint
+
+    def save_then_maybe_stop(*args, **kwargs):
+        original(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == stop_after:
+            raise KeyboardInterrupt
+
+    T.save_checkpoint = save_then_maybe_stop
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train(train_set, out, settings, progress=False)
+    finally:
+        T.save_checkpoint = original
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_torchrun_ddp_with_two_processes_saves_a_loadable_checkpoint(sets, tmp_path):
+    train_set, val_set = sets
+    out = tmp_path / "ddp"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
+        "-m", "nrdf_manifolds.train", str(train_set), "--val", str(val_set), "--out", str(out), "--epochs", "2",
+        "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "64", "32", "--quiet",
+    ]
+    done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    model = NRDF.load(out)
+    config = read_config(out)
+    assert config["provenance"]["training"]["world_size"] == 2
+    assert len(config["metrics"]["history"]) == 2
+    x = TrainingSet.load(train_set).noisy[:10]
+    assert torch.isfinite(model(x)).all()
+
+
+def test_cli_errors(sets, tmp_path, capsys):
+    train_set, _ = sets
+    assert main(["train", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m")]) == 2
+    assert "no such training set" in capsys.readouterr().err
+    assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--epochs", "0"]) == 2
+    assert "must be positive" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()

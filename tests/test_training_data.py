@@ -1,0 +1,158 @@
+"""The training-set builder: labels, resumption after a kill, and torchrun sharding."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.math import pose_distance
+from nrdf_manifolds.training_data import BuildSettings, TrainingSet, TrainingSetError, build_training_set
+
+CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+BODY_CLIPS = [CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"]
+
+
+@pytest.fixture(scope="module")
+def poseset_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sets") / "body.npz"
+    PoseSet.from_bvh(BODY_CLIPS, split="train", recenter=True).save(path)
+    return path
+
+
+def _arrays(path: Path):
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _assert_same_file(a: Path, b: Path):
+    x, y = _arrays(a), _arrays(b)
+    assert x.keys() == y.keys()
+    for key in x:
+        np.testing.assert_array_equal(x[key], y[key], err_msg=key)
+
+
+@pytest.mark.parametrize("metric", ["l2", "l1"])
+def test_labels_match_an_exhaustive_search(poseset_file, tmp_path, metric):
+    out = tmp_path / "train.npz"
+    settings = BuildSettings(samples=1500, chunk=400, candidates=200, metric=metric, seed=3)
+    build_training_set(poseset_file, out, settings, progress=False)
+    ts = TrainingSet.load(out)
+    assert len(ts) == 1500 and ts.noisy.shape[1:] == (20, 4) and ts.settings == settings
+    assert not _parts(out).exists()
+    # Exhaustive recomputation on a sample of the queries.
+    rows = torch.arange(0, 1500, 7)
+    d_all = pose_distance(ts.noisy[rows, None], ts.clean[None], metric)
+    best = d_all.min(dim=1).values
+    torch.testing.assert_close(ts.labels(metric)[rows], best, atol=1e-5, rtol=1e-5)
+    # The label is at most the distance to the pose the sample came from (same metric, l2).
+    if metric == "l2":
+        assert bool((ts.labels("l2") <= ts.source_distance + 1e-5).all())
+
+
+def _parts(out: Path) -> Path:
+    return out.with_name(out.name + ".parts")
+
+
+def test_existing_output_and_foreign_parts_are_refused(poseset_file, tmp_path):
+    out = tmp_path / "train.npz"
+    settings = BuildSettings(samples=300, chunk=100, candidates=50)
+    build_training_set(poseset_file, out, settings, progress=False)
+    with pytest.raises(TrainingSetError, match="exists; pass --overwrite"):
+        build_training_set(poseset_file, out, settings, progress=False)
+    other = tmp_path / "other.npz"
+    _parts(other).mkdir()
+    (_parts(other) / "settings.json").write_text('{"format": "something else"}')
+    with pytest.raises(TrainingSetError, match="other settings"):
+        build_training_set(poseset_file, other, settings, progress=False)
+
+
+def _cli(*args: str) -> list:
+    return [sys.executable, "-m", "nrdf_manifolds.cli", "make-training-set", *args]
+
+
+def test_a_killed_build_resumes_to_the_same_file(poseset_file, tmp_path):
+    args = [str(poseset_file), "--samples", "16000", "--chunk", "400", "--candidates", "64", "--seed", "5", "--quiet"]
+    reference = tmp_path / "reference.npz"
+    assert main(["make-training-set", *args, "--out", str(reference)]) == 0
+
+    out = tmp_path / "resumed.npz"
+    proc = subprocess.Popen(_cli(*args, "--out", str(out)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(_parts(out).glob("part-*.npz"))) < 3:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before = len(list(_parts(out).glob("part-*.npz")))
+    assert not out.exists() and 3 <= done_before < 40, "the run should have been killed halfway"
+    assert main(["make-training-set", *args, "--out", str(out)]) == 0
+    _assert_same_file(out, reference)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_torchrun_with_two_processes_gives_the_single_process_file(poseset_file, tmp_path):
+    args = [str(poseset_file), "--samples", "5000", "--chunk", "700", "--candidates", "200", "--seed", "9", "--quiet"]
+    single = tmp_path / "single.npz"
+    assert main(["make-training-set", *args, "--out", str(single)]) == 0
+    sharded = tmp_path / "sharded.npz"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1",
+        f"--master_port={_free_port()}", "-m", "nrdf_manifolds.cli", "make-training-set", *args, "--out", str(sharded),
+    ]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    _assert_same_file(sharded, single)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--samples", "0"], "--samples must be at least 1"),
+        (["--samples", "10", "--sigma", "-1"], "--sigma must be positive"),
+    ],
+)
+def test_bad_arguments_are_one_line_errors(poseset_file, tmp_path, capsys, extra, message):
+    assert main(["make-training-set", str(poseset_file), "--out", str(tmp_path / "x.npz"), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_load_rejects_tampered_files(poseset_file, tmp_path):
+    out = tmp_path / "train.npz"
+    build_training_set(poseset_file, out, BuildSettings(samples=200, chunk=100, candidates=50), progress=False)
+    arrays = _arrays(out)
+    arrays["nearest"] = arrays["nearest"] + 10**6
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(TrainingSetError, match="nearest indices out of range"):
+        TrainingSet.load(tmp_path / "bad.npz")
+    arrays = _arrays(out)
+    arrays["joint_distances"] = arrays["joint_distances"][:, :3]
+    np.savez(tmp_path / "bad2.npz", **arrays)
+    with pytest.raises(TrainingSetError, match="joint_distances should have shape"):
+        TrainingSet.load(tmp_path / "bad2.npz")
+    with pytest.raises(TrainingSetError, match="no such training set"):
+        TrainingSet.load(tmp_path / "none.npz")
+
+
+def test_shipped_set_by_name_and_gaussian_sampler(tmp_path):
+    out = tmp_path / "g.npz"
+    build_training_set("hand-val", out, BuildSettings(samples=300, sampler="gaussian", chunk=150, candidates=100), progress=False)
+    ts = TrainingSet.load(out)
+    assert ts.joint_names[0].startswith("THUMB") and bool((ts.source == -1).all())
+    assert bool(torch.isnan(ts.source_distance).all()) and float(ts.labels().min()) > 0
