@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
-import tempfile
 from pathlib import Path
 from typing import Dict, List
 
@@ -33,7 +31,9 @@ import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from nrdf_manifolds import ProductQuaternionExact  # noqa: E402
+from nrdf_manifolds.io import atomic_path  # noqa: E402
 from nrdf_manifolds.math import project_tangent, prop2_direction, qexp, qmul, transport_to_identity  # noqa: E402
+from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 BINS = ((0, 30), (30, 60), (60, 90), (90, 180))
 RANGES = (90, 150, 179)
@@ -92,11 +92,8 @@ def steps_to_target(rgrad: str, max_deg: float, seed: int, *, K: int, tol: float
 
 
 def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def main(argv=None) -> Dict[str, object]:
@@ -176,12 +173,7 @@ def main(argv=None) -> Dict[str, object]:
     ax.set_title("Prop. 2 vs exact Riemannian gradient (first trial)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    png = args.out_dir / "prop2_vs_exact.png"
-    fd, tmp = tempfile.mkstemp(dir=args.out_dir, prefix=".prop2_vs_exact.", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, png)
+    save_figure(fig, args.out_dir / "prop2_vs_exact.png", dpi=120)
     write_atomic(args.out_dir / "prop2_vs_exact.md", table + "\n")
     payload = {"cosine": cos_rows, "convergence": conv_rows, "settings": vars(args) | {"out_dir": str(args.out_dir)}}
     write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(payload, indent=2, default=str) + "\n")

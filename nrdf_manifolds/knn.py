@@ -120,6 +120,25 @@ def pose_features(poses: torch.Tensor, kind: str = "qqT") -> torch.Tensor:
     return out
 
 
+def _faiss_search(index: "faiss.Index", keys: np.ndarray, k: int) -> Tuple[np.ndarray, np.ndarray]:
+    """``index.search`` with FAISS's BLAS kernel whenever there are at least 4 queries.
+
+    FAISS picks its BLAS kernel only when ``queries * dim`` reaches
+    ``distance_compute_blas_threshold`` (128000 in faiss 1.16), i.e. 640 queries of 200-dim qqT
+    keys or 1600 of 80-dim raw ones; below it a scalar kernel measured 17 ms per query against
+    1 ms (241k keys, 1 thread, any k), while BLAS is faster from about 4 queries on. The
+    threshold is a process-wide FAISS setting: it is lowered for this call only and restored.
+    """
+    if keys.shape[0] < 4:
+        return index.search(keys, k)
+    old = faiss.cvar.distance_compute_blas_threshold
+    faiss.cvar.distance_compute_blas_threshold = 0
+    try:
+        return index.search(keys, k)
+    finally:
+        faiss.cvar.distance_compute_blas_threshold = old
+
+
 def _smallest(d: torch.Tensor, k: int) -> Tuple[torch.Tensor, torch.Tensor]:
     """``k`` smallest entries per row of ``d``, ascending, with their column indices."""
     return torch.topk(d, k, dim=1, largest=False, sorted=True)
@@ -325,7 +344,7 @@ class PoseIndex:
         rows = max(1, _PAIR_BUDGET // C)
         for qs in range(0, Q, chunk):
             q = queries[qs : qs + chunk]
-            key_d, cand = self._index.search(pose_features(q, self.features).numpy(), C)
+            key_d, cand = _faiss_search(self._index, pose_features(q, self.features).numpy(), C)
             cand = torch.from_numpy(cand)
             for rs in range(0, q.shape[0], rows):
                 c = cand[rs : rs + rows]

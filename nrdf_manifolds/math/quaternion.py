@@ -34,6 +34,7 @@ __all__ = [
     "to_matrix",
     "from_matrix",
     "random_quaternion",
+    "outer_features",
     "cos_sinc",
     "atan2_ratio",
 ]
@@ -238,6 +239,21 @@ def from_matrix(m: torch.Tensor) -> torch.Tensor:
     best = pivots.argmax(dim=-1, keepdim=True)
     chosen = torch.gather(candidates, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
     return canonicalize(qnormalize(chosen))
+
+
+_TRIU_ROW, _TRIU_COL = torch.triu_indices(4, 4)
+_TRIU_SCALE = torch.where(_TRIU_ROW == _TRIU_COL, 1.0, 2.0**0.5)
+
+
+def outer_features(q: torch.Tensor) -> torch.Tensor:
+    r"""Antipodally invariant features ``(..., 10)`` of quaternions ``(..., 4)``: the upper
+    triangle of :math:`q q^\top` (row-major: ``ww, wx, wy, wz, xx, xy, ...``), off-diagonal
+    entries times :math:`\sqrt2`, so that for unit inputs
+    :math:`\lVert \phi(q) - \phi(p)\rVert^2 = \lVert qq^\top - pp^\top\rVert_F^2 =
+    2 - 2\langle q, p\rangle^2 = 2\sin^2 d(q, p)` (DESIGN.md section 3b): unchanged by
+    ``q -> -q`` and monotone in the geodesic distance.
+    """
+    return q[..., _TRIU_ROW] * q[..., _TRIU_COL] * _TRIU_SCALE.to(q)
 
 
 def random_quaternion(

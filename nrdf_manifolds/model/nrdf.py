@@ -30,20 +30,12 @@ import torch
 from torch import nn
 
 from ..errors import PoseError
-from ..math.quaternion import qconj, qmul
+from ..math.quaternion import outer_features, qconj, qmul
 
 __all__ = ["NRDFConfig", "NRDF", "pose_features"]
 
-_ROW, _COL = torch.triu_indices(4, 4)
-_SCALE = torch.where(_ROW == _COL, 1.0, math.sqrt(2.0))
-
-
-def pose_features(q: torch.Tensor) -> torch.Tensor:
-    r"""Antipodally invariant features ``(..., 10)`` of unit quaternions ``(..., 4)``: the upper
-    triangle of :math:`q q^\top`, off-diagonal entries times :math:`\sqrt2`, so that
-    :math:`\lVert \phi(q) - \phi(p)\rVert^2 = \lVert qq^\top - pp^\top\rVert_F^2 = 2 - 2\langle q,
-    p\rangle^2` for unit inputs (DESIGN.md section 3b)."""
-    return q[..., _ROW] * q[..., _COL] * _SCALE.to(q)
+#: The per-joint input features (re-exported for users of the model).
+pose_features = outer_features
 
 
 @dataclass(frozen=True)
