@@ -14,7 +14,7 @@ compares FAISS index types on the large database (how IndexFlatL2 was chosen).
 
 Target: recall@1 >= 0.999 at >= 20x the exhaustive throughput on the larger database.
 
-    python benchmarks/knn.py [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir benchmarks/results]
+    python benchmarks/knn.py [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir DIR]
 
 Writes knn.md and knn.json to --out-dir (atomically).
 """
@@ -24,10 +24,9 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import time
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import faiss
 import torch
@@ -77,125 +76,150 @@ def recall(found: torch.Tensor, reference: torch.Tensor) -> float:
     return float((found[: len(reference)] == reference).float().mean())
 
 
-def main(argv: Sequence[str] = None) -> Dict:
+def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--clips", type=int, default=0, help="use only the first N train clips (0: all)")
     parser.add_argument("--queries", type=int, default=10000)
-    parser.add_argument("--exact-queries-small", type=int, default=5000, help="exhaustive queries on the training set")
-    parser.add_argument("--exact-queries", type=int, default=1000, help="exhaustive queries on the large database")
+    parser.add_argument("--exact-queries-small", type=int, default=5000, help="exhaustive queries, train set")
+    parser.add_argument("--exact-queries", type=int, default=1000, help="exhaustive queries, large database")
     parser.add_argument("--copies", type=int, default=9, help="perturbed copies in the large database")
     parser.add_argument("--copy-sigma", type=float, default=0.1)
     parser.add_argument("--metrics", nargs="+", default=["l1", "l2"])
     parser.add_argument("--candidates", nargs="+", type=int, default=[100, 1000])
     parser.add_argument("--no-factories", action="store_true", help="skip the FAISS index type comparison")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads "
-                             "and another busy process, torch's many small parallel ops stall (measured 20x slower)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads next to "
+        "another busy process, torch's many small parallel ops stall (measured 20x slower)",
+    )
     parser.add_argument("--out-dir", type=Path, default=REPO / "benchmarks" / "results")
-    args = parser.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        faiss.omp_set_num_threads(args.threads)
-    t_start = time.perf_counter()
-    torch.set_grad_enabled(False)
+    return parser.parse_args(argv)
 
+
+def measure(args: argparse.Namespace) -> Dict:
     gen = torch.Generator().manual_seed(0)
     train = load_train_poses(args.data_dir, args.clips)
     N = len(train)
     queries = sample(train, args.queries, generator=gen).poses  # alg1, half-normal, sigma pi/4
-    copies = sample(train, args.copies * N, sigma=args.copy_sigma, sources=torch.arange(N).repeat(args.copies), generator=gen)
-    databases = {"train": train, f"train + {args.copies} perturbed copies": torch.cat([train, copies.poses])}
-    n_exact = {"train": min(args.exact_queries_small, len(queries)),
-               f"train + {args.copies} perturbed copies": min(args.exact_queries, len(queries))}  # fmt: skip
+    sources = torch.arange(N).repeat(args.copies)
+    copies = sample(train, len(sources), sigma=args.copy_sigma, sources=sources, generator=gen).poses
+    big = f"train + {args.copies} perturbed copies"
+    databases = {"train": train, big: torch.cat([train, copies])}
+    n_exact = {"train": args.exact_queries_small, big: args.exact_queries}
 
     runs: List[Dict] = []
-    exact_rows: List[Dict] = []
+    exhaustive: List[Dict] = []
     refs: Dict = {}
-    settings = [(db, m) for db in databases for m in args.metrics]
-    for db_name, metric in tqdm(settings, desc="databases x metrics"):
-        db = databases[db_name]
-        ref, exact_qps = timed_exact(db, queries[: n_exact[db_name]], metric, f"exhaustive {metric} on {len(db)}")
-        refs[db_name, metric] = ref
-        exact_rows.append({"database": db_name, "N": len(db), "metric": metric, "queries": n_exact[db_name], "qps": exact_qps})
+    for name, metric in tqdm([(d, m) for d in databases for m in args.metrics], desc="databases x metrics"):
+        db = databases[name]
+        desc = f"exhaustive {metric} on {len(db)}"
+        ref, exact_qps = timed_exact(db, queries[: n_exact[name]], metric, desc)
+        refs[name, metric] = ref
+        exhaustive.append(dict(database=name, N=len(db), metric=metric, queries=len(ref), qps=exact_qps))
         for features in ("qqT", "raw"):
             start = time.perf_counter()
             index = PoseIndex(db, metric=metric, features=features)
             build = time.perf_counter() - start
             for c in args.candidates:
                 d, qps = timed_query(index, queries, c, metric)
-                runs.append({
-                    "database": db_name, "N": len(db), "metric": metric, "features": features, "candidates": c,
-                    "recall@1": recall(d, ref), "recall_queries": len(ref), "qps": qps, "build_s": build,
-                    "exhaustive_qps": exact_qps, "speedup": qps / exact_qps,
-                })  # fmt: skip
+                runs.append(dict(
+                    database=name, N=len(db), metric=metric, features=features, candidates=c,
+                    recall=recall(d, ref), recall_queries=len(ref), qps=qps, build_s=build,
+                    exhaustive_qps=exact_qps, speedup=qps / exact_qps,
+                ))  # fmt: skip
 
     factories = []
     if not args.no_factories:
-        big_name = list(databases)[-1]
-        db, metric = databases[big_name], args.metrics[0]
-        ref_row = next(r for r in exact_rows if r["database"] == big_name and r["metric"] == metric)
-        ref = refs[big_name, metric]
+        db, metric = databases[big], args.metrics[0]
+        exact_qps = next(r["qps"] for r in exhaustive if (r["database"], r["metric"]) == (big, metric))
         nlist = 1024 if len(db) > 100_000 else 256
-        for factory, kw in tqdm(
-            [("Flat", {}), (f"IVF{nlist},Flat", {"nprobe": 16}), (f"IVF{nlist},Flat", {"nprobe": 64}), ("HNSW32", {})],
-            desc="FAISS index types",
-        ):
+        kinds = [("Flat", {}), (f"IVF{nlist},Flat", {"nprobe": 16}), (f"IVF{nlist},Flat", {"nprobe": 64}),
+                 ("HNSW32", {})]  # fmt: skip
+        for factory, kw in tqdm(kinds, desc="FAISS index types"):
             start = time.perf_counter()
             index = PoseIndex(db, metric=metric, factory=factory, **kw)
             build = time.perf_counter() - start
             d, qps = timed_query(index, queries, 1000, metric)
-            factories.append({
-                "factory": factory + (f" (nprobe {kw['nprobe']})" if kw else ""), "N": len(db), "metric": metric,
-                "recall@1": recall(d, ref), "qps": qps, "build_s": build, "speedup": qps / ref_row["qps"],
-            })  # fmt: skip
+            factories.append(dict(
+                factory=factory + (f" (nprobe {kw['nprobe']})" if kw else ""), N=len(db), metric=metric,
+                recall=recall(d, refs[big, metric]), qps=qps, build_s=build, speedup=qps / exact_qps,
+            ))  # fmt: skip
+    return {
+        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "threads": {"torch": torch.get_num_threads(), "faiss": faiss.omp_get_max_threads()},
+        "queries": len(queries),
+        "databases": {name: len(db) for name, db in databases.items()},
+        "exhaustive": exhaustive,
+        "runs": runs,
+        "factories": factories,
+    }
 
-    total = time.perf_counter() - t_start
+
+def render(payload: Dict) -> str:
+    """The markdown tables of a :func:`measure` payload."""
+    big = list(payload["databases"])[-1]
+    th = payload["threads"]
+    exhaustive = ", ".join(
+        f"{r['queries']} queries ({r['database']}, {r['metric']})" for r in payload["exhaustive"]
+    )
     lines = [
-        f"PoseIndex vs exhaustive exact search: {len(queries)} Alg. 1 queries (half-normal, sigma pi/4) around "
-        f"bandai-1 train poses; {torch.get_num_threads()} torch threads, {faiss.omp_get_max_threads()} FAISS threads, "
-        f"IndexFlatL2 keys + exact re-rank. Exhaustive throughput measured on "
-        + ", ".join(f"{r['queries']} queries ({r['database']}, {r['metric']})" for r in exact_rows)
-        + "; recall@1 on those queries.",
+        f"PoseIndex vs exhaustive exact search: {payload['queries']} Alg. 1 queries (half-normal, "
+        f"sigma pi/4) around bandai-1 train poses; {th['torch']} torch threads, {th['faiss']} FAISS threads, "
+        f"IndexFlatL2 keys + exact re-rank. Exhaustive throughput measured on {exhaustive}; recall@1 on "
+        "those queries.",
         "",
-        "| database | N | metric | candidates | recall@1 qqT | recall@1 raw | QPS qqT | QPS raw | QPS qqT / raw "
-        "| exhaustive QPS | speed-up qqT | speed-up raw | target met (qqT, larger db) |",
+        "| database | N | metric | candidates | recall@1 qqT | recall@1 raw | QPS qqT | QPS raw "
+        "| QPS qqT / raw | exhaustive QPS | speed-up qqT | speed-up raw | target met (qqT, larger db) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for db_name in databases:
-        for metric in args.metrics:
-            for c in args.candidates:
-                q, r = (next(x for x in runs if (x["database"], x["metric"], x["candidates"], x["features"]) == (db_name, metric, c, f))
-                        for f in ("qqT", "raw"))  # fmt: skip
-                met = q["recall@1"] >= TARGET_RECALL and q["speedup"] >= TARGET_SPEEDUP
-                verdict = ("yes" if met else "NO") if db_name == list(databases)[-1] else "n/a (small)"
-                lines.append(
-                    f"| {db_name} | {q['N']} | {metric} | {c} | {q['recall@1']:.4f} | {r['recall@1']:.4f} | {q['qps']:.0f} "
-                    f"| {r['qps']:.0f} | {q['qps'] / r['qps']:.2f} | {q['exhaustive_qps']:.1f} | {q['speedup']:.1f}x "
-                    f"| {r['speedup']:.1f}x | {verdict} |"
-                )
-    if factories:
+    by_key = {(r["database"], r["metric"], r["candidates"], r["features"]): r for r in payload["runs"]}
+    for name, metric, c, features in by_key:
+        if features != "qqT":
+            continue
+        q, r = by_key[name, metric, c, "qqT"], by_key[name, metric, c, "raw"]
+        met = q["recall"] >= TARGET_RECALL and q["speedup"] >= TARGET_SPEEDUP
+        verdict = ("yes" if met else "NO") if name == big else "n/a (small)"
+        lines.append(
+            f"| {name} | {q['N']} | {metric} | {c} | {q['recall']:.4f} | {r['recall']:.4f} | {q['qps']:.0f} "
+            f"| {r['qps']:.0f} | {q['qps'] / r['qps']:.2f} | {q['exhaustive_qps']:.1f} | {q['speedup']:.1f}x "
+            f"| {r['speedup']:.1f}x | {verdict} |"
+        )
+    if payload["factories"]:
+        f0 = payload["factories"][0]
         lines += [
             "",
-            f"FAISS index types, qqT keys, 1000 candidates, {factories[0]['metric']}, N = {factories[0]['N']}:",
+            f"FAISS index types, qqT keys, 1000 candidates, {f0['metric']}, N = {f0['N']}:",
             "",
             "| factory | build (s) | recall@1 | QPS | speed-up |",
             "|---|---|---|---|---|",
         ]
         lines += [
-            f"| {f['factory']} | {f['build_s']:.1f} | {f['recall@1']:.4f} | {f['qps']:.0f} | {f['speedup']:.1f}x |"
-            for f in factories
+            f"| {f['factory']} | {f['build_s']:.1f} | {f['recall']:.4f} | {f['qps']:.0f} "
+            f"| {f['speedup']:.1f}x |"
+            for f in payload["factories"]
         ]
-    lines += ["", f"Target: recall@1 >= {TARGET_RECALL} at >= {TARGET_SPEEDUP:.0f}x on the larger database. "
-              f"Total runtime {total:.0f} s."]  # fmt: skip
-    table = "\n".join(lines)
+    lines += [
+        "",
+        f"Target: recall@1 >= {TARGET_RECALL} at >= {TARGET_SPEEDUP:.0f}x on the larger database. "
+        f"Total runtime {payload['total_s']:.0f} s.",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> Dict:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        faiss.omp_set_num_threads(args.threads)
+    torch.set_grad_enabled(False)
+    start = time.perf_counter()
+    payload = measure(args)
+    payload["total_s"] = time.perf_counter() - start
+    table = render(payload)
     print(table)
-    payload = {
-        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-        "threads": {"torch": torch.get_num_threads(), "faiss": faiss.omp_get_max_threads()},
-        "exhaustive": exact_rows, "runs": runs, "factories": factories, "total_s": total,
-    }  # fmt: skip
-    args.out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out_dir / "knn.md", suffix=".md") as tmp:
         tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "knn.json", suffix=".json") as tmp:

@@ -6,7 +6,7 @@ samples: histograms of the distance to the source pose and to the nearest data p
 qqT keys, 1000 candidates, exact re-rank), in the Riemannian L2 pose distance (top row, with the
 density of P for Alg. 1: Prop. 3) and in the paper's L1 (sum over joints, bottom row).
 
-    python benchmarks/sampler_histograms.py [--samples 20000] [--out benchmarks/results/sampler_histograms.png]
+    python benchmarks/sampler_histograms.py [--samples 20000] [--threads 1] [--out FILE.png]
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from nrdf_manifolds.sampling import sample  # noqa: E402
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
 SIGMA = math.pi / 4
 SAMPLERS = {
     "Alg. 1, half-normal (sigma pi/4)": ("alg1", {"distribution": "halfnormal", "sigma": SIGMA}),
@@ -59,8 +60,8 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=REPO.parent / "shared" / "data" / "bandai-1")
     parser.add_argument("--clips", type=int, default=0, help="use only the first N train clips (0: all)")
-    parser.add_argument("--samples", type=int, default=20000)
-    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "sampler_histograms.png")
+    parser.add_argument("--samples", type=int, default=20000, help="samples per sampler")
+    parser.add_argument("--out", type=Path, default=RESULTS / "sampler_histograms.png")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = parser.parse_args(argv)
     if args.threads:
@@ -85,11 +86,13 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
             ax.hist(a, bins=bins, alpha=0.55, density=True, label="to source pose")
             ax.hist(b, bins=bins, alpha=0.55, density=True, label="to nearest data pose")
             if method == "alg1" and metric == "l2":
-                ref = stats.halfnorm(scale=SIGMA) if options["distribution"] == "halfnormal" else stats.expon(scale=SIGMA)
+                halfnormal = options["distribution"] == "halfnormal"
+                ref = stats.halfnorm(scale=SIGMA) if halfnormal else stats.expon(scale=SIGMA)
                 x = np.linspace(0, bins[-1], 200)
                 ax.plot(x, ref.pdf(x), "k--", lw=1.2, label="density of P")
             ax.set_title(title if row == 0 else "", fontsize=10)
-            ax.set_xlabel(f"{'L2 (Riemannian)' if metric == 'l2' else 'L1 (sum over joints)'} pose distance, rad")
+            norm = "L2 (Riemannian)" if metric == "l2" else "L1 (sum over joints)"
+            ax.set_xlabel(f"{norm} pose distance, rad")
             if col == 0:
                 ax.set_ylabel("density")
             ax.legend(fontsize=7)
@@ -97,13 +100,14 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
             summary[title][f"median_nearest_{metric}"] = float(np.median(b))
             summary[title][f"share_nearest_is_closer_{metric}"] = float(np.mean(b < a - 1e-6))
     fig.suptitle(
-        f"Distance distributions of {args.samples} samples per sampler around {len(data)} bandai-1 train poses "
-        "(20 joints); the nearest pose by PoseIndex (exact re-rank)",
+        f"Distance distributions of {args.samples} samples per sampler around {len(data)} bandai-1 "
+        "train poses (20 joints); the nearest pose by PoseIndex (exact re-rank)",
         fontsize=11,
     )
     fig.tight_layout()
     save_figure(fig, args.out)
-    print(f"| sampler | median to source (L2) | median to nearest (L2) | median to source (L1) | median to nearest (L1) |")
+    print("| sampler | median to source (L2) | median to nearest (L2) | median to source (L1) "
+          "| median to nearest (L1) |")  # fmt: skip
     print("|---|---|---|---|---|")
     for title, row in summary.items():
         print(f"| {title} | {row['median_source_l2']:.3f} | {row['median_nearest_l2']:.3f} | "

@@ -7,9 +7,11 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterator, Union
+from typing import Dict, Iterable, Iterator, Type, Union
 
-__all__ = ["atomic_path"]
+import numpy as np
+
+__all__ = ["atomic_path", "read_npz"]
 
 
 def _umask() -> int:
@@ -42,3 +44,25 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def read_npz(
+    path: Union[str, os.PathLike], error: Type[Exception], what: str, required: Iterable[str] = ()
+) -> Dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` file, read with ``allow_pickle=False`` (object arrays refused).
+
+    A missing file, an unreadable one (truncated, not a zip) or one without the ``required``
+    arrays raises ``error`` with a one-line message naming the file and ``what`` it should be.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except Exception as exc:  # zipfile, zlib, format and pickle refusals all mean "unreadable"
+        raise error(f"{path}: not a readable {what} (.npz): {exc}") from exc
+    missing = set(required) - set(arrays)
+    if missing:
+        raise error(f"{path}: not a {what}, missing arrays {sorted(missing)}")
+    return arrays

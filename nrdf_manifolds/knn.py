@@ -20,13 +20,17 @@ Keys (``features=``):
     The quaternions themselves, ``4 K`` dimensions, no sign handling: the paper's official code.
     Real data sits at ``w = 0`` (DESIGN.md, section 3), where ``q`` and the stored ``-q`` of a
     nearby rotation are far apart in :math:`\mathbb R^4`: the true neighbour can be missed at any
-    number of candidates. Kept for comparison.
+    number of candidates (measured on bandai-1: recall@1 0.90-0.92 at 100 and at 1000
+    candidates, against 0.996-1.000 for qqT keys). Kept for comparison.
 
 FAISS index: ``IndexFlatL2`` (``factory="Flat"``, the default), chosen by measurement
-(``benchmarks/knn.py``, 20 joints, bandai-1 train poses, 24k and 241k database poses, alg1
-queries with sigma pi/4): with 1000 candidates it gives recall@1 = 1.000 on both, at about
-100x the exhaustive search's throughput on the larger database, while IVF (256 or 1024 lists,
-up to 64 probes) stays at recall 0.993-0.998 and HNSW32 (efSearch 1000-1500) at 0.97-0.98: the
+(``benchmarks/knn.py``, 1 thread, 20 joints, 10,000 Alg. 1 queries with sigma pi/4 around
+bandai-1's 24,128 training poses, and a 241,280-pose database of them plus 9 perturbed copies):
+with 1000 candidates it gives recall@1 = 1.000 on both at 60x the exhaustive search's
+throughput on the larger one (676 against 11 queries/s, L1). It needs no training, its
+candidates are the exact nearest keys (which the certificate below needs), and it is as fast as
+the alternatives at this size: IVF1024 reaches recall 1.000 only with 64 probes, at the same
+speed (0.999 with 16 probes, 1.6x faster), and HNSW32 (efSearch 1000) stays at 0.964: the
 queries lie far from the data (median 0.5 rad, L2), where coarse partitions lose neighbours.
 Other FAISS factory strings can be passed for comparison.
 
@@ -52,6 +56,7 @@ import torch
 from .errors import NRDFError, PoseError
 from .io import atomic_path
 from .math.distance import POSE_NORMS, pose_distance
+from .math.quaternion import outer_features
 from .math.validation import validate_pose
 
 __all__ = ["FEATURES", "IndexFileError", "PoseIndex", "exact_search", "pose_features"]
@@ -65,10 +70,6 @@ _FORMAT_VERSION = 1
 _PAIR_BUDGET = 1 << 14
 # Rows per block when computing keys, for the same reason.
 _FEATURE_CHUNK = 1 << 16
-# Upper-triangle entries (a <= b) of q q^T and their weights: sqrt(2) off the diagonal so that
-# the Euclidean norm of the 10 entries equals the Frobenius norm of the symmetric matrix.
-_TRIU_A, _TRIU_B = torch.triu_indices(4, 4)
-_TRIU_W = torch.where(_TRIU_A == _TRIU_B, 1.0, math.sqrt(2.0)).double()
 
 
 class IndexFileError(NRDFError, ValueError):
@@ -113,10 +114,9 @@ def pose_features(poses: torch.Tensor, kind: str = "qqT") -> torch.Tensor:
     if kind == "raw":
         return poses.reshape(N, -1).to(torch.float32).contiguous()
     out = torch.empty(N, poses.shape[1] * 10, dtype=torch.float32)
-    w = _TRIU_W.to(poses.dtype)
     for s in range(0, N, _FEATURE_CHUNK):
         q = poses[s : s + _FEATURE_CHUNK]
-        out[s : s + _FEATURE_CHUNK] = (q[..., _TRIU_A] * q[..., _TRIU_B] * w).reshape(q.shape[0], -1)
+        out[s : s + _FEATURE_CHUNK] = outer_features(q).reshape(q.shape[0], -1)
     return out
 
 
@@ -439,7 +439,9 @@ class PoseIndex:
         if str(arrays["format"]) != _FORMAT:
             raise fail(f"format {str(arrays['format'])!r} is not {_FORMAT!r}")
         if int(arrays["version"]) != _FORMAT_VERSION:
-            raise fail(f"format version {int(arrays['version'])} is not supported (expected {_FORMAT_VERSION})")
+            raise fail(
+                f"format version {int(arrays['version'])} is not supported (expected {_FORMAT_VERSION})"
+            )
         if str(arrays["checksum"]) != cls._checksum(arrays):
             raise fail("checksum mismatch: the file is corrupted or was modified")
         poses = arrays["poses"]

@@ -117,7 +117,11 @@ def _positive(value: Any, name: str) -> float:
 
 
 def _sources(
-    sources: Optional[torch.Tensor], n: int, N: int, device: torch.device, generator: Optional[torch.Generator]
+    sources: Optional[torch.Tensor],
+    n: int,
+    N: int,
+    device: torch.device,
+    generator: Optional[torch.Generator],
 ) -> torch.Tensor:
     """Explicit source indices, checked, or ``n`` drawn uniformly with replacement."""
     if sources is None:
@@ -125,11 +129,14 @@ def _sources(
     sources = torch.as_tensor(sources, device=device)
     if sources.shape != (n,) or sources.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8):
         raise ValueError(
-            f"`sources` should be an integer tensor of shape ({n},), got {tuple(sources.shape)} {sources.dtype}"
+            f"`sources` should be an integer tensor of shape ({n},), "
+            f"got {tuple(sources.shape)} {sources.dtype}"
         )
     if n and (int(sources.min()) < 0 or int(sources.max()) >= N):
-        raise ValueError(f"`sources` should index the {N} data poses, got values in "
-                         f"[{int(sources.min())}, {int(sources.max())}]")
+        raise ValueError(
+            f"`sources` should index the {N} data poses, got values in "
+            f"[{int(sources.min())}, {int(sources.max())}]"
+        )
     return sources.long()
 
 
@@ -147,7 +154,8 @@ def _h_sampler(
         if distribution.batch_shape != torch.Size() or distribution.event_shape != torch.Size():
             raise ValueError(
                 "`distribution` should be a scalar distribution (batch_shape and event_shape ()), got "
-                f"batch_shape {tuple(distribution.batch_shape)}, event_shape {tuple(distribution.event_shape)}"
+                f"batch_shape {tuple(distribution.batch_shape)}, "
+                f"event_shape {tuple(distribution.event_shape)}"
             )
 
         def draw(m, dtype, device, gen):
@@ -167,13 +175,17 @@ def _h_sampler(
 
         return draw
     if distribution == "halfnormal":
-        return lambda m, dtype, device, gen: sigma * torch.randn(m, dtype=dtype, device=device, generator=gen).abs()
+        return lambda m, dtype, device, gen: sigma * torch.randn(
+            m, dtype=dtype, device=device, generator=gen
+        ).abs()
     if distribution == "exponential":
-        return lambda m, dtype, device, gen: sigma * torch.empty(m, dtype=dtype, device=device).exponential_(
-            generator=gen
-        )
+        return lambda m, dtype, device, gen: sigma * torch.empty(
+            m, dtype=dtype, device=device
+        ).exponential_(generator=gen)
     if distribution == "uniform":
-        return lambda m, dtype, device, gen: sigma * torch.rand(m, dtype=dtype, device=device, generator=gen)
+        return lambda m, dtype, device, gen: sigma * torch.rand(
+            m, dtype=dtype, device=device, generator=gen
+        )
     raise ValueError(
         f"unknown distribution {distribution!r}; expected one of {DISTRIBUTIONS} or a "
         "torch.distributions.Distribution instance"
@@ -195,11 +207,13 @@ def _alg1(
     return_direction: bool = False,
 ) -> Samples:
     if sigma is not None and isinstance(distribution, torch.distributions.Distribution):
-        raise ValueError("`sigma` scales the named distributions only; set the scale of a "
-                         f"torch.distributions object on it, got sigma={sigma!r} with {distribution!r}")
+        raise ValueError(
+            "`sigma` scales the named distributions only; set the scale of a torch.distributions "
+            f"object on it, got sigma={sigma!r} with {distribution!r}"
+        )
     sigma = math.pi / 4 if sigma is None else _positive(sigma, "sigma")
     draw_h = _h_sampler(distribution, sigma)
-    n, (K, dtype, device) = src.shape[0], (poses.shape[1], poses.dtype, poses.device)
+    n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
     out = torch.empty(n, K, 4, dtype=dtype, device=device)
     hs = torch.empty(n, dtype=dtype, device=device)
     dist = torch.empty_like(hs)
@@ -231,13 +245,16 @@ def _posendf(
 ) -> Samples:
     sigmas = torch.as_tensor([_positive(s, "sigmas") for s in sigmas], dtype=poses.dtype, device=poses.device)
     weights = torch.as_tensor([float(w) for w in weights], dtype=torch.float64)
-    if sigmas.numel() == 0 or weights.shape != (sigmas.numel(),) or bool((weights < 0).any()) or float(weights.sum()) <= 0:
+    bad_weights = weights.shape != (sigmas.numel(),) or bool((weights < 0).any()) or float(weights.sum()) <= 0
+    if sigmas.numel() == 0 or bad_weights:
         raise ValueError(
             f"`weights` should be {sigmas.numel()} non-negative numbers with a positive sum, one per sigma, "
             f"got {weights.tolist()}"
         )
     if noise not in ("uniform", "normal"):
-        raise ValueError(f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}")
+        raise ValueError(
+            f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}"
+        )
     n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
     # Fixed shares as in the reference (counts rint(n * weight)), rounding fixed so they sum to n;
     # the sigma labels are then shuffled so that any prefix of the samples is a mixture.
@@ -359,7 +376,8 @@ def sample(
     ``sigma`` in ``(0.01, 0.05, 0.1, 0.25, 0.5)`` (0.2 each), then per joint
     :math:`q' = (q + \sigma\epsilon)/\lVert q + \sigma\epsilon\rVert` with
     :math:`\epsilon \sim U[0, 1)^4` (positive uniform noise: the code draws ``rand``, although
-    the papers write :math:`\mathcal N(0, \sigma I)`; ``noise="normal"`` gives that reading),
+    the NRDF paper, Sec. 4.2, describes it as :math:`\mathcal N(0, \sigma I)`; ``noise="normal"``
+    gives that reading),
     and every joint flipped to ``w >= 0``. One deviation by default: the reference draws a single
     ``(K, 4)`` noise array per sigma per call and adds it to every pose of that share;
     ``shared_noise=True`` reproduces this, the default draws independent noise per sample.

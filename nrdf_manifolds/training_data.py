@@ -32,7 +32,7 @@ from tqdm import tqdm
 from ._version import __version__
 from .data.poseset import ASSETS, PoseSet
 from .errors import NRDFError
-from .io import atomic_path
+from .io import atomic_path, read_npz
 from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
@@ -297,16 +297,7 @@ class TrainingSet:
     def load(cls, path: Union[str, os.PathLike]) -> "TrainingSet":
         """Read and validate a training set (never unpickles)."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise TrainingSetError(f"{path}: no such training set") from None
-        except (OSError, ValueError, EOFError) as exc:
-            raise TrainingSetError(f"{path}: not a readable training set (.npz): {exc}") from exc
-        missing = set(_ARRAYS + ("clean", "reference", "meta")) - set(arrays)
-        if missing:
-            raise TrainingSetError(f"{path}: not a training set, missing arrays {sorted(missing)}")
+        arrays = read_npz(path, TrainingSetError, "training set", _ARRAYS + ("clean", "reference", "meta"))
         try:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as exc:

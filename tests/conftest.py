@@ -29,3 +29,17 @@ def dtype(request) -> torch.dtype:
 @pytest.fixture(params=BATCH_SHAPES, ids=lambda s: "batch" + "x".join(map(str, s)) if s else "single")
 def batch(request) -> tuple:
     return request.param
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Run a module's tensor work on one torch thread, restored afterwards.
+
+    For modules of small tensors (blocks of ~1M elements), where a second thread gains little and,
+    on a machine shared with other busy processes, torch's two-thread barriers stall: measured 63 s
+    for the knn and sampling tests with two threads next to one busy process, 13 s with one.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

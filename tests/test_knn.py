@@ -22,18 +22,7 @@ BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))
 BANDAI1 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bandai-1"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Run this module's tensor work on one torch thread, restored afterwards.
-
-    Its tensors are small (blocks of ~1M elements), where a second thread gains little, and on a
-    machine shared with other busy processes torch's two-thread barriers stall: measured 63 s for
-    these tests with two threads next to one busy process, 13 s with one.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _body_poses(path: Path) -> torch.Tensor:
@@ -116,7 +105,8 @@ def test_index_matches_the_exhaustive_search_on_the_training_set(train_poses):
 
 def test_flipping_any_joint_of_a_query_returns_the_same_neighbour(poses, queries):
     index = PoseIndex(poses)
-    signs = torch.where(torch.rand(queries.shape[:2] + (1,), generator=torch.Generator().manual_seed(3)) < 0.5, -1.0, 1.0)
+    coin = torch.rand(queries.shape[:2] + (1,), generator=torch.Generator().manual_seed(3))
+    signs = torch.where(coin < 0.5, -1.0, 1.0)
     for candidates in (10, 1000):
         d, i = index.query(queries, candidates=candidates)
         d_flip, i_flip = index.query(queries * signs, candidates=candidates)
@@ -128,10 +118,10 @@ def test_raw_quaternion_keys_miss_neighbours_across_w_zero(poses, queries, refer
     # stored as the far antipode: raw keys rank it low and more candidates do not save them.
     assert (poses[:, [12, 16], 0].abs() < 0.2).all()
     ref_d = reference["l1"][0][:, :1]
-    recall = {
-        feats: [_recall(PoseIndex(poses, features=feats).query(queries, candidates=c)[0], ref_d) for c in (10, 50, 100)]
-        for feats in ("qqT", "raw")
-    }
+    recall = {}
+    for feats in ("qqT", "raw"):
+        index = PoseIndex(poses, features=feats)
+        recall[feats] = [_recall(index.query(queries, candidates=c)[0], ref_d) for c in (10, 50, 100)]
     for qqT, raw in zip(recall["qqT"], recall["raw"]):
         assert raw < qqT - 0.05, recall
     assert recall["qqT"][-1] >= 0.999
@@ -166,7 +156,8 @@ def test_save_load_round_trip(tmp_path, poses, queries):
     path = index.save(tmp_path / "sub" / "index.npz")
     assert path.is_file() and [p.name for p in path.parent.iterdir()] == ["index.npz"]  # no temp left
     loaded = PoseIndex.load(path)
-    assert (loaded.metric, loaded.features, loaded.factory, len(loaded), loaded.K) == ("l2", "qqT", "Flat", 333, 20)
+    settings = (loaded.metric, loaded.features, loaded.factory, len(loaded), loaded.K)
+    assert settings == ("l2", "qqT", "Flat", 333, 20)
     assert torch.equal(loaded.poses, index.poses)
     for a, b in zip(index.query(queries, k=3, candidates=50), loaded.query(queries, k=3, candidates=50)):
         assert torch.equal(a, b)
@@ -175,7 +166,8 @@ def test_save_load_round_trip(tmp_path, poses, queries):
     ivf = PoseIndex(poses, factory="IVF8,Flat", nprobe=3, features="raw")
     loaded_ivf = PoseIndex.load(ivf.save(tmp_path / "ivf.npz"))
     assert (loaded_ivf.nprobe, loaded_ivf.features) == (3, "raw")
-    assert torch.equal(ivf.query(queries[:50], candidates=20)[0], loaded_ivf.query(queries[:50], candidates=20)[0])
+    before, after = (x.query(queries[:50], candidates=20)[0] for x in (ivf, loaded_ivf))
+    assert torch.equal(before, after)
 
 
 def test_corrupted_files_raise_clear_errors(tmp_path, poses):

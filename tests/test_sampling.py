@@ -33,18 +33,7 @@ def poses() -> torch.Tensor:
     return qnormalize(torch.cat([_body_poses(p) for p in BODY_CLIPS]).double())
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Run this module's tensor work on one torch thread, restored afterwards.
-
-    Its tensors are small (blocks of ~1M elements), where a second thread gains little, and on a
-    machine shared with other busy processes torch's two-thread barriers stall: measured 63 s for
-    these tests with two threads next to one busy process, 13 s with one.
-    """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _gen(seed: int = 0) -> torch.Generator:
@@ -57,7 +46,7 @@ def _gen(seed: int = 0) -> torch.Generator:
     [("halfnormal", stats.halfnorm(scale=math.pi / 4)), ("exponential", stats.expon(scale=math.pi / 4))],
 )
 def test_alg1_distance_equals_h_and_follows_P(poses, distribution, reference):
-    s = sample(poses, 20000, method="alg1", distribution=distribution, generator=_gen(1), return_direction=True)
+    s = sample(poses, 20000, distribution=distribution, generator=_gen(1), return_direction=True)
     assert s.poses.shape == (20000, 20, 4) and s.poses.dtype == torch.float64
     steps = s.h[:, None] * s.direction.norm(dim=-1)
     inside = (steps < math.pi / 2).all(-1)
@@ -91,7 +80,7 @@ def test_alg1_direction_is_uniform_on_the_tangent_sphere(poses):
 
 
 def test_alg1_beyond_the_injectivity_radius_the_distance_is_smaller_than_h(poses):
-    s = sample(poses, 2000, method="alg1", distribution="uniform", sigma=20.0, generator=_gen(3), return_direction=True)
+    s = sample(poses, 2000, distribution="uniform", sigma=20.0, generator=_gen(3), return_direction=True)
     outside = (s.h[:, None] * s.direction.norm(dim=-1) > math.pi / 2).any(-1)
     assert outside.sum() > 100
     assert (s.distance[outside] < s.h[outside] - 1e-6).all()
@@ -143,7 +132,8 @@ def test_posendf_noise_model(poses):
     assert means == sorted(means) and means[0] < 0.05
     # Positive uniform noise moves each joint towards the positive orthant: with shared noise
     # every sample of one sigma and one source is the same pose.
-    shared = sample(poses, 1000, method="posendf", shared_noise=True, sources=torch.zeros(1000, dtype=torch.long), generator=_gen(7))
+    zeros = torch.zeros(1000, dtype=torch.long)
+    shared = sample(poses, 1000, method="posendf", shared_noise=True, sources=zeros, generator=_gen(7))
     for v in shared.sigma.unique():
         group = shared.poses[shared.sigma == v]
         assert torch.equal(group, group[:1].expand_as(group))
@@ -163,7 +153,8 @@ def test_flow_matching_label_is_one_minus_t_times_the_start_distance(poses):
     expected = (1 - s.t) * pose_distance(s.start, theta1, "l2")
     assert torch.allclose(s.distance, expected, atol=1e-9)
     # Every norm scales the same way along the per-joint geodesics.
-    assert torch.allclose(pose_distance(s.poses, theta1, "l1"), (1 - s.t) * pose_distance(s.start, theta1, "l1"), atol=1e-9)
+    l1 = pose_distance(s.poses, theta1, "l1")
+    assert torch.allclose(l1, (1 - s.t) * pose_distance(s.start, theta1, "l1"), atol=1e-9)
     assert stats.kstest(s.t.numpy(), "uniform").pvalue > 0.01
 
 

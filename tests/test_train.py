@@ -18,6 +18,8 @@ from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.train import TrainingError, TrainSettings, train
 from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
+
 CLIPS = Path(__file__).resolve().parent / "data" / "clips"
 SMALL = dict(encoder_hidden=16, encoder_out=8, decoder=(64, 32), batch_size=128, val_samples=2000)
 

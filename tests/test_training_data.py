@@ -19,6 +19,8 @@ from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.math import pose_distance
 from nrdf_manifolds.training_data import BuildSettings, TrainingSet, TrainingSetError, build_training_set
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
+
 CLIPS = Path(__file__).resolve().parent / "data" / "clips"
 BODY_CLIPS = [CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"]
 

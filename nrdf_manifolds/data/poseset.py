@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
@@ -33,7 +32,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..errors import PoseSetError
-from ..io import atomic_path
+from ..io import atomic_path, read_npz
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
 from ..math.sphere import sphere_exp, sphere_log
@@ -379,16 +378,7 @@ class PoseSet:
     def load(cls, path: PathLike) -> "PoseSet":
         """Read and validate a pose set written by :meth:`save` (never unpickles)."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise PoseSetError(f"{path}: no such pose set file") from None
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise PoseSetError(f"{path}: not a readable pose set (.npz) file: {exc}") from exc
-        missing = {"quaternions", "reference", "clip_ids", "frame_ids", "meta"} - set(arrays)
-        if missing:
-            raise PoseSetError(f"{path}: not a pose set, missing arrays {sorted(missing)}")
+        arrays = read_npz(path, PoseSetError, "pose set file", ("quaternions", "reference", "clip_ids", "frame_ids", "meta"))
         try:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as exc:

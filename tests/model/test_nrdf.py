@@ -12,6 +12,8 @@ from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import identity, qmul, random_quaternion
 from nrdf_manifolds.model import NRDF, CheckpointError, NRDFConfig, pose_features
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
+
 
 @pytest.fixture(scope="module")
 def body() -> PoseSet:

@@ -13,6 +13,8 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import pretrained_folder
 from nrdf_manifolds.sampling import sample
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
+
 
 @pytest.mark.parametrize("name, K", [("body", 20), ("hand", 16)])
 def test_shipped_prior_fits_its_data(name, K):
