@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from .errors import NRDFError, PoseError
-from .io import atomic_path
+from .io import atomic_path, read_npz
 from .math.distance import POSE_NORMS, pose_distance
 from .math.quaternion import outer_features
 from .math.validation import validate_pose
@@ -426,16 +426,9 @@ class PoseIndex:
         def fail(why: str) -> IndexFileError:
             return IndexFileError(f"{path}: {why}")
 
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {key: data[key] for key in data.files}
-        except Exception as exc:  # zipfile, zlib, pickle and format errors all mean "unreadable"
-            raise fail(f"not a readable PoseIndex .npz file ({type(exc).__name__}: {exc})") from exc
-        required = {"format", "version", "metric", "features", "factory", "nprobe", "ef_search",
-                    "poses", "faiss", "checksum"}  # fmt: skip
-        missing = sorted(required - set(arrays))
-        if missing:
-            raise fail(f"missing entries {missing}; not a PoseIndex file or truncated")
+        required = ("format", "version", "metric", "features", "factory", "nprobe", "ef_search",
+                    "poses", "faiss", "checksum")  # fmt: skip
+        arrays = read_npz(path, IndexFileError, "PoseIndex file", required)
         if str(arrays["format"]) != _FORMAT:
             raise fail(f"format {str(arrays['format'])!r} is not {_FORMAT!r}")
         if int(arrays["version"]) != _FORMAT_VERSION:

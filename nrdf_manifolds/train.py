@@ -33,11 +33,10 @@ from tqdm import tqdm
 
 from ._version import __version__
 from .errors import NRDFError
-from .math.distance import POSE_NORMS
 from .math.quaternion import qmul
 from .model.checkpoint import CONFIG, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
 from .model.nrdf import NRDF, NRDFConfig, pose_features
-from .training_data import TrainingSet
+from .training_data import LABELS, TrainingSet
 from .data.skeleton import Skeleton
 
 __all__ = ["TrainSettings", "train", "add_arguments", "run", "main", "DISTANCE_BINS", "evaluate"]
@@ -70,8 +69,8 @@ class TrainSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
-        if self.label not in POSE_NORMS:
-            raise TrainingError(f"unknown label norm {self.label!r}; expected one of {POSE_NORMS}")
+        if self.label not in LABELS:
+            raise TrainingError(f"unknown label norm {self.label!r}; expected one of {LABELS}")
         if self.epochs < 1 or self.batch_size < 1 or self.finetune_epochs < 0:
             raise TrainingError("epochs and batch size must be positive")
         if not 0 <= self.clean_fraction <= 1 or self.clean_weight < 0 or self.lr <= 0:
@@ -330,7 +329,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses labelled against the training poses")
     p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
     p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs)
-    p.add_argument("--label", choices=POSE_NORMS, default=d.label, help="label norm: l2 (Riemannian), l1 (paper), mean (official code)")
+    p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
     p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch")

@@ -40,7 +40,9 @@ from .sampling import Samples, sample
 if TYPE_CHECKING:
     from .knn import PoseIndex
 
-__all__ = ["BuildSettings", "TrainingSet", "TrainingSetError", "build_training_set", "load_pose_set"]
+LABELS = POSE_NORMS + ("chord",)
+
+__all__ = ["LABELS", "BuildSettings", "TrainingSet", "TrainingSetError", "build_training_set", "load_pose_set"]
 
 _FORMAT = "nrdf_manifolds.TrainingSet"
 _FORMAT_VERSION = 1
@@ -289,8 +291,12 @@ class TrainingSet:
         return list(self.meta["poseset"]["joint_names"])
 
     def labels(self, norm: str = "l2") -> torch.Tensor:
-        """``(n,)`` distance to the nearest data pose under ``norm`` (``"l2"``, ``"l1"``,
-        ``"mean"``), from the stored per-joint distances."""
+        r"""``(n,)`` distance to the nearest data pose under ``norm``, from the stored per-joint
+        distances: ``"l2"``, ``"l1"``, ``"mean"`` of the geodesic distances, or ``"chord"``, the
+        Euclidean distance of the (sign-aligned) quaternions, :math:`\sqrt{\sum_j (2\sin(d_j/2))^2}`,
+        the paper's "w/o dq" ablation."""
+        if norm == "chord":
+            return torch.linalg.vector_norm(2 * torch.sin(self.joint_distances / 2), dim=-1)
         return reduce_joint_distances(self.joint_distances, norm)
 
     @classmethod

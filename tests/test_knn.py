@@ -195,7 +195,7 @@ def test_corrupted_files_raise_clear_errors(tmp_path, poses):
         PoseIndex.load(tmp_path / "edited.npz")
     del arrays["faiss"]
     np.savez(tmp_path / "partial.npz", **arrays)
-    with pytest.raises(IndexFileError, match=r"missing entries \['faiss'\]"):
+    with pytest.raises(IndexFileError, match=r"partial.npz: not a PoseIndex file, missing arrays \['faiss'"):
         PoseIndex.load(tmp_path / "partial.npz")
     assert issubclass(IndexFileError, ValueError)
     with zipfile.ZipFile(path) as zf:

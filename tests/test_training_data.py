@@ -158,3 +158,13 @@ def test_shipped_set_by_name_and_gaussian_sampler(tmp_path):
     ts = TrainingSet.load(out)
     assert ts.joint_names[0].startswith("THUMB") and bool((ts.source == -1).all())
     assert bool(torch.isnan(ts.source_distance).all()) and float(ts.labels().min()) > 0
+
+
+def test_chord_labels_are_the_euclidean_quaternion_distance(poseset_file, tmp_path):
+    out = tmp_path / "t.npz"
+    build_training_set(poseset_file, out, BuildSettings(samples=300, chunk=300, candidates=50), progress=False)
+    ts = TrainingSet.load(out)
+    near = ts.clean[ts.nearest]
+    aligned = torch.where((near * ts.noisy).sum(-1, keepdim=True) < 0, -near, near)
+    torch.testing.assert_close(ts.labels("chord"), (ts.noisy - aligned).flatten(1).norm(dim=-1), atol=1e-5, rtol=1e-5)
+    assert bool((ts.labels("chord") <= ts.labels("l2") + 1e-6).all())

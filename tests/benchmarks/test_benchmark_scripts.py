@@ -34,3 +34,15 @@ def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
     for suffix in ("md", "json", "png"):
         assert (tmp_path / f"prop2_vs_exact.{suffix}").stat().st_size > 0
     json.loads((tmp_path / "prop2_vs_exact.json").read_text())
+
+
+def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
+    out = tmp_path / "train.md"
+    results = _load("train")["main"](
+        ["--samples", "1200", "--epochs", "1", "--batch-size", "256", "--val-samples", "300", "--candidates", "50",
+         "--only", "default", "wo-dq", "--work", str(tmp_path / "work"), "--out", str(out)]
+    )
+    assert set(results) == {"default", "wo-dq"}
+    text = out.read_text()
+    assert "| default | alg1 | l2 |" in text and "| wo-dq | alg1 | chord |" in text
+    assert all(len(r["history"]) == 1 for r in results.values())

@@ -1,0 +1,143 @@
+"""Training benchmark and ablation models (paper Table 1, bottom), in one table.
+
+Trains the default body prior's recipe and one ablation per changed factor, each the same way
+except for that factor:
+
+* ``default``: Alg. 1 samples (half-normal, sigma pi/4), L2 labels (the shipped prior's recipe);
+* ``posendf-sampler``: Pose-NDF's ambient noise instead of Alg. 1;
+* ``fm-sampler``: the FM-Dis interpolation samples (labels still by nearest-neighbour search);
+* ``wo-dq``: labels by the Euclidean quaternion (chord) distance instead of the geodesic one;
+* ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean.
+
+All are validated on the same set: Alg. 1 noise around body-val poses, labelled against
+body-train, each model against labels in its own norm. The table gives samples per second,
+the epoch (and seconds) at which each model first reached the default model's final validation
+error, and the validation error by distance bin (the L2 distance of the same samples, so rows
+are comparable). Every set and model is cached in ``--work`` and resumed.
+
+    python benchmarks/train.py [--samples 500000] [--epochs 12] [--work /tmp/nrdf-ablations]
+
+With the defaults this reproduces the shipped prior's recipe (about 80 minutes on 2 cores for all
+six models); ``--samples 100000 --epochs 6`` is a quicker, smaller version (results say which).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any, Dict, List
+
+import torch
+
+from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.math.quaternion import qmul
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.train import DISTANCE_BINS, TrainSettings, evaluate, train
+from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+#: name: (sampler of the training set, label norm)
+RUNS: Dict[str, Dict[str, str]] = {
+    "default": {"sampler": "alg1", "label": "l2"},
+    "posendf-sampler": {"sampler": "posendf", "label": "l2"},
+    "fm-sampler": {"sampler": "flow-matching", "label": "l2"},
+    "wo-dq": {"sampler": "alg1", "label": "chord"},
+    "l1-labels": {"sampler": "alg1", "label": "l1"},
+    "mean-labels": {"sampler": "alg1", "label": "mean"},
+}
+
+
+def _binned(model: NRDF, vs: TrainingSet, label: str) -> List[Dict[str, Any]]:
+    """Median relative error (own label norm) in bins of the samples' L2 label."""
+    x = qmul(vs.reference, vs.noisy)
+    own = vs.labels(label)
+    with torch.no_grad():
+        pred = torch.cat([model(x[i : i + 8192]) for i in range(0, x.shape[0], 8192)])
+    rel = (pred - own).abs() / own.clamp_min(1e-6)
+    l2 = vs.labels("l2")
+    rows = []
+    for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
+        m = (l2 >= lo) & (l2 < hi)
+        rows.append({"lo": lo, "hi": hi, "count": int(m.sum()), "median_rel": float(rel[m].median()) if m.any() else float("nan")})
+    return rows
+
+
+def main(argv=None) -> Dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--samples", type=int, default=500_000)
+    parser.add_argument("--val-samples", type=int, default=20_000)
+    parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--batch-size", type=int, default=512)
+    parser.add_argument("--candidates", type=int, default=1000)
+    parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS))
+    parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-ablations"))
+    parser.add_argument("--out", type=Path, default=RESULTS / "train.md")
+    args = parser.parse_args(argv)
+    args.work.mkdir(parents=True, exist_ok=True)
+
+    val_path = args.work / "val.npz"
+    if not val_path.exists():
+        build_training_set("body-val", val_path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set="body-train")
+    sets: Dict[str, Path] = {}
+    for name in args.only:
+        sampler = RUNS[name]["sampler"]
+        path = args.work / f"train-{sampler}.npz"
+        if sampler not in sets and not path.exists():
+            build_training_set("body-train", path, BuildSettings(samples=args.samples, sampler=sampler, candidates=args.candidates))
+        sets[sampler] = path
+
+    results: Dict[str, Any] = {}
+    for name in args.only:
+        run = RUNS[name]
+        folder = args.work / "models" / name
+        settings = TrainSettings(label=run["label"], epochs=args.epochs, batch_size=args.batch_size)
+        if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs:
+            train(sets[run["sampler"]], folder, settings, val_set=val_path)
+        history = read_config(folder)["metrics"]["history"]
+        results[name] = {"run": run, "history": history, "bins": _binned(NRDF.load(folder), TrainingSet.load(val_path), run["label"])}
+
+    target = results["default"]["history"][-1]["val"]["median_rel"] if "default" in results else None
+    lines = [
+        f"Body prior recipe and ablations: {args.samples:,} training samples, {args.epochs} epochs, batch {args.batch_size}; "
+        f"validation: {args.val_samples:,} Alg. 1 samples around body-val labelled against body-train "
+        "(each model against labels in its own norm; bins by the samples' L2 label).",
+        "",
+        "| model | sampler | label | samples/s | epochs (s) to default's val error | val median rel | clean val median f | "
+        + " | ".join(f"rel {lo:g}-{hi:g}" for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]))
+        + " |",
+        "|" + "---|" * (7 + len(DISTANCE_BINS) - 1),
+    ]
+    for name, r in results.items():
+        h = r["history"]
+        sps = sum(e["samples_per_second"] for e in h) / len(h)
+        reach = "-"
+        if target is not None:
+            for e in h:
+                if e["val"]["median_rel"] <= target + 1e-9:
+                    reach = f"{e['epoch']} ({sum(x['seconds'] for x in h[: e['epoch']]):.0f})"
+                    break
+            else:
+                reach = "not reached"
+        final = h[-1]["val"]
+        bins = " | ".join("-" if b["count"] == 0 else f"{b['median_rel']:.3f}" for b in r["bins"])
+        lines.append(
+            f"| {name} | {r['run']['sampler']} | {r['run']['label']} | {sps:,.0f} | {reach} | {final['median_rel']:.3f} | "
+            f"{final['clean_median']:.4f} | {bins} |"
+        )
+    table = "\n".join(lines)
+    print(table)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(table + "\n")
+    with atomic_path(args.out.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps({"settings": {k: str(v) for k, v in vars(args).items()}, "results": results}, indent=1))
+    return results
+
+
+if __name__ == "__main__":
+    started = time.perf_counter()
+    main()
+    print(f"total {time.perf_counter() - started:.0f} s")
