@@ -1,0 +1,206 @@
+"""Projecting poses onto a distance field's zero set, by RDFGrad or a baseline, through one call.
+
+``project(model, poses, method=...)`` runs every method through its standard solver on the same
+field and returns the same :class:`Projection`:
+
+* ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad` (Eq. 8) on a geoopt ``ManifoldParameter``
+  with exponential-map steps (``rgrad``, ``alpha``, ``step``, ``per_joint`` options);
+* ``"sgd-renorm"``: Pose-NDF's projection, ``torch.optim.SGD`` on a plain tensor with the step
+  ``alpha f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
+* ``"rsgd"`` / ``"radam"``: geoopt's ``RiemannianSGD`` / ``RiemannianAdam`` on ``sum f``
+  (``lr`` option);
+* ``"pymanopt-sd"`` / ``"pymanopt-cg"``: pymanopt's ``SteepestDescent`` (backtracking line
+  search) / ``ConjugateGradient`` on :class:`nrdf_manifolds.pymanopt.ProductQuaternion`, one
+  problem per pose, the network as a ``@pymanopt.function.pytorch`` cost.
+
+Every method stops a pose once its distance changes by less than ``tol`` between steps (pymanopt:
+its own criteria with ``min_step_size = tol``), or after ``max_steps``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, List
+
+import geoopt
+import numpy as np
+import torch
+
+from .manifolds.product_quaternion import ProductQuaternionExact
+from .math.quaternion import canonicalize, qnormalize
+from .math.validation import validate_pose
+from .optim.rdfgrad import RDFGrad
+
+__all__ = ["METHODS", "Projection", "project"]
+
+METHODS = ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg")
+
+
+@dataclass
+class Projection:
+    """Result of :func:`project`.
+
+    Attributes:
+        poses: ``(B, K, 4)`` projected poses.
+        distances: ``(B,)`` final field values.
+        steps: ``(B,)`` steps each pose moved.
+        history: ``(T, B)`` field values before each step (and after the last), NaN once a
+            pose has stopped (pymanopt: its logged costs).
+    """
+
+    poses: torch.Tensor
+    distances: torch.Tensor
+    steps: torch.Tensor
+    history: torch.Tensor
+
+
+def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
+    dtype = next(model.parameters()).dtype
+    return lambda x: model(x.to(dtype)).to(x.dtype)
+
+
+def _loop(x: torch.Tensor, f_of: Callable, step: Callable[[torch.Tensor, torch.Tensor], None], max_steps: int, tol: float):
+    """Shared driver for the torch solvers: per-pose stopping, steps and history."""
+    B = x.shape[0]
+    active = torch.ones(B, dtype=torch.bool)
+    steps = torch.zeros(B, dtype=torch.long)
+    prev = None
+    history: List[torch.Tensor] = []
+    for _ in range(max_steps + 1):
+        with torch.enable_grad():
+            f = f_of(x)
+        fd = f.detach()
+        if prev is not None:
+            active &= (prev - fd).abs() >= tol
+        history.append(torch.where(active, fd, torch.full_like(fd, float("nan"))))
+        prev = fd
+        if not bool(active.any()) or len(history) > max_steps:
+            break
+        step(f, active)
+        steps += active.long()
+    return fd, steps, torch.stack(history)
+
+
+def project(
+    model: torch.nn.Module,
+    poses: torch.Tensor,
+    *,
+    method: str = "rdfgrad",
+    max_steps: int = 100,
+    tol: float = 1e-5,
+    **options: Any,
+) -> Projection:
+    """Project ``poses (B, K, 4)`` (the model's joints, BVH convention) onto the model's zero set.
+
+    Options: ``rdfgrad``: ``alpha`` (1), ``step`` ("rdfgrad" | "polyak"), ``per_joint``,
+    ``rgrad`` ("exact" | "prop2"); ``sgd-renorm``: ``alpha`` (1); ``rsgd``: ``lr`` (0.1),
+    ``momentum`` (0); ``radam``: ``lr`` (0.01); pymanopt methods: ``rgrad`` ("exact").
+    The model's parameters are frozen meanwhile (no gradient accumulates in them).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown projection method {method!r}; expected one of {METHODS}")
+    frozen = [p for p in model.parameters() if p.requires_grad]
+    for p in frozen:
+        p.requires_grad_(False)
+    try:
+        return _project(model, poses, method, max_steps, tol, options)
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+
+
+def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps: int, tol: float, options: dict) -> Projection:
+    K = poses.shape[-2] if poses.dim() >= 2 else None
+    validate_pose(poses, getattr(model, "num_joints", K), name="poses")
+    if poses.dim() != 3:
+        raise ValueError(f"poses should be a batch (B, K, 4), got {tuple(poses.shape)}")
+    field = _field(model)
+    K = poses.shape[1]
+    start = canonicalize(qnormalize(poses.detach().clone()))
+
+    if method.startswith("pymanopt"):
+        return _pymanopt(field, start, method, max_steps, tol, options.get("rgrad", "exact"))
+
+    if method == "sgd-renorm":
+        alpha = options.get("alpha", 1.0)
+        x = start.clone().requires_grad_(True)
+        opt = torch.optim.SGD([x], lr=alpha)
+
+        def sgd_step(f, active):
+            opt.zero_grad()
+            f.sum().backward()
+            g = x.grad
+            norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
+            x.grad = torch.where((norm > 0) & active[:, None, None], f.detach()[:, None, None] * g / norm.clamp_min(1e-30), torch.zeros_like(g))
+            opt.step()
+            with torch.no_grad():
+                x.copy_(canonicalize(qnormalize(x)))
+
+        f, steps, history = _loop(x, field, sgd_step, max_steps, tol)
+        return Projection(x.detach(), f, steps, history)
+
+    rgrad = options.get("rgrad", "exact")
+    x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=rgrad))
+    if method == "rdfgrad":
+        opt = RDFGrad([x], alpha=options.get("alpha", 1.0), step=options.get("step", "rdfgrad"), per_joint=options.get("per_joint", False), tol=tol)
+
+        def rdf_step(f, active):
+            def closure():
+                opt.zero_grad()
+                value = field(x)
+                value.sum().backward()
+                return value
+
+            opt.step(closure)
+
+        # RDFGrad keeps its own stopping rule; the driver only records the field values.
+        f, _, history = _loop(x, field, rdf_step, max_steps, tol)
+        return Projection(x.detach(), f, opt.steps_taken(x), history)
+
+    if method == "rsgd":
+        opt = geoopt.optim.RiemannianSGD([x], lr=options.get("lr", 0.1), momentum=options.get("momentum", 0.0))
+    else:
+        opt = geoopt.optim.RiemannianAdam([x], lr=options.get("lr", 0.01))
+
+    def riemannian_step(f, active):
+        opt.zero_grad()
+        f.sum().backward()
+        x.grad.mul_(active[:, None, None].to(x.grad))  # stopped poses get no gradient
+        opt.step()
+
+    f, steps, history = _loop(x, field, riemannian_step, max_steps, tol)
+    return Projection(x.detach(), f, steps, history)
+
+
+def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: float, rgrad: str) -> Projection:
+    import pymanopt
+    from pymanopt.optimizers import ConjugateGradient, SteepestDescent
+
+    from .manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
+
+    manifold = PymanoptPQ(start.shape[1], rgrad=rgrad)
+
+    @pymanopt.function.pytorch(manifold)
+    def cost(x):
+        if x.requires_grad:  # pymanopt's gradient call
+            return field(x[None])[0]
+        with torch.no_grad():  # its cost call converts the value to numpy
+            return field(x[None])[0]
+
+    problem = pymanopt.Problem(manifold, cost)
+    solver = (SteepestDescent if method == "pymanopt-sd" else ConjugateGradient)(
+        max_iterations=max_steps, min_step_size=tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1
+    )
+    poses, dists, steps, costs = [], [], [], []
+    for pose in start.double().numpy():
+        result = solver.run(problem, initial_point=pose)
+        poses.append(torch.from_numpy(np.asarray(result.point)))
+        dists.append(float(result.cost))
+        steps.append(int(result.iterations))
+        logged = result.log.get("iterations", {}).get("cost") if result.log else None
+        costs.append([float(v) for v in logged] if logged else [float(result.cost)])
+    T = max(len(c) for c in costs)
+    history = torch.full((T, len(costs)), float("nan"), dtype=torch.float64)
+    for b, c in enumerate(costs):
+        history[: len(c), b] = torch.tensor(c, dtype=torch.float64)
+    return Projection(torch.stack(poses).to(start.dtype), torch.tensor(dists, dtype=start.dtype), torch.tensor(steps), history)
