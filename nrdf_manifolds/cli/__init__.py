@@ -12,9 +12,15 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
-from . import make_training_set, prepare, show, train
+from . import denoise, make_training_set, prepare, show, train
 
-COMMANDS = {"prepare": prepare, "show": show, "make-training-set": make_training_set, "train": train}
+COMMANDS = {
+    "prepare": prepare,
+    "show": show,
+    "make-training-set": make_training_set,
+    "train": train,
+    "denoise": denoise,
+}
 
 
 def build_parser() -> argparse.ArgumentParser:

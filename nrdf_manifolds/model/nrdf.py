@@ -218,7 +218,7 @@ class NRDF(nn.Module):
             raise PoseError(
                 f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the model takes "
                 f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
-                + (f"; missing {missing}" if missing else "; same joints in another order")
+                + (f"; missing {missing[:5]}{'...' if len(missing) > 5 else ''}" if missing else "; same joints in another order")
             )
 
     def select(self, source) -> torch.Tensor:

@@ -1,0 +1,51 @@
+"""``nrdf denoise`` on a corrupted real clip and on a pose set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data import PoseSet, load_bvh, write_bvh
+from nrdf_manifolds.math import qconj, qmul
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.sampling import sample
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
+WALK = CLIPS / "dataset-1_walk_normal_001.bvh"
+
+
+def test_denoise_a_corrupted_bvh_clip(tmp_path, capsys):
+    prior = NRDF.from_pretrained("body")
+    motion = load_bvh(WALK)
+    clean = prior.select(motion)
+    centred = qmul(qconj(prior.reference), clean)
+    noisy = sample(centred, clean.shape[0], generator=torch.Generator().manual_seed(0), sources=torch.arange(clean.shape[0]), sigma=0.3)
+    corrupted = tmp_path / "noisy.bvh"
+    write_bvh(motion, corrupted, quaternions=qmul(prior.reference, noisy.poses), joints=list(prior.joint_names))
+    out = tmp_path / "denoised.bvh"
+    assert main(["denoise", str(corrupted), "--out", str(out), "--quiet"]) == 0
+    assert "median f" in capsys.readouterr().out
+    before, after = load_bvh(corrupted), load_bvh(out)
+    torch.testing.assert_close(after.root_positions, before.root_positions)
+    hips = before.skeleton.index("Hips")
+    torch.testing.assert_close(after.quaternions[:, hips], before.quaternions[:, hips], atol=1e-5, rtol=0)
+    with torch.no_grad():
+        f_before, f_after = prior(prior.select(before)), prior(prior.select(after))
+    assert float(f_after.median()) < 0.1 * float(f_before.median())
+
+
+def test_denoise_a_pose_set_and_reject_a_mismatched_one(tmp_path, capsys):
+    out = tmp_path / "hand.npz"
+    val = PoseSet.from_asset("hand-val").subset(slice(0, 50))
+    src = val.save(tmp_path / "in.npz")
+    assert main(["denoise", str(src), "--model", "hand", "--out", str(out), "--quiet", "--max-steps", "20"]) == 0
+    back = PoseSet.load(out)
+    assert len(back) == 50 and back.recentered and back.joint_names == val.joint_names
+    assert main(["denoise", str(src), "--model", "body", "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
+    assert "the model takes 20" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
