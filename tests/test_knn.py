@@ -56,7 +56,7 @@ def reference(poses, queries):
 def train_poses() -> torch.Tensor:
     """bandai-1's training split (about 24k poses), when /work/shared is present."""
     if not (BANDAI1 / "splits.tsv").is_file():
-        pytest.skip("bandai-1 not available")
+        pytest.skip("needs ../shared/data/bandai-1 (raw clips the project does not ship)")
     with open(BANDAI1 / "splits.tsv") as fh:
         files = [r["file"] for r in csv.DictReader(fh, delimiter="\t") if r["split"] == "train"]
     return torch.cat([_body_poses(BANDAI1 / f) for f in files])
