@@ -10,6 +10,9 @@ from ._version import __version__
 from .data import Motion, PoseSet, Skeleton, load_bvh, write_bvh
 from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
+from .model import NRDF
+from .optim import RDFGrad
+from .project import project
 
 __all__ = [
     "__version__",
@@ -18,10 +21,13 @@ __all__ = [
     "BvhError",
     "HessianUnavailableError",
     "Motion",
+    "NRDF",
+    "RDFGrad",
     "PoseSet",
     "PoseSetError",
     "Skeleton",
     "load_bvh",
+    "project",
     "write_bvh",
     "NRDFError",
     "PoseError",
