@@ -136,6 +136,13 @@ def load_checkpoint(
             raise CheckpointError(f"{weights}: {k} has shape {tuple(v.shape)}, the configuration needs {tuple(expected[k].shape)}")
     model.load_state_dict(state)
     model.eval()
+    if config.get("skeleton"):
+        from ..data.skeleton import Skeleton
+
+        try:
+            model.skeleton = Skeleton.from_dict(config["skeleton"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{folder / CONFIG}: invalid skeleton ({exc})") from exc
     if with_extras:
         return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}
     return model

@@ -133,6 +133,9 @@ class NRDF(nn.Module):
     def __init__(self, config: NRDFConfig):
         super().__init__()
         self.config = config
+        #: The full :class:`~nrdf_manifolds.data.Skeleton` of the training data (for forward
+        #: kinematics in the tasks), set by :meth:`load` when the checkpoint records it.
+        self.skeleton = None
         K, H, E = config.num_joints, config.encoder_hidden, config.encoder_out
         ref = torch.tensor(config.reference, dtype=torch.float32) if config.reference is not None else None
         if ref is None:
