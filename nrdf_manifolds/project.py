@@ -70,9 +70,10 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable[[torch.Tensor, torch.T
         with torch.enable_grad():
             f = f_of(x)
         fd = f.detach()
+        # A pose's history ends with the value it stopped at, then NaN.
+        history.append(torch.where(active, fd, torch.full_like(fd, float("nan"))))
         if prev is not None:
             active &= (prev - fd).abs() >= tol
-        history.append(torch.where(active, fd, torch.full_like(fd, float("nan"))))
         prev = fd
         if not bool(active.any()) or len(history) > max_steps:
             break

@@ -49,3 +49,97 @@ def test_bad_input(setup):
         project(prior, noisy, method="newton")
     with pytest.raises(PoseError, match=r"K=20"):
         project(prior, noisy[:, :16])
+
+
+# Fixed-step rules promise descent only while the step is shorter than the distance left; near the
+# zero set a learned field is accurate to a few hundredths of a radian (model card), so there a
+# step may overshoot by that much. Each rule is checked while f is above the level where it may:
+# the line-search solvers everywhere; the others above 0.1 (0.2 for RSGD, whose fixed learning
+# rate times the field's steepest gradients, |grad f| up to ~10 off the data, is the longest step).
+MONOTONE = [
+    ("rdfgrad", dict(step="polyak"), 0.1),
+    ("rdfgrad", dict(step="rdfgrad", alpha=0.5), 0.1),
+    ("sgd-renorm", dict(alpha=1.0), 0.1),
+    ("rsgd", dict(lr=0.02), 0.2),
+    ("radam", dict(lr=0.01), 0.1),
+    ("pymanopt-sd", {}, 0.0),
+    ("pymanopt-cg", {}, 0.0),
+]
+
+
+@pytest.mark.parametrize("method,options,floor", MONOTONE, ids=[f"{m}-{'-'.join(map(str, o.values()))}" for m, o, _ in MONOTONE])
+def test_each_method_descends_within_its_rule(setup, method, options, floor):
+    prior, noisy = setup
+    h = project(prior, noisy, method=method, max_steps=30, **options).history.double()
+    before, after = h[:-1], h[1:]
+    checked = (before > floor) & ~torch.isnan(after)
+    assert int(checked.sum()) >= 12  # the rule is exercised on every pose at least once
+    assert float((after - before)[checked].max()) <= 1e-6
+    first, last = h[0], torch.stack([c[~torch.isnan(c)][-1] for c in h.T])
+    assert bool(((last < first) | (first <= floor)).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+@pytest.mark.parametrize("rgrad", ["exact", "prop2"])
+@pytest.mark.parametrize("step", ["rdfgrad", "polyak"])
+def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, step):
+    """Exp-map steps keep |q| = 1 by themselves over 60 steps (tol 0: no pose stops): float64 to
+    1e-12, float32 to 1e-6 (RDFGrad evaluates the exp map in float64; in float32 rounding alone
+    drifted 2.3e-6 in 60 steps)."""
+    import geoopt
+
+    from nrdf_manifolds import ProductQuaternionExact, RDFGrad
+    from nrdf_manifolds.math import qnormalize
+
+    prior, noisy = setup
+    x = geoopt.ManifoldParameter(qnormalize(noisy.to(dtype)), manifold=ProductQuaternionExact(20, rgrad=rgrad))
+    opt = RDFGrad([x], step=step, tol=0.0)
+
+    def closure():
+        opt.zero_grad()
+        f = prior(x.float()).to(dtype)
+        f.sum().backward()
+        return f
+
+    worst = 0.0
+    for _ in range(60):
+        opt.step(closure)
+        worst = max(worst, float((torch.linalg.vector_norm(x.detach(), dim=-1) - 1).abs().max()))
+    assert worst < (1e-6 if dtype == torch.float32 else 1e-12)
+    assert bool(torch.isfinite(x).all()) and int(opt.steps_taken(x).max()) > 5
+
+
+def test_steps_differ_across_the_batch_and_converged_poses_stop(setup):
+    prior, noisy = setup
+    on_manifold = PoseSet.from_asset("body-train").local_quaternions()[:4]
+    poses = torch.cat([noisy, on_manifold])
+    result = project(prior, poses, method="rdfgrad", step="polyak", max_steps=60)
+    steps = result.steps
+    assert len(set(steps.tolist())) > 2
+    # a stopped pose has NaN history afterwards and its final distance is the last one recorded
+    for b in range(poses.shape[0]):
+        col = result.history[:, b]
+        seen = col[~torch.isnan(col)]
+        assert len(seen) == int(steps[b]) + 1 or int(steps[b]) == 60
+        assert bool(torch.isnan(col[len(seen):]).all())
+    # training poses sit at f ~ 0: they stop within a few steps and never produce NaN
+    assert bool(torch.isfinite(result.poses).all()) and bool((steps[-4:] <= 5).all())
+
+
+def test_zero_field_and_zero_gradient_give_no_nan(setup):
+    _, noisy = setup
+
+    class Flat(torch.nn.Module):
+        """f = 0 everywhere: every pose already on the manifold, with g = 0."""
+
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.zeros(()))
+
+        def forward(self, x):
+            return self.w * x.sum(dim=(-2, -1))
+
+    for method in ("rdfgrad", "sgd-renorm", "rsgd", "radam"):
+        result = project(Flat(), noisy, method=method, max_steps=5)
+        assert bool(torch.isfinite(result.poses).all()) and bool(torch.isfinite(result.distances).all())
+        torch.testing.assert_close(result.poses.abs(), noisy.abs(), atol=1e-5, rtol=0)  # start normalised only

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -49,3 +50,21 @@ def test_denoise_a_pose_set_and_reject_a_mismatched_one(tmp_path, capsys):
     assert main(["denoise", str(src), "--model", "body", "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
     assert "the model takes 20" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_bvh_round_trip_changes_only_the_prior_joints_rotation_channels(tmp_path):
+    prior = NRDF.from_pretrained("body")
+    motion = load_bvh(WALK)
+    out = tmp_path / "denoised.bvh"
+    assert main(["denoise", str(WALK), "--out", str(out), "--quiet", "--max-steps", "10"]) == 0
+    after = load_bvh(out)
+    assert after.header == motion.header and after.values.shape == motion.values.shape
+    assert after.frame_time == motion.frame_time
+    changeable = set()
+    for joint in prior.joint_names:
+        changeable |= {c for name, c in motion.channel_columns(joint).items() if name.endswith("rotation")}
+    fixed = [c for c in range(motion.values.shape[1]) if c not in changeable]
+    assert len(fixed) > 0 and len(changeable) == 3 * len(prior.joint_names)
+    np.testing.assert_array_equal(after.values[:, fixed], motion.values[:, fixed])
+    moved = np.abs(after.values[:, sorted(changeable)] - motion.values[:, sorted(changeable)]).max()
+    assert moved > 1e-3  # the prior's joints were projected, not copied
