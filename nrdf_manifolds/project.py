@@ -59,27 +59,34 @@ def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     return lambda x: model(x.to(dtype)).to(x.dtype)
 
 
-def _loop(x: torch.Tensor, f_of: Callable, step: Callable[[torch.Tensor, torch.Tensor], None], max_steps: int, tol: float):
-    """Shared driver for the torch solvers: per-pose stopping, steps and history."""
+def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float):
+    """Shared driver for the torch solvers: per-pose stopping, steps and history.
+
+    Each step evaluates the field (forward and backward) on the poses still moving only, so
+    converged poses cost nothing more; ``step(f_active, f_all, active)`` gets that forward pass
+    (with its graph, rows ``active``) and the latest value of every pose.
+    """
     B = x.shape[0]
     active = torch.ones(B, dtype=torch.bool)
     steps = torch.zeros(B, dtype=torch.long)
-    prev = None
+    f_all = None
     history: List[torch.Tensor] = []
     for _ in range(max_steps + 1):
+        idx = active.nonzero().squeeze(1)
         with torch.enable_grad():
-            f = f_of(x)
-        fd = f.detach()
+            f_act = f_of(x if idx.numel() == B else x[idx])
+        prev = f_all
+        f_all = f_act.detach().clone() if prev is None else prev.clone().index_copy_(0, idx, f_act.detach())
         # A pose's history ends with the value it stopped at, then NaN.
-        history.append(torch.where(active, fd, torch.full_like(fd, float("nan"))))
+        history.append(torch.where(active, f_all, torch.full_like(f_all, float("nan"))))
         if prev is not None:
-            active &= (prev - fd).abs() >= tol
-        prev = fd
+            active &= (prev - f_all).abs() >= tol
         if not bool(active.any()) or len(history) > max_steps:
             break
-        step(f, active)
+        moving = active[idx]
+        step(f_act, f_all, active, idx, moving)
         steps += active.long()
-    return fd, steps, torch.stack(history)
+    return f_all, steps, torch.stack(history)
 
 
 def project(
@@ -127,15 +134,15 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
         x = start.clone().requires_grad_(True)
         opt = torch.optim.SGD([x], lr=alpha)
 
-        def sgd_step(f, active):
+        def sgd_step(f_act, f_all, active, idx, moving):
             opt.zero_grad()
-            f.sum().backward()
+            f_act.sum().backward()
             g = x.grad
             norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
-            x.grad = torch.where((norm > 0) & active[:, None, None], f.detach()[:, None, None] * g / norm.clamp_min(1e-30), torch.zeros_like(g))
+            x.grad = torch.where((norm > 0) & active[:, None, None], f_all[:, None, None] * g / norm.clamp_min(1e-30), torch.zeros_like(g))
             opt.step()
             with torch.no_grad():
-                x.copy_(canonicalize(qnormalize(x)))
+                x[idx] = canonicalize(qnormalize(x[idx]))
 
         f, steps, history = _loop(x, field, sgd_step, max_steps, tol)
         return Projection(x.detach(), f, steps, history)
@@ -145,12 +152,12 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
     if method == "rdfgrad":
         opt = RDFGrad([x], alpha=options.get("alpha", 1.0), step=options.get("step", "rdfgrad"), per_joint=options.get("per_joint", False), tol=tol)
 
-        def rdf_step(f, active):
+        def rdf_step(f_act, f_all, active, idx, moving):
             def closure():
+                # The driver's forward pass is this step's: back-propagate it, no second one.
                 opt.zero_grad()
-                value = field(x)
-                value.sum().backward()
-                return value
+                f_act.sum().backward()
+                return f_all
 
             opt.step(closure)
 
@@ -163,11 +170,14 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
     else:
         opt = geoopt.optim.RiemannianAdam([x], lr=options.get("lr", 0.01))
 
-    def riemannian_step(f, active):
+    def riemannian_step(f_act, f_all, active, idx, moving):
         opt.zero_grad()
-        f.sum().backward()
-        x.grad.mul_(active[:, None, None].to(x.grad))  # stopped poses get no gradient
+        (f_act * moving.to(f_act)).sum().backward()
+        stopped = ~active
+        frozen = x.detach()[stopped].clone()
         opt.step()
+        with torch.no_grad():
+            x[stopped] = frozen  # momentum would otherwise keep moving stopped poses
 
     f, steps, history = _loop(x, field, riemannian_step, max_steps, tol)
     return Projection(x.detach(), f, steps, history)
