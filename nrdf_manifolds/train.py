@@ -34,6 +34,7 @@ from tqdm import tqdm
 from ._version import __version__
 from .errors import NRDFError
 from .math.quaternion import qmul
+from .math.sphere import project_tangent
 from .model.checkpoint import CONFIG, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
 from .model.nrdf import NRDF, NRDFConfig, pose_features
 from .training_data import LABELS, TrainingSet
@@ -66,6 +67,8 @@ class TrainSettings:
     encoder_out: int = 16
     decoder: Sequence[int] = (512, 256, 128)
     val_samples: int = 20000
+    eikonal_weight: float = 0.0
+    eikonal_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
@@ -75,6 +78,31 @@ class TrainSettings:
             raise TrainingError("epochs and batch size must be positive")
         if not 0 <= self.clean_fraction <= 1 or self.clean_weight < 0 or self.lr <= 0:
             raise TrainingError("clean_fraction in [0, 1], clean_weight >= 0 and lr > 0 are required")
+        if self.eikonal_weight < 0 or not 0 < self.eikonal_fraction <= 1:
+            raise TrainingError("eikonal_weight >= 0 and eikonal_fraction in (0, 1] are required")
+        if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
+            raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")
+
+
+#: Riemannian gradient norm of the exact distance field, away from the data and its medial axis,
+#: as a function of K: each joint's distance has a unit gradient, and the pose norm combines them.
+EIKONAL_NORM = {"l2": lambda K: 1.0, "l1": lambda K: math.sqrt(K), "mean": lambda K: 1.0 / math.sqrt(K)}
+
+
+def eikonal_penalty(net: torch.nn.Module, x: torch.Tensor, target: float) -> torch.Tensor:
+    r"""Mean of :math:`(\lVert \operatorname{grad} f(x) \rVert - c)^2` over poses ``x (B, K, 4)``.
+
+    ``grad f`` is the exact Riemannian gradient (the Euclidean gradient projected onto each
+    joint's tangent space), its norm taken over the pose's K joints; ``c`` is the exact field's
+    (:data:`EIKONAL_NORM`). Differentiable in the network's weights (double back-propagation).
+    An exact field has this norm almost everywhere; a network fitted to labels only is free to be
+    much steeper between the samples (the shipped prior before this term: median 1.24, 99th
+    percentile 11.9 on noisy held-out poses), which is what makes Eq. 8's step overshoot.
+    """
+    x = x.detach().requires_grad_(True)
+    (g,) = torch.autograd.grad(net(x).sum(), x, create_graph=True)
+    rg = project_tangent(x, g)
+    return (torch.linalg.vector_norm(rg, dim=(-2, -1)) - target).square().mean()
 
 
 # ---------------------------------------------------------------------------- data
@@ -190,6 +218,9 @@ def train(
     if device == "cuda" and not torch.cuda.is_available():
         raise TrainingError("--device cuda requested but CUDA is not available")
     rank, world, dist = _distributed(device)
+    if world > 1 and settings.eikonal_weight > 0:
+        # DDP's gradient hooks do not cover the double back-propagation of the eikonal term.
+        raise TrainingError("the eikonal term is single-process only; train without torchrun or with eikonal_weight 0")
     if device == "cuda" and world > 1:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", rank)))
     dev = torch.device(device)
@@ -218,7 +249,9 @@ def train(
         reference=tuple(tuple(r) for r in ts.reference.tolist()),
         feature_mean=feats.mean(0).tolist(),
         feature_scale=feats.std(0).clamp_min(1e-2).tolist(),
+        output_scale=float(ts.labels(settings.label).median().clamp_min(1e-6)),
     )
+    eikonal_target = EIKONAL_NORM[settings.label](len(ts.joint_names)) if settings.eikonal_weight > 0 else 0.0
     model = NRDF(config).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed + 1)
@@ -228,6 +261,9 @@ def train(
     if (out / CONFIG).exists():
         saved = read_config(out)
         facts = saved.get("provenance", {}).get("training")
+        if isinstance(facts, dict) and isinstance(facts.get("settings"), dict):
+            # settings added since the checkpoint was written take their defaults
+            facts = {**facts, "settings": {**json.loads(json.dumps(asdict(TrainSettings()))), **facts["settings"]}}
         if facts != json.loads(json.dumps(run_facts)):
             raise TrainingError(f"{out} holds a checkpoint of another training run; choose another --out or delete it")
         loaded, cfg, extras = load_checkpoint(out, with_extras=True)
@@ -284,6 +320,9 @@ def train(
             loss = (pred[: xb.shape[0]] - yb).abs().mean()
             if cb.shape[0]:
                 loss = loss + settings.clean_weight * pred[xb.shape[0] :].mean()
+            if settings.eikonal_weight > 0:
+                n_eik = max(1, int(round(xb.shape[0] * settings.eikonal_fraction)))
+                loss = loss + settings.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -339,6 +378,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden)
     p.add_argument("--encoder-out", type=int, default=d.encoder_out)
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
+    p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -348,7 +388,7 @@ def run(args: argparse.Namespace) -> int:
         label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0,
         batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
         lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
-        decoder=tuple(args.decoder),
+        decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
     )
     model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
     if model is not None and not args.quiet:

@@ -123,3 +123,50 @@ def test_cli_errors(sets, tmp_path, capsys):
     assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--epochs", "0"]) == 2
     assert "must be positive" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
+
+
+@pytest.mark.parametrize("norm", ["l2", "l1", "mean"])
+def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
+    from nrdf_manifolds.math import pose_distance, random_quaternion
+    from nrdf_manifolds.train import EIKONAL_NORM, eikonal_penalty
+
+    K = 6
+    target = random_quaternion(K, generator=gen, dtype=torch.float64)
+
+    class Exact(torch.nn.Module):
+        def __init__(self, scale):
+            super().__init__()
+            self.scale = scale
+
+        def forward(self, x):
+            return self.scale * pose_distance(x, target, norm)
+
+    # away from the target and from every joint's antipode the exact field's gradient norm is c
+    x = random_quaternion(64, K, generator=gen, dtype=torch.float64)
+    c = EIKONAL_NORM[norm](K)
+    assert float(eikonal_penalty(Exact(1.0), x, c).detach()) < 1e-12
+    torch.testing.assert_close(eikonal_penalty(Exact(3.0), x, c), torch.tensor((2 * c) ** 2, dtype=torch.float64))
+
+
+def test_eikonal_settings_are_checked():
+    with pytest.raises(TrainingError, match="eikonal term needs a label norm"):
+        TrainSettings(label="chord", eikonal_weight=0.1)
+    with pytest.raises(TrainingError, match="eikonal_weight >= 0"):
+        TrainSettings(eikonal_weight=-1.0)
+
+
+def test_training_with_the_eikonal_term_keeps_the_gradient_norm_near_one(sets, tmp_path):
+    from nrdf_manifolds.manifolds import ProductQuaternionExact
+
+    train_set, val_set = sets
+    from nrdf_manifolds.math import qmul
+
+    vs = TrainingSet.load(val_set)
+    x = qmul(vs.reference, vs.noisy[:500])
+    spread = {}
+    for w in (0.0, 1.0):
+        model = train(train_set, tmp_path / f"m{w}", TrainSettings(epochs=3, eikonal_weight=w, **SMALL), val_set=val_set, progress=False)
+        f, g = model.distance_and_grad(x)
+        n = ProductQuaternionExact(model.num_joints).egrad2rgrad(x, g).flatten(1).norm(dim=1)
+        spread[w] = float((n - 1).abs().median())
+    assert spread[1.0] < 0.5 * spread[0.0]

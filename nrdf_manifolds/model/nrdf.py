@@ -49,6 +49,9 @@ class NRDFConfig:
         encoder_hidden / encoder_out: per-joint encoder widths.
         decoder: hidden widths of the decoder MLP.
         reference: ``K`` re-centring quaternions ``(w, x, y, z)`` (identity if not re-centred).
+        feature_mean / feature_scale: ``(K, 10)`` standardisation of the per-joint features.
+        output_scale: the output is ``output_scale * softplus(decoder)`` (training sets it to the
+            median training label, so the decoder's target is O(1) for every label norm).
 
     Defaults: encoders 10+16 -> 32 -> 16 per joint and a 320 -> 512 -> 256 -> 128 -> 1 decoder
     for K = 20, about 0.36 M parameters (1.4 MB): a forward and backward pass over a batch of
@@ -65,6 +68,7 @@ class NRDFConfig:
     reference: Optional[Tuple[Tuple[float, float, float, float], ...]] = None
     feature_mean: Optional[Tuple[Tuple[float, ...], ...]] = None
     feature_scale: Optional[Tuple[Tuple[float, ...], ...]] = None
+    output_scale: float = 1.0
     extra: Dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -91,6 +95,9 @@ class NRDFConfig:
                 object.__setattr__(self, name, value)
         if min(self.encoder_hidden, self.encoder_out, *self.decoder) < 1:
             raise ValueError("all widths must be positive")
+        object.__setattr__(self, "output_scale", float(self.output_scale))
+        if not (self.output_scale > 0 and self.output_scale < float("inf")):
+            raise ValueError(f"output_scale must be positive and finite, got {self.output_scale}")
 
     @property
     def num_joints(self) -> int:
@@ -210,7 +217,10 @@ class NRDF(nn.Module):
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         codes = self.encode(poses)
-        return nn.functional.softplus(self.decoder(codes.flatten(-2))).squeeze(-1)
+        # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
+        # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the
+        # Softplus into its flat tail within an epoch and the model predicted 0 everywhere.
+        return self.config.output_scale * nn.functional.softplus(self.decoder(codes.flatten(-2))).squeeze(-1)
 
     # ------------------------------------------------------------------ joints and files
     def check_joints(self, names: Sequence[str], what: str = "input") -> None:
