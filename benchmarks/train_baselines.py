@@ -1,0 +1,114 @@
+"""Train the baseline priors of the generation benchmark (paper Table 2) into a work folder.
+
+* ``gmm-body`` / ``gmm-hand``: :func:`nrdf_manifolds.baselines.fit_gmm` on body-train / hand-train
+  (8 full-covariance components over re-centred rotation vectors);
+* ``vae-body`` / ``vae-hand``: :func:`nrdf_manifolds.baselines.fit_vae` (VPoser-style, latent 32,
+  beta 0.01, 40 epochs);
+* ``posendf-body`` / ``posendf-hand``: the Pose-NDF-style distance field, an NRDF trained on
+  Pose-NDF's sampler (``benchmarks/train.py``'s ``posendf-sampler`` ablation: L2 labels,
+  ``--posendf-samples`` samples, ``--posendf-epochs`` epochs). For the body, an existing ablation
+  model (``--posendf-body-from``, default ``/tmp/nrdf-ablations/models/posendf-sampler``) is
+  copied instead of trained again.
+
+Every prior is a folder ``WORK/<name>``; existing ones are kept (delete a folder to retrain it).
+
+    python benchmarks/train_baselines.py [--work /tmp/nrdf-baselines] [--only gmm-body vae-hand ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Dict
+
+import torch
+
+from nrdf_manifolds.baselines import GMMSettings, VAESettings, fit_gmm, fit_vae
+from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.model import NRDF
+
+NAMES = ("gmm-body", "vae-body", "gmm-hand", "vae-hand", "posendf-body", "posendf-hand")
+
+
+def _done(folder: Path) -> bool:
+    return (folder / "config.json").is_file()
+
+
+def _posendf(body: str, folder: Path, work: Path, samples: int, epochs: int, candidates: int) -> None:
+    from nrdf_manifolds.train import TrainSettings, train
+    from nrdf_manifolds.training_data import BuildSettings, build_training_set
+
+    sets = work / "sets"
+    sets.mkdir(parents=True, exist_ok=True)
+    train_path, val_path = sets / f"{body}-posendf-{samples}.npz", sets / f"{body}-val.npz"
+    if not train_path.exists():
+        build_training_set(f"{body}-train", train_path, BuildSettings(samples=samples, sampler="posendf", candidates=candidates))
+    if not val_path.exists():
+        # Validation as in benchmarks/train.py: Alg. 1 noise around held-out poses, labelled
+        # against the training poses.
+        build_training_set(f"{body}-val", val_path, BuildSettings(samples=5000, seed=1, candidates=candidates), label_set=f"{body}-train")
+    train(train_path, folder, TrainSettings(label="l2", epochs=epochs, batch_size=512), val_set=val_path)
+
+
+def main(argv=None) -> Dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-baselines"))
+    parser.add_argument("--only", nargs="+", choices=NAMES, default=list(NAMES))
+    parser.add_argument("--vae-epochs", type=int, default=VAESettings().epochs)
+    parser.add_argument("--vae-beta", type=float, default=VAESettings().beta)
+    parser.add_argument("--gmm-components", type=int, default=GMMSettings().n_components)
+    parser.add_argument("--posendf-samples", type=int, default=100_000)
+    parser.add_argument("--posendf-epochs", type=int, default=6)
+    parser.add_argument("--posendf-candidates", type=int, default=1000)
+    parser.add_argument("--posendf-body-from", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    args.work.mkdir(parents=True, exist_ok=True)
+
+    summary_path = args.work / "summary.json"
+    summary: Dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    for name in args.only:
+        kind, body = name.split("-")
+        folder = args.work / name
+        if _done(folder):
+            print(f"{name}: present in {folder}, kept")
+            summary.setdefault(name, {"folder": str(folder), "trained": False})
+            continue
+        started = time.perf_counter()
+        poses = PoseSet.from_asset(f"{body}-train")
+        joints = NRDF.from_pretrained(body).joint_names  # the baselines take the shipped prior's joints, in its order
+        if kind == "gmm":
+            settings = GMMSettings(n_components=args.gmm_components)
+            fit_gmm(poses, settings, joint_names=joints).save(folder)
+        elif kind == "vae":
+            settings = VAESettings(epochs=args.vae_epochs, beta=args.vae_beta)
+            fit_vae(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
+        elif body == "body" and _done(args.posendf_body_from):
+            shutil.copytree(args.posendf_body_from, folder)
+            settings = {"copied_from": str(args.posendf_body_from)}
+        else:
+            settings = {"samples": args.posendf_samples, "epochs": args.posendf_epochs}
+            _posendf(body, folder, args.work, args.posendf_samples, args.posendf_epochs, args.posendf_candidates)
+        seconds = time.perf_counter() - started
+        print(f"{name}: {seconds:.1f} s -> {folder}")
+        summary[name] = {
+            "folder": str(folder),
+            "trained": True,
+            "seconds": round(seconds, 1),
+            "settings": asdict(settings) if hasattr(settings, "__dataclass_fields__") else settings,
+        }
+    with atomic_path(summary_path) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    main()
+    print(f"total {time.perf_counter() - started:.0f} s")

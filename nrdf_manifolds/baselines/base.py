@@ -1,0 +1,265 @@
+r"""The interface every baseline pose prior implements, and its file format.
+
+A :class:`PosePrior` models the ``K`` prior joints of one skeleton (local rotations in the BVH
+rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
+:class:`~nrdf_manifolds.model.NRDF`:
+
+* ``cost(poses (..., K, 4)) -> (...)``: differentiable, lower = more plausible (each prior says
+  what its cost is and whether it is ``>= 0``); also ``forward``;
+* ``sample(n, generator=None) -> (n, K, 4)``: unit quaternions with ``w >= 0``;
+* ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
+  model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
+  locus, DESIGN.md section 3a);
+* ``save(folder)`` / ``load(folder)``.
+
+Files: a folder with ``prior.safetensors`` (the tensors; safetensors never executes code) and
+``config.json`` (format and version, the prior's settings, joint names, provenance, metrics and
+the SHA-256 of the tensor file, so that a tensor file from another prior, a truncated or an
+edited one is refused). Both are written atomically, the tensors first. Never pickled.
+"""
+
+from __future__ import annotations
+
+import abc
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, Union
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from .._version import __version__
+from ..errors import NRDFError, PoseError
+from ..io import atomic_path
+from ..math.mean import karcher_mean
+from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
+from ..math.validation import validate_pose
+
+__all__ = ["BaselineFileError", "PosePrior", "load_prior", "training_poses", "TENSORS", "CONFIG"]
+
+TENSORS = "prior.safetensors"
+CONFIG = "config.json"
+PathLike = Union[str, os.PathLike]
+
+
+class BaselineFileError(NRDFError, ValueError):
+    """A saved baseline prior is missing, truncated, edited, or of another kind or shape."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+#: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
+_REGISTRY: Dict[str, Type["PosePrior"]] = {}
+
+
+class PosePrior(nn.Module, abc.ABC):
+    """Base class of the baseline priors (module docstring).
+
+    Subclasses set ``FORMAT`` (the ``config.json`` format string), implement :meth:`cost`,
+    :meth:`sample`, :meth:`_settings` (JSON-serialisable constructor arguments) and
+    ``_from_settings``; their state (parameters and buffers) is what is saved.
+    """
+
+    FORMAT: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.FORMAT:
+            _REGISTRY[cls.FORMAT] = cls
+
+    def __init__(self, joint_names: Sequence[str], reference: Optional[torch.Tensor] = None) -> None:
+        super().__init__()
+        names = tuple(str(n) for n in joint_names)
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"joint_names should be unique and non-empty, got {list(names)}")
+        self._joint_names = names
+        K = len(names)
+        ref = torch.zeros(K, 4)
+        ref[:, 0] = 1
+        if reference is not None:
+            reference = torch.as_tensor(reference, dtype=torch.float32)
+            validate_pose(reference, K, name="reference", atol=1e-3)
+            if reference.shape != (K, 4):
+                raise PoseError(f"reference should be ({K}, 4) unit quaternions, got {tuple(reference.shape)}")
+            ref = canonicalize(qnormalize(reference))
+        self.register_buffer("reference", ref)
+        #: Free-form facts saved with the prior (training data, timings).
+        self.provenance: Dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ joints
+    @property
+    def joint_names(self) -> Tuple[str, ...]:
+        return self._joint_names
+
+    @property
+    def num_joints(self) -> int:
+        return len(self._joint_names)
+
+    def check_poses(self, poses: torch.Tensor, name: str = "poses") -> torch.Tensor:
+        """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``poses`` is ``(..., K, 4)``
+        finite unit quaternions (norms within 1e-3 of 1); returns it."""
+        return validate_pose(poses, self.num_joints, name=name, atol=1e-3)
+
+    def recentre(self, poses: torch.Tensor) -> torch.Tensor:
+        r""":math:`q'_j = \bar r_j \otimes q_j`, canonicalised to ``w >= 0`` (``(..., K, 4)``)."""
+        return canonicalize(qmul(qconj(self.reference.to(poses)), poses))
+
+    def uncentre(self, centred: torch.Tensor) -> torch.Tensor:
+        r""":math:`q_j = r_j \otimes q'_j`, canonicalised (the inverse of :meth:`recentre`)."""
+        return canonicalize(qmul(self.reference.to(centred), centred))
+
+    # ------------------------------------------------------------------ the interface
+    @abc.abstractmethod
+    def cost(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(...)`` differentiable cost of ``poses (..., K, 4)``; lower = more plausible."""
+
+    @abc.abstractmethod
+    def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """``(n, K, 4)`` unit quaternions (``w >= 0``) drawn from the prior."""
+
+    def forward(self, poses: torch.Tensor) -> torch.Tensor:
+        return self.cost(poses)
+
+    @abc.abstractmethod
+    def _settings(self) -> Dict[str, Any]:
+        """JSON-serialisable constructor arguments (beyond joint names)."""
+
+    @classmethod
+    @abc.abstractmethod
+    def _from_settings(cls, joint_names: Sequence[str], settings: Mapping[str, Any]) -> "PosePrior":
+        """An untrained instance with the given settings (its tensors are then loaded)."""
+
+    def _validate_state(self, path: Path) -> None:
+        """Subclass hook: raise :class:`BaselineFileError` if the loaded tensors are invalid."""
+
+    # ------------------------------------------------------------------ files
+    def save(self, folder: PathLike, *, metrics: Optional[Mapping[str, Any]] = None) -> Path:
+        """Write the prior to ``folder`` (created if needed; see the module docstring)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        with atomic_path(folder / TENSORS) as tmp:
+            save_file(tensors, str(tmp))
+        config = {
+            "format": self.FORMAT,
+            "version": self.VERSION,
+            "library": f"nrdf-manifolds {__version__}",
+            "joint_names": list(self.joint_names),
+            "settings": self._settings(),
+            "provenance": dict(self.provenance),
+            "metrics": dict(metrics or {}),
+            "tensors_sha256": _sha256(folder / TENSORS),
+        }
+        with atomic_path(folder / CONFIG) as tmp:
+            tmp.write_text(json.dumps(config, indent=1))
+        return folder
+
+    @classmethod
+    def load(cls, folder: PathLike) -> "PosePrior":
+        """Read and validate a prior written by :meth:`save`. ``PosePrior.load`` accepts any
+        kind; ``GMMPrior.load`` / ``VAEPrior.load`` refuse a folder holding another kind."""
+        folder = Path(folder)
+        config = read_config(folder)
+        kind = _REGISTRY.get(config.get("format"))
+        if kind is None:
+            raise BaselineFileError(f"{folder / CONFIG}: unknown prior format {config.get('format')!r}; known: {sorted(_REGISTRY)}")
+        if cls is not PosePrior and kind is not cls:
+            raise BaselineFileError(f"{folder}: holds a {kind.__name__} ({config['format']}), not a {cls.__name__}")
+        if config.get("version") != kind.VERSION:
+            raise BaselineFileError(f"{folder / CONFIG}: unsupported {kind.__name__} version {config.get('version')!r}")
+        path = folder / TENSORS
+        if not path.is_file():
+            raise BaselineFileError(f"{folder}: tensor file {TENSORS} is missing")
+        if _sha256(path) != config.get("tensors_sha256"):
+            raise BaselineFileError(f"{path}: does not match {CONFIG} (truncated, edited or from another prior)")
+        try:
+            prior = kind._from_settings(config["joint_names"], config["settings"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BaselineFileError(f"{folder / CONFIG}: invalid settings ({exc})") from exc
+        try:
+            tensors = load_file(str(path))
+        except (SafetensorError, OSError) as exc:
+            raise BaselineFileError(f"{path}: unreadable tensors ({exc})") from exc
+        expected = prior.state_dict()
+        missing, unexpected = set(expected) - set(tensors), set(tensors) - set(expected)
+        if missing or unexpected:
+            raise BaselineFileError(f"{path}: tensors do not fit the settings (missing {sorted(missing)}, unexpected {sorted(unexpected)})")
+        for k, v in tensors.items():
+            if v.shape != expected[k].shape:
+                raise BaselineFileError(f"{path}: {k} has shape {tuple(v.shape)}, the settings need {tuple(expected[k].shape)}")
+            if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                raise BaselineFileError(f"{path}: {k} contains NaN or infinite values")
+        prior.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()})
+        ref_off = float((torch.linalg.vector_norm(prior.reference, dim=-1) - 1).abs().max())
+        if ref_off > 1e-3:
+            raise BaselineFileError(f"{path}: reference rotations are not unit quaternions (| |r| - 1 | up to {ref_off:.3g})")
+        prior._validate_state(path)
+        prior.provenance = dict(config.get("provenance") or {})
+        prior.eval()
+        return prior
+
+
+def read_config(folder: PathLike) -> Dict[str, Any]:
+    """The ``config.json`` of a saved prior, checked to be one."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BaselineFileError(f"{folder}: no such prior folder")
+    path = folder / CONFIG
+    try:
+        config = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BaselineFileError(f"{folder}: not a saved prior (no {CONFIG})") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BaselineFileError(f"{path}: unreadable or corrupted ({exc})") from exc
+    if not isinstance(config, dict) or not str(config.get("format", "")).startswith("nrdf_manifolds."):
+        raise BaselineFileError(f"{path}: not a saved baseline prior")
+    return config
+
+
+def load_prior(folder: PathLike) -> PosePrior:
+    """Load any saved baseline prior (its kind is read from ``config.json``)."""
+    return PosePrior.load(folder)
+
+
+def training_poses(
+    poses: Any, joint_names: Optional[Sequence[str]] = None, reference: Optional[torch.Tensor] = None
+) -> Tuple[torch.Tensor, Tuple[str, ...], torch.Tensor]:
+    """``(poses (N, K, 4) float32, joint names, reference (K, 4))`` for fitting a prior.
+
+    ``poses`` is a :class:`~nrdf_manifolds.data.PoseSet` (its BVH-convention rotations, joint
+    names and re-centring reference; ``joint_names`` may pick and order a subset, e.g.
+    ``model.joint_names``) or a tensor of BVH-convention rotations (then ``joint_names`` is
+    required and ``reference`` defaults to the per-joint Karcher mean of the poses).
+    """
+    from ..data.poseset import PoseSet, select_joints
+
+    if isinstance(poses, PoseSet):
+        names = tuple(joint_names) if joint_names is not None else poses.joint_names
+        local = select_joints(poses, names)
+        if reference is None:
+            pos = {n: i for i, n in enumerate(poses.joint_names)}
+            reference = poses.reference[[pos[n] for n in names]]
+    else:
+        if joint_names is None:
+            raise ValueError("fitting a prior on a tensor of poses needs joint_names")
+        names = tuple(joint_names)
+        local = poses
+    if not isinstance(local, torch.Tensor):
+        raise PoseError(f"poses should be a PoseSet or a tensor (N, K, 4), got {type(local).__name__}")
+    validate_pose(local, len(names), name="poses", atol=1e-3)
+    if local.dim() != 3 or local.shape[0] < 2:
+        raise PoseError(f"poses should be (N, {len(names)}, 4) with N >= 2, got {tuple(local.shape)}")
+    local = qnormalize(local.detach().to(torch.float32))
+    ref = karcher_mean(local) if reference is None else torch.as_tensor(reference, dtype=torch.float32)
+    return local, names, ref

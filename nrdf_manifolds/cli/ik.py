@@ -1,0 +1,240 @@
+"""``nrdf ik``: complete a pose from partial joint observations (several hypotheses).
+
+Input (``--observed``), positions in the skeleton's units (cm for the body, about 10 cm per unit
+for the hand), for the joints of the model's skeleton (``nrdf ik --model body --list-joints``):
+
+* ``.npz``: ``positions`` ``(J, 3)`` float for every skeleton joint, in skeleton order, and
+  ``visible`` ``(J,)`` bool; optional ``joint_names`` ``(J,)`` str to check the order. Rows of
+  invisible joints are ignored (NaN allowed).
+* ``.json``: ``{"positions": {"Hand_L": [x, y, z], ...}}`` (the named joints are the visible
+  ones), or ``{"positions": [[x, y, z], ...], "visible": [true, ...]}`` in skeleton order
+  (``null`` rows allowed for invisible joints).
+* ``.bvh`` with ``--frame F``: the joint positions of that frame of a clip on the model's skeleton
+  (a real pose to hide joints from, for demos); ``--setting`` then says which joints stay visible
+  (default all) and the PNG draws the true pose in grey under each hypothesis.
+
+``--setting`` (``occluded-arm``, ``end-effectors``, ``occluded-legs``; hand: ``fingertips``)
+further hides joints of any input: a joint is observed when the input has it and the setting
+keeps it.
+
+Output: a pose set (``.npz``, :class:`~nrdf_manifolds.data.PoseSet`, written atomically) with one
+pose per hypothesis (the model's joints; ``nrdf show`` draws them); its provenance ``"ik"``
+records per hypothesis the root position and rotation, the visible-joint MPJPE (cm), whether
+the stop was reached, the iterations and the prior's value. ``--png`` also draws them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Optional, Tuple
+
+import numpy as np
+
+from ..errors import NRDFError
+from ._paths import check_output_file
+
+
+def add_parser(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser(
+        "ik",
+        help="complete poses from partial joint positions (IK with a prior)",
+        description=(
+            "Solve inverse kinematics from the observed joint positions of --observed (npz, json, or a BVH "
+            "frame) with the prior as a loss term (paper Sec. 5.3): several diverse hypotheses, each "
+            "stopping once the visible joints are within --stop-cm. See the module documentation for "
+            "the input formats."
+        ),
+    )
+    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
+    p.add_argument("--observed", type=Path, help="observations: .npz, .json or .bvh (with --frame)")
+    p.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
+    p.add_argument("--frame", type=int, default=None, help="frame of a BVH input (0-based)")
+    from ..tasks.ik import SETTING_DESCRIPTIONS
+
+    settings = "; ".join(f"{k}: {v}" for k, v in SETTING_DESCRIPTIONS.items() if k != "all")
+    p.add_argument("--setting", default=None, help=f"hide joints by a named setting ({settings})")
+    p.add_argument("--hypotheses", type=int, default=8, help="number of solutions (default 8)")
+    p.add_argument("--prior", choices=("nrdf", "none"), default="nrdf", help="nrdf: the model with RDFGrad (default); none: no prior")
+    p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration (default 1: a full projection after each data step)")
+    p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm, default 3)")
+    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
+    p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
+    p.add_argument("--list-joints", action="store_true", help="print the skeleton's joints in order and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def _load_model(name: str):
+    from ..model import NRDF
+    from ..model.checkpoint import PRETRAINED
+
+    return NRDF.from_pretrained(name) if name in PRETRAINED and not Path(name).exists() else NRDF.load(name)
+
+
+def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
+    from ..io import read_npz
+
+    arrays = read_npz(path, NRDFError, "observation file", ("positions", "visible"))
+    if "joint_names" in arrays:
+        given = tuple(str(n) for n in np.asarray(arrays["joint_names"]).reshape(-1))
+        if given != names:
+            raise NRDFError(f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)")
+    positions, visible = arrays["positions"], arrays["visible"]
+    if not np.issubdtype(positions.dtype, np.number):
+        raise NRDFError(f"{path}: positions should be numbers, got dtype {positions.dtype}")
+    return positions.astype(np.float64), visible
+
+
+def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise NRDFError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or "positions" not in data:
+        raise NRDFError(f"{path}: expected an object with 'positions' (see `nrdf ik --help`)")
+    J = len(names)
+    given = data["positions"]
+    positions = np.full((J, 3), np.nan)
+    if isinstance(given, dict):
+        unknown = [n for n in given if n not in names]
+        if unknown:
+            raise NRDFError(f"{path}: unknown joints {unknown[:5]}; the skeleton's joints are {', '.join(names)}")
+        visible = np.zeros(J, dtype=bool)
+        for name, xyz in given.items():
+            row = np.asarray(xyz, dtype=object)
+            if row.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+                raise NRDFError(f"{path}: position of {name} should be three numbers, got {xyz!r}")
+            positions[names.index(name)] = np.asarray(xyz, dtype=np.float64)
+            visible[names.index(name)] = True
+        return positions, visible
+    if not isinstance(given, list) or "visible" not in data:
+        raise NRDFError(f"{path}: 'positions' should be an object {{joint: [x, y, z]}}, or a list with a 'visible' list")
+    if len(given) != J:
+        raise NRDFError(f"{path}: 'positions' has {len(given)} rows, the skeleton has {J} joints")
+    for j, xyz in enumerate(given):
+        if xyz is None:
+            continue
+        if not isinstance(xyz, list) or len(xyz) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xyz):
+            raise NRDFError(f"{path}: row {j} ({names[j]}) should be three numbers or null, got {xyz!r}")
+        positions[j] = xyz
+    visible = data["visible"]
+    if not isinstance(visible, list) or not all(isinstance(v, bool) for v in visible):
+        raise NRDFError(f"{path}: 'visible' should be a list of true/false")
+    return positions, np.asarray(visible, dtype=bool)
+
+
+def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
+    from ..data import load_bvh
+
+    if frame is None:
+        raise NRDFError(f"{path}: a BVH input needs --frame (which frame's joint positions to observe)")
+    motion = load_bvh(path)
+    if not 0 <= frame < motion.num_frames:
+        raise NRDFError(f"{path}: --frame {frame} out of range for {motion.num_frames} frames")
+    missing = [n for n in skeleton.names if n not in motion.skeleton.names]
+    if missing:
+        raise NRDFError(f"{path}: the clip lacks the model's joints {missing[:5]}")
+    # The file's own forward kinematics; the joints the model's skeleton drops (Bandai's fixed
+    # joint_Root) carry no rotation or translation, so the remaining positions are unchanged.
+    world = motion.positions()[frame].double().numpy()
+    return world[motion.skeleton.indices(skeleton.names)]
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..data import PoseSet
+    from ..tasks.ik import SETTINGS, solve_ik, visibility_mask
+
+    if not args.list_joints:  # before loading anything: a bad output path fails at once
+        check_output_file(args.out)
+        check_output_file(args.png, "--png")
+    model = _load_model(args.model)
+    skeleton = model.skeleton
+    if skeleton is None:
+        raise NRDFError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")
+    names = skeleton.names
+    if args.list_joints:
+        print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
+        return 0
+    if args.observed is None or args.out is None:
+        raise NRDFError("--observed and --out are required")
+    if args.out.suffix.lower() != ".npz":
+        raise NRDFError(f"--out {args.out}: the hypotheses are written as a pose set, use a .npz name")
+    if args.hypotheses < 1 or args.max_iters < 0 or not args.stop_cm >= 0:
+        raise NRDFError("--hypotheses must be >= 1, --max-iters >= 0 and --stop-cm >= 0")
+    settings = SETTINGS.get(skeleton.kind, ("all",))
+    if args.setting is not None and args.setting not in settings:
+        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(settings)}")
+    if not args.observed.is_file():
+        raise NRDFError(f"{args.observed}: no such observation file")
+    suffix = args.observed.suffix.lower()
+    truth = None
+    if suffix == ".bvh":
+        positions = _read_bvh(args.observed, args.frame, skeleton)
+        visible = np.ones(len(names), dtype=bool)
+        truth = positions
+    elif args.frame is not None:
+        raise NRDFError("--frame applies to a BVH input only")
+    elif suffix == ".npz":
+        positions, visible = _read_npz(args.observed, names)
+    elif suffix == ".json":
+        positions, visible = _read_json(args.observed, names)
+    else:
+        raise NRDFError(f"{args.observed}: unknown observation format {suffix!r}; use .npz, .json or .bvh")
+    if args.setting is not None:
+        if visible.dtype != np.bool_ or visible.shape != (len(names),):
+            raise NRDFError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
+        visible = visible & visibility_mask(skeleton, args.setting)
+
+    result = solve_ik(
+        positions, visible, model, prior=None if args.prior == "nrdf" else "none", hypotheses=args.hypotheses,
+        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm,
+        generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
+    )
+    H = args.hypotheses
+    info = {
+        "observed": args.observed.name,
+        "frame": args.frame,
+        "setting": args.setting,
+        "visible_joints": [n for n, v in zip(names, visible.tolist()) if v],
+        "prior": result.prior,
+        "stop_mpjpe_cm": args.stop_cm,
+        "root_positions": result.root_positions.tolist(),
+        "root_rotations": result.root_rotations.tolist(),
+        "mpjpe_cm": result.mpjpe_cm.tolist(),
+        "converged": result.converged.tolist(),
+        "iterations": result.iterations.tolist(),
+        "prior_values": None if result.prior_values is None else result.prior_values.tolist(),
+    }
+    out = PoseSet(
+        quaternions=result.poses,
+        skeleton=skeleton,
+        joint_names=result.joint_names,
+        clips=(f"ik:{args.observed.stem}",),
+        clip_ids=np.zeros(H, dtype=np.int32),
+        frame_ids=np.arange(H, dtype=np.int32),
+        fps=1.0,
+        split="all",
+        provenance={"ik": info},
+        display_rotation=result.root_rotations[0],
+    )
+    out.save(args.out)
+    if args.png is not None:
+        from ..viz import draw_poses, save_figure
+
+        titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
+        overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
+        save_figure(draw_poses(skeleton, result.positions, titles=titles, overlay=overlay, columns=min(H, 4)), args.png)
+    e = result.mpjpe_cm
+    f = "" if result.prior_values is None else f", prior f median {float(result.prior_values.median()):.3f}"
+    print(
+        f"ik: {H} hypotheses from {int(visible.sum())} of {len(names)} joints visible"
+        f"{f' ({args.setting})' if args.setting else ''}: visible MPJPE mean {float(e.mean()):.2f} cm (max {float(e.max()):.2f}), "
+        f"{int(result.converged.sum())}/{H} below {args.stop_cm:g} cm, iterations mean {float(result.iterations.float().mean()):.1f}"
+        f"{f}; wrote {args.out}" + (f" and {args.png}" if args.png else "")
+    )
+    return 0

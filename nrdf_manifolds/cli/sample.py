@@ -1,0 +1,146 @@
+"""``nrdf sample``: generate diverse poses with a prior (paper Sec. 4.2) and write them as a pose set."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import NRDFError
+from ._paths import check_output_file
+
+
+def add_parser(sub: "argparse._SubParsersAction") -> None:
+    from ..project import METHODS
+    from ..tasks.generate import INITS
+
+    p = sub.add_parser(
+        "sample",
+        help="generate poses on a prior's zero set",
+        description=(
+            "Draw N poses away from the prior's manifold and project them onto its zero set "
+            "(paper Sec. 4.2). The result is a pose set (.npz) of the prior's joints, re-centred by "
+            "the prior's reference like the shipped sets; --png also draws some of them."
+        ),
+    )
+    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
+    p.add_argument("--n", type=int, default=500, help="number of poses (default 500)")
+    p.add_argument("--out", type=Path, required=True, help="pose set to write (.npz)")
+    p.add_argument("--png", type=Path, help="also draw the first --png-count poses into this PNG")
+    p.add_argument("--png-count", type=int, default=10, help="poses drawn in the PNG (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--init", choices=INITS, default="data", help="initial poses: Alg. 1 around data poses (default), around the prior's reference, or uniform")
+    p.add_argument(
+        "--data",
+        help="pose set (shipped name or .npz) whose poses init=data perturbs; default the shipped prior's training set (body-train, hand-train)",
+    )
+    p.add_argument("--sigma", type=float, help="Alg. 1 half-normal scale (default pi/4 for data, 2 for reference)")
+    p.add_argument("--method", choices=METHODS, default="rdfgrad", help="projection (default rdfgrad with the Polyak step)")
+    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most (default 100)")
+    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def _data_set(args: argparse.Namespace):
+    from ..data.poseset import ASSETS, PoseSet
+    from ..model.checkpoint import PRETRAINED
+
+    if args.data is not None:
+        return PoseSet.from_asset(args.data) if args.data in ASSETS and not Path(args.data).exists() else PoseSet.load(args.data)
+    if args.model in PRETRAINED and not Path(args.model).exists():
+        return PoseSet.from_asset(f"{args.model}-train")
+    if args.init == "data":
+        raise NRDFError(f"--init data needs --data (a pose set) for the checkpoint {args.model}")
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    import math
+
+    import numpy as np
+    import torch
+
+    from ..data.poseset import PoseSet
+    from ..math.quaternion import canonicalize, qconj, qmul
+    from ..tasks.generate import generate
+    from .denoise import _load_model
+
+    # Every argument is checked before any work, so that a bad one leaves no output behind.
+    if args.n < 1:
+        raise NRDFError(f"--n must be at least 1, got {args.n}")
+    if args.max_steps < 1:
+        raise NRDFError(f"--max-steps must be at least 1, got {args.max_steps}")
+    if args.png_count < 1:
+        raise NRDFError(f"--png-count must be at least 1, got {args.png_count}")
+    if args.sigma is not None and not (math.isfinite(args.sigma) and args.sigma > 0):
+        raise NRDFError(f"--sigma must be a positive number, got {args.sigma}")
+    if args.sigma is not None and args.init == "uniform":
+        raise NRDFError("--sigma applies to --init data or reference, not uniform")
+    if args.out.suffix.lower() != ".npz":
+        raise NRDFError(f"--out should be a .npz pose set, got {args.out}")
+    if args.png is not None and args.png.suffix.lower() != ".png":
+        raise NRDFError(f"--png should end in .png, got {args.png}")
+    if args.data is not None and args.init != "data":
+        raise NRDFError(f"--data is only used with --init data (got --init {args.init})")
+    check_output_file(args.out)
+    check_output_file(args.png, "--png")
+    model = _load_model(args.model)
+    if model.skeleton is None:
+        raise NRDFError(f"{args.model}: the checkpoint records no skeleton; cannot write a pose set")
+    source = _data_set(args)
+    data = None
+    if source is not None:
+        try:
+            data = model.select(source)  # a pose set without the prior's joints: PoseSetError naming them
+        except NRDFError as exc:
+            raise type(exc)(f"{args.data or f'{args.model}-train'}: {exc}") from None
+    try:
+        result = generate(
+            model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
+            data=data if args.init == "data" else None, sigma=args.sigma, method=args.method,
+            max_steps=args.max_steps, tol=args.tol, progress=not args.quiet,
+        )
+    except ValueError as exc:
+        raise NRDFError(str(exc)) from exc
+    display = source.display_rotation if source is not None else None
+    ref = model.reference.detach().to(torch.float32)
+    stored = canonicalize(qmul(qconj(ref), result.poses))
+    out = PoseSet(
+        quaternions=stored,
+        skeleton=model.skeleton,
+        joint_names=model.joint_names,
+        clips=("generated",),
+        clip_ids=np.zeros(args.n, dtype=np.int32),
+        frame_ids=np.arange(args.n, dtype=np.int32),
+        fps=float(source.fps) if source is not None else 30.0,
+        split="all",
+        reference=ref,
+        recentered=True,
+        provenance={
+            "generated": {
+                "model": args.model, "n": args.n, "seed": args.seed, "init": args.init,
+                "data": args.data or (f"{args.model}-train" if source is not None else None), "sigma": args.sigma,
+                "method": args.method, "max_steps": args.max_steps, "tol": args.tol,
+            }
+        },
+        display_rotation=display,
+    )
+    fig = None
+    if args.png is not None:
+        from ..viz import draw_poses
+
+        count = min(args.png_count, args.n)
+        f = result.distances
+        fig = draw_poses(out.skeleton, out.positions(list(range(count))), titles=[f"#{i} f={float(f[i]):.3f}" for i in range(count)])
+    out.save(args.out)
+    if fig is not None:
+        from ..viz import save_figure
+
+        save_figure(fig, args.png)
+    s = result.steps.float()
+    print(
+        f"sampled {args.n} poses with {args.method} from init={args.init}: f median {float(result.distances.median()):.4f} "
+        f"max {float(result.distances.max()):.4f}, steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
+        + (f" and {args.png}" if args.png is not None else "")
+    )
+    return 0

@@ -1,0 +1,160 @@
+r"""Diverse pose generation: draw poses away from the manifold, project them onto the zero set.
+
+Paper Sec. 4.2, "Sampling diverse poses": initial samples come from Alg. 1 and are then
+projected onto the zero level set with RDFGrad. Alg. 1 perturbs a pose
+:math:`\theta` by :math:`\hat\theta = \operatorname{Exp}_\theta(h v)`, :math:`h \sim \mathcal P`
+(half-normal, :math:`\sigma = \pi/4`), ``v`` uniform on the unit sphere of the tangent space.
+Which poses are perturbed the text does not say; the initial poses (``init=``):
+
+``"data"`` (default)
+    Alg. 1 around data poses drawn uniformly with replacement (``data=``, e.g. the training
+    poses), :math:`\sigma = \pi/4`: the literal reading of the text, with the same noise the
+    field was trained on, so the starts lie where the field is accurate.
+``"reference"``
+    Alg. 1 around the model's re-centring reference (the per-joint Karcher mean of its training
+    poses), default :math:`\sigma = 2`: the analogue of the official code
+    (``lib/exp/sample_poses.py`` perturbs the SMPL rest pose, with a total rotation of about
+    2 rad L2 on average). Needs no data; measured on the body prior it stays near the mean pose
+    (APD 10 cm at :math:`\sigma = 2` against 15 cm for the data itself; ``benchmarks/generate.py``).
+``"uniform"``
+    Every joint uniform (Haar) on :math:`S^3`: as far from the manifold as poses get; the field
+    is least accurate there (the training noise rarely reaches it) and the results are the most
+    diverse and the least realistic.
+
+Projection: :func:`~nrdf_manifolds.project.project`, by default RDFGrad with the Polyak step
+:math:`f g / \lVert g\rVert^2` (equal to Eq. 8 at :math:`\alpha = 1` for a unit-gradient field,
+robust where the learned gradient's norm drifts from 1); any of its methods and options can be
+passed (e.g. ``method="sgd-renorm"`` for Pose-NDF's projection).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import torch
+from tqdm import tqdm
+
+from ..math.quaternion import canonicalize, random_quaternion
+from ..math.validation import validate_pose
+from ..project import project
+from ..sampling import sample
+
+__all__ = ["INITS", "Generated", "generate", "initial_poses"]
+
+#: Initial-pose schemes of :func:`generate` (module docstring).
+INITS = ("data", "reference", "uniform")
+_DEFAULT_SIGMA = {"data": math.pi / 4, "reference": 2.0}
+
+
+@dataclass
+class Generated:
+    """Result of :func:`generate`.
+
+    Attributes:
+        poses: ``(n, K, 4)`` generated poses, unit quaternions ``(w, x, y, z)`` with ``w >= 0``,
+            local rotations in the model's BVH rest-frame convention and joint order
+            (``model.joint_names``), float32.
+        distances: ``(n,)`` the field's value at ``poses`` (after the last step).
+        steps: ``(n,)`` projection steps each pose took.
+        initial: ``(n, K, 4)`` the poses before projection.
+    """
+
+    poses: torch.Tensor
+    distances: torch.Tensor
+    steps: torch.Tensor
+    initial: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+
+def initial_poses(
+    model: torch.nn.Module,
+    n: int,
+    *,
+    init: str = "data",
+    data: Optional[torch.Tensor] = None,
+    sigma: Optional[float] = None,
+    generator: Optional[torch.Generator] = None,
+) -> torch.Tensor:
+    """The ``(n, K, 4)`` starting poses of :func:`generate` (float32, BVH convention)."""
+    if init not in INITS:
+        raise ValueError(f"unknown init {init!r}; expected one of {INITS}")
+    K = model.num_joints
+    if sigma is not None and init == "uniform":
+        raise ValueError("init='uniform' takes no sigma")
+    if data is not None and init != "data":
+        raise ValueError(f"init={init!r} takes no data (only init='data' perturbs data poses)")
+    if init == "uniform":
+        return random_quaternion(n, K, generator=generator)
+    sigma = _DEFAULT_SIGMA[init] if sigma is None else sigma
+    if init == "reference":
+        around = model.reference.detach().to(torch.float32)[None]
+    else:
+        if data is None:
+            raise ValueError(
+                "init='data' perturbs data poses: pass data=(M, K, 4) local rotations, e.g. "
+                "model.select(PoseSet.from_asset('body-train')), or use init='reference' or 'uniform'"
+            )
+        validate_pose(data, K, name="data", atol=1e-3)
+        if data.dim() != 3 or data.shape[0] == 0:
+            raise ValueError(f"data should be (M, {K}, 4) poses with M >= 1, got {tuple(data.shape)}")
+        around = data.detach().to(torch.float32)
+    return sample(around, n, generator=generator, sigma=sigma).poses
+
+
+def generate(
+    model: torch.nn.Module,
+    n: int,
+    *,
+    generator: Optional[torch.Generator] = None,
+    init: str = "data",
+    data: Optional[torch.Tensor] = None,
+    sigma: Optional[float] = None,
+    method: str = "rdfgrad",
+    max_steps: int = 100,
+    tol: float = 1e-5,
+    batch: int = 1024,
+    progress: bool = False,
+    **project_options: Any,
+) -> Generated:
+    r"""Generate ``n`` poses on the zero set of a distance field ``model`` (paper Sec. 4.2).
+
+    Args:
+        model: an NRDF (``forward (..., K, 4) -> (...)``, ``num_joints``, ``reference``).
+        n: number of poses, ``>= 1``.
+        generator: source of all randomness (initial poses); a seeded one makes the result
+            reproducible.
+        init: ``"data"`` (default: Alg. 1 around ``data``), ``"reference"`` or ``"uniform"``
+            (module docstring).
+        data: ``(M, K, 4)`` data poses in the model's convention and joint order, for
+            ``init="data"``.
+        sigma: scale of Alg. 1's half-normal distance (default :math:`\pi/4` for ``"data"``,
+            2 for ``"reference"``).
+        method: projection method of :func:`~nrdf_manifolds.project.project` (default
+            ``"rdfgrad"``; with it ``step`` defaults to ``"polyak"``).
+        max_steps, tol: projection stopping rule (a pose stops when ``|f_k - f_{k-1}| < tol``).
+        batch: poses projected at a time (bounds memory).
+        progress: show a tqdm bar over the batches.
+        **project_options: passed to :func:`~nrdf_manifolds.project.project` (``alpha``,
+            ``step``, ``rgrad``, ...).
+
+    Returns:
+        :class:`Generated` (poses canonical, ``w >= 0``).
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n should be a positive int, got {n!r}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"batch should be a positive int, got {batch!r}")
+    if method == "rdfgrad":
+        project_options.setdefault("step", "polyak")
+    start = initial_poses(model, n, init=init, data=data, sigma=sigma, generator=generator)
+    poses, dists, steps = [], [], []
+    for s in tqdm(range(0, n, batch), desc="generating", unit="batch", disable=not progress, leave=False):
+        result = project(model, start[s : s + batch], method=method, max_steps=max_steps, tol=tol, **project_options)
+        poses.append(canonicalize(result.poses.to(torch.float32)))
+        dists.append(result.distances.to(torch.float32))
+        steps.append(result.steps)
+    return Generated(torch.cat(poses), torch.cat(dists), torch.cat(steps), start)

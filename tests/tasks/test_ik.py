@@ -1,0 +1,169 @@
+"""IK from partial observations on held-out real poses with the shipped priors (paper Sec. 5.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.math.quaternion import qmul, qnormalize, to_matrix
+from nrdf_manifolds.metrics import mpjpe
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.tasks import IKResult, solve_ik
+from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, kabsch, solve_ik_batch, visibility_mask
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def body():
+    return NRDF.from_pretrained("body")
+
+
+@pytest.fixture(scope="module")
+def body_val():
+    return PoseSet.from_asset("body-val")
+
+
+def _check_result(r: IKResult, model: NRDF, H: int) -> None:
+    J, K = len(model.skeleton), model.num_joints
+    assert r.poses.shape == (H, K, 4) and r.root_positions.shape == (H, 3) and r.root_rotations.shape == (H, 4)
+    assert r.positions.shape == (H, J, 3) and r.mpjpe_cm.shape == (H,) and r.iterations.shape == (H,)
+    for t in (r.poses, r.root_positions, r.root_rotations, r.positions, r.mpjpe_cm):
+        assert bool(torch.isfinite(t).all())
+    torch.testing.assert_close(torch.linalg.vector_norm(r.poses, dim=-1), torch.ones(H, K), atol=1e-5, rtol=0)
+    assert bool((r.poses[..., 0] >= 0).all()) and r.joint_names == model.joint_names
+    # The stored fields reproduce the stored positions.
+    again = r.skeleton.forward_kinematics(r.full_quaternions(), r.root_positions, r.root_rotations)
+    torch.testing.assert_close(again, r.positions, atol=1e-3, rtol=0)
+
+
+def test_all_joints_visible_recovers_a_held_out_pose(body, body_val):
+    observed = body_val.positions(1000)[0]  # never trained on; root turned by the data's orientation
+    visible = visibility_mask(body.skeleton, "all")
+    # A tight stop: alpha 0.5 lets the data term win near the solution (alpha 1, the 3 cm default,
+    # converges to 0.5 cm within 400 iterations on some poses only; see RDFGradPrior).
+    r = solve_ik(observed, visible, body, hypotheses=2, stop_mpjpe_cm=0.5, prior_weight=0.5, generator=torch.Generator().manual_seed(0))
+    _check_result(r, body, 2)
+    assert bool(r.converged.all()) and float(r.mpjpe_cm.max()) < 0.5
+    assert float(mpjpe(r.positions, observed).max()) < 1.0  # every joint, in cm
+    assert float(r.prior_values.max()) < 0.1  # and still plausible for the prior
+
+
+def test_end_effectors_reach_the_3cm_stop_and_ignore_hidden_rows(body, body_val):
+    visible = visibility_mask(body.skeleton, "end-effectors")
+    observed = body_val.positions([5, 2500]).clone()
+    observed[:, ~torch.from_numpy(visible)] = float("nan")  # hidden rows may hold anything
+    results = solve_ik_batch(observed, visible, body, hypotheses=4, generator=torch.Generator().manual_seed(1))
+    for r, truth in zip(results, observed):
+        _check_result(r, body, 4)
+        assert bool(r.converged.all()) and float(r.mpjpe_cm.max()) < 3.0
+        assert float(mpjpe(r.positions, truth, torch.from_numpy(visible)).max()) < 3.0
+        assert int(r.iterations.max()) < 1000
+    # Diverse hypotheses: the hidden joints differ between them.
+    hidden = ~torch.from_numpy(visible)
+    spread = (results[0].positions[:, hidden] - results[0].positions[:1, hidden]).norm(dim=-1).max()
+    assert float(spread) > 1.0
+
+
+def test_hand_fingertips():
+    hand = NRDF.from_pretrained("hand")
+    observed = PoseSet.from_asset("hand-val").positions(300)[0]
+    visible = visibility_mask(hand.skeleton, "fingertips")
+    assert [hand.skeleton.names[j] for j in np.flatnonzero(visible)] == list(hand.skeleton.groups["fingertips"])
+    r = solve_ik(observed, visible, hand, hypotheses=3, stop_mpjpe_cm=0.5, generator=torch.Generator().manual_seed(0))
+    _check_result(r, hand, 3)
+    assert bool(r.converged.all())
+    # mpjpe_cm is in cm: the hand's unit is 10 cm.
+    units = mpjpe(r.positions, observed, torch.from_numpy(visible))
+    torch.testing.assert_close(r.mpjpe_cm, 10 * units, atol=1e-3, rtol=1e-4)
+
+
+def test_visibility_masks_from_the_skeleton_groups(body):
+    sk = body.skeleton
+    hidden = lambda s: {sk.names[j] for j in np.flatnonzero(~visibility_mask(sk, s))}  # noqa: E731
+    assert hidden("occluded-arm") == set(sk.groups["left_arm"])
+    assert hidden("occluded-legs") == set(sk.groups["left_leg"]) | set(sk.groups["right_leg"])
+    assert set(sk.names) - hidden("end-effectors") == {"Hand_L", "Hand_R", "Foot_L", "Foot_R"}
+    with pytest.raises(ValueError, match="unknown IK setting 'fingertips' for a body"):
+        visibility_mask(sk, "fingertips")
+
+
+def test_bad_observations_and_masks_are_rejected(body, body_val):
+    J = len(body.skeleton)
+    observed = body_val.positions(0)[0]
+    visible = np.ones(J, dtype=bool)
+    with pytest.raises(PoseError, match=r"observed should have shape \(21, 3\)"):
+        solve_ik(observed[:-1], visible, body)
+    with pytest.raises(PoseError, match=r"visible should have shape \(21,\)"):
+        solve_ik(observed, visible[:-1], body)
+    with pytest.raises(PoseError, match="no joint as visible"):
+        solve_ik(observed, np.zeros(J, dtype=bool), body)
+    with pytest.raises(PoseError, match="boolean mask"):
+        solve_ik(observed, np.ones(J, dtype=np.int64), body)
+    with pytest.raises(PoseError, match="boolean mask"):
+        solve_ik(observed, torch.ones(J), body)
+    bad = observed.clone()
+    bad[8] = float("nan")
+    with pytest.raises(PoseError, match=r"NaN or infinite positions for visible joints \['Hand_L'\]"):
+        solve_ik(bad, visible, body)
+    with pytest.raises(ValueError, match="hypotheses must be a positive int"):
+        solve_ik(observed, visible, body, hypotheses=0)
+    with pytest.raises(ValueError, match="unknown prior"):
+        solve_ik(observed, visible, body, prior="vposer")
+
+
+def test_kabsch_recovers_a_rigid_motion():
+    g = torch.Generator().manual_seed(0)
+    points = torch.randn(3, 7, 3, generator=g, dtype=torch.float64)
+    R = to_matrix(qnormalize(torch.randn(3, 4, generator=g, dtype=torch.float64)))
+    t = torch.randn(3, 3, generator=g, dtype=torch.float64)
+    Rk, tk = kabsch(points, points @ R.transpose(-1, -2) + t[:, None])
+    torch.testing.assert_close(Rk, R)
+    torch.testing.assert_close(tk, t)
+
+
+class _ToyVAE:
+    """A stand-in VAE: decode(z) turns the reference pose by small rotations linear in z."""
+
+    def __init__(self, reference: torch.Tensor, latent_dim: int = 6):
+        self.reference, self.latent_dim = reference, latent_dim
+        self.mix = torch.randn(latent_dim, reference.shape[0] * 3, generator=torch.Generator().manual_seed(0)) * 0.1
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        v = (z @ self.mix).reshape(*z.shape[:-1], -1, 3)
+        turn = qnormalize(torch.cat((torch.ones_like(v[..., :1]), v), -1))
+        return qmul(self.reference, turn)
+
+
+def test_cost_latent_and_no_prior_paths_run(body, body_val):
+    observed = body_val.positions(42)[0]
+    visible = visibility_mask(body.skeleton, "occluded-legs")
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    cost = CostPrior(lambda x: (x[..., 0] - 1).pow(2).sum(-1), weight=0.1, name="toy")
+    for prior in ("none", cost, CostPrior(body, weight=0.1, euclidean=True, stage1_method="sgd-renorm"), _ToyVAE(body.reference)):
+        r = solve_ik(observed, visible, body, prior=prior, hypotheses=2, max_iters=30, generator=gen())
+        _check_result(r, body, 2)
+        assert (r.prior_values is None) == (prior == "none")
+    assert isinstance(LatentPrior(_ToyVAE(body.reference)).vae, _ToyVAE)
+
+
+def test_benchmark_script_runs_and_reports(tmp_path):
+    """benchmarks/ik.py end to end at a tiny size (its full run is the results table)."""
+    import json
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "ik.py"
+    out = tmp_path / "ik.md"
+    summary = runpy.run_path(str(script), run_name="bench_ik")["main"](
+        ["--poses", "2", "--hand-poses", "2", "--hypotheses", "2", "--sets", "body-test", "hand-val", "--only", "none", "NRDF", "--out", str(out)]
+    )
+    assert [c["setting"] for c in summary["cases"]] == ["occluded-arm", "end-effectors", "occluded-legs", "fingertips"]
+    assert all(set(c["rows"]) == {"none", "NRDF"} for c in summary["cases"])
+    text = out.read_text()
+    assert "### body-test, end-effectors" in text and "| NRDF |" in text and "Findings" in text
+    json.loads(out.with_suffix(".json").read_text())
+    assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
