@@ -55,14 +55,17 @@ def read_npz(
     arrays raises ``error`` with a one-line message naming the file and ``what`` it should be.
     """
     path = Path(path)
+    article = "an" if what[:1].lower() in "aeiou" else "a"
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise error(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder, not {article} {what}") from None
     except Exception as exc:  # zipfile, zlib, format and pickle refusals all mean "unreadable"
         raise error(f"{path}: not a readable {what} (.npz): {exc}") from exc
     missing = set(required) - set(arrays)
     if missing:
-        raise error(f"{path}: not a {what}, missing arrays {sorted(missing)}")
+        raise error(f"{path}: not {article} {what}, missing arrays {sorted(missing)}")
     return arrays

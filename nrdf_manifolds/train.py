@@ -35,7 +35,7 @@ from ._version import __version__
 from .errors import NRDFError
 from .math.quaternion import qmul
 from .math.sphere import project_tangent
-from .model.checkpoint import CONFIG, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
+from .model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
 from .model.nrdf import NRDF, NRDFConfig, pose_features
 from .training_data import LABELS, TrainingSet
 from .data.skeleton import Skeleton
@@ -227,9 +227,12 @@ def train(
     ts = TrainingSet.load(train_set)
     vs = TrainingSet.load(val_set) if val_set else None
     fs = TrainingSet.load(finetune_set) if finetune_set else None
-    for other, name in ((vs, "--val"), (fs, "--finetune")):
+    for other, name, path in ((vs, "--val", val_set), (fs, "--finetune", finetune_set)):
         if other is not None and other.joint_names != ts.joint_names:
-            raise TrainingError(f"{name} set has other joints than the training set")
+            raise TrainingError(
+                f"{name} set {path} has other joints ({len(other.joint_names)}: {', '.join(other.joint_names[:3])}...) "
+                f"than the training set {train_set} ({len(ts.joint_names)}: {', '.join(ts.joint_names[:3])}...)"
+            )
 
     run_facts = {
         "settings": asdict(settings),
@@ -259,21 +262,40 @@ def train(
     start_epoch = 0
 
     if (out / CONFIG).exists():
-        saved = read_config(out)
-        facts = saved.get("provenance", {}).get("training")
+        try:
+            saved = read_config(out)
+        except CheckpointError as exc:
+            raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
+        provenance = saved.get("provenance")
+        facts = provenance.get("training") if isinstance(provenance, dict) else None
         if isinstance(facts, dict) and isinstance(facts.get("settings"), dict):
             # settings added since the checkpoint was written take their defaults
             facts = {**facts, "settings": {**json.loads(json.dumps(asdict(TrainSettings()))), **facts["settings"]}}
         if facts != json.loads(json.dumps(run_facts)):
             raise TrainingError(f"{out} holds a checkpoint of another training run; choose another --out or delete it")
-        loaded, cfg, extras = load_checkpoint(out, with_extras=True)
-        model.load_state_dict(loaded.state_dict())
-        _load_optimizer(opt, extras)
-        gen.set_state(extras["rng"].to(torch.uint8))
-        history = list(saved["metrics"].get("history", []))
-        start_epoch = int(extras["epoch"])
+        try:
+            loaded, cfg, extras = load_checkpoint(out, with_extras=True)
+        except CheckpointError as exc:
+            raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
+        try:
+            model.load_state_dict(loaded.state_dict())
+            _load_optimizer(opt, extras)
+            gen.set_state(extras["rng"].to(torch.uint8))
+            history = saved["metrics"]["history"]
+            start_epoch = int(extras["epoch"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise TrainingError(f"cannot resume {out}: its training state is incomplete ({type(exc).__name__}: {exc}); delete the folder to start over") from exc
+        if not (isinstance(history, list) and len(history) == start_epoch >= 1 and all(isinstance(h, dict) for h in history)):
+            raise TrainingError(f"cannot resume {out}: its history does not match its epoch {start_epoch}; delete the folder to start over")
+        history = list(history)
         if rank == 0 and progress:
             print(f"resuming {out} after epoch {start_epoch}", file=sys.stderr)
+    if rank == 0 and out.is_dir():
+        # temporary files of a run killed while writing (atomic_path's ".NAME.XXXX<suffix>")
+        for name in (WEIGHTS, CONFIG, "loss.png"):
+            for stale in out.glob(f".{name}.*"):
+                if stale.name != PREVIOUS:  # the weights an interrupted save kept: needed to resume
+                    stale.unlink(missing_ok=True)
 
     net = model
     if dist is not None:

@@ -167,7 +167,12 @@ def build_training_set(
     around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
     source = around if label_set is None else (load_pose_set(label_set) if not isinstance(label_set, PoseSet) else label_set)
     if around.joint_names != source.joint_names:
-        raise TrainingSetError("the pose set and the label set have different joints")
+        def named(what, given, s):
+            return f"{what}{'' if isinstance(given, PoseSet) else f' {given}'} ({s.num_joints} joints: {', '.join(s.joint_names[:3])}...)"
+
+        raise TrainingSetError(
+            f"the pose set and the label set have different joints: {named('pose set', poses, around)}, {named('label set', label_set, source)}"
+        )
     if source.recentered != around.recentered or not torch.allclose(source.reference, around.reference, atol=1e-5):
         raise TrainingSetError("the pose set and the label set are re-centred differently; prepare them with one --reference")
     if out.exists() and not overwrite:
@@ -198,6 +203,9 @@ def build_training_set(
                 raise TrainingSetError(
                     f"{parts} holds parts of a build with other settings or data; delete it to start over"
                 )
+            # temporary files of a build killed while writing a part or the output (atomic_path's)
+            for stale in [*parts.glob(".part-*.tmp"), *out.parent.glob(f".{out.name}.*.tmp")]:
+                stale.unlink(missing_ok=True)
         else:
             _write_json(settings_file, meta)
     if dist is not None:
@@ -308,10 +316,22 @@ class TrainingSet:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as exc:
             raise TrainingSetError(f"{path}: corrupted metadata ({exc})") from exc
+        if not isinstance(meta, dict):
+            raise TrainingSetError(f"{path}: corrupted metadata (not a JSON object)")
         if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
             raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
-        t: Dict[str, torch.Tensor] = {k: torch.from_numpy(v) for k, v in arrays.items() if k != "meta"}
-        n, K = t["noisy"].shape[0], len(meta["poseset"]["joint_names"])
+        facts = meta.get("poseset")
+        if not (
+            isinstance(meta.get("settings"), dict) and isinstance(facts, dict) and isinstance(facts.get("joint_names"), list)
+            and isinstance(facts.get("skeleton"), dict) and isinstance(facts.get("provenance"), dict) and "fingerprint" in facts
+        ):
+            raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
+        numeric = {k: v for k, v in arrays.items() if k != "meta"}
+        odd = sorted(k for k, v in numeric.items() if not (np.issubdtype(v.dtype, np.number) or v.dtype == np.bool_))
+        if odd:
+            raise TrainingSetError(f"{path}: arrays {odd} are not numeric")
+        t: Dict[str, torch.Tensor] = {k: torch.from_numpy(v) for k, v in numeric.items()}
+        n, K = (t["noisy"].shape[0] if t["noisy"].dim() else -1), len(facts["joint_names"])
         shapes = {
             "noisy": (n, K, 4), "nearest": (n,), "joint_distances": (n, K), "source": (n,),
             "source_distance": (n,), "reference": (K, 4),
@@ -325,4 +345,9 @@ class TrainingSet:
             raise TrainingSetError(f"{path}: nearest indices out of range")
         if not bool(torch.isfinite(t["noisy"]).all() and torch.isfinite(t["joint_distances"]).all()):
             raise TrainingSetError(f"{path}: NaN or infinite values in the samples")
+        if "around" in t and (t["around"].dim() != 3 or t["around"].shape[1:] != (K, 4)):
+            raise TrainingSetError(f"{path}: around should have shape (M, {K}, 4), got {tuple(t['around'].shape)}")
+        for key in ("clean", "reference", "around"):
+            if key in t and not bool(torch.isfinite(t[key]).all()):
+                raise TrainingSetError(f"{path}: NaN or infinite values in {key} (the data poses)")
         return cls(meta=meta, **{k: t[k] for k in shapes}, clean=t["clean"], around=t.get("around"))

@@ -1,7 +1,9 @@
 """The ``nrdf`` command line: one module per subcommand, each with ``add_parser`` and ``run``.
 
 Errors the user can fix (missing or malformed files, bad arguments) end the command with a one-line
-``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback.
+``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback. Output paths
+are checked before any work (:mod:`._paths`): a missing or read-only folder is such an error, and a
+failed command leaves no output file and no temporary file behind.
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
-from . import denoise, make_training_set, prepare, show, train
+from . import denoise, make_training_set, prepare, sample, show, train
+from . import demo, ik
 
 COMMANDS = {
     "prepare": prepare,
@@ -20,6 +23,9 @@ COMMANDS = {
     "make-training-set": make_training_set,
     "train": train,
     "denoise": denoise,
+    "sample": sample,
+    "ik": ik,
+    "demo": demo,
 }
 
 
@@ -42,6 +48,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return int(args.run(args) or 0)
     except (NRDFError, OSError) as exc:
         message = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
+        message = " ".join(line.strip() for line in message.splitlines() if line.strip())  # one line, always
         print(f"nrdf {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

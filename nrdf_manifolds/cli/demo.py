@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Dict, List
 
 from ..errors import NRDFError
+from ._paths import check_output_folder
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -44,8 +45,7 @@ def _check(args: argparse.Namespace) -> None:
             raise NRDFError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if not args.sigma > 0:
         raise NRDFError(f"--sigma must be positive, got {args.sigma}")
-    if args.out.exists() and not args.out.is_dir():
-        raise NRDFError(f"--out {args.out} exists and is not a folder")
+    check_output_folder(args.out)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import NRDFError
+from ._paths import check_output_file
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -49,9 +50,10 @@ def run(args: argparse.Namespace) -> int:
     from ..math.quaternion import canonicalize, qconj, qmul
     from ..project import project
 
-    model = _load_model(args.model)
+    check_output_file(args.out)
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: no such input file")
+    model = _load_model(args.model)
     is_bvh = args.input.suffix.lower() == ".bvh"
     if is_bvh:
         source = load_bvh(args.input)

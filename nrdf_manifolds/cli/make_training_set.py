@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from ..sampling import METHODS
+from ._paths import check_output_file
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -38,6 +39,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
     # Imported here: FAISS is loaded only by the commands that search.
     from ..training_data import BuildSettings, build_training_set
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..data.poseset import PoseSet, read_splits
 from ..errors import PoseSetError
+from ._paths import check_output_file
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -41,6 +42,7 @@ def _files(inputs):
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
     files = _files(args.bvh)
     if args.splits is not None:
         if args.split is None:
@@ -54,11 +56,11 @@ def run(args: argparse.Namespace) -> int:
     for f in files:
         if not f.is_file():
             raise PoseSetError(f"{f}: no such BVH file")
+    ref = PoseSet.load(args.reference) if args.reference is not None else None  # before the clips: fail fast
     poses = PoseSet.from_bvh(files, fps=args.fps, split=args.split or "all", progress=not args.quiet)
     if args.recenter:
         poses = poses.recenter()
-    elif args.reference is not None:
-        ref = PoseSet.load(args.reference)
+    elif ref is not None:
         if ref.joint_names != poses.joint_names:
             raise PoseSetError(f"{args.reference}: its joints differ from the clips' ({len(ref.joint_names)} vs {len(poses.joint_names)})")
         poses = poses.recenter(ref.reference)

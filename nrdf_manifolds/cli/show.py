@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..data.poseset import PoseSet
 from ..errors import PoseSetError
+from ._paths import check_output_file
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -19,6 +20,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
     from ..viz import draw_poses, save_figure
 
     poses = PoseSet.load(args.poseset)

@@ -24,5 +24,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..train import run as train_run
+    from ._paths import check_output_folder
+
+    check_output_folder(args.out)
 
     return train_run(args)

@@ -383,6 +383,8 @@ class PoseSet:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as exc:
             raise PoseSetError(f"{path}: corrupted metadata ({exc})") from exc
+        if not isinstance(meta, dict):
+            raise PoseSetError(f"{path}: corrupted metadata (not a JSON object)")
         if meta.get("format") != _FORMAT:
             raise PoseSetError(f"{path}: not a pose set (format {meta.get('format')!r})")
         if meta.get("version") != _FORMAT_VERSION:
@@ -427,6 +429,9 @@ def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) ->
         pos = {n: i for i, n in enumerate(source.joint_names)}
         missing = [n for n in joint_names if n not in pos]
         if missing:
-            raise PoseSetError(f"pose set has no joints {missing}; it has {list(source.joint_names)}")
+            has = ", ".join(source.joint_names[:4]) + ("..." if len(source.joint_names) > 4 else "")
+            raise PoseSetError(
+                f"pose set has no joints {missing[:5]}{'...' if len(missing) > 5 else ''}; it has {len(source.joint_names)} ({has})"
+            )
         return source.local_quaternions()[:, [pos[n] for n in joint_names]]
     return source.quaternions[:, source.skeleton.indices(joint_names)]

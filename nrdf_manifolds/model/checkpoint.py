@@ -8,8 +8,10 @@ A checkpoint is a folder with
   SHA-256 of the weights file, so that a weights file from another checkpoint, a truncated one or
   an edited one is refused.
 
-Both files are written atomically, the weights first: a crash leaves either the old checkpoint
-or a weights file without a matching ``config.json`` (refused on load), never a half-written file.
+Both files are written atomically, the weights first. While a checkpoint is replaced, the weights
+matching the old ``config.json`` are kept (hard-linked) as ``.model.safetensors.previous`` until the
+new ``config.json`` is in place, so a crash between the two renames (a killed training run) still
+leaves a whole checkpoint: :func:`load_checkpoint` then reads the previous weights.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Union
 
@@ -35,6 +38,8 @@ _FORMAT = "nrdf_manifolds.NRDF"
 _FORMAT_VERSION = 1
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
+#: The weights of the checkpoint being replaced, kept until its new config.json is written.
+PREVIOUS = ".model.safetensors.previous"
 _PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
 PRETRAINED = ("body", "hand")
 
@@ -67,6 +72,7 @@ def save_checkpoint(
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    _keep_previous(folder)
     tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     for k, v in (extra_tensors or {}).items():
         tensors[f"train/{k}"] = v.detach().contiguous().cpu()
@@ -84,7 +90,26 @@ def save_checkpoint(
     }
     with atomic_path(folder / CONFIG) as tmp:
         tmp.write_text(json.dumps(config, indent=1))
+    (folder / PREVIOUS).unlink(missing_ok=True)
     return folder
+
+
+def _keep_previous(folder: Path) -> None:
+    """Keep the weights that match the folder's current ``config.json`` as :data:`PREVIOUS`."""
+    previous = folder / PREVIOUS
+    try:
+        expected = json.loads((folder / CONFIG).read_text()).get("weights_sha256")
+    except (OSError, ValueError, AttributeError):
+        return  # no whole checkpoint to keep
+    if previous.is_file() and _sha256(previous) == expected:
+        return  # the last save was interrupted before its config.json: these are the whole ones
+    previous.unlink(missing_ok=True)
+    weights = folder / WEIGHTS
+    if weights.is_file() and _sha256(weights) == expected:
+        try:
+            os.link(weights, previous)
+        except OSError:  # a file system without hard links
+            shutil.copyfile(weights, previous)
 
 
 def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
@@ -117,7 +142,12 @@ def load_checkpoint(
     if not weights.is_file():
         raise CheckpointError(f"{folder}: weights file {WEIGHTS} is missing")
     if _sha256(weights) != config.get("weights_sha256"):
-        raise CheckpointError(f"{weights}: does not match {CONFIG} (truncated, edited or from another checkpoint)")
+        previous = folder / PREVIOUS
+        if not (previous.is_file() and _sha256(previous) == config.get("weights_sha256")):
+            raise CheckpointError(f"{weights}: does not match {CONFIG} (truncated, edited or from another checkpoint)")
+        weights = previous  # a save was interrupted between the weights and config.json
+    if not isinstance(config.get("model"), dict):
+        raise CheckpointError(f"{folder / CONFIG}: invalid model configuration (no 'model' object)")
     try:
         model = NRDF(NRDFConfig.from_dict(config["model"]))
     except (KeyError, TypeError, ValueError) as exc:
@@ -134,6 +164,10 @@ def load_checkpoint(
     for k, v in state.items():
         if v.shape != expected[k].shape:
             raise CheckpointError(f"{weights}: {k} has shape {tuple(v.shape)}, the configuration needs {tuple(expected[k].shape)}")
+    for k in ("reference", "feature_mean", "feature_scale"):
+        # the configuration's copies of these buffers must be the weights' (an edit would be ignored)
+        if getattr(model.config, k) is not None and not torch.allclose(state[k].float(), expected[k], atol=1e-6):
+            raise CheckpointError(f"{folder / CONFIG}: model.{k} differs from the one in {WEIGHTS} (edited?)")
     model.load_state_dict(state)
     model.eval()
     if config.get("skeleton"):
