@@ -46,3 +46,25 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     text = out.read_text()
     assert "| default | alg1 | l2 |" in text and "| wo-dq | alg1 | chord |" in text
     assert all(len(r["history"]) == 1 for r in results.values())
+
+
+def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):
+    out = tmp_path / "denoise.md"
+    payload = _load("denoise")["main"](["--n", "4", "--max-steps", "5", "--quick", "--only-recentred", "--quiet", "--out", str(out)])
+    rows = next(iter(payload["tables"].values()))
+    names = [r["name"] for r in rows]
+    assert "RDFGrad a=1 exact Polyak" in names and "Euclidean SGD + renorm a=1 (Pose-NDF)" in names
+    assert all(0 <= r["steps_mean"] <= 5 and r["position_cm"] >= 0 for r in rows)
+    text = out.read_text()
+    assert "| RDFGrad a=1 exact Polyak |" in text
+    assert out.with_suffix(".png").stat().st_size > 0 and json.loads(out.with_suffix(".json").read_text())["tables"]
+
+
+def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
+    work = tmp_path / "work"
+    _load("train_baselines")["main"](["--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", "--vae-epochs", "1",
+                                      "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--quiet"])
+    _load("generate")["main"](["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(work), "--max-steps", "10", "--out-dir", str(tmp_path)])
+    text = (tmp_path / "generate.md").read_text()
+    for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |"):
+        assert row in text
