@@ -306,7 +306,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         f"Pose denoising on held-out poses: {args.n} Alg. 1 noisy poses around each of body-val (bandai-1 val) and body-test (bandai-2),",
         f"{2 * args.n} in all; at most {args.max_steps} steps, a pose stops at |f_k - f_(k-1)| < {args.tol:g}. Errors against the nearest",
         "training pose of each noisy input; true distance: exact search over body-train (L2 pose norm, rad).",
-        f"Prior: the shipped body prior (L2 labels). Bound for the throughput ratio: {bound:,.0f} poses/s for one forward+backward pass of the prior on all {2 * args.n} poses.",
+        f"Prior: the shipped body prior (L2 labels). Bound for the throughput ratio: {bound:,.0f} poses/s for one forward+backward pass of the prior on all {2 * args.n} poses;",
+        "pose-steps/s here count only moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own",
+        "overhead with the whole batch moving is measured by `benchmarks/throughput.py` (RDFGrad 0.81-0.97 of the bound).",
         "",
     ]
     if best is not None:

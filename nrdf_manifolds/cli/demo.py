@@ -88,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
     stages.set_postfix_str("denoising")
     rows: List[Dict[str, Any]] = []
     results = {}
+    for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
+        project(prior, noisy[:4], method=method, max_steps=2)
     for label, options in (("RDFGrad (Polyak step, exact gradient)", dict(method="rdfgrad", step="polyak")),
                            ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm"))):
         t = time.perf_counter()
