@@ -2,7 +2,9 @@
 
 Layers, each depending only on the ones before it:
 ``math`` (quaternions, sphere geometry, distances) -> ``data`` (BVH, skeletons, pose sets) and
-``manifolds`` (geoopt / pymanopt adapters) -> ``sampling``/``knn``/``training_data`` -> ``cli``.
+``manifolds`` (geoopt / pymanopt adapters) -> ``optim`` (RDFGrad) -> ``sampling`` / ``knn`` /
+``training_data`` / ``model`` / ``train`` / ``baselines`` -> ``project`` / ``metrics`` ->
+``tasks`` (generation, IK) -> ``cli``.
 """
 
 from . import data, math
@@ -13,6 +15,7 @@ from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 from .model import NRDF
 from .optim import RDFGrad
 from .project import project
+from .tasks import generate, solve_ik
 
 __all__ = [
     "__version__",
@@ -28,6 +31,8 @@ __all__ = [
     "Skeleton",
     "load_bvh",
     "project",
+    "generate",
+    "solve_ik",
     "write_bvh",
     "NRDFError",
     "PoseError",
