@@ -4,6 +4,7 @@ file (if any) untouched."""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -11,7 +12,16 @@ from typing import Dict, Iterable, Iterator, Type, Union
 
 import numpy as np
 
-__all__ = ["atomic_path", "read_npz"]
+__all__ = ["atomic_path", "file_sha256", "read_npz"]
+
+
+def file_sha256(path: Union[str, os.PathLike]) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks (checkpoint and prior integrity)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _umask() -> int:

@@ -291,7 +291,7 @@ def train(
         if rank == 0 and progress:
             print(f"resuming {out} after epoch {start_epoch}", file=sys.stderr)
     if rank == 0 and out.is_dir():
-        # temporary files of a run killed while writing (atomic_path's ".NAME.XXXX<suffix>")
+        # temporary files of a run killed while writing (atomic_path's ".NAME.<random><suffix>")
         for name in (WEIGHTS, CONFIG, "loss.png"):
             for stale in out.glob(f".{name}.*"):
                 if stale.name != PREVIOUS:  # the weights an interrupted save kept: needed to resume

@@ -21,7 +21,6 @@ edited one is refused). Both are written atomically, the tensors first. Never pi
 from __future__ import annotations
 
 import abc
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -34,7 +33,7 @@ from torch import nn
 
 from .._version import __version__
 from ..errors import NRDFError, PoseError
-from ..io import atomic_path
+from ..io import atomic_path, file_sha256
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
 from ..math.validation import validate_pose
@@ -48,14 +47,6 @@ PathLike = Union[str, os.PathLike]
 
 class BaselineFileError(NRDFError, ValueError):
     """A saved baseline prior is missing, truncated, edited, or of another kind or shape."""
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 #: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
@@ -159,7 +150,7 @@ class PosePrior(nn.Module, abc.ABC):
             "settings": self._settings(),
             "provenance": dict(self.provenance),
             "metrics": dict(metrics or {}),
-            "tensors_sha256": _sha256(folder / TENSORS),
+            "tensors_sha256": file_sha256(folder / TENSORS),
         }
         with atomic_path(folder / CONFIG) as tmp:
             tmp.write_text(json.dumps(config, indent=1))
@@ -181,7 +172,7 @@ class PosePrior(nn.Module, abc.ABC):
         path = folder / TENSORS
         if not path.is_file():
             raise BaselineFileError(f"{folder}: tensor file {TENSORS} is missing")
-        if _sha256(path) != config.get("tensors_sha256"):
+        if file_sha256(path) != config.get("tensors_sha256"):
             raise BaselineFileError(f"{path}: does not match {CONFIG} (truncated, edited or from another prior)")
         try:
             prior = kind._from_settings(config["joint_names"], config["settings"])

@@ -16,7 +16,6 @@ leaves a whole checkpoint: :func:`load_checkpoint` then reads the previous weigh
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -29,7 +28,7 @@ from safetensors.torch import load_file, save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..io import atomic_path
+from ..io import atomic_path, file_sha256
 from .nrdf import NRDF, NRDFConfig
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
@@ -46,14 +45,6 @@ PRETRAINED = ("body", "hand")
 
 class CheckpointError(NRDFError, ValueError):
     """A checkpoint is missing, truncated, edited, or for another skeleton or K."""
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def save_checkpoint(
@@ -86,7 +77,7 @@ def save_checkpoint(
         "skeleton": dict(skeleton) if skeleton is not None else None,
         "provenance": dict(provenance or {}),
         "metrics": dict(metrics or {}),
-        "weights_sha256": _sha256(folder / WEIGHTS),
+        "weights_sha256": file_sha256(folder / WEIGHTS),
     }
     with atomic_path(folder / CONFIG) as tmp:
         tmp.write_text(json.dumps(config, indent=1))
@@ -101,11 +92,11 @@ def _keep_previous(folder: Path) -> None:
         expected = json.loads((folder / CONFIG).read_text()).get("weights_sha256")
     except (OSError, ValueError, AttributeError):
         return  # no whole checkpoint to keep
-    if previous.is_file() and _sha256(previous) == expected:
+    if previous.is_file() and file_sha256(previous) == expected:
         return  # the last save was interrupted before its config.json: these are the whole ones
     previous.unlink(missing_ok=True)
     weights = folder / WEIGHTS
-    if weights.is_file() and _sha256(weights) == expected:
+    if weights.is_file() and file_sha256(weights) == expected:
         try:
             os.link(weights, previous)
         except OSError:  # a file system without hard links
@@ -141,9 +132,9 @@ def load_checkpoint(
     weights = folder / WEIGHTS
     if not weights.is_file():
         raise CheckpointError(f"{folder}: weights file {WEIGHTS} is missing")
-    if _sha256(weights) != config.get("weights_sha256"):
+    if file_sha256(weights) != config.get("weights_sha256"):
         previous = folder / PREVIOUS
-        if not (previous.is_file() and _sha256(previous) == config.get("weights_sha256")):
+        if not (previous.is_file() and file_sha256(previous) == config.get("weights_sha256")):
             raise CheckpointError(f"{weights}: does not match {CONFIG} (truncated, edited or from another checkpoint)")
         weights = previous  # a save was interrupted between the weights and config.json
     if not isinstance(config.get("model"), dict):
