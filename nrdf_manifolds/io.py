@@ -8,11 +8,39 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Dict, Iterable, Iterator, Type, Union
+from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
 
-__all__ = ["atomic_path", "file_sha256", "read_npz"]
+__all__ = ["atomic_path", "file_sha256", "read_npz", "read_state"]
+
+
+def read_state(
+    path: Union[str, os.PathLike],
+    expected: Mapping[str, "torch.Tensor"],
+    error: Type[Exception],
+    *,
+    skip_prefix: Optional[str] = None,
+) -> Dict[str, "torch.Tensor"]:
+    """The tensors of a safetensors file, checked to fit ``expected`` (a module's
+    ``state_dict()``): the same names and shapes; ``skip_prefix`` names extra tensors (e.g.
+    training state) left out of the check but returned. Never unpickles. Raises ``error`` with the
+    file and the first problem."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise error(f"{path}: unreadable tensors ({exc})") from exc
+    state = {k: v for k, v in tensors.items() if not (skip_prefix and k.startswith(skip_prefix))}
+    missing, unexpected = set(expected) - set(state), set(state) - set(expected)
+    if missing or unexpected:
+        raise error(f"{path}: tensors do not fit the configuration (missing {sorted(missing)}, unexpected {sorted(unexpected)})")
+    for k, v in state.items():
+        if v.shape != expected[k].shape:
+            raise error(f"{path}: {k} has shape {tuple(v.shape)}, the configuration needs {tuple(expected[k].shape)}")
+    return tensors
 
 
 def file_sha256(path: Union[str, os.PathLike]) -> str:

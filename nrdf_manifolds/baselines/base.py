@@ -27,13 +27,12 @@ from pathlib import Path
 from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, Union
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from .._version import __version__
 from ..errors import NRDFError, PoseError
-from ..io import atomic_path, file_sha256
+from ..io import atomic_path, file_sha256, read_state
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
 from ..math.validation import validate_pose
@@ -178,17 +177,9 @@ class PosePrior(nn.Module, abc.ABC):
             prior = kind._from_settings(config["joint_names"], config["settings"])
         except (KeyError, TypeError, ValueError) as exc:
             raise BaselineFileError(f"{folder / CONFIG}: invalid settings ({exc})") from exc
-        try:
-            tensors = load_file(str(path))
-        except (SafetensorError, OSError) as exc:
-            raise BaselineFileError(f"{path}: unreadable tensors ({exc})") from exc
         expected = prior.state_dict()
-        missing, unexpected = set(expected) - set(tensors), set(tensors) - set(expected)
-        if missing or unexpected:
-            raise BaselineFileError(f"{path}: tensors do not fit the settings (missing {sorted(missing)}, unexpected {sorted(unexpected)})")
+        tensors = read_state(path, expected, BaselineFileError)
         for k, v in tensors.items():
-            if v.shape != expected[k].shape:
-                raise BaselineFileError(f"{path}: {k} has shape {tuple(v.shape)}, the settings need {tuple(expected[k].shape)}")
             if v.is_floating_point() and not bool(torch.isfinite(v).all()):
                 raise BaselineFileError(f"{path}: {k} contains NaN or infinite values")
         prior.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()})

@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Union
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..io import atomic_path, file_sha256
+from ..io import atomic_path, file_sha256, read_state
 from .nrdf import NRDF, NRDFConfig
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
@@ -143,18 +142,9 @@ def load_checkpoint(
         model = NRDF(NRDFConfig.from_dict(config["model"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration ({exc})") from exc
-    try:
-        tensors = load_file(str(weights))
-    except (SafetensorError, OSError) as exc:
-        raise CheckpointError(f"{weights}: unreadable weights ({exc})") from exc
-    state = {k: v for k, v in tensors.items() if not k.startswith("train/")}
     expected = model.state_dict()
-    missing, unexpected = set(expected) - set(state), set(state) - set(expected)
-    if missing or unexpected:
-        raise CheckpointError(f"{weights}: parameters do not fit the configuration (missing {sorted(missing)}, unexpected {sorted(unexpected)})")
-    for k, v in state.items():
-        if v.shape != expected[k].shape:
-            raise CheckpointError(f"{weights}: {k} has shape {tuple(v.shape)}, the configuration needs {tuple(expected[k].shape)}")
+    tensors = read_state(weights, expected, CheckpointError, skip_prefix="train/")
+    state = {k: v for k, v in tensors.items() if not k.startswith("train/")}
     for k in ("reference", "feature_mean", "feature_scale"):
         # the configuration's copies of these buffers must be the weights' (an edit would be ignored)
         if getattr(model.config, k) is not None and not torch.allclose(state[k].float(), expected[k], atol=1e-6):
