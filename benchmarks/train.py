@@ -7,7 +7,13 @@ except for that factor:
 * ``posendf-sampler``: Pose-NDF's ambient noise instead of Alg. 1;
 * ``fm-sampler``: the FM-Dis interpolation samples (labels still by nearest-neighbour search);
 * ``wo-dq``: labels by the Euclidean quaternion (chord) distance instead of the geodesic one;
-* ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean.
+* ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean;
+* ``finetuned``: the default recipe plus the paper's second stage (a third more epochs on
+  normalised N(0, I) poses, half as many samples as the main set).
+
+Besides the validation error, each model projects 256 of the validation samples with RDFGrad
+(Polyak step, exact gradient, the CLI's default; at most 100 steps): mean steps and the share
+that stopped.
 
 All are validated on the same set: Alg. 1 noise around body-val poses, labelled against
 body-train, each model against labels in its own norm. The table gives samples per second,
@@ -48,6 +54,8 @@ RUNS: Dict[str, Dict[str, str]] = {
     "wo-dq": {"sampler": "alg1", "label": "chord"},
     "l1-labels": {"sampler": "alg1", "label": "l1"},
     "mean-labels": {"sampler": "alg1", "label": "mean"},
+    # the default recipe plus the paper's second stage: fine-tuning on normalised N(0, I) poses
+    "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian"},
 }
 
 
@@ -64,6 +72,15 @@ def _binned(model: NRDF, vs: TrainingSet, label: str) -> List[Dict[str, Any]]:
         m = (l2 >= lo) & (l2 < hi)
         rows.append({"lo": lo, "hi": hi, "count": int(m.sum()), "median_rel": float(rel[m].median()) if m.any() else float("nan")})
     return rows
+
+
+def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
+    """RDFGrad (Polyak, exact) on ``n`` validation samples: mean steps, share stopped, median f."""
+    from nrdf_manifolds.project import project
+
+    x = qmul(vs.reference, vs.noisy[:n])
+    res = project(model, x, method="rdfgrad", step="polyak", max_steps=100)
+    return {"steps": float(res.steps.double().mean()), "stopped": float((res.steps < 100).double().mean()), "median_f": float(res.distances.median())}
 
 
 def main(argv=None) -> Dict[str, Any]:
@@ -91,14 +108,22 @@ def main(argv=None) -> Dict[str, Any]:
         sets[sampler] = path
 
     results: Dict[str, Any] = {}
+    vs = TrainingSet.load(val_path)
     for name in args.only:
         run = RUNS[name]
         folder = args.work / "models" / name
-        settings = TrainSettings(label=run["label"], epochs=args.epochs, batch_size=args.batch_size)
-        if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs:
-            train(sets[run["sampler"]], folder, settings, val_set=val_path)
+        finetune, finetune_epochs = None, 0
+        if run.get("finetune"):
+            finetune = args.work / f"finetune-{run['finetune']}.npz"
+            if not finetune.exists():
+                build_training_set("body-train", finetune, BuildSettings(samples=max(1, args.samples // 2), sampler=run["finetune"], candidates=args.candidates))
+            finetune_epochs = max(1, args.epochs // 3)
+        settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size)
+        if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
+            train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]
-        results[name] = {"run": run, "history": history, "bins": _binned(NRDF.load(folder), TrainingSet.load(val_path), run["label"])}
+        model = NRDF.load(folder)
+        results[name] = {"run": run, "history": history, "bins": _binned(model, vs, run["label"]), "projection": _projection(model, vs)}
 
     target = results["default"]["history"][-1]["val"]["median_rel"] if "default" in results else None
     lines = [
@@ -108,8 +133,8 @@ def main(argv=None) -> Dict[str, Any]:
         "",
         "| model | sampler | label | samples/s | epochs (s) to default's val error | val median rel | clean val median f | "
         + " | ".join(f"rel {lo:g}-{hi:g}" for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]))
-        + " |",
-        "|" + "---|" * (7 + len(DISTANCE_BINS) - 1),
+        + " | RDFGrad steps (stopped) |",
+        "|" + "---|" * (8 + len(DISTANCE_BINS) - 1),
     ]
     for name, r in results.items():
         h = r["history"]
@@ -126,7 +151,7 @@ def main(argv=None) -> Dict[str, Any]:
         bins = " | ".join("-" if b["count"] == 0 else f"{b['median_rel']:.3f}" for b in r["bins"])
         lines.append(
             f"| {name} | {r['run']['sampler']} | {r['run']['label']} | {sps:,.0f} | {reach} | {final['median_rel']:.3f} | "
-            f"{final['clean_median']:.4f} | {bins} |"
+            f"{final['clean_median']:.4f} | {bins} | {r['projection']['steps']:.1f} ({100 * r['projection']['stopped']:.0f}%) |"
         )
     table = "\n".join(lines)
     print(table)
