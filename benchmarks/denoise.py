@@ -58,7 +58,7 @@ from nrdf_manifolds.project import project
 from nrdf_manifolds.sampling import sample
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels")
+ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels", "finetuned")
 
 
 class Centred(torch.nn.Module):
