@@ -51,17 +51,20 @@ def test_bad_input(setup):
         project(prior, noisy[:, :16])
 
 
-# Fixed-step rules promise descent only while the step is shorter than the distance left; near the
-# zero set a learned field is accurate to a few hundredths of a radian (model card), so there a
-# step may overshoot by that much. Each rule is checked while f is above the level where it may:
-# the line-search solvers everywhere; the others above 0.1 (0.2 for RSGD, whose fixed learning
-# rate times the field's steepest gradients, |grad f| up to ~10 off the data, is the longest step).
+# Each rule checked where it promises descent. Line searches (pymanopt): every step. Steps
+# normalised by the field's value (RDFGrad, Pose-NDF's SGD + renorm) shrink with f, so they
+# descend until f is near the field's accuracy at the data (a few hundredths of a radian):
+# checked while f > 0.02. Plain learning rates (RSGD, RAdam) descend only where lr times the
+# field's curvature is small; near the data the learned field is steep in the directions the data
+# never varies in (|grad f| up to ~10, feature standardisation), so they overshoot there:
+# checked while f > 0.1, at lr 0.005.
 MONOTONE = [
-    ("rdfgrad", dict(step="polyak"), 0.1),
-    ("rdfgrad", dict(step="rdfgrad", alpha=0.5), 0.1),
-    ("sgd-renorm", dict(alpha=1.0), 0.1),
-    ("rsgd", dict(lr=0.02), 0.2),
-    ("radam", dict(lr=0.01), 0.1),
+    ("rdfgrad", dict(step="polyak"), 0.02),
+    ("rdfgrad", dict(step="polyak", alpha=0.5), 0.02),
+    ("rdfgrad", dict(step="rdfgrad", alpha=0.2), 0.02),
+    ("sgd-renorm", dict(alpha=0.2), 0.02),
+    ("rsgd", dict(lr=0.005), 0.1),
+    ("radam", dict(lr=0.005), 0.1),
     ("pymanopt-sd", {}, 0.0),
     ("pymanopt-cg", {}, 0.0),
 ]

@@ -5,8 +5,11 @@
 
 For each of ``body`` and ``hand``: Alg. 1 samples (half-normal, sigma = pi/4) around the train
 set labelled by their nearest train pose (L2 label, FAISS with 1000 exact re-ranked candidates),
-a validation set of Alg. 1 samples around the val set labelled against the train set, then
-``nrdf train`` with the settings in :data:`RECIPES`. The checkpoints go to
+a validation set of Alg. 1 samples around the val set labelled against the train set, the
+paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
+``nrdf train`` with the settings in :data:`RECIPES`: 12 epochs on the Alg. 1 samples and 4 of
+fine-tuning on the N(0, I) ones (measured by ``benchmarks/train.py``: the fine-tuning leaves the
+validation error about as it is and lets RDFGrad stop in a few steps). The checkpoints go to
 ``nrdf_manifolds/assets/priors/<name>/`` with a ``MODEL_CARD.md`` generated from their metrics.
 """
 
@@ -22,23 +25,29 @@ from ..cli import main as nrdf
 
 PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 
-#: name: (train set, val set, training samples, val samples, nrdf train arguments)
+#: name: (train set, val set, training samples, val samples, fine-tuning samples, nrdf train arguments)
 RECIPES: Dict[str, Dict[str, object]] = {
     "body": {"train": "body-train", "val": "body-val", "samples": 500_000, "val_samples": 20_000,
-             "train_args": ["--epochs", "12", "--batch-size", "512", "--label", "l2"]},
+             "finetune_samples": 100_000,
+             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
-             "train_args": ["--epochs", "12", "--batch-size", "512", "--label", "l2"]},
+             "finetune_samples": 100_000,
+             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
 }
 
 
 def commands(name: str, work: Path) -> List[List[str]]:
     r = RECIPES[name]
     train_set, val_set = work / f"{name}-train.npz", work / f"{name}-val.npz"
+    finetune_set = work / f"{name}-gauss.npz"
     return [
         ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--quiet", "--overwrite"],
         ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(val_set),
          "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
-        ["train", str(train_set), "--val", str(val_set), "--out", str(PRIORS_DIR / name), *r["train_args"]],  # type: ignore[list-item]
+        ["make-training-set", str(r["train"]), "--out", str(finetune_set), "--samples", str(r["finetune_samples"]),
+         "--sampler", "gaussian", "--quiet", "--overwrite"],
+        ["train", str(train_set), "--val", str(val_set), "--finetune", str(finetune_set), "--out", str(PRIORS_DIR / name),
+         *r["train_args"]],  # type: ignore[list-item]
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", "10000",
          "--seed", "2", "--quiet", "--overwrite"],
@@ -81,7 +90,8 @@ def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
         f"- Poses: shipped set `{r['train']}` ({facts['train_set']['samples']:,} Alg. 1 samples around its poses), "
         f"validation on `{r['val']}` (poses never trained on), see `nrdf_manifolds/assets/README.md`.",
         f"- Joints ({len(params['joint_names'])}): {', '.join(params['joint_names'])}.",
-        "- Sampler: Alg. 1, half-normal distances with sigma = pi/4, directions uniform in the tangent space.",
+        "- Sampler: Alg. 1, half-normal distances with sigma = pi/4, directions uniform in the tangent space; "
+        f"fine-tuning (the paper's second stage): {facts.get('finetune_set') or 'none'}, normalised N(0, I) poses labelled the same way.",
         "- Label: distance to the nearest training pose under the **L2 (Riemannian) pose norm**, FAISS over "
         "antipodally invariant keys with 1000 exactly re-ranked candidates. L2 is the norm for which the "
         "field's gradient has unit norm, so RDFGrad's step (Eq. 8) at alpha = 1 lands on the zero set "

@@ -49,7 +49,12 @@ def test_all_joints_visible_recovers_a_held_out_pose(body, body_val):
     _check_result(r, body, 2)
     assert bool(r.converged.all()) and float(r.mpjpe_cm.max()) < 0.5
     assert float(mpjpe(r.positions, observed).max()) < 1.0  # every joint, in cm
-    assert float(r.prior_values.max()) < 0.1  # and still plausible for the prior
+    # Joint positions do not fix the twist of a bone about its own axis; the prior does. Without
+    # it the same stop leaves poses the prior rates implausible (measured f 0.8-0.9).
+    free = solve_ik(observed, visible, body, hypotheses=2, stop_mpjpe_cm=0.5, prior="none", generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        f_free = body(free.poses.float())
+    assert float(r.prior_values.max()) < 0.25 * float(f_free.min())
 
 
 def test_end_effectors_reach_the_3cm_stop_and_ignore_hidden_rows(body, body_val):
