@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -12,7 +13,26 @@ from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
 
-__all__ = ["atomic_path", "file_sha256", "read_npz", "read_state"]
+__all__ = ["atomic_path", "file_sha256", "read_json_object", "read_npz", "read_state"]
+
+
+def read_json_object(folder: Union[str, os.PathLike], name: str, error: Type[Exception], what: str) -> Dict:
+    """The JSON object in ``folder / name``, the descriptor of a saved ``what`` (a checkpoint, a
+    prior). Raises ``error`` naming the problem: no such folder, no such file, unreadable or
+    corrupted JSON, or JSON that is not an object."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise error(f"{folder}: no such {what} folder")
+    path = folder / name
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"{folder}: not a {what} (no {name})") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: unreadable or corrupted ({exc})") from exc
+    if not isinstance(data, dict):
+        raise error(f"{path}: not a {what} (not a JSON object)")
+    return data
 
 
 def read_state(

@@ -32,7 +32,7 @@ from torch import nn
 
 from .._version import __version__
 from ..errors import NRDFError, PoseError
-from ..io import atomic_path, file_sha256, read_state
+from ..io import atomic_path, file_sha256, read_json_object, read_state
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
 from ..math.validation import validate_pose
@@ -194,18 +194,9 @@ class PosePrior(nn.Module, abc.ABC):
 
 def read_config(folder: PathLike) -> Dict[str, Any]:
     """The ``config.json`` of a saved prior, checked to be one."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise BaselineFileError(f"{folder}: no such prior folder")
-    path = folder / CONFIG
-    try:
-        config = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise BaselineFileError(f"{folder}: not a saved prior (no {CONFIG})") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BaselineFileError(f"{path}: unreadable or corrupted ({exc})") from exc
-    if not isinstance(config, dict) or not str(config.get("format", "")).startswith("nrdf_manifolds."):
-        raise BaselineFileError(f"{path}: not a saved baseline prior")
+    config = read_json_object(folder, CONFIG, BaselineFileError, "prior")
+    if not str(config.get("format", "")).startswith("nrdf_manifolds."):
+        raise BaselineFileError(f"{Path(folder) / CONFIG}: not a saved baseline prior")
     return config
 
 

@@ -27,7 +27,7 @@ from safetensors.torch import save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..io import atomic_path, file_sha256, read_state
+from ..io import atomic_path, file_sha256, read_json_object, read_state
 from .nrdf import NRDF, NRDFConfig
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
@@ -106,15 +106,8 @@ def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
     """The validated ``config.json`` of a checkpoint folder."""
     folder = Path(folder)
     path = folder / CONFIG
-    if not folder.is_dir():
-        raise CheckpointError(f"{folder}: no such checkpoint folder")
-    try:
-        config = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"{folder}: not a checkpoint (no {CONFIG})") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: unreadable or corrupted ({exc})") from exc
-    if not isinstance(config, dict) or config.get("format") != _FORMAT:
+    config = read_json_object(folder, CONFIG, CheckpointError, "checkpoint")
+    if config.get("format") != _FORMAT:
         raise CheckpointError(f"{path}: not an NRDF checkpoint")
     if config.get("version") != _FORMAT_VERSION:
         raise CheckpointError(f"{path}: unsupported checkpoint version {config.get('version')!r}")
