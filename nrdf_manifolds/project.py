@@ -64,12 +64,13 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
 
     Each step evaluates the field (forward and backward) on the poses still moving only, so
     converged poses cost nothing more; ``step(f_active, f_all, active)`` gets that forward pass
-    (with its graph, rows ``active``) and the latest value of every pose.
+    (with its graph, rows ``active``) and the latest value of every pose. Also returns each
+    pose's lowest-valued iterate and its value.
     """
     B = x.shape[0]
     active = torch.ones(B, dtype=torch.bool)
     steps = torch.zeros(B, dtype=torch.long)
-    f_all = None
+    f_all = best_f = best_x = None
     history: List[torch.Tensor] = []
     for _ in range(max_steps + 1):
         idx = active.nonzero().squeeze(1)
@@ -77,6 +78,12 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
             f_act = f_of(x if idx.numel() == B else x[idx])
         prev = f_all
         f_all = f_act.detach().clone() if prev is None else prev.clone().index_copy_(0, idx, f_act.detach())
+        if best_f is None:
+            best_f, best_x = f_all.clone(), x.detach().clone()
+        else:
+            better = f_all < best_f
+            best_f = torch.where(better, f_all, best_f)
+            best_x[better] = x.detach()[better]
         # A pose's history ends with the value it stopped at, then NaN.
         history.append(torch.where(active, f_all, torch.full_like(f_all, float("nan"))))
         if prev is not None:
@@ -86,7 +93,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         moving = active[idx]
         step(f_act, f_all, active, idx, moving)
         steps += active.long()
-    return f_all, steps, torch.stack(history)
+    return f_all, steps, torch.stack(history), (best_x, best_f)
 
 
 def project(
@@ -96,9 +103,15 @@ def project(
     method: str = "rdfgrad",
     max_steps: int = 100,
     tol: float = 1e-5,
+    keep_best: bool = False,
     **options: Any,
 ) -> Projection:
     """Project ``poses (B, K, 4)`` (the model's joints, BVH convention) onto the model's zero set.
+
+    ``keep_best``: return each pose's iterate with the lowest field value instead of its last
+    one (the same whenever the method descended; a safeguard on fields where fixed steps
+    overshoot, e.g. an under-trained prior; pymanopt's line searches only descend, so it changes
+    nothing there). ``steps`` and ``history`` are unchanged.
 
     Options: ``rdfgrad``: ``alpha`` (1), ``step`` ("rdfgrad" | "polyak"), ``per_joint``,
     ``rgrad`` ("exact" | "prop2"); ``sgd-renorm``: ``alpha`` (1); ``rsgd``: ``lr`` (0.1),
@@ -111,13 +124,13 @@ def project(
     for p in frozen:
         p.requires_grad_(False)
     try:
-        return _project(model, poses, method, max_steps, tol, options)
+        return _project(model, poses, method, max_steps, tol, keep_best, options)
     finally:
         for p in frozen:
             p.requires_grad_(True)
 
 
-def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps: int, tol: float, options: dict) -> Projection:
+def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps: int, tol: float, keep_best: bool, options: dict) -> Projection:
     K = poses.shape[-2] if poses.dim() >= 2 else None
     validate_pose(poses, getattr(model, "num_joints", K), name="poses")
     if poses.dim() != 3:
@@ -144,8 +157,8 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
             with torch.no_grad():
                 x[idx] = canonicalize(qnormalize(x[idx]))
 
-        f, steps, history = _loop(x, field, sgd_step, max_steps, tol)
-        return Projection(x.detach(), f, steps, history)
+        f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol)
+        return _result(x, f, steps, history, best, keep_best)
 
     rgrad = options.get("rgrad", "exact")
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=rgrad))
@@ -162,8 +175,8 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
             opt.step(closure)
 
         # RDFGrad keeps its own stopping rule; the driver only records the field values.
-        f, _, history = _loop(x, field, rdf_step, max_steps, tol)
-        return Projection(x.detach(), f, opt.steps_taken(x), history)
+        f, _, history, best = _loop(x, field, rdf_step, max_steps, tol)
+        return _result(x, f, opt.steps_taken(x), history, best, keep_best)
 
     if method == "rsgd":
         opt = geoopt.optim.RiemannianSGD([x], lr=options.get("lr", 0.1), momentum=options.get("momentum", 0.0))
@@ -179,7 +192,13 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
         with torch.no_grad():
             x[stopped] = frozen  # momentum would otherwise keep moving stopped poses
 
-    f, steps, history = _loop(x, field, riemannian_step, max_steps, tol)
+    f, steps, history, best = _loop(x, field, riemannian_step, max_steps, tol)
+    return _result(x, f, steps, history, best, keep_best)
+
+
+def _result(x, f, steps, history, best, keep_best: bool) -> Projection:
+    if keep_best:
+        return Projection(best[0], best[1], steps, history)
     return Projection(x.detach(), f, steps, history)
 
 

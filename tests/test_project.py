@@ -146,3 +146,16 @@ def test_zero_field_and_zero_gradient_give_no_nan(setup):
         result = project(Flat(), noisy, method=method, max_steps=5)
         assert bool(torch.isfinite(result.poses).all()) and bool(torch.isfinite(result.distances).all())
         torch.testing.assert_close(result.poses.abs(), noisy.abs(), atol=1e-5, rtol=0)  # start normalised only
+
+
+@pytest.mark.parametrize("method,options", [("rdfgrad", dict(step="rdfgrad", alpha=1.0)), ("rsgd", dict(lr=0.1)), ("sgd-renorm", {})])
+def test_keep_best_returns_each_poses_lowest_iterate(setup, method, options):
+    prior, noisy = setup
+    last = project(prior, noisy, method=method, max_steps=25, **options)
+    best = project(prior, noisy, method=method, max_steps=25, keep_best=True, **options)
+    lowest = torch.stack([c[~torch.isnan(c)].min() for c in last.history.T]).to(best.distances)
+    torch.testing.assert_close(best.distances, lowest, atol=1e-6, rtol=0)
+    with torch.no_grad():
+        torch.testing.assert_close(prior(best.poses.float()).to(best.distances), best.distances, atol=1e-5, rtol=0)
+    assert bool((best.distances <= last.distances + 1e-7).all()) and bool((best.distances < last.history[0].to(best.distances) + 1e-7).all())
+    torch.testing.assert_close(best.steps, last.steps)

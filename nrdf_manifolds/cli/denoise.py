@@ -30,6 +30,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--alpha", type=float, default=1.0, help="step scale (rdfgrad, sgd-renorm)")
     p.add_argument("--max-steps", type=int, default=100)
     p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
+                   help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
     p.add_argument("--batch", type=int, default=1024, help="poses per projection batch")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -72,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         batch = poses[start : start + args.batch]
         with torch.no_grad():
             before.append(model(batch))
-        result = project(model, batch, method=args.method, max_steps=args.max_steps, tol=args.tol, **options)
+        result = project(model, batch, method=args.method, max_steps=args.max_steps, tol=args.tol, keep_best=args.keep_best, **options)
         out.append(result.poses.float())
         after.append(result.distances.float())
         steps.append(result.steps)
