@@ -13,7 +13,7 @@ from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
 
-__all__ = ["atomic_path", "file_sha256", "read_json_object", "read_npz", "read_state"]
+__all__ = ["atomic_path", "file_sha256", "read_json_object", "read_npz", "read_npz_meta", "read_state"]
 
 
 def read_json_object(folder: Union[str, os.PathLike], name: str, error: Type[Exception], what: str) -> Dict:
@@ -102,6 +102,18 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], error: Type[Exception]) -> Dict:
+    """The JSON object stored as the string array ``meta`` of an ``.npz`` read by
+    :func:`read_npz`; ``error`` names the file when it is not valid JSON or not an object."""
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: corrupted metadata ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise error(f"{path}: corrupted metadata (not a JSON object)")
+    return meta
 
 
 def read_npz(

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from ._version import __version__
 from .data.poseset import ASSETS, PoseSet
 from .errors import NRDFError
-from .io import atomic_path, read_npz
+from .io import atomic_path, read_npz, read_npz_meta
 from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
@@ -312,12 +312,7 @@ class TrainingSet:
         """Read and validate a training set (never unpickles)."""
         path = Path(path)
         arrays = read_npz(path, TrainingSetError, "training set", _ARRAYS + ("clean", "reference", "meta"))
-        try:
-            meta = json.loads(str(arrays["meta"]))
-        except json.JSONDecodeError as exc:
-            raise TrainingSetError(f"{path}: corrupted metadata ({exc})") from exc
-        if not isinstance(meta, dict):
-            raise TrainingSetError(f"{path}: corrupted metadata (not a JSON object)")
+        meta = read_npz_meta(arrays, path, TrainingSetError)
         if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
             raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
         facts = meta.get("poseset")

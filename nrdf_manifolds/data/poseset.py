@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..errors import PoseSetError
-from ..io import atomic_path, read_npz
+from ..io import atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
 from ..math.sphere import sphere_exp, sphere_log
@@ -379,12 +379,7 @@ class PoseSet:
         """Read and validate a pose set written by :meth:`save` (never unpickles)."""
         path = Path(path)
         arrays = read_npz(path, PoseSetError, "pose set file", ("quaternions", "reference", "clip_ids", "frame_ids", "meta"))
-        try:
-            meta = json.loads(str(arrays["meta"]))
-        except json.JSONDecodeError as exc:
-            raise PoseSetError(f"{path}: corrupted metadata ({exc})") from exc
-        if not isinstance(meta, dict):
-            raise PoseSetError(f"{path}: corrupted metadata (not a JSON object)")
+        meta = read_npz_meta(arrays, path, PoseSetError)
         if meta.get("format") != _FORMAT:
             raise PoseSetError(f"{path}: not a pose set (format {meta.get('format')!r})")
         if meta.get("version") != _FORMAT_VERSION:
