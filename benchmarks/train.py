@@ -9,14 +9,17 @@ except for that factor:
 * ``wo-dq``: labels by the Euclidean quaternion (chord) distance instead of the geodesic one;
 * ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean;
 * ``finetuned``: the default recipe plus the paper's second stage (a third more epochs on
-  normalised N(0, I) poses, half as many samples as the main set).
+  normalised N(0, I) poses, a fifth as many samples as the main set): at the full scale, the
+  shipped body prior's recipe (``nrdf_manifolds.assets.build_priors``) exactly.
 
 Besides the validation error, each model projects 256 of the validation samples with RDFGrad
 (Polyak step, exact gradient, the CLI's default; at most 100 steps): mean steps and the share
 that stopped.
 
-All are validated on the same set: Alg. 1 noise around body-val poses, labelled against
-body-train, each model against labels in its own norm. The table gives samples per second,
+All are validated on the same set: Alg. 1 noise around body-val poses, labelled by the nearest
+pose of body-train and body-val together (the distance to the data manifold as all the data
+samples it, on which held-out poses lie at 0), each model against labels in its own norm; the
+same samples labelled against body-train alone give one more column. The table gives samples per second,
 the epoch (and seconds) at which each model first reached the default model's final validation
 error, and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
@@ -59,19 +62,36 @@ RUNS: Dict[str, Dict[str, str]] = {
 }
 
 
-def _binned(model: NRDF, vs: TrainingSet, label: str) -> List[Dict[str, Any]]:
-    """Median relative error (own label norm) in bins of the samples' L2 label."""
+def _relative_errors(model: NRDF, vs: TrainingSet, label: str) -> torch.Tensor:
+    """``(n,)`` relative error of the prediction against ``vs``'s labels in the model's own norm."""
     x = qmul(vs.reference, vs.noisy)
-    own = vs.labels(label)
     with torch.no_grad():
         pred = torch.cat([model(x[i : i + 8192]) for i in range(0, x.shape[0], 8192)])
-    rel = (pred - own).abs() / own.clamp_min(1e-6)
+    own = vs.labels(label)
+    return (pred - own).abs() / own.clamp_min(1e-6)
+
+
+def _binned(model: NRDF, vs: TrainingSet, label: str) -> List[Dict[str, Any]]:
+    """Median relative error (own label norm) in bins of the samples' L2 label."""
+    rel = _relative_errors(model, vs, label)
     l2 = vs.labels("l2")
     rows = []
     for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
         m = (l2 >= lo) & (l2 < hi)
         rows.append({"lo": lo, "hi": hi, "count": int(m.sum()), "median_rel": float(rel[m].median()) if m.any() else float("nan")})
     return rows
+
+
+def _shipped_target(vs: TrainingSet):
+    """The shipped body prior's final validation error, when it was validated on these very
+    samples and labels (the full-scale run); otherwise ``(None, None)``."""
+    from nrdf_manifolds.model.checkpoint import pretrained_folder
+
+    facts = read_config(pretrained_folder("body"))
+    val_facts = facts["provenance"]["training"].get("val_set")
+    same = isinstance(val_facts, dict) and val_facts.get("samples") == len(vs) and val_facts.get("labels_against") == vs.meta["poseset"]["fingerprint"] \
+        and val_facts.get("around") == (vs.meta["poseset"].get("around") or {}).get("fingerprint")
+    return (facts["metrics"]["final"]["val"]["median_rel"], "the shipped body prior's") if same else (None, None)
 
 
 def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
@@ -96,9 +116,10 @@ def main(argv=None) -> Dict[str, Any]:
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
 
-    val_path = args.work / "val.npz"
-    if not val_path.exists():
-        build_training_set("body-val", val_path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set="body-train")
+    val_path, strict_path = args.work / "val-union.npz", args.work / "val-train.npz"
+    for path, against in ((val_path, ["body-train", "body-val"]), (strict_path, "body-train")):
+        if not path.exists():
+            build_training_set("body-val", path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set=against)
     sets: Dict[str, Path] = {}
     for name in args.only:
         sampler = RUNS[name]["sampler"]
@@ -108,7 +129,7 @@ def main(argv=None) -> Dict[str, Any]:
         sets[sampler] = path
 
     results: Dict[str, Any] = {}
-    vs = TrainingSet.load(val_path)
+    vs, strict = TrainingSet.load(val_path), TrainingSet.load(strict_path)
     for name in args.only:
         run = RUNS[name]
         folder = args.work / "models" / name
@@ -116,25 +137,32 @@ def main(argv=None) -> Dict[str, Any]:
         if run.get("finetune"):
             finetune = args.work / f"finetune-{run['finetune']}.npz"
             if not finetune.exists():
-                build_training_set("body-train", finetune, BuildSettings(samples=max(1, args.samples // 2), sampler=run["finetune"], candidates=args.candidates))
+                build_training_set("body-train", finetune, BuildSettings(samples=max(1, args.samples // 5), sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
         settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size)
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]
         model = NRDF.load(folder)
-        results[name] = {"run": run, "history": history, "bins": _binned(model, vs, run["label"]), "projection": _projection(model, vs)}
+        results[name] = {
+            "run": run, "history": history, "bins": _binned(model, vs, run["label"]), "projection": _projection(model, vs),
+            "train_only": float(_relative_errors(model, strict, run["label"]).median()),
+        }
 
-    target = results["default"]["history"][-1]["val"]["median_rel"] if "default" in results else None
+    target, target_name = _shipped_target(vs)
+    if target is None and "default" in results:
+        target, target_name = results["default"]["history"][-1]["val"]["median_rel"], "the default row's final"
     lines = [
         f"Body prior recipe and ablations: {args.samples:,} training samples, {args.epochs} epochs, batch {args.batch_size}; "
-        f"validation: {args.val_samples:,} Alg. 1 samples around body-val labelled against body-train "
-        "(each model against labels in its own norm; bins by the samples' L2 label).",
+        f"validation: {args.val_samples:,} Alg. 1 samples around body-val labelled by the nearest pose of body-train and body-val "
+        "(each model against labels in its own norm; bins by the samples' L2 label); 'vs train only': the same samples "
+        "labelled against body-train alone. 'Epochs (s) to reach it': the first epoch whose validation error is at most "
+        + (f"{target_name} validation error, {target:.3f}." if target is not None else "the default's (no default row run)."),
         "",
-        "| model | sampler | label | samples/s | epochs (s) to default's val error | val median rel | clean val median f | "
+        "| model | sampler | label | samples/s | epochs (s) to reach it | val median rel | vs train only | clean val median f | "
         + " | ".join(f"rel {lo:g}-{hi:g}" for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]))
         + " | RDFGrad steps (stopped) |",
-        "|" + "---|" * (8 + len(DISTANCE_BINS) - 1),
+        "|" + "---|" * (9 + len(DISTANCE_BINS) - 1),
     ]
     for name, r in results.items():
         h = r["history"]
@@ -150,7 +178,7 @@ def main(argv=None) -> Dict[str, Any]:
         final = h[-1]["val"]
         bins = " | ".join("-" if b["count"] == 0 else f"{b['median_rel']:.3f}" for b in r["bins"])
         lines.append(
-            f"| {name} | {r['run']['sampler']} | {r['run']['label']} | {sps:,.0f} | {reach} | {final['median_rel']:.3f} | "
+            f"| {name} | {r['run']['sampler']} | {r['run']['label']} | {sps:,.0f} | {reach} | {final['median_rel']:.3f} | {r['train_only']:.3f} | "
             f"{final['clean_median']:.4f} | {bins} | {r['projection']['steps']:.1f} ({100 * r['projection']['stopped']:.0f}%) |"
         )
     table = "\n".join(lines)

@@ -237,7 +237,12 @@ def train(
     run_facts = {
         "settings": asdict(settings),
         "train_set": {"path": Path(train_set).name, "samples": len(ts), "build": ts.meta["settings"], "poseset": ts.meta["poseset"]["fingerprint"]},
-        "val_set": Path(val_set).name if val_set else None,
+        # What the validation numbers in the history mean: which poses the samples were drawn
+        # around and which the labels refer to (a resumed run must not mix two validations).
+        "val_set": None if vs is None else {
+            "path": Path(val_set).name, "samples": len(vs), "labels_against": vs.meta["poseset"]["fingerprint"],
+            "labels_split": vs.meta["poseset"].get("split"), "around": (vs.meta["poseset"].get("around") or {}).get("fingerprint"),
+        },
         "finetune_set": Path(finetune_set).name if finetune_set else None,
         "world_size": world,
     }
@@ -387,7 +392,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = TrainSettings()
     p.add_argument("train_set", type=Path, help="training set (.npz, from nrdf make-training-set)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
-    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses labelled against the training poses")
+    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
     p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
     p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs)
     p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")

@@ -23,7 +23,7 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from ._version import __version__
 from .data.poseset import ASSETS, PoseSet
-from .errors import NRDFError
+from .errors import NRDFError, PoseSetError
 from .io import atomic_path, read_npz, read_npz_meta
 from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from .sampling import METHODS as SAMPLERS
@@ -147,15 +147,20 @@ def build_training_set(
     out: Union[str, os.PathLike],
     settings: BuildSettings,
     *,
-    label_set: Union[None, PoseSet, str, os.PathLike] = None,
+    label_set: Union[None, PoseSet, str, os.PathLike, Sequence[Union[PoseSet, str, os.PathLike]]] = None,
     progress: bool = True,
     overwrite: bool = False,
 ) -> Optional[Path]:
     """Build (or resume building) a training set; see the module docstring.
 
     Samples are drawn around ``poses``; labels are distances to the nearest pose of
-    ``label_set`` (default: ``poses`` themselves). A validation set is built around held-out
-    poses with the training poses as ``label_set``: the field's zero set is the training data.
+    ``label_set`` (default: ``poses`` themselves), or of the union of several sets when it is a
+    list. A validation set is built around held-out poses; labelled against the training poses
+    alone it measures how well the field reproduces the distance to the finite training set,
+    labelled against training and held-out poses together (``label_set=[train, val]``) it
+    measures the distance to the data manifold as sampled by all the data, on which held-out
+    poses lie at 0 (what a prior that generalises should predict; the shipped priors' cards give
+    both).
 
     Under ``torchrun`` every rank must call this with the same arguments; rank 0 writes ``out``
     and returns its path, the other ranks return ``None``.
@@ -165,7 +170,18 @@ def build_training_set(
     out = Path(out)
     rank, world, dist = _distributed()
     around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
-    source = around if label_set is None else (load_pose_set(label_set) if not isinstance(label_set, PoseSet) else label_set)
+    def as_set(p):
+        return p if isinstance(p, PoseSet) else load_pose_set(p)
+
+    if label_set is None:
+        source = around
+    elif isinstance(label_set, (PoseSet, str, os.PathLike)):
+        source = as_set(label_set)
+    else:
+        try:
+            source = PoseSet.concatenate([as_set(p) for p in label_set])
+        except PoseSetError as e:
+            raise TrainingSetError(f"label sets: {e}") from None
     if around.joint_names != source.joint_names:
         def named(what, given, s):
             return f"{what}{'' if isinstance(given, PoseSet) else f' {given}'} ({s.num_joints} joints: {', '.join(s.joint_names[:3])}...)"

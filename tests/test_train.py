@@ -71,7 +71,25 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(sets, tmp_pat
     assert torch.equal(NRDF.load(part)(x), full(x))
 
 
-def _train_interrupted(train_set, out, settings, stop_after):
+def test_resuming_with_another_validation_set_is_refused(sets, tmp_path):
+    """The history's validation numbers must all mean the same thing: a run validated on one set
+    does not resume against another, even one with the same file name."""
+    train_set, val_set = sets
+    out, settings = tmp_path / "m", TrainSettings(epochs=2, **SMALL)
+    _train_interrupted(train_set, out, settings, stop_after=1, val_set=val_set)
+    facts = read_config(out)["provenance"]["training"]["val_set"]
+    assert facts["path"] == "val.npz" and facts["samples"] == 2000 and len(facts["labels_against"]) == 16
+    (tmp_path / "v").mkdir()
+    other = tmp_path / "v" / "val.npz"
+    walk = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh"], recenter=True)
+    build_training_set(walk, other, BuildSettings(samples=300, candidates=50, seed=4), progress=False)
+    with pytest.raises(TrainingError, match="another training run"):
+        train(train_set, out, settings, val_set=other, progress=False)
+    train(train_set, out, settings, val_set=val_set, progress=False)
+    assert len(read_config(out)["metrics"]["history"]) == 2
+
+
+def _train_interrupted(train_set, out, settings, stop_after, **kwargs):
     """Run ``train`` and stop it (as a kill would) right after ``stop_after`` checkpoints."""
     import nrdf_manifolds.train as T
 
@@ -87,7 +105,7 @@ def _train_interrupted(train_set, out, settings, stop_after):
     T.save_checkpoint = save_then_maybe_stop
     try:
         with pytest.raises(KeyboardInterrupt):
-            train(train_set, out, settings, progress=False)
+            train(train_set, out, settings, progress=False, **kwargs)
     finally:
         T.save_checkpoint = original
 

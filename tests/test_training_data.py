@@ -168,3 +168,34 @@ def test_chord_labels_are_the_euclidean_quaternion_distance(poseset_file, tmp_pa
     aligned = torch.where((near * ts.noisy).sum(-1, keepdim=True) < 0, -near, near)
     torch.testing.assert_close(ts.labels("chord"), (ts.noisy - aligned).flatten(1).norm(dim=-1), atol=1e-5, rtol=1e-5)
     assert bool((ts.labels("chord") <= ts.labels("l2") + 1e-6).all())
+
+
+def test_labels_against_several_sets_are_the_distance_to_their_union(tmp_path):
+    train = PoseSet.from_bvh(BODY_CLIPS[:1], split="train", recenter=True)
+    val = PoseSet.from_bvh(BODY_CLIPS[1:], split="val").recenter(train.reference)
+    settings = BuildSettings(samples=400, chunk=200, candidates=300, seed=1)
+    build_training_set(val, tmp_path / "strict.npz", settings, label_set=train, progress=False)
+    build_training_set(val, tmp_path / "union.npz", settings, label_set=[train, val], progress=False)
+    strict, union = TrainingSet.load(tmp_path / "strict.npz"), TrainingSet.load(tmp_path / "union.npz")
+    torch.testing.assert_close(union.noisy, strict.noisy, rtol=0, atol=0)  # same samples, other labels
+    assert union.clean.shape[0] == len(train) + len(val) and union.meta["poseset"]["split"] == "train+val"
+    exhaustive = pose_distance(union.noisy[:, None], torch.cat([train.quaternions, val.quaternions])[None]).min(dim=1).values
+    torch.testing.assert_close(union.labels(), exhaustive, atol=1e-5, rtol=1e-5)
+    assert bool((union.labels() <= strict.labels() + 1e-6).all())
+    # the held-out poses are 0.1+ rad from the other clip's poses, so the union labels are clearly smaller
+    assert float(union.labels().median()) < 0.9 * float(strict.labels().median())
+    torch.testing.assert_close(union.around, val.quaternions, rtol=0, atol=0)
+
+
+def test_repeated_label_set_option_and_mismatched_label_sets(poseset_file, tmp_path, capsys):
+    out = tmp_path / "u.npz"
+    args = ["make-training-set", "body-val", "--label-set", "body-train", "--label-set", "body-val", "--out", str(out),
+            "--samples", "200", "--candidates", "100", "--quiet"]
+    assert main(args) == 0
+    ts = TrainingSet.load(out)
+    assert ts.meta["poseset"]["split"] == "train+val" and ts.clean.shape[0] == len(PoseSet.from_asset("body-train")) + len(PoseSet.from_asset("body-val"))
+    bad = ["make-training-set", "body-val", "--label-set", "body-train", "--label-set", "hand-val", "--out", str(tmp_path / "x.npz"),
+           "--samples", "10", "--quiet"]
+    assert main(bad) == 2
+    assert "label sets: cannot concatenate pose sets with different joints" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()

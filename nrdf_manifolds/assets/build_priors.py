@@ -5,8 +5,9 @@
 
 For each of ``body`` and ``hand``: Alg. 1 samples (half-normal, sigma = pi/4) around the train
 set labelled by their nearest train pose (L2 label, FAISS with 1000 exact re-ranked candidates),
-a validation set of Alg. 1 samples around the val set labelled against the train set, the
-paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
+a validation set of Alg. 1 samples around the val set labelled against train and val together
+(the distance to the data manifold as all the data samples it; the same samples labelled
+against the train set alone are reported beside it), the paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
 ``nrdf train`` with the settings in :data:`RECIPES`: 12 epochs on the Alg. 1 samples and 4 of
 fine-tuning on the N(0, I) ones (measured by ``benchmarks/train.py``: the fine-tuning leaves the
 validation error about as it is and lets RDFGrad stop in a few steps). The checkpoints go to
@@ -17,11 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
-from typing import Dict, List
+from typing import Any, Dict, List
 
 from ..cli import main as nrdf
+from ..io import atomic_path
+from ..model.checkpoint import CONFIG, WEIGHTS
 
 PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 
@@ -42,16 +46,29 @@ def commands(name: str, work: Path) -> List[List[str]]:
     finetune_set = work / f"{name}-gauss.npz"
     return [
         ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--quiet", "--overwrite"],
-        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(val_set),
-         "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
+        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
+         "--out", str(val_set), "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
         ["make-training-set", str(r["train"]), "--out", str(finetune_set), "--samples", str(r["finetune_samples"]),
          "--sampler", "gaussian", "--quiet", "--overwrite"],
-        ["train", str(train_set), "--val", str(val_set), "--finetune", str(finetune_set), "--out", str(PRIORS_DIR / name),
+        # Trained in the work folder (resumable there) and copied into the package when done, so
+        # a failed run never leaves a half-replaced shipped prior.
+        ["train", str(train_set), "--val", str(val_set), "--finetune", str(finetune_set), "--out", str(work / f"{name}-model"),
          *r["train_args"]],  # type: ignore[list-item]
+        # The validation samples again, labelled against the training poses alone (the card's second table).
+        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
+         "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", "10000",
          "--seed", "2", "--quiet", "--overwrite"],
     ]
+
+
+def _install(trained: Path, folder: Path) -> None:
+    """Copy a finished checkpoint (weights, config, loss curve) into the package, each file atomically."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in (WEIGHTS, CONFIG, "loss.png"):
+        with atomic_path(folder / name) as tmp:
+            shutil.copyfile(trained / name, tmp)
 
 
 def _check_metrics(name: str, work: Path) -> Dict[str, object]:
@@ -65,10 +82,16 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
     check = TrainingSet.load(work / f"{name}-check.npz")
     model = NRDF.load(PRIORS_DIR / name)
     out = evaluate(model, qmul(check.reference, check.noisy), check.labels("l2"), qmul(check.reference, check.clean[:5000]))
-    val = TrainingSet.load(work / f"{name}-val.npz")
-    truth, _ = PoseIndex(val.clean, metric="l2").query(val.around, candidates=200)
+    strict = TrainingSet.load(work / f"{name}-val-train.npz")
+    out["train_only"] = evaluate(model, qmul(strict.reference, strict.noisy), strict.labels("l2"), qmul(strict.reference, strict.around))
+    truth, _ = PoseIndex(strict.clean, metric="l2").query(strict.around, candidates=200)
     out["val_clean_truth"] = float(truth.median())
     return out
+
+
+def _bin_table(bins: List[Dict[str, Any]]) -> List[str]:
+    rows = ["| true distance (rad) | samples | median abs error | median rel error |", "|---|---|---|---|"]
+    return rows + [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |" for b in bins]
 
 
 def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
@@ -81,6 +104,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
     val = final.get("val", {})
     r = RECIPES[name]
     params = config["model"]
+    strict = check["train_only"]
     lines = [
         f"# NRDF prior: {name}",
         "",
@@ -107,33 +131,36 @@ def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
         f"- Time on this 2-core machine (one thread per job, shared with other jobs): building the training sets {seconds.get('data', float('nan')):.0f} s, "
         f"training {seconds.get('train', float('nan')):.0f} s.",
         "",
-        "## Validation (held-out poses, labels against the training poses)",
+        "## Validation (held-out poses; labels: distance to the nearest pose of train and val together)",
+        f"Alg. 1 noise around `{r['val']}` (poses never trained on), each sample labelled by its distance to the "
+        f"nearest pose of `{r['train']}` and `{r['val']}` together: the distance to the data manifold as all the "
+        "data samples it, on which held-out poses lie at 0.",
+        "",
         f"- Median relative error of the predicted distance on noisy poses: {val.get('median_rel', float('nan')):.3f}; "
         f"median absolute error {val.get('median_abs', float('nan')):.4f} rad; median label {val.get('median_label', float('nan')):.3f} rad.",
         f"- Median predicted distance of the clean held-out poses: {val.get('clean_median', float('nan')):.4f} rad "
         f"({val.get('clean_median', float('nan')) / max(val.get('median_label', float('nan')), 1e-9):.1%} of the median noisy label).",
         "",
-        "| true distance (rad) | samples | median abs error | median rel error |",
-        "|---|---|---|---|",
-    ]
-    for b in val.get("bins", []):
-        lines.append(f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |")
-    lines += [
+        *_bin_table(val.get("bins", [])),
+        "",
+        "## The same samples labelled against the training poses alone",
+        f"- Median relative error {strict['median_rel']:.3f}, median absolute error {strict['median_abs']:.4f} rad "
+        f"(median label {strict['median_label']:.3f} rad).",
+        "",
+        *_bin_table(strict["bins"]),
         "",
         "The held-out poses themselves lie a median "
         f"{check['val_clean_truth']:.3f} rad (L2) from the nearest training pose, and the field "
         "predicts about 0 there: it treats unseen plausible poses as plausible instead of reproducing the "
-        "distance to the finite training set, which is what most of the relative error above measures.",
+        "distance to the finite training set, which is what most of the relative error in this table measures "
+        "(labels against the training poses alone would call every held-out pose implausible).",
         "",
         "## In distribution (fresh noisy poses around the training poses, another seed)",
         f"- Median relative error {check['median_rel']:.3f}, median absolute error {check['median_abs']:.4f} rad "
         f"(median label {check['median_label']:.3f} rad); clean training poses: median prediction {check['clean_median']:.4f} rad.",
         "",
-        "| true distance (rad) | samples | median abs error | median rel error |",
-        "|---|---|---|---|",
+        *_bin_table(check["bins"]),
     ]
-    for b in check["bins"]:
-        lines.append(f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |")
     lines += ["", "![loss curve](loss.png)"]
     return "\n".join(lines) + "\n"
 
@@ -141,12 +168,19 @@ def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", choices=sorted(RECIPES), default=None)
-    parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-priors"), help="where the training sets go")
+    parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-priors"), help="where the training sets and the training run go")
+    parser.add_argument(
+        "--reuse-sets", action="store_true",
+        help="keep training sets already in --work instead of rebuilding them (they are deterministic for their settings)",
+    )
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     for name in [args.only] if args.only else list(RECIPES):
         seconds: Dict[str, float] = {}
         for i, cmd in enumerate(commands(name, args.work)):
+            if cmd[0] == "make-training-set" and args.reuse_sets and Path(cmd[cmd.index("--out") + 1]).exists():
+                print(f"reusing {cmd[cmd.index('--out') + 1]}", flush=True)
+                continue
             print("nrdf " + " ".join(cmd), flush=True)
             start = time.perf_counter()
             status = nrdf(cmd)
@@ -154,7 +188,10 @@ def main(argv=None) -> int:
             seconds[key] = seconds.get(key, 0.0) + time.perf_counter() - start
             if status:
                 return status
-        (PRIORS_DIR / name / "MODEL_CARD.md").write_text(model_card(name, seconds, args.work))
+            if cmd[0] == "train":
+                _install(args.work / f"{name}-model", PRIORS_DIR / name)
+        with atomic_path(PRIORS_DIR / name / "MODEL_CARD.md") as tmp:
+            tmp.write_text(model_card(name, seconds, args.work))
     return 0
 
 

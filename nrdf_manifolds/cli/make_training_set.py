@@ -24,7 +24,11 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     )
     p.add_argument("poseset", help="pose set (.npz) or a shipped set's name, e.g. body-train")
     p.add_argument("--out", type=Path, required=True, help="training set to write (.npz)")
-    p.add_argument("--label-set", default=None, help="label by the nearest pose of this set instead (validation: held-out poses around, training poses as labels)")
+    p.add_argument(
+        "--label-set", action="append", default=None,
+        help="label by the nearest pose of this set instead; repeat it to label against the union of several "
+        "(validation: held-out poses around, '--label-set TRAIN --label-set VAL' for the distance to all the data)",
+    )
     p.add_argument("--samples", type=int, required=True, help="number of noisy poses")
     p.add_argument("--sampler", choices=METHODS, default="alg1", help="alg1 (the paper), posendf, flow-matching, gaussian (fine-tuning: normalised N(0, I))")
     p.add_argument("--sigma", type=float, default=math.pi / 4, help="alg1: scale of the distance distribution (default pi/4)")
@@ -49,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     )
     start = time.perf_counter()
     out = build_training_set(
-        args.poseset, args.out, settings, label_set=args.label_set, progress=not args.quiet, overwrite=args.overwrite
+        args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite
     )
     if out is not None and not args.quiet:
         print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.metric}) in {time.perf_counter() - start:.1f} s")

@@ -237,6 +237,46 @@ class PoseSet:
             frame_ids=self.frame_ids[idx.numpy()],
         )
 
+    @classmethod
+    def concatenate(cls, sets: Sequence["PoseSet"]) -> "PoseSet":
+        """One pose set holding the poses of ``sets`` in order (e.g. train and val: the data
+        manifold as sampled by all of them, for labelling held-out noise).
+
+        The sets must share the joints, skeleton, frame rate and re-centring; clips are
+        concatenated (``clip_ids`` offset), ``split`` joins the splits with ``+`` and
+        ``provenance`` lists each set's under ``"concatenated"``; the skeleton (its offsets
+        included) is the first set's.
+        """
+        sets = list(sets)
+        if not sets:
+            raise PoseSetError("concatenate needs at least one pose set")
+        first = sets[0]
+        if len(sets) == 1:
+            return first
+        for s in sets[1:]:
+            if s.joint_names != first.joint_names:
+                raise PoseSetError(
+                    f"cannot concatenate pose sets with different joints ({first.num_joints}: {', '.join(first.joint_names[:3])}... "
+                    f"vs {s.num_joints}: {', '.join(s.joint_names[:3])}...)"
+                )
+            # Bone offsets may differ between recordings (the root's does); the tree may not.
+            if list(s.skeleton.names) != list(first.skeleton.names) or list(s.skeleton.parents) != list(first.skeleton.parents):
+                raise PoseSetError("cannot concatenate pose sets of different skeletons (joint trees differ)")
+            if s.recentered != first.recentered or not torch.allclose(s.reference, first.reference, atol=1e-5):
+                raise PoseSetError("cannot concatenate pose sets re-centred differently; prepare them with one --reference")
+            if s.fps != first.fps:
+                raise PoseSetError(f"cannot concatenate pose sets at different frame rates ({first.fps:g} vs {s.fps:g})")
+        offsets = np.cumsum([0] + [len(s.clips) for s in sets[:-1]])
+        return replace(
+            first,
+            quaternions=torch.cat([s.quaternions for s in sets]),
+            clips=tuple(c for s in sets for c in s.clips),
+            clip_ids=np.concatenate([s.clip_ids + o for s, o in zip(sets, offsets)]),
+            frame_ids=np.concatenate([s.frame_ids for s in sets]),
+            split="+".join(s.split for s in sets),
+            provenance={"concatenated": [dict(s.provenance) for s in sets]},
+        )
+
     # ------------------------------------------------------------------ re-centring
     def recenter(self, reference: Optional[torch.Tensor] = None) -> "PoseSet":
         r"""A copy re-centred by ``reference (K, 4)`` (default: the per-joint Karcher mean of the

@@ -46,6 +46,12 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     text = out.read_text()
     assert "| default | alg1 | l2 |" in text and "| wo-dq | alg1 | chord |" in text
     assert all(len(r["history"]) == 1 for r in results.values())
+    # the validation labels reach the held-out poses too, so they are never above the train-only ones
+    from nrdf_manifolds.training_data import TrainingSet
+
+    union, strict = TrainingSet.load(tmp_path / "work" / "val-union.npz"), TrainingSet.load(tmp_path / "work" / "val-train.npz")
+    assert bool((union.labels() <= strict.labels() + 1e-6).all()) and float(union.labels().median()) < float(strict.labels().median())
+    assert all(r["train_only"] > 0 for r in results.values())
 
 
 def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):

@@ -224,3 +224,33 @@ def test_body_train_asset_matches_its_source_clips():
     )
     assert json.dumps(poses.provenance)  # provenance is plain JSON
     assert zipfile.is_zipfile(ASSET_DIR / "body-train.npz")
+
+
+def test_concatenate_keeps_poses_clips_and_order():
+    a = PoseSet.from_bvh(BODY_CLIPS[:1], split="train", recenter=True)
+    b = PoseSet.from_bvh(BODY_CLIPS[1:], split="val").recenter(a.reference)
+    both = PoseSet.concatenate([a, b])
+    assert len(both) == len(a) + len(b) and both.split == "train+val" and both.clips == a.clips + b.clips
+    torch.testing.assert_close(both.quaternions, torch.cat([a.quaternions, b.quaternions]), rtol=0, atol=0)
+    assert both.clip_ids.tolist() == a.clip_ids.tolist() + (b.clip_ids + len(a.clips)).tolist()
+    assert both.provenance["concatenated"] == [dict(a.provenance), dict(b.provenance)]
+    assert both.frame_ids.tolist() == a.frame_ids.tolist() + b.frame_ids.tolist()
+    assert PoseSet.concatenate([a]) is a
+
+
+def test_concatenate_refuses_mismatched_sets(body):
+    hand = PoseSet.from_bvh([HAND_CLIP], split="train")
+    with pytest.raises(PoseSetError, match="different joints"):
+        PoseSet.concatenate([body, hand])
+    with pytest.raises(PoseSetError, match="re-centred differently"):
+        PoseSet.concatenate([body, body.recenter()])
+    with pytest.raises(PoseSetError, match="frame rates"):
+        PoseSet.concatenate([body, resample_set(body)])
+    with pytest.raises(PoseSetError, match="at least one"):
+        PoseSet.concatenate([])
+
+
+def resample_set(s: PoseSet) -> PoseSet:
+    from dataclasses import replace
+
+    return replace(s, fps=s.fps / 2)
