@@ -49,8 +49,8 @@ def _posendf(body: str, folder: Path, work: Path, samples: int, epochs: int, can
     if not train_path.exists():
         build_training_set(f"{body}-train", train_path, BuildSettings(samples=samples, sampler="posendf", candidates=candidates))
     if not val_path.exists():
-        # Validation as in benchmarks/train.py: Alg. 1 noise around held-out poses, labelled
-        # against the training poses.
+        # Validation (it only monitors this baseline's training): Alg. 1 noise around held-out
+        # poses, labelled against the training poses (benchmarks/train.py's train-only column).
         build_training_set(f"{body}-val", val_path, BuildSettings(samples=5000, seed=1, candidates=candidates), label_set=f"{body}-train")
     train(train_path, folder, TrainSettings(label="l2", epochs=epochs, batch_size=512), val_set=val_path)
 

@@ -21,7 +21,7 @@ import json
 import shutil
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Sequence
 
 from ..cli import main as nrdf
 from ..io import atomic_path
@@ -94,7 +94,7 @@ def _bin_table(bins: List[Dict[str, Any]]) -> List[str]:
     return rows + [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |" for b in bins]
 
 
-def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
+def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequence[str] = ()) -> str:
     """The model card of a trained prior, from its checkpoint's recorded facts and metrics."""
     folder = PRIORS_DIR / name
     check = _check_metrics(name, work)
@@ -129,7 +129,8 @@ def model_card(name: str, seconds: Dict[str, float], work: Path) -> str:
         "standardisation stored in the checkpoint; exactly invariant to flipping any joint's sign.",
         f"- Training: {json.dumps(facts['settings'])}.",
         f"- Time on this 2-core machine (one thread per job, shared with other jobs): building the training sets {seconds.get('data', float('nan')):.0f} s, "
-        f"training {seconds.get('train', float('nan')):.0f} s.",
+        f"training {seconds.get('train', float('nan')):.0f} s"
+        + (f" (not counting {', '.join(Path(r).name for r in reused)}, reused from an earlier build with the same settings)." if reused else "."),
         "",
         "## Validation (held-out poses; labels: distance to the nearest pose of train and val together)",
         f"Alg. 1 noise around `{r['val']}` (poses never trained on), each sample labelled by its distance to the "
@@ -177,9 +178,11 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     for name in [args.only] if args.only else list(RECIPES):
         seconds: Dict[str, float] = {}
+        reused: List[str] = []
         for i, cmd in enumerate(commands(name, args.work)):
             if cmd[0] == "make-training-set" and args.reuse_sets and Path(cmd[cmd.index("--out") + 1]).exists():
                 print(f"reusing {cmd[cmd.index('--out') + 1]}", flush=True)
+                reused.append(cmd[cmd.index("--out") + 1])
                 continue
             print("nrdf " + " ".join(cmd), flush=True)
             start = time.perf_counter()
@@ -191,7 +194,7 @@ def main(argv=None) -> int:
             if cmd[0] == "train":
                 _install(args.work / f"{name}-model", PRIORS_DIR / name)
         with atomic_path(PRIORS_DIR / name / "MODEL_CARD.md") as tmp:
-            tmp.write_text(model_card(name, seconds, args.work))
+            tmp.write_text(model_card(name, seconds, args.work, reused))
     return 0
 
 
