@@ -29,13 +29,14 @@ from ..model.checkpoint import CONFIG, WEIGHTS
 
 PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 
-#: name: (train set, val set, training samples, val samples, fine-tuning samples, nrdf train arguments)
+#: name: train and val pose sets, training / validation / fine-tuning / in-distribution check
+#: sample counts, and the ``nrdf train`` arguments.
 RECIPES: Dict[str, Dict[str, object]] = {
     "body": {"train": "body-train", "val": "body-val", "samples": 500_000, "val_samples": 20_000,
-             "finetune_samples": 100_000,
+             "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
-             "finetune_samples": 100_000,
+             "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
 }
 
@@ -58,7 +59,7 @@ def commands(name: str, work: Path) -> List[List[str]]:
         ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
          "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
-        ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", "10000",
+        ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
          "--seed", "2", "--quiet", "--overwrite"],
     ]
 
