@@ -52,6 +52,32 @@ def test_a_small_model_beats_a_constant_predictor(sets, tmp_path):
     assert (tmp_path / "m" / "loss.png").stat().st_size > 0
 
 
+def test_a_small_model_beats_a_constant_predictor_around_held_out_poses(tmp_path):
+    """Noise around poses it never saw (the last quarter of each clip), labelled against all the
+    data: the prior generalises instead of memorising its training frames."""
+    poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
+    frames = torch.from_numpy(poses.frame_ids).long()
+    last = torch.zeros(len(poses), dtype=torch.bool)
+    for c in range(len(poses.clips)):
+        mine = torch.from_numpy(poses.clip_ids == c)
+        last |= mine & (frames >= torch.quantile(frames[mine].double(), 0.75).long())
+    train_poses, held_out = poses.subset(torch.nonzero(~last)[:, 0]), poses.subset(torch.nonzero(last)[:, 0])
+    build_training_set(train_poses, tmp_path / "train.npz", BuildSettings(samples=6000, chunk=3000, candidates=100), progress=False)
+    build_training_set(held_out, tmp_path / "val.npz", BuildSettings(samples=1500, candidates=100, seed=1),
+                       label_set=[train_poses, held_out], progress=False)
+    model = train(tmp_path / "train.npz", tmp_path / "m", TrainSettings(epochs=6, **SMALL), progress=False)
+    vs = TrainingSet.load(tmp_path / "val.npz")
+    from nrdf_manifolds.math import qmul
+
+    y = vs.labels("l2")
+    with torch.no_grad():
+        err = (model(qmul(vs.reference, vs.noisy)) - y).abs().mean()
+        clean = model(qmul(vs.reference, vs.around)).median()
+    constant = (y - y.median()).abs().mean()
+    assert float(err) < 0.3 * float(constant), (float(err), float(constant))  # measured 0.13
+    assert float(clean) < 0.3 * float(y.median())  # unseen poses sit near the zero set (measured 0.15)
+
+
 def test_training_is_deterministic_and_resumes_to_the_same_weights(sets, tmp_path):
     train_set, _ = sets
     full = train(train_set, tmp_path / "full", TrainSettings(epochs=3, **SMALL), progress=False)
