@@ -30,9 +30,9 @@ forward+backward pass of the prior on the whole batch (the bound).
     python benchmarks/denoise.py [--n 128] [--max-steps 100] [--ablations /tmp/nrdf-ablations/models]
 
 Writes ``benchmarks/results/denoise.md``, ``denoise.json`` and ``denoise.png`` (mean predicted
-distance vs step, every method). The ablation models come from
-``python benchmarks/train.py --samples 100000 --epochs 6`` (rows are left out, and the table
-says so, when they are missing).
+distance vs step, every method). The ablation models come from ``python benchmarks/train.py``
+(its work folder's ``models``; the table gives their scale, and leaves out, saying so, those
+that are missing).
 """
 
 from __future__ import annotations
@@ -316,6 +316,19 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             f"Best RDFGrad row: **{best['name']}**, {best['steps_mean']:.1f} steps on average (target <= 10), "
             f"{sgd['steps_mean'] / best['steps_mean']:.1f}x fewer than Euclidean SGD + renormalisation ({sgd['steps_mean']:.1f}; target >= 4x); "
             f"joint error {best['position_cm']:.2f} cm vs {sgd['position_cm']:.2f} cm.",
+            "",
+        ]
+    if ablations:
+        from nrdf_manifolds.model.checkpoint import read_config
+
+        scales = sorted({
+            (f["train_set"]["samples"], f["settings"]["epochs"])
+            for f in (read_config(args.ablations / n)["provenance"]["training"] for n in ablations)
+        })
+        lines += [
+            "Ablation models (`benchmarks/train.py`, from " + f"{args.ablations}): "
+            + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
+            + ". At the full scale (500,000 / 12) the `finetuned` one is the shipped prior's recipe.",
             "",
         ]
     if missing:

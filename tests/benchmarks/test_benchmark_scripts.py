@@ -66,6 +66,22 @@ def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):
     assert out.with_suffix(".png").stat().st_size > 0 and json.loads(out.with_suffix(".json").read_text())["tables"]
 
 
+def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
+    import shutil
+
+    from nrdf_manifolds.model.checkpoint import pretrained_folder
+
+    # the shipped prior is the full-scale `finetuned` ablation model (same recipe, same weights)
+    shutil.copytree(pretrained_folder("body"), tmp_path / "models" / "finetuned")
+    out = tmp_path / "denoise.md"
+    payload = _load("denoise")["main"](["--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
+                                        "--ablations", str(tmp_path / "models")])
+    names = [r["name"] for r in next(iter(payload["tables"].values()))]
+    assert "ablation finetuned, RDFGrad Polyak" in names and "pymanopt CG" in names and "exact field l1, RDFGrad Polyak" in names
+    text = out.read_text()
+    assert "500,000 training samples, 12 epochs" in text and "not found" in text and "wo-dq" in text
+
+
 def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
     work = tmp_path / "work"
     _load("train_baselines")["main"](["--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", "--vae-epochs", "1",
