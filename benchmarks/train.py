@@ -26,8 +26,9 @@ are comparable). Every set and model is cached in ``--work`` and resumed.
 
     python benchmarks/train.py [--samples 500000] [--epochs 12] [--work /tmp/nrdf-ablations]
 
-With the defaults this reproduces the shipped prior's recipe (about 80 minutes on 2 cores for all
-six models); ``--samples 100000 --epochs 6`` is a quicker, smaller version (results say which).
+With the defaults this reproduces the shipped prior's recipe (about 60 minutes of one core for the
+seven models and their training sets; the ``finetuned`` model comes out bit for bit the shipped
+body prior); ``--samples 100000 --epochs 6`` is a quicker, smaller version (results say which).
 """
 
 from __future__ import annotations
