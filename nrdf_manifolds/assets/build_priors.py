@@ -32,7 +32,8 @@ PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 #: name: train and val pose sets, training / validation / fine-tuning / in-distribution check
 #: sample counts, and the ``nrdf train`` arguments.
 RECIPES: Dict[str, Dict[str, object]] = {
-    "body": {"train": "body-train", "val": "body-val", "samples": 500_000, "val_samples": 20_000,
+    # "test": poses from other recordings, reported in the card, never used for training or selection
+    "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 500_000, "val_samples": 20_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
@@ -58,6 +59,10 @@ def commands(name: str, work: Path) -> List[List[str]]:
         # The validation samples again, labelled against the training poses alone (the card's second table).
         ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
          "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
+        # Noise around the test poses, labelled against all the data (the card's generalisation check).
+        *([["make-training-set", str(r["test"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
+            "--label-set", str(r["test"]), "--out", str(work / f"{name}-test.npz"), "--samples", str(r["val_samples"]),
+            "--seed", "3", "--quiet", "--overwrite"]] if r.get("test") else []),
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
          "--seed", "2", "--quiet", "--overwrite"],
@@ -87,12 +92,37 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
     out["train_only"] = evaluate(model, qmul(strict.reference, strict.noisy), strict.labels("l2"), qmul(strict.reference, strict.around))
     truth, _ = PoseIndex(strict.clean, metric="l2").query(strict.around, candidates=200)
     out["val_clean_truth"] = float(truth.median())
+    if RECIPES[name].get("test"):
+        test = TrainingSet.load(work / f"{name}-test.npz")
+        out["test"] = evaluate(model, qmul(test.reference, test.noisy), test.labels("l2"), qmul(test.reference, test.around))
+        far, _ = PoseIndex(strict.clean, metric="l2").query(test.around, candidates=200)
+        out["test_clean_truth"] = float(far.median())
     return out
 
 
 def _bin_table(bins: List[Dict[str, Any]]) -> List[str]:
     rows = ["| true distance (rad) | samples | median abs error | median rel error |", "|---|---|---|---|"]
     return rows + [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |" for b in bins]
+
+
+def _test_section(r: Dict[str, Any], check: Dict[str, Any]) -> List[str]:
+    """The card's generalisation check on another recording set, when the recipe names one."""
+    if "test" not in check:
+        return []
+    t = check["test"]
+    return [
+        f"## Other recordings (`{r['test']}`, never used for training or model selection)",
+        f"Alg. 1 noise around `{r['test']}`, labelled against `{r['train']}`, `{r['val']}` and `{r['test']}` together. "
+        f"These poses lie a median {check['test_clean_truth']:.3f} rad (L2) from the nearest training pose.",
+        "",
+        f"- Median relative error {t['median_rel']:.3f}, median absolute error {t['median_abs']:.4f} rad "
+        f"(median label {t['median_label']:.3f} rad).",
+        f"- Median predicted distance of the clean poses: {t['clean_median']:.4f} rad "
+        f"({t['clean_median'] / max(t['median_label'], 1e-9):.1%} of the median noisy label).",
+        "",
+        *_bin_table(t["bins"]),
+        "",
+    ]
 
 
 def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequence[str] = ()) -> str:
@@ -157,6 +187,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "distance to the finite training set, which is what most of the relative error in this table measures "
         "(labels against the training poses alone would call every held-out pose implausible).",
         "",
+        *_test_section(r, check),
         "## In distribution (fresh noisy poses around the training poses, another seed)",
         f"- Median relative error {check['median_rel']:.3f}, median absolute error {check['median_abs']:.4f} rad "
         f"(median label {check['median_label']:.3f} rad); clean training poses: median prediction {check['clean_median']:.4f} rad.",

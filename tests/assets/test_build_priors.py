@@ -13,7 +13,7 @@ from nrdf_manifolds.training_data import TrainingSet
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TINY = {
-    "train": "hand-train", "val": "hand-val", "samples": 800, "val_samples": 300, "finetune_samples": 300, "check_samples": 300,
+    "train": "hand-train", "val": "hand-val", "test": "hand-val", "samples": 800, "val_samples": 300, "finetune_samples": 300, "check_samples": 300,
     "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2",
                    "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"],
 }
@@ -38,12 +38,12 @@ def test_regenerates_a_prior_with_its_card(tiny):
     union, strict = TrainingSet.load(work / "hand-val.npz"), TrainingSet.load(work / "hand-val-train.npz")
     assert torch.equal(union.noisy, strict.noisy) and float(union.labels().median()) < float(strict.labels().median())
     card = (folder / "MODEL_CARD.md").read_text()
-    for heading in ("train and val together", "labelled against the training poses alone", "In distribution"):
+    for heading in ("train and val together", "labelled against the training poses alone", "Other recordings", "In distribution"):
         assert heading in card
-    assert card.count("| true distance (rad) |") == 3 and "reused" not in card
+    assert card.count("| true distance (rad) |") == 4 and "reused" not in card
     # a second run reuses the sets it is told to and says so
     assert build_priors.main(["--only", "hand", "--work", str(work), "--reuse-sets"]) == 0
-    assert "not counting hand-train.npz, hand-val.npz" in (folder / "MODEL_CARD.md").read_text()
+    assert "not counting hand-train.npz, hand-val.npz, hand-gauss.npz" in (folder / "MODEL_CARD.md").read_text()
 
 
 def test_a_failed_training_leaves_the_installed_prior_alone(tiny, monkeypatch):
