@@ -9,8 +9,9 @@ except for that factor:
 * ``wo-dq``: labels by the Euclidean quaternion (chord) distance instead of the geodesic one;
 * ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean;
 * ``finetuned``: the default recipe plus the paper's second stage (a third more epochs on
-  normalised N(0, I) poses, a fifth as many samples as the main set): at the full scale, the
-  shipped body prior's recipe (``nrdf_manifolds.assets.build_priors``) exactly.
+  ``--finetune-samples`` normalised N(0, I) poses, a quarter as many Alg. 1 samples mixed in):
+  with the defaults, the shipped body prior's recipe (``nrdf_manifolds.assets.build_priors``)
+  exactly.
 
 Besides the validation error, each model projects 256 of the validation samples with RDFGrad
 (Polyak step, exact gradient, the CLI's default; at most 100 steps): mean steps and the share
@@ -19,16 +20,18 @@ that stopped.
 All are validated on the same set: Alg. 1 noise around body-val poses, labelled by the nearest
 pose of body-train and body-val together (the distance to the data manifold as all the data
 samples it, on which held-out poses lie at 0), each model against labels in its own norm; the
-same samples labelled against body-train alone give one more column. The table gives samples per second,
-the epoch (and seconds) at which each model first reached the default model's final validation
-error, and the validation error by distance bin (the L2 distance of the same samples, so rows
+same samples labelled against body-train alone give one more column. The table gives samples per
+second, the epoch (and seconds) at which each model first reached the shipped body prior's
+validation error (when the shipped prior was validated on the same samples; else the default
+row's), and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
 
-    python benchmarks/train.py [--samples 500000] [--epochs 12] [--work /tmp/nrdf-ablations]
+    python benchmarks/train.py [--samples 100000] [--epochs 12] [--work /tmp/nrdf-ablations]
 
-With the defaults this reproduces the shipped prior's recipe (about 60 minutes of one core for the
-seven models and their training sets; the ``finetuned`` model comes out bit for bit the shipped
-body prior); ``--samples 100000 --epochs 6`` is a quicker, smaller version (results say which).
+With the defaults this is the shipped body prior's recipe (about 15 minutes of one core for the
+seven models and their training sets; the ``finetuned`` model comes out the shipped prior).
+``--samples 500000`` is the larger run that motivated it: more samples fit the training poses
+better and generalise worse to motions they do not contain (``build_priors.RECIPES``).
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ RUNS: Dict[str, Dict[str, str]] = {
     "l1-labels": {"sampler": "alg1", "label": "l1"},
     "mean-labels": {"sampler": "alg1", "label": "mean"},
     # the default recipe plus the paper's second stage: fine-tuning on normalised N(0, I) poses
-    "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian"},
+    "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian", "finetune_mix": 0.25},
 }
 
 
@@ -106,7 +109,8 @@ def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
 
 def main(argv=None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--samples", type=int, default=500_000)
+    parser.add_argument("--samples", type=int, default=100_000)
+    parser.add_argument("--finetune-samples", type=int, default=100_000)
     parser.add_argument("--val-samples", type=int, default=20_000)
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--batch-size", type=int, default=512)
@@ -138,9 +142,10 @@ def main(argv=None) -> Dict[str, Any]:
         if run.get("finetune"):
             finetune = args.work / f"finetune-{run['finetune']}.npz"
             if not finetune.exists():
-                build_training_set("body-train", finetune, BuildSettings(samples=max(1, args.samples // 5), sampler=run["finetune"], candidates=args.candidates))
+                build_training_set("body-train", finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
-        settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size)
+        settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
+                                 finetune_mix=float(run.get("finetune_mix", 0.0)))
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]

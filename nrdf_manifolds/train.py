@@ -69,6 +69,7 @@ class TrainSettings:
     val_samples: int = 20000
     eikonal_weight: float = 0.0
     eikonal_fraction: float = 0.25
+    finetune_mix: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
@@ -78,6 +79,8 @@ class TrainSettings:
             raise TrainingError("epochs and batch size must be positive")
         if not 0 <= self.clean_fraction <= 1 or self.clean_weight < 0 or self.lr <= 0:
             raise TrainingError("clean_fraction in [0, 1], clean_weight >= 0 and lr > 0 are required")
+        if self.finetune_mix < 0:
+            raise TrainingError(f"finetune_mix must be >= 0, got {self.finetune_mix}")
         if self.eikonal_weight < 0 or not 0 < self.eikonal_fraction <= 1:
             raise TrainingError("eikonal_weight >= 0 and eikonal_fraction in (0, 1] are required")
         if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
@@ -311,7 +314,14 @@ def train(
     clean = _bvh_frame(ts, ts.clean)
     stages = [(noisy, labels, settings.epochs)]
     if fs is not None and settings.finetune_epochs:
-        stages.append((_bvh_frame(fs, fs.noisy), fs.labels(settings.label).float(), settings.finetune_epochs))
+        x_ft, y_ft = _bvh_frame(fs, fs.noisy), fs.labels(settings.label).float()
+        n_mix = min(int(round(settings.finetune_mix * x_ft.shape[0])), noisy.shape[0])
+        if n_mix:
+            # Main-stage samples alongside the N(0, I) ones, so the second stage does not forget
+            # the distances near the data (a fixed subset, drawn from the seed: resumable).
+            keep = torch.randperm(noisy.shape[0], generator=torch.Generator().manual_seed(settings.seed + 2))[:n_mix]
+            x_ft, y_ft = torch.cat((x_ft, noisy[keep])), torch.cat((y_ft, labels[keep]))
+        stages.append((x_ft, y_ft, settings.finetune_epochs))
     total_epochs = sum(e for *_, e in stages)
     # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
     # torchrun job always has a share of each batch.
@@ -395,6 +405,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
     p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
     p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs)
+    p.add_argument(
+        "--finetune-mix", type=float, default=d.finetune_mix,
+        help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data)",
+    )
     p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
@@ -412,7 +426,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     settings = TrainSettings(
-        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0,
+        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0, finetune_mix=args.finetune_mix,
         batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
         lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
         decoder=tuple(args.decoder), eikonal_weight=args.eikonal,

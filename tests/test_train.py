@@ -115,6 +115,31 @@ def test_resuming_with_another_validation_set_is_refused(sets, tmp_path):
     assert len(read_config(out)["metrics"]["history"]) == 2
 
 
+def test_finetune_mix_resumes_exactly_and_keeps_the_main_set_in_the_second_stage(sets, tmp_path):
+    train_set, val_set = sets
+    poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
+    gauss = tmp_path / "gauss.npz"
+    build_training_set(poses, gauss, BuildSettings(samples=1500, sampler="gaussian", candidates=50), progress=False)
+    mixed = TrainSettings(epochs=1, finetune_epochs=2, finetune_mix=1.0, **SMALL)
+    full = train(train_set, tmp_path / "full", mixed, finetune_set=gauss, progress=False)
+    # interrupted inside the second stage, then resumed: the mixed-in subset is the same
+    _train_interrupted(train_set, tmp_path / "part", mixed, stop_after=2, finetune_set=gauss)
+    resumed = train(train_set, tmp_path / "part", mixed, finetune_set=gauss, progress=False)
+    x = TrainingSet.load(train_set).noisy[:300]
+    assert torch.equal(resumed(x), full(x))
+    plain = train(train_set, tmp_path / "plain", TrainSettings(epochs=1, finetune_epochs=2, **SMALL), finetune_set=gauss, progress=False)
+    assert [h["stage"] for h in read_config(tmp_path / "full")["metrics"]["history"]] == ["main", "finetune", "finetune"]
+    ts = TrainingSet.load(train_set)
+    with torch.no_grad():
+        from nrdf_manifolds.math import qmul
+
+        near = qmul(ts.reference, ts.noisy[:2000])
+        err = {k: float((m(near) - ts.labels()[:2000]).abs().mean()) for k, m in (("mixed", full), ("plain", plain))}
+    assert err["mixed"] < err["plain"], err  # the main set's distances are not forgotten
+    with pytest.raises(TrainingError, match="finetune_mix"):
+        TrainSettings(finetune_mix=-0.5)
+
+
 def _train_interrupted(train_set, out, settings, stop_after, **kwargs):
     """Run ``train`` and stop it (as a kill would) right after ``stop_after`` checkpoints."""
     import nrdf_manifolds.train as T

@@ -9,8 +9,9 @@ a validation set of Alg. 1 samples around the val set labelled against train and
 (the distance to the data manifold as all the data samples it; the same samples labelled
 against the train set alone are reported beside it), the paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
 ``nrdf train`` with the settings in :data:`RECIPES`: 12 epochs on the Alg. 1 samples and 4 of
-fine-tuning on the N(0, I) ones (measured by ``benchmarks/train.py``: the fine-tuning leaves the
-validation error about as it is and lets RDFGrad stop in a few steps). The checkpoints go to
+fine-tuning on the N(0, I) ones (the body's with a quarter as many Alg. 1 samples mixed in; the
+fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
+only reported in the card, never used to choose anything. The checkpoints go to
 ``nrdf_manifolds/assets/priors/<name>/`` with a ``MODEL_CARD.md`` generated from their metrics.
 """
 
@@ -33,9 +34,14 @@ PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 #: sample counts, and the ``nrdf train`` arguments.
 RECIPES: Dict[str, Dict[str, object]] = {
     # "test": poses from other recordings, reported in the card, never used for training or selection
-    "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 500_000, "val_samples": 20_000,
+    # Body: 100k samples, not 500k. Measured with whole motion contents held out of body-train
+    # (punch, respond, slash, drawn at random): 100k samples x 12 epochs stay at a median relative
+    # error of 0.105 on them, while 500k x 12 memorise the training poses and climb from 0.104 to
+    # 0.209 after the second epoch. The second stage mixes in a quarter as many Alg. 1 samples
+    # (body-val error 0.084 against 0.108 without; RDFGrad 8.2 steps against 6.6).
+    "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
+             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--finetune-mix", "0.25", "--batch-size", "512", "--label", "l2"]},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2"]},
@@ -146,7 +152,8 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         f"validation on `{r['val']}` (poses never trained on), see `nrdf_manifolds/assets/README.md`.",
         f"- Joints ({len(params['joint_names'])}): {', '.join(params['joint_names'])}.",
         "- Sampler: Alg. 1, half-normal distances with sigma = pi/4, directions uniform in the tangent space; "
-        f"fine-tuning (the paper's second stage): {facts.get('finetune_set') or 'none'}, normalised N(0, I) poses labelled the same way.",
+        f"fine-tuning (the paper's second stage): {facts.get('finetune_set') or 'none'}, normalised N(0, I) poses labelled the same way"
+        + (f", with {facts['settings']['finetune_mix']:g} Alg. 1 samples per N(0, I) one mixed in." if facts["settings"].get("finetune_mix") else "."),
         "- Label: distance to the nearest training pose under the **L2 (Riemannian) pose norm**, FAISS over "
         "antipodally invariant keys with 1000 exactly re-ranked candidates. L2 is the norm for which the "
         "field's gradient has unit norm, so RDFGrad's step (Eq. 8) at alpha = 1 lands on the zero set "
@@ -159,9 +166,10 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         f"kinematic tree, decoder {params['decoder']}, Softplus output; re-centring and feature "
         "standardisation stored in the checkpoint; exactly invariant to flipping any joint's sign.",
         f"- Training: {json.dumps(facts['settings'])}.",
-        f"- Time on this 2-core machine (one thread per job, shared with other jobs): building the training sets {seconds.get('data', float('nan')):.0f} s, "
-        f"training {seconds.get('train', float('nan')):.0f} s"
-        + (f" (not counting {', '.join(Path(r).name for r in reused)}, reused from an earlier build with the same settings)." if reused else "."),
+        "- Time on this 2-core machine (one thread per job, shared with other jobs): "
+        + (f"building the training sets {seconds['data']:.0f} s, " if "data" in seconds else "")
+        + f"training {seconds.get('train', float('nan')):.0f} s"
+        + (f" ({', '.join(Path(r).name for r in reused)} reused from an earlier build with the same settings; their build time not counted)." if reused else "."),
         "",
         "## Validation (held-out poses; labels: distance to the nearest pose of train and val together)",
         f"Alg. 1 noise around `{r['val']}` (poses never trained on), each sample labelled by its distance to the "

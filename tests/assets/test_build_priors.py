@@ -43,7 +43,7 @@ def test_regenerates_a_prior_with_its_card(tiny):
     assert card.count("| true distance (rad) |") == 4 and "reused" not in card
     # a second run reuses the sets it is told to and says so
     assert build_priors.main(["--only", "hand", "--work", str(work), "--reuse-sets"]) == 0
-    assert "not counting hand-train.npz, hand-val.npz, hand-gauss.npz" in (folder / "MODEL_CARD.md").read_text()
+    assert "(hand-train.npz, hand-val.npz, hand-gauss.npz" in (folder / "MODEL_CARD.md").read_text()
 
 
 def test_a_failed_training_leaves_the_installed_prior_alone(tiny, monkeypatch):
