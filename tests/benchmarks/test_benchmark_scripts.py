@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import runpy
+
+import pytest
 from pathlib import Path
 
 
@@ -90,3 +92,17 @@ def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
     text = (tmp_path / "generate.md").read_text()
     for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |"):
         assert row in text
+
+
+def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path):
+    out = tmp_path / "h.md"
+    result = _load("heldout_contents")["main"](
+        ["--samples", "600", "1200", "--epochs", "2", "--batch-size", "128", "--val-samples", "200", "--candidates", "50",
+         "--held-out", "punch", "kick", "--work", str(tmp_path / "work"), "--out", str(out), "--quiet"]
+    )
+    assert result["held_out"] == ["punch", "kick"] and set(result["curves"]) == {600, 1200}
+    assert all(len(c) == 2 and all(r["median_rel"] > 0 for r in c) for c in result["curves"].values())
+    text = out.read_text()
+    assert "| 2 |" in text and "1,200 samples" in text and out.with_suffix(".png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="leaves no poses"):
+        _load("heldout_contents")["main"](["--held-out", "no-such-content", "--work", str(tmp_path / "w2"), "--quiet"])
