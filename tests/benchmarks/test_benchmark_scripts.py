@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import runpy
+from pathlib import Path
 
 import pytest
-from pathlib import Path
 
 
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
