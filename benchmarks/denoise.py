@@ -146,9 +146,11 @@ def _bound(prior: torch.nn.Module, x: torch.Tensor, repeats: int = 10) -> float:
 
 
 def run_table(rows, noisy: Dict[str, torch.Tensor], refs: Dict[str, torch.Tensor], centred: bool, train_local: torch.Tensor, reference: torch.Tensor,
-              skeleton, joint_idx, max_steps: int, tol: float, bound: float, progress: bool) -> List[Dict[str, Any]]:
-    """Every row on every noisy set. ``noisy`` holds re-centred poses and ``refs`` their nearest
-    training poses (re-centred); each row runs in the re-centred or the raw BVH frame."""
+              skeleton, joint_idx, max_steps: int, tol: float, bound: float, progress: bool,
+              sources: Dict[str, torch.Tensor]) -> List[Dict[str, Any]]:
+    """Every row on every noisy set. ``noisy`` holds re-centred poses, ``refs`` their nearest
+    training poses and ``sources`` the held-out poses their noise was added to (both re-centred);
+    each row runs in the re-centred or the raw BVH frame."""
     out = []
     for row in tqdm(rows, desc="re-centred" if centred else "raw BVH frame", disable=not progress):
         per_set, curves = {}, []
@@ -165,6 +167,9 @@ def run_table(rows, noisy: Dict[str, torch.Tensor], refs: Dict[str, torch.Tensor
         wall = sum(v["wall"] for v in per_set.values())
         ref = torch.cat([refs[s] for s in per_set])
         err = _errors(skeleton, joint_idx, local, qmul(reference, ref))
+        # The pose the noise was added to: what denoising should give back. A prior that has
+        # memorised its training poses does well against `ref` and badly against this.
+        src = _errors(skeleton, joint_idx, local, qmul(reference, torch.cat([sources[s] for s in per_set])))
         d_true, _ = exact_search(train_local, local.float(), 1, metric="l2")
         f_final = torch.cat([v["res"].distances for v in per_set.values()]).double()
         # Pose-steps: pymanopt counts its own iterations (several cost calls each); torch methods
@@ -181,6 +186,8 @@ def run_table(rows, noisy: Dict[str, torch.Tensor], refs: Dict[str, torch.Tensor
             "ms_per_pose": 1000 * wall / B,
             "geodesic_deg": float(err["geodesic_deg"].mean()),
             "position_cm": float(err["position_cm"].mean()),
+            "source_geodesic_deg": float(src["geodesic_deg"].mean()),
+            "source_position_cm": float(src["position_cm"].mean()),
             "true_distance_mean": float(d_true.mean()),
             "true_distance_median": float(d_true.median()),
             "predicted_median": float(f_final.median()),
@@ -202,14 +209,14 @@ def _ffill(history: torch.Tensor, length: int) -> torch.Tensor:
 
 def _markdown(rows: List[Dict[str, Any]]) -> List[str]:
     lines = [
-        "| method | steps mean | steps p95 | conv | ms/pose | geodesic err (deg) | joint err (cm) | true dist mean | true dist median | pred f median | pose-steps/s | / bound |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | steps mean | steps p95 | conv | ms/pose | geodesic err (deg) | joint err (cm) | source err (deg) | source joint err (cm) | true dist mean | true dist median | pred f median | pose-steps/s | / bound |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = "-" if math.isnan(r["throughput_ratio"]) else f"{r['throughput_ratio']:.2f}"
         lines.append(
             f"| {r['name']} | {r['steps_mean']:.1f} | {r['steps_p95']:.0f} | {100 * r['converged']:.0f}% | {r['ms_per_pose']:.2f} | "
-            f"{r['geodesic_deg']:.2f} | {r['position_cm']:.2f} | {r['true_distance_mean']:.3f} | {r['true_distance_median']:.3f} | "
+            f"{r['geodesic_deg']:.2f} | {r['position_cm']:.2f} | {r['source_geodesic_deg']:.2f} | {r['source_position_cm']:.2f} | {r['true_distance_mean']:.3f} | {r['true_distance_median']:.3f} | "
             f"{r['predicted_median']:.4f} | {r['pose_steps_per_s']:,.0f} | {ratio} |"
         )
     return lines
@@ -258,11 +265,13 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     g = torch.Generator().manual_seed(args.seed)
     noisy: Dict[str, torch.Tensor] = {}
     refs: Dict[str, torch.Tensor] = {}
+    sources: Dict[str, torch.Tensor] = {}
     for name in ("body-val", "body-test"):
         ps = PoseSet.from_asset(name)
         if not torch.allclose(ps.reference, reference):
             raise SystemExit(f"{name} is not re-centred like body-train; rebuild the assets")
-        noisy[name] = sample(ps.quaternions, args.n, generator=g).poses
+        drawn = sample(ps.quaternions, args.n, generator=g)
+        noisy[name], sources[name] = drawn.poses, ps.quaternions[drawn.source]
         # the reference pose of each noisy input: its nearest training pose (re-centred frame)
         refs[name] = train.quaternions[exact_search(train.quaternions, noisy[name], 1, metric="l2")[1][:, 0]]
 
@@ -297,15 +306,18 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             rows = [r for r in rows if not r["method"].startswith("pymanopt")]
         title = "re-centred rotations" if centred else "raw BVH rotations (joints near w = 0)"
         tables[title] = run_table(rows, noisy, refs, centred, train_local, reference, skeleton, joint_idx,
-                                  args.max_steps, args.tol, bound, not args.quiet)
+                                  args.max_steps, args.tol, bound, not args.quiet, sources)
 
+    all_sources = torch.cat(list(sources.values()))
+    noisy_source_cm = float(_errors(skeleton, joint_idx, qmul(reference, torch.cat(list(noisy.values()))), qmul(reference, all_sources))["position_cm"].mean())
     first = next(iter(tables.values()))
     best = min((r for r in first if r["name"].startswith("RDFGrad") and r["converged"] > 0.9), key=lambda r: r["steps_mean"], default=None)
     sgd = next(r for r in first if r["name"].startswith("Euclidean SGD + renorm a=1"))
     lines = [
         f"Pose denoising on held-out poses: {args.n} Alg. 1 noisy poses around each of body-val (bandai-1 val) and body-test (bandai-2),",
         f"{2 * args.n} in all; at most {args.max_steps} steps, a pose stops at |f_k - f_(k-1)| < {args.tol:g}. Errors against the nearest",
-        "training pose of each noisy input; true distance: exact search over body-train (L2 pose norm, rad).",
+        "training pose of each noisy input, and (source err) against the held-out pose its noise was added to, the pose denoising",
+        "should give back; true distance: exact search over body-train (L2 pose norm, rad).",
         f"Prior: the shipped body prior (L2 labels). Bound for the throughput ratio: {bound:,.0f} poses/s for one forward+backward pass of the prior on all {2 * args.n} poses;",
         "pose-steps/s here count only moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own",
         "overhead with the whole batch moving is measured by `benchmarks/throughput.py` (RDFGrad 0.84-0.95 of the bound).",
@@ -315,7 +327,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         lines += [
             f"Best RDFGrad row: **{best['name']}**, {best['steps_mean']:.1f} steps on average (target <= 10), "
             f"{sgd['steps_mean'] / best['steps_mean']:.1f}x fewer than Euclidean SGD + renormalisation ({sgd['steps_mean']:.1f}; target >= 4x); "
-            f"joint error {best['position_cm']:.2f} cm vs {sgd['position_cm']:.2f} cm.",
+            f"joint error {best['position_cm']:.2f} cm vs {sgd['position_cm']:.2f} cm against the nearest training pose, "
+            f"{best['source_position_cm']:.2f} cm vs {sgd['source_position_cm']:.2f} cm against the pose the noise was added to "
+            f"(noisy inputs: {noisy_source_cm:.2f} cm).",
             "",
         ]
     if ablations:
@@ -328,7 +342,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         lines += [
             "Ablation models (`benchmarks/train.py`, from " + f"{args.ablations}): "
             + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
-            + ". At the full scale (500,000 / 12) the `finetuned` one is the shipped prior's recipe.",
+            + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped prior's recipe.",
             "",
         ]
     if missing:

@@ -73,7 +73,7 @@ def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
 
     from nrdf_manifolds.model.checkpoint import pretrained_folder
 
-    # the shipped prior is the full-scale `finetuned` ablation model (same recipe, same weights)
+    # the shipped prior is the default-scale `finetuned` ablation model (same recipe, same weights)
     shutil.copytree(pretrained_folder("body"), tmp_path / "models" / "finetuned")
     out = tmp_path / "denoise.md"
     payload = _load("denoise")["main"](["--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
@@ -81,7 +81,9 @@ def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
     names = [r["name"] for r in next(iter(payload["tables"].values()))]
     assert "ablation finetuned, RDFGrad Polyak" in names and "pymanopt CG" in names and "exact field l1, RDFGrad Polyak" in names
     text = out.read_text()
-    assert "500,000 training samples, 12 epochs" in text and "not found" in text and "wo-dq" in text
+    assert "100,000 training samples, 12 epochs" in text and "not found" in text and "wo-dq" in text
+    assert "source joint err (cm)" in text and "(source err) against the held-out pose" in text
+    assert all(r["source_position_cm"] > 0 for r in next(iter(payload["tables"].values())))
 
 
 def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
