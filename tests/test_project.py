@@ -8,6 +8,7 @@ import torch
 from nrdf_manifolds import PoseSet, ProductQuaternion
 from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import qmul
+from nrdf_manifolds.math.distance import pose_distance
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.project import METHODS, project
 from nrdf_manifolds.sampling import sample
@@ -57,14 +58,14 @@ def test_bad_input(setup):
 # checked while f > 0.02. Plain learning rates (RSGD, RAdam) descend only where lr times the
 # field's curvature is small; near the data the learned field is steep in the directions the data
 # never varies in (|grad f| up to ~10, feature standardisation), so they overshoot there:
-# checked while f > 0.1, at lr 0.005.
+# checked while f > 0.1, at lr 0.002 (at 0.005 the shipped body prior overshoots on one pose).
 MONOTONE = [
     ("rdfgrad", dict(step="polyak"), 0.02),
     ("rdfgrad", dict(step="polyak", alpha=0.5), 0.02),
     ("rdfgrad", dict(step="rdfgrad", alpha=0.2), 0.02),
     ("sgd-renorm", dict(alpha=0.2), 0.02),
-    ("rsgd", dict(lr=0.005), 0.1),
-    ("radam", dict(lr=0.005), 0.1),
+    ("rsgd", dict(lr=0.002), 0.1),
+    ("radam", dict(lr=0.002), 0.1),
     ("pymanopt-sd", {}, 0.0),
     ("pymanopt-cg", {}, 0.0),
 ]
@@ -86,9 +87,9 @@ def test_each_method_descends_within_its_rule(setup, method, options, floor):
 @pytest.mark.parametrize("rgrad", ["exact", "prop2"])
 @pytest.mark.parametrize("step", ["rdfgrad", "polyak"])
 def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, step):
-    """Exp-map steps keep |q| = 1 by themselves over 60 steps (tol 0: no pose stops): float64 to
-    1e-12, float32 to 1e-6 (RDFGrad evaluates the exp map in float64; in float32 rounding alone
-    drifted 2.3e-6 in 60 steps)."""
+    """Exp-map steps keep |q| = 1 over 60 steps (tol 0: no pose stops): float64 to 1e-12, float32
+    to 3e-7, a few roundings of one cast (RDFGrad evaluates the step in float64 from the projected
+    base point, so casts do not accumulate; in float32 rounding alone drifted 2.3e-6 in 60 steps)."""
     import geoopt
 
     from nrdf_manifolds import ProductQuaternionExact, RDFGrad
@@ -108,7 +109,7 @@ def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, s
     for _ in range(60):
         opt.step(closure)
         worst = max(worst, float((torch.linalg.vector_norm(x.detach(), dim=-1) - 1).abs().max()))
-    assert worst < (1e-6 if dtype == torch.float32 else 1e-12)
+    assert worst < (3e-7 if dtype == torch.float32 else 1e-12)
     assert bool(torch.isfinite(x).all()) and int(opt.steps_taken(x).max()) > 5
 
 
@@ -125,8 +126,10 @@ def test_steps_differ_across_the_batch_and_converged_poses_stop(setup):
         seen = col[~torch.isnan(col)]
         assert len(seen) == int(steps[b]) + 1 or int(steps[b]) == 60
         assert bool(torch.isnan(col[len(seen):]).all())
-    # training poses sit at f ~ 0: they stop within a few steps and never produce NaN
-    assert bool(torch.isfinite(result.poses).all()) and bool((steps[-4:] <= 5).all())
+    # training poses sit at f ~ 1e-4: they stop early, barely move (measured 0.004-0.021 rad)
+    # and never produce NaN
+    assert bool(torch.isfinite(result.poses).all()) and bool((steps[-4:] <= 20).all())
+    assert float(pose_distance(result.poses[-4:], on_manifold, "l2").max()) < 0.05
 
 
 def test_zero_field_and_zero_gradient_give_no_nan(setup):

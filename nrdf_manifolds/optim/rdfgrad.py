@@ -130,8 +130,11 @@ class RDFGrad(Optimizer):
         # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
         moving = (norm > 0) & active[..., None, None]
         scale = torch.where(moving, group["alpha"] * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
-        # The exp map keeps |q| = 1 by itself; evaluated in float64 the only rounding left is the
-        # cast back, so float32 iterates drift by < 1e-6 over 60 steps (2.3e-6 when evaluated in
-        # float32) with no re-normalisation. The (B, K, 4) step is negligible next to the network.
-        p.copy_(manifold.expmap(p.double(), (-scale * g).double()).to(p.dtype))
+        # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
+        # projection onto the sphere, the only rounding left is the one cast back, so it does not
+        # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32
+        # they drifted 2.3e-6 in 60 steps). The (B, K, 4) step is negligible next to the network.
+        base = p.double()
+        base = base / torch.linalg.vector_norm(base, dim=-1, keepdim=True)
+        p.copy_(manifold.expmap(base, (-scale * g).double()).to(p.dtype))
         state["steps"] = state["steps"].long() + active.long()
