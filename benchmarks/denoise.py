@@ -320,7 +320,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "should give back; true distance: exact search over body-train (L2 pose norm, rad).",
         f"Prior: the shipped body prior (L2 labels). Bound for the throughput ratio: {bound:,.0f} poses/s for one forward+backward pass of the prior on all {2 * args.n} poses;",
         "pose-steps/s here count only moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own",
-        "overhead with the whole batch moving is measured by `benchmarks/throughput.py` (RDFGrad 0.84-0.95 of the bound).",
+        "overhead with the whole batch moving is measured by `benchmarks/throughput.py` (RDFGrad 0.85-0.90 of the bound).",
         "",
     ]
     if best is not None:
