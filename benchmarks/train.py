@@ -48,7 +48,7 @@ from nrdf_manifolds.io import atomic_path
 from nrdf_manifolds.math.quaternion import qmul
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.train import DISTANCE_BINS, TrainSettings, evaluate, train
+from nrdf_manifolds.train import DISTANCE_BINS, TrainSettings, train
 from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
 
 RESULTS = Path(__file__).resolve().parent / "results"

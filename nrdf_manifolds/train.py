@@ -23,7 +23,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -31,7 +31,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ._version import __version__
 from .errors import NRDFError
 from .math.quaternion import qmul
 from .math.sphere import project_tangent
