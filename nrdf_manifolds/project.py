@@ -3,33 +3,39 @@
 ``project(model, poses, method=...)`` runs every method through its standard solver on the same
 field and returns the same :class:`Projection`:
 
-* ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad` (Eq. 8) on a geoopt ``ManifoldParameter``
-  with exponential-map steps (``rgrad``, ``alpha``, ``step``, ``per_joint`` options);
+* ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad` (Eq. 8, or its Polyak step) on a geoopt
+  ``ManifoldParameter`` with exponential-map steps (``lr``, ``step``, ``per_joint``, ``rgrad``);
 * ``"sgd-renorm"``: Pose-NDF's projection, ``torch.optim.SGD`` on a plain tensor with the step
-  ``alpha f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
+  ``lr f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
 * ``"rsgd"`` / ``"radam"``: geoopt's ``RiemannianSGD`` / ``RiemannianAdam`` on ``sum f``
-  (``lr`` option);
+  (``lr``, ``momentum`` for RiemannianSGD);
 * ``"pymanopt-sd"`` / ``"pymanopt-cg"``: pymanopt's ``SteepestDescent`` (backtracking line
   search) / ``ConjugateGradient`` on :class:`nrdf_manifolds.pymanopt.ProductQuaternion`, one
   problem per pose, the network as a ``@pymanopt.function.pytorch`` cost.
 
-Every method stops a pose once its distance changes by less than ``tol`` between steps (pymanopt:
-its own criteria with ``min_step_size = tol``), or after ``max_steps``.
+Every method stops a pose once its distance changes by less than ``tol`` between steps
+(:func:`~nrdf_manifolds.optim.stopping.still_moving`; pymanopt: its own criteria with
+``min_step_size = tol``), or after ``max_steps``. Settings not given come from
+:func:`~nrdf_manifolds.optim.settings.default_settings`, the configuration the denoising
+benchmark measures best.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable, List
+from dataclasses import dataclass, field as dataclass_field
+from typing import Callable, List, Optional, Union
 
 import geoopt
 import numpy as np
 import torch
 
+from .errors import PoseError
 from .manifolds.product_quaternion import ProductQuaternionExact
 from .math.quaternion import canonicalize, qnormalize
 from .math.validation import validate_pose
 from .optim.rdfgrad import RDFGrad
+from .optim.settings import BASELINE_LR, ProjectionSettings, default_settings, resolve_settings
+from .optim.stopping import still_moving
 
 __all__ = ["METHODS", "Projection", "project"]
 
@@ -46,12 +52,16 @@ class Projection:
         steps: ``(B,)`` steps each pose moved.
         history: ``(T, B)`` field values before each step (and after the last), NaN once a
             pose has stopped (pymanopt: its logged costs).
+        method: the method that ran.
+        settings: the settings it ran with (defaults filled in).
     """
 
     poses: torch.Tensor
     distances: torch.Tensor
     steps: torch.Tensor
     history: torch.Tensor
+    method: str = "rdfgrad"
+    settings: ProjectionSettings = dataclass_field(default_factory=default_settings)
 
 
 def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -87,7 +97,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         # A pose's history ends with the value it stopped at, then NaN.
         history.append(torch.where(active, f_all, torch.full_like(f_all, float("nan"))))
         if prev is not None:
-            active &= (prev - f_all).abs() >= tol
+            active = still_moving(active, prev, f_all, tol)
         if not bool(active.any()) or len(history) > max_steps:
             break
         moving = active[idx]
@@ -101,51 +111,96 @@ def project(
     poses: torch.Tensor,
     *,
     method: str = "rdfgrad",
-    max_steps: int = 100,
-    tol: float = 1e-5,
+    settings: Union[None, str, ProjectionSettings] = None,
+    lr: Optional[float] = None,
+    step: Optional[str] = None,
+    rgrad: Optional[str] = None,
+    per_joint: Optional[bool] = None,
+    tol: Optional[float] = None,
+    max_steps: Optional[int] = None,
+    momentum: Optional[float] = None,
     keep_best: bool = False,
-    **options: Any,
 ) -> Projection:
     """Project ``poses (B, K, 4)`` (the model's joints, BVH convention) onto the model's zero set.
 
-    ``keep_best``: return each pose's iterate with the lowest field value instead of its last
-    one (the same whenever the method descended; a safeguard on fields where fixed steps
-    overshoot, e.g. an under-trained prior; pymanopt's line searches only descend, so it changes
-    nothing there). ``steps`` and ``history`` are unchanged.
+    Args:
+        model: the field, ``(B, K, 4) -> (B,)`` (an :class:`~nrdf_manifolds.model.NRDF`).
+        poses: unit quaternions ``(w, x, y, z)``, any joint sign.
+        method: one of :data:`METHODS` (module docstring).
+        settings: a :class:`~nrdf_manifolds.optim.settings.ProjectionSettings` or a preset name
+            (``"paper"``...); ``None``: the library's defaults
+            (:func:`~nrdf_manifolds.optim.settings.default_settings`). The keywords below
+            override single settings.
+        lr: step scale: RDFGrad's alpha (default from ``settings``), Pose-NDF's SGD step scale,
+            geoopt's learning rate (defaults :data:`~nrdf_manifolds.optim.settings.BASELINE_LR`).
+        step, per_joint: RDFGrad's step rule (``"rdfgrad"``: Eq. 8, ``"polyak"``) and per-joint
+            normalisation (``method="rdfgrad"`` only).
+        rgrad: gradient variant of the manifold (every method but ``"sgd-renorm"``).
+        tol, max_steps: the stopping rule, for every method.
+        momentum: RiemannianSGD's momentum (``method="rsgd"`` only; default 0).
+        keep_best: return each pose's iterate with the lowest field value instead of its last one
+            (the same whenever the method descended; a safeguard on fields where fixed steps
+            overshoot, e.g. an under-trained prior; pymanopt's line searches only descend, so it
+            changes nothing there). ``steps`` and ``history`` are unchanged.
 
-    Options: ``rdfgrad``: ``alpha`` (1), ``step`` ("rdfgrad" | "polyak"), ``per_joint``,
-    ``rgrad`` ("exact" | "prop2"); ``sgd-renorm``: ``alpha`` (1); ``rsgd``: ``lr`` (0.1),
-    ``momentum`` (0); ``radam``: ``lr`` (0.01); pymanopt methods: ``rgrad`` ("exact").
+    An option that does not apply to ``method`` raises ``TypeError`` instead of being ignored.
     The model's parameters are frozen meanwhile (no gradient accumulates in them).
     """
     if method not in METHODS:
         raise ValueError(f"unknown projection method {method!r}; expected one of {METHODS}")
+    given = {"step": step, "per_joint": per_joint, "rgrad": rgrad, "momentum": momentum}
+    for name, methods in _ONLY.items():
+        if given[name] is not None and method not in methods:
+            raise TypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
+    s = resolve_settings(settings, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol, max_steps=max_steps)
+    if method == "rdfgrad":
+        s = s.replace(lr=lr)
+    else:
+        s = s.replace(lr=BASELINE_LR.get(method, s.lr) if lr is None else lr)
+    if momentum is not None and not (isinstance(momentum, (int, float)) and 0 <= momentum < 1):
+        raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
     frozen = [p for p in model.parameters() if p.requires_grad]
     for p in frozen:
         p.requires_grad_(False)
     try:
-        return _project(model, poses, method, max_steps, tol, keep_best, options)
+        result = _project(model, poses, method, s, float(momentum or 0.0), keep_best)
     finally:
         for p in frozen:
             p.requires_grad_(True)
+    result.method, result.settings = method, s
+    return result
 
 
-def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps: int, tol: float, keep_best: bool, options: dict) -> Projection:
-    K = poses.shape[-2] if poses.dim() >= 2 else None
+#: Options that apply to some methods only.
+_ONLY = {
+    "step": ("rdfgrad",),
+    "per_joint": ("rdfgrad",),
+    "rgrad": ("rdfgrad", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg"),
+    "momentum": ("rsgd",),
+}
+
+
+def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: ProjectionSettings, momentum: float, keep_best: bool) -> Projection:
+    if isinstance(poses, torch.Tensor) and not poses.is_floating_point():
+        raise PoseError(f"`poses` should be a floating-point tensor of unit quaternions, got dtype {poses.dtype}")
+    K = poses.shape[-2] if isinstance(poses, torch.Tensor) and poses.dim() >= 2 else None
     validate_pose(poses, getattr(model, "num_joints", K), name="poses")
     if poses.dim() != 3:
-        raise ValueError(f"poses should be a batch (B, K, 4), got {tuple(poses.shape)}")
+        raise PoseError(f"poses should be a batch (B, K, 4), got {tuple(poses.shape)}")
     field = _field(model)
     K = poses.shape[1]
     start = canonicalize(qnormalize(poses.detach().clone()))
+    max_steps, tol = s.max_steps, s.tol
+    if start.shape[0] == 0:
+        empty = start.new_zeros(0)
+        return Projection(start, empty, torch.zeros(0, dtype=torch.long), start.new_zeros(1, 0))
 
     if method.startswith("pymanopt"):
-        return _pymanopt(field, start, method, max_steps, tol, options.get("rgrad", "exact"))
+        return _pymanopt(field, start, method, max_steps, tol, s.rgrad)
 
     if method == "sgd-renorm":
-        alpha = options.get("alpha", 1.0)
         x = start.clone().requires_grad_(True)
-        opt = torch.optim.SGD([x], lr=alpha)
+        opt = torch.optim.SGD([x], lr=s.lr)
 
         def sgd_step(f_act, f_all, active, idx, moving):
             opt.zero_grad()
@@ -160,10 +215,9 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
         f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol)
         return _result(x, f, steps, history, best, keep_best)
 
-    rgrad = options.get("rgrad", "exact")
-    x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=rgrad))
+    x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
     if method == "rdfgrad":
-        opt = RDFGrad([x], alpha=options.get("alpha", 1.0), step=options.get("step", "rdfgrad"), per_joint=options.get("per_joint", False), tol=tol)
+        opt = RDFGrad([x], lr=s.lr, step=s.step, per_joint=s.per_joint, tol=tol)
 
         def rdf_step(f_act, f_all, active, idx, moving):
             def closure():
@@ -174,14 +228,14 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, max_steps
 
             opt.step(closure)
 
-        # RDFGrad keeps its own stopping rule; the driver only records the field values.
+        # RDFGrad applies the stopping rule (the same one the driver records the history with).
         f, _, history, best = _loop(x, field, rdf_step, max_steps, tol)
         return _result(x, f, opt.steps_taken(x), history, best, keep_best)
 
     if method == "rsgd":
-        opt = geoopt.optim.RiemannianSGD([x], lr=options.get("lr", 0.1), momentum=options.get("momentum", 0.0))
+        opt = geoopt.optim.RiemannianSGD([x], lr=s.lr, momentum=momentum)
     else:
-        opt = geoopt.optim.RiemannianAdam([x], lr=options.get("lr", 0.01))
+        opt = geoopt.optim.RiemannianAdam([x], lr=s.lr)
 
     def riemannian_step(f_act, f_all, active, idx, moving):
         opt.zero_grad()

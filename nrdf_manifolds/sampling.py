@@ -43,7 +43,7 @@ import torch
 from .errors import PoseError
 from .math.distance import pose_distance
 from .math.quaternion import canonicalize, qnormalize, random_quaternion
-from .math.sphere import project_tangent, sphere_exp, sphere_log
+from .math.sphere import geodesic, project_tangent, sphere_exp
 from .math.validation import validate_pose
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "POSENDF_SIGMAS", "POSENDF_WEIGHTS", "Samples", "sample"]
@@ -299,7 +299,7 @@ def _flow_matching(
         t = torch.rand(theta1.shape[0], dtype=dtype, device=device, generator=gen)
         # Per joint the log is the shortest arc (length <= pi/2), so the path is the minimising
         # geodesic of the product and d(theta_t, theta_1) = (1 - t) d(theta_0, theta_1).
-        out[s] = sphere_exp(theta0, t[:, None, None] * sphere_log(theta0, theta1))
+        out[s] = geodesic(theta0, theta1, t[:, None, None])
         dist[s] = pose_distance(out[s], theta1, "l2")
         ts[s] = t
         if starts is not None:

@@ -3,8 +3,11 @@ r"""Training an NRDF (paper Sec. 4.2 and supplementary C.2), on one process or u
 Loss per batch: :math:`\operatorname{mean}|f(\hat\theta) - y| + \lambda\,\operatorname{mean}
 f(\theta)`, ``B`` noisy poses :math:`\hat\theta` with labels ``y`` (the distance to the nearest
 data pose under the chosen norm) and ``B * clean_fraction`` clean data poses kept at 0
-(the paper: 0.5 L1 + 0.1 on clean poses, i.e. :math:`\lambda = 0.2`). Adam with a cosine
-learning-rate decay. An optional second stage fine-tunes on the normalised
+(the paper: 0.5 L1 + 0.1 on clean poses, i.e. :math:`\lambda = 0.2`). Optional terms on the
+field's gradient: a gradient (Sobolev) term :math:`\mu\,\operatorname{mean}\lVert
+\operatorname{grad} f(\hat\theta) - \operatorname{grad} d(\hat\theta)\rVert^2` against the exact
+distance field's gradient, known from each sample's nearest data pose (``gradient_weight``), and an
+eikonal term on its norm alone (``eikonal_weight``). Adam with a cosine learning-rate decay. An optional second stage fine-tunes on the normalised
 :math:`\mathcal N(0, I)` poses (``--finetune``, the paper's second stage).
 
 Every epoch: validation (prediction error on held-out noisy poses binned by their true
@@ -32,9 +35,11 @@ import torch
 from tqdm import tqdm
 
 from .errors import NRDFError
+from .math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from .math.quaternion import qmul
-from .math.sphere import project_tangent
+from .math.sphere import geodesic, project_tangent
 from .model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
+from .model.diagnostics import gradient_agreement
 from .model.nrdf import NRDF, NRDFConfig, pose_features
 from .training_data import LABELS, TrainingSet
 from .data.skeleton import Skeleton
@@ -69,6 +74,10 @@ class TrainSettings:
     eikonal_weight: float = 0.0
     eikonal_fraction: float = 0.25
     finetune_mix: float = 0.0
+    gradient_weight: float = 0.0
+    gradient_fraction: float = 1.0
+    gradient_min_distance: float = 0.0
+    segment_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
@@ -84,6 +93,23 @@ class TrainSettings:
             raise TrainingError("eikonal_weight >= 0 and eikonal_fraction in (0, 1] are required")
         if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
             raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")
+        if not (self.gradient_weight >= 0 and math.isfinite(self.gradient_weight)):
+            raise TrainingError(f"gradient_weight must be finite and >= 0, got {self.gradient_weight}")
+        if not (self.gradient_min_distance >= 0 and math.isfinite(self.gradient_min_distance)):
+            raise TrainingError(f"gradient_min_distance must be finite and >= 0, got {self.gradient_min_distance}")
+        if not 0 < self.gradient_fraction <= 1:
+            raise TrainingError(f"gradient_fraction must be in (0, 1], got {self.gradient_fraction}")
+        if not 0 <= self.segment_fraction <= 1:
+            raise TrainingError(f"segment_fraction must be in [0, 1], got {self.segment_fraction}")
+        if self.segment_fraction > 0 and self.label != "l2":
+            raise TrainingError(f"segment samples are exact for L2 labels only, got label {self.label!r}")
+        if self.gradient_weight > 0 and self.label not in POSE_NORMS:
+            raise TrainingError(f"the gradient term needs a geodesic label norm {POSE_NORMS}, got {self.label!r}")
+
+    @property
+    def double_backward(self) -> bool:
+        """Whether a term of the loss differentiates the field's gradient (single-process only)."""
+        return self.eikonal_weight > 0 or self.gradient_weight > 0
 
 
 #: Riemannian gradient norm of the exact distance field, away from the data and its medial axis,
@@ -107,6 +133,46 @@ def eikonal_penalty(net: torch.nn.Module, x: torch.Tensor, target: float) -> tor
     return (torch.linalg.vector_norm(rg, dim=(-2, -1)) - target).square().mean()
 
 
+def gradient_penalty(
+    net: torch.nn.Module, x: torch.Tensor, nearest: torch.Tensor, norm: str, min_distance: float = 0.0
+) -> torch.Tensor:
+    r"""Mean of :math:`\lVert \operatorname{grad} f(x) - \operatorname{grad} d(x)\rVert^2` over the
+    poses ``x (B, K, 4)`` whose true distance is at least ``min_distance``.
+
+    ``nearest (B, K, 4)`` is each pose's nearest data pose, whose direction gives the exact
+    distance field's Riemannian gradient (:func:`~nrdf_manifolds.math.pose_distance_gradient`:
+    unit norm for L2 labels). Matching the whole vector fixes both the norm (what the eikonal
+    term asks) and the direction, which is what RDFGrad's step follows. Differentiable in the
+    network's weights (double back-propagation).
+    """
+    x = x.detach().requires_grad_(True)
+    (g,) = torch.autograd.grad(net(x).sum(), x, create_graph=True)
+    with torch.no_grad():
+        xd = x.detach()
+        exact = pose_distance_gradient(xd, nearest, norm)
+        keep = pose_distance(xd, nearest, norm) >= min_distance if min_distance > 0 else None
+    sq = (project_tangent(xd, g) - exact).square().sum((-2, -1))
+    if keep is not None:
+        return (sq * keep).sum() / keep.sum().clamp_min(1)
+    return sq.mean()
+
+
+def segment_samples(
+    x: torch.Tensor, labels: torch.Tensor, nearest: torch.Tensor, generator: torch.Generator
+) -> "tuple[torch.Tensor, torch.Tensor]":
+    r"""Points on the geodesics from noisy poses to their nearest data poses, labelled exactly.
+
+    For :math:`\hat\theta` with nearest data pose :math:`\theta^\star` at L2 distance ``y``, the
+    point :math:`\gamma(\tau)` a fraction :math:`\tau \sim U(0, 1)` of the way along the
+    minimising geodesic has the same nearest pose and distance :math:`(1 - \tau) y` (any closer
+    data pose would be closer to :math:`\hat\theta` too, by the triangle inequality). These
+    free, exact samples show the network that the distance falls at unit rate along the direction
+    RDFGrad steps in. Returns ``(points (B, K, 4), labels (B,))``.
+    """
+    tau = torch.rand(x.shape[0], generator=generator).to(x)
+    return geodesic(x, nearest, tau[:, None, None]), (1 - tau) * labels
+
+
 # ---------------------------------------------------------------------------- data
 def _bvh_frame(ts: TrainingSet, poses: torch.Tensor) -> torch.Tensor:
     """Poses stored in the training set's (re-centred) frame, back in the BVH convention the
@@ -120,12 +186,24 @@ def _prior_parents(ts: TrainingSet) -> List[int]:
 
 
 # ---------------------------------------------------------------------------- evaluation
-@torch.no_grad()
-def evaluate(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int = 8192) -> Dict[str, Any]:
+def evaluate(
+    model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int = 8192, *,
+    nearest: Optional[torch.Tensor] = None, norm: Optional[str] = "l2",
+) -> Dict[str, Any]:
     """Validation metrics: per distance bin the count, median absolute and median relative error
-    of the prediction on ``noisy`` (BVH-frame poses) against ``labels``; overall medians; and the
-    median prediction on ``clean`` poses."""
+    of the prediction on ``noisy`` (BVH-frame poses) against ``labels``; overall medians; the
+    median prediction on ``clean`` poses; and, given each noisy pose's ``nearest`` data pose and a
+    geodesic label ``norm``, the agreement of the field's gradient with the exact one
+    (:func:`~nrdf_manifolds.model.diagnostics.gradient_agreement`, under ``"gradient"``)."""
     model.eval()
+    out = _evaluate_values(model, noisy, labels, clean, batch)
+    if nearest is not None and norm is not None:
+        out["gradient"] = gradient_agreement(model, noisy, nearest, norm=norm, batch=batch).summary()
+    return out
+
+
+@torch.no_grad()
+def _evaluate_values(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int) -> Dict[str, Any]:
 
     def predict(x):
         return torch.cat([model(x[i : i + batch]) for i in range(0, x.shape[0], batch)]) if x.shape[0] else x.new_zeros(0)
@@ -220,9 +298,9 @@ def train(
     if device == "cuda" and not torch.cuda.is_available():
         raise TrainingError("--device cuda requested but CUDA is not available")
     rank, world, dist = _distributed(device)
-    if world > 1 and settings.eikonal_weight > 0:
-        # DDP's gradient hooks do not cover the double back-propagation of the eikonal term.
-        raise TrainingError("the eikonal term is single-process only; train without torchrun or with eikonal_weight 0")
+    if world > 1 and settings.double_backward:
+        # DDP's gradient hooks do not cover the double back-propagation of the gradient terms.
+        raise TrainingError("the eikonal and gradient terms are single-process only; train without torchrun or with eikonal_weight and gradient_weight 0")
     if device == "cuda" and world > 1:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", rank)))
     dev = torch.device(device)
@@ -311,20 +389,25 @@ def train(
     noisy = _bvh_frame(ts, ts.noisy)
     labels = ts.labels(settings.label).float()
     clean = _bvh_frame(ts, ts.clean)
-    stages = [(noisy, labels, settings.epochs)]
+    use_gradient = settings.gradient_weight > 0 or settings.segment_fraction > 0
+    # Each sample's nearest data pose (BVH frame), for the gradient term's exact direction.
+    near = _bvh_frame(ts, ts.clean[ts.nearest.long()]) if use_gradient else None
+    stages = [(noisy, labels, near, settings.epochs)]
     if fs is not None and settings.finetune_epochs:
         x_ft, y_ft = _bvh_frame(fs, fs.noisy), fs.labels(settings.label).float()
+        n_ft = _bvh_frame(fs, fs.clean[fs.nearest.long()]) if use_gradient else None
         n_mix = min(int(round(settings.finetune_mix * x_ft.shape[0])), noisy.shape[0])
         if n_mix:
             # Main-stage samples alongside the N(0, I) ones, so the second stage does not forget
             # the distances near the data (a fixed subset, drawn from the seed: resumable).
             keep = torch.randperm(noisy.shape[0], generator=torch.Generator().manual_seed(settings.seed + 2))[:n_mix]
             x_ft, y_ft = torch.cat((x_ft, noisy[keep])), torch.cat((y_ft, labels[keep]))
-        stages.append((x_ft, y_ft, settings.finetune_epochs))
+            n_ft = torch.cat((n_ft, near[keep])) if use_gradient else None
+        stages.append((x_ft, y_ft, n_ft, settings.finetune_epochs))
     total_epochs = sum(e for *_, e in stages)
     # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
     # torchrun job always has a share of each batch.
-    steps_per_epoch = [max(1, x.shape[0] // settings.batch_size) for x, _, e in stages for _ in range(e)]
+    steps_per_epoch = [max(1, x.shape[0] // settings.batch_size) for x, *_, e in stages for _ in range(e)]
     total_steps = sum(steps_per_epoch)
 
     if vs is not None:
@@ -332,10 +415,11 @@ def train(
         val_rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
         val_noisy, val_labels = _bvh_frame(vs, vs.noisy[val_rows]), vs.labels(settings.label)[val_rows].float()
         val_clean = _bvh_frame(vs, vs.around)
-    epoch_stage = [(x, y) for x, y, e in stages for _ in range(e)]
+        val_near = _bvh_frame(vs, vs.clean[vs.nearest[val_rows].long()])
+    epoch_stage = [(x, y, n) for x, y, n, e in stages for _ in range(e)]
 
     for epoch in range(start_epoch, total_epochs):
-        x_all, y_all = epoch_stage[epoch]
+        x_all, y_all, n_all = epoch_stage[epoch]
         model.train()
         perm = torch.randperm(x_all.shape[0], generator=gen)
         step0 = sum(steps_per_epoch[:epoch])
@@ -352,10 +436,20 @@ def train(
             for group in opt.param_groups:
                 group["lr"] = _lr_at(step0 + b, total_steps, settings)
             xb, yb, cb = x_all[rows].to(dev), y_all[rows].to(dev), clean[clean_rows].to(dev)
+            nb = n_all[rows].to(dev) if use_gradient else None
+            n_seg = int(round(rows.numel() * settings.segment_fraction))
+            if n_seg:
+                xs, ys = segment_samples(xb[:n_seg], yb[:n_seg], nb[:n_seg], gen)
+                xb, yb, nb = torch.cat((xb, xs)), torch.cat((yb, ys)), torch.cat((nb, nb[:n_seg]))
             pred = net(torch.cat((xb, cb)))
             loss = (pred[: xb.shape[0]] - yb).abs().mean()
             if cb.shape[0]:
                 loss = loss + settings.clean_weight * pred[xb.shape[0] :].mean()
+            if settings.gradient_weight > 0:
+                n_grad = max(1, int(round(rows.numel() * settings.gradient_fraction)))
+                loss = loss + settings.gradient_weight * gradient_penalty(
+                    net, xb[:n_grad], nb[:n_grad], settings.label, settings.gradient_min_distance
+                )
             if settings.eikonal_weight > 0:
                 n_eik = max(1, int(round(xb.shape[0] * settings.eikonal_fraction)))
                 loss = loss + settings.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)
@@ -374,7 +468,8 @@ def train(
         }
         if rank == 0:
             if vs is not None:
-                record["val"] = evaluate(model, val_noisy.to(dev), val_labels.to(dev), val_clean.to(dev))
+                record["val"] = evaluate(model, val_noisy.to(dev), val_labels.to(dev), val_clean.to(dev), nearest=val_near.to(dev),
+                                         norm=settings.label if settings.label in POSE_NORMS else None)
             history.append(record)
             extras = {"epoch": torch.tensor(epoch + 1), "rng": gen.get_state(), **_optimizer_tensors(opt)}
             save_checkpoint(
@@ -419,6 +514,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoder-out", type=int, default=d.encoder_out)
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
     p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
+    p.add_argument(
+        "--gradient-weight", type=float, default=d.gradient_weight,
+        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose)",
+    )
+    p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
+    p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
+    p.add_argument(
+        "--segment-fraction", type=float, default=d.segment_fraction,
+        help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
+    )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -429,6 +534,8 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
         lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
         decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
+        gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
+        gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
     )
     model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
     if model is not None and not args.quiet:

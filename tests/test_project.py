@@ -61,9 +61,9 @@ def test_bad_input(setup):
 # checked while f > 0.1, at lr 0.002 (at 0.005 the shipped body prior overshoots on one pose).
 MONOTONE = [
     ("rdfgrad", dict(step="polyak"), 0.02),
-    ("rdfgrad", dict(step="polyak", alpha=0.5), 0.02),
-    ("rdfgrad", dict(step="rdfgrad", alpha=0.2), 0.02),
-    ("sgd-renorm", dict(alpha=0.2), 0.02),
+    ("rdfgrad", dict(step="polyak", lr=0.5), 0.02),
+    ("rdfgrad", dict(step="rdfgrad", lr=0.2), 0.02),
+    ("sgd-renorm", dict(lr=0.2), 0.02),
     ("rsgd", dict(lr=0.002), 0.1),
     ("radam", dict(lr=0.002), 0.1),
     ("pymanopt-sd", {}, 0.0),
@@ -151,7 +151,7 @@ def test_zero_field_and_zero_gradient_give_no_nan(setup):
         torch.testing.assert_close(result.poses.abs(), noisy.abs(), atol=1e-5, rtol=0)  # start normalised only
 
 
-@pytest.mark.parametrize("method,options", [("rdfgrad", dict(step="rdfgrad", alpha=1.0)), ("rsgd", dict(lr=0.1)), ("sgd-renorm", {})])
+@pytest.mark.parametrize("method,options", [("rdfgrad", dict(step="rdfgrad", lr=1.0)), ("rsgd", dict(lr=0.1)), ("sgd-renorm", {})])
 def test_keep_best_returns_each_poses_lowest_iterate(setup, method, options):
     prior, noisy = setup
     last = project(prior, noisy, method=method, max_steps=25, **options)
@@ -162,3 +162,47 @@ def test_keep_best_returns_each_poses_lowest_iterate(setup, method, options):
         torch.testing.assert_close(prior(best.poses.float()).to(best.distances), best.distances, atol=1e-5, rtol=0)
     assert bool((best.distances <= last.distances + 1e-7).all()) and bool((best.distances < last.history[0].to(best.distances) + 1e-7).all())
     torch.testing.assert_close(best.steps, last.steps)
+
+
+# ------------------------------------------------------------------ options are explicit and checked
+def test_an_option_with_a_typo_or_for_another_method_is_refused(setup):
+    prior, noisy = setup
+    with pytest.raises(TypeError, match="alhpa"):
+        project(prior, noisy, method="rdfgrad", alhpa=5.0)
+    with pytest.raises(TypeError, match="step= applies to method 'rdfgrad'"):
+        project(prior, noisy, method="sgd-renorm", step="polyak")
+    with pytest.raises(TypeError, match="momentum= applies to method 'rsgd'"):
+        project(prior, noisy, method="radam", momentum=0.9)
+    with pytest.raises(TypeError, match="rgrad= applies"):
+        project(prior, noisy, method="sgd-renorm", rgrad="exact")
+
+
+@pytest.mark.parametrize("options,match", [
+    (dict(tol=float("nan")), "tol"), (dict(tol=-1.0), "tol"), (dict(max_steps=-1), "max_steps"),
+    (dict(lr=float("nan")), "lr"), (dict(method="rsgd", lr=float("nan")), "lr"), (dict(lr=float("inf")), "lr"),
+    (dict(method="rsgd", momentum=float("nan")), "momentum"),
+])
+def test_non_finite_and_out_of_range_options_are_refused(setup, options, match):
+    prior, noisy = setup
+    with pytest.raises(ValueError, match=match):
+        project(prior, noisy, **options)
+
+
+def test_integer_poses_and_empty_batches(setup):
+    prior, noisy = setup
+    with pytest.raises(PoseError, match="floating-point"):
+        project(prior, torch.zeros(2, 20, 4, dtype=torch.int64))
+    for method in METHODS:
+        result = project(prior, noisy[:0], method=method)
+        assert result.poses.shape == (0, 20, 4) and result.steps.shape == (0,) and result.distances.shape == (0,)
+    zero = project(prior, noisy, max_steps=0)  # no step: the starts, evaluated
+    assert int(zero.steps.max()) == 0 and zero.history.shape == (1, 12)
+
+
+def test_the_result_records_the_settings_it_ran_with(setup):
+    prior, noisy = setup
+    from nrdf_manifolds.optim.settings import BASELINE_LR, PRESETS, default_settings
+
+    assert project(prior, noisy[:2], max_steps=3).settings == default_settings().replace(max_steps=3)
+    assert project(prior, noisy[:2], settings="paper", max_steps=3).settings == PRESETS["paper"].replace(max_steps=3)
+    assert project(prior, noisy[:2], method="rsgd", max_steps=3).settings.lr == BASELINE_LR["rsgd"]

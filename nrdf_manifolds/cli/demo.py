@@ -33,7 +33,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--sigma", type=float, default=0.785, help="Alg. 1 noise scale in radians (the paper's pi/4)")
     p.add_argument("--generate", type=int, default=10, help="poses to generate")
     p.add_argument("--hypotheses", type=int, default=6, help="IK solutions from different starts")
-    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most")
+    from ..optim.settings import default_settings
+
+    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most (default {default_settings().max_steps})")
     p.add_argument("--seed", type=int, default=0, help="seed for the noise, the starts and the IK case")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=run)
@@ -41,7 +43,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def _check(args: argparse.Namespace) -> None:
     for name in ("poses", "generate", "hypotheses", "max_steps"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise NRDFError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if not args.sigma > 0:
         raise NRDFError(f"--sigma must be positive, got {args.sigma}")
@@ -61,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from ..math import pose_distance, qmul
     from ..metrics import positions_cm
     from ..model import NRDF
+    from ..optim.settings import default_settings
     from ..project import project
     from ..sampling import sample
     from ..tasks import generate, solve_ik
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
         project(prior, noisy[:4], method=method, max_steps=2)
-    for label, options in (("RDFGrad (Polyak step, exact gradient)", dict(method="rdfgrad", step="polyak")),
+    settings = default_settings()
+    for label, options in ((f"RDFGrad ({settings.step} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
                            ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm"))):
         t = time.perf_counter()
         res = project(prior, noisy, max_steps=args.max_steps, **options)
@@ -150,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
     stages.set_postfix_str("plotting")
     args.out.mkdir(parents=True, exist_ok=True)
     written = _plots(args.out, skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
-    summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings}
+    summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings,
+               "projection_settings": results[rows[0]["method"]].settings.to_dict()}
     with atomic_path(args.out / "results.json") as tmp:
         Path(tmp).write_text(json.dumps(summary, indent=1))
     stages.update()

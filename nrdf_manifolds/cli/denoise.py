@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..errors import NRDFError
 from ._paths import check_output_file
+from ._projection import add_projection_arguments, describe_settings, projection_options
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -25,11 +26,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("input", type=Path, help="BVH file or pose set (.npz)")
     p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
     p.add_argument("--out", type=Path, required=True, help="output file (same kind as the input)")
-    p.add_argument("--method", choices=METHODS, default="rdfgrad")
-    p.add_argument("--step", choices=("rdfgrad", "polyak"), default="polyak", help="RDFGrad step: Eq. 8 or the Polyak step f g/|g|^2 (default; robust when |grad f| != 1)")
-    p.add_argument("--alpha", type=float, default=1.0, help="step scale (rdfgrad, sgd-renorm)")
-    p.add_argument("--max-steps", type=int, default=100)
-    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    add_projection_arguments(p, methods=METHODS)
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
     p.add_argument("--batch", type=int, default=1024, help="poses per projection batch")
@@ -52,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from ..math.quaternion import canonicalize, qconj, qmul
     from ..project import project
 
+    options = projection_options(args)
     check_output_file(args.out)
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: no such input file")
@@ -66,15 +64,14 @@ def run(args: argparse.Namespace) -> int:
         source = PoseSet.load(args.input)
         model.check_joints(source.joint_names, what=str(args.input))
     poses = model.select(source)
-    options = {"alpha": args.alpha}
-    if args.method == "rdfgrad":
-        options["step"] = args.step
     out, before, after, steps = [], [], [], []
+    used = None
     for start in tqdm(range(0, poses.shape[0], args.batch), desc="denoising", unit="batch", disable=args.quiet):
         batch = poses[start : start + args.batch]
         with torch.no_grad():
             before.append(model(batch))
-        result = project(model, batch, method=args.method, max_steps=args.max_steps, tol=args.tol, keep_best=args.keep_best, **options)
+        result = project(model, batch, method=args.method, keep_best=args.keep_best, **options)
+        used = result.settings
         out.append(result.poses.float())
         after.append(result.distances.float())
         steps.append(result.steps)
@@ -86,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         replace(source, quaternions=stored).save(args.out)
     b, a, s = torch.cat(before), torch.cat(after), torch.cat(steps).float()
     print(
-        f"denoised {poses.shape[0]} poses with {args.method}: median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
+        f"denoised {poses.shape[0]} poses with {args.method} ({describe_settings(used)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
         f"(max {float(a.max()):.4f}), steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
     )
     return 0

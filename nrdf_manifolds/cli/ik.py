@@ -34,6 +34,7 @@ import numpy as np
 
 from ..errors import NRDFError
 from ._paths import check_output_file
+from ._projection import add_projection_arguments
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -58,6 +59,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--hypotheses", type=int, default=8, help="number of solutions (default 8)")
     p.add_argument("--prior", choices=("nrdf", "none"), default="nrdf", help="nrdf: the model with RDFGrad (default); none: no prior")
     p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration (default 1: a full projection after each data step)")
+    add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm, default 3)")
     p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
@@ -147,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..data import PoseSet
-    from ..tasks.ik import SETTINGS, solve_ik, visibility_mask
+    from ..tasks.ik import SETTINGS, RDFGradPrior, solve_ik, visibility_mask
 
     if not args.list_joints:  # before loading anything: a bad output path fails at once
         check_output_file(args.out)
@@ -190,8 +192,11 @@ def run(args: argparse.Namespace) -> int:
             raise NRDFError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
         visible = visible & visibility_mask(skeleton, args.setting)
 
+    if args.step is not None and args.prior != "nrdf":
+        raise NRDFError("--step applies to --prior nrdf")
+    prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
     result = solve_ik(
-        positions, visible, model, prior=None if args.prior == "nrdf" else "none", hypotheses=args.hypotheses,
+        positions, visible, model, prior=prior, hypotheses=args.hypotheses,
         prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm,
         generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
     )

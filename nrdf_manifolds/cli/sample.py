@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..errors import NRDFError
 from ._paths import check_output_file
+from ._projection import add_projection_arguments, describe_settings, projection_options
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -34,9 +35,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         help="pose set (shipped name or .npz) whose poses init=data perturbs; default the shipped prior's training set (body-train, hand-train)",
     )
     p.add_argument("--sigma", type=float, help="Alg. 1 half-normal scale (default pi/4 for data, 2 for reference)")
-    p.add_argument("--method", choices=METHODS, default="rdfgrad", help="projection (default rdfgrad with the Polyak step)")
-    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most (default 100)")
-    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    add_projection_arguments(p, methods=METHODS)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -68,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     # Every argument is checked before any work, so that a bad one leaves no output behind.
     if args.n < 1:
         raise NRDFError(f"--n must be at least 1, got {args.n}")
-    if args.max_steps < 1:
+    options = projection_options(args)
+    if args.max_steps is not None and args.max_steps < 1:
         raise NRDFError(f"--max-steps must be at least 1, got {args.max_steps}")
     if args.png_count < 1:
         raise NRDFError(f"--png-count must be at least 1, got {args.png_count}")
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         result = generate(
             model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
             data=data if args.init == "data" else None, sigma=args.sigma, method=args.method,
-            max_steps=args.max_steps, tol=args.tol, progress=not args.quiet,
+            progress=not args.quiet, **options,
         )
     except ValueError as exc:
         raise NRDFError(str(exc)) from exc
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             "generated": {
                 "model": args.model, "n": args.n, "seed": args.seed, "init": args.init,
                 "data": args.data or (f"{args.model}-train" if source is not None else None), "sigma": args.sigma,
-                "method": args.method, "max_steps": args.max_steps, "tol": args.tol,
+                "method": args.method, "settings": result.settings.to_dict(),
             }
         },
         display_rotation=display,
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         save_figure(fig, args.png)
     s = result.steps.float()
     print(
-        f"sampled {args.n} poses with {args.method} from init={args.init}: f median {float(result.distances.median()):.4f} "
+        f"sampled {args.n} poses with {args.method} ({describe_settings(result.settings)}) from init={args.init}: f median {float(result.distances.median()):.4f} "
         f"max {float(result.distances.max()):.4f}, steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
         + (f" and {args.png}" if args.png is not None else "")
     )

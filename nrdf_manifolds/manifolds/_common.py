@@ -8,11 +8,17 @@ import torch
 
 from ..math.sphere import project_tangent, prop2_direction
 
-__all__ = ["RGRAD_VARIANTS", "check_num_joints", "rgrad_function"]
+__all__ = ["RGRAD_VARIANTS", "DEFAULT_RGRAD", "check_num_joints", "rgrad_function"]
 
 #: The two egrad2rgrad conversions: the paper's Prop. 2 direction and the exact Riemannian
 #: gradient (orthogonal projection). See DESIGN.md, section 3, for why both exist.
 RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
+
+#: The variant both adapters are built with by default: the exact Riemannian gradient. geoopt's
+#: RiemannianSGD / RiemannianAdam and pymanopt's solvers converge with it from any start
+#: (``benchmarks/manifold_solvers.py``), while Prop. 2 directions stall where joints rotate by
+#: more than about 150 degrees (and RiemannianAdam stalls with them already within 90 degrees).
+DEFAULT_RGRAD = "exact"
 
 _RGRAD: Dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
     "prop2": prop2_direction,

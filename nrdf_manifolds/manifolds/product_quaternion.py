@@ -21,7 +21,7 @@ from ..math.distance import joint_distance, pose_distance_squared
 from ..math.quaternion import identity, qnormalize, random_quaternion
 from ..math.sphere import dot, project_tangent, sphere_exp, sphere_log, sphere_retr
 from ..math.validation import finite_problem, shape_problem, tangent_problem, unit_problem
-from ._common import check_num_joints, rgrad_function
+from ._common import DEFAULT_RGRAD, check_num_joints, rgrad_function
 
 __all__ = ["ProductQuaternion", "ProductQuaternionExact"]
 
@@ -33,12 +33,14 @@ class ProductQuaternion(geoopt.Manifold):
         K: number of joints (each one a unit quaternion ``w, x, y, z``).
         rgrad: how :meth:`egrad2rgrad` turns a Euclidean gradient ``g`` into a direction:
 
-            * ``"prop2"`` (default, the paper's Prop. 2 / Eq. 9): :math:`\hat q \otimes
+            * ``"exact"`` (default): the Riemannian gradient :math:`P(q) g = g - \langle q,
+              g\rangle q`, with which geoopt's optimisers converge from any start;
+            * ``"prop2"`` (the paper's Prop. 2 / Eq. 9, opt-in): :math:`\hat q \otimes
               \Pi_{\hat q}(P g)` with :math:`\hat q` the ``w >= 0`` representative. Stepping
               along it with :meth:`expmap` is the paper's update
               :math:`\hat q \otimes \exp(-t\,\Pi_{\hat q}(P g))`. A descent direction, but not
-              the steepest one (DESIGN.md, section 3).
-            * ``"exact"``: the Riemannian gradient :math:`P(q) g = g - \langle q, g\rangle q`.
+              the steepest one (DESIGN.md, section 3): RiemannianSGD and RiemannianAdam stall
+              with it once joints rotate by more than about 150 degrees.
 
     Geometry (per joint, then combined over joints):
 
@@ -62,7 +64,7 @@ class ProductQuaternion(geoopt.Manifold):
     name = "ProductQuaternion"
     reversible = False
 
-    def __init__(self, K: int, *, rgrad: str = "prop2"):
+    def __init__(self, K: int, *, rgrad: str = DEFAULT_RGRAD):
         super().__init__()
         self.K = check_num_joints(K)
         self._rgrad_fn = rgrad_function(rgrad)

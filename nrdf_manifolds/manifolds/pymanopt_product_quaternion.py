@@ -26,7 +26,7 @@ from ..math.sphere import (
     sphere_retr,
 )
 from ..math.validation import shape_problem
-from ._common import check_num_joints, rgrad_function
+from ._common import DEFAULT_RGRAD, check_num_joints, rgrad_function
 
 __all__ = ["ProductQuaternion"]
 
@@ -67,7 +67,7 @@ class ProductQuaternion(Manifold):
     nearest the base point).
     """
 
-    def __init__(self, K: int, *, rgrad: str = "exact"):
+    def __init__(self, K: int, *, rgrad: str = DEFAULT_RGRAD):
         self.K = check_num_joints(K)
         self._rgrad_fn = _torch_op(rgrad_function(rgrad))
         self.rgrad = rgrad

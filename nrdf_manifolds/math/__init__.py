@@ -9,6 +9,7 @@ from .distance import (
     joint_distance,
     joint_distance_squared,
     pose_distance,
+    pose_distance_gradient,
     pose_distance_squared,
     reduce_joint_distances,
 )
@@ -30,6 +31,7 @@ from .quaternion import (
 )
 from .sphere import (
     align,
+    geodesic,
     midpoint,
     project_tangent,
     prop2_direction,
@@ -48,6 +50,7 @@ __all__ = [
     "canonicalize",
     "chordal_mean",
     "from_matrix",
+    "geodesic",
     "hemisphere_sign",
     "identity",
     "joint_distance",
@@ -56,6 +59,7 @@ __all__ = [
     "midpoint",
     "outer_features",
     "pose_distance",
+    "pose_distance_gradient",
     "pose_distance_squared",
     "project_tangent",
     "prop2_direction",

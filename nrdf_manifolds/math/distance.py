@@ -21,7 +21,7 @@ from typing import Literal, Tuple
 import torch
 
 from .quaternion import atan2_ratio
-from .sphere import dot
+from .sphere import dot, sphere_log
 
 __all__ = [
     "PoseNorm",
@@ -29,6 +29,7 @@ __all__ = [
     "joint_distance",
     "joint_distance_squared",
     "pose_distance",
+    "pose_distance_gradient",
     "pose_distance_squared",
     "reduce_joint_distances",
 ]
@@ -91,3 +92,35 @@ def pose_distance_squared(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     r"""Squared Riemannian (``"l2"``) distance :math:`\sum_j d_j^2` between poses
     ``(..., K, 4)``, shape ``(...)``; smooth at ``x = y``."""
     return joint_distance_squared(x, y).sum(-1)
+
+
+def pose_distance_gradient(x: torch.Tensor, y: torch.Tensor, norm: PoseNorm = "l2") -> torch.Tensor:
+    r"""Riemannian gradient at ``x`` of :math:`x \mapsto` :func:`pose_distance` ``(x, y, norm)``,
+    shape ``(..., K, 4)`` (tangent at ``x``, layout ``w, x, y, z``).
+
+    With :math:`u_j = -\log_{x_j}(y_j) / d_j` the unit direction that moves joint ``j`` away from
+    ``y_j`` (zero where :math:`d_j = 0`):
+
+    * ``"l2"``: :math:`-\log_x(y) / \lVert\log_x(y)\rVert = \sum_j (d_j / D)\, u_j`, unit norm;
+    * ``"l1"``: :math:`\sum_j u_j`, norm :math:`\sqrt{K'}` (``K'`` joints away from ``y``);
+    * ``"mean"``: :math:`\frac1K \sum_j u_j`.
+
+    When ``y`` is the nearest data pose of ``x``, this is the gradient of the exact distance
+    field :math:`d(x, \mathcal D)` (away from its medial axis): the direction a learned field's
+    gradient should take. Zero (not NaN) where ``x = y`` and, per joint, where ``x_j = \pm y_j`` (to 100 ulps).
+    At the cut locus (:math:`d_j = \pi/2`) the log's tie is broken as :func:`sphere_log` does.
+    """
+    log = sphere_log(x, y)
+    d = torch.linalg.vector_norm(log, dim=-1, keepdim=True)  # (..., K, 1) per-joint distances
+    # The log of two equal quaternions is rounding noise of size eps: below 100 eps its direction
+    # means nothing, and the gradient is taken as the zero subgradient.
+    small = 100 * torch.finfo(log.dtype).eps
+    if norm == "l2":
+        total = torch.linalg.vector_norm(d, dim=-2, keepdim=True)
+        return torch.where(total > small, -log / total.clamp_min(small), torch.zeros_like(log))
+    unit = torch.where(d > small, -log / d.clamp_min(small), torch.zeros_like(log))
+    if norm == "l1":
+        return unit
+    if norm == "mean":
+        return unit / x.shape[-2]
+    raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")

@@ -21,6 +21,7 @@ __all__ = [
     "sphere_exp",
     "sphere_retr",
     "sphere_log",
+    "geodesic",
     "transport_to_identity",
     "prop2_direction",
     "riemannian_hessian",
@@ -83,6 +84,17 @@ def sphere_log(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     c = dot(x, y)
     v = y - c * x
     return atan2_ratio(dot(v, v), c) * v
+
+
+def geodesic(x: torch.Tensor, y: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    r"""The point a fraction ``t`` of the way from ``x`` to ``y`` along the shortest geodesic,
+    joint by joint: :math:`\exp_x(t \log_x y)`.
+
+    ``t`` broadcasts against ``x[..., :1]`` (e.g. ``(B, 1, 1)`` for one fraction per pose). Per
+    joint the log is the shortest arc, so for poses this is the minimising geodesic of the product
+    and :math:`d(\gamma(t), y) = (1 - t)\, d(x, y)` in every pose norm.
+    """
+    return sphere_exp(x, t * sphere_log(x, y))
 
 
 def transport_to_identity(q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

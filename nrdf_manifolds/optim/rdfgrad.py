@@ -3,21 +3,26 @@ r"""RDFGrad: the adaptive-step projection onto a distance field's zero set (pape
 For a distance field ``f`` on :math:`(S^3/\{\pm1\})^K` and a batch of poses, every pose takes
 
 .. math::
-    \theta_{k+1} = \operatorname{Exp}_{\theta_k}\!\Big(-\alpha\, f(\theta_k)\,
-    \frac{g}{\lVert g\rVert}\Big),
+    \theta_{k+1} = \operatorname{Exp}_{\theta_k}\!\Big(-\mathrm{lr}\, f(\theta_k)\,
+    \frac{g}{\lVert g\rVert^p}\Big),
 
-with ``g`` the manifold's ``egrad2rgrad`` of the Euclidean gradient (Prop. 2 or the exact
-Riemannian gradient, whichever the parameter's :class:`~nrdf_manifolds.ProductQuaternion` was
-built with) and :math:`\lVert g\rVert` the norm over that pose's K joints. When
-:math:`\lVert g\rVert = 1` (an exact L2 distance field) one step of ``alpha = 1`` moves exactly the
-distance ``f`` and lands on the zero set. Variants:
+with ``g`` the manifold's ``egrad2rgrad`` of the Euclidean gradient (the exact Riemannian
+gradient, or Prop. 2 when the parameter's :class:`~nrdf_manifolds.ProductQuaternion` was built
+with ``rgrad="prop2"``), :math:`\lVert g\rVert` the norm over that pose's K joints and ``lr`` the
+paper's :math:`\alpha`. ``step="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lVert g\rVert = 1`
+(an exact L2 distance field) one step of ``lr = 1`` moves exactly the distance ``f`` and lands on
+the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
+steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
+``lr = 1`` diverges; DESIGN.md section 3). ``per_joint=True`` normalises each joint's gradient on its
+own (the official code's variant). A pose stops moving once
+:math:`|f_k - f_{k-1}| <` ``tol`` (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
+``optimizer.active(param)`` says which poses still move, so a caller can skip evaluating the others.
 
-* ``step="polyak"``: :math:`\alpha f g / \lVert g\rVert^2`, the same when
-  :math:`\lVert g\rVert = 1` and shorter when it is larger (an L1-sum field has
-  :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at ``alpha = 1`` diverges; DESIGN.md section 3);
-* ``per_joint=True``: each joint's gradient normalised on its own (the official code's variant);
-* stopping: a pose whose ``|f_k - f_{k-1}| < tol`` stops moving (``optimizer.active(param)``
-  says which poses still move, so a caller can skip evaluating the others).
+Every option not given is taken from :func:`~nrdf_manifolds.optim.settings.default_settings` (the
+configuration the denoising benchmark measures best); the paper's are
+``ProjectionSettings.preset("paper")``. As for any ``torch.optim.Optimizer``, the options live in
+the param groups (``group["lr"]`` is the step scale), so ``torch.optim.lr_scheduler`` schedules
+and ``state_dict`` round trips work unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import torch
 from torch.optim import Optimizer
 
 from ..manifolds.product_quaternion import ProductQuaternion
+from .settings import ProjectionSettings, default_settings, resolve_settings
+from .stopping import still_moving
 
 __all__ = ["RDFGrad"]
 
@@ -39,37 +46,41 @@ class RDFGrad(Optimizer):
 
     Args:
         params: parameters ``(..., K, 4)`` (or param groups), each a ManifoldParameter on a
-            ProductQuaternion manifold.
-        alpha: step scale (the paper: 1).
-        step: ``"rdfgrad"`` (Eq. 8, ``alpha f g / |g|``) or ``"polyak"`` (``alpha f g / |g|^2``).
+            ProductQuaternion manifold; every leading index is a pose that steps on its own.
+        lr: step scale (the paper's alpha), finite and positive.
+        step: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``).
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
 
-    ``step(closure)``: the closure must zero the gradients, compute the distances ``f`` of every
-    pose, back-propagate ``f.sum()`` (or a larger objective whose gradient should steer the
-    step) and return ``f`` detached or not: one tensor of shape ``param.shape[:-2]``, or a
-    sequence with one such tensor per parameter. ``step`` returns those distances.
+    Options left ``None`` come from :func:`~nrdf_manifolds.optim.settings.default_settings`.
+
+    ``step(closure)``: as for ``torch.optim.LBFGS`` the closure is required; it must zero the
+    gradients, compute the distances ``f`` of every pose, back-propagate ``f.sum()`` (or a larger
+    objective whose gradient should steer the step) and return ``f``: one tensor of shape
+    ``param.shape[:-2]``, or a sequence with one such tensor per parameter. ``step`` returns it.
+
+    Example:
+        >>> opt = RDFGrad([theta])                       # the library's defaults
+        >>> sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=0.9)
+        >>> for _ in range(20):
+        ...     opt.step(closure)
+        ...     sched.step()
     """
 
     def __init__(
         self,
         params: Iterable,
-        alpha: float = 1.0,
+        lr: Optional[float] = None,
         *,
-        step: str = "rdfgrad",
-        per_joint: bool = False,
-        tol: float = 1e-5,
+        step: Optional[str] = None,
+        per_joint: Optional[bool] = None,
+        tol: Optional[float] = None,
     ) -> None:
-        if not alpha > 0:
-            raise ValueError(f"alpha must be positive, got {alpha}")
-        if step not in ("rdfgrad", "polyak"):
-            raise ValueError(f"step must be 'rdfgrad' or 'polyak', got {step!r}")
-        if per_joint and step == "polyak":
-            raise ValueError("per_joint normalisation is defined for step='rdfgrad' only")
-        if tol < 0:
-            raise ValueError(f"tol must be non-negative, got {tol}")
-        super().__init__(params, dict(alpha=alpha, step=step, per_joint=per_joint, tol=tol))
+        settings = resolve_settings(None, lr=lr, step=step, per_joint=per_joint, tol=tol)
+        defaults = dict(lr=settings.lr, step=settings.step, per_joint=settings.per_joint, tol=settings.tol)
+        super().__init__(params, defaults)
         for group in self.param_groups:
+            _group_settings(group)  # a param group may override the defaults: check its values too
             for p in group["params"]:
                 if not isinstance(getattr(p, "manifold", None), ProductQuaternion):
                     raise TypeError(
@@ -110,6 +121,7 @@ class RDFGrad(Optimizer):
         return distances
 
     def _step_param(self, p: torch.Tensor, f: torch.Tensor, group: dict) -> None:
+        settings = _group_settings(group)
         state = self.state[p]
         if not state:
             state["active"] = torch.ones(p.shape[:-2], dtype=torch.bool, device=p.device)
@@ -117,19 +129,20 @@ class RDFGrad(Optimizer):
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
         if "prev_f" in state:
-            active &= (state["prev_f"] - f).abs() >= group["tol"]
+            active = still_moving(active, state["prev_f"], f, settings.tol)
         state["active"] = active
         state["prev_f"] = f.clone()
+        _check_finite(p, f, active)
         manifold: ProductQuaternion = p.manifold  # type: ignore[attr-defined]
         g = manifold.egrad2rgrad(p, p.grad)
-        if group["per_joint"]:
+        if settings.per_joint:
             norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
         else:
             norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
-        power = 2 if group["step"] == "polyak" else 1
+        power = 2 if settings.step == "polyak" else 1
         # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
         moving = (norm > 0) & active[..., None, None]
-        scale = torch.where(moving, group["alpha"] * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
+        scale = torch.where(moving, settings.lr * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
         # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
         # projection onto the sphere, the only rounding left is the one cast back, so it does not
         # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32
@@ -138,3 +151,31 @@ class RDFGrad(Optimizer):
         base = base / torch.linalg.vector_norm(base, dim=-1, keepdim=True)
         p.copy_(manifold.expmap(base, (-scale * g).double()).to(p.dtype))
         state["steps"] = state["steps"].long() + active.long()
+
+
+def _group_settings(group: dict) -> ProjectionSettings:
+    """A param group's options as validated settings (a scheduler may have changed ``lr``)."""
+    try:
+        return default_settings().replace(lr=group["lr"], step=group["step"], per_joint=group["per_joint"], tol=group["tol"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"RDFGrad param group: {exc}") from None
+
+
+def _check_finite(p: torch.Tensor, f: torch.Tensor, active: torch.Tensor) -> None:
+    """Refuse, naming the pose, what would silently turn a moving pose into NaN: a non-finite
+    distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros)."""
+    bad_f = active & ~torch.isfinite(f)
+    if bool(bad_f.any()):
+        raise ValueError(f"RDFGrad: the closure returned non-finite distances for poses {_where(bad_f)}")
+    bad_g = active & ~torch.isfinite(p.grad).all(-1).all(-1)
+    if bool(bad_g.any()):
+        raise ValueError(f"RDFGrad: non-finite gradients for poses {_where(bad_g)}")
+    n = torch.linalg.vector_norm(p.detach(), dim=-1)
+    bad_q = (~torch.isfinite(n) | (n < 1e-6)).any(-1) & active
+    if bool(bad_q.any()):
+        raise ValueError(f"RDFGrad: poses {_where(bad_q)} have a joint that is not a unit quaternion (zero, NaN or inf)")
+
+
+def _where(mask: torch.Tensor) -> str:
+    idx = [tuple(i) if len(i) > 1 else i[0] for i in mask.nonzero().tolist()]
+    return ", ".join(map(str, idx[:5])) + (f" and {len(idx) - 5} more" if len(idx) > 5 else "")

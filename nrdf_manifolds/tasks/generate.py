@@ -21,22 +21,23 @@ Which poses are perturbed the text does not say; the initial poses (``init=``):
     is least accurate there (the training noise rarely reaches it) and the results are the most
     diverse and the least realistic.
 
-Projection: :func:`~nrdf_manifolds.project.project`, by default RDFGrad with the Polyak step
-:math:`f g / \lVert g\rVert^2` (equal to Eq. 8 at :math:`\alpha = 1` for a unit-gradient field,
-robust where the learned gradient's norm drifts from 1); any of its methods and options can be
-passed (e.g. ``method="sgd-renorm"`` for Pose-NDF's projection).
+Projection: :func:`~nrdf_manifolds.project.project` with the library's default settings
+(:func:`~nrdf_manifolds.optim.settings.default_settings`), or any of its methods and settings
+(e.g. ``method="sgd-renorm"`` for Pose-NDF's projection, ``settings="paper-generation"`` for the
+paper's Table 2).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Optional, Union
 
 import torch
 from tqdm import tqdm
 
 from ..math.quaternion import canonicalize, random_quaternion
+from ..optim.settings import ProjectionSettings, resolve_settings
 from ..math.validation import validate_pose
 from ..project import project
 from ..sampling import sample
@@ -59,12 +60,14 @@ class Generated:
         distances: ``(n,)`` the field's value at ``poses`` (after the last step).
         steps: ``(n,)`` projection steps each pose took.
         initial: ``(n, K, 4)`` the poses before projection.
+        settings: the projection settings used (defaults filled in).
     """
 
     poses: torch.Tensor
     distances: torch.Tensor
     steps: torch.Tensor
     initial: torch.Tensor
+    settings: Optional[ProjectionSettings] = None
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
@@ -114,11 +117,14 @@ def generate(
     data: Optional[torch.Tensor] = None,
     sigma: Optional[float] = None,
     method: str = "rdfgrad",
-    max_steps: int = 100,
-    tol: float = 1e-5,
+    settings: Union[None, str, ProjectionSettings] = None,
+    lr: Optional[float] = None,
+    step: Optional[str] = None,
+    rgrad: Optional[str] = None,
+    tol: Optional[float] = None,
+    max_steps: Optional[int] = None,
     batch: int = 1024,
     progress: bool = False,
-    **project_options: Any,
 ) -> Generated:
     r"""Generate ``n`` poses on the zero set of a distance field ``model`` (paper Sec. 4.2).
 
@@ -133,13 +139,10 @@ def generate(
             ``init="data"``.
         sigma: scale of Alg. 1's half-normal distance (default :math:`\pi/4` for ``"data"``,
             2 for ``"reference"``).
-        method: projection method of :func:`~nrdf_manifolds.project.project` (default
-            ``"rdfgrad"``; with it ``step`` defaults to ``"polyak"``).
-        max_steps, tol: projection stopping rule (a pose stops when ``|f_k - f_{k-1}| < tol``).
+        method, settings, lr, step, rgrad, tol, max_steps: the projection, as for
+            :func:`~nrdf_manifolds.project.project` (``None``: the library's defaults).
         batch: poses projected at a time (bounds memory).
-        progress: show a tqdm bar over the batches.
-        **project_options: passed to :func:`~nrdf_manifolds.project.project` (``alpha``,
-            ``step``, ``rgrad``, ...).
+        progress: show a tqdm bar over the poses.
 
     Returns:
         :class:`Generated` (poses canonical, ``w >= 0``).
@@ -148,13 +151,18 @@ def generate(
         raise ValueError(f"n should be a positive int, got {n!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ValueError(f"batch should be a positive int, got {batch!r}")
-    if method == "rdfgrad":
-        project_options.setdefault("step", "polyak")
+    options = dict(method=method, settings=settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)
+    # Checked before any work: a bad option must not surface after the initial poses are drawn.
+    resolve_settings(settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)
     start = initial_poses(model, n, init=init, data=data, sigma=sigma, generator=generator)
     poses, dists, steps = [], [], []
-    for s in tqdm(range(0, n, batch), desc="generating", unit="batch", disable=not progress, leave=False):
-        result = project(model, start[s : s + batch], method=method, max_steps=max_steps, tol=tol, **project_options)
-        poses.append(canonicalize(result.poses.to(torch.float32)))
-        dists.append(result.distances.to(torch.float32))
-        steps.append(result.steps)
-    return Generated(torch.cat(poses), torch.cat(dists), torch.cat(steps), start)
+    used = None
+    with tqdm(total=n, desc="generating", unit="pose", disable=not progress, leave=False) as bar:
+        for s in range(0, n, batch):
+            result = project(model, start[s : s + batch], **options)
+            poses.append(canonicalize(result.poses.to(torch.float32)))
+            dists.append(result.distances.to(torch.float32))
+            steps.append(result.steps)
+            used = result.settings
+            bar.update(result.poses.shape[0])
+    return Generated(torch.cat(poses), torch.cat(dists), torch.cat(steps), start, used)

@@ -78,10 +78,12 @@ from torch import nn
 
 from ..data.skeleton import Skeleton
 from ..errors import PoseError
+from ..manifolds._common import DEFAULT_RGRAD
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, from_matrix, identity, qnormalize, qrotate
 from ..metrics import mpjpe, unit_cm as skeleton_unit_cm
 from ..optim.rdfgrad import RDFGrad
+from ..optim.settings import ProjectionSettings, resolve_settings
 from ..project import project
 from .generate import initial_poses
 
@@ -173,8 +175,9 @@ class NoPrior:
 class RDFGradPrior:
     """A distance field (an :class:`~nrdf_manifolds.NRDF`) projected by RDFGrad.
 
-    Stage 1: ``project(field, starts, method="rdfgrad", step=step, alpha=1)``. Stage 2: after
-    each data step, one RDFGrad step of the pose with ``alpha = weight`` (module docstring).
+    Stage 1: ``project(field, starts)`` with the library's projection settings (``step`` and
+    ``rgrad`` override them). Stage 2: after each data step, one RDFGrad step of the pose with
+    ``lr = weight`` (module docstring).
 
     Attributes:
         field: module mapping ``(B, K, 4)`` poses to ``(B,)`` distances.
@@ -187,13 +190,21 @@ class RDFGradPrior:
             0.5 cm stop, alpha 0.5 converged on 4 of 4 held-out poses in 30-190 iterations,
             alpha 1 on 3 of 4 within 400 (the prior keeps pulling a pose it finds slightly
             implausible away from the data).
-        step: RDFGrad variant, ``"rdfgrad"`` (Eq. 8, moves ``alpha f``) or ``"polyak"``.
+        step: RDFGrad's step rule, ``"rdfgrad"`` (Eq. 8, moves ``weight * f``) or ``"polyak"``;
+            ``None``: :func:`~nrdf_manifolds.optim.settings.default_settings`'s.
+        rgrad: gradient variant of the pose's manifold; ``None``: the default settings'.
     """
 
     field: nn.Module
     weight: float = 1.0
-    step: str = "rdfgrad"
+    step: Optional[str] = None
+    rgrad: Optional[str] = None
     name: str = "nrdf"
+
+    @property
+    def settings(self) -> ProjectionSettings:
+        """The projection settings this prior runs with (defaults filled in)."""
+        return resolve_settings(None, step=self.step, rgrad=self.rgrad)
 
 
 @dataclass
@@ -301,6 +312,7 @@ class IKResult:
             ``|z|^2``); ``None`` without a prior.
         joint_names: the ``K`` pose joints; skeleton: the ``J``-joint tree; prior: its name.
         seconds: wall time of the solve (for a batch: the batch's time divided by its size).
+        settings: the projection settings of an RDFGrad prior (``None`` for other priors).
     """
 
     poses: torch.Tensor
@@ -316,6 +328,7 @@ class IKResult:
     prior: str
     stop_mpjpe_cm: float
     seconds: float
+    settings: Optional[ProjectionSettings] = None
 
     def full_quaternions(self) -> torch.Tensor:
         """``(H, J, 4)`` local rotations of every skeleton joint (identity for the joints not in
@@ -404,7 +417,7 @@ def _minimise_cost(spec: "CostPrior", start: torch.Tensor, steps: int, lr: float
     if spec.euclidean:
         x = start.clone().requires_grad_(True)
     else:
-        x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
+        x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
     opt = geoopt.optim.RiemannianAdam([x], lr=lr)
     for _ in range(steps):
         opt.zero_grad()
@@ -561,6 +574,7 @@ def solve_ik_batch(
                 mpjpe_cm=err[s] * unit, converged=done[s], iterations=iters[s],
                 prior_values=None if pvals is None else pvals[s], joint_names=names, skeleton=skeleton,
                 prior=spec.name, stop_mpjpe_cm=float(stop_mpjpe_cm), seconds=seconds,
+                settings=spec.settings if isinstance(spec, RDFGradPrior) else None,
             )
         )
     return results
@@ -585,7 +599,7 @@ def _solve(obs, vis, model, skeleton, index, spec, H, max_iters, stop, lr, init,
     else:
         start = initial_poses(model, B, init=init, data=init_data, sigma=init_sigma if init != "uniform" else None, generator=generator)
         if isinstance(spec, RDFGradPrior) and stage1_steps > 0:
-            start = project(spec.field, start, method="rdfgrad", max_steps=stage1_steps, step=spec.step).poses.float()
+            start = project(spec.field, start, method="rdfgrad", settings=spec.settings, max_steps=stage1_steps).poses.float()
         elif isinstance(spec, CostPrior) and spec.stage1_method is not None and stage1_steps > 0:
             start = project(spec.cost, start, method=spec.stage1_method, max_steps=stage1_steps).poses.float()
         elif isinstance(spec, CostPrior) and stage1_steps > 0:
@@ -602,9 +616,10 @@ def _solve(obs, vis, model, skeleton, index, spec, H, max_iters, stop, lr, init,
         theta = start.clone().requires_grad_(True)
         groups = [{"params": [theta], "lr": lr}]
     else:
-        theta = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
+        rgrad = spec.settings.rgrad if isinstance(spec, RDFGradPrior) else DEFAULT_RGRAD
+        theta = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad=rgrad))
         groups = [{"params": [theta], "lr": lr}]
-    root_r = geoopt.ManifoldParameter(R0[:, None].clone(), manifold=ProductQuaternionExact(1, rgrad="exact"))
+    root_r = geoopt.ManifoldParameter(R0[:, None].clone(), manifold=ProductQuaternionExact(1))
     root_t = t0.clone().requires_grad_(True)
     groups += [{"params": [root_r], "lr": lr}, {"params": [root_t], "lr": lr * scale}]
 
@@ -621,7 +636,7 @@ def _solve(obs, vis, model, skeleton, index, spec, H, max_iters, stop, lr, init,
         return None
 
     opt = geoopt.optim.RiemannianAdam(groups)
-    rdf = RDFGrad([theta], alpha=spec.weight, step=spec.step, tol=0.0) if isinstance(spec, RDFGradPrior) and spec.weight > 0 else None
+    rdf = RDFGrad([theta], lr=spec.weight, step=spec.settings.step, tol=0.0) if isinstance(spec, RDFGradPrior) and spec.weight > 0 else None
 
     # ---- stage 2
     best = {

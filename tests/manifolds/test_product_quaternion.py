@@ -269,7 +269,7 @@ def test_manifold_parameter_proj_and_repr():
     with torch.no_grad():
         p = geoopt.ManifoldParameter(torch.randn(8, K, 4), manifold=m).proj_()
     m.assert_check_point_on_manifold(p)
-    assert p.requires_grad and "ProductQuaternion(K=6, rgrad='prop2')" in repr(p)
+    assert p.requires_grad and "ProductQuaternion(K=6, rgrad='exact')" in repr(p)
 
 
 @pytest.mark.parametrize("cls", [ProductQuaternion, ProductQuaternionExact])

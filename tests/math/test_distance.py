@@ -116,3 +116,51 @@ def test_distance_gradients_are_finite_at_the_edges(norm, where, dtype):
         torch.testing.assert_close(
             D.joint_distance(x, y).detach(), torch.full((5, 4), math.pi / 2, dtype=dtype), atol=1e-3, rtol=0
         )
+
+
+# ------------------------------------------------------------------ the exact field's gradient
+@pytest.mark.parametrize("norm", ["l2", "l1", "mean"])
+def test_pose_distance_gradient_is_the_riemannian_gradient_of_pose_distance(gen, dtype, norm):
+    x = Q.random_quaternion(7, 5, generator=gen, dtype=dtype)
+    y = Q.random_quaternion(7, 5, generator=gen, dtype=dtype)
+    xx = x.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(D.pose_distance(xx, y, norm).sum(), xx)
+    atol = 1e-4 if dtype == torch.float32 else 1e-10
+    torch.testing.assert_close(D.pose_distance_gradient(x, y, norm), S.project_tangent(x, g), atol=atol, rtol=0)
+    # tangent at x, and for L2 of unit norm: the eikonal property of a distance field
+    assert float(S.dot(x, D.pose_distance_gradient(x, y, norm)).abs().max()) < atol
+    if norm == "l2":
+        torch.testing.assert_close(torch.linalg.vector_norm(D.pose_distance_gradient(x, y), dim=(-2, -1)), torch.ones(7, dtype=dtype))
+
+
+def test_pose_distance_gradient_points_away_from_y_along_the_geodesic(gen):
+    x = Q.random_quaternion(20, 6, generator=gen, dtype=torch.float64)
+    y = Q.random_quaternion(20, 6, generator=gen, dtype=torch.float64)
+    g = D.pose_distance_gradient(x, y)
+    d = D.pose_distance(x, y)
+    # one step of length d against the gradient lands on y: what RDFGrad's Eq. 8 does on an exact field
+    landed = S.sphere_exp(x, -d[:, None, None] * g)
+    assert float(D.pose_distance(landed, y).max()) < 1e-9
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pose_distance_gradient_is_finite_at_the_special_points(gen, dtype):
+    x = Q.random_quaternion(4, 3, generator=gen, dtype=dtype)
+    identity = Q.identity(4, 3, dtype=dtype)
+    w0 = torch.nn.functional.normalize(torch.cat((torch.zeros(4, 3, 1, dtype=dtype), torch.randn(4, 3, 3, generator=gen, dtype=dtype)), -1), dim=-1)
+    for norm in ("l2", "l1", "mean"):
+        for a, b in ((x, x), (x, -x), (identity, identity), (identity, w0), (w0, w0), (w0, -w0)):
+            g = D.pose_distance_gradient(a, b, norm)
+            assert bool(torch.isfinite(g).all())
+        # equal poses (any joint sign): the zero subgradient, not rounding noise of unit length
+        assert float(D.pose_distance_gradient(x, x, norm).abs().max()) == 0
+        assert float(D.pose_distance_gradient(x, -x, norm).abs().max()) == 0
+    # the cut locus (d = pi/2 at one joint): a unit-norm, finite direction
+    g = D.pose_distance_gradient(identity, w0)
+    torch.testing.assert_close(torch.linalg.vector_norm(g, dim=(-2, -1)), torch.ones(4, dtype=dtype))
+
+
+def test_pose_distance_gradient_rejects_unknown_norms(gen):
+    x = Q.random_quaternion(2, 3, generator=gen)
+    with pytest.raises(ValueError, match="unknown pose norm"):
+        D.pose_distance_gradient(x, x, "chord")

@@ -175,3 +175,19 @@ def test_values_and_gradients_are_finite_at_special_points(fn, where, dtype):
     assert torch.isfinite(x.grad).all()
     if u.grad is not None:
         assert torch.isfinite(u.grad).all()
+
+
+def test_geodesic_interpolates_at_constant_speed(gen, dtype):
+    x = Q.random_quaternion(50, 4, generator=gen, dtype=dtype)
+    y = Q.random_quaternion(50, 4, generator=gen, dtype=dtype)
+    t = torch.rand(50, 1, 1, generator=gen, dtype=dtype)
+    from nrdf_manifolds.math.distance import pose_distance
+
+    atol = 1e-5 if dtype == torch.float32 else 1e-10
+    torch.testing.assert_close(S.geodesic(x, y, torch.zeros_like(t)), x, atol=atol, rtol=0)
+    ends = S.geodesic(x, y, torch.ones_like(t))
+    assert float(pose_distance(ends, y).max()) < 10 * atol
+    mid = S.geodesic(x, y, t)
+    d = pose_distance(x, y)
+    torch.testing.assert_close(pose_distance(mid, y), (1 - t[:, 0, 0]) * d, atol=10 * atol, rtol=0)
+    torch.testing.assert_close(pose_distance(x, mid), t[:, 0, 0] * d, atol=10 * atol, rtol=0)

@@ -41,7 +41,7 @@ def _run(param, opt, target, norm, steps):
 def test_one_step_lands_on_an_exact_l2_field(rgrad):
     start, target = _rotations(5, 60, 0), _rotations(5, 60, 1)
     x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternion(K, rgrad=rgrad))
-    opt = RDFGrad([x], alpha=1.0)
+    opt = RDFGrad([x], lr=1.0)
     history = _run(x, opt, target, "l2", 2)
     if rgrad == "exact":  # the exact gradient points along the geodesic: one step suffices
         assert float(history[1].max()) < 1e-6
@@ -63,7 +63,7 @@ def test_l1_field_needs_the_polyak_step():
     start, target = _rotations(6, 90, 4), _rotations(6, 90, 5)
     eq8 = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
     polyak = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
-    h8 = _run(eq8, RDFGrad([eq8], alpha=1.0, tol=0), target, "l1", 30)
+    h8 = _run(eq8, RDFGrad([eq8], lr=1.0, step="rdfgrad", tol=0), target, "l1", 30)
     hp = _run(polyak, RDFGrad([polyak], step="polyak", tol=0), target, "l1", 200)
     assert float(h8[-1].mean()) > 0.5 * float(h8[0].mean())  # Eq. 8 overshoots by sqrt(K)
     assert float(hp[-1].max()) < 1e-3
@@ -85,17 +85,17 @@ def test_converged_poses_stop_moving_and_count_their_steps():
 def test_zero_gradient_gives_no_nan():
     target = _rotations(2, 30, 8)
     x = geoopt.ManifoldParameter(target.clone(), manifold=ProductQuaternion(K, rgrad="prop2"))
-    _run(x, RDFGrad([x], per_joint=True), target, "l2", 2)
+    _run(x, RDFGrad([x], step="rdfgrad", per_joint=True), target, "l2", 2)
     assert torch.isfinite(x).all()
 
 
 def test_state_dict_round_trip():
     start, target = _rotations(3, 90, 9), _rotations(3, 90, 10)
     a = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternion(K, rgrad="exact"))
-    opt_a = RDFGrad([a], step="polyak", alpha=0.5)
+    opt_a = RDFGrad([a], step="polyak", lr=0.5)
     _run(a, opt_a, target, "l1", 3)
     b = geoopt.ManifoldParameter(a.detach().clone(), manifold=a.manifold)
-    opt_b = RDFGrad([b], step="polyak", alpha=0.5)
+    opt_b = RDFGrad([b], step="polyak", lr=0.5)
     opt_b.load_state_dict(copy.deepcopy(opt_a.state_dict()))
     _run(a, opt_a, target, "l1", 3)
     _run(b, opt_b, target, "l1", 3)
@@ -107,8 +107,8 @@ def test_bad_use_is_rejected():
     x = geoopt.ManifoldParameter(_rotations(2, 30, 11), manifold=ProductQuaternion(K))
     with pytest.raises(TypeError, match="ManifoldParameter"):
         RDFGrad([torch.nn.Parameter(torch.randn(2, K, 4))])
-    with pytest.raises(ValueError, match="alpha must be positive"):
-        RDFGrad([x], alpha=0)
+    with pytest.raises(ValueError, match=r"lr \(the step scale alpha\) must be a finite positive number"):
+        RDFGrad([x], lr=0)
     with pytest.raises(ValueError, match="per_joint"):
         RDFGrad([x], step="polyak", per_joint=True)
     with pytest.raises(ValueError, match="needs a closure"):
@@ -123,3 +123,93 @@ def test_bad_use_is_rejected():
 
     with pytest.raises(ValueError, match=r"one per pose"):
         opt.step(bad_closure)
+
+
+# ------------------------------------------------------------------ the torch.optim idiom
+def test_defaults_come_from_the_shared_settings():
+    from nrdf_manifolds.optim.settings import default_settings
+
+    x = geoopt.ManifoldParameter(_rotations(2, 30, 12), manifold=ProductQuaternion(K))
+    d = default_settings()
+    assert RDFGrad([x]).defaults == dict(lr=d.lr, step=d.step, per_joint=d.per_joint, tol=d.tol)
+
+
+def test_lr_is_the_step_scale_and_a_scheduler_drives_it():
+    """``lr`` scales Eq. 8's step, and ``torch.optim.lr_scheduler`` changes it between steps."""
+    start, target = _rotations(3, 60, 13), _rotations(3, 60, 14)
+    x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
+    opt = RDFGrad([x], lr=0.5, step="rdfgrad", tol=0)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=0.5)
+    d = [pose_distance(x.detach(), target, "l2")]
+    for _ in range(3):
+        _run(x, opt, target, "l2", 1)
+        sched.step()
+        d.append(pose_distance(x.detach(), target, "l2"))
+    # on an exact L2 field each step removes the fraction lr of the distance: 0.5, 0.25, 0.125
+    for k, lr in enumerate((0.5, 0.25, 0.125)):
+        torch.testing.assert_close(d[k + 1], (1 - lr) * d[k], rtol=1e-9, atol=1e-12)
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.0625)
+
+
+def test_param_groups_carry_their_own_options():
+    a = geoopt.ManifoldParameter(_rotations(2, 60, 15), manifold=ProductQuaternionExact(K))
+    b = geoopt.ManifoldParameter(_rotations(2, 60, 16), manifold=ProductQuaternionExact(K))
+    target = _rotations(2, 60, 17)
+    opt = RDFGrad([{"params": [a], "lr": 1.0}, {"params": [b], "lr": 0.5}], step="rdfgrad", tol=0)
+    d0 = pose_distance(b.detach(), target, "l2")
+
+    def closure():
+        opt.zero_grad()
+        fa, fb = pose_distance(a, target, "l2"), pose_distance(b, target, "l2")
+        (fa.sum() + fb.sum()).backward()
+        return [fa, fb]
+
+    opt.step(closure)
+    assert float(pose_distance(a.detach(), target, "l2").max()) < 1e-9
+    torch.testing.assert_close(pose_distance(b.detach(), target, "l2"), 0.5 * d0, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="param group"):
+        opt.param_groups[1]["lr"] = float("nan")
+        opt.step(closure)
+
+
+@pytest.mark.parametrize("options,match", [
+    (dict(lr=float("inf")), "lr"), (dict(lr=float("nan")), "lr"), (dict(tol=float("nan")), "tol"), (dict(tol=-1.0), "tol"),
+])
+def test_non_finite_options_are_refused(options, match):
+    x = geoopt.ManifoldParameter(_rotations(2, 30, 18), manifold=ProductQuaternion(K))
+    with pytest.raises(ValueError, match=match):
+        RDFGrad([x], **options)
+
+
+def test_a_zero_quaternion_or_a_nan_distance_is_named_not_spread():
+    start, target = _rotations(3, 60, 19), _rotations(3, 60, 20)
+    start[1, 2] = 0.0  # one joint of pose 1 is not a rotation
+    x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
+    opt = RDFGrad([x])
+    with pytest.raises(ValueError, match=r"poses 1 have a joint that is not a unit quaternion"):
+        _run(x, opt, target, "l2", 1)
+    assert torch.equal(x.detach(), start)  # nothing moved
+    y = geoopt.ManifoldParameter(_rotations(3, 60, 21), manifold=ProductQuaternionExact(K))
+    opt = RDFGrad([y])
+
+    def nan_closure():
+        opt.zero_grad()
+        f = pose_distance(y, target, "l2") * torch.tensor([1.0, float("nan"), 1.0], dtype=torch.float64)
+        f.sum().backward()
+        return f
+
+    with pytest.raises(ValueError, match=r"non-finite distances for poses 1"):
+        opt.step(nan_closure)
+
+
+def test_steps_of_a_nan_free_run_at_identity_antipodes_and_w0():
+    """No NaN in the iterates at the identity, at antipodal targets and at w = 0."""
+    ident = torch.zeros(3, K, 4, dtype=torch.float64)
+    ident[..., 0] = 1
+    w0 = torch.nn.functional.normalize(torch.cat((torch.zeros(3, K, 1, dtype=torch.float64), torch.randn(3, K, 3, dtype=torch.float64)), -1), dim=-1)
+    for start, target in ((ident, ident), (ident, -ident), (w0, ident), (ident, w0), (w0, -w0)):
+        x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
+        opt = RDFGrad([x], tol=0)
+        history = _run(x, opt, target, "l2", 3)
+        assert all(bool(torch.isfinite(h).all()) for h in history)
+        assert bool(torch.isfinite(x).all())

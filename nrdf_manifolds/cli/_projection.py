@@ -1,0 +1,66 @@
+"""The projection options shared by ``nrdf denoise``, ``sample``, ``ik`` and ``demo``.
+
+Their defaults are read from :func:`~nrdf_manifolds.optim.settings.default_settings` when the
+parser is built, shown in ``--help``, and left ``None`` in the parsed arguments unless the user
+gives them, so the library resolves them in one place.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, Dict, Iterable
+
+from ..errors import NRDFError
+
+__all__ = ["add_projection_arguments", "projection_options", "describe_settings"]
+
+
+def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[str] = (), step_only: bool = False) -> None:
+    """Add ``--step``, and unless ``step_only`` ``--preset``, ``--lr`` (alias ``--alpha``),
+    ``--rgrad``, ``--tol`` and ``--max-steps`` (and ``--method`` when ``methods`` is given) to
+    ``p``."""
+    from ..manifolds import RGRAD_VARIANTS
+    from ..optim.settings import PRESETS, STEP_RULES, default_settings
+
+    d = default_settings()
+    methods = tuple(methods)
+    if methods:
+        p.add_argument("--method", choices=methods, default=methods[0], help=f"projection method (default {methods[0]})")
+    p.add_argument("--step", choices=STEP_RULES, default=None,
+                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default {d.step})")
+    if step_only:
+        return
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="named projection settings (default: the library's defaults; 'paper': Eq. 8, alpha 1, Prop. 2)")
+    p.add_argument("--lr", "--alpha", dest="lr", type=float, default=None,
+                   help=f"step scale (RDFGrad's alpha, default {d.lr:g}; baselines: their own default)")
+    p.add_argument("--rgrad", choices=RGRAD_VARIANTS, default=None, help=f"gradient variant (default {d.rgrad})")
+    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most (default {d.max_steps})")
+    p.add_argument("--tol", type=float, default=None, help=f"a pose stops when f changes by less than this (default {d.tol:g})")
+
+
+def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
+    """The keyword arguments of :func:`~nrdf_manifolds.project.project` the user gave (checked
+    here, so that a bad value ends the command before any work with a message naming it)."""
+    from ..optim.settings import resolve_settings
+
+    options = {k: getattr(args, k, None) for k in ("step", "lr", "rgrad", "tol", "max_steps")}
+    method = getattr(args, "method", "rdfgrad")
+    if method != "rdfgrad" and options["step"] is not None:
+        raise NRDFError(f"--step applies to --method rdfgrad, not {method}")
+    if method == "sgd-renorm" and options["rgrad"] is not None:
+        raise NRDFError("--rgrad does not apply to --method sgd-renorm (it steps in R^4)")
+    try:
+        resolve_settings(getattr(args, "preset", None), **options)
+    except (TypeError, ValueError) as exc:
+        message = str(exc)
+        name = message.split(" ", 1)[0]
+        if name in options:  # the settings name the field; the user typed the flag
+            message = "--" + name.replace("_", "-") + message[len(name):]
+        raise NRDFError(message) from None
+    return {"settings": getattr(args, "preset", None), **{k: v for k, v in options.items() if v is not None}}
+
+
+def describe_settings(settings: Any) -> str:
+    """One line naming the settings a projection ran with (printed by the commands)."""
+    return f"step {settings.step}, rgrad {settings.rgrad}, lr {settings.lr:g}, tol {settings.tol:g}, max {settings.max_steps} steps"

@@ -1,0 +1,103 @@
+r"""How close a learned field is to a distance field: its gradient against the exact one.
+
+An exact L2 distance field :math:`d(\theta, \mathcal D)` has a Riemannian gradient of unit norm
+pointing away from the nearest data pose :math:`\theta^\star`, :math:`-\log_\theta(\theta^\star) /
+\lVert\log_\theta(\theta^\star)\rVert` (:func:`~nrdf_manifolds.math.pose_distance_gradient`);
+with such a field, one step of RDFGrad's Eq. 8 at ``alpha = 1`` lands on the data. These checks
+measure how far a network is from that: the norm of its Riemannian gradient, and the cosine
+between its gradient and the exact one, per pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Sequence
+
+import torch
+
+from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
+from ..math.sphere import project_tangent
+
+__all__ = ["GradientAgreement", "gradient_agreement", "UNIT_BAND"]
+
+#: The band of gradient norms counted as "a distance field's" (an exact L2 field has 1).
+UNIT_BAND = (0.8, 1.25)
+
+
+@dataclass
+class GradientAgreement:
+    """Per-pose comparison of a field's gradient with the exact distance field's.
+
+    Attributes:
+        grad_norm: ``(n,)`` norm over the K joints of the field's Riemannian gradient.
+        cosine: ``(n,)`` cosine between the field's Riemannian gradient and the exact one
+            (1: the same direction; NaN where either is zero).
+        distance: ``(n,)`` the true distances the comparison was made at (as given).
+    """
+
+    grad_norm: torch.Tensor
+    cosine: torch.Tensor
+    distance: torch.Tensor
+
+    def summary(self, *, min_distance: float = 0.1, bins: Sequence[float] = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))) -> Dict[str, object]:
+        """Share of poses at true distance >= ``min_distance`` whose gradient norm lies in
+        :data:`UNIT_BAND`, median cosine there and over all, and both per distance bin."""
+        far = self.distance >= min_distance
+        in_band = (self.grad_norm >= UNIT_BAND[0]) & (self.grad_norm <= UNIT_BAND[1])
+        rows: List[Dict[str, float]] = []
+        for lo, hi in zip(bins[:-1], bins[1:]):
+            m = (self.distance >= lo) & (self.distance < hi)
+            if m.any():
+                rows.append({
+                    "lo": float(lo), "hi": float(hi), "count": int(m.sum()),
+                    "unit_share": float(in_band[m].double().mean()),
+                    "median_norm": float(self.grad_norm[m].median()),
+                    "median_cosine": float(self.cosine[m].nanmedian()),
+                })
+        return {
+            "min_distance": float(min_distance),
+            "count": int(far.sum()),
+            "unit_share": float(in_band[far].double().mean()) if far.any() else float("nan"),
+            "median_cosine": float(self.cosine[far].nanmedian()) if far.any() else float("nan"),
+            "median_cosine_all": float(self.cosine.nanmedian()) if self.cosine.numel() else float("nan"),
+            "bins": rows,
+        }
+
+
+def gradient_agreement(
+    field: torch.nn.Module, poses: torch.Tensor, nearest: torch.Tensor, *, norm: str = "l2", batch: int = 4096
+) -> GradientAgreement:
+    r"""Compare ``field``'s gradient at ``poses (n, K, 4)`` with the exact distance field's.
+
+    Args:
+        field: a distance field ``(..., K, 4) -> (...)`` (an :class:`~nrdf_manifolds.model.NRDF`).
+        poses: poses in the frame the field takes.
+        nearest: ``(n, K, 4)`` each pose's nearest data pose, in the same frame.
+        norm: the pose norm of the field's labels (``"l2"``, ``"l1"`` or ``"mean"``).
+        batch: poses per forward and backward pass (bounds memory).
+
+    The field's Riemannian gradient is :math:`P(\theta)\nabla f`; the exact one is
+    :func:`~nrdf_manifolds.math.pose_distance_gradient`. Returns a :class:`GradientAgreement`
+    with ``distance`` the exact pose distance to ``nearest``.
+    """
+    if norm not in POSE_NORMS:
+        raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+    if poses.shape != nearest.shape:
+        raise ValueError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
+    norms, cosines, dists = [], [], []
+    dtype = next(field.parameters()).dtype if any(True for _ in field.parameters()) else poses.dtype
+    for i in range(0, poses.shape[0], batch):
+        x = poses[i : i + batch].to(dtype).detach().requires_grad_(True)
+        y = nearest[i : i + batch].to(dtype)
+        with torch.enable_grad():
+            (g,) = torch.autograd.grad(field(x).sum(), x)
+        x = x.detach()
+        rg = project_tangent(x, g)
+        exact = pose_distance_gradient(x, y, norm)
+        n = torch.linalg.vector_norm(rg, dim=(-2, -1))
+        ne = torch.linalg.vector_norm(exact, dim=(-2, -1))
+        cos = (rg * exact).sum((-2, -1)) / (n * ne)
+        cosines.append(torch.where((n > 0) & (ne > 0), cos, torch.full_like(cos, float("nan"))))
+        norms.append(n)
+        dists.append(pose_distance(x, y, norm))
+    return GradientAgreement(torch.cat(norms), torch.cat(cosines), torch.cat(dists))

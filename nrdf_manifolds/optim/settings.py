@@ -1,0 +1,127 @@
+r"""How RDFGrad projects, defined once: the library's defaults and the paper's settings by name.
+
+Every layer that projects onto a field's zero set (:class:`~nrdf_manifolds.optim.RDFGrad`,
+:func:`~nrdf_manifolds.optim.project`, :func:`~nrdf_manifolds.tasks.generate`,
+:func:`~nrdf_manifolds.tasks.solve_ik`, the ``nrdf denoise / sample / ik / demo`` commands)
+takes the step rule, gradient variant, step scale and stopping rule it is not given from
+:func:`default_settings` at call time, so a user who passes no options gets the configuration the
+denoising benchmark (``benchmarks/denoise.py``) measures best, and changing it here changes it
+everywhere.
+
+Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
+
+* ``"default"``: the Polyak step :math:`\operatorname{Exp}_\theta(-\mathrm{lr}\, f\, g /
+  \lVert g\rVert^2)` along the exact Riemannian gradient, ``lr = 1``, stop at
+  :math:`|f_k - f_{k-1}| < 10^{-5}`, at most 100 steps;
+* ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, the same stop);
+* ``"paper-generation"``: its Table 2 (Eq. 8, :math:`\alpha = 0.01`, Prop. 2);
+* ``"official-code"``: the official implementation (github.com/hynann/NRDF): Eq. 8 with each
+  joint's gradient normalised on its own, :math:`\alpha = 0.01`, Prop. 2, 200 iterations and no
+  stopping rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Dict, Mapping, Optional, Tuple
+
+from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
+
+__all__ = ["STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
+
+#: RDFGrad's step rules: ``"rdfgrad"`` (Eq. 8, moves ``lr * f``) and ``"polyak"`` (moves
+#: ``lr * f / |g|``, the same for a unit-gradient field, shorter where the field is steeper).
+STEP_RULES: Tuple[str, ...] = ("rdfgrad", "polyak")
+
+
+@dataclass(frozen=True)
+class ProjectionSettings:
+    """One configuration of the projection onto a field's zero set.
+
+    Attributes:
+        step: step rule, one of :data:`STEP_RULES`.
+        rgrad: gradient variant of the manifold the poses move on (``"exact"`` or ``"prop2"``).
+        lr: step scale (the paper's :math:`\\alpha`), finite and positive.
+        per_joint: normalise each joint's gradient on its own (``step="rdfgrad"`` only; the
+            official code's variant).
+        tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
+        max_steps: at most this many steps per pose (>= 0).
+    """
+
+    step: str = "polyak"
+    rgrad: str = DEFAULT_RGRAD
+    lr: float = 1.0
+    per_joint: bool = False
+    tol: float = 1e-5
+    max_steps: int = 100
+
+    def __post_init__(self) -> None:
+        if self.step not in STEP_RULES:
+            raise ValueError(f"step must be one of {STEP_RULES}, got {self.step!r}")
+        if self.rgrad not in RGRAD_VARIANTS:
+            raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {self.rgrad!r}")
+        if not _finite_number(self.lr) or not self.lr > 0:
+            raise ValueError(f"lr (the step scale alpha) must be a finite positive number, got {self.lr!r}")
+        if not isinstance(self.per_joint, bool):
+            raise TypeError(f"per_joint must be a bool, got {self.per_joint!r}")
+        if self.per_joint and self.step != "rdfgrad":
+            raise ValueError("per_joint normalisation is defined for step='rdfgrad' only")
+        if not _finite_number(self.tol) or self.tol < 0:
+            raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 0:
+            raise ValueError(f"max_steps must be an int >= 0, got {self.max_steps!r}")
+
+    def replace(self, **changes: object) -> "ProjectionSettings":
+        """A copy with ``changes`` applied; ``None`` values keep the current setting, unknown
+        names raise ``TypeError``."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    @classmethod
+    def preset(cls, name: str) -> "ProjectionSettings":
+        """The preset ``name`` of :data:`PRESETS`."""
+        try:
+            return PRESETS[name]
+        except KeyError:
+            raise ValueError(f"unknown projection preset {name!r}; expected one of {tuple(PRESETS)}") from None
+
+    def to_dict(self) -> Dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def _finite_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+#: Named configurations; ``"default"`` is what every layer uses when given no options.
+PRESETS: Dict[str, ProjectionSettings] = {
+    "default": ProjectionSettings(),
+    "paper": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=1.0),
+    "paper-generation": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01),
+    "official-code": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, max_steps=200),
+}
+
+#: Step scale of the baseline solvers of :func:`~nrdf_manifolds.optim.project`, each the best
+#: of those the denoising benchmark runs (Euclidean SGD + renormalisation: Pose-NDF's ``lr = 1``;
+#: geoopt RiemannianSGD: 0.02 of {0.02, 0.1}; RiemannianAdam: 0.01 of {0.01, 0.05}).
+BASELINE_LR: Mapping[str, float] = {"sgd-renorm": 1.0, "rsgd": 0.02, "radam": 0.01}
+
+
+def default_settings() -> ProjectionSettings:
+    """The library's default projection settings (looked up at call time: one definition)."""
+    return PRESETS["default"]
+
+
+def resolve_settings(settings: Optional[object] = None, **overrides: object) -> ProjectionSettings:
+    """``settings`` (a :class:`ProjectionSettings`, a preset name, or ``None`` for the default)
+    with every non-``None`` override applied."""
+    if settings is None:
+        base = default_settings()
+    elif isinstance(settings, str):
+        base = ProjectionSettings.preset(settings)
+    elif isinstance(settings, ProjectionSettings):
+        base = settings
+    else:
+        raise TypeError(f"settings must be a ProjectionSettings, a preset name {tuple(PRESETS)} or None, got {type(settings).__name__}")
+    return base.replace(**overrides)
