@@ -8,9 +8,23 @@ Table 2: steps geoopt's RiemannianSGD (lr 0.05, momentum 0.5, exponential-map st
 the squared distance to a target pose below 1e-3, K = 20, float64, with every rotation of start and
 target within 90, 150 and 179 degrees of the identity; at most 3000 steps. Medians over trials.
 
-    python benchmarks/prop2_vs_exact.py [--trials 5] [--out-dir benchmarks/results]
+Table 3, solvers on a default-built manifold: geoopt's RiemannianSGD (lr 0.2, with and without
+momentum 0.5) and RiemannianAdam (lr 0.02) on ``ProductQuaternion(K)``, pymanopt's SteepestDescent
+and ConjugateGradient (their default line searches) on ``nrdf_manifolds.pymanopt.ProductQuaternion(K)``,
+each built three ways: with no ``rgrad`` argument (the default), with ``rgrad="exact"`` and with
+``rgrad="prop2"``. Two costs: 0.5 dist^2 to a target pose, and the Karcher cost (mean of 0.5 dist^2
+to N poses scattered around a random centre; its minimiser is computed by pymanopt's TrustRegions
+to gradient norm 1e-10, not taken to be the centre). Starts, targets and centres have every joint
+rotated by a uniform angle within 90 or within 180 degrees of the identity about a random axis.
+Steps until the product distance to the minimiser is below --solver-tol (1e-3), at most
+--max-steps; a trial that does not get there counts as --max-steps. One more row runs
+RiemannianAdam with a per-pose ``component_inner`` (one second-moment scalar per pose instead of
+one per joint), the override the geoopt adapter replaces.
 
-Writes prop2_vs_exact.md, prop2_vs_exact.json and prop2_vs_exact.png (loss curves) to --out-dir.
+    python benchmarks/prop2_vs_exact.py [--trials 5] [--solver-trials 5] [--out-dir benchmarks/results]
+
+Writes prop2_vs_exact.md, prop2_vs_exact.json (every number of the three tables, with per-trial
+steps and final distances) and prop2_vs_exact.png (table 2's loss curves) to --out-dir.
 """
 
 from __future__ import annotations
@@ -20,23 +34,55 @@ import json
 import math
 import statistics
 from pathlib import Path
-from typing import Dict, List
+from typing import Callable, Dict, List
 
 import geoopt
 import matplotlib
+import numpy as np
+import pymanopt
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
+from pymanopt.optimizers import ConjugateGradient, SteepestDescent, TrustRegions  # noqa: E402
+from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from nrdf_manifolds import ProductQuaternionExact  # noqa: E402
+import nrdf_manifolds.pymanopt as nrdf_pymanopt  # noqa: E402
+from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact  # noqa: E402
 from nrdf_manifolds.io import atomic_path  # noqa: E402
-from nrdf_manifolds.math import project_tangent, prop2_direction, qexp, qmul, transport_to_identity  # noqa: E402
+from nrdf_manifolds.math import (  # noqa: E402
+    pose_distance_squared,
+    project_tangent,
+    prop2_direction,
+    qexp,
+    qmul,
+    transport_to_identity,
+)
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 BINS = ((0, 30), (30, 60), (60, 90), (90, 180))
 RANGES = (90, 150, 179)
+
+#: Table 3. name -> (library, optimiser, keyword arguments, per-pose component_inner). For pymanopt
+#: the keyword argument is the line search the solver uses by default (pymanopt 2.2.1), wrapped by
+#: :class:`_StopWithin` to count steps.
+SOLVERS = {
+    "RiemannianSGD lr 0.2": ("geoopt", geoopt.optim.RiemannianSGD, {"lr": 0.2}, False),
+    "RiemannianSGD lr 0.2, momentum 0.5": (
+        "geoopt", geoopt.optim.RiemannianSGD, {"lr": 0.2, "momentum": 0.5}, False
+    ),
+    "RiemannianAdam lr 0.02": ("geoopt", geoopt.optim.RiemannianAdam, {"lr": 0.02}, False),
+    "RiemannianAdam lr 0.02, per-pose component_inner": (
+        "geoopt", geoopt.optim.RiemannianAdam, {"lr": 0.02}, True
+    ),
+    "SteepestDescent": ("pymanopt", SteepestDescent, {"line_searcher": BackTrackingLineSearcher}, False),
+    "ConjugateGradient": ("pymanopt", ConjugateGradient, {"line_searcher": AdaptiveLineSearcher}, False),
+}
+#: How the manifold is built: "default" passes no rgrad argument.
+VARIANTS = ("default", "exact", "prop2")
+COSTS = ("dist2", "karcher")
+SOLVER_RANGES = (90, 180)
 
 
 def rotations(n: int, lo_deg: float, hi_deg: float, gen: torch.Generator, shape=()) -> torch.Tensor:
@@ -91,6 +137,271 @@ def steps_to_target(rgrad: str, max_deg: float, seed: int, *, K: int, tol: float
     return step, curve
 
 
+# ---------------------------------------------------------------------------- table 3
+
+
+class PerPoseProductQuaternion(ProductQuaternion):
+    """``ProductQuaternion`` with one RiemannianAdam second-moment scalar per pose (geoopt's
+    behaviour for a manifold whose ``component_inner`` is its full inner product)."""
+
+    def component_inner(self, x, u, v=None):
+        return self.inner(x, u, v, keepdim=True)
+
+
+def build_manifold(library: str, variant: str, K: int, per_pose: bool = False):
+    """The manifold a user gets: ``variant == "default"`` passes no ``rgrad`` argument."""
+    if library == "pymanopt":
+        cls = nrdf_pymanopt.ProductQuaternion
+    else:
+        cls = PerPoseProductQuaternion if per_pose else ProductQuaternion
+    return cls(K) if variant == "default" else cls(K, rgrad=variant)
+
+
+def solver_problem(cost: str, max_deg: float, seed: int, *, K: int, poses: int, spread: float):
+    """``(start, cost function of x, minimiser, info)`` for one trial, float64.
+
+    ``dist2``: 0.5 dist^2 to a target. ``karcher``: mean over ``poses`` poses
+    ``Exp_c(P_c(spread * normal))`` of 0.5 dist^2, ``c`` a random centre; the minimiser is
+    pymanopt's TrustRegions (exact gradient and Hessian) from ``c`` to gradient norm 1e-10.
+    """
+    gen = torch.Generator().manual_seed(10_000 * (cost == "karcher") + 1_000 * int(max_deg) + seed)
+    start = rotations(K, 0, max_deg, gen)
+    if cost == "dist2":
+        target = rotations(K, 0, max_deg, gen)
+        return start, lambda x: 0.5 * pose_distance_squared(x, target), target, {}
+    centre = rotations(K, 0, max_deg, gen)
+    noise = project_tangent(centre, spread * torch.randn(poses, K, 4, generator=gen, dtype=torch.float64))
+    data = ProductQuaternion(K).expmap(centre, noise)
+
+    def karcher(x):
+        return 0.5 * pose_distance_squared(x, data).mean()
+
+    manifold = nrdf_pymanopt.ProductQuaternion(K)
+    problem = pymanopt.Problem(manifold, pymanopt.function.pytorch(manifold)(karcher))
+    ref = TrustRegions(min_gradient_norm=1e-10, max_iterations=200, verbosity=0).run(
+        problem, initial_point=centre.numpy()
+    )
+    info = {
+        "reference_grad_norm": float(ref.gradient_norm),
+        "reference_cost": float(ref.cost),
+        "reference_iterations": int(ref.iterations),
+        "reference_dist_to_centre": manifold.dist(ref.point, centre.numpy()),
+    }
+    return start, karcher, torch.from_numpy(ref.point), info
+
+
+class _StopWithin:
+    """Wraps a pymanopt line search: counts the steps and, once the new iterate is within ``tol``
+    of the minimiser (or after ``max_steps``), reports a zero step so that pymanopt's
+    ``min_step_size`` criterion ends the run. The step itself is the wrapped search's."""
+
+    def __init__(self, inner, distance: Callable[[np.ndarray], float], tol: float, max_steps: int):
+        self.inner, self.distance, self.tol, self.max_steps = inner, distance, tol, max_steps
+        self.curve: List[float] = []
+        self.rejected = 0
+
+    def search(self, objective, manifold, x, d, f0, df0):
+        step_size, newx = self.inner.search(objective, manifold, x, d, f0, df0)
+        self.rejected += step_size == 0
+        self.curve.append(self.distance(newx))
+        if self.curve[-1] < self.tol or len(self.curve) >= self.max_steps:
+            return 0.0, newx
+        return step_size, newx
+
+
+def run_solver(
+    name: str, variant: str, start, cost_fn, minimiser, *, tol: float, max_steps: int
+) -> Dict[str, object]:
+    """Steps until ``dist(x, minimiser) < tol`` (``max_steps`` if never), the final distance, and
+    for pymanopt the reason the run ended."""
+    library, cls, kwargs, per_pose = SOLVERS[name]
+    K = start.shape[-2]
+    metric = ProductQuaternion(K)
+    manifold = build_manifold(library, variant, K, per_pose)
+    if library == "geoopt":
+        x = geoopt.ManifoldParameter(start.clone(), manifold=manifold)
+        opt = cls([x], **kwargs)
+        curve = []
+        for step in range(max_steps + 1):
+            curve.append(float(metric.dist(x.detach(), minimiser)))
+            if curve[-1] < tol or step == max_steps:
+                break
+            opt.zero_grad()
+            cost_fn(x).backward()
+            opt.step()
+        result = {"steps": step, "reached": curve[-1] < tol, "final_dist": curve[-1], "stop": None}
+        return result | _final_state(cost_fn, x.detach(), minimiser)
+
+    target = minimiser.numpy()
+    problem = pymanopt.Problem(manifold, pymanopt.function.pytorch(manifold)(cost_fn))
+    searcher = _StopWithin(kwargs["line_searcher"](), lambda p: manifold.dist(p, target), tol, max_steps)
+    # Only the wrapper (or a failed line search) ends the run; max_iterations is a backstop.
+    opt = cls(
+        line_searcher=searcher, min_gradient_norm=0.0, max_iterations=max_steps + 2, max_time=math.inf,
+        verbosity=0,
+    )
+    result = opt.run(problem, initial_point=start.numpy())
+    search = opt.line_searcher  # run() works on a deep copy of the wrapper
+    final = manifold.dist(result.point, target)
+    reached = final < tol
+    return {
+        "steps": len(search.curve) if reached else max_steps,
+        "steps_taken": len(search.curve),
+        "reached": reached,
+        "final_dist": final,
+        "rejected_line_searches": int(search.rejected),
+        "stop": result.stopping_criterion if len(search.curve) < max_steps and not reached else None,
+    } | _final_state(cost_fn, torch.from_numpy(result.point), minimiser)
+
+
+def _final_state(cost_fn, x: torch.Tensor, minimiser: torch.Tensor) -> Dict[str, float]:
+    """Cost and exact Riemannian gradient norm at the final point, and the minimiser's cost: tells
+    a stall (gradient not small) from a spurious local minimum (gradient ~0, cost above)."""
+    x = x.clone().requires_grad_(True)
+    cost = cost_fn(x)
+    (grad,) = torch.autograd.grad(cost, x)
+    return {
+        "final_cost": float(cost.detach()),
+        "final_grad_norm": float(project_tangent(x.detach(), grad).norm()),
+        "minimiser_cost": float(cost_fn(minimiser)),
+    }
+
+
+def solver_table(args) -> tuple:
+    """Rows of table 3 (one per cost, range, solver and variant) and the Karcher references."""
+    problems = {
+        (cost, deg): [
+            solver_problem(
+                cost, deg, seed, K=args.joints, poses=args.karcher_poses, spread=args.karcher_spread
+            )
+            for seed in range(args.solver_trials)
+        ]
+        for cost in COSTS
+        for deg in SOLVER_RANGES
+    }
+    references = {
+        f"{cost}/{deg}": [info for *_, info in trials]
+        for (cost, deg), trials in problems.items()
+        if cost == "karcher"
+    }
+    settings = [(c, d, s, v) for c in COSTS for d in SOLVER_RANGES for s in SOLVERS for v in VARIANTS]
+    rows = []
+    for cost, deg, solver, variant in tqdm(settings, desc="solver runs"):
+        runs = [
+            {"trial": trial}
+            | run_solver(solver, variant, start, fn, minimiser, tol=args.solver_tol, max_steps=args.max_steps)
+            for trial, (start, fn, minimiser, _) in enumerate(problems[(cost, deg)])
+        ]
+        steps = [r["steps"] for r in runs]
+        finals = [r["final_dist"] for r in runs]
+        rows.append(
+            {
+                "cost": cost,
+                "max_deg": deg,
+                "solver": solver,
+                "variant": variant,
+                "median_steps": statistics.median(steps),
+                "max_steps": max(steps),
+                "reached": sum(r["reached"] for r in runs),
+                "trials": len(runs),
+                "median_final_dist": statistics.median(finals),
+                "max_final_dist": max(finals),
+                "runs": runs,
+            }
+        )
+    for row in rows:
+        exact = _row(rows, row, "exact")
+        row["steps_over_exact"] = row["median_steps"] / max(exact["median_steps"], 1)
+    return rows, references
+
+
+def _row(rows, like, variant):
+    key = (like["cost"], like["max_deg"], like["solver"], variant)
+    return next(r for r in rows if (r["cost"], r["max_deg"], r["solver"], r["variant"]) == key)
+
+
+def _steps(row) -> str:
+    """Median / max steps; ">=" where some trial did not get there (its count is the cap)."""
+    ge = ">=" if row["reached"] < row["trials"] else ""
+    return f"{ge}{row['median_steps']:g} / {row['max_steps']:g}"
+
+
+def solver_lines(rows, args) -> List[str]:
+    lines = [
+        "",
+        "### Solvers on a default-built manifold",
+        "",
+        f"K = {args.joints}, float64; steps until the distance to the minimiser is below {args.solver_tol:g} "
+        f"(at most {args.max_steps}; a trial that does not get there counts as {args.max_steps}), "
+        f"median / max over {args.solver_trials} random starts (the max is the step by which every trial "
+        "is there). "
+        "`dist2`: 0.5 dist^2 to a random target; `karcher`: mean of 0.5 dist^2 to "
+        f"{args.karcher_poses} poses (tangent noise {args.karcher_spread:g} around a random centre), "
+        "minimiser from TrustRegions to gradient norm 1e-10. Starts, targets and centres: every joint "
+        "rotated by up to the given angle from the identity. default = `ProductQuaternion(K)` (geoopt, "
+        "retraction = normalisation) / `nrdf_manifolds.pymanopt.ProductQuaternion(K)` with no `rgrad` "
+        "argument; exact / prop2 = built with `rgrad=`. pymanopt solvers use their default line searches. "
+        "Ratios are of median steps (a prop2 ratio with >= is a lower bound: prop2 hit the cap).",
+        "",
+        "| cost | within (deg) | solver | default: steps | reached | final dist (max) | exact: steps "
+        "| reached | prop2: steps | reached | prop2 final dist (median) | default / exact | prop2 / exact |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        if row["variant"] != "default":
+            continue
+        e, p = _row(rows, row, "exact"), _row(rows, row, "prop2")
+        ge = ">=" if p["reached"] < p["trials"] else ""
+        lines.append(
+            f"| {row['cost']} | {row['max_deg']} | {row['solver']} | {_steps(row)} "
+            f"| {row['reached']}/{row['trials']} | {row['max_final_dist']:.1e} "
+            f"| {_steps(e)} | {e['reached']}/{e['trials']} | {_steps(p)} "
+            f"| {p['reached']}/{p['trials']} | {p['median_final_dist']:.2g} | {row['steps_over_exact']:.2f} "
+            f"| {ge}{p['steps_over_exact']:.1f} |"
+        )
+    return lines + [""] + solver_notes(rows)
+
+
+def solver_notes(rows) -> List[str]:
+    """One line per trial that some default-built solver did not finish: where it ended."""
+    missed: Dict[tuple, List[tuple]] = {}
+    for row in rows:
+        for run in row["runs"]:
+            if row["variant"] == "default" and not run["reached"]:
+                key = (row["cost"], row["max_deg"], run["trial"])
+                missed.setdefault(key, []).append((row["solver"], run))
+    notes = []
+    for (cost, deg, trial), entries in missed.items():
+        solvers = "; ".join(name for name, _ in entries)
+        grad = max(run["final_grad_norm"] for _, run in entries)
+        costs = sorted({f"{run['final_cost']:.4f}" for _, run in entries})
+        local_min = all(
+            r["final_grad_norm"] < 1e-6 and r["final_cost"] > r["minimiser_cost"] + 1e-9 for _, r in entries
+        )
+        what = (
+            "a spurious local minimum of the cost (a critical point above the minimiser), not a stall"
+            if local_min
+            else "not a critical point: a stall"
+        )
+        notes.append(
+            f"Default-built runs that did not get there, {cost} within {deg} deg, trial {trial} ({solvers}): "
+            f"exact gradient norm <= {grad:.1e} at cost {' / '.join(costs)} against the minimiser's "
+            f"{entries[0][1]['minimiser_cost']:.4f}, i.e. {what}."
+        )
+    below = [
+        (row["solver"], row["variant"], run["trial"])
+        for row in rows
+        for run in row["runs"]
+        if run["final_cost"] < run["minimiser_cost"] - 1e-9
+    ]
+    notes.append(
+        "No run ended below its minimiser's cost (the Karcher references are the lowest points found)."
+        if not below
+        else f"Runs that ended below their minimiser's cost (reference not global): {below}."
+    )
+    return notes
+
+
 def write_atomic(path: Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
@@ -103,8 +414,21 @@ def main(argv=None) -> Dict[str, object]:
     parser.add_argument("--joints", type=int, default=20)
     parser.add_argument("--tol", type=float, default=1e-3)
     parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument(
+        "--solver-trials", type=int, default=None,
+        help="random starts per setting of table 3 (default: --trials)",
+    )
+    parser.add_argument("--solver-tol", type=float, default=1e-3, help="table 3: distance to the minimiser")
+    parser.add_argument("--karcher-poses", type=int, default=16, help="table 3: N, poses of the Karcher cost")
+    parser.add_argument(
+        "--karcher-spread", type=float, default=0.3, help="table 3: tangent noise of those poses (rad)"
+    )
+    parser.add_argument("--skip-solvers", action="store_true", help="leave out table 3")
     parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
     args = parser.parse_args(argv)
+    if args.solver_trials is None:
+        args.solver_trials = args.trials
+    torch.set_num_threads(1)
 
     cos_rows = cosine_table(args.samples, torch.Generator().manual_seed(0))
     conv_rows = []
@@ -159,6 +483,9 @@ def main(argv=None) -> Dict[str, object]:
             f"| {deg} | {e['median_steps']:g} | {e['reached']}/{e['trials']} | {p['median_steps']:g} | "
             f"{p['reached']}/{p['trials']} | {p['median_final_loss']:.3g} |"
         )
+    solver_rows, references = ([], {}) if args.skip_solvers else solver_table(args)
+    if solver_rows:
+        lines += solver_lines(solver_rows, args)
     table = "\n".join(lines)
     print(table)
 
@@ -175,7 +502,13 @@ def main(argv=None) -> Dict[str, object]:
     fig.tight_layout()
     save_figure(fig, args.out_dir / "prop2_vs_exact.png", dpi=120)
     write_atomic(args.out_dir / "prop2_vs_exact.md", table + "\n")
-    payload = {"cosine": cos_rows, "convergence": conv_rows, "settings": vars(args) | {"out_dir": str(args.out_dir)}}
+    payload = {
+        "cosine": cos_rows,
+        "convergence": conv_rows,
+        "solvers": solver_rows,
+        "karcher_references": references,
+        "settings": vars(args) | {"out_dir": str(args.out_dir)},
+    }
     write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(payload, indent=2, default=str) + "\n")
     print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{md,json,png}}")
     return payload

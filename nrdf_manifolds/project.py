@@ -69,7 +69,7 @@ def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     return lambda x: model(x.to(dtype)).to(x.dtype)
 
 
-def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float):
+def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float, stop_on_zero: bool):
     """Shared driver for the torch solvers: per-pose stopping, steps and history.
 
     Each step evaluates the field (forward and backward) on the poses still moving only, so
@@ -96,8 +96,10 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
             best_x[better] = x.detach()[better]
         # A pose's history ends with the value it stopped at, then NaN.
         history.append(torch.where(active, f_all, torch.full_like(f_all, float("nan"))))
-        if prev is not None:
-            active = still_moving(active, prev, f_all, tol)
+        bad = active & ~torch.isfinite(f_all)
+        if bool(bad.any()):
+            raise ValueError(f"project(): the field returned non-finite values for poses {bad.nonzero().squeeze(1).tolist()[:5]}")
+        active = still_moving(active, prev, f_all, tol, stop_on_zero=stop_on_zero)
         if not bool(active.any()) or len(history) > max_steps:
             break
         moving = active[idx]
@@ -117,6 +119,7 @@ def project(
     rgrad: Optional[str] = None,
     per_joint: Optional[bool] = None,
     tol: Optional[float] = None,
+    stop_on_zero: Optional[bool] = None,
     max_steps: Optional[int] = None,
     momentum: Optional[float] = None,
     keep_best: bool = False,
@@ -136,7 +139,8 @@ def project(
         step, per_joint: RDFGrad's step rule (``"rdfgrad"``: Eq. 8, ``"polyak"``) and per-joint
             normalisation (``method="rdfgrad"`` only).
         rgrad: gradient variant of the manifold (every method but ``"sgd-renorm"``).
-        tol, max_steps: the stopping rule, for every method.
+        tol, stop_on_zero, max_steps: the stopping rule, for every method
+            (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
         momentum: RiemannianSGD's momentum (``method="rsgd"`` only; default 0).
         keep_best: return each pose's iterate with the lowest field value instead of its last one
             (the same whenever the method descended; a safeguard on fields where fixed steps
@@ -152,7 +156,7 @@ def project(
     for name, methods in _ONLY.items():
         if given[name] is not None and method not in methods:
             raise TypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
-    s = resolve_settings(settings, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol, max_steps=max_steps)
+    s = resolve_settings(settings, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero, max_steps=max_steps)
     if method == "rdfgrad":
         s = s.replace(lr=lr)
     else:
@@ -212,12 +216,12 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             with torch.no_grad():
                 x[idx] = canonicalize(qnormalize(x[idx]))
 
-        f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol)
+        f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol, s.stop_on_zero)
         return _result(x, f, steps, history, best, keep_best)
 
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
     if method == "rdfgrad":
-        opt = RDFGrad([x], lr=s.lr, step=s.step, per_joint=s.per_joint, tol=tol)
+        opt = RDFGrad([x], lr=s.lr, step=s.step, per_joint=s.per_joint, tol=tol, stop_on_zero=s.stop_on_zero)
 
         def rdf_step(f_act, f_all, active, idx, moving):
             def closure():
@@ -229,7 +233,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             opt.step(closure)
 
         # RDFGrad applies the stopping rule (the same one the driver records the history with).
-        f, _, history, best = _loop(x, field, rdf_step, max_steps, tol)
+        f, _, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero)
         return _result(x, f, opt.steps_taken(x), history, best, keep_best)
 
     if method == "rsgd":
@@ -246,7 +250,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
         with torch.no_grad():
             x[stopped] = frozen  # momentum would otherwise keep moving stopped poses
 
-    f, steps, history, best = _loop(x, field, riemannian_step, max_steps, tol)
+    f, steps, history, best = _loop(x, field, riemannian_step, max_steps, tol, s.stop_on_zero)
     return _result(x, f, steps, history, best, keep_best)
 
 

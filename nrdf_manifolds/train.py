@@ -78,6 +78,7 @@ class TrainSettings:
     gradient_fraction: float = 1.0
     gradient_min_distance: float = 0.0
     segment_fraction: float = 0.0
+    output_beta: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
@@ -97,6 +98,8 @@ class TrainSettings:
             raise TrainingError(f"gradient_weight must be finite and >= 0, got {self.gradient_weight}")
         if not (self.gradient_min_distance >= 0 and math.isfinite(self.gradient_min_distance)):
             raise TrainingError(f"gradient_min_distance must be finite and >= 0, got {self.gradient_min_distance}")
+        if not (self.output_beta > 0 and math.isfinite(self.output_beta)):
+            raise TrainingError(f"output_beta must be finite and positive, got {self.output_beta}")
         if not 0 < self.gradient_fraction <= 1:
             raise TrainingError(f"gradient_fraction must be in (0, 1], got {self.gradient_fraction}")
         if not 0 <= self.segment_fraction <= 1:
@@ -338,6 +341,7 @@ def train(
         feature_mean=feats.mean(0).tolist(),
         feature_scale=feats.std(0).clamp_min(1e-2).tolist(),
         output_scale=float(ts.labels(settings.label).median().clamp_min(1e-6)),
+        output_beta=settings.output_beta,
     )
     eikonal_target = EIKONAL_NORM[settings.label](len(ts.joint_names)) if settings.eikonal_weight > 0 else 0.0
     model = NRDF(config).to(dev)

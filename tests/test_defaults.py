@@ -23,7 +23,7 @@ from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-CUSTOM = S.ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, max_steps=7)
+CUSTOM = S.ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7)
 
 
 @pytest.fixture
@@ -42,7 +42,7 @@ def setup():
 
 def test_rdfgrad(custom):
     x = geoopt.ManifoldParameter(torch.nn.functional.normalize(torch.randn(2, 3, 4), dim=-1), manifold=ProductQuaternionExact(3))
-    assert RDFGrad([x]).defaults == dict(lr=custom.lr, step=custom.step, per_joint=custom.per_joint, tol=custom.tol)
+    assert RDFGrad([x]).defaults == dict(lr=custom.lr, step=custom.step, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False)
 
 
 def test_project_and_generate(custom, setup):

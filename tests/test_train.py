@@ -239,3 +239,73 @@ def test_training_with_the_eikonal_term_keeps_the_gradient_norm_near_one(sets, t
         n = ProductQuaternionExact(model.num_joints).egrad2rgrad(x, g).flatten(1).norm(dim=1)
         spread[w] = float((n - 1).abs().median())
     assert spread[1.0] < 0.5 * spread[0.0]
+
+
+# ------------------------------------------------------------------ the gradient (Sobolev) term
+def test_gradient_penalty_vanishes_on_the_exact_field_and_measures_a_scaled_one(gen):
+    from nrdf_manifolds.math import pose_distance, random_quaternion
+    from nrdf_manifolds.train import gradient_penalty
+
+    K = 6
+    target = random_quaternion(K, generator=gen, dtype=torch.float64)
+
+    class Exact(torch.nn.Module):
+        def __init__(self, scale):
+            super().__init__()
+            self.scale = scale
+
+        def forward(self, x):
+            return self.scale * pose_distance(x, target, "l2")
+
+    x = random_quaternion(64, K, generator=gen, dtype=torch.float64)
+    nearest = target.expand(64, K, 4)
+    assert float(gradient_penalty(Exact(1.0), x, nearest, "l2").detach()) < 1e-20
+    # grad of 3 d is 3 grad d: the penalty is |2 grad d|^2 = 4 (unit-norm exact gradient)
+    torch.testing.assert_close(gradient_penalty(Exact(3.0), x, nearest, "l2"), torch.tensor(4.0, dtype=torch.float64))
+    # only the poses at least min_distance away count
+    d = pose_distance(x, nearest)
+    far = float(d.median())
+    torch.testing.assert_close(gradient_penalty(Exact(3.0), x, nearest, "l2", min_distance=far), torch.tensor(4.0, dtype=torch.float64))
+
+
+def test_segment_samples_lie_on_the_geodesic_with_exact_labels(gen):
+    from nrdf_manifolds.math import pose_distance, random_quaternion
+    from nrdf_manifolds.train import segment_samples
+
+    x = random_quaternion(50, 5, generator=gen, dtype=torch.float64)
+    y = random_quaternion(50, 5, generator=gen, dtype=torch.float64)
+    labels = pose_distance(x, y)
+    points, new = segment_samples(x, labels, y, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(pose_distance(points, y), new)
+    torch.testing.assert_close(pose_distance(x, points) + new, labels)
+
+
+def test_gradient_and_shape_settings_are_checked():
+    for bad in (dict(gradient_weight=-1.0), dict(gradient_weight=float("nan")), dict(gradient_fraction=0.0),
+                dict(gradient_min_distance=float("inf")), dict(segment_fraction=2.0), dict(output_beta=0.0)):
+        with pytest.raises(TrainingError):
+            TrainSettings(**bad)
+    with pytest.raises(TrainingError, match="geodesic label norm"):
+        TrainSettings(label="chord", gradient_weight=1.0)
+    with pytest.raises(TrainingError, match="L2 labels only"):
+        TrainSettings(label="l1", segment_fraction=0.5)
+
+
+def test_the_gradient_term_aligns_the_fields_gradient_with_the_exact_direction(sets, tmp_path):
+    """Same model, data and seed, with and without the gradient term: the term turns the field's
+    gradient towards the direction of each held-out noisy pose's nearest data pose."""
+    from nrdf_manifolds.math import qmul
+    from nrdf_manifolds.model.diagnostics import gradient_agreement
+
+    train_set, val_set = sets
+    vs = TrainingSet.load(val_set)
+    x = qmul(vs.reference, vs.noisy[:1000])
+    near = qmul(vs.reference, vs.clean[vs.nearest[:1000].long()])
+    cosine, unit = {}, {}
+    for w in (0.0, 1.0):
+        model = train(train_set, tmp_path / f"g{w}", TrainSettings(epochs=3, gradient_weight=w, **SMALL), val_set=val_set, progress=False)
+        summary = gradient_agreement(model, x, near).summary(min_distance=0.1)
+        cosine[w], unit[w] = summary["median_cosine"], summary["unit_share"]
+        assert "gradient" in read_config(tmp_path / f"g{w}")["metrics"]["final"]["val"]
+    assert cosine[1.0] > cosine[0.0] + 0.05, cosine
+    assert unit[1.0] > unit[0.0] + 0.2, unit

@@ -15,9 +15,10 @@ __all__ = ["RGRAD_VARIANTS", "DEFAULT_RGRAD", "check_num_joints", "rgrad_functio
 RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
 
 #: The variant both adapters are built with by default: the exact Riemannian gradient. geoopt's
-#: RiemannianSGD / RiemannianAdam and pymanopt's solvers converge with it from any start
-#: (``benchmarks/manifold_solvers.py``), while Prop. 2 directions stall where joints rotate by
-#: more than about 150 degrees (and RiemannianAdam stalls with them already within 90 degrees).
+#: RiemannianSGD / RiemannianAdam and pymanopt's steepest descent / conjugate gradient reach the
+#: minimiser with it from starts up to 180 degrees per joint, while Prop. 2 directions stall there
+#: (and, with RiemannianAdam's per-joint step sizes, already within 90 degrees): table 3 of
+#: ``benchmarks/prop2_vs_exact.py``.
 DEFAULT_RGRAD = "exact"
 
 _RGRAD: Dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {

@@ -40,7 +40,7 @@ pose_features = outer_features
 
 @dataclass(frozen=True)
 class NRDFConfig:
-    """Hyper-parameters and the skeleton facts a model needs (stored in its checkpoint).
+    r"""Hyper-parameters and the skeleton facts a model needs (stored in its checkpoint).
 
     Attributes:
         joint_names: the ``K`` joints the model takes, in order.
@@ -50,7 +50,11 @@ class NRDFConfig:
         decoder: hidden widths of the decoder MLP.
         reference: ``K`` re-centring quaternions ``(w, x, y, z)`` (identity if not re-centred).
         feature_mean / feature_scale: ``(K, 10)`` standardisation of the per-joint features.
-        output_scale: the output is ``output_scale * softplus(decoder)`` (training sets it to the
+        output_beta: sharpness of the output Softplus, :math:`\mathrm{softplus}_\beta(z) =
+            \log(1 + e^{\beta z})/\beta`. 1: the smooth Softplus of the paper's network; larger
+            values approach :math:`\max(0, z)`, a field that rises linearly from a flat zero set,
+            as a distance field does.
+        output_scale: the output is ``output_scale * softplus_beta(decoder)`` (training sets it to the
             median training label, so the decoder's target is O(1) for every label norm).
 
     Defaults: encoders 10+16 -> 32 -> 16 per joint and a 320 -> 512 -> 256 -> 128 -> 1 decoder
@@ -69,6 +73,7 @@ class NRDFConfig:
     feature_mean: Optional[Tuple[Tuple[float, ...], ...]] = None
     feature_scale: Optional[Tuple[Tuple[float, ...], ...]] = None
     output_scale: float = 1.0
+    output_beta: float = 1.0
     extra: Dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -98,6 +103,9 @@ class NRDFConfig:
         object.__setattr__(self, "output_scale", float(self.output_scale))
         if not (self.output_scale > 0 and self.output_scale < float("inf")):
             raise ValueError(f"output_scale must be positive and finite, got {self.output_scale}")
+        object.__setattr__(self, "output_beta", float(self.output_beta))
+        if not (self.output_beta > 0 and self.output_beta < float("inf")):
+            raise ValueError(f"output_beta must be positive and finite, got {self.output_beta}")
 
     @property
     def num_joints(self) -> int:
@@ -220,7 +228,8 @@ class NRDF(nn.Module):
         # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
         # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the
         # Softplus into its flat tail within an epoch and the model predicted 0 everywhere.
-        return self.config.output_scale * nn.functional.softplus(self.decoder(codes.flatten(-2))).squeeze(-1)
+        out = nn.functional.softplus(self.decoder(codes.flatten(-2)), beta=self.config.output_beta)
+        return self.config.output_scale * out.squeeze(-1)
 
     # ------------------------------------------------------------------ joints and files
     def check_joints(self, names: Sequence[str], what: str = "input") -> None:

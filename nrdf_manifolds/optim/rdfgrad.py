@@ -15,7 +15,8 @@ the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where 
 steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
 ``lr = 1`` diverges; DESIGN.md section 3). ``per_joint=True`` normalises each joint's gradient on its
 own (the official code's variant). A pose stops moving once
-:math:`|f_k - f_{k-1}| <` ``tol`` (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
+:math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``tol``
+(:func:`~nrdf_manifolds.optim.stopping.still_moving`);
 ``optimizer.active(param)`` says which poses still move, so a caller can skip evaluating the others.
 
 Every option not given is taken from :func:`~nrdf_manifolds.optim.settings.default_settings` (the
@@ -51,6 +52,7 @@ class RDFGrad(Optimizer):
         step: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``).
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
+        stop_on_zero: a pose also stops once its distance is below ``tol`` (on the zero set).
 
     Options left ``None`` come from :func:`~nrdf_manifolds.optim.settings.default_settings`.
 
@@ -75,9 +77,10 @@ class RDFGrad(Optimizer):
         step: Optional[str] = None,
         per_joint: Optional[bool] = None,
         tol: Optional[float] = None,
+        stop_on_zero: Optional[bool] = None,
     ) -> None:
-        settings = resolve_settings(None, lr=lr, step=step, per_joint=per_joint, tol=tol)
-        defaults = dict(lr=settings.lr, step=settings.step, per_joint=settings.per_joint, tol=settings.tol)
+        settings = resolve_settings(None, lr=lr, step=step, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero)
+        defaults = dict(lr=settings.lr, step=settings.step, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero)
         super().__init__(params, defaults)
         for group in self.param_groups:
             _group_settings(group)  # a param group may override the defaults: check its values too
@@ -128,11 +131,10 @@ class RDFGrad(Optimizer):
             state["steps"] = torch.zeros(p.shape[:-2], dtype=torch.long, device=p.device)
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
-        if "prev_f" in state:
-            active = still_moving(active, state["prev_f"], f, settings.tol)
+        _check_finite(p, f, active)
+        active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
         state["active"] = active
         state["prev_f"] = f.clone()
-        _check_finite(p, f, active)
         manifold: ProductQuaternion = p.manifold  # type: ignore[attr-defined]
         g = manifold.egrad2rgrad(p, p.grad)
         if settings.per_joint:
@@ -156,7 +158,9 @@ class RDFGrad(Optimizer):
 def _group_settings(group: dict) -> ProjectionSettings:
     """A param group's options as validated settings (a scheduler may have changed ``lr``)."""
     try:
-        return default_settings().replace(lr=group["lr"], step=group["step"], per_joint=group["per_joint"], tol=group["tol"])
+        return default_settings().replace(
+            lr=group["lr"], step=group["step"], per_joint=group["per_joint"], tol=group["tol"], stop_on_zero=group["stop_on_zero"]
+        )
     except (TypeError, ValueError) as exc:
         raise ValueError(f"RDFGrad param group: {exc}") from None
 

@@ -12,8 +12,9 @@ Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
 
 * ``"default"``: the Polyak step :math:`\operatorname{Exp}_\theta(-\mathrm{lr}\, f\, g /
   \lVert g\rVert^2)` along the exact Riemannian gradient, ``lr = 1``, stop at
-  :math:`|f_k - f_{k-1}| < 10^{-5}`, at most 100 steps;
-* ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, the same stop);
+  :math:`|f_k - f_{k-1}| < 10^{-5}` or :math:`f_k < 10^{-5}`, at most 100 steps;
+* ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, stop at
+  :math:`|f_k - f_{k-1}| < 10^{-5}` alone);
 * ``"paper-generation"``: its Table 2 (Eq. 8, :math:`\alpha = 0.01`, Prop. 2);
 * ``"official-code"``: the official implementation (github.com/hynann/NRDF): Eq. 8 with each
   joint's gradient normalised on its own, :math:`\alpha = 0.01`, Prop. 2, 200 iterations and no
@@ -47,6 +48,9 @@ class ProjectionSettings:
         per_joint: normalise each joint's gradient on its own (``step="rdfgrad"`` only; the
             official code's variant).
         tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
+        stop_on_zero: a pose also stops once :math:`f_k < \\mathrm{tol}` (it is on the zero set);
+            the paper's rule is the first criterion alone
+            (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
         max_steps: at most this many steps per pose (>= 0).
     """
 
@@ -55,6 +59,7 @@ class ProjectionSettings:
     lr: float = 1.0
     per_joint: bool = False
     tol: float = 1e-5
+    stop_on_zero: bool = True
     max_steps: int = 100
 
     def __post_init__(self) -> None:
@@ -70,6 +75,8 @@ class ProjectionSettings:
             raise ValueError("per_joint normalisation is defined for step='rdfgrad' only")
         if not _finite_number(self.tol) or self.tol < 0:
             raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
+        if not isinstance(self.stop_on_zero, bool):
+            raise TypeError(f"stop_on_zero must be a bool, got {self.stop_on_zero!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 0:
             raise ValueError(f"max_steps must be an int >= 0, got {self.max_steps!r}")
 
@@ -97,9 +104,9 @@ def _finite_number(value: object) -> bool:
 #: Named configurations; ``"default"`` is what every layer uses when given no options.
 PRESETS: Dict[str, ProjectionSettings] = {
     "default": ProjectionSettings(),
-    "paper": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=1.0),
-    "paper-generation": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01),
-    "official-code": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, max_steps=200),
+    "paper": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=1.0, stop_on_zero=False),
+    "paper-generation": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, stop_on_zero=False),
+    "official-code": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, stop_on_zero=False, max_steps=200),
 }
 
 #: Step scale of the baseline solvers of :func:`~nrdf_manifolds.optim.project`, each the best

@@ -2,17 +2,30 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 
 __all__ = ["still_moving"]
 
 
-def still_moving(active: torch.Tensor, previous: torch.Tensor, current: torch.Tensor, tol: float) -> torch.Tensor:
-    r"""The poses that keep moving after a step: ``active`` and :math:`|f_{k-1} - f_k| \ge`
-    ``tol`` (the paper's criterion, Sec. 5.1 and supplementary: ``tol = 1e-5``).
+def still_moving(
+    active: torch.Tensor, previous: Optional[torch.Tensor], current: torch.Tensor, tol: float, *, stop_on_zero: bool = True
+) -> torch.Tensor:
+    r"""The poses that keep moving: ``active``, and
+
+    * :math:`|f_{k-1} - f_k| \ge` ``tol`` (the paper's criterion, Sec. 5.1 and supplementary, with
+      ``tol = 1e-5``; not checked before the first step, when ``previous`` is ``None``);
+    * with ``stop_on_zero``, also :math:`f_k \ge` ``tol``: a pose whose distance is already below
+      the tolerance is on the zero set and takes no further step (under the paper's rule alone it
+      takes one more, of length below ``tol``, only to observe that ``f`` did not change).
 
     ``active``, ``previous`` and ``current`` have one entry per pose; a stopped pose never
-    restarts. A NaN distance stops its pose (the comparison is false), so a field that returns
+    restarts. A NaN distance stops its pose (the comparisons are false), so a field that returns
     NaN cannot keep a pose moving forever.
     """
-    return active & ((previous - current).abs() >= tol)
+    if previous is not None:
+        active = active & ((previous - current).abs() >= tol)
+    if stop_on_zero:
+        active = active & (current >= tol)
+    return active

@@ -25,8 +25,16 @@ def test_manifold_ops_prints_a_ratio_per_operation(tmp_path, capsys):
 
 def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
     out = _load("prop2_vs_exact")["main"](
-        ["--samples", "4000", "--trials", "1", "--joints", "6", "--max-steps", "150", "--out-dir", str(tmp_path)]
+        ["--samples", "4000", "--trials", "1", "--joints", "6", "--max-steps", "150", "--karcher-poses", "4", "--out-dir", str(tmp_path)]
     )
+    # table 3: the default-built manifold is the exact variant, and prop2 stalls from 180-degree starts
+    solvers = {(r["cost"], r["max_deg"], r["solver"], r["variant"]): r for r in out["solvers"]}
+    for (cost, deg, solver, variant), r in solvers.items():
+        if variant == "default":
+            assert r["steps_over_exact"] == 1.0
+            if cost == "dist2" and "Adam" not in solver:  # Adam needs ~200 steps, above this run's 150
+                assert r["reached"] == r["trials"], (cost, deg, solver)
+    assert solvers[("dist2", 180, "RiemannianSGD lr 0.2", "prop2")]["reached"] == 0
     cos = {r["bin"]: r for r in out["cosine"]}
     assert cos["0-30"]["min"] > 0.95 and cos["60-90"]["min"] > 0.69
     assert cos["0-30"]["literal_w<0_min"] < -0.9  # the literal formula ascends at w < 0

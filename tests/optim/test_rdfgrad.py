@@ -79,7 +79,15 @@ def test_converged_poses_stop_moving_and_count_their_steps():
     _run(x, opt, target, "l2", 2)
     assert torch.equal(x.detach(), frozen)
     assert not bool(opt.active(x).any())
-    assert opt.steps_taken(x).tolist()[1:] == [2, 2]  # moved once, then confirmed no change
+    # one step lands on the exact L2 field's zero set, where the pose stops (f < tol); the one on
+    # it from the start never moves
+    assert opt.steps_taken(x).tolist() == [0, 1, 1]
+    # the paper's rule alone: a second, zero-length step to observe |f_k - f_(k-1)| < tol
+    y = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternion(K, rgrad="exact"))
+    paper_rule = RDFGrad([y], tol=1e-5, stop_on_zero=False)
+    _run(y, paper_rule, target, "l2", 6)
+    assert paper_rule.steps_taken(y).tolist() == [1, 2, 2]
+    torch.testing.assert_close(y.detach(), x.detach(), atol=1e-9, rtol=0)
 
 
 def test_zero_gradient_gives_no_nan():
@@ -131,7 +139,7 @@ def test_defaults_come_from_the_shared_settings():
 
     x = geoopt.ManifoldParameter(_rotations(2, 30, 12), manifold=ProductQuaternion(K))
     d = default_settings()
-    assert RDFGrad([x]).defaults == dict(lr=d.lr, step=d.step, per_joint=d.per_joint, tol=d.tol)
+    assert RDFGrad([x]).defaults == dict(lr=d.lr, step=d.step, per_joint=d.per_joint, tol=d.tol, stop_on_zero=d.stop_on_zero)
 
 
 def test_lr_is_the_step_scale_and_a_scheduler_drives_it():
