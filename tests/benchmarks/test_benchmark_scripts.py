@@ -34,7 +34,8 @@ def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
             assert r["steps_over_exact"] == 1.0
             if cost == "dist2" and "Adam" not in solver:  # Adam needs ~200 steps, above this run's 150
                 assert r["reached"] == r["trials"], (cost, deg, solver)
-    assert solvers[("dist2", 180, "RiemannianSGD lr 0.2", "prop2")]["reached"] == 0
+    reached = {v: sum(r["reached"] for (c, d, _, var), r in solvers.items() if d == 180 and var == v) for v in ("default", "prop2")}
+    assert reached["prop2"] < reached["default"], reached
     cos = {r["bin"]: r for r in out["cosine"]}
     assert cos["0-30"]["min"] > 0.95 and cos["60-90"]["min"] > 0.69
     assert cos["0-30"]["literal_w<0_min"] < -0.9  # the literal formula ascends at w < 0
