@@ -10,11 +10,24 @@ except for that factor:
 * ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean;
 * ``finetuned``: the default recipe plus the paper's second stage (a third more epochs on
   ``--finetune-samples`` normalised N(0, I) poses, a quarter as many Alg. 1 samples mixed in):
-  with the defaults, the shipped body prior's recipe (``nrdf_manifolds.assets.build_priors``)
-  exactly.
+  the body prior's recipe before the field's gradient was measured.
 
-Besides the validation error, each model projects 256 of the validation samples with RDFGrad
-(Polyak step, exact gradient, the CLI's default; at most 100 steps): mean steps and the share
+Options tried to make the field's gradient a distance field's (issue: RDFGrad converging in a
+few steps), each on top of ``finetuned``:
+
+* ``gradient``: the gradient (Sobolev) term, weight 1 on samples at least 0.1 rad from the data;
+* ``eikonal``: the eikonal term on the gradient's norm alone, weight 0.1;
+* ``segments``: half as many extra samples on the geodesics to the nearest data poses, labelled
+  exactly;
+* ``sharp``: the output Softplus sharpened to beta = 1000 (a flat zero set, a linear rise);
+* ``sharp-gradient-0.03`` / ``sharp-gradient-0.1``: both, the gradient term at weight 0.03 /
+  0.1 on samples at least 0.3 rad from the data (nearer, the term lifts the clean poses off zero).
+
+Besides the validation error, each model is measured where RDFGrad needs it: the agreement of its
+gradient with the exact distance field's on the validation samples (share with |grad f| in
+[0.8, 1.25] and median cosine to the exact direction, at true distance >= 0.1 rad, and the cosine
+per distance bin; ``nrdf_manifolds.model.diagnostics``), and ``project(model, x)`` with the
+library's defaults on 256 of the validation samples (at most 100 steps): mean steps and the share
 that stopped.
 
 All are validated on the same set: Alg. 1 noise around body-val poses, labelled by the nearest
@@ -26,7 +39,11 @@ validation error (when the shipped prior was validated on the same samples; else
 row's), and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
 
-    python benchmarks/train.py [--samples 100000] [--epochs 12] [--work /tmp/nrdf-ablations]
+    python benchmarks/train.py [--samples 100000] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
+
+Every model is cached in ``--work``: a run with ``--only`` trains those rows, and a later run of
+all rows trains only what is missing (two ``--only`` halves can run side by side once the first
+has built the shared sets).
 
 With the defaults this is the shipped body prior's recipe (about 15 minutes of one core for the
 seven models and their training sets; the ``finetuned`` model comes out the shipped prior).
@@ -64,6 +81,16 @@ RUNS: Dict[str, Dict[str, str]] = {
     # the default recipe plus the paper's second stage: fine-tuning on normalised N(0, I) poses
     "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian", "finetune_mix": 0.25},
 }
+_FINETUNED = RUNS["finetuned"]
+#: The options tried on the field's gradient (module docstring); extra TrainSettings per row.
+RUNS.update({
+    "gradient": {**_FINETUNED, "train": {"gradient_weight": 1.0, "gradient_fraction": 0.25, "gradient_min_distance": 0.1}},
+    "eikonal": {**_FINETUNED, "train": {"eikonal_weight": 0.1}},
+    "segments": {**_FINETUNED, "train": {"segment_fraction": 0.5}},
+    "sharp": {**_FINETUNED, "train": {"output_beta": 1000.0}},
+    "sharp-gradient-0.03": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
+    "sharp-gradient-0.1": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.1, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
+})
 
 
 def _relative_errors(model: NRDF, vs: TrainingSet, label: str) -> torch.Tensor:
@@ -99,12 +126,22 @@ def _shipped_target(vs: TrainingSet):
 
 
 def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
-    """RDFGrad (Polyak, exact) on ``n`` validation samples: mean steps, share stopped, median f."""
+    """``project()`` with the library's defaults on ``n`` validation samples: mean steps, share
+    stopped, median f."""
     from nrdf_manifolds.project import project
 
     x = qmul(vs.reference, vs.noisy[:n])
-    res = project(model, x, method="rdfgrad", step="polyak", max_steps=100)
+    res = project(model, x, max_steps=100)
     return {"steps": float(res.steps.double().mean()), "stopped": float((res.steps < 100).double().mean()), "median_f": float(res.distances.median())}
+
+
+def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
+    """Agreement of the field's gradient with the exact distance field's on ``n`` validation samples."""
+    from nrdf_manifolds.model.diagnostics import gradient_agreement
+
+    x = qmul(vs.reference, vs.noisy[:n])
+    near = qmul(vs.reference, vs.clean[vs.nearest[:n].long()])
+    return gradient_agreement(model, x, near).summary(min_distance=0.1)
 
 
 def main(argv=None) -> Dict[str, Any]:
@@ -145,7 +182,7 @@ def main(argv=None) -> Dict[str, Any]:
                 build_training_set("body-train", finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
         settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
-                                 finetune_mix=float(run.get("finetune_mix", 0.0)))
+                                 finetune_mix=float(run.get("finetune_mix", 0.0)), **run.get("train", {}))
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]
@@ -153,6 +190,7 @@ def main(argv=None) -> Dict[str, Any]:
         results[name] = {
             "run": run, "history": history, "bins": _binned(model, vs, run["label"]), "projection": _projection(model, vs),
             "train_only": float(_relative_errors(model, strict, run["label"]).median()),
+            "gradient": _gradient(model, vs) if run["label"] in ("l2", "l1", "mean") else None,
         }
 
     target, target_name = _shipped_target(vs)
@@ -167,8 +205,18 @@ def main(argv=None) -> Dict[str, Any]:
         "",
         "| model | sampler | label | samples/s | epochs (s) to reach it | val median rel | vs train only | clean val median f | "
         + " | ".join(f"rel {lo:g}-{hi:g}" for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]))
-        + " | RDFGrad steps (stopped) |",
+        + " | project() steps (stopped) |",
         "|" + "---|" * (9 + len(DISTANCE_BINS) - 1),
+    ]
+    grad_bins = next((r["gradient"]["bins"] for r in results.values() if r.get("gradient")), [])
+    grad_lines = [
+        "Gradient of each field against the exact distance field's (validation samples, labels and directions to the nearest pose of "
+        "body-train and body-val; an exact L2 field has norm 1 and cosine 1): share of samples at true distance >= 0.1 rad with "
+        "|grad f| in [0.8, 1.25], median cosine of grad f to the exact gradient there, and the median cosine per true-distance bin.",
+        "",
+        "| model | |grad f| in [0.8, 1.25] | median cosine | " + " | ".join(f"cos {b['lo']:g}-{b['hi']:g}" for b in grad_bins)
+        + " | project() steps |",
+        "|" + "---|" * (4 + len(grad_bins)),
     ]
     for name, r in results.items():
         h = r["history"]
@@ -187,6 +235,14 @@ def main(argv=None) -> Dict[str, Any]:
             f"| {name} | {r['run']['sampler']} | {r['run']['label']} | {sps:,.0f} | {reach} | {final['median_rel']:.3f} | {r['train_only']:.3f} | "
             f"{final['clean_median']:.4f} | {bins} | {r['projection']['steps']:.1f} ({100 * r['projection']['stopped']:.0f}%) |"
         )
+    for name, r in results.items():
+        g = r.get("gradient")
+        if not g:
+            continue
+        by = {(b["lo"], b["hi"]): b["median_cosine"] for b in g["bins"]}
+        cells = " | ".join("-" if (b["lo"], b["hi"]) not in by else f"{by[(b['lo'], b['hi'])]:.2f}" for b in grad_bins)
+        grad_lines.append(f"| {name} | {g['unit_share']:.2f} | {g['median_cosine']:.2f} | {cells} | {r['projection']['steps']:.1f} |")
+    lines += ["", *grad_lines]
     table = "\n".join(lines)
     print(table)
     with atomic_path(args.out) as tmp:
