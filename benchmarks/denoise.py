@@ -1,38 +1,56 @@
 """Pose denoising (paper Table 1) on held-out real motion capture, every method in one run.
 
-Noisy poses: Alg. 1 samples (half-normal distances, sigma pi/4) around the held-out body sets,
-``body-val`` (bandai-1 val split) and ``body-test`` (bandai-2). Each method projects them onto a
-field's zero set through :func:`nrdf_manifolds.project`; the reference for the errors is the
-nearest training pose (``body-train``, exact search under the L2 pose distance) of the noisy
-input, as in the paper.
+Noisy poses: Alg. 1 samples (half-normal distances, sigma pi/4), ``--n`` around each held-out set:
+``body-val`` (bandai-1 val split) and ``body-test`` (bandai-2) for the shipped body prior,
+``hand-val`` for the shipped hand prior (``hand-train`` is its training set; there is no hand
+test set). Each set's noise comes from its own generator (``--seed`` and the set's name), so a
+set's poses do not depend on which priors run. Each method projects them onto a field's zero set
+through :func:`nrdf_manifolds.project`; the reference for the errors is the nearest training pose
+(``body-train`` / ``hand-train``, exact search under the L2 pose distance) of the noisy input, as
+in the paper, and (``source``) the held-out pose the noise was added to, the pose denoising
+should give back. Every number is reported per held-out set.
 
-Columns: mean and 95th-percentile steps (a pose's steps stop at ``|f_k - f_(k-1)| < tol`` or at
-``--max-steps``; ``conv`` is the share that stopped before the cap), wall time per pose,
-geodesic error in global joint frames (mean over the prior's joints of the angle between the
-global rotations by forward kinematics, degrees), joint-to-joint position error (cm, forward
-kinematics on the Bandai skeleton, root at the origin), the final true distance to the training
-set (exact search, L2 pose norm, rad) and the final predicted distance.
+Columns: mean and 95th-percentile steps (``conv`` is the share that stopped before the row's
+``max_steps``), wall time per pose, geodesic error in global joint frames (mean over the prior's
+joints of the angle between the global rotations by forward kinematics, degrees), joint-to-joint
+position error (cm, forward kinematics, root at the origin, :func:`nrdf_manifolds.metrics.unit_cm`
+per skeleton), the final true distance to the training set (exact search, L2 pose norm, rad) and
+the final predicted distance.
 
-Rows: RDFGrad with alpha in {1, 0.5, 0.01} x {prop2, exact} x {Eq. 8, Polyak step} on the shipped
-body prior; the exact field (the distance to the training poses, exhaustive nearest-neighbour
-search, differentiable through the arg-min) for each label norm with RDFGrad's Eq. 8 and Polyak
-steps; Euclidean SGD + renormalisation (Pose-NDF); geoopt RiemannianSGD and RiemannianAdam;
-pymanopt steepest descent (backtracking line search) and conjugate gradient; the ablation models
-of ``benchmarks/train.py`` projected with RDFGrad (Polyak step, exact gradient: the CLI default).
+Rows, each on the prior of the set:
 
-The whole table runs twice: optimising the re-centred rotations (each joint's data near the
-identity; the library's convention) and the raw BVH-convention rotations, where real joints sit
-near w = 0. The fields are the same (re-centring is an isometry); only what prop2 does differs.
+* ``project() defaults``: ``project(field, x)`` with no options at all
+  (:func:`~nrdf_manifolds.optim.settings.default_settings`, recorded in the JSON), and the same
+  under the paper's stopping rule alone (``stop_on_zero=False``);
+* ``paper (Eq. 8, a=1, prop2)``: ``settings="paper"``;
+* RDFGrad with lr in {1, 0.5, 0.01} x rgrad {prop2, exact} x step {Eq. 8, Polyak};
+* the exact field (the distance to the training poses, exhaustive nearest-neighbour search,
+  differentiable through the arg-min) for each label norm with RDFGrad's Eq. 8 and Polyak steps;
+* Euclidean SGD + renormalisation (Pose-NDF, lr 1, also under the paper's stopping rule alone;
+  lr 0.5); geoopt RiemannianSGD and RiemannianAdam; pymanopt steepest descent (backtracking line
+  search) and conjugate gradient;
+* body only: the ablation models of ``benchmarks/train.py`` projected with ``project()``'s
+  defaults.
+
+Every row but the preset row and the ``(paper's stopping rule)`` rows uses the library's default
+stopping rule. ``--max-steps`` / ``--tol`` (development runs only) override it for every row but
+the ``project() defaults`` rows and the preset row, which always run exactly as a user's call does.
+
+Each set's table runs in the re-centred rotations (each joint's data near the identity); the body
+sets' also in the raw BVH-convention rotations, where real joints sit near w = 0 (the fields are
+the same, re-centring being an isometry; only what prop2 does differs). The summary (issue 13's
+targets, per held-out set) comes from the re-centred table: the exact-gradient default and SGD +
+renorm are equivariant under the isometry, so they match the literal call on BVH-frame poses.
 
 Throughput: pose-steps per second of each torch method over the poses-per-second of one bare
-forward+backward pass of the prior on the whole batch (the bound).
+forward+backward pass of the prior on the set's whole batch (the bound).
 
-    python benchmarks/denoise.py [--n 128] [--max-steps 100] [--ablations /tmp/nrdf-ablations/models]
+    python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models]
 
-Writes ``benchmarks/results/denoise.md``, ``denoise.json`` and ``denoise.png`` (mean predicted
-distance vs step, every method). The ablation models come from ``python benchmarks/train.py``
-(its work folder's ``models``; the table gives their scale, and leaves out, saying so, those
-that are missing).
+Writes ``benchmarks/results/denoise.md``, ``denoise.json`` (``summary`` per held-out set, every
+table) and ``denoise.png`` (mean predicted distance vs step, every method, one panel per set and
+frame). The ablation models come from ``python benchmarks/train.py`` (its work folder's
+``models``; the table gives their scale, and leaves out, saying so, those that are missing).
 """
 
 from __future__ import annotations
@@ -41,6 +59,8 @@ import argparse
 import json
 import math
 import time
+import zlib
+from dataclasses import dataclass, field as dataclass_field
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
@@ -52,13 +72,29 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.io import atomic_path
 from nrdf_manifolds.knn import PoseIndex, exact_search
 from nrdf_manifolds.math.distance import joint_distance, pose_distance
-from nrdf_manifolds.math.quaternion import canonicalize, qconj, qmul
+from nrdf_manifolds.math.quaternion import canonicalize, qmul
+from nrdf_manifolds.metrics import unit_cm
 from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.project import project
 from nrdf_manifolds.sampling import sample
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels", "finetuned")
+
+#: Held-out sets per prior, and the role each plays for issue 13's targets.
+HELD_OUT = {"body": ("body-val", "body-test"), "hand": ("hand-val",)}
+ROLES = {"body-val": "reported", "body-test": "target", "hand-val": "target"}
+DESCRIPTIONS = {"body-val": "bandai-1 val split", "body-test": "bandai-2", "hand-val": "ManipNet val clip"}
+FRAMES = {"recentred": "re-centred rotations", "raw": "raw BVH rotations (joints near w = 0)"}
+
+DEFAULT_ROW = "project() defaults"
+PAPER_ROW = "paper (Eq. 8, a=1, prop2)"
+SGD_ROW = "Euclidean SGD + renorm lr=1 (Pose-NDF)"
+PAPER_RULE = " (paper's stopping rule)"
+
+#: Issue 13's targets for ``project(prior, noisy)`` with no options.
+MAX_STEPS_TARGET, RATIO_TARGET = 5.0, 6.0
 
 
 class Centred(torch.nn.Module):
@@ -93,33 +129,60 @@ class ExactField(torch.nn.Module):
         return pose_distance(x, self.poses[idx].to(x), self.norm)
 
 
+@dataclass
+class Prior:
+    """A shipped prior, its training set and its held-out noisy poses (re-centred frame)."""
+
+    name: str
+    model: NRDF
+    train: PoseSet
+    unit: float  # cm per skeleton offset unit
+    noisy: Dict[str, torch.Tensor] = dataclass_field(default_factory=dict)
+    refs: Dict[str, torch.Tensor] = dataclass_field(default_factory=dict)  # nearest training pose of each noisy input
+    sources: Dict[str, torch.Tensor] = dataclass_field(default_factory=dict)  # held-out pose its noise was added to
+
+    @property
+    def reference(self) -> torch.Tensor:
+        return self.train.reference
+
+
 def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: Dict[str, torch.nn.Module]) -> List[Dict[str, Any]]:
-    rows: List[Dict[str, Any]] = []
-    for alpha in (1.0, 0.5, 0.01):
+    """Every row: ``kwargs`` go to ``project`` as given; ``capped`` rows also take ``--max-steps``
+    / ``--tol`` when those are set (the others run exactly as a user's call does)."""
+
+    def row(name, field, method="rdfgrad", capped=True, **kwargs):
+        return dict(name=name, field=field, method=method, kwargs=kwargs, capped=capped)
+
+    rows = [
+        row(DEFAULT_ROW, prior, capped=False),
+        row(DEFAULT_ROW + PAPER_RULE, prior, capped=False, stop_on_zero=False),
+        row(PAPER_ROW, prior, capped=False, settings="paper"),
+    ]
+    for lr in (1.0, 0.5, 0.01):
         for rgrad in ("prop2", "exact"):
             for step in ("rdfgrad", "polyak"):
                 label = "Eq. 8" if step == "rdfgrad" else "Polyak"
-                rows.append(dict(name=f"RDFGrad a={alpha:g} {rgrad} {label}", field=prior, method="rdfgrad", options=dict(alpha=alpha, rgrad=rgrad, step=step)))
+                rows.append(row(f"RDFGrad lr={lr:g} {rgrad} {label}", prior, lr=lr, rgrad=rgrad, step=step))
     for norm, field in exact.items():
-        for step in ("rdfgrad", "polyak"):
-            label = "Eq. 8 a=1" if step == "rdfgrad" else "Polyak"
-            rows.append(dict(name=f"exact field {norm}, RDFGrad {label}", field=field, method="rdfgrad", options=dict(step=step), exact=True))
+        rows.append(row(f"exact field {norm}, RDFGrad Eq. 8 lr=1", field, step="rdfgrad", lr=1.0))
+        rows.append(row(f"exact field {norm}, RDFGrad Polyak", field, step="polyak"))
     rows += [
-        dict(name="Euclidean SGD + renorm a=1 (Pose-NDF)", field=prior, method="sgd-renorm", options=dict(alpha=1.0)),
-        dict(name="Euclidean SGD + renorm a=0.5", field=prior, method="sgd-renorm", options=dict(alpha=0.5)),
-        dict(name="geoopt RSGD lr=0.02", field=prior, method="rsgd", options=dict(lr=0.02)),
-        dict(name="geoopt RSGD lr=0.1", field=prior, method="rsgd", options=dict(lr=0.1)),
-        dict(name="geoopt RAdam lr=0.01", field=prior, method="radam", options=dict(lr=0.01)),
-        dict(name="geoopt RAdam lr=0.05", field=prior, method="radam", options=dict(lr=0.05)),
-        dict(name="pymanopt SD + line search", field=prior, method="pymanopt-sd", options={}),
-        dict(name="pymanopt CG", field=prior, method="pymanopt-cg", options={}),
+        row(SGD_ROW, prior, "sgd-renorm", lr=1.0),
+        row(SGD_ROW + PAPER_RULE, prior, "sgd-renorm", lr=1.0, stop_on_zero=False),
+        row("Euclidean SGD + renorm lr=0.5", prior, "sgd-renorm", lr=0.5),
+        row("geoopt RSGD lr=0.02", prior, "rsgd", lr=0.02),
+        row("geoopt RSGD lr=0.1", prior, "rsgd", lr=0.1),
+        row("geoopt RAdam lr=0.01", prior, "radam", lr=0.01),
+        row("geoopt RAdam lr=0.05", prior, "radam", lr=0.05),
+        row("pymanopt SD + line search", prior, "pymanopt-sd"),
+        row("pymanopt CG", prior, "pymanopt-cg"),
     ]
     for name, model in ablations.items():
-        rows.append(dict(name=f"ablation {name}, RDFGrad Polyak", field=model, method="rdfgrad", options=dict(step="polyak")))
+        rows.append(row(f"ablation {name}, project() defaults", model))
     return rows
 
 
-def _errors(skeleton, joint_idx: List[int], local_a: torch.Tensor, local_b: torch.Tensor) -> Dict[str, torch.Tensor]:
+def _errors(skeleton, joint_idx: List[int], unit: float, local_a: torch.Tensor, local_b: torch.Tensor) -> Dict[str, torch.Tensor]:
     """Per-pose geodesic error of the global joint frames (deg) and joint position error (cm)."""
     def fk(local):
         full = torch.zeros(local.shape[0], len(skeleton), 4, dtype=torch.float64)
@@ -130,7 +193,7 @@ def _errors(skeleton, joint_idx: List[int], local_a: torch.Tensor, local_b: torc
     pa, ga = fk(local_a)
     pb, gb = fk(local_b)
     geo = joint_distance(ga[:, joint_idx], gb[:, joint_idx]).mean(-1)
-    pos = torch.linalg.vector_norm(pa - pb, dim=-1).mean(-1)
+    pos = torch.linalg.vector_norm(pa - pb, dim=-1).mean(-1) * unit
     return {"geodesic_deg": torch.rad2deg(geo), "position_cm": pos}
 
 
@@ -145,44 +208,41 @@ def _bound(prior: torch.nn.Module, x: torch.Tensor, repeats: int = 10) -> float:
     return x.shape[0] / float(np.median(times))
 
 
-def run_table(rows, noisy: Dict[str, torch.Tensor], refs: Dict[str, torch.Tensor], centred: bool, train_local: torch.Tensor, reference: torch.Tensor,
-              skeleton, joint_idx, max_steps: int, tol: float, bound: float, progress: bool,
-              sources: Dict[str, torch.Tensor]) -> List[Dict[str, Any]]:
-    """Every row on every noisy set. ``noisy`` holds re-centred poses, ``refs`` their nearest
-    training poses and ``sources`` the held-out poses their noise was added to (both re-centred);
-    each row runs in the re-centred or the raw BVH frame."""
+def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, Any], bound: float, progress: bool) -> List[Dict[str, Any]]:
+    """Every row on one held-out set's noisy poses (stored re-centred), run in the re-centred or
+    the raw BVH frame; errors against the nearest training pose and the source pose."""
+    reference, train = prior.reference, prior.train
+    skeleton, joint_idx = train.skeleton, train.joint_indices
+    train_local = train.local_quaternions()
+    y = prior.noisy[set_name]
+    ref_local = qmul(reference, prior.refs[set_name])
+    # The pose the noise was added to: what denoising should give back. A prior that has
+    # memorised its training poses does well against `ref` and badly against this.
+    src_local = qmul(reference, prior.sources[set_name])
+    x0 = y if centred else canonicalize(qmul(reference, y))
     out = []
-    for row in tqdm(rows, desc="re-centred" if centred else "raw BVH frame", disable=not progress):
-        per_set, curves = {}, []
-        for set_name, y in noisy.items():
-            x0 = y if centred else canonicalize(qmul(reference, y))
-            t = time.perf_counter()
-            res = project(row["field"], x0, method=row["method"], max_steps=max_steps, tol=tol, **row["options"])
-            wall = time.perf_counter() - t
-            local = qmul(reference, res.poses) if centred else res.poses
-            per_set[set_name] = dict(res=res, wall=wall, local=local, start=x0)
-            curves.append(res.history)
-        steps = torch.cat([v["res"].steps for v in per_set.values()]).double()
-        local = torch.cat([v["local"] for v in per_set.values()])
-        wall = sum(v["wall"] for v in per_set.values())
-        ref = torch.cat([refs[s] for s in per_set])
-        err = _errors(skeleton, joint_idx, local, qmul(reference, ref))
-        # The pose the noise was added to: what denoising should give back. A prior that has
-        # memorised its training poses does well against `ref` and badly against this.
-        src = _errors(skeleton, joint_idx, local, qmul(reference, torch.cat([sources[s] for s in per_set])))
+    for row in tqdm(rows, desc=f"{set_name}, {'re-centred' if centred else 'raw BVH frame'}", disable=not progress):
+        kwargs = dict(row["kwargs"], **(cap if row["capped"] else {}))
+        t = time.perf_counter()
+        res = project(row["field"], x0, method=row["method"], **kwargs)
+        wall = time.perf_counter() - t
+        local = qmul(reference, res.poses) if centred else res.poses
+        steps = res.steps.double()
+        err = _errors(skeleton, joint_idx, prior.unit, local, ref_local)
+        src = _errors(skeleton, joint_idx, prior.unit, local, src_local)
         d_true, _ = exact_search(train_local, local.float(), 1, metric="l2")
-        f_final = torch.cat([v["res"].distances for v in per_set.values()]).double()
+        f_final = res.distances.double()
         # Pose-steps: pymanopt counts its own iterations (several cost calls each); torch methods
         # take one forward+backward per step.
         B = steps.numel()
         pose_steps_per_s = float(steps.sum()) / wall if wall > 0 else float("nan")
-        T = max(c.shape[0] for c in curves)
-        hist = torch.cat([_ffill(c, T) for c in curves], dim=1)
         out.append({
             "name": row["name"],
+            "method": res.method,
+            "settings": res.settings.to_dict(),
             "steps_mean": float(steps.mean()),
             "steps_p95": float(torch.quantile(steps, 0.95)),
-            "converged": float((steps < max_steps).double().mean()),
+            "converged": float((res.steps < res.settings.max_steps).double().mean()),
             "ms_per_pose": 1000 * wall / B,
             "geodesic_deg": float(err["geodesic_deg"].mean()),
             "position_cm": float(err["position_cm"].mean()),
@@ -193,7 +253,7 @@ def run_table(rows, noisy: Dict[str, torch.Tensor], refs: Dict[str, torch.Tensor
             "predicted_median": float(f_final.median()),
             "pose_steps_per_s": pose_steps_per_s,
             "throughput_ratio": pose_steps_per_s / bound if not row["method"].startswith("pymanopt") else float("nan"),
-            "curve": [float(v) for v in hist.mean(1)],
+            "curve": [float(v) for v in _ffill(res.history, res.history.shape[0]).mean(1)],
         })
     return out
 
@@ -207,6 +267,51 @@ def _ffill(history: torch.Tensor, length: int) -> torch.Tensor:
     return h
 
 
+def _summary(rows: List[Dict[str, Any]], set_name: str, prior: str, n: int, noisy_source_cm: float) -> Dict[str, Any]:
+    """Issue 13's numbers on one held-out set, from its re-centred table."""
+    by = {r["name"]: r for r in rows}
+    d, s = by[DEFAULT_ROW], by[SGD_ROW]
+    ratio = s["steps_mean"] / d["steps_mean"] if d["steps_mean"] > 0 else None
+    met = {
+        "steps_le_5": d["steps_mean"] <= MAX_STEPS_TARGET,
+        "ratio_ge_6": ratio is None or ratio >= RATIO_TARGET,
+        "source_le_sgd": d["source_position_cm"] <= s["source_position_cm"],
+    }
+    return {
+        "prior": prior,
+        "role": ROLES[set_name],
+        "n": n,
+        "default_steps": d["steps_mean"],
+        "sgd_steps": s["steps_mean"],
+        "ratio": ratio,
+        "default_source_cm": d["source_position_cm"],
+        "sgd_source_cm": s["source_position_cm"],
+        "noisy_source_cm": noisy_source_cm,
+        "default_steps_paper_rule": by[DEFAULT_ROW + PAPER_RULE]["steps_mean"],
+        "sgd_steps_paper_rule": by[SGD_ROW + PAPER_RULE]["steps_mean"],
+        "default_settings": d["settings"],
+        "targets_met": met,
+        "all_targets_met": all(met.values()),
+    }
+
+
+def _summary_line(set_name: str, s: Dict[str, Any]) -> str:
+    def mark(ok: bool) -> str:
+        return "met" if ok else "**not met**"
+
+    met = s["targets_met"]
+    ratio = "inf" if s["ratio"] is None else f"{s['ratio']:.1f}"
+    role = "issue 13 target set" if s["role"] == "target" else "reported, not a target set"
+    return (
+        f"- **{set_name}** ({s['prior']} prior, {s['n']} poses; {role}): `project()` defaults take "
+        f"{s['default_steps']:.2f} steps on average (target <= {MAX_STEPS_TARGET:g}: {mark(met['steps_le_5'])}), "
+        f"Euclidean SGD + renorm lr 1 {s['sgd_steps']:.2f}: {ratio}x fewer (target >= {RATIO_TARGET:g}x: {mark(met['ratio_ge_6'])}); "
+        f"source joint error {s['default_source_cm']:.2f} cm vs SGD + renorm's {s['sgd_source_cm']:.2f} cm "
+        f"(target: no worse: {mark(met['source_le_sgd'])}; noisy inputs {s['noisy_source_cm']:.2f} cm). "
+        f"Under the paper's stopping rule alone: {s['default_steps_paper_rule']:.2f} and {s['sgd_steps_paper_rule']:.2f} steps."
+    )
+
+
 def _markdown(rows: List[Dict[str, Any]]) -> List[str]:
     lines = [
         "| method | steps mean | steps p95 | conv | ms/pose | geodesic err (deg) | joint err (cm) | source err (deg) | source joint err (cm) | true dist mean | true dist median | pred f median | pose-steps/s | / bound |",
@@ -215,14 +320,14 @@ def _markdown(rows: List[Dict[str, Any]]) -> List[str]:
     for r in rows:
         ratio = "-" if math.isnan(r["throughput_ratio"]) else f"{r['throughput_ratio']:.2f}"
         lines.append(
-            f"| {r['name']} | {r['steps_mean']:.1f} | {r['steps_p95']:.0f} | {100 * r['converged']:.0f}% | {r['ms_per_pose']:.2f} | "
+            f"| {r['name']} | {r['steps_mean']:.2f} | {r['steps_p95']:.0f} | {100 * r['converged']:.0f}% | {r['ms_per_pose']:.2f} | "
             f"{r['geodesic_deg']:.2f} | {r['position_cm']:.2f} | {r['source_geodesic_deg']:.2f} | {r['source_position_cm']:.2f} | {r['true_distance_mean']:.3f} | {r['true_distance_median']:.3f} | "
             f"{r['predicted_median']:.4f} | {r['pose_steps_per_s']:,.0f} | {ratio} |"
         )
     return lines
 
 
-def _plot(tables: Dict[str, List[Dict[str, Any]]], path: Path) -> None:
+def _plot(tables: Dict[str, Dict[str, List[Dict[str, Any]]]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -230,54 +335,78 @@ def _plot(tables: Dict[str, List[Dict[str, Any]]], path: Path) -> None:
 
     from nrdf_manifolds.viz import save_figure
 
-    fig, axes = plt.subplots(1, len(tables), figsize=(8 * len(tables), 6), squeeze=False)
-    for ax, (title, rows) in zip(axes[0], tables.items()):
-        for r in rows:
-            style = "-" if r["name"].startswith("RDFGrad") else "--" if r["name"].startswith("exact") else ":"
-            ax.plot(np.maximum(r["curve"], 1e-6), style, label=r["name"], lw=1.2)
-        ax.set_yscale("log")
-        ax.set_xlabel("step")
-        ax.set_ylabel("mean field value f (rad)")
-        ax.set_title(title)
-    axes[0][-1].legend(fontsize=6, ncol=2, loc="upper right")
-    fig.tight_layout()
+    frames = [f for f in FRAMES if any(f in t for t in tables.values())]
+    fig, axes = plt.subplots(len(tables), len(frames), figsize=(8 * len(frames), 5 * len(tables)), squeeze=False)
+    spare = []
+    for i, (set_name, per_frame) in enumerate(tables.items()):
+        for j, frame in enumerate(frames):
+            ax = axes[i][j]
+            if frame not in per_frame:
+                ax.set_axis_off()
+                spare.append(ax)
+                continue
+            for r in per_frame[frame]:
+                name = r["name"]
+                style = "-" if name.startswith(("project()", "paper", "RDFGrad")) else "--" if name.startswith("exact") else ":"
+                main_row = dict(color="k", lw=2.4) if name == DEFAULT_ROW else dict(lw=1.2)
+                ax.plot(np.maximum(r["curve"], 1e-6), style, label=name, **main_row)
+            ax.set_yscale("log")
+            ax.set_xlabel("step")
+            ax.set_ylabel("mean field value f (rad)")
+            ax.set_title(f"{set_name}, {FRAMES[frame]}")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if spare:  # an empty panel (the hand has no raw-frame table) holds the legend
+        spare[0].legend(handles, labels, fontsize=7, ncol=2, loc="center")
+        fig.tight_layout()
+    else:
+        ncol = 4
+        legend_in = 0.3 + 0.15 * math.ceil(len(labels) / ncol)  # inches: one line of 7 pt text per row
+        fig.set_figheight(fig.get_figheight() + legend_in)
+        fig.tight_layout(rect=(0, legend_in / fig.get_figheight(), 1, 1))
+        fig.legend(handles, labels, fontsize=7, ncol=ncol, loc="lower center")
     save_figure(fig, path)
+
+
+def _set_seed(seed: int, set_name: str) -> int:
+    return zlib.crc32(f"{set_name}:{seed}".encode())
+
+
+def _load_prior(name: str, n: int, seed: int) -> Prior:
+    train = PoseSet.from_asset(f"{name}-train")
+    prior = Prior(name, NRDF.from_pretrained(name), train, unit_cm(train.skeleton))
+    for set_name in HELD_OUT[name]:
+        ps = PoseSet.from_asset(set_name)
+        if not torch.allclose(ps.reference, train.reference):
+            raise SystemExit(f"{set_name} is not re-centred like {name}-train; rebuild the assets")
+        g = torch.Generator().manual_seed(_set_seed(seed, set_name))
+        drawn = sample(ps.quaternions, n, method="alg1", sigma=math.pi / 4, generator=g)
+        prior.noisy[set_name], prior.sources[set_name] = drawn.poses, ps.quaternions[drawn.source]
+        # the reference pose of each noisy input: its nearest training pose (re-centred frame)
+        prior.refs[set_name] = train.quaternions[exact_search(train.quaternions, drawn.poses, 1, metric="l2")[1][:, 0]]
+    return prior
 
 
 def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--priors", nargs="+", choices=list(HELD_OUT), default=list(HELD_OUT), help="shipped priors to run (default both)")
     parser.add_argument("--n", type=int, default=128, help="noisy poses per held-out set")
-    parser.add_argument("--max-steps", type=int, default=100)
-    parser.add_argument("--tol", type=float, default=1e-5)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="development runs: cap every row but the project() defaults and preset rows (default: the library's, %d)" % default_settings().max_steps)
+    parser.add_argument("--tol", type=float, default=None,
+                        help="development runs: tolerance of every row but the project() defaults and preset rows (default: the library's, %g)" % default_settings().tol)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"))
-    parser.add_argument("--only-recentred", action="store_true", help="skip the raw-frame table")
+    parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"), help="body ablation models (benchmarks/train.py)")
+    parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
     parser.add_argument("--out", type=Path, default=RESULTS / "denoise.md")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-
-    prior = NRDF.from_pretrained("body")
-    train = PoseSet.from_asset("body-train")
-    reference = train.reference
-    skeleton, joint_idx = train.skeleton, train.joint_indices
-    train_local = train.local_quaternions()
-    g = torch.Generator().manual_seed(args.seed)
-    noisy: Dict[str, torch.Tensor] = {}
-    refs: Dict[str, torch.Tensor] = {}
-    sources: Dict[str, torch.Tensor] = {}
-    for name in ("body-val", "body-test"):
-        ps = PoseSet.from_asset(name)
-        if not torch.allclose(ps.reference, reference):
-            raise SystemExit(f"{name} is not re-centred like body-train; rebuild the assets")
-        drawn = sample(ps.quaternions, args.n, generator=g)
-        noisy[name], sources[name] = drawn.poses, ps.quaternions[drawn.source]
-        # the reference pose of each noisy input: its nearest training pose (re-centred frame)
-        refs[name] = train.quaternions[exact_search(train.quaternions, noisy[name], 1, metric="l2")[1][:, 0]]
+    priors_wanted = list(dict.fromkeys(args.priors))
+    cap = {k: v for k, v in (("max_steps", args.max_steps), ("tol", args.tol)) if v is not None}
 
     ablations: Dict[str, NRDF] = {}
-    missing = []
-    if not args.quick:
+    missing: List[str] = []
+    if "body" in priors_wanted and not args.quick:
         for name in ABLATIONS:
             folder = args.ablations / name
             if (folder / "model.safetensors").is_file():
@@ -286,52 +415,76 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                 missing.append(name)
     norms = () if args.quick else ("l2", "l1", "mean")
 
-    tables: Dict[str, List[Dict[str, Any]]] = {}
-    warm = noisy["body-val"][:8]
-    for method in ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd"):  # first-call costs off the clock
-        project(Centred(prior, reference), warm, method=method, max_steps=3)
-    bound = _bound(prior, qmul(reference, torch.cat(list(noisy.values()))))
-    frames = [True] if args.only_recentred else [True, False]
-    for centred in frames:
-        if centred:
-            learned = Centred(prior, reference)
-            exact = {n: ExactField(train.quaternions, n) for n in norms}
-            abl = {k: Centred(m, reference) for k, m in ablations.items()}
-        else:
-            learned = prior
-            exact = {n: ExactField(train_local, n) for n in norms}
-            abl = dict(ablations)
-        rows = _rows(learned, exact, abl)
-        if args.quick:
-            rows = [r for r in rows if not r["method"].startswith("pymanopt")]
-        title = "re-centred rotations" if centred else "raw BVH rotations (joints near w = 0)"
-        tables[title] = run_table(rows, noisy, refs, centred, train_local, reference, skeleton, joint_idx,
-                                  args.max_steps, args.tol, bound, not args.quiet, sources)
+    tables: Dict[str, Dict[str, List[Dict[str, Any]]]] = {}
+    sets: Dict[str, Dict[str, Any]] = {}
+    summary: Dict[str, Dict[str, Any]] = {}
+    for prior_name in priors_wanted:
+        prior = _load_prior(prior_name, args.n, args.seed)
+        reference, train = prior.reference, prior.train
+        centred_prior = Centred(prior.model, reference)
+        warm = next(iter(prior.noisy.values()))[:8]
+        for method in ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd"):  # first-call costs off the clock
+            project(centred_prior, warm, method=method, max_steps=3)
+        frames = ["recentred"] + ([] if args.only_recentred or prior_name != "body" else ["raw"])
+        for frame in frames:
+            if frame == "recentred":
+                learned = centred_prior
+                exact = {n: ExactField(train.quaternions, n) for n in norms}
+                abl = {k: Centred(m, reference) for k, m in ablations.items()} if prior_name == "body" else {}
+            else:
+                learned = prior.model
+                exact = {n: ExactField(train.local_quaternions(), n) for n in norms}
+                abl = dict(ablations) if prior_name == "body" else {}
+            rows = _rows(learned, exact, abl)
+            if args.quick:
+                rows = [r for r in rows if not r["method"].startswith("pymanopt")]
+            for set_name in HELD_OUT[prior_name]:
+                if set_name not in sets:
+                    y = prior.noisy[set_name]
+                    noisy_err = _errors(train.skeleton, train.joint_indices, prior.unit, qmul(reference, y), qmul(reference, prior.sources[set_name]))
+                    sets[set_name] = {
+                        "prior": prior_name,
+                        "role": ROLES[set_name],
+                        "n": int(y.shape[0]),
+                        "train_set": f"{prior_name}-train",
+                        "unit_cm": prior.unit,
+                        "noisy_source_cm": float(noisy_err["position_cm"].mean()),
+                        "noisy_source_deg": float(noisy_err["geodesic_deg"].mean()),
+                        "bound_poses_per_s": _bound(prior.model, qmul(reference, y)),
+                    }
+                tables.setdefault(set_name, {})[frame] = run_table(rows, prior, set_name, frame == "recentred", cap, sets[set_name]["bound_poses_per_s"], not args.quiet)
+        for set_name in HELD_OUT[prior_name]:
+            summary[set_name] = _summary(tables[set_name]["recentred"], set_name, prior_name, sets[set_name]["n"], sets[set_name]["noisy_source_cm"])
 
-    all_sources = torch.cat(list(sources.values()))
-    noisy_source_cm = float(_errors(skeleton, joint_idx, qmul(reference, torch.cat(list(noisy.values()))), qmul(reference, all_sources))["position_cm"].mean())
-    first = next(iter(tables.values()))
-    best = min((r for r in first if r["name"].startswith("RDFGrad") and r["converged"] > 0.9), key=lambda r: r["steps_mean"], default=None)
-    sgd = next(r for r in first if r["name"].startswith("Euclidean SGD + renorm a=1"))
+    lib = default_settings()
+    set_list = "; ".join(f"{s} ({DESCRIPTIONS[s]}, {v['prior']} prior, trained on {v['train_set']})" for s, v in sets.items())
     lines = [
-        f"Pose denoising on held-out poses: {args.n} Alg. 1 noisy poses around each of body-val (bandai-1 val) and body-test (bandai-2),",
-        f"{2 * args.n} in all; at most {args.max_steps} steps, a pose stops at |f_k - f_(k-1)| < {args.tol:g}. Errors against the nearest",
-        "training pose of each noisy input, and (source err) against the held-out pose its noise was added to, the pose denoising",
-        "should give back; true distance: exact search over body-train (L2 pose norm, rad).",
-        f"Prior: the shipped body prior (L2 labels). Bound for the throughput ratio: {bound:,.0f} poses/s for one forward+backward pass of the prior on all {2 * args.n} poses;",
-        "pose-steps/s here count only moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own",
-        "overhead with the whole batch moving is measured by `benchmarks/throughput.py` (RDFGrad 0.85-0.90 of the bound).",
+        "# Pose denoising (paper Table 1)",
+        "",
+        f"{args.n} Alg. 1 noisy poses (half-normal distances, sigma pi/4) around each held-out set: {set_list}.",
+        "Errors against the nearest training pose of each noisy input, and (source err) against the held-out pose its noise was added to, the pose denoising",
+        "should give back; joint errors in cm (forward kinematics, root at the origin); true distance: exact search over the prior's training set (L2 pose norm, rad).",
+        f"Stopping: `project()` defaults ({lib.step} step, {lib.rgrad} gradient, lr {lib.lr:g}) stop a pose at |f_k - f_(k-1)| < {lib.tol:g} or f_k < {lib.tol:g},",
+        f"at most {lib.max_steps} steps; every row uses that rule but the preset row (`settings=\"paper\"`: the first criterion alone) and the rows marked",
+        "\"(paper's stopping rule)\" (`stop_on_zero=False`). `conv`: the share of poses that stopped before the row's step cap.",
+        "Throughput: pose-steps/s over one forward+backward pass of the prior on the set's whole batch (the bound, below); pose-steps/s here count only",
+        "moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own overhead with the whole batch moving is",
+        "measured by `benchmarks/throughput.py`.",
         "",
     ]
-    if best is not None:
+    if cap:
         lines += [
-            f"Best RDFGrad row: **{best['name']}**, {best['steps_mean']:.1f} steps on average (target <= 10), "
-            f"{sgd['steps_mean'] / best['steps_mean']:.1f}x fewer than Euclidean SGD + renormalisation ({sgd['steps_mean']:.1f}; target >= 4x); "
-            f"joint error {best['position_cm']:.2f} cm vs {sgd['position_cm']:.2f} cm against the nearest training pose, "
-            f"{best['source_position_cm']:.2f} cm vs {sgd['source_position_cm']:.2f} cm against the pose the noise was added to "
-            f"(noisy inputs: {noisy_source_cm:.2f} cm).",
+            "**Development run**: every row but the `project()` defaults rows and the preset row runs with "
+            + ", ".join(f"{k} = {v:g}" for k, v in cap.items()) + " instead of the library's default; not the benchmark.",
             "",
         ]
+    lines += [
+        f"## Summary (issue 13: `project(prior, noisy)` with no options, mean steps <= {MAX_STEPS_TARGET:g}, >= {RATIO_TARGET:g}x fewer than Euclidean SGD + renorm, "
+        "source joint error no worse than its)",
+        "",
+    ]
+    lines += [_summary_line(s, v) for s, v in summary.items()]
+    lines += ["", "From each set's re-centred table; the exact-gradient default and SGD + renorm do not depend on the frame (re-centring is an isometry they are equivariant under).", ""]
     if ablations:
         from nrdf_manifolds.model.checkpoint import read_config
 
@@ -340,24 +493,43 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             for f in (read_config(args.ablations / n)["provenance"]["training"] for n in ablations)
         })
         lines += [
-            "Ablation models (`benchmarks/train.py`, from " + f"{args.ablations}): "
+            "Ablation models of the body prior (`benchmarks/train.py`, from " + f"{args.ablations}): "
             + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
             + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped prior's recipe.",
             "",
         ]
     if missing:
         lines += [f"Ablation models not found in {args.ablations} (left out): {', '.join(missing)}; build them with `python benchmarks/train.py`.", ""]
-    for title, rows in tables.items():
-        lines += [f"## {title}", ""] + _markdown(rows) + [""]
+    for prior_name in priors_wanted:
+        lines += [f"## {prior_name} prior", ""]
+        for frame in FRAMES:
+            for set_name in HELD_OUT[prior_name]:
+                if frame not in tables[set_name]:
+                    continue
+                info = sets[set_name]
+                lines += [
+                    f"### {set_name}, {FRAMES[frame]}",
+                    "",
+                    f"{info['n']} noisy poses, source joint error of the noisy inputs {info['noisy_source_cm']:.2f} cm ({info['noisy_source_deg']:.2f} deg); "
+                    f"bound {info['bound_poses_per_s']:,.0f} poses/s.",
+                    "",
+                ] + _markdown(tables[set_name][frame]) + [""]
     lines += ["![convergence](denoise.png)", ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out) as tmp:
         Path(tmp).write_text("\n".join(lines))
-    payload = {"settings": {k: str(v) for k, v in vars(args).items()}, "bound_poses_per_s": bound, "tables": tables}
+    payload = {
+        "settings": {k: str(v) for k, v in vars(args).items()},
+        "default_settings": lib.to_dict(),
+        "sets": sets,
+        "summary": summary,
+        "ablations": {"found": list(ablations), "missing": missing},
+        "tables": tables,
+    }
     with atomic_path(args.out.with_suffix(".json")) as tmp:
         Path(tmp).write_text(json.dumps(payload, indent=1))
     _plot(tables, args.out.with_suffix(".png"))
-    print("\n".join(lines))
+    if not args.quiet:
+        print("\n".join(lines))
     return payload
 
 

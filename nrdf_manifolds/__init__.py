@@ -13,7 +13,7 @@ from .data import Motion, PoseSet, Skeleton, load_bvh, write_bvh
 from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 from .model import NRDF
-from .optim import RDFGrad
+from .optim import ProjectionSettings, RDFGrad
 from .project import project
 from .tasks import generate, solve_ik
 
@@ -26,6 +26,7 @@ __all__ = [
     "Motion",
     "NRDF",
     "RDFGrad",
+    "ProjectionSettings",
     "PoseSet",
     "PoseSetError",
     "Skeleton",

@@ -525,6 +525,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
     p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
     p.add_argument(
+        "--output-beta", type=float, default=d.output_beta,
+        help="sharpness of the output Softplus (1: the paper's; large: a flat zero set and a linear rise, as a distance field)",
+    )
+    p.add_argument(
         "--segment-fraction", type=float, default=d.segment_fraction,
         help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
     )
@@ -540,6 +544,7 @@ def run(args: argparse.Namespace) -> int:
         decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
         gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
         gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
+        output_beta=args.output_beta,
     )
     model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
     if model is not None and not args.quiet:

@@ -65,16 +65,49 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     assert all(r["train_only"] > 0 for r in results.values())
 
 
+SUMMARY_KEYS = {"default_steps", "sgd_steps", "ratio", "default_source_cm", "sgd_source_cm", "noisy_source_cm", "targets_met"}
+
+
 def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):
+    from nrdf_manifolds.optim.settings import PRESETS, default_settings
+
     out = tmp_path / "denoise.md"
-    payload = _load("denoise")["main"](["--n", "4", "--max-steps", "5", "--quick", "--only-recentred", "--quiet", "--out", str(out)])
-    rows = next(iter(payload["tables"].values()))
-    names = [r["name"] for r in rows]
-    assert "RDFGrad a=1 exact Polyak" in names and "Euclidean SGD + renorm a=1 (Pose-NDF)" in names
-    assert all(0 <= r["steps_mean"] <= 5 and r["position_cm"] >= 0 for r in rows)
+    payload = _load("denoise")["main"](["--n", "4", "--max-steps", "5", "--quick", "--quiet", "--out", str(out)])
+    # both priors by default, every number per held-out set; the raw BVH frame for the body only
+    assert {s: set(t) for s, t in payload["tables"].items()} == {
+        "body-val": {"recentred", "raw"}, "body-test": {"recentred", "raw"}, "hand-val": {"recentred"}}
+    assert {s: v["prior"] for s, v in payload["sets"].items()} == {"body-val": "body", "body-test": "body", "hand-val": "hand"}
+    assert payload["sets"]["hand-val"]["unit_cm"] == 10.0 and payload["sets"]["body-test"]["unit_cm"] == 1.0
+    for set_name, per_frame in payload["tables"].items():
+        for rows in per_frame.values():
+            by = {r["name"]: r for r in rows}
+            assert [r["name"] for r in rows[:3]] == ["project() defaults", "project() defaults (paper's stopping rule)", "paper (Eq. 8, a=1, prop2)"]
+            # the first row is project(field, x) with no options: the library's defaults, --max-steps not applied
+            assert by["project() defaults"]["settings"] == default_settings().to_dict()
+            assert by["project() defaults (paper's stopping rule)"]["settings"] == default_settings().replace(stop_on_zero=False).to_dict()
+            assert by["paper (Eq. 8, a=1, prop2)"]["settings"] == PRESETS["paper"].to_dict()
+            assert "RDFGrad lr=1 exact Polyak" in by and "Euclidean SGD + renorm lr=1 (Pose-NDF) (paper's stopping rule)" in by
+            sgd = by["Euclidean SGD + renorm lr=1 (Pose-NDF)"]
+            assert sgd["method"] == "sgd-renorm" and sgd["settings"]["lr"] == 1.0 and sgd["settings"]["max_steps"] == 5
+            capped = [r for r in rows if not r["name"].startswith(("project()", "paper"))]
+            assert all(r["settings"]["max_steps"] == 5 and 0 <= r["steps_mean"] <= 5 for r in capped)
+            assert all(r["position_cm"] >= 0 and r["source_position_cm"] > 0 for r in rows)
+    assert set(payload["summary"]) == {"body-val", "body-test", "hand-val"}
+    for set_name, summary in payload["summary"].items():
+        assert SUMMARY_KEYS <= set(summary), set_name
+        assert set(summary["targets_met"]) == {"steps_le_5", "ratio_ge_6", "source_le_sgd"}
+        assert summary["default_settings"] == default_settings().to_dict()
+        rows = {r["name"]: r for r in payload["tables"][set_name]["recentred"]}
+        assert summary["default_steps"] == rows["project() defaults"]["steps_mean"]
+        assert summary["sgd_steps"] == rows["Euclidean SGD + renorm lr=1 (Pose-NDF)"]["steps_mean"]
+        assert summary["noisy_source_cm"] > 0
+    assert payload["summary"]["body-val"]["role"] == "reported" and payload["summary"]["hand-val"]["role"] == "target"
     text = out.read_text()
-    assert "| RDFGrad a=1 exact Polyak |" in text
-    assert out.with_suffix(".png").stat().st_size > 0 and json.loads(out.with_suffix(".json").read_text())["tables"]
+    assert "| project() defaults |" in text and "| RDFGrad lr=1 exact Polyak |" in text
+    assert "### hand-val, re-centred rotations" in text and "### body-test, raw BVH rotations" in text and "hand-val, raw" not in text
+    assert "- **body-test** (body prior, 4 poses; issue 13 target set)" in text and "Development run" in text
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert out.with_suffix(".png").stat().st_size > 0 and saved["tables"] and set(saved["summary"]) == set(payload["summary"])
 
 
 def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
@@ -85,14 +118,17 @@ def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
     # the shipped prior is the default-scale `finetuned` ablation model (same recipe, same weights)
     shutil.copytree(pretrained_folder("body"), tmp_path / "models" / "finetuned")
     out = tmp_path / "denoise.md"
-    payload = _load("denoise")["main"](["--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
+    payload = _load("denoise")["main"](["--priors", "body", "--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
                                         "--ablations", str(tmp_path / "models")])
-    names = [r["name"] for r in next(iter(payload["tables"].values()))]
-    assert "ablation finetuned, RDFGrad Polyak" in names and "pymanopt CG" in names and "exact field l1, RDFGrad Polyak" in names
+    assert set(payload["tables"]) == {"body-val", "body-test"} and set(payload["summary"]) == {"body-val", "body-test"}
+    rows = payload["tables"]["body-test"]["recentred"]
+    names = [r["name"] for r in rows]
+    assert "ablation finetuned, project() defaults" in names and "pymanopt CG" in names and "exact field l1, RDFGrad Polyak" in names
     text = out.read_text()
     assert "100,000 training samples, 12 epochs" in text and "not found" in text and "wo-dq" in text
     assert "source joint err (cm)" in text and "(source err) against the held-out pose" in text
-    assert all(r["source_position_cm"] > 0 for r in next(iter(payload["tables"].values())))
+    assert all(r["source_position_cm"] > 0 for r in rows)
+    assert payload["ablations"]["found"] == ["finetuned"]
 
 
 def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
