@@ -29,7 +29,7 @@ from nrdf_manifolds.sampling import sample
 
 RESULTS = Path(__file__).resolve().parent / "results"
 METHODS = {
-    "RDFGrad Polyak, exact": ("rdfgrad", dict(step="polyak")),
+    "RDFGrad, the defaults": ("rdfgrad", {}),
     "RDFGrad Eq. 8, prop2": ("rdfgrad", dict(step="rdfgrad", rgrad="prop2")),
     "Euclidean SGD + renorm": ("sgd-renorm", {}),
     "geoopt RSGD": ("rsgd", dict(lr=0.02)),

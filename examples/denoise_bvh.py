@@ -48,7 +48,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Dict[str, float]]:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     write_bvh(motion, args.out_dir / "corrupted.bvh", quaternions=noisy, joints=list(prior.joint_names))
     report: Dict[str, Dict[str, float]] = {}
-    for name, options in {"rdfgrad": dict(method="rdfgrad", step="polyak"), "sgd-renorm": dict(method="sgd-renorm")}.items():
+    for name, options in {"rdfgrad": dict(method="rdfgrad"), "sgd-renorm": dict(method="sgd-renorm")}.items():
         result = project(prior, noisy, max_steps=100, **options)
         write_bvh(motion, args.out_dir / f"denoised-{name}.bvh", quaternions=result.poses, joints=list(prior.joint_names))
         report[name] = {

@@ -59,7 +59,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
 
     prior = NRDF.load(args.out / "model")  # validated, never unpickled
     noisy = qmul(prior.reference, sample(val_poses.quaternions, 64, generator=torch.Generator().manual_seed(0)).poses)
-    result = project(prior, noisy, method="rdfgrad", step="polyak", max_steps=100)
+    result = project(prior, noisy)  # the library's default projection settings
     report = {
         "median f before": float(result.history[0].median()),
         "median f after": float(result.distances.median()),

@@ -31,7 +31,7 @@ from ..model.checkpoint import CONFIG, WEIGHTS
 PRIORS_DIR = Path(__file__).resolve().parent / "priors"
 
 #: The distance-field options of both recipes (see RECIPES).
-GRADIENT_ARGS = ["--output-beta", "1000", "--gradient-weight", "0.1", "--gradient-fraction", "0.25", "--gradient-min-distance", "0.3"]
+GRADIENT_ARGS = ["--output-beta", "1000", "--gradient-fraction", "0.25", "--gradient-min-distance", "0.3"]
 
 #: name: train and val pose sets, training / validation / fine-tuning / in-distribution check
 #: sample counts, and the ``nrdf train`` arguments.
@@ -42,18 +42,20 @@ RECIPES: Dict[str, Dict[str, object]] = {
     # error of 0.105 on them, while 500k x 12 memorise the training poses and climb from 0.104 to
     # 0.209 after the second epoch. The second stage mixes in a quarter as many Alg. 1 samples
     # (body-val error 0.084 against 0.108 without; RDFGrad 8.2 steps against 6.6).
-    # Both: the output Softplus sharpened to beta = 1000 and the gradient term at weight 0.1 on
-    # samples at least 0.3 rad from the data (``benchmarks/train.py``, rows ``sharp`` and
-    # ``sharp-gradient-*``): on body-val RDFGrad stops in 2.4 steps instead of 8.2 and gives the
-    # held-out source poses back 5.74 cm away instead of 5.97; nearer the data, or heavier, the
-    # term lifts clean poses off zero.
+    # Both: the output Softplus sharpened to beta = 1000 and the gradient term on samples at least
+    # 0.3 rad from the data (``benchmarks/train.py``, rows ``sharp`` and ``sharp-gradient-*``);
+    # nearer the data, or heavier, the term lifts clean poses off zero. Weight chosen on each
+    # prior's val set: body 0.03 (body-val: median relative error 0.083 against 0.090 at 0.1,
+    # project() 4.3 steps against 2.7, both giving the source poses back 5.75 cm away, 5.97 for
+    # the prior before), hand 0.1 (hand-val: relative error 0.047, gradient cosine 0.93).
     "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--finetune-mix", "0.25", "--batch-size", "512", "--label", "l2",
-                            *GRADIENT_ARGS]},
+                            *GRADIENT_ARGS, "--gradient-weight", "0.03"]},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2", *GRADIENT_ARGS]},
+             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2", *GRADIENT_ARGS,
+                            "--gradient-weight", "0.1"]},
 }
 
 
