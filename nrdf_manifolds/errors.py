@@ -7,7 +7,7 @@ built-in exception a Python user would expect (``ValueError`` for bad values and
 
 from __future__ import annotations
 
-__all__ = ["NRDFError", "PoseError", "PoseSetError", "HessianUnavailableError", "BvhError"]
+__all__ = ["NRDFError", "PoseError", "PoseSetError", "HessianUnavailableError", "BvhError", "SettingError"]
 
 
 class NRDFError(Exception):
@@ -37,3 +37,9 @@ class BvhError(NRDFError, ValueError):
 class PoseSetError(NRDFError, ValueError):
     """A pose set file or its contents are invalid: missing, truncated, edited, or inconsistent
     (shapes, non-unit quaternions, unknown joints). The message names the file when there is one."""
+
+
+class SettingError(NRDFError, ValueError):
+    """A numeric setting (an option of the API or of the command line) is NaN, infinite, of the
+    wrong type or out of its range; the message names the setting (see
+    :func:`nrdf_manifolds.checks.check_finite`)."""

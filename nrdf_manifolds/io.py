@@ -6,14 +6,80 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
+import stat
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
 
-__all__ = ["atomic_path", "file_sha256", "read_json_object", "read_npz", "read_npz_meta", "read_state"]
+__all__ = [
+    "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
+    "read_npz_meta", "read_state", "read_text_bounded", "write_json",
+]
+
+#: Largest JSON file read (a checkpoint's ``config.json`` with its history is tens of KB).
+JSON_LIMIT = 16 << 20
+#: Arrays of an ``.npz`` may decompress to at most this many bytes ...
+NPZ_FLOOR = 256 << 20
+#: ... or to this many times the file's size, whichever is more (real poses barely compress;
+#: a file of zeros compresses 1000-fold and would otherwise be decompressed in full).
+NPZ_RATIO = 64
+
+
+def read_text_bounded(path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT) -> str:
+    """The UTF-8 text of the regular file ``path``, refused (``error`` naming the file) when it is
+    not a regular file (a folder, ``/dev/zero``, a FIFO) or larger than ``limit`` bytes."""
+    path = Path(path)
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{path}: not a regular file")
+        with open(path, "rb") as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    if len(data) > limit:
+        raise error(f"{path}: larger than {limit >> 20} MiB; not a file this library wrote")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text ({exc})") from exc
+
+
+def loads_json(text: str, error: Type[Exception], where: str) -> object:
+    """``json.loads(text)``, its failures (bad syntax, nesting too deep for Python's stack) raised
+    as ``error`` with ``where`` (the file) in the one-line message."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{where}: corrupted JSON ({exc})") from exc
+    except RecursionError:
+        raise error(f"{where}: corrupted JSON (nested too deeply)") from None
+
+
+def json_safe(value: object) -> object:
+    """``value`` with every NaN or infinite float replaced by ``None`` (JSON has no NaN: Python
+    writes ``NaN``, which other JSON readers reject), tuples as lists."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: Union[str, os.PathLike], payload: object, **dump_options) -> Path:
+    """Write ``payload`` as strict JSON (NaN and infinities as ``null``) atomically."""
+    path = Path(path)
+    text = json.dumps(json_safe(payload), allow_nan=False, **{"indent": 1, **dump_options})
+    with atomic_path(path, suffix=path.suffix or ".tmp") as tmp:
+        tmp.write_text(text + "\n")
+    return path
 
 
 def read_json_object(folder: Union[str, os.PathLike], name: str, error: Type[Exception], what: str) -> Dict:
@@ -24,12 +90,9 @@ def read_json_object(folder: Union[str, os.PathLike], name: str, error: Type[Exc
     if not folder.is_dir():
         raise error(f"{folder}: no such {what} folder")
     path = folder / name
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise error(f"{folder}: not a {what} (no {name})") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise error(f"{path}: unreadable or corrupted ({exc})") from exc
+    if not path.exists():
+        raise error(f"{folder}: not a {what} (no {name})")
+    data = loads_json(read_text_bounded(path, error), error, str(path))
     if not isinstance(data, dict):
         raise error(f"{path}: not a {what} (not a JSON object)")
     return data
@@ -107,10 +170,10 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
 def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], error: Type[Exception]) -> Dict:
     """The JSON object stored as the string array ``meta`` of an ``.npz`` read by
     :func:`read_npz`; ``error`` names the file when it is not valid JSON or not an object."""
-    try:
-        meta = json.loads(str(arrays["meta"]))
-    except json.JSONDecodeError as exc:
-        raise error(f"{path}: corrupted metadata ({exc})") from exc
+    meta = arrays["meta"]
+    if meta.dtype.kind != "U" or meta.shape != ():
+        raise error(f"{path}: corrupted metadata (not a JSON string)")
+    meta = loads_json(str(meta), error, f"{path} metadata")
     if not isinstance(meta, dict):
         raise error(f"{path}: corrupted metadata (not a JSON object)")
     return meta
@@ -121,16 +184,22 @@ def read_npz(
 ) -> Dict[str, np.ndarray]:
     """All arrays of an ``.npz`` file, read with ``allow_pickle=False`` (object arrays refused).
 
-    A missing file, an unreadable one (truncated, not a zip) or one without the ``required``
-    arrays raises ``error`` with a one-line message naming the file and ``what`` it should be.
+    A missing file, an unreadable one (truncated, not a zip), one whose arrays would decompress
+    to more than a sane size (:func:`npz_sizes`, checked from the headers before anything is
+    decompressed) or one without the ``required`` arrays raises ``error`` with a one-line message
+    naming the file and ``what`` it should be.
     """
     path = Path(path)
     article = "an" if what[:1].lower() in "aeiou" else "a"
     try:
+        if path.is_file():
+            _check_npz_sizes(path, error, what)
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise error(f"{path}: no such {what}") from None
+    except error:
+        raise
     except IsADirectoryError:
         raise error(f"{path}: is a folder, not {article} {what}") from None
     except Exception as exc:  # zipfile, zlib, format and pickle refusals all mean "unreadable"
@@ -139,3 +208,40 @@ def read_npz(
     if missing:
         raise error(f"{path}: not {article} {what}, missing arrays {sorted(missing)}")
     return arrays
+
+
+def npz_sizes(path: Union[str, os.PathLike]) -> Dict[str, int]:
+    """Bytes each array of an ``.npz`` holds, from its ``.npy`` headers alone (each member's first
+    bytes are decompressed, nothing more). Raises ``ValueError`` for a member that is not an
+    array this library writes (no ``.npy`` header, object dtype, or a header that does not match
+    the member's size) and the zip module's errors for a file that is not a zip."""
+    sizes: Dict[str, int] = {}
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            with zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                elif version == (2, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+                else:
+                    raise ValueError(f"array {name!r} has an unsupported .npy version {version}")
+                header = fh.tell()
+            if dtype.hasobject:
+                raise ValueError(f"array {name!r} holds Python objects (pickles are never loaded)")
+            nbytes = math.prod(shape) * dtype.itemsize
+            if header + nbytes != info.file_size:
+                raise ValueError(f"array {name!r}: its header says {nbytes} bytes, the archive holds {info.file_size - header}")
+            sizes[name] = nbytes
+    return sizes
+
+
+def _check_npz_sizes(path: Path, error: Type[Exception], what: str) -> None:
+    total = sum(npz_sizes(path).values())
+    limit = max(NPZ_FLOOR, NPZ_RATIO * path.stat().st_size)
+    if total > limit:
+        raise error(
+            f"{path}: its arrays would decompress to {total / 2**20:.0f} MiB from a {path.stat().st_size / 2**20:.1f} MiB file "
+            f"(more than {limit / 2**20:.0f} MiB); not {'an' if what[:1].lower() in 'aeiou' else 'a'} {what} this library wrote"
+        )

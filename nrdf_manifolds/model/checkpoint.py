@@ -4,9 +4,14 @@ A checkpoint is a folder with
 
 * ``model.safetensors``: the parameters and buffers (safetensors never executes code);
 * ``config.json``: format and version, the model configuration (joint names, parents, widths,
-  re-centring rotations), the skeleton, the library version, data provenance, metrics, and the
-  SHA-256 of the weights file, so that a weights file from another checkpoint, a truncated one or
-  an edited one is refused.
+  re-centring rotations, output scale), the skeleton, the library version, data provenance,
+  metrics, the SHA-256 of the weights file (``weights_sha256``: a weights file from another
+  checkpoint, a truncated one or an edited one is refused) and the SHA-256 of everything else
+  that changes what the model computes or where its joints are, the ``model`` and ``skeleton``
+  entries (``config_sha256``, :func:`config_digest`: an edited output scale, parent, joint name
+  or bone offset is refused). Provenance and metrics are free to edit.
+
+Weights are checked to be finite on load: a checkpoint of a diverged run is refused.
 
 Both files are written atomically, the weights first. While a checkpoint is replaced, the weights
 matching the old ``config.json`` are kept (hard-linked) as ``.model.safetensors.previous`` until the
@@ -16,6 +21,7 @@ leaves a whole checkpoint: :func:`load_checkpoint` then reads the previous weigh
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -27,10 +33,10 @@ from safetensors.torch import save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..io import atomic_path, file_sha256, read_json_object, read_state
+from ..io import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
 from .nrdf import NRDF, NRDFConfig
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
+__all__ = ["CheckpointError", "config_digest", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
 
 _FORMAT = "nrdf_manifolds.NRDF"
 _FORMAT_VERSION = 1
@@ -44,6 +50,17 @@ PRETRAINED = ("body", "hand")
 
 class CheckpointError(NRDFError, ValueError):
     """A checkpoint is missing, truncated, edited, or for another skeleton or K."""
+
+
+def config_digest(config: Mapping[str, Any]) -> str:
+    """Hex SHA-256 of the parts of a checkpoint's ``config.json`` that change what the model
+    computes or how its output is used: the ``model`` configuration (joints, parents, widths,
+    re-centring, feature standardisation, output scale) and the ``skeleton`` (tree and offsets,
+    used by forward kinematics in IK and drawing). Taken over canonical JSON (sorted keys, no
+    spaces), so it is the same before writing and after reading the file back."""
+    covered = {"model": config.get("model"), "skeleton": config.get("skeleton")}
+    text = json.dumps(json.loads(json.dumps(covered)), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def save_checkpoint(
@@ -78,6 +95,7 @@ def save_checkpoint(
         "metrics": dict(metrics or {}),
         "weights_sha256": file_sha256(folder / WEIGHTS),
     }
+    config["config_sha256"] = config_digest(config)
     with atomic_path(folder / CONFIG) as tmp:
         tmp.write_text(json.dumps(config, indent=1))
     (folder / PREVIOUS).unlink(missing_ok=True)
@@ -88,8 +106,8 @@ def _keep_previous(folder: Path) -> None:
     """Keep the weights that match the folder's current ``config.json`` as :data:`PREVIOUS`."""
     previous = folder / PREVIOUS
     try:
-        expected = json.loads((folder / CONFIG).read_text()).get("weights_sha256")
-    except (OSError, ValueError, AttributeError):
+        expected = loads_json(read_text_bounded(folder / CONFIG, CheckpointError), CheckpointError, CONFIG).get("weights_sha256")
+    except (CheckpointError, AttributeError):
         return  # no whole checkpoint to keep
     if previous.is_file() and file_sha256(previous) == expected:
         return  # the last save was interrupted before its config.json: these are the whole ones
@@ -111,6 +129,14 @@ def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
         raise CheckpointError(f"{path}: not an NRDF checkpoint")
     if config.get("version") != _FORMAT_VERSION:
         raise CheckpointError(f"{path}: unsupported checkpoint version {config.get('version')!r}")
+    if "config_sha256" not in config:
+        raise CheckpointError(f"{path}: no config_sha256 (written by an older nrdf-manifolds, or edited); save the model again to use it")
+    try:
+        digest = config_digest(config)
+    except (TypeError, ValueError) as exc:  # NaN or objects json cannot write
+        raise CheckpointError(f"{path}: invalid model configuration ({exc})") from exc
+    if digest != config["config_sha256"]:
+        raise CheckpointError(f"{path}: the model configuration or skeleton was edited (config_sha256 does not match)")
     return config
 
 
@@ -138,6 +164,9 @@ def load_checkpoint(
     expected = model.state_dict()
     tensors = read_state(weights, expected, CheckpointError, skip_prefix="train/")
     state = {k: v for k, v in tensors.items() if not k.startswith("train/")}
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{weights}: NaN or infinite weights in {bad[:3]} (a diverged training run?)")
     for k in ("reference", "feature_mean", "feature_scale"):
         # the configuration's copies of these buffers must be the weights' (an edit would be ignored)
         if getattr(model.config, k) is not None and not torch.allclose(state[k].float(), expected[k], atol=1e-6):

@@ -8,7 +8,8 @@ Architecture (the paper's hierarchical design, supplementary C.2, with two chang
 1. **Re-centring inside the model.** Inputs are local rotations in the convention of the data it
    was trained on (BVH rest frames, as :func:`~nrdf_manifolds.data.load_bvh` gives them); the
    model applies the stored per-joint references, :math:`q'_j = \bar r_j \otimes q_j`, an
-   isometry that moves real data away from the cut locus (DESIGN.md section 3a).
+   isometry that moves real data away from the cut locus (where BVH rest-frame rotations of
+   real data sit, near 180 degrees).
 2. **Antipodally invariant features.** Each joint enters as the 10 upper-triangle entries of
    :math:`q' q'^\top` (off-diagonal ones scaled by :math:`\sqrt 2`, so that Euclidean feature
    distance is :math:`\sqrt{2 - 2\langle q,p\rangle^2}`), standardised by a per-feature mean
@@ -18,6 +19,11 @@ Architecture (the paper's hierarchical design, supplementary C.2, with two chang
 Per-joint encoders run along the kinematic tree: :math:`e_j = \mathrm{MLP}_j([\phi(q'_j),
 e_{p(j)}])` (roots get zeros for the parent code); the concatenated codes go through an MLP
 decoder with a Softplus output.
+
+Inputs of any floating dtype are evaluated in the parameters' dtype and the distances returned
+in the input's; batches larger than :data:`CHUNK` poses are evaluated :data:`CHUNK` at a time
+(with autograd, each chunk is recomputed in the backward pass rather than kept), so memory stays
+bounded whatever the batch.
 """
 
 from __future__ import annotations
@@ -28,11 +34,21 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
+from ..checks import check_finite
 from ..errors import PoseError
 from ..math.quaternion import outer_features, qconj, qmul
 
-__all__ = ["NRDFConfig", "NRDF", "pose_features"]
+__all__ = ["NRDFConfig", "NRDF", "pose_features", "CHUNK"]
+
+#: Poses evaluated at a time by :meth:`NRDF.forward`: about 0.2 GB of activations without
+#: autograd, 0.6 GB with (measured: 5.9 KB and 17 KB per pose).
+CHUNK = 32768
+#: Largest layer width and parameter count a configuration may ask for (the shipped priors: 512
+#: and 0.36 M): a ``config.json`` saying ``encoder_hidden: 1e9`` is refused, not allocated.
+MAX_WIDTH = 1 << 16
+MAX_PARAMETERS = 1 << 28
 
 #: The per-joint input features (re-exported for users of the model).
 pose_features = outer_features
@@ -74,8 +90,14 @@ class NRDFConfig:
     def __post_init__(self) -> None:
         K = len(self.joint_names)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
-        object.__setattr__(self, "parents", tuple(int(p) for p in self.parents))
-        object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
+        if not all(isinstance(n, str) for n in self.joint_names) or len(set(self.joint_names)) != K:
+            raise ValueError("joint_names must be unique strings")
+        object.__setattr__(self, "parents", tuple(check_finite("parents[]", p, -1, integer=True) for p in self.parents))
+        if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
+            raise ValueError(f"decoder must list 1 to 64 hidden widths, got {self.decoder!r}")
+        for name in ("encoder_hidden", "encoder_out"):
+            check_finite(name, getattr(self, name), 1, MAX_WIDTH, integer=True)
+        object.__setattr__(self, "decoder", tuple(check_finite("decoder widths", w, 1, MAX_WIDTH, integer=True) for w in self.decoder))
         if len(self.parents) != K:
             raise ValueError(f"parents has {len(self.parents)} entries for {K} joints")
         for j, p in enumerate(self.parents):
@@ -93,11 +115,19 @@ class NRDFConfig:
                 if len(value) != K or any(len(row) != 10 for row in value):
                     raise ValueError(f"{name} must be ({K}, 10)")
                 object.__setattr__(self, name, value)
-        if min(self.encoder_hidden, self.encoder_out, *self.decoder) < 1:
-            raise ValueError("all widths must be positive")
-        object.__setattr__(self, "output_scale", float(self.output_scale))
-        if not (self.output_scale > 0 and self.output_scale < float("inf")):
-            raise ValueError(f"output_scale must be positive and finite, got {self.output_scale}")
+        for name in ("reference", "feature_mean", "feature_scale"):
+            value = getattr(self, name)
+            if value is not None and not all(math.isfinite(c) for row in value for c in row):
+                raise ValueError(f"{name} must be finite")
+        object.__setattr__(self, "output_scale", check_finite("output_scale", self.output_scale, 0, lo_open=True))
+        if self.parameter_count() > MAX_PARAMETERS:
+            raise ValueError(f"the configuration asks for {self.parameter_count():,} parameters, more than {MAX_PARAMETERS:,}")
+
+    def parameter_count(self) -> int:
+        """Number of weights the network of this configuration has."""
+        K, H, E = self.num_joints, self.encoder_hidden, self.encoder_out
+        widths = [K * E, *self.decoder, 1]
+        return K * ((10 + E) * H + H + H * E + E) + sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
 
     @property
     def num_joints(self) -> int:
@@ -192,6 +222,9 @@ class NRDF(nn.Module):
 
     def _check(self, poses: torch.Tensor) -> None:
         K = self.num_joints
+        if not isinstance(poses, torch.Tensor) or not poses.is_floating_point():
+            got = f"a {poses.dtype} tensor" if isinstance(poses, torch.Tensor) else type(poses).__name__
+            raise PoseError(f"NRDF expects a floating-point tensor of poses (..., {K}, 4) (w, x, y, z), got {got}")
         if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
             raise PoseError(
                 f"NRDF for {K} joints expects poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}"
@@ -200,6 +233,7 @@ class NRDF(nn.Module):
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
+        poses = poses.to(self.enc_w1.dtype)
         centred = qmul(qconj(self.reference.to(poses)), poses)
         feats = (pose_features(centred) - self.feature_mean) / self.feature_scale
         K, E = self.num_joints, self.config.encoder_out
@@ -216,6 +250,24 @@ class NRDF(nn.Module):
         return torch.stack(codes, dim=-2)  # type: ignore[arg-type]
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
+        """Distances ``(...)`` of poses ``(..., K, 4)``, in the poses' dtype (see the module
+        docstring for dtypes and memory)."""
+        self._check(poses)
+        lead = poses.shape[:-2]
+        flat = poses.reshape(-1, self.num_joints, 4)
+        n = flat.shape[0]
+        if n <= CHUNK:
+            out = self._distances(flat)
+        else:
+            parts = [flat[i : i + CHUNK] for i in range(0, n, CHUNK)]
+            graph = torch.is_grad_enabled() and (poses.requires_grad or any(p.requires_grad for p in self.parameters()))
+            if graph:  # keep only each chunk's input for the backward pass, not its activations
+                out = torch.cat([checkpoint(self._distances, part, use_reentrant=False) for part in parts])
+            else:
+                out = torch.cat([self._distances(part) for part in parts])
+        return out.reshape(lead).to(poses.dtype)
+
+    def _distances(self, poses: torch.Tensor) -> torch.Tensor:
         codes = self.encode(poses)
         # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
         # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the

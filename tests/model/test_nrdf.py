@@ -11,6 +11,7 @@ from nrdf_manifolds import PoseSet
 from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import identity, qmul, random_quaternion
 from nrdf_manifolds.model import NRDF, CheckpointError, NRDFConfig, pose_features
+from nrdf_manifolds.model.checkpoint import config_digest
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 
@@ -126,6 +127,11 @@ def test_tampered_and_mismatched_checkpoints_are_refused(body, tmp_path):
     cfg["model"]["joint_names"] = cfg["model"]["joint_names"][:-1]
     cfg["model"]["parents"] = cfg["model"]["parents"][:-1]
     cfg["model"]["reference"] = cfg["model"]["reference"][:-1]
+    (folder / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="edited"):
+        NRDF.load(folder)
+    # ... and with its config_sha256 recomputed: the weights no longer fit.
+    cfg["config_sha256"] = config_digest(cfg)
     (folder / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="shape"):
         NRDF.load(folder)
