@@ -17,7 +17,7 @@ from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 import numpy as np
 
 __all__ = [
-    "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
+    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
     "read_npz_meta", "read_state", "read_text_bounded", "write_json",
 ]
 
@@ -50,15 +50,15 @@ def read_text_bounded(path: Union[str, os.PathLike], error: Type[Exception], lim
         raise error(f"{path}: not UTF-8 text ({exc})") from exc
 
 
-def loads_json(text: str, error: Type[Exception], where: str) -> object:
+def loads_json(text: str, error: Type[Exception], where: str, what: str = "JSON") -> object:
     """``json.loads(text)``, its failures (bad syntax, nesting too deep for Python's stack) raised
-    as ``error`` with ``where`` (the file) in the one-line message."""
+    as ``error``: ``"{where}: corrupted {what} (...)"``, one line."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise error(f"{where}: corrupted JSON ({exc})") from exc
+        raise error(f"{where}: corrupted {what} ({exc})") from exc
     except RecursionError:
-        raise error(f"{where}: corrupted JSON (nested too deeply)") from None
+        raise error(f"{where}: corrupted {what} (nested too deeply)") from None
 
 
 def json_safe(value: object) -> object:
@@ -126,6 +126,20 @@ def read_state(
     return tensors
 
 
+def arrays_digest(arrays: Mapping[str, np.ndarray], meta: Mapping[str, object], skip: str = "sha256") -> str:
+    """Hex SHA-256 over named arrays (name, dtype, shape and bytes of each, in name order) and a
+    JSON metadata object (canonical: sorted keys, no spaces; its ``skip`` key left out, which
+    is where the digest itself is stored). The checksum of pose sets and training sets."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        digest.update(memoryview(a).cast("B") if a.size else b"")
+    text = json.dumps({k: v for k, v in meta.items() if k != skip}, sort_keys=True, separators=(",", ":"))
+    digest.update(text.encode("utf-8"))
+    return digest.hexdigest()
+
+
 def file_sha256(path: Union[str, os.PathLike]) -> str:
     """Hex SHA-256 of a file's bytes, read in 1 MiB blocks (checkpoint and prior integrity)."""
     digest = hashlib.sha256()
@@ -173,7 +187,7 @@ def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], 
     meta = arrays["meta"]
     if meta.dtype.kind != "U" or meta.shape != ():
         raise error(f"{path}: corrupted metadata (not a JSON string)")
-    meta = loads_json(str(meta), error, f"{path} metadata")
+    meta = loads_json(str(meta), error, str(path), "metadata")
     if not isinstance(meta, dict):
         raise error(f"{path}: corrupted metadata (not a JSON object)")
     return meta

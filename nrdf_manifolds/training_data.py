@@ -11,7 +11,14 @@ seeded by ``(seed, c)`` alone, so the result does not depend on how the chunks a
 an interrupted run resumes from the chunks already on disk, and ``torchrun --nproc_per_node=N``
 ranks each take every N-th chunk, with the same file as one process. Every chunk is written
 atomically to ``OUT.parts/``; the final ``OUT`` is written atomically when all are done, and the
-parts are removed.
+parts are removed. A parts folder that holds no part yet (a build that failed before its first
+chunk) does not block a build with other settings.
+
+A training set carries a SHA-256 over its arrays and metadata (``meta["sha256"]``) and its
+invariants are checked on load: unit quaternions, per-joint distances in ``[0, pi/2]`` that are
+the distances from each noisy pose to its nearest data pose (recomputed), indices in range.
+Files written before the checksum existed load when these invariants hold: they verify every
+array the training reads (poses and labels), and such sets take long to rebuild.
 """
 
 from __future__ import annotations
@@ -31,8 +38,9 @@ from tqdm import tqdm
 
 from ._version import __version__
 from .data.poseset import ASSETS, PoseSet
+from .checks import check_finite
 from .errors import NRDFError, PoseSetError
-from .io import atomic_path, read_npz, read_npz_meta
+from .io import arrays_digest, atomic_path, read_npz, read_npz_meta
 from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
@@ -47,6 +55,10 @@ __all__ = ["LABELS", "BuildSettings", "TrainingSet", "TrainingSetError", "build_
 _FORMAT = "nrdf_manifolds.TrainingSet"
 _FORMAT_VERSION = 1
 _ARRAYS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
+#: Most samples and chunks a build may ask for (a chunk's bookkeeping is a file; 10**8 samples of
+#: the 20-joint body are 32 GB of poses, held in memory by the final merge).
+MAX_SAMPLES = 100_000_000
+MAX_CHUNKS = 100_000
 
 
 class TrainingSetError(NRDFError, ValueError):
@@ -67,16 +79,19 @@ class BuildSettings:
     chunk: int = 8192
 
     def __post_init__(self) -> None:
-        if self.samples < 1:
-            raise TrainingSetError(f"--samples must be at least 1, got {self.samples}")
+        check_finite("--samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
         if self.sampler not in SAMPLERS:
             raise TrainingSetError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
         if self.metric not in POSE_NORMS:
             raise TrainingSetError(f"unknown metric {self.metric!r}; expected one of {POSE_NORMS}")
-        if self.candidates < 1 or self.chunk < 1:
-            raise TrainingSetError("--candidates and --chunk must be positive")
-        if not self.sigma > 0:
-            raise TrainingSetError(f"--sigma must be positive, got {self.sigma}")
+        check_finite("--candidates", self.candidates, 1, 1_000_000, integer=True, error=TrainingSetError)
+        check_finite("--chunk", self.chunk, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
+        check_finite("--seed", self.seed, 0, 2**62, integer=True, error=TrainingSetError)
+        check_finite("--sigma", self.sigma, 0, 1e6, lo_open=True, error=TrainingSetError)
+        if self.num_chunks > MAX_CHUNKS:
+            raise TrainingSetError(
+                f"--samples {self.samples} in chunks of {self.chunk} are {self.num_chunks} chunks, more than {MAX_CHUNKS}; use a larger --chunk"
+            )
 
     @property
     def num_chunks(self) -> int:
@@ -165,8 +180,6 @@ def build_training_set(
     Under ``torchrun`` every rank must call this with the same arguments; rank 0 writes ``out``
     and returns its path, the other ranks return ``None``.
     """
-    from .knn import PoseIndex  # FAISS is loaded only when labels are built
-
     out = Path(out)
     rank, world, dist = _distributed()
     around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
@@ -213,8 +226,13 @@ def build_training_set(
     settings_file = parts / "settings.json"
     if rank == 0:
         parts.mkdir(parents=True, exist_ok=True)
+        if settings_file.exists() and not any(parts.glob("part-*.npz")):
+            settings_file.unlink()  # nothing built under the old settings: nothing to lose
         if settings_file.exists():
-            previous = json.loads(settings_file.read_text())
+            try:
+                previous = json.loads(settings_file.read_text())
+            except (OSError, ValueError, RecursionError):
+                previous = None
             if previous != meta:
                 raise TrainingSetError(
                     f"{parts} holds parts of a build with other settings or data; delete it to start over"
@@ -226,6 +244,39 @@ def build_training_set(
             _write_json(settings_file, meta)
     if dist is not None:
         dist.barrier()
+
+    try:
+        _label_chunks(source, around, parts, settings, rank, world, progress)
+    except BaseException:
+        if rank == 0 and not any(parts.glob("part-*.npz")):
+            shutil.rmtree(parts, ignore_errors=True)  # nothing built: nothing to resume, nothing to block a rerun
+        raise
+    if dist is not None:
+        dist.barrier()
+    if rank != 0:
+        return None
+    data, centres = source.quaternions, around.quaternions
+    merged = {k: [] for k in _ARRAYS}
+    for c in range(settings.num_chunks):
+        with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
+            for k in _ARRAYS:
+                merged[k].append(part[k])
+    arrays = {k: np.concatenate(v) for k, v in merged.items()}
+    arrays["clean"] = data.numpy()
+    arrays["reference"] = source.reference.numpy()
+    if around is not source:
+        arrays["around"] = centres.numpy()
+    final = {**meta, "sha256": arrays_digest(arrays, meta)}
+    arrays["meta"] = np.array(json.dumps(final))
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    shutil.rmtree(parts)
+    return out
+
+
+def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: BuildSettings, rank: int, world: int, progress: bool) -> None:
+    """Sample and label this rank's chunks that are not in ``parts`` yet, each written atomically."""
+    from .knn import PoseIndex  # FAISS is loaded only when labels are built
 
     data = source.quaternions
     centres = around.quaternions
@@ -249,25 +300,6 @@ def build_training_set(
             with atomic_path(parts / f"part-{c:05d}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
             bar.update(settings.chunk_size(c))
-    if dist is not None:
-        dist.barrier()
-    if rank != 0:
-        return None
-    merged = {k: [] for k in _ARRAYS}
-    for c in range(settings.num_chunks):
-        with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
-            for k in _ARRAYS:
-                merged[k].append(part[k])
-    arrays = {k: np.concatenate(v) for k, v in merged.items()}
-    arrays["clean"] = data.numpy()
-    arrays["reference"] = source.reference.numpy()
-    if around is not source:
-        arrays["around"] = centres.numpy()
-    arrays["meta"] = np.array(json.dumps(meta))
-    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    shutil.rmtree(parts)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -337,6 +369,12 @@ class TrainingSet:
             and isinstance(facts.get("skeleton"), dict) and isinstance(facts.get("provenance"), dict) and "fingerprint" in facts
         ):
             raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
+        if "sha256" in meta and arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta) != meta["sha256"]:
+            raise TrainingSetError(f"{path}: its arrays or metadata were edited (checksum does not match)")
+        try:
+            BuildSettings(**meta["settings"])
+        except (TypeError, ValueError) as exc:
+            raise TrainingSetError(f"{path}: corrupted metadata (settings: {exc})") from None
         numeric = {k: v for k, v in arrays.items() if k != "meta"}
         odd = sorted(k for k, v in numeric.items() if not (np.issubdtype(v.dtype, np.number) or v.dtype == np.bool_))
         if odd:
@@ -361,4 +399,35 @@ class TrainingSet:
         for key in ("clean", "reference", "around"):
             if key in t and not bool(torch.isfinite(t[key]).all()):
                 raise TrainingSetError(f"{path}: NaN or infinite values in {key} (the data poses)")
+        problem = _invariant_problem(t)
+        if problem:
+            raise TrainingSetError(f"{path}: {problem}")
         return cls(meta=meta, **{k: t[k] for k in shapes}, clean=t["clean"], around=t.get("around"))
+
+
+def _invariant_problem(t: Dict[str, torch.Tensor]) -> Optional[str]:
+    """What is wrong with a training set's arrays (shapes already checked), or ``None``."""
+    n, N = t["noisy"].shape[0], t["clean"].shape[0]
+    if n == 0 or N == 0:
+        return f"empty: {n} samples, {N} data poses"
+    for key in ("noisy", "clean", "reference", "around"):
+        if key in t:
+            off = (torch.linalg.vector_norm(t[key].double(), dim=-1) - 1).abs()
+            if off.numel() and float(off.max()) > 1e-3:
+                return f"{key} are not unit quaternions ({int((off > 1e-3).sum())} with | |q| - 1 | > 1e-3)"
+    d = t["joint_distances"]
+    if float(d.min()) < 0 or float(d.max()) > math.pi / 2 + 1e-4:
+        return "joint_distances outside [0, pi/2] (the range of a joint's geodesic distance)"
+    for start in range(0, n, 1 << 16):  # in blocks: bounded memory on large sets
+        rows = slice(start, start + (1 << 16))
+        expected = joint_distance(t["noisy"][rows].double(), t["clean"][t["nearest"][rows].long()].double())
+        if float((expected - d[rows].double()).abs().max()) > 1e-3:
+            return "joint_distances are not the distances from the noisy poses to their nearest data poses (edited?)"
+    M = t["around"].shape[0] if "around" in t else N
+    src = t["source"]
+    if int(src.min()) < -1 or int(src.max()) >= M:
+        return f"source indices outside [-1, {M})"
+    sd = t["source_distance"]
+    if bool((sd[~torch.isnan(sd)] < 0).any()) or bool(torch.isinf(sd).any()):
+        return "source_distance must be non-negative (or NaN for no source)"
+    return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -75,8 +76,21 @@ def test_existing_output_and_foreign_parts_are_refused(poseset_file, tmp_path):
     other = tmp_path / "other.npz"
     _parts(other).mkdir()
     (_parts(other) / "settings.json").write_text('{"format": "something else"}')
+    (_parts(other) / "part-00000.npz").write_bytes(b"a part of that other build")
     with pytest.raises(TrainingSetError, match="other settings"):
         build_training_set(poseset_file, other, settings, progress=False)
+    assert (_parts(other) / "part-00000.npz").read_bytes() == b"a part of that other build"
+
+
+def test_a_parts_folder_without_parts_does_not_block_a_corrected_rerun(poseset_file, tmp_path):
+    """A build that fails before its first chunk leaves nothing behind, and a settings.json with
+    no part beside it (nothing built yet) gives way to the new settings."""
+    out = tmp_path / "train.npz"
+    _parts(out).mkdir()
+    (_parts(out) / "settings.json").write_text('{"format": "something else"}')
+    settings = BuildSettings(samples=50, chunk=50, candidates=10)
+    assert build_training_set(poseset_file, out, settings, progress=False) == out
+    assert not _parts(out).exists() and len(TrainingSet.load(out)) == 50
 
 
 def _cli(*args: str) -> list:
@@ -125,29 +139,66 @@ def test_torchrun_with_two_processes_gives_the_single_process_file(poseset_file,
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--samples", "0"], "--samples must be at least 1"),
-        (["--samples", "10", "--sigma", "-1"], "--sigma must be positive"),
+        (["--samples", "0"], "--samples must be an integer in [1, 100000000], got 0"),
+        (["--samples", "10", "--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
+        (["--samples", "10", "--sigma", "inf"], "--sigma must be a finite number in (0, 1000000], got inf"),
+        (["--samples", str(10**12)], "--samples must be an integer in [1, 100000000]"),
+        (["--samples", str(10**7), "--chunk", "10"], "1000000 chunks, more than 100000; use a larger --chunk"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(poseset_file, tmp_path, capsys, extra, message):
     assert main(["make-training-set", str(poseset_file), "--out", str(tmp_path / "x.npz"), *extra]) == 2
     assert message in capsys.readouterr().err
-    assert not (tmp_path / "x.npz").exists()
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "x.npz.parts").exists()
+
+
+def _without_checksum(arrays):
+    """The arrays as a file written before training sets carried a checksum."""
+    meta = json.loads(str(arrays["meta"]))
+    meta.pop("sha256")
+    return {**arrays, "meta": np.array(json.dumps(meta))}
 
 
 def test_load_rejects_tampered_files(poseset_file, tmp_path):
     out = tmp_path / "train.npz"
     build_training_set(poseset_file, out, BuildSettings(samples=200, chunk=100, candidates=50), progress=False)
-    arrays = _arrays(out)
-    arrays["nearest"] = arrays["nearest"] + 10**6
-    np.savez(tmp_path / "bad.npz", **arrays)
-    with pytest.raises(TrainingSetError, match="nearest indices out of range"):
-        TrainingSet.load(tmp_path / "bad.npz")
-    arrays = _arrays(out)
-    arrays["joint_distances"] = arrays["joint_distances"][:, :3]
-    np.savez(tmp_path / "bad2.npz", **arrays)
-    with pytest.raises(TrainingSetError, match="joint_distances should have shape"):
-        TrainingSet.load(tmp_path / "bad2.npz")
+    assert "sha256" in json.loads(str(_arrays(out)["meta"]))
+    # Any edit of a checksummed file: arrays or metadata.
+    for key, edit in (("noisy", lambda a: a.__setitem__("noisy", a["noisy"] * 5)),
+                      ("joint_distances", lambda a: a.__setitem__("joint_distances", -a["joint_distances"])),
+                      ("meta", lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace('"sigma": 0.78', '"sigma": 0.88'))))):
+        arrays = _arrays(out)
+        edit(arrays)
+        np.savez(tmp_path / f"edited-{key}.npz", **arrays)
+        with pytest.raises(TrainingSetError, match="edited .checksum does not match"):
+            TrainingSet.load(tmp_path / f"edited-{key}.npz")
+    # A file without a checksum (written before there was one) loads when its invariants hold ...
+    np.savez(tmp_path / "legacy.npz", **_without_checksum(_arrays(out)))
+    assert torch.equal(TrainingSet.load(tmp_path / "legacy.npz").labels(), TrainingSet.load(out).labels())
+    # ... and each broken invariant is named.
+    cases = {
+        "nearest": (lambda a: a["nearest"] + 10**6, "nearest indices out of range"),
+        "joint_distances": (lambda a: a["joint_distances"][:, :3], "joint_distances should have shape"),
+        "noisy": (lambda a: a["noisy"] * 5, "noisy are not unit quaternions"),
+    }
+    for key, (edit, message) in cases.items():
+        arrays = _without_checksum(_arrays(out))
+        arrays[key] = edit(arrays)
+        np.savez(tmp_path / "bad.npz", **arrays)
+        with pytest.raises(TrainingSetError, match=message):
+            TrainingSet.load(tmp_path / "bad.npz")
+    arrays = _without_checksum(_arrays(out))
+    for key in ("noisy", "nearest", "joint_distances", "source", "source_distance"):
+        arrays[key] = arrays[key][:0]
+    np.savez(tmp_path / "empty.npz", **arrays)
+    with pytest.raises(TrainingSetError, match="empty: 0 samples"):
+        TrainingSet.load(tmp_path / "empty.npz")
+    for edit, message in ((lambda d: -d, "outside .0, pi/2."), (lambda d: d * 0.5, "not the distances from the noisy poses")):
+        arrays = _without_checksum(_arrays(out))
+        arrays["joint_distances"] = edit(arrays["joint_distances"])
+        np.savez(tmp_path / "bad.npz", **arrays)
+        with pytest.raises(TrainingSetError, match=message):
+            TrainingSet.load(tmp_path / "bad.npz")
     with pytest.raises(TrainingSetError, match="no such training set"):
         TrainingSet.load(tmp_path / "none.npz")
 

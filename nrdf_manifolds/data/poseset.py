@@ -6,7 +6,7 @@ carrying the global orientation and its fixed ancestors, see
 ``(N, K, 4)`` float32 ``(w, x, y, z)``, plus the skeleton, joint names, clip and frame of every
 pose, the frame rate and the split.
 
-Re-centring (DESIGN.md section 3a): with per-joint reference rotations :math:`r_j` (the Karcher
+Re-centring: with per-joint reference rotations :math:`r_j` (the Karcher
 mean of joint ``j`` over the set), the stored rotations are :math:`q'_j = \bar r_j \otimes q_j`.
 Left multiplication is an isometry, :math:`d(\bar r q, \bar r p) = d(q, p)`, so every distance and
 label is unchanged, while the data moves from the cut locus (raw BVH rotations reach 180 degrees)
@@ -14,13 +14,17 @@ to small angles. The references are stored in the set; :meth:`PoseSet.local_quat
 the re-centring.
 
 Files are ``.npz`` archives read with ``allow_pickle=False`` (metadata as a JSON string),
-written atomically and validated on load.
+written atomically and validated on load: a SHA-256 over the arrays and the metadata
+(``meta["sha256"]``, :func:`~nrdf_manifolds.io.arrays_digest`) refuses an edited file, and the
+invariants of :class:`PoseSet` (unit quaternions, an identity reference unless re-centred, clip
+and frame indices in range, a sane frame rate) are checked.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import numbers
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,7 +36,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..errors import PoseSetError
-from ..io import atomic_path, read_npz, read_npz_meta
+from ..io import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
 from ..math.sphere import sphere_exp, sphere_log
@@ -45,6 +49,8 @@ PathLike = Union[str, os.PathLike]
 _FORMAT = "nrdf_manifolds.PoseSet"
 _FORMAT_VERSION = 1
 _ASSET_DIR = Path(__file__).resolve().parents[1] / "assets"
+#: Highest frame rate a pose set (and ``nrdf prepare --fps``) accepts.
+MAX_FPS = 10_000.0
 #: Shipped pose sets, by name (see ``nrdf_manifolds/assets/README.md`` for how they were made).
 ASSETS: Tuple[str, ...] = ("body-train", "body-val", "body-test", "hand-train", "hand-val")
 
@@ -144,6 +150,8 @@ class PoseSet:
         object.__setattr__(self, "clips", tuple(self.clips))
         object.__setattr__(self, "clip_ids", np.asarray(self.clip_ids, dtype=np.int32))
         object.__setattr__(self, "frame_ids", np.asarray(self.frame_ids, dtype=np.int32))
+        if isinstance(self.fps, numbers.Real) and not isinstance(self.fps, bool):
+            object.__setattr__(self, "fps", float(self.fps))
         problem = self._problem()
         if problem:
             raise PoseSetError(problem)
@@ -151,6 +159,8 @@ class PoseSet:
     # ------------------------------------------------------------------ validation
     def _problem(self) -> Optional[str]:
         q, K = self.quaternions, len(self.joint_names)
+        if K == 0:
+            return "no joints: a pose set needs at least one prior joint"
         if q.dim() != 3 or q.shape[1:] != (K, 4):
             return f"quaternions should have shape (N, K={K}, 4), got {tuple(q.shape)}"
         if not bool(torch.isfinite(q).all()):
@@ -163,6 +173,12 @@ class PoseSet:
             K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3
         ):
             return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(self.reference.shape)}"
+        if not bool(torch.isfinite(ref).all()):
+            return "reference contains NaN or infinite values"
+        if not self.recentered and float((ref[:, 0].abs() - 1).abs().max()) > 1e-6:
+            # What a flipped "recentered" flag looks like: the stored rotations would be taken
+            # for BVH rotations and the references never applied.
+            return "reference is not the identity but the set is not re-centred (edited metadata?)"
         missing = [n for n in self.joint_names if n not in self.skeleton.names]
         if missing:
             return f"joint_names not in the skeleton: {missing}"
@@ -173,10 +189,14 @@ class PoseSet:
             return f"clip_ids and frame_ids should have shape ({N},), got {self.clip_ids.shape} and {self.frame_ids.shape}"
         if N and (self.clip_ids.min() < 0 or self.clip_ids.max() >= len(self.clips)):
             return f"clip_ids must index the {len(self.clips)} clips"
+        if N and self.frame_ids.min() < 0:
+            return "frame_ids must be non-negative"
+        if not all(isinstance(c, str) for c in self.clips) or not isinstance(self.split, str):
+            return "clips and split must be strings"
         if self.display_rotation.shape != (4,) or abs(float(self.display_rotation.norm()) - 1) > 1e-3:
             return f"display_rotation should be one unit quaternion (4,), got shape {tuple(self.display_rotation.shape)}"
-        if not self.fps > 0:
-            return f"fps must be positive, got {self.fps}"
+        if not isinstance(self.fps, float) or not 0 < self.fps <= MAX_FPS:
+            return f"fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}"
         return None
 
     # ------------------------------------------------------------------ views
@@ -334,10 +354,20 @@ class PoseSet:
                     f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set"
                 )
         names = list(joint_names) if joint_names is not None else first.prior_joints()
+        if not names:
+            raise PoseSetError(
+                f"{motions[0].path or 'the clip'}: the skeleton has no joint below {first.orientation_joint or 'its root'}: "
+                "nothing for a pose prior (a prior models the joints below the global orientation)"
+            )
+        for m in motions:
+            if m.num_frames == 0:
+                raise PoseSetError(f"{m.path or 'a clip'}: no frames (Frames: 0)")
         fixed = first.ancestors(first.orientation_joint) if first.orientation_joint else []
         skeleton = first.drop(fixed) if fixed else first
         idx = first.indices(names)
-        fps = float(fps or motions[0].fps)
+        fps = float(motions[0].fps if fps is None else fps)
+        if not 0 < fps <= MAX_FPS:  # NaN too: every comparison with NaN is False
+            raise PoseSetError(f"fps must be a number in (0, {MAX_FPS:g}], got {fps:g}")
         clips = (
             list(clip_names)
             if clip_names is not None
@@ -408,8 +438,9 @@ class PoseSet:
             "clip_ids": self.clip_ids,
             "frame_ids": self.frame_ids,
             "display_rotation": self.display_rotation.numpy(),
-            "meta": np.array(json.dumps(meta)),
         }
+        meta["sha256"] = arrays_digest(arrays, meta)
+        arrays["meta"] = np.array(json.dumps(meta))
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
         return path
@@ -424,6 +455,12 @@ class PoseSet:
             raise PoseSetError(f"{path}: not a pose set (format {meta.get('format')!r})")
         if meta.get("version") != _FORMAT_VERSION:
             raise PoseSetError(f"{path}: unsupported pose set version {meta.get('version')!r}")
+        if "sha256" not in meta:
+            raise PoseSetError(f"{path}: no checksum (written by an older nrdf-manifolds, or edited); prepare it again with nrdf prepare")
+        if arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta) != meta["sha256"]:
+            raise PoseSetError(f"{path}: its arrays or metadata were edited (checksum does not match)")
+        if arrays["quaternions"].ndim != 3 or arrays["quaternions"].shape[0] == 0:
+            raise PoseSetError(f"{path}: holds no poses")
         try:
             return cls(
                 quaternions=torch.from_numpy(arrays["quaternions"]),
@@ -432,7 +469,7 @@ class PoseSet:
                 clips=tuple(meta["clips"]),
                 clip_ids=arrays["clip_ids"],
                 frame_ids=arrays["frame_ids"],
-                fps=float(meta["fps"]),
+                fps=meta["fps"],
                 split=str(meta["split"]),
                 reference=torch.from_numpy(arrays["reference"]),
                 recentered=bool(meta["recentered"]),

@@ -20,6 +20,7 @@ from nrdf_manifolds.data.poseset import (
     select_joints,
 )
 from nrdf_manifolds.errors import PoseSetError
+from nrdf_manifolds.io import arrays_digest
 from nrdf_manifolds.math import joint_distance, pose_distance
 
 CLIPS = Path(__file__).resolve().parent / "clips"
@@ -96,11 +97,21 @@ def test_save_load_round_trip(body, tmp_path):
         assert all(data[k].dtype != object for k in data.files)
 
 
-def _edit(path: Path, out: Path, **changes) -> Path:
+def _edit(path: Path, out: Path, rehash: bool = True, **changes) -> Path:
+    """A copy of a pose set file with arrays changed; ``rehash`` recomputes its checksum (an edit
+    by a tool that knows the format), so that what remains to refuse it are the invariants."""
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     for key, fn in changes.items():
         arrays[key] = fn(arrays[key])
+    if rehash:
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except ValueError:
+            meta = None  # the edit broke the JSON: nothing to rehash
+        if isinstance(meta, dict):
+            meta["sha256"] = arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta)
+            arrays["meta"] = np.array(json.dumps(meta))
     np.savez(out, **arrays)
     return out
 
@@ -120,9 +131,31 @@ def _edit(path: Path, out: Path, **changes) -> Path:
 )
 def test_edited_files_are_rejected_with_a_clear_error(body, tmp_path, edit, message):
     good = body.save(tmp_path / "good.npz")
+    # metadata that is not a pose set's is refused before its checksum is looked at
+    first = message if message in ("corrupted metadata", "not a pose set") else "edited .checksum does not match"
+    with pytest.raises(PoseSetError, match=first):
+        PoseSet.load(_edit(good, tmp_path / "edited.npz", rehash=False, **edit))
     bad = _edit(good, tmp_path / "bad.npz", **edit)
     with pytest.raises(PoseSetError, match=message):
         PoseSet.load(bad)
+
+
+def _flip_recentered(m):
+    return np.array(str(m).replace('"recentered": true', '"recentered": false'))
+
+
+def test_a_flipped_recentered_flag_or_a_missing_checksum_is_refused(body, tmp_path):
+    """Issue 14, item 5: with ``recentered`` flipped, the stored rotations would be read as BVH
+    rotations (every pose drawn and projected wrong)."""
+    good = body.recenter().save(tmp_path / "good.npz")
+    with pytest.raises(PoseSetError, match="edited .checksum does not match"):
+        PoseSet.load(_edit(good, tmp_path / "flipped.npz", rehash=False, meta=_flip_recentered))
+    with pytest.raises(PoseSetError, match="reference is not the identity but the set is not re-centred"):
+        PoseSet.load(_edit(good, tmp_path / "flipped-rehashed.npz", meta=_flip_recentered))
+    no_sum = _edit(good, tmp_path / "old.npz", rehash=False, meta=lambda m: np.array(json.dumps({k: v for k, v in json.loads(str(m)).items() if k != "sha256"})))
+    with pytest.raises(PoseSetError, match="no checksum"):
+        PoseSet.load(no_sum)
+    assert PoseSet.load(good).recentered
 
 
 def test_truncated_missing_and_foreign_files(body, tmp_path):
