@@ -14,7 +14,7 @@ from typing import Optional, Type, Union
 
 from .errors import SettingError
 
-__all__ = ["check_finite"]
+__all__ = ["check_device", "check_finite"]
 
 Number = Union[int, float]
 
@@ -73,3 +73,21 @@ def check_finite(
     if not ok:
         raise error(f"{name} must be {kind}{bounds}, got {value!r}")
     return number
+
+
+def check_device(device: object, name: str = "device") -> None:
+    """Raise :class:`~nrdf_manifolds.errors.SettingError` for a device torch cannot use here: an
+    unknown name, or ``"cuda"`` on a machine (or a torch build) without CUDA, which torch itself
+    reports as an ``AssertionError`` from deep inside the first tensor it creates."""
+    if device is None:
+        return
+    import torch
+
+    try:
+        dev = torch.device(device)  # type: ignore[arg-type]
+    except (RuntimeError, TypeError) as exc:
+        raise SettingError(f"{name} {device!r} is not a torch device ({exc})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise SettingError(f"{name} {device!r} requested, but CUDA is not available on this machine (use 'cpu')")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise SettingError(f"{name} {device!r} requested, but there are {torch.cuda.device_count()} CUDA devices")

@@ -10,6 +10,9 @@ learning-rate decay. An optional second stage fine-tunes on the normalised
 Every epoch: validation (prediction error on held-out noisy poses binned by their true
 distance, predicted distance of held-out clean poses), a checkpoint with the optimiser and RNG
 state (an interrupted run resumes to the same weights as an uninterrupted one), a loss curve PNG.
+A run whose loss or weights stop being finite stops with an error, the last checkpoint (of the
+last whole epoch) left as it was. While a run writes its output folder it holds a lock on it: a
+second run on the same folder is refused at once instead of overwriting the first one's epochs.
 
     python -m nrdf_manifolds.train TRAIN.npz --out DIR [--val VAL.npz] [--label l2|l1|mean]
     torchrun --nproc_per_node=2 -m nrdf_manifolds.train TRAIN.npz --out DIR ...
@@ -18,6 +21,7 @@ state (an interrupted run resumes to the same weights as an uninterrupted one), 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -31,11 +35,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from .checks import check_device, check_finite
 from .errors import NRDFError
 from .math.quaternion import qmul
 from .math.sphere import project_tangent
 from .model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
-from .model.nrdf import NRDF, NRDFConfig, pose_features
+from .model.nrdf import MAX_WIDTH, NRDF, NRDFConfig, pose_features
 from .training_data import LABELS, TrainingSet
 from .data.skeleton import Skeleton
 
@@ -71,17 +76,33 @@ class TrainSettings:
     finetune_mix: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "decoder", tuple(int(w) for w in self.decoder))
         if self.label not in LABELS:
             raise TrainingError(f"unknown label norm {self.label!r}; expected one of {LABELS}")
-        if self.epochs < 1 or self.batch_size < 1 or self.finetune_epochs < 0:
-            raise TrainingError("epochs and batch size must be positive")
-        if not 0 <= self.clean_fraction <= 1 or self.clean_weight < 0 or self.lr <= 0:
-            raise TrainingError("clean_fraction in [0, 1], clean_weight >= 0 and lr > 0 are required")
-        if self.finetune_mix < 0:
-            raise TrainingError(f"finetune_mix must be >= 0, got {self.finetune_mix}")
-        if self.eikonal_weight < 0 or not 0 < self.eikonal_fraction <= 1:
-            raise TrainingError("eikonal_weight >= 0 and eikonal_fraction in (0, 1] are required")
+
+        def check(name: str, *bounds, **kind):
+            option = {"eikonal_weight": "eikonal", "min_lr": None, "eikonal_fraction": None, "val_samples": None}.get(name, name)
+            label = f"{name} (--{option.replace('_', '-')})" if option else name
+            return check_finite(label, getattr(self, name), *bounds, error=TrainingError, **kind)
+
+        check("epochs", 1, 100_000, integer=True)
+        check("finetune_epochs", 0, 100_000, integer=True)
+        check("batch_size", 1, 10_000_000, integer=True)
+        check("clean_fraction", 0, 1)
+        check("clean_weight", 0)
+        check("lr", 0, lo_open=True)
+        check("min_lr", 0)
+        check("seed", 0, 2**62, integer=True)
+        check("encoder_hidden", 1, MAX_WIDTH, integer=True)
+        check("encoder_out", 1, MAX_WIDTH, integer=True)
+        check("val_samples", 1, integer=True)
+        check("eikonal_weight", 0)
+        check("eikonal_fraction", 0, 1, lo_open=True)
+        check("finetune_mix", 0, 1000)
+        if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
+            raise TrainingError(f"decoder (--decoder) must list 1 to 64 hidden widths, got {self.decoder!r}")
+        object.__setattr__(
+            self, "decoder", tuple(check_finite("decoder widths (--decoder)", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
+        )
         if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
             raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")
 
@@ -217,8 +238,10 @@ def train(
     Returns the trained model on rank 0 (``None`` on other ranks under torchrun).
     """
     out = Path(out)
-    if device == "cuda" and not torch.cuda.is_available():
-        raise TrainingError("--device cuda requested but CUDA is not available")
+    try:
+        check_device(device, "--device")
+    except NRDFError as exc:
+        raise TrainingError(str(exc)) from None
     rank, world, dist = _distributed(device)
     if world > 1 and settings.eikonal_weight > 0:
         # DDP's gradient hooks do not cover the double back-propagation of the eikonal term.
@@ -265,6 +288,37 @@ def train(
     model = NRDF(config).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed + 1)
+    with _locked(out) if rank == 0 else contextlib.nullcontext():
+        return _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress)
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Hold an exclusive lock on the output folder (``flock`` on the folder itself, so no lock
+    file is left behind) while a run writes it; a folder this created and left empty is removed
+    again (a run that failed before its first checkpoint leaves nothing)."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): no lock
+        yield
+        return
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise TrainingError(f"{out} is being written by another nrdf train (it holds the folder's lock); wait for it or choose another --out") from None
+        yield
+    finally:
+        os.close(fd)
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+
+
+def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress) -> Optional[NRDF]:
+    """The body of :func:`train` once its inputs are loaded and the output folder is locked."""
     history: List[Dict[str, Any]] = []
     start_epoch = 0
 
@@ -359,6 +413,8 @@ def train(
             if settings.eikonal_weight > 0:
                 n_eik = max(1, int(round(xb.shape[0] * settings.eikonal_fraction)))
                 loss = loss + settings.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)
+            if not bool(torch.isfinite(loss)):
+                raise _diverged(out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss)}", history)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -372,6 +428,8 @@ def train(
             "seconds": time.perf_counter() - started,
             "samples_per_second": x_all.shape[0] * (1 + settings.clean_fraction) / max(time.perf_counter() - started, 1e-9),
         }
+        if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
+            raise _diverged(out, f"epoch {epoch + 1}: the weights are no longer finite", history)
         if rank == 0:
             if vs is not None:
                 record["val"] = evaluate(model, val_noisy.to(dev), val_labels.to(dev), val_clean.to(dev))
@@ -396,6 +454,11 @@ def train(
     return model.cpu().eval()
 
 
+def _diverged(out: Path, what: str, history: List[Dict[str, Any]]) -> TrainingError:
+    kept = f"{out} keeps the checkpoint of epoch {len(history)}" if history else "no checkpoint was written"
+    return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower --lr)")
+
+
 # ---------------------------------------------------------------------------- command line
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = TrainSettings()
@@ -403,23 +466,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
     p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
     p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
-    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs)
+    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs, help="epochs of the second stage (with --finetune)")
     p.add_argument(
         "--finetune-mix", type=float, default=d.finetune_mix,
         help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data)",
     )
     p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
-    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
-    p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch")
+    p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
     p.add_argument("--clean-weight", type=float, default=d.clean_weight, help="weight of the mean prediction on clean poses")
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden)
-    p.add_argument("--encoder-out", type=int, default=d.encoder_out)
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate at the start of the cosine decay")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the initial weights and the batches")
+    p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden, help="hidden width of each joint's encoder")
+    p.add_argument("--encoder-out", type=int, default=d.encoder_out, help="code width of each joint's encoder")
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
     p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 

@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from ._version import __version__
-from .data.poseset import ASSETS, PoseSet
+from .data.poseset import PoseSet, load_pose_set
 from .checks import check_finite
 from .errors import NRDFError, PoseSetError
 from .io import arrays_digest, atomic_path, read_npz, read_npz_meta
@@ -99,14 +99,6 @@ class BuildSettings:
 
     def chunk_size(self, c: int) -> int:
         return min(self.chunk, self.samples - c * self.chunk)
-
-
-def load_pose_set(name_or_path: Union[str, os.PathLike]) -> PoseSet:
-    """A pose set from a file, or a shipped one by name (``"body-train"`` ...)."""
-    path = Path(name_or_path)
-    if not path.exists() and str(name_or_path) in ASSETS:
-        return PoseSet.from_asset(str(name_or_path))
-    return PoseSet.load(path)
 
 
 def _fingerprint(poses: PoseSet) -> str:

@@ -8,6 +8,11 @@ must exist and be writable.
 Read-only is judged by ``os.access`` and also by the folder's permission bits: ``root`` may write
 into a folder without write bits, yet a folder marked read-only (``chmod a-w``) should be refused
 for everyone, and before an hour of training rather than at its first checkpoint.
+
+An output that is one of the command's inputs (the same file, however it is named: a symlink or a
+hard link included) is refused unless ``--overwrite``: the input would be replaced by the output
+(a BVH clip by a pose set, 400 poses by 2). The output's format follows its extension; a name
+with another one is refused (:func:`check_suffix`).
 """
 
 from __future__ import annotations
@@ -15,11 +20,11 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
-from typing import Optional, Union
+from typing import Iterable, Optional, Sequence, Union
 
 from ..errors import NRDFError
 
-__all__ = ["OutputPathError", "check_output_file", "check_output_folder"]
+__all__ = ["OutputPathError", "check_not_input", "check_output_file", "check_output_folder", "check_suffix"]
 
 
 class OutputPathError(NRDFError, ValueError):
@@ -65,3 +70,36 @@ def check_output_folder(path: Union[str, os.PathLike], what: str = "--out") -> N
         problem = _folder_problem(_parent(path))
     if problem:
         raise OutputPathError(f"{what} {path}: {problem}")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_not_input(
+    out: Union[None, str, os.PathLike],
+    inputs: Iterable[Union[None, str, os.PathLike]],
+    overwrite: bool = False,
+    what: str = "--out",
+) -> None:
+    """Refuse an output path that is the same file as one of ``inputs`` (``None`` entries are
+    skipped), unless ``overwrite``."""
+    if out is None or overwrite:
+        return
+    out = Path(out)
+    for given in inputs:
+        if given is not None and _same_file(out, Path(given)):
+            raise OutputPathError(f"{what} {out} is the input {given}; writing it would replace the input (pass --overwrite to do so)")
+
+
+def check_suffix(path: Union[None, str, os.PathLike], suffixes: Sequence[str], what: str, kind: str) -> None:
+    """Refuse an output path whose extension is not one of ``suffixes`` (``kind`` names the
+    format, e.g. ``"a pose set"``): the format follows the extension."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise OutputPathError(f"{what} {path}: {kind} is written, use a {' or '.join(suffixes)} name")

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
-from ..errors import NRDFError
+from ..checks import check_finite
+from ._help import HelpFormatter
 from ._paths import check_output_folder
 
 
@@ -27,6 +28,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
             "RDFGrad and with Euclidean SGD + renormalisation, generate poses, complete one pose from "
             "its wrists and ankles (IK), print a results table and write PNGs."
         ),
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("nrdf-demo"), help="folder for the PNGs and results.json (created; files in it are replaced)")
     p.add_argument("--poses", type=int, default=64, help="held-out poses to corrupt and denoise")
@@ -40,23 +42,20 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    for name in ("poses", "generate", "hypotheses", "max_steps"):
-        if getattr(args, name) < 1:
-            raise NRDFError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-    if not args.sigma > 0:
-        raise NRDFError(f"--sigma must be positive, got {args.sigma}")
+    for name, most in (("poses", 10_000), ("generate", 10_000), ("hypotheses", 1000), ("max_steps", 1_000_000)):
+        check_finite(f"--{name.replace('_', '-')}", getattr(args, name), 1, most, integer=True)
+    check_finite("--sigma", args.sigma, 0, 1e6, lo_open=True)
+    check_finite("--seed", args.seed, 0, 2**62, integer=True)
     check_output_folder(args.out)
 
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
-    import json
-
     import torch
     from tqdm import tqdm
 
     from ..data import PoseSet
-    from ..io import atomic_path
+    from ..io import write_json
     from ..knn import exact_search
     from ..math import pose_distance, qmul
     from ..metrics import positions_cm
@@ -151,8 +150,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     written = _plots(args.out, skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
     summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings}
-    with atomic_path(args.out / "results.json") as tmp:
-        Path(tmp).write_text(json.dumps(summary, indent=1))
+    write_json(args.out / "results.json", summary)  # NaN cells (not applicable) as null: strict JSON
     stages.update()
     stages.close()
 

@@ -6,8 +6,14 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from ..checks import check_finite
 from ..errors import NRDFError
-from ._paths import check_output_file
+from ._help import HelpFormatter
+from ._paths import check_not_input, check_output_file, check_suffix
+
+#: Poses per projection call for the pymanopt methods, which solve one problem per pose: the
+#: progress bar then moves every few poses rather than once per batch.
+_PYMANOPT_BATCH = 8
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -19,21 +25,23 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         description=(
             "Project every pose of INPUT onto the prior's zero set. A BVH input is written back as a "
             "copy of the file with the prior's joints replaced (root motion and other joints untouched); "
-            "a pose set input is written as a pose set."
+            "a pose set input is written as a pose set (--out takes the input's extension)."
         ),
+        formatter_class=HelpFormatter,
     )
     p.add_argument("input", type=Path, help="BVH file or pose set (.npz)")
     p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
-    p.add_argument("--out", type=Path, required=True, help="output file (same kind as the input)")
-    p.add_argument("--method", choices=METHODS, default="rdfgrad")
-    p.add_argument("--step", choices=("rdfgrad", "polyak"), default="polyak", help="RDFGrad step: Eq. 8 or the Polyak step f g/|g|^2 (default; robust when |grad f| != 1)")
-    p.add_argument("--alpha", type=float, default=1.0, help="step scale (rdfgrad, sgd-renorm)")
-    p.add_argument("--max-steps", type=int, default=100)
-    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    p.add_argument("--out", type=Path, required=True, help="output file, of the input's kind: .bvh for a BVH input, .npz for a pose set")
+    p.add_argument("--overwrite", action="store_true", help="allow --out to be the input file")
+    p.add_argument("--method", choices=METHODS, default="rdfgrad", help="projection: RDFGrad or a baseline solver")
+    p.add_argument("--step", choices=("rdfgrad", "polyak"), default="polyak", help="RDFGrad step: Eq. 8 or the Polyak step f g/|g|^2 (robust when |grad f| != 1)")
+    p.add_argument("--alpha", type=float, default=1.0, help="step scale (rdfgrad, sgd-renorm), > 0")
+    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most, >= 1")
+    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this, >= 0")
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
-    p.add_argument("--batch", type=int, default=1024, help="poses per projection batch")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--batch", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
 
@@ -49,35 +57,48 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..data import PoseSet, load_bvh, write_bvh
+    from ..data.bvh import check_rotation_channels
     from ..math.quaternion import canonicalize, qconj, qmul
     from ..project import project
 
+    check_finite("--alpha", args.alpha, 0, lo_open=True)
+    check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)
+    check_finite("--tol", args.tol, 0)
+    check_finite("--batch", args.batch, 1, 1_000_000, integer=True)
+    is_bvh = args.input.suffix.lower() == ".bvh"
+    check_suffix(args.out, (".bvh",) if is_bvh else (".npz",), "--out", "a BVH clip" if is_bvh else "a pose set")
     check_output_file(args.out)
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: no such input file")
+    check_not_input(args.out, [args.input], args.overwrite)
     model = _load_model(args.model)
-    is_bvh = args.input.suffix.lower() == ".bvh"
     if is_bvh:
         source = load_bvh(args.input)
         missing = [n for n in model.joint_names if n not in source.skeleton.names]
         if missing:
             raise NRDFError(f"{args.input}: the skeleton lacks the prior's joints {missing[:5]}")
+        check_rotation_channels(source, model.joint_names)  # before an hour of projection, not after
     else:
         source = PoseSet.load(args.input)
         model.check_joints(source.joint_names, what=str(args.input))
     poses = model.select(source)
+    if poses.shape[0] == 0:
+        raise NRDFError(f"{args.input}: no poses to denoise")
     options = {"alpha": args.alpha}
     if args.method == "rdfgrad":
         options["step"] = args.step
+    size = min(args.batch, _PYMANOPT_BATCH) if args.method.startswith("pymanopt") else args.batch
     out, before, after, steps = [], [], [], []
-    for start in tqdm(range(0, poses.shape[0], args.batch), desc="denoising", unit="batch", disable=args.quiet):
-        batch = poses[start : start + args.batch]
-        with torch.no_grad():
-            before.append(model(batch))
-        result = project(model, batch, method=args.method, max_steps=args.max_steps, tol=args.tol, keep_best=args.keep_best, **options)
-        out.append(result.poses.float())
-        after.append(result.distances.float())
-        steps.append(result.steps)
+    with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=args.quiet, leave=False) as bar:
+        for start in range(0, poses.shape[0], size):
+            batch = poses[start : start + size]
+            with torch.no_grad():
+                before.append(model(batch))
+            result = project(model, batch, method=args.method, max_steps=args.max_steps, tol=args.tol, keep_best=args.keep_best, **options)
+            out.append(result.poses.float())
+            after.append(result.distances.float())
+            steps.append(result.steps)
+            bar.update(batch.shape[0])
     projected = torch.cat(out)
     if is_bvh:
         write_bvh(source, args.out, quaternions=projected, joints=list(model.joint_names))

@@ -26,42 +26,64 @@ the stop was reached, the iterations and the prior's value. ``--png`` also draws
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Optional, Tuple
 
 import numpy as np
 
+from ..checks import check_finite
 from ..errors import NRDFError
-from ._paths import check_output_file
+from ..io import loads_json, read_text_bounded
+from ._help import HelpFormatter
+from ._paths import check_not_input, check_output_file, check_suffix
+
+_FORMATS = """Observation formats (--observed), positions in the skeleton's units (cm for the body,
+about 10 cm per unit for the hand), for the joints of the model's skeleton in its order
+(nrdf ik --model body --list-joints):
+
+* .npz: 'positions' (J, 3) float for every skeleton joint and 'visible' (J,) bool; optionally
+  'joint_names' (J,) str to check the order. Rows of invisible joints are ignored (NaN allowed).
+* .json: {"positions": {"Hand_L": [x, y, z], ...}} (the named joints are the visible ones), or
+  {"positions": [[x, y, z], ...], "visible": [true, ...]} in skeleton order (null rows allowed
+  for invisible joints).
+* .bvh with --frame F: the joint positions of that frame of a clip on the model's skeleton;
+  --setting then says which joints stay visible and --png draws the true pose in grey.
+
+The output (--out, .npz) is a pose set of one pose per hypothesis (nrdf show draws it); its
+provenance "ik" records each hypothesis' root position and rotation, visible-joint MPJPE (cm),
+convergence, iterations and prior value."""
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser(
         "ik",
         help="complete poses from partial joint positions (IK with a prior)",
+        usage="%(prog)s --observed FILE --out HYPOTHESES.npz [options]\n       %(prog)s --list-joints [--model MODEL]",
         description=(
             "Solve inverse kinematics from the observed joint positions of --observed (npz, json, or a BVH "
             "frame) with the prior as a loss term (paper Sec. 5.3): several diverse hypotheses, each "
-            "stopping once the visible joints are within --stop-cm. See the module documentation for "
-            "the input formats."
+            "stopping once the visible joints are within --stop-cm."
         ),
+        epilog=_FORMATS,
+        formatter_class=HelpFormatter,
     )
+    needed = p.add_argument_group("required (unless --list-joints)")
+    needed.add_argument("--observed", type=Path, help="observations: .npz, .json or .bvh (with --frame); formats below")
+    needed.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
     p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
-    p.add_argument("--observed", type=Path, help="observations: .npz, .json or .bvh (with --frame)")
-    p.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
     p.add_argument("--frame", type=int, default=None, help="frame of a BVH input (0-based)")
     from ..tasks.ik import SETTING_DESCRIPTIONS
 
     settings = "; ".join(f"{k}: {v}" for k, v in SETTING_DESCRIPTIONS.items() if k != "all")
-    p.add_argument("--setting", default=None, help=f"hide joints by a named setting ({settings})")
-    p.add_argument("--hypotheses", type=int, default=8, help="number of solutions (default 8)")
-    p.add_argument("--prior", choices=("nrdf", "none"), default="nrdf", help="nrdf: the model with RDFGrad (default); none: no prior")
-    p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration (default 1: a full projection after each data step)")
-    p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm, default 3)")
-    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most (default 1000)")
+    p.add_argument("--setting", default=None, help=f"hide joints by a named setting ({settings}); default: every joint the input has")
+    p.add_argument("--hypotheses", type=int, default=8, help="number of solutions")
+    p.add_argument("--prior", choices=("nrdf", "none"), default="nrdf", help="nrdf: the model with RDFGrad; none: no prior")
+    p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
+    p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
+    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
+    p.add_argument("--overwrite", action="store_true", help="allow --out or --png to be the --observed file")
     p.add_argument("--list-joints", action="store_true", help="print the skeleton's joints in order and exit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -89,10 +111,7 @@ def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarra
 
 
 def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
-    try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise NRDFError(f"{path}: not valid JSON ({exc})") from None
+    data = loads_json(read_text_bounded(path, NRDFError), NRDFError, str(path))
     if not isinstance(data, dict) or "positions" not in data:
         raise NRDFError(f"{path}: expected an object with 'positions' (see `nrdf ik --help`)")
     J = len(names)
@@ -127,6 +146,8 @@ def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarr
 
 
 def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
+    import torch
+
     from ..data import load_bvh
 
     if frame is None:
@@ -137,9 +158,10 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
     missing = [n for n in skeleton.names if n not in motion.skeleton.names]
     if missing:
         raise NRDFError(f"{path}: the clip lacks the model's joints {missing[:5]}")
-    # The file's own forward kinematics; the joints the model's skeleton drops (Bandai's fixed
-    # joint_Root) carry no rotation or translation, so the remaining positions are unchanged.
-    world = motion.positions()[frame].double().numpy()
+    # The file's own forward kinematics, every joint's translation channels included: a joint the
+    # model's skeleton drops (Bandai's joint_Root, which translates in some clips) moves the
+    # joints below it, and the model's root position absorbs that.
+    world = motion.positions(dtype=torch.float64)[frame].numpy()
     return world[motion.skeleton.indices(skeleton.names)]
 
 
@@ -149,9 +171,23 @@ def run(args: argparse.Namespace) -> int:
     from ..data import PoseSet
     from ..tasks.ik import SETTINGS, solve_ik, visibility_mask
 
-    if not args.list_joints:  # before loading anything: a bad output path fails at once
+    if not args.list_joints:  # before loading anything: a bad option or output path fails at once
+        if args.observed is None or args.out is None:
+            raise NRDFError("--observed and --out are required (or --list-joints)")
+        check_finite("--hypotheses", args.hypotheses, 1, 10_000, integer=True)
+        check_finite("--max-iters", args.max_iters, 0, 1_000_000, integer=True)
+        check_finite("--stop-cm", args.stop_cm, 0)
+        check_finite("--seed", args.seed, 0, 2**62, integer=True)
+        if args.prior_weight is not None:
+            check_finite("--prior-weight", args.prior_weight, 0)
+        if args.frame is not None:
+            check_finite("--frame", args.frame, 0, integer=True)
+        check_suffix(args.out, (".npz",), "--out", "a pose set of the hypotheses")
+        check_suffix(args.png, (".png",), "--png", "a PNG image")
         check_output_file(args.out)
         check_output_file(args.png, "--png")
+        check_not_input(args.out, [args.observed], args.overwrite)
+        check_not_input(args.png, [args.observed], args.overwrite, "--png")
     model = _load_model(args.model)
     skeleton = model.skeleton
     if skeleton is None:
@@ -160,12 +196,6 @@ def run(args: argparse.Namespace) -> int:
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
         return 0
-    if args.observed is None or args.out is None:
-        raise NRDFError("--observed and --out are required")
-    if args.out.suffix.lower() != ".npz":
-        raise NRDFError(f"--out {args.out}: the hypotheses are written as a pose set, use a .npz name")
-    if args.hypotheses < 1 or args.max_iters < 0 or not args.stop_cm >= 0:
-        raise NRDFError("--hypotheses must be >= 1, --max-iters >= 0 and --stop-cm >= 0")
     settings = SETTINGS.get(skeleton.kind, ("all",))
     if args.setting is not None and args.setting not in settings:
         raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(settings)}")

@@ -8,7 +8,8 @@ import time
 from pathlib import Path
 
 from ..sampling import METHODS
-from ._paths import check_output_file
+from ._help import HelpFormatter
+from ._paths import check_not_input, check_output_file, check_suffix
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -21,6 +22,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
             "them with their per-joint distances. Resumes an interrupted run; runs under "
             "torchrun --nproc_per_node=N with the same result."
         ),
+        formatter_class=HelpFormatter,
     )
     p.add_argument("poseset", help="pose set (.npz) or a shipped set's name, e.g. body-train")
     p.add_argument("--out", type=Path, required=True, help="training set to write (.npz)")
@@ -31,19 +33,18 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     )
     p.add_argument("--samples", type=int, required=True, help="number of noisy poses")
     p.add_argument("--sampler", choices=METHODS, default="alg1", help="alg1 (the paper), posendf, flow-matching, gaussian (fine-tuning: normalised N(0, I))")
-    p.add_argument("--sigma", type=float, default=math.pi / 4, help="alg1: scale of the distance distribution (default pi/4)")
+    p.add_argument("--sigma", type=float, default=math.pi / 4, help="alg1: scale of the distance distribution (default pi/4 = 0.785)")
     p.add_argument("--distribution", choices=("halfnormal", "exponential", "uniform"), default="halfnormal", help="alg1: distribution of the distance h")
     p.add_argument("--candidates", type=int, default=1000, help="FAISS candidates re-ranked exactly per query")
     p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file (even one of the inputs)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    check_output_file(args.out)
     # Imported here: FAISS is loaded only by the commands that search.
     from ..training_data import BuildSettings, build_training_set
 
@@ -51,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
         candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk,
     )
+    check_suffix(args.out, (".npz",), "--out", "a training set")
+    check_output_file(args.out)
+    check_not_input(args.out, [args.poseset, *(args.label_set or [])], args.overwrite)
     start = time.perf_counter()
     out = build_training_set(
         args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite

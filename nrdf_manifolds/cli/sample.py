@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..checks import check_finite
 from ..errors import NRDFError
-from ._paths import check_output_file
+from ._help import HelpFormatter
+from ._paths import check_not_input, check_output_file, check_suffix
+
+#: Most poses one command generates (each is a projection; 10**7 body poses are 3 GB).
+MAX_POSES = 10_000_000
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -21,32 +26,34 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
             "(paper Sec. 4.2). The result is a pose set (.npz) of the prior's joints, re-centred by "
             "the prior's reference like the shipped sets; --png also draws some of them."
         ),
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
-    p.add_argument("--n", type=int, default=500, help="number of poses (default 500)")
+    p.add_argument("--n", type=int, default=500, help="number of poses")
     p.add_argument("--out", type=Path, required=True, help="pose set to write (.npz)")
+    p.add_argument("--overwrite", action="store_true", help="allow --out to be the --data file")
     p.add_argument("--png", type=Path, help="also draw the first --png-count poses into this PNG")
-    p.add_argument("--png-count", type=int, default=10, help="poses drawn in the PNG (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--init", choices=INITS, default="data", help="initial poses: Alg. 1 around data poses (default), around the prior's reference, or uniform")
+    p.add_argument("--png-count", type=int, default=10, help="poses drawn in the PNG")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--init", choices=INITS, default="data", help="initial poses: Alg. 1 around data poses, around the prior's reference, or uniform")
     p.add_argument(
         "--data",
         help="pose set (shipped name or .npz) whose poses init=data perturbs; default the shipped prior's training set (body-train, hand-train)",
     )
     p.add_argument("--sigma", type=float, help="Alg. 1 half-normal scale (default pi/4 for data, 2 for reference)")
     p.add_argument("--method", choices=METHODS, default="rdfgrad", help="projection (default rdfgrad with the Polyak step)")
-    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most (default 100)")
-    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this")
+    p.add_argument("--max-steps", type=int, default=100, help="projection steps at most")
+    p.add_argument("--tol", type=float, default=1e-5, help="a pose stops when f changes by less than this, >= 0")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
 
 def _data_set(args: argparse.Namespace):
-    from ..data.poseset import ASSETS, PoseSet
+    from ..data.poseset import PoseSet, load_pose_set
     from ..model.checkpoint import PRETRAINED
 
     if args.data is not None:
-        return PoseSet.from_asset(args.data) if args.data in ASSETS and not Path(args.data).exists() else PoseSet.load(args.data)
+        return load_pose_set(args.data)
     if args.model in PRETRAINED and not Path(args.model).exists():
         return PoseSet.from_asset(f"{args.model}-train")
     if args.init == "data":
@@ -55,8 +62,6 @@ def _data_set(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
-
     import numpy as np
     import torch
 
@@ -66,24 +71,23 @@ def run(args: argparse.Namespace) -> int:
     from .denoise import _load_model
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.
-    if args.n < 1:
-        raise NRDFError(f"--n must be at least 1, got {args.n}")
-    if args.max_steps < 1:
-        raise NRDFError(f"--max-steps must be at least 1, got {args.max_steps}")
-    if args.png_count < 1:
-        raise NRDFError(f"--png-count must be at least 1, got {args.png_count}")
-    if args.sigma is not None and not (math.isfinite(args.sigma) and args.sigma > 0):
-        raise NRDFError(f"--sigma must be a positive number, got {args.sigma}")
+    check_finite("--n", args.n, 1, MAX_POSES, integer=True)
+    check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)
+    check_finite("--tol", args.tol, 0)
+    check_finite("--png-count", args.png_count, 1, 1000, integer=True)
+    check_finite("--seed", args.seed, 0, 2**62, integer=True)
+    if args.sigma is not None:
+        check_finite("--sigma", args.sigma, 0, 1e6, lo_open=True)
     if args.sigma is not None and args.init == "uniform":
         raise NRDFError("--sigma applies to --init data or reference, not uniform")
-    if args.out.suffix.lower() != ".npz":
-        raise NRDFError(f"--out should be a .npz pose set, got {args.out}")
-    if args.png is not None and args.png.suffix.lower() != ".png":
-        raise NRDFError(f"--png should end in .png, got {args.png}")
+    check_suffix(args.out, (".npz",), "--out", "a pose set")
+    check_suffix(args.png, (".png",), "--png", "a PNG image")
     if args.data is not None and args.init != "data":
         raise NRDFError(f"--data is only used with --init data (got --init {args.init})")
     check_output_file(args.out)
     check_output_file(args.png, "--png")
+    check_not_input(args.out, [args.data], args.overwrite)
+    check_not_input(args.png, [args.data], args.overwrite, "--png")
     model = _load_model(args.model)
     if model.skeleton is None:
         raise NRDFError(f"{args.model}: the checkpoint records no skeleton; cannot write a pose set")

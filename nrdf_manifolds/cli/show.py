@@ -5,14 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..data.poseset import PoseSet
+from ..checks import check_finite
+from ..data.poseset import load_pose_set
 from ..errors import PoseSetError
-from ._paths import check_output_file
+from ._help import HelpFormatter
+from ._paths import check_not_input, check_output_file, check_suffix
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
-    p = sub.add_parser("show", help="draw poses of a pose set", description="Draw poses of a pose set as stick figures in a PNG grid.")
-    p.add_argument("poseset", type=Path, help="pose set (.npz)")
+    p = sub.add_parser(
+        "show", help="draw poses of a pose set", description="Draw poses of a pose set as stick figures in a PNG grid.",
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("poseset", help="pose set (.npz) or a shipped set's name (body-train, body-val, body-test, hand-train, hand-val)")
     p.add_argument("--index", type=int, nargs="+", default=[0], help="indices of the poses to draw")
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.add_argument("--columns", type=int, default=5, help="poses per row")
@@ -20,10 +25,15 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_finite("--columns", args.columns, 1, 100, integer=True)
+    if len(args.index) > 1000:
+        raise PoseSetError(f"--index lists {len(args.index)} poses; draw at most 1000 at a time")
+    check_suffix(args.out, (".png",), "--out", "a PNG image")
     check_output_file(args.out)
+    check_not_input(args.out, [args.poseset])
     from ..viz import draw_poses, save_figure
 
-    poses = PoseSet.load(args.poseset)
+    poses = load_pose_set(args.poseset)
     bad = [i for i in args.index if not -len(poses) <= i < len(poses)]
     if bad:
         raise PoseSetError(f"indices {bad} out of range for {len(poses)} poses")

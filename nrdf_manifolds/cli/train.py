@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ._help import HelpFormatter
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
     from ..train import add_arguments
@@ -17,6 +18,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
             "output folder holds the same run). Under torchrun --nproc_per_node=N -m nrdf_manifolds.train "
             "it trains with DistributedDataParallel."
         ),
+        formatter_class=HelpFormatter,
     )
     add_arguments(p)
     p.set_defaults(run=run)

@@ -6,9 +6,11 @@ Conventions
   channels are listed: ``Zrotation Xrotation Yrotation`` is ``R = Rz(z) Rx(x) Ry(y)`` acting on
   column vectors, i.e. ``scipy.spatial.transform.Rotation.from_euler('ZXY', [z, x, y],
   degrees=True)``. Quaternions are returned as ``(w, x, y, z)`` with ``w >= 0``.
-* Position channels *replace* the matching component of the joint's ``OFFSET`` (the reading of
-  Bandai Namco's files, whose ``Hips`` channels hold the absolute translation; adding them to the
-  offset would put the hips twice as high).
+* Position channels *replace* the matching component of the joint's ``OFFSET``, for every joint
+  that has them, as the format defines them (Bandai Namco's files give every joint six channels;
+  their ``Hips`` channels hold the absolute translation, and in some clips the ground marker
+  ``joint_Root`` translates too). :meth:`Motion.positions` is the forward kinematics with these
+  per-frame translations; ``skeleton.forward_kinematics`` alone uses the rest offsets.
 * ``End Site`` blocks are not joints; their offsets go to :attr:`Skeleton.end_sites`.
 
 Why not a PyPI reader: tried on malformed copies of a Bandai clip, ``bvh`` 0.3 silently
@@ -32,10 +34,10 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import BvhError
 from ..io import atomic_path
-from ..math.quaternion import canonicalize
+from ..math.quaternion import canonicalize, qconj, qrotate
 from .skeleton import JointRef, Skeleton
 
-__all__ = ["Motion", "load_bvh", "write_bvh"]
+__all__ = ["Motion", "check_rotation_channels", "load_bvh", "write_bvh"]
 
 PathLike = Union[str, os.PathLike]
 _CHANNELS = {f"{axis}{kind}".lower(): f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation")}
@@ -92,15 +94,45 @@ class Motion:
         """``(F, J, 3)`` float64 local translations: offsets with position channels substituted."""
         return _local_translations(self.skeleton.offsets, self.values, self.channels)
 
-    def positions(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-        """``(F, J, 3)`` world joint positions, the file's own forward kinematics (all channels).
+    def positions(
+        self,
+        quaternions: Optional[torch.Tensor] = None,
+        root_positions: Optional[torch.Tensor] = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """``(F, J, 3)`` world joint positions: forward kinematics with every joint's per-frame
+        translation (its OFFSET with its position channels substituted), as the file defines it.
 
-        Computed in float64 from :attr:`values` (not from the float32 :attr:`quaternions`), then
-        cast to ``dtype``.
+        Args:
+            quaternions: ``(F, J, 4)`` local rotations to use instead of the file's (e.g. a
+                denoised clip); default the file's, computed in float64 from :attr:`values`.
+            root_positions: ``(F, 3)`` world positions of joint :attr:`root_index` (what
+                :attr:`root_positions` holds) to place it at; the joints below it move with it,
+                the others stay. Default the file's.
+            dtype: of the result (the computation is float64).
         """
-        quats = torch.from_numpy(_euler_to_quaternions(self.values, self.channels))
+        if quaternions is None:
+            quats = torch.from_numpy(_euler_to_quaternions(self.values, self.channels))
+        else:
+            quats = torch.as_tensor(quaternions).detach().to(torch.float64)
+            if quats.shape != (self.num_frames, len(self.skeleton), 4):
+                raise ValueError(f"quaternions must have shape {(self.num_frames, len(self.skeleton), 4)}, got {tuple(quats.shape)}")
         translations = torch.from_numpy(self.local_translations())
-        return self.skeleton.forward_kinematics(quats, offsets=translations).to(dtype)
+        world = self.skeleton.forward_kinematics(quats, offsets=translations)
+        if root_positions is not None:
+            target = torch.as_tensor(root_positions).detach().to(torch.float64)
+            if target.shape != (self.num_frames, 3):
+                raise ValueError(f"root_positions must have shape {(self.num_frames, 3)}, got {tuple(target.shape)}")
+            below = torch.tensor(self._subtree(self.root_index))
+            world[:, below] += (target - world[:, self.root_index])[:, None]
+        return world.to(dtype)
+
+    def _subtree(self, joint: int) -> List[int]:
+        inside = [joint]
+        for j, p in enumerate(self.skeleton.parents):
+            if p in inside:  # parents precede children
+                inside.append(j)
+        return inside
 
 
 def _channel_columns(channels: Sequence[Tuple[str, ...]], joint: int) -> Dict[str, int]:
@@ -459,12 +491,16 @@ def write_bvh(
     out_path: PathLike,
     quaternions: Union[None, torch.Tensor, np.ndarray] = None,
     joints: Optional[Sequence[JointRef]] = None,
+    root_positions: Union[None, torch.Tensor, np.ndarray] = None,
 ) -> Path:
-    """Write a copy of a BVH clip with some joints' rotations replaced.
+    """Write a copy of a BVH clip with some joints' rotations (and the root's positions) replaced.
 
-    The header is copied verbatim and every channel not replaced keeps its value (positions
-    included); replaced rotations are written back in each joint's own Euler order, in degrees,
-    rounded to 1e-6 degree. The file is written to a temporary file in the destination folder
+    The header is copied verbatim and every channel not replaced keeps its value (every joint's
+    position channels included, so per-joint translations round-trip exactly); replaced
+    rotations are written back in each joint's own Euler order, in degrees, rounded to 1e-6
+    degree. ``root_positions`` are written into the position channels of
+    :attr:`Motion.root_index` as the local translation that puts it there, so that
+    ``load_bvh(out).root_positions`` gives them back. The file is written to a temporary file in the destination folder
     and moved into place with :func:`os.replace`, so ``out_path`` is never half-written.
 
     Args:
@@ -473,18 +509,23 @@ def write_bvh(
         quaternions: ``(F, K, 4)`` local rotations ``(w, x, y, z)`` (either sign), with ``F``
             the clip's frame count; ``None`` writes the clip unchanged.
         joints: the ``K`` joints (names or indices) the quaternions are for; default all ``J``.
+        root_positions: ``(F, 3)`` world positions of the root joint (the meaning of
+            :attr:`Motion.root_positions`); ``None`` keeps the file's.
 
     Returns:
         ``out_path`` as a :class:`Path`.
 
     Raises:
-        ValueError: wrong shape, non-finite or zero quaternions, or a replaced joint without
-            exactly three rotation channels.
+        ValueError: wrong shape, non-finite or zero quaternions, or (:class:`BvhError`) a replaced
+            joint without exactly three rotation channels, a root without three position
+            channels.
     """
     motion = source if isinstance(source, Motion) else load_bvh(source)
     values = motion.values.copy()
     if quaternions is not None:
         _replace_rotations(motion, values, quaternions, joints)
+    if root_positions is not None:
+        _replace_root_positions(motion, values, root_positions)
     newline = "\r\n" if motion.header.endswith("\r\n") else "\n"
     out_path = Path(out_path)
     with atomic_path(out_path) as tmp:
@@ -494,6 +535,41 @@ def write_bvh(
             # survive exactly.
             f.writelines(" ".join(map(repr, row)) + newline for row in values.tolist())
     return out_path
+
+
+def check_rotation_channels(motion: Motion, joints: Optional[Sequence[JointRef]] = None) -> None:
+    """Raise :class:`BvhError` unless each of ``joints`` (default all) has exactly three rotation
+    channels, which :func:`write_bvh` needs to write an arbitrary rotation into it."""
+    idx = list(range(len(motion.skeleton))) if joints is None else motion.skeleton.indices(joints)
+    for j in idx:
+        count = sum(name.endswith("rotation") for name in motion.channels[j])
+        if count != 3:
+            raise BvhError(
+                f"{motion.path or 'clip'}: joint {motion.names[j]!r} has {count} rotation channels; only 3-axis "
+                "Euler channels can hold an arbitrary rotation"
+            )
+
+
+def _replace_root_positions(motion: Motion, values: np.ndarray, root_positions) -> None:
+    target = torch.as_tensor(np.asarray(root_positions, dtype=np.float64))
+    if target.shape != (motion.num_frames, 3) or not bool(torch.isfinite(target).all()):
+        raise ValueError(f"root_positions must be finite, of shape {(motion.num_frames, 3)}, got {tuple(target.shape)}")
+    root = motion.root_index
+    cols = motion.channel_columns(root)
+    names = [f"{axis}position" for axis in "XYZ"]
+    if not all(n in cols for n in names):
+        raise BvhError(f"{motion.path or 'clip'}: the root joint {motion.names[root]!r} has no X/Y/Z position channels to write")
+    parent = motion.skeleton.parents[root]
+    if parent < 0:
+        local = target
+    else:  # the local translation that puts the root at the target, below its (moving) ancestors
+        quats = torch.from_numpy(_euler_to_quaternions(values, motion.channels))
+        world, rot = motion.skeleton.forward_kinematics(
+            quats, offsets=torch.from_numpy(_local_translations(motion.skeleton.offsets, values, motion.channels)), return_rotations=True
+        )
+        local = qrotate(qconj(rot[:, parent]), target - world[:, parent])
+    for k, n in enumerate(names):
+        values[:, cols[n]] = local[:, k].numpy()
 
 
 def _replace_rotations(motion: Motion, values: np.ndarray, quaternions, joints) -> None:
@@ -507,15 +583,11 @@ def _replace_rotations(motion: Motion, values: np.ndarray, quaternions, joints) 
     norms = np.linalg.norm(q, axis=-1)
     if not np.isfinite(q).all() or (norms == 0).any():
         raise ValueError("quaternions must be finite and non-zero")
+    check_rotation_channels(motion, idx)
     if motion.num_frames == 0:
         return
     for k, j in enumerate(idx):
         rot = [(c, name[0]) for name, c in motion.channel_columns(j).items() if name.endswith("rotation")]
-        if len(rot) != 3:
-            raise ValueError(
-                f"joint {motion.names[j]!r} has {len(rot)} rotation channels; only 3-axis "
-                "Euler channels can hold an arbitrary rotation"
-            )
         order = "".join(axis for _, axis in rot)
         with warnings.catch_warnings():
             # Gimbal lock only makes the angle triple non-unique; the rotation is still exact.

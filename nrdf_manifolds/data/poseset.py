@@ -43,7 +43,7 @@ from ..math.sphere import sphere_exp, sphere_log
 from .bvh import Motion, load_bvh
 from .skeleton import Skeleton
 
-__all__ = ["PoseSet", "ASSETS", "resample", "read_splits", "angle_percentiles", "select_joints"]
+__all__ = ["PoseSet", "ASSETS", "MAX_FPS", "load_pose_set", "resample", "read_splits", "angle_percentiles", "select_joints"]
 
 PathLike = Union[str, os.PathLike]
 _FORMAT = "nrdf_manifolds.PoseSet"
@@ -489,6 +489,15 @@ class PoseSet:
         if name not in ASSETS:
             raise PoseSetError(f"unknown pose set asset {name!r}; shipped: {', '.join(ASSETS)}")
         return cls.load(_ASSET_DIR / f"{name}.npz")
+
+
+def load_pose_set(name_or_path: Union[str, os.PathLike]) -> PoseSet:
+    """A pose set from a file, or a shipped one by name (``"body-train"`` ...; a file of that
+    name in the working folder comes first)."""
+    path = Path(name_or_path)
+    if not path.exists() and str(name_or_path) in ASSETS:
+        return PoseSet.from_asset(str(name_or_path))
+    return PoseSet.load(path)
 
 
 def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) -> torch.Tensor:

@@ -20,6 +20,8 @@ from typing import Optional, Tuple
 
 import torch
 
+from ..checks import check_device
+
 __all__ = [
     "IDENTITY",
     "identity",
@@ -55,6 +57,7 @@ def identity(
     *shape: int, dtype: Optional[torch.dtype] = None, device: Optional[torch.device] = None
 ) -> torch.Tensor:
     """Identity quaternions ``(1, 0, 0, 0)`` of shape ``(*shape, 4)``."""
+    check_device(device)
     out = torch.zeros(*shape, 4, dtype=dtype, device=device)
     out[..., 0] = 1
     return out
@@ -266,5 +269,6 @@ def random_quaternion(
 
     A standard normal vector in R^4 divided by its norm is uniform on S^3.
     """
+    check_device(device)
     g = torch.randn(*shape, 4, generator=generator, dtype=dtype, device=device)
     return qnormalize(g)

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from ..checks import check_finite
+from ..checks import check_device, check_finite
 from ..errors import PoseError
 from ..math.quaternion import outer_features, qconj, qmul
 
@@ -207,6 +207,14 @@ class NRDF(nn.Module):
             nn.init.uniform_(w, -1 / math.sqrt(fan_in), 1 / math.sqrt(fan_in))
         nn.init.zeros_(self.enc_b1)
         nn.init.zeros_(self.enc_b2)
+
+    def to(self, *args, **kwargs) -> "NRDF":
+        """``nn.Module.to``, with a clear error for a device this machine lacks (torch raises an
+        ``AssertionError`` for ``"cuda"`` without CUDA)."""
+        for value in (*args, kwargs.get("device")):
+            if isinstance(value, (str, torch.device)):
+                check_device(value)
+        return super().to(*args, **kwargs)
 
     @property
     def joint_names(self) -> Tuple[str, ...]:

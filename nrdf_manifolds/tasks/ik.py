@@ -76,6 +76,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..checks import check_finite
 from ..data.skeleton import Skeleton
 from ..errors import PoseError
 from ..manifolds.product_quaternion import ProductQuaternionExact
@@ -270,8 +271,7 @@ def _resolve_prior(prior: PriorSpec, model: nn.Module, weight: Optional[float]):
             f"decode(z) and latent_dim, or a prior spec; got {type(prior).__name__}"
         )
     if weight is not None:
-        if not weight >= 0:
-            raise ValueError(f"prior_weight must be non-negative, got {weight}")
+        check_finite("prior_weight", weight, 0)
         out = NoPrior() if isinstance(out, NoPrior) else replace(out, weight=float(weight))
     inner = getattr(out, "field", None) or getattr(out, "cost", None) or getattr(out, "vae", None)
     names = getattr(inner, "joint_names", None)
@@ -525,15 +525,14 @@ def solve_ik_batch(
     index = _joint_index(skeleton, names)
     J, K = len(skeleton), len(names)
     obs, vis = _validate(observed, visible, J, skeleton.names)
-    if isinstance(hypotheses, bool) or not isinstance(hypotheses, int) or hypotheses < 1:
-        raise ValueError(f"hypotheses must be a positive int, got {hypotheses!r}")
-    if isinstance(max_iters, bool) or not isinstance(max_iters, int) or max_iters < 0:
-        raise ValueError(f"max_iters must be a non-negative int, got {max_iters!r}")
-    if not stop_mpjpe_cm >= 0 or not lr > 0:
-        raise ValueError(f"stop_mpjpe_cm must be >= 0 and lr > 0, got {stop_mpjpe_cm} and {lr}")
-    unit = float(unit_cm) if unit_cm is not None else skeleton_unit_cm(skeleton)
-    if not unit > 0:
-        raise ValueError(f"unit_cm must be positive, got {unit_cm}")
+    check_finite("hypotheses", hypotheses, 1, integer=True)
+    check_finite("max_iters", max_iters, 0, integer=True)
+    check_finite("stop_mpjpe_cm", stop_mpjpe_cm, 0)
+    check_finite("lr", lr, 0, lo_open=True)  # an infinite or NaN step makes every pose NaN
+    check_finite("stage1_steps", stage1_steps, 0, integer=True)
+    if init_sigma is not None:
+        check_finite("init_sigma", init_sigma, 0, lo_open=True)
+    unit = check_finite("unit_cm", unit_cm, 0, lo_open=True) if unit_cm is not None else skeleton_unit_cm(skeleton)
     spec = _resolve_prior(prior, model, prior_weight)
     if root_rotation is not None:
         root_rotation = torch.as_tensor(root_rotation, dtype=torch.float32)

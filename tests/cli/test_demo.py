@@ -20,7 +20,10 @@ def test_demo_prints_the_table_and_writes_every_png(tmp_path, capsys):
         assert needle in text
     for name in ("denoise.png", "convergence.png", "generated.png", "ik.png", "results.json"):
         assert (out / name).stat().st_size > 0
-    rows = json.loads((out / "results.json").read_text())["rows"]
+    text = (out / "results.json").read_text()
+    # strict JSON: the cells that do not apply are null, not NaN (which other readers reject)
+    rows = json.loads(text, parse_constant=lambda c: pytest.fail(f"results.json holds {c}"))["rows"]
+    assert any(v is None for r in rows for v in r.values())
     denoise = [r for r in rows if r["task"] == "denoise"]
     assert len(denoise) == 2
     for r in denoise:  # projection brings the noisy poses onto the prior's zero set
@@ -29,8 +32,10 @@ def test_demo_prints_the_table_and_writes_every_png(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--poses", "0"], "--poses must be at least 1"),
-    (["--sigma", "-1"], "--sigma must be positive"),
+    (["--poses", "0"], "--poses must be an integer in [1, 10000], got 0"),
+    (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
+    (["--sigma", "nan"], "--sigma must be a finite number in (0, 1000000], got nan"),
+    (["--max-steps", "-1"], "--max-steps must be an integer in [1, 1000000], got -1"),
 ])
 def test_demo_rejects_bad_settings_in_one_line(tmp_path, capsys, argv, message):
     out = tmp_path / "demo"

@@ -33,7 +33,8 @@ import torch
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, pretrained_folder, read_config
+from nrdf_manifolds.io import arrays_digest
+from nrdf_manifolds.model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, config_digest, pretrained_folder, read_config
 from nrdf_manifolds.training_data import BuildSettings, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -56,6 +57,18 @@ def _edit_json(path: Path, edit: Callable[[dict], None]) -> None:
 def _npz_arrays(path: Path) -> Dict[str, np.ndarray]:
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k].copy() for k in data.files}
+
+
+def _rehashed(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+    """Edited arrays with their checksum recomputed (as a tool that knows the format would), so
+    that what refuses them is the check of their content, not the checksum."""
+    meta = json.loads(str(arrays["meta"]))
+    meta["sha256"] = arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta)
+    return {**arrays, "meta": np.array(json.dumps(meta))}
+
+
+def _rehash_config(folder: Path) -> None:
+    _edit_json(folder / CONFIG, lambda c: c.update(config_sha256=config_digest(c)))
 
 
 def _checkpoint_copy(src: Path, dst: Path, tamper: Callable[[Path], None]) -> Path:
@@ -94,7 +107,7 @@ def files(tmp_path_factory) -> Dict[str, Path]:
     arrays = _npz_arrays(f["body.npz"])
     arrays["quaternions"][5, 3] = np.nan
     f["nan.npz"] = d / "nan.npz"
-    np.savez_compressed(f["nan.npz"], **arrays)
+    np.savez_compressed(f["nan.npz"], **_rehashed(arrays))
     f["trunc.npz"] = d / "trunc.npz"
     f["trunc.npz"].write_bytes(f["body.npz"].read_bytes()[:2000])
 
@@ -111,7 +124,7 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         arrays = _npz_arrays(f["train.npz"])
         arrays[key][0, 0, 0] = np.nan
         f[target] = d / target
-        np.savez(f[target], **arrays)
+        np.savez(f[target], **_rehashed(arrays))
     f["trunc-train.npz"] = d / "trunc-train.npz"
     f["trunc-train.npz"].write_bytes(f["train.npz"].read_bytes()[:3000])
 
@@ -121,6 +134,7 @@ def files(tmp_path_factory) -> Dict[str, Path]:
     f["model-other-widths"] = _checkpoint_copy(
         prior, d / "model-other-widths", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(decoder=[64, 32]))
     )
+    f["model-other-widths-rehashed"] = _checkpoint_copy(f["model-other-widths"], d / "model-other-widths-rehashed", _rehash_config)
     f["model-other-joints"] = _checkpoint_copy(
         prior, d / "model-other-joints", lambda m: _edit_json(m / CONFIG, lambda c: c["model"]["joint_names"].pop())
     )
@@ -198,9 +212,10 @@ MODELS = [
     ("model-missing", lambda f: f["body.npz"].parent / "no-such-model", "no such checkpoint"),
     ("model-truncated", lambda f: f["model-truncated"], "does not match"),
     ("model-bad-json", lambda f: f["model-bad-json"], "corrupted"),
-    ("model-other-widths", lambda f: f["model-other-widths"], "do not fit"),
-    ("model-other-joints", lambda f: f["model-other-joints"], "invalid model configuration"),
-    ("model-edited-reference", lambda f: f["model-edited-reference"], "reference differs"),
+    ("model-other-widths", lambda f: f["model-other-widths"], "configuration or skeleton was edited"),
+    ("model-other-widths-rehashed", lambda f: f["model-other-widths-rehashed"], "do not fit"),
+    ("model-other-joints", lambda f: f["model-other-joints"], "configuration or skeleton was edited"),
+    ("model-edited-reference", lambda f: f["model-edited-reference"], "configuration or skeleton was edited"),
 ]
 
 CASES: Dict[Tuple[str, str], Case] = {

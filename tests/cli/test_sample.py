@@ -34,14 +34,16 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--n", "0"], "--n must be at least 1"),
+        (["--n", "0"], "--n must be an integer in [1, 10000000], got 0"),
         (["--max-steps", "0"], "--max-steps"),
-        (["--sigma", "-1"], "--sigma must be a positive"),
+        (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
+        (["--tol", "nan"], "--tol must be a finite number >= 0, got nan"),
+        (["--tol", "-1"], "--tol must be a finite number >= 0, got -1.0"),
         (["--init", "uniform", "--sigma", "1"], "not uniform"),
         (["--init", "reference", "--data", "hand-train"], "only used with --init data"),
         (["--data", "body-train"], "pose set has no joints"),
         (["--model", "/nonexistent/prior"], "no such checkpoint folder"),
-        (["--png", "{dir}/grid.jpg"], "--png should end in .png"),
+        (["--png", "{dir}/grid.jpg"], "a PNG image is written, use a .png name"),
     ],
 )
 def test_bad_arguments_end_with_one_line_and_no_output(tmp_path, capsys, extra, message):
