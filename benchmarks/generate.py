@@ -45,11 +45,13 @@ import torch
 from nrdf_manifolds import metrics
 from nrdf_manifolds.baselines import load_prior
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import generate
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 FID_UNIT = {"body": "m^2", "hand": "cm^2"}
 FID_SCALE = {"body": 0.01, "hand": 1.0}  # positions are in cm; FID of positions * scale
 
@@ -208,7 +210,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--show", type=int, default=5, help="samples per method drawn in the PNG")
-    parser.add_argument("--out-dir", type=Path, default=RESULTS)
+    parser.add_argument("--out-dir", type=Path, default=RESULTS, help="folder for the table, JSON and PNGs (the committed ones: benchmarks/results)")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.n < 2:
         parser.error("--repeats must be >= 1 and --n >= 2")
@@ -246,7 +248,7 @@ def main(argv=None) -> Dict[str, Any]:
         tmp.write_text(text)
     payload = {"settings": {k: str(v) for k, v in vars(args).items()}, "minutes": total / 60, "results": results}
     with atomic_path(args.out_dir / "generate.json") as tmp:
-        tmp.write_text(json.dumps(payload, indent=1))
+        tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return results
 
 

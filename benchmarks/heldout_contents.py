@@ -10,7 +10,7 @@ motions as it trains on, while its error on the training distribution keeps fall
 
     python benchmarks/heldout_contents.py [--samples 100000 500000] [--epochs 12] [--work /tmp/nrdf-heldout]
 
-Writes ``benchmarks/results/heldout_contents.md`` and ``.png``. About 15 minutes of one core
+Writes ``heldout_contents.md``, ``.json`` and ``.png`` to ``benchmark-results/`` (``--out``; the committed ones are in ``benchmarks/results/``). About 15 minutes of one core
 with the defaults (building the 500k set is most of it); everything is cached in ``--work``.
 """
 
@@ -24,12 +24,14 @@ from typing import Any, Dict, List
 import numpy as np
 
 from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.train import TrainSettings, train
 from nrdf_manifolds.training_data import BuildSettings, build_training_set
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 
 
 def content(clip: str) -> str:
@@ -54,7 +56,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--held-out", nargs="+", default=None, help="contents to hold out (default: 3 at random, seed 0)")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-heldout"))
-    parser.add_argument("--out", type=Path, default=RESULTS / "heldout_contents.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "heldout_contents.md", help="the table (.md; .json and .png beside it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -99,7 +101,7 @@ def main(argv=None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         tmp.write_text(table)
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps({"held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}, indent=1))
+        tmp.write_text(json.dumps(json_safe({"held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}), allow_nan=False, indent=1))
     _plot(curves, args.out.with_suffix(".png"))
     return {"held_out": held_out, "curves": curves}
 

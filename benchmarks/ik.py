@@ -30,7 +30,7 @@ against the true pose (cm), stage-2 iterations, and wall time per observation (a
 a setting run as one batch; the time is the batch's divided by the number of observations).
 ``+-`` is a 95% interval over observations (1.96 standard errors).
 
-    python benchmarks/ik.py [--poses 40] [--hypotheses 8] [--hand-poses 40] [--out benchmarks/results/ik.md]
+    python benchmarks/ik.py [--poses 40] [--hypotheses 8] [--hand-poses 40] [--out benchmark-results/ik.md]
 
 About 8 minutes with the defaults on 2 CPU cores.
 """
@@ -48,12 +48,14 @@ import numpy as np
 import torch
 
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, RDFGradPrior, solve_ik_batch, visibility_mask
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 BODY_SETTINGS = ("occluded-arm", "end-effectors", "occluded-legs")
 #: Prior weights, chosen on body-val (12 poses x 8 hypotheses per setting) as the largest of a
 #: grid with which at least 99% of the hypotheses reach the 3 cm stop in every setting
@@ -254,7 +256,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"))
     parser.add_argument("--posendf", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=RESULTS / "ik.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "ik.md", help="the table (.md; .json and .png beside it)")
     parser.add_argument("--render", action="store_true", help="only rewrite OUT from its saved .json (no solving)")
     args = parser.parse_args(argv)
     if args.render:
@@ -291,7 +293,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     summary = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "weights": WEIGHTS,
                "seconds": total, "notes": notes, "cases": cases}
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(summary, indent=1))
+        tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
     text = render(summary, args.out.with_suffix(".png").name)
     with atomic_path(args.out) as tmp:
         tmp.write_text(text)

@@ -33,7 +33,7 @@ import torch
 from tqdm import tqdm
 
 from nrdf_manifolds.data import load_bvh
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.knn import PoseIndex, exact_search
 from nrdf_manifolds.sampling import sample
 
@@ -95,7 +95,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
         help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads next to "
         "another busy process, torch's many small parallel ops stall (measured 20x slower)",
     )
-    parser.add_argument("--out-dir", type=Path, default=REPO / "benchmarks" / "results")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.md and knn.json (the committed ones: benchmarks/results)")
     return parser.parse_args(argv)
 
 
@@ -223,7 +223,7 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict:
     with atomic_path(args.out_dir / "knn.md", suffix=".md") as tmp:
         tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "knn.json", suffix=".json") as tmp:
-        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+        tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload
 
 

@@ -8,7 +8,7 @@ Table 2: steps geoopt's RiemannianSGD (lr 0.05, momentum 0.5, exponential-map st
 the squared distance to a target pose below 1e-3, K = 20, float64, with every rotation of start and
 target within 90, 150 and 179 degrees of the identity; at most 3000 steps. Medians over trials.
 
-    python benchmarks/prop2_vs_exact.py [--trials 5] [--out-dir benchmarks/results]
+    python benchmarks/prop2_vs_exact.py [--trials 5] [--out-dir benchmark-results]
 
 Writes prop2_vs_exact.md, prop2_vs_exact.json and prop2_vs_exact.png (loss curves) to --out-dir.
 """
@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from nrdf_manifolds import ProductQuaternionExact  # noqa: E402
-from nrdf_manifolds.io import atomic_path  # noqa: E402
+from nrdf_manifolds.io import atomic_path, json_safe  # noqa: E402
 from nrdf_manifolds.math import project_tangent, prop2_direction, qexp, qmul, transport_to_identity  # noqa: E402
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
@@ -103,7 +103,7 @@ def main(argv=None) -> Dict[str, object]:
     parser.add_argument("--joints", type=int, default=20)
     parser.add_argument("--tol", type=float, default=1e-3)
     parser.add_argument("--max-steps", type=int, default=3000)
-    parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for the table, JSON and PNG (the committed ones: benchmarks/results)")
     args = parser.parse_args(argv)
 
     cos_rows = cosine_table(args.samples, torch.Generator().manual_seed(0))
@@ -176,7 +176,7 @@ def main(argv=None) -> Dict[str, object]:
     save_figure(fig, args.out_dir / "prop2_vs_exact.png", dpi=120)
     write_atomic(args.out_dir / "prop2_vs_exact.md", table + "\n")
     payload = {"cosine": cos_rows, "convergence": conv_rows, "settings": vars(args) | {"out_dir": str(args.out_dir)}}
-    write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(payload, indent=2, default=str) + "\n")
+    write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(json_safe(payload), allow_nan=False, indent=2, default=str) + "\n")
     print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{md,json,png}}")
     return payload
 

@@ -34,7 +34,9 @@ from nrdf_manifolds.sampling import sample  # noqa: E402
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "benchmarks" / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 SIGMA = math.pi / 4
 SAMPLERS = {
     "Alg. 1, half-normal (sigma pi/4)": ("alg1", {"distribution": "halfnormal", "sigma": SIGMA}),
@@ -61,7 +63,7 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     parser.add_argument("--data-dir", type=Path, default=REPO.parent / "shared" / "data" / "bandai-1")
     parser.add_argument("--clips", type=int, default=0, help="use only the first N train clips (0: all)")
     parser.add_argument("--samples", type=int, default=20000, help="samples per sampler")
-    parser.add_argument("--out", type=Path, default=RESULTS / "sampler_histograms.png")
+    parser.add_argument("--out", type=Path, default=RESULTS / "sampler_histograms.png", help="the PNG to write")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = parser.parse_args(argv)
     if args.threads:

@@ -22,12 +22,14 @@ import numpy as np
 import torch
 
 from nrdf_manifolds import NRDF, PoseSet
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.math import qmul
 from nrdf_manifolds.project import project
 from nrdf_manifolds.sampling import sample
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 METHODS = {
     "RDFGrad Polyak, exact": ("rdfgrad", dict(step="polyak")),
     "RDFGrad Eq. 8, prop2": ("rdfgrad", dict(step="rdfgrad", rgrad="prop2")),
@@ -53,7 +55,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=RESULTS / "throughput.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "throughput.md", help="the table (.md; .json beside it)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -86,7 +88,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         Path(tmp).write_text("\n".join(lines) + "\n")
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        Path(tmp).write_text(json.dumps(rows, indent=1))
+        Path(tmp).write_text(json.dumps(json_safe(rows), allow_nan=False, indent=1))
     print("\n".join(lines))
     return {"rows": rows}
 

@@ -29,7 +29,7 @@ import torch
 
 from nrdf_manifolds.baselines import GMMSettings, VAESettings, fit_gmm, fit_vae
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.io import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 
 NAMES = ("gmm-body", "vae-body", "gmm-hand", "vae-hand", "posendf-body", "posendf-hand")
@@ -103,7 +103,7 @@ def main(argv=None) -> Dict[str, Any]:
             "settings": asdict(settings) if hasattr(settings, "__dataclass_fields__") else settings,
         }
     with atomic_path(summary_path) as tmp:
-        tmp.write_text(json.dumps(summary, indent=1))
+        tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
     return summary
 
 

@@ -480,7 +480,7 @@ class PoseSet:
             )
         except PoseSetError as exc:
             raise PoseSetError(f"{path}: {exc}") from None
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise PoseSetError(f"{path}: malformed pose set: {exc}") from exc
 
     @classmethod

@@ -315,6 +315,8 @@ class Skeleton:
         if not isinstance(quats, torch.Tensor) or quats.ndim < 2 or tuple(quats.shape[-2:]) != (count, 4):
             shape = tuple(quats.shape) if hasattr(quats, "shape") else type(quats).__name__
             raise PoseError(f"quats must be a tensor of shape (..., {count}, 4), got {shape}")
+        if not quats.is_floating_point():
+            raise PoseError(f"quats must be a floating-point tensor, got {quats.dtype} (convert with .float())")
         if len(self.roots) != 1:
             raise PoseError(
                 f"forward_kinematics needs a single root, this skeleton has {len(self.roots)}: "

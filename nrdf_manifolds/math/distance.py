@@ -22,6 +22,7 @@ import torch
 
 from .quaternion import atan2_ratio
 from .sphere import dot
+from .validation import require_float
 
 __all__ = [
     "PoseNorm",
@@ -55,6 +56,7 @@ def joint_distance(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     small angles. At ``q = ±p`` the distance has a cone point; its gradient there is the zero
     subgradient.
     """
+    require_float(("q", q), ("p", p))
     chord = torch.minimum(
         torch.linalg.vector_norm(q - p, dim=-1), torch.linalg.vector_norm(q + p, dim=-1)
     )
@@ -64,6 +66,7 @@ def joint_distance(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
 def joint_distance_squared(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     r"""Per-joint :math:`d(q,p)^2`, shape ``(...)``; smooth (twice differentiable) at ``q = ±p``,
     unlike the square of :func:`joint_distance`, which second-order solvers need."""
+    require_float(("q", q), ("p", p))
     v, c = _sine_cosine(q, p)
     s2 = dot(v, v)
     return (s2 * atan2_ratio(s2, c).square()).squeeze(-1)

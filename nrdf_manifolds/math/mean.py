@@ -19,6 +19,7 @@ import torch
 
 from .quaternion import canonicalize
 from .sphere import sphere_exp, sphere_log
+from .validation import require_float
 
 __all__ = ["chordal_mean", "karcher_mean"]
 
@@ -37,6 +38,7 @@ def chordal_mean(q: torch.Tensor, weights: Optional[torch.Tensor] = None) -> tor
     Returns ``(..., 4)`` with ``w >= 0``: the unit eigenvector of the largest eigenvalue of
     :math:`\\sum_i w_i q_i q_i^\\top`, which maximises :math:`\\sum_i w_i \\langle x, q_i\\rangle^2`.
     """
+    require_float(("q", q))
     if q.shape[0] == 0:
         raise ValueError("chordal_mean needs at least one quaternion")
     w = _weights(q, weights)
@@ -59,6 +61,7 @@ def karcher_mean(
     until the largest step is below ``tol`` (radians) or ``max_iter`` steps; computed in float64
     and returned in ``q``'s dtype, ``w >= 0``.
     """
+    require_float(("q", q))
     w = _weights(q, weights).double()
     work = q.double()
     x = chordal_mean(work, w)

@@ -7,13 +7,14 @@ message that names what was expected and what was found; :func:`validate_pose` r
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import torch
 
 from ..errors import PoseError
 
 __all__ = [
+    "require_float",
     "shape_problem",
     "finite_problem",
     "unit_problem",
@@ -69,6 +70,17 @@ def tangent_problem(
     return None
 
 
+def require_float(*named: Tuple[str, object]) -> None:
+    """Raise :class:`PoseError` unless every ``(name, value)`` is a floating-point tensor: torch's
+    own errors for integer tensors or Python lists ("expected a floating point tensor", "'list'
+    object has no attribute ...") name neither the argument nor the fix. Cheap (no data read)."""
+    for name, x in named:
+        if not isinstance(x, torch.Tensor):
+            raise PoseError(f"`{name}` should be a torch.Tensor of quaternions (..., 4), got {type(x).__name__}")
+        if not x.is_floating_point():
+            raise PoseError(f"`{name}` should be a floating-point tensor, got {x.dtype} (convert with .float())")
+
+
 def validate_pose(
     x: torch.Tensor,
     K: Optional[int] = None,
@@ -78,10 +90,12 @@ def validate_pose(
     atol: float = 1e-4,
     rtol: float = 0.0,
 ) -> torch.Tensor:
-    """Raise :class:`PoseError` unless ``x`` is a finite ``(..., K, 4)`` tensor of unit
-    quaternions (``unit=False`` skips the norm check). Returns ``x`` for chaining."""
+    """Raise :class:`PoseError` unless ``x`` is a finite floating-point ``(..., K, 4)`` tensor of
+    unit quaternions (``unit=False`` skips the norm check). Returns ``x`` for chaining."""
     if not isinstance(x, torch.Tensor):
         raise PoseError(f"`{name}` should be a torch.Tensor of shape {_expected(K)}, got {type(x).__name__}")
+    if not x.is_floating_point():
+        raise PoseError(f"`{name}` should be a floating-point tensor of shape {_expected(K)}, got {x.dtype} (convert with .float())")
     problem = shape_problem(x.shape, K, name) or finite_problem(x, name)
     if problem is None and unit:
         problem = unit_problem(x, atol=atol, rtol=rtol, name=name)

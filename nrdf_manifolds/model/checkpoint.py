@@ -159,7 +159,7 @@ def load_checkpoint(
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration (no 'model' object)")
     try:
         model = NRDF(NRDFConfig.from_dict(config["model"]))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration ({exc})") from exc
     expected = model.state_dict()
     tensors = read_state(weights, expected, CheckpointError, skip_prefix="train/")
@@ -178,7 +178,7 @@ def load_checkpoint(
 
         try:
             model.skeleton = Skeleton.from_dict(config["skeleton"])
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise CheckpointError(f"{folder / CONFIG}: invalid skeleton ({exc})") from exc
     if with_extras:
         return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}

@@ -324,6 +324,7 @@ class NRDF(nn.Module):
 
     def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``."""
+        self._check(poses)
         with torch.enable_grad():
             x = poses.detach().requires_grad_(True)
             f = self(x)

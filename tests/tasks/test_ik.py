@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
 
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.errors import PoseError, SettingError
 from nrdf_manifolds.math.quaternion import qmul, qnormalize, to_matrix
 from nrdf_manifolds.metrics import mpjpe
 from nrdf_manifolds.model import NRDF
@@ -114,8 +116,17 @@ def test_bad_observations_and_masks_are_rejected(body, body_val):
     bad[8] = float("nan")
     with pytest.raises(PoseError, match=r"NaN or infinite positions for visible joints \['Hand_L'\]"):
         solve_ik(bad, visible, body)
-    with pytest.raises(ValueError, match="hypotheses must be a positive int"):
+    with pytest.raises(ValueError, match="hypotheses must be an integer >= 1, got 0"):
         solve_ik(observed, visible, body, hypotheses=0)
+    # Issue 14, item 4: a NaN or infinite step would return NaN poses; it is refused by name.
+    for options, message in (({"lr": float("inf")}, "lr must be a finite number > 0, got inf"),
+                             ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
+                             ({"prior_weight": float("nan")}, "prior_weight must be a finite number >= 0, got nan"),
+                             ({"prior_weight": -1.0}, "prior_weight must be a finite number >= 0, got -1.0"),
+                             ({"stop_mpjpe_cm": float("inf")}, "stop_mpjpe_cm must be a finite number >= 0"),
+                             ({"init_sigma": 0.0}, "init_sigma must be a finite number > 0")):
+        with pytest.raises(SettingError, match=re.escape(message)):
+            solve_ik(observed, visible, body, hypotheses=1, max_iters=1, **options)
     with pytest.raises(ValueError, match="unknown prior"):
         solve_ik(observed, visible, body, prior="vposer")
 
