@@ -96,20 +96,21 @@ class Motion:
 
     def positions(
         self,
+        dtype: torch.dtype = torch.float32,
+        *,
         quaternions: Optional[torch.Tensor] = None,
         root_positions: Optional[torch.Tensor] = None,
-        dtype: torch.dtype = torch.float32,
     ) -> torch.Tensor:
         """``(F, J, 3)`` world joint positions: forward kinematics with every joint's per-frame
         translation (its OFFSET with its position channels substituted), as the file defines it.
 
         Args:
+            dtype: of the result (the computation is float64).
             quaternions: ``(F, J, 4)`` local rotations to use instead of the file's (e.g. a
                 denoised clip); default the file's, computed in float64 from :attr:`values`.
             root_positions: ``(F, 3)`` world positions of joint :attr:`root_index` (what
                 :attr:`root_positions` holds) to place it at; the joints below it move with it,
                 the others stay. Default the file's.
-            dtype: of the result (the computation is float64).
         """
         if quaternions is None:
             quats = torch.from_numpy(_euler_to_quaternions(self.values, self.channels))

@@ -382,3 +382,77 @@ def test_malformed_file_raises_with_line_number(name, lines, line_no, tmp_path: 
     assert found, message
     if line_no is not None:
         assert int(found.group(1)) == line_no, message
+
+
+# ---------------------------------------------------------------------------- per-joint translations
+def test_non_root_position_channels_replace_the_offset_frame_by_frame(tmp_path):
+    """Issue 14, item 12: a joint with its own translation channels (Bandai's joint_Root, here B)
+    is where its channels put it, not at its OFFSET, in every frame."""
+    text = (
+        "HIERARCHY\nROOT A\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"
+        "  JOINT B\n  {\n    OFFSET 0 10 0\n    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        "    JOINT C\n    {\n      OFFSET 0 5 0\n      CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "      End Site\n      {\n        OFFSET 0 1 0\n      }\n    }\n  }\n}\n"
+        "MOTION\nFrames: 2\nFrame Time: 0.5\n"
+        "0 0 0 0 10 0 0 0 0 0 0 0\n"
+        "100 0 0 7 20 3 90 0 0 0 0 0\n"
+    )
+    path = tmp_path / "moving.bvh"
+    path.write_text(text)
+    m = load_bvh(path)
+    pos = m.positions(torch.float64)
+    np.testing.assert_allclose(pos[1, 0], [100, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(pos[1, 1], [107, 20, 3], atol=1e-12)  # B's channels, not A + OFFSET (0, 10, 0)
+    np.testing.assert_allclose(pos[1, 2], [102, 20, 3], atol=1e-9)  # B turned 90 deg about z: C's (0, 5, 0) -> (-5, 0, 0)
+    assert m.root_index == 1  # B moves under a moving A: B carries the clip (Bandai's Hips)
+    np.testing.assert_allclose(m.root_positions, pos[:, 1].float())
+    # the rest offsets alone put B 7 cm / 10 cm off: what skeleton.forward_kinematics gives
+    rest = m.skeleton.forward_kinematics(m.quaternions.double(), pos[:, 0])
+    assert float((rest[1, 1] - pos[1, 1]).norm()) > 12
+
+
+def test_positions_with_other_rotations_and_root_positions(tmp_path):
+    m = load_bvh(WALK_CLIP)
+    file = m.positions(torch.float64)
+    np.testing.assert_allclose(m.positions(torch.float64, quaternions=m.quaternions, root_positions=m.root_positions), file, atol=1e-3)
+    shift = torch.tensor([10.0, 0.0, -5.0])
+    moved = m.positions(torch.float64, root_positions=file[:, m.root_index] + shift)
+    below = [j for j in range(len(m.skeleton)) if j == m.root_index or m.root_index in m.skeleton.ancestors(j)]
+    np.testing.assert_allclose(moved[:, below] - file[:, below], shift.double().expand(m.num_frames, len(below), 3), atol=1e-9)
+    others = [j for j in range(len(m.skeleton)) if j not in below]  # joint_Root stays where the file puts it
+    assert others == [0] and torch.equal(moved[:, others], file[:, others])
+    with pytest.raises(ValueError, match="root_positions must have shape"):
+        m.positions(root_positions=shift)
+
+
+def test_write_bvh_round_trips_root_positions_and_every_translation_channel(tmp_path):
+    m = load_bvh(WALK_CLIP)
+    # joint_Root translating on its own, as in four Bandai loops: its channels are columns 0-2
+    values = m.values.copy()
+    values[:, 2] = np.linspace(0, 150, m.num_frames)
+    moving = tmp_path / "moving.bvh"
+    write_bvh(Motion(**{**m.__dict__, "values": values}), moving)
+    src = load_bvh(moving)
+    assert src.root_index == 1 and float(src.positions()[:, 0, 2].max()) == pytest.approx(150, abs=1e-3)
+    target = src.root_positions.double() + torch.tensor([0.0, 2.0, 30.0])
+    out = write_bvh(src, tmp_path / "out.bvh", quaternions=src.quaternions[:, 2:], joints=src.names[2:], root_positions=target)
+    back = load_bvh(out)
+    torch.testing.assert_close(back.root_positions.double(), target, atol=1e-4, rtol=0)
+    positions = [c for j in range(len(src.skeleton)) for n, c in src.channel_columns(j).items() if n.endswith("position")]
+    changed = [c for c in positions if not np.array_equal(back.values[:, c], src.values[:, c])]
+    assert changed == [6, 7, 8]  # Hips' position channels; every other joint's translation kept exactly
+    assert np.array_equal(back.values[:, :6], src.values[:, :6])
+    torch.testing.assert_close(back.positions()[:, 1], target.float(), atol=1e-3, rtol=0)
+
+
+def test_a_joint_without_three_rotation_channels_cannot_be_written(tmp_path):
+    from nrdf_manifolds.data.bvh import check_rotation_channels
+
+    path = _tiny_bvh(tmp_path, "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation", "1 Zrotation", "0 0 0 0 0 0 30")
+    m = load_bvh(path)
+    check_rotation_channels(m, ["A"])
+    with pytest.raises(BvhError, match="joint 'B' has 1 rotation channels"):
+        check_rotation_channels(m, ["B"])
+    with pytest.raises(BvhError, match="joint 'B' has 1 rotation channels"):
+        write_bvh(m, tmp_path / "out.bvh", quaternions=m.quaternions[:, 1:], joints=["B"])
+    assert not (tmp_path / "out.bvh").exists()

@@ -1,0 +1,66 @@
+"""``check_finite`` and ``check_device``: the one check of numeric settings every layer uses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nrdf_manifolds.checks import check_device, check_finite
+from nrdf_manifolds.errors import NRDFError, SettingError
+
+
+@pytest.mark.parametrize(
+    "args, kwargs, message",
+    [
+        (("--alpha", math.nan, 0), {"lo_open": True}, "--alpha must be a finite number > 0, got nan"),
+        (("--alpha", 0.0, 0), {"lo_open": True}, "--alpha must be a finite number > 0, got 0.0"),
+        (("tol", -1.0, 0), {}, "tol must be a finite number >= 0, got -1.0"),
+        (("tol", math.inf, 0), {}, "tol must be a finite number >= 0, got inf"),
+        (("--batch", 0, 1), {"integer": True}, "--batch must be an integer >= 1, got 0"),
+        (("--batch", 3.0, 1), {"integer": True}, "--batch must be an integer >= 1, got 3.0"),
+        (("--fps", 1e9, 0, 10_000), {"lo_open": True}, "--fps must be a finite number in (0, 10000], got 1000000000.0"),
+        (("x", 1.0, None, 1.0), {"hi_open": True}, "x must be a finite number < 1, got 1.0"),
+        (("flag", True), {}, "flag must be a finite number, got True"),
+        (("name", "3"), {}, "name must be a finite number, got '3'"),
+        (("name", None), {}, "name must be a finite number, got None"),
+    ],
+)
+def test_bad_values_are_refused_by_name(args, kwargs, message):
+    with pytest.raises(SettingError) as info:
+        check_finite(*args, **kwargs)
+    assert str(info.value) == message
+    assert isinstance(info.value, NRDFError) and isinstance(info.value, ValueError)
+
+
+def test_good_values_come_back_as_int_or_float():
+    assert check_finite("a", np.float32(0.5), 0, 1) == 0.5 and type(check_finite("a", 2, 0)) is float
+    n = check_finite("n", np.int64(7), 1, integer=True)
+    assert n == 7 and type(n) is int
+    assert check_finite("t", torch.tensor(0.25).item(), 0) == 0.25
+    assert check_finite("edge", 1.0, 0, 1) == 1.0 and check_finite("edge", 0.0, 0, 1) == 0.0
+
+
+def test_the_error_class_can_be_chosen():
+    class Mine(ValueError):
+        pass
+
+    with pytest.raises(Mine, match="lr must be"):
+        check_finite("lr", math.nan, 0, lo_open=True, error=Mine)
+
+
+def test_a_device_this_machine_lacks_is_a_clear_error():
+    check_device("cpu")
+    check_device(None)
+    with pytest.raises(SettingError, match="not a torch device"):
+        check_device("gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(SettingError, match="CUDA is not available"):
+            check_device("cuda")
+        with pytest.raises(SettingError, match="CUDA is not available"):
+            check_device(torch.device("cuda", 0), "--device")
+    else:
+        with pytest.raises(SettingError, match="CUDA devices"):
+            check_device(f"cuda:{torch.cuda.device_count()}")

@@ -1,0 +1,106 @@
+"""Reading files this library did not write, within bounds (issue 14, items 7 and 8): an ``.npz``
+whose arrays would decompress to far more than the file (a "zip bomb" of zeros) is refused from its
+headers before anything is decompressed; JSON nested deeper than Python's stack, a JSON "file"
+that is a device, and strict JSON out (NaN as null)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nrdf_manifolds.io as io_module
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.errors import PoseSetError
+from nrdf_manifolds.io import NPZ_FLOOR, json_safe, npz_sizes, read_npz, read_text_bounded, write_json
+
+
+def _npy_header(shape, dtype=np.float32) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buffer, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": shape})
+    return buffer.getvalue()
+
+
+def _bomb(path: Path, nbytes: int) -> Path:
+    """A pose-set-looking ``.npz`` whose ``quaternions`` are ``nbytes`` of zeros, deflated to a few
+    hundred KB (streamed: the test never holds the zeros in memory)."""
+    count = nbytes // (20 * 4 * 4)
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        with zf.open("quaternions.npy", "w", force_zip64=True) as fh:
+            fh.write(_npy_header((count, 20, 4)))
+            block = bytes(1 << 22)
+            left = count * 20 * 4 * 4
+            while left:
+                fh.write(block[: min(left, len(block))])
+                left -= min(left, len(block))
+        zf.writestr("meta.npy", _npy_header((), "<U2") + "{}".encode("utf-32-le"))
+    return path
+
+
+def test_a_zip_bomb_is_refused_from_its_headers(tmp_path, monkeypatch):
+    assert NPZ_FLOOR == 256 << 20
+    monkeypatch.setattr(io_module, "NPZ_FLOOR", 1 << 20)  # a 16 MiB bomb stands for a 4.8 GB one
+    bomb = _bomb(tmp_path / "bomb.npz", 16 << 20)
+    assert bomb.stat().st_size < (16 << 20) / 64
+    assert npz_sizes(bomb)["quaternions"] == (16 << 20) // 320 * 320
+    with pytest.raises(PoseSetError, match=r"would decompress to 16 MiB from a 0\.\d MiB file \(more than \d MiB\)"):
+        PoseSet.load(bomb)
+    out = tmp_path / "x.png"
+    assert main(["show", str(bomb), "--out", str(out)]) == 2 and not out.exists()
+
+
+def test_a_header_that_does_not_match_its_member_is_refused(tmp_path):
+    forged = tmp_path / "forged.npz"
+    with zipfile.ZipFile(forged, "w") as zf:  # says 10**9 poses, holds 80 bytes
+        zf.writestr("quaternions.npy", _npy_header((10**9, 20, 4)) + bytes(80))
+    with pytest.raises(PoseSetError, match="its header says 320000000000 bytes, the archive holds 80"):
+        read_npz(forged, PoseSetError, "pose set file")
+    objects = tmp_path / "objects.npz"
+    with zipfile.ZipFile(objects, "w") as zf:
+        zf.writestr("quaternions.npy", _npy_header((1,), object) + bytes(8))
+    with pytest.raises(PoseSetError, match="holds Python objects"):
+        read_npz(objects, PoseSetError, "pose set file")
+
+
+def test_bounded_text_reads(tmp_path):
+    link = tmp_path / "config.json"
+    os.symlink("/dev/zero", link)
+    with pytest.raises(PoseSetError, match="not a regular file"):
+        read_text_bounded(link, PoseSetError)
+    big = tmp_path / "big.json"
+    big.write_bytes(b" " * 2048)
+    with pytest.raises(PoseSetError, match="larger than"):
+        read_text_bounded(big, PoseSetError, limit=1024)
+    assert read_text_bounded(big, PoseSetError, limit=4096) == " " * 2048
+
+
+def test_deep_json_in_pose_set_metadata_or_ik_observations_is_one_line(tmp_path, capsys):
+    good = PoseSet.from_asset("hand-val").subset(slice(0, 3)).save(tmp_path / "good.npz")
+    with np.load(good) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["meta"] = np.array("[" * 100_000 + "]" * 100_000)
+    np.savez(tmp_path / "deep.npz", **arrays)
+    with pytest.raises(PoseSetError, match="corrupted metadata .nested too deeply."):
+        PoseSet.load(tmp_path / "deep.npz")
+    observed = tmp_path / "deep.json"
+    observed.write_text('{"positions": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    out = tmp_path / "hyps.npz"
+    assert main(["ik", "--model", "hand", "--observed", str(observed), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nested too deeply" in err and not out.exists()
+
+
+def test_strict_json_out(tmp_path):
+    payload = {"a": math.nan, "b": [1.0, math.inf, (2.0, -math.inf)], "c": {"d": 0.5}}
+    assert json_safe(payload) == {"a": None, "b": [1.0, None, [2.0, None]], "c": {"d": 0.5}}
+    path = write_json(tmp_path / "r.json", payload)
+    assert "NaN" not in path.read_text() and "Infinity" not in path.read_text()
+    assert json.loads(path.read_text(), parse_constant=pytest.fail)["a"] is None
