@@ -414,7 +414,7 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
                 n_eik = max(1, int(round(xb.shape[0] * settings.eikonal_fraction)))
                 loss = loss + settings.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)
             if not bool(torch.isfinite(loss)):
-                raise _diverged(out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss)}", history)
+                raise _diverged(out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -1,0 +1,370 @@
+"""Nothing lost, nothing silently wrong (issue 14): the cases a fuzz of bad inputs and a new user
+found, each through the command line.
+
+The cases where the exit status and the files on disk are the point run the real ``nrdf``
+command in subprocesses (started together: each spends seconds importing torch), with the
+inputs' bytes and the output folder compared before and after: an output that is an input
+(item 1), two trainings on one folder (item 6) and a sample of the bad settings (item 8). The
+other bad settings run through :func:`nrdf_manifolds.cli.main` in-process, which is what the
+console script calls (``sys.exit(main())``), with the same checks of the folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+import pytest
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data import PoseSet, load_bvh
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.model.checkpoint import CONFIG, read_config
+from nrdf_manifolds.training_data import BuildSettings, build_training_set
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
+WALK = CLIPS / "dataset-1_walk_normal_001.bvh"
+TINY = ["--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16", "--batch-size", "64", "--quiet"]
+NRDF_COMMAND = Path(sys.executable).with_name("nrdf")
+
+
+def _nrdf(*args: str) -> List[str]:
+    """The installed console script (``pip install -e .``), else the module it runs."""
+    head = [str(NRDF_COMMAND)] if NRDF_COMMAND.is_file() else [sys.executable, "-m", "nrdf_manifolds.cli"]
+    return [*head, *map(str, args)]
+
+
+def _snapshot(folder: Path) -> Dict[str, bytes]:
+    return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>") for p in sorted(folder.rglob("*"))}
+
+
+def _run_together(commands: Dict[str, List[str]], timeout: float = 300) -> Dict[str, subprocess.CompletedProcess]:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    procs = {k: subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for k, c in commands.items()}
+    done = {}
+    for k, p in procs.items():
+        out, err = p.communicate(timeout=timeout)
+        done[k] = subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    return done
+
+
+def _fill(argv: List[str], names: Dict[str, object]) -> List[str]:
+    """``argv`` with each ``{name}`` replaced by ``str(names[name])``."""
+    out = []
+    for a in argv:
+        for k, v in names.items():
+            a = a.replace("{" + k + "}", str(v))
+        out.append(a)
+    return out
+
+
+def _one_error_line(err: str, cmd: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"nrdf {cmd}: error: "), err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> Dict[str, Path]:
+    d = tmp_path_factory.mktemp("inputs")
+    f = {"w1.bvh": d / "w1.bvh"}
+    shutil.copy(WALK, f["w1.bvh"])
+    f["s.npz"] = PoseSet.from_asset("body-val").subset(slice(0, 40)).save(d / "s.npz")
+    body = NRDF.from_pretrained("body").skeleton
+    f["o.npz"] = d / "o.npz"
+    np.savez(f["o.npz"], positions=PoseSet.load(f["s.npz"]).positions(0)[0].numpy(), visible=np.ones(len(body), dtype=bool))
+    f["train.npz"] = build_training_set(f["s.npz"], d / "train.npz", BuildSettings(samples=200, chunk=200, candidates=20), progress=False)
+    lines = WALK.read_text().splitlines(keepends=True)
+    motion = next(i for i, line in enumerate(lines) if line.startswith("MOTION"))
+    f["frames0.bvh"] = d / "frames0.bvh"
+    f["frames0.bvh"].write_text("".join(lines[: motion + 1]) + "Frames: 0\nFrame Time: 0.0333333\n")
+    f["root-only.bvh"] = d / "root-only.bvh"
+    f["root-only.bvh"].write_text(
+        "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        "  End Site\n  {\n    OFFSET 0 10 0\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333333\n0 90 0 0 0 0\n0 91 0 0 0 0\n"
+    )
+    # A clip whose Hand_L (a prior joint) has only its Zrotation channel: found before projecting.
+    header, rest = WALK.read_text().split("Frame Time:")
+    hand = header.index("JOINT Hand_L")
+    column = 6 * (header[:hand].count("JOINT") + 1)  # every joint before Hand_L has 6 channels
+    start = header.index("CHANNELS", hand)
+    header = header[:start] + "CHANNELS 1 Zrotation" + header[header.index("\n", start):]
+    time_line, *rows = rest.splitlines()
+    rows = [r.split() for r in rows if r.strip()]
+    rows = [" ".join(r[:column] + [r[column + 3]] + r[column + 6 :]) for r in rows]
+    f["one-channel.bvh"] = d / "one-channel.bvh"
+    f["one-channel.bvh"].write_text(header + "Frame Time:" + time_line + "\n" + "\n".join(rows) + "\n")
+    assert load_bvh(f["one-channel.bvh"]).channels[header[:hand].count("JOINT") + 1] == ("Zrotation",)
+    return f
+
+
+def _work(tmp_path: Path, inputs: Dict[str, Path], *names: str) -> Dict[str, Path]:
+    """A fresh folder holding copies of the named inputs."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for n in names:
+        out[n] = tmp_path / n
+        shutil.copy(inputs[n], out[n])
+    return out
+
+
+# ---------------------------------------------------------------------------- item 1: output = input
+def test_an_output_that_is_the_input_is_refused_and_the_input_kept(inputs, tmp_path):
+    """Each case in its own folder, all run at once by the real command."""
+    cases = {
+        # (folder name, files copied in, argv after `nrdf`, the message)
+        "prepare-bvh": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "a pose set is written, use a .npz name"),
+        "denoise-bvh": (("w1.bvh",), ["denoise", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "is the input"),
+        "denoise-npz": (("s.npz",), ["denoise", "{s.npz}", "--out", "{s.npz}", "--quiet"], "is the input"),
+        "sample": (("s.npz",), ["sample", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
+        "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
+    }
+    folders, before, commands = {}, {}, {}
+    for key, (names, argv, _) in cases.items():
+        files = _work(tmp_path / key, inputs, *names)
+        folders[key] = tmp_path / key
+        before[key] = _snapshot(folders[key])
+        commands[key] = _nrdf(*_fill(argv, files))
+    results = _run_together(commands)
+    for key, (_, argv, message) in cases.items():
+        done = results[key]
+        assert done.returncode == 2, (key, done.stderr)
+        line = _one_error_line(done.stderr, argv[0])
+        assert message in line and (message != "is the input" or "--overwrite" in line), line
+        assert _snapshot(folders[key]) == before[key], f"{key}: the input or its folder changed"
+
+
+def test_an_input_under_another_name_is_the_input_too_and_overwrite_replaces_it(inputs, tmp_path, capsys):
+    files = _work(tmp_path, inputs, "s.npz", "w1.bvh")
+    link = tmp_path / "link.npz"
+    link.symlink_to(files["s.npz"])
+    hard = tmp_path / "hard.npz"
+    os.link(files["s.npz"], hard)
+    before = _snapshot(tmp_path)
+    for out in (link, hard):
+        assert main(["denoise", str(files["s.npz"]), "--out", str(out), "--quiet", "--max-steps", "2"]) == 2
+        assert "is the input" in capsys.readouterr().err
+    assert main(["prepare", str(files["w1.bvh"]), "--reference", str(files["s.npz"]), "--out", str(link), "--quiet"]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert _snapshot(tmp_path) == before
+    assert main(["denoise", str(files["s.npz"]), "--out", str(files["s.npz"]), "--overwrite", "--quiet", "--max-steps", "2"]) == 0
+    assert len(PoseSet.load(files["s.npz"])) == 40
+
+
+# ---------------------------------------------------------------------------- item 6: one training per folder
+def test_a_second_training_on_a_folder_in_use_is_refused_and_the_first_continues(inputs, tmp_path):
+    """Two real `nrdf train --out run` at once: the second is refused at once, the first keeps
+    writing whole checkpoints (it is stopped with SIGKILL once the second has exited)."""
+    run = tmp_path / "run"
+    argv = _nrdf("train", inputs["train.npz"], "--out", run, "--epochs", "2000", *TINY)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and not (run / CONFIG).exists() and first.poll() is None:
+            time.sleep(0.02)
+        assert first.poll() is None and (run / CONFIG).exists(), "the first run should be training"
+        second = subprocess.run(argv, capture_output=True, text=True, timeout=240, env=env)
+        assert first.poll() is None, "the first run should still be training"
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    assert second.returncode == 2
+    assert "is being written by another nrdf train" in _one_error_line(second.stderr, "train")
+    epochs = len(read_config(run)["metrics"]["history"])
+    assert 1 <= epochs < 2000 and NRDF.load(run).num_joints == 20
+    # the lock goes with the process
+    import fcntl
+
+    fd = os.open(run, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    finally:
+        os.close(fd)
+
+
+def test_a_failed_run_leaves_no_folder_and_releases_its_lock(inputs, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", str(inputs["s.npz"]), "--out", str(run), "--epochs", "1", *TINY]) == 2  # a pose set
+    assert "not a training set" in capsys.readouterr().err and not run.exists()
+    assert main(["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "1", *TINY]) == 0
+    assert main(["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "1", *TINY]) == 0  # resumed: done
+
+
+# ---------------------------------------------------------------------------- item 2: a diverging run
+def test_a_run_whose_loss_turns_nan_stops_and_keeps_its_last_checkpoint(inputs, tmp_path, capsys, monkeypatch):
+    import nrdf_manifolds.train as T
+
+    run = tmp_path / "run"
+    original = T._lr_at
+    # epoch 1 trains as usual; from epoch 2 on the step is absurd and the weights blow up
+    monkeypatch.setattr(T, "_lr_at", lambda step, total, s: original(step, total, s) if step < 3 else 1e30)
+    assert main(["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "3", *TINY]) == 2
+    line = _one_error_line(capsys.readouterr().err, "train")
+    assert "epoch 2" in line and "not finite" in line and f"{run} keeps the checkpoint of epoch 1" in line
+    assert len(read_config(run)["metrics"]["history"]) == 1
+    model = NRDF.load(run)  # whole and finite
+    assert all(bool(p.isfinite().all()) for p in model.parameters())
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "loss.png", "model.safetensors"]
+
+
+# ---------------------------------------------------------------------------- items 8 and 9: bad settings
+def _edit_train_set(inputs, tmp_path) -> Path:
+    with np.load(inputs["train.npz"]) as data:
+        arrays = {k: data[k] for k in data.files}
+    for k in ("noisy", "nearest", "joint_distances", "source", "source_distance"):
+        arrays[k] = arrays[k][:0]
+    meta = json.loads(str(arrays["meta"]))
+    meta.pop("sha256")  # a file as written before checksums: what refuses it is its emptiness
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "empty-train.npz", **arrays)
+    return tmp_path / "empty-train.npz"
+
+
+BAD = {
+    # key: (argv with {inputs} and {out}, the message)
+    "prepare --fps -30": (["prepare", "{w1.bvh}", "--fps", "-30", "--out", "{out}.npz"], "--fps must be a finite number in (0, 10000], got -30.0"),
+    "prepare --fps nan": (["prepare", "{w1.bvh}", "--fps", "nan", "--out", "{out}.npz"], "--fps must be a finite number in (0, 10000], got nan"),
+    "prepare --fps 1e9": (["prepare", "{w1.bvh}", "--fps", "1e9", "--out", "{out}.npz"], "got 1000000000.0"),
+    "prepare --fps 0": (["prepare", "{w1.bvh}", "--fps", "0", "--out", "{out}.npz"], "got 0.0"),
+    "prepare Frames: 0": (["prepare", "{frames0.bvh}", "--out", "{out}.npz", "--quiet"], "frames0.bvh: no frames (Frames: 0)"),
+    "prepare ROOT only": (["prepare", "{root-only.bvh}", "--out", "{out}.npz", "--quiet"], "the skeleton has no joint below Hips"),
+    "make-training-set --sigma inf": (["make-training-set", "{s.npz}", "--samples", "10", "--sigma", "inf", "--out", "{out}.npz"], "--sigma must be a finite number"),
+    "make-training-set --samples 10**12": (["make-training-set", "{s.npz}", "--samples", str(10**12), "--out", "{out}.npz"], "--samples must be an integer in [1, 100000000]"),
+    "train --lr nan": (["train", "{train.npz}", "--lr", "nan", "--out", "{out}"], "lr (--lr) must be a finite number > 0, got nan"),
+    "train --lr inf": (["train", "{train.npz}", "--lr", "inf", "--out", "{out}"], "lr (--lr) must be a finite number > 0, got inf"),
+    "train --clean-weight nan": (["train", "{train.npz}", "--clean-weight", "nan", "--out", "{out}"], "clean_weight (--clean-weight) must be a finite number >= 0, got nan"),
+    "train --encoder-hidden 0": (["train", "{train.npz}", "--encoder-hidden", "0", "--out", "{out}"], "encoder_hidden (--encoder-hidden) must be an integer in [1, 65536], got 0"),
+    "train --decoder 0": (["train", "{train.npz}", "--decoder", "0", "--out", "{out}"], "decoder widths (--decoder) must be an integer in [1, 65536], got 0"),
+    "train --finetune-mix nan": (["train", "{train.npz}", "--finetune-mix", "nan", "--out", "{out}"], "finetune_mix (--finetune-mix) must be a finite number in [0, 1000], got nan"),
+    "train an empty set": (["train", "{empty-train.npz}", "--out", "{out}"], "empty: 0 samples"),
+    "denoise --batch 0": (["denoise", "{s.npz}", "--batch", "0", "--out", "{out}.npz"], "--batch must be an integer in [1, 1000000], got 0"),
+    "denoise --batch -1": (["denoise", "{s.npz}", "--batch", "-1", "--out", "{out}.npz"], "--batch must be an integer in [1, 1000000], got -1"),
+    "denoise --max-steps -1": (["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"], "--max-steps must be an integer in [1, 1000000], got -1"),
+    "denoise --alpha 0": (["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"], "--alpha must be a finite number > 0, got 0.0"),
+    "denoise --alpha -1": (["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"], "--alpha must be a finite number > 0, got -1.0"),
+    "denoise --alpha nan": (["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{out}.npz"], "--alpha must be a finite number > 0, got nan"),
+    "denoise --tol -1": (["denoise", "{s.npz}", "--tol", "-1", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got -1.0"),
+    "denoise one rotation channel": (["denoise", "{one-channel.bvh}", "--out", "{out}.bvh"], "joint 'Hand_L' has 1 rotation channels"),
+    "denoise bvh to npz": (["denoise", "{w1.bvh}", "--out", "{out}.npz"], "a BVH clip is written, use a .bvh name"),
+    "denoise npz to bvh": (["denoise", "{s.npz}", "--out", "{out}.bvh"], "a pose set is written, use a .npz name"),
+    "sample --tol nan": (["sample", "--tol", "nan", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got nan"),
+    "sample --n 10**12": (["sample", "--n", str(10**12), "--out", "{out}.npz"], "--n must be an integer in [1, 10000000]"),
+    "ik --prior-weight -1": (["ik", "--observed", "{o.npz}", "--prior-weight", "-1", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got -1.0"),
+    "ik --prior-weight nan": (["ik", "--observed", "{o.npz}", "--prior-weight", "nan", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got nan"),
+    "ik --png x.jpg": (["ik", "--observed", "{o.npz}", "--png", "{out}.jpg", "--out", "{out}.npz"], "a PNG image is written, use a .png name"),
+    "show --out s.xyz": (["show", "{s.npz}", "--out", "{out}.xyz"], "a PNG image is written, use a .png name"),
+}
+
+
+@pytest.mark.parametrize("key", list(BAD))
+def test_a_bad_setting_is_one_error_line_and_writes_nothing(key, inputs, tmp_path, capsys, monkeypatch):
+    def no_projection(*args, **kwargs):
+        raise AssertionError("the bad setting should have been refused before any projection")
+
+    monkeypatch.setattr(sys.modules["nrdf_manifolds.project"], "project", no_projection)
+    argv, message = BAD[key]
+    names = {**inputs, "empty-train.npz": _edit_train_set(inputs, tmp_path) if "empty" in key else None}
+    work = tmp_path / "work"
+    work.mkdir()
+    before = {n: p.read_bytes() for n, p in inputs.items()}
+    args = _fill(argv, {**{k: v for k, v in names.items() if v is not None}, "out": work / "out"})
+    assert main(args) == 2
+    line = _one_error_line(capsys.readouterr().err, args[0])
+    assert message in line, line
+    assert list(work.iterdir()) == [], "nothing written: no output, no .parts, no temporary file"
+    assert {n: p.read_bytes() for n, p in inputs.items()} == before
+
+
+def test_bad_settings_through_the_real_command(inputs, tmp_path):
+    """Two of the cases above in subprocesses: exit status 2, one line, nothing written."""
+    keys = ["make-training-set --sigma inf", "denoise --alpha nan"]
+    commands = {}
+    for key in keys:
+        argv, _ = BAD[key]
+        (tmp_path / key).mkdir()
+        commands[key] = _nrdf(*_fill(argv, {**inputs, "out": tmp_path / key / "out"}))
+    results = _run_together(commands)
+    for key in keys:
+        done = results[key]
+        assert done.returncode == 2 and done.stdout == "", (key, done.stderr)
+        assert BAD[key][1] in _one_error_line(done.stderr, BAD[key][0][0])
+        assert list((tmp_path / key).iterdir()) == []
+
+
+# ---------------------------------------------------------------------------- item 13: a new user's first hour
+def test_show_takes_a_shipped_set_by_name(tmp_path, capsys):
+    out = tmp_path / "poses.png"
+    assert main(["show", "body-train", "--index", "0", "5", "--out", str(out)]) == 0
+    assert out.stat().st_size > 0 and "2 poses" in capsys.readouterr().out
+
+
+def _help(command: str, capsys) -> str:
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", ["prepare", "show", "make-training-set", "train", "denoise", "sample", "ik", "demo"])
+def test_help_shows_the_defaults(command, capsys):
+    text = " ".join(_help(command, capsys).split())
+    expected = {
+        "prepare": [], "show": ["(default: 5)"], "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
+        "train": ["(default: 0.001)", "(default: 2048)", "(default: [512, 256, 128])"],
+        "denoise": ["(default: body)", "(default: rdfgrad)", "(default: polyak)", "(default: 1.0)", "(default: 100)", "(default: 1e-05)", "(default: 1024)"],
+        "sample": ["(default: 500)", "(default: 100)", "(default: 1e-05)", "(default: data)"],
+        "ik": ["(default: 8)", "(default: 3.0)", "(default: 1000)", "(default: nrdf)"],
+        "demo": ["(default: 64)", "(default: nrdf-demo)", "(default: 0.785)"],
+    }[command]
+    for needle in expected:
+        assert needle in text, (command, needle)
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+
+def test_ik_help_names_its_required_options_and_input_formats(capsys):
+    text = _help("ik", capsys)
+    assert "--observed FILE --out HYPOTHESES.npz" in text and "required (unless --list-joints)" in text
+    for needle in (".npz: 'positions' (J, 3)", '.json: {"positions": {"Hand_L"', ".bvh with --frame F"):
+        assert needle in " ".join(text.split()), needle
+
+
+def test_denoise_progress_counts_poses(inputs, tmp_path, capsys):
+    out = tmp_path / "d.npz"
+    small = PoseSet.load(inputs["s.npz"]).subset(slice(0, 10)).save(tmp_path / "small.npz")
+    assert main(["denoise", str(small), "--method", "pymanopt-sd", "--max-steps", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    # one bar over the 10 poses, moved every few poses (pymanopt solves one problem per pose)
+    assert "8/10" in err and "pose" in err and "batch" not in err, err
+    assert len(PoseSet.load(out)) == 10
+
+
+def test_a_motion_whose_ground_marker_translates_is_observed_where_the_file_puts_it(inputs, tmp_path, capsys):
+    """Item 12: IK from a BVH frame takes every joint's translation channels: with Bandai's
+    joint_Root walking 1.5 m away on its own, the observed joints are still the file's, and IK
+    meets them."""
+    motion = load_bvh(inputs["w1.bvh"])
+    values = motion.values.copy()
+    values[:, 2] = np.linspace(0, 150, motion.num_frames)  # joint_Root's Zposition
+    from nrdf_manifolds.data import Motion, write_bvh
+
+    moving = write_bvh(Motion(**{**motion.__dict__, "values": values}), tmp_path / "moving.bvh")
+    frame = motion.num_frames - 1
+    out = tmp_path / "hyps.npz"
+    assert main(["ik", "--observed", str(moving), "--frame", str(frame), "--hypotheses", "2", "--out", str(out), "--quiet"]) == 0
+    info = PoseSet.load(out).provenance["ik"]
+    assert max(info["mpjpe_cm"]) < 3.0
+    root = np.asarray(info["root_positions"])
+    hips = load_bvh(moving).positions()[frame, 1].numpy()
+    assert np.abs(root - hips).max() < 3.0 and hips[2] > 140
+    capsys.readouterr()
