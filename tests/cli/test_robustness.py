@@ -67,6 +67,18 @@ def _rehashed(arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
     return {**arrays, "meta": np.array(json.dumps(meta))}
 
 
+def _nan_weights(folder: Path) -> None:
+    """NaN in the weights, with weights_sha256 updated: a diverged run's checkpoint."""
+    from safetensors.torch import load_file, save_file
+
+    from nrdf_manifolds.io import file_sha256
+
+    tensors = load_file(str(folder / WEIGHTS))
+    tensors["decoder.0.weight"][0, 0] = float("nan")
+    save_file(tensors, str(folder / WEIGHTS))
+    _edit_json(folder / CONFIG, lambda c: c.update(weights_sha256=file_sha256(folder / WEIGHTS)))
+
+
 def _rehash_config(folder: Path) -> None:
     _edit_json(folder / CONFIG, lambda c: c.update(config_sha256=config_digest(c)))
 
@@ -125,6 +137,22 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         arrays[key][0, 0, 0] = np.nan
         f[target] = d / target
         np.savez(f[target], **_rehashed(arrays))
+    # issue 14, item 5: edited data files
+    arrays = _npz_arrays(f["body.npz"])
+    arrays["meta"] = np.array(str(arrays["meta"]).replace('"recentered": true', '"recentered": false'))
+    f["flipped.npz"] = d / "flipped.npz"
+    np.savez_compressed(f["flipped.npz"], **arrays)
+    arrays = _npz_arrays(f["train.npz"])
+    arrays["noisy"] = arrays["noisy"] * 5
+    f["scaled-train.npz"] = d / "scaled-train.npz"
+    np.savez(f["scaled-train.npz"], **arrays)
+    arrays = _npz_arrays(f["train.npz"])
+    arrays["joint_distances"] = -arrays["joint_distances"]
+    meta = json.loads(str(arrays["meta"]))
+    meta.pop("sha256")  # as written before training sets had checksums: the invariants refuse it
+    arrays["meta"] = np.array(json.dumps(meta))
+    f["negative-train.npz"] = d / "negative-train.npz"
+    np.savez(f["negative-train.npz"], **arrays)
     f["trunc-train.npz"] = d / "trunc-train.npz"
     f["trunc-train.npz"].write_bytes(f["train.npz"].read_bytes()[:3000])
 
@@ -135,6 +163,12 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         prior, d / "model-other-widths", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(decoder=[64, 32]))
     )
     f["model-other-widths-rehashed"] = _checkpoint_copy(f["model-other-widths"], d / "model-other-widths-rehashed", _rehash_config)
+    # issue 14, item 3: edits that change what the model computes without changing any shape
+    f["model-output-scale"] = _checkpoint_copy(
+        prior, d / "model-output-scale", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(output_scale=c["model"]["output_scale"] * 1000))
+    )
+    f["model-nan-weights"] = _checkpoint_copy(prior, d / "model-nan-weights", _nan_weights)
+    f["model-dev-zero"] = _checkpoint_copy(prior, d / "model-dev-zero", lambda m: ((m / CONFIG).unlink(), os.symlink("/dev/zero", m / CONFIG)))
     f["model-other-joints"] = _checkpoint_copy(
         prior, d / "model-other-joints", lambda m: _edit_json(m / CONFIG, lambda c: c["model"]["joint_names"].pop())
     )
@@ -216,6 +250,9 @@ MODELS = [
     ("model-other-widths-rehashed", lambda f: f["model-other-widths-rehashed"], "do not fit"),
     ("model-other-joints", lambda f: f["model-other-joints"], "configuration or skeleton was edited"),
     ("model-edited-reference", lambda f: f["model-edited-reference"], "configuration or skeleton was edited"),
+    ("model-output-scale", lambda f: f["model-output-scale"], "configuration or skeleton was edited"),
+    ("model-nan-weights", lambda f: f["model-nan-weights"], "NaN or infinite weights"),
+    ("model-dev-zero", lambda f: f["model-dev-zero"], "not a regular file"),
 ]
 
 CASES: Dict[Tuple[str, str], Case] = {
@@ -232,6 +269,10 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("show", "missing-input"): Case("show", lambda f, o: [str(f["body.npz"].parent / "none.npz"), "--out", str(o)], suffix=".png", expect="no such pose set"),
     ("show", "truncated-input"): Case("show", lambda f, o: [str(f["trunc.npz"]), "--out", str(o)], suffix=".png", expect="not a readable"),
     ("show", "nan-poses"): Case("show", lambda f, o: [str(f["nan.npz"]), "--out", str(o)], suffix=".png", expect="NaN"),
+    ("show", "flipped-recentered"): Case("show", lambda f, o: [str(f["flipped.npz"]), "--out", str(o)], suffix=".png", expect="checksum does not match"),
+    ("sample", "flipped-recentered"): Case("sample", lambda f, o: _sample(f, o, "--data", str(f["flipped.npz"])), expect="checksum does not match"),
+    ("train", "scaled-noisy"): Case("train", lambda f, o: _train(f, o, f["scaled-train.npz"]), suffix="", expect="checksum does not match"),
+    ("train", "negative-distances"): Case("train", lambda f, o: _train(f, o, f["negative-train.npz"]), suffix="", expect="joint_distances outside [0, pi/2]"),
     ("show", "not-a-pose-set"): Case("show", lambda f, o: [str(f["train.npz"]), "--out", str(o)], suffix=".png", expect="not a pose set"),
     ("show", "out-missing-folder"): Case("show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="missing", suffix=".png", expect="does not exist"),
     ("show", "out-read-only"): Case("show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="read-only", suffix=".png", expect="read-only"),
