@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     check_suffix(args.out, (".bvh",) if is_bvh else (".npz",), "--out", "a BVH clip" if is_bvh else "a pose set")
     check_output_file(args.out)
     if not args.input.is_file():
-        raise NRDFError(f"{args.input}: no such input file")
+        raise NRDFError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
     model = _load_model(args.model)
     if is_bvh:

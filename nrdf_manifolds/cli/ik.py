@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     if args.setting is not None and args.setting not in settings:
         raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(settings)}")
     if not args.observed.is_file():
-        raise NRDFError(f"{args.observed}: no such observation file")
+        raise NRDFError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
     suffix = args.observed.suffix.lower()
     truth = None
     if suffix == ".bvh":

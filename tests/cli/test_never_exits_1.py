@@ -6,12 +6,13 @@ for errors past argument parsing, one ``nrdf <command>: error:`` line, having wr
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import tempfile
 from pathlib import Path
 from typing import Dict, List
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -119,9 +120,6 @@ def test_no_command_exits_1_on_malformed_arguments_or_files(case):
         folder = Path(tmp)
         argv = _argv(command, folder, bad_file, options)
         before = sorted(p.name for p in folder.iterdir())
-        import contextlib
-        import io
-
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             try:
