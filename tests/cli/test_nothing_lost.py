@@ -2,10 +2,10 @@
 found, each through the command line.
 
 The cases where the exit status and the files on disk are the point run the real ``nrdf``
-command in subprocesses (started together: each spends seconds importing torch), with the
-inputs' bytes and the output folder compared before and after: an output that is an input
-(item 1), two trainings on one folder (item 6) and a sample of the bad settings (item 8). The
-other bad settings run through :func:`nrdf_manifolds.cli.main` in-process, which is what the
+command in subprocesses (all started together: each spends seconds importing torch), with the
+inputs' bytes and the folder compared before and after: an output that is an input (item 1),
+the silent no-op ``--alpha nan`` (item 4), a training on a folder another one holds (item 6).
+The other cases run through :func:`nrdf_manifolds.cli.main` in-process, which is what the
 console script calls (``sys.exit(main())``), with the same checks of the folder.
 """
 
@@ -14,10 +14,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Dict, List
 
@@ -118,30 +116,59 @@ def _work(tmp_path: Path, inputs: Dict[str, Path], *names: str) -> Dict[str, Pat
     return out
 
 
-# ---------------------------------------------------------------------------- item 1: output = input
-def test_an_output_that_is_the_input_is_refused_and_the_input_kept(inputs, tmp_path):
-    """Each case in its own folder, all run at once by the real command."""
-    cases = {
-        # (folder name, files copied in, argv after `nrdf`, the message)
-        "prepare-bvh": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "a pose set is written, use a .npz name"),
-        "denoise-bvh": (("w1.bvh",), ["denoise", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "is the input"),
-        "denoise-npz": (("s.npz",), ["denoise", "{s.npz}", "--out", "{s.npz}", "--quiet"], "is the input"),
-        "sample": (("s.npz",), ["sample", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
-        "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
-    }
+# ---------------------------------------------------------------------------- the real command
+#: Cases run by the real `nrdf`, each in its own folder: (files copied in, argv, the message).
+REAL = {
+    # item 1: an output that is an input
+    "prepare-bvh": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "a pose set is written, use a .npz name"),
+    "denoise-bvh": (("w1.bvh",), ["denoise", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "is the input"),
+    "denoise-npz": (("s.npz",), ["denoise", "{s.npz}", "--out", "{s.npz}", "--quiet"], "is the input"),
+    "sample": (("s.npz",), ["sample", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
+    "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
+    # item 4: the silent no-op
+    "denoise-alpha-nan": (("s.npz",), ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
+                          "--alpha must be a finite number > 0, got nan"),
+    # item 6: a training on a folder another one is writing (the lock is held below)
+    "train-locked": (("train.npz",), ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
+                     "is being written by another nrdf train"),
+}
+
+
+@pytest.fixture(scope="module")
+def real(inputs, tmp_path_factory):
+    """Every REAL case, started at once (each spends seconds importing torch): their results
+    and their folders before and after."""
+    import fcntl
+
+    root = tmp_path_factory.mktemp("real")
     folders, before, commands = {}, {}, {}
-    for key, (names, argv, _) in cases.items():
-        files = _work(tmp_path / key, inputs, *names)
-        folders[key] = tmp_path / key
+    for key, (names, argv, _) in REAL.items():
+        folders[key] = root / key
+        files = _work(folders[key], inputs, *names)
+        commands[key] = _nrdf(*_fill(argv, {**files, "here": folders[key]}))
+    run = folders["train-locked"] / "run"
+    run.mkdir()
+    (run / "epoch-1-of-the-other-run").write_text("kept")
+    for key in REAL:
         before[key] = _snapshot(folders[key])
-        commands[key] = _nrdf(*_fill(argv, files))
-    results = _run_together(commands)
-    for key, (_, argv, message) in cases.items():
-        done = results[key]
-        assert done.returncode == 2, (key, done.stderr)
-        line = _one_error_line(done.stderr, argv[0])
-        assert message in line and (message != "is the input" or "--overwrite" in line), line
-        assert _snapshot(folders[key]) == before[key], f"{key}: the input or its folder changed"
+    fd = os.open(run, os.O_RDONLY)  # what a running `nrdf train --out run` holds
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        results = _run_together(commands)
+    finally:
+        os.close(fd)
+    return {k: (results[k], before[k], _snapshot(folders[k])) for k in REAL}
+
+
+@pytest.mark.parametrize("key", list(REAL))
+def test_the_real_command_refuses_with_one_line_and_changes_nothing(real, key):
+    """Items 1, 4 and 6: exit status 2, one error line, the inputs and the folder as they were."""
+    done, before, after = real[key]
+    assert done.returncode == 2 and done.stdout == "", done.stderr
+    line = _one_error_line(done.stderr, REAL[key][1][0])
+    message = REAL[key][2]
+    assert message in line and (message != "is the input" or "--overwrite" in line), line
+    assert after == before
 
 
 def test_an_input_under_another_name_is_the_input_too_and_overwrite_replaces_it(inputs, tmp_path, capsys):
@@ -162,35 +189,26 @@ def test_an_input_under_another_name_is_the_input_too_and_overwrite_replaces_it(
 
 
 # ---------------------------------------------------------------------------- item 6: one training per folder
-def test_a_second_training_on_a_folder_in_use_is_refused_and_the_first_continues(inputs, tmp_path):
-    """Two real `nrdf train --out run` at once: the second is refused at once, the first keeps
-    writing whole checkpoints (it is stopped with SIGKILL once the second has exited)."""
-    run = tmp_path / "run"
-    argv = _nrdf("train", inputs["train.npz"], "--out", run, "--epochs", "2000", *TINY)
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline and not (run / CONFIG).exists() and first.poll() is None:
-            time.sleep(0.02)
-        assert first.poll() is None and (run / CONFIG).exists(), "the first run should be training"
-        second = subprocess.run(argv, capture_output=True, text=True, timeout=240, env=env)
-        assert first.poll() is None, "the first run should still be training"
-    finally:
-        first.send_signal(signal.SIGKILL)
-        first.wait()
-    assert second.returncode == 2
-    assert "is being written by another nrdf train" in _one_error_line(second.stderr, "train")
-    epochs = len(read_config(run)["metrics"]["history"])
-    assert 1 <= epochs < 2000 and NRDF.load(run).num_joints == 20
-    # the lock goes with the process
-    import fcntl
+def test_a_running_training_holds_its_folder(inputs, tmp_path, capsys, monkeypatch):
+    """A second `nrdf train` on the folder of one that is running (here: called from inside the
+    first one's first checkpoint) is refused at once, and the first one goes on to the end."""
+    import nrdf_manifolds.train as T
 
-    fd = os.open(run, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    finally:
-        os.close(fd)
+    run = tmp_path / "run"
+    argv = ["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "2", *TINY]
+    seen = []
+    original = T.save_checkpoint
+
+    def save_then_start_another(*args, **kwargs):
+        original(*args, **kwargs)
+        if not seen:
+            seen.append(main(argv))
+            seen.append(capsys.readouterr().err)
+
+    monkeypatch.setattr(T, "save_checkpoint", save_then_start_another)
+    assert main(argv) == 0
+    assert seen[0] == 2 and "is being written by another nrdf train" in _one_error_line(seen[1], "train")
+    assert len(read_config(run)["metrics"]["history"]) == 2
 
 
 def test_a_failed_run_leaves_no_folder_and_releases_its_lock(inputs, tmp_path, capsys):
@@ -284,22 +302,6 @@ def test_a_bad_setting_is_one_error_line_and_writes_nothing(key, inputs, tmp_pat
     assert message in line, line
     assert list(work.iterdir()) == [], "nothing written: no output, no .parts, no temporary file"
     assert {n: p.read_bytes() for n, p in inputs.items()} == before
-
-
-def test_bad_settings_through_the_real_command(inputs, tmp_path):
-    """Two of the cases above in subprocesses: exit status 2, one line, nothing written."""
-    keys = ["make-training-set --sigma inf", "denoise --alpha nan"]
-    commands = {}
-    for key in keys:
-        argv, _ = BAD[key]
-        (tmp_path / key).mkdir()
-        commands[key] = _nrdf(*_fill(argv, {**inputs, "out": tmp_path / key / "out"}))
-    results = _run_together(commands)
-    for key in keys:
-        done = results[key]
-        assert done.returncode == 2 and done.stdout == "", (key, done.stderr)
-        assert BAD[key][1] in _one_error_line(done.stderr, BAD[key][0][0])
-        assert list((tmp_path / key).iterdir()) == []
 
 
 # ---------------------------------------------------------------------------- item 13: a new user's first hour
