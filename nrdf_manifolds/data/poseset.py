@@ -365,9 +365,10 @@ class PoseSet:
         fixed = first.ancestors(first.orientation_joint) if first.orientation_joint else []
         skeleton = first.drop(fixed) if fixed else first
         idx = first.indices(names)
+        where = f"{motions[0].path or 'the first clip'}: its frame rate" if fps is None else "fps"
         fps = float(motions[0].fps if fps is None else fps)
         if not 0 < fps <= MAX_FPS:  # NaN too: every comparison with NaN is False
-            raise PoseSetError(f"fps must be a number in (0, {MAX_FPS:g}], got {fps:g}")
+            raise PoseSetError(f"{where} must be in (0, {MAX_FPS:g}] frames per second, got {fps:g}")
         clips = (
             list(clip_names)
             if clip_names is not None

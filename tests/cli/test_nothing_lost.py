@@ -86,6 +86,8 @@ def inputs(tmp_path_factory) -> Dict[str, Path]:
     motion = next(i for i, line in enumerate(lines) if line.startswith("MOTION"))
     f["frames0.bvh"] = d / "frames0.bvh"
     f["frames0.bvh"].write_text("".join(lines[: motion + 1]) + "Frames: 0\nFrame Time: 0.0333333\n")
+    f["fast.bvh"] = d / "fast.bvh"  # a frame time of 1 ns: a billion frames per second
+    f["fast.bvh"].write_text(WALK.read_text().replace("Frame Time:\t0.0333333", "Frame Time:\t0.000000001"))
     f["root-only.bvh"] = d / "root-only.bvh"
     f["root-only.bvh"].write_text(
         "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
@@ -256,6 +258,7 @@ BAD = {
     "prepare --fps 1e9": (["prepare", "{w1.bvh}", "--fps", "1e9", "--out", "{out}.npz"], "got 1000000000.0"),
     "prepare --fps 0": (["prepare", "{w1.bvh}", "--fps", "0", "--out", "{out}.npz"], "got 0.0"),
     "prepare Frames: 0": (["prepare", "{frames0.bvh}", "--out", "{out}.npz", "--quiet"], "frames0.bvh: no frames (Frames: 0)"),
+    "prepare a 1e9 fps clip": (["prepare", "{fast.bvh}", "--out", "{out}.npz", "--quiet"], "fast.bvh: its frame rate must be in (0, 10000] frames per second, got 1e+09"),
     "prepare ROOT only": (["prepare", "{root-only.bvh}", "--out", "{out}.npz", "--quiet"], "the skeleton has no joint below Hips"),
     "make-training-set --sigma inf": (["make-training-set", "{s.npz}", "--samples", "10", "--sigma", "inf", "--out", "{out}.npz"], "--sigma must be a finite number"),
     "make-training-set --samples 10**12": (["make-training-set", "{s.npz}", "--samples", str(10**12), "--out", "{out}.npz"], "--samples must be an integer in [1, 100000000]"),
