@@ -38,6 +38,19 @@ def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
     json.loads((tmp_path / "prop2_vs_exact.json").read_text())
 
 
+def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch):
+    """Issue 14, item 13: a run without --out leaves the committed benchmarks/results/ alone."""
+    committed = {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()}
+    monkeypatch.chdir(tmp_path)
+    _load("prop2_vs_exact")["main"](["--samples", "200", "--trials", "1", "--joints", "3", "--max-steps", "5"])
+    assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
+    assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
+    # the other scripts' defaults name the same working folder
+    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "throughput"):
+        text = (BENCH / f"{script}.py").read_text()
+        assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
+
+
 def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     out = tmp_path / "train.md"
     results = _load("train")["main"](
