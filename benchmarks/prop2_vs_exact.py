@@ -21,7 +21,7 @@ Steps until the product distance to the minimiser is below --solver-tol (1e-3), 
 RiemannianAdam with a per-pose ``component_inner`` (one second-moment scalar per pose instead of
 one per joint), the override the geoopt adapter replaces.
 
-    python benchmarks/prop2_vs_exact.py [--trials 5] [--solver-trials 5] [--out-dir benchmarks/results]
+    python benchmarks/prop2_vs_exact.py [--trials 5] [--solver-trials 5] [--out-dir benchmark-results]
 
 Writes prop2_vs_exact.md, prop2_vs_exact.json (every number of the three tables, with per-trial
 steps and final distances) and prop2_vs_exact.png (table 2's loss curves) to --out-dir.
@@ -50,7 +50,7 @@ from tqdm import tqdm  # noqa: E402
 
 import nrdf_manifolds.pymanopt as nrdf_pymanopt  # noqa: E402
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact  # noqa: E402
-from nrdf_manifolds.io import atomic_path  # noqa: E402
+from nrdf_manifolds.io import atomic_path, json_safe  # noqa: E402
 from nrdf_manifolds.math import (  # noqa: E402
     pose_distance_squared,
     project_tangent,
@@ -424,7 +424,7 @@ def main(argv=None) -> Dict[str, object]:
         "--karcher-spread", type=float, default=0.3, help="table 3: tangent noise of those poses (rad)"
     )
     parser.add_argument("--skip-solvers", action="store_true", help="leave out table 3")
-    parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for the table, JSON and PNG (the committed ones: benchmarks/results)")
     args = parser.parse_args(argv)
     if args.solver_trials is None:
         args.solver_trials = args.trials
@@ -509,7 +509,7 @@ def main(argv=None) -> Dict[str, object]:
         "karcher_references": references,
         "settings": vars(args) | {"out_dir": str(args.out_dir)},
     }
-    write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(payload, indent=2, default=str) + "\n")
+    write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(json_safe(payload), allow_nan=False, indent=2, default=str) + "\n")
     print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{md,json,png}}")
     return payload
 

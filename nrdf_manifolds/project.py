@@ -263,6 +263,7 @@ def _result(x, f, steps, history, best, keep_best: bool) -> Projection:
 def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: float, rgrad: str) -> Projection:
     import pymanopt
     from pymanopt.optimizers import ConjugateGradient, SteepestDescent
+    from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher
 
     from .manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
 
@@ -276,8 +277,10 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
             return field(x[None])[0]
 
     problem = pymanopt.Problem(manifold, cost)
-    solver = (SteepestDescent if method == "pymanopt-sd" else ConjugateGradient)(
-        max_iterations=max_steps, min_step_size=tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1
+    solver_class = SteepestDescent if method == "pymanopt-sd" else ConjugateGradient
+    solver = solver_class(
+        max_iterations=max_steps, min_step_size=tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1,
+        line_searcher=_flat_safe(BackTrackingLineSearcher if method == "pymanopt-sd" else AdaptiveLineSearcher)(),
     )
     poses, dists, steps, costs = [], [], [], []
     for pose in start.double().numpy():
@@ -292,3 +295,23 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     for b, c in enumerate(costs):
         history[: len(c), b] = torch.tensor(c, dtype=torch.float64)
     return Projection(torch.stack(poses).to(start.dtype), torch.tensor(dists, dtype=start.dtype), torch.tensor(steps), history)
+
+
+def _flat_safe(searcher: type) -> type:
+    """``searcher`` (pymanopt's default line search of the solver) that takes no step where the
+    directional derivative is not negative.
+
+    pymanopt's line searches divide by it to pick their first trial step; a field whose zero set
+    is flat (a sharp output Softplus underflows to exactly 0 with a zero gradient) gives 0 there,
+    and the division turns the pose into NaN. A zero step instead ends the run on pymanopt's own
+    ``min_step_size`` criterion, at the point reached.
+    """
+
+    class FlatSafe(searcher):
+        def search(self, objective, manifold, x, d, f0, df0):
+            if not df0 < 0:
+                return 0.0, x
+            return super().search(objective, manifold, x, d, f0, df0)
+
+    FlatSafe.__name__ = f"FlatSafe{searcher.__name__}"
+    return FlatSafe

@@ -74,4 +74,4 @@ def test_the_commands(custom, setup, tmp_path, capsys):
     capsys.readouterr()
     with pytest.raises(SystemExit):
         main(["denoise", "--help"])
-    assert "(default rdfgrad)" in capsys.readouterr().out  # the help shows the shared default
+    assert "(default: rdfgrad)" in " ".join(capsys.readouterr().out.split())  # the help shows the shared default

@@ -66,8 +66,8 @@ MONOTONE = [
     ("sgd-renorm", dict(lr=0.2), 0.02),
     ("rsgd", dict(lr=0.002), 0.1),
     ("radam", dict(lr=0.002), 0.1),
-    ("pymanopt-sd", {}, 0.0),
-    ("pymanopt-cg", {}, 0.0),
+    ("pymanopt-sd", {}, 1e-12),  # line searches: every step descends, down to the flat zero set
+    ("pymanopt-cg", {}, 1e-12),
 ]
 
 
@@ -77,7 +77,7 @@ def test_each_method_descends_within_its_rule(setup, method, options, floor):
     h = project(prior, noisy, method=method, max_steps=30, **options).history.double()
     before, after = h[:-1], h[1:]
     checked = (before > floor) & ~torch.isnan(after)
-    assert int(checked.sum()) >= 12  # the rule is exercised on every pose at least once
+    assert int(checked.sum()) >= int((h[0] > floor).sum())  # the rule is exercised on every pose not already on the zero set
     assert float((after - before)[checked].max()) <= 1e-6
     first, last = h[0], torch.stack([c[~torch.isnan(c)][-1] for c in h.T])
     assert bool(((last < first) | (first <= floor)).all())

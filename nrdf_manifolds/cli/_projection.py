@@ -25,26 +25,33 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
     d = default_settings()
     methods = tuple(methods)
     if methods:
-        p.add_argument("--method", choices=methods, default=methods[0], help=f"projection method (default {methods[0]})")
+        p.add_argument("--method", choices=methods, default=methods[0], help=f"projection method (default: {methods[0]})")
     p.add_argument("--step", choices=STEP_RULES, default=None,
-                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default {d.step})")
+                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step})")
     if step_only:
         return
     p.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help="named projection settings (default: the library's defaults; 'paper': Eq. 8, alpha 1, Prop. 2)")
+                   help="named projection settings ('paper': Eq. 8, alpha 1, Prop. 2, the paper's stopping rule; default: the library's defaults)")
     p.add_argument("--lr", "--alpha", dest="lr", type=float, default=None,
-                   help=f"step scale (RDFGrad's alpha, default {d.lr:g}; baselines: their own default)")
-    p.add_argument("--rgrad", choices=RGRAD_VARIANTS, default=None, help=f"gradient variant (default {d.rgrad})")
-    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most (default {d.max_steps})")
-    p.add_argument("--tol", type=float, default=None, help=f"a pose stops when f changes by less than this (default {d.tol:g})")
+                   help=f"step scale, > 0: RDFGrad's alpha (default: {d.lr:g}) or a baseline's learning rate (default: its own)")
+    p.add_argument("--rgrad", choices=RGRAD_VARIANTS, default=None, help=f"gradient variant (default: {d.rgrad})")
+    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most, >= 1 (default: {d.max_steps})")
+    p.add_argument("--tol", type=float, default=None, help=f"a pose stops when f changes by less than this, or is below it, >= 0 (default: {d.tol:g})")
 
 
 def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
     """The keyword arguments of :func:`~nrdf_manifolds.project.project` the user gave (checked
     here, so that a bad value ends the command before any work with a message naming it)."""
+    from ..checks import check_finite
     from ..optim.settings import resolve_settings
 
     options = {k: getattr(args, k, None) for k in ("step", "lr", "rgrad", "tol", "max_steps")}
+    if options["lr"] is not None:
+        check_finite("--lr (--alpha)", options["lr"], 0, lo_open=True)
+    if options["tol"] is not None:
+        check_finite("--tol", options["tol"], 0)
+    if options["max_steps"] is not None:
+        check_finite("--max-steps", options["max_steps"], 1, 1_000_000, integer=True)
     method = getattr(args, "method", "rdfgrad")
     if method != "rdfgrad" and options["step"] is not None:
         raise NRDFError(f"--step applies to --method rdfgrad, not {method}")

@@ -24,10 +24,10 @@ Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Dict, Mapping, Optional, Tuple
 
+from ..checks import check_finite
 from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
 
 __all__ = ["STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
@@ -67,18 +67,14 @@ class ProjectionSettings:
             raise ValueError(f"step must be one of {STEP_RULES}, got {self.step!r}")
         if self.rgrad not in RGRAD_VARIANTS:
             raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {self.rgrad!r}")
-        if not _finite_number(self.lr) or not self.lr > 0:
-            raise ValueError(f"lr (the step scale alpha) must be a finite positive number, got {self.lr!r}")
-        if not isinstance(self.per_joint, bool):
-            raise TypeError(f"per_joint must be a bool, got {self.per_joint!r}")
+        object.__setattr__(self, "lr", check_finite("lr (the step scale alpha)", self.lr, 0, lo_open=True))
+        for flag in ("per_joint", "stop_on_zero"):
+            if not isinstance(getattr(self, flag), bool):
+                raise TypeError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
         if self.per_joint and self.step != "rdfgrad":
             raise ValueError("per_joint normalisation is defined for step='rdfgrad' only")
-        if not _finite_number(self.tol) or self.tol < 0:
-            raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
-        if not isinstance(self.stop_on_zero, bool):
-            raise TypeError(f"stop_on_zero must be a bool, got {self.stop_on_zero!r}")
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 0:
-            raise ValueError(f"max_steps must be an int >= 0, got {self.max_steps!r}")
+        object.__setattr__(self, "tol", check_finite("tol", self.tol, 0))
+        object.__setattr__(self, "max_steps", check_finite("max_steps", self.max_steps, 0, integer=True))
 
     def replace(self, **changes: object) -> "ProjectionSettings":
         """A copy with ``changes`` applied; ``None`` values keep the current setting, unknown
@@ -95,10 +91,6 @@ class ProjectionSettings:
 
     def to_dict(self) -> Dict[str, object]:
         return dataclasses.asdict(self)
-
-
-def _finite_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 #: Named configurations; ``"default"`` is what every layer uses when given no options.

@@ -115,7 +115,7 @@ def test_bad_use_is_rejected():
     x = geoopt.ManifoldParameter(_rotations(2, 30, 11), manifold=ProductQuaternion(K))
     with pytest.raises(TypeError, match="ManifoldParameter"):
         RDFGrad([torch.nn.Parameter(torch.randn(2, K, 4))])
-    with pytest.raises(ValueError, match=r"lr \(the step scale alpha\) must be a finite positive number"):
+    with pytest.raises(ValueError, match=r"lr \(the step scale alpha\) must be a finite number > 0"):
         RDFGrad([x], lr=0)
     with pytest.raises(ValueError, match="per_joint"):
         RDFGrad([x], step="polyak", per_joint=True)
