@@ -47,7 +47,7 @@ forward+backward pass of the prior on the set's whole batch (the bound).
 
     python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models]
 
-Writes ``benchmarks/results/denoise.md``, ``denoise.json`` (``summary`` per held-out set, every
+Writes ``benchmark-results/denoise.md`` (``--out``), ``denoise.json`` (``summary`` per held-out set, every
 table) and ``denoise.png`` (mean predicted distance vs step, every method, one panel per set and
 frame). The ablation models come from ``python benchmarks/train.py`` (its work folder's
 ``models``; the table gives their scale, and leaves out, saying so, those that are missing).
@@ -79,7 +79,9 @@ from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.project import project
 from nrdf_manifolds.sampling import sample
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels", "finetuned")
 
 #: Held-out sets per prior, and the role each plays for issue 13's targets.

@@ -1,4 +1,4 @@
-"""Prop. 2 against the exact Riemannian gradient: direction quality and convergence (DESIGN.md sec. 3).
+"""Prop. 2 against the exact Riemannian gradient: direction quality and convergence (docs/design.md).
 
 Table 1: the cosine between the Prop. 2 direction and the exact gradient P(q) g for random q with
 rotation angle in each bin and random Euclidean gradients g; for Prop. 2 as the library applies it

@@ -68,7 +68,9 @@ from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.train import DISTANCE_BINS, TrainSettings, train
 from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
 
-RESULTS = Path(__file__).resolve().parent / "results"
+#: Where results go unless --out says otherwise: a working folder, not the committed
+#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+RESULTS = Path("benchmark-results")
 
 #: name: (sampler of the training set, label norm)
 RUNS: Dict[str, Dict[str, str]] = {

@@ -11,14 +11,14 @@ p\rangle|` and the pose distance one of the norms of :mod:`nrdf_manifolds.math.d
 Keys (``features=``):
 
 ``"qqT"`` (default)
-    Antipodally invariant (DESIGN.md, section 3): per joint the 10 upper-triangle entries of
+    Antipodally invariant (docs/design.md, "Real data sits at the cut locus"): per joint the 10 upper-triangle entries of
     :math:`q q^\top`, the off-diagonal ones scaled by :math:`\sqrt 2`, so that the squared
     Euclidean key distance is :math:`\sum_j \lVert q_j q_j^\top - p_j p_j^\top\rVert_F^2 =
     \sum_j (2 - 2\langle q_j, p_j\rangle^2) = 2\sum_j \sin^2 d_j`, a monotone function of each
     :math:`d_j`, whatever sign each joint is stored with. ``10 K`` dimensions.
 ``"raw"``
     The quaternions themselves, ``4 K`` dimensions, no sign handling: the paper's official code.
-    Real data sits at ``w = 0`` (DESIGN.md, section 3), where ``q`` and the stored ``-q`` of a
+    Real data sits at ``w = 0`` (docs/design.md, "Real data sits at the cut locus"), where ``q`` and the stored ``-q`` of a
     nearby rotation are far apart in :math:`\mathbb R^4`: the true neighbour can be missed at any
     number of candidates (measured on bandai-1: recall@1 0.90-0.92 at 100 and at 1000
     candidates, against 0.996-1.000 for qqT keys). Kept for comparison.

@@ -1,6 +1,9 @@
 """Rebuild the shipped pose sets from the raw motion capture with ``nrdf prepare``.
 
-    python -m nrdf_manifolds.assets.build --data ../shared/data [--out nrdf_manifolds/assets]
+    python -m nrdf_manifolds.assets.build --data DATA [--out nrdf_manifolds/assets]
+
+``DATA`` holds the raw clips: ``bandai-1/`` and ``bandai-2/`` (Bandai Namco Research Motion
+Dataset 1 and 2, with bandai-1's ``splits.tsv``) and ``hands/`` (ManipNet), see ATTRIBUTION.md.
 
 Body (Bandai Namco Research Motion Dataset): ``body-train`` and ``body-val`` from bandai-1 by its
 ``splits.tsv``, ``body-test`` from all of bandai-2. Hand (ManipNet right hand): ``hand-train`` from
@@ -41,7 +44,7 @@ def commands(data: Path, out: Path) -> List[List[str]]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="the shared data folder")
+    parser.add_argument("--data", type=Path, required=True, help="folder with bandai-1/, bandai-2/ and hands/ (see ATTRIBUTION.md)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent, help="where to write the sets")
     args = parser.parse_args(argv)
     for cmd in commands(args.data, args.out):

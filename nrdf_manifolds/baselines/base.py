@@ -9,7 +9,7 @@ rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
 * ``sample(n, generator=None) -> (n, K, 4)``: unit quaternions with ``w >= 0``;
 * ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
   model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
-  locus, DESIGN.md section 3a);
+  locus, docs/design.md, "Real data sits at the cut locus");
 * ``save(folder)`` / ``load(folder)``.
 
 Files: a folder with ``prior.safetensors`` (the tensors; safetensors never executes code) and

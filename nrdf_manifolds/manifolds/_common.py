@@ -11,7 +11,7 @@ from ..math.sphere import project_tangent, prop2_direction
 __all__ = ["RGRAD_VARIANTS", "DEFAULT_RGRAD", "check_num_joints", "rgrad_function"]
 
 #: The two egrad2rgrad conversions: the paper's Prop. 2 direction and the exact Riemannian
-#: gradient (orthogonal projection). See DESIGN.md, section 3, for why both exist.
+#: gradient (orthogonal projection). docs/design.md, "Prop. 2 is not the Riemannian gradient", says why both exist.
 RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
 
 #: The variant both adapters are built with by default: the exact Riemannian gradient. geoopt's

@@ -39,7 +39,7 @@ class ProductQuaternion(geoopt.Manifold):
               \Pi_{\hat q}(P g)` with :math:`\hat q` the ``w >= 0`` representative. Stepping
               along it with :meth:`expmap` is the paper's update
               :math:`\hat q \otimes \exp(-t\,\Pi_{\hat q}(P g))`. A descent direction, but not
-              the steepest one (DESIGN.md, section 3): RiemannianSGD and RiemannianAdam stall
+              the steepest one (docs/design.md, "Prop. 2 is not the Riemannian gradient"): RiemannianSGD and RiemannianAdam stall
               with it once joints rotate by more than about 150 degrees.
 
     Geometry (per joint, then combined over joints):

@@ -3,7 +3,7 @@ r"""Means of rotations on :math:`S^3/\{\pm 1\}`, per joint.
 * :func:`chordal_mean`: the principal eigenvector of the scatter matrix
   :math:`\sum_i w_i q_i q_i^\top` (Markley et al., "Averaging quaternions", 2007). It is
   antipodally invariant by construction, so quaternions straddling ``w = 0`` (real BVH data,
-  DESIGN.md section 3) average correctly, and it needs no initial guess.
+  docs/design.md, "Real data sits at the cut locus") average correctly, and it needs no initial guess.
 * :func:`karcher_mean`: the Riemannian (Frechet) mean, minimiser of
   :math:`\tfrac12\sum_i w_i d(x, q_i)^2`, by the fixed-point iteration
   :math:`x \leftarrow \operatorname{Exp}_x(\sum_i w_i \operatorname{Log}_x q_i / \sum_i w_i)`

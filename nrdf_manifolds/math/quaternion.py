@@ -105,7 +105,7 @@ def hemisphere_sign(q: torch.Tensor) -> torch.Tensor:
     """``+1`` where ``w >= 0`` and ``-1`` where ``w < 0``, shape ``(..., 1)``.
 
     Ties at ``w = 0`` go to ``+1``; the choice is arbitrary there, and is exactly where the
-    canonical representative jumps (DESIGN.md, section 3: real data sits there).
+    canonical representative jumps (docs/design.md, "Real data sits at the cut locus").
     """
     w = q[..., :1]
     return torch.where(w < 0, -torch.ones_like(w), torch.ones_like(w))
@@ -253,7 +253,7 @@ def outer_features(q: torch.Tensor) -> torch.Tensor:
     triangle of :math:`q q^\top` (row-major: ``ww, wx, wy, wz, xx, xy, ...``), off-diagonal
     entries times :math:`\sqrt2`, so that for unit inputs
     :math:`\lVert \phi(q) - \phi(p)\rVert^2 = \lVert qq^\top - pp^\top\rVert_F^2 =
-    2 - 2\langle q, p\rangle^2 = 2\sin^2 d(q, p)` (DESIGN.md section 3b): unchanged by
+    2 - 2\langle q, p\rangle^2 = 2\sin^2 d(q, p)` (docs/design.md, "Real data sits at the cut locus"): unchanged by
     ``q -> -q`` and monotone in the geodesic distance.
     """
     return q[..., _TRIU_ROW] * q[..., _TRIU_COL] * _TRIU_SCALE.to(q)

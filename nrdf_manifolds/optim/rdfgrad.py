@@ -13,7 +13,7 @@ paper's :math:`\alpha`. ``step="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lV
 (an exact L2 distance field) one step of ``lr = 1`` moves exactly the distance ``f`` and lands on
 the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
 steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
-``lr = 1`` diverges; DESIGN.md section 3). ``per_joint=True`` normalises each joint's gradient on its
+``lr = 1`` diverges; docs/design.md, "The label norm decides whether RDFGrad works"). ``per_joint=True`` normalises each joint's gradient on its
 own (the official code's variant). A pose stops moving once
 :math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``tol``
 (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
