@@ -1,7 +1,8 @@
 """Training benchmark and ablation models (paper Table 1, bottom), in one table.
 
-Trains the default body prior's recipe and one ablation per changed factor, each the same way
-except for that factor:
+Trains a prior's recipe (``--prior body``, the default, or ``hand``: its pose sets, sample counts
+and second-stage mix from ``nrdf_manifolds.assets.build_priors.RECIPES``) and one ablation per
+changed factor, each the same way except for that factor:
 
 * ``default``: Alg. 1 samples (half-normal, sigma pi/4), L2 labels (the shipped prior's recipe);
 * ``posendf-sampler``: Pose-NDF's ambient noise instead of Alg. 1;
@@ -9,8 +10,9 @@ except for that factor:
 * ``wo-dq``: labels by the Euclidean quaternion (chord) distance instead of the geodesic one;
 * ``l1-labels`` / ``mean-labels``: the paper's L1 sum / the official code's mean;
 * ``finetuned``: the default recipe plus the paper's second stage (a third more epochs on
-  ``--finetune-samples`` normalised N(0, I) poses, a quarter as many Alg. 1 samples mixed in):
-  the body prior's recipe before the field's gradient was measured.
+  ``--finetune-samples`` normalised N(0, I) poses, the recipe's share of Alg. 1 samples mixed in:
+  a quarter for the body, none for the hand): the priors' recipe before the field's gradient was
+  measured.
 
 Options tried to make the field's gradient a distance field's (issue: RDFGrad converging in a
 few steps), each on top of ``finetuned``:
@@ -30,16 +32,16 @@ per distance bin; ``nrdf_manifolds.model.diagnostics``), and ``project(model, x)
 library's defaults on 256 of the validation samples (at most 100 steps): mean steps and the share
 that stopped.
 
-All are validated on the same set: Alg. 1 noise around body-val poses, labelled by the nearest
-pose of body-train and body-val together (the distance to the data manifold as all the data
+All are validated on the same set: Alg. 1 noise around the val poses (body-val, hand-val),
+labelled by the nearest pose of the train and val sets together (the distance to the data manifold as all the data
 samples it, on which held-out poses lie at 0), each model against labels in its own norm; the
-same samples labelled against body-train alone give one more column. The table gives samples per
-second, the epoch (and seconds) at which each model first reached the shipped body prior's
+same samples labelled against the train set alone give one more column. The table gives samples
+per second, the epoch (and seconds) at which each model first reached the shipped prior's
 validation error (when the shipped prior was validated on the same samples; else the default
 row's), and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
 
-    python benchmarks/train.py [--samples 100000] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
+    python benchmarks/train.py [--prior body|hand] [--samples N] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
 
 Every model is cached in ``--work``: a run with ``--only`` trains those rows, and a later run of
 all rows trains only what is missing (two ``--only`` halves can run side by side once the first
@@ -81,7 +83,7 @@ RUNS: Dict[str, Dict[str, str]] = {
     "l1-labels": {"sampler": "alg1", "label": "l1"},
     "mean-labels": {"sampler": "alg1", "label": "mean"},
     # the default recipe plus the paper's second stage: fine-tuning on normalised N(0, I) poses
-    "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian", "finetune_mix": 0.25},
+    "finetuned": {"sampler": "alg1", "label": "l2", "finetune": "gaussian"},
 }
 _FINETUNED = RUNS["finetuned"]
 #: The options tried on the field's gradient (module docstring); extra TrainSettings per row.
@@ -115,16 +117,16 @@ def _binned(model: NRDF, vs: TrainingSet, label: str) -> List[Dict[str, Any]]:
     return rows
 
 
-def _shipped_target(vs: TrainingSet):
-    """The shipped body prior's final validation error, when it was validated on these very
-    samples and labels (the full-scale run); otherwise ``(None, None)``."""
+def _shipped_target(vs: TrainingSet, prior: str = "body"):
+    """The shipped prior's final validation error, when it was validated on these very samples
+    and labels (the full-scale run); otherwise ``(None, None)``."""
     from nrdf_manifolds.model.checkpoint import pretrained_folder
 
-    facts = read_config(pretrained_folder("body"))
+    facts = read_config(pretrained_folder(prior))
     val_facts = facts["provenance"]["training"].get("val_set")
     same = isinstance(val_facts, dict) and val_facts.get("samples") == len(vs) and val_facts.get("labels_against") == vs.meta["poseset"]["fingerprint"] \
         and val_facts.get("around") == (vs.meta["poseset"].get("around") or {}).get("fingerprint")
-    return (facts["metrics"]["final"]["val"]["median_rel"], "the shipped body prior's") if same else (None, None)
+    return (facts["metrics"]["final"]["val"]["median_rel"], f"the shipped {prior} prior's") if same else (None, None)
 
 
 def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
@@ -147,10 +149,13 @@ def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
 
 
 def main(argv=None) -> Dict[str, Any]:
+    from nrdf_manifolds.assets.build_priors import RECIPES
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--samples", type=int, default=100_000)
+    parser.add_argument("--prior", choices=tuple(RECIPES), default="body", help="whose pose sets and recipe (its sample counts and second-stage mix)")
+    parser.add_argument("--samples", type=int, default=None, help="training samples (default: the shipped recipe's)")
     parser.add_argument("--finetune-samples", type=int, default=100_000)
-    parser.add_argument("--val-samples", type=int, default=20_000)
+    parser.add_argument("--val-samples", type=int, default=None, help="validation samples (default: the shipped recipe's)")
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--batch-size", type=int, default=512)
     parser.add_argument("--candidates", type=int, default=1000)
@@ -158,18 +163,24 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-ablations"))
     parser.add_argument("--out", type=Path, default=RESULTS / "train.md")
     args = parser.parse_args(argv)
+    recipe = RECIPES[args.prior]
+    args.samples = args.samples or int(recipe["samples"])
+    args.val_samples = args.val_samples or int(recipe["val_samples"])
+    train_args = list(recipe["train_args"])
+    recipe_mix = float(train_args[train_args.index("--finetune-mix") + 1]) if "--finetune-mix" in train_args else 0.0
+    train_name, val_name = str(recipe["train"]), str(recipe["val"])
     args.work.mkdir(parents=True, exist_ok=True)
 
     val_path, strict_path = args.work / "val-union.npz", args.work / "val-train.npz"
-    for path, against in ((val_path, ["body-train", "body-val"]), (strict_path, "body-train")):
+    for path, against in ((val_path, [train_name, val_name]), (strict_path, train_name)):
         if not path.exists():
-            build_training_set("body-val", path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set=against)
+            build_training_set(val_name, path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set=against)
     sets: Dict[str, Path] = {}
     for name in args.only:
         sampler = RUNS[name]["sampler"]
         path = args.work / f"train-{sampler}.npz"
         if sampler not in sets and not path.exists():
-            build_training_set("body-train", path, BuildSettings(samples=args.samples, sampler=sampler, candidates=args.candidates))
+            build_training_set(train_name, path, BuildSettings(samples=args.samples, sampler=sampler, candidates=args.candidates))
         sets[sampler] = path
 
     results: Dict[str, Any] = {}
@@ -181,10 +192,10 @@ def main(argv=None) -> Dict[str, Any]:
         if run.get("finetune"):
             finetune = args.work / f"finetune-{run['finetune']}.npz"
             if not finetune.exists():
-                build_training_set("body-train", finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
+                build_training_set(train_name, finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
         settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
-                                 finetune_mix=float(run.get("finetune_mix", 0.0)), **run.get("train", {}))
+                                 finetune_mix=recipe_mix if run.get("finetune") else 0.0, **run.get("train", {}))
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]
@@ -195,14 +206,14 @@ def main(argv=None) -> Dict[str, Any]:
             "gradient": _gradient(model, vs) if run["label"] in ("l2", "l1", "mean") else None,
         }
 
-    target, target_name = _shipped_target(vs)
+    target, target_name = _shipped_target(vs, args.prior)
     if target is None and "default" in results:
         target, target_name = results["default"]["history"][-1]["val"]["median_rel"], "the default row's final"
     lines = [
-        f"Body prior recipe and ablations: {args.samples:,} training samples, {args.epochs} epochs, batch {args.batch_size}; "
-        f"validation: {args.val_samples:,} Alg. 1 samples around body-val labelled by the nearest pose of body-train and body-val "
+        f"{args.prior.capitalize()} prior recipe and ablations: {args.samples:,} training samples, {args.epochs} epochs, batch {args.batch_size}; "
+        f"validation: {args.val_samples:,} Alg. 1 samples around {val_name} labelled by the nearest pose of {train_name} and {val_name} "
         "(each model against labels in its own norm; bins by the samples' L2 label); 'vs train only': the same samples "
-        "labelled against body-train alone. 'Epochs (s) to reach it': the first epoch whose validation error is at most "
+        f"labelled against {train_name} alone. 'Epochs (s) to reach it': the first epoch whose validation error is at most "
         + (f"{target_name} validation error, {target:.3f}." if target is not None else "the default's (no default row run)."),
         "",
         "| model | sampler | label | samples/s | epochs (s) to reach it | val median rel | vs train only | clean val median f | "
@@ -213,7 +224,7 @@ def main(argv=None) -> Dict[str, Any]:
     grad_bins = next((r["gradient"]["bins"] for r in results.values() if r.get("gradient")), [])
     grad_lines = [
         "Gradient of each field against the exact distance field's (validation samples, labels and directions to the nearest pose of "
-        "body-train and body-val; an exact L2 field has norm 1 and cosine 1): share of samples at true distance >= 0.1 rad with "
+        f"{train_name} and {val_name}; an exact L2 field has norm 1 and cosine 1): share of samples at true distance >= 0.1 rad with "
         "|grad f| in [0.8, 1.25], median cosine of grad f to the exact gradient there, and the median cosine per true-distance bin.",
         "",
         "| model | |grad f| in [0.8, 1.25] | median cosine | " + " | ".join(f"cos {b['lo']:g}-{b['hi']:g}" for b in grad_bins)

@@ -168,7 +168,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "- Label: distance to the nearest training pose under the **L2 (Riemannian) pose norm**, FAISS over "
         "antipodally invariant keys with 1000 exactly re-ranked candidates. L2 is the norm for which the "
         "field's gradient has unit norm, so RDFGrad's step (Eq. 8) at alpha = 1 lands on the zero set "
-        "(docs/design.md, "The label norm decides whether RDFGrad works": with the paper's L1 labels alpha = 1 diverges).",
+        "(docs/design.md, 'The label norm decides whether RDFGrad works': with the paper's L1 labels alpha = 1 diverges).",
         f"- License: derived from {'Bandai Namco Research Motion Dataset (CC BY-NC 4.0)' if name == 'body' else 'ManipNet (CC BY-NC)'}; "
         "non-commercial use only.",
         "",

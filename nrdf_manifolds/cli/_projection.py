@@ -57,14 +57,10 @@ def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
         raise NRDFError(f"--step applies to --method rdfgrad, not {method}")
     if method == "sgd-renorm" and options["rgrad"] is not None:
         raise NRDFError("--rgrad does not apply to --method sgd-renorm (it steps in R^4)")
-    try:
+    try:  # what is left to check is the combination (a preset with the options)
         resolve_settings(getattr(args, "preset", None), **options)
     except (TypeError, ValueError) as exc:
-        message = str(exc)
-        name = message.split(" ", 1)[0]
-        if name in options:  # the settings name the field; the user typed the flag
-            message = "--" + name.replace("_", "-") + message[len(name):]
-        raise NRDFError(message) from None
+        raise NRDFError(str(exc)) from None
     return {"settings": getattr(args, "preset", None), **{k: v for k, v in options.items() if v is not None}}
 
 
