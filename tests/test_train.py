@@ -194,13 +194,10 @@ def test_cli_errors(sets, tmp_path, capsys):
     assert not (tmp_path / "m").exists()
 
 
-@pytest.mark.parametrize("norm", ["l2", "l1", "mean"])
-def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
-    from nrdf_manifolds.math import pose_distance, random_quaternion
-    from nrdf_manifolds.train import EIKONAL_NORM, eikonal_penalty
-
-    K = 6
-    target = random_quaternion(K, generator=gen, dtype=torch.float64)
+def _scaled_distance_field(target: torch.Tensor, norm: str):
+    """A module class ``Exact(scale)``: ``scale`` times the exact distance to ``target`` under
+    ``norm``, whose gradient norm and direction are known in closed form."""
+    from nrdf_manifolds.math import pose_distance
 
     class Exact(torch.nn.Module):
         def __init__(self, scale):
@@ -209,6 +206,19 @@ def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
 
         def forward(self, x):
             return self.scale * pose_distance(x, target, norm)
+
+    return Exact
+
+
+@pytest.mark.parametrize("norm", ["l2", "l1", "mean"])
+def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
+    from nrdf_manifolds.math import random_quaternion
+    from nrdf_manifolds.train import EIKONAL_NORM, eikonal_penalty
+
+    K = 6
+    target = random_quaternion(K, generator=gen, dtype=torch.float64)
+
+    Exact = _scaled_distance_field(target, norm)
 
     # away from the target and from every joint's antipode the exact field's gradient norm is c
     x = random_quaternion(64, K, generator=gen, dtype=torch.float64)
@@ -249,13 +259,7 @@ def test_gradient_penalty_vanishes_on_the_exact_field_and_measures_a_scaled_one(
     K = 6
     target = random_quaternion(K, generator=gen, dtype=torch.float64)
 
-    class Exact(torch.nn.Module):
-        def __init__(self, scale):
-            super().__init__()
-            self.scale = scale
-
-        def forward(self, x):
-            return self.scale * pose_distance(x, target, "l2")
+    Exact = _scaled_distance_field(target, "l2")
 
     x = random_quaternion(64, K, generator=gen, dtype=torch.float64)
     nearest = target.expand(64, K, 4)

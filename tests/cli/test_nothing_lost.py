@@ -25,7 +25,7 @@ import pytest
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data import PoseSet, load_bvh
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.model.checkpoint import CONFIG, read_config
+from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.training_data import BuildSettings, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
