@@ -269,12 +269,21 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
 
     manifold = PymanoptPQ(start.shape[1], rgrad=rgrad)
 
+    # Every point pymanopt evaluated (cost calls) and every iterate (gradient calls, one per
+    # iterate), so that a run pymanopt cannot finish still returns where it got to.
+    seen: List[tuple] = []
+    iterates: List[float] = []
+
     @pymanopt.function.pytorch(manifold)
     def cost(x):
         if x.requires_grad:  # pymanopt's gradient call
-            return field(x[None])[0]
+            value = field(x[None])[0]
+            iterates.append(float(value.detach()))
+            return value
         with torch.no_grad():  # its cost call converts the value to numpy
-            return field(x[None])[0]
+            value = field(x[None])[0]
+        seen.append((float(value), x.detach().clone()))
+        return value
 
     problem = pymanopt.Problem(manifold, cost)
     solver_class = SteepestDescent if method == "pymanopt-sd" else ConjugateGradient
@@ -284,7 +293,20 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     )
     poses, dists, steps, costs = [], [], [], []
     for pose in start.double().numpy():
-        result = solver.run(problem, initial_point=pose)
+        seen.clear()
+        iterates.clear()
+        try:
+            result = solver.run(problem, initial_point=pose)
+        except ZeroDivisionError:
+            # ConjugateGradient divides by the new point's squared gradient norm before its own
+            # stopping test; on a flat zero set (a sharp output Softplus underflows to f = 0 with a
+            # zero gradient) that is 0: the pose has reached the zero set at the last point it tried.
+            value, point = min(seen, key=lambda item: item[0])
+            poses.append(point.double())
+            dists.append(value)
+            steps.append(len(iterates))  # as pymanopt counts: one iteration per iterate reached
+            costs.append(iterates[:])
+            continue
         poses.append(torch.from_numpy(np.asarray(result.point)))
         dists.append(float(result.cost))
         steps.append(int(result.iterations))

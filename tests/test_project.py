@@ -206,3 +206,30 @@ def test_the_result_records_the_settings_it_ran_with(setup):
     assert project(prior, noisy[:2], max_steps=3).settings == default_settings().replace(max_steps=3)
     assert project(prior, noisy[:2], settings="paper", max_steps=3).settings == PRESETS["paper"].replace(max_steps=3)
     assert project(prior, noisy[:2], method="rsgd", max_steps=3).settings.lr == BASELINE_LR["rsgd"]
+
+
+class _FlatZeroSet(torch.nn.Module):
+    """max(0, d(x, y) - r) to a pose y: exactly 0, with an exactly zero gradient, within r of y."""
+
+    def __init__(self, y: torch.Tensor, r: float = 0.3):
+        super().__init__()
+        self.register_buffer("y", y)
+        self.r = r
+        self.num_joints = y.shape[0]
+        self.anchor = torch.nn.Parameter(torch.zeros(()), requires_grad=False)  # project() reads the dtype
+
+    def forward(self, x):
+        return torch.relu(pose_distance(x, self.y.to(x)) - self.r)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_stops_cleanly_on_a_flat_zero_set(method):
+    """pymanopt's line searches and conjugate-gradient update divide by quantities that vanish
+    where the field is exactly flat; every method must still end finite, on the zero set."""
+    g = torch.Generator().manual_seed(5)
+    y = torch.nn.functional.normalize(torch.randn(6, 4, generator=g, dtype=torch.float64), dim=-1)
+    field = _FlatZeroSet(y).double()
+    x = torch.nn.functional.normalize(y + 0.6 * torch.randn(4, 6, 4, generator=g, dtype=torch.float64), dim=-1)
+    result = project(field, x, method=method, max_steps=200, **({"lr": 0.05} if method in ("rsgd", "radam") else {}))
+    assert bool(torch.isfinite(result.poses).all()) and bool(torch.isfinite(result.distances).all())
+    assert float(result.distances.max()) < 1e-3
