@@ -5,7 +5,10 @@ and is rebuilt from ``benchmarks/results/*.json`` and the shipped priors' ``conf
 
 * ``denoise``: ``project()`` with the library's defaults against Euclidean SGD + renormalisation
   on every held-out set (``benchmarks/denoise.py``'s summary);
-* ``priors``: the shipped priors' validation (``nrdf_manifolds/assets/priors/*/config.json``).
+* ``priors``: the shipped priors' validation (``nrdf_manifolds/assets/priors/*/config.json``);
+* ``train``: the training options and ablations (``benchmarks/train.py``);
+* ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
+* ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``).
 
     python benchmarks/report.py            # rewrite the README in place
     python benchmarks/report.py --check    # exit 1 if the README is not what the results give
@@ -64,7 +67,52 @@ def priors_table(priors: Path = PRIORS) -> str:
     return "\n".join(rows)
 
 
-SECTIONS: Dict[str, Callable[[], str]] = {"denoise": denoise_table, "priors": priors_table}
+def train_table(results: Path = RESULTS) -> str:
+    """Validation, gradient agreement and projection steps per training recipe (``train.json``)."""
+    data = json.loads((results / "train.json").read_text())
+    rows = [
+        "| recipe | val median rel. error | clean val median f | grad norm in [0.8, 1.25] | median cosine | `project()` steps |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in data["results"].items():
+        val, g = r["history"][-1]["val"], r.get("gradient") or {}
+        unit = f"{g['unit_share']:.0%}" if g else "-"
+        cos = f"{g['median_cosine']:.2f}" if g else "-"
+        rows.append(f"| {name} | {val['median_rel']:.3f} | {val['clean_median']:.4f} | {unit} | {cos} | {r['projection']['steps']:.1f} |")
+    return "\n".join(rows)
+
+
+def generate_table(results: Path = RESULTS, body: str = "body") -> str:
+    """FID, APD and dNN per method with 95% intervals (``generate.json``)."""
+    data = json.loads((results / "generate.json").read_text())["results"][body]["summary"]
+
+    def cell(m, fmt):
+        return "-" if m is None else f"{m['mean']:{fmt}} ± {m['ci95']:{fmt}}"
+
+    rows = [f"| {body} | FID | APD (cm) | dNN (rad) | steps |", "|---|---|---|---|---|"]
+    for name, r in data.items():
+        steps = "-" if r.get("steps") is None else f"{r['steps']:.1f}"
+        rows.append(f"| {name} | {cell(r['fid'], '.3f')} | {cell(r['apd'], '.2f')} | {cell(r['dnn'], '.3f')} | {steps} |")
+    return "\n".join(rows)
+
+
+def ik_table(results: Path = RESULTS) -> str:
+    """Per case, NRDF's stop rate, dNN and APD beside the other priors' (``ik.json``)."""
+    data = json.loads((results / "ik.json").read_text())
+    cases = data["cases"]
+    names = list(cases[0]["rows"])
+    rows = ["| case | " + " | ".join(f"{n}: dNN / stop" for n in names) + " |", "|---|" + "---|" * len(names)]
+    for c in cases:
+        cells = " | ".join(
+            "-" if n not in c["rows"] else f"{c['rows'][n]['dnn_rad']:.3f} / {100 * c['rows'][n]['reached_stop']:.0f}%" for n in names
+        )
+        rows.append(f"| {c['set']}, {c['setting']} | {cells} |")
+    return "\n".join(rows)
+
+
+SECTIONS: Dict[str, Callable[[], str]] = {
+    "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
+}
 
 
 def render(text: str) -> str:
