@@ -117,6 +117,27 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
     return out
 
 
+def _gradient_section(gradient: Any) -> List[str]:
+    """The card's comparison of the field's gradient with the exact distance field's, when the
+    checkpoint's validation recorded it."""
+    if not gradient:
+        return []
+    rows = [
+        "## The field's gradient against the exact distance field's (same samples)",
+        "An exact L2 distance field has a unit-norm gradient pointing away from the nearest data pose, along which "
+        "one step of RDFGrad (Eq. 8, alpha = 1) lands on the data "
+        "(docs/design.md, 'A field whose gradient is a distance field's').",
+        "",
+        f"- At true distance >= {gradient['min_distance']:g} rad: |grad f| in [0.8, 1.25] for {gradient['unit_share']:.0%} of the samples, "
+        f"median cosine to the exact gradient {gradient['median_cosine']:.2f} (over all samples {gradient['median_cosine_all']:.2f}).",
+        "",
+        "| true distance (rad) | samples | |grad f| in [0.8, 1.25] | median |grad f| | median cosine |",
+        "|---|---|---|---|---|",
+    ]
+    rows += [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['unit_share']:.0%} | {b['median_norm']:.2f} | {b['median_cosine']:.2f} |" for b in gradient["bins"]]
+    return rows + [""]
+
+
 def _bin_table(bins: List[Dict[str, Any]]) -> List[str]:
     rows = ["| true distance (rad) | samples | median abs error | median rel error |", "|---|---|---|---|"]
     return rows + [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['median_abs']:.4f} | {b['median_rel']:.3f} |" for b in bins]
@@ -174,7 +195,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "",
         "## Model",
         f"- Hierarchical per-joint encoders ({params['encoder_hidden']} hidden, {params['encoder_out']} out) along the "
-        f"kinematic tree, decoder {params['decoder']}, Softplus output; re-centring and feature "
+        f"kinematic tree, decoder {params['decoder']}, Softplus output (beta {params.get('output_beta', 1.0):g}); re-centring and feature "
         "standardisation stored in the checkpoint; exactly invariant to flipping any joint's sign.",
         f"- Training: {json.dumps(facts['settings'])}.",
         "- Time on this 2-core machine (one thread per job, shared with other jobs): "
@@ -194,6 +215,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "",
         *_bin_table(val.get("bins", [])),
         "",
+        *_gradient_section(val.get("gradient")),
         "## The same samples labelled against the training poses alone",
         f"- Median relative error {strict['median_rel']:.3f}, median absolute error {strict['median_abs']:.4f} rad "
         f"(median label {strict['median_label']:.3f} rad).",
