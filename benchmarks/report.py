@@ -103,10 +103,11 @@ def ik_table(results: Path = RESULTS) -> str:
     names = list(cases[0]["rows"])
     rows = ["| case | " + " | ".join(f"{n}: dNN / stop" for n in names) + " |", "|---|" + "---|" * len(names)]
     for c in cases:
-        cells = " | ".join(
-            "-" if n not in c["rows"] else f"{c['rows'][n]['dnn_rad']:.3f} / {100 * c['rows'][n]['reached_stop']:.0f}%" for n in names
-        )
-        rows.append(f"| {c['set']}, {c['setting']} | {cells} |")
+        cells = []
+        for n in names:
+            r = c["rows"].get(n)
+            cells.append("-" if r is None else f"{r['dnn_rad']:.3f} / {100 * r['reached_stop']:.0f}%")
+        rows.append(f"| {c['set']}, {c['setting']} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -118,10 +119,10 @@ SECTIONS: Dict[str, Callable[[], str]] = {
 def render(text: str) -> str:
     """``text`` with every generated section rebuilt."""
     for name, make in SECTIONS.items():
-        pattern = re.compile(rf"(<!-- generated:{name} -->\n).*?(\n<!-- /generated:{name} -->)", re.S)
+        pattern = re.compile(rf"(<!-- generated:{name} -->\n)(?:.*?\n)?(<!-- /generated:{name} -->)", re.S)
         if not pattern.search(text):
             raise SystemExit(f"README has no generated:{name} section")
-        text = pattern.sub(lambda m: m.group(1) + make() + m.group(2), text)
+        text = pattern.sub(lambda m: m.group(1) + make() + "\n" + m.group(2), text)
     return text
 
 
