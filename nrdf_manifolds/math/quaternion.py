@@ -175,16 +175,22 @@ def qlog(q: torch.Tensor) -> torch.Tensor:
     :math:`\log(w, v) = (0, \operatorname{atan2}(|v|, w)\, v / |v|)`, of length in ``[0, pi]``.
     No hemisphere is chosen: ``qlog(-q)`` is the longer of the two logarithms of the rotation;
     call :func:`canonicalize` first for the shortest one. At ``q = -1`` every pure quaternion of
-    length ``pi`` is a logarithm and ``(0, pi, 0, 0)`` is returned.
+    length ``pi`` is a logarithm and ``(0, pi, 0, 0)`` is returned; next to it (``|v|`` too small
+    to square) the one along ``v``.
     """
     w = q[..., :1]
     v = q[..., 1:]
     s2 = (v * v).sum(-1, keepdim=True)
     out_v = atan2_ratio(s2, w) * v
-    at_minus_one = (s2 == 0) & (w < 0)
-    minus_one_log = torch.zeros_like(v)
-    minus_one_log[..., 0] = torch.pi
-    out_v = torch.where(at_minus_one, minus_one_log, out_v)
+    # Near -1 the log is pi v/|v|; where |v|^2 underflows (|v| < 1e-154 in float64) the ratio
+    # above loses v's length, so the direction is taken from v itself (x if v is exactly 0).
+    at_minus_one = (s2 < torch.finfo(s2.dtype).tiny) & (w < 0)
+    scale = v.abs().amax(-1, keepdim=True)  # v / its largest entry squares without underflow
+    scaled = v / torch.where(scale > 0, scale, torch.ones_like(scale))
+    axis = torch.zeros_like(v)
+    axis[..., 0] = 1
+    direction = torch.where(scale > 0, scaled / torch.linalg.vector_norm(scaled, dim=-1, keepdim=True).clamp_min(1), axis)
+    out_v = torch.where(at_minus_one, torch.pi * direction, out_v)
     return torch.cat((torch.zeros_like(w), out_v), dim=-1)
 
 

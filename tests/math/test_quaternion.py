@@ -54,6 +54,20 @@ def test_exp_inverts_log(q):
     torch.testing.assert_close(Q.qexp(Q.qlog(q)), q, atol=1e-12, rtol=0)
 
 
+@pytest.mark.parametrize("tiny", [0.0, 7e-161, 1e-200, 5e-324, 1e-150, 1e-8])
+def test_log_next_to_minus_one_keeps_the_axis(tiny):
+    """A case hypothesis found: at w = -1 with a vector part too small to square, the log must
+    still point along it (length pi), and exp must give the quaternion back."""
+    q = torch.tensor([-1.0, 0.0, 0.0, tiny], dtype=torch.float64)
+    q = q / torch.linalg.vector_norm(q)
+    log = Q.qlog(q)
+    assert bool(torch.isfinite(log).all())
+    torch.testing.assert_close(torch.linalg.vector_norm(log), torch.tensor(math.pi, dtype=torch.float64), atol=1e-7, rtol=0)
+    torch.testing.assert_close(Q.qexp(log), q, atol=1e-12, rtol=0)
+    if tiny > 0:
+        assert float(log[3]) > 3.14
+
+
 @settings(max_examples=200, deadline=None)
 @given(unit_quaternions, unit_quaternions)
 def test_matrix_round_trip_and_homomorphism(a, b):
