@@ -13,7 +13,7 @@ should give back. Every number is reported per held-out set.
 Columns: mean and 95th-percentile steps (``conv`` is the share that stopped before the row's
 ``max_steps``), wall time per pose, geodesic error in global joint frames (mean over the prior's
 joints of the angle between the global rotations by forward kinematics, degrees), joint-to-joint
-position error (cm, forward kinematics, root at the origin, :func:`nrdf_manifolds.metrics.unit_cm`
+position error (cm, forward kinematics, root at the origin, :func:`nrdf_manifolds.tasks.metrics.unit_cm`
 per skeleton), the final true distance to the training set (exact search, L2 pose norm, rad) and
 the final predicted distance.
 
@@ -69,15 +69,15 @@ import torch
 from tqdm import tqdm
 
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path
-from nrdf_manifolds.knn import PoseIndex, exact_search
+from nrdf_manifolds.files import atomic_path
+from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.math.distance import joint_distance, pose_distance
 from nrdf_manifolds.math.quaternion import canonicalize, qmul
-from nrdf_manifolds.metrics import unit_cm
+from nrdf_manifolds.tasks.metrics import unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.settings import default_settings
-from nrdf_manifolds.project import project
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.optim.projection import project
+from nrdf_manifolds.labels.sampling import sample
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

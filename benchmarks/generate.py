@@ -14,7 +14,7 @@ For the body (Bandai Namco) and the hand (ManipNet), ``--repeats`` x ``--n`` pos
 * **training data** (``n`` random training poses) and **held-out data** (``n`` random
   validation poses) as references.
 
-Metrics (:mod:`nrdf_manifolds.metrics`), joint positions by forward kinematics of the full
+Metrics (:mod:`nrdf_manifolds.tasks.metrics`), joint positions by forward kinematics of the full
 skeleton with the root at the origin (21 body / 17 hand joints, the root included):
 
 * FID against all poses of the held-out set (body-val 4,335 / hand-val 1,000 poses), in m^2 for
@@ -42,10 +42,10 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import numpy as np
 import torch
 
-from nrdf_manifolds import metrics
+from nrdf_manifolds.tasks import metrics
 from nrdf_manifolds.baselines import load_prior
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path, json_safe
+from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import generate
 

@@ -17,7 +17,7 @@ at all). Rows:
 * ``NRDF``: the shipped prior, RDFGrad projection then data step + RDFGrad step per iteration;
   ``NRDF (Adam on f)``: the same field as a cost in one Adam objective (isolates the optimiser);
   ``NRDF, data starts``: starts by Alg. 1 around training poses (sigma pi/4, the generation
-  task's default, :func:`nrdf_manifolds.tasks.generate.initial_poses`) instead of around the
+  task's default, :func:`nrdf_manifolds.tasks.generation.initial_poses`) instead of around the
   prior's mean pose (sigma 1), i.e. hypotheses seeded by the prior's own generator, as the VAE's
   are by its latent (diversity against realism).
 
@@ -48,8 +48,8 @@ import numpy as np
 import torch
 
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path, json_safe
-from nrdf_manifolds.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
+from nrdf_manifolds.files import atomic_path, json_safe
+from nrdf_manifolds.tasks.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, RDFGradPrior, solve_ik_batch, visibility_mask
 

@@ -33,9 +33,9 @@ import torch
 from tqdm import tqdm
 
 from nrdf_manifolds.data import load_bvh
-from nrdf_manifolds.io import atomic_path, json_safe
-from nrdf_manifolds.knn import PoseIndex, exact_search
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.files import atomic_path, json_safe
+from nrdf_manifolds.labels.knn import PoseIndex, exact_search
+from nrdf_manifolds.labels.sampling import sample
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "bandai-1"

@@ -50,7 +50,7 @@ from tqdm import tqdm  # noqa: E402
 
 import nrdf_manifolds.pymanopt as nrdf_pymanopt  # noqa: E402
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact  # noqa: E402
-from nrdf_manifolds.io import atomic_path, json_safe  # noqa: E402
+from nrdf_manifolds.files import atomic_path, json_safe  # noqa: E402
 from nrdf_manifolds.math import (  # noqa: E402
     pose_distance_squared,
     project_tangent,

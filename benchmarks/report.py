@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Dict
 
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.files import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"

@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from nrdf_manifolds import NRDF, PoseSet
-from nrdf_manifolds.io import atomic_path, json_safe
+from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.math import qmul
-from nrdf_manifolds.project import project
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.optim.projection import project
+from nrdf_manifolds.labels.sampling import sample
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

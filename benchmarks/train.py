@@ -1,7 +1,7 @@
 """Training benchmark and ablation models (paper Table 1, bottom), in one table.
 
 Trains a prior's recipe (``--prior body``, the default, or ``hand``: its pose sets, sample counts
-and second-stage mix from ``nrdf_manifolds.assets.build_priors.RECIPES``) and one ablation per
+and second-stage mix from ``tools/build_priors.py``'s ``RECIPES``) and one ablation per
 changed factor, each the same way except for that factor:
 
 * ``default``: Alg. 1 samples (half-normal, sigma pi/4), L2 labels (the shipped prior's recipe);
@@ -57,18 +57,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, List
 
 import torch
 
-from nrdf_manifolds.io import atomic_path
+from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.math.quaternion import qmul
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.train import DISTANCE_BINS, TrainSettings, train
-from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -132,7 +133,7 @@ def _shipped_target(vs: TrainingSet, prior: str = "body"):
 def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
     """``project()`` with the library's defaults on ``n`` validation samples: mean steps, share
     stopped, median f."""
-    from nrdf_manifolds.project import project
+    from nrdf_manifolds.optim.projection import project
 
     x = qmul(vs.reference, vs.noisy[:n])
     res = project(model, x, max_steps=100)
@@ -149,7 +150,8 @@ def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
 
 
 def main(argv=None) -> Dict[str, Any]:
-    from nrdf_manifolds.assets.build_priors import RECIPES
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tools/
+    from tools.build_priors import RECIPES
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--prior", choices=tuple(RECIPES), default="body", help="whose pose sets and recipe (its sample counts and second-stage mix)")

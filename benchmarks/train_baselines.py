@@ -29,7 +29,7 @@ import torch
 
 from nrdf_manifolds.baselines import GMMSettings, VAESettings, fit_gmm, fit_vae
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.io import atomic_path, json_safe
+from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 
 NAMES = ("gmm-body", "vae-body", "gmm-hand", "vae-hand", "posendf-body", "posendf-hand")
@@ -40,8 +40,8 @@ def _done(folder: Path) -> bool:
 
 
 def _posendf(body: str, folder: Path, work: Path, samples: int, epochs: int, candidates: int) -> None:
-    from nrdf_manifolds.train import TrainSettings, train
-    from nrdf_manifolds.training_data import BuildSettings, build_training_set
+    from nrdf_manifolds.model.training import TrainSettings, train
+    from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
 
     sets = work / "sets"
     sets.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ import torch
 
 from nrdf_manifolds import NRDF, load_bvh, project, write_bvh
 from nrdf_manifolds.math import pose_distance, qconj, qmul
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.labels.sampling import sample
 
 CLIP = Path(__file__).resolve().parents[1] / "tests" / "data" / "clips" / "dataset-1_walk_normal_001.bvh"
 

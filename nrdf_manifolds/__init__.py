@@ -14,7 +14,7 @@ from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, Pos
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 from .model import NRDF
 from .optim import ProjectionSettings, RDFGrad
-from .project import project
+from .optim.projection import project
 from .tasks import generate, solve_ik
 
 __all__ = [

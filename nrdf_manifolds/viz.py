@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from .data.skeleton import Skeleton  # noqa: E402
-from .io import atomic_path  # noqa: E402
+from .files import atomic_path  # noqa: E402
 
 __all__ = ["draw_poses", "save_figure"]
 

@@ -17,7 +17,7 @@ from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, gener
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.math import qmul
 from nrdf_manifolds.optim import settings as S
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -32,7 +32,7 @@ from torch import nn
 
 from .._version import __version__
 from ..errors import NRDFError, PoseError
-from ..io import atomic_path, file_sha256, read_json_object, read_state
+from ..files import atomic_path, file_sha256, read_json_object, read_state
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
 from ..math.validation import validate_pose

@@ -40,7 +40,7 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
 
 
 def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
-    """The keyword arguments of :func:`~nrdf_manifolds.project.project` the user gave (checked
+    """The keyword arguments of :func:`~nrdf_manifolds.optim.projection.project` the user gave (checked
     here, so that a bad value ends the command before any work with a message naming it)."""
     from ..checks import check_finite
     from ..optim.settings import resolve_settings

@@ -59,14 +59,14 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..data import PoseSet
-    from ..io import write_json
-    from ..knn import exact_search
+    from ..files import write_json
+    from ..labels.knn import exact_search
     from ..math import pose_distance, qmul
-    from ..metrics import positions_cm
+    from ..tasks.metrics import positions_cm
     from ..model import NRDF
     from ..optim.settings import default_settings
-    from ..project import project
-    from ..sampling import sample
+    from ..optim.projection import project
+    from ..labels.sampling import sample
     from ..tasks import generate, solve_ik
     from ..tasks.ik import visibility_mask
     from ..viz import draw_poses, save_figure

@@ -18,7 +18,7 @@ _PYMANOPT_BATCH = 8
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
-    from ..project import METHODS
+    from ..optim.projection import METHODS
 
     p = sub.add_parser(
         "denoise",
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from ..data import PoseSet, load_bvh, write_bvh
     from ..data.bvh import check_rotation_channels
     from ..math.quaternion import canonicalize, qconj, qmul
-    from ..project import project
+    from ..optim.projection import project
 
     options = projection_options(args)
     check_finite("--batch", args.batch, 1, 1_000_000, integer=True)

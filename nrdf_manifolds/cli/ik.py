@@ -33,7 +33,7 @@ import numpy as np
 
 from ..checks import check_finite
 from ..errors import NRDFError
-from ..io import loads_json, read_text_bounded
+from ..files import loads_json, read_text_bounded
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments
@@ -99,7 +99,7 @@ def _load_model(name: str):
 
 
 def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
-    from ..io import read_npz
+    from ..files import read_npz
 
     arrays = read_npz(path, NRDFError, "observation file", ("positions", "visible"))
     if "joint_names" in arrays:

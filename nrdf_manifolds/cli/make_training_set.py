@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from ..sampling import METHODS
+from ..labels.sampling import METHODS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 
@@ -46,7 +46,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def run(args: argparse.Namespace) -> int:
     # Imported here: FAISS is loaded only by the commands that search.
-    from ..training_data import BuildSettings, build_training_set
+    from ..labels.training_set import BuildSettings, build_training_set
 
     settings = BuildSettings(
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,

@@ -16,8 +16,8 @@ MAX_POSES = 10_000_000
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
-    from ..project import METHODS
-    from ..tasks.generate import INITS
+    from ..optim.projection import METHODS
+    from ..tasks.generation import INITS
 
     p = sub.add_parser(
         "sample",
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..data.poseset import PoseSet
     from ..math.quaternion import canonicalize, qconj, qmul
-    from ..tasks.generate import generate
+    from ..tasks.generation import generate
     from .denoise import _load_model
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.

@@ -1,21 +1,26 @@
-"""``nrdf train``: train an NRDF prior from a training set (see :mod:`nrdf_manifolds.train`)."""
+"""``nrdf train``: train an NRDF prior from a training set (the library side:
+:func:`nrdf_manifolds.model.training.train`).
+
+Under torchrun, ``torchrun --nproc_per_node=N -m nrdf_manifolds.cli train TRAIN.npz --out DIR``
+trains with DistributedDataParallel (gloo on the CPU, nccl with ``--device cuda``).
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ._help import HelpFormatter
 
-def add_parser(sub: "argparse._SubParsersAction") -> None:
-    from ..train import add_arguments
 
+def add_parser(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser(
         "train",
         help="train a distance-field prior",
         description=(
             "Train an NRDF on a training set from `nrdf make-training-set`: L1 to the label plus a term "
             "keeping data poses at 0, Adam, validation and a checkpoint every epoch (resumed when the "
-            "output folder holds the same run). Under torchrun --nproc_per_node=N -m nrdf_manifolds.train "
+            "output folder holds the same run). Under torchrun --nproc_per_node=N -m nrdf_manifolds.cli train "
             "it trains with DistributedDataParallel."
         ),
         formatter_class=HelpFormatter,
@@ -24,10 +29,65 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.set_defaults(run=run)
 
 
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..labels.training_set import LABELS
+    from ..model.training import TrainSettings
+
+    d = TrainSettings()
+    p.add_argument("train_set", type=Path, help="training set (.npz, from nrdf make-training-set)")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
+    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
+    p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
+    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs, help="epochs of the second stage (with --finetune)")
+    p.add_argument(
+        "--finetune-mix", type=float, default=d.finetune_mix,
+        help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data)",
+    )
+    p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
+    p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
+    p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
+    p.add_argument("--clean-weight", type=float, default=d.clean_weight, help="weight of the mean prediction on clean poses")
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate at the start of the cosine decay")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the initial weights and the batches")
+    p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden, help="hidden width of each joint's encoder")
+    p.add_argument("--encoder-out", type=int, default=d.encoder_out, help="code width of each joint's encoder")
+    p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
+    p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
+    p.add_argument(
+        "--gradient-weight", type=float, default=d.gradient_weight,
+        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose)",
+    )
+    p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
+    p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
+    p.add_argument(
+        "--output-beta", type=float, default=d.output_beta,
+        help="sharpness of the output Softplus (1: the paper's; large: a flat zero set and a linear rise, as a distance field)",
+    )
+    p.add_argument(
+        "--segment-fraction", type=float, default=d.segment_fraction,
+        help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
+    )
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..train import run as train_run
+    from ..model.checkpoint import CONFIG, WEIGHTS
+    from ..model.training import TrainSettings, train
     from ._paths import check_output_folder
 
     check_output_folder(args.out)
-
-    return train_run(args)
+    settings = TrainSettings(
+        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0, finetune_mix=args.finetune_mix,
+        batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
+        lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
+        decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
+        gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
+        gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
+        output_beta=args.output_beta,
+    )
+    model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
+    if model is not None and not args.quiet:
+        print(f"wrote {args.out}/{WEIGHTS} and {CONFIG}")
+    return 0

@@ -33,7 +33,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ..errors import BvhError
-from ..io import atomic_path
+from ..files import atomic_path
 from ..math.quaternion import canonicalize, qconj, qrotate
 from .skeleton import JointRef, Skeleton
 

@@ -15,7 +15,7 @@ the re-centring.
 
 Files are ``.npz`` archives read with ``allow_pickle=False`` (metadata as a JSON string),
 written atomically and validated on load: a SHA-256 over the arrays and the metadata
-(``meta["sha256"]``, :func:`~nrdf_manifolds.io.arrays_digest`) refuses an edited file, and the
+(``meta["sha256"]``, :func:`~nrdf_manifolds.files.arrays_digest`) refuses an edited file, and the
 invariants of :class:`PoseSet` (unit quaternions, an identity reference unless re-centred, clip
 and frame indices in range, a sane frame rate) are checked.
 """
@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..errors import PoseSetError
-from ..io import arrays_digest, atomic_path, read_npz, read_npz_meta
+from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
 from ..math.sphere import sphere_exp, sphere_log

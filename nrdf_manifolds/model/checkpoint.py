@@ -33,7 +33,7 @@ from safetensors.torch import save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..io import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
+from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
 from .nrdf import NRDF, NRDFConfig
 
 __all__ = ["CheckpointError", "config_digest", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]

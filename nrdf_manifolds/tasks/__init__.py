@@ -3,7 +3,7 @@
 Tasks build on the model, the projection and the data layers; nothing below them imports them.
 """
 
-from .generate import INITS, Generated, generate
+from .generation import INITS, Generated, generate
 from .ik import IKResult, solve_ik
 
 __all__ = ["INITS", "Generated", "generate", "IKResult", "solve_ik"]

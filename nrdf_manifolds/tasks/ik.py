@@ -21,7 +21,7 @@ serves the body (cm) and the hand (about 10 cm per unit) and any number of visib
 Two stages, as in the supplementary (C, "IK solver"):
 
 1. **Prior only.** ``H`` varied starting poses (``init``, by
-   :func:`~nrdf_manifolds.tasks.generate.initial_poses`: by default Alg. 1 noise of scale
+   :func:`~nrdf_manifolds.tasks.generation.initial_poses`: by default Alg. 1 noise of scale
    ``init_sigma = 1`` around the prior's per-joint reference rotations, i.e. the Karcher mean
    of its training data; or around data poses; or uniform joints) are moved by the prior alone:
    an NRDF is projected onto its zero set by :class:`~nrdf_manifolds.optim.RDFGrad` (Eq. 8)
@@ -57,7 +57,7 @@ How the prior enters stage 2 depends on its kind (:class:`RDFGradPrior`, :class:
   VPoser-Random) and is stepped by Adam.
 
 Positions are in the skeleton's units; MPJPE values and the stop threshold are in cm, converted
-with ``unit_cm`` (default :func:`nrdf_manifolds.metrics.unit_cm`: 1 for the body, 10 for the
+with ``unit_cm`` (default :func:`nrdf_manifolds.tasks.metrics.unit_cm`: 1 for the body, 10 for the
 hand).
 
 API: :func:`solve_ik` (one observation), :func:`solve_ik_batch` (several observations with one
@@ -82,11 +82,11 @@ from ..errors import PoseError
 from ..manifolds._common import DEFAULT_RGRAD
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, from_matrix, identity, qnormalize, qrotate
-from ..metrics import mpjpe, unit_cm as skeleton_unit_cm
+from .metrics import mpjpe, unit_cm as skeleton_unit_cm
 from ..optim.rdfgrad import RDFGrad
 from ..optim.settings import ProjectionSettings, resolve_settings
-from ..project import project
-from .generate import initial_poses
+from ..optim.projection import project
+from .generation import initial_poses
 
 __all__ = [
     "SETTINGS",
@@ -223,7 +223,7 @@ class CostPrior:
             GMM negative log-likelihood takes 0.001).
         euclidean: step the quaternions as plain tensors with Euclidean Adam and renormalise
             every joint after each step (Pose-NDF's optimisation), instead of on the manifold.
-        stage1_method: ``None`` or a :data:`nrdf_manifolds.project.METHODS` name.
+        stage1_method: ``None`` or a :data:`nrdf_manifolds.optim.projection.METHODS` name.
     """
 
     cost: Any
@@ -487,13 +487,13 @@ def solve_ik(
             hypotheses needed 470-790). stop_mpjpe_cm: per-hypothesis stop on the
             visible-joint MPJPE (3.0, the paper's). lr: Adam step of pose and root rotation,
             radians (0.02); the root position's is ``lr * s``.
-        init: starting poses, a :data:`nrdf_manifolds.tasks.generate.INITS` scheme of
-            :func:`~nrdf_manifolds.tasks.generate.initial_poses`: ``"reference"`` (default,
+        init: starting poses, a :data:`nrdf_manifolds.tasks.generation.INITS` scheme of
+            :func:`~nrdf_manifolds.tasks.generation.initial_poses`: ``"reference"`` (default,
             Alg. 1 around the model's reference rotations), ``"data"`` (around ``init_data``
             poses) or ``"uniform"``; init_sigma: the Alg. 1 scale (1.0, ignored by uniform).
         stage1_steps: prior-only steps (30). root_rotation: ``(4,)`` root rotation used when
             fewer than 3 joints are visible (default identity). unit_cm: centimetres per
-            skeleton unit (default :func:`nrdf_manifolds.metrics.unit_cm`). generator: a seeded
+            skeleton unit (default :func:`nrdf_manifolds.tasks.metrics.unit_cm`). generator: a seeded
             :class:`torch.Generator` for reproducible starts. progress: a tqdm bar.
 
     Returns:

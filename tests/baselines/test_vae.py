@@ -114,7 +114,7 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     tensors["encoder.0.weight"][0, 0] = float("nan")
     save_file(tensors, str(folder / "prior.safetensors"))
     config = json.loads((folder / "config.json").read_text())
-    from nrdf_manifolds.io import file_sha256
+    from nrdf_manifolds.files import file_sha256
 
     config["tensors_sha256"] = file_sha256(folder / "prior.safetensors")
     (folder / "config.json").write_text(json.dumps(config))

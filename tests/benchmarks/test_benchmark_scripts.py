@@ -71,7 +71,7 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     assert "| default | alg1 | l2 |" in text and "| wo-dq | alg1 | chord |" in text
     assert all(len(r["history"]) == 1 for r in results.values())
     # the validation labels reach the held-out poses too, so they are never above the train-only ones
-    from nrdf_manifolds.training_data import TrainingSet
+    from nrdf_manifolds.labels.training_set import TrainingSet
 
     union, strict = TrainingSet.load(tmp_path / "work" / "val-union.npz"), TrainingSet.load(tmp_path / "work" / "val-train.npz")
     assert bool((union.labels() <= strict.labels() + 1e-6).all()) and float(union.labels().median()) < float(strict.labels().median())

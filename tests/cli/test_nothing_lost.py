@@ -26,7 +26,7 @@ from nrdf_manifolds.cli import main
 from nrdf_manifolds.data import PoseSet, load_bvh
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.training_data import BuildSettings, build_training_set
+from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -194,7 +194,7 @@ def test_an_input_under_another_name_is_the_input_too_and_overwrite_replaces_it(
 def test_a_running_training_holds_its_folder(inputs, tmp_path, capsys, monkeypatch):
     """A second `nrdf train` on the folder of one that is running (here: called from inside the
     first one's first checkpoint) is refused at once, and the first one goes on to the end."""
-    import nrdf_manifolds.train as T
+    import nrdf_manifolds.model.training as T
 
     run = tmp_path / "run"
     argv = ["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "2", *TINY]
@@ -223,7 +223,7 @@ def test_a_failed_run_leaves_no_folder_and_releases_its_lock(inputs, tmp_path, c
 
 # ---------------------------------------------------------------------------- item 2: a diverging run
 def test_a_run_whose_loss_turns_nan_stops_and_keeps_its_last_checkpoint(inputs, tmp_path, capsys, monkeypatch):
-    import nrdf_manifolds.train as T
+    import nrdf_manifolds.model.training as T
 
     run = tmp_path / "run"
     original = T._lr_at
@@ -293,7 +293,7 @@ def test_a_bad_setting_is_one_error_line_and_writes_nothing(key, inputs, tmp_pat
     def no_projection(*args, **kwargs):
         raise AssertionError("the bad setting should have been refused before any projection")
 
-    monkeypatch.setattr(sys.modules["nrdf_manifolds.project"], "project", no_projection)
+    monkeypatch.setattr(sys.modules["nrdf_manifolds.optim.projection"], "project", no_projection)
     argv, message = BAD[key]
     names = {**inputs, "empty-train.npz": _edit_train_set(inputs, tmp_path) if "empty" in key else None}
     work = tmp_path / "work"

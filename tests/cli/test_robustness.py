@@ -4,7 +4,7 @@ Each command, given a missing input, a malformed BVH, a pose set of another skel
 a corrupted or edited checkpoint, or an output path in a missing or a read-only folder, exits with
 status 2 and one ``nrdf <cmd>: error: ...`` line on stderr, no traceback, and writes nothing: no
 file at the output path and no temporary file (``.NAME.XXXX.tmp``, see
-:func:`nrdf_manifolds.io.atomic_path`) beside it.
+:func:`nrdf_manifolds.files.atomic_path`) beside it.
 
 A killed ``nrdf train`` resumes to the weights of an uninterrupted run (below, with a real
 SIGKILL, and for a kill between the weights' and ``config.json``'s renames). The same for
@@ -33,9 +33,9 @@ import torch
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.io import arrays_digest
+from nrdf_manifolds.files import arrays_digest
 from nrdf_manifolds.model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, config_digest, pretrained_folder, read_config
-from nrdf_manifolds.training_data import BuildSettings, build_training_set
+from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -71,7 +71,7 @@ def _nan_weights(folder: Path) -> None:
     """NaN in the weights, with weights_sha256 updated: a diverged run's checkpoint."""
     from safetensors.torch import load_file, save_file
 
-    from nrdf_manifolds.io import file_sha256
+    from nrdf_manifolds.files import file_sha256
 
     tensors = load_file(str(folder / WEIGHTS))
     tensors["decoder.0.weight"][0, 0] = float("nan")
@@ -456,7 +456,7 @@ def test_a_kill_between_the_weights_and_config_renames_loses_nothing(files, tmp_
     epoch 2's weights beside epoch 1's config, epoch 1's weights kept as
     ``.model.safetensors.previous`` (as ``save_checkpoint`` keeps them). Loading reads the kept
     weights, and training resumes from them to the uninterrupted run's."""
-    import nrdf_manifolds.train as T
+    import nrdf_manifolds.model.training as T
 
     args = [str(files["train.npz"]), "--epochs", "3", *TINY]
     reference = tmp_path / "reference"
@@ -484,7 +484,7 @@ def test_a_kill_between_the_weights_and_config_renames_loses_nothing(files, tmp_
 
 def _stop_after_one_checkpoint(monkeypatch, train_set: Path, out: Path, settings) -> None:
     """Train (or resume) ``settings``' run in ``out`` and stop it right after its next checkpoint."""
-    import nrdf_manifolds.train as T
+    import nrdf_manifolds.model.training as T
 
     class Stop(Exception):
         pass

@@ -20,7 +20,7 @@ from nrdf_manifolds.data.poseset import (
     select_joints,
 )
 from nrdf_manifolds.errors import PoseSetError
-from nrdf_manifolds.io import arrays_digest
+from nrdf_manifolds.files import arrays_digest
 from nrdf_manifolds.math import joint_distance, pose_distance
 
 CLIPS = Path(__file__).resolve().parent / "clips"

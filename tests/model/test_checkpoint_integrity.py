@@ -14,7 +14,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from nrdf_manifolds import NRDF
-from nrdf_manifolds.io import file_sha256
+from nrdf_manifolds.files import file_sha256
 from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS, CheckpointError, config_digest, pretrained_folder
 
 

@@ -53,11 +53,11 @@ import faiss
 import numpy as np
 import torch
 
-from .errors import NRDFError, PoseError
-from .io import atomic_path, read_npz
-from .math.distance import POSE_NORMS, pose_distance
-from .math.quaternion import outer_features
-from .math.validation import validate_pose
+from ..errors import NRDFError, PoseError
+from ..files import atomic_path, read_npz
+from ..math.distance import POSE_NORMS, pose_distance
+from ..math.quaternion import outer_features
+from ..math.validation import validate_pose
 
 __all__ = ["FEATURES", "IndexFileError", "PoseIndex", "exact_search", "pose_features"]
 

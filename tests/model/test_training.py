@@ -15,12 +15,12 @@ from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.train import TrainingError, TrainSettings, train
-from nrdf_manifolds.training_data import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.model.training import TrainingError, TrainSettings, train
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 
-CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 SMALL = dict(encoder_hidden=16, encoder_out=8, decoder=(64, 32), batch_size=128, val_samples=2000)
 
 
@@ -142,7 +142,7 @@ def test_finetune_mix_resumes_exactly_and_keeps_the_main_set_in_the_second_stage
 
 def _train_interrupted(train_set, out, settings, stop_after, **kwargs):
     """Run ``train`` and stop it (as a kill would) right after ``stop_after`` checkpoints."""
-    import nrdf_manifolds.train as T
+    import nrdf_manifolds.model.training as T
 
     calls = {"n": 0}
     original = T.save_checkpoint
@@ -172,7 +172,7 @@ def test_torchrun_ddp_with_two_processes_saves_a_loadable_checkpoint(sets, tmp_p
     out = tmp_path / "ddp"
     cmd = [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
-        "-m", "nrdf_manifolds.train", str(train_set), "--val", str(val_set), "--out", str(out), "--epochs", "2",
+        "-m", "nrdf_manifolds.cli", "train", str(train_set), "--val", str(val_set), "--out", str(out), "--epochs", "2",
         "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "64", "32", "--quiet",
     ]
     done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
@@ -213,7 +213,7 @@ def _scaled_distance_field(target: torch.Tensor, norm: str):
 @pytest.mark.parametrize("norm", ["l2", "l1", "mean"])
 def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
     from nrdf_manifolds.math import random_quaternion
-    from nrdf_manifolds.train import EIKONAL_NORM, eikonal_penalty
+    from nrdf_manifolds.model.training import EIKONAL_NORM, eikonal_penalty
 
     K = 6
     target = random_quaternion(K, generator=gen, dtype=torch.float64)
@@ -254,7 +254,7 @@ def test_training_with_the_eikonal_term_keeps_the_gradient_norm_near_one(sets, t
 # ------------------------------------------------------------------ the gradient (Sobolev) term
 def test_gradient_penalty_vanishes_on_the_exact_field_and_measures_a_scaled_one(gen):
     from nrdf_manifolds.math import pose_distance, random_quaternion
-    from nrdf_manifolds.train import gradient_penalty
+    from nrdf_manifolds.model.training import gradient_penalty
 
     K = 6
     target = random_quaternion(K, generator=gen, dtype=torch.float64)
@@ -274,7 +274,7 @@ def test_gradient_penalty_vanishes_on_the_exact_field_and_measures_a_scaled_one(
 
 def test_segment_samples_lie_on_the_geodesic_with_exact_labels(gen):
     from nrdf_manifolds.math import pose_distance, random_quaternion
-    from nrdf_manifolds.train import segment_samples
+    from nrdf_manifolds.model.training import segment_samples
 
     x = random_quaternion(50, 5, generator=gen, dtype=torch.float64)
     y = random_quaternion(50, 5, generator=gen, dtype=torch.float64)

@@ -1,8 +1,8 @@
 r"""Training sets for distance fields: noisy poses labelled with their distance to the data.
 
-For each noisy pose :math:`\hat\theta` (from :func:`nrdf_manifolds.sampling.sample`) the builder
+For each noisy pose :math:`\hat\theta` (from :func:`nrdf_manifolds.labels.sampling.sample`) the builder
 finds the nearest pose of the data set :math:`\mathcal D` under the chosen pose metric (FAISS
-candidates re-ranked by the exact geodesic distance, :class:`nrdf_manifolds.knn.PoseIndex`) and
+candidates re-ranked by the exact geodesic distance, :class:`nrdf_manifolds.labels.knn.PoseIndex`) and
 stores the per-joint distances :math:`d(\hat\theta_j, \theta^\star_j)` to it, so that any label
 norm (L2, L1 sum, mean; paper Eq. 15) can be derived later without a new search.
 
@@ -36,12 +36,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ._version import __version__
-from .data.poseset import PoseSet, load_pose_set
-from .checks import check_finite
-from .errors import NRDFError, PoseSetError
-from .io import arrays_digest, atomic_path, read_npz, read_npz_meta
-from .math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
+from .._version import __version__
+from ..data.poseset import PoseSet, load_pose_set
+from ..checks import check_finite
+from ..errors import NRDFError, PoseSetError
+from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
+from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
 

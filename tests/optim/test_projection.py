@@ -10,8 +10,8 @@ from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import qmul
 from nrdf_manifolds.math.distance import pose_distance
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.project import METHODS, project
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.optim.projection import METHODS, project
+from nrdf_manifolds.labels.sampling import sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 

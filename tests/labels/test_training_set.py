@@ -18,11 +18,11 @@ import torch
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.math import pose_distance
-from nrdf_manifolds.training_data import BuildSettings, TrainingSet, TrainingSetError, build_training_set
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, TrainingSetError, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 
-CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = [CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"]
 
 

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import nrdf_manifolds.io as io_module
+import nrdf_manifolds.files as io_module
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.errors import PoseSetError
-from nrdf_manifolds.io import NPZ_FLOOR, json_safe, npz_sizes, read_npz, read_text_bounded, write_json
+from nrdf_manifolds.files import NPZ_FLOOR, json_safe, npz_sizes, read_npz, read_text_bounded, write_json
 
 
 def _npy_header(shape, dtype=np.float32) -> bytes:

@@ -20,7 +20,7 @@ units, against typical adult lengths of about 8, 4 and 2.5 cm from the wrist cen
 wrist's root motion (a few units over a table-top manipulation), so 1 unit = 10 cm
 (:data:`UNIT_CM`).
 
-Dependencies: this module uses only :mod:`~nrdf_manifolds.data`, :mod:`~nrdf_manifolds.knn`
+Dependencies: this module uses only :mod:`~nrdf_manifolds.data`, :mod:`~nrdf_manifolds.labels.knn`
 and :mod:`~nrdf_manifolds.math`.
 """
 
@@ -31,11 +31,11 @@ from typing import Dict, Optional, Sequence, Union
 import numpy as np
 import torch
 
-from .data.skeleton import Skeleton
-from .errors import PoseError
-from .knn import exact_search
-from .math.quaternion import identity
-from .math.validation import validate_pose
+from ..data.skeleton import Skeleton
+from ..errors import PoseError
+from ..labels.knn import exact_search
+from ..math.quaternion import identity
+from ..math.validation import validate_pose
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
 
@@ -203,7 +203,7 @@ def dnn(poses: torch.Tensor, data_poses: torch.Tensor, metric: str = "l2") -> to
 
     Returns:
         ``(N,)`` distances in the promoted dtype of the inputs; exact (exhaustive search,
-        :func:`~nrdf_manifolds.knn.exact_search`).
+        :func:`~nrdf_manifolds.labels.knn.exact_search`).
     """
     distances, _ = exact_search(data_poses, poses, 1, metric=metric)
     return distances[:, 0]

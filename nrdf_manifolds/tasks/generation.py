@@ -21,7 +21,7 @@ Which poses are perturbed the text does not say; the initial poses (``init=``):
     is least accurate there (the training noise rarely reaches it) and the results are the most
     diverse and the least realistic.
 
-Projection: :func:`~nrdf_manifolds.project.project` with the library's default settings
+Projection: :func:`~nrdf_manifolds.optim.projection.project` with the library's default settings
 (:func:`~nrdf_manifolds.optim.settings.default_settings`), or any of its methods and settings
 (e.g. ``method="sgd-renorm"`` for Pose-NDF's projection, ``settings="paper-generation"`` for the
 paper's Table 2).
@@ -39,8 +39,8 @@ from tqdm import tqdm
 from ..math.quaternion import canonicalize, random_quaternion
 from ..optim.settings import ProjectionSettings, resolve_settings
 from ..math.validation import validate_pose
-from ..project import project
-from ..sampling import sample
+from ..optim.projection import project
+from ..labels.sampling import sample
 
 __all__ = ["INITS", "Generated", "generate", "initial_poses"]
 
@@ -140,7 +140,7 @@ def generate(
         sigma: scale of Alg. 1's half-normal distance (default :math:`\pi/4` for ``"data"``,
             2 for ``"reference"``).
         method, settings, lr, step, rgrad, tol, max_steps: the projection, as for
-            :func:`~nrdf_manifolds.project.project` (``None``: the library's defaults).
+            :func:`~nrdf_manifolds.optim.projection.project` (``None``: the library's defaults).
         batch: poses projected at a time (bounds memory).
         progress: show a tqdm bar over the poses.
 

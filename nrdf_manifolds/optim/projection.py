@@ -29,13 +29,13 @@ import geoopt
 import numpy as np
 import torch
 
-from .errors import PoseError
-from .manifolds.product_quaternion import ProductQuaternionExact
-from .math.quaternion import canonicalize, qnormalize
-from .math.validation import validate_pose
-from .optim.rdfgrad import RDFGrad
-from .optim.settings import BASELINE_LR, ProjectionSettings, default_settings, resolve_settings
-from .optim.stopping import still_moving
+from ..errors import PoseError
+from ..manifolds.product_quaternion import ProductQuaternionExact
+from ..math.quaternion import canonicalize, qnormalize
+from ..math.validation import validate_pose
+from .rdfgrad import RDFGrad
+from .settings import BASELINE_LR, ProjectionSettings, default_settings, resolve_settings
+from .stopping import still_moving
 
 __all__ = ["METHODS", "Projection", "project"]
 
@@ -265,7 +265,7 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     from pymanopt.optimizers import ConjugateGradient, SteepestDescent
     from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher
 
-    from .manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
+    from ..manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
 
     manifold = PymanoptPQ(start.shape[1], rgrad=rgrad)
 

@@ -13,13 +13,13 @@ import torch
 
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.knn import IndexFileError, PoseIndex, exact_search, pose_features
+from nrdf_manifolds.labels.knn import IndexFileError, PoseIndex, exact_search, pose_features
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
-from nrdf_manifolds.sampling import sample
+from nrdf_manifolds.labels.sampling import sample
 
-CLIPS = Path(__file__).resolve().parent / "data" / "clips"
+CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))
-BANDAI1 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bandai-1"
+BANDAI1 = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bandai-1"
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -1,7 +1,7 @@
 """Retrain the shipped priors from the shipped pose sets with ``nrdf make-training-set`` and
 ``nrdf train``, and write their model cards.
 
-    python -m nrdf_manifolds.assets.build_priors [--only body|hand] [--work /tmp/nrdf-priors]
+    python tools/build_priors.py [--only body|hand] [--work /tmp/nrdf-priors]
 
 For each of ``body`` and ``hand``: Alg. 1 samples (half-normal, sigma = pi/4) around the train
 set labelled by their nearest train pose (L2 label, FAISS with 1000 exact re-ranked candidates),
@@ -24,11 +24,11 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Sequence
 
-from ..cli import main as nrdf
-from ..io import atomic_path
-from ..model.checkpoint import CONFIG, WEIGHTS
+from nrdf_manifolds.cli import main as nrdf
+from nrdf_manifolds.files import atomic_path
+from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS
 
-PRIORS_DIR = Path(__file__).resolve().parent / "priors"
+PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
 
 #: The distance-field options of both recipes (see RECIPES).
 GRADIENT_ARGS = ["--output-beta", "1000", "--gradient-fraction", "0.25", "--gradient-min-distance", "0.3"]
@@ -95,12 +95,12 @@ def _install(trained: Path, folder: Path) -> None:
 
 
 def _check_metrics(name: str, work: Path) -> Dict[str, object]:
-    from ..math.quaternion import qmul
-    from ..model import NRDF
-    from ..train import evaluate
-    from ..training_data import TrainingSet
+    from nrdf_manifolds.math.quaternion import qmul
+    from nrdf_manifolds.model import NRDF
+    from nrdf_manifolds.model.training import evaluate
+    from nrdf_manifolds.labels.training_set import TrainingSet
 
-    from ..knn import PoseIndex
+    from nrdf_manifolds.labels.knn import PoseIndex
 
     check = TrainingSet.load(work / f"{name}-check.npz")
     model = NRDF.load(PRIORS_DIR / name)
@@ -177,7 +177,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
     lines = [
         f"# NRDF prior: {name}",
         "",
-        f"`NRDF.from_pretrained(\"{name}\")`. Trained by `python -m nrdf_manifolds.assets.build_priors --only {name}`.",
+        f"`NRDF.from_pretrained(\"{name}\")`. Trained by `python tools/build_priors.py --only {name}`.",
         "",
         "## Data",
         f"- Poses: shipped set `{r['train']}` ({facts['train_set']['samples']:,} Alg. 1 samples around its poses), "

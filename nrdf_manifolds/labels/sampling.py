@@ -5,7 +5,7 @@ return :class:`Samples`. Distances are the Riemannian (``"l2"``) pose distance
 :math:`\sqrt{\sum_j d(q_j, p_j)^2}`, :math:`d(q, p) = \arccos|\langle q, p\rangle|`, computed by
 :func:`~nrdf_manifolds.math.pose_distance` on the returned poses, never copied from the sampler's
 parameters. They are distances to the *source* pose; the NRDF label (distance to the nearest
-data pose, Eq. 15) needs a nearest-neighbour search, :class:`nrdf_manifolds.knn.PoseIndex`.
+data pose, Eq. 15) needs a nearest-neighbour search, :class:`nrdf_manifolds.labels.knn.PoseIndex`.
 
 Methods (``sample(..., method=...)``):
 
@@ -40,11 +40,11 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
 import torch
 
-from .errors import PoseError
-from .math.distance import pose_distance
-from .math.quaternion import canonicalize, qnormalize, random_quaternion
-from .math.sphere import geodesic, project_tangent, sphere_exp
-from .math.validation import validate_pose
+from ..errors import PoseError
+from ..math.distance import pose_distance
+from ..math.quaternion import canonicalize, qnormalize, random_quaternion
+from ..math.sphere import geodesic, project_tangent, sphere_exp
+from ..math.validation import validate_pose
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "POSENDF_SIGMAS", "POSENDF_WEIGHTS", "Samples", "sample"]
 

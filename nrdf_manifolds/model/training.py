@@ -17,13 +17,12 @@ A run whose loss or weights stop being finite stops with an error, the last chec
 last whole epoch) left as it was. While a run writes its output folder it holds a lock on it: a
 second run on the same folder is refused at once instead of overwriting the first one's epochs.
 
-    python -m nrdf_manifolds.train TRAIN.npz --out DIR [--val VAL.npz] [--label l2|l1|mean]
-    torchrun --nproc_per_node=2 -m nrdf_manifolds.train TRAIN.npz --out DIR ...
+From the command line: ``nrdf train`` (:mod:`nrdf_manifolds.cli.train`), under torchrun
+``torchrun --nproc_per_node=2 -m nrdf_manifolds.cli train TRAIN.npz --out DIR ...``.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -38,18 +37,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .checks import check_device, check_finite
-from .errors import NRDFError
-from .math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
-from .math.quaternion import qmul
-from .math.sphere import geodesic, project_tangent
-from .model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
-from .model.diagnostics import gradient_agreement
-from .model.nrdf import MAX_WIDTH, NRDF, NRDFConfig, pose_features
-from .training_data import LABELS, TrainingSet
-from .data.skeleton import Skeleton
+from ..checks import check_device, check_finite
+from ..errors import NRDFError
+from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
+from ..math.quaternion import qmul
+from ..math.sphere import geodesic, project_tangent
+from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
+from .diagnostics import gradient_agreement
+from .nrdf import MAX_WIDTH, NRDF, NRDFConfig, pose_features
+from ..labels.training_set import LABELS, TrainingSet
+from ..data.skeleton import Skeleton
 
-__all__ = ["TrainSettings", "train", "add_arguments", "run", "main", "DISTANCE_BINS", "evaluate"]
+__all__ = ["DISTANCE_BINS", "EIKONAL_NORM", "TrainSettings", "TrainingError", "evaluate", "train"]
 
 #: Edges (radians of the label norm) of the validation bins.
 DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, math.inf)
@@ -271,7 +270,7 @@ def _lr_at(step: int, total: int, s: TrainSettings) -> float:
 
 
 def _plot(history: List[Dict[str, Any]], path: Path) -> None:
-    from .viz import plt, save_figure
+    from ..viz import plt, save_figure
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     epochs = [h["epoch"] for h in history]
@@ -551,71 +550,3 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
 def _diverged(out: Path, what: str, history: List[Dict[str, Any]]) -> TrainingError:
     kept = f"{out} keeps the checkpoint of epoch {len(history)}" if history else "no checkpoint was written"
     return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower --lr)")
-
-
-# ---------------------------------------------------------------------------- command line
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = TrainSettings()
-    p.add_argument("train_set", type=Path, help="training set (.npz, from nrdf make-training-set)")
-    p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
-    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
-    p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
-    p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs, help="epochs of the second stage (with --finetune)")
-    p.add_argument(
-        "--finetune-mix", type=float, default=d.finetune_mix,
-        help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data)",
-    )
-    p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
-    p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
-    p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
-    p.add_argument("--clean-weight", type=float, default=d.clean_weight, help="weight of the mean prediction on clean poses")
-    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate at the start of the cosine decay")
-    p.add_argument("--seed", type=int, default=d.seed, help="seed of the initial weights and the batches")
-    p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden, help="hidden width of each joint's encoder")
-    p.add_argument("--encoder-out", type=int, default=d.encoder_out, help="code width of each joint's encoder")
-    p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
-    p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
-    p.add_argument(
-        "--gradient-weight", type=float, default=d.gradient_weight,
-        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose)",
-    )
-    p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
-    p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
-    p.add_argument(
-        "--output-beta", type=float, default=d.output_beta,
-        help="sharpness of the output Softplus (1: the paper's; large: a flat zero set and a linear rise, as a distance field)",
-    )
-    p.add_argument(
-        "--segment-fraction", type=float, default=d.segment_fraction,
-        help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
-    )
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-
-
-def run(args: argparse.Namespace) -> int:
-    settings = TrainSettings(
-        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0, finetune_mix=args.finetune_mix,
-        batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
-        lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
-        decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
-        gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
-        gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
-        output_beta=args.output_beta,
-    )
-    model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
-    if model is not None and not args.quiet:
-        print(f"wrote {args.out}/{WEIGHTS} and {CONFIG}")
-    return 0
-
-
-def main(argv: Optional[List[str]] = None) -> int:
-    """``python -m nrdf_manifolds.train`` (the same as ``nrdf train``)."""
-    from .cli import main as cli_main
-
-    return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

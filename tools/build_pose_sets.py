@@ -1,6 +1,6 @@
 """Rebuild the shipped pose sets from the raw motion capture with ``nrdf prepare``.
 
-    python -m nrdf_manifolds.assets.build --data DATA [--out nrdf_manifolds/assets]
+    python tools/build_pose_sets.py --data DATA [--out nrdf_manifolds/assets]
 
 ``DATA`` holds the raw clips: ``bandai-1/`` and ``bandai-2/`` (Bandai Namco Research Motion
 Dataset 1 and 2, with bandai-1's ``splits.tsv``) and ``hands/`` (ManipNet), see ATTRIBUTION.md.
@@ -17,7 +17,9 @@ import argparse
 from pathlib import Path
 from typing import List
 
-from ..cli import main as nrdf
+from nrdf_manifolds.cli import main as nrdf
+
+ASSETS = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets"
 
 HAND_TRAIN = ("cube_med2", "cyl_med3", "mug1", "teapot2", "teapot3")
 HAND_VAL = ("mug3",)
@@ -45,7 +47,7 @@ def commands(data: Path, out: Path) -> List[List[str]]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True, help="folder with bandai-1/, bandai-2/ and hands/ (see ATTRIBUTION.md)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent, help="where to write the sets")
+    parser.add_argument("--out", type=Path, default=ASSETS, help="where to write the sets")
     args = parser.parse_args(argv)
     for cmd in commands(args.data, args.out):
         print("nrdf " + " ".join(cmd))

@@ -1,0 +1,12 @@
+"""Training data for a distance field: noisy poses around the data (the paper's Alg. 1 and the
+baselines' samplers), their nearest data poses (FAISS with exact geodesic re-ranking), and the
+labelled training sets built from both (Eq. 15).
+
+Depends on ``math`` and ``data`` only; the model layer reads what it writes.
+"""
+
+from .knn import PoseIndex, exact_search
+from .sampling import Samples, sample
+from .training_set import BuildSettings, TrainingSet, build_training_set
+
+__all__ = ["BuildSettings", "PoseIndex", "Samples", "TrainingSet", "build_training_set", "exact_search", "sample"]

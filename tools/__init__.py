@@ -1,0 +1,1 @@
+"""Maintainer scripts that rebuild the assets shipped inside the package (not installed)."""
