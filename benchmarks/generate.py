@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from nrdf_manifolds.tasks import metrics
-from nrdf_manifolds.baselines import load_prior
+from nrdf_manifolds.baselines import load_baseline
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
@@ -80,7 +80,7 @@ def _methods(body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch
     for kind, label in (("gmm", "GMM"), ("vae", "VAE")):
         folder = work / f"{kind}-{body}"
         if (folder / "config.json").is_file():
-            prior = load_prior(folder)
+            prior = load_baseline(folder)
             prior.check_poses(train[:1])
             methods[label] = (lambda p: lambda n, g: (p.sample(n, g), None))(prior)
         else:

@@ -73,7 +73,7 @@ def _baseline(name: str, work: Path, notes: List[str]):
     """A saved baseline prior from ``work/name``, trained by benchmarks/train_baselines.py if missing."""
     folder = work / name
     try:
-        from nrdf_manifolds.baselines import load_prior
+        from nrdf_manifolds.baselines import load_baseline
     except ImportError as exc:  # the baselines package is another issue's
         notes.append(f"{name}: nrdf_manifolds.baselines unavailable ({exc}); row skipped")
         return None
@@ -88,7 +88,7 @@ def _baseline(name: str, work: Path, notes: List[str]):
         except Exception as exc:  # report the gap instead of failing the whole table
             notes.append(f"{name}: could not be trained ({type(exc).__name__}: {exc}); row skipped")
             return None
-    return load_prior(folder) if not name.startswith("posendf") else NRDF.load(folder)
+    return load_baseline(folder) if not name.startswith("posendf") else NRDF.load(folder)
 
 
 def _priors(kind: str, model: NRDF, train: torch.Tensor, args, notes: List[str]) -> Dict[str, Dict[str, Any]]:

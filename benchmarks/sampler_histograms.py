@@ -78,7 +78,7 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     summary: Dict[str, Dict[str, float]] = {}
     for col, (title, (method, options)) in enumerate(tqdm(SAMPLERS.items(), desc="samplers")):
         s = sample(data, args.samples, method=method, generator=gen, **options)
-        source = {"l2": s.distance, "l1": pose_distance(s.poses, data[s.source], "l1")}
+        source = {"l2": s.distances, "l1": pose_distance(s.poses, data[s.source], "l1")}
         nearest = {m: index.query(s.poses, metric=m)[0][:, 0] for m in ("l2", "l1")}
         summary[title] = {}
         for row, metric in enumerate(("l2", "l1")):

@@ -8,7 +8,7 @@ plausible), ``sample(n, generator)``, ``joint_names`` / ``num_joints``, ``save``
 no class here.
 """
 
-from .base import BaselineFileError, PosePrior, load_prior, training_poses
+from .base import BaselineFileError, PosePrior, load_baseline, training_poses
 from .gmm import GMMPrior, GMMSettings, fit_gmm
 from .vae import VAEPrior, VAESettings, fit_vae
 
@@ -21,6 +21,6 @@ __all__ = [
     "VAESettings",
     "fit_gmm",
     "fit_vae",
-    "load_prior",
+    "load_baseline",
     "training_poses",
 ]

@@ -34,10 +34,10 @@ from .._version import __version__
 from ..errors import NRDFError, PoseError
 from ..files import atomic_path, file_sha256, read_json_object, read_state
 from ..math.mean import karcher_mean
-from ..math.quaternion import canonicalize, qconj, qmul, qnormalize
+from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
 from ..math.validation import validate_pose
 
-__all__ = ["BaselineFileError", "PosePrior", "load_prior", "training_poses", "TENSORS", "CONFIG"]
+__all__ = ["BaselineFileError", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
 
 TENSORS = "prior.safetensors"
 CONFIG = "config.json"
@@ -101,13 +101,13 @@ class PosePrior(nn.Module, abc.ABC):
         finite unit quaternions (norms within 1e-3 of 1); returns it."""
         return validate_pose(poses, self.num_joints, name=name, atol=1e-3)
 
-    def recentre(self, poses: torch.Tensor) -> torch.Tensor:
+    def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         r""":math:`q'_j = \bar r_j \otimes q_j`, canonicalised to ``w >= 0`` (``(..., K, 4)``)."""
-        return canonicalize(qmul(qconj(self.reference.to(poses)), poses))
+        return recenter(poses, self.reference)
 
-    def uncentre(self, centred: torch.Tensor) -> torch.Tensor:
-        r""":math:`q_j = r_j \otimes q'_j`, canonicalised (the inverse of :meth:`recentre`)."""
-        return canonicalize(qmul(self.reference.to(centred), centred))
+    def uncenter(self, centred: torch.Tensor) -> torch.Tensor:
+        r""":math:`q_j = r_j \otimes q'_j`, canonicalised (the inverse of :meth:`recenter`)."""
+        return uncenter(centred, self.reference)
 
     # ------------------------------------------------------------------ the interface
     @abc.abstractmethod
@@ -200,7 +200,7 @@ def read_config(folder: PathLike) -> Dict[str, Any]:
     return config
 
 
-def load_prior(folder: PathLike) -> PosePrior:
+def load_baseline(folder: PathLike) -> PosePrior:
     """Load any saved baseline prior (its kind is read from ``config.json``)."""
     return PosePrior.load(folder)
 

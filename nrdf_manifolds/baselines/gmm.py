@@ -123,7 +123,7 @@ class GMMPrior(PosePrior):
     def features(self, poses: torch.Tensor) -> torch.Tensor:
         """``(..., 3K)`` rotation vectors of the re-centred poses."""
         self.check_poses(poses)
-        return rotation_vectors(self.recentre(poses)).flatten(-2)
+        return rotation_vectors(self.recenter(poses)).flatten(-2)
 
     def log_likelihood(self, poses: torch.Tensor) -> torch.Tensor:
         """``(...)`` log density of the mixture at the poses' features (float64)."""
@@ -149,7 +149,7 @@ class GMMPrior(PosePrior):
         z = torch.randn(n, self.means.shape[1], generator=generator, dtype=torch.float64)
         x = self.means[comp] + torch.einsum("nij,nj->ni", self._cholesky()[comp], z)
         centred = qexp(x.reshape(n, self.num_joints, 3) / 2).to(torch.float32)
-        return self.uncentre(centred)
+        return self.uncenter(centred)
 
 
 def fit_gmm(

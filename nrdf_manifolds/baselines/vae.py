@@ -142,7 +142,7 @@ class VAEPrior(PosePrior):
     def _matrices(self, poses: torch.Tensor) -> torch.Tensor:
         """Re-centred rotation matrices ``(..., K, 3, 3)`` of BVH-convention poses."""
         self.check_poses(poses)
-        return to_matrix(self.recentre(poses))
+        return to_matrix(self.recenter(poses))
 
     def _encode_matrices(self, m: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         h = self.encoder(matrix_to_6d(m).flatten(-2))
@@ -163,7 +163,7 @@ class VAEPrior(PosePrior):
         if not isinstance(z, torch.Tensor) or z.dim() < 1 or z.shape[-1] != self.latent_dim:
             shape = tuple(z.shape) if hasattr(z, "shape") else type(z).__name__
             raise ValueError(f"latents should have shape (..., {self.latent_dim}), got {shape}")
-        return self.uncentre(from_matrix(self._decode_matrices(z)))
+        return self.uncenter(from_matrix(self._decode_matrices(z)))
 
     def reconstruction_error(self, poses: torch.Tensor) -> torch.Tensor:
         r"""``(...)`` :math:`\sum_j \lVert R_j(D(\mu)) - R_j\rVert_F^2` at the posterior mean."""

@@ -38,7 +38,7 @@ from .._version import __version__
 from ..errors import PoseSetError
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
-from ..math.quaternion import canonicalize, identity, qconj, qmul, qnormalize
+from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
 from ..math.sphere import sphere_exp, sphere_log
 from .bvh import Motion, load_bvh
 from .skeleton import Skeleton
@@ -221,9 +221,18 @@ class PoseSet:
 
     def local_quaternions(self) -> torch.Tensor:
         """``(N, K, 4)`` rotations in the BVH rest-frame convention (re-centring undone)."""
-        if not self.recentered:
-            return self.quaternions
-        return canonicalize(qmul(self.reference, self.quaternions))
+        return self.to_local(self.quaternions)
+
+    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
+        """``(..., K, 4)`` rotations in this set's stored frame -> the BVH rest-frame convention
+        (:func:`~nrdf_manifolds.math.uncenter` by :attr:`reference`; unchanged when the set is
+        not re-centred)."""
+        return uncenter(stored, self.reference) if self.recentered else stored
+
+    def to_stored(self, local: torch.Tensor) -> torch.Tensor:
+        """The inverse of :meth:`to_local`: BVH rest-frame rotations ``(..., K, 4)`` -> this set's
+        stored frame, canonicalised (e.g. to save denoised poses back into a copy of the set)."""
+        return recenter(local, self.reference) if self.recentered else local
 
     def full_quaternions(self, local: Optional[torch.Tensor] = None) -> torch.Tensor:
         """``(N, J, 4)`` rotations of every skeleton joint: the prior joints' from
@@ -309,7 +318,7 @@ class PoseSet:
         )
         if ref.shape != (self.num_joints, 4):
             raise PoseSetError(f"reference should have shape ({self.num_joints}, 4), got {tuple(ref.shape)}")
-        centred = canonicalize(qmul(qconj(ref), local))
+        centred = recenter(local, ref)
         return replace(self, quaternions=centred, reference=ref, recentered=True)
 
     def angle_report(self) -> str:

@@ -59,7 +59,7 @@ from ..math.distance import POSE_NORMS, pose_distance
 from ..math.quaternion import outer_features
 from ..math.validation import validate_pose
 
-__all__ = ["FEATURES", "IndexFileError", "PoseIndex", "exact_search", "pose_features"]
+__all__ = ["FEATURES", "IndexFileError", "PoseIndex", "exact_search", "search_keys"]
 
 FEATURES: Tuple[str, ...] = ("qqT", "raw")
 _FORMAT = "nrdf_manifolds.PoseIndex"
@@ -98,7 +98,7 @@ def _positive_int(value, name: str) -> int:
     return int(value)
 
 
-def pose_features(poses: torch.Tensor, kind: str = "qqT") -> torch.Tensor:
+def search_keys(poses: torch.Tensor, kind: str = "qqT") -> torch.Tensor:
     r"""FAISS keys of poses ``(N, K, 4)``: ``(N, 10 K)`` for ``"qqT"``, ``(N, 4 K)`` for ``"raw"``.
 
     ``"qqT"``: per joint :math:`(q_a q_b \cdot c_{ab})_{a \le b}` with :math:`c_{aa} = 1`,
@@ -251,7 +251,7 @@ class PoseIndex:
         self.ef_search = None if ef_search is None else _positive_int(ef_search, "ef_search")
         self.poses = poses.detach().cpu().contiguous()
         if faiss_index is None:
-            keys = pose_features(self.poses, features).numpy()
+            keys = search_keys(self.poses, features).numpy()
             try:
                 index = faiss.index_factory(keys.shape[1], self.factory, faiss.METRIC_L2)
             except RuntimeError as exc:
@@ -344,7 +344,7 @@ class PoseIndex:
         rows = max(1, _PAIR_BUDGET // C)
         for qs in range(0, Q, chunk):
             q = queries[qs : qs + chunk]
-            key_d, cand = _faiss_search(self._index, pose_features(q, self.features).numpy(), C)
+            key_d, cand = _faiss_search(self._index, search_keys(q, self.features).numpy(), C)
             cand = torch.from_numpy(cand)
             for rs in range(0, q.shape[0], rows):
                 c = cand[rs : rs + rows]

@@ -25,7 +25,7 @@ Methods (``sample(..., method=...)``):
 ``"gaussian"``
     The paper's fine-tuning poses (supplement, training details): :math:`\mathcal N(0, I)` in
     :math:`\mathbb R^{4K}` normalised per joint, i.e. uniform (Haar) on every joint. They have no
-    source pose: ``source`` is ``-1`` and ``distance`` is ``None``; their labels come from the
+    source pose: ``source`` is ``-1`` and ``distances`` is ``None``; their labels come from the
     index.
 
 All randomness comes from ``generator`` (a :class:`torch.Generator`), so a seeded generator gives
@@ -67,7 +67,7 @@ class Samples:
         poses: ``(n, K, 4)`` unit quaternions ``w, x, y, z``, dtype and device of the data.
         source: ``(n,)`` int64 index into the data poses of the pose each sample was made from;
             ``-1`` for samplers without a source (``"gaussian"``).
-        distance: ``(n,)`` Riemannian (``"l2"``) pose distance from ``poses`` to
+        distances: ``(n,)`` Riemannian (``"l2"``) pose distance from ``poses`` to
             ``data[source]``, computed on the returned tensors; ``None`` without a source.
         method: the sampler's name.
         h: ``(n,)`` ``"alg1"`` only: the drawn distances (Alg. 1, line 3).
@@ -80,7 +80,7 @@ class Samples:
 
     poses: torch.Tensor
     source: torch.Tensor
-    distance: Optional[torch.Tensor]
+    distances: Optional[torch.Tensor]
     method: str
     h: Optional[torch.Tensor] = None
     direction: Optional[torch.Tensor] = None
@@ -101,7 +101,7 @@ def _check_options(method: str, options: Dict[str, Any], allowed: Sequence[str])
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise TypeError(
-            f"sample(method={method!r}) got unknown options {unknown}; "
+            f"sample(method={method!r}) does not take {unknown}; "
             f"it accepts {sorted(allowed) if allowed else 'none'}"
         )
 
@@ -331,7 +331,15 @@ def sample(
     *,
     method: str = "alg1",
     generator: Optional[torch.Generator] = None,
-    **options: Any,
+    sources: Optional[torch.Tensor] = None,
+    distribution: Union[None, str, torch.distributions.Distribution] = None,
+    sigma: Optional[float] = None,
+    return_direction: Optional[bool] = None,
+    sigmas: Optional[Sequence[float]] = None,
+    weights: Optional[Sequence[float]] = None,
+    noise: Optional[str] = None,
+    shared_noise: Optional[bool] = None,
+    return_start: Optional[bool] = None,
 ) -> Samples:
     r"""Draw ``n`` noisy poses around the data ``poses``.
 
@@ -342,7 +350,8 @@ def sample(
         n: number of samples (``>= 0``).
         method: ``"alg1"``, ``"posendf"``, ``"flow-matching"`` or ``"gaussian"`` (module docstring).
         generator: source of all randomness; a seeded generator makes the result reproducible.
-        **options: per method (a misspelt or foreign option raises ``TypeError``):
+        The remaining keywords apply per method (one given to a method it does not apply to
+        raises ``TypeError``; ``None`` means unset, the method's default):
 
             * every method with a source: ``sources`` ``(n,)`` int64 indices into ``poses`` to
               use instead of drawing them uniformly with replacement.
@@ -358,7 +367,7 @@ def sample(
             * ``"flow-matching"``: ``return_start`` = keep :math:`\theta_0` in ``Samples.start``.
 
     Returns:
-        :class:`Samples`. ``distance`` is the ``"l2"`` pose distance to ``poses[source]``,
+        :class:`Samples`. ``distances`` is the ``"l2"`` pose distance to ``poses[source]``,
         computed on the output; use :func:`~nrdf_manifolds.math.pose_distance` with the other
         norms if needed.
 
@@ -366,7 +375,7 @@ def sample(
     tangent space joint by joint and divided by its Frobenius norm over all joints (uniform on
     the unit sphere of the 3K-dimensional tangent space); :math:`\hat\theta =
     \operatorname{Exp}_\theta(h v)` joint by joint. The output keeps the representative the
-    exponential map gives (no flip to ``w >= 0``). ``distance == h`` exactly while every
+    exponential map gives (no flip to ``w >= 0``). ``distances == h`` exactly while every
     per-joint step :math:`h |v_j| < \pi/2` (Prop. 3); beyond it a joint passes its cut locus and
     the distance is smaller than ``h``.
 
@@ -385,10 +394,10 @@ def sample(
 
     ``"flow-matching"``: :math:`\theta_0` uniform per joint, :math:`\theta_1 =`
     ``poses[source]``, :math:`t \sim U(0,1)`, :math:`\theta_t = \operatorname{Exp}_{\theta_0}(t
-    \operatorname{Log}_{\theta_0}\theta_1)`; ``distance`` is :math:`d(\theta_t, \theta_1)`,
+    \operatorname{Log}_{\theta_0}\theta_1)`; ``distances`` is :math:`d(\theta_t, \theta_1)`,
     the FM-Dis label without a nearest-neighbour search.
 
-    ``"gaussian"``: uniform poses; ``source`` is all ``-1`` and ``distance`` ``None``.
+    ``"gaussian"``: uniform poses; ``source`` is all ``-1`` and ``distances`` ``None``.
 
     Raises:
         PoseError: ``poses`` is not a non-empty ``(N, K, 4)`` tensor of finite unit quaternions.
@@ -403,6 +412,11 @@ def sample(
         raise ValueError(f"`n` should be a non-negative int, got {n!r}")
     if method not in _OPTIONS:
         raise ValueError(f"unknown sampling method {method!r}; expected one of {METHODS}")
+    given = {
+        "sources": sources, "distribution": distribution, "sigma": sigma, "return_direction": return_direction,
+        "sigmas": sigmas, "weights": weights, "noise": noise, "shared_noise": shared_noise, "return_start": return_start,
+    }
+    options = {k: v for k, v in given.items() if v is not None}
     _check_options(method, options, _OPTIONS[method])
     # Validation allows |q| - 1 up to 1e-4 (e.g. float32 data cast to float64); the tangent
     # projection and Prop. 3 assume exact unit joints, so renormalise once here.

@@ -118,7 +118,7 @@ def _label_chunk(index: "PoseIndex", data: torch.Tensor, samples: Samples, setti
     _, nearest = index.query(samples.poses, k=1, candidates=settings.candidates)
     nearest = nearest[:, 0].long()
     per_joint = joint_distance(samples.poses, data[nearest])
-    dist = samples.distance if samples.distance is not None else torch.full((len(samples),), float("nan"))
+    dist = samples.distances if samples.distances is not None else torch.full((len(samples),), float("nan"))
     return {
         "noisy": samples.poses.float().numpy(),
         "nearest": nearest.numpy().astype(np.int64),

@@ -23,6 +23,8 @@ import torch
 from ..checks import check_device
 
 __all__ = [
+    "recenter",
+    "uncenter",
     "IDENTITY",
     "identity",
     "qmul",
@@ -114,6 +116,25 @@ def hemisphere_sign(q: torch.Tensor) -> torch.Tensor:
 def canonicalize(q: torch.Tensor) -> torch.Tensor:
     """The representative of ``{q, -q}`` with ``w >= 0`` (ties at ``w = 0`` keep ``q``)."""
     return q * hemisphere_sign(q)
+
+
+def recenter(poses: torch.Tensor, reference: torch.Tensor, *, canonical: bool = True) -> torch.Tensor:
+    r"""Poses in a reference's frame: :math:`q'_j = \bar r_j \otimes q_j` per joint.
+
+    ``poses (..., K, 4)`` and ``reference (K, 4)`` are unit quaternions ``(w, x, y, z)``; the
+    reference is cast to the poses' dtype and device. The re-centring of ``docs/design.md``, section
+    "Real data sits at the cut locus": pose sets and priors store each joint relative to its Karcher mean so
+    that the data sit around the identity. ``canonical`` flips the result to ``w >= 0`` (the
+    stored convention); the field itself is sign-invariant and skips it.
+    """
+    out = qmul(qconj(reference.to(poses)), poses)
+    return canonicalize(out) if canonical else out
+
+
+def uncenter(centred: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    r"""The inverse of :func:`recenter`: :math:`q_j = r_j \otimes q'_j`, canonicalised to
+    ``w >= 0``; ``(..., K, 4)`` in, the file's (BVH rest-frame) rotations out."""
+    return canonicalize(qmul(reference.to(centred), centred))
 
 
 def cos_sinc(theta2: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -1,6 +1,10 @@
-"""The learned prior: the NRDF network and its checkpoints."""
+"""The learned prior: the NRDF network, its checkpoints and its training.
 
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .nrdf import NRDF, NRDFConfig, pose_features
+``nrdf`` (the network, loading by name or folder) builds on ``checkpoint`` (the file format);
+``training`` and ``diagnostics`` use both.
+"""
 
-__all__ = ["CheckpointError", "NRDF", "NRDFConfig", "load_checkpoint", "pose_features", "save_checkpoint"]
+from .checkpoint import CheckpointError, save_checkpoint
+from .nrdf import NRDF, NRDFConfig, load_checkpoint, load_prior, pose_features
+
+__all__ = ["CheckpointError", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features", "save_checkpoint"]

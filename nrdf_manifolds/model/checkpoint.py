@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any, Dict, Mapping, Optional, Union
+from typing import Any, Callable, Dict, Mapping, Optional, Tuple, Union
 
 import torch
 from safetensors.torch import save_file
@@ -34,7 +34,6 @@ from safetensors.torch import save_file
 from .._version import __version__
 from ..errors import NRDFError
 from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
-from .nrdf import NRDF, NRDFConfig
 
 __all__ = ["CheckpointError", "config_digest", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
 
@@ -64,7 +63,7 @@ def config_digest(config: Mapping[str, Any]) -> str:
 
 
 def save_checkpoint(
-    model: NRDF,
+    model: torch.nn.Module,
     folder: Union[str, os.PathLike],
     *,
     skeleton: Optional[Mapping[str, Any]] = None,
@@ -72,7 +71,8 @@ def save_checkpoint(
     metrics: Optional[Mapping[str, Any]] = None,
     extra_tensors: Optional[Mapping[str, torch.Tensor]] = None,
 ) -> Path:
-    """Write ``model`` to ``folder`` (created if needed); returns the folder.
+    """Write ``model`` (a module with a ``config.to_dict()``, e.g. an
+    :class:`~nrdf_manifolds.model.NRDF`) to ``folder`` (created if needed); returns the folder.
 
     ``extra_tensors`` (e.g. optimiser state for resuming) are stored beside the weights under a
     ``"train/"`` prefix and ignored by :func:`load_checkpoint`.
@@ -140,11 +140,16 @@ def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
     return config
 
 
-def load_checkpoint(
-    folder: Union[str, os.PathLike], *, with_extras: bool = False
-) -> Union[NRDF, tuple]:
-    """Rebuild the model saved in ``folder``; with ``with_extras`` also return the config dict
-    and the ``"train/"`` tensors. Never unpickles."""
+def read_checkpoint(
+    folder: Union[str, os.PathLike], build: Callable[[Mapping[str, Any]], torch.nn.Module]
+) -> Tuple[torch.nn.Module, Dict[str, Any], Dict[str, torch.Tensor]]:
+    """Read and validate a checkpoint folder; ``build`` makes the (untrained) module from the
+    ``"model"`` entry of ``config.json`` (so this module need not know the model class; see
+    :func:`nrdf_manifolds.model.load_checkpoint`).
+
+    Returns ``(model with the weights loaded, in eval mode, config dict, the "train/" tensors
+    without their prefix)``; sets ``model.skeleton`` when the checkpoint has one. Never unpickles.
+    """
     folder = Path(folder)
     config = read_config(folder)
     weights = folder / WEIGHTS
@@ -158,7 +163,7 @@ def load_checkpoint(
     if not isinstance(config.get("model"), dict):
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration (no 'model' object)")
     try:
-        model = NRDF(NRDFConfig.from_dict(config["model"]))
+        model = build(config["model"])
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration ({exc})") from exc
     expected = model.state_dict()
@@ -169,7 +174,7 @@ def load_checkpoint(
         raise CheckpointError(f"{weights}: NaN or infinite weights in {bad[:3]} (a diverged training run?)")
     for k in ("reference", "feature_mean", "feature_scale"):
         # the configuration's copies of these buffers must be the weights' (an edit would be ignored)
-        if getattr(model.config, k) is not None and not torch.allclose(state[k].float(), expected[k], atol=1e-6):
+        if getattr(model.config, k, None) is not None and not torch.allclose(state[k].float(), expected[k], atol=1e-6):
             raise CheckpointError(f"{folder / CONFIG}: model.{k} differs from the one in {WEIGHTS} (edited?)")
     model.load_state_dict(state)
     model.eval()
@@ -180,9 +185,7 @@ def load_checkpoint(
             model.skeleton = Skeleton.from_dict(config["skeleton"])
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise CheckpointError(f"{folder / CONFIG}: invalid skeleton ({exc})") from exc
-    if with_extras:
-        return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}
-    return model
+    return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}
 
 
 def pretrained_folder(name: str) -> Path:

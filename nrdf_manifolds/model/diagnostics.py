@@ -32,21 +32,21 @@ class GradientAgreement:
         grad_norm: ``(n,)`` norm over the K joints of the field's Riemannian gradient.
         cosine: ``(n,)`` cosine between the field's Riemannian gradient and the exact one
             (1: the same direction; NaN where either is zero).
-        distance: ``(n,)`` the true distances the comparison was made at (as given).
+        distances: ``(n,)`` the true distances the comparison was made at (as given).
     """
 
     grad_norm: torch.Tensor
     cosine: torch.Tensor
-    distance: torch.Tensor
+    distances: torch.Tensor
 
     def summary(self, *, min_distance: float = 0.1, bins: Sequence[float] = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))) -> Dict[str, object]:
         """Share of poses at true distance >= ``min_distance`` whose gradient norm lies in
         :data:`UNIT_BAND`, median cosine there and over all, and both per distance bin."""
-        far = self.distance >= min_distance
+        far = self.distances >= min_distance
         in_band = (self.grad_norm >= UNIT_BAND[0]) & (self.grad_norm <= UNIT_BAND[1])
         rows: List[Dict[str, float]] = []
         for lo, hi in zip(bins[:-1], bins[1:]):
-            m = (self.distance >= lo) & (self.distance < hi)
+            m = (self.distances >= lo) & (self.distances < hi)
             if m.any():
                 rows.append({
                     "lo": float(lo), "hi": float(hi), "count": int(m.sum()),
@@ -78,7 +78,7 @@ def gradient_agreement(
 
     The field's Riemannian gradient is :math:`P(\theta)\nabla f`; the exact one is
     :func:`~nrdf_manifolds.math.pose_distance_gradient`. Returns a :class:`GradientAgreement`
-    with ``distance`` the exact pose distance to ``nearest``.
+    with ``distances`` the exact pose distance to ``nearest``.
     """
     if norm not in POSE_NORMS:
         raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")

@@ -29,8 +29,10 @@ bounded whatever the batch.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass, field
-from typing import Dict, List, Optional, Sequence, Tuple
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -38,9 +40,10 @@ from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite
 from ..errors import PoseError
-from ..math.quaternion import outer_features, qconj, qmul
+from ..math.quaternion import outer_features, recenter, uncenter
+from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
 
-__all__ = ["NRDFConfig", "NRDF", "pose_features", "CHUNK"]
+__all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features"]
 
 #: Poses evaluated at a time by :meth:`NRDF.forward`: about 0.2 GB of activations without
 #: autograd, 0.6 GB with (measured: 5.9 KB and 17 KB per pose).
@@ -248,7 +251,7 @@ class NRDF(nn.Module):
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
         poses = poses.to(self.enc_w1.dtype)
-        centred = qmul(qconj(self.reference.to(poses)), poses)
+        centred = recenter(poses, self.reference, canonical=False)  # the features are sign-invariant
         feats = (pose_features(centred) - self.feature_mean) / self.feature_scale
         K, E = self.num_joints, self.config.encoder_out
         codes: List[Optional[torch.Tensor]] = [None] * K
@@ -308,25 +311,28 @@ class NRDF(nn.Module):
 
         return select_joints(source, self.joint_names)
 
-    def save(self, folder, **metadata) -> "object":
-        """Write a checkpoint folder (safetensors + JSON); see :mod:`nrdf_manifolds.model.checkpoint`."""
-        from .checkpoint import save_checkpoint
+    def recenter(self, poses: torch.Tensor) -> torch.Tensor:
+        """BVH rest-frame poses ``(..., K, 4)`` in the model's re-centred frame (canonicalised;
+        :func:`~nrdf_manifolds.math.recenter` by :attr:`reference`)."""
+        return recenter(poses, self.reference)
 
+    def uncenter(self, centred: torch.Tensor) -> torch.Tensor:
+        """The inverse of :meth:`recenter`: re-centred poses back in the BVH rest-frame convention."""
+        return uncenter(centred, self.reference)
+
+    def save(self, folder: Union[str, os.PathLike], **metadata: Any) -> Path:
+        """Write a checkpoint folder (safetensors + JSON); see :mod:`nrdf_manifolds.model.checkpoint`."""
         return save_checkpoint(self, folder, **metadata)
 
     @classmethod
-    def load(cls, folder) -> "NRDF":
+    def load(cls, folder: Union[str, os.PathLike]) -> "NRDF":
         """Load and validate a checkpoint folder written by :meth:`save` (never unpickles)."""
-        from .checkpoint import load_checkpoint
-
         return load_checkpoint(folder)
 
     @classmethod
     def from_pretrained(cls, name: str = "body") -> "NRDF":
         """A shipped prior: ``"body"`` (Bandai Namco, 20 joints) or ``"hand"`` (ManipNet right
         hand, 16 finger joints); see the model cards in ``nrdf_manifolds/assets/priors``."""
-        from .checkpoint import load_checkpoint, pretrained_folder
-
         return load_checkpoint(pretrained_folder(name))
 
     def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -337,3 +343,25 @@ class NRDF(nn.Module):
             f = self(x)
             (g,) = torch.autograd.grad(f.sum(), x)
         return f.detach(), g
+
+
+def load_checkpoint(folder: Union[str, os.PathLike], *, with_extras: bool = False) -> Union[NRDF, Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]]:
+    """Rebuild the :class:`NRDF` saved in ``folder`` (validated by
+    :func:`~nrdf_manifolds.model.checkpoint.read_checkpoint`, never unpickled); with
+    ``with_extras`` also return the config dict and the ``"train/"`` tensors."""
+    model, config, extras = read_checkpoint(folder, lambda entry: NRDF(NRDFConfig.from_dict(entry)))
+    return (model, config, extras) if with_extras else model
+
+
+def load_prior(name_or_path: Union[str, os.PathLike]) -> NRDF:
+    """A shipped prior by name (``"body"``, ``"hand"``) or a checkpoint folder.
+
+    A name that is also an existing folder is read as the folder. Every command and example
+    loads its model through this function.
+    """
+    if isinstance(name_or_path, str) and name_or_path in PRETRAINED and not Path(name_or_path).exists():
+        return NRDF.from_pretrained(name_or_path)
+    folder = Path(name_or_path)
+    if not folder.exists():
+        raise CheckpointError(f"{folder}: no such checkpoint folder, and not a shipped prior ({', '.join(PRETRAINED)})")
+    return load_checkpoint(folder)

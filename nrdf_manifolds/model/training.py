@@ -42,9 +42,9 @@ from ..errors import NRDFError
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.quaternion import qmul
 from ..math.sphere import geodesic, project_tangent
-from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, load_checkpoint, read_config, save_checkpoint
+from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
 from .diagnostics import gradient_agreement
-from .nrdf import MAX_WIDTH, NRDF, NRDFConfig, pose_features
+from .nrdf import MAX_WIDTH, NRDF, NRDFConfig, load_checkpoint, pose_features
 from ..labels.training_set import LABELS, TrainingSet
 from ..data.skeleton import Skeleton
 

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from nrdf_manifolds.baselines import BaselineFileError, GMMPrior, GMMSettings, PosePrior, VAEPrior, fit_gmm, load_prior
+from nrdf_manifolds.baselines import BaselineFileError, GMMPrior, GMMSettings, PosePrior, VAEPrior, fit_gmm, load_baseline
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import qmul, random_quaternion
@@ -89,7 +89,7 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     for name in ("weights", "means", "covariances", "reference"):
         assert torch.equal(getattr(back, name), getattr(prior, name))
     torch.testing.assert_close(back.cost(val[:20]), prior.cost(val[:20]))
-    assert isinstance(load_prior(folder), GMMPrior) and isinstance(PosePrior.load(folder), GMMPrior)
+    assert isinstance(load_baseline(folder), GMMPrior) and isinstance(PosePrior.load(folder), GMMPrior)
     with pytest.raises(BaselineFileError, match="not a VAEPrior"):
         VAEPrior.load(folder)
     with pytest.raises(BaselineFileError, match="no such prior folder"):

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from nrdf_manifolds.baselines import BaselineFileError, GMMPrior, PosePrior, VAEPrior, VAESettings, fit_vae, load_prior
+from nrdf_manifolds.baselines import BaselineFileError, GMMPrior, PosePrior, VAEPrior, VAESettings, fit_vae, load_baseline
 from nrdf_manifolds.baselines.vae import matrix_to_6d, sixd_to_matrix
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.errors import PoseError
@@ -85,7 +85,7 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     prior, _, val = fitted
     folder = prior.save(tmp_path / "vae")
     back = VAEPrior.load(folder)
-    assert isinstance(load_prior(folder), VAEPrior) and isinstance(PosePrior.load(folder), VAEPrior)
+    assert isinstance(load_baseline(folder), VAEPrior) and isinstance(PosePrior.load(folder), VAEPrior)
     for (name, a), (_, b) in zip(prior.state_dict().items(), back.state_dict().items()):
         assert torch.equal(a, b), name
     assert back.beta == prior.beta and back.latent_dim == prior.latent_dim and back.joint_names == prior.joint_names

@@ -13,7 +13,7 @@ import torch
 
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.labels.knn import IndexFileError, PoseIndex, exact_search, pose_features
+from nrdf_manifolds.labels.knn import IndexFileError, PoseIndex, exact_search, search_keys
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
 from nrdf_manifolds.labels.sampling import sample
 
@@ -65,11 +65,11 @@ def train_poses() -> torch.Tensor:
 # ---------------------------------------------------------------------------------- keys
 def test_qqT_keys_measure_sine_squared_and_ignore_signs(poses):
     p, q = poses[:50].double(), random_quaternion(50, 20, generator=torch.Generator().manual_seed(1)).double()
-    key = (pose_features(p) - pose_features(q)).double().pow(2).sum(-1)
+    key = (search_keys(p) - search_keys(q)).double().pow(2).sum(-1)
     assert torch.allclose(key, 2 * joint_distance(p, q).sin().pow(2).sum(-1), atol=1e-5)
     signs = torch.where(torch.rand(50, 20, 1) < 0.5, -1.0, 1.0).double()
-    assert torch.equal(pose_features(p * signs), pose_features(p))
-    assert pose_features(p, "raw").shape == (50, 80) and pose_features(p).shape == (50, 200)
+    assert torch.equal(search_keys(p * signs), search_keys(p))
+    assert search_keys(p, "raw").shape == (50, 80) and search_keys(p).shape == (50, 200)
 
 
 # ---------------------------------------------------------------------------------- search

@@ -53,11 +53,11 @@ def test_alg1_distance_equals_h_and_follows_P(poses, distribution, reference):
     assert inside.float().mean() > 0.99  # the exponential's tail reaches h ~ 3, where a joint may exceed pi/2
     # Prop. 3: the geodesic distance to the source, recomputed here, is h.
     recomputed = pose_distance(s.poses, poses[s.source], "l2")
-    assert torch.allclose(recomputed, s.distance, atol=1e-12, rtol=0)
-    assert (s.distance - s.h)[inside].abs().max() < 1e-5
+    assert torch.allclose(recomputed, s.distances, atol=1e-12, rtol=0)
+    assert (s.distances - s.h)[inside].abs().max() < 1e-5
     assert stats.kstest(s.h.numpy(), reference.cdf).pvalue > 0.01
     # p(d) = P (Prop. 3) on all samples: past pi/2 a joint's distance only falls back slowly.
-    assert stats.kstest(s.distance.numpy(), reference.cdf).pvalue > 0.01
+    assert stats.kstest(s.distances.numpy(), reference.cdf).pvalue > 0.01
     assert torch.allclose(s.poses.norm(dim=-1), torch.ones(()).double(), atol=1e-12)
 
 
@@ -83,8 +83,8 @@ def test_alg1_beyond_the_injectivity_radius_the_distance_is_smaller_than_h(poses
     s = sample(poses, 2000, distribution="uniform", sigma=20.0, generator=_gen(3), return_direction=True)
     outside = (s.h[:, None] * s.direction.norm(dim=-1) > math.pi / 2).any(-1)
     assert outside.sum() > 100
-    assert (s.distance[outside] < s.h[outside] - 1e-6).all()
-    assert (s.distance <= s.h + 1e-9).all()
+    assert (s.distances[outside] < s.h[outside] - 1e-6).all()
+    assert (s.distances <= s.h + 1e-9).all()
 
 
 def test_alg1_takes_a_torch_distribution_deterministically(poses):
@@ -94,7 +94,7 @@ def test_alg1_takes_a_torch_distribution_deterministically(poses):
     b = sample(poses, 5000, distribution=dist, generator=_gen(4))
     assert torch.equal(torch.get_rng_state(), rng_state)  # the global RNG is left alone
     assert torch.equal(a.poses, b.poses) and torch.equal(a.h, b.h)
-    assert stats.kstest(a.distance.numpy(), stats.halfnorm(scale=0.5).cdf).pvalue > 0.01
+    assert stats.kstest(a.distances.numpy(), stats.halfnorm(scale=0.5).cdf).pvalue > 0.01
     with pytest.raises(ValueError, match="negative"):
         sample(poses, 100, distribution=torch.distributions.Normal(0.0, 1.0), generator=_gen(0))
     with pytest.raises(ValueError, match="named distributions only"):
@@ -108,7 +108,7 @@ def test_alg1_explicit_sources_and_float32(poses):
     src = torch.arange(len(p32)).repeat(3)
     s = sample(p32, len(src), sigma=0.1, sources=src, generator=_gen(5))
     assert torch.equal(s.source, src) and s.poses.dtype == torch.float32
-    assert (s.distance - s.h).abs().max() < 1e-5
+    assert (s.distances - s.h).abs().max() < 1e-5
     with pytest.raises(ValueError, match="sources"):
         sample(p32, 3, sources=torch.tensor([0, 1, 333]))
     with pytest.raises(ValueError, match="shape"):
@@ -122,13 +122,13 @@ def test_posendf_noise_model(poses):
     assert s.poses.shape == (n, 20, 4) and s.source.dtype == torch.int64
     assert torch.allclose(s.poses.norm(dim=-1), torch.ones(()).double(), atol=1e-12)
     assert (s.poses[..., 0] >= 0).all()  # flipped to w >= 0, as Pose-NDF does
-    assert torch.allclose(pose_distance(s.poses, poses[s.source], "l2"), s.distance, atol=1e-12)
+    assert torch.allclose(pose_distance(s.poses, poses[s.source], "l2"), s.distances, atol=1e-12)
     # Fixed equal shares of the five sigmas, shuffled; larger sigma, larger distance.
     values, counts = torch.unique(s.sigma, return_counts=True)
     assert torch.allclose(values, torch.tensor(POSENDF_SIGMAS).double())
     assert counts.tolist() == [n // 5] * 5
     assert s.sigma[:50].unique().numel() > 1
-    means = [float(s.distance[s.sigma == v].mean()) for v in values]
+    means = [float(s.distances[s.sigma == v].mean()) for v in values]
     assert means == sorted(means) and means[0] < 0.05
     # Positive uniform noise moves each joint towards the positive orthant: with shared noise
     # every sample of one sigma and one source is the same pose.
@@ -151,7 +151,7 @@ def test_flow_matching_label_is_one_minus_t_times_the_start_distance(poses):
     assert s.poses.shape == (5000, 20, 4) and s.t.min() >= 0 and s.t.max() < 1
     assert torch.allclose(s.poses.norm(dim=-1), torch.ones(()).double(), atol=1e-12)
     expected = (1 - s.t) * pose_distance(s.start, theta1, "l2")
-    assert torch.allclose(s.distance, expected, atol=1e-9)
+    assert torch.allclose(s.distances, expected, atol=1e-9)
     # Every norm scales the same way along the per-joint geodesics.
     l1 = pose_distance(s.poses, theta1, "l1")
     assert torch.allclose(l1, (1 - s.t) * pose_distance(s.start, theta1, "l1"), atol=1e-9)
@@ -160,12 +160,12 @@ def test_flow_matching_label_is_one_minus_t_times_the_start_distance(poses):
 
 def test_gaussian_poses_have_no_source(poses):
     s = sample(poses, 20000, method="gaussian", generator=_gen(10))
-    assert s.distance is None and (s.source == -1).all() and s.source.dtype == torch.int64
+    assert s.distances is None and (s.source == -1).all() and s.source.dtype == torch.int64
     assert torch.allclose(s.poses.norm(dim=-1), torch.ones(()).double(), atol=1e-12)
     # Uniform per joint: the second moment E[q q^T] is I / 4.
     second = torch.einsum("nki,nkj->ij", s.poses, s.poses) / (20000 * 20)
     assert (second - torch.eye(4).double() / 4).abs().max() < 0.01
-    with pytest.raises(TypeError, match="unknown options"):
+    with pytest.raises(TypeError, match=r"method='gaussian'\) does not take \['sigma'\]"):
         sample(poses, 10, method="gaussian", sigma=1.0)
 
 
@@ -177,8 +177,8 @@ def test_deterministic_for_a_seed(poses, method):
     assert torch.equal(a.poses, b.poses) and torch.equal(a.source, b.source)
     assert not torch.equal(a.poses, c.poses)
     assert torch.isfinite(a.poses).all()
-    if a.distance is not None:
-        assert torch.isfinite(a.distance).all() and torch.equal(a.distance, b.distance)
+    if a.distances is not None:
+        assert torch.isfinite(a.distances).all() and torch.equal(a.distances, b.distances)
     assert sample(poses, 0, method=method).poses.shape == (0, 20, 4)
 
 
@@ -191,8 +191,10 @@ def test_bad_input_is_named(poses):
         sample(poses[0], 10)
     with pytest.raises(ValueError, match="unknown sampling method"):
         sample(poses, 10, method="diffusion")
-    with pytest.raises(TypeError, match="unknown options.*'sigmaa'"):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'sigmaa'"):
         sample(poses, 10, sigmaa=0.3)
+    with pytest.raises(TypeError, match=r"does not take \['sigmas'\]"):
+        sample(poses, 10, sigmas=(0.1,))  # a Pose-NDF option given to Alg. 1
     with pytest.raises(ValueError, match="sigma"):
         sample(poses, 10, sigma=0.0)
     with pytest.raises(ValueError, match="distribution"):
