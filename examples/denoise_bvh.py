@@ -2,10 +2,10 @@
 
 Reads a Bandai Namco BVH clip, corrupts every frame's prior joints with the paper's Alg. 1 noise
 (geodesic distance half-normal with ``--sigma``, direction uniform in the tangent space), projects
-the corrupted poses onto the prior's zero set with RDFGrad (``ManifoldParameter`` on
-``ProductQuaternion`` and the Polyak step, through :func:`nrdf_manifolds.project`) and with
-Pose-NDF's Euclidean SGD + renormalisation, and writes the corrupted and the denoised clips (root
-motion and every other channel untouched). It prints steps and distances for both.
+the corrupted clip onto the prior's zero set with :func:`nrdf_manifolds.denoise` (RDFGrad,
+``ManifoldParameter`` on ``ProductQuaternion`` and the Polyak step) and with Pose-NDF's Euclidean
+SGD + renormalisation, and writes the corrupted and the denoised clips (root motion and every
+other channel untouched). It prints steps and distances for both.
 
     python examples/denoise_bvh.py [CLIP.bvh] [--out-dir denoised] [--sigma 0.3]
 
@@ -21,9 +21,9 @@ from typing import Dict, List, Optional
 
 import torch
 
-from nrdf_manifolds import NRDF, load_bvh, project, write_bvh
-from nrdf_manifolds.math import pose_distance, qconj, qmul
+from nrdf_manifolds import denoise, load_bvh, load_prior, write_bvh
 from nrdf_manifolds.labels.sampling import sample
+from nrdf_manifolds.math import pose_distance
 
 CLIP = Path(__file__).resolve().parents[1] / "tests" / "data" / "clips" / "dataset-1_walk_normal_001.bvh"
 
@@ -36,24 +36,24 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Dict[str, float]]:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
 
-    prior = NRDF.from_pretrained("body")
+    prior = load_prior("body")
     motion = load_bvh(args.clip)
     clean = prior.select(motion)  # (F, 20, 4), the file's local rotations
     F = clean.shape[0]
     # Alg. 1 works in the prior's re-centred frame (data near the identity); it is an isometry.
-    centred = qmul(qconj(prior.reference), clean)
-    noisy_c = sample(centred, F, generator=torch.Generator().manual_seed(args.seed), sources=torch.arange(F), sigma=args.sigma).poses
-    noisy = qmul(prior.reference, noisy_c)
+    noisy_c = sample(prior.recenter(clean), F, generator=torch.Generator().manual_seed(args.seed), sources=torch.arange(F), sigma=args.sigma).poses
+    noisy = prior.uncenter(noisy_c)
+    corrupted = motion.with_rotations(noisy, list(prior.joint_names))
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    write_bvh(motion, args.out_dir / "corrupted.bvh", quaternions=noisy, joints=list(prior.joint_names))
+    write_bvh(corrupted, args.out_dir / "corrupted.bvh")
     report: Dict[str, Dict[str, float]] = {}
-    for name, options in {"rdfgrad": dict(method="rdfgrad"), "sgd-renorm": dict(method="sgd-renorm")}.items():
-        result = project(prior, noisy, max_steps=100, **options)
-        write_bvh(motion, args.out_dir / f"denoised-{name}.bvh", quaternions=result.poses, joints=list(prior.joint_names))
+    for name in ("rdfgrad", "sgd-renorm"):
+        result = denoise(corrupted, prior, method=name, max_steps=100, keep_best=False)
+        result.save(args.out_dir / f"denoised-{name}.bvh")
         report[name] = {
             "mean steps": float(result.steps.double().mean()),
-            "median f before": float(result.history[0].median()),
+            "median f before": float(result.distances_before.median()),
             "median f after": float(result.distances.median()),
             "median distance to the clean clip (rad)": float(pose_distance(result.poses, clean, "l2").median()),
         }

@@ -1,10 +1,11 @@
 """nrdf-manifolds: Neural Riemannian Distance Fields (NRDF, CVPR 2024) for geoopt and pymanopt.
 
-Layers, each depending only on the ones before it:
-``math`` (quaternions, sphere geometry, distances) -> ``data`` (BVH, skeletons, pose sets) and
-``manifolds`` (geoopt / pymanopt adapters) -> ``optim`` (RDFGrad) -> ``sampling`` / ``knn`` /
-``training_data`` / ``model`` / ``train`` / ``baselines`` -> ``project`` / ``metrics`` ->
-``tasks`` (generation, IK) -> ``cli``.
+Layers, each importing only from the ones before it (``tests/test_layers.py`` holds the rule):
+``math`` (quaternions, sphere geometry, distances) -> ``manifolds`` (geoopt / pymanopt adapters)
+-> ``data`` (BVH, skeletons, pose sets) -> ``viz`` (figures) -> ``labels`` (Alg. 1 sampling,
+nearest neighbours, training sets) -> ``model`` (the network, checkpoints, training) -> ``optim``
+(RDFGrad, the projection driver) -> ``baselines`` -> ``tasks`` (denoising, generation, IK,
+metrics) -> ``cli``. Beneath them all: ``errors``, ``checks`` and ``files``.
 """
 
 from . import data, math
@@ -12,10 +13,10 @@ from ._version import __version__
 from .data import Motion, PoseSet, Skeleton, load_bvh, write_bvh
 from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
-from .model import NRDF
-from .optim import ProjectionSettings, RDFGrad
-from .optim.projection import project
-from .tasks import generate, solve_ik
+from .model import NRDF, load_prior
+from .optim import ProjectionSettings, RDFGrad, project
+
+from .tasks import denoise, generate, solve_ik
 
 __all__ = [
     "__version__",
@@ -32,6 +33,8 @@ __all__ = [
     "Skeleton",
     "load_bvh",
     "project",
+    "denoise",
+    "load_prior",
     "generate",
     "solve_ik",
     "write_bvh",

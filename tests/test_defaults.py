@@ -65,7 +65,7 @@ def test_the_commands(custom, setup, tmp_path, capsys):
     val.subset(list(range(3))).save(poses)
     assert main(["denoise", str(poses), "--out", str(tmp_path / "d.npz"), "--quiet"]) == 0
     assert "step rdfgrad, rgrad prop2, lr 0.7, tol 0.001, max 7 steps" in capsys.readouterr().out
-    assert main(["sample", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
+    assert main(["generate", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
     assert PoseSet.load(tmp_path / "s.npz").provenance["generated"]["settings"] == custom.to_dict()
     demo = tmp_path / "demo"
     assert main(["demo", "--out", str(demo), "--poses", "3", "--generate", "2", "--hypotheses", "2", "--quiet"]) == 0

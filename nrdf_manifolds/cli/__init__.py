@@ -14,7 +14,7 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
-from . import denoise, make_training_set, prepare, sample, show, train
+from . import denoise, generate, make_training_set, prepare, show, train
 from . import demo, ik
 
 COMMANDS = {
@@ -23,7 +23,7 @@ COMMANDS = {
     "make-training-set": make_training_set,
     "train": train,
     "denoise": denoise,
-    "sample": sample,
+    "generate": generate,
     "ik": ik,
     "demo": demo,
 }

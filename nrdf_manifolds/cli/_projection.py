@@ -1,4 +1,4 @@
-"""The projection options shared by ``nrdf denoise``, ``sample``, ``ik`` and ``demo``.
+"""The projection options shared by ``nrdf denoise``, ``generate``, ``ik`` and ``demo``.
 
 Their defaults are read from :func:`~nrdf_manifolds.optim.settings.default_settings` when the
 parser is built, shown in ``--help``, and left ``None`` in the parsed arguments unless the user

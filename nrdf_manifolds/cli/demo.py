@@ -61,13 +61,12 @@ def run(args: argparse.Namespace) -> int:
     from ..data import PoseSet
     from ..files import write_json
     from ..labels.knn import exact_search
-    from ..math import pose_distance, qmul
+    from ..math import pose_distance
     from ..tasks.metrics import positions_cm
-    from ..model import NRDF
+    from ..model import load_prior
     from ..optim.settings import default_settings
-    from ..optim.projection import project
     from ..labels.sampling import sample
-    from ..tasks import generate, solve_ik
+    from ..tasks import denoise, generate, solve_ik
     from ..tasks.ik import visibility_mask
     from ..viz import draw_poses, save_figure
 
@@ -77,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str("loading")
     t0 = time.perf_counter()
-    prior = NRDF.from_pretrained("body")
+    prior = load_prior("body")
     train = PoseSet.from_asset("body-train")
     test = PoseSet.from_asset("body-test")
     skeleton = prior.skeleton
@@ -85,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     pick = torch.randperm(len(test), generator=g)[: args.poses]
     clean = test.local_quaternions()[pick]
     noisy_c = sample(test.quaternions[pick], len(pick), generator=g, sources=torch.arange(len(pick)), sigma=args.sigma).poses
-    noisy = qmul(prior.reference, noisy_c)
+    noisy = prior.uncenter(noisy_c)
     timings["load"] = time.perf_counter() - t0
     stages.update()
 
@@ -93,19 +92,19 @@ def run(args: argparse.Namespace) -> int:
     rows: List[Dict[str, Any]] = []
     results = {}
     for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
-        project(prior, noisy[:4], method=method, max_steps=2)
+        denoise(noisy[:4], prior, method=method, max_steps=2)
     settings = default_settings()
     for label, options in ((f"RDFGrad ({settings.step} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
                            ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm"))):
         t = time.perf_counter()
-        res = project(prior, noisy, max_steps=args.max_steps, **options)
+        res = denoise(noisy, prior, max_steps=args.max_steps, keep_best=False, **options)
         wall = time.perf_counter() - t
         results[label] = res
         err = (positions_cm(skeleton, prior.joint_names, res.poses) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)
         rows.append({
             "task": "denoise", "method": label,
             "steps (mean)": float(res.steps.double().mean()),
-            "f before -> after (median)": f"{float(res.history[0].median()):.3f} -> {float(res.distances.median()):.4f}",
+            "f before -> after (median)": f"{float(res.distances_before.median()):.3f} -> {float(res.distances.median()):.4f}",
             "to clean pose (rad, median)": float(pose_distance(res.poses, clean, "l2").median()),
             "joint error vs clean (cm)": float(err.mean()),
             "ms / pose": 1000 * wall / len(pick),
@@ -203,7 +202,7 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     written = []
     rdf = next(iter(results.values()))
     fig = draw_poses(skeleton, pos(rdf.poses[show]), overlay=pos(noisy[show]),
-                     titles=[f"RDFGrad: f {float(a):.2f} -> {float(b):.3f}\n(grey: noisy input)" for a, b in zip(rdf.history[0][show], rdf.distances[show])])
+                     titles=[f"RDFGrad: f {float(a):.2f} -> {float(b):.3f}\n(grey: noisy input)" for a, b in zip(rdf.distances_before[show], rdf.distances[show])])
     written.append(save_figure(fig, out / "denoise.png"))
     plt.close(fig)
 

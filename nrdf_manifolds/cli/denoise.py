@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 from ..checks import check_finite
@@ -11,10 +10,6 @@ from ..errors import NRDFError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments, describe_settings, projection_options
-
-#: Poses per projection call for the pymanopt methods, which solve one problem per pose: the
-#: progress bar then moves every few poses rather than once per batch.
-_PYMANOPT_BATCH = 8
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -42,21 +37,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.set_defaults(run=run)
 
 
-def _load_model(name: str):
-    from ..model import NRDF
-    from ..model.checkpoint import PRETRAINED
-
-    return NRDF.from_pretrained(name) if name in PRETRAINED and not Path(name).exists() else NRDF.load(name)
-
-
 def run(args: argparse.Namespace) -> int:
-    import torch
-    from tqdm import tqdm
-
-    from ..data import PoseSet, load_bvh, write_bvh
-    from ..data.bvh import check_rotation_channels
-    from ..math.quaternion import canonicalize, qconj, qmul
-    from ..optim.projection import project
+    from ..tasks.denoising import denoise
 
     options = projection_options(args)
     check_finite("--batch", args.batch, 1, 1_000_000, integer=True)
@@ -66,42 +48,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
-    model = _load_model(args.model)
-    if is_bvh:
-        source = load_bvh(args.input)
-        missing = [n for n in model.joint_names if n not in source.skeleton.names]
-        if missing:
-            raise NRDFError(f"{args.input}: the skeleton lacks the prior's joints {missing[:5]}")
-        check_rotation_channels(source, model.joint_names)  # before an hour of projection, not after
-    else:
-        source = PoseSet.load(args.input)
-        model.check_joints(source.joint_names, what=str(args.input))
-    poses = model.select(source)
-    if poses.shape[0] == 0:
-        raise NRDFError(f"{args.input}: no poses to denoise")
-    size = min(args.batch, _PYMANOPT_BATCH) if args.method.startswith("pymanopt") else args.batch
-    out, before, after, steps = [], [], [], []
-    used = None
-    with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=args.quiet, leave=False) as bar:
-        for start in range(0, poses.shape[0], size):
-            batch = poses[start : start + size]
-            with torch.no_grad():
-                before.append(model(batch))
-            result = project(model, batch, method=args.method, keep_best=args.keep_best, **options)
-            used = result.settings
-            out.append(result.poses.float())
-            after.append(result.distances.float())
-            steps.append(result.steps)
-            bar.update(batch.shape[0])
-    projected = torch.cat(out)
-    if is_bvh:
-        write_bvh(source, args.out, quaternions=projected, joints=list(model.joint_names))
-    else:
-        stored = canonicalize(qmul(qconj(source.reference), projected)) if source.recentered else projected
-        replace(source, quaternions=stored).save(args.out)
-    b, a, s = torch.cat(before), torch.cat(after), torch.cat(steps).float()
+    result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch,
+                     progress=not args.quiet, **options)
+    result.save(args.out)
+    b, a, s = result.distances_before, result.distances, result.steps.float()
     print(
-        f"denoised {poses.shape[0]} poses with {args.method} ({describe_settings(used)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
+        f"denoised {a.shape[0]} poses with {args.method} ({describe_settings(result.settings)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
         f"(max {float(a.max()):.4f}), steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
     )
     return 0

@@ -91,13 +91,6 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.set_defaults(run=run)
 
 
-def _load_model(name: str):
-    from ..model import NRDF
-    from ..model.checkpoint import PRETRAINED
-
-    return NRDF.from_pretrained(name) if name in PRETRAINED and not Path(name).exists() else NRDF.load(name)
-
-
 def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
     from ..files import read_npz
 
@@ -172,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..data import PoseSet
     from ..tasks.ik import SETTINGS, RDFGradPrior, solve_ik, visibility_mask
+    from ..model.nrdf import load_prior
 
     if not args.list_joints:  # before loading anything: a bad option or output path fails at once
         if args.observed is None or args.out is None:
@@ -190,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         check_output_file(args.png, "--png")
         check_not_input(args.out, [args.observed], args.overwrite)
         check_not_input(args.png, [args.observed], args.overwrite, "--png")
-    model = _load_model(args.model)
+    model = load_prior(args.model)
     skeleton = model.skeleton
     if skeleton is None:
         raise NRDFError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")

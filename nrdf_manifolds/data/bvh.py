@@ -22,6 +22,7 @@ file. Neither reports line numbers. The numpy reader below parses the project's 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 from dataclasses import dataclass
@@ -127,6 +128,25 @@ class Motion:
             below = torch.tensor(self._subtree(self.root_index))
             world[:, below] += (target - world[:, self.root_index])[:, None]
         return world.to(dtype)
+
+    def with_rotations(
+        self, quaternions: Union[torch.Tensor, np.ndarray], joints: Optional[Sequence[JointRef]] = None
+    ) -> "Motion":
+        """A copy of the clip with the rotations of ``joints`` (default all) replaced.
+
+        ``quaternions (F, K, 4)`` ``(w, x, y, z)``, either sign, one per frame and joint. The raw
+        channel values are re-encoded exactly as :func:`write_bvh` writes them (each joint's own
+        Euler order, degrees rounded to 1e-6), so ``write_bvh(motion.with_rotations(q, joints),
+        path)`` writes the same file as ``write_bvh(motion, path, quaternions=q, joints=joints)``.
+        Every other channel is untouched.
+        """
+        values = self.values.copy()
+        _replace_rotations(self, values, quaternions, joints)
+        idx = list(range(len(self.skeleton))) if joints is None else self.skeleton.indices(joints)
+        q = torch.as_tensor(np.asarray(quaternions.detach().cpu() if isinstance(quaternions, torch.Tensor) else quaternions), dtype=torch.float32)
+        rotations = self.quaternions.clone()
+        rotations[:, idx] = canonicalize(q / torch.linalg.vector_norm(q, dim=-1, keepdim=True))
+        return dataclasses.replace(self, quaternions=rotations, values=values)
 
     def _subtree(self, joint: int) -> List[int]:
         inside = [joint]

@@ -1,8 +1,10 @@
-"""Optimisers on the product-quaternion manifold: RDFGrad (paper Eq. 8), its settings and the
-stopping rule every projection shares."""
+"""Optimisers on the product-quaternion manifold: RDFGrad (paper Eq. 8), its settings, the
+stopping rule every projection shares, and the projection driver that runs RDFGrad and the
+baselines (Euclidean SGD + renormalisation, geoopt's and pymanopt's solvers) on a field."""
 
+from .projection import METHODS, Projection, project
 from .rdfgrad import RDFGrad
 from .settings import PRESETS, ProjectionSettings, default_settings
 from .stopping import still_moving
 
-__all__ = ["RDFGrad", "PRESETS", "ProjectionSettings", "default_settings", "still_moving"]
+__all__ = ["METHODS", "PRESETS", "Projection", "ProjectionSettings", "RDFGrad", "default_settings", "project", "still_moving"]

@@ -1,9 +1,12 @@
-"""Downstream uses of a prior: pose generation (paper Sec. 4.2 / 5.2) and inverse kinematics (Sec. 5.3).
+"""Downstream uses of a prior: pose denoising (paper Sec. 5.1), pose generation (Sec. 4.2 /
+5.2), inverse kinematics (Sec. 5.3), and the metrics they are measured with.
 
-Tasks build on the model, the projection and the data layers; nothing below them imports them.
+Tasks build on the model, the projection and the data layers (and may use the baselines as
+priors); nothing below them imports them.
 """
 
+from .denoising import Denoised, denoise
 from .generation import INITS, Generated, generate
 from .ik import IKResult, solve_ik
 
-__all__ = ["INITS", "Generated", "generate", "IKResult", "solve_ik"]
+__all__ = ["Denoised", "INITS", "Generated", "IKResult", "denoise", "generate", "solve_ik"]

@@ -44,7 +44,7 @@ OPTIONS: Dict[str, Dict[str, str]] = {
               "--encoder-hidden": INT, "--encoder-out": INT, "--decoder": INT, "--eikonal": FLOAT, "--finetune-mix": FLOAT,
               "--finetune-epochs": INT, "--seed": INT},
     "denoise": {"--alpha": FLOAT, "--max-steps": INT, "--tol": FLOAT, "--batch": INT},
-    "sample": {"--n": INT, "--max-steps": INT, "--tol": FLOAT, "--png-count": INT, "--seed": INT, "--sigma": FLOAT},
+    "generate": {"--n": INT, "--max-steps": INT, "--tol": FLOAT, "--png-count": INT, "--seed": INT, "--sigma": FLOAT},
     "ik": {"--hypotheses": INT, "--prior-weight": FLOAT, "--stop-cm": FLOAT, "--max-iters": INT, "--seed": INT, "--frame": INT},
     "demo": {"--poses": INT, "--sigma": FLOAT, "--generate": INT, "--hypotheses": INT, "--max-steps": INT, "--seed": INT},
 }
@@ -86,8 +86,8 @@ def _argv(command: str, folder: Path, bad_file: str, options: List[tuple]) -> Li
         argv = ["train", str(given or folder / "none.npz"), "--out", str(out), "--quiet"]
     elif command == "denoise":
         argv = ["denoise", str(given or WALK), "--out", f"{out}.bvh", "--quiet"]
-    elif command == "sample":
-        argv = ["sample", "--model", "hand", "--out", f"{out}.npz", "--quiet"] + (["--data", str(given)] if given else [])
+    elif command == "generate":
+        argv = ["generate", "--model", "hand", "--out", f"{out}.npz", "--quiet"] + (["--data", str(given)] if given else [])
     elif command == "ik":
         argv = ["ik", "--model", "hand", "--observed", str(given or WALK), "--out", f"{out}.npz", "--quiet"]
     else:

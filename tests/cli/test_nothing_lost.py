@@ -15,6 +15,8 @@ import json
 import os
 import shutil
 import subprocess
+import importlib
+import re
 import sys
 from pathlib import Path
 from typing import Dict, List
@@ -125,7 +127,7 @@ REAL = {
     "prepare-bvh": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "a pose set is written, use a .npz name"),
     "denoise-bvh": (("w1.bvh",), ["denoise", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "is the input"),
     "denoise-npz": (("s.npz",), ["denoise", "{s.npz}", "--out", "{s.npz}", "--quiet"], "is the input"),
-    "sample": (("s.npz",), ["sample", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
+    "generate": (("s.npz",), ["generate", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
     "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
     # item 4: the silent no-op
     "denoise-alpha-nan": (("s.npz",), ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
@@ -279,8 +281,8 @@ BAD = {
     "denoise one rotation channel": (["denoise", "{one-channel.bvh}", "--out", "{out}.bvh"], "joint 'Hand_L' has 1 rotation channels"),
     "denoise bvh to npz": (["denoise", "{w1.bvh}", "--out", "{out}.npz"], "a BVH clip is written, use a .bvh name"),
     "denoise npz to bvh": (["denoise", "{s.npz}", "--out", "{out}.bvh"], "a pose set is written, use a .npz name"),
-    "sample --tol nan": (["sample", "--tol", "nan", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got nan"),
-    "sample --n 10**12": (["sample", "--n", str(10**12), "--out", "{out}.npz"], "--n must be an integer in [1, 10000000]"),
+    "generate --tol nan": (["generate", "--tol", "nan", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got nan"),
+    "generate --n 10**12": (["generate", "--n", str(10**12), "--out", "{out}.npz"], "--n must be an integer in [1, 10000000]"),
     "ik --prior-weight -1": (["ik", "--observed", "{o.npz}", "--prior-weight", "-1", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got -1.0"),
     "ik --prior-weight nan": (["ik", "--observed", "{o.npz}", "--prior-weight", "nan", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got nan"),
     "ik --png x.jpg": (["ik", "--observed", "{o.npz}", "--png", "{out}.jpg", "--out", "{out}.npz"], "a PNG image is written, use a .png name"),
@@ -293,7 +295,10 @@ def test_a_bad_setting_is_one_error_line_and_writes_nothing(key, inputs, tmp_pat
     def no_projection(*args, **kwargs):
         raise AssertionError("the bad setting should have been refused before any projection")
 
-    monkeypatch.setattr(sys.modules["nrdf_manifolds.optim.projection"], "project", no_projection)
+    for module in ("nrdf_manifolds.optim.projection", "nrdf_manifolds.tasks.denoising", "nrdf_manifolds.tasks.generation"):
+        importlib.import_module(module)
+        if hasattr(sys.modules[module], "project"):
+            monkeypatch.setattr(sys.modules[module], "project", no_projection)
     argv, message = BAD[key]
     names = {**inputs, "empty-train.npz": _edit_train_set(inputs, tmp_path) if "empty" in key else None}
     work = tmp_path / "work"
@@ -321,14 +326,14 @@ def _help(command: str, capsys) -> str:
     return capsys.readouterr().out
 
 
-@pytest.mark.parametrize("command", ["prepare", "show", "make-training-set", "train", "denoise", "sample", "ik", "demo"])
+@pytest.mark.parametrize("command", ["prepare", "show", "make-training-set", "train", "denoise", "generate", "ik", "demo"])
 def test_help_shows_the_defaults(command, capsys):
     text = " ".join(_help(command, capsys).split())
     expected = {
         "prepare": [], "show": ["(default: 5)"], "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
         "train": ["(default: 0.001)", "(default: 2048)", "(default: [512, 256, 128])"],
         "denoise": ["(default: body)", "(default: rdfgrad)", "(default: polyak)", "(default: 1)", "(default: 100)", "(default: 1e-05)", "(default: 1024)", "(default: exact)"],
-        "sample": ["(default: 500)", "(default: 100)", "(default: 1e-05)", "(default: data)"],
+        "generate": ["(default: 500)", "(default: 100)", "(default: 1e-05)", "(default: data)"],
         "ik": ["(default: 8)", "(default: 3.0)", "(default: 1000)", "(default: nrdf)"],
         "demo": ["(default: 64)", "(default: nrdf-demo)", "(default: 0.785)"],
     }[command]
@@ -349,8 +354,8 @@ def test_denoise_progress_counts_poses(inputs, tmp_path, capsys):
     small = PoseSet.load(inputs["s.npz"]).subset(slice(0, 10)).save(tmp_path / "small.npz")
     assert main(["denoise", str(small), "--method", "pymanopt-sd", "--max-steps", "1", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    # one bar over the 10 poses, moved every few poses (pymanopt solves one problem per pose)
-    assert "8/10" in err and "pose" in err and "batch" not in err, err
+    # one bar over the 10 poses, counting poses (the batches of 8 are pinned in tests/tasks/test_denoising.py)
+    assert re.search(r"\b(8|10)/10\b", err) and "pose" in err and "batch" not in err, err
     assert len(PoseSet.load(out)) == 10
 
 

@@ -270,7 +270,7 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("show", "truncated-input"): Case("show", lambda f, o: [str(f["trunc.npz"]), "--out", str(o)], suffix=".png", expect="not a readable"),
     ("show", "nan-poses"): Case("show", lambda f, o: [str(f["nan.npz"]), "--out", str(o)], suffix=".png", expect="NaN"),
     ("show", "flipped-recentered"): Case("show", lambda f, o: [str(f["flipped.npz"]), "--out", str(o)], suffix=".png", expect="checksum does not match"),
-    ("sample", "flipped-recentered"): Case("sample", lambda f, o: _sample(f, o, "--data", str(f["flipped.npz"])), expect="checksum does not match"),
+    ("generate", "flipped-recentered"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["flipped.npz"])), expect="checksum does not match"),
     ("train", "scaled-noisy"): Case("train", lambda f, o: _train(f, o, f["scaled-train.npz"]), suffix="", expect="checksum does not match"),
     ("train", "negative-distances"): Case("train", lambda f, o: _train(f, o, f["negative-train.npz"]), suffix="", expect="joint_distances outside [0, pi/2]"),
     ("show", "not-a-pose-set"): Case("show", lambda f, o: [str(f["train.npz"]), "--out", str(o)], suffix=".png", expect="not a pose set"),
@@ -315,12 +315,12 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("denoise", "out-read-only"): Case("denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="read-only", expect="read-only"),
     ("denoise", "out-read-only-bvh"): Case("denoise", lambda f, o: [str(WALK), *_quiet_denoise(f, o)], out="read-only", suffix=".bvh", expect="read-only"),
     # sample: prior -> pose set (+ PNG)
-    ("sample", "missing-data"): Case("sample", lambda f, o: _sample(f, o, "--data", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"),
-    ("sample", "nan-data"): Case("sample", lambda f, o: _sample(f, o, "--data", str(f["nan.npz"])), expect="NaN"),
-    ("sample", "other-skeleton-data"): Case("sample", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has no joints"),
-    ("sample", "out-missing-folder"): Case("sample", lambda f, o: _sample(f, o), out="missing", expect="does not exist"),
-    ("sample", "out-read-only"): Case("sample", lambda f, o: _sample(f, o), out="read-only", expect="read-only"),
-    ("sample", "png-missing-folder"): Case("sample", lambda f, o: _sample(f, o, "--png", str(o.parent / "missing" / "x.png")), expect="--png"),
+    ("generate", "missing-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"),
+    ("generate", "nan-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["nan.npz"])), expect="NaN"),
+    ("generate", "other-skeleton-data"): Case("generate", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has no joints"),
+    ("generate", "out-missing-folder"): Case("generate", lambda f, o: _sample(f, o), out="missing", expect="does not exist"),
+    ("generate", "out-read-only"): Case("generate", lambda f, o: _sample(f, o), out="read-only", expect="read-only"),
+    ("generate", "png-missing-folder"): Case("generate", lambda f, o: _sample(f, o, "--png", str(o.parent / "missing" / "x.png")), expect="--png"),
     # ik: observations -> pose set of hypotheses (+ PNG)
     ("ik", "missing-input"): Case("ik", lambda f, o: _ik(f, o, f["body.npz"].parent / "none.bvh"), expect="no such observation"),
     ("ik", "malformed-bvh"): Case("ik", lambda f, o: _ik(f, o, f["trunc.bvh"]), expect="line"),
@@ -338,7 +338,7 @@ CASES: Dict[Tuple[str, str], Case] = {
 }
 for _cmd, _argv in (
     ("denoise", lambda f, o, m: [str(f["body.npz"]), "--model", str(m), *_quiet_denoise(f, o)]),
-    ("sample", lambda f, o, m: _sample(f, o, "--model", str(m), "--data", str(f["body.npz"]))),
+    ("generate", lambda f, o, m: _sample(f, o, "--model", str(m), "--data", str(f["body.npz"]))),
     ("ik", lambda f, o, m: _ik(f, o, WALK, "--model", str(m))),
 ):
     for _name, _model, _expect in MODELS:

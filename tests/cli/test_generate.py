@@ -1,4 +1,4 @@
-"""``nrdf sample``: a pose set and a PNG of generated poses, and one-line errors."""
+"""``nrdf generate``: a pose set and a PNG of generated poses, and one-line errors."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
     out, png = tmp_path / "poses.npz", tmp_path / "grid.png"
-    assert main(["sample", "--model", "hand", "--n", "12", "--out", str(out), "--png", str(png), "--png-count", "4", "--seed", "3", "--max-steps", "60", "--quiet"]) == 0
+    assert main(["generate", "--model", "hand", "--n", "12", "--out", str(out), "--png", str(png), "--png-count", "4", "--seed", "3", "--max-steps", "60", "--quiet"]) == 0
     summary = capsys.readouterr().out
     assert "sampled 12 poses" in summary and str(out) in summary
     poses = PoseSet.load(out)
@@ -27,7 +27,7 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # The same seed gives the same file contents.
     again = tmp_path / "again.npz"
-    assert main(["sample", "--model", "hand", "--n", "12", "--out", str(again), "--seed", "3", "--max-steps", "60", "--quiet"]) == 0
+    assert main(["generate", "--model", "hand", "--n", "12", "--out", str(again), "--seed", "3", "--max-steps", "60", "--quiet"]) == 0
     torch.testing.assert_close(PoseSet.load(again).quaternions, poses.quaternions, atol=0, rtol=0)
 
 
@@ -48,13 +48,13 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
 )
 def test_bad_arguments_end_with_one_line_and_no_output(tmp_path, capsys, extra, message):
     out = tmp_path / "poses.npz"
-    args = ["sample", "--model", "hand", "--n", "4", "--out", str(out), "--quiet"] + [a.format(dir=tmp_path) for a in extra]
+    args = ["generate", "--model", "hand", "--n", "4", "--out", str(out), "--quiet"] + [a.format(dir=tmp_path) for a in extra]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("nrdf sample: error:") and message in err and "\n" not in err
+    assert err.startswith("nrdf generate: error:") and message in err and "\n" not in err
     assert list(tmp_path.iterdir()) == []
 
 
 def test_out_must_be_an_npz(tmp_path, capsys):
-    assert main(["sample", "--model", "hand", "--n", "2", "--out", str(tmp_path / "poses.txt"), "--quiet"]) == 2
+    assert main(["generate", "--model", "hand", "--n", "2", "--out", str(tmp_path / "poses.txt"), "--quiet"]) == 2
     assert ".npz" in capsys.readouterr().err and list(tmp_path.iterdir()) == []

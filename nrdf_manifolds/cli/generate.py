@@ -1,4 +1,4 @@
-"""``nrdf sample``: generate diverse poses with a prior (paper Sec. 4.2) and write them as a pose set."""
+"""``nrdf generate``: generate diverse poses with a prior (paper Sec. 4.2) and write them as a pose set."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     from ..tasks.generation import INITS
 
     p = sub.add_parser(
-        "sample",
+        "generate",
         help="generate poses on a prior's zero set",
         description=(
             "Draw N poses away from the prior's manifold and project them onto its zero set "
@@ -65,9 +65,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..data.poseset import PoseSet
-    from ..math.quaternion import canonicalize, qconj, qmul
     from ..tasks.generation import generate
-    from .denoise import _load_model
+    from ..model.nrdf import load_prior
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.
     check_finite("--n", args.n, 1, MAX_POSES, integer=True)
@@ -88,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(args.png, "--png")
     check_not_input(args.out, [args.data], args.overwrite)
     check_not_input(args.png, [args.data], args.overwrite, "--png")
-    model = _load_model(args.model)
+    model = load_prior(args.model)
     if model.skeleton is None:
         raise NRDFError(f"{args.model}: the checkpoint records no skeleton; cannot write a pose set")
     source = _data_set(args)
@@ -108,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         raise NRDFError(str(exc)) from exc
     display = source.display_rotation if source is not None else None
     ref = model.reference.detach().to(torch.float32)
-    stored = canonicalize(qmul(qconj(ref), result.poses))
+    stored = model.recenter(result.poses).to(torch.float32)
     out = PoseSet(
         quaternions=stored,
         skeleton=model.skeleton,

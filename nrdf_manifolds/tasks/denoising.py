@@ -1,0 +1,193 @@
+"""Pose denoising (paper Sec. 5.1, Table 1): project every pose of a clip or a pose set onto a
+prior's zero set and give the input back with those poses replaced.
+
+:func:`denoise` takes a BVH clip (:class:`~nrdf_manifolds.data.Motion`), a pose set
+(:class:`~nrdf_manifolds.data.PoseSet`), a tensor of poses or a path to either file, and a
+prior (a shipped name, a checkpoint folder or an :class:`~nrdf_manifolds.model.NRDF`). The
+prior's joints are taken from the input in the prior's order, projected in batches with
+:func:`~nrdf_manifolds.optim.project` (the library's default settings unless told otherwise),
+and put back in the input's own frame: into a copy of the clip (root motion and other joints
+untouched), or into a copy of the pose set in its stored (re-centred) frame.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Optional, Tuple, Union
+
+import torch
+from tqdm import tqdm
+
+from ..checks import check_finite
+from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
+from ..data.poseset import PoseSet
+from ..errors import NRDFError, PoseError
+from ..model.nrdf import NRDF, load_prior
+from ..optim.projection import project
+from ..optim.settings import ProjectionSettings
+
+__all__ = ["Denoised", "PYMANOPT_BATCH", "denoise"]
+
+Source = Union[Motion, PoseSet, torch.Tensor, str, os.PathLike]
+
+#: Poses per projection call for the pymanopt methods, which solve one problem per pose: the
+#: progress bar then moves every few poses rather than once per batch.
+PYMANOPT_BATCH = 8
+
+
+@dataclass(frozen=True, eq=False)
+class Denoised:
+    """Result of :func:`denoise`.
+
+    Attributes:
+        output: the input with its poses replaced, of the input's kind: a :class:`Motion` (write
+            it with :meth:`save` or :func:`~nrdf_manifolds.data.write_bvh`), a :class:`PoseSet`,
+            or, for a tensor input, the ``(N, K, 4)`` projected poses.
+        poses: ``(N, K, 4)`` projected poses ``(w, x, y, z)``, the prior's joints in its order, in
+            the BVH rest-frame convention the prior takes.
+        distances_before: ``(N,)`` the prior's value at the input poses.
+        distances: ``(N,)`` its value at the projected poses.
+        steps: ``(N,)`` int64 steps each pose took.
+        history: ``(T, N)`` the prior's value before each step and after the last (row 0: the
+            inputs), NaN once a pose has stopped; batches that stopped early are padded with NaN.
+        method, settings: the projection method and the settings it ran with.
+        joint_names: the prior's ``K`` joints, the order of :attr:`poses`.
+    """
+
+    output: Union[Motion, PoseSet, torch.Tensor]
+    poses: torch.Tensor
+    distances_before: torch.Tensor
+    distances: torch.Tensor
+    steps: torch.Tensor
+    history: torch.Tensor
+    method: str
+    settings: ProjectionSettings
+    joint_names: Tuple[str, ...]
+
+    def save(self, path: Union[str, os.PathLike]) -> Path:
+        """Write :attr:`output` atomically: a clip as ``.bvh`` (a copy of the input file with the
+        prior's joints replaced), a pose set as ``.npz``. Returns the path."""
+        path = Path(path)
+        if isinstance(self.output, Motion):
+            _check_suffix(path, ".bvh", "a BVH clip")
+            return write_bvh(self.output, path)
+        if isinstance(self.output, PoseSet):
+            _check_suffix(path, ".npz", "a pose set")
+            return self.output.save(path)
+        raise NRDFError("denoised poses of a tensor input have no file format; save `poses` yourself")
+
+
+def _check_suffix(path: Path, suffix: str, kind: str) -> None:
+    if path.suffix.lower() != suffix:
+        raise NRDFError(f"{path}: the denoised input is {kind}, write it to a {suffix} file")
+
+
+def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
+    if isinstance(source, (Motion, PoseSet, torch.Tensor)):
+        return source
+    path = Path(source)
+    if not path.is_file():
+        raise NRDFError(f"{path}: {'not a regular file' if path.exists() else 'no such input file'}")
+    if path.suffix.lower() == ".bvh":
+        return load_bvh(path)
+    if path.suffix.lower() == ".npz":
+        return PoseSet.load(path)
+    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh) or a pose set (.npz)")
+
+
+def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:
+    if isinstance(data, torch.Tensor):
+        model._check(data)
+        if data.dim() != 3:
+            raise PoseError(f"{what}: denoise takes poses (N, {model.num_joints}, 4), got {tuple(data.shape)}")
+        return data
+    if isinstance(data, Motion):
+        missing = [n for n in model.joint_names if n not in data.skeleton.names]
+        if missing:
+            raise NRDFError(f"{what}: the skeleton lacks the prior's joints {missing[:5]}")
+        check_rotation_channels(data, model.joint_names)  # before the projection, not after it
+    else:
+        model.check_joints(data.joint_names, what=what)
+    return model.select(data)
+
+
+def denoise(
+    source: Source,
+    prior: Union[str, os.PathLike, NRDF] = "body",
+    *,
+    method: str = "rdfgrad",
+    settings: Union[None, str, ProjectionSettings] = None,
+    lr: Optional[float] = None,
+    step: Optional[str] = None,
+    rgrad: Optional[str] = None,
+    per_joint: Optional[bool] = None,
+    tol: Optional[float] = None,
+    stop_on_zero: Optional[bool] = None,
+    max_steps: Optional[int] = None,
+    momentum: Optional[float] = None,
+    keep_best: bool = True,
+    batch_size: int = 1024,
+    progress: bool = False,
+) -> Denoised:
+    """Project every pose of ``source`` onto ``prior``'s zero set.
+
+    Args:
+        source: a :class:`Motion` (BVH clip; it must have the prior's joints, each with three
+            rotation channels), a :class:`PoseSet` with exactly the prior's joints, a tensor
+            ``(N, K, 4)`` of the prior's joints in the BVH rest-frame convention, or the path of
+            a ``.bvh`` / ``.npz`` file.
+        prior: a shipped prior's name (``"body"``, ``"hand"``), a checkpoint folder
+            (:func:`~nrdf_manifolds.model.load_prior`) or a model.
+        method, settings, lr, step, rgrad, per_joint, tol, stop_on_zero, max_steps, momentum:
+            as for :func:`~nrdf_manifolds.optim.project` (``None``: the library's defaults).
+        keep_best: keep each pose's iterate with the lowest predicted distance (default; it
+            differs from the last iterate only where a fixed step overshot).
+        batch_size: poses per projection call (bounds memory; the pymanopt methods, one problem
+            per pose, use at most :data:`PYMANOPT_BATCH`).
+        progress: a progress bar counting poses.
+
+    Returns:
+        :class:`Denoised`; an input without poses raises :class:`~nrdf_manifolds.errors.NRDFError`.
+    """
+    check_finite("batch_size", batch_size, 1, 1_000_000, integer=True)
+    what = str(source) if isinstance(source, (str, os.PathLike)) else type(source).__name__
+    data = _read(source)
+    model = prior if isinstance(prior, NRDF) else load_prior(prior)
+    poses = _poses_of(data, model, what)
+    if poses.shape[0] == 0:
+        raise NRDFError(f"{what}: no poses to denoise")
+    size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
+    options = dict(settings=settings, lr=lr, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol,
+                   stop_on_zero=stop_on_zero, max_steps=max_steps, momentum=momentum)
+    options = {k: v for k, v in options.items() if v is not None}
+    out, before, after, steps, history = [], [], [], [], []
+    used = None
+    with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=not progress, leave=False) as bar:
+        for start in range(0, poses.shape[0], size):
+            batch = poses[start : start + size]
+            with torch.no_grad():
+                before.append(model(batch))
+            result = project(model, batch, method=method, keep_best=keep_best, **options)
+            used = result.settings
+            out.append(result.poses.float())
+            after.append(result.distances.float())
+            steps.append(result.steps)
+            history.append(result.history.float())
+            bar.update(batch.shape[0])
+    projected = torch.cat(out)
+    if isinstance(data, Motion):
+        output: Union[Motion, PoseSet, torch.Tensor] = data.with_rotations(projected, list(model.joint_names))
+    elif isinstance(data, PoseSet):
+        output = replace(data, quaternions=data.to_stored(projected))
+    else:
+        output = projected
+    return Denoised(output, projected, torch.cat(before), torch.cat(after), torch.cat(steps), _stack_histories(history), method, used,
+                    tuple(model.joint_names))
+
+
+def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:
+    """Per-batch histories ``(T_b + 1, B_b)`` side by side, the shorter ones padded with NaN."""
+    rows = max(h.shape[0] for h in parts)
+    return torch.cat([torch.cat((h, h.new_full((rows - h.shape[0], h.shape[1]), float("nan")))) for h in parts], dim=1)
