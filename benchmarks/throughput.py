@@ -23,7 +23,6 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
-from nrdf_manifolds.math import qmul
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.labels.sampling import sample
 
@@ -63,7 +62,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     val = PoseSet.from_asset("body-val")
     rows = []
     for B in args.batch:
-        x = qmul(val.reference, sample(val.quaternions, B, generator=torch.Generator().manual_seed(B)).poses)
+        x = val.to_local(sample(val.quaternions, B, generator=torch.Generator().manual_seed(B)).poses)
         for p in prior.parameters():
             p.requires_grad_(False)
 

@@ -65,7 +65,6 @@ from typing import Any, Dict, List
 import torch
 
 from nrdf_manifolds.files import atomic_path
-from nrdf_manifolds.math.quaternion import qmul
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
@@ -100,7 +99,7 @@ RUNS.update({
 
 def _relative_errors(model: NRDF, vs: TrainingSet, label: str) -> torch.Tensor:
     """``(n,)`` relative error of the prediction against ``vs``'s labels in the model's own norm."""
-    x = qmul(vs.reference, vs.noisy)
+    x = vs.to_local(vs.noisy)
     with torch.no_grad():
         pred = torch.cat([model(x[i : i + 8192]) for i in range(0, x.shape[0], 8192)])
     own = vs.labels(label)
@@ -135,7 +134,7 @@ def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
     stopped, median f."""
     from nrdf_manifolds.optim.projection import project
 
-    x = qmul(vs.reference, vs.noisy[:n])
+    x = vs.to_local(vs.noisy[:n])
     res = project(model, x, max_steps=100)
     return {"steps": float(res.steps.double().mean()), "stopped": float((res.steps < 100).double().mean()), "median_f": float(res.distances.median())}
 
@@ -144,8 +143,8 @@ def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
     """Agreement of the field's gradient with the exact distance field's on ``n`` validation samples."""
     from nrdf_manifolds.model.diagnostics import gradient_agreement
 
-    x = qmul(vs.reference, vs.noisy[:n])
-    near = qmul(vs.reference, vs.clean[vs.nearest[:n].long()])
+    x = vs.to_local(vs.noisy[:n])
+    near = vs.to_local(vs.clean[vs.nearest[:n].long()])
     return gradient_agreement(model, x, near).summary(min_distance=0.1)
 
 

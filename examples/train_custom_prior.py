@@ -23,7 +23,6 @@ from typing import Dict, List, Optional
 import torch
 
 from nrdf_manifolds import NRDF, PoseSet, project
-from nrdf_manifolds.math import qmul
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.model.training import TrainSettings, train
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
@@ -58,7 +57,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     train(args.out / "train.npz", args.out / "model", settings, val_set=args.out / "val.npz", progress=True)
 
     prior = NRDF.load(args.out / "model")  # validated, never unpickled
-    noisy = qmul(prior.reference, sample(val_poses.quaternions, 64, generator=torch.Generator().manual_seed(0)).poses)
+    noisy = prior.uncenter(sample(val_poses.quaternions, 64, generator=torch.Generator().manual_seed(0)).poses)
     result = project(prior, noisy)  # the library's default projection settings
     report = {
         "median f before": float(result.history[0].median()),

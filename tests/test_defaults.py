@@ -15,7 +15,6 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, generate, project, solve_ik
 from nrdf_manifolds.cli import main
-from nrdf_manifolds.math import qmul
 from nrdf_manifolds.optim import settings as S
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.tasks.ik import visibility_mask
@@ -35,7 +34,7 @@ def custom(monkeypatch):
 def setup():
     prior = NRDF.from_pretrained("body")
     val = PoseSet.from_asset("body-val")
-    noisy = qmul(val.reference, sample(val.quaternions, 4, generator=torch.Generator().manual_seed(0)).poses)
+    noisy = val.to_local(sample(val.quaternions, 4, generator=torch.Generator().manual_seed(0)).poses)
     return prior, val, noisy
 
 

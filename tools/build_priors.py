@@ -95,7 +95,6 @@ def _install(trained: Path, folder: Path) -> None:
 
 
 def _check_metrics(name: str, work: Path) -> Dict[str, object]:
-    from nrdf_manifolds.math.quaternion import qmul
     from nrdf_manifolds.model import NRDF
     from nrdf_manifolds.model.training import evaluate
     from nrdf_manifolds.labels.training_set import TrainingSet
@@ -104,14 +103,14 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
 
     check = TrainingSet.load(work / f"{name}-check.npz")
     model = NRDF.load(PRIORS_DIR / name)
-    out = evaluate(model, qmul(check.reference, check.noisy), check.labels("l2"), qmul(check.reference, check.clean[:5000]))
+    out = evaluate(model, check.to_local(check.noisy), check.labels("l2"), check.to_local(check.clean[:5000]))
     strict = TrainingSet.load(work / f"{name}-val-train.npz")
-    out["train_only"] = evaluate(model, qmul(strict.reference, strict.noisy), strict.labels("l2"), qmul(strict.reference, strict.around))
+    out["train_only"] = evaluate(model, strict.to_local(strict.noisy), strict.labels("l2"), strict.to_local(strict.around))
     truth, _ = PoseIndex(strict.clean, metric="l2").query(strict.around, candidates=200)
     out["val_clean_truth"] = float(truth.median())
     if RECIPES[name].get("test"):
         test = TrainingSet.load(work / f"{name}-test.npz")
-        out["test"] = evaluate(model, qmul(test.reference, test.noisy), test.labels("l2"), qmul(test.reference, test.around))
+        out["test"] = evaluate(model, test.to_local(test.noisy), test.labels("l2"), test.to_local(test.around))
         far, _ = PoseIndex(strict.clean, metric="l2").query(test.around, candidates=200)
         out["test_clean_truth"] = float(far.median())
     return out

@@ -42,6 +42,7 @@ from ..checks import check_finite
 from ..errors import NRDFError, PoseSetError
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
+from ..math.quaternion import uncenter
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
 
@@ -337,6 +338,12 @@ class TrainingSet:
     @property
     def joint_names(self) -> List[str]:
         return list(self.meta["poseset"]["joint_names"])
+
+    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
+        r"""Poses ``(..., K, 4)`` in the set's stored (re-centred) frame -> the BVH rest-frame
+        convention a model takes, :math:`r_j \otimes q'_j` (not canonicalised: the sign the
+        samples were drawn with is kept)."""
+        return uncenter(stored, self.reference, canonical=False)
 
     def labels(self, norm: str = "l2") -> torch.Tensor:
         r"""``(n,)`` distance to the nearest data pose under ``norm``, from the stored per-joint

@@ -131,10 +131,12 @@ def recenter(poses: torch.Tensor, reference: torch.Tensor, *, canonical: bool = 
     return canonicalize(out) if canonical else out
 
 
-def uncenter(centred: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+def uncenter(centred: torch.Tensor, reference: torch.Tensor, *, canonical: bool = True) -> torch.Tensor:
     r"""The inverse of :func:`recenter`: :math:`q_j = r_j \otimes q'_j`, canonicalised to
-    ``w >= 0``; ``(..., K, 4)`` in, the file's (BVH rest-frame) rotations out."""
-    return canonicalize(qmul(reference.to(centred), centred))
+    ``w >= 0`` unless not ``canonical``; ``(..., K, 4)`` in, the file's (BVH rest-frame)
+    rotations out."""
+    out = qmul(reference.to(centred), centred)
+    return canonicalize(out) if canonical else out
 
 
 def cos_sinc(theta2: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:

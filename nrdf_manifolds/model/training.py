@@ -40,7 +40,6 @@ from tqdm import tqdm
 from ..checks import check_device, check_finite
 from ..errors import NRDFError
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
-from ..math.quaternion import qmul
 from ..math.sphere import geodesic, project_tangent
 from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
 from .diagnostics import gradient_agreement
@@ -192,12 +191,6 @@ def segment_samples(
 
 
 # ---------------------------------------------------------------------------- data
-def _bvh_frame(ts: TrainingSet, poses: torch.Tensor) -> torch.Tensor:
-    """Poses stored in the training set's (re-centred) frame, back in the BVH convention the
-    model takes: :math:`r_j \\otimes q'_j`."""
-    return qmul(ts.reference, poses)
-
-
 def _prior_parents(ts: TrainingSet) -> List[int]:
     skeleton = Skeleton.from_dict(ts.meta["poseset"]["skeleton"])
     return list(skeleton.select(ts.joint_names).parents)
@@ -438,16 +431,16 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
     if dist is not None:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if device == "cuda" else None)
 
-    noisy = _bvh_frame(ts, ts.noisy)
+    noisy = ts.to_local(ts.noisy)
     labels = ts.labels(settings.label).float()
-    clean = _bvh_frame(ts, ts.clean)
+    clean = ts.to_local(ts.clean)
     use_gradient = settings.gradient_weight > 0 or settings.segment_fraction > 0
     # Each sample's nearest data pose (BVH frame), for the gradient term's exact direction.
-    near = _bvh_frame(ts, ts.clean[ts.nearest.long()]) if use_gradient else None
+    near = ts.to_local(ts.clean[ts.nearest.long()]) if use_gradient else None
     stages = [(noisy, labels, near, settings.epochs)]
     if fs is not None and settings.finetune_epochs:
-        x_ft, y_ft = _bvh_frame(fs, fs.noisy), fs.labels(settings.label).float()
-        n_ft = _bvh_frame(fs, fs.clean[fs.nearest.long()]) if use_gradient else None
+        x_ft, y_ft = fs.to_local(fs.noisy), fs.labels(settings.label).float()
+        n_ft = fs.to_local(fs.clean[fs.nearest.long()]) if use_gradient else None
         n_mix = min(int(round(settings.finetune_mix * x_ft.shape[0])), noisy.shape[0])
         if n_mix:
             # Main-stage samples alongside the N(0, I) ones, so the second stage does not forget
@@ -465,9 +458,9 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
     if vs is not None:
         n_val = min(settings.val_samples, len(vs))
         val_rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
-        val_noisy, val_labels = _bvh_frame(vs, vs.noisy[val_rows]), vs.labels(settings.label)[val_rows].float()
-        val_clean = _bvh_frame(vs, vs.around)
-        val_near = _bvh_frame(vs, vs.clean[vs.nearest[val_rows].long()])
+        val_noisy, val_labels = vs.to_local(vs.noisy[val_rows]), vs.labels(settings.label)[val_rows].float()
+        val_clean = vs.to_local(vs.around)
+        val_near = vs.to_local(vs.clean[vs.nearest[val_rows].long()])
     epoch_stage = [(x, y, n) for x, y, n, e in stages for _ in range(e)]
 
     for epoch in range(start_epoch, total_epochs):

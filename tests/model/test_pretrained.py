@@ -28,9 +28,8 @@ def test_shipped_prior_fits_its_data(name, K):
         # Fresh noisy poses around the training data: distances within 15 % (median).
         noisy = sample(train.quaternions, 600, generator=torch.Generator().manual_seed(7))
         labels, _ = PoseIndex(train.quaternions, metric="l2").query(noisy.poses, candidates=1000)
-        from nrdf_manifolds.math import qmul
 
-        pred = model(qmul(train.reference, noisy.poses))
+        pred = model(train.to_local(noisy.poses))
         rel = ((pred - labels[:, 0]).abs() / labels[:, 0]).median()
         assert float(rel) < 0.15, float(rel)
 

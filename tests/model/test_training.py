@@ -38,9 +38,8 @@ def test_a_small_model_beats_a_constant_predictor(sets, tmp_path):
     train_set, val_set = sets
     model = train(train_set, tmp_path / "m", TrainSettings(epochs=6, **SMALL), val_set=val_set, progress=False)
     vs = TrainingSet.load(val_set)
-    from nrdf_manifolds.math import qmul
 
-    x = qmul(vs.reference, vs.noisy)
+    x = vs.to_local(vs.noisy)
     y = vs.labels("l2")
     with torch.no_grad():
         err = (model(x) - y).abs().mean()
@@ -67,12 +66,11 @@ def test_a_small_model_beats_a_constant_predictor_around_held_out_poses(tmp_path
                        label_set=[train_poses, held_out], progress=False)
     model = train(tmp_path / "train.npz", tmp_path / "m", TrainSettings(epochs=6, **SMALL), progress=False)
     vs = TrainingSet.load(tmp_path / "val.npz")
-    from nrdf_manifolds.math import qmul
 
     y = vs.labels("l2")
     with torch.no_grad():
-        err = (model(qmul(vs.reference, vs.noisy)) - y).abs().mean()
-        clean = model(qmul(vs.reference, vs.around)).median()
+        err = (model(vs.to_local(vs.noisy)) - y).abs().mean()
+        clean = model(vs.to_local(vs.around)).median()
     constant = (y - y.median()).abs().mean()
     assert float(err) < 0.3 * float(constant), (float(err), float(constant))  # measured 0.13
     assert float(clean) < 0.3 * float(y.median())  # unseen poses sit near the zero set (measured 0.15)
@@ -131,9 +129,8 @@ def test_finetune_mix_resumes_exactly_and_keeps_the_main_set_in_the_second_stage
     assert [h["stage"] for h in read_config(tmp_path / "full")["metrics"]["history"]] == ["main", "finetune", "finetune"]
     ts = TrainingSet.load(train_set)
     with torch.no_grad():
-        from nrdf_manifolds.math import qmul
 
-        near = qmul(ts.reference, ts.noisy[:2000])
+        near = ts.to_local(ts.noisy[:2000])
         err = {k: float((m(near) - ts.labels()[:2000]).abs().mean()) for k, m in (("mixed", full), ("plain", plain))}
     assert err["mixed"] < err["plain"], err  # the main set's distances are not forgotten
     with pytest.raises(TrainingError, match="finetune_mix"):
@@ -238,10 +235,9 @@ def test_training_with_the_eikonal_term_keeps_the_gradient_norm_near_one(sets, t
     from nrdf_manifolds.manifolds import ProductQuaternionExact
 
     train_set, val_set = sets
-    from nrdf_manifolds.math import qmul
 
     vs = TrainingSet.load(val_set)
-    x = qmul(vs.reference, vs.noisy[:500])
+    x = vs.to_local(vs.noisy[:500])
     spread = {}
     for w in (0.0, 1.0):
         model = train(train_set, tmp_path / f"m{w}", TrainSettings(epochs=3, eikonal_weight=w, **SMALL), val_set=val_set, progress=False)
@@ -298,13 +294,12 @@ def test_gradient_and_shape_settings_are_checked():
 def test_the_gradient_term_aligns_the_fields_gradient_with_the_exact_direction(sets, tmp_path):
     """Same model, data and seed, with and without the gradient term: the term turns the field's
     gradient towards the direction of each held-out noisy pose's nearest data pose."""
-    from nrdf_manifolds.math import qmul
     from nrdf_manifolds.model.diagnostics import gradient_agreement
 
     train_set, val_set = sets
     vs = TrainingSet.load(val_set)
-    x = qmul(vs.reference, vs.noisy[:1000])
-    near = qmul(vs.reference, vs.clean[vs.nearest[:1000].long()])
+    x = vs.to_local(vs.noisy[:1000])
+    near = vs.to_local(vs.clean[vs.nearest[:1000].long()])
     cosine, unit = {}, {}
     for w in (0.0, 1.0):
         model = train(train_set, tmp_path / f"g{w}", TrainSettings(epochs=3, gradient_weight=w, **SMALL), val_set=val_set, progress=False)

@@ -7,7 +7,6 @@ import torch
 
 from nrdf_manifolds import PoseSet, ProductQuaternion
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.math import qmul
 from nrdf_manifolds.math.distance import pose_distance
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.projection import METHODS, project
@@ -21,7 +20,7 @@ def setup():
     prior = NRDF.from_pretrained("body")
     val = PoseSet.from_asset("body-val")
     s = sample(val.quaternions, 12, generator=torch.Generator().manual_seed(3))
-    return prior, qmul(val.reference, s.poses)
+    return prior, val.to_local(s.poses)
 
 
 @pytest.mark.parametrize("method", METHODS)
