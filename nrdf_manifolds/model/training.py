@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -386,58 +386,114 @@ def _locked(out: Path):
             out.rmdir()
 
 
+@dataclass
+class _Run:
+    """What one training run works with once its inputs are loaded (shared by the steps below)."""
+
+    out: Path
+    settings: TrainSettings
+    run_facts: Dict[str, Any]
+    model: NRDF
+    opt: torch.optim.Optimizer
+    gen: torch.Generator
+    eikonal_target: float
+    rank: int
+    world: int
+    dist: Any
+    dev: torch.device
+    device: str
+    progress: bool
+
+
+@dataclass
+class _Stage:
+    """One stage's samples (BVH frame), labels, nearest data poses (for the gradient terms) and epochs."""
+
+    noisy: torch.Tensor
+    labels: torch.Tensor
+    near: Optional[torch.Tensor]
+    epochs: int
+
+
 def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress) -> Optional[NRDF]:
     """The body of :func:`train` once its inputs are loaded and the output folder is locked."""
-    history: List[Dict[str, Any]] = []
-    start_epoch = 0
-
-    if (out / CONFIG).exists():
-        try:
-            saved = read_config(out)
-        except CheckpointError as exc:
-            raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
-        provenance = saved.get("provenance")
-        facts = provenance.get("training") if isinstance(provenance, dict) else None
-        if isinstance(facts, dict) and isinstance(facts.get("settings"), dict):
-            # settings added since the checkpoint was written take their defaults
-            facts = {**facts, "settings": {**json.loads(json.dumps(asdict(TrainSettings()))), **facts["settings"]}}
-        if facts != json.loads(json.dumps(run_facts)):
-            raise TrainingError(f"{out} holds a checkpoint of another training run; choose another --out or delete it")
-        try:
-            loaded, cfg, extras = load_checkpoint(out, with_extras=True)
-        except CheckpointError as exc:
-            raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
-        try:
-            model.load_state_dict(loaded.state_dict())
-            _load_optimizer(opt, extras)
-            gen.set_state(extras["rng"].to(torch.uint8))
-            history = saved["metrics"]["history"]
-            start_epoch = int(extras["epoch"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise TrainingError(f"cannot resume {out}: its training state is incomplete ({type(exc).__name__}: {exc}); delete the folder to start over") from exc
-        if not (isinstance(history, list) and len(history) == start_epoch >= 1 and all(isinstance(h, dict) for h in history)):
-            raise TrainingError(f"cannot resume {out}: its history does not match its epoch {start_epoch}; delete the folder to start over")
-        history = list(history)
-        if rank == 0 and progress:
-            print(f"resuming {out} after epoch {start_epoch}", file=sys.stderr)
+    run = _Run(out, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress)
+    history, start_epoch = _resume(run) if (out / CONFIG).exists() else ([], 0)
     if rank == 0 and out.is_dir():
-        # temporary files of a run killed while writing (atomic_path's ".NAME.<random><suffix>")
-        for name in (WEIGHTS, CONFIG, "loss.png"):
-            for stale in out.glob(f".{name}.*"):
-                if stale.name != PREVIOUS:  # the weights an interrupted save kept: needed to resume
-                    stale.unlink(missing_ok=True)
-
+        _remove_stale(out)
     net = model
     if dist is not None:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if device == "cuda" else None)
 
+    use_gradient = settings.gradient_weight > 0 or settings.segment_fraction > 0
+    stages = _stages(ts, fs, settings, use_gradient)
+    clean = ts.to_local(ts.clean)
+    epochs = [stage for stage in stages for _ in range(stage.epochs)]
+    # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
+    # torchrun job always has a share of each batch.
+    steps_per_epoch = [max(1, stage.noisy.shape[0] // settings.batch_size) for stage in epochs]
+    validation = _validation(vs, settings) if vs is not None else None
+
+    for epoch in range(start_epoch, len(epochs)):
+        record = _train_epoch(run, net, epochs[epoch], clean, epoch, len(epochs), steps_per_epoch, use_gradient, history)
+        if rank == 0:
+            _finish_epoch(run, ts, record, validation, history, len(epochs))
+        if dist is not None:
+            dist.barrier()
+    if rank != 0:
+        return None
+    return model.cpu().eval()
+
+
+def _resume(run: _Run) -> Tuple[List[Dict[str, Any]], int]:
+    """``(history, epochs done)`` of the checkpoint in ``run.out``, its weights, optimiser and RNG
+    state loaded into the run; refuses a checkpoint of another run or an incomplete one."""
+    out = run.out
+    try:
+        saved = read_config(out)
+    except CheckpointError as exc:
+        raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
+    provenance = saved.get("provenance")
+    facts = provenance.get("training") if isinstance(provenance, dict) else None
+    if isinstance(facts, dict) and isinstance(facts.get("settings"), dict):
+        # settings added since the checkpoint was written take their defaults
+        facts = {**facts, "settings": {**json.loads(json.dumps(asdict(TrainSettings()))), **facts["settings"]}}
+    if facts != json.loads(json.dumps(run.run_facts)):
+        raise TrainingError(f"{out} holds a checkpoint of another training run; choose another --out or delete it")
+    try:
+        loaded, cfg, extras = load_checkpoint(out, with_extras=True)
+    except CheckpointError as exc:
+        raise TrainingError(f"cannot resume {out}: {exc}; delete the folder to start over") from exc
+    try:
+        run.model.load_state_dict(loaded.state_dict())
+        _load_optimizer(run.opt, extras)
+        run.gen.set_state(extras["rng"].to(torch.uint8))
+        history = saved["metrics"]["history"]
+        start_epoch = int(extras["epoch"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise TrainingError(f"cannot resume {out}: its training state is incomplete ({type(exc).__name__}: {exc}); delete the folder to start over") from exc
+    if not (isinstance(history, list) and len(history) == start_epoch >= 1 and all(isinstance(h, dict) for h in history)):
+        raise TrainingError(f"cannot resume {out}: its history does not match its epoch {start_epoch}; delete the folder to start over")
+    if run.rank == 0 and run.progress:
+        print(f"resuming {out} after epoch {start_epoch}", file=sys.stderr)
+    return list(history), start_epoch
+
+
+def _remove_stale(out: Path) -> None:
+    """Temporary files of a run killed while writing (atomic_path's ".NAME.<random><suffix>")."""
+    for name in (WEIGHTS, CONFIG, "loss.png"):
+        for stale in out.glob(f".{name}.*"):
+            if stale.name != PREVIOUS:  # the weights an interrupted save kept: needed to resume
+                stale.unlink(missing_ok=True)
+
+
+def _stages(ts: TrainingSet, fs: Optional[TrainingSet], settings: TrainSettings, use_gradient: bool) -> List[_Stage]:
+    """The main stage on ``ts`` and, given ``fs`` and fine-tuning epochs, the second stage."""
     noisy = ts.to_local(ts.noisy)
     labels = ts.labels(settings.label).float()
-    clean = ts.to_local(ts.clean)
-    use_gradient = settings.gradient_weight > 0 or settings.segment_fraction > 0
     # Each sample's nearest data pose (BVH frame), for the gradient term's exact direction.
     near = ts.to_local(ts.clean[ts.nearest.long()]) if use_gradient else None
-    stages = [(noisy, labels, near, settings.epochs)]
+    stages = [_Stage(noisy, labels, near, settings.epochs)]
     if fs is not None and settings.finetune_epochs:
         x_ft, y_ft = fs.to_local(fs.noisy), fs.labels(settings.label).float()
         n_ft = fs.to_local(fs.clean[fs.nearest.long()]) if use_gradient else None
@@ -448,96 +504,106 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
             keep = torch.randperm(noisy.shape[0], generator=torch.Generator().manual_seed(settings.seed + 2))[:n_mix]
             x_ft, y_ft = torch.cat((x_ft, noisy[keep])), torch.cat((y_ft, labels[keep]))
             n_ft = torch.cat((n_ft, near[keep])) if use_gradient else None
-        stages.append((x_ft, y_ft, n_ft, settings.finetune_epochs))
-    total_epochs = sum(e for *_, e in stages)
-    # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
-    # torchrun job always has a share of each batch.
-    steps_per_epoch = [max(1, x.shape[0] // settings.batch_size) for x, *_, e in stages for _ in range(e)]
+        stages.append(_Stage(x_ft, y_ft, n_ft, settings.finetune_epochs))
+    return stages
+
+
+def _validation(vs: TrainingSet, settings: TrainSettings) -> Dict[str, torch.Tensor]:
+    """The fixed validation subset (noisy poses, labels, clean poses, nearest poses; BVH frame)."""
+    n_val = min(settings.val_samples, len(vs))
+    rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
+    return {
+        "noisy": vs.to_local(vs.noisy[rows]), "labels": vs.labels(settings.label)[rows].float(),
+        "clean": vs.to_local(vs.around), "nearest": vs.to_local(vs.clean[vs.nearest[rows].long()]),
+    }
+
+
+def _batch_loss(run: _Run, net: torch.nn.Module, xb: torch.Tensor, yb: torch.Tensor, cb: torch.Tensor,
+                nb: Optional[torch.Tensor], rows: int) -> torch.Tensor:
+    """The loss of one batch: L1 to the labels, the clean-pose term, and the optional segment,
+    gradient and eikonal terms (module docstring); ``rows`` is this rank's share of noisy poses."""
+    s = run.settings
+    n_seg = int(round(rows * s.segment_fraction))
+    if n_seg:
+        xs, ys = segment_samples(xb[:n_seg], yb[:n_seg], nb[:n_seg], run.gen)
+        xb, yb, nb = torch.cat((xb, xs)), torch.cat((yb, ys)), torch.cat((nb, nb[:n_seg]))
+    pred = net(torch.cat((xb, cb)))
+    loss = (pred[: xb.shape[0]] - yb).abs().mean()
+    if cb.shape[0]:
+        loss = loss + s.clean_weight * pred[xb.shape[0] :].mean()
+    if s.gradient_weight > 0:
+        n_grad = max(1, int(round(rows * s.gradient_fraction)))
+        loss = loss + s.gradient_weight * gradient_penalty(net, xb[:n_grad], nb[:n_grad], s.label, s.gradient_min_distance)
+    if s.eikonal_weight > 0:
+        n_eik = max(1, int(round(xb.shape[0] * s.eikonal_fraction)))
+        loss = loss + s.eikonal_weight * eikonal_penalty(net, xb[:n_eik], run.eikonal_target)
+    return loss
+
+
+def _train_epoch(run: _Run, net: torch.nn.Module, stage: _Stage, clean: torch.Tensor, epoch: int, total_epochs: int,
+                 steps_per_epoch: List[int], use_gradient: bool, history: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """One epoch over ``stage``'s samples; returns its record (loss, timing; no validation yet)."""
+    s, model, opt, gen = run.settings, run.model, run.opt, run.gen
+    model.train()
+    perm = torch.randperm(stage.noisy.shape[0], generator=gen)
+    step0 = sum(steps_per_epoch[:epoch])
     total_steps = sum(steps_per_epoch)
+    losses = []
+    started = time.perf_counter()
+    bar = tqdm(range(steps_per_epoch[epoch]), desc=f"epoch {epoch + 1}/{total_epochs}", unit="batch",
+               disable=not run.progress or run.rank != 0, leave=False)
+    for b in bar:
+        rows = perm[b * s.batch_size : (b + 1) * s.batch_size]
+        n_clean = int(round(rows.numel() * s.clean_fraction))
+        clean_rows = torch.randint(clean.shape[0], (n_clean,), generator=gen)
+        # Each rank takes its share of the global batch; DDP averages the gradients.
+        rows, clean_rows = rows[run.rank :: run.world], clean_rows[run.rank :: run.world]
+        for group in opt.param_groups:
+            group["lr"] = _lr_at(step0 + b, total_steps, s)
+        xb, yb, cb = stage.noisy[rows].to(run.dev), stage.labels[rows].to(run.dev), clean[clean_rows].to(run.dev)
+        nb = stage.near[rows].to(run.dev) if use_gradient else None
+        loss = _batch_loss(run, net, xb, yb, cb, nb, rows.numel())
+        if not bool(torch.isfinite(loss)):
+            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+        if b % 20 == 0:
+            bar.set_postfix(loss=f"{losses[-1]:.4f}")
+    if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
+        raise _diverged(run.out, f"epoch {epoch + 1}: the weights are no longer finite", history)
+    seconds = time.perf_counter() - started
+    return {
+        "epoch": epoch + 1,
+        "stage": "finetune" if epoch >= s.epochs else "main",
+        "train_loss": float(np.mean(losses)),
+        "seconds": seconds,
+        "samples_per_second": stage.noisy.shape[0] * (1 + s.clean_fraction) / max(seconds, 1e-9),
+    }
 
-    if vs is not None:
-        n_val = min(settings.val_samples, len(vs))
-        val_rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
-        val_noisy, val_labels = vs.to_local(vs.noisy[val_rows]), vs.labels(settings.label)[val_rows].float()
-        val_clean = vs.to_local(vs.around)
-        val_near = vs.to_local(vs.clean[vs.nearest[val_rows].long()])
-    epoch_stage = [(x, y, n) for x, y, n, e in stages for _ in range(e)]
 
-    for epoch in range(start_epoch, total_epochs):
-        x_all, y_all, n_all = epoch_stage[epoch]
-        model.train()
-        perm = torch.randperm(x_all.shape[0], generator=gen)
-        step0 = sum(steps_per_epoch[:epoch])
-        losses = []
-        started = time.perf_counter()
-        n_batches = steps_per_epoch[epoch]
-        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{total_epochs}", unit="batch", disable=not progress or rank != 0, leave=False)
-        for b in bar:
-            rows = perm[b * settings.batch_size : (b + 1) * settings.batch_size]
-            n_clean = int(round(rows.numel() * settings.clean_fraction))
-            clean_rows = torch.randint(clean.shape[0], (n_clean,), generator=gen)
-            # Each rank takes its share of the global batch; DDP averages the gradients.
-            rows, clean_rows = rows[rank::world], clean_rows[rank::world]
-            for group in opt.param_groups:
-                group["lr"] = _lr_at(step0 + b, total_steps, settings)
-            xb, yb, cb = x_all[rows].to(dev), y_all[rows].to(dev), clean[clean_rows].to(dev)
-            nb = n_all[rows].to(dev) if use_gradient else None
-            n_seg = int(round(rows.numel() * settings.segment_fraction))
-            if n_seg:
-                xs, ys = segment_samples(xb[:n_seg], yb[:n_seg], nb[:n_seg], gen)
-                xb, yb, nb = torch.cat((xb, xs)), torch.cat((yb, ys)), torch.cat((nb, nb[:n_seg]))
-            pred = net(torch.cat((xb, cb)))
-            loss = (pred[: xb.shape[0]] - yb).abs().mean()
-            if cb.shape[0]:
-                loss = loss + settings.clean_weight * pred[xb.shape[0] :].mean()
-            if settings.gradient_weight > 0:
-                n_grad = max(1, int(round(rows.numel() * settings.gradient_fraction)))
-                loss = loss + settings.gradient_weight * gradient_penalty(
-                    net, xb[:n_grad], nb[:n_grad], settings.label, settings.gradient_min_distance
-                )
-            if settings.eikonal_weight > 0:
-                n_eik = max(1, int(round(xb.shape[0] * settings.eikonal_fraction)))
-                loss = loss + settings.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)
-            if not bool(torch.isfinite(loss)):
-                raise _diverged(out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            losses.append(float(loss.detach()))
-            if b % 20 == 0:
-                bar.set_postfix(loss=f"{losses[-1]:.4f}")
-        record: Dict[str, Any] = {
-            "epoch": epoch + 1,
-            "stage": "finetune" if epoch >= settings.epochs else "main",
-            "train_loss": float(np.mean(losses)),
-            "seconds": time.perf_counter() - started,
-            "samples_per_second": x_all.shape[0] * (1 + settings.clean_fraction) / max(time.perf_counter() - started, 1e-9),
-        }
-        if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
-            raise _diverged(out, f"epoch {epoch + 1}: the weights are no longer finite", history)
-        if rank == 0:
-            if vs is not None:
-                record["val"] = evaluate(model, val_noisy.to(dev), val_labels.to(dev), val_clean.to(dev), nearest=val_near.to(dev),
-                                         norm=settings.label if settings.label in POSE_NORMS else None)
-            history.append(record)
-            extras = {"epoch": torch.tensor(epoch + 1), "rng": gen.get_state(), **_optimizer_tensors(opt)}
-            save_checkpoint(
-                model, out,
-                skeleton=ts.meta["poseset"]["skeleton"],
-                provenance={"training": run_facts, "data": ts.meta["poseset"]["provenance"]},
-                metrics={"history": history, "final": history[-1]},
-                extra_tensors=extras,
-            )
-            _plot(history, out / "loss.png")
-            if progress:
-                val = record.get("val")
-                text = f" val median rel {val['median_rel']:.3f} clean {val['clean_median']:.4f}" if val else ""
-                print(f"epoch {epoch + 1}/{total_epochs}: loss {record['train_loss']:.4f}{text} ({record['seconds']:.0f} s)", file=sys.stderr)
-        if dist is not None:
-            dist.barrier()
-    if rank != 0:
-        return None
-    return model.cpu().eval()
+def _finish_epoch(run: _Run, ts: TrainingSet, record: Dict[str, Any], validation: Optional[Dict[str, torch.Tensor]],
+                  history: List[Dict[str, Any]], total_epochs: int) -> None:
+    """Rank 0 after an epoch: validation, the checkpoint (with the state to resume), the loss curve."""
+    s, dev = run.settings, run.dev
+    if validation is not None:
+        record["val"] = evaluate(run.model, validation["noisy"].to(dev), validation["labels"].to(dev), validation["clean"].to(dev),
+                                 nearest=validation["nearest"].to(dev), norm=s.label if s.label in POSE_NORMS else None)
+    history.append(record)
+    extras = {"epoch": torch.tensor(record["epoch"]), "rng": run.gen.get_state(), **_optimizer_tensors(run.opt)}
+    save_checkpoint(
+        run.model, run.out,
+        skeleton=ts.meta["poseset"]["skeleton"],
+        provenance={"training": run.run_facts, "data": ts.meta["poseset"]["provenance"]},
+        metrics={"history": history, "final": history[-1]},
+        extra_tensors=extras,
+    )
+    _plot(history, run.out / "loss.png")
+    if run.progress:
+        val = record.get("val")
+        text = f" val median rel {val['median_rel']:.3f} clean {val['clean_median']:.4f}" if val else ""
+        print(f"epoch {record['epoch']}/{total_epochs}: loss {record['train_loss']:.4f}{text} ({record['seconds']:.0f} s)", file=sys.stderr)
 
 
 def _diverged(out: Path, what: str, history: List[Dict[str, Any]]) -> TrainingError:
