@@ -15,6 +15,8 @@ from nrdf_manifolds.tasks.metrics import mpjpe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import IKResult, solve_ik
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, kabsch, solve_ik_batch, visibility_mask
+from nrdf_manifolds.tasks.ik.alignment import align_root, rigid_joints
+from nrdf_manifolds.tasks.ik.problem import full_quaternions, joint_index
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -24,9 +26,13 @@ def body():
     return NRDF.from_pretrained("body")
 
 
+def body_val_set() -> PoseSet:
+    return PoseSet.from_asset("body-val")
+
+
 @pytest.fixture(scope="module")
 def body_val():
-    return PoseSet.from_asset("body-val")
+    return body_val_set()
 
 
 def _check_result(r: IKResult, model: NRDF, H: int) -> None:
@@ -183,3 +189,133 @@ def test_benchmark_script_runs_and_reports(tmp_path):
     assert "### body-test, end-effectors" in text and "| NRDF |" in text and "Findings" in text
     json.loads(out.with_suffix(".json").read_text())
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_every_option_is_an_explicit_keyword():
+    """Issue 15: the options are in the signature (help() lists them), keyword-only and typed;
+    a misspelt one is refused instead of being ignored."""
+    import inspect
+
+    one, batch = inspect.signature(solve_ik), inspect.signature(solve_ik_batch)
+    options = [p for p in one.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    assert {p.name for p in options} >= {"prior", "hypotheses", "prior_weight", "max_iters", "stop_mpjpe_cm", "lr", "init",
+                                          "init_sigma", "init_data", "stage1_steps", "root_rotation", "unit_cm", "generator", "progress"}
+    assert all(p.annotation is not inspect.Parameter.empty for p in one.parameters.values())
+    assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in one.parameters.values())
+    assert list(batch.parameters) == list(one.parameters)
+    assert [(p.default, p.kind) for p in batch.parameters.values()] == [(p.default, p.kind) for p in one.parameters.values()]
+
+
+def test_a_misspelt_option_raises_type_error(body, body_val):
+    observed = body_val.positions(0)[0]
+    visible = visibility_mask(body.skeleton, "all")
+    with pytest.raises(TypeError, match="alhpa"):
+        solve_ik(observed, visible, body, alhpa=1)
+    with pytest.raises(TypeError, match="alhpa"):
+        solve_ik_batch(observed, visible, body, alhpa=1)
+    with pytest.raises(TypeError):
+        solve_ik(observed, visible, body, None, "none")  # the options are keyword-only
+
+
+# ------------------------------------------------------------------ the root-alignment rule
+# Documented (tasks.ik, alignment.align_root): Kabsch on the visible joints that move rigidly
+# with the root (the root and its children) when at least 3 of them are visible; else Kabsch on
+# all visible joints when there are at least 3; else root_rotation and matched centroids.
+
+
+def _posed(model, pose: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``(J, 3)`` positions of one ``(K, 4)`` pose turned by ``R`` about the root placed at ``t``."""
+    sk = model.skeleton
+    full = full_quaternions(pose[None], sk, joint_index(sk, model.joint_names))
+    return sk.forward_kinematics(full, t[None], R[None])[0]
+
+
+def _same_rotation(a: torch.Tensor, b: torch.Tensor, atol: float) -> None:
+    torch.testing.assert_close(to_matrix(a.double()), to_matrix(b.double()).expand_as(to_matrix(a.double())), atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("kind", ["body", "hand"])
+def test_the_root_is_aligned_on_the_rigid_joints_whatever_the_start(kind, body):
+    """Every joint visible: the root and its children (4 on the body, 6 on the hand) fix the root
+    exactly, so with max_iters=0 every hypothesis' root is the truth, however far its start pose
+    (uniform random joints) is from the observed one. Aligning on all visible joints instead
+    turns the root towards the wrong pose (measured: about 30-90 degrees off)."""
+    model = body if kind == "body" else NRDF.from_pretrained("hand")
+    data = body_val_set() if kind == "body" else PoseSet.from_asset("hand-val")
+    pose = model.select(data.subset([7]))[0]
+    R = qnormalize(torch.tensor([0.3, -0.5, 0.7, 0.2]))
+    t = torch.tensor([10.0, -4.0, 95.0]) if kind == "body" else torch.tensor([0.5, 1.0, -0.2])
+    observed = _posed(model, pose, R, t)
+    r = solve_ik(observed, np.ones(len(model.skeleton), dtype=bool), model, prior="none", init="uniform", hypotheses=6,
+                 max_iters=0, generator=torch.Generator().manual_seed(0))
+    assert r.iterations.tolist() == [0] * 6
+    _same_rotation(r.root_rotations, R, atol=1e-4)
+    torch.testing.assert_close(r.root_positions, t.expand(6, 3), atol=1e-4 * float(t.norm()), rtol=0)
+    # The rigid joints land on their observations; the others do not (the start poses are random).
+    rigid = rigid_joints(model.skeleton)
+    torch.testing.assert_close(r.positions[:, rigid], observed[rigid].expand(6, -1, 3), atol=1e-3 * float(t.norm()), rtol=0)
+    assert float(mpjpe(r.positions[:, ~rigid], observed[~rigid]).min()) > 10 * 1e-3 * float(t.norm())
+
+
+def test_the_root_is_aligned_on_the_rigid_joints_of_a_partial_observation(body, body_val):
+    """occluded-arm hides no rigid joint: the same exact root from a real held-out pose's
+    observation, with the default prior's stage 1 (projected starts)."""
+    pose = body.select(body_val.subset([1000]))[0]
+    R, t = qnormalize(torch.tensor([0.9, 0.1, -0.3, 0.2])), torch.tensor([-20.0, 3.0, 90.0])
+    observed = _posed(body, pose, R, t)
+    visible = visibility_mask(body.skeleton, "occluded-arm")
+    r = solve_ik(observed, visible, body, hypotheses=4, max_iters=0, generator=torch.Generator().manual_seed(1))
+    _same_rotation(r.root_rotations, R, atol=1e-4)
+    torch.testing.assert_close(r.root_positions, t.expand(4, 3), atol=1e-2, rtol=0)
+
+
+def test_align_root_on_the_rigid_joints_ignores_the_other_visible_ones(body, body_val):
+    """align_root directly: with 3 rigid joints visible, moving every other visible target does
+    not change the root at all (and aligning on all visible joints would)."""
+    sk = body.skeleton
+    index = joint_index(sk, body.joint_names)
+    starts = body.select(body_val.subset([3, 1500, 2200]))
+    truth = body.select(body_val.subset([9]))[0]
+    R, t = qnormalize(torch.tensor([0.2, 0.4, -0.1, 0.9])), torch.tensor([1.0, 2.0, 80.0])
+    visible = torch.ones(len(sk), dtype=torch.bool)
+    visible[sk.indices(["UpperLeg_R"])] = False  # Hips, Spine, UpperLeg_L: exactly 3 rigid joints
+    target = _posed(body, truth, R, t)[visible].expand(3, -1, 3).clone()
+    R0, t0 = align_root(starts, sk, index, visible, target)
+    _same_rotation(R0, R, atol=1e-4)
+    torch.testing.assert_close(t0, t.expand(3, 3), atol=1e-3, rtol=0)
+    moved = target.clone()
+    moved[:, ~rigid_joints(sk)[visible]] += torch.randn(moved[:, ~rigid_joints(sk)[visible]].shape, generator=torch.Generator().manual_seed(0)) * 20
+    R1, t1 = align_root(starts, sk, index, visible, moved)
+    torch.testing.assert_close(R1, R0)
+    torch.testing.assert_close(t1, t0)
+
+
+def test_align_root_falls_back_to_all_visible_joints(body, body_val):
+    """occluded-legs leaves 2 rigid joints (Hips, Spine): Kabsch on all visible joints."""
+    sk = body.skeleton
+    index = joint_index(sk, body.joint_names)
+    starts = body.select(body_val.subset([3, 1500]))
+    visible = torch.from_numpy(visibility_mask(sk, "occluded-legs"))
+    assert int(rigid_joints(sk)[visible].sum()) == 2
+    target = _posed(body, body.select(body_val.subset([9]))[0], qnormalize(torch.tensor([0.2, 0.4, -0.1, 0.9])), torch.tensor([1.0, 2.0, 80.0]))[visible]
+    R0, t0 = align_root(starts, sk, index, visible, target.expand(2, -1, 3))
+    rest = sk.forward_kinematics(full_quaternions(starts, sk, index), torch.zeros(2, 3))[:, visible]
+    Rk, tk = kabsch(rest.double(), target.double())
+    torch.testing.assert_close(to_matrix(R0.double()), Rk, atol=1e-5, rtol=0)
+    torch.testing.assert_close(t0, tk.float(), atol=1e-4, rtol=0)
+
+
+def test_align_root_with_fewer_than_three_visible_joints_matches_centroids(body, body_val):
+    """Two visible joints fix no rotation: ``root_rotation`` (normalised; default identity) and
+    the root position that puts the posed centroid on the observed one."""
+    sk = body.skeleton
+    index = joint_index(sk, body.joint_names)
+    starts = body.select(body_val.subset([3, 1500]))
+    visible = torch.zeros(len(sk), dtype=torch.bool)
+    visible[sk.indices(["Hips", "Hand_L"])] = True
+    target = torch.tensor([[[0.0, 0.0, 90.0], [40.0, 10.0, 100.0]]]).expand(2, 2, 3)
+    for given, expected in ((None, torch.tensor([1.0, 0.0, 0.0, 0.0])), (torch.tensor([0.0, 0.0, 0.0, 2.0]), torch.tensor([0.0, 0.0, 0.0, 1.0]))):
+        R0, t0 = align_root(starts, sk, index, visible, target, given)
+        torch.testing.assert_close(R0, expected.expand(2, 4))
+        posed = sk.forward_kinematics(full_quaternions(starts, sk, index), t0, R0)[:, visible]
+        torch.testing.assert_close(posed.mean(1), target.mean(1), atol=1e-4, rtol=0)
