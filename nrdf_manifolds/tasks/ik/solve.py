@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Iterator, List, Optional, Tuple, Union
+from typing import Any, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -31,11 +31,9 @@ from .strategies import PriorSpec, PriorStrategy, frozen_parameters, resolve_pri
 
 __all__ = ["solve_ik", "solve_ik_batch"]
 
-Positions = Union[torch.Tensor, np.ndarray]
-
 
 def solve_ik(
-    observed: Positions,
+    observed: Union[torch.Tensor, np.ndarray],
     visible: Union[torch.Tensor, np.ndarray],
     model: nn.Module,
     skeleton: Optional[Skeleton] = None,
@@ -50,7 +48,7 @@ def solve_ik(
     init_sigma: Optional[float] = 1.0,
     init_data: Optional[torch.Tensor] = None,
     stage1_steps: int = 30,
-    root_rotation: Optional[Union[torch.Tensor, np.ndarray, Tuple[float, float, float, float]]] = None,
+    root_rotation: Optional[Union[torch.Tensor, np.ndarray, Sequence[float]]] = None,
     unit_cm: Optional[float] = None,
     generator: Optional[torch.Generator] = None,
     progress: bool = False,
@@ -112,7 +110,7 @@ def solve_ik(
 
 
 def solve_ik_batch(
-    observed: Positions,
+    observed: Union[torch.Tensor, np.ndarray],
     visible: Union[torch.Tensor, np.ndarray],
     model: nn.Module,
     skeleton: Optional[Skeleton] = None,
@@ -127,7 +125,7 @@ def solve_ik_batch(
     init_sigma: Optional[float] = 1.0,
     init_data: Optional[torch.Tensor] = None,
     stage1_steps: int = 30,
-    root_rotation: Optional[Union[torch.Tensor, np.ndarray, Tuple[float, float, float, float]]] = None,
+    root_rotation: Optional[Union[torch.Tensor, np.ndarray, Sequence[float]]] = None,
     unit_cm: Optional[float] = None,
     generator: Optional[torch.Generator] = None,
     progress: bool = False,

@@ -58,7 +58,8 @@ class PriorStrategy:
         return None
 
     def with_weight(self, weight: float) -> PriorStrategy:
-        """A copy with :attr:`weight` replaced (``solve_ik``'s ``prior_weight``)."""
+        """A copy with :attr:`weight` replaced (``solve_ik``'s ``prior_weight``); by
+        :func:`dataclasses.replace`, so a strategy that is not a dataclass overrides it."""
         return replace(self, weight=float(weight))
 
     def projection_settings(self) -> Optional[ProjectionSettings]:
