@@ -11,12 +11,18 @@ import torch
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.errors import PoseError, SettingError
 from nrdf_manifolds.math.quaternion import qmul, qnormalize, to_matrix
-from nrdf_manifolds.tasks.metrics import mpjpe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import IKResult, solve_ik
-from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, kabsch, solve_ik_batch, visibility_mask
+from nrdf_manifolds.tasks.ik import (
+    CostPrior,
+    LatentPrior,
+    kabsch,
+    solve_ik_batch,
+    visibility_mask,
+)
 from nrdf_manifolds.tasks.ik.alignment import align_root, rigid_joints
 from nrdf_manifolds.tasks.ik.problem import full_quaternions, joint_index
+from nrdf_manifolds.tasks.metrics import mpjpe
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
