@@ -154,7 +154,7 @@ def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: tor
             "mpjpe_visible_cm": float(np.mean(per_vis)),
             "reached_stop": float(torch.cat([r.converged for r in results]).float().mean()),
             "hidden_error_cm": float(np.mean(per_hidden)) if per_hidden else None,
-            "iterations": float(torch.cat([r.iterations for r in results]).float().mean()),
+            "iterations": float(torch.cat([r.steps for r in results]).float().mean()),
             "seconds_per_observation": seconds,
         }
         if args.figure and setname == args.figure[0] and setting == args.figure[1] and name in ("NRDF", "VAE"):

@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     best = int(ik.mpjpe_cm.argmin())
     rows.append({
         "task": "IK (wrists + ankles)", "method": "RDFGrad prior + Adam",
-        "steps (mean)": float(ik.iterations.double().mean()),
+        "steps (mean)": float(ik.steps.double().mean()),
         "f before -> after (median)": f"-> {float(ik.prior_values.median()):.4f}" if ik.prior_values is not None else "-",
         "to clean pose (rad, median)": float(pose_distance(ik.poses, target_local[None].to(ik.poses), "l2").median()),
         "joint error vs clean (cm)": float("nan"),

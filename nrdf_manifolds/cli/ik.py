@@ -20,7 +20,7 @@ keeps it.
 Output: a pose set (``.npz``, :class:`~nrdf_manifolds.data.PoseSet`, written atomically) with one
 pose per hypothesis (the model's joints; ``nrdf show`` draws them); its provenance ``"ik"``
 records per hypothesis the root position and rotation, the visible-joint MPJPE (cm), whether
-the stop was reached, the iterations and the prior's value. ``--png`` also draws them.
+the stop was reached, the steps and the prior's value. ``--png`` also draws them.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ about 10 cm per unit for the hand), for the joints of the model's skeleton in it
 
 The output (--out, .npz) is a pose set of one pose per hypothesis (nrdf show draws it); its
 provenance "ik" records each hypothesis' root position and rotation, visible-joint MPJPE (cm),
-convergence, iterations and prior value."""
+convergence, steps and prior value."""
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -236,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
         "root_rotations": result.root_rotations.tolist(),
         "mpjpe_cm": result.mpjpe_cm.tolist(),
         "converged": result.converged.tolist(),
-        "iterations": result.iterations.tolist(),
+        "steps": result.steps.tolist(),
         "prior_values": None if result.prior_values is None else result.prior_values.tolist(),
     }
     out = PoseSet(
@@ -263,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"ik: {H} hypotheses from {int(visible.sum())} of {len(names)} joints visible"
         f"{f' ({args.setting})' if args.setting else ''}: visible MPJPE mean {float(e.mean()):.2f} cm (max {float(e.max()):.2f}), "
-        f"{int(result.converged.sum())}/{H} below {args.stop_cm:g} cm, iterations mean {float(result.iterations.float().mean()):.1f}"
+        f"{int(result.converged.sum())}/{H} below {args.stop_cm:g} cm, steps mean {float(result.steps.float().mean()):.1f}"
         f"{f}; wrote {args.out}" + (f" and {args.png}" if args.png else "")
     )
     return 0

@@ -44,7 +44,7 @@ def body_val():
 def _check_result(r: IKResult, model: NRDF, H: int) -> None:
     J, K = len(model.skeleton), model.num_joints
     assert r.poses.shape == (H, K, 4) and r.root_positions.shape == (H, 3) and r.root_rotations.shape == (H, 4)
-    assert r.positions.shape == (H, J, 3) and r.mpjpe_cm.shape == (H,) and r.iterations.shape == (H,)
+    assert r.positions.shape == (H, J, 3) and r.mpjpe_cm.shape == (H,) and r.steps.shape == (H,)
     for t in (r.poses, r.root_positions, r.root_rotations, r.positions, r.mpjpe_cm):
         assert bool(torch.isfinite(t).all())
     torch.testing.assert_close(torch.linalg.vector_norm(r.poses, dim=-1), torch.ones(H, K), atol=1e-5, rtol=0)
@@ -80,7 +80,7 @@ def test_end_effectors_reach_the_3cm_stop_and_ignore_hidden_rows(body, body_val)
         _check_result(r, body, 4)
         assert bool(r.converged.all()) and float(r.mpjpe_cm.max()) < 3.0
         assert float(mpjpe(r.positions, truth, torch.from_numpy(visible)).max()) < 3.0
-        assert int(r.iterations.max()) < 1000
+        assert int(r.steps.max()) < 1000
     # Diverse hypotheses: the hidden joints differ between them.
     hidden = ~torch.from_numpy(visible)
     spread = (results[0].positions[:, hidden] - results[0].positions[:1, hidden]).norm(dim=-1).max()
@@ -254,7 +254,7 @@ def test_the_root_is_aligned_on_the_rigid_joints_whatever_the_start(kind, body):
     observed = _posed(model, pose, R, t)
     r = solve_ik(observed, np.ones(len(model.skeleton), dtype=bool), model, prior="none", init="uniform", hypotheses=6,
                  max_iters=0, generator=torch.Generator().manual_seed(0))
-    assert r.iterations.tolist() == [0] * 6
+    assert r.steps.tolist() == [0] * 6
     _same_rotation(r.root_rotations, R, atol=1e-4)
     torch.testing.assert_close(r.root_positions, t.expand(6, 3), atol=1e-4 * float(t.norm()), rtol=0)
     # The rigid joints land on their observations; the others do not (the start poses are random).

@@ -74,7 +74,7 @@ Layout (each module's docstring says more):
   :class:`CostPrior`, :class:`LatentPrior`, all :class:`~.strategies.PriorStrategy`), the
   hooks by which it enters stage 1 and stage 2, and the duck typing of ``prior=``;
 * :mod:`.state`: :class:`~.state.IKState`, the hypotheses' variables, optimisers and
-  per-hypothesis records (stop reached, iterations, errors);
+  per-hypothesis records (stop reached, steps, errors);
 * :mod:`.alignment`: :func:`kabsch` and the root alignment between the stages;
 * :mod:`.solve`: :func:`solve_ik`, :func:`solve_ik_batch`, the stage-2 loop;
   :mod:`.result`: :class:`IKResult`.

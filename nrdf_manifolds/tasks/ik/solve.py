@@ -274,7 +274,7 @@ class _Solution:
     positions: torch.Tensor  # (B, J, 3)
     errors: torch.Tensor  # (B,) skeleton units
     reached: torch.Tensor  # (B,)
-    iterations: torch.Tensor  # (B,)
+    steps: torch.Tensor  # (B,)
     prior_values: Optional[torch.Tensor]  # (B,)
 
     @classmethod
@@ -285,14 +285,14 @@ class _Solution:
         with torch.no_grad():
             positions = problem.positions(poses, rec.root_positions, R)
             values = strategy.final_values(state, poses)
-        return cls(poses, rec.root_positions, R, positions, rec.errors, rec.reached, rec.iterations, values)
+        return cls(poses, rec.root_positions, R, positions, rec.errors, rec.reached, rec.steps, values)
 
     def result(self, rows: slice, problem: IKProblem, strategy: PriorStrategy, stop_mpjpe_cm: float, seconds: float) -> IKResult:
         """The :class:`IKResult` of the hypotheses ``rows`` (one observation's)."""
         return IKResult(
             poses=self.poses[rows], root_positions=self.root_positions[rows], root_rotations=self.root_rotations[rows],
             positions=self.positions[rows], mpjpe_cm=self.errors[rows] * problem.unit_cm, converged=self.reached[rows],
-            iterations=self.iterations[rows], prior_values=None if self.prior_values is None else self.prior_values[rows],
+            steps=self.steps[rows], prior_values=None if self.prior_values is None else self.prior_values[rows],
             joint_names=tuple(problem.model.joint_names), skeleton=problem.skeleton, prior=strategy.name,
             stop_mpjpe_cm=stop_mpjpe_cm, seconds=seconds, settings=strategy.projection_settings(),
         )

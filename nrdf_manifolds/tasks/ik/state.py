@@ -30,7 +30,7 @@ class IKRecords:
         poses: ``(B, K, 4)`` local rotations (as optimised: not yet renormalised / canonical).
         root_positions: ``(B, 3)`` ``t``; root_rotations: ``(B, 4)`` ``R``, ``(w, x, y, z)``.
         errors: ``(B,)`` visible-joint MPJPE, skeleton units.
-        iterations: ``(B,)`` stage-2 iteration of the record (``max_iters`` if never stopped).
+        steps: ``(B,)`` stage-2 iteration of the record (``max_iters`` if never stopped).
         reached: ``(B,)`` whether the stop ``errors < stop`` was reached.
         prior_values: ``(B,)`` the prior's value where a strategy keeps it at the stop
             (:meth:`PriorStrategy.value_at_stop`, the latent code's ``|z|^2``); else unused.
@@ -40,7 +40,7 @@ class IKRecords:
     root_positions: torch.Tensor
     root_rotations: torch.Tensor
     errors: torch.Tensor
-    iterations: torch.Tensor
+    steps: torch.Tensor
     reached: torch.Tensor
     prior_values: torch.Tensor
 
@@ -49,7 +49,7 @@ class IKRecords:
         """Records of ``B`` hypotheses of ``K`` joints, none stopped yet."""
         return cls(
             poses=torch.empty(B, K, 4), root_positions=torch.empty(B, 3), root_rotations=torch.empty(B, 4),
-            errors=torch.empty(B), iterations=torch.full((B,), max_iters, dtype=torch.long),
+            errors=torch.empty(B), steps=torch.full((B,), max_iters, dtype=torch.long),
             reached=torch.zeros(B, dtype=torch.bool), prior_values=torch.empty(B),
         )
 
@@ -118,7 +118,7 @@ class IKState:
         rec.root_positions[mask] = self.root_position.detach()[mask]
         rec.root_rotations[mask] = self.root_rotation.detach()[mask, 0]
         rec.errors[mask] = self.errors.detach()[mask]
-        rec.iterations[mask] = iteration
+        rec.steps[mask] = iteration
         if prior_values is not None:
             rec.prior_values[mask] = prior_values[mask]
 

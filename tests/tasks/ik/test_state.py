@@ -39,7 +39,7 @@ def test_begin_builds_one_adam_over_pose_and_root(setup):
     lrs = [g["lr"] for g in state.optimiser.param_groups]
     assert lrs == [0.5, 0.02, 0.02 * problem.scale]  # the root position's step scales with the skeleton
     assert state.root_rotation.shape == (2, 1, 4) and state.root_position.requires_grad
-    assert state.records.iterations.tolist() == [7, 7] and not bool(state.done.any())
+    assert state.records.steps.tolist() == [7, 7] and not bool(state.done.any())
     assert state.prior_optimiser is None
 
 
@@ -48,13 +48,13 @@ def test_records_keep_each_hypothesis_at_its_first_stop(setup):
     state = _begin(problem, poses)
     state.poses, state.errors = poses.clone(), torch.tensor([1.0, 5.0])
     state.mark_stops(problem.stop, 2, NoPrior())
-    assert state.done.tolist() == [True, False] and state.records.iterations.tolist() == [2, 7]
+    assert state.done.tolist() == [True, False] and state.records.steps.tolist() == [2, 7]
     torch.testing.assert_close(state.records.poses[0], poses[0])
     torch.testing.assert_close(state.records.root_positions[0], torch.tensor([1.0, 2.0, 3.0]))
     torch.testing.assert_close(state.records.root_rotations[0], torch.tensor([1.0, 0.0, 0.0, 0.0]))
     # Later iterations change the current state; the first hypothesis' record stays.
     state.poses, state.errors = poses.flip(0).clone(), torch.tensor([0.5, 2.5])
     state.mark_stops(problem.stop, 3, NoPrior())
-    assert state.done.tolist() == [True, True] and state.records.iterations.tolist() == [2, 3]
+    assert state.done.tolist() == [True, True] and state.records.steps.tolist() == [2, 3]
     torch.testing.assert_close(state.records.errors, torch.tensor([1.0, 2.5]))
     torch.testing.assert_close(state.records.poses, torch.stack((poses[0], poses[0])))  # row 1 of the flipped poses
