@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import math
 import time
 import zlib
@@ -78,6 +79,8 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.labels.sampling import sample
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -495,13 +498,13 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             for f in (read_config(args.ablations / n)["provenance"]["training"] for n in ablations)
         })
         lines += [
-            "Ablation models of the body prior (`benchmarks/train.py`, from " + f"{args.ablations}): "
+            "Ablation models of the body prior (`benchmarks/train.py`, from " + f"`{args.ablations.name}/`): "
             + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
             + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped prior's recipe.",
             "",
         ]
     if missing:
-        lines += [f"Ablation models not found in {args.ablations} (left out): {', '.join(missing)}; build them with `python benchmarks/train.py`.", ""]
+        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing)}; build them with `python benchmarks/train.py`.", ""]
     for prior_name in priors_wanted:
         lines += [f"## {prior_name} prior", ""]
         for frame in FRAMES:
@@ -520,7 +523,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         Path(tmp).write_text("\n".join(lines))
     payload = {
-        "settings": {k: str(v) for k, v in vars(args).items()},
+        "run": _provenance.run_record(),
+        "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
         "default_settings": lib.to_dict(),
         "sets": sets,
         "summary": summary,

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import math
 import time
 from pathlib import Path
@@ -48,6 +49,8 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import generate
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -246,7 +249,7 @@ def main(argv=None) -> Dict[str, Any]:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out_dir / "generate.md") as tmp:
         tmp.write_text(text)
-    payload = {"settings": {k: str(v) for k, v in vars(args).items()}, "minutes": total / 60, "results": results}
+    payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "minutes": total / 60, "results": results}
     with atomic_path(args.out_dir / "generate.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return results

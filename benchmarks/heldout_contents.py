@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -28,6 +29,8 @@ from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import TrainSettings, train
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -101,7 +104,7 @@ def main(argv=None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         tmp.write_text(table)
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(json_safe({"held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}), allow_nan=False, indent=1))
+        tmp.write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}), allow_nan=False, indent=1))
     _plot(curves, args.out.with_suffix(".png"))
     return {"held_out": held_out, "curves": curves}
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import math
 import time
 from pathlib import Path
@@ -52,6 +53,8 @@ from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.tasks.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, RDFGradPrior, solve_ik_batch, visibility_mask
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -290,7 +293,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         if figure and kind == "body":
             _figure(figure, model.skeleton, args.out.with_suffix(".png"), args.figure_caption)
     total = time.perf_counter() - started
-    summary = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "weights": WEIGHTS,
+    summary = {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "weights": WEIGHTS,
                "seconds": total, "notes": notes, "cases": cases}
     with atomic_path(args.out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))

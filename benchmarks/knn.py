@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -36,6 +37,8 @@ from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "bandai-1"
@@ -148,7 +151,8 @@ def measure(args: argparse.Namespace) -> Dict:
                 recall=recall(d, refs[big, metric]), qps=qps, build_s=build, speedup=qps / exact_qps,
             ))  # fmt: skip
     return {
-        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "run": _provenance.run_record(),
+        "settings": _provenance.portable(vars(args)),
         "threads": {"torch": torch.get_num_threads(), "faiss": faiss.omp_get_max_threads()},
         "queries": len(queries),
         "databases": {name: len(db) for name, db in databases.items()},

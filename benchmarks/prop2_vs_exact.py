@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import math
 import statistics
 from pathlib import Path
@@ -60,6 +61,8 @@ from nrdf_manifolds.math import (  # noqa: E402
     transport_to_identity,
 )
 from nrdf_manifolds.viz import save_figure  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 BINS = ((0, 30), (30, 60), (60, 90), (90, 180))
 RANGES = (90, 150, 179)
@@ -507,7 +510,8 @@ def main(argv=None) -> Dict[str, object]:
         "convergence": conv_rows,
         "solvers": solver_rows,
         "karcher_references": references,
-        "settings": vars(args) | {"out_dir": str(args.out_dir)},
+        "settings": _provenance.portable(vars(args)),
+        "run": _provenance.run_record(),
     }
     write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(json_safe(payload), allow_nan=False, indent=2, default=str) + "\n")
     print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{md,json,png}}")

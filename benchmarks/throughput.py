@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional
@@ -26,6 +27,8 @@ from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.math import qmul
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.labels.sampling import sample
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -88,7 +91,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         Path(tmp).write_text("\n".join(lines) + "\n")
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        Path(tmp).write_text(json.dumps(json_safe(rows), allow_nan=False, indent=1))
+        Path(tmp).write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "rows": rows}), allow_nan=False, indent=1))
     print("\n".join(lines))
     return {"rows": rows}
 

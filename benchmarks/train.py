@@ -70,6 +70,8 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -263,7 +265,7 @@ def main(argv=None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         tmp.write_text(table + "\n")
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps({"settings": {k: str(v) for k, v in vars(args).items()}, "results": results}, indent=1))
+        tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "results": results}, indent=1))
     return results
 
 
