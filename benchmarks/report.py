@@ -1,33 +1,44 @@
-"""Write the README's result tables from the stored benchmark results, so no number is typed twice.
+"""Every generated number in the README and the docs, from the stored benchmark results: no number is typed twice.
 
-Each table sits in the README between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``
-and is rebuilt from ``benchmarks/results/*.json`` and the shipped priors' ``config.json``:
+One script writes all of it:
 
-* ``denoise``: ``project()`` with the library's defaults against Euclidean SGD + renormalisation
-  on every held-out set (``benchmarks/denoise.py``'s summary);
-* ``priors``: the shipped priors' validation (``nrdf_manifolds/assets/priors/*/config.json``);
-* ``train``: the training options and ablations (``benchmarks/train.py``);
-* ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
-* ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``).
+* the README's and the docs pages' tables, each between ``<!-- generated:NAME -->`` and
+  ``<!-- /generated:NAME -->`` (:data:`SECTIONS`), rebuilt from ``benchmarks/results/*.json`` and the
+  shipped priors' ``config.json``:
 
-    python benchmarks/report.py            # rewrite the README in place
-    python benchmarks/report.py --check    # exit 1 if the README is not what the results give
+  * ``denoise``: ``project()`` with the library's defaults against Euclidean SGD + renormalisation
+    on every held-out set (``benchmarks/denoise.py``'s summary);
+  * ``priors``: the shipped priors' validation (``nrdf_manifolds/assets/priors/*/config.json``);
+  * ``train``: the training options and ablations (``benchmarks/train.py``);
+  * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
+  * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
+  * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
+* ``docs/benchmarks/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
+  command and the run record (commit, library versions, threads) that produced it;
+* ``docs/cli.md``: the ``nrdf`` command's ``--help`` and every subcommand's, from the argparse parsers.
+
+    python benchmarks/report.py            # rewrite the README and docs/ in place
+    python benchmarks/report.py --check    # exit 1 if any of them is not what the results and parsers give
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import os
 import re
 import sys
+from contextlib import redirect_stdout
 from pathlib import Path
-from typing import Callable, Dict
+from typing import Any, Callable, Dict, List, Optional
 
 from nrdf_manifolds.files import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 PRIORS = ROOT / "nrdf_manifolds" / "assets" / "priors"
+DOCS = ROOT / "docs"
 
 
 def _ok(flag: bool) -> str:
@@ -111,36 +122,306 @@ def ik_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+def prop2_cosine_table(results: Path = RESULTS) -> str:
+    """Cosine between the Prop. 2 direction and the exact Riemannian gradient per rotation angle (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    rows = ["| rotation angle (deg) | cos(prop2, exact) min | mean | literal formula at w<0: min |", "|---|---|---|---|"]
+    for r in data["cosine"]:
+        rows.append(f"| {r['bin']} | {r['min']:.3f} | {r['mean']:.3f} | {r['literal_w<0_min']:.3f} |")
+    return "\n".join(rows)
+
+
+def prop2_convergence_table(results: Path = RESULTS) -> str:
+    """RiemannianSGD steps to the target with each gradient variant (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    s = data["settings"]
+    by = {(r["max_deg"], r["rgrad"]): r for r in data["convergence"]}
+
+    def cell(r):
+        out = f"{r['median_steps']} ({r['reached']}/{r['trials']} reached"
+        if r["reached"] < r["trials"]:
+            out += f" in {s['max_steps']}; median final dist² {r['median_final_loss']:.2g}"
+        return out + ")"
+
+    rows = [f"| rotations within (deg) | RiemannianSGD steps to dist² < {s['tol']:g}, exact | prop2 |", "|---|---|---|"]
+    for deg in sorted({d for d, _ in by}):
+        rows.append(f"| {deg} | {cell(by[(deg, 'exact')])} | {cell(by[(deg, 'prop2')])} |")
+    return "\n".join(rows)
+
+
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
+    "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table,
 }
+#: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
+README_SECTIONS = ("denoise",)
 
 
-def render(text: str) -> str:
-    """``text`` with every generated section rebuilt."""
+def render(text: str, required=tuple(SECTIONS), where: str = "README") -> str:
+    """``text`` with every generated section it has rebuilt; a ``required`` one that is missing is an error."""
     for name, make in SECTIONS.items():
-        pattern = re.compile(rf"(<!-- generated:{name} -->\n)(?:.*?\n)?(<!-- /generated:{name} -->)", re.S)
+        pattern = re.compile(rf"(<!-- generated:{re.escape(name)} -->\n)(?:.*?\n)?(<!-- /generated:{re.escape(name)} -->)", re.S)
         if not pattern.search(text):
-            raise SystemExit(f"README has no generated:{name} section")
+            if name in required:
+                raise SystemExit(f"{where} has no generated:{name} section")
+            continue
         text = pattern.sub(lambda m: m.group(1) + make() + "\n" + m.group(2), text)
     return text
+
+
+# ---------------------------------------------------------------------------------------------
+# docs/benchmarks/<name>.md: every table of every results JSON
+
+#: The command that wrote each committed results JSON (its settings are in the JSON itself).
+COMMANDS = {
+    "denoise": "python benchmarks/denoise.py --ablations MODELS --out benchmarks/results/denoise.md",
+    "generate": "python benchmarks/train_baselines.py && python benchmarks/generate.py --repeats 10 --out-dir benchmarks/results",
+    "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
+    "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
+    "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
+    "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",
+    "throughput": "python benchmarks/throughput.py --out benchmarks/results/throughput.md",
+    "train": "python benchmarks/train.py --out benchmarks/results/train.md",
+    "train-500k": "python benchmarks/train.py --samples 500000 --only default posendf-sampler fm-sampler wo-dq l1-labels mean-labels finetuned --out benchmarks/results/train-500k.md",
+    "train-hand": "python benchmarks/train.py --prior hand --out benchmarks/results/train-hand.md",
+}
+_MAX_LIST = 12  # lists of scalars up to this length are shown in one cell; longer ones (curves, raw runs) are left out
+
+
+def _num(x: float) -> str:
+    if x != x or x in (float("inf"), float("-inf")):
+        return str(x)
+    if x == 0:
+        return "0"
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    if abs(x) >= 1e-3:
+        return f"{x:.4g}"
+    return f"{x:.2e}"
+
+
+def _scalar(v: Any) -> Optional[str]:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return f"{v:,}" if abs(v) >= 10000 else str(v)
+    if isinstance(v, float):
+        return _num(v)
+    if isinstance(v, str):
+        return v
+    return None
+
+
+def _cell(v: Any) -> Optional[str]:
+    """One table cell, or None where the value is too big for one (it is then a table of its own, or left out)."""
+    s = _scalar(v)
+    if s is None and isinstance(v, list) and len(v) <= _MAX_LIST and all(_scalar(x) is not None for x in v):
+        s = ", ".join(_scalar(x) for x in v)
+    if s is None and isinstance(v, dict) and len(v) <= _MAX_LIST and all(_scalar(x) is not None for x in v.values()):
+        s = ", ".join(f"{k}={_scalar(x)}" for k, x in v.items())
+    if s is None:
+        return None
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def _table(rows: List[Dict[str, Any]], key: Optional[str] = None, keys: Optional[List[str]] = None) -> List[str]:
+    columns: List[str] = []
+    for r in rows:
+        for k, v in r.items():
+            if k not in columns and _cell(v) is not None:
+                columns.append(k)
+    head = ([key] if key else []) + columns
+    out = ["| " + " | ".join(h.replace("|", "\\|") for h in head) + " |", "|" + "---|" * len(head)]
+    for i, r in enumerate(rows):
+        cells = [keys[i]] if key else []
+        cells += [("-" if k not in r else (_cell(r[k]) or "-")) for k in columns]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _records(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(r, dict) for r in v)
+
+
+def _keyed_records(v: Any) -> bool:
+    """A dict of dicts that mostly fit in cells: one table, a row per key."""
+    if not (isinstance(v, dict) and v and all(isinstance(r, dict) and r for r in v.values())):
+        return False
+    return all(sum(_cell(x) is not None for x in r.values()) * 2 >= len(r) for r in v.values())
+
+
+def _flat(r: Dict[str, Any], prefix: str = "", left: Optional[List[str]] = None) -> Dict[str, Any]:
+    """A record's cells, nested dicts that do not fit in one cell spread into ``outer.inner`` columns."""
+    out: Dict[str, Any] = {}
+    for k, v in r.items():
+        if _cell(v) is not None:
+            out[prefix + k] = v
+        elif isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}.", left))
+        elif left is not None and prefix + k not in left:
+            left.append(prefix + k)
+    return out
+
+
+def _walk(obj: Any, title: str, level: int, out: List[str], omitted: List[str]) -> None:
+    heading = "#" * min(level, 6) + " " + title
+    if _records(obj):
+        left: List[str] = []
+        out += [heading, ""] + _table([_flat(r, left=left) for r in obj]) + [""]
+        omitted += [f"{title}: {k}" for k in left]
+        return
+    if _keyed_records(obj):
+        keys = list(obj)
+        out += [heading, ""] + _table([obj[k] for k in keys], key="", keys=keys) + [""]
+        for k in keys:
+            for kk, v in obj[k].items():
+                if _cell(v) is None:
+                    _walk(v, f"{title}: {k}, {kk}" if level > 2 else f"{k}, {kk}", level + 1, out, omitted)
+        return
+    if isinstance(obj, dict):
+        flat = {k: v for k, v in obj.items() if _cell(v) is not None}
+        if flat:
+            out += [heading, "", "| | |", "|---|---|"] + [f"| {k} | {_cell(v)} |" for k, v in flat.items()] + [""]
+        elif title:
+            out += [heading, ""]
+        for k, v in obj.items():
+            if k not in flat:
+                _walk(v, f"{title}: {k}" if level > 2 else str(k), level + 1, out, omitted)
+        return
+    if _cell(obj) is None:
+        omitted.append(title)
+
+
+def results_page(name: str, results: Path = RESULTS) -> str:
+    """``docs/benchmarks/<name>.md``: every table of ``benchmarks/results/<name>.json``."""
+    data = json.loads((results / f"{name}.json").read_text())
+    run = data.pop("run", None)
+    lines = [
+        f"# {name}",
+        "",
+        f"<!-- written by benchmarks/report.py from benchmarks/results/{name}.json: do not edit -->",
+        "",
+        f"Every table of `benchmarks/results/{name}.json`, written by `python benchmarks/report.py`. "
+        "The JSON was produced by",
+        "",
+        "```bash",
+        COMMANDS.get(name, f"python benchmarks/{name}.py"),
+        "```",
+        "",
+        f"and `benchmarks/results/{name}.md` is that script's own report (with its plots, where it draws any).",
+        "",
+    ]
+    if run:
+        lines += ["## Run", ""]
+        if run.get("backfilled"):
+            lines += ["Backfilled after the run: commit from `git log` (the one that last wrote the file), "
+                      "library versions from that commit's `requirements-ci.txt`.", ""]
+        versions = run.get("versions") or {}
+        rows = {k: v for k, v in run.items() if k not in ("versions", "backfilled", "note")}
+        rows.update({f"version: {k}": v for k, v in versions.items()})
+        lines += ["| | |", "|---|---|"] + [f"| {k} | {_cell(v) if _cell(v) is not None else '-'} |" for k, v in rows.items()] + [""]
+    omitted: List[str] = []
+    body = data.get("rows") if set(data) <= {"rows", "settings"} and "rows" in data else None
+    if body is not None:
+        if "settings" in data:
+            _walk(data["settings"], "settings", 2, lines, omitted)
+        _walk(body, "results", 2, lines, omitted)
+    else:
+        for k, v in data.items():
+            _walk(v, k, 2, lines, omitted)
+    if omitted:
+        lines += ["## Left out", "", "Long series (per-step curves, per-run lists) that are in the JSON but not tabulated:", ""]
+        lines += [f"- {o}" for o in omitted] + [""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def results_names(results: Path = RESULTS) -> List[str]:
+    return sorted(p.stem for p in results.glob("*.json"))
+
+
+def benchmarks_index(results: Path = RESULTS) -> str:
+    lines = ["# Stored results", "", "<!-- written by benchmarks/report.py: do not edit -->", "",
+             "One page per `benchmarks/results/*.json`, each with every table of the file, the command that wrote it and "
+             "the run record (commit, library versions, threads). The discussion of the results is on "
+             "[Benchmarks](../benchmarks.md).", ""]
+    lines += [f"- [{n}]({n}.md): `{COMMANDS.get(n, f'python benchmarks/{n}.py')}`" for n in results_names(results)]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# docs/cli.md: the argparse help of every command
+
+def _help(parser) -> str:
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        parser.print_help()
+    return buf.getvalue().rstrip("\n")
+
+
+def cli_page() -> str:
+    """``docs/cli.md``: ``nrdf --help`` and every subcommand's ``--help``, 100 columns wide."""
+    import argparse as _argparse
+
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"
+    try:
+        from nrdf_manifolds.cli import build_parser
+
+        parser = build_parser()
+        sub = next(a for a in parser._actions if isinstance(a, _argparse._SubParsersAction))
+        lines = ["# Command line", "", "<!-- written by benchmarks/report.py from the argparse parsers: do not edit -->", "",
+                 "`nrdf` is installed with the package (`pip install -e .`; also `python -m nrdf_manifolds.cli`). "
+                 "The text below is each command's `--help`, written by `python benchmarks/report.py`.", "",
+                 "## nrdf", "", "```text", _help(parser), "```", ""]
+        for name, p in sub.choices.items():
+            lines += [f"## nrdf {name}", "", "```text", _help(p), "```", ""]
+    finally:
+        if old is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = old
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def generated_files(docs: Path = DOCS, results: Path = RESULTS) -> Dict[Path, Callable[[], str]]:
+    """Every file this script writes whole, with what it writes."""
+    files: Dict[Path, Callable[[], str]] = {docs / "cli.md": cli_page, docs / "benchmarks" / "index.md": lambda: benchmarks_index(results)}
+    for name in results_names(results):
+        files[docs / "benchmarks" / f"{name}.md"] = lambda name=name: results_page(name, results)
+    return files
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
-    parser.add_argument("--check", action="store_true", help="only check that the README is up to date")
+    parser.add_argument("--docs", type=Path, default=DOCS, help="the docs folder (its *.md pages' sections, and the pages written whole)")
+    parser.add_argument("--check", action="store_true", help="only check that the README and docs are up to date")
     args = parser.parse_args(argv)
-    text = args.readme.read_text()
-    new = render(text)
+    targets: Dict[Path, str] = {}
+    targets[args.readme] = render(args.readme.read_text(), README_SECTIONS, str(args.readme.name))
+    whole = generated_files(args.docs)
+    for page in sorted(args.docs.rglob("*.md")):
+        if page not in whole:
+            text = page.read_text()
+            if "<!-- generated:" in text:
+                targets[page] = render(text, (), str(page))
+    for path, make in whole.items():
+        targets[path] = make()
+    stale = sorted(p for p in args.docs.glob("benchmarks/*.md") if p not in whole)
     if args.check:
-        if new != text:
-            print(f"{args.readme} differs from the stored results; run python benchmarks/report.py", file=sys.stderr)
-            return 1
-        return 0
-    if new != text:
-        with atomic_path(args.readme) as tmp:
-            tmp.write_text(new)
+        bad = [p for p, new in targets.items() if not p.is_file() or p.read_text() != new] + stale
+        for p in bad:
+            print(f"{p} differs from the stored results or parsers; run python benchmarks/report.py", file=sys.stderr)
+        return 1 if bad else 0
+    for path, new in targets.items():
+        if not path.is_file() or path.read_text() != new:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                tmp.write_text(new)
+    for p in stale:
+        p.unlink()
     return 0
 
 

@@ -501,8 +501,8 @@ def solve_ik(
 
     Raises:
         PoseError (a ValueError): ``observed`` not ``(J, 3)``, ``visible`` not a ``(J,)`` bool
-        mask with a visible joint, NaN/inf in a visible row, or the skeleton lacks the model's
-        joints. ValueError / TypeError: bad options or prior.
+            mask with a visible joint, NaN/inf in a visible row, or the skeleton lacks the model's
+            joints. ValueError / TypeError: bad options or prior.
     """
     return solve_ik_batch(observed, visible, model, skeleton, **options)[0]
 

@@ -1,0 +1,78 @@
+site_name: nrdf-manifolds
+site_description: Neural Riemannian Distance Field pose priors on the product-quaternion manifold, for geoopt and pymanopt
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: readthedocs
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    unrecognized_links: warn
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_submodules: true
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            heading_level: 2
+            members_order: source
+            filters: ["!^_"]
+            merge_init_into_class: true
+            show_signature_annotations: true
+            separate_signature: true
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+nav:
+  - Home: index.md
+  - Usage: usage.md
+  - Design: design.md
+  - What differs from the paper: deviations.md
+  - Data: data.md
+  - Training: training.md
+  - Benchmarks: benchmarks.md
+  - Command line: cli.md
+  - API reference:
+      - api/index.md
+      - api/math.md
+      - api/manifolds.md
+      - api/data.md
+      - api/labels.md
+      - api/model.md
+      - api/optim.md
+      - api/tasks.md
+      - api/baselines.md
+      - api/cli.md
+      - api/utilities.md
+  - Stored results:
+      - benchmarks/index.md
+      - benchmarks/denoise.md
+      - benchmarks/generate.md
+      - benchmarks/heldout_contents.md
+      - benchmarks/ik.md
+      - benchmarks/knn.md
+      - benchmarks/prop2_vs_exact.md
+      - benchmarks/throughput.md
+      - benchmarks/train.md
+      - benchmarks/train-500k.md
+      - benchmarks/train-hand.md
