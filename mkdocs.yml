@@ -11,8 +11,6 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
-  - pymdownx.arithmatex:
-      generic: true
 validation:
   nav:
     omitted_files: warn
@@ -65,14 +63,14 @@ nav:
       - api/cli.md
       - api/utilities.md
   - Stored results:
-      - benchmarks/index.md
-      - benchmarks/denoise.md
-      - benchmarks/generate.md
-      - benchmarks/heldout_contents.md
-      - benchmarks/ik.md
-      - benchmarks/knn.md
-      - benchmarks/prop2_vs_exact.md
-      - benchmarks/throughput.md
-      - benchmarks/train.md
-      - benchmarks/train-500k.md
-      - benchmarks/train-hand.md
+      - results/index.md
+      - results/denoise.md
+      - results/generate.md
+      - results/heldout_contents.md
+      - results/ik.md
+      - results/knn.md
+      - results/prop2_vs_exact.md
+      - results/throughput.md
+      - results/train.md
+      - results/train-500k.md
+      - results/train-hand.md

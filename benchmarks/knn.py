@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenan
 import _provenance  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+# the motion capture data folder beside the clone (raw Bandai Namco Research Motion Dataset 1 clips and splits.tsv)
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "bandai-1"
 TARGET_RECALL, TARGET_SPEEDUP = 0.999, 20.0
 

@@ -13,7 +13,7 @@ One script writes all of it:
   * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
-* ``docs/benchmarks/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
+* ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
   command and the run record (commit, library versions, threads) that produced it;
 * ``docs/cli.md``: the ``nrdf`` command's ``--help`` and every subcommand's, from the argparse parsers.
 
@@ -170,7 +170,7 @@ def render(text: str, required=tuple(SECTIONS), where: str = "README") -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# docs/benchmarks/<name>.md: every table of every results JSON
+# docs/results/<name>.md: every table of every results JSON
 
 #: The command that wrote each committed results JSON (its settings are in the JSON itself).
 COMMANDS = {
@@ -295,7 +295,7 @@ def _walk(obj: Any, title: str, level: int, out: List[str], omitted: List[str]) 
 
 
 def results_page(name: str, results: Path = RESULTS) -> str:
-    """``docs/benchmarks/<name>.md``: every table of ``benchmarks/results/<name>.json``."""
+    """``docs/results/<name>.md``: every table of ``benchmarks/results/<name>.json``."""
     data = json.loads((results / f"{name}.json").read_text())
     run = data.pop("run", None)
     lines = [
@@ -387,9 +387,9 @@ def cli_page() -> str:
 
 def generated_files(docs: Path = DOCS, results: Path = RESULTS) -> Dict[Path, Callable[[], str]]:
     """Every file this script writes whole, with what it writes."""
-    files: Dict[Path, Callable[[], str]] = {docs / "cli.md": cli_page, docs / "benchmarks" / "index.md": lambda: benchmarks_index(results)}
+    files: Dict[Path, Callable[[], str]] = {docs / "cli.md": cli_page, docs / "results" / "index.md": lambda: benchmarks_index(results)}
     for name in results_names(results):
-        files[docs / "benchmarks" / f"{name}.md"] = lambda name=name: results_page(name, results)
+        files[docs / "results" / f"{name}.md"] = lambda name=name: results_page(name, results)
     return files
 
 
@@ -409,7 +409,7 @@ def main(argv=None) -> int:
                 targets[page] = render(text, (), str(page))
     for path, make in whole.items():
         targets[path] = make()
-    stale = sorted(p for p in args.docs.glob("benchmarks/*.md") if p not in whole)
+    stale = sorted(p for p in args.docs.glob("results/*.md") if p not in whole)
     if args.check:
         bad = [p for p, new in targets.items() if not p.is_file() or p.read_text() != new] + stale
         for p in bad:

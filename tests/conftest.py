@@ -1,4 +1,4 @@
-"""Shared fixtures: seeded generators, dtypes, batch shapes and the real-data folder."""
+"""Shared fixtures: seeded generators, dtypes, batch shapes and the motion capture data folder."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+#: The motion capture data folder beside the clone, which the repository does not ship: the raw clips of the
+#: Bandai Namco Research Motion Datasets 1 and 2 and of ManipNet (``bandai-1/``, ``bandai-2/``, ``hands/``, as
+#: ``tools/build_pose_sets.py --data`` expects them). CI provides it; the tests that need it skip without it.
+MOCAP_DATA = REPO.parent / "shared" / "data"
 
 DTYPES = [torch.float32, torch.float64]
 BATCH_SHAPES = [(), (3,), (2, 5)]

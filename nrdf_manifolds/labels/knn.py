@@ -17,7 +17,7 @@ Keys (``features=``):
     \sum_j (2 - 2\langle q_j, p_j\rangle^2) = 2\sum_j \sin^2 d_j`, a monotone function of each
     :math:`d_j`, whatever sign each joint is stored with. ``10 K`` dimensions.
 ``"raw"``
-    The quaternions themselves, ``4 K`` dimensions, no sign handling: the paper's official code.
+    The quaternions themselves, ``4 K`` dimensions, no sign handling: the paper's official code (docs/design.md, "The paper's official code").
     Real data sits at ``w = 0`` (docs/design.md, "Real data sits at the cut locus"), where ``q`` and the stored ``-q`` of a
     nearby rotation are far apart in :math:`\mathbb R^4`: the true neighbour can be missed at any
     number of candidates (measured on bandai-1: recall@1 0.90-0.92 at 100 and at 1000

@@ -9,7 +9,7 @@ both accurate at ``d = 0`` and ``d = pi/2`` with finite gradients at both.
 Pose distances over the K joints (the three used in the literature):
 
 * ``"l1"``: :math:`\sum_j d_j`, the paper's metric (Eq. 10, p = 1);
-* ``"mean"``: :math:`\frac1K \sum_j d_j`, what the paper's official code trains on;
+* ``"mean"``: :math:`\frac1K \sum_j d_j`, what the paper's official code trains on (docs/design.md, "The paper's official code");
 * ``"l2"``: :math:`\sqrt{\sum_j d_j^2}`, the Riemannian distance of the product manifold, the one
   that matches ``expmap``/``logmap``/``norm``.
 """

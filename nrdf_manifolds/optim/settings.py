@@ -16,7 +16,7 @@ Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
 * ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, stop at
   :math:`|f_k - f_{k-1}| < 10^{-5}` alone);
 * ``"paper-generation"``: its Table 2 (Eq. 8, :math:`\alpha = 0.01`, Prop. 2);
-* ``"official-code"``: the official implementation (github.com/hynann/NRDF): Eq. 8 with each
+* ``"official-code"``: the official implementation (github.com/hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's official code"): Eq. 8 with each
   joint's gradient normalised on its own, :math:`\alpha = 0.01`, Prop. 2, 200 iterations and no
   stopping rule.
 """

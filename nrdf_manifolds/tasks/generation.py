@@ -12,7 +12,7 @@ Which poses are perturbed the text does not say; the initial poses (``init=``):
     field was trained on, so the starts lie where the field is accurate.
 ``"reference"``
     Alg. 1 around the model's re-centring reference (the per-joint Karcher mean of its training
-    poses), default :math:`\sigma = 2`: the analogue of the official code
+    poses), default :math:`\sigma = 2`: the analogue of the official code (docs/design.md, "The paper's official code")
     (``lib/exp/sample_poses.py`` perturbs the SMPL rest pose, with a total rotation of about
     2 rad L2 on average). Needs no data; measured on the body prior it stays near the mean pose
     (APD 10 cm at :math:`\sigma = 2` against 15 cm for the data itself; ``benchmarks/generate.py``).

@@ -11,6 +11,7 @@ from typing import List
 
 import numpy as np
 import pytest
+from conftest import MOCAP_DATA
 import torch
 from scipy.spatial.transform import Rotation
 
@@ -18,7 +19,7 @@ from nrdf_manifolds.data import BvhError, Motion, load_bvh, write_bvh
 from nrdf_manifolds.math.quaternion import qrotate, random_quaternion
 
 CLIPS = Path(__file__).resolve().parent / "clips"
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+DATA = MOCAP_DATA
 WALK_CLIP = CLIPS / "dataset-1_walk_normal_001.bvh"
 BOW_CLIP = CLIPS / "dataset-1_bow_normal_001.bvh"
 HAND_CLIP = CLIPS / "cube_med2_rightHand_first200.bvh"

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MOCAP_DATA
 import torch
 
 from nrdf_manifolds.data import load_bvh
@@ -26,7 +27,7 @@ from nrdf_manifolds.math import joint_distance, pose_distance
 CLIPS = Path(__file__).resolve().parent / "clips"
 BODY_CLIPS = [CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"]
 HAND_CLIP = CLIPS / "cube_med2_rightHand_first200.bvh"
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
+SHARED = MOCAP_DATA
 ASSET_DIR = Path(__file__).resolve().parents[2] / "nrdf_manifolds" / "assets"
 
 
@@ -240,7 +241,7 @@ def test_unknown_asset():
 
 
 @pytest.mark.skipif(
-    not SHARED.is_dir(), reason="needs ../shared/data, the raw clips the assets were made from"
+    not SHARED.is_dir(), reason="needs the motion capture data folder beside the clone, the raw clips the assets were made from"
 )
 def test_body_train_asset_matches_its_source_clips():
     poses = PoseSet.from_asset("body-train")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MOCAP_DATA
 import torch
 
 from nrdf_manifolds.data import load_bvh
@@ -19,7 +20,7 @@ from nrdf_manifolds.labels.sampling import sample
 
 CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))
-BANDAI1 = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bandai-1"
+BANDAI1 = MOCAP_DATA / "bandai-1"
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -54,9 +55,9 @@ def reference(poses, queries):
 
 @pytest.fixture(scope="module")
 def train_poses() -> torch.Tensor:
-    """bandai-1's training split (about 24k poses), when /work/shared is present."""
+    """bandai-1's training split (about 24k poses), when the motion capture data folder beside the clone has it."""
     if not (BANDAI1 / "splits.tsv").is_file():
-        pytest.skip("needs ../shared/data/bandai-1 (raw clips the project does not ship)")
+        pytest.skip("needs bandai-1/ in the motion capture data folder beside the clone (raw clips the project does not ship)")
     with open(BANDAI1 / "splits.tsv") as fh:
         files = [r["file"] for r in csv.DictReader(fh, delimiter="\t") if r["split"] == "train"]
     return torch.cat([_body_poses(BANDAI1 / f) for f in files])

@@ -50,7 +50,7 @@ def test_joint_distance_is_symmetric_and_sign_invariant(gen):
 
 
 def test_left_and_right_multiplication_are_isometries(gen):
-    """The re-centring q' = conj(r) q leaves every distance unchanged (DESIGN.md sec. 3a)."""
+    """The re-centring q' = conj(r) q leaves every distance unchanged (docs/design.md, "Real data sits at the cut locus")."""
     q = Q.random_quaternion(300, generator=gen, dtype=torch.float64)
     p = Q.random_quaternion(300, generator=gen, dtype=torch.float64)
     r = Q.random_quaternion(300, generator=gen, dtype=torch.float64)
