@@ -87,3 +87,19 @@ def test_nothing_cites_a_file_outside_the_repository():
 def test_the_official_code_is_cited_by_repository_and_commit():
     design = (DOCS / "design.md").read_text()
     assert re.search(r"github\.com/hynann/NRDF\S* at commit `[0-9a-f]{40}`", design)
+
+
+def test_every_cited_docs_section_exists():
+    """Code cites rationale as ``docs/<page>.md, "<heading>"``: the page must have a heading starting so."""
+    cite = re.compile(r"""docs/([\w/-]+\.md),\s*(?:"([^"\n]+)"|'(.+?)'(?=[).,:;\s]|$))""", flags=re.M)
+    bad = []
+    for path in _cited_files():
+        if not path.is_file():
+            continue
+        for page, double, single in cite.findall(path.read_text(errors="ignore")):
+            heading = double or single
+            target = DOCS / page
+            headings = re.findall(r"^#+ (.+)$", target.read_text(), flags=re.M) if target.is_file() else []
+            if not any(h.startswith(heading) for h in headings):
+                bad.append(f"{path.relative_to(REPO)}: docs/{page}, {heading!r}")
+    assert not bad, bad
