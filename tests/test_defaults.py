@@ -15,7 +15,6 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, generate, project, solve_ik
 from nrdf_manifolds.cli import main
-from nrdf_manifolds.math import qmul
 from nrdf_manifolds.optim import settings as S
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.tasks.ik import visibility_mask
@@ -35,7 +34,7 @@ def custom(monkeypatch):
 def setup():
     prior = NRDF.from_pretrained("body")
     val = PoseSet.from_asset("body-val")
-    noisy = qmul(val.reference, sample(val.quaternions, 4, generator=torch.Generator().manual_seed(0)).poses)
+    noisy = val.to_local(sample(val.quaternions, 4, generator=torch.Generator().manual_seed(0)).poses)
     return prior, val, noisy
 
 
@@ -65,7 +64,7 @@ def test_the_commands(custom, setup, tmp_path, capsys):
     val.subset(list(range(3))).save(poses)
     assert main(["denoise", str(poses), "--out", str(tmp_path / "d.npz"), "--quiet"]) == 0
     assert "step rdfgrad, rgrad prop2, lr 0.7, tol 0.001, max 7 steps" in capsys.readouterr().out
-    assert main(["sample", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
+    assert main(["generate", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
     assert PoseSet.load(tmp_path / "s.npz").provenance["generated"]["settings"] == custom.to_dict()
     demo = tmp_path / "demo"
     assert main(["demo", "--out", str(demo), "--poses", "3", "--generate", "2", "--hypotheses", "2", "--quiet"]) == 0

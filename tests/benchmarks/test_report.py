@@ -43,7 +43,7 @@ def test_the_docs_pages_are_generated_from_every_results_json():
         page = files[docs / "results" / f"{n}.md"]()
         run = json.loads((BENCH / "results" / f"{n}.json").read_text())["run"]
         assert run["commit"] in page and "| version: torch |" in page, n
-        assert "/work/" not in page and "/tmp/" not in page, n
+        assert not re.search(r"/(work|tmp|home|Users)/", page), n
     cli = files[docs / "cli.md"]()
     from nrdf_manifolds.cli import COMMANDS
 
