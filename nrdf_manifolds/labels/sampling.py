@@ -350,8 +350,8 @@ def sample(
         n: number of samples (``>= 0``).
         method: ``"alg1"``, ``"posendf"``, ``"flow-matching"`` or ``"gaussian"`` (module docstring).
         generator: source of all randomness; a seeded generator makes the result reproducible.
-        The remaining keywords apply per method (one given to a method it does not apply to
-        raises ``TypeError``; ``None`` means unset, the method's default):
+            The remaining keywords apply per method (one given to a method it does not apply to
+            raises ``TypeError``; ``None`` means unset, the method's default):
 
             * every method with a source: ``sources`` ``(n,)`` int64 indices into ``poses`` to
               use instead of drawing them uniformly with replacement.

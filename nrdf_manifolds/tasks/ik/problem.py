@@ -79,7 +79,7 @@ def validate_observations(observed: Any, visible: Any, J: int, names: Sequence[s
 
     Raises:
         PoseError: a bad mask (dtype, shape, nothing visible), a bad shape, or NaN / inf in a
-        visible row (named by joint).
+            visible row (named by joint).
     """
     vis = _visible_flags(visible, J)
     obs = observed.detach().cpu().double() if isinstance(observed, torch.Tensor) else torch.as_tensor(np.asarray(observed, dtype=np.float64))

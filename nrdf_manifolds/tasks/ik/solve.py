@@ -99,8 +99,8 @@ def solve_ik(
 
     Raises:
         PoseError (a ValueError): ``observed`` not ``(J, 3)``, ``visible`` not a ``(J,)`` bool
-        mask with a visible joint, NaN/inf in a visible row, or the skeleton lacks the model's
-        joints. ValueError / TypeError: bad options or prior, or an unknown keyword.
+            mask with a visible joint, NaN/inf in a visible row, or the skeleton lacks the model's
+            joints. ValueError / TypeError: bad options or prior, or an unknown keyword.
     """
     return solve_ik_batch(
         observed, visible, model, skeleton, prior=prior, hypotheses=hypotheses, prior_weight=prior_weight,
