@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # benchmark scripts end to end: run in CI (-m slow)
+
 
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 

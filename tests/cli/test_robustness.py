@@ -430,6 +430,7 @@ def _assert_same_run(a: Path, b: Path) -> None:
     assert not (a / PREVIOUS).exists() and _temp_files(a) == []
 
 
+@pytest.mark.slow
 def test_a_killed_training_run_resumes_to_the_uninterrupted_weights(files, tmp_path):
     args = [str(files["train.npz"]), "--epochs", "6", *TINY]
     reference = tmp_path / "reference"

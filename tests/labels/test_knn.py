@@ -90,6 +90,7 @@ def test_index_matches_the_exhaustive_search(poses, queries, reference, metric):
         assert certified.float().mean() > 0.9
 
 
+@pytest.mark.slow
 def test_index_matches_the_exhaustive_search_on_the_training_set(train_poses):
     queries = sample(train_poses, 300, generator=torch.Generator().manual_seed(2)).poses
     ref_d, _ = exact_search(train_poses, queries, 1, metric="l1")

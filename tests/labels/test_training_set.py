@@ -97,6 +97,7 @@ def _cli(*args: str) -> list:
     return [sys.executable, "-m", "nrdf_manifolds.cli", "make-training-set", *args]
 
 
+@pytest.mark.slow
 def test_a_killed_build_resumes_to_the_same_file(poseset_file, tmp_path):
     args = [str(poseset_file), "--samples", "16000", "--chunk", "400", "--candidates", "64", "--seed", "5", "--quiet"]
     reference = tmp_path / "reference.npz"
@@ -121,6 +122,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_torchrun_with_two_processes_gives_the_single_process_file(poseset_file, tmp_path):
     args = [str(poseset_file), "--samples", "5000", "--chunk", "700", "--candidates", "200", "--seed", "9", "--quiet"]
     single = tmp_path / "single.npz"

@@ -164,6 +164,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_torchrun_ddp_with_two_processes_saves_a_loadable_checkpoint(sets, tmp_path):
     train_set, val_set = sets
     out = tmp_path / "ddp"
@@ -231,6 +232,7 @@ def test_eikonal_settings_are_checked():
         TrainSettings(eikonal_weight=-1.0)
 
 
+@pytest.mark.slow
 def test_training_with_the_eikonal_term_keeps_the_gradient_norm_near_one(sets, tmp_path):
     from nrdf_manifolds.manifolds import ProductQuaternionExact
 
@@ -291,6 +293,7 @@ def test_gradient_and_shape_settings_are_checked():
         TrainSettings(label="l1", segment_fraction=0.5)
 
 
+@pytest.mark.slow
 def test_the_gradient_term_aligns_the_fields_gradient_with_the_exact_direction(sets, tmp_path):
     """Same model, data and seed, with and without the gradient term: the term turns the field's
     gradient towards the direction of each held-out noisy pose's nearest data pose."""

@@ -178,6 +178,7 @@ def test_cost_latent_and_no_prior_paths_run(body, body_val):
     assert isinstance(LatentPrior(_ToyVAE(body.reference)).vae, _ToyVAE)
 
 
+@pytest.mark.slow
 def test_benchmark_script_runs_and_reports(tmp_path):
     """benchmarks/ik.py end to end at a tiny size (its full run is the results table)."""
     import json

@@ -10,7 +10,7 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.labels.training_set import TrainingSet
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_torch_thread")]
 
 TINY = {
     "train": "hand-train", "val": "hand-val", "test": "hand-val", "samples": 800, "val_samples": 300, "finetune_samples": 300, "check_samples": 300,
