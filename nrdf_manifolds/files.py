@@ -73,10 +73,11 @@ def json_safe(value: object) -> object:
     return value
 
 
-def write_json(path: Union[str, os.PathLike], payload: object, **dump_options) -> Path:
-    """Write ``payload`` as strict JSON (NaN and infinities as ``null``) atomically."""
+def write_json(path: Union[str, os.PathLike], payload: object, *, indent: Optional[int] = 1) -> Path:
+    """Write ``payload`` as strict JSON (NaN and infinities as ``null``) atomically, indented by
+    ``indent`` spaces (``None``: one line)."""
     path = Path(path)
-    text = json.dumps(json_safe(payload), allow_nan=False, **{"indent": 1, **dump_options})
+    text = json.dumps(json_safe(payload), allow_nan=False, indent=indent)
     with atomic_path(path, suffix=path.suffix or ".tmp") as tmp:
         tmp.write_text(text + "\n")
     return path

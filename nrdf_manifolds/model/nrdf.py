@@ -320,9 +320,20 @@ class NRDF(nn.Module):
         """The inverse of :meth:`recenter`: re-centred poses back in the BVH rest-frame convention."""
         return uncenter(centred, self.reference)
 
-    def save(self, folder: Union[str, os.PathLike], **metadata: Any) -> Path:
-        """Write a checkpoint folder (safetensors + JSON); see :mod:`nrdf_manifolds.model.checkpoint`."""
-        return save_checkpoint(self, folder, **metadata)
+    def save(
+        self,
+        folder: Union[str, os.PathLike],
+        *,
+        skeleton: Optional[Dict[str, Any]] = None,
+        provenance: Optional[Dict[str, Any]] = None,
+        metrics: Optional[Dict[str, Any]] = None,
+    ) -> Path:
+        """Write a checkpoint folder (safetensors + JSON; see :mod:`nrdf_manifolds.model.checkpoint`):
+        ``skeleton`` (a :meth:`~nrdf_manifolds.data.Skeleton.to_dict`; default the model's own),
+        free-form ``provenance`` and ``metrics``. Returns the folder."""
+        if skeleton is None and getattr(self, "skeleton", None) is not None:
+            skeleton = self.skeleton.to_dict()
+        return save_checkpoint(self, folder, skeleton=skeleton, provenance=provenance, metrics=metrics)
 
     @classmethod
     def load(cls, folder: Union[str, os.PathLike]) -> "NRDF":

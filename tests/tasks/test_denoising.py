@@ -109,7 +109,7 @@ def test_pymanopt_methods_project_a_few_poses_per_call(body, monkeypatch):
 def test_load_prior_takes_a_name_or_a_folder(tmp_path, body):
     folder = body.save(tmp_path / "mine")
     again = load_prior(folder)
-    assert again.joint_names == body.joint_names
+    assert again.joint_names == body.joint_names and again.skeleton.names == body.skeleton.names  # save() keeps the skeleton
     assert all(torch.equal(a, b) for a, b in zip(again.state_dict().values(), body.state_dict().values()))
     assert load_prior(str(folder)).num_joints == 20
     with pytest.raises(CheckpointError, match="not a shipped prior"):
