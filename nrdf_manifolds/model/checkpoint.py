@@ -35,7 +35,7 @@ from .._version import __version__
 from ..errors import NRDFError
 from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
 
-__all__ = ["CheckpointError", "config_digest", "save_checkpoint", "load_checkpoint", "read_config", "PRETRAINED"]
+__all__ = ["CONFIG", "PRETRAINED", "WEIGHTS", "CheckpointError", "config_digest", "pretrained_folder", "read_checkpoint", "read_config", "save_checkpoint"]
 
 _FORMAT = "nrdf_manifolds.NRDF"
 _FORMAT_VERSION = 1
