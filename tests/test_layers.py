@@ -2,8 +2,7 @@
 imports itself back through others, and no package attribute hides one of its modules.
 
 Every ``import`` counts, at module level or inside a function: a lazy import is still a
-dependency a maintainer has to know about. Imports under ``if TYPE_CHECKING:`` (annotations
-only, never executed) count for the layers but not for cycles.
+dependency a maintainer has to know about, and so is one under ``if TYPE_CHECKING:``.
 """
 
 from __future__ import annotations
@@ -45,25 +44,11 @@ def _modules() -> Iterator[Tuple[str, Path]]:
         yield ".".join(("nrdf_manifolds",) + parts), path
 
 
-def _type_only(tree: ast.AST) -> Set[int]:
-    """ids of the import nodes under ``if TYPE_CHECKING:``."""
-    out: Set[int] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-            out.update(id(n) for stmt in node.body for n in ast.walk(stmt))
-    return out
-
-
-def _imports(module: str, path: Path, *, runtime_only: bool = False) -> Set[str]:
-    """Every nrdf_manifolds module ``module`` imports (absolute names, relative ones resolved);
-    with ``runtime_only``, not those under ``if TYPE_CHECKING:``."""
+def _imports(module: str, path: Path) -> Set[str]:
+    """Every nrdf_manifolds module ``module`` imports (absolute names, relative ones resolved)."""
     package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
     found: Set[str] = set()
-    tree = ast.parse(path.read_text(encoding="utf-8"))
-    skip = _type_only(tree) if runtime_only else set()
-    for node in ast.walk(tree):
-        if id(node) in skip:
-            continue
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")[: len(package.split(".")) - node.level + 1]
@@ -95,7 +80,6 @@ def _layer(module: str) -> int:
 
 
 GRAPH: Dict[str, Set[str]] = {m: _imports(m, p) for m, p in _modules()}
-RUNTIME: Dict[str, Set[str]] = {m: _imports(m, p, runtime_only=True) for m, p in _modules()}
 
 
 def test_every_top_level_module_has_a_layer():
@@ -154,7 +138,7 @@ def _cycles(graph: Dict[str, Set[str]]) -> List[List[str]]:
 def test_no_import_cycles():
     # A package's __init__ re-exports its modules: the edge module -> its own package is the
     # language's, not a design choice, so it is left out.
-    graph = {m: {d for d in deps if not m.startswith(d + ".")} for m, deps in RUNTIME.items()}
+    graph = {m: {d for d in deps if not m.startswith(d + ".")} for m, deps in GRAPH.items()}
     assert _cycles(graph) == []
 
 

@@ -251,7 +251,7 @@ def _iteration(problem: IKProblem, strategy: PriorStrategy, state: IKState, it: 
     state.poses = strategy.poses(problem, state)
     x = problem.positions(state.poses, state.root_position, state.root_rotation[:, 0])[:, problem.visible]
     state.errors = mpjpe(x.detach(), problem.target)  # (B,) over the visible joints
-    state.mark_stops(problem.stop, it, strategy)
+    state.mark_stops(problem.stop, it, strategy.value_at_stop)
     if bool(state.done.all()) or it == problem.max_iters:
         return True
     loss = problem.data_term(x)

@@ -8,7 +8,7 @@ and position), the optimisers that step them, the current iteration's poses and 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Optional
+from typing import Callable, Optional
 
 import geoopt
 import torch
@@ -16,8 +16,6 @@ import torch
 from ...manifolds.product_quaternion import ProductQuaternionExact
 from .problem import IKProblem
 
-if TYPE_CHECKING:
-    from .strategies import PriorStrategy
 
 __all__ = ["IKRecords", "IKState"]
 
@@ -33,7 +31,7 @@ class IKRecords:
         steps: ``(B,)`` stage-2 iteration of the record (``max_iters`` if never stopped).
         reached: ``(B,)`` whether the stop ``errors < stop`` was reached.
         prior_values: ``(B,)`` the prior's value where a strategy keeps it at the stop
-            (:meth:`PriorStrategy.value_at_stop`, the latent code's ``|z|^2``); else unused.
+            (:meth:`~nrdf_manifolds.tasks.ik.strategies.PriorStrategy.value_at_stop`, the latent code's ``|z|^2``); else unused.
     """
 
     poses: torch.Tensor
@@ -122,10 +120,12 @@ class IKState:
         if prior_values is not None:
             rec.prior_values[mask] = prior_values[mask]
 
-    def mark_stops(self, stop: float, iteration: int, strategy: PriorStrategy) -> None:
+    def mark_stops(self, stop: float, iteration: int, value_at_stop: Callable[["IKState"], Optional[torch.Tensor]]) -> None:
         """Record the hypotheses whose current error fell below ``stop`` (skeleton units) at
-        ``iteration`` for the first time; from then on they are :attr:`done`."""
+        ``iteration`` for the first time; from then on they are :attr:`done`. ``value_at_stop``
+        (a strategy's :meth:`~nrdf_manifolds.tasks.ik.strategies.PriorStrategy.value_at_stop`)
+        gives the prior values to keep with them."""
         newly = (self.errors < stop) & ~self.done
         if bool(newly.any()):
-            self.record(newly, iteration, strategy.value_at_stop(self))
+            self.record(newly, iteration, value_at_stop(self))
             self.records.reached |= newly

@@ -47,14 +47,14 @@ def test_records_keep_each_hypothesis_at_its_first_stop(setup):
     problem, poses = setup
     state = _begin(problem, poses)
     state.poses, state.errors = poses.clone(), torch.tensor([1.0, 5.0])
-    state.mark_stops(problem.stop, 2, NoPrior())
+    state.mark_stops(problem.stop, 2, NoPrior().value_at_stop)
     assert state.done.tolist() == [True, False] and state.records.steps.tolist() == [2, 7]
     torch.testing.assert_close(state.records.poses[0], poses[0])
     torch.testing.assert_close(state.records.root_positions[0], torch.tensor([1.0, 2.0, 3.0]))
     torch.testing.assert_close(state.records.root_rotations[0], torch.tensor([1.0, 0.0, 0.0, 0.0]))
     # Later iterations change the current state; the first hypothesis' record stays.
     state.poses, state.errors = poses.flip(0).clone(), torch.tensor([0.5, 2.5])
-    state.mark_stops(problem.stop, 3, NoPrior())
+    state.mark_stops(problem.stop, 3, NoPrior().value_at_stop)
     assert state.done.tolist() == [True, True] and state.records.steps.tolist() == [2, 3]
     torch.testing.assert_close(state.records.errors, torch.tensor([1.0, 2.5]))
     torch.testing.assert_close(state.records.poses, torch.stack((poses[0], poses[0])))  # row 1 of the flipped poses

@@ -152,7 +152,7 @@ def test_latent_prior_optimises_the_code(body, poses):
     torch.testing.assert_close(strategy.prior_term(state, start), (expected_z ** 2).sum(-1))
     torch.testing.assert_close(strategy.value_at_stop(state), (expected_z ** 2).sum(-1))
     state.poses, state.errors = start, torch.tensor([1.0, 5.0])
-    state.mark_stops(3.0, 4, strategy)  # the first hypothesis stops: its |z|^2 is kept
+    state.mark_stops(3.0, 4, strategy.value_at_stop)  # the first hypothesis stops: its |z|^2 is kept
     assert float(strategy.final_values(state, start)[0]) == pytest.approx(float((expected_z[0] ** 2).sum()))
 
 
