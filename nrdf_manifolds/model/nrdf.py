@@ -80,7 +80,7 @@ class NRDFConfig:
     for K = 20, about 0.36 M parameters (1.4 MB): a forward and backward pass over a batch of
     4096 poses takes tens of milliseconds on 2 CPU cores, so a million samples per epoch train in
     minutes, while the validation error stops improving at widths above these (see the model
-    card). The official code's 1024-wide decoder (1.36 M parameters) is 4x slower for no gain here.
+    card). The official code's (hynann/NRDF at e7dadbc) 1024-wide decoder (1.36 M parameters) is 4x slower for no gain here.
     """
 
     joint_names: Tuple[str, ...]

@@ -14,7 +14,8 @@ paper's :math:`\alpha`. ``step="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lV
 the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
 steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
 ``lr = 1`` diverges; docs/design.md, "The label norm decides whether RDFGrad works"). ``per_joint=True`` normalises each joint's gradient on its
-own (the official code's variant). A pose stops moving once
+own (the variant of the official code, hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's
+official code"). A pose stops moving once
 :math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``tol``
 (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
 ``optimizer.active(param)`` says which poses still move, so a caller can skip evaluating the others.

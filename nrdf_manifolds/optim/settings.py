@@ -46,7 +46,7 @@ class ProjectionSettings:
         rgrad: gradient variant of the manifold the poses move on (``"exact"`` or ``"prop2"``).
         lr: step scale (the paper's :math:`\\alpha`), finite and positive.
         per_joint: normalise each joint's gradient on its own (``step="rdfgrad"`` only; the
-            official code's variant).
+            variant of the official code, hynann/NRDF at e7dadbc; docs/design.md, "The paper's official code").
         tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
         stop_on_zero: a pose also stops once :math:`f_k < \\mathrm{tol}` (it is on the zero set);
             the paper's rule is the first criterion alone

@@ -170,7 +170,7 @@ def fid(positions_a: ArrayLike, positions_b: ArrayLike) -> float:
         covariances), in the squared unit of the positions; 0 for identical sets.
 
     Numerical care: :math:`\operatorname{tr}\sqrt{\Sigma_a\Sigma_b}` (what the usual
-    ``scipy.linalg.sqrtm(Sa @ Sb)`` computes, the official code's way) equals the trace of the
+    ``scipy.linalg.sqrtm(Sa @ Sb)`` computes, the way of the official code, hynann/NRDF at e7dadbc) equals the trace of the
     symmetric PSD matrix :math:`(\Sigma_a^{1/2}\Sigma_b\Sigma_a^{1/2})^{1/2}`, whose
     eigenvalues are real and non-negative. Computing it with symmetric eigendecompositions
     avoids ``sqrtm``'s complex round-off and its failure on singular products, which are the
