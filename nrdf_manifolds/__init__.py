@@ -2,7 +2,7 @@
 
 Layers, each importing only from the ones before it (``tests/test_layers.py`` holds the rule):
 ``math`` (quaternions, sphere geometry, distances) -> ``manifolds`` (geoopt / pymanopt adapters)
--> ``data`` (BVH, skeletons, pose sets) -> ``viz`` (figures) -> ``labels`` (Alg. 1 sampling,
+-> ``data`` (BVH, AMASS, skeletons, pose sets) -> ``viz`` (figures) -> ``labels`` (Alg. 1 sampling,
 nearest neighbours, training sets) -> ``model`` (the network, checkpoints, training) -> ``optim``
 (RDFGrad, the projection driver) -> ``baselines`` -> ``tasks`` (denoising, generation, IK,
 metrics) -> ``cli``. Beneath them all: ``errors``, ``checks`` and ``files``.
@@ -10,8 +10,8 @@ metrics) -> ``cli``. Beneath them all: ``errors``, ``checks`` and ``files``.
 
 from . import data, math
 from ._version import __version__
-from .data import Motion, PoseSet, Skeleton, load_bvh, write_bvh
-from .errors import BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
+from .data import Motion, PoseSet, Skeleton, load_amass, load_bvh, write_amass, write_bvh
+from .errors import AmassError, BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
 from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 from .model import NRDF, load_prior
 from .optim import ProjectionSettings, RDFGrad, project
@@ -22,6 +22,7 @@ __all__ = [
     "__version__",
     "data",
     "math",
+    "AmassError",
     "BvhError",
     "HessianUnavailableError",
     "Motion",
@@ -31,12 +32,14 @@ __all__ = [
     "PoseSet",
     "PoseSetError",
     "Skeleton",
+    "load_amass",
     "load_bvh",
     "project",
     "denoise",
     "load_prior",
     "generate",
     "solve_ik",
+    "write_amass",
     "write_bvh",
     "NRDFError",
     "PoseError",

@@ -7,7 +7,7 @@ built-in exception a Python user would expect (``ValueError`` for bad values and
 
 from __future__ import annotations
 
-__all__ = ["NRDFError", "PoseError", "PoseSetError", "HessianUnavailableError", "BvhError", "SettingError"]
+__all__ = ["NRDFError", "PoseError", "PoseSetError", "HessianUnavailableError", "BvhError", "AmassError", "SettingError"]
 
 
 class NRDFError(Exception):
@@ -32,6 +32,12 @@ class BvhError(NRDFError, ValueError):
 
     The message names the file and the 1-based line number where the problem was found.
     """
+
+
+class AmassError(NRDFError, ValueError):
+    """An AMASS clip or an SMPL-family body model file is malformed (not an ``.npz``, a missing
+    array, a wrong width, NaN), or a body model is needed and none was given. The message names
+    the file and the array."""
 
 
 class PoseSetError(NRDFError, ValueError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import math
 import os
@@ -18,7 +19,8 @@ import numpy as np
 
 __all__ = [
     "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
-    "read_npz_meta", "read_state", "read_text_bounded", "write_json",
+    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "write_json",
+    "write_npz_members",
 ]
 
 #: Largest JSON file read (a checkpoint's ``config.json`` with its history is tens of KB).
@@ -260,3 +262,78 @@ def _check_npz_sizes(path: Path, error: Type[Exception], what: str) -> None:
             f"{path}: its arrays would decompress to {total / 2**20:.0f} MiB from a {path.stat().st_size / 2**20:.1f} MiB file "
             f"(more than {limit / 2**20:.0f} MiB); not {'an' if what[:1].lower() in 'aeiou' else 'a'} {what} this library wrote"
         )
+
+
+def read_npz_members(path: Union[str, os.PathLike], error: Type[Exception], what: str) -> Dict[str, "tuple[bytes, int]"]:
+    """The raw members of an ``.npz`` file, ``{member name: (its bytes, zip compression)}`` in
+    archive order (member names are array names plus ``.npy``, as ``np.savez`` writes them), without decoding any (:func:`read_npy_member` decodes one, never unpickling).
+
+    For files of other programs (AMASS clips, body models) that may hold arrays this library does
+    not need, pickled ones included: those are kept as bytes, so a copy can carry them over
+    bit for bit. The decompressed total is bounded like :func:`read_npz` (``NPZ_FLOOR`` or
+    ``NPZ_RATIO`` times the file size), counted while reading, so a lying zip header cannot
+    get past it. A missing file, a folder, a non-regular file or one that is not a zip raises
+    ``error`` naming the file and ``what`` it should be.
+    """
+    path = Path(path)
+    article = "an" if what[:1].lower() in "aeiou" else "a"
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    if stat.S_ISDIR(info.st_mode):
+        raise error(f"{path}: is a folder, not {article} {what}")
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{path}: not a regular file")
+    left = max(NPZ_FLOOR, NPZ_RATIO * info.st_size)
+    members: Dict[str, tuple] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for item in zf.infolist():
+                with zf.open(item) as fh:
+                    data = fh.read(left + 1)
+                left -= len(data)
+                if left < 0:
+                    raise error(
+                        f"{path}: its arrays decompress to more than {max(NPZ_FLOOR, NPZ_RATIO * info.st_size) >> 20} MiB "
+                        f"from a {info.st_size / 2**20:.1f} MiB file; not {article} {what}"
+                    )
+                members[item.filename] = (data, item.compress_type)
+    except error:
+        raise
+    except Exception as exc:  # zipfile, zlib: a pickle or a truncated file named .npz lands here
+        raise error(f"{path}: not a readable {what} (.npz): {exc}") from exc
+    return members
+
+
+def read_npy_member(
+    members: Mapping[str, "tuple[bytes, int]"], name: str, path: Union[str, os.PathLike], error: Type[Exception], what: str
+) -> np.ndarray:
+    """Decode the array ``name`` of :func:`read_npz_members`'s result with ``allow_pickle=False``;
+    ``error`` names the file and the array when it is missing, holds Python objects (a pickle,
+    never loaded) or is not a readable ``.npy``."""
+    if f"{name}.npy" not in members:
+        article = "an" if what[:1].lower() in "aeiou" else "a"
+        has = sorted(m[:-4] if m.endswith(".npy") else m for m in members)
+        raise error(f"{path}: not {article} {what}, it has no array {name!r} (it has {has})")
+    try:
+        return np.lib.format.read_array(io.BytesIO(members[f"{name}.npy"][0]), allow_pickle=False)
+    except ValueError as exc:
+        if "pickle" in str(exc).lower() or "object" in str(exc).lower():
+            raise error(f"{path}: array {name!r} holds Python objects (a pickle); pickles are never loaded") from None
+        raise error(f"{path}: array {name!r} is not a readable .npy array ({exc})") from exc
+    except Exception as exc:
+        raise error(f"{path}: array {name!r} is not a readable .npy array ({exc})") from exc
+
+
+def write_npz_members(path: Union[str, os.PathLike], members: Mapping[str, "tuple[bytes, int]"]) -> Path:
+    """Write raw ``.npy`` members (as :func:`read_npz_members` returns them, each with its zip
+    compression) as an ``.npz`` atomically (:func:`atomic_path`); ``np.load`` reads it back."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+            for name, (data, compression) in members.items():
+                zf.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data, compress_type=compression)
+    return path

@@ -1,15 +1,18 @@
-"""Motion-capture data: BVH reading and writing, skeletons and forward kinematics.
+"""Motion-capture data: BVH and AMASS reading and writing, skeletons and forward kinematics.
 
 ``load_bvh`` turns a BVH file into a :class:`Motion` (local rotations as ``(w, x, y, z)``
 quaternions, root translation, the raw channels); ``write_bvh`` puts modified rotations back into
-a copy of a file; :class:`Skeleton` holds the kinematic tree and runs differentiable forward
+a copy of a file; ``load_amass`` and ``write_amass`` do the same for AMASS ``.npz`` clips
+(SMPL, SMPL-H, SMPL-X axis-angle poses; :class:`AmassMotion`, joint positions with a
+``load_body_model`` body model); :class:`Skeleton` holds the kinematic tree and runs differentiable forward
 kinematics in torch; :class:`PoseSet` stacks clips into the pose sets priors are trained on.
 """
 
-from ..errors import BvhError
+from ..errors import AmassError, BvhError
+from .amass import AmassMotion, BodyModel, load_amass, load_body_model, write_amass
 from .bvh import Motion, load_bvh, write_bvh
 from .poseset import ASSETS, PoseSet, select_joints
-from .skeleton import BODY_GROUPS, HAND_FINGERS, JointRef, Skeleton
+from .skeleton import BODY_GROUPS, HAND_FINGERS, SMPL_BODY_JOINTS, SMPL_GROUPS, JointRef, Skeleton
 
 __all__ = [
     "ASSETS",
@@ -17,10 +20,18 @@ __all__ = [
     "select_joints",
     "BODY_GROUPS",
     "HAND_FINGERS",
+    "SMPL_BODY_JOINTS",
+    "SMPL_GROUPS",
+    "AmassError",
+    "AmassMotion",
+    "BodyModel",
     "BvhError",
     "JointRef",
     "Motion",
     "Skeleton",
+    "load_amass",
+    "load_body_model",
     "load_bvh",
+    "write_amass",
     "write_bvh",
 ]

@@ -27,7 +27,7 @@ import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -64,7 +64,12 @@ class Motion:
         values: ``(F, C)`` float64 raw channel values, ``C = sum(len(c) for c in channels)``.
         header: the file's text up to the first motion line, verbatim (used by :func:`write_bvh`).
         path: the file read, if any.
+        file_format: ``"bvh"`` (class attribute); an AMASS clip
+            (:class:`~nrdf_manifolds.data.amass.AmassMotion`) says ``"amass"``, has no channels
+            and is written by :func:`~nrdf_manifolds.data.amass.write_amass`.
     """
+
+    file_format: ClassVar[str] = "bvh"
 
     skeleton: Skeleton
     quaternions: torch.Tensor
@@ -542,6 +547,11 @@ def write_bvh(
             channels.
     """
     motion = source if isinstance(source, Motion) else load_bvh(source)
+    if motion.file_format != "bvh":
+        raise BvhError(
+            f"{motion.path or 'clip'}: an {motion.file_format.upper()} clip has no BVH header or channels to write; "
+            f"write it back with write_{motion.file_format}"
+        )
     values = motion.values.copy()
     if quaternions is not None:
         _replace_rotations(motion, values, quaternions, joints)
@@ -560,7 +570,10 @@ def write_bvh(
 
 def check_rotation_channels(motion: Motion, joints: Optional[Sequence[JointRef]] = None) -> None:
     """Raise :class:`BvhError` unless each of ``joints`` (default all) has exactly three rotation
-    channels, which :func:`write_bvh` needs to write an arbitrary rotation into it."""
+    channels, which :func:`write_bvh` needs to write an arbitrary rotation into it. A clip of
+    another format (AMASS: axis-angle per joint) holds any rotation, so it always passes."""
+    if motion.file_format != "bvh":
+        return
     idx = list(range(len(motion.skeleton))) if joints is None else motion.skeleton.indices(joints)
     for j in idx:
         count = sum(name.endswith("rotation") for name in motion.channels[j])

@@ -40,8 +40,9 @@ from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
 from ..math.sphere import sphere_exp, sphere_log
+from .amass import BodyModel, load_amass, load_body_model
 from .bvh import Motion, load_bvh
-from .skeleton import Skeleton
+from .skeleton import SMPL_BODY_JOINTS, Skeleton
 
 __all__ = ["PoseSet", "ASSETS", "MAX_FPS", "load_pose_set", "resample", "read_splits", "angle_percentiles", "select_joints"]
 
@@ -425,6 +426,45 @@ class PoseSet:
         info = {"files": [p.name for p in paths], "library": f"nrdf-manifolds {__version__}"}
         info.update(provenance or {})
         out = cls.from_motions(motions, joint_names=joint_names, fps=fps, split=split, provenance=info)
+        return out.recenter() if recenter else out
+
+    @classmethod
+    def from_amass(
+        cls,
+        paths: Iterable[PathLike],
+        *,
+        body_model: Union[None, PathLike, BodyModel] = None,
+        fps: Optional[float] = None,
+        split: str = "all",
+        recenter: bool = False,
+        joint_names: Optional[Sequence[str]] = None,
+        clip_names: Optional[Sequence[str]] = None,
+        progress: bool = False,
+        provenance: Optional[Mapping[str, Any]] = None,
+    ) -> "PoseSet":
+        """Read AMASS clips (:func:`~nrdf_manifolds.data.amass.load_amass`) into a pose set of
+        the 21 SMPL body joints below the pelvis (default ``joint_names``), as the paper's priors.
+
+        Every clip is cut to the 22 body joints first, so SMPL, SMPL-H and SMPL-X clips mix.
+        ``body_model`` (an ``.npz`` path or a loaded
+        :class:`~nrdf_manifolds.data.amass.BodyModel`, of the clips' kind) gives the skeleton
+        the first clip's rest offsets, which drawing the poses needs; without one the offsets
+        are unknown and only rotations are stored. ``fps``, ``split``, ``recenter`` as
+        :meth:`from_bvh`; ``clip_names`` default the file stems.
+        """
+        paths = [Path(p) for p in paths]
+        model = body_model
+        if body_model is not None and not isinstance(body_model, BodyModel):
+            model = load_body_model(body_model)  # read once, not once per clip
+        motions = []
+        with tqdm(paths, desc="reading AMASS", unit="file", disable=not progress, leave=False) as bar:
+            for p in bar:
+                m = load_amass(p, body_model=model)
+                body = m.skeleton.select(SMPL_BODY_JOINTS)
+                motions.append(replace(m, skeleton=body, quaternions=m.quaternions[:, : len(SMPL_BODY_JOINTS)]))
+        info = {"files": [p.name for p in paths], "library": f"nrdf-manifolds {__version__}", "format": "AMASS"}
+        info.update(provenance or {})
+        out = cls.from_motions(motions, joint_names=joint_names, fps=fps, split=split, clip_names=clip_names, provenance=info)
         return out.recenter() if recenter else out
 
     # ------------------------------------------------------------------ files

@@ -5,7 +5,11 @@ Conventions
 * Joints are in topological order: ``parents[j] < j`` for every non-root joint, ``-1`` for roots.
   BVH file order satisfies this, and :meth:`Skeleton.select` keeps it.
 * ``offsets[j]`` is the rest translation of joint ``j`` in its parent's frame (BVH ``OFFSET``),
-  in the file's units (cm for the Bandai Namco body, about 10 cm per unit for the ManipNet hand).
+  in the file's units (cm for the Bandai Namco body, about 10 cm per unit for the ManipNet hand,
+  metres for SMPL). A skeleton may have *unknown* offsets, all NaN (an AMASS clip read without a
+  body model, :func:`~nrdf_manifolds.data.amass.load_amass`): everything that needs only the tree
+  works, and forward kinematics and bone lengths raise :class:`~nrdf_manifolds.errors.PoseError`
+  saying a body model is required.
 * Local rotations are unit quaternions ``(w, x, y, z)`` acting on column vectors; forward
   kinematics composes them root to leaf with the Hamilton product of
   :mod:`nrdf_manifolds.math.quaternion`:
@@ -25,7 +29,7 @@ import torch
 from ..errors import PoseError
 from ..math.quaternion import qmul, qrotate
 
-__all__ = ["Skeleton", "JointRef", "BODY_GROUPS", "HAND_FINGERS"]
+__all__ = ["Skeleton", "JointRef", "BODY_GROUPS", "HAND_FINGERS", "SMPL_GROUPS", "SMPL_BODY_JOINTS", "SMPL_BODY_PARENTS"]
 
 JointRef = Union[str, int]
 _FORMAT = "nrdf_manifolds.Skeleton"
@@ -44,7 +48,29 @@ BODY_GROUPS: Dict[str, Tuple[str, ...]] = {
 }
 # ManipNet right hand: finger joints are named FINGER_JOINT (e.g. INDEX_PIP_FE).
 HAND_FINGERS: Tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
-_ORIENTATION_JOINT = {"body": "Hips", "hand": "WRIST"}
+#: The 22 body joints of SMPL, SMPL-H and SMPL-X, in the models' order (pelvis first).
+SMPL_BODY_JOINTS: Tuple[str, ...] = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
+    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+)  # fmt: skip
+#: Their parents: the first 22 entries of SMPL's ``kintree_table[0]`` (-1 for the pelvis).
+SMPL_BODY_PARENTS: Tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+#: Joint groups of the SMPL body, as :data:`BODY_GROUPS` for the Bandai body.
+SMPL_GROUPS: Dict[str, Tuple[str, ...]] = {
+    "left_arm": ("left_collar", "left_shoulder", "left_elbow", "left_wrist"),
+    "right_arm": ("right_collar", "right_shoulder", "right_elbow", "right_wrist"),
+    "left_leg": ("left_hip", "left_knee", "left_ankle", "left_foot"),
+    "right_leg": ("right_hip", "right_knee", "right_ankle", "right_foot"),
+    "wrists": ("left_wrist", "right_wrist"),
+    "ankles": ("left_ankle", "right_ankle"),
+    "end_effectors": ("left_wrist", "right_wrist", "left_ankle", "right_ankle"),
+}
+_ORIENTATION_JOINT = {"body": "Hips", "hand": "WRIST", "smpl": "pelvis"}
+_NO_OFFSETS = (
+    "this skeleton's rest offsets are unknown (an AMASS clip read without a body model): a body model is "
+    "required for joint positions, e.g. load_amass(path, body_model='smpl_neutral.npz') or nrdf prepare --body-model"
+)
 
 
 def _as_numpy(x: Any) -> np.ndarray:
@@ -89,6 +115,10 @@ class Skeleton:
                 )
         if offsets.shape != (count, 3):
             raise ValueError(f"offsets must have shape ({count}, 3), got {offsets.shape}")
+        finite = np.isfinite(offsets)
+        if not finite.all() and (finite.any() or not np.isnan(offsets).all()):
+            # All NaN means "unknown" (see the module docstring); a partial NaN is a bug upstream.
+            raise ValueError("offsets must be finite, or all NaN for a skeleton whose rest offsets are unknown")
         ends: Dict[int, np.ndarray] = {}
         for j, off in dict(self.end_sites).items():
             j = int(j)
@@ -118,6 +148,12 @@ class Skeleton:
     def num_joints(self) -> int:
         """``J``, the number of joints."""
         return len(self.names)
+
+    @property
+    def has_offsets(self) -> bool:
+        """Whether the rest offsets are known (``False``: all NaN, an AMASS clip read without a
+        body model; forward kinematics then raises)."""
+        return bool(np.isfinite(self.offsets).all())
 
     @property
     def roots(self) -> List[int]:
@@ -192,8 +228,11 @@ class Skeleton:
     @property
     def kind(self) -> str:
         """``'hand'`` (ManipNet names: ``WRIST``, ``THUMB_*``...), ``'body'`` (Bandai names:
-        ``Hips``, ``*_L``/``*_R`` limbs) or ``'unknown'``, judged from the joint names."""
+        ``Hips``, ``*_L``/``*_R`` limbs), ``'smpl'`` (SMPL-family names: ``pelvis``,
+        ``left_hip``...; :data:`SMPL_BODY_JOINTS`) or ``'unknown'``, judged from the joint names."""
         names = set(self.names)
+        if {"pelvis", "left_hip", "right_hip"} <= names:
+            return "smpl"
         finger_prefixes = tuple(f"{f.upper()}_" for f in HAND_FINGERS)
         if "WRIST" in names or any(n.startswith(finger_prefixes) for n in names):
             return "hand"
@@ -213,9 +252,10 @@ class Skeleton:
         Unknown kinds have no groups.
         """
         kind = self.kind
-        if kind == "body":
+        if kind in ("body", "smpl"):
             present = set(self.names)
-            return {g: tuple(n for n in ns if n in present) for g, ns in BODY_GROUPS.items()}
+            table = BODY_GROUPS if kind == "body" else SMPL_GROUPS
+            return {g: tuple(n for n in ns if n in present) for g, ns in table.items()}
         if kind == "hand":
             out = {f: tuple(n for n in self.names if n.startswith(f"{f.upper()}_")) for f in HAND_FINGERS}
             out["fingertips"] = tuple(out[f][-1] for f in HAND_FINGERS if out[f])
@@ -224,8 +264,9 @@ class Skeleton:
 
     @property
     def orientation_joint(self) -> Optional[str]:
-        """The joint carrying the global orientation: ``Hips`` (body), ``WRIST`` (hand), else the
-        first root; ``None`` for a body or hand skeleton that does not contain it."""
+        """The joint carrying the global orientation: ``Hips`` (body), ``WRIST`` (hand),
+        ``pelvis`` (SMPL), else the first root; ``None`` for a body or hand skeleton that does not
+        contain it."""
         kind = self.kind
         if kind in _ORIENTATION_JOINT:
             name = _ORIENTATION_JOINT[kind]
@@ -234,10 +275,14 @@ class Skeleton:
 
     def prior_joints(self) -> List[str]:
         """Names of the joints a pose prior models: all joints except :attr:`orientation_joint`
-        and its ancestors (Bandai's fixed ``joint_Root``). 20 for the body, 16 for the hand."""
+        and its ancestors (Bandai's fixed ``joint_Root``). 20 for the body, 16 for the hand; for
+        SMPL the 21 body joints below the pelvis (as in the paper), hand, jaw and eye joints of
+        SMPL-H / SMPL-X left out."""
         orient = self.orientation_joint
         if orient is None:
             return list(self.names)
+        if self.kind == "smpl":
+            return [n for n in SMPL_BODY_JOINTS[1:] if n in self.names]
         left_out = {self.index(orient), *self.ancestors(orient)}
         return [n for j, n in enumerate(self.names) if j not in left_out]
 
@@ -255,6 +300,8 @@ class Skeleton:
             ``(J,)`` float64 array, or ``(..., J)`` of the type of ``positions``.
         """
         if positions is None:
+            if not self.has_offsets:
+                raise PoseError(_NO_OFFSETS)
             lengths = np.linalg.norm(self.offsets, axis=-1)
             lengths[self.roots] = 0.0
             return lengths
@@ -309,7 +356,8 @@ class Skeleton:
             also ``(..., J, 4)`` global rotations. Leading dimensions broadcast.
 
         Raises:
-            PoseError (a ValueError): a shape does not match, or the skeleton has several roots.
+            PoseError (a ValueError): a shape does not match, the skeleton has several roots, or
+                its offsets are unknown and none are given (a body model is required).
         """
         count = len(self)
         if not isinstance(quats, torch.Tensor) or quats.ndim < 2 or tuple(quats.shape[-2:]) != (count, 4):
@@ -322,6 +370,8 @@ class Skeleton:
                 f"forward_kinematics needs a single root, this skeleton has {len(self.roots)}: "
                 f"{[self.names[r] for r in self.roots]}"
             )
+        if offsets is None and not self.has_offsets:
+            raise PoseError(_NO_OFFSETS)
         like = {"dtype": quats.dtype, "device": quats.device}
         # torch.tensor copies: the stored offsets are a read-only array torch cannot share.
         off = torch.tensor(self.offsets, **like) if offsets is None else torch.as_tensor(offsets, **like)
@@ -373,7 +423,8 @@ class Skeleton:
             "version": _FORMAT_VERSION,
             "names": list(self.names),
             "parents": list(self.parents),
-            "offsets": self.offsets.tolist(),
+            # null for unknown offsets: JSON has no NaN.
+            "offsets": self.offsets.tolist() if self.has_offsets else None,
             "end_sites": [{"parent": j, "offset": o.tolist()} for j, o in sorted(self.end_sites.items())],
         }
 
@@ -388,6 +439,8 @@ class Skeleton:
             raise ValueError(f"unsupported skeleton format version {data.get('version')!r}")
         try:
             ends = {int(e["parent"]): e["offset"] for e in data.get("end_sites", [])}
-            return cls(tuple(data["names"]), tuple(data["parents"]), np.array(data["offsets"]), ends)
+            names = tuple(data["names"])
+            offsets = np.full((len(names), 3), np.nan) if data["offsets"] is None else np.array(data["offsets"])
+            return cls(names, tuple(data["parents"]), offsets, ends)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed skeleton description: {exc!r}") from exc

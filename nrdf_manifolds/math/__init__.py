@@ -16,6 +16,7 @@ from .distance import (
 from .mean import chordal_mean, karcher_mean
 from .quaternion import (
     canonicalize,
+    from_axis_angle,
     from_matrix,
     hemisphere_sign,
     identity,
@@ -29,6 +30,7 @@ from .quaternion import (
     qnormalize,
     qrotate,
     random_quaternion,
+    to_axis_angle,
     to_matrix,
 )
 from .sphere import (
@@ -51,6 +53,7 @@ __all__ = [
     "align",
     "canonicalize",
     "chordal_mean",
+    "from_axis_angle",
     "from_matrix",
     "geodesic",
     "hemisphere_sign",
@@ -79,6 +82,7 @@ __all__ = [
     "sphere_log",
     "uncenter",
     "sphere_retr",
+    "to_axis_angle",
     "to_matrix",
     "transport_to_identity",
     "validate_pose",

@@ -34,6 +34,8 @@ __all__ = [
     "hemisphere_sign",
     "qexp",
     "qlog",
+    "from_axis_angle",
+    "to_axis_angle",
     "qrotate",
     "to_matrix",
     "from_matrix",
@@ -215,6 +217,36 @@ def qlog(q: torch.Tensor) -> torch.Tensor:
     direction = torch.where(scale > 0, scaled / torch.linalg.vector_norm(scaled, dim=-1, keepdim=True).clamp_min(1), axis)
     out_v = torch.where(at_minus_one, torch.pi * direction, out_v)
     return torch.cat((torch.zeros_like(w), out_v), dim=-1)
+
+
+def from_axis_angle(v: torch.Tensor) -> torch.Tensor:
+    r"""Unit quaternions ``(..., 4)`` ``(w, x, y, z)`` of axis-angle vectors ``v (..., 3)``.
+
+    ``v = angle * axis`` (radians, right-handed: the rotation vector of SMPL / AMASS and of
+    ``scipy``'s ``Rotation.from_rotvec``) is the rotation :math:`q = \exp(v / 2) =
+    (\cos\tfrac{|v|}{2}, \tfrac{\sin(|v|/2)}{|v|} v)` (:func:`qexp` of ``v / 2``). Values and
+    gradients are finite and accurate at ``v = 0`` (series in :func:`cos_sinc`) and at every
+    angle. No hemisphere is chosen: ``w < 0`` when ``|v| > pi``; :func:`canonicalize` gives the
+    ``w >= 0`` representative of the same rotation.
+    """
+    if v.shape[-1] != 3:
+        raise ValueError(f"from_axis_angle expects (..., 3) axis-angle vectors, got shape {tuple(v.shape)}")
+    return qexp(v / 2)
+
+
+def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
+    r"""Axis-angle vectors ``(..., 3)`` of quaternions ``q (..., 4)`` ``(w, x, y, z)``.
+
+    The inverse of :func:`from_axis_angle` on the ``w >= 0`` hemisphere:
+    :math:`v = 2 \log(\pm q) = 2 \operatorname{atan2}(|u|, |w|)\, \operatorname{sign}(w)\, u/|u|`
+    with ``u`` the vector part, so ``|v|`` is the rotation angle in ``[0, pi]`` and ``q``, ``-q``
+    give the same vector (at exactly ``pi``, ``w = 0``, the one along ``u``). The formula depends
+    only on the direction of ``q``, so non-unit (non-zero) inputs are fine. Values and gradients
+    are finite at the identity (series in :func:`atan2_ratio`) and at half turns.
+    """
+    if q.shape[-1] != 4:
+        raise ValueError(f"to_axis_angle expects (..., 4) quaternions, got shape {tuple(q.shape)}")
+    return 2 * qlog(canonicalize(q))[..., 1:]
 
 
 def qrotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
