@@ -46,3 +46,62 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+# ---------------------------------------------------------------- AMASS-format files (synthetic)
+# No AMASS clip or SMPL model may be shipped (their licenses forbid it): the tests write files of
+# the same layout from seeded random numbers.
+AMASS_WIDTHS = {"smpl": 72, "smplh": 156, "smplx": 165}
+
+
+def write_amass_file(path, *, model="smplh", frames=12, seed=0, fps=120.0, rate_key=None, gender="female", extra=None):
+    """Write an AMASS-layout clip: seeded axis-angles (angles up to about 170 degrees), translation,
+    betas, gender; the SMPL-X layout with the copies of ``poses``' columns AMASS's SMPL-X release
+    stores. Returns the path."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    width = AMASS_WIDTHS[model]
+    axes = rng.normal(size=(frames, width // 3, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    poses = (axes * rng.uniform(0, 3.0, size=(frames, width // 3, 1))).reshape(frames, width)
+    arrays = {
+        "trans": rng.normal(size=(frames, 3)),
+        "gender": np.array(gender) if isinstance(gender, str) else gender,
+        "betas": rng.normal(size=16),
+        "poses": poses,
+    }
+    arrays[rate_key or ("mocap_frame_rate" if model == "smplx" else "mocap_framerate")] = np.array(fps)
+    if model == "smplh":
+        arrays["dmpls"] = rng.normal(size=(frames, 8))
+    if model == "smplx":
+        arrays.update(root_orient=poses[:, :3], pose_body=poses[:, 3:66], pose_jaw=poses[:, 66:69], pose_eye=poses[:, 69:75], pose_hand=poses[:, 75:])
+    arrays.update(extra or {})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
+    return path
+
+
+def write_body_model_file(path, *, model="smpl", vertices=300, betas=10, seed=0):
+    """Write a synthetic SMPL-family body model ``.npz`` (J_regressor rows sum to 1 over a few
+    vertices each, metre-sized template, small shape directions, the model's kintree_table with
+    the root's parent as 4294967295, as SMPL stores it). Returns the path."""
+    import numpy as np
+
+    from nrdf_manifolds.data.amass import SMPL_MODELS
+
+    _, names, parents = SMPL_MODELS[AMASS_WIDTHS[model]]
+    rng = np.random.default_rng(seed)
+    J = len(names)
+    template = rng.normal(scale=0.5, size=(vertices, 3))
+    regressor = np.zeros((J, vertices))
+    for j in range(J):
+        picked = rng.choice(vertices, size=6, replace=False)
+        weights = rng.uniform(0.1, 1.0, size=6)
+        regressor[j, picked] = weights / weights.sum()
+    tree = np.array([[4294967295 if p < 0 else p for p in parents], list(range(J))], dtype=np.int64)
+    np.savez(
+        path, J_regressor=regressor, v_template=template, shapedirs=rng.normal(scale=0.01, size=(vertices, 3, betas)),
+        kintree_table=tree, f=rng.integers(0, vertices, size=(10, 3)),
+    )
+    return path

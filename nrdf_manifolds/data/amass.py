@@ -336,23 +336,28 @@ def _gender(members, path: Path) -> Optional[str]:
     return item.decode("utf-8", errors="replace") if isinstance(item, bytes) else str(item)
 
 
-def is_amass_file(path: PathLike) -> bool:
-    """Whether ``path`` is a zip (``.npz``) holding a ``poses`` array: what an AMASS clip has and
-    AMASS's ``shape.npz`` / ``*_stagei.npz`` shape files and pose sets lack. Reads the zip's
-    directory only; an unreadable file counts as a clip, so that reading it reports why."""
+def _lists_poses(path: PathLike) -> Optional[bool]:
     import zipfile
 
     try:
         with zipfile.ZipFile(path) as zf:
             return "poses.npy" in zf.namelist()
     except (OSError, zipfile.BadZipFile, ValueError):
-        return True
+        return None
+
+
+def is_amass_file(path: PathLike) -> bool:
+    """Whether ``path`` is a readable zip (``.npz``) holding a ``poses`` array: what an AMASS clip
+    has and AMASS's ``shape.npz`` / ``*_stagei.npz`` shape files and pose sets lack. Reads the
+    zip's directory only."""
+    return _lists_poses(path) is True
 
 
 def find_amass_files(folder: PathLike) -> List[Path]:
-    """The AMASS clips under ``folder``, recursively, sorted: every ``*.npz`` that
-    :func:`is_amass_file` accepts (AMASS's shape-only files and pose sets are skipped)."""
-    return [p for p in sorted(Path(folder).rglob("*.npz")) if p.is_file() and is_amass_file(p)]
+    """The AMASS clips under ``folder``, recursively, sorted: every ``*.npz`` with a ``poses``
+    array (AMASS's shape-only files and pose sets are skipped), and every unreadable ``*.npz``,
+    so that reading it says what is wrong instead of the file silently going missing."""
+    return [p for p in sorted(Path(folder).rglob("*.npz")) if p.is_file() and _lists_poses(p) is not False]
 
 
 def load_amass(path: PathLike, *, body_model: Union[None, PathLike, BodyModel] = None) -> AmassMotion:

@@ -1,7 +1,8 @@
 """Pose denoising (paper Sec. 5.1, Table 1): project every pose of a clip or a pose set onto a
 prior's zero set and give the input back with those poses replaced.
 
-:func:`denoise` takes a BVH clip (:class:`~nrdf_manifolds.data.Motion`), a pose set
+:func:`denoise` takes a BVH clip (:class:`~nrdf_manifolds.data.Motion`; an AMASS clip,
+:class:`~nrdf_manifolds.data.AmassMotion`, too, for a prior of SMPL joints), a pose set
 (:class:`~nrdf_manifolds.data.PoseSet`), a tensor of poses or a path to either file, and a
 prior (a shipped name, a checkpoint folder or an :class:`~nrdf_manifolds.model.NRDF`). The
 prior's joints are taken from the input in the prior's order, projected in batches with
@@ -21,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from ..checks import check_finite
+from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
 from ..errors import NRDFError, PoseError
@@ -68,8 +70,12 @@ class Denoised:
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write :attr:`output` atomically: a clip as ``.bvh`` (a copy of the input file with the
-        prior's joints replaced), a pose set as ``.npz``. Returns the path."""
+        prior's joints replaced), an AMASS clip as ``.npz`` (:func:`~nrdf_manifolds.data.write_amass`:
+        a copy with those joints' axis-angle rewritten), a pose set as ``.npz``. Returns the path."""
         path = Path(path)
+        if isinstance(self.output, AmassMotion):
+            _check_suffix(path, ".npz", "an AMASS clip")
+            return write_amass(self.output, path)
         if isinstance(self.output, Motion):
             _check_suffix(path, ".bvh", "a BVH clip")
             return write_bvh(self.output, path)
@@ -93,8 +99,9 @@ def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
     if path.suffix.lower() == ".bvh":
         return load_bvh(path)
     if path.suffix.lower() == ".npz":
-        return PoseSet.load(path)
-    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh) or a pose set (.npz)")
+        # Both are .npz: an AMASS clip has a `poses` array, a pose set has `quaternions`.
+        return load_amass(path) if is_amass_file(path) else PoseSet.load(path)
+    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh), an AMASS clip or a pose set (.npz)")
 
 
 def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:

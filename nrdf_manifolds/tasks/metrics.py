@@ -40,7 +40,7 @@ from ..math.validation import validate_pose
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
 
 #: Centimetres per skeleton offset unit, by :attr:`Skeleton.kind` (module docstring).
-UNIT_CM: Dict[str, float] = {"body": 1.0, "hand": 10.0}
+UNIT_CM: Dict[str, float] = {"body": 1.0, "hand": 10.0, "smpl": 100.0}
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
