@@ -240,7 +240,8 @@ def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
     The inverse of :func:`from_axis_angle` on the ``w >= 0`` hemisphere:
     :math:`v = 2 \log(\pm q) = 2 \operatorname{atan2}(|u|, |w|)\, \operatorname{sign}(w)\, u/|u|`
     with ``u`` the vector part, so ``|v|`` is the rotation angle in ``[0, pi]`` and ``q``, ``-q``
-    give the same vector (at exactly ``pi``, ``w = 0``, the one along ``u``). The formula depends
+    give the same vector, except at exactly ``w = 0`` (a half turn, where ``v`` and ``-v`` are the
+    same rotation): there the one along ``u``. The formula depends
     only on the direction of ``q``, so non-unit (non-zero) inputs are fine. Values and gradients
     are finite at the identity (series in :func:`atan2_ratio`) and at half turns.
     """

@@ -210,3 +210,74 @@ def test_batched_equals_per_item(gen):
     for i in range(4):
         for j in range(6):
             torch.testing.assert_close(batched[i, j], Q.qmul(a[i, j], b[j]))
+
+
+# ---------------------------------------------------------------- axis-angle (SMPL / AMASS rotation vectors)
+def _axis_angle_closed_form(angle, axis, dtype):
+    axis = torch.tensor(axis, dtype=torch.float64)
+    axis = axis / axis.norm()
+    q = torch.cat((torch.tensor([math.cos(angle / 2)], dtype=torch.float64), math.sin(angle / 2) * axis))
+    return q.to(dtype), (angle * axis).to(dtype)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-8, 1e-4, math.pi / 2, 2.0, math.pi - 1e-6, math.pi], ids=["0", "1e-8", "1e-4", "pi/2", "2", "pi-1e-6", "pi"])
+@pytest.mark.parametrize("axis", [(1, 0, 0), (0, 0, -1), (1, 2, -3)], ids=["x", "-z", "oblique"])
+def test_axis_angle_matches_the_closed_form(angle, axis, dtype):
+    q, v = _axis_angle_closed_form(angle, axis, dtype)
+    got = Q.from_axis_angle(v)
+    assert got.dtype == dtype
+    torch.testing.assert_close(got, q, atol=1e-7 if dtype == torch.float32 else 1e-15, rtol=0)
+    back = Q.to_axis_angle(q)
+    if angle == math.pi and dtype == torch.float32:
+        # float32 cos(pi / 2) is -4e-8: the other representative, -v, of the same half turn.
+        back = back * torch.sign((back * v).sum())
+    # relative accuracy at small angles: the series keeps every digit of 1e-8
+    scale = angle if angle > 0 else 1.0
+    torch.testing.assert_close(back / scale, v / scale, atol=2e-7 if dtype == torch.float32 else 1e-12, rtol=0)
+
+
+def test_axis_angle_agrees_with_scipy_rotvec(gen):
+    v = torch.randn(500, 3, generator=gen, dtype=torch.float64) * 1.5
+    q = Q.from_axis_angle(v)
+    xyzw = Rotation.from_rotvec(v.numpy()).as_quat()
+    torch.testing.assert_close(Q.canonicalize(q), Q.canonicalize(torch.from_numpy(xyzw[:, [3, 0, 1, 2]])), atol=1e-12, rtol=0)
+    torch.testing.assert_close(Q.to_axis_angle(q), torch.from_numpy(Rotation.from_quat(xyzw).as_rotvec()), atol=1e-10, rtol=0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(unit_quaternions)
+def test_axis_angle_round_trips(q):
+    v = Q.to_axis_angle(q)
+    assert float(v.norm()) <= math.pi + 1e-12
+    torch.testing.assert_close(Q.from_axis_angle(v), Q.canonicalize(q), atol=1e-12, rtol=0)
+    if float(q[0]) != 0:  # q and -q: one rotation, one vector (at w = 0, v and -v are one half turn)
+        torch.testing.assert_close(Q.to_axis_angle(-q), v, atol=1e-12, rtol=0)
+
+
+def test_axis_angle_beyond_pi_is_the_same_rotation():
+    v = torch.tensor([0.0, 0.0, 4.0], dtype=torch.float64)  # AMASS fits do exceed pi
+    q = Q.from_axis_angle(v)
+    assert float(q[0]) < 0
+    torch.testing.assert_close(Q.to_axis_angle(q), torch.tensor([0.0, 0.0, 4.0 - 2 * math.pi], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-8, math.pi / 2, math.pi], ids=["0", "1e-8", "pi/2", "pi"])
+def test_axis_angle_gradients_are_finite(angle, dtype):
+    v = (angle * torch.tensor([0.6, 0.0, 0.8], dtype=dtype)).requires_grad_(True)
+    q = Q.from_axis_angle(v)
+    (gv,) = torch.autograd.grad(q.sum(), v)
+    assert bool(torch.isfinite(gv).all())
+    q = q.detach().requires_grad_(True)
+    (gq,) = torch.autograd.grad(Q.to_axis_angle(q).sum(), q)
+    assert bool(torch.isfinite(gq).all())
+    if angle == 0.0:  # d(to_axis_angle)/dq at the identity: 2 on the vector part
+        expected = torch.tensor([0.0, 2.0, 2.0, 2.0], dtype=dtype)
+        torch.testing.assert_close(gq, expected, atol=1e-6, rtol=0)
+        torch.testing.assert_close(gv, torch.tensor([0.5, 0.5, 0.5], dtype=dtype), atol=1e-6, rtol=0)
+
+
+def test_axis_angle_rejects_wrong_shapes():
+    with pytest.raises(ValueError, match="axis-angle"):
+        Q.from_axis_angle(torch.zeros(2, 4))
+    with pytest.raises(ValueError, match="quaternions"):
+        Q.to_axis_angle(torch.zeros(2, 3))
