@@ -13,9 +13,12 @@ import stat
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Dict, Iterable, Iterator, Mapping, Optional, Type, Union
+from typing import TYPE_CHECKING, Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
+
+if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it is used
+    import torch
 
 __all__ = [
     "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",

@@ -20,8 +20,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         help="project poses onto a prior (RDFGrad or a baseline)",
         description=(
             "Project every pose of INPUT onto the prior's zero set. A BVH input is written back as a "
-            "copy of the file with the prior's joints replaced (root motion and other joints untouched); "
-            "a pose set input is written as a pose set (--out takes the input's extension)."
+            "copy of the file with the prior's joints replaced (root motion and other joints untouched), an AMASS "
+            "clip (.npz with a 'poses' array) as a copy with those joints' axis-angle rewritten (every other array "
+            "bit for bit); a pose set input is written as a pose set (--out takes the input's extension)."
         ),
         formatter_class=HelpFormatter,
     )

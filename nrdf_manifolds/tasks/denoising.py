@@ -101,7 +101,7 @@ def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
     if path.suffix.lower() == ".npz":
         # Both are .npz: an AMASS clip has a `poses` array, a pose set has `quaternions`.
         return load_amass(path) if is_amass_file(path) else PoseSet.load(path)
-    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh), an AMASS clip or a pose set (.npz)")
+    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh) or a pose set (.npz), or an AMASS clip (.npz)")
 
 
 def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:
