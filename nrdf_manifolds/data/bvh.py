@@ -544,7 +544,8 @@ def write_bvh(
     Raises:
         ValueError: wrong shape, non-finite or zero quaternions, or (:class:`BvhError`) a replaced
             joint without exactly three rotation channels, a root without three position
-            channels.
+            channels, a clip that is not BVH (an AMASS clip: write it with
+            :func:`~nrdf_manifolds.data.amass.write_amass`).
     """
     motion = source if isinstance(source, Motion) else load_bvh(source)
     if motion.file_format != "bvh":

@@ -283,3 +283,25 @@ def test_write_amass_is_atomic_on_bad_rotations(tmp_path):
     with pytest.raises(ValueError, match="finite"):
         write_amass(motion, out, quaternions=torch.full((3, 1, 4), float("nan")), joints=["left_hip"])
     assert list(tmp_path.iterdir()) == [tmp_path / "a.npz"]
+
+
+def test_denoising_an_amass_clip_gives_an_amass_clip_back(tmp_path):
+    """The plumbing of denoise for a prior of the SMPL body joints (an untrained network: the
+    projection's quality is not the point, where its result lands is)."""
+    from nrdf_manifolds.model.nrdf import NRDF, NRDFConfig
+    from nrdf_manifolds.tasks import denoise
+
+    torch.manual_seed(0)
+    body = load_amass(write_amass_file(tmp_path / "a.npz")).skeleton.select(SMPL_BODY_JOINTS)
+    parents = tuple(p - 1 for p in body.parents[1:])  # the pelvis' children become roots (-1)
+    prior = NRDF(NRDFConfig(joint_names=tuple(PRIOR_JOINTS), parents=parents, decoder=(16,), encoder_hidden=8, encoder_out=4))
+    src = tmp_path / "a.npz"
+    out = denoise(src, prior, max_steps=3)
+    assert isinstance(out.output, AmassMotion) and out.poses.shape == (12, 21, 4)
+    saved = out.save(tmp_path / "denoised.npz")
+    with pytest.raises(Exception, match=r"\.npz"):
+        out.save(tmp_path / "denoised.bvh")
+    again = load_amass(saved)
+    assert float(joint_distance(again.quaternions[:, 1:22], out.poses).max()) < 1e-5
+    before, after = _members(src), _members(saved)
+    assert all(after[k] == before[k] for k in before if k != "poses.npy")
