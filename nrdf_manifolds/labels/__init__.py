@@ -5,8 +5,8 @@ labelled training sets built from both (Eq. 15).
 Depends on ``math`` and ``data`` only; the model layer reads what it writes.
 """
 
-from .knn import PoseIndex, exact_search
+from .knn import IndexSettings, PoseIndex, exact_search
 from .sampling import Samples, sample
 from .training_set import BuildSettings, TrainingSet, build_training_set
 
-__all__ = ["BuildSettings", "PoseIndex", "Samples", "TrainingSet", "build_training_set", "exact_search", "sample"]
+__all__ = ["BuildSettings", "IndexSettings", "PoseIndex", "Samples", "TrainingSet", "build_training_set", "exact_search", "sample"]

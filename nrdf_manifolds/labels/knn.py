@@ -34,6 +34,19 @@ speed (0.999 with 16 probes, 1.6x faster), and HNSW32 (efSearch 1000) stays at 0
 queries lie far from the data (median 0.5 rad, L2), where coarse partitions lose neighbours.
 Other FAISS factory strings can be passed for comparison.
 
+Large databases (``settings=``, :class:`IndexSettings`): the flat search costs ``N`` key
+distances per query, so beyond a few hundred thousand poses an inverted-file index pays: the
+preset ``"large"`` is ``IVF{nlist},Flat`` and ``"large-sq8"`` ``IVF{nlist},SQ8`` (keys stored in
+8 bits per dimension, a quarter of the memory), with ``nlist`` the largest power of two at most
+``4 sqrt(N)``, ``nprobe`` lists probed per query, and the coarse quantizer trained by k-means on
+a seeded sample of at most ``64 nlist`` keys (``benchmarks/scale.py`` measures them against the
+flat index and the exhaustive search up to millions of poses). The default stays ``"exact"``
+(``Flat``). Keys are computed and added in blocks of ``build_chunk`` poses, so building never
+holds more than FAISS's own storage plus one block of keys; the settings are saved with the index.
+``device="cuda"`` runs the FAISS search on a GPU when FAISS was built with GPU support (the
+``gpu`` extra); the training, the adding and the exact re-rank run on the CPU, and the results are
+those of the CPU index up to FAISS's floating-point rounding.
+
 Exactness certificate (``return_certified=True``, qqT keys, flat index): the key distance is
 :math:`F = 2\sum_j \sin^2 d_j \le 2 \sum_j d_j^2`, so every pose outside the candidate set,
 whose key distance is at least the last candidate's :math:`F_C`, has
@@ -43,9 +56,11 @@ k-th re-ranked distance is below that bound has provably received its exact k ne
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
+import re
 from pathlib import Path
 from typing import Dict, Optional, Tuple, Union
 
@@ -53,17 +68,26 @@ import faiss
 import numpy as np
 import torch
 
-from ..errors import NRDFError, PoseError
+from ..checks import check_finite
+from ..errors import NRDFError, PoseError, SettingError
 from ..files import atomic_path, read_npz
 from ..math.distance import POSE_NORMS, pose_distance
 from ..math.quaternion import outer_features
 from ..math.validation import validate_pose
 
-__all__ = ["FEATURES", "IndexFileError", "PoseIndex", "exact_search", "search_keys"]
+__all__ = [
+    "FEATURES", "INDEX_PRESETS", "FaissGpuError", "IndexFileError", "IndexSettings", "PoseIndex", "exact_search",
+    "search_keys",
+]  # fmt: skip
 
 FEATURES: Tuple[str, ...] = ("qqT", "raw")
 _FORMAT = "nrdf_manifolds.PoseIndex"
-_FORMAT_VERSION = 1
+# Version 2 adds the index settings (nlist, train_size, seed, the factory template); version 1
+# files (factory, nprobe, ef_search only) still load.
+_FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
+# The most neighbours one FAISS GPU search returns (GPU_MAX_SELECTION_K of faiss >= 1.7.3).
+_GPU_MAX_K = 2048
 # Pose pairs per block of an exact distance evaluation: every (pairs, K, 4) temporary stays near
 # 5 MB for K = 20, which bounds memory and measured fastest on 2 cores (the temporaries stay in
 # cache; 2^13-2^15 are equal, 2^17 and above several times slower).
@@ -74,6 +98,147 @@ _FEATURE_CHUNK = 1 << 16
 
 class IndexFileError(NRDFError, ValueError):
     """A saved :class:`PoseIndex` file is missing pieces, corrupted, or inconsistent."""
+
+
+class FaissGpuError(NRDFError, RuntimeError):
+    """A CUDA device was requested for the FAISS search, but the installed FAISS has no GPU
+    support (the ``faiss-cpu`` wheel) or sees no GPU."""
+
+
+def _nlist_rule(n: int) -> int:
+    """The default number of inverted lists for ``n`` keys: the largest power of two at most
+    ``4 sqrt(n)``, and at most ``n / 39`` (FAISS's minimum of 39 training keys per list), at least 1."""
+    target = max(1.0, min(4.0 * math.sqrt(n), n / 39.0))
+    return 1 << int(math.floor(math.log2(target)))
+
+
+@dataclasses.dataclass(frozen=True)
+class IndexSettings:
+    """The FAISS index behind a :class:`PoseIndex`: its type, its parameters and how it is trained.
+
+    Attributes:
+        factory: FAISS ``index_factory`` string over the keys, optionally with an ``{nlist}``
+            placeholder: ``"Flat"`` (``IndexFlatL2``: exact candidates, the default),
+            ``"IVF{nlist},Flat"``, ``"IVF{nlist},SQ8"`` (8-bit scalar-quantised keys, 1/4 of the
+            memory), ``"IVF{nlist},PQ50"``, ``"HNSW32"`` ...
+        nlist: inverted lists of an ``{nlist}`` factory; ``None``: chosen from the number of
+            poses ``N`` when the index is built (the largest power of two at most ``4 sqrt(N)``
+            and at most ``N / 39``). Only with an ``{nlist}`` factory.
+        nprobe: lists an IVF index probes per query; ``None``: 32.
+        ef_search: HNSW search breadth; raised to ``candidates`` at query time (HNSW returns at
+            most ``efSearch`` results).
+        train_size: keys the index is trained on (IVF k-means, SQ ranges, PQ codebooks), drawn
+            without replacement from the poses with ``seed``; ``None``: ``64 nlist`` for an IVF
+            index, 262,144 otherwise, at most ``N``. Indexes that need no training ignore it.
+        seed: seed of the training sample and of FAISS's k-means.
+
+    :meth:`PoseIndex.settings` returns them resolved (``nlist`` filled in) and they are saved
+    with the index. ``IndexSettings.preset(name)`` gives the named ones of :data:`INDEX_PRESETS`.
+    """
+
+    factory: str = "Flat"
+    nlist: Optional[int] = None
+    nprobe: Optional[int] = None
+    ef_search: Optional[int] = None
+    train_size: Optional[int] = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.factory, str) or not self.factory.strip():
+            raise SettingError(f"factory must be a non-empty FAISS index_factory string, got {self.factory!r}")
+        bad = set(re.findall(r"\{([^}]*)\}", self.factory)) - {"nlist"}
+        if bad:
+            raise SettingError(f"factory {self.factory!r} has placeholders {sorted(bad)}; only {{nlist}} is filled in")
+        for name in ("nlist", "nprobe", "ef_search", "train_size"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, check_finite(name, value, 1, integer=True))
+        object.__setattr__(self, "seed", check_finite("seed", self.seed, 0, integer=True))
+        if self.nlist is not None and not self.templated:
+            raise SettingError(
+                f"nlist = {self.nlist} given, but factory {self.factory!r} has no {{nlist}} placeholder "
+                "(write e.g. 'IVF{nlist},Flat', or put the number in the factory string)"
+            )
+
+    @property
+    def templated(self) -> bool:
+        """Whether :attr:`factory` has an ``{nlist}`` placeholder."""
+        return "{nlist}" in self.factory
+
+    @classmethod
+    def preset(cls, name: str) -> "IndexSettings":
+        """The preset ``name`` of :data:`INDEX_PRESETS` (``"exact"``, ``"large"``, ``"large-sq8"``)."""
+        try:
+            return INDEX_PRESETS[name]
+        except (KeyError, TypeError):
+            raise SettingError(f"unknown index preset {name!r}; expected one of {tuple(INDEX_PRESETS)}") from None
+
+    def resolve(self, n: int) -> "IndexSettings":
+        """These settings for ``n`` poses: ``nlist`` chosen if it was left to the rule."""
+        if self.templated and self.nlist is None:
+            return dataclasses.replace(self, nlist=_nlist_rule(n))
+        return self
+
+    def factory_string(self, n: int) -> str:
+        """The FAISS ``index_factory`` string for ``n`` poses (the placeholder filled in)."""
+        nlist = self.resolve(n).nlist
+        return self.factory.replace("{nlist}", str(nlist)) if self.templated else self.factory
+
+    def to_dict(self) -> Dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+#: Named index settings. ``"exact"`` (the default): the flat index, exact candidates, certifiable.
+#: ``"large"``: ``IVF{nlist},Flat``, nprobe 32, for databases of millions of poses.
+#: ``"large-sq8"``: the same with 8-bit keys, a quarter of the memory.
+#: ``benchmarks/scale.py`` measures them (docs/results/scale.md).
+INDEX_PRESETS: Dict[str, IndexSettings] = {
+    "exact": IndexSettings(),
+    "large": IndexSettings(factory="IVF{nlist},Flat", nprobe=32),
+    "large-sq8": IndexSettings(factory="IVF{nlist},SQ8", nprobe=32),
+}
+
+
+def _parse_device(device: Union[str, torch.device, None]) -> torch.device:
+    try:
+        dev = torch.device("cpu" if device is None else device)
+    except (RuntimeError, TypeError) as exc:
+        raise SettingError(f"device {device!r} is not a torch device ({exc})") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise SettingError(f"device {device!r}: the FAISS search runs on 'cpu' or 'cuda', not {dev.type!r}")
+    return dev
+
+
+def _faiss_gpus() -> int:
+    """GPUs the installed FAISS can use (0 for the faiss-cpu wheel)."""
+    if not hasattr(faiss, "StandardGpuResources") or not hasattr(faiss, "index_cpu_to_gpu"):
+        return 0
+    try:
+        return int(faiss.get_num_gpus())
+    except (AttributeError, RuntimeError):
+        return 0
+
+
+def _to_gpu(index: "faiss.Index", dev: torch.device, factory: str, nprobe: Optional[int]) -> Tuple["faiss.Index", object]:
+    """A GPU copy of ``index`` on ``dev`` and the GPU resources it needs (keep them alive)."""
+    gpus = _faiss_gpus()
+    if gpus == 0:
+        raise FaissGpuError(
+            f"device {str(dev)!r} requested, but the installed FAISS (version {faiss.__version__}) has no GPU support "
+            "or sees no GPU: install a GPU build (pip install 'nrdf-manifolds[gpu]', i.e. faiss-gpu, in place of "
+            "faiss-cpu) or use device='cpu'"
+        )
+    gpu_id = dev.index or 0
+    if gpu_id >= gpus:
+        raise FaissGpuError(f"device {str(dev)!r} requested, but FAISS sees {gpus} GPU(s)")
+    resources = faiss.StandardGpuResources()
+    try:
+        gpu_index = faiss.index_cpu_to_gpu(resources, gpu_id, index)
+    except RuntimeError as exc:
+        raise FaissGpuError(f"FAISS cannot move a {factory!r} index to the GPU ({str(exc).splitlines()[0]})") from None
+    if faiss.try_extract_index_ivf(index) is not None:
+        faiss.GpuParameterSpace().set_index_parameter(gpu_index, "nprobe", nprobe or 32)
+    return gpu_index, resources
 
 
 def _check_metric(metric: str) -> str:
@@ -207,11 +372,18 @@ class PoseIndex:
             paper's), ``"mean"`` or ``"l2"``.
         features: FAISS key, ``"qqT"`` (default, sign-invariant) or ``"raw"`` (the official
             code's); see the module docstring.
-        factory: FAISS ``index_factory`` string; ``"Flat"`` (``IndexFlatL2``, exact candidates,
-            the default chosen by measurement) or e.g. ``"IVF1024,Flat"``, ``"HNSW32"``.
-        nprobe: lists probed by an IVF index (default 32).
-        ef_search: HNSW search breadth; raised to ``candidates`` at query time (HNSW returns at
-            most ``efSearch`` results).
+        settings: the FAISS index, an :class:`IndexSettings` or the name of a preset of
+            :data:`INDEX_PRESETS`: ``"exact"`` (``Flat``, the default), ``"large"``
+            (``IVF{nlist},Flat``) or ``"large-sq8"`` (``IVF{nlist},SQ8``).
+        factory: shorthand for ``settings=IndexSettings(factory=..., nprobe=..., ef_search=...)``
+            (e.g. ``"IVF1024,Flat"``, ``"HNSW32"``); not together with ``settings``.
+        nprobe: lists probed by an IVF index (default 32); with ``factory``.
+        ef_search: HNSW search breadth; with ``factory``.
+        device: where FAISS searches: ``"cpu"`` (default) or ``"cuda"`` / ``"cuda:1"`` (needs
+            FAISS with GPU support, else :class:`FaissGpuError`). The index is trained and
+            filled on the CPU and copied to the GPU; the re-rank stays on the CPU.
+        build_chunk: poses whose keys are computed and added at a time (memory: ``build_chunk``
+            keys of ``40 K`` bytes); the index does not depend on it.
 
     The query cost is one FAISS search of ``candidates`` neighbours per query plus
     ``candidates`` exact pose distances; queries are processed in chunks, so memory is bounded by
@@ -224,21 +396,33 @@ class PoseIndex:
         *,
         metric: str = "l1",
         features: str = "qqT",
-        factory: str = "Flat",
+        settings: Union[None, str, IndexSettings] = None,
+        factory: Optional[str] = None,
         nprobe: Optional[int] = None,
         ef_search: Optional[int] = None,
+        device: Union[str, torch.device, None] = None,
+        build_chunk: int = _FEATURE_CHUNK,
     ) -> None:
-        self._setup(poses, metric, features, factory, nprobe, ef_search, None)
+        if settings is not None and (factory, nprobe, ef_search) != (None, None, None):
+            raise SettingError("give either settings or factory / nprobe / ef_search, not both")
+        if isinstance(settings, str):
+            settings = IndexSettings.preset(settings)
+        elif settings is None:
+            settings = IndexSettings(factory="Flat" if factory is None else factory, nprobe=nprobe, ef_search=ef_search)
+        elif not isinstance(settings, IndexSettings):
+            raise SettingError(f"settings must be an IndexSettings or a preset name, got {type(settings).__name__}")
+        build_chunk = check_finite("build_chunk", build_chunk, 1, integer=True)
+        self._setup(poses, metric, features, settings, None, device, build_chunk)
 
     def _setup(
         self,
         poses: torch.Tensor,
         metric: str,
         features: str,
-        factory: str,
-        nprobe: Optional[int],
-        ef_search: Optional[int],
+        settings: IndexSettings,
         faiss_index: Optional["faiss.Index"],
+        device: Union[str, torch.device, None],
+        build_chunk: int = _FEATURE_CHUNK,
     ) -> None:
         """Shared by ``__init__`` and :meth:`load` (which passes the FAISS index it read)."""
         _check_poses(poses, None, "poses")
@@ -246,25 +430,54 @@ class PoseIndex:
         if features not in FEATURES:
             raise ValueError(f"unknown features {features!r}; expected one of {FEATURES}")
         self.features = features
-        self.factory = str(factory)
-        self.nprobe = None if nprobe is None else _positive_int(nprobe, "nprobe")
-        self.ef_search = None if ef_search is None else _positive_int(ef_search, "ef_search")
+        self.device = _parse_device(device)
         self.poses = poses.detach().cpu().contiguous()
+        self._settings_ = settings.resolve(len(self.poses))
+        self.factory = self._settings_.factory_string(len(self.poses))
+        self.nprobe, self.ef_search = self._settings_.nprobe, self._settings_.ef_search
         if faiss_index is None:
-            keys = search_keys(self.poses, features).numpy()
-            try:
-                index = faiss.index_factory(keys.shape[1], self.factory, faiss.METRIC_L2)
-            except RuntimeError as exc:
-                raise ValueError(f"FAISS cannot build factory {self.factory!r}: {exc}") from None
-            if not index.is_trained:
-                index.train(keys)
-            index.add(keys)
-            faiss_index = index
+            faiss_index = self._build(build_chunk)
         self._index = faiss_index
         self._ivf = faiss.try_extract_index_ivf(self._index)
         if self._ivf is not None:
             self._ivf.nprobe = self.nprobe or 32
         self._hnsw = getattr(faiss.downcast_index(self._index), "hnsw", None)
+        self._search_index, self._gpu_resources = self._index, None
+        if self.device.type == "cuda":
+            self._search_index, self._gpu_resources = _to_gpu(self._index, self.device, self.factory, self.nprobe)
+
+    def _build(self, build_chunk: int) -> "faiss.Index":
+        """Train (on a seeded sample) and fill the FAISS index, ``build_chunk`` poses of keys at a time."""
+        N = len(self.poses)
+        dim = {"qqT": 10, "raw": 4}[self.features] * self.K
+        try:
+            index = faiss.index_factory(dim, self.factory, faiss.METRIC_L2)
+        except RuntimeError as exc:
+            raise ValueError(f"FAISS cannot build factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
+        if not index.is_trained:
+            ivf = faiss.try_extract_index_ivf(index)
+            size = self._settings_.train_size
+            if size is None:
+                size = 64 * ivf.nlist if ivf is not None else 1 << 18
+            size = min(size, N)
+            if ivf is not None:
+                if ivf.nlist > size:
+                    raise SettingError(
+                        f"factory {self.factory!r} has {ivf.nlist} lists but trains on {size} keys "
+                        f"({N} poses, train_size {self._settings_.train_size}): use fewer lists or more poses"
+                    )
+                ivf.cp.seed = self._settings_.seed
+                ivf.cp.max_points_per_centroid = max(ivf.cp.max_points_per_centroid, -(-size // ivf.nlist))
+            rows = np.random.default_rng(self._settings_.seed).choice(N, size=size, replace=False) if size < N else None
+            sample = self.poses if rows is None else self.poses[torch.from_numpy(np.sort(rows))]
+            try:
+                index.train(search_keys(sample, self.features).numpy())
+            except RuntimeError as exc:
+                raise ValueError(f"FAISS cannot train factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
+            del sample
+        for s in range(0, N, build_chunk):
+            index.add(search_keys(self.poses[s : s + build_chunk], self.features).numpy())
+        return index
 
     # ------------------------------------------------------------------ properties
     @property
@@ -276,6 +489,11 @@ class PoseIndex:
         return self.poses.shape[0]
 
     @property
+    def settings(self) -> IndexSettings:
+        """The index settings, resolved for this index (``nlist`` filled in); saved with it."""
+        return self._settings_
+
+    @property
     def is_flat(self) -> bool:
         """Whether FAISS returns the exact nearest keys (``IndexFlat``), which the certificate needs."""
         return isinstance(faiss.downcast_index(self._index), faiss.IndexFlat)
@@ -283,7 +501,7 @@ class PoseIndex:
     def __repr__(self) -> str:
         return (
             f"PoseIndex(N={len(self)}, K={self.K}, metric={self.metric!r}, features={self.features!r}, "
-            f"factory={self.factory!r})"
+            f"factory={self.factory!r}, device={str(self.device)!r})"
         )
 
     # ------------------------------------------------------------------ search
@@ -333,6 +551,8 @@ class PoseIndex:
             return (d, i, torch.ones(Q, dtype=torch.bool)) if return_certified else (d, i)
         if self._hnsw is not None:
             self._hnsw.efSearch = max(C, self.ef_search or 0)
+        if self.device.type == "cuda" and C > _GPU_MAX_K:
+            raise SettingError(f"candidates = {C} exceeds the {_GPU_MAX_K} neighbours a FAISS GPU search returns")
 
         out_d = torch.empty(Q, k, dtype=self.poses.dtype)
         out_i = torch.empty(Q, k, dtype=torch.int64)
@@ -344,7 +564,7 @@ class PoseIndex:
         rows = max(1, _PAIR_BUDGET // C)
         for qs in range(0, Q, chunk):
             q = queries[qs : qs + chunk]
-            key_d, cand = _faiss_search(self._index, search_keys(q, self.features).numpy(), C)
+            key_d, cand = _faiss_search(self._search_index, search_keys(q, self.features).numpy(), C)
             cand = torch.from_numpy(cand)
             for rs in range(0, q.shape[0], rows):
                 c = cand[rs : rs + rows]
@@ -371,15 +591,23 @@ class PoseIndex:
         return (out_d, out_i, certified) if return_certified else (out_d, out_i)
 
     # ------------------------------------------------------------------ persistence
-    def _settings(self) -> Dict[str, np.ndarray]:
+    def _file_settings(self) -> Dict[str, np.ndarray]:
+        def opt(value: Optional[int]) -> np.ndarray:
+            return np.array(-1 if value is None else value, dtype=np.int64)
+
+        st = self._settings_
         return {
             "format": np.array(_FORMAT),
             "version": np.array(_FORMAT_VERSION, dtype=np.int64),
             "metric": np.array(self.metric),
             "features": np.array(self.features),
             "factory": np.array(self.factory),
-            "nprobe": np.array(-1 if self.nprobe is None else self.nprobe, dtype=np.int64),
-            "ef_search": np.array(-1 if self.ef_search is None else self.ef_search, dtype=np.int64),
+            "nprobe": opt(st.nprobe),
+            "ef_search": opt(st.ef_search),
+            "factory_template": np.array(st.factory),
+            "nlist": opt(st.nlist),
+            "train_size": opt(st.train_size),
+            "seed": np.array(st.seed, dtype=np.int64),
         }
 
     @staticmethod
@@ -395,13 +623,14 @@ class PoseIndex:
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write the index to one ``.npz`` file (``allow_pickle=False`` readable), atomically.
 
-        It holds the poses, the settings, and the FAISS index as the bytes of
-        ``faiss.write_index`` (via ``faiss.serialize_index``), plus a SHA-256 checksum over all
-        of them, so that a reader never sees a half-written file and :meth:`load` detects
-        corruption. Returns the path.
+        It holds the poses, the metric, the features, the :class:`IndexSettings` (format
+        version 2), and the FAISS index as the bytes of ``faiss.write_index`` (via
+        ``faiss.serialize_index``; a GPU index is saved from its CPU original), plus a SHA-256
+        checksum over all of them, so that a reader never sees a half-written file and
+        :meth:`load` detects corruption. Returns the path.
         """
         path = Path(path)
-        arrays = self._settings()
+        arrays = self._file_settings()
         arrays["poses"] = self.poses.numpy()
         arrays["faiss"] = faiss.serialize_index(self._index)
         arrays["checksum"] = np.array(self._checksum(arrays))
@@ -411,13 +640,19 @@ class PoseIndex:
         return path
 
     @classmethod
-    def load(cls, path: Union[str, os.PathLike]) -> "PoseIndex":
-        """Read an index written by :meth:`save`.
+    def load(cls, path: Union[str, os.PathLike], *, device: Union[str, torch.device, None] = None) -> "PoseIndex":
+        """Read an index written by :meth:`save` (format version 2, or 1: written before the
+        index settings were saved, read with the defaults for ``nlist``, ``train_size`` and ``seed``).
+
+        Args:
+            path: the ``.npz`` file.
+            device: where FAISS searches, as for the constructor (not saved with the index).
 
         Raises:
             FileNotFoundError: no such file.
             IndexFileError: not an npz archive, missing entries, wrong format or version, a
                 checksum mismatch (corruption), or poses inconsistent with the FAISS index.
+            FaissGpuError: ``device="cuda"`` without FAISS GPU support.
         """
         path = Path(path)
         if not path.is_file():
@@ -431,10 +666,12 @@ class PoseIndex:
         arrays = read_npz(path, IndexFileError, "PoseIndex file", required)
         if str(arrays["format"]) != _FORMAT:
             raise fail(f"format {str(arrays['format'])!r} is not {_FORMAT!r}")
-        if int(arrays["version"]) != _FORMAT_VERSION:
-            raise fail(
-                f"format version {int(arrays['version'])} is not supported (expected {_FORMAT_VERSION})"
-            )
+        version = int(arrays["version"])
+        if version not in _READABLE_VERSIONS:
+            raise fail(f"format version {version} is not supported (expected one of {_READABLE_VERSIONS})")
+        v2 = ("factory_template", "nlist", "train_size", "seed")
+        if version >= 2 and not set(v2) <= set(arrays):
+            raise fail(f"a version 2 file, missing arrays {sorted(set(v2) - set(arrays))}")
         if str(arrays["checksum"]) != cls._checksum(arrays):
             raise fail("checksum mismatch: the file is corrupted or was modified")
         poses = arrays["poses"]
@@ -451,18 +688,24 @@ class PoseIndex:
                 f"the FAISS index holds {index.ntotal} keys of dimension {index.d}, but the file has "
                 f"{poses.shape[0]} poses of {poses.shape[1]} joints with {features!r} keys (dimension {dim})"
             )
-        nprobe, ef_search = int(arrays["nprobe"]), int(arrays["ef_search"])
+        def opt(name: str) -> Optional[int]:
+            value = int(arrays[name])
+            return None if value < 0 else value
+
         loaded = cls.__new__(cls)
         try:
-            loaded._setup(
-                torch.from_numpy(poses.copy()),
-                str(arrays["metric"]),
-                features,
-                str(arrays["factory"]),
-                None if nprobe < 0 else nprobe,
-                None if ef_search < 0 else ef_search,
-                index,
-            )
+            if version >= 2:
+                settings = IndexSettings(
+                    factory=str(arrays["factory_template"]), nlist=opt("nlist"), nprobe=opt("nprobe"),
+                    ef_search=opt("ef_search"), train_size=opt("train_size"), seed=int(arrays["seed"]),
+                )  # fmt: skip
+            else:
+                settings = IndexSettings(factory=str(arrays["factory"]), nprobe=opt("nprobe"), ef_search=opt("ef_search"))
+            if settings.factory_string(poses.shape[0]) != str(arrays["factory"]):
+                raise ValueError(f"factory {str(arrays['factory'])!r} does not match its settings {settings}")
+            loaded._setup(torch.from_numpy(poses.copy()), str(arrays["metric"]), features, settings, index, device)
+        except FaissGpuError:
+            raise
         except (PoseError, ValueError) as exc:
             raise fail(f"invalid contents ({exc})") from exc
         return loaded
