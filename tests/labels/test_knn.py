@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import zipfile
 from pathlib import Path
 
+import faiss
 import numpy as np
 import pytest
 from conftest import MOCAP_DATA
 import torch
 
-from nrdf_manifolds.data import load_bvh
-from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.labels.knn import IndexFileError, PoseIndex, exact_search, search_keys
+from nrdf_manifolds.data import PoseSet, load_bvh
+from nrdf_manifolds.errors import PoseError, SettingError
+from nrdf_manifolds.labels.knn import FaissGpuError, IndexFileError, IndexSettings, PoseIndex, exact_search, search_keys
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
 from nrdf_manifolds.labels.sampling import sample
 
@@ -229,3 +231,123 @@ def test_bad_input_is_named(poses, queries):
         index.query(queries, candidates=0)
     with pytest.raises(PoseError, match="queries"):
         exact_search(poses, random_quaternion(3, 19), 1)
+
+
+# ---------------------------------------------------------------------------------- large databases
+@pytest.fixture(scope="module")
+def body_slice() -> torch.Tensor:
+    """Every second pose of the shipped body training set: 12,064 real poses, (N, 20, 4) float32."""
+    return PoseSet.from_asset("body-train").quaternions[::2].float().contiguous()
+
+
+@pytest.fixture(scope="module")
+def body_queries(body_slice):
+    return sample(body_slice, 300, generator=torch.Generator().manual_seed(4)).poses  # alg1, sigma pi/4
+
+
+@pytest.fixture(scope="module")
+def body_reference(body_slice, body_queries):
+    return exact_search(body_slice, body_queries, 1, metric="l2")[0]
+
+
+def test_the_default_index_is_the_flat_one(poses):
+    index = PoseIndex(poses)
+    assert index.settings == IndexSettings() == IndexSettings.preset("exact") and index.factory == "Flat"
+    assert index.is_flat and index.device == torch.device("cpu")
+    assert PoseIndex(poses, factory="IVF8,Flat", nprobe=2).settings == IndexSettings(factory="IVF8,Flat", nprobe=2)
+
+
+def test_nlist_follows_the_size_rule():
+    sizes = {333: 8, 12064: 256, 24128: 512, 241280: 1024, 2412800: 4096}
+    assert {n: IndexSettings.preset("large").resolve(n).nlist for n in sizes} == sizes
+    assert IndexSettings.preset("large-sq8").factory_string(241280) == "IVF1024,SQ8"
+    assert IndexSettings(factory="IVF{nlist},Flat", nlist=64).factory_string(10**6) == "IVF64,Flat"
+
+
+@pytest.mark.parametrize("preset", ["large", "large-sq8"])
+def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, body_reference, preset):
+    # 12k real poses, 256 lists, 32 probed (1/8 of the keys scanned): benchmarks/scale.py measures
+    # recall@1 = 1.000 at nprobe 32 on 1000 queries for 24k, 240k and 2.4M poses; 0.99 leaves three
+    # misses of these 300 queries.
+    index = PoseIndex(body_slice, metric="l2", settings=preset)
+    assert index.settings.nlist == 256 and index.factory == IndexSettings.preset(preset).factory_string(len(body_slice))
+    assert not index.is_flat
+    d, i = index.query(body_queries)
+    assert _recall(d, body_reference) >= 0.99
+    assert (d >= body_reference - 1e-6).all()  # never nearer than the nearest pose
+    assert torch.equal(pose_distance(body_queries[:, None], body_slice[i], "l2"), d)
+    if preset == "large":  # probing every list, an IVF-Flat index proposes the flat index's candidates
+        index._ivf.nprobe = index.settings.nlist
+        assert _recall(index.query(body_queries, candidates=200)[0], body_reference) == 1.0
+
+
+def test_chunked_build_gives_the_same_index(poses):
+    for settings in ("exact", IndexSettings(factory="IVF{nlist},SQ8", nlist=4, train_size=200, seed=3)):
+        whole = PoseIndex(poses, settings=settings)
+        chunked = PoseIndex(poses, settings=settings, build_chunk=50)
+        assert np.array_equal(faiss.serialize_index(whole._index), faiss.serialize_index(chunked._index))
+    other_seed = PoseIndex(poses, settings=IndexSettings(factory="IVF{nlist},SQ8", nlist=4, train_size=200, seed=4))
+    assert not np.array_equal(faiss.serialize_index(whole._index), faiss.serialize_index(other_seed._index))
+
+
+def test_index_settings_are_saved_and_reloaded(tmp_path, poses, queries):
+    settings = IndexSettings(factory="IVF{nlist},SQ8", nprobe=3, train_size=300, seed=5)
+    index = PoseIndex(poses, metric="l2", settings=settings)
+    assert index.settings == dataclasses.replace(settings, nlist=8)
+    loaded = PoseIndex.load(index.save(tmp_path / "ivf.npz"))
+    assert loaded.settings == index.settings and loaded.factory == "IVF8,SQ8" and loaded._ivf.nprobe == 3
+    for a, b in zip(index.query(queries, k=2, candidates=40), loaded.query(queries, k=2, candidates=40)):
+        assert torch.equal(a, b)
+    # a version 1 file (written before the settings were saved) still loads
+    with np.load(tmp_path / "ivf.npz", allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files if k not in ("factory_template", "nlist", "train_size", "seed")}
+    arrays["version"] = np.array(1, dtype=np.int64)
+    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    np.savez(tmp_path / "v1.npz", **arrays)
+    old = PoseIndex.load(tmp_path / "v1.npz")
+    assert old.settings == IndexSettings(factory="IVF8,SQ8", nprobe=3) and old.factory == "IVF8,SQ8"
+    assert torch.equal(old.query(queries, candidates=40)[0], index.query(queries, candidates=40)[0])
+    arrays["version"] = np.array(2, dtype=np.int64)  # version 2 without its settings: refused by name
+    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    np.savez(tmp_path / "v2.npz", **arrays)
+    with pytest.raises(IndexFileError, match=r"version 2 file, missing arrays \['factory_template'"):
+        PoseIndex.load(tmp_path / "v2.npz")
+
+
+@pytest.mark.skipif(hasattr(faiss, "StandardGpuResources") and faiss.get_num_gpus() > 0, reason="FAISS has a GPU here")
+def test_a_cuda_request_without_gpu_faiss_errors_clearly(tmp_path, poses):
+    with pytest.raises(FaissGpuError, match=r"'cuda' requested, but the installed FAISS .* no GPU support.*faiss-gpu"):
+        PoseIndex(poses, device="cuda")
+    path = PoseIndex(poses).save(tmp_path / "index.npz")
+    with pytest.raises(FaissGpuError, match="'cuda:1' requested"):
+        PoseIndex.load(path, device="cuda:1")
+    assert issubclass(FaissGpuError, RuntimeError)
+    assert PoseIndex.load(path, device="cpu").device == torch.device("cpu")
+
+
+def test_bad_settings_are_named(poses):
+    for bad, match in [
+        (dict(nprobe=0), "nprobe must be an integer >= 1"),
+        (dict(nlist=2.5, factory="IVF{nlist},Flat"), "nlist must be an integer"),
+        (dict(train_size=-1), "train_size"),
+        (dict(seed=-1), "seed"),
+        (dict(factory=""), "factory must be a non-empty"),
+        (dict(factory="IVF{n},Flat"), r"placeholders \['n'\]"),
+        (dict(nlist=64), r"factory 'Flat' has no \{nlist\} placeholder"),
+    ]:
+        with pytest.raises(SettingError, match=match):
+            IndexSettings(**bad)
+    with pytest.raises(SettingError, match=r"unknown index preset 'huge'; expected one of \('exact', 'large', 'large-sq8'\)"):
+        PoseIndex(poses, settings="huge")
+    with pytest.raises(SettingError, match="not both"):
+        PoseIndex(poses, settings="large", nprobe=4)
+    with pytest.raises(SettingError, match="settings must be an IndexSettings"):
+        PoseIndex(poses, settings={"factory": "Flat"})
+    with pytest.raises(SettingError, match="device 'tpu'"):
+        PoseIndex(poses, device="tpu")
+    with pytest.raises(SettingError, match="build_chunk"):
+        PoseIndex(poses, build_chunk=0)
+    with pytest.raises(SettingError, match="64 lists but trains on 50 keys"):
+        PoseIndex(poses, settings=IndexSettings(factory="IVF{nlist},Flat", nlist=64, train_size=50))
+    with pytest.raises(ValueError, match="FAISS cannot build factory 'IVF8,Nonsense'"):
+        PoseIndex(poses, factory="IVF8,Nonsense")
