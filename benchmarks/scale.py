@@ -6,8 +6,8 @@ pose-like): ``--scales`` 1 10 100 give 24,128, 241,280 and 2,412,800 poses (each
 first poses of the next). Queries: ``--queries`` (1000) Alg. 1 samples (half-normal, sigma pi/4,
 the training-set builder's) around the training poses. Metric: L2 (the shipped priors' labels).
 
-Per database and index type (``PoseIndex(settings=...)``: ``"exact"`` = Flat, ``"large"`` =
-IVF-Flat, ``"large-sq8"`` = IVF-SQ8, at ``--nprobe`` probes and ``--candidates`` re-ranked
+Per database and index type (``PoseIndex(settings=...)``: ``"exact"`` = Flat, ``"large-flat"`` =
+IVF-Flat, ``"large"`` = IVF-SQ8, at ``--nprobe`` probes and ``--candidates`` re-ranked
 candidates): build time (keys, training, adding), index memory (the bytes of the serialised FAISS
 index, against the raw float32 keys, N x 200 x 4 bytes), queries/s over all queries, and recall@1
 against the exhaustive search. The exhaustive geodesic search (``exact_search``) runs on the first
@@ -32,8 +32,10 @@ committed ones are in ``benchmarks/results/``), atomically.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -61,10 +63,11 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--copy-sigma", type=float, default=0.1, help="Alg. 1 sigma of the perturbed copies")
     parser.add_argument("--queries", type=int, default=1000)
     parser.add_argument("--exact-queries", type=int, default=20, help="queries the exhaustive search is timed (and the reference checked) on")
-    parser.add_argument("--presets", nargs="+", default=["exact", "large", "large-sq8"])
+    parser.add_argument("--presets", nargs="+", default=["exact", "large-flat", "large"])
     parser.add_argument("--nprobe", type=int, nargs="+", default=[16, 32, 64], help="IVF probes measured")
     parser.add_argument("--candidates", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--reference-candidates", type=int, default=1000, help="candidates of the certified flat reference")
+    parser.add_argument("--repeats", type=int, default=2, help="timed passes over the queries per setting (the fastest counts)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch and FAISS threads")
     parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for scale.md/.json/.png (the committed ones: benchmarks/results)")
@@ -90,6 +93,14 @@ def _reference(flat: PoseIndex, queries: torch.Tensor, candidates: int) -> Dict[
     if bool((~certified).any()):
         d[~certified] = exact_search(flat.poses, queries[~certified], 1, metric=flat.metric)[0]
     return {"d": d[:, 0], "certified": float(certified.float().mean()), "seconds": time.perf_counter() - start}
+
+
+def _rss() -> int:
+    """Resident bytes of this process now (Linux; 0 elsewhere)."""
+    try:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def _index_bytes(index: PoseIndex) -> int:
@@ -124,9 +135,11 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
         exact_qps = e / (time.perf_counter() - start)
         ref = None
         for preset in args.presets:
+            rss = _rss()
             start = time.perf_counter()
             index = PoseIndex(db, metric="l2", settings=preset)
             build_s = time.perf_counter() - start
+            rss_growth = _rss() - rss
             nbytes = _index_bytes(index)
             if ref is None:
                 if not index.is_flat:
@@ -142,20 +155,23 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                 if nprobe is not None:
                     index._ivf.nprobe = nprobe
                 for c in args.candidates:
-                    t = time.perf_counter()
-                    d, _ = index.query(queries, 1, c)
-                    seconds = time.perf_counter() - t
+                    seconds = math.inf
+                    for _ in range(args.repeats):
+                        t = time.perf_counter()
+                        d, _ = index.query(queries, 1, c)
+                        seconds = min(seconds, time.perf_counter() - t)
                     recall = float(((d[:, 0] - ref["d"]) <= TOLERANCE).float().mean())
                     qps = len(queries) / seconds
                     runs.append(dict(
                         N=N, preset=preset, factory=index.factory, nprobe=nprobe, candidates=c, build_s=build_s,
-                        index_bytes=nbytes, raw_key_bytes=raw_bytes, memory_ratio=nbytes / raw_bytes,
+                        index_bytes=nbytes, raw_key_bytes=raw_bytes, memory_ratio=nbytes / raw_bytes, rss_growth_bytes=rss_growth,
                         pose_bytes=index.poses.numel() * index.poses.element_size(), recall=recall, qps=qps,
                         seconds_per_query=seconds / len(queries), speedup=qps / exact_qps,
                     ))  # fmt: skip
                     print(f"  {index.factory} nprobe {nprobe} C {c}: build {build_s:.1f} s, {nbytes / raw_bytes:.2f}x keys, "
                           f"{qps:.0f} q/s ({qps / exact_qps:.0f}x), recall {recall:.4f}", flush=True)  # fmt: skip
             del index
+            gc.collect()
     exhaustive_fit = _fit([dict(N=r["N"], seconds_per_query=1 / r["qps"]) for r in exhaustive])
     configs = sorted({(r["preset"], r["nprobe"] or 0, r["candidates"]) for r in runs})
     fits = []
@@ -196,7 +212,8 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
         f"{payload['run']['threads'].get('torch')} torch / {payload['run']['threads'].get('faiss')} FAISS threads. "
         "Recall@1 against the exhaustive search (reference: certified flat search + exhaustive search of the "
         "uncertified queries); memory: serialised FAISS index / raw float32 keys (the poses, kept for the "
-        "re-rank, add 0.4x of the keys).",
+        "re-rank, add 0.4x of the keys); RSS growth: the resident memory the build added (the index as "
+        f"allocated); q/s: the fastest of {s['repeats']} passes over the queries.",
         "",
         "| N | exhaustive q/s | reference certified | reference = exhaustive (checked queries) |",
         "|---|---|---|---|",
@@ -205,13 +222,13 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
               for n, r in ((n, dict(r, certified=r["reference_certified"])) for n, r in ex.items())]
     lines += [
         "",
-        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | recall@1 | q/s | speed-up |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | RSS growth of the build (MB) | recall@1 | q/s | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in payload["runs"]:
         lines.append(
             f"| {r['N']:,} | {r['factory']} | {r['nprobe'] or '-'} | {r['candidates']} | {r['build_s']:.1f} "
-            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x |"
+            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['rss_growth_bytes'] / 1e6:.0f} | {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x |"
         )
     top = max(ex)
     lines += [

@@ -36,8 +36,8 @@ Other FAISS factory strings can be passed for comparison.
 
 Large databases (``settings=``, :class:`IndexSettings`): the flat search costs ``N`` key
 distances per query, so beyond a few hundred thousand poses an inverted-file index pays: the
-preset ``"large"`` is ``IVF{nlist},Flat`` and ``"large-sq8"`` ``IVF{nlist},SQ8`` (keys stored in
-8 bits per dimension, a quarter of the memory), with ``nlist`` the largest power of two at most
+preset ``"large"`` is ``IVF{nlist},SQ8`` (keys stored in 8 bits per dimension, a quarter of the
+memory) and ``"large-flat"`` ``IVF{nlist},Flat``, with ``nlist`` the largest power of two at most
 ``4 sqrt(N)``, ``nprobe`` lists probed per query, and the coarse quantizer trained by k-means on
 a seeded sample of at most ``64 nlist`` keys (``benchmarks/scale.py`` measures them against the
 flat index and the exhaustive search up to millions of poses). The default stays ``"exact"``
@@ -167,7 +167,7 @@ class IndexSettings:
 
     @classmethod
     def preset(cls, name: str) -> "IndexSettings":
-        """The preset ``name`` of :data:`INDEX_PRESETS` (``"exact"``, ``"large"``, ``"large-sq8"``)."""
+        """The preset ``name`` of :data:`INDEX_PRESETS` (``"exact"``, ``"large"``, ``"large-flat"``)."""
         try:
             return INDEX_PRESETS[name]
         except (KeyError, TypeError):
@@ -189,13 +189,14 @@ class IndexSettings:
 
 
 #: Named index settings. ``"exact"`` (the default): the flat index, exact candidates, certifiable.
-#: ``"large"``: ``IVF{nlist},Flat``, nprobe 32, for databases of millions of poses.
-#: ``"large-sq8"``: the same with 8-bit keys, a quarter of the memory.
-#: ``benchmarks/scale.py`` measures them (docs/results/scale.md).
+#: ``"large"``: ``IVF{nlist},SQ8``, nprobe 32, for databases of millions of poses: keys in 8 bits
+#: (a quarter of the memory of the float32 keys), and measured as accurate as, and faster than,
+#: ``"large-flat"`` (``IVF{nlist},Flat``, nprobe 32, full-precision keys) from 24k to 2.4M poses
+#: (``benchmarks/scale.py``, docs/results/scale.md).
 INDEX_PRESETS: Dict[str, IndexSettings] = {
     "exact": IndexSettings(),
-    "large": IndexSettings(factory="IVF{nlist},Flat", nprobe=32),
-    "large-sq8": IndexSettings(factory="IVF{nlist},SQ8", nprobe=32),
+    "large": IndexSettings(factory="IVF{nlist},SQ8", nprobe=32),
+    "large-flat": IndexSettings(factory="IVF{nlist},Flat", nprobe=32),
 }
 
 
@@ -374,7 +375,7 @@ class PoseIndex:
             code's); see the module docstring.
         settings: the FAISS index, an :class:`IndexSettings` or the name of a preset of
             :data:`INDEX_PRESETS`: ``"exact"`` (``Flat``, the default), ``"large"``
-            (``IVF{nlist},Flat``) or ``"large-sq8"`` (``IVF{nlist},SQ8``).
+            (``IVF{nlist},SQ8``, for millions of poses) or ``"large-flat"`` (``IVF{nlist},Flat``).
         factory: shorthand for ``settings=IndexSettings(factory=..., nprobe=..., ef_search=...)``
             (e.g. ``"IVF1024,Flat"``, ``"HNSW32"``); not together with ``settings``.
         nprobe: lists probed by an IVF index (default 32); with ``factory``.

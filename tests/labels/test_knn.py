@@ -260,11 +260,12 @@ def test_the_default_index_is_the_flat_one(poses):
 def test_nlist_follows_the_size_rule():
     sizes = {333: 8, 12064: 256, 24128: 512, 241280: 1024, 2412800: 4096}
     assert {n: IndexSettings.preset("large").resolve(n).nlist for n in sizes} == sizes
-    assert IndexSettings.preset("large-sq8").factory_string(241280) == "IVF1024,SQ8"
+    assert IndexSettings.preset("large").factory_string(241280) == "IVF1024,SQ8"
+    assert IndexSettings.preset("large-flat").factory_string(241280) == "IVF1024,Flat"
     assert IndexSettings(factory="IVF{nlist},Flat", nlist=64).factory_string(10**6) == "IVF64,Flat"
 
 
-@pytest.mark.parametrize("preset", ["large", "large-sq8"])
+@pytest.mark.parametrize("preset", ["large", "large-flat"])
 def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, body_reference, preset):
     # 12k real poses, 256 lists, 32 probed (1/8 of the keys scanned): benchmarks/scale.py measures
     # recall@1 = 1.000 at nprobe 32 on 1000 queries for 24k, 240k and 2.4M poses; 0.99 leaves three
@@ -276,7 +277,7 @@ def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, bod
     assert _recall(d, body_reference) >= 0.99
     assert (d >= body_reference - 1e-6).all()  # never nearer than the nearest pose
     assert torch.equal(pose_distance(body_queries[:, None], body_slice[i], "l2"), d)
-    if preset == "large":  # probing every list, an IVF-Flat index proposes the flat index's candidates
+    if preset == "large-flat":  # probing every list, an IVF-Flat index proposes the flat index's candidates
         index._ivf.nprobe = index.settings.nlist
         assert _recall(index.query(body_queries, candidates=200)[0], body_reference) == 1.0
 
@@ -337,7 +338,7 @@ def test_bad_settings_are_named(poses):
     ]:
         with pytest.raises(SettingError, match=match):
             IndexSettings(**bad)
-    with pytest.raises(SettingError, match=r"unknown index preset 'huge'; expected one of \('exact', 'large', 'large-sq8'\)"):
+    with pytest.raises(SettingError, match=r"unknown index preset 'huge'; expected one of \('exact', 'large', 'large-flat'\)"):
         PoseIndex(poses, settings="huge")
     with pytest.raises(SettingError, match="not both"):
         PoseIndex(poses, settings="large", nprobe=4)
