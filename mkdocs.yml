@@ -70,6 +70,7 @@ nav:
       - results/ik.md
       - results/knn.md
       - results/prop2_vs_exact.md
+      - results/scale.md
       - results/throughput.md
       - results/train.md
       - results/train-500k.md

@@ -13,6 +13,7 @@ One script writes all of it:
   * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
+  * ``scale``: nearest neighbours for millions of poses, per FAISS index type (``benchmarks/scale.py``);
 * ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
   command and the run record (commit, library versions, threads) that produced it;
 * ``docs/cli.md``: the ``nrdf`` command's ``--help`` and every subcommand's, from the argparse parsers.
@@ -149,9 +150,29 @@ def prop2_convergence_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
+    """PoseIndex per database size and index type at ``candidates`` (``scale.json``): recall@1,
+    queries/s, speed-up, memory, and the cost exponent between the two largest databases."""
+    data = json.loads((results / "scale.json").read_text())
+    exhaustive = {r["N"]: r["qps"] for r in data["exhaustive"]}
+    fits = {(f["preset"], f["nprobe"]): f for f in data["fits"] if f["candidates"] == candidates}
+    rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | cost exponent |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for r in data["runs"]:
+        if r["candidates"] != candidates:
+            continue
+        f = fits[r["preset"], r["nprobe"]]
+        exponent = f"{f['exponent']:.2f}" if r["N"] == f["N"] and f["exponent"] is not None else ""
+        rows.append(f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
+                    f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {exponent} |")
+    ex = ", ".join(f"{q:.3g} q/s at {n:,}" for n, q in exhaustive.items())
+    rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}."]
+    return "\n".join(rows)
+
+
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
-    "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table,
+    "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
@@ -180,6 +201,7 @@ COMMANDS = {
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
     "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",
+    "scale": "python benchmarks/scale.py --out-dir benchmarks/results",
     "throughput": "python benchmarks/throughput.py --out benchmarks/results/throughput.md",
     "train": "python benchmarks/train.py --out benchmarks/results/train.md",
     "train-500k": "python benchmarks/train.py --samples 500000 --only default posendf-sampler fm-sampler wo-dq l1-labels mean-labels finetuned --out benchmarks/results/train-500k.md",

@@ -35,7 +35,6 @@ import argparse
 import gc
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -64,7 +63,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--queries", type=int, default=1000)
     parser.add_argument("--exact-queries", type=int, default=20, help="queries the exhaustive search is timed (and the reference checked) on")
     parser.add_argument("--presets", nargs="+", default=["exact", "large-flat", "large"])
-    parser.add_argument("--nprobe", type=int, nargs="+", default=[16, 32, 64], help="IVF probes measured")
+    parser.add_argument("--nprobe", type=int, nargs="+", default=[16, 32, 64, 128], help="IVF probes measured")
     parser.add_argument("--candidates", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--reference-candidates", type=int, default=1000, help="candidates of the certified flat reference")
     parser.add_argument("--repeats", type=int, default=2, help="timed passes over the queries per setting (the fastest counts)")
@@ -95,12 +94,14 @@ def _reference(flat: PoseIndex, queries: torch.Tensor, candidates: int) -> Dict[
     return {"d": d[:, 0], "certified": float(certified.float().mean()), "seconds": time.perf_counter() - start}
 
 
-def _rss() -> int:
-    """Resident bytes of this process now (Linux; 0 elsewhere)."""
+def _peak_rss() -> int:
+    """The most resident bytes this process has held so far (Linux and macOS; 0 elsewhere)."""
     try:
-        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
+        import resource
+    except ImportError:
         return 0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak if sys.platform == "darwin" else peak * 1024)
 
 
 def _index_bytes(index: PoseIndex) -> int:
@@ -135,11 +136,9 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
         exact_qps = e / (time.perf_counter() - start)
         ref = None
         for preset in args.presets:
-            rss = _rss()
             start = time.perf_counter()
             index = PoseIndex(db, metric="l2", settings=preset)
             build_s = time.perf_counter() - start
-            rss_growth = _rss() - rss
             nbytes = _index_bytes(index)
             if ref is None:
                 if not index.is_flat:
@@ -160,18 +159,22 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                         t = time.perf_counter()
                         d, _ = index.query(queries, 1, c)
                         seconds = min(seconds, time.perf_counter() - t)
-                    recall = float(((d[:, 0] - ref["d"]) <= TOLERANCE).float().mean())
+                    excess = (d[:, 0] - ref["d"]).double()
+                    recall = float((excess <= TOLERANCE).float().mean())
+                    relative = excess / ref["d"].double().clamp_min(1e-12)
                     qps = len(queries) / seconds
                     runs.append(dict(
                         N=N, preset=preset, factory=index.factory, nprobe=nprobe, candidates=c, build_s=build_s,
-                        index_bytes=nbytes, raw_key_bytes=raw_bytes, memory_ratio=nbytes / raw_bytes, rss_growth_bytes=rss_growth,
+                        index_bytes=nbytes, raw_key_bytes=raw_bytes, memory_ratio=nbytes / raw_bytes,
                         pose_bytes=index.poses.numel() * index.poses.element_size(), recall=recall, qps=qps,
                         seconds_per_query=seconds / len(queries), speedup=qps / exact_qps,
+                        mean_excess=float(excess.mean()), max_relative_excess=float(relative.max()),
                     ))  # fmt: skip
                     print(f"  {index.factory} nprobe {nprobe} C {c}: build {build_s:.1f} s, {nbytes / raw_bytes:.2f}x keys, "
                           f"{qps:.0f} q/s ({qps / exact_qps:.0f}x), recall {recall:.4f}", flush=True)  # fmt: skip
             del index
             gc.collect()
+        exhaustive[-1]["peak_rss_bytes"] = _peak_rss()
     exhaustive_fit = _fit([dict(N=r["N"], seconds_per_query=1 / r["qps"]) for r in exhaustive])
     configs = sorted({(r["preset"], r["nprobe"] or 0, r["candidates"]) for r in runs})
     fits = []
@@ -212,23 +215,24 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
         f"{payload['run']['threads'].get('torch')} torch / {payload['run']['threads'].get('faiss')} FAISS threads. "
         "Recall@1 against the exhaustive search (reference: certified flat search + exhaustive search of the "
         "uncertified queries); memory: serialised FAISS index / raw float32 keys (the poses, kept for the "
-        "re-rank, add 0.4x of the keys); RSS growth: the resident memory the build added (the index as "
-        f"allocated); q/s: the fastest of {s['repeats']} passes over the queries.",
+        "re-rank, add 0.4x of the keys); q/s: the fastest of {s['repeats']} passes over the queries; "
+        "mean excess: the mean over queries of the found distance minus the exhaustive one (rad), max rel.: "
+        "its largest ratio to the exhaustive distance.",
         "",
-        "| N | exhaustive q/s | reference certified | reference = exhaustive (checked queries) |",
-        "|---|---|---|---|",
+        "| N | exhaustive q/s | reference certified | reference = exhaustive (checked queries) | peak RSS of the run so far (GB) |",
+        "|---|---|---|---|---|",
     ]
-    lines += [f"| {n:,} | {r['qps']:.2f} | {r['certified']:.3f} | {'yes' if r['reference_matches_exhaustive'] else 'NO'} ({r['queries']}) |"
-              for n, r in ((n, dict(r, certified=r["reference_certified"])) for n, r in ex.items())]
+    lines += [f"| {n:,} | {r['qps']:.2f} | {r['reference_certified']:.3f} | {'yes' if r['reference_matches_exhaustive'] else 'NO'} "
+              f"({r['queries']}) | {r['peak_rss_bytes'] / 1e9:.1f} |" for n, r in ex.items()]
     lines += [
         "",
-        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | RSS growth of the build (MB) | recall@1 | q/s | speed-up |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | recall@1 | mean excess | max rel. | q/s | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in payload["runs"]:
         lines.append(
             f"| {r['N']:,} | {r['factory']} | {r['nprobe'] or '-'} | {r['candidates']} | {r['build_s']:.1f} "
-            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['rss_growth_bytes'] / 1e6:.0f} | {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x |"
+            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['recall']:.4f} | {r['mean_excess']:.1e} | {r['max_relative_excess']:.1e} | {r['qps']:.0f} | {r['speedup']:.0f}x |"
         )
     top = max(ex)
     lines += [
@@ -253,7 +257,7 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
     return "\n".join(lines)
 
 
-def plot(payload: Dict[str, Any], path: Path, nprobe: int = 32, candidates: int = 1000) -> bool:
+def plot(payload: Dict[str, Any], path: Path, nprobe: int = 64, candidates: int = 1000) -> bool:
     """Log-log query cost against N: the exhaustive search and each index at ``nprobe`` / ``candidates``."""
     import matplotlib
 
@@ -295,7 +299,7 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     payload = measure(args)
     payload["total_s"] = time.perf_counter() - start
     png = args.out_dir / "scale.png"
-    plot(payload, png, nprobe=32 if 32 in args.nprobe else args.nprobe[0], candidates=max(args.candidates))
+    plot(payload, png, nprobe=64 if 64 in args.nprobe else args.nprobe[0], candidates=max(args.candidates))
     table = render(payload, png.name)
     print(table)
     with atomic_path(args.out_dir / "scale.md", suffix=".md") as tmp:

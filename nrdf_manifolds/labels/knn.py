@@ -38,7 +38,7 @@ Large databases (``settings=``, :class:`IndexSettings`): the flat search costs `
 distances per query, so beyond a few hundred thousand poses an inverted-file index pays: the
 preset ``"large"`` is ``IVF{nlist},SQ8`` (keys stored in 8 bits per dimension, a quarter of the
 memory) and ``"large-flat"`` ``IVF{nlist},Flat``, with ``nlist`` the largest power of two at most
-``4 sqrt(N)``, ``nprobe`` lists probed per query, and the coarse quantizer trained by k-means on
+``4 sqrt(N)``, 64 of them probed per query, and the coarse quantizer trained by k-means on
 a seeded sample of at most ``64 nlist`` keys (``benchmarks/scale.py`` measures them against the
 flat index and the exhaustive search up to millions of poses). The default stays ``"exact"``
 (``Flat``). Keys are computed and added in blocks of ``build_chunk`` poses, so building never
@@ -189,14 +189,15 @@ class IndexSettings:
 
 
 #: Named index settings. ``"exact"`` (the default): the flat index, exact candidates, certifiable.
-#: ``"large"``: ``IVF{nlist},SQ8``, nprobe 32, for databases of millions of poses: keys in 8 bits
+#: ``"large"``: ``IVF{nlist},SQ8``, nprobe 64, for databases of millions of poses: keys in 8 bits
 #: (a quarter of the memory of the float32 keys), and measured as accurate as, and faster than,
-#: ``"large-flat"`` (``IVF{nlist},Flat``, nprobe 32, full-precision keys) from 24k to 2.4M poses
-#: (``benchmarks/scale.py``, docs/results/scale.md).
+#: ``"large-flat"`` (``IVF{nlist},Flat``, nprobe 64, full-precision keys) from 24k to 2.4M poses;
+#: 64 probes, because 32 lost recall@1 at 2.4M poses (0.997; ``benchmarks/scale.py``,
+#: docs/results/scale.md).
 INDEX_PRESETS: Dict[str, IndexSettings] = {
     "exact": IndexSettings(),
-    "large": IndexSettings(factory="IVF{nlist},SQ8", nprobe=32),
-    "large-flat": IndexSettings(factory="IVF{nlist},Flat", nprobe=32),
+    "large": IndexSettings(factory="IVF{nlist},SQ8", nprobe=64),
+    "large-flat": IndexSettings(factory="IVF{nlist},Flat", nprobe=64),
 }
 
 

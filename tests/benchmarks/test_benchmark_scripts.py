@@ -57,7 +57,7 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
     assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
-    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "throughput"):
+    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "scale", "throughput"):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
 
@@ -168,3 +168,21 @@ def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path):
     assert "| 2 |" in text and "1,200 samples" in text and out.with_suffix(".png").stat().st_size > 0
     with pytest.raises(SystemExit, match="leaves no poses"):
         _load("heldout_contents")["main"](["--held-out", "no-such-content", "--work", str(tmp_path / "w2"), "--quiet"])
+
+
+def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_path):
+    payload = _load("scale")["main"](
+        ["--asset", "body-val", "--scales", "1", "2", "--queries", "60", "--exact-queries", "5", "--nprobe", "32",
+         "--candidates", "100", "--repeats", "1", "--out-dir", str(tmp_path)]
+    )
+    assert [r["N"] for r in payload["exhaustive"]] == [payload["exhaustive"][0]["N"] * s for s in (1, 2)]
+    assert all(r["reference_matches_exhaustive"] for r in payload["exhaustive"])
+    assert {(r["preset"], r["N"]) for r in payload["runs"]} == {(p, r["N"]) for p in ("exact", "large-flat", "large") for r in payload["exhaustive"]}
+    flat = [r for r in payload["runs"] if r["preset"] == "exact"]
+    assert all(r["recall"] == 1.0 and abs(r["memory_ratio"] - 1) < 0.01 for r in flat)  # 100 candidates of exact keys
+    assert all(r["memory_ratio"] < 0.3 for r in payload["runs"] if r["preset"] == "large")  # 8-bit keys
+    assert {f["preset"] for f in payload["fits"]} == {"exact", "large-flat", "large"}
+    assert all(f["exponent"] is not None for f in payload["fits"])
+    for suffix in ("md", "json", "png"):
+        assert (tmp_path / f"scale.{suffix}").stat().st_size > 0
+    assert "| index | nprobe | candidates | exponent |" in (tmp_path / "scale.md").read_text()
