@@ -151,20 +151,32 @@ def prop2_convergence_table(results: Path = RESULTS) -> str:
 
 
 def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
-    """PoseIndex per database size and index type at ``candidates`` (``scale.json``): recall@1,
-    queries/s, speed-up, memory, and the cost exponent between the two largest databases."""
+    """PoseIndex per database size and preset at ``candidates`` and the presets' nprobe (``scale.json``):
+    recall@1, queries/s, speed-up, memory, the cost exponent between the two largest databases; then
+    recall@1 at the largest database for every nprobe measured."""
+    from nrdf_manifolds.labels.knn import INDEX_PRESETS
+
     data = json.loads((results / "scale.json").read_text())
     exhaustive = {r["N"]: r["qps"] for r in data["exhaustive"]}
     fits = {(f["preset"], f["nprobe"]): f for f in data["fits"] if f["candidates"] == candidates}
     rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | cost exponent |",
             "|---|---|---|---|---|---|---|---|---|"]
     for r in data["runs"]:
-        if r["candidates"] != candidates:
+        preset = INDEX_PRESETS.get(r["preset"])
+        if r["candidates"] != candidates or r["nprobe"] != (preset.nprobe if preset and r["nprobe"] else None):
             continue
         f = fits[r["preset"], r["nprobe"]]
         exponent = f"{f['exponent']:.2f}" if r["N"] == f["N"] and f["exponent"] is not None else ""
         rows.append(f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
                     f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {exponent} |")
+    top = max(exhaustive)
+    probes = sorted({r["nprobe"] for r in data["runs"] if r["nprobe"]})
+    ivf = [p for p in dict.fromkeys(r["preset"] for r in data["runs"] if r["nprobe"])]
+    rows += ["", f"| N = {top:,}, recall@1 / speed-up at nprobe | " + " | ".join(str(n) for n in probes) + " |",
+             "|---|" + "---|" * len(probes)]
+    by = {(r["preset"], r["nprobe"]): r for r in data["runs"] if r["N"] == top and r["candidates"] == candidates}
+    for p in ivf:
+        rows.append(f"| `{p}` | " + " | ".join(f"{by[p, n]['recall']:.4f} / {by[p, n]['speedup']:.0f}x" for n in probes) + " |")
     ex = ", ".join(f"{q:.3g} q/s at {n:,}" for n, q in exhaustive.items())
     rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}."]
     return "\n".join(rows)

@@ -264,7 +264,7 @@ def plot(payload: Dict[str, Any], path: Path, nprobe: int = 64, candidates: int 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
     ex = payload["exhaustive"]
     label = "exhaustive" + ("" if payload["exhaustive_exponent"] is None else f" (exponent {payload['exhaustive_exponent']:.2f})")
     ax.loglog([r["N"] for r in ex], [1 / r["qps"] for r in ex], "k--o", label=label)
@@ -280,7 +280,9 @@ def plot(payload: Dict[str, Any], path: Path, nprobe: int = 64, candidates: int 
             name += f", exponent {f['exponent']:.2f}"
         ax.loglog([r["N"] for r in rows], [r["seconds_per_query"] for r in rows], "o-", label=name)
         drawn = True
-    ax.set(xlabel="database poses N", ylabel="seconds per query (1 thread)", title=f"PoseIndex query cost, {candidates} candidates")
+    sizes = sorted(r["N"] for r in ex)
+    span = f"\nexponents fitted from N = {sizes[-2]:,} to {sizes[-1]:,}" if len(sizes) > 1 else ""
+    ax.set(xlabel="database poses N", ylabel="seconds per query (1 thread)", title=f"PoseIndex query cost, {candidates} candidates{span}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -267,9 +267,10 @@ def test_nlist_follows_the_size_rule():
 
 @pytest.mark.parametrize("preset", ["large", "large-flat"])
 def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, body_reference, preset):
-    # 12k real poses, 256 lists, 32 probed (1/8 of the keys scanned): benchmarks/scale.py measures
-    # recall@1 = 1.000 at nprobe 32 on 1000 queries for 24k, 240k and 2.4M poses; 0.99 leaves three
-    # misses of these 300 queries.
+    # 12k real poses, 256 lists, 64 probed (a quarter of the keys scanned): benchmarks/scale.py
+    # measures recall@1 = 1.000 / 1.000 / 0.999 with 64 probes on 1000 queries at 24k, 241k and
+    # 2.4M poses (512 to 4096 lists: smaller shares scanned than here); 0.99 leaves three misses
+    # of these 300 queries, the share that 16 probes of 4096 lists lose (0.991).
     index = PoseIndex(body_slice, metric="l2", settings=preset)
     assert index.settings.nlist == 256 and index.factory == IndexSettings.preset(preset).factory_string(len(body_slice))
     assert not index.is_flat
