@@ -214,12 +214,12 @@ def render(payload: Dict) -> str:
     return "\n".join(lines)
 
 
+@torch.no_grad()  # nothing here differentiates; and no global state left behind for the caller
 def main(argv: Optional[Sequence[str]] = None) -> Dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
         faiss.omp_set_num_threads(args.threads)
-    torch.set_grad_enabled(False)
     start = time.perf_counter()
     payload = measure(args)
     payload["total_s"] = time.perf_counter() - start

@@ -58,6 +58,7 @@ def _load_train(data_dir: Path, clips: int) -> torch.Tensor:
     return torch.cat(out)
 
 
+@torch.no_grad()  # nothing here differentiates; and no global state left behind for the caller
 def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=REPO.parent / "shared" / "data" / "bandai-1",
@@ -69,7 +70,6 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    torch.set_grad_enabled(False)
     start = time.perf_counter()
 
     data = _load_train(args.data_dir, args.clips)

@@ -292,11 +292,11 @@ def plot(payload: Dict[str, Any], path: Path, nprobe: int = 64, candidates: int 
     return drawn
 
 
+@torch.no_grad()  # nothing here differentiates; and no global state left behind for the caller
 def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     faiss.omp_set_num_threads(args.threads)
-    torch.set_grad_enabled(False)
     start = time.perf_counter()
     payload = measure(args)
     payload["total_s"] = time.perf_counter() - start

@@ -105,3 +105,14 @@ def write_body_model_file(path, *, model="smpl", vertices=300, betas=10, seed=0)
         kintree_table=tree, f=rng.integers(0, vertices, size=(10, 3)),
     )
     return path
+
+
+@pytest.fixture(autouse=True)
+def grad_mode_is_left_as_found():
+    """Fail a test (and restore the mode) that leaves autograd switched off for the tests after
+    it: a benchmark's ``torch.set_grad_enabled(False)`` run in-process once broke every later
+    training test of the slow run."""
+    yield
+    if not torch.is_grad_enabled():
+        torch.set_grad_enabled(True)
+        pytest.fail("the test left torch's grad mode disabled")
