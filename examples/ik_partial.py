@@ -47,7 +47,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     print(f"body-test pose {args.index}, setting {args.setting}: {int(visible.sum())} of {len(skeleton)} joints visible")
     for h in range(args.hypotheses):
         print(f"  hypothesis {h}: visible MPJPE {float(result.mpjpe_cm[h]):.2f} cm, hidden joints {float(hidden_err[h]):.1f} cm off the truth, "
-              f"prior f {float(result.prior_values[h]):.3f}, {int(result.iterations[h])} iterations")
+              f"prior f {float(result.prior_values[h]):.3f}, {int(result.steps[h])} steps")
     if args.png is not None:
         from nrdf_manifolds.viz import draw_poses, save_figure
 
