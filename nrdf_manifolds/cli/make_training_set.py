@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..labels.sampling import METHODS
 from ._help import HelpFormatter
-from ._paths import check_not_input, check_output_file, check_suffix
+from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
@@ -20,12 +20,14 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
             "Draw noisy poses around a pose set (Alg. 1 or a baseline sampler), find each one's "
             "nearest data pose (FAISS candidates re-ranked by the exact geodesic distance) and write "
             "them with their per-joint distances. Resumes an interrupted run; runs under "
-            "torchrun --nproc_per_node=N with the same result."
+            "torchrun --nproc_per_node=N with the same result. An --out name ending in .shards (or --sharded) "
+            "writes a folder of memory-mapped shards instead of one .npz, for sets larger than memory "
+            "(nrdf train streams it)."
         ),
         formatter_class=HelpFormatter,
     )
     p.add_argument("poseset", help="pose set (.npz) or a shipped set's name, e.g. body-train")
-    p.add_argument("--out", type=Path, required=True, help="training set to write (.npz)")
+    p.add_argument("--out", type=Path, required=True, help="training set to write: NAME.npz, or NAME.shards (a folder of shards)")
     p.add_argument(
         "--label-set", action="append", default=None,
         help="label by the nearest pose of this set instead; repeat it to label against the union of several "
@@ -39,6 +41,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
     p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
+    p.add_argument("--sharded", action="store_true", help="write the sharded layout (a folder, one shard per --chunk) whatever --out's name")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file (even one of the inputs)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -52,12 +55,16 @@ def run(args: argparse.Namespace) -> int:
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
         candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk,
     )
-    check_suffix(args.out, (".npz",), "--out", "a training set")
-    check_output_file(args.out)
+    if args.sharded or args.out.suffix.lower() == ".shards":
+        check_output_folder(args.out)
+    else:
+        check_suffix(args.out, (".npz", ".shards"), "--out", "a training set")
+        check_output_file(args.out)
     check_not_input(args.out, [args.poseset, *(args.label_set or [])], args.overwrite)
     start = time.perf_counter()
     out = build_training_set(
-        args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite
+        args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite,
+        sharded=True if args.sharded else None,
     )
     if out is not None and not args.quiet:
         print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.metric}) in {time.perf_counter() - start:.1f} s")

@@ -14,6 +14,14 @@ atomically to ``OUT.parts/``; the final ``OUT`` is written atomically when all a
 parts are removed. A parts folder that holds no part yet (a build that failed before its first
 chunk) does not block a build with other settings.
 
+Two layouts of the output. The default, one ``.npz`` (:class:`TrainingSet`), is read whole into
+memory. A name ending in ``.shards`` (or ``sharded=True``) writes a folder instead
+(:class:`ShardedTrainingSet`, :mod:`nrdf_manifolds.labels.shards`): one shard per chunk, each a
+set of plain ``.npy`` columns, with a JSON manifest holding the metadata below, the rows per shard
+and the SHA-256 of every file; written atomically (the manifest last, the folder renamed into
+place), memory-mapped on reading, so that a training run holds a few shards at a time, not the
+set. Its samples and labels are the ``.npz``'s of the same settings, row for row.
+
 A training set carries a SHA-256 over its arrays and metadata (``meta["sha256"]``) and its
 invariants are checked on load: unit quaternions, per-joint distances in ``[0, pi/2]`` that are
 the distances from each noisy pose to its nearest data pose (recomputed), indices in range.
@@ -30,7 +38,7 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -45,19 +53,24 @@ from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import uncenter
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, sample
+from .shards import Shards, epoch_batches, rank_share, write_shards
 
 if TYPE_CHECKING:
     from .knn import PoseIndex
 
 LABELS = POSE_NORMS + ("chord",)
 
-__all__ = ["LABELS", "BuildSettings", "TrainingSet", "TrainingSetError", "build_training_set", "load_pose_set"]
+__all__ = [
+    "LABELS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",
+    "load_pose_set", "load_training_set",
+]
 
 _FORMAT = "nrdf_manifolds.TrainingSet"
 _FORMAT_VERSION = 1
 _ARRAYS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
 #: Most samples and chunks a build may ask for (a chunk's bookkeeping is a file; 10**8 samples of
-#: the 20-joint body are 32 GB of poses, held in memory by the final merge).
+#: the 20-joint body are 32 GB of poses, held in memory by the final merge into one ``.npz``; the
+#: sharded layout merges one chunk at a time).
 MAX_SAMPLES = 100_000_000
 MAX_CHUNKS = 100_000
 
@@ -158,8 +171,13 @@ def build_training_set(
     label_set: Union[None, PoseSet, str, os.PathLike, Sequence[Union[PoseSet, str, os.PathLike]]] = None,
     progress: bool = True,
     overwrite: bool = False,
+    sharded: Optional[bool] = None,
 ) -> Optional[Path]:
     """Build (or resume building) a training set; see the module docstring.
+
+    ``sharded`` picks the layout of ``out``: a folder of memory-mapped shards
+    (:class:`ShardedTrainingSet`) or one ``.npz`` (:class:`TrainingSet`); ``None`` (the default)
+    takes the shards for a name ending in ``.shards``, the ``.npz`` otherwise.
 
     Samples are drawn around ``poses``; labels are distances to the nearest pose of
     ``label_set`` (default: ``poses`` themselves), or of the union of several sets when it is a
@@ -174,6 +192,8 @@ def build_training_set(
     and returns its path, the other ranks return ``None``.
     """
     out = Path(out)
+    if sharded is None:
+        sharded = is_sharded(out)
     rank, world, dist = _distributed()
     around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
     def as_set(p):
@@ -231,8 +251,8 @@ def build_training_set(
                     f"{parts} holds parts of a build with other settings or data; delete it to start over"
                 )
             # temporary files of a build killed while writing a part or the output (atomic_path's)
-            for stale in [*parts.glob(".part-*.tmp"), *out.parent.glob(f".{out.name}.*.tmp")]:
-                stale.unlink(missing_ok=True)
+            for stale in [*parts.glob(".part-*.tmp"), *out.parent.glob(f".{out.name}.*.tmp"), *out.parent.glob(f".{out.name}.*.old")]:
+                shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
         else:
             _write_json(settings_file, meta)
     if dist is not None:
@@ -249,6 +269,13 @@ def build_training_set(
     if rank != 0:
         return None
     data, centres = source.quaternions, around.quaternions
+    if sharded:
+        whole = {"clean": data.numpy(), "reference": source.reference.numpy()}
+        if around is not source:
+            whole["around"] = centres.numpy()
+        write_shards(out, _read_parts(parts, settings), arrays=whole, meta=meta, error=TrainingSetError, overwrite=True)
+        shutil.rmtree(parts)
+        return out
     merged = {k: [] for k in _ARRAYS}
     for c in range(settings.num_chunks):
         with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
@@ -265,6 +292,13 @@ def build_training_set(
         np.savez(fh, **arrays)
     shutil.rmtree(parts)
     return out
+
+
+def _read_parts(parts: Path, settings: BuildSettings) -> Iterator[Dict[str, np.ndarray]]:
+    """The labelled chunks in order, one in memory at a time (the shards of the sharded layout)."""
+    for c in range(settings.num_chunks):
+        with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
+            yield {k: part[k] for k in _ARRAYS}
 
 
 def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: BuildSettings, rank: int, world: int, progress: bool) -> None:
@@ -350,9 +384,7 @@ class TrainingSet:
         distances: ``"l2"``, ``"l1"``, ``"mean"`` of the geodesic distances, or ``"chord"``, the
         Euclidean distance of the (sign-aligned) quaternions, :math:`\sqrt{\sum_j (2\sin(d_j/2))^2}`,
         the paper's "w/o dq" ablation."""
-        if norm == "chord":
-            return torch.linalg.vector_norm(2 * torch.sin(self.joint_distances / 2), dim=-1)
-        return reduce_joint_distances(self.joint_distances, norm)
+        return _labels_of(self.joint_distances, norm)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "TrainingSet":
@@ -430,3 +462,125 @@ def _invariant_problem(t: Dict[str, torch.Tensor]) -> Optional[str]:
     if bool((sd[~torch.isnan(sd)] < 0).any()) or bool(torch.isinf(sd).any()):
         return "source_distance must be non-negative (or NaN for no source)"
     return None
+
+
+#: The row-aligned columns of a sharded training set: dtype and trailing shape (``K`` = joints).
+_COLUMNS = {"noisy": (np.float32, ("K", 4)), "nearest": (np.int64, ()), "joint_distances": (np.float32, ("K",)),
+            "source": (np.int64, ()), "source_distance": (np.float32, ())}
+
+
+def is_sharded(path: Union[str, os.PathLike]) -> bool:
+    """Whether ``path`` names a sharded training set: an existing folder, or a name ending in ``.shards``."""
+    path = Path(path)
+    return path.is_dir() or path.suffix.lower() == ".shards"
+
+
+def load_training_set(path: Union[str, os.PathLike], *, verify: bool = True) -> Union["TrainingSet", "ShardedTrainingSet"]:
+    """:meth:`ShardedTrainingSet.open` for a sharded set (:func:`is_sharded`), else :meth:`TrainingSet.load`."""
+    return ShardedTrainingSet.open(path, verify=verify) if is_sharded(path) else TrainingSet.load(path)
+
+
+class ShardedTrainingSet:
+    """A training set in the sharded layout (module docstring), read with bounded memory.
+
+    The data poses (:attr:`clean`, :attr:`reference`, :attr:`around`, as in :class:`TrainingSet`)
+    are in memory; the samples stay on disk, memory-mapped per shard, and are read by
+    :meth:`batches` (an epoch's seeded, streamed order), :meth:`subset` (given rows, as an
+    in-memory :class:`TrainingSet`) and :meth:`labels` (all labels, 4 bytes a sample).
+
+    Attributes:
+        path: the folder.
+        shards: the store (:class:`~nrdf_manifolds.labels.shards.Shards`; ``shards.rows`` the samples per shard).
+        clean, reference, around, meta: as in :class:`TrainingSet`.
+    """
+
+    def __init__(self, path: Path, shards: Shards, clean: torch.Tensor, reference: torch.Tensor, around: Optional[torch.Tensor], meta: Dict[str, Any]) -> None:
+        self.path = path
+        self.shards = shards
+        self.clean = clean
+        self.reference = reference
+        self._around = around
+        self.around = clean if around is None else around
+        self.meta = meta
+
+    def __len__(self) -> int:
+        return len(self.shards)
+
+    @property
+    def settings(self) -> BuildSettings:
+        return BuildSettings(**self.meta["settings"])
+
+    @property
+    def joint_names(self) -> List[str]:
+        return list(self.meta["poseset"]["joint_names"])
+
+    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
+        """As :meth:`TrainingSet.to_local`."""
+        return uncenter(stored, self.reference, canonical=False)
+
+    @classmethod
+    def open(cls, path: Union[str, os.PathLike], *, verify: bool = True) -> "ShardedTrainingSet":
+        """Open and validate a sharded training set (never unpickles). ``verify`` checks every
+        file's SHA-256 against the manifest (reads the set once); without it only sizes and
+        headers are checked. Raises :class:`TrainingSetError` naming an edited, missing or
+        mismatched file."""
+        path = Path(path)
+        store = Shards.open(path, error=TrainingSetError, what="sharded training set", verify=verify)
+        meta = store.meta
+        if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
+            raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
+        facts = meta.get("poseset")
+        if not (isinstance(meta.get("settings"), dict) and isinstance(facts, dict) and isinstance(facts.get("joint_names"), list)
+                and isinstance(facts.get("skeleton"), dict) and "fingerprint" in facts):
+            raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
+        try:
+            BuildSettings(**meta["settings"])
+        except (TypeError, ValueError) as exc:
+            raise TrainingSetError(f"{path}: corrupted metadata (settings: {exc})") from None
+        K = len(facts["joint_names"])
+        expected = {k: (np.dtype(dt), tuple(K if d == "K" else d for d in shape)) for k, (dt, shape) in _COLUMNS.items()}
+        if store.columns != expected:
+            raise TrainingSetError(f"{path}: columns {store.columns} should be {expected}")
+        if not {"clean", "reference"} <= set(store.array_names):
+            raise TrainingSetError(f"{path}: the clean and reference arrays are missing")
+        t = {k: torch.from_numpy(store.array(k)) for k in store.array_names}
+        if t["reference"].shape != (K, 4) or t["clean"].dim() != 3 or t["clean"].shape[1:] != (K, 4):
+            raise TrainingSetError(f"{path}: clean {tuple(t['clean'].shape)} or reference {tuple(t['reference'].shape)} is not (N, {K}, 4), ({K}, 4)")
+        if "around" in t and (t["around"].dim() != 3 or t["around"].shape[1:] != (K, 4)):
+            raise TrainingSetError(f"{path}: around should have shape (M, {K}, 4), got {tuple(t['around'].shape)}")
+        N, M = t["clean"].shape[0], t.get("around", t["clean"]).shape[0]
+        if len(store) == 0 or N == 0:
+            raise TrainingSetError(f"{path}: empty: {len(store)} samples, {N} data poses")
+        for s in range(store.num_shards):  # index ranges, the indices the training follows (8 bytes a sample)
+            near, src = store.column(s, "nearest"), store.column(s, "source")
+            if len(near) and (int(near.min()) < 0 or int(near.max()) >= N or int(src.min()) < -1 or int(src.max()) >= M):
+                raise TrainingSetError(f"{path}: shard {s}: nearest or source indices out of range")
+        return cls(path, store, t["clean"], t["reference"], t.get("around"), meta)
+
+    def labels(self, norm: str = "l2") -> torch.Tensor:
+        """``(n,)`` float32 labels of every sample under ``norm`` (:meth:`TrainingSet.labels`), computed shard by shard."""
+        out = [_labels_of(torch.from_numpy(np.array(self.shards.column(s, "joint_distances"))), norm).float()
+               for s in range(self.shards.num_shards)]
+        return torch.cat(out)
+
+    def subset(self, rows: torch.Tensor) -> "TrainingSet":
+        """The samples ``rows (m,)`` (global indices, in that order) as an in-memory :class:`TrainingSet`."""
+        got = self.shards.gather(np.asarray(rows, dtype=np.int64), list(_COLUMNS))
+        return TrainingSet(meta=self.meta, clean=self.clean, reference=self.reference, around=self._around,
+                           **{k: torch.from_numpy(v) for k, v in got.items()})
+
+    def batches(self, *, seed: int, epoch: int, batch_size: int, rank: int = 0, world: int = 1, window: int = 4,
+                drop_last: bool = False) -> Iterator[Tuple[int, Dict[str, torch.Tensor]]]:
+        """Epoch ``epoch``'s batches in their seeded order (:func:`~nrdf_manifolds.labels.shards.epoch_batches`):
+        ``(rows of the global batch, {column: this rank's rows})``, the columns as in :class:`TrainingSet`
+        (stored frame). Every sample comes once per epoch, across the ``world`` ranks (rows
+        ``rank::world`` of each global batch); memory: ``window`` shards' row indices and one batch."""
+        for ids in epoch_batches(self.shards.rows, seed=seed, epoch=epoch, batch_size=batch_size, window=window, drop_last=drop_last):
+            got = self.shards.gather(rank_share(ids, rank, world), list(_COLUMNS))
+            yield len(ids), {k: torch.from_numpy(v) for k, v in got.items()}
+
+
+def _labels_of(joint_distances: torch.Tensor, norm: str) -> torch.Tensor:
+    if norm == "chord":
+        return torch.linalg.vector_norm(2 * torch.sin(joint_distances / 2), dim=-1)
+    return reduce_joint_distances(joint_distances, norm)
