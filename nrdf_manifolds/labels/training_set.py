@@ -62,7 +62,7 @@ LABELS = POSE_NORMS + ("chord",)
 
 __all__ = [
     "LABELS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",
-    "load_pose_set", "load_training_set",
+    "joint_labels", "load_pose_set", "load_training_set",
 ]
 
 _FORMAT = "nrdf_manifolds.TrainingSet"
@@ -384,7 +384,7 @@ class TrainingSet:
         distances: ``"l2"``, ``"l1"``, ``"mean"`` of the geodesic distances, or ``"chord"``, the
         Euclidean distance of the (sign-aligned) quaternions, :math:`\sqrt{\sum_j (2\sin(d_j/2))^2}`,
         the paper's "w/o dq" ablation."""
-        return _labels_of(self.joint_distances, norm)
+        return joint_labels(self.joint_distances, norm)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "TrainingSet":
@@ -559,7 +559,7 @@ class ShardedTrainingSet:
 
     def labels(self, norm: str = "l2") -> torch.Tensor:
         """``(n,)`` float32 labels of every sample under ``norm`` (:meth:`TrainingSet.labels`), computed shard by shard."""
-        out = [_labels_of(torch.from_numpy(np.array(self.shards.column(s, "joint_distances"))), norm).float()
+        out = [joint_labels(torch.from_numpy(np.array(self.shards.column(s, "joint_distances"))), norm).float()
                for s in range(self.shards.num_shards)]
         return torch.cat(out)
 
@@ -580,7 +580,8 @@ class ShardedTrainingSet:
             yield len(ids), {k: torch.from_numpy(v) for k, v in got.items()}
 
 
-def _labels_of(joint_distances: torch.Tensor, norm: str) -> torch.Tensor:
+def joint_labels(joint_distances: torch.Tensor, norm: str) -> torch.Tensor:
+    """Labels ``(...)`` from per-joint distances ``(..., K)`` under ``norm`` (:meth:`TrainingSet.labels`)."""
     if norm == "chord":
         return torch.linalg.vector_norm(2 * torch.sin(joint_distances / 2), dim=-1)
     return reduce_joint_distances(joint_distances, norm)

@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -44,7 +44,7 @@ from ..math.sphere import geodesic, project_tangent
 from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
 from .diagnostics import gradient_agreement
 from .nrdf import MAX_WIDTH, NRDF, NRDFConfig, load_checkpoint, pose_features
-from ..labels.training_set import LABELS, TrainingSet
+from ..labels.training_set import LABELS, ShardedTrainingSet, TrainingSet, joint_labels, load_training_set
 from ..data.skeleton import Skeleton
 
 __all__ = ["DISTANCE_BINS", "EIKONAL_NORM", "TrainSettings", "TrainingError", "evaluate", "train"]
@@ -303,6 +303,12 @@ def train(
 ) -> Optional[NRDF]:
     """Train (or resume training) an NRDF; the checkpoint folder ``out`` holds the result.
 
+    ``train_set`` (and ``val_set``, ``finetune_set``) is a training set's ``.npz``, read into memory,
+    or a sharded one's folder (:class:`~nrdf_manifolds.labels.training_set.ShardedTrainingSet`),
+    streamed: each epoch reads the shards in an order fixed by ``(settings.seed, epoch)``
+    (:func:`~nrdf_manifolds.labels.shards.epoch_batches`), so memory holds a few shards' row indices
+    and one batch, not the set (plus 4 bytes a sample for the labels' median, the output scale).
+
     Returns the trained model on rank 0 (``None`` on other ranks under torchrun).
     """
     out = Path(out)
@@ -317,9 +323,9 @@ def train(
     if device == "cuda" and world > 1:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", rank)))
     dev = torch.device(device)
-    ts = TrainingSet.load(train_set)
-    vs = TrainingSet.load(val_set) if val_set else None
-    fs = TrainingSet.load(finetune_set) if finetune_set else None
+    ts = load_training_set(train_set)
+    vs = load_training_set(val_set) if val_set else None
+    fs = load_training_set(finetune_set) if finetune_set else None
     for other, name, path in ((vs, "--val", val_set), (fs, "--finetune", finetune_set)):
         if other is not None and other.joint_names != ts.joint_names:
             raise TrainingError(
@@ -405,14 +411,52 @@ class _Run:
     progress: bool
 
 
+#: One batch of a stage: (rows of the global batch, this rank's noisy poses (b, K, 4), labels (b,), nearest data poses or None).
+_Batch = Tuple[int, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]
+
+
 @dataclass
 class _Stage:
-    """One stage's samples (BVH frame), labels, nearest data poses (for the gradient terms) and epochs."""
+    """One stage's samples (BVH frame), labels, nearest data poses (for the gradient terms) and epochs, in memory."""
 
     noisy: torch.Tensor
     labels: torch.Tensor
     near: Optional[torch.Tensor]
     epochs: int
+
+    def __len__(self) -> int:
+        return int(self.noisy.shape[0])
+
+    def batches(self, epoch: int, batch_size: int, rank: int, world: int, gen: torch.Generator) -> Iterator[_Batch]:
+        """``(rows of the global batch, this rank's noisy poses, labels, nearest poses or None)``
+        per batch: a permutation drawn from ``gen``, each rank its rows ``rank::world``."""
+        perm = torch.randperm(self.noisy.shape[0], generator=gen)
+        for b in range(0, max(1, len(self) // batch_size)):
+            rows = perm[b * batch_size : (b + 1) * batch_size]
+            n, rows = rows.numel(), rows[rank::world]
+            yield n, self.noisy[rows], self.labels[rows], None if self.near is None else self.near[rows]
+
+
+@dataclass
+class _StreamStage:
+    """A stage streamed from a sharded training set: epoch ``e`` reads the shards in the order
+    fixed by ``(seed, e)`` (:meth:`ShardedTrainingSet.batches`), one batch in memory at a time."""
+
+    data: ShardedTrainingSet
+    label: str
+    use_gradient: bool
+    seed: int
+    epochs: int
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def batches(self, epoch: int, batch_size: int, rank: int, world: int, gen: torch.Generator) -> Iterator[_Batch]:
+        """As :meth:`_Stage.batches`; the order does not use ``gen``."""
+        ts = self.data
+        for n, got in ts.batches(seed=self.seed, epoch=epoch, batch_size=batch_size, rank=rank, world=world):
+            near = ts.to_local(ts.clean[got["nearest"]]) if self.use_gradient else None
+            yield n, ts.to_local(got["noisy"]), joint_labels(got["joint_distances"], self.label).float(), near
 
 
 def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress) -> Optional[NRDF]:
@@ -431,7 +475,7 @@ def _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target
     epochs = [stage for stage in stages for _ in range(stage.epochs)]
     # Full batches only (the remainder of an epoch's permutation is dropped), so every rank of a
     # torchrun job always has a share of each batch.
-    steps_per_epoch = [max(1, stage.noisy.shape[0] // settings.batch_size) for stage in epochs]
+    steps_per_epoch = [max(1, len(stage) // settings.batch_size) for stage in epochs]
     validation = _validation(vs, settings) if vs is not None else None
 
     for epoch in range(start_epoch, len(epochs)):
@@ -487,31 +531,49 @@ def _remove_stale(out: Path) -> None:
                 stale.unlink(missing_ok=True)
 
 
-def _stages(ts: TrainingSet, fs: Optional[TrainingSet], settings: TrainSettings, use_gradient: bool) -> List[_Stage]:
-    """The main stage on ``ts`` and, given ``fs`` and fine-tuning epochs, the second stage."""
-    noisy = ts.to_local(ts.noisy)
-    labels = ts.labels(settings.label).float()
-    # Each sample's nearest data pose (BVH frame), for the gradient term's exact direction.
+def _in_memory(ts: TrainingSet, settings: TrainSettings, use_gradient: bool, epochs: int) -> _Stage:
+    """A stage of ``ts``'s samples and labels in the BVH frame, with each sample's nearest data
+    pose (for the gradient term's exact direction) when ``use_gradient``."""
     near = ts.to_local(ts.clean[ts.nearest.long()]) if use_gradient else None
-    stages = [_Stage(noisy, labels, near, settings.epochs)]
+    return _Stage(ts.to_local(ts.noisy), ts.labels(settings.label).float(), near, epochs)
+
+
+def _stage(ts: Any, settings: TrainSettings, use_gradient: bool, epochs: int) -> Any:
+    """An in-memory stage of a :class:`TrainingSet`, a streamed one of a :class:`ShardedTrainingSet`."""
+    if isinstance(ts, ShardedTrainingSet):
+        return _StreamStage(ts, settings.label, use_gradient, settings.seed, epochs)
+    return _in_memory(ts, settings, use_gradient, epochs)
+
+
+def _stages(ts: Any, fs: Any, settings: TrainSettings, use_gradient: bool) -> List[Any]:
+    """The main stage on ``ts`` and, given ``fs`` and fine-tuning epochs, the second stage."""
+    main = _stage(ts, settings, use_gradient, settings.epochs)
+    stages = [main]
     if fs is not None and settings.finetune_epochs:
-        x_ft, y_ft = fs.to_local(fs.noisy), fs.labels(settings.label).float()
-        n_ft = fs.to_local(fs.clean[fs.nearest.long()]) if use_gradient else None
-        n_mix = min(int(round(settings.finetune_mix * x_ft.shape[0])), noisy.shape[0])
+        n_mix = min(int(round(settings.finetune_mix * len(fs))), len(ts))
+        if isinstance(fs, ShardedTrainingSet):
+            if n_mix:
+                raise TrainingError("--finetune-mix needs a fine-tuning set in memory (.npz), not a sharded one")
+            return stages + [_stage(fs, settings, use_gradient, settings.finetune_epochs)]
+        ft = _in_memory(fs, settings, use_gradient, settings.finetune_epochs)
         if n_mix:
             # Main-stage samples alongside the N(0, I) ones, so the second stage does not forget
             # the distances near the data (a fixed subset, drawn from the seed: resumable).
-            keep = torch.randperm(noisy.shape[0], generator=torch.Generator().manual_seed(settings.seed + 2))[:n_mix]
-            x_ft, y_ft = torch.cat((x_ft, noisy[keep])), torch.cat((y_ft, labels[keep]))
-            n_ft = torch.cat((n_ft, near[keep])) if use_gradient else None
-        stages.append(_Stage(x_ft, y_ft, n_ft, settings.finetune_epochs))
+            keep = torch.randperm(len(ts), generator=torch.Generator().manual_seed(settings.seed + 2))[:n_mix]
+            if isinstance(main, _StreamStage):  # read just those rows from the shards
+                main, keep = _in_memory(ts.subset(keep), settings, use_gradient, 0), torch.arange(n_mix)
+            ft.noisy, ft.labels = torch.cat((ft.noisy, main.noisy[keep])), torch.cat((ft.labels, main.labels[keep]))
+            ft.near = torch.cat((ft.near, main.near[keep])) if use_gradient else None
+        stages.append(ft)
     return stages
 
 
-def _validation(vs: TrainingSet, settings: TrainSettings) -> Dict[str, torch.Tensor]:
+def _validation(vs: Any, settings: TrainSettings) -> Dict[str, torch.Tensor]:
     """The fixed validation subset (noisy poses, labels, clean poses, nearest poses; BVH frame)."""
     n_val = min(settings.val_samples, len(vs))
     rows = torch.randperm(len(vs), generator=torch.Generator().manual_seed(12345))[:n_val]
+    if isinstance(vs, ShardedTrainingSet):  # read just those rows
+        vs, rows = vs.subset(rows), torch.arange(n_val)
     return {
         "noisy": vs.to_local(vs.noisy[rows]), "labels": vs.labels(settings.label)[rows].float(),
         "clean": vs.to_local(vs.around), "nearest": vs.to_local(vs.clean[vs.nearest[rows].long()]),
@@ -540,29 +602,28 @@ def _batch_loss(run: _Run, net: torch.nn.Module, xb: torch.Tensor, yb: torch.Ten
     return loss
 
 
-def _train_epoch(run: _Run, net: torch.nn.Module, stage: _Stage, clean: torch.Tensor, epoch: int, total_epochs: int,
+def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tensor, epoch: int, total_epochs: int,
                  steps_per_epoch: List[int], use_gradient: bool, history: List[Dict[str, Any]]) -> Dict[str, Any]:
     """One epoch over ``stage``'s samples; returns its record (loss, timing; no validation yet)."""
     s, model, opt, gen = run.settings, run.model, run.opt, run.gen
     model.train()
-    perm = torch.randperm(stage.noisy.shape[0], generator=gen)
+    batches = stage.batches(epoch, s.batch_size, run.rank, run.world, gen)
     step0 = sum(steps_per_epoch[:epoch])
     total_steps = sum(steps_per_epoch)
     losses = []
     started = time.perf_counter()
     bar = tqdm(range(steps_per_epoch[epoch]), desc=f"epoch {epoch + 1}/{total_epochs}", unit="batch",
                disable=not run.progress or run.rank != 0, leave=False)
-    for b in bar:
-        rows = perm[b * s.batch_size : (b + 1) * s.batch_size]
-        n_clean = int(round(rows.numel() * s.clean_fraction))
+    for b, (n_rows, xb, yb, nb) in zip(bar, batches):
+        n_clean = int(round(n_rows * s.clean_fraction))
         clean_rows = torch.randint(clean.shape[0], (n_clean,), generator=gen)
-        # Each rank takes its share of the global batch; DDP averages the gradients.
-        rows, clean_rows = rows[run.rank :: run.world], clean_rows[run.rank :: run.world]
+        # Each rank takes its share of the global batch (the stage gave it its noisy rows); DDP averages the gradients.
+        clean_rows = clean_rows[run.rank :: run.world]
         for group in opt.param_groups:
             group["lr"] = _lr_at(step0 + b, total_steps, s)
-        xb, yb, cb = stage.noisy[rows].to(run.dev), stage.labels[rows].to(run.dev), clean[clean_rows].to(run.dev)
-        nb = stage.near[rows].to(run.dev) if use_gradient else None
-        loss = _batch_loss(run, net, xb, yb, cb, nb, rows.numel())
+        xb, yb, cb = xb.to(run.dev), yb.to(run.dev), clean[clean_rows].to(run.dev)
+        nb = nb.to(run.dev) if use_gradient else None
+        loss = _batch_loss(run, net, xb, yb, cb, nb, xb.shape[0])
         if not bool(torch.isfinite(loss)):
             raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
         opt.zero_grad(set_to_none=True)
@@ -579,7 +640,7 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: _Stage, clean: torch.Te
         "stage": "finetune" if epoch >= s.epochs else "main",
         "train_loss": float(np.mean(losses)),
         "seconds": seconds,
-        "samples_per_second": stage.noisy.shape[0] * (1 + s.clean_fraction) / max(seconds, 1e-9),
+        "samples_per_second": len(stage) * (1 + s.clean_fraction) / max(seconds, 1e-9),
     }
 
 
