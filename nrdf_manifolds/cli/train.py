@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..model.training import TrainSettings
 
     d = TrainSettings()
-    p.add_argument("train_set", type=Path, help="training set (.npz, from nrdf make-training-set)")
+    p.add_argument("train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
     p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
     p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")

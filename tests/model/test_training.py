@@ -1,4 +1,4 @@
-"""Training: a small model learns real distances, resumes exactly, and trains under torchrun."""
+"""Training: a small model learns real distances, resumes exactly, trains under torchrun, and streams a sharded set."""
 
 from __future__ import annotations
 
@@ -311,3 +311,61 @@ def test_the_gradient_term_aligns_the_fields_gradient_with_the_exact_direction(s
         assert "gradient" in read_config(tmp_path / f"g{w}")["metrics"]["final"]["val"]
     assert cosine[1.0] > cosine[0.0] + 0.05, cosine
     assert unit[1.0] > unit[0.0] + 0.2, unit
+
+
+# ---------------------------------------------------------------------------- sharded (streamed) training sets
+TINY = dict(encoder_hidden=16, encoder_out=8, decoder=(32,), batch_size=128, val_samples=500)
+
+
+@pytest.fixture(scope="module")
+def sharded(tmp_path_factory):
+    root = tmp_path_factory.mktemp("stream")
+    poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
+    build_training_set(poses, root / "train.shards", BuildSettings(samples=3000, chunk=400, candidates=100), progress=False)
+    build_training_set(poses, root / "val.shards", BuildSettings(samples=600, chunk=300, candidates=100, seed=1), progress=False)
+    build_training_set(poses, root / "val.npz", BuildSettings(samples=600, chunk=300, candidates=100, seed=1), progress=False)
+    return root
+
+
+def test_training_on_a_sharded_set_lowers_the_loss_and_saves_a_loadable_checkpoint(sharded, tmp_path):
+    model = train(sharded / "train.shards", tmp_path / "m", TrainSettings(epochs=4, **TINY), val_set=sharded / "val.shards", progress=False)
+    history = read_config(tmp_path / "m")["metrics"]["history"]
+    assert len(history) == 4 and history[-1]["train_loss"] < 0.8 * history[0]["train_loss"], [h["train_loss"] for h in history]
+    vs = TrainingSet.load(sharded / "val.npz")
+    x = vs.to_local(vs.noisy)
+    with torch.no_grad():
+        assert torch.equal(NRDF.load(tmp_path / "m")(x), model(x))
+        err = (model(x) - vs.labels("l2")).abs().mean()
+    constant = (vs.labels("l2") - vs.labels("l2").median()).abs().mean()
+    assert float(err) < float(constant)
+    # the sharded validation set gives the .npz's validation poses and labels
+    from nrdf_manifolds.labels.training_set import ShardedTrainingSet
+    from nrdf_manifolds.model.training import _validation
+
+    a, b = _validation(ShardedTrainingSet.open(sharded / "val.shards"), settings := TrainSettings(**TINY)), _validation(vs, settings)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_an_interrupted_streamed_run_resumes_to_the_same_weights(sharded, tmp_path):
+    settings = TrainSettings(epochs=3, **TINY)
+    full = train(sharded / "train.shards", tmp_path / "full", settings, progress=False)
+    _train_interrupted(sharded / "train.shards", tmp_path / "part", settings, stop_after=1)
+    resumed = train(sharded / "train.shards", tmp_path / "part", settings, progress=False)
+    x = TrainingSet.load(sharded / "val.npz").noisy[:200]
+    assert torch.equal(resumed(x), full(x))
+
+
+@pytest.mark.slow
+def test_torchrun_ddp_on_a_sharded_set(sharded, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
+        "-m", "nrdf_manifolds.cli", "train", str(sharded / "train.shards"), "--out", str(out), "--epochs", "2",
+        "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "32", "--quiet",
+    ]
+    done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    config = read_config(out)
+    assert config["provenance"]["training"]["world_size"] == 2 and len(config["metrics"]["history"]) == 2
+    x = TrainingSet.load(sharded / "val.npz").noisy[:10]
+    assert torch.isfinite(NRDF.load(out)(x)).all()
