@@ -71,6 +71,7 @@ nav:
       - results/knn.md
       - results/prop2_vs_exact.md
       - results/scale.md
+      - results/stream.md
       - results/throughput.md
       - results/train.md
       - results/train-500k.md

@@ -214,6 +214,7 @@ COMMANDS = {
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
     "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",
     "scale": "python benchmarks/scale.py --out-dir benchmarks/results",
+    "stream": "python benchmarks/stream.py --out-dir benchmarks/results",
     "throughput": "python benchmarks/throughput.py --out benchmarks/results/throughput.md",
     "train": "python benchmarks/train.py --out benchmarks/results/train.md",
     "train-500k": "python benchmarks/train.py --samples 500000 --only default posendf-sampler fm-sampler wo-dq l1-labels mean-labels finetuned --out benchmarks/results/train-500k.md",

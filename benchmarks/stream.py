@@ -10,7 +10,7 @@ one core would take hours (``benchmarks/scale.py`` measures the search at that s
 
 Per size and layout, one training process (``nrdf_manifolds.model.train``, default network and
 batch 2048, ``--epochs`` epochs, no validation, ``--threads`` threads) records its peak resident
-memory (``ru_maxrss``, so the whole process: Python, torch, the model and whatever the data
+memory (``VmHWM``, so the whole process: Python, torch, the model and whatever the data
 path holds), the resident memory after importing torch and the library (the floor any run pays),
 the wall time and the epochs' samples/s (noisy and clean poses, as ``train`` reports them). A
 reader-only pass (no model) gives the rows/s of one streamed epoch.
@@ -61,7 +61,16 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
 
 
 def _peak_rss() -> int:
-    """The most resident bytes this process has held so far (Linux and macOS; 0 elsewhere)."""
+    """The most resident bytes this process has held so far: ``VmHWM`` on Linux (the high-water
+    mark of this program's own memory: ``ru_maxrss`` would count the parent's resident memory at
+    the fork too), ``ru_maxrss`` on macOS; 0 elsewhere."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     try:
         import resource
     except ImportError:

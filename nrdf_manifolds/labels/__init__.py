@@ -7,6 +7,9 @@ Depends on ``math`` and ``data`` only; the model layer reads what it writes.
 
 from .knn import IndexSettings, PoseIndex, exact_search
 from .sampling import Samples, sample
-from .training_set import BuildSettings, TrainingSet, build_training_set
+from .training_set import BuildSettings, ShardedTrainingSet, TrainingSet, build_training_set, load_training_set
 
-__all__ = ["BuildSettings", "IndexSettings", "PoseIndex", "Samples", "TrainingSet", "build_training_set", "exact_search", "sample"]
+__all__ = [
+    "BuildSettings", "IndexSettings", "PoseIndex", "Samples", "ShardedTrainingSet", "TrainingSet", "build_training_set", "exact_search",
+    "load_training_set", "sample",
+]

@@ -57,7 +57,7 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
     assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
-    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "scale", "throughput"):
+    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "scale", "stream", "throughput"):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
 
@@ -186,3 +186,15 @@ def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_
     for suffix in ("md", "json", "png"):
         assert (tmp_path / f"scale.{suffix}").stat().st_size > 0
     assert "| index | nprobe | candidates | exponent |" in (tmp_path / "scale.md").read_text()
+
+
+def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path):
+    payload = _load("stream")["main"](
+        ["--asset", "body-val", "--base", "600", "--sizes", "3000", "6000", "--shard", "1000", "--batch-size", "512",
+         "--out-dir", str(tmp_path)]
+    )
+    assert [(r["samples"], r["layout"]) for r in payload["rows"]] == [(3000, "sharded"), (3000, "npz"), (6000, "sharded"), (6000, "npz")]
+    assert all(r["peak_rss"] >= r["floor_rss"] > 0 and r["samples_per_second"] > 0 for r in payload["rows"])
+    assert payload["fit"]["sharded"]["peak_rss_at_10M"] > 0 and payload["target"]["met_by_extrapolation"] in (True, False)
+    assert "| layout | bytes per sample |" in (tmp_path / "stream.md").read_text()
+    json.loads((tmp_path / "stream.json").read_text())
