@@ -14,6 +14,7 @@ One script writes all of it:
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
   * ``scale``: nearest neighbours for millions of poses, per FAISS index type (``benchmarks/scale.py``);
+  * ``stream``: training streamed from a sharded set against the in-memory ``.npz`` (``benchmarks/stream.py``);
 * ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
   command and the run record (commit, library versions, threads) that produced it;
 * ``docs/cli.md``: the ``nrdf`` command's ``--help`` and every subcommand's, from the argparse parsers.
@@ -182,9 +183,32 @@ def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
     return "\n".join(rows)
 
 
+def stream_table(results: Path = RESULTS) -> str:
+    """Streamed (sharded) against in-memory (.npz) training (``stream.json``): peak RSS and
+    samples/s per set size, and the peak RSS extrapolated to 10M samples."""
+    data = json.loads((results / "stream.json").read_text())
+    mib = 2**20
+    rows = ["| samples | layout | on disk (MiB) | peak RSS (MiB) | samples/s | reader alone (rows/s) |", "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        reader = f"{r['reader_rows_per_second']:,.0f}" if "reader_rows_per_second" in r else "-"
+        rows.append(f"| {r['samples']:,} | {'sharded (streamed)' if r['layout'] == 'sharded' else '.npz (in memory)'} | {r['disk_bytes'] / mib:.0f} "
+                    f"| {r['peak_rss'] / mib:.0f} | {r['samples_per_second']:,.0f} | {reader} |")
+    floor = min(r["floor_rss"] for r in data["rows"])
+    rows += ["", "| layout | peak RSS per sample (bytes, fitted) | peak RSS at 10M samples (MiB, extrapolated) |", "|---|---|---|"]
+    for layout, f in data["fit"].items():
+        if f:
+            rows.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['peak_rss_at_10M'] / mib:,.0f} |")
+    s = data["settings"]
+    rows += ["", f"{data['base']['samples']:,} real labelled samples repeated to each size; default network, batch {s['batch_size']}, "
+             f"{s['threads']} thread(s), {s['epochs']} epoch(s); the training process's peak RSS (VmHWM), of which {floor / mib:.0f} MiB "
+             "after importing torch and the library."]
+    return "\n".join(rows)
+
+
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
+    "stream": stream_table,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)

@@ -369,3 +369,17 @@ def test_torchrun_ddp_on_a_sharded_set(sharded, tmp_path):
     assert config["provenance"]["training"]["world_size"] == 2 and len(config["metrics"]["history"]) == 2
     x = TrainingSet.load(sharded / "val.npz").noisy[:10]
     assert torch.isfinite(NRDF.load(out)(x)).all()
+
+
+def test_fine_tuning_after_a_streamed_stage_mixes_rows_read_from_the_shards(sharded, tmp_path):
+    poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
+    build_training_set(poses, tmp_path / "gauss.npz", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False)
+    build_training_set(poses, tmp_path / "gauss.shards", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False)
+    settings = TrainSettings(epochs=1, finetune_epochs=1, finetune_mix=0.5, **TINY)
+    train(sharded / "train.shards", tmp_path / "m", settings, finetune_set=tmp_path / "gauss.npz", progress=False)
+    history = read_config(tmp_path / "m")["metrics"]["history"]
+    assert [h["stage"] for h in history] == ["main", "finetune"]
+    assert history[1]["samples_per_second"] > 0
+    with pytest.raises(TrainingError, match="finetune-mix needs a fine-tuning set in memory"):
+        train(sharded / "train.shards", tmp_path / "m2", settings, finetune_set=tmp_path / "gauss.shards", progress=False)
+    assert not (tmp_path / "m2").exists()
