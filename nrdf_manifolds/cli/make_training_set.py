@@ -39,6 +39,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--distribution", choices=("halfnormal", "exponential", "uniform"), default="halfnormal", help="alg1: distribution of the distance h")
     p.add_argument("--candidates", type=int, default=1000, help="FAISS candidates re-ranked exactly per query")
     p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
+    p.add_argument("--index", choices=("exact", "large", "large-flat"), default="exact",
+                   help="nearest-neighbour index over the label poses: exact (FAISS flat) or large (IVF-SQ8 for millions of poses; candidates re-ranked exactly either way)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
     p.add_argument("--sharded", action="store_true", help="write the sharded layout (a folder, one shard per --chunk) whatever --out's name")
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = BuildSettings(
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
-        candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk,
+        candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk, index=args.index,
     )
     if args.sharded or args.out.suffix.lower() == ".shards":
         check_output_folder(args.out)

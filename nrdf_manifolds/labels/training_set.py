@@ -91,6 +91,10 @@ class BuildSettings:
     metric: str = "l2"
     seed: int = 0
     chunk: int = 8192
+    #: the nearest-neighbour index over the label poses, a :data:`~nrdf_manifolds.labels.knn.INDEX_PRESETS`
+    #: name: ``"exact"`` (FAISS flat, the default) or ``"large"`` (IVF-SQ8, for millions of poses;
+    #: ``benchmarks/scale.py``); the candidates are re-ranked exactly either way.
+    index: str = "exact"
 
     def __post_init__(self) -> None:
         check_finite("--samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
@@ -102,6 +106,10 @@ class BuildSettings:
         check_finite("--chunk", self.chunk, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
         check_finite("--seed", self.seed, 0, 2**62, integer=True, error=TrainingSetError)
         check_finite("--sigma", self.sigma, 0, 1e6, lo_open=True, error=TrainingSetError)
+        from .knn import INDEX_PRESETS  # FAISS: loaded when a build is set up, not on import
+
+        if self.index not in INDEX_PRESETS:
+            raise TrainingSetError(f"unknown --index {self.index!r}; expected one of {tuple(INDEX_PRESETS)}")
         if self.num_chunks > MAX_CHUNKS:
             raise TrainingSetError(
                 f"--samples {self.samples} in chunks of {self.chunk} are {self.num_chunks} chunks, more than {MAX_CHUNKS}; use a larger --chunk"
@@ -311,7 +319,7 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         import faiss
 
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 1) // world))
-    index = PoseIndex(data, metric=settings.metric)
+    index = PoseIndex(data, metric=settings.metric, settings=settings.index)
     mine = [c for c in range(settings.num_chunks) if c % world == rank]
     todo = [c for c in mine if not (parts / f"part-{c:05d}.npz").exists()]
     bar = tqdm(

@@ -63,6 +63,22 @@ def test_labels_match_an_exhaustive_search(poseset_file, tmp_path, metric):
         assert bool((ts.labels("l2") <= ts.source_distance + 1e-5).all())
 
 
+@pytest.mark.parametrize("index", ["large", "large-flat"])
+def test_the_large_index_gives_the_exact_labels(poseset_file, tmp_path, index):
+    # A few thousand label poses: the inverted file has few enough lists that 64 probes read them
+    # all, and the 200 re-ranked candidates hold the nearest pose whatever the key quantisation.
+    exact, large = tmp_path / "exact.npz", tmp_path / f"{index}.npz"
+    build_training_set(poseset_file, exact, BuildSettings(samples=600, chunk=300, candidates=200, seed=4), progress=False)
+    settings = BuildSettings(samples=600, chunk=300, candidates=200, seed=4, index=index)
+    build_training_set(poseset_file, large, settings, progress=False)
+    a, b = TrainingSet.load(exact), TrainingSet.load(large)
+    assert b.settings == settings and b.settings.index == index
+    assert torch.equal(a.noisy, b.noisy) and torch.equal(a.nearest, b.nearest)
+    torch.testing.assert_close(a.joint_distances, b.joint_distances, atol=0, rtol=0)
+    with pytest.raises(TrainingSetError, match=r"unknown --index 'hnsw'; expected one of \('exact', 'large'"):
+        BuildSettings(samples=10, index="hnsw")
+
+
 def _parts(out: Path) -> Path:
     return out.with_name(out.name + ".parts")
 
