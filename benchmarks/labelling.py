@@ -1,0 +1,146 @@
+"""Labelling throughput of the training-set builder against large pose databases, on 1 and 2 processes.
+
+Databases as in ``benchmarks/scale.py``: the shipped ``body-train`` poses followed by Alg. 1
+copies of them (sigma ``--copy-sigma``), ``--scales`` times its size. For each database size and
+index preset (``BuildSettings.index``: ``exact`` = FAISS flat, ``large`` = IVF-SQ8), the real
+builder (``nrdf make-training-set``: Alg. 1 samples, sigma pi/4, L2 labels, ``--candidates``
+re-ranked exactly) labels ``--samples`` samples, once in one process and once under
+``torchrun --nproc_per_node=2`` (each rank builds its own index and labels every other chunk).
+Recorded: the wall time of the whole command, the time to the first labelled chunk (index build,
+which every run pays once), and the labelling rate after it (samples per second), extrapolated to
+the issue's 10M samples (issue 16: 10M Alg. 1 samples against the 2.4M-pose database in at most
+2 hours on 2 cores).
+
+    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--out-dir DIR]
+
+Writes labelling.md and labelling.json to --out-dir (default ``benchmark-results/``; the committed
+ones are in ``benchmarks/results/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py, scale.py
+import _provenance  # noqa: E402
+from scale import _databases  # noqa: E402
+
+from nrdf_manifolds.data import PoseSet  # noqa: E402
+from nrdf_manifolds.files import atomic_path, json_safe  # noqa: E402
+
+TARGET_SAMPLES = 10_000_000
+
+
+def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--asset", default="body-train")
+    parser.add_argument("--scales", type=int, nargs="+", default=[1, 100], help="database sizes in multiples of the pose set")
+    parser.add_argument("--copy-sigma", type=float, default=0.1)
+    parser.add_argument("--samples", type=int, default=16384, help="samples labelled per run")
+    parser.add_argument("--chunk", type=int, default=2048, help="samples per chunk (the builder's unit of work)")
+    parser.add_argument("--candidates", type=int, default=1000)
+    parser.add_argument("--presets", nargs="+", default=["exact", "large"])
+    parser.add_argument("--processes", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--work", type=Path, default=None, help="folder for the databases and sets (default: a temporary one)")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"))
+    return parser.parse_args(argv)
+
+
+def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Path) -> Path:
+    """``base``'s poses and ``scale - 1`` perturbed copies as a pose set file (the stored frame)."""
+    path = work / f"db-x{scale}.npz"
+    if not path.exists():
+        poses = _databases(base.quaternions, [scale], sigma, torch.Generator().manual_seed(seed))
+        n = poses.shape[0]
+        dataclasses.replace(base, quaternions=poses, clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32),
+                            clips=("database",)).save(path)
+    return path
+
+
+def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namespace) -> Dict[str, Any]:
+    """One ``nrdf make-training-set`` run; progress lines give the time of the first chunk."""
+    command = ["make-training-set", str(db), "--out", str(out), "--samples", str(args.samples), "--chunk", str(args.chunk),
+               "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--overwrite", "--quiet"]
+    launch = [sys.executable, "-m", "nrdf_manifolds.cli"] if processes == 1 else [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
+    parts = out.with_name(out.name + ".parts")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    start = time.perf_counter()
+    proc = subprocess.Popen(launch + command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first = None
+    while proc.poll() is None:
+        if first is None and parts.is_dir() and any(parts.glob("part-*.npz")):
+            first = time.perf_counter() - start
+        time.sleep(0.05)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed: {proc.stderr.read()[-2000:]}")
+    first = wall if first is None else first
+    chunks = -(-args.samples // args.chunk)
+    # After the first chunk: the remaining chunks at the steady rate (each rank has built its index).
+    steady = (args.samples - args.chunk * min(processes, chunks)) / max(wall - first, 1e-9)
+    return {"preset": preset, "processes": processes, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
+            "hours_for_10M": TARGET_SAMPLES / steady / 3600 + first / 3600}
+
+
+def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
+    base = PoseSet.from_asset(args.asset)
+    rows: List[Dict[str, Any]] = []
+    for scale in args.scales:
+        db = _database_file(base, scale, args.copy_sigma, args.seed, work)
+        for preset in args.presets:
+            for processes in args.processes:
+                row = {"N": scale * len(base), **_run(db, work / f"set-x{scale}-{preset}-{processes}.npz", preset, processes, args)}
+                rows.append(row)
+                print(f"N {row['N']:,} {preset} x{processes}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
+                      f"10M: {row['hours_for_10M']:.1f} h", flush=True)
+    return {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "rows": rows}
+
+
+def render(payload: Dict[str, Any]) -> str:
+    s = payload["settings"]
+    lines = [
+        "# Labelling throughput of the training-set builder",
+        "",
+        f"`python benchmarks/labelling.py` (Alg. 1 samples, L2 labels, {s['candidates']} candidates re-ranked exactly, "
+        f"{s['samples']:,} samples per run in chunks of {s['chunk']:,}, one thread per process).",
+        "",
+        "| database poses | index | processes | first chunk (s) | samples/s after it | 10M samples (h) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in payload["rows"]:
+        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r['first_chunk_s']:.0f} | {r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
+    args = parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.work or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        payload = measure(args, work)
+    table = render(payload)
+    print(table)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out_dir / "labelling.md", suffix=".md") as tmp:
+        tmp.write_text(table + "\n")
+    with atomic_path(args.out_dir / "labelling.json", suffix=".json") as tmp:
+        tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
