@@ -69,6 +69,7 @@ nav:
       - results/heldout_contents.md
       - results/ik.md
       - results/knn.md
+      - results/labelling.md
       - results/prop2_vs_exact.md
       - results/scale.md
       - results/stream.md

@@ -56,7 +56,10 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=None, help="folder for the databases and sets (default: a temporary one)")
     parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"))
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.samples <= args.chunk * max(args.processes):
+        parser.error(f"--samples must exceed {max(args.processes)} x --chunk: the rate is measured after each process's first chunk")
+    return args
 
 
 def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Path) -> Path:

@@ -205,10 +205,24 @@ def stream_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+def labelling_table(results: Path = RESULTS) -> str:
+    """The training-set builder's labelling rate (``labelling.json``) per database size, index
+    preset and process count, and the hours 10M samples would take at that rate."""
+    data = json.loads((results / "labelling.json").read_text())
+    s = data["settings"]
+    rows = ["| database poses | index | processes | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
+            "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r['first_chunk_s']:.0f} | {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
+    rows += ["", f"{s['samples']:,} Alg. 1 samples per run in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
+             "exactly, one thread per process (`nrdf make-training-set --index`, under torchrun for 2 processes)."]
+    return "\n".join(rows)
+
+
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
-    "stream": stream_table,
+    "stream": stream_table, "labelling": labelling_table,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
@@ -236,6 +250,7 @@ COMMANDS = {
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
+    "labelling": "python benchmarks/labelling.py --out-dir benchmarks/results",
     "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",
     "scale": "python benchmarks/scale.py --out-dir benchmarks/results",
     "stream": "python benchmarks/stream.py --out-dir benchmarks/results",

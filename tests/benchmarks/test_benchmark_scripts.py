@@ -7,6 +7,7 @@ import runpy
 from pathlib import Path
 
 import pytest
+import torch
 
 pytestmark = pytest.mark.slow  # benchmark scripts end to end: run in CI (-m slow)
 
@@ -57,7 +58,7 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
     assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
-    for script in ("generate", "heldout_contents", "ik", "knn", "sampler_histograms", "scale", "stream", "throughput"):
+    for script in ("generate", "heldout_contents", "ik", "knn", "labelling", "sampler_histograms", "scale", "stream", "throughput"):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
 
@@ -198,3 +199,24 @@ def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path):
     assert payload["fit"]["sharded"]["peak_rss_at_10M"] > 0 and payload["target"]["met_by_extrapolation"] in (True, False)
     assert "| layout | bytes per sample |" in (tmp_path / "stream.md").read_text()
     json.loads((tmp_path / "stream.json").read_text())
+
+
+def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_path):
+    payload = _load("labelling")["main"](
+        ["--asset", "hand-val", "--scales", "1", "2", "--samples", "384", "--chunk", "128", "--candidates", "50",
+         "--presets", "exact", "large", "--work", str(tmp_path / "work"), "--out-dir", str(tmp_path)]
+    )
+    rows = payload["rows"]
+    assert {(r["N"] // rows[0]["N"], r["preset"], r["processes"]) for r in rows} == {
+        (s, p, n) for s in (1, 2) for p in ("exact", "large") for n in (1, 2)}
+    assert all(r["samples_per_s"] > 0 and 0 < r["first_chunk_s"] <= r["wall_s"] for r in rows)
+    # every run labelled the same samples: the large index gives the exact labels on these sizes
+    sets = sorted((tmp_path / "work").glob("set-*.npz"))
+    assert len(sets) == 8
+    from nrdf_manifolds.labels.training_set import TrainingSet
+
+    for scale in (1, 2):
+        group = [TrainingSet.load(p) for p in sets if f"-x{scale}-" in p.name]
+        assert all(torch.equal(g.nearest, group[0].nearest) for g in group)
+    assert "| database poses | index | processes |" in (tmp_path / "labelling.md").read_text()
+
