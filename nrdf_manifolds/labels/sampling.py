@@ -420,7 +420,17 @@ def sample(
     _check_options(method, options, _OPTIONS[method])
     # Validation allows |q| - 1 up to 1e-4 (e.g. float32 data cast to float64); the tangent
     # projection and Prop. 3 assume exact unit joints, so renormalise once here.
-    poses = qnormalize(poses.detach())
+    return draw_normalised(qnormalize(poses.detach()), n, method, generator, options)
+
+
+def draw_normalised(
+    poses: torch.Tensor, n: int, method: str, generator: Optional[torch.Generator], options: Dict[str, Any]
+) -> Samples:
+    """:func:`sample` after its checks: ``poses`` already validated and renormalised
+    (``qnormalize``), ``options`` already checked for ``method``. For callers that draw many
+    batches around the same large data set (the training-set builder), so the data are checked
+    and renormalised once rather than per batch; the result is the same as :func:`sample`'s."""
+    options = dict(options)
     if method == "gaussian":
         return _gaussian(poses, n, generator)
     src = _sources(options.pop("sources", None), n, poses.shape[0], poses.device, generator)

@@ -50,9 +50,9 @@ from ..checks import check_finite
 from ..errors import NRDFError, PoseSetError
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
-from ..math.quaternion import uncenter
+from ..math.quaternion import qnormalize, uncenter
 from .sampling import METHODS as SAMPLERS
-from .sampling import Samples, sample
+from .sampling import Samples, draw_normalised, sample
 from .shards import Shards, epoch_batches, rank_share, write_shards
 
 if TYPE_CHECKING:
@@ -127,13 +127,21 @@ def _fingerprint(poses: PoseSet) -> str:
     return hashlib.sha256(poses.quaternions.numpy().tobytes()).hexdigest()[:16]
 
 
-def _sample_chunk(data: torch.Tensor, settings: BuildSettings, c: int) -> Samples:
+def _sampler_options(settings: BuildSettings) -> Dict[str, Any]:
+    if settings.sampler == "alg1":
+        return {"distribution": settings.distribution, "sigma": settings.sigma}
+    return {}
+
+
+def _sample_chunk(data: torch.Tensor, settings: BuildSettings, c: int, *, normalised: bool = False) -> Samples:
+    """Chunk ``c``'s samples around ``data``; with ``normalised``, ``data`` has been through
+    :func:`sample`'s checks and renormalisation already (the same samples, without redoing them
+    over the whole data set for every chunk)."""
     gen = torch.Generator().manual_seed(settings.seed * 1_000_003 + c)
     n = settings.chunk_size(c)
-    options: Dict[str, Any] = {}
-    if settings.sampler == "alg1":
-        options = {"distribution": settings.distribution, "sigma": settings.sigma}
-    return sample(data, n, method=settings.sampler, generator=gen, **options)
+    if normalised:
+        return draw_normalised(data, n, settings.sampler, gen, _sampler_options(settings))
+    return sample(data, n, method=settings.sampler, generator=gen, **_sampler_options(settings))
 
 
 def _label_chunk(index: "PoseIndex", data: torch.Tensor, samples: Samples, settings: BuildSettings) -> Dict[str, np.ndarray]:
@@ -329,9 +337,12 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         unit="pose",
         disable=not progress,
     )
+    if todo:  # sample()'s checks and renormalisation of the data, once for every chunk
+        sample(centres, 0, method=settings.sampler, **_sampler_options(settings))
+        centres = qnormalize(centres.detach())
     with bar:
         for c in todo:
-            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c), settings)
+            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c, normalised=True), settings)
             with atomic_path(parts / f"part-{c:05d}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
             bar.update(settings.chunk_size(c))
