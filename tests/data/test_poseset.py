@@ -240,22 +240,22 @@ def test_unknown_asset():
         PoseSet.from_asset("cat-train")
 
 
-@pytest.mark.skipif(
-    not SHARED.is_dir(), reason="needs the motion capture data folder beside the clone, the raw clips the assets were made from"
-)
 def test_body_train_asset_matches_its_source_clips():
+    # The repository's two Bandai clips are in bandai-1's training split: the asset holds their
+    # frames, re-centred, and gives their rotations back.
     poses = PoseSet.from_asset("body-train")
-    splits = read_splits(SHARED / "bandai-1" / "splits.tsv")
-    assert len(poses.clips) == sum(s == "train" for s in splits.values())
-    first = poses.clips[0]
-    motion = load_bvh(SHARED / "bandai-1" / f"{first}.bvh")
-    local = poses.subset(np.flatnonzero(poses.clip_ids == 0)).local_quaternions()
-    torch.testing.assert_close(
-        joint_distance(local, select_joints(motion, poses.joint_names)),
-        torch.zeros(local.shape[:2]),
-        atol=5e-4,
-        rtol=0,
-    )
+    assert len(poses.clips) == 130 and poses.split == "train"
+    for path in BODY_CLIPS:
+        c = poses.clips.index(path.stem)
+        motion = load_bvh(path)
+        local = poses.subset(np.flatnonzero(poses.clip_ids == c)).local_quaternions()
+        assert local.shape[0] == motion.num_frames
+        torch.testing.assert_close(
+            joint_distance(local, select_joints(motion, poses.joint_names)),
+            torch.zeros(local.shape[:2]),
+            atol=5e-4,
+            rtol=0,
+        )
     assert json.dumps(poses.provenance)  # provenance is plain JSON
     assert zipfile.is_zipfile(ASSET_DIR / "body-train.npz")
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import zipfile
@@ -11,7 +10,6 @@ from pathlib import Path
 import faiss
 import numpy as np
 import pytest
-from conftest import MOCAP_DATA
 import torch
 
 from nrdf_manifolds.data import PoseSet, load_bvh
@@ -22,7 +20,6 @@ from nrdf_manifolds.labels.sampling import sample
 
 CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))
-BANDAI1 = MOCAP_DATA / "bandai-1"
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -57,12 +54,9 @@ def reference(poses, queries):
 
 @pytest.fixture(scope="module")
 def train_poses() -> torch.Tensor:
-    """bandai-1's training split (about 24k poses), when the motion capture data folder beside the clone has it."""
-    if not (BANDAI1 / "splits.tsv").is_file():
-        pytest.skip("needs bandai-1/ in the motion capture data folder beside the clone (raw clips the project does not ship)")
-    with open(BANDAI1 / "splits.tsv") as fh:
-        files = [r["file"] for r in csv.DictReader(fh, delimiter="\t") if r["split"] == "train"]
-    return torch.cat([_body_poses(BANDAI1 / f) for f in files])
+    """bandai-1's training split, 24,128 poses: the shipped ``body-train`` set's BVH-convention
+    rotations (the raw clips' to within 5e-4 rad, ``tests/data/test_poseset.py``)."""
+    return PoseSet.from_asset("body-train").local_quaternions()
 
 
 # ---------------------------------------------------------------------------------- keys
@@ -316,13 +310,17 @@ def test_index_settings_are_saved_and_reloaded(tmp_path, poses, queries):
         PoseIndex.load(tmp_path / "v2.npz")
 
 
-@pytest.mark.skipif(hasattr(faiss, "StandardGpuResources") and faiss.get_num_gpus() > 0, reason="FAISS has a GPU here")
-def test_a_cuda_request_without_gpu_faiss_errors_clearly(tmp_path, poses):
-    with pytest.raises(FaissGpuError, match=r"'cuda' requested, but the installed FAISS .* no GPU support.*faiss-gpu"):
-        PoseIndex(poses, device="cuda")
+def test_a_cuda_request_searches_on_the_gpu_or_errors_clearly(tmp_path, poses, queries):
     path = PoseIndex(poses).save(tmp_path / "index.npz")
-    with pytest.raises(FaissGpuError, match="'cuda:1' requested"):
-        PoseIndex.load(path, device="cuda:1")
+    if hasattr(faiss, "StandardGpuResources") and faiss.get_num_gpus() > 0:
+        # a GPU build of FAISS with a device: the same neighbours as on the CPU
+        on_gpu = PoseIndex(poses, device="cuda")
+        assert torch.equal(on_gpu.query(queries, candidates=40)[1], PoseIndex(poses).query(queries, candidates=40)[1])
+    else:
+        with pytest.raises(FaissGpuError, match=r"'cuda' requested, but the installed FAISS .* no GPU support.*faiss-gpu"):
+            PoseIndex(poses, device="cuda")
+        with pytest.raises(FaissGpuError, match="'cuda:1' requested"):
+            PoseIndex.load(path, device="cuda:1")
     assert issubclass(FaissGpuError, RuntimeError)
     assert PoseIndex.load(path, device="cpu").device == torch.device("cpu")
 
