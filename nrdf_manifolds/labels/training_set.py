@@ -133,15 +133,12 @@ def _sampler_options(settings: BuildSettings) -> Dict[str, Any]:
     return {}
 
 
-def _sample_chunk(data: torch.Tensor, settings: BuildSettings, c: int, *, normalised: bool = False) -> Samples:
-    """Chunk ``c``'s samples around ``data``; with ``normalised``, ``data`` has been through
-    :func:`sample`'s checks and renormalisation already (the same samples, without redoing them
-    over the whole data set for every chunk)."""
+def _sample_chunk(data: torch.Tensor, settings: BuildSettings, c: int) -> Samples:
+    """Chunk ``c``'s samples around ``data``, which has been through :func:`sample`'s checks and
+    renormalisation once for the whole build (:func:`_label_chunks`): the same samples as
+    ``sample(data, ...)``, without redoing them over the whole data set for every chunk."""
     gen = torch.Generator().manual_seed(settings.seed * 1_000_003 + c)
-    n = settings.chunk_size(c)
-    if normalised:
-        return draw_normalised(data, n, settings.sampler, gen, _sampler_options(settings))
-    return sample(data, n, method=settings.sampler, generator=gen, **_sampler_options(settings))
+    return draw_normalised(data, settings.chunk_size(c), settings.sampler, gen, _sampler_options(settings))
 
 
 def _label_chunk(index: "PoseIndex", data: torch.Tensor, samples: Samples, settings: BuildSettings) -> Dict[str, np.ndarray]:
@@ -342,7 +339,7 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         centres = qnormalize(centres.detach())
     with bar:
         for c in todo:
-            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c, normalised=True), settings)
+            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c), settings)
             with atomic_path(parts / f"part-{c:05d}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
             bar.update(settings.chunk_size(c))
