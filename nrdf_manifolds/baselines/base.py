@@ -4,9 +4,13 @@ A :class:`PosePrior` models the ``K`` prior joints of one skeleton (local rotati
 rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
 :class:`~nrdf_manifolds.model.NRDF`:
 
-* ``cost(poses (..., K, 4)) -> (...)``: differentiable, lower = more plausible (each prior says
-  what its cost is and whether it is ``>= 0``); also ``forward``;
 * ``sample(n, generator=None) -> (n, K, 4)``: unit quaternions with ``w >= 0``;
+* ``cost(poses (..., K, 4)) -> (...)``, where the prior has one (``HAS_COST``): differentiable,
+  lower = more plausible (each prior says what its cost is and whether it is ``>= 0``); also
+  ``forward``. Priors that only predict a direction or a score (gradient prediction, flow
+  matching, score models) have none and say so;
+* ``denoise(poses) -> Denoising``, where the prior has its own way of mapping a noisy pose to a
+  plausible one (``DENOISES``: a learned projection or a reverse diffusion);
 * ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
   model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
   locus, docs/design.md, "Real data sits at the cut locus");
@@ -24,6 +28,7 @@ import abc
 import json
 import os
 from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, Union
 
 import torch
@@ -37,7 +42,7 @@ from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
 from ..math.validation import validate_pose
 
-__all__ = ["BaselineFileError", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
+__all__ = ["BaselineFileError", "Denoising", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
 
 TENSORS = "prior.safetensors"
 CONFIG = "config.json"
@@ -48,6 +53,26 @@ class BaselineFileError(NRDFError, ValueError):
     """A saved baseline prior is missing, truncated, edited, or of another kind or shape."""
 
 
+@dataclass(frozen=True, eq=False)
+class Denoising:
+    """What :meth:`PosePrior.denoise` returns.
+
+    Attributes:
+        poses: ``(B, K, 4)`` unit quaternions (``w >= 0``, BVH convention), the denoised poses.
+        steps: ``(B,)`` int64 network evaluations each pose took (its iterations).
+        history: ``(T, B)`` a per-step scalar the method monitors (its own stopping quantity:
+            e.g. the predicted field norm), NaN once a pose has stopped; ``None`` when it has none.
+        method: what ran (e.g. ``"direction-field"``, ``"probability-flow"``).
+        max_steps: the step cap it ran under (``steps == max_steps``: stopped by the cap).
+    """
+
+    poses: torch.Tensor
+    steps: torch.Tensor
+    history: Optional[torch.Tensor]
+    method: str
+    max_steps: int
+
+
 #: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
 _REGISTRY: Dict[str, Type["PosePrior"]] = {}
 
@@ -55,13 +80,18 @@ _REGISTRY: Dict[str, Type["PosePrior"]] = {}
 class PosePrior(nn.Module, abc.ABC):
     """Base class of the baseline priors (module docstring).
 
-    Subclasses set ``FORMAT`` (the ``config.json`` format string), implement :meth:`cost`,
-    :meth:`sample`, :meth:`_settings` (JSON-serialisable constructor arguments) and
-    ``_from_settings``; their state (parameters and buffers) is what is saved.
+    Subclasses set ``FORMAT`` (the ``config.json`` format string), implement :meth:`sample`,
+    :meth:`_settings` (JSON-serialisable constructor arguments) and ``_from_settings``, and
+    :meth:`cost` (``HAS_COST``) and/or :meth:`denoise` (``DENOISES``) where they have one; their
+    state (parameters and buffers) is what is saved.
     """
 
     FORMAT: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
+    #: Whether :meth:`cost` is defined (a scalar plausibility one can minimise).
+    HAS_COST: ClassVar[bool] = True
+    #: Whether :meth:`denoise` is defined.
+    DENOISES: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -110,9 +140,21 @@ class PosePrior(nn.Module, abc.ABC):
         return uncenter(centred, self.reference)
 
     # ------------------------------------------------------------------ the interface
-    @abc.abstractmethod
     def cost(self, poses: torch.Tensor) -> torch.Tensor:
-        """``(...)`` differentiable cost of ``poses (..., K, 4)``; lower = more plausible."""
+        """``(...)`` differentiable cost of ``poses (..., K, 4)``; lower = more plausible.
+
+        Raises ``NotImplementedError`` for priors without one (``HAS_COST`` false)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} has no cost function: it predicts a direction or a score, not a "
+            "plausibility; use sample() or denoise()"
+        )
+
+    def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoising":
+        """Map noisy poses ``(B, K, 4)`` to plausible ones with the prior's own procedure.
+
+        Raises ``NotImplementedError`` for priors without one (``DENOISES`` false); minimise
+        :meth:`cost` instead."""
+        raise NotImplementedError(f"{type(self).__name__} has no denoising procedure of its own; minimise its cost()")
 
     @abc.abstractmethod
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
