@@ -1,25 +1,37 @@
-"""Baseline pose priors the paper compares NRDF with (Table 2): a GMM and a VPoser-style VAE.
+"""Baseline pose priors the paper compares NRDF with (Tables 1 and 2).
 
-Both implement :class:`PosePrior`: ``cost(poses) -> (...)`` (differentiable, lower = more
-plausible), ``sample(n, generator)``, ``joint_names`` / ``num_joints``, ``save`` / ``load``
+* a GMM and a VPoser-style VAE (:mod:`.gmm`, :mod:`.vae`);
+* gradient prediction w/o time and FM-Grad, networks that predict the direction to the data
+  (:mod:`.direction`);
+
+All implement :class:`PosePrior`: ``sample(n, generator)``, ``cost(poses) -> (...)`` where the
+prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoising`` where it
+has its own projection, ``joint_names`` / ``num_joints``, ``save`` / ``load``
 (safetensors + JSON, validated, never pickled). The Pose-NDF-style baseline is an
 :class:`~nrdf_manifolds.model.NRDF` trained on Pose-NDF's sampler and projected with
 ``project(..., method="sgd-renorm")`` (``benchmarks/train.py --only posendf-sampler``); it needs
 no class here.
 """
 
-from .base import BaselineFileError, PosePrior, load_baseline, training_poses
+from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
+from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
 from .gmm import GMMPrior, GMMSettings, fit_gmm
 from .vae import VAEPrior, VAESettings, fit_vae
 
 __all__ = [
     "BaselineFileError",
+    "Denoising",
+    "DirectionSettings",
+    "FlowMatchingPrior",
+    "GradientPredictionPrior",
     "GMMPrior",
     "GMMSettings",
     "PosePrior",
     "VAEPrior",
     "VAESettings",
+    "fit_flow_matching",
     "fit_gmm",
+    "fit_gradient_prediction",
     "fit_vae",
     "load_baseline",
     "training_poses",
