@@ -3,6 +3,7 @@
 * a GMM and a VPoser-style VAE (:mod:`.gmm`, :mod:`.vae`);
 * gradient prediction w/o time and FM-Grad, networks that predict the direction to the data
   (:mod:`.direction`);
+* GAN-S, an adversarial prior with a spherical latent (:mod:`.gan`);
 
 All implement :class:`PosePrior`: ``sample(n, generator)``, ``cost(poses) -> (...)`` where the
 prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoising`` where it
@@ -15,6 +16,7 @@ no class here.
 
 from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
 from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
+from .gan import GANPrior, GANSettings, fit_gan
 from .gmm import GMMPrior, GMMSettings, fit_gmm
 from .vae import VAEPrior, VAESettings, fit_vae
 
@@ -24,12 +26,15 @@ __all__ = [
     "DirectionSettings",
     "FlowMatchingPrior",
     "GradientPredictionPrior",
+    "GANPrior",
+    "GANSettings",
     "GMMPrior",
     "GMMSettings",
     "PosePrior",
     "VAEPrior",
     "VAESettings",
     "fit_flow_matching",
+    "fit_gan",
     "fit_gmm",
     "fit_gradient_prediction",
     "fit_vae",
