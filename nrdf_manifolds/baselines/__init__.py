@@ -4,6 +4,8 @@
 * gradient prediction w/o time and FM-Grad, networks that predict the direction to the data
   (:mod:`.direction`);
 * GAN-S, an adversarial prior with a spherical latent (:mod:`.gan`);
+* GFPose-Q and GFPose-A, score-based (diffusion) priors on quaternions and on joint positions
+  (:mod:`.score`);
 
 All implement :class:`PosePrior`: ``sample(n, generator)``, ``cost(poses) -> (...)`` where the
 prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoising`` where it
@@ -18,6 +20,7 @@ from .base import BaselineFileError, Denoising, PosePrior, load_baseline, traini
 from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
 from .gan import GANPrior, GANSettings, fit_gan
 from .gmm import GMMPrior, GMMSettings, fit_gmm
+from .score import ScorePrior, ScoreSettings, fit_gfpose_a, fit_gfpose_q, fit_score
 from .vae import VAEPrior, VAESettings, fit_vae
 
 __all__ = [
@@ -31,12 +34,17 @@ __all__ = [
     "GMMPrior",
     "GMMSettings",
     "PosePrior",
+    "ScorePrior",
+    "ScoreSettings",
     "VAEPrior",
     "VAESettings",
     "fit_flow_matching",
     "fit_gan",
+    "fit_gfpose_a",
+    "fit_gfpose_q",
     "fit_gmm",
     "fit_gradient_prediction",
+    "fit_score",
     "fit_vae",
     "load_baseline",
     "training_poses",
