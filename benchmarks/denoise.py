@@ -30,7 +30,13 @@ Rows, each on the prior of the set:
   lr 0.5); geoopt RiemannianSGD and RiemannianAdam; pymanopt steepest descent (backtracking line
   search) and conjugate gradient;
 * body only: the ablation models of ``benchmarks/train.py`` projected with ``project()``'s
-  defaults.
+  defaults;
+* the comparators of the paper's Table 1 that map a noisy pose to a clean one by their own
+  procedure (:meth:`~nrdf_manifolds.baselines.PosePrior.denoise`), trained by
+  ``benchmarks/train_baselines.py`` into ``--baselines``: gradient prediction w/o time and FM-Grad
+  (unit steps of 0.01 rad along the predicted direction, the paper's settings) and GFPose-Q (the
+  probability-flow ODE from the noisy pose). Their ``steps`` are network evaluations; they have
+  no distance, so ``pred f`` is ``-``; they run once (re-centred table; they re-centre internally).
 
 Every row but the preset row and the ``(paper's stopping rule)`` rows uses the library's default
 stopping rule. ``--max-steps`` / ``--tol`` (development runs only) override it for every row but
@@ -45,7 +51,7 @@ renorm are equivariant under the isometry, so they match the literal call on BVH
 Throughput: pose-steps per second of each torch method over the poses-per-second of one bare
 forward+backward pass of the prior on the set's whole batch (the bound).
 
-    python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models]
+    python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models] [--baselines /tmp/nrdf-baselines]
 
 Writes ``benchmark-results/denoise.md`` (``--out``), ``denoise.json`` (``summary`` per held-out set, every
 table) and ``denoise.png`` (mean predicted distance vs step, every method, one panel per set and
@@ -86,6 +92,9 @@ import _provenance  # noqa: E402
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
 RESULTS = Path("benchmark-results")
 ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels", "finetuned")
+#: Table 1 comparators with a denoising procedure of their own: folder prefix -> row name.
+COMPARATORS = {"gradpred": "gradient prediction w/o time", "fmgrad": "FM-Grad (w/ time)", "gfposeq": "GFPose-Q"}
+BASELINE = "baseline"  # the `method` of a comparator row: prior.denoise(), not project()
 
 #: Held-out sets per prior, and the role each plays for issue 13's targets.
 HELD_OUT = {"body": ("body-val", "body-test"), "hand": ("hand-val",)}
@@ -96,6 +105,7 @@ FRAMES = {"recentred": "re-centred rotations", "raw": "raw BVH rotations (joints
 DEFAULT_ROW = "project() defaults"
 PAPER_ROW = "paper (Eq. 8, a=1, prop2)"
 SGD_ROW = "Euclidean SGD + renorm lr=1 (Pose-NDF)"
+POSENDF_ROW = "Pose-NDF-style: posendf-sampler field, SGD + renorm lr=1"
 PAPER_RULE = " (paper's stopping rule)"
 
 #: Issue 13's targets for ``project(prior, noisy)`` with no options.
@@ -151,7 +161,8 @@ class Prior:
         return self.train.reference
 
 
-def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: Dict[str, torch.nn.Module]) -> List[Dict[str, Any]]:
+def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: Dict[str, torch.nn.Module],
+          comparators: Optional[Dict[str, Any]] = None) -> List[Dict[str, Any]]:
     """Every row: ``kwargs`` go to ``project`` as given; ``capped`` rows also take ``--max-steps``
     / ``--tol`` when those are set (the others run exactly as a user's call does)."""
 
@@ -184,6 +195,10 @@ def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: 
     ]
     for name, model in ablations.items():
         rows.append(row(f"ablation {name}, project() defaults", model))
+    if "posendf-sampler" in ablations:  # Pose-NDF as the paper runs it: its sampler's field, Euclidean SGD + renorm
+        rows.append(row(POSENDF_ROW, ablations["posendf-sampler"], "sgd-renorm", lr=1.0))
+    for name, model in (comparators or {}).items():
+        rows.append(row(name, model, BASELINE, capped=False))
     return rows
 
 
@@ -229,25 +244,33 @@ def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, A
     for row in tqdm(rows, desc=f"{set_name}, {'re-centred' if centred else 'raw BVH frame'}", disable=not progress):
         kwargs = dict(row["kwargs"], **(cap if row["capped"] else {}))
         t = time.perf_counter()
-        res = project(row["field"], x0, method=row["method"], **kwargs)
-        wall = time.perf_counter() - t
-        local = qmul(reference, res.poses) if centred else res.poses
+        if row["method"] == BASELINE:  # its own procedure, on BVH-convention poses
+            res = row["field"].denoise(qmul(reference, y), generator=torch.Generator().manual_seed(0))
+            wall = time.perf_counter() - t
+            local, method, settings, max_steps = res.poses, res.method, {"max_steps": res.max_steps}, res.max_steps
+            f_final, curve = torch.full((y.shape[0],), float("nan"), dtype=torch.float64), None
+        else:
+            res = project(row["field"], x0, method=row["method"], **kwargs)
+            wall = time.perf_counter() - t
+            local = qmul(reference, res.poses) if centred else res.poses
+            method, settings, max_steps = res.method, res.settings.to_dict(), res.settings.max_steps
+            f_final = res.distances.double()
+            curve = [float(v) for v in _ffill(res.history, res.history.shape[0]).mean(1)]
         steps = res.steps.double()
         err = _errors(skeleton, joint_idx, prior.unit, local, ref_local)
         src = _errors(skeleton, joint_idx, prior.unit, local, src_local)
         d_true, _ = exact_search(train_local, local.float(), 1, metric="l2")
-        f_final = res.distances.double()
         # Pose-steps: pymanopt counts its own iterations (several cost calls each); torch methods
         # take one forward+backward per step.
         B = steps.numel()
         pose_steps_per_s = float(steps.sum()) / wall if wall > 0 else float("nan")
         out.append({
             "name": row["name"],
-            "method": res.method,
-            "settings": res.settings.to_dict(),
+            "method": method,
+            "settings": settings,
             "steps_mean": float(steps.mean()),
             "steps_p95": float(torch.quantile(steps, 0.95)),
-            "converged": float((res.steps < res.settings.max_steps).double().mean()),
+            "converged": float((res.steps < max_steps).double().mean()),
             "ms_per_pose": 1000 * wall / B,
             "geodesic_deg": float(err["geodesic_deg"].mean()),
             "position_cm": float(err["position_cm"].mean()),
@@ -257,8 +280,8 @@ def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, A
             "true_distance_median": float(d_true.median()),
             "predicted_median": float(f_final.median()),
             "pose_steps_per_s": pose_steps_per_s,
-            "throughput_ratio": pose_steps_per_s / bound if not row["method"].startswith("pymanopt") else float("nan"),
-            "curve": [float(v) for v in _ffill(res.history, res.history.shape[0]).mean(1)],
+            "throughput_ratio": pose_steps_per_s / bound if not row["method"].startswith(("pymanopt", BASELINE)) else float("nan"),
+            "curve": curve,
         })
     return out
 
@@ -324,10 +347,11 @@ def _markdown(rows: List[Dict[str, Any]]) -> List[str]:
     ]
     for r in rows:
         ratio = "-" if math.isnan(r["throughput_ratio"]) else f"{r['throughput_ratio']:.2f}"
+        pred = "-" if math.isnan(r["predicted_median"]) else f"{r['predicted_median']:.4f}"
         lines.append(
             f"| {r['name']} | {r['steps_mean']:.2f} | {r['steps_p95']:.0f} | {100 * r['converged']:.0f}% | {r['ms_per_pose']:.2f} | "
             f"{r['geodesic_deg']:.2f} | {r['position_cm']:.2f} | {r['source_geodesic_deg']:.2f} | {r['source_position_cm']:.2f} | {r['true_distance_mean']:.3f} | {r['true_distance_median']:.3f} | "
-            f"{r['predicted_median']:.4f} | {r['pose_steps_per_s']:,.0f} | {ratio} |"
+            f"{pred} | {r['pose_steps_per_s']:,.0f} | {ratio} |"
         )
     return lines
 
@@ -352,6 +376,8 @@ def _plot(tables: Dict[str, Dict[str, List[Dict[str, Any]]]], path: Path) -> Non
                 continue
             for r in per_frame[frame]:
                 name = r["name"]
+                if r["curve"] is None:  # a comparator: no distance to plot
+                    continue
                 style = "-" if name.startswith(("project()", "paper", "RDFGrad")) else "--" if name.startswith("exact") else ":"
                 main_row = dict(color="k", lw=2.4) if name == DEFAULT_ROW else dict(lw=1.2)
                 ax.plot(np.maximum(r["curve"], 1e-6), style, label=name, **main_row)
@@ -401,6 +427,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                         help="development runs: tolerance of every row but the project() defaults and preset rows (default: the library's, %g)" % default_settings().tol)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"), help="body ablation models (benchmarks/train.py)")
+    parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"), help="Table 1 comparators (benchmarks/train_baselines.py)")
     parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
     parser.add_argument("--out", type=Path, default=RESULTS / "denoise.md")
@@ -419,6 +446,18 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             else:
                 missing.append(name)
     norms = () if args.quick else ("l2", "l1", "mean")
+    comparators: Dict[str, Dict[str, Any]] = {}
+    if not args.quick:
+        from nrdf_manifolds.baselines import load_baseline
+
+        for prior_name in priors_wanted:
+            comparators[prior_name] = {}
+            for prefix, label in COMPARATORS.items():
+                folder = args.baselines / f"{prefix}-{prior_name}"
+                if (folder / "config.json").is_file():
+                    comparators[prior_name][label] = load_baseline(folder)
+                else:
+                    missing.append(f"{prefix}-{prior_name}")
 
     tables: Dict[str, Dict[str, List[Dict[str, Any]]]] = {}
     sets: Dict[str, Dict[str, Any]] = {}
@@ -440,7 +479,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                 learned = prior.model
                 exact = {n: ExactField(train.local_quaternions(), n) for n in norms}
                 abl = dict(ablations) if prior_name == "body" else {}
-            rows = _rows(learned, exact, abl)
+            rows = _rows(learned, exact, abl, comparators.get(prior_name) if frame == "recentred" else None)
             if args.quick:
                 rows = [r for r in rows if not r["method"].startswith("pymanopt")]
             for set_name in HELD_OUT[prior_name]:
@@ -503,8 +542,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped prior's recipe.",
             "",
         ]
-    if missing:
-        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing)}; build them with `python benchmarks/train.py`.", ""]
+    missing_ablations = [m for m in missing if m in ABLATIONS]
+    missing_comparators = [m for m in missing if m not in ABLATIONS]
+    if missing_ablations:
+        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python benchmarks/train.py`.", ""]
+    if missing_comparators:
+        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python benchmarks/train_baselines.py`.", ""]
     for prior_name in priors_wanted:
         lines += [f"## {prior_name} prior", ""]
         for frame in FRAMES:
@@ -528,7 +571,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "default_settings": lib.to_dict(),
         "sets": sets,
         "summary": summary,
-        "ablations": {"found": list(ablations), "missing": missing},
+        "ablations": {"found": list(ablations), "missing": missing_ablations},
+        "comparators": {"found": {p: list(c) for p, c in comparators.items()}, "missing": missing_comparators},
         "tables": tables,
     }
     with atomic_path(args.out.with_suffix(".json")) as tmp:

@@ -11,6 +11,12 @@ For the body (Bandai Namco) and the hand (ManipNet), ``--repeats`` x ``--n`` pos
   ``sgd-renorm`` (Euclidean step then renormalisation), from the same ``data`` and ``uniform``
   starts;
 * **GMM** and **VAE** (VPoser-style): :mod:`nrdf_manifolds.baselines`, sampled directly;
+* the comparators of the paper's Table 2 (``benchmarks/train_baselines.py``): **GAN-S** (uniform
+  latents on the sphere, decoded), **GFPose-Q** (reverse SDE on quaternions), **GFPose-A** (reverse
+  SDE on joint positions: FID and APD of the generated positions themselves, whose bone lengths
+  are free, as in the paper; dNN of the rotations fitted to them, which the paper leaves out), and
+  **gradient prediction** / **FM-Grad** (their projection from Haar-uniform poses, FM-Grad's clock
+  from t = 0; the paper does not generate with them);
 * **training data** (``n`` random training poses) and **held-out data** (``n`` random
   validation poses) as references.
 
@@ -45,6 +51,7 @@ import torch
 
 from nrdf_manifolds.tasks import metrics
 from nrdf_manifolds.baselines import load_baseline
+from nrdf_manifolds.baselines.score import fit_rotations
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
@@ -59,8 +66,14 @@ FID_UNIT = {"body": "m^2", "hand": "cm^2"}
 FID_SCALE = {"body": 0.01, "hand": 1.0}  # positions are in cm; FID of positions * scale
 
 
+#: Table 2 comparators sampled by ``prior.sample``: folder prefix -> row label.
+SAMPLED = {"gmm": "GMM", "vae": "VAE", "gans": "GAN-S", "gfposeq": "GFPose-Q", "gradpred": "gradient prediction", "fmgrad": "FM-Grad"}
+
+
 def _methods(body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch.Tensor, max_steps: int) -> Tuple[Dict[str, Callable], List[str]]:
-    """``{label: draw(n, generator) -> (poses, steps or None)}`` and notes on absent methods."""
+    """``{label: draw(n, generator) -> (poses, steps or None[, positions])}`` and notes on absent
+    methods; ``positions (n, J, 3)`` in skeleton units, root at the origin, where a method
+    generates positions rather than rotations (GFPose-A)."""
     notes: List[str] = []
 
     def data_rows(source: torch.Tensor) -> Callable:
@@ -80,7 +93,7 @@ def _methods(body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch
         "NRDF (init reference)": nrdf(model, "reference", "rdfgrad"),
         "NRDF (init uniform)": nrdf(model, "uniform", "rdfgrad"),
     }
-    for kind, label in (("gmm", "GMM"), ("vae", "VAE")):
+    for kind, label in SAMPLED.items():
         folder = work / f"{kind}-{body}"
         if (folder / "config.json").is_file():
             prior = load_baseline(folder)
@@ -88,6 +101,17 @@ def _methods(body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch
             methods[label] = (lambda p: lambda n, g: (p.sample(n, g), None))(prior)
         else:
             notes.append(f"{label}: absent, no {folder} (run benchmarks/train_baselines.py)")
+    folder = work / f"gfposea-{body}"
+    if (folder / "config.json").is_file():
+        prior = load_baseline(folder)
+
+        def gfpose_a(n, g, p=prior):
+            positions = p.sample_positions(n, g)
+            return fit_rotations(p.skeleton, positions, p.joint_names, p.reference), None, positions
+
+        methods["GFPose-A"] = gfpose_a
+    else:
+        notes.append(f"GFPose-A: absent, no {folder} (run benchmarks/train_baselines.py)")
     folder = work / f"posendf-{body}"
     if (folder / "config.json").is_file():
         posendf = NRDF.load(folder)
@@ -126,17 +150,18 @@ def run_body(body: str, args: argparse.Namespace) -> Dict[str, Any]:
         for k, (label, draw) in enumerate(methods.items()):
             g = torch.Generator().manual_seed(args.seed + 1000 * r + k)
             t = time.perf_counter()
-            poses, steps = draw(args.n, g)
+            poses, steps, *generated = draw(args.n, g)
             rows[label]["seconds"].append(time.perf_counter() - t)
             if steps is not None:
                 rows[label]["steps"].append(float(steps.float().mean()))
-            pos = metrics.positions_cm(skeleton, names, poses)
+            # GFPose-A: the positions it generated (bones of any length), not those of its fitted rotations
+            pos = generated[0] * metrics.unit_cm(skeleton) if generated else metrics.positions_cm(skeleton, names, poses)
             rows[label]["apd"].append(metrics.apd(pos))
             if label != "held-out data":
                 rows[label]["fid"].append(metrics.fid(pos * scale, reference))
             rows[label]["dnn"].append(float(metrics.dnn(poses, train, metric="l2").mean()))
             if r == 0:
-                shown[label] = poses[: args.show]
+                shown[label] = (poses[: args.show], generated[0][: args.show] * metrics.unit_cm(skeleton) if generated else None)
         print(f"{body} repeat {r + 1}/{args.repeats}: {time.perf_counter() - started:.1f} s", flush=True)
     summary = {
         label: {
@@ -156,8 +181,18 @@ def _draw(body: str, skeleton, names, display: torch.Tensor, shown: Dict[str, to
     from nrdf_manifolds.viz import draw_poses, save_figure
 
     labels = [label for label in shown if label != "held-out data"]
-    count = min(len(shown[label]) for label in labels)
-    pos = torch.cat([metrics.positions_cm(skeleton, names, shown[label][:count], root_rotation=display) for label in labels])
+    from nrdf_manifolds.math.quaternion import qrotate
+
+    count = min(len(shown[label][0]) for label in labels)
+
+    def drawn(label):
+        poses, positions = shown[label]
+        if positions is not None:  # generated positions (GFPose-A), turned like the others
+            p = positions[:count]
+            return qrotate(display.to(p).expand(*p.shape[:-1], 4), p)
+        return metrics.positions_cm(skeleton, names, poses[:count], root_rotation=display)
+
+    pos = torch.cat([drawn(label) for label in labels])
     titles = [f"{label} #{i}" if i == 0 else f"#{i}" for label in labels for i in range(count)]
     save_figure(draw_poses(skeleton, pos, titles=titles, columns=count), path)
 
@@ -213,18 +248,27 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--show", type=int, default=5, help="samples per method drawn in the PNG")
+    parser.add_argument("--jobs", type=int, default=1, help="processes: 2 runs the body and the hand side by side (one torch thread each)")
     parser.add_argument("--out-dir", type=Path, default=RESULTS, help="folder for the table, JSON and PNGs (the committed ones: benchmarks/results)")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.n < 2:
         parser.error("--repeats must be >= 1 and --n >= 2")
     started = time.perf_counter()
-    results = {body: run_body(body, args) for body in args.bodies}
+    if args.jobs > 1 and len(args.bodies) > 1:  # one process per skeleton, one torch thread each
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(args.jobs, len(args.bodies)), mp_context=multiprocessing.get_context("spawn"), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            futures = {body: pool.submit(run_body, body, args) for body in args.bodies}
+            results = {body: f.result() for body, f in futures.items()}
+    else:
+        results = {body: run_body(body, args) for body in args.bodies}
     total = time.perf_counter() - started
 
     lines = [
         f"Pose generation (paper Table 2) on our data: {args.repeats} repeats x {args.n} poses per method "
         f"(the paper: 20 x 500), projection at most {args.max_steps} steps; {total / 60:.1f} min on this 2-core machine "
-        "(one torch thread). `python benchmarks/generate.py "
+        f"(one torch thread{f' per process, {args.jobs} processes' if args.jobs > 1 else ''}). `python benchmarks/generate.py "
         f"--repeats {args.repeats} --n {args.n}` after `python benchmarks/train_baselines.py`.",
         "",
         "± is the 95% interval of the mean over repeats (1.96 s / sqrt(R), normal approximation). FID: Fréchet "

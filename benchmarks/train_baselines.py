@@ -4,6 +4,12 @@
   (8 full-covariance components over re-centred rotation vectors);
 * ``vae-body`` / ``vae-hand``: :func:`nrdf_manifolds.baselines.fit_vae` (VPoser-style, latent 32,
   beta 0.01, 40 epochs);
+* ``gradpred-body`` / ``gradpred-hand``: :func:`nrdf_manifolds.baselines.fit_gradient_prediction`
+  (gradient prediction w/o time: 100,000 Alg. 1 samples, unit direction to the nearest pose);
+* ``fmgrad-body`` / ``fmgrad-hand``: :func:`nrdf_manifolds.baselines.fit_flow_matching` (FM-Grad);
+* ``gfposeq-body`` / ``gfposeq-hand`` and ``gfposea-body`` / ``gfposea-hand``:
+  :func:`nrdf_manifolds.baselines.fit_score` on quaternions and on joint positions (GFPose-Q / -A);
+* ``gans-body`` / ``gans-hand``: :func:`nrdf_manifolds.baselines.fit_gan` (GAN-S);
 * ``posendf-body`` / ``posendf-hand``: the Pose-NDF-style distance field, an NRDF trained on
   Pose-NDF's sampler (``benchmarks/train.py``'s ``posendf-sampler`` ablation: L2 labels,
   ``--posendf-samples`` samples, ``--posendf-epochs`` epochs). For the body, an existing ablation
@@ -11,8 +17,11 @@
   copied instead of trained again.
 
 Every prior is a folder ``WORK/<name>``; existing ones are kept (delete a folder to retrain it).
+Each network prior's default settings are sized to train in a few minutes on one CPU thread;
+``--device cuda`` trains the network priors on a GPU (the saved priors are CPU tensors either way).
+``summary.json`` records the seconds each took.
 
-    python benchmarks/train_baselines.py [--work /tmp/nrdf-baselines] [--only gmm-body vae-hand ...]
+    python benchmarks/train_baselines.py [--work /tmp/nrdf-baselines] [--only gmm-body vae-hand ...] [--device cpu]
 """
 
 from __future__ import annotations
@@ -27,12 +36,33 @@ from typing import Any, Dict
 
 import torch
 
-from nrdf_manifolds.baselines import GMMSettings, VAESettings, fit_gmm, fit_vae
+from nrdf_manifolds.baselines import (
+    DirectionSettings,
+    GANSettings,
+    GMMSettings,
+    ScoreSettings,
+    VAESettings,
+    fit_flow_matching,
+    fit_gan,
+    fit_gmm,
+    fit_gradient_prediction,
+    fit_score,
+    fit_vae,
+)
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 
-NAMES = ("gmm-body", "vae-body", "gmm-hand", "vae-hand", "posendf-body", "posendf-hand")
+KINDS = ("gmm", "vae", "gradpred", "fmgrad", "gfposeq", "gfposea", "gans", "posendf")
+NAMES = tuple(f"{kind}-{body}" for kind in KINDS for body in ("body", "hand"))
+
+
+#: ``--smoke``: the network comparators at toy size, for testing the pipeline end to end.
+SMOKE: Dict[str, Dict[str, Any]] = {
+    "direction": {"hidden": 32, "embed": 32, "samples": 256, "epochs": 1, "candidates": 20, "max_steps": 20, "time_steps": 25},
+    "score": {"hidden": 32, "embed": 32, "steps": 10, "warmup": 0, "sample_steps": 10, "denoise_steps": 5},
+    "gan": {"hidden": 32, "joint_features": 8, "disc_hidden": 32, "epochs": 1},
+}
 
 
 def _done(folder: Path) -> bool:
@@ -66,6 +96,8 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--posendf-epochs", type=int, default=6)
     parser.add_argument("--posendf-candidates", type=int, default=1000)
     parser.add_argument("--posendf-body-from", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
+    parser.add_argument("--device", default="cpu", help="where the network priors train (cpu or cuda)")
+    parser.add_argument("--smoke", action="store_true", help="development runs only: tiny networks trained for a few steps (tests the pipeline, not the priors)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -88,6 +120,17 @@ def main(argv=None) -> Dict[str, Any]:
         elif kind == "vae":
             settings = VAESettings(epochs=args.vae_epochs, beta=args.vae_beta)
             fit_vae(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
+        elif kind in ("gradpred", "fmgrad"):
+            settings = DirectionSettings(device=args.device, **(SMOKE["direction"] if args.smoke else {}))
+            fit = fit_gradient_prediction if kind == "gradpred" else fit_flow_matching
+            fit(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
+        elif kind in ("gfposeq", "gfposea"):
+            settings = ScoreSettings(representation="quaternion" if kind == "gfposeq" else "positions", device=args.device,
+                                     **(SMOKE["score"] if args.smoke else {}))
+            fit_score(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
+        elif kind == "gans":
+            settings = GANSettings(device=args.device, **(SMOKE["gan"] if args.smoke else {}))
+            fit_gan(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
         elif body == "body" and _done(args.posendf_body_from):
             shutil.copytree(args.posendf_body_from, folder)
             settings = {"copied_from": str(args.posendf_body_from)}

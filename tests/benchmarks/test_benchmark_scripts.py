@@ -147,14 +147,40 @@ def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
     assert payload["ablations"]["found"] == ["finetuned"]
 
 
-def test_generate_benchmark_trains_baselines_and_reports(tmp_path):
-    work = tmp_path / "work"
-    _load("train_baselines")["main"](["--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", "--vae-epochs", "1",
-                                      "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--quiet"])
-    _load("generate")["main"](["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(work), "--max-steps", "10", "--out-dir", str(tmp_path)])
+COMPARATORS = ("gradpred-hand", "fmgrad-hand", "gfposeq-hand", "gfposea-hand", "gans-hand")
+
+
+@pytest.fixture(scope="module")
+def baselines(tmp_path_factory):
+    """Every baseline of the hand, the network comparators at toy size (``--smoke``)."""
+    work = tmp_path_factory.mktemp("baselines")
+    summary = _load("train_baselines")["main"]([
+        "--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", *COMPARATORS, "--vae-epochs", "1",
+        "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--smoke", "--quiet"])
+    assert all(summary[name]["trained"] and summary[name]["seconds"] >= 0 for name in COMPARATORS)
+    return work
+
+
+def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines):
+    _load("generate")["main"](["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(baselines), "--max-steps", "10", "--out-dir", str(tmp_path)])
     text = (tmp_path / "generate.md").read_text()
-    for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |"):
+    for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |", "| GAN-S |", "| GFPose-Q |", "| GFPose-A |",
+                "| gradient prediction |", "| FM-Grad |"):
         assert row in text
+    saved = json.loads((tmp_path / "generate.json").read_text())["results"]["hand"]["summary"]
+    assert saved["GFPose-A"]["fid"]["mean"] > 0 and saved["GAN-S"]["dnn"]["mean"] > 0
+    assert (tmp_path / "generate-hand.png").stat().st_size > 0
+
+
+def test_denoise_benchmark_runs_the_table_1_comparators(tmp_path, baselines):
+    out = tmp_path / "denoise.md"
+    payload = _load("denoise")["main"](["--priors", "hand", "--n", "3", "--max-steps", "3", "--quiet", "--out", str(out), "--baselines", str(baselines)])
+    rows = {r["name"]: r for r in payload["tables"]["hand-val"]["recentred"]}
+    for name in ("gradient prediction w/o time", "FM-Grad (w/ time)", "GFPose-Q"):
+        r = rows[name]
+        assert r["method"] != "rdfgrad" and r["curve"] is None and r["position_cm"] >= 0 and r["steps_mean"] >= 1
+    assert payload["comparators"]["found"] == {"hand": ["gradient prediction w/o time", "FM-Grad (w/ time)", "GFPose-Q"]}
+    assert "| GFPose-Q |" in out.read_text()
 
 
 def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path):

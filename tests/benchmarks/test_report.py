@@ -92,3 +92,15 @@ def test_run_record_and_portable_settings():
     assert run["commit"] is None or re.fullmatch(r"[0-9a-f]{40}", run["commit"])
     assert prov["portable"]({"out": Path("/some/where/x.md"), "data": "/abs/dir", "n": 3, "rel": "a/b", "l": [Path("/p/q")]}) == {
         "out": "x.md", "data": "dir", "n": 3, "rel": "a/b", "l": ["q"]}
+
+
+def test_paper_comparison_ranks_and_counts_the_pairs_in_the_same_order():
+    ranks, concordance = report["_ranks"], report["_concordance"]
+    assert ranks({"a": 3.0, "b": 1.0, "c": None, "d": 2.0}) == {"b": 1, "d": 2, "a": 3}
+    assert ranks({"a": 3.0, "b": 1.0}, higher_better=True) == {"a": 1, "b": 2}
+    assert concordance({"a": 1, "b": 2, "c": 3}, {"a": 1, "b": 3, "c": 2}) == "2 of 3 pairs in the same order"
+    paper = json.loads((BENCH / "reference" / "paper_tables.json").read_text())
+    # every paper row we compare with has a counterpart named, or is marked as having none
+    assert set(report["TABLE1_ROWS"]) == set(paper["table1"]["rows"]) and set(report["TABLE2_ROWS"]) == set(paper["table2"]["rows"])
+    table = report["paper_table2"]()
+    assert "| GAN-S | GAN-S |" in table and "| FM-Dis | n/a |" in table and "pairs in the same order" in table
