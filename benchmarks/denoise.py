@@ -270,7 +270,8 @@ def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, A
             "settings": settings,
             "steps_mean": float(steps.mean()),
             "steps_p95": float(torch.quantile(steps, 0.95)),
-            "converged": float((res.steps < max_steps).double().mean()),
+            # a fixed-length integration (GFPose's probability flow) has no stopping rule to meet
+            "converged": float("nan") if method == "probability-flow" else float((res.steps < max_steps).double().mean()),
             "ms_per_pose": 1000 * wall / B,
             "geodesic_deg": float(err["geodesic_deg"].mean()),
             "position_cm": float(err["position_cm"].mean()),
@@ -348,8 +349,9 @@ def _markdown(rows: List[Dict[str, Any]]) -> List[str]:
     for r in rows:
         ratio = "-" if math.isnan(r["throughput_ratio"]) else f"{r['throughput_ratio']:.2f}"
         pred = "-" if math.isnan(r["predicted_median"]) else f"{r['predicted_median']:.4f}"
+        conv = "-" if math.isnan(r["converged"]) else f"{100 * r['converged']:.0f}%"
         lines.append(
-            f"| {r['name']} | {r['steps_mean']:.2f} | {r['steps_p95']:.0f} | {100 * r['converged']:.0f}% | {r['ms_per_pose']:.2f} | "
+            f"| {r['name']} | {r['steps_mean']:.2f} | {r['steps_p95']:.0f} | {conv} | {r['ms_per_pose']:.2f} | "
             f"{r['geodesic_deg']:.2f} | {r['position_cm']:.2f} | {r['source_geodesic_deg']:.2f} | {r['source_position_cm']:.2f} | {r['true_distance_mean']:.3f} | {r['true_distance_median']:.3f} | "
             f"{pred} | {r['pose_steps_per_s']:,.0f} | {ratio} |"
         )
