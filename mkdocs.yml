@@ -78,3 +78,4 @@ nav:
       - results/train.md
       - results/train-500k.md
       - results/train-hand.md
+      - results/train_baselines.md

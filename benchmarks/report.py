@@ -331,6 +331,7 @@ def render(text: str, required=tuple(SECTIONS), where: str = "README") -> str:
 COMMANDS = {
     "denoise": "python benchmarks/train_baselines.py && python benchmarks/denoise.py --ablations MODELS --out benchmarks/results/denoise.md",
     "generate": "python benchmarks/train_baselines.py && python benchmarks/generate.py --repeats 10 --jobs 2 --out-dir benchmarks/results",
+    "train_baselines": "python benchmarks/train_baselines.py --out-dir benchmarks/results",
     "fm_grad_loss": "python benchmarks/train_baselines.py --only fmgrad-body && python benchmarks/fm_grad_loss.py --out-dir benchmarks/results",
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -52,6 +53,9 @@ from nrdf_manifolds.baselines import (
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
+import _provenance  # noqa: E402
 
 KINDS = ("gmm", "vae", "gradpred", "fmgrad", "gfposeq", "gfposea", "gans", "posendf")
 NAMES = tuple(f"{kind}-{body}" for kind in KINDS for body in ("body", "hand"))
@@ -98,6 +102,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--posendf-body-from", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
     parser.add_argument("--device", default="cpu", help="where the network priors train (cpu or cuda)")
     parser.add_argument("--smoke", action="store_true", help="development runs only: tiny networks trained for a few steps (tests the pipeline, not the priors)")
+    parser.add_argument("--out-dir", type=Path, default=None, help="also write train_baselines.{md,json} (training time per prior) there")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -147,7 +152,40 @@ def main(argv=None) -> Dict[str, Any]:
         }
     with atomic_path(summary_path) as tmp:
         tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
+    if args.out_dir is not None:
+        _report(args, args.out_dir)
     return summary
+
+
+def _report(args: argparse.Namespace, out_dir: Path) -> None:
+    """``train_baselines.{md,json}``: every prior of ``--only`` in ``--work`` with the training
+    time and data size its own saved provenance records (so priors kept from earlier runs count
+    what their training took)."""
+    from nrdf_manifolds.baselines.base import CONFIG
+
+    rows = []
+    for name in args.only:
+        config = args.work / name / CONFIG
+        if not config.is_file():
+            continue
+        c = json.loads(config.read_text())
+        fit = (c.get("provenance") or {}).get("fit") or {}
+        rows.append({"prior": name, "format": c.get("format", "").rsplit(".", 1)[-1], "poses": fit.get("poses"),
+                     "seconds": fit.get("seconds"), "device": (fit.get("settings") or {}).get("device", "cpu")})
+    lines = ["| prior | class | training poses | training (s) | device |", "|---|---|---|---|---|"]
+    for r in rows:
+        secs = "-" if r["seconds"] is None else f"{r['seconds']:.0f}"
+        lines.append(f"| {r['prior']} | {r['format']} | {r['poses'] or '-'} | {secs} | {r['device']} |")
+    lines += ["", "Seconds from each prior's own provenance, one torch thread (other jobs may share the machine); "
+              "the Pose-NDF-style fields are NRDF checkpoints, timed in `benchmarks/train.py`'s results."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / "train_baselines.md") as tmp:
+        tmp.write_text(text)
+    payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "rows": rows}
+    with atomic_path(out_dir / "train_baselines.json") as tmp:
+        tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
 
 
 if __name__ == "__main__":

@@ -156,8 +156,11 @@ def baselines(tmp_path_factory):
     work = tmp_path_factory.mktemp("baselines")
     summary = _load("train_baselines")["main"]([
         "--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", *COMPARATORS, "--vae-epochs", "1",
-        "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--smoke", "--quiet"])
+        "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--smoke", "--quiet",
+        "--out-dir", str(work / "report")])
     assert all(summary[name]["trained"] and summary[name]["seconds"] >= 0 for name in COMPARATORS)
+    rows = {r["prior"]: r for r in json.loads((work / "report" / "train_baselines.json").read_text())["rows"]}
+    assert all(rows[name]["seconds"] >= 0 and rows[name]["poses"] == 5844 for name in COMPARATORS)
     return work
 
 
