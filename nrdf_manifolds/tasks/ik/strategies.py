@@ -372,6 +372,11 @@ def _strategy(prior: PriorSpec, model: nn.Module) -> PriorStrategy:
         return NoPrior()
     if isinstance(prior, PriorStrategy):
         return prior
+    if getattr(prior, "HAS_COST", True) is False:  # a direction or score prior: nothing to minimise
+        raise TypeError(
+            f"{type(prior).__name__} predicts a direction or a score, not a cost, so it cannot be an IK prior "
+            "(the paper uses only distance fields for optimisation); use its denoise() or sample(), or pass an NRDF"
+        )
     if callable(getattr(prior, "decode", None)) and hasattr(prior, "latent_dim"):
         return LatentPrior(prior, name=type(prior).__name__.lower())
     if callable(getattr(prior, "cost", None)):

@@ -175,6 +175,11 @@ def test_resolve_prior_maps_each_spec_to_its_strategy(body):
         resolve_prior("vposer", body, None)
     with pytest.raises(TypeError, match="prior should be"):
         resolve_prior(np.zeros(3), body, None)
+    from nrdf_manifolds.baselines import FlowMatchingPrior, GradientPredictionPrior, ScorePrior
+
+    for kind in (GradientPredictionPrior, FlowMatchingPrior, ScorePrior):  # no cost: refused, not minimised
+        with pytest.raises(TypeError, match="cannot be an IK prior"):
+            resolve_prior(kind(body.joint_names), body, None)
 
     class Other(GMM):
         joint_names = ("Spine",)
