@@ -483,10 +483,7 @@ class ScorePrior(PosePrior):
         if self.skeleton is None:
             raise ValueError("this prior has no skeleton: positions need one")
         poses = qnormalize(self.check_poses(poses))
-        columns = list(identity(*poses.shape[:-2], len(self.skeleton), dtype=poses.dtype, device=poses.device).unbind(-2))
-        for k, j in enumerate(self._prior_index):
-            columns[j] = poses[..., k, :]
-        full = torch.stack(columns, dim=-2)
+        full = self.skeleton.fill_rotations(poses, self._prior_index)
         root = torch.zeros(3, dtype=poses.dtype, device=poses.device)
         return self.skeleton.forward_kinematics(full, root_positions=root)
 

@@ -180,6 +180,20 @@ class Skeleton:
         j = self.index(joint)
         return [c for c, p in enumerate(self.parents) if p == j]
 
+    def fill_rotations(self, local: torch.Tensor, joints: Sequence[JointRef]) -> torch.Tensor:
+        """``(..., J, 4)`` local rotations of every joint: ``local (..., K, 4)`` for ``joints`` (K
+        names or indices, in ``local``'s order), the identity ``(1, 0, 0, 0)`` for the others;
+        differentiable in ``local`` (no in-place write), ready for :meth:`forward_kinematics`."""
+        idx = self.indices(joints)
+        if local.shape[-2] != len(idx):
+            raise PoseError(f"local has {local.shape[-2]} joints, joints names {len(idx)}")
+        eye = torch.zeros(4, dtype=local.dtype, device=local.device)
+        eye[0] = 1
+        columns = [eye.expand(*local.shape[:-2], 4)] * len(self)
+        for k, j in enumerate(idx):
+            columns[j] = local[..., k, :]
+        return torch.stack(columns, dim=-2)
+
     def ancestors(self, joint: JointRef) -> List[int]:
         """Indices of the ancestors of ``joint``, nearest first."""
         out = []

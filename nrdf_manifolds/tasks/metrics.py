@@ -34,7 +34,6 @@ import torch
 from ..data.skeleton import Skeleton
 from ..errors import PoseError
 from ..labels.knn import exact_search
-from ..math.quaternion import identity
 from ..math.validation import validate_pose
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
@@ -88,19 +87,10 @@ def positions_cm(
     idx = skeleton.indices(joint_names)
     if len(set(idx)) != len(idx):
         raise ValueError(f"joint_names has duplicates: {list(joint_names)}")
-    full = identity(*local.shape[:-2], len(skeleton), dtype=local.dtype, device=local.device)
-    full = _scatter(full, idx, local)
+    full = skeleton.fill_rotations(local, idx)
     root = torch.zeros(3, dtype=local.dtype, device=local.device)
     pos = skeleton.forward_kinematics(full, root_positions=root, root_rotations=root_rotation)
     return pos * scale
-
-
-def _scatter(full: torch.Tensor, idx: Sequence[int], local: torch.Tensor) -> torch.Tensor:
-    """``full`` with joints ``idx`` replaced by ``local``, differentiable in ``local``."""
-    columns = list(full.unbind(-2))
-    for k, j in enumerate(idx):
-        columns[j] = local[..., k, :]
-    return torch.stack(columns, dim=-2)
 
 
 def _unit(skeleton: Skeleton, value: Optional[float]) -> float:

@@ -43,6 +43,22 @@ def test_identity_pose_gives_rest_offsets(motion):
     )
 
 
+def test_fill_rotations_puts_the_given_joints_in_place_and_the_identity_elsewhere():
+    sk = BODY.skeleton
+    joints = sk.prior_joints()[:5][::-1]  # any order
+    local = random_quaternion(3, len(joints), generator=_gen(), dtype=torch.float64).requires_grad_(True)
+    full = sk.fill_rotations(local, joints)
+    assert full.shape == (3, len(sk), 4)
+    idx = sk.indices(joints)
+    torch.testing.assert_close(full[:, idx], local)
+    rest = [j for j in range(len(sk)) if j not in idx]
+    torch.testing.assert_close(full[:, rest], identity(3, len(rest), dtype=torch.float64))
+    full.sum().backward()  # differentiable: every given rotation gets its gradient
+    torch.testing.assert_close(local.grad, torch.ones_like(local))
+    with pytest.raises(PoseError, match="joints"):
+        sk.fill_rotations(local, joints[:2])
+
+
 def test_batched_fk_matches_per_pose_fk():
     sk = HAND.skeleton
     quats = random_quaternion(2, 3, len(sk), generator=_gen(), dtype=torch.float64)
