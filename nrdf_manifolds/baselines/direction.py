@@ -155,15 +155,20 @@ def flow_matching_target(theta_t: torch.Tensor, theta_1: torch.Tensor) -> torch.
     return sphere_log(theta_t, theta_1)
 
 
+def _cosine(v: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """``(B,)`` cosine between tangent vectors ``(B, K, 4)`` under the product metric."""
+    return (v * target).flatten(1).sum(-1) / (_pose_norm(v).clamp_min(eps) * _pose_norm(target).clamp_min(eps))
+
+
 def _direction_loss(kind: str, v: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """``(B,)`` per-pose loss between predicted ``v`` and ``target`` tangent vectors ``(B, K, 4)``."""
     if kind == "mse":
         unit = target / _pose_norm(target).clamp_min(eps)[:, None, None]
         return ((v - unit) ** 2).flatten(1).sum(-1)
+    if kind == "cosine":
+        return -_cosine(v, target, eps)
     inner = (v * target).flatten(1).sum(-1)
     nv, nt = _pose_norm(v).clamp_min(eps), _pose_norm(target).clamp_min(eps)
-    if kind == "cosine":
-        return -inner / (nv * nt)
     return -(inner / (nv**2 * nt**2)).abs()  # "eq40", as printed
 
 
@@ -341,7 +346,7 @@ def fit_gradient_prediction(
         v = prior.field(noisy[rows])
         loss = _direction_loss(kind, v, target[rows]).mean()
         with torch.no_grad():
-            cos = ((v * target[rows]).flatten(1).sum(-1) / (_pose_norm(v) * _pose_norm(target[rows])).clamp_min(1e-12)).mean()
+            cos = _cosine(v, target[rows]).mean()
         return {"loss": loss, "cosine": cos}
 
     history = fit_loop(prior, prior.parameters(), batch_loss, noisy.shape[0], epochs=settings.epochs, batch_size=settings.batch_size,
@@ -377,7 +382,7 @@ def fit_flow_matching(
         v = prior.field(theta_t.to(dev), drawn.t.to(dev))
         loss = _direction_loss(kind, v, target).mean()
         with torch.no_grad():
-            cos = ((v * target).flatten(1).sum(-1) / (_pose_norm(v) * _pose_norm(target)).clamp_min(1e-12)).mean()
+            cos = _cosine(v, target).mean()
         return {"loss": loss, "cosine": cos}
 
     history = fit_loop(prior, prior.parameters(), batch_loss, settings.samples, epochs=settings.epochs, batch_size=settings.batch_size,
