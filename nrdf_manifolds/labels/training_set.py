@@ -345,8 +345,29 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
             bar.update(settings.chunk_size(c))
 
 
+class _SetFacts:
+    """What both layouts derive from their metadata and re-centring (``meta``, ``reference``)."""
+
+    meta: Dict[str, Any]
+    reference: torch.Tensor
+
+    @property
+    def settings(self) -> BuildSettings:
+        return BuildSettings(**self.meta["settings"])
+
+    @property
+    def joint_names(self) -> List[str]:
+        return list(self.meta["poseset"]["joint_names"])
+
+    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
+        r"""Poses ``(..., K, 4)`` in the set's stored (re-centred) frame -> the BVH rest-frame
+        convention a model takes, :math:`r_j \otimes q'_j` (not canonicalised: the sign the
+        samples were drawn with is kept)."""
+        return uncenter(stored, self.reference, canonical=False)
+
+
 @dataclass(frozen=True, eq=False)
-class TrainingSet:
+class TrainingSet(_SetFacts):
     """A built training set (see :func:`build_training_set`).
 
     Attributes:
@@ -380,20 +401,6 @@ class TrainingSet:
 
     def __len__(self) -> int:
         return int(self.noisy.shape[0])
-
-    @property
-    def settings(self) -> BuildSettings:
-        return BuildSettings(**self.meta["settings"])
-
-    @property
-    def joint_names(self) -> List[str]:
-        return list(self.meta["poseset"]["joint_names"])
-
-    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
-        r"""Poses ``(..., K, 4)`` in the set's stored (re-centred) frame -> the BVH rest-frame
-        convention a model takes, :math:`r_j \otimes q'_j` (not canonicalised: the sign the
-        samples were drawn with is kept)."""
-        return uncenter(stored, self.reference, canonical=False)
 
     def labels(self, norm: str = "l2") -> torch.Tensor:
         r"""``(n,)`` distance to the nearest data pose under ``norm``, from the stored per-joint
@@ -496,7 +503,7 @@ def load_training_set(path: Union[str, os.PathLike], *, verify: bool = True) -> 
     return ShardedTrainingSet.open(path, verify=verify) if is_sharded(path) else TrainingSet.load(path)
 
 
-class ShardedTrainingSet:
+class ShardedTrainingSet(_SetFacts):
     """A training set in the sharded layout (module docstring), read with bounded memory.
 
     The data poses (:attr:`clean`, :attr:`reference`, :attr:`around`, as in :class:`TrainingSet`)
@@ -521,18 +528,6 @@ class ShardedTrainingSet:
 
     def __len__(self) -> int:
         return len(self.shards)
-
-    @property
-    def settings(self) -> BuildSettings:
-        return BuildSettings(**self.meta["settings"])
-
-    @property
-    def joint_names(self) -> List[str]:
-        return list(self.meta["poseset"]["joint_names"])
-
-    def to_local(self, stored: torch.Tensor) -> torch.Tensor:
-        """As :meth:`TrainingSet.to_local`."""
-        return uncenter(stored, self.reference, canonical=False)
 
     @classmethod
     def open(cls, path: Union[str, os.PathLike], *, verify: bool = True) -> "ShardedTrainingSet":
