@@ -2,7 +2,7 @@
 
 Databases as in ``benchmarks/scale.py``: the shipped ``body-train`` poses followed by Alg. 1
 copies of them (sigma ``--copy-sigma``), ``--scales`` times its size. For each database size and
-index preset (``BuildSettings.index``: ``exact`` = FAISS flat, ``large`` = IVF-SQ8), the real
+index preset (``BuildSettings.index``: ``exact`` = FAISS flat, ``large`` = PCA80 + IVF-SQ8), the real
 builder (``nrdf make-training-set``: Alg. 1 samples, sigma pi/4, L2 labels, ``--candidates``
 re-ranked exactly) labels ``--samples`` samples, once in one process and once under
 ``torchrun --nproc_per_node=2`` (each rank builds its own index and labels every other chunk).

@@ -200,6 +200,11 @@ def stream_table(results: Path = RESULTS) -> str:
     for layout, f in data["fit"].items():
         if f:
             rows.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['peak_rss_at_10M'] / mib:,.0f} |")
+    measured = data["target"].get("met_measured")
+    if measured is not None:
+        rows += ["", f"Measured at {max(r['samples'] for r in data['rows']):,} samples, streamed: peak RSS "
+                 f"{max(r['peak_rss'] for r in data['rows'] if r['layout'] == 'sharded' and r['samples'] >= data['target']['samples']) / mib:,.0f} MiB, "
+                 f"{'under' if measured else 'over'} the {data['target']['peak_rss_bytes'] / 2**30:.0f} GiB target."]
     s = data["settings"]
     rows += ["", f"{data['base']['samples']:,} real labelled samples repeated to each size; default network, batch {s['batch_size']}, "
              f"{s['threads']} thread(s), {s['epochs']} epoch(s); the training process's peak RSS (VmHWM), of which {floor / mib:.0f} MiB "

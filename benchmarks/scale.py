@@ -7,7 +7,7 @@ first poses of the next). Queries: ``--queries`` (1000) Alg. 1 samples (half-nor
 the training-set builder's) around the training poses. Metric: L2 (the shipped priors' labels).
 
 Per database and index type (``PoseIndex(settings=...)``: ``"exact"`` = Flat, ``"large-flat"`` =
-IVF-Flat, ``"large"`` = IVF-SQ8, at ``--nprobe`` probes and ``--candidates`` re-ranked
+IVF-Flat, ``"large-sq8"`` = IVF-SQ8, ``"large"`` = PCA80 + IVF-SQ8, at ``--nprobe`` probes and ``--candidates`` re-ranked
 candidates): build time (keys, training, adding), index memory (the bytes of the serialised FAISS
 index, against the raw float32 keys, N x 200 x 4 bytes), queries/s over all queries, and recall@1
 against the exhaustive search. The exhaustive geodesic search (``exact_search``) runs on the first
@@ -62,7 +62,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--copy-sigma", type=float, default=0.1, help="Alg. 1 sigma of the perturbed copies")
     parser.add_argument("--queries", type=int, default=1000)
     parser.add_argument("--exact-queries", type=int, default=20, help="queries the exhaustive search is timed (and the reference checked) on")
-    parser.add_argument("--presets", nargs="+", default=["exact", "large-flat", "large"])
+    parser.add_argument("--presets", nargs="+", default=["exact", "large-flat", "large-sq8", "large"])
     parser.add_argument("--nprobe", type=int, nargs="+", default=[16, 32, 64, 128], help="IVF probes measured")
     parser.add_argument("--candidates", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--reference-candidates", type=int, default=1000, help="candidates of the certified flat reference")
@@ -159,6 +159,11 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                         t = time.perf_counter()
                         d, _ = index.query(queries, 1, c)
                         seconds = min(seconds, time.perf_counter() - t)
+                    t = time.perf_counter()  # the same query, every candidate evaluated exactly
+                    full = index.query(queries, 1, c, prune=False)[0]
+                    full_s = time.perf_counter() - t
+                    if not torch.equal(full, d):
+                        raise SystemExit(f"{index.factory}: the pruned re-rank differs from the full one")
                     excess = (d[:, 0] - ref["d"]).double()
                     recall = float((excess <= TOLERANCE).float().mean())
                     relative = excess / ref["d"].double().clamp_min(1e-12)
@@ -168,10 +173,11 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                         index_bytes=nbytes, raw_key_bytes=raw_bytes, memory_ratio=nbytes / raw_bytes,
                         pose_bytes=index.poses.numel() * index.poses.element_size(), recall=recall, qps=qps,
                         seconds_per_query=seconds / len(queries), speedup=qps / exact_qps,
+                        qps_full_rerank=len(queries) / full_s, pruning_gain=full_s / seconds,
                         mean_excess=float(excess.mean()), max_relative_excess=float(relative.max()),
                     ))  # fmt: skip
                     print(f"  {index.factory} nprobe {nprobe} C {c}: build {build_s:.1f} s, {nbytes / raw_bytes:.2f}x keys, "
-                          f"{qps:.0f} q/s ({qps / exact_qps:.0f}x), recall {recall:.4f}", flush=True)  # fmt: skip
+                          f"{qps:.0f} q/s ({qps / exact_qps:.0f}x; {full_s / seconds:.2f}x the full re-rank's), recall {recall:.4f}", flush=True)  # fmt: skip
             del index
             gc.collect()
         exhaustive[-1]["peak_rss_bytes"] = _peak_rss()
@@ -215,9 +221,10 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
         f"{payload['run']['threads'].get('torch')} torch / {payload['run']['threads'].get('faiss')} FAISS threads. "
         "Recall@1 against the exhaustive search (reference: certified flat search + exhaustive search of the "
         "uncertified queries); memory: serialised FAISS index / raw float32 keys (the poses, kept for the "
-        "re-rank, add 0.4x of the keys); q/s: the fastest of {s['repeats']} passes over the queries; "
+        f"re-rank, add 0.4x of the keys); q/s: the fastest of {s['repeats']} passes over the queries; "
         "mean excess: the mean over queries of the found distance minus the exhaustive one (rad), max rel.: "
-        "its largest ratio to the exhaustive distance.",
+        "its largest ratio to the exhaustive distance; pruning: q/s with the pruned re-rank (the default, the same "
+        "results) over one pass evaluating every candidate exactly.",
         "",
         "| N | exhaustive q/s | reference certified | reference = exhaustive (checked queries) | peak RSS of the run so far (GB) |",
         "|---|---|---|---|---|",
@@ -226,13 +233,13 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
               f"({r['queries']}) | {r['peak_rss_bytes'] / 1e9:.1f} |" for n, r in ex.items()]
     lines += [
         "",
-        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | recall@1 | mean excess | max rel. | q/s | speed-up |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | recall@1 | mean excess | max rel. | q/s | speed-up | pruning |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in payload["runs"]:
         lines.append(
             f"| {r['N']:,} | {r['factory']} | {r['nprobe'] or '-'} | {r['candidates']} | {r['build_s']:.1f} "
-            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['recall']:.4f} | {r['mean_excess']:.1e} | {r['max_relative_excess']:.1e} | {r['qps']:.0f} | {r['speedup']:.0f}x |"
+            f"| {r['index_bytes'] / 1e6:.0f} | {r['memory_ratio']:.2f}x | {r['recall']:.4f} | {r['mean_excess']:.1e} | {r['max_relative_excess']:.1e} | {r['qps']:.0f} | {r['speedup']:.0f}x | {r['pruning_gain']:.2f}x |"
         )
     top = max(ex)
     lines += [

@@ -15,10 +15,12 @@ path holds), the resident memory after importing torch and the library (the floo
 the wall time and the epochs' samples/s (noisy and clean poses, as ``train`` reports them). A
 reader-only pass (no model) gives the rows/s of one streamed epoch.
 
-The peak memory against the samples is fitted with a line per layout and extrapolated to 10M
-samples, the issue's target (issue 16: a 10M-sample set trained with a peak RSS under 4 GB).
+Sizes above ``--npz-max`` (2M) are written and trained sharded only: the ``.npz`` would not fit
+in this machine's memory at 10M (its fitted line reaches 11.8 GB). The peak memory against the
+samples is fitted with a line per layout and extrapolated to 10M samples; a size of 10M or more
+measures the issue's target directly (issue 16: a 10M-sample set trained with a peak RSS under 4 GB).
 
-    python benchmarks/stream.py [--base 20000] [--sizes 500000 2000000] [--epochs 1] [--work DIR] [--out-dir DIR]
+    python benchmarks/stream.py [--base 20000] [--sizes 500000 2000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
 
 Writes stream.md and stream.json to --out-dir (default ``benchmark-results/``; the committed ones
 are in ``benchmarks/results/``), atomically; the sets go to --work (default a temporary folder, removed).
@@ -49,7 +51,8 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--asset", default="body-train", help="the shipped pose set the samples are drawn around")
     parser.add_argument("--base", type=int, default=20_000, help="labelled samples (the distinct samples of every set)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[500_000, 2_000_000], help="samples of the repeated sets")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[500_000, 2_000_000, 10_000_000], help="samples of the repeated sets")
+    parser.add_argument("--npz-max", type=int, default=2_000_000, help="largest size also written and trained as one .npz")
     parser.add_argument("--shard", type=int, default=8192, help="rows per shard (the builder's default --chunk)")
     parser.add_argument("--epochs", type=int, default=1)
     parser.add_argument("--batch-size", type=int, default=2048)
@@ -109,7 +112,7 @@ def _repeated(base: Any, n: int, shard: int) -> Iterator[Dict[str, np.ndarray]]:
         yield {k: v[rows] for k, v in arrays.items()}
 
 
-def _write_sets(base: Any, n: int, shard: int, work: Path) -> Dict[str, Path]:
+def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[str, Path]:
     from nrdf_manifolds.files import arrays_digest, atomic_path
     from nrdf_manifolds.labels.shards import write_shards
     from nrdf_manifolds.labels.training_set import TrainingSetError
@@ -119,6 +122,8 @@ def _write_sets(base: Any, n: int, shard: int, work: Path) -> Dict[str, Path]:
     meta["benchmark"] = f"the {len(base)} samples of a real labelled set repeated to {n} (benchmarks/stream.py)"
     whole = {"clean": base.clean.numpy(), "reference": base.reference.numpy()}
     sharded = write_shards(work / f"rep-{n}.shards", _repeated(base, n, shard), arrays=whole, meta=meta, error=TrainingSetError, overwrite=True)
+    if not npz:
+        return {"sharded": sharded}
     arrays = {k: np.concatenate([s[k] for s in _repeated(base, n, shard)]) for k in COLUMNS}
     arrays.update(whole)
     final = {**meta, "sha256": arrays_digest(arrays, meta)}
@@ -165,13 +170,13 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
     base = ShardedTrainingSet.open(base_path)
     rows: List[Dict[str, Any]] = []
     for n in args.sizes:
-        sets = _write_sets(base, n, args.shard, work)
+        sets = _write_sets(base, n, args.shard, work, npz=n <= args.npz_max)
         disk = {k: sum(f.stat().st_size for f in ([p] if p.is_file() else p.iterdir())) for k, p in sets.items()}
         start = time.perf_counter()
         ShardedTrainingSet.open(sets["sharded"])
         verify_s = time.perf_counter() - start
         reader = _reader_rows_per_second(sets["sharded"], args.batch_size)
-        for layout in ("sharded", "npz"):
+        for layout in sets:
             got = _run(sets[layout], args)
             rows.append({"samples": n, "layout": layout, "disk_bytes": disk[layout], **got,
                          **({"open_verify_s": verify_s, "reader_rows_per_second": reader} if layout == "sharded" else {})})
@@ -179,12 +184,14 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
         for p in sets.values():
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     fits = {layout: _fit(rows, layout) for layout in ("sharded", "npz")}
+    measured = [r for r in rows if r["layout"] == "sharded" and r["samples"] >= TARGET_SAMPLES]
     return {
         "run": _provenance.run_record(), "settings": _provenance.portable({k: v for k, v in vars(args).items() if k != "worker"}),
         "base": {"samples": args.base, "labelling_s": label_s},
         "rows": rows, "fit": fits,
         "target": {"samples": TARGET_SAMPLES, "peak_rss_bytes": TARGET_RSS,
-                   "met_by_extrapolation": None if fits["sharded"] is None else fits["sharded"]["peak_rss_at_10M"] < TARGET_RSS},
+                   "met_by_extrapolation": None if fits["sharded"] is None else fits["sharded"]["peak_rss_at_10M"] < TARGET_RSS,
+                   "met_measured": None if not measured else all(r["peak_rss"] < TARGET_RSS for r in measured)},
     }
 
 
@@ -206,9 +213,12 @@ def render(payload: Dict[str, Any]) -> str:
     for layout, f in payload["fit"].items():
         if f:
             lines.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['intercept_bytes'] / mib:.0f} | {f['peak_rss_at_10M'] / mib:.0f} |")
-    met = payload["target"]["met_by_extrapolation"]
-    lines += ["", f"Target (issue 16): 10M samples under {TARGET_RSS / 2**30:.0f} GiB peak RSS: "
-              + ("met (extrapolated)" if met else "not met (extrapolated)" if met is not None else "not measured")]
+    met, measured = payload["target"]["met_by_extrapolation"], payload["target"].get("met_measured")
+    if measured is not None:
+        verdict = "met (measured)" if measured else "not met (measured)"
+    else:
+        verdict = "met (extrapolated)" if met else "not met (extrapolated)" if met is not None else "not measured"
+    lines += ["", f"Target (issue 16): 10M samples under {TARGET_RSS / 2**30:.0f} GiB peak RSS: {verdict}"]
     return "\n".join(lines)
 
 

@@ -11,6 +11,10 @@ from ..labels.sampling import METHODS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
 
+#: ``--index`` choices: the names of ``labels.knn.INDEX_PRESETS`` (kept literal so that ``--help``
+#: does not import FAISS; a test checks they agree).
+INDEX_CHOICES = ("exact", "large", "large-sq8", "large-flat")
+
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser(
@@ -39,8 +43,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--distribution", choices=("halfnormal", "exponential", "uniform"), default="halfnormal", help="alg1: distribution of the distance h")
     p.add_argument("--candidates", type=int, default=1000, help="FAISS candidates re-ranked exactly per query")
     p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
-    p.add_argument("--index", choices=("exact", "large", "large-flat"), default="exact",
-                   help="nearest-neighbour index over the label poses: exact (FAISS flat) or large (IVF-SQ8 for millions of poses; candidates re-ranked exactly either way)")
+    p.add_argument("--index", choices=INDEX_CHOICES, default="exact",
+                   help="nearest-neighbour index over the label poses: exact (FAISS flat) or large (PCA + IVF-SQ8 for millions of poses; "
+                        "large-sq8, large-flat: other inverted files); candidates re-ranked exactly either way")
     p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
     p.add_argument("--sharded", action="store_true", help="write the sharded layout (a folder, one shard per --chunk) whatever --out's name")

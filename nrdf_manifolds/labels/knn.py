@@ -36,7 +36,9 @@ Other FAISS factory strings can be passed for comparison.
 
 Large databases (``settings=``, :class:`IndexSettings`): the flat search costs ``N`` key
 distances per query, so beyond a few hundred thousand poses an inverted-file index pays: the
-preset ``"large"`` is ``IVF{nlist},SQ8`` (keys stored in 8 bits per dimension, a quarter of the
+preset ``"large"`` is ``PCA80,IVF{nlist},SQ8`` (the keys projected on their 80 principal axes,
+then stored in 8 bits per dimension: a tenth of the float32 keys' memory, and a scan 2.5 times
+shorter), ``"large-sq8"`` ``IVF{nlist},SQ8`` (every key dimension in 8 bits, a quarter of the
 memory) and ``"large-flat"`` ``IVF{nlist},Flat``, with ``nlist`` the largest power of two at most
 ``4 sqrt(N)``, 64 of them probed per query, and the coarse quantizer trained by k-means on
 a seeded sample of at most ``64 nlist`` keys (``benchmarks/scale.py`` measures them against the
@@ -46,6 +48,17 @@ holds more than FAISS's own storage plus one block of keys; the settings are sav
 ``device="cuda"`` runs the FAISS search on a GPU when FAISS was built with GPU support (the
 ``gpu`` extra); the training, the adding and the exact re-rank run on the CPU, and the results are
 those of the CPU index up to FAISS's floating-point rounding.
+
+Pruned re-rank (qqT keys): the same bound skips most of the exact distances. FAISS's key
+distance :math:`\tilde F` of a candidate is that of its stored code; with :math:`e` the distance
+between the pose's key and its code in the search space (0 for flat storage; measured per pose when
+the index is built, e.g. the 8-bit rounding of ``SQ8``) and a PCA, OPQ or random-rotation
+transform (a contraction), :math:`L_2 \ge (\sqrt{\tilde F} - e)/\sqrt 2`. For ``"l2"`` (the
+shipped priors' labels; ``"l1"`` and ``"mean"`` exceed the bound too far for it to prune), after the exact
+distances of the first few candidates, a candidate whose bound is above the current k-th best
+distance cannot enter the result and is not evaluated: the result is the full re-rank's (up to
+ties), measured at about 3% of the candidates evaluated (``benchmarks/scale.py``). Indexes whose
+codes cannot be decoded (``sa_decode``), other transforms and ``raw`` keys re-rank every candidate.
 
 Exactness certificate (``return_certified=True``, qqT keys, flat index): the key distance is
 :math:`F = 2\sum_j \sin^2 d_j \le 2 \sum_j d_j^2`, so every pose outside the candidate set,
@@ -82,10 +95,11 @@ __all__ = [
 
 FEATURES: Tuple[str, ...] = ("qqT", "raw")
 _FORMAT = "nrdf_manifolds.PoseIndex"
-# Version 2 adds the index settings (nlist, train_size, seed, the factory template); version 1
-# files (factory, nprobe, ef_search only) still load.
-_FORMAT_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
+# Version 2 adds the index settings (nlist, train_size, seed, the factory template), version 3 the
+# per-pose code errors of the pruned re-rank; version 1 and 2 files still load (the code errors
+# are then measured again from the poses).
+_FORMAT_VERSION = 3
+_READABLE_VERSIONS = (1, 2, 3)
 # The most neighbours one FAISS GPU search returns (GPU_MAX_SELECTION_K of faiss >= 1.7.3).
 _GPU_MAX_K = 2048
 # Pose pairs per block of an exact distance evaluation: every (pairs, K, 4) temporary stays near
@@ -94,6 +108,16 @@ _GPU_MAX_K = 2048
 _PAIR_BUDGET = 1 << 14
 # Rows per block when computing keys, for the same reason.
 _FEATURE_CHUNK = 1 << 16
+# Candidates per query whose exact distances the pruned re-rank always evaluates (at least 2k):
+# enough for the k-th best of them to be near the final one, so that the bound prunes the rest.
+_HEAD = 16
+# FAISS transforms that never lengthen a difference vector (orthonormal rows or columns, or a
+# shift), so a key distance after them is a lower bound of the one before.
+_CONTRACTIONS = ("PCAMatrix", "OPQMatrix", "RandomRotationMatrix", "CenteringTransform")
+# Indexes that store keys exactly: their code error is zero.
+_EXACT_STORAGE = ("IndexFlat", "IndexFlatL2", "IndexIVFFlat", "IndexHNSWFlat")
+# PoseIndex._setup: measure the code errors of a FAISS index read from an older file.
+_MEASURE = object()
 
 
 class IndexFileError(NRDFError, ValueError):
@@ -167,7 +191,7 @@ class IndexSettings:
 
     @classmethod
     def preset(cls, name: str) -> "IndexSettings":
-        """The preset ``name`` of :data:`INDEX_PRESETS` (``"exact"``, ``"large"``, ``"large-flat"``)."""
+        """The preset ``name`` of :data:`INDEX_PRESETS` (``"exact"``, ``"large"``, ``"large-sq8"``, ``"large-flat"``)."""
         try:
             return INDEX_PRESETS[name]
         except (KeyError, TypeError):
@@ -189,14 +213,16 @@ class IndexSettings:
 
 
 #: Named index settings. ``"exact"`` (the default): the flat index, exact candidates, certifiable.
-#: ``"large"``: ``IVF{nlist},SQ8``, nprobe 64, for databases of millions of poses: keys in 8 bits
-#: (a quarter of the memory of the float32 keys), and measured as accurate as, and faster than,
-#: ``"large-flat"`` (``IVF{nlist},Flat``, nprobe 64, full-precision keys) from 24k to 2.4M poses;
-#: 64 probes, because 32 lost recall@1 at 2.4M poses (0.997; ``benchmarks/scale.py``,
-#: docs/results/scale.md).
+#: ``"large"``: ``PCA80,IVF{nlist},SQ8``, nprobe 64, for databases of millions of poses (at least
+#: 8 joints: 80 key dimensions): the keys' 80 principal axes in 8 bits, measured the fastest of the
+#: presets at 2.4M poses at the same recall@1 (``benchmarks/scale.py``, docs/results/scale.md).
+#: ``"large-sq8"``: ``IVF{nlist},SQ8``, every key dimension in 8 bits (a quarter of the float32
+#: keys' memory), as accurate as ``"large-flat"`` (``IVF{nlist},Flat``, full-precision keys) and
+#: faster. 64 probes each, because 32 lost recall@1 at 2.4M poses (0.997).
 INDEX_PRESETS: Dict[str, IndexSettings] = {
     "exact": IndexSettings(),
-    "large": IndexSettings(factory="IVF{nlist},SQ8", nprobe=64),
+    "large": IndexSettings(factory="PCA80,IVF{nlist},SQ8", nprobe=64),
+    "large-sq8": IndexSettings(factory="IVF{nlist},SQ8", nprobe=64),
     "large-flat": IndexSettings(factory="IVF{nlist},Flat", nprobe=64),
 }
 
@@ -306,6 +332,47 @@ def _faiss_search(index: "faiss.Index", keys: np.ndarray, k: int) -> Tuple[np.nd
         faiss.cvar.distance_compute_blas_threshold = old
 
 
+def _search_space(index: "faiss.Index") -> Optional[Tuple[list, "faiss.Index"]]:
+    """``(transforms, inner index)`` of ``index`` when each transform is a contraction (so
+    distances after them bound those before from below), else ``None``."""
+    index = faiss.downcast_index(index)
+    transforms = []
+    if isinstance(index, faiss.IndexPreTransform):
+        for i in range(index.chain.size()):
+            vt = faiss.downcast_VectorTransform(index.chain.at(i))
+            if type(vt).__name__ not in _CONTRACTIONS or (isinstance(vt, faiss.PCAMatrix) and vt.eigen_power != 0):
+                return None  # e.g. whitening (PCAW) stretches some directions
+            transforms.append(vt)
+        index = faiss.downcast_index(index.index)
+    return transforms, index
+
+
+def code_errors(index: "faiss.Index", keys: np.ndarray) -> Optional[np.ndarray]:
+    r"""Per key, the distance between the key and its stored code in ``index``'s search space.
+
+    ``keys``: ``(n, d)`` float32 keys as added to ``index``. Returns ``(n,)`` float32 :math:`e`
+    with :math:`\lVert T x - \hat y\rVert \ge \lVert T x - T y\rVert - e` for any query
+    :math:`x` (triangle inequality; :math:`T` the index's transforms, :math:`\hat y` the code
+    FAISS compares with, i.e. ``sa_decode(sa_encode(T y))``): zero for flat storage, the rounding
+    of a quantiser otherwise. ``None`` when the index has a transform that is not a contraction or
+    codes it cannot decode: its key distances give no bound.
+    """
+    space = _search_space(index)
+    if space is None:
+        return None
+    transforms, inner = space
+    if type(inner).__name__ in _EXACT_STORAGE:
+        return np.zeros(len(keys), dtype=np.float32)
+    x = np.ascontiguousarray(keys, dtype=np.float32)
+    for vt in transforms:
+        x = vt.apply(x)
+    try:
+        rec = inner.sa_decode(inner.sa_encode(x))
+    except RuntimeError:
+        return None
+    return np.linalg.norm(x - rec, axis=1).astype(np.float32)
+
+
 def _smallest(d: torch.Tensor, k: int) -> Tuple[torch.Tensor, torch.Tensor]:
     """``k`` smallest entries per row of ``d``, ascending, with their column indices."""
     return torch.topk(d, k, dim=1, largest=False, sorted=True)
@@ -376,7 +443,8 @@ class PoseIndex:
             code's); see the module docstring.
         settings: the FAISS index, an :class:`IndexSettings` or the name of a preset of
             :data:`INDEX_PRESETS`: ``"exact"`` (``Flat``, the default), ``"large"``
-            (``IVF{nlist},SQ8``, for millions of poses) or ``"large-flat"`` (``IVF{nlist},Flat``).
+            (``PCA80,IVF{nlist},SQ8``, for millions of poses), ``"large-sq8"``
+            (``IVF{nlist},SQ8``) or ``"large-flat"`` (``IVF{nlist},Flat``).
         factory: shorthand for ``settings=IndexSettings(factory=..., nprobe=..., ef_search=...)``
             (e.g. ``"IVF1024,Flat"``, ``"HNSW32"``); not together with ``settings``.
         nprobe: lists probed by an IVF index (default 32); with ``factory``.
@@ -425,6 +493,7 @@ class PoseIndex:
         faiss_index: Optional["faiss.Index"],
         device: Union[str, torch.device, None],
         build_chunk: int = _FEATURE_CHUNK,
+        errors: Union[np.ndarray, None, object] = _MEASURE,
     ) -> None:
         """Shared by ``__init__`` and :meth:`load` (which passes the FAISS index it read)."""
         _check_poses(poses, None, "poses")
@@ -438,8 +507,12 @@ class PoseIndex:
         self.factory = self._settings_.factory_string(len(self.poses))
         self.nprobe, self.ef_search = self._settings_.nprobe, self._settings_.ef_search
         if faiss_index is None:
-            faiss_index = self._build(build_chunk)
+            faiss_index, errors = self._build(build_chunk)
+        elif errors is _MEASURE:
+            errors = self._measure_errors(faiss_index, build_chunk)
         self._index = faiss_index
+        # Only qqT key distances bound the pose distance (the raw keys' sign flips break it).
+        self._errors = torch.from_numpy(errors) if errors is not None and features == "qqT" else None
         self._ivf = faiss.try_extract_index_ivf(self._index)
         if self._ivf is not None:
             self._ivf.nprobe = self.nprobe or 32
@@ -448,10 +521,29 @@ class PoseIndex:
         if self.device.type == "cuda":
             self._search_index, self._gpu_resources = _to_gpu(self._index, self.device, self.factory, self.nprobe)
 
-    def _build(self, build_chunk: int) -> "faiss.Index":
-        """Train (on a seeded sample) and fill the FAISS index, ``build_chunk`` poses of keys at a time."""
+    def _measure_errors(self, index: "faiss.Index", build_chunk: int) -> Optional[np.ndarray]:
+        """:func:`code_errors` of every pose's key in ``index``, ``build_chunk`` poses at a time."""
+        if self.features != "qqT":
+            return None
+        parts = []
+        for s in range(0, len(self.poses), build_chunk):
+            e = code_errors(index, search_keys(self.poses[s : s + build_chunk], self.features).numpy())
+            if e is None:
+                return None
+            parts.append(e)
+        return np.concatenate(parts)
+
+    def _build(self, build_chunk: int) -> Tuple["faiss.Index", Optional[np.ndarray]]:
+        """Train (on a seeded sample) and fill the FAISS index, ``build_chunk`` poses of keys at a
+        time; returns it with the per-pose :func:`code_errors` (``None`` if it has none)."""
         N = len(self.poses)
         dim = {"qqT": 10, "raw": 4}[self.features] * self.K
+        axes = [int(a) for a in re.findall(r"PCAW?R?(\d+)", self.factory)]
+        if any(a > dim for a in axes):
+            raise SettingError(
+                f"factory {self.factory!r} projects the keys on {max(axes)} axes, but {self.K} joints have {dim} "
+                f"{self.features} key dimensions: use fewer axes or settings='large-sq8'"
+            )
         try:
             index = faiss.index_factory(dim, self.factory, faiss.METRIC_L2)
         except RuntimeError as exc:
@@ -477,9 +569,14 @@ class PoseIndex:
             except RuntimeError as exc:
                 raise ValueError(f"FAISS cannot train factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
             del sample
+        errors: Optional[list] = [] if self.features == "qqT" else None
         for s in range(0, N, build_chunk):
-            index.add(search_keys(self.poses[s : s + build_chunk], self.features).numpy())
-        return index
+            keys = search_keys(self.poses[s : s + build_chunk], self.features).numpy()
+            index.add(keys)
+            if errors is not None:
+                e = code_errors(index, keys)
+                errors = None if e is None else errors + [e]
+        return index, (None if errors is None else np.concatenate(errors))
 
     # ------------------------------------------------------------------ properties
     @property
@@ -517,6 +614,7 @@ class PoseIndex:
         metric: Optional[str] = None,
         exact: bool = False,
         return_certified: bool = False,
+        prune: bool = True,
     ) -> Union[Tuple[torch.Tensor, torch.Tensor], Tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         r"""The ``k`` nearest data poses of each query under the exact geodesic pose distance.
 
@@ -533,6 +631,9 @@ class PoseIndex:
             return_certified: also return ``(Q,)`` bools, ``True`` where the result is provably
                 the exact k nearest poses (module docstring; only with qqT keys and a flat
                 index, or when every pose was a candidate).
+            prune: skip the exact distances of candidates the key bound rules out (module
+                docstring, ``"l2"`` only): the same result; ``False`` evaluates every candidate
+                (to measure the saving).
 
         Returns:
             ``(distances (Q, k), indices (Q, k) int64)``, ascending per row, on the CPU; with
@@ -568,14 +669,16 @@ class PoseIndex:
             q = queries[qs : qs + chunk]
             key_d, cand = _faiss_search(self._search_index, search_keys(q, self.features).numpy(), C)
             cand = torch.from_numpy(cand)
-            for rs in range(0, q.shape[0], rows):
-                c = cand[rs : rs + rows]
-                valid = c >= 0
-                d = pose_distance(q[rs : rs + rows, None], self.poses[c.clamp_min(0)], metric)
-                d = torch.where(valid, d, torch.full_like(d, math.inf))
-                best_d, pos = _smallest(d, k)
-                sl = slice(qs + rs, qs + rs + c.shape[0])
-                out_d[sl], out_i[sl] = best_d, c.gather(1, pos)
+            sl = slice(qs, qs + q.shape[0])
+            # L1 and mean are bounded only through L2 <= L1, too loosely to prune (measured slower).
+            if prune and self._errors is not None and metric == "l2" and C > _HEAD:
+                out_d[sl], out_i[sl] = self._rerank_pruned(q, cand, torch.from_numpy(key_d), k, metric, slack)
+            else:
+                for rs in range(0, q.shape[0], rows):
+                    c = cand[rs : rs + rows]
+                    d = self._distances(q[rs : rs + rows, None].expand(-1, c.shape[1], -1, -1), c, metric)
+                    best_d, pos = _smallest(d, k)
+                    out_d[qs + rs : qs + rs + c.shape[0]], out_i[qs + rs : qs + rs + c.shape[0]] = best_d, c.gather(1, pos)
             if can_certify:
                 if C == N:
                     certified[qs : qs + q.shape[0]] = True
@@ -591,6 +694,41 @@ class PoseIndex:
             out_d[missing], out_i[missing] = d, i
             certified[missing] = True
         return (out_d, out_i, certified) if return_certified else (out_d, out_i)
+
+    def _distances(self, q: torch.Tensor, cand: torch.Tensor, metric: str) -> torch.Tensor:
+        """Exact distances between queries ``q`` ``(*S, K, 4)`` and the poses ``cand`` ``(*S,)``
+        point to; ``inf`` where FAISS returned no candidate (``-1``)."""
+        d = pose_distance(q, self.poses[cand.clamp_min(0)], metric)
+        return torch.where(cand >= 0, d, torch.full_like(d, math.inf))
+
+    def _rerank_pruned(
+        self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, k: int, metric: str, slack: float
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The ``k`` nearest of each query's candidates, evaluating only those the key bound
+        (module docstring) cannot rule out: the first ``max(2k, 16)``, then each candidate whose
+        lower bound is not above the k-th best distance so far. ``q (Q, K, 4)``, ``cand`` and
+        ``key_d`` ``(Q, C)`` as FAISS returned them (ascending key distances)."""
+        Q, C = cand.shape
+        m = min(C, max(2 * k, _HEAD))
+        d = torch.full((Q, C), math.inf, dtype=self.poses.dtype)
+        rows = max(1, _PAIR_BUDGET // m)
+        for rs in range(0, Q, rows):
+            c = cand[rs : rs + rows, :m]
+            d[rs : rs + rows, :m] = self._distances(q[rs : rs + rows, None].expand(-1, m, -1, -1), c, metric)
+        kth = _smallest(d[:, :m], k)[0][:, -1].double()
+        root = (key_d[:, m:].double() - slack).clamp_min(0).sqrt() - self._errors[cand[:, m:].clamp_min(0)].double()
+        bound = root.clamp_min(0) / math.sqrt(2.0)
+        if metric == "mean":
+            bound = bound / self.K
+        # A margin for the float32 rounding of the exact distances the bound is compared with.
+        need = (bound <= kth[:, None] * (1 + 1e-5) + 1e-6) & (cand[:, m:] >= 0)
+        r, c = need.nonzero(as_tuple=True)
+        c = c + m
+        for s in range(0, len(r), _PAIR_BUDGET):
+            rb, cb = r[s : s + _PAIR_BUDGET], c[s : s + _PAIR_BUDGET]
+            d[rb, cb] = self._distances(q[rb], cand[rb, cb], metric)
+        best_d, pos = _smallest(d, k)
+        return best_d, cand.gather(1, pos)
 
     # ------------------------------------------------------------------ persistence
     def _file_settings(self) -> Dict[str, np.ndarray]:
@@ -610,6 +748,8 @@ class PoseIndex:
             "nlist": opt(st.nlist),
             "train_size": opt(st.train_size),
             "seed": np.array(st.seed, dtype=np.int64),
+            # Empty: the index's key distances give no bound (module docstring).
+            "code_errors": np.zeros(0, np.float32) if self._errors is None else self._errors.numpy(),
         }
 
     @staticmethod
@@ -625,8 +765,8 @@ class PoseIndex:
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write the index to one ``.npz`` file (``allow_pickle=False`` readable), atomically.
 
-        It holds the poses, the metric, the features, the :class:`IndexSettings` (format
-        version 2), and the FAISS index as the bytes of ``faiss.write_index`` (via
+        It holds the poses, the metric, the features, the :class:`IndexSettings`, the per-pose
+        code errors of the pruned re-rank (format version 3), and the FAISS index as the bytes of ``faiss.write_index`` (via
         ``faiss.serialize_index``; a GPU index is saved from its CPU original), plus a SHA-256
         checksum over all of them, so that a reader never sees a half-written file and
         :meth:`load` detects corruption. Returns the path.
@@ -643,8 +783,9 @@ class PoseIndex:
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike], *, device: Union[str, torch.device, None] = None) -> "PoseIndex":
-        """Read an index written by :meth:`save` (format version 2, or 1: written before the
-        index settings were saved, read with the defaults for ``nlist``, ``train_size`` and ``seed``).
+        """Read an index written by :meth:`save` (format version 3; 2 and 1, written before the
+        code errors and the index settings were saved, load with the code errors measured again
+        and, for 1, the defaults for ``nlist``, ``train_size`` and ``seed``).
 
         Args:
             path: the ``.npz`` file.
@@ -673,7 +814,9 @@ class PoseIndex:
             raise fail(f"format version {version} is not supported (expected one of {_READABLE_VERSIONS})")
         v2 = ("factory_template", "nlist", "train_size", "seed")
         if version >= 2 and not set(v2) <= set(arrays):
-            raise fail(f"a version 2 file, missing arrays {sorted(set(v2) - set(arrays))}")
+            raise fail(f"a version {version} file, missing arrays {sorted(set(v2) - set(arrays))}")
+        if version >= 3 and "code_errors" not in arrays:
+            raise fail("a version 3 file, missing array 'code_errors'")
         if str(arrays["checksum"]) != cls._checksum(arrays):
             raise fail("checksum mismatch: the file is corrupted or was modified")
         poses = arrays["poses"]
@@ -694,6 +837,13 @@ class PoseIndex:
             value = int(arrays[name])
             return None if value < 0 else value
 
+        errors: Union[np.ndarray, None, object] = _MEASURE
+        if version >= 3:
+            errors = arrays["code_errors"]
+            if errors.dtype != np.float32 or errors.shape not in ((0,), (poses.shape[0],)) or not bool(np.all(errors >= 0)):
+                raise fail(f"code_errors should be empty or ({poses.shape[0]},) non-negative float32, got {errors.dtype} {errors.shape}")
+            errors = errors if errors.size else None
+
         loaded = cls.__new__(cls)
         try:
             if version >= 2:
@@ -705,7 +855,8 @@ class PoseIndex:
                 settings = IndexSettings(factory=str(arrays["factory"]), nprobe=opt("nprobe"), ef_search=opt("ef_search"))
             if settings.factory_string(poses.shape[0]) != str(arrays["factory"]):
                 raise ValueError(f"factory {str(arrays['factory'])!r} does not match its settings {settings}")
-            loaded._setup(torch.from_numpy(poses.copy()), str(arrays["metric"]), features, settings, index, device)
+            loaded._setup(torch.from_numpy(poses.copy()), str(arrays["metric"]), features, settings, index, device,
+                          errors=errors if not isinstance(errors, np.ndarray) else errors.copy())
         except FaissGpuError:
             raise
         except (PoseError, ValueError) as exc:

@@ -92,7 +92,7 @@ class BuildSettings:
     seed: int = 0
     chunk: int = 8192
     #: the nearest-neighbour index over the label poses, a :data:`~nrdf_manifolds.labels.knn.INDEX_PRESETS`
-    #: name: ``"exact"`` (FAISS flat, the default) or ``"large"`` (IVF-SQ8, for millions of poses;
+    #: name: ``"exact"`` (FAISS flat, the default) or ``"large"`` (PCA + IVF-SQ8, for millions of poses;
     #: ``benchmarks/scale.py``); the candidates are re-ranked exactly either way.
     index: str = "exact"
 

@@ -207,11 +207,12 @@ def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_
     )
     assert [r["N"] for r in payload["exhaustive"]] == [payload["exhaustive"][0]["N"] * s for s in (1, 2)]
     assert all(r["reference_matches_exhaustive"] for r in payload["exhaustive"])
-    assert {(r["preset"], r["N"]) for r in payload["runs"]} == {(p, r["N"]) for p in ("exact", "large-flat", "large") for r in payload["exhaustive"]}
+    assert {(r["preset"], r["N"]) for r in payload["runs"]} == {(p, r["N"]) for p in ("exact", "large-flat", "large-sq8", "large") for r in payload["exhaustive"]}
     flat = [r for r in payload["runs"] if r["preset"] == "exact"]
     assert all(r["recall"] == 1.0 and abs(r["memory_ratio"] - 1) < 0.01 for r in flat)  # 100 candidates of exact keys
-    assert all(r["memory_ratio"] < 0.3 for r in payload["runs"] if r["preset"] == "large")  # 8-bit keys
-    assert {f["preset"] for f in payload["fits"]} == {"exact", "large-flat", "large"}
+    assert all(r["memory_ratio"] < 0.3 for r in payload["runs"] if r["preset"] in ("large", "large-sq8"))  # 8-bit keys
+    assert all(r["pruning_gain"] > 0 for r in payload["runs"])  # the pruned re-rank was checked against the full one
+    assert {f["preset"] for f in payload["fits"]} == {"exact", "large-flat", "large-sq8", "large"}
     assert all(f["exponent"] is not None for f in payload["fits"])
     for suffix in ("md", "json", "png"):
         assert (tmp_path / f"scale.{suffix}").stat().st_size > 0

@@ -254,12 +254,13 @@ def test_the_default_index_is_the_flat_one(poses):
 def test_nlist_follows_the_size_rule():
     sizes = {333: 8, 12064: 256, 24128: 512, 241280: 1024, 2412800: 4096}
     assert {n: IndexSettings.preset("large").resolve(n).nlist for n in sizes} == sizes
-    assert IndexSettings.preset("large").factory_string(241280) == "IVF1024,SQ8"
+    assert IndexSettings.preset("large").factory_string(241280) == "PCA80,IVF1024,SQ8"
+    assert IndexSettings.preset("large-sq8").factory_string(241280) == "IVF1024,SQ8"
     assert IndexSettings.preset("large-flat").factory_string(241280) == "IVF1024,Flat"
     assert IndexSettings(factory="IVF{nlist},Flat", nlist=64).factory_string(10**6) == "IVF64,Flat"
 
 
-@pytest.mark.parametrize("preset", ["large", "large-flat"])
+@pytest.mark.parametrize("preset", ["large", "large-sq8", "large-flat"])
 def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, body_reference, preset):
     # 12k real poses, 256 lists, 64 probed (a quarter of the keys scanned): benchmarks/scale.py
     # measures recall@1 = 1.000 / 1.000 / 0.999 with 64 probes on 1000 queries at 24k, 241k and
@@ -337,7 +338,7 @@ def test_bad_settings_are_named(poses):
     ]:
         with pytest.raises(SettingError, match=match):
             IndexSettings(**bad)
-    with pytest.raises(SettingError, match=r"unknown index preset 'huge'; expected one of \('exact', 'large', 'large-flat'\)"):
+    with pytest.raises(SettingError, match=r"unknown index preset 'huge'; expected one of \('exact', 'large', 'large-sq8', 'large-flat'\)"):
         PoseIndex(poses, settings="huge")
     with pytest.raises(SettingError, match="not both"):
         PoseIndex(poses, settings="large", nprobe=4)
@@ -351,3 +352,68 @@ def test_bad_settings_are_named(poses):
         PoseIndex(poses, settings=IndexSettings(factory="IVF{nlist},Flat", nlist=64, train_size=50))
     with pytest.raises(ValueError, match="FAISS cannot build factory 'IVF8,Nonsense'"):
         PoseIndex(poses, factory="IVF8,Nonsense")
+
+
+# ---------------------------------------------------------------------------------- pruned re-rank
+@pytest.mark.parametrize("factory", ["Flat", "IVF8,Flat", "IVF8,SQ8", "PCA40,IVF8,SQ8", "HNSW16", "PCAW40,IVF8,SQ8"])
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, k, dtype):
+    index = PoseIndex(poses.to(dtype), metric="l2", factory=factory, nprobe=4)
+    # PCAW whitens (stretches directions): its key distances bound nothing, so nothing is pruned.
+    assert (index._errors is None) == (factory == "PCAW40,IVF8,SQ8")
+    pruned = index.query(queries, k=k, candidates=200)
+    full = index.query(queries, k=k, candidates=200, prune=False)
+    assert torch.equal(pruned[0], full[0])
+    assert (pruned[1] == full[1]).float().mean() >= 0.99  # ties (duplicate frames) may pick another pose
+    assert pruned[0].dtype == dtype and torch.isfinite(pruned[0]).all()
+
+
+def test_code_errors_bound_the_key_distances(poses, queries):
+    keys, qkeys = search_keys(poses).numpy(), search_keys(queries[:50]).numpy()
+    true = np.sqrt(((qkeys[:, None] - keys[None]) ** 2).sum(-1))  # (50, N) exact key distances
+    for factory in ("IVF8,SQ8", "PCA40,IVF8,SQ8", "IVF8,SQ4"):
+        index = PoseIndex(poses, metric="l2", factory=factory, nprobe=8)
+        errors = index._errors.numpy()
+        assert errors.shape == (len(poses),) and (errors > 0).all() and errors.max() < 0.5
+        d, cand = index._index.search(qkeys, len(poses))  # every key, as the index measures it
+        found = np.take_along_axis(true, cand, 1)
+        assert (np.sqrt(np.maximum(d, 0)) - errors[cand] <= found + 1e-5).all(), factory
+    assert (PoseIndex(poses, factory="IVF8,Flat", nprobe=2)._errors == 0).all()
+    assert PoseIndex(poses, features="raw")._errors is None  # raw keys' sign flips break the bound
+
+
+def test_code_errors_are_saved_and_measured_again_for_older_files(tmp_path, poses, queries):
+    index = PoseIndex(poses, metric="l2", settings=IndexSettings(factory="IVF{nlist},SQ8", nprobe=3, train_size=300))
+    path = index.save(tmp_path / "ivf.npz")
+    assert torch.equal(PoseIndex.load(path)._errors, index._errors)
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files if k != "code_errors"}
+    arrays["version"] = np.array(2, dtype=np.int64)
+    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    np.savez(tmp_path / "v2.npz", **arrays)
+    old = PoseIndex.load(tmp_path / "v2.npz")
+    assert torch.equal(old._errors, index._errors)
+    assert torch.equal(old.query(queries, candidates=40)[0], index.query(queries, candidates=40)[0])
+    for bad, match in [(None, "missing array 'code_errors'"), (-index._errors.numpy(), "non-negative float32"),
+                       (index._errors.numpy()[:5], r"\(333,\) non-negative")]:
+        broken = {**arrays, "version": np.array(3, dtype=np.int64)}
+        if bad is not None:
+            broken["code_errors"] = bad
+        broken["checksum"] = np.array(PoseIndex._checksum(broken))
+        np.savez(tmp_path / "bad.npz", **broken)
+        with pytest.raises(IndexFileError, match=match):
+            PoseIndex.load(tmp_path / "bad.npz")
+
+
+def test_the_cli_offers_every_index_preset():
+    from nrdf_manifolds.cli.make_training_set import INDEX_CHOICES
+    from nrdf_manifolds.labels.knn import INDEX_PRESETS
+
+    assert INDEX_CHOICES == tuple(INDEX_PRESETS)
+
+
+def test_the_large_preset_needs_eight_joints():
+    few = random_quaternion(2000, 6, generator=torch.Generator().manual_seed(0))  # 60 key dimensions < PCA80
+    with pytest.raises(SettingError, match=r"'PCA80,IVF32,SQ8' projects the keys on 80 axes, but 6 joints have 60 qqT key dimensions"):
+        PoseIndex(few, settings="large")
