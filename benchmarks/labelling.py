@@ -9,9 +9,10 @@ re-ranked exactly) labels ``--samples`` samples, once in one process and once un
 Recorded: the wall time of the whole command, the time to the first labelled chunk (index build,
 which every run pays once), and the labelling rate after it (samples per second), extrapolated to
 the issue's 10M samples (issue 16: 10M Alg. 1 samples against the 2.4M-pose database in at most
-2 hours on 2 cores).
+2 hours on 2 cores). ``--long N`` adds one run of ``N`` samples with the last preset on the
+largest database and the most processes, whose whole wall time checks the extrapolation.
 
-    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--out-dir DIR]
+    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--long 1000000] [--out-dir DIR]
 
 Writes labelling.md and labelling.json to --out-dir (default ``benchmark-results/``; the committed
 ones are in ``benchmarks/results/``).
@@ -49,6 +50,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--scales", type=int, nargs="+", default=[1, 100], help="database sizes in multiples of the pose set")
     parser.add_argument("--copy-sigma", type=float, default=0.1)
     parser.add_argument("--samples", type=int, default=16384, help="samples labelled per run")
+    parser.add_argument("--long", type=int, default=0, help="samples of one more run (last preset, largest database, most processes); 0: none")
     parser.add_argument("--chunk", type=int, default=2048, help="samples per chunk (the builder's unit of work)")
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--presets", nargs="+", default=["exact", "large"])
@@ -73,9 +75,9 @@ def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Pat
     return path
 
 
-def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namespace) -> Dict[str, Any]:
-    """One ``nrdf make-training-set`` run; progress lines give the time of the first chunk."""
-    command = ["make-training-set", str(db), "--out", str(out), "--samples", str(args.samples), "--chunk", str(args.chunk),
+def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namespace, samples: int) -> Dict[str, Any]:
+    """One ``nrdf make-training-set`` run of ``samples``; the first chunk file on disk gives the time of the first chunk."""
+    command = ["make-training-set", str(db), "--out", str(out), "--samples", str(samples), "--chunk", str(args.chunk),
                "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--overwrite", "--quiet"]
     launch = [sys.executable, "-m", "nrdf_manifolds.cli"] if processes == 1 else [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
@@ -92,10 +94,10 @@ def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namesp
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed: {proc.stderr.read()[-2000:]}")
     first = wall if first is None else first
-    chunks = -(-args.samples // args.chunk)
+    chunks = -(-samples // args.chunk)
     # After the first chunk: the remaining chunks at the steady rate (each rank has built its index).
-    steady = (args.samples - args.chunk * min(processes, chunks)) / max(wall - first, 1e-9)
-    return {"preset": preset, "processes": processes, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
+    steady = (samples - args.chunk * min(processes, chunks)) / max(wall - first, 1e-9)
+    return {"preset": preset, "processes": processes, "samples": samples, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
             "hours_for_10M": TARGET_SAMPLES / steady / 3600 + first / 3600}
 
 
@@ -106,10 +108,17 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
         db = _database_file(base, scale, args.copy_sigma, args.seed, work)
         for preset in args.presets:
             for processes in args.processes:
-                row = {"N": scale * len(base), **_run(db, work / f"set-x{scale}-{preset}-{processes}.npz", preset, processes, args)}
+                row = {"N": scale * len(base), **_run(db, work / f"set-x{scale}-{preset}-{processes}.npz", preset, processes, args, args.samples)}
                 rows.append(row)
                 print(f"N {row['N']:,} {preset} x{processes}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
                       f"10M: {row['hours_for_10M']:.1f} h", flush=True)
+    if args.long:
+        scale, preset, processes = max(args.scales), args.presets[-1], max(args.processes)
+        out = work / f"long-x{scale}-{preset}-{processes}"
+        db = _database_file(base, scale, args.copy_sigma, args.seed, work)  # already written by the runs above
+        row = {"N": scale * len(base), **_run(db, out.with_suffix(".npz"), preset, processes, args, args.long), "long": True}
+        rows.append(row)
+        print(f"long run, {args.long:,} samples: {row['wall_s']:.0f} s", flush=True)
     return {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "rows": rows}
 
 
@@ -119,13 +128,15 @@ def render(payload: Dict[str, Any]) -> str:
         "# Labelling throughput of the training-set builder",
         "",
         f"`python benchmarks/labelling.py` (Alg. 1 samples, L2 labels, {s['candidates']} candidates re-ranked exactly, "
-        f"{s['samples']:,} samples per run in chunks of {s['chunk']:,}, one thread per process).",
+        f"chunks of {s['chunk']:,}, one thread per process).",
         "",
-        "| database poses | index | processes | first chunk (s) | samples/s after it | 10M samples (h) |",
-        "|---|---|---|---|---|---|",
+        "| database poses | index | processes | samples | wall (s) | first chunk (s) | samples/s after it | 10M samples (h) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in payload["rows"]:
-        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r['first_chunk_s']:.0f} | {r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |")
+        n = r.get("samples", s["samples"])
+        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {n:,} | {r['wall_s']:.0f} | {r['first_chunk_s']:.0f} | "
+                     f"{r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |")
     return "\n".join(lines)
 
 

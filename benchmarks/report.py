@@ -217,12 +217,15 @@ def labelling_table(results: Path = RESULTS) -> str:
     preset and process count, and the hours 10M samples would take at that rate."""
     data = json.loads((results / "labelling.json").read_text())
     s = data["settings"]
-    rows = ["| database poses | index | processes | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| database poses | index | processes | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
+            "|---|---|---|---|---|---|---|"]
     for r in data["rows"]:
-        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r['first_chunk_s']:.0f} | {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
-    rows += ["", f"{s['samples']:,} Alg. 1 samples per run in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
-             "exactly, one thread per process (`nrdf make-training-set --index`, under torchrun for 2 processes)."]
+        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
+                    f"| {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
+    long = [r for r in data["rows"] if r.get("long")]
+    rows += ["", f"Alg. 1 samples in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
+             "exactly, one thread per process (`nrdf make-training-set --index`, under torchrun for 2 processes)."
+             + "".join(f" The {r['samples']:,}-sample run took {r['wall_s'] / 60:.1f} minutes in all." for r in long)]
     return "\n".join(rows)
 
 

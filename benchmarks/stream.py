@@ -20,7 +20,7 @@ in this machine's memory at 10M (its fitted line reaches 11.8 GB). The peak memo
 samples is fitted with a line per layout and extrapolated to 10M samples; a size of 10M or more
 measures the issue's target directly (issue 16: a 10M-sample set trained with a peak RSS under 4 GB).
 
-    python benchmarks/stream.py [--base 20000] [--sizes 500000 2000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
+    python benchmarks/stream.py [--base 20000] [--sizes 100000 1000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
 
 Writes stream.md and stream.json to --out-dir (default ``benchmark-results/``; the committed ones
 are in ``benchmarks/results/``), atomically; the sets go to --work (default a temporary folder, removed).
@@ -51,7 +51,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--asset", default="body-train", help="the shipped pose set the samples are drawn around")
     parser.add_argument("--base", type=int, default=20_000, help="labelled samples (the distinct samples of every set)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[500_000, 2_000_000, 10_000_000], help="samples of the repeated sets")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000, 10_000_000], help="samples of the repeated sets")
     parser.add_argument("--npz-max", type=int, default=2_000_000, help="largest size also written and trained as one .npz")
     parser.add_argument("--shard", type=int, default=8192, help="rows per shard (the builder's default --chunk)")
     parser.add_argument("--epochs", type=int, default=1)

@@ -53,7 +53,10 @@ Pruned re-rank (qqT keys): the same bound skips most of the exact distances. FAI
 distance :math:`\tilde F` of a candidate is that of its stored code; with :math:`e` the distance
 between the pose's key and its code in the search space (0 for flat storage; measured per pose when
 the index is built, e.g. the 8-bit rounding of ``SQ8``) and a PCA, OPQ or random-rotation
-transform (a contraction), :math:`L_2 \ge (\sqrt{\tilde F} - e)/\sqrt 2`. For ``"l2"`` (the
+transform (a contraction), :math:`\lVert x - y\rVert \ge \sqrt{\tilde F} - e` in the projected
+space; a PCA also drops a part of each key orthogonal to it, of length :math:`r` (stored per pose,
+computed per query), and :math:`|r_x - r_y|` bounds the difference there, so
+:math:`L_2 \ge \sqrt{((\sqrt{\tilde F} - e)_+^2 + (|r_x - r_y|)^2)/2}`. For ``"l2"`` (the
 shipped priors' labels; ``"l1"`` and ``"mean"`` exceed the bound too far for it to prune), after the exact
 distances of the first few candidates, a candidate whose bound is above the current k-th best
 distance cannot enter the result and is not evaluated: the result is the full re-rank's (up to
@@ -96,7 +99,7 @@ __all__ = [
 FEATURES: Tuple[str, ...] = ("qqT", "raw")
 _FORMAT = "nrdf_manifolds.PoseIndex"
 # Version 2 adds the index settings (nlist, train_size, seed, the factory template), version 3 the
-# per-pose code errors of the pruned re-rank; version 1 and 2 files still load (the code errors
+# per-pose bound terms of the pruned re-rank; version 1 and 2 files still load (the bound terms
 # are then measured again from the poses).
 _FORMAT_VERSION = 3
 _READABLE_VERSIONS = (1, 2, 3)
@@ -116,7 +119,7 @@ _HEAD = 16
 _CONTRACTIONS = ("PCAMatrix", "OPQMatrix", "RandomRotationMatrix", "CenteringTransform")
 # Indexes that store keys exactly: their code error is zero.
 _EXACT_STORAGE = ("IndexFlat", "IndexFlatL2", "IndexIVFFlat", "IndexHNSWFlat")
-# PoseIndex._setup: measure the code errors of a FAISS index read from an older file.
+# PoseIndex._setup: measure the bound terms of a FAISS index read from an older file.
 _MEASURE = object()
 
 
@@ -347,30 +350,46 @@ def _search_space(index: "faiss.Index") -> Optional[Tuple[list, "faiss.Index"]]:
     return transforms, index
 
 
-def code_errors(index: "faiss.Index", keys: np.ndarray) -> Optional[np.ndarray]:
-    r"""Per key, the distance between the key and its stored code in ``index``'s search space.
+def _dropped_lengths(transforms: list, keys: np.ndarray) -> np.ndarray:
+    r"""Per key, the length of its centred part that a lone PCA projection drops (zero for any other
+    chain): :math:`\lVert (I - A^\top A)(y - \mu)\rVert`, with FAISS's ``A`` (orthonormal rows) and
+    mean :math:`\mu`. Centred, so that the part every key shares does not hide the difference."""
+    if len(transforms) == 1 and isinstance(transforms[0], faiss.PCAMatrix) and transforms[0].d_out < transforms[0].d_in:
+        vt = transforms[0]
+        A = faiss.vector_to_array(vt.A).reshape(vt.d_out, vt.d_in)
+        centred = keys - faiss.vector_to_array(vt.mean)[None]
+        return np.linalg.norm(centred - (centred @ A.T) @ A, axis=1).astype(np.float32)
+    return np.zeros(len(keys), dtype=np.float32)
 
-    ``keys``: ``(n, d)`` float32 keys as added to ``index``. Returns ``(n,)`` float32 :math:`e`
-    with :math:`\lVert T x - \hat y\rVert \ge \lVert T x - T y\rVert - e` for any query
-    :math:`x` (triangle inequality; :math:`T` the index's transforms, :math:`\hat y` the code
-    FAISS compares with, i.e. ``sa_decode(sa_encode(T y))``): zero for flat storage, the rounding
-    of a quantiser otherwise. ``None`` when the index has a transform that is not a contraction or
-    codes it cannot decode: its key distances give no bound.
+
+def bound_terms(index: "faiss.Index", keys: np.ndarray) -> Optional[np.ndarray]:
+    r"""Per key, what the pruned re-rank's bound needs: ``(n, 2)`` float32 ``[e, r]``.
+
+    ``keys``: ``(n, d)`` float32 keys as added to ``index``. :math:`e` is the distance between
+    the key's transform and its stored code, so that :math:`\lVert T x - \hat y\rVert \ge
+    \lVert T x - T y\rVert - e` for any query :math:`x` (triangle inequality; :math:`T` the index's
+    transforms, :math:`\hat y` the code FAISS compares with, ``sa_decode(sa_encode(T y))``): zero for
+    flat storage, the rounding of a quantiser otherwise. :math:`r` is the length of the key's part
+    that a PCA drops, centred: :math:`\lVert (I - A^\top A)(y - \mu)\rVert` (zero without one). ``None`` when the
+    index has a transform that is not a contraction or codes it cannot decode: its key distances
+    give no bound.
     """
     space = _search_space(index)
     if space is None:
         return None
     transforms, inner = space
+    keys = np.ascontiguousarray(keys, dtype=np.float32)
+    dropped = _dropped_lengths(transforms, keys)
     if type(inner).__name__ in _EXACT_STORAGE:
-        return np.zeros(len(keys), dtype=np.float32)
-    x = np.ascontiguousarray(keys, dtype=np.float32)
+        return np.stack([np.zeros(len(keys), dtype=np.float32), dropped], 1)
+    x = keys
     for vt in transforms:
         x = vt.apply(x)
     try:
         rec = inner.sa_decode(inner.sa_encode(x))
     except RuntimeError:
         return None
-    return np.linalg.norm(x - rec, axis=1).astype(np.float32)
+    return np.stack([np.linalg.norm(x - rec, axis=1).astype(np.float32), dropped], 1)
 
 
 def _smallest(d: torch.Tensor, k: int) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -512,7 +531,8 @@ class PoseIndex:
             errors = self._measure_errors(faiss_index, build_chunk)
         self._index = faiss_index
         # Only qqT key distances bound the pose distance (the raw keys' sign flips break it).
-        self._errors = torch.from_numpy(errors) if errors is not None and features == "qqT" else None
+        self._bound = torch.from_numpy(errors) if errors is not None and features == "qqT" else None
+        self._transforms = (_search_space(self._index) or ([], None))[0]
         self._ivf = faiss.try_extract_index_ivf(self._index)
         if self._ivf is not None:
             self._ivf.nprobe = self.nprobe or 32
@@ -522,12 +542,12 @@ class PoseIndex:
             self._search_index, self._gpu_resources = _to_gpu(self._index, self.device, self.factory, self.nprobe)
 
     def _measure_errors(self, index: "faiss.Index", build_chunk: int) -> Optional[np.ndarray]:
-        """:func:`code_errors` of every pose's key in ``index``, ``build_chunk`` poses at a time."""
+        """:func:`bound_terms` of every pose's key in ``index``, ``build_chunk`` poses at a time."""
         if self.features != "qqT":
             return None
         parts = []
         for s in range(0, len(self.poses), build_chunk):
-            e = code_errors(index, search_keys(self.poses[s : s + build_chunk], self.features).numpy())
+            e = bound_terms(index, search_keys(self.poses[s : s + build_chunk], self.features).numpy())
             if e is None:
                 return None
             parts.append(e)
@@ -535,7 +555,7 @@ class PoseIndex:
 
     def _build(self, build_chunk: int) -> Tuple["faiss.Index", Optional[np.ndarray]]:
         """Train (on a seeded sample) and fill the FAISS index, ``build_chunk`` poses of keys at a
-        time; returns it with the per-pose :func:`code_errors` (``None`` if it has none)."""
+        time; returns it with the per-pose :func:`bound_terms` (``None`` if it has none)."""
         N = len(self.poses)
         dim = {"qqT": 10, "raw": 4}[self.features] * self.K
         axes = [int(a) for a in re.findall(r"PCAW?R?(\d+)", self.factory)]
@@ -574,7 +594,7 @@ class PoseIndex:
             keys = search_keys(self.poses[s : s + build_chunk], self.features).numpy()
             index.add(keys)
             if errors is not None:
-                e = code_errors(index, keys)
+                e = bound_terms(index, keys)
                 errors = None if e is None else errors + [e]
         return index, (None if errors is None else np.concatenate(errors))
 
@@ -667,12 +687,14 @@ class PoseIndex:
         rows = max(1, _PAIR_BUDGET // C)
         for qs in range(0, Q, chunk):
             q = queries[qs : qs + chunk]
-            key_d, cand = _faiss_search(self._search_index, search_keys(q, self.features).numpy(), C)
+            keys = search_keys(q, self.features).numpy()
+            key_d, cand = _faiss_search(self._search_index, keys, C)
             cand = torch.from_numpy(cand)
             sl = slice(qs, qs + q.shape[0])
             # L1 and mean are bounded only through L2 <= L1, too loosely to prune (measured slower).
-            if prune and self._errors is not None and metric == "l2" and C > _HEAD:
-                out_d[sl], out_i[sl] = self._rerank_pruned(q, cand, torch.from_numpy(key_d), k, metric, slack)
+            if prune and self._bound is not None and metric == "l2" and C > _HEAD:
+                dropped = torch.from_numpy(_dropped_lengths(self._transforms, keys))
+                out_d[sl], out_i[sl] = self._rerank_pruned(q, cand, torch.from_numpy(key_d), dropped, k, metric, slack)
             else:
                 for rs in range(0, q.shape[0], rows):
                     c = cand[rs : rs + rows]
@@ -702,12 +724,13 @@ class PoseIndex:
         return torch.where(cand >= 0, d, torch.full_like(d, math.inf))
 
     def _rerank_pruned(
-        self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, k: int, metric: str, slack: float
+        self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int, metric: str, slack: float
     ) -> Tuple[torch.Tensor, torch.Tensor]:
         """The ``k`` nearest of each query's candidates, evaluating only those the key bound
         (module docstring) cannot rule out: the first ``max(2k, 16)``, then each candidate whose
         lower bound is not above the k-th best distance so far. ``q (Q, K, 4)``, ``cand`` and
-        ``key_d`` ``(Q, C)`` as FAISS returned them (ascending key distances)."""
+        ``key_d`` ``(Q, C)`` as FAISS returned them (ascending key distances), ``dropped (Q,)``
+        the length of each query key's part a PCA drops."""
         Q, C = cand.shape
         m = min(C, max(2 * k, _HEAD))
         d = torch.full((Q, C), math.inf, dtype=self.poses.dtype)
@@ -716,8 +739,11 @@ class PoseIndex:
             c = cand[rs : rs + rows, :m]
             d[rs : rs + rows, :m] = self._distances(q[rs : rs + rows, None].expand(-1, m, -1, -1), c, metric)
         kth = _smallest(d[:, :m], k)[0][:, -1].double()
-        root = (key_d[:, m:].double() - slack).clamp_min(0).sqrt() - self._errors[cand[:, m:].clamp_min(0)].double()
-        bound = root.clamp_min(0) / math.sqrt(2.0)
+        terms = self._bound[cand[:, m:].clamp_min(0)].double()  # (Q, C - m, 2): code error, dropped length
+        root = ((key_d[:, m:].double() - slack).clamp_min(0).sqrt() - terms[..., 0]).clamp_min(0)
+        # 1e-4: the float32 rounding of the dropped lengths (keys of norm sqrt(K)).
+        gap = ((dropped[:, None].double() - terms[..., 1]).abs() - 1e-4).clamp_min(0)
+        bound = (root.square() + gap.square()).sqrt() / math.sqrt(2.0)
         if metric == "mean":
             bound = bound / self.K
         # A margin for the float32 rounding of the exact distances the bound is compared with.
@@ -749,7 +775,7 @@ class PoseIndex:
             "train_size": opt(st.train_size),
             "seed": np.array(st.seed, dtype=np.int64),
             # Empty: the index's key distances give no bound (module docstring).
-            "code_errors": np.zeros(0, np.float32) if self._errors is None else self._errors.numpy(),
+            "bound_terms": np.zeros((0, 2), np.float32) if self._bound is None else self._bound.numpy(),
         }
 
     @staticmethod
@@ -766,7 +792,7 @@ class PoseIndex:
         """Write the index to one ``.npz`` file (``allow_pickle=False`` readable), atomically.
 
         It holds the poses, the metric, the features, the :class:`IndexSettings`, the per-pose
-        code errors of the pruned re-rank (format version 3), and the FAISS index as the bytes of ``faiss.write_index`` (via
+        bound terms of the pruned re-rank (format version 3), and the FAISS index as the bytes of ``faiss.write_index`` (via
         ``faiss.serialize_index``; a GPU index is saved from its CPU original), plus a SHA-256
         checksum over all of them, so that a reader never sees a half-written file and
         :meth:`load` detects corruption. Returns the path.
@@ -784,7 +810,7 @@ class PoseIndex:
     @classmethod
     def load(cls, path: Union[str, os.PathLike], *, device: Union[str, torch.device, None] = None) -> "PoseIndex":
         """Read an index written by :meth:`save` (format version 3; 2 and 1, written before the
-        code errors and the index settings were saved, load with the code errors measured again
+        bound terms and the index settings were saved, load with the bound terms measured again
         and, for 1, the defaults for ``nlist``, ``train_size`` and ``seed``).
 
         Args:
@@ -815,8 +841,8 @@ class PoseIndex:
         v2 = ("factory_template", "nlist", "train_size", "seed")
         if version >= 2 and not set(v2) <= set(arrays):
             raise fail(f"a version {version} file, missing arrays {sorted(set(v2) - set(arrays))}")
-        if version >= 3 and "code_errors" not in arrays:
-            raise fail("a version 3 file, missing array 'code_errors'")
+        if version >= 3 and "bound_terms" not in arrays:
+            raise fail("a version 3 file, missing array 'bound_terms'")
         if str(arrays["checksum"]) != cls._checksum(arrays):
             raise fail("checksum mismatch: the file is corrupted or was modified")
         poses = arrays["poses"]
@@ -839,9 +865,9 @@ class PoseIndex:
 
         errors: Union[np.ndarray, None, object] = _MEASURE
         if version >= 3:
-            errors = arrays["code_errors"]
-            if errors.dtype != np.float32 or errors.shape not in ((0,), (poses.shape[0],)) or not bool(np.all(errors >= 0)):
-                raise fail(f"code_errors should be empty or ({poses.shape[0]},) non-negative float32, got {errors.dtype} {errors.shape}")
+            errors = arrays["bound_terms"]
+            if errors.dtype != np.float32 or errors.shape not in ((0, 2), (poses.shape[0], 2)) or not bool(np.all(errors >= 0)):
+                raise fail(f"bound_terms should be (0, 2) or ({poses.shape[0]}, 2) non-negative float32, got {errors.dtype} {errors.shape}")
             errors = errors if errors.size else None
 
         loaded = cls.__new__(cls)

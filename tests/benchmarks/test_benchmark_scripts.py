@@ -221,10 +221,12 @@ def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_
 
 def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path):
     payload = _load("stream")["main"](
-        ["--asset", "body-val", "--base", "600", "--sizes", "3000", "6000", "--shard", "1000", "--batch-size", "512",
-         "--out-dir", str(tmp_path)]
+        ["--asset", "body-val", "--base", "600", "--sizes", "3000", "6000", "12000", "--npz-max", "6000", "--shard", "1000",
+         "--batch-size", "512", "--out-dir", str(tmp_path)]
     )
-    assert [(r["samples"], r["layout"]) for r in payload["rows"]] == [(3000, "sharded"), (3000, "npz"), (6000, "sharded"), (6000, "npz")]
+    assert [(r["samples"], r["layout"]) for r in payload["rows"]] == [
+        (3000, "sharded"), (3000, "npz"), (6000, "sharded"), (6000, "npz"), (12000, "sharded")]  # above --npz-max: sharded only
+    assert payload["target"]["met_measured"] is None  # no size reached 10M
     assert all(r["peak_rss"] >= r["floor_rss"] > 0 and r["samples_per_second"] > 0 for r in payload["rows"])
     assert payload["fit"]["sharded"]["peak_rss_at_10M"] > 0 and payload["target"]["met_by_extrapolation"] in (True, False)
     assert "| layout | bytes per sample |" in (tmp_path / "stream.md").read_text()

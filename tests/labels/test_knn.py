@@ -14,7 +14,7 @@ import torch
 
 from nrdf_manifolds.data import PoseSet, load_bvh
 from nrdf_manifolds.errors import PoseError, SettingError
-from nrdf_manifolds.labels.knn import FaissGpuError, IndexFileError, IndexSettings, PoseIndex, exact_search, search_keys
+from nrdf_manifolds.labels.knn import FaissGpuError, IndexFileError, IndexSettings, PoseIndex, bound_terms, exact_search, search_keys
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
 from nrdf_manifolds.labels.sampling import sample
 
@@ -361,7 +361,7 @@ def test_bad_settings_are_named(poses):
 def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, k, dtype):
     index = PoseIndex(poses.to(dtype), metric="l2", factory=factory, nprobe=4)
     # PCAW whitens (stretches directions): its key distances bound nothing, so nothing is pruned.
-    assert (index._errors is None) == (factory == "PCAW40,IVF8,SQ8")
+    assert (index._bound is None) == (factory == "PCAW40,IVF8,SQ8")
     pruned = index.query(queries, k=k, candidates=200)
     full = index.query(queries, k=k, candidates=200, prune=False)
     assert torch.equal(pruned[0], full[0])
@@ -369,37 +369,40 @@ def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, k, dtype)
     assert pruned[0].dtype == dtype and torch.isfinite(pruned[0]).all()
 
 
-def test_code_errors_bound_the_key_distances(poses, queries):
+def test_bound_terms_bound_the_key_distances(poses, queries):
     keys, qkeys = search_keys(poses).numpy(), search_keys(queries[:50]).numpy()
-    true = np.sqrt(((qkeys[:, None] - keys[None]) ** 2).sum(-1))  # (50, N) exact key distances
-    for factory in ("IVF8,SQ8", "PCA40,IVF8,SQ8", "IVF8,SQ4"):
+    true = ((qkeys[:, None] - keys[None]) ** 2).sum(-1)  # (50, N) exact squared key distances
+    for factory in ("IVF8,SQ8", "PCA40,IVF8,SQ8", "PCA40,IVF8,Flat", "IVF8,SQ4"):
         index = PoseIndex(poses, metric="l2", factory=factory, nprobe=8)
-        errors = index._errors.numpy()
-        assert errors.shape == (len(poses),) and (errors > 0).all() and errors.max() < 0.5
+        terms = index._bound.numpy()
+        assert terms.shape == (len(poses), 2) and (terms >= 0).all() and terms[:, 0].max() < 0.5
+        assert (terms[:, 1] > 0).all() == factory.startswith("PCA")  # a PCA drops a part of every key
+        assert (terms[:, 0] > 0).all() == factory.endswith(("SQ8", "SQ4"))  # quantised codes
         d, cand = index._index.search(qkeys, len(poses))  # every key, as the index measures it
         found = np.take_along_axis(true, cand, 1)
-        assert (np.sqrt(np.maximum(d, 0)) - errors[cand] <= found + 1e-5).all(), factory
-    assert (PoseIndex(poses, factory="IVF8,Flat", nprobe=2)._errors == 0).all()
-    assert PoseIndex(poses, features="raw")._errors is None  # raw keys' sign flips break the bound
+        dropped = bound_terms(index._index, qkeys)[:, 1]
+        lower = np.maximum(np.sqrt(np.maximum(d, 0)) - terms[cand, 0], 0) ** 2 + (dropped[:, None] - terms[cand, 1]) ** 2
+        assert (lower <= found * (1 + 1e-5) + 1e-5).all(), factory
+    assert PoseIndex(poses, features="raw")._bound is None  # raw keys' sign flips break the bound
 
 
-def test_code_errors_are_saved_and_measured_again_for_older_files(tmp_path, poses, queries):
-    index = PoseIndex(poses, metric="l2", settings=IndexSettings(factory="IVF{nlist},SQ8", nprobe=3, train_size=300))
+def test_bound_terms_are_saved_and_measured_again_for_older_files(tmp_path, poses, queries):
+    index = PoseIndex(poses, metric="l2", settings=IndexSettings(factory="PCA60,IVF{nlist},SQ8", nprobe=3, train_size=300))
     path = index.save(tmp_path / "ivf.npz")
-    assert torch.equal(PoseIndex.load(path)._errors, index._errors)
+    assert torch.equal(PoseIndex.load(path)._bound, index._bound)
     with np.load(path, allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files if k != "code_errors"}
+        arrays = {k: data[k] for k in data.files if k != "bound_terms"}
     arrays["version"] = np.array(2, dtype=np.int64)
     arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
     np.savez(tmp_path / "v2.npz", **arrays)
     old = PoseIndex.load(tmp_path / "v2.npz")
-    assert torch.equal(old._errors, index._errors)
+    assert torch.equal(old._bound, index._bound)
     assert torch.equal(old.query(queries, candidates=40)[0], index.query(queries, candidates=40)[0])
-    for bad, match in [(None, "missing array 'code_errors'"), (-index._errors.numpy(), "non-negative float32"),
-                       (index._errors.numpy()[:5], r"\(333,\) non-negative")]:
+    for bad, match in [(None, "missing array 'bound_terms'"), (-index._bound.numpy(), "non-negative float32"),
+                       (index._bound.numpy()[:5], r"\(333, 2\) non-negative")]:
         broken = {**arrays, "version": np.array(3, dtype=np.int64)}
         if bad is not None:
-            broken["code_errors"] = bad
+            broken["bound_terms"] = bad
         broken["checksum"] = np.array(PoseIndex._checksum(broken))
         np.savez(tmp_path / "bad.npz", **broken)
         with pytest.raises(IndexFileError, match=match):
