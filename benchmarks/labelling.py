@@ -4,15 +4,17 @@ Databases as in ``benchmarks/scale.py``: the shipped ``body-train`` poses follow
 copies of them (sigma ``--copy-sigma``), ``--scales`` times its size. For each database size and
 index preset (``BuildSettings.index``: ``exact`` = FAISS flat, ``large`` = PCA80 + IVF-SQ8), the real
 builder (``nrdf make-training-set``: Alg. 1 samples, sigma pi/4, L2 labels, ``--candidates``
-re-ranked exactly) labels ``--samples`` samples, once in one process and once under
-``torchrun --nproc_per_node=2`` (each rank builds its own index and labels every other chunk).
+re-ranked exactly) labels ``--samples`` samples in each of ``--runs`` layouts, ``PxT``: ``P``
+processes (``torchrun --nproc_per_node=P`` for more than one; each rank builds its own index and
+labels every P-th chunk) of ``T`` threads each (``OMP_NUM_THREADS``: torch's and FAISS's; one
+process with every core is what ``nrdf make-training-set`` does by default).
 Recorded: the wall time of the whole command, the time to the first labelled chunk (index build,
 which every run pays once), and the labelling rate after it (samples per second), extrapolated to
 the issue's 10M samples (issue 16: 10M Alg. 1 samples against the 2.4M-pose database in at most
 2 hours on 2 cores). ``--long N`` adds one run of ``N`` samples with the last preset on the
-largest database and the most processes, whose whole wall time checks the extrapolation.
+largest database in the last layout, whose whole wall time checks the extrapolation.
 
-    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--long 1000000] [--out-dir DIR]
+    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--runs 1x1 2x1 1x2] [--long 1000000] [--out-dir DIR]
 
 Writes labelling.md and labelling.json to --out-dir (default ``benchmark-results/``; the committed
 ones are in ``benchmarks/results/``).
@@ -54,13 +56,20 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--chunk", type=int, default=2048, help="samples per chunk (the builder's unit of work)")
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--presets", nargs="+", default=["exact", "large"])
-    parser.add_argument("--processes", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--runs", nargs="+", default=["1x1", "2x1", "1x2"], help="layouts PxT: P processes of T threads")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=None, help="folder for the databases and sets (default: a temporary one)")
     parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"))
     args = parser.parse_args(argv)
-    if args.samples <= args.chunk * max(args.processes):
-        parser.error(f"--samples must exceed {max(args.processes)} x --chunk: the rate is measured after each process's first chunk")
+    try:
+        args.layouts = [tuple(int(n) for n in r.lower().split("x")) for r in args.runs]
+    except ValueError:
+        parser.error(f"--runs takes layouts PxT such as 2x1, got {args.runs}")
+    if any(len(r) != 2 or min(r) < 1 for r in args.layouts):
+        parser.error(f"--runs takes layouts PxT with P, T >= 1, got {args.runs}")
+    most = max(p for p, _ in args.layouts)
+    if args.samples <= args.chunk * most:
+        parser.error(f"--samples must exceed {most} x --chunk: the rate is measured after each process's first chunk")
     return args
 
 
@@ -75,14 +84,14 @@ def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Pat
     return path
 
 
-def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namespace, samples: int) -> Dict[str, Any]:
+def _run(db: Path, out: Path, preset: str, processes: int, threads: int, args: argparse.Namespace, samples: int) -> Dict[str, Any]:
     """One ``nrdf make-training-set`` run of ``samples``; the first chunk file on disk gives the time of the first chunk."""
     command = ["make-training-set", str(db), "--out", str(out), "--samples", str(samples), "--chunk", str(args.chunk),
                "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--overwrite", "--quiet"]
     launch = [sys.executable, "-m", "nrdf_manifolds.cli"] if processes == 1 else [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
     parts = out.with_name(out.name + ".parts")
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     start = time.perf_counter()
     proc = subprocess.Popen(launch + command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     first = None
@@ -97,7 +106,7 @@ def _run(db: Path, out: Path, preset: str, processes: int, args: argparse.Namesp
     chunks = -(-samples // args.chunk)
     # After the first chunk: the remaining chunks at the steady rate (each rank has built its index).
     steady = (samples - args.chunk * min(processes, chunks)) / max(wall - first, 1e-9)
-    return {"preset": preset, "processes": processes, "samples": samples, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
+    return {"preset": preset, "processes": processes, "threads": threads, "samples": samples, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
             "hours_for_10M": TARGET_SAMPLES / steady / 3600 + first / 3600}
 
 
@@ -107,16 +116,17 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
     for scale in args.scales:
         db = _database_file(base, scale, args.copy_sigma, args.seed, work)
         for preset in args.presets:
-            for processes in args.processes:
-                row = {"N": scale * len(base), **_run(db, work / f"set-x{scale}-{preset}-{processes}.npz", preset, processes, args, args.samples)}
+            for processes, threads in args.layouts:
+                out = work / f"set-x{scale}-{preset}-{processes}x{threads}.npz"
+                row = {"N": scale * len(base), **_run(db, out, preset, processes, threads, args, args.samples)}
                 rows.append(row)
-                print(f"N {row['N']:,} {preset} x{processes}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
+                print(f"N {row['N']:,} {preset} {processes}x{threads}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
                       f"10M: {row['hours_for_10M']:.1f} h", flush=True)
     if args.long:
-        scale, preset, processes = max(args.scales), args.presets[-1], max(args.processes)
-        out = work / f"long-x{scale}-{preset}-{processes}"
+        (scale, preset), (processes, threads) = (max(args.scales), args.presets[-1]), args.layouts[-1]
+        out = work / f"long-x{scale}-{preset}-{processes}x{threads}.npz"
         db = _database_file(base, scale, args.copy_sigma, args.seed, work)  # already written by the runs above
-        row = {"N": scale * len(base), **_run(db, out.with_suffix(".npz"), preset, processes, args, args.long), "long": True}
+        row = {"N": scale * len(base), **_run(db, out, preset, processes, threads, args, args.long), "long": True}
         rows.append(row)
         print(f"long run, {args.long:,} samples: {row['wall_s']:.0f} s", flush=True)
     return {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "rows": rows}
@@ -128,14 +138,14 @@ def render(payload: Dict[str, Any]) -> str:
         "# Labelling throughput of the training-set builder",
         "",
         f"`python benchmarks/labelling.py` (Alg. 1 samples, L2 labels, {s['candidates']} candidates re-ranked exactly, "
-        f"chunks of {s['chunk']:,}, one thread per process).",
+        f"chunks of {s['chunk']:,}).",
         "",
-        "| database poses | index | processes | samples | wall (s) | first chunk (s) | samples/s after it | 10M samples (h) |",
+        "| database poses | index | processes x threads | samples | wall (s) | first chunk (s) | samples/s after it | 10M samples (h) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in payload["rows"]:
         n = r.get("samples", s["samples"])
-        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {n:,} | {r['wall_s']:.0f} | {r['first_chunk_s']:.0f} | "
+        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {n:,} | {r['wall_s']:.0f} | {r['first_chunk_s']:.0f} | "
                      f"{r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |")
     return "\n".join(lines)
 

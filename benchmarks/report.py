@@ -162,8 +162,8 @@ def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
     data = json.loads((results / "scale.json").read_text())
     exhaustive = {r["N"]: r["qps"] for r in data["exhaustive"]}
     fits = {(f["preset"], f["nprobe"]): f for f in data["fits"] if f["candidates"] == candidates}
-    rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | cost exponent |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | pruned re-rank gain | cost exponent |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for r in data["runs"]:
         preset = INDEX_PRESETS.get(r["preset"])
         if r["candidates"] != candidates or r["nprobe"] != (preset.nprobe if preset and r["nprobe"] else None):
@@ -171,7 +171,7 @@ def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
         f = fits[r["preset"], r["nprobe"]]
         exponent = f"{f['exponent']:.2f}" if r["N"] == f["N"] and f["exponent"] is not None else ""
         rows.append(f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
-                    f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {exponent} |")
+                    f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {r['pruning_gain']:.2f}x | {exponent} |")
     top = max(exhaustive)
     probes = sorted({r["nprobe"] for r in data["runs"] if r["nprobe"]})
     ivf = [p for p in dict.fromkeys(r["preset"] for r in data["runs"] if r["nprobe"])]
@@ -181,7 +181,8 @@ def scale_table(results: Path = RESULTS, candidates: int = 1000) -> str:
     for p in ivf:
         rows.append(f"| `{p}` | " + " | ".join(f"{by[p, n]['recall']:.4f} / {by[p, n]['speedup']:.0f}x" for n in probes) + " |")
     ex = ", ".join(f"{q:.3g} q/s at {n:,}" for n, q in exhaustive.items())
-    rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}."]
+    rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}; "
+             "pruned re-rank gain: queries/s against the same query with every candidate evaluated exactly (`prune=False`, the same results)."]
     return "\n".join(rows)
 
 
@@ -217,14 +218,14 @@ def labelling_table(results: Path = RESULTS) -> str:
     preset and process count, and the hours 10M samples would take at that rate."""
     data = json.loads((results / "labelling.json").read_text())
     s = data["settings"]
-    rows = ["| database poses | index | processes | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
+    rows = ["| database poses | index | processes x threads | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
             "|---|---|---|---|---|---|---|"]
     for r in data["rows"]:
-        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
+        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
                     f"| {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
     long = [r for r in data["rows"] if r.get("long")]
     rows += ["", f"Alg. 1 samples in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
-             "exactly, one thread per process (`nrdf make-training-set --index`, under torchrun for 2 processes)."
+             "exactly (`nrdf make-training-set --index`, under torchrun for 2 processes; threads: `OMP_NUM_THREADS`)."
              + "".join(f" The {r['samples']:,}-sample run took {r['wall_s'] / 60:.1f} minutes in all." for r in long)]
     return "\n".join(rows)
 

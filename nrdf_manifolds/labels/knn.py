@@ -60,7 +60,8 @@ computed per query), and :math:`|r_x - r_y|` bounds the difference there, so
 shipped priors' labels; ``"l1"`` and ``"mean"`` exceed the bound too far for it to prune), after the exact
 distances of the first few candidates, a candidate whose bound is above the current k-th best
 distance cannot enter the result and is not evaluated: the result is the full re-rank's (up to
-ties), measured at about 3% of the candidates evaluated (``benchmarks/scale.py``). Indexes whose
+ties), measured at 3% of 1000 candidates evaluated for ``IVF1024,SQ8`` and 9% for
+``PCA80,IVF1024,SQ8`` at 241k poses (``benchmarks/scale.py`` gives the speed-ups). Indexes whose
 codes cannot be decoded (``sa_decode``), other transforms and ``raw`` keys re-rank every candidate.
 
 Exactness certificate (``return_certified=True``, qqT keys, flat index): the key distance is
@@ -92,7 +93,7 @@ from ..math.quaternion import outer_features
 from ..math.validation import validate_pose
 
 __all__ = [
-    "FEATURES", "INDEX_PRESETS", "FaissGpuError", "IndexFileError", "IndexSettings", "PoseIndex", "exact_search",
+    "FEATURES", "INDEX_PRESETS", "FaissGpuError", "IndexFileError", "IndexSettings", "PoseIndex", "bound_terms", "exact_search",
     "search_keys",
 ]  # fmt: skip
 

@@ -239,12 +239,12 @@ def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_
          "--presets", "exact", "large", "--work", str(tmp_path / "work"), "--out-dir", str(tmp_path)]
     )
     rows = payload["rows"]
-    assert {(r["N"] // rows[0]["N"], r["preset"], r["processes"]) for r in rows} == {
-        (s, p, n) for s in (1, 2) for p in ("exact", "large") for n in (1, 2)}
+    assert {(r["N"] // rows[0]["N"], r["preset"], r["processes"], r["threads"]) for r in rows} == {
+        (s, p, n, t) for s in (1, 2) for p in ("exact", "large") for n, t in ((1, 1), (2, 1), (1, 2))}
     assert all(r["samples_per_s"] > 0 and 0 < r["first_chunk_s"] <= r["wall_s"] for r in rows)
     # every run labelled the same samples: the large index gives the exact labels on these sizes
     sets = sorted((tmp_path / "work").glob("set-*.npz"))
-    assert len(sets) == 8
+    assert len(sets) == 12
     from nrdf_manifolds.labels.training_set import TrainingSet
 
     for scale in (1, 2):
