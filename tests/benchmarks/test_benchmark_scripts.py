@@ -250,5 +250,5 @@ def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_
     for scale in (1, 2):
         group = [TrainingSet.load(p) for p in sets if f"-x{scale}-" in p.name]
         assert all(torch.equal(g.nearest, group[0].nearest) for g in group)
-    assert "| database poses | index | processes |" in (tmp_path / "labelling.md").read_text()
+    assert "| database poses | index | processes x threads |" in (tmp_path / "labelling.md").read_text()
 

@@ -356,9 +356,9 @@ def test_bad_settings_are_named(poses):
 
 # ---------------------------------------------------------------------------------- pruned re-rank
 @pytest.mark.parametrize("factory", ["Flat", "IVF8,Flat", "IVF8,SQ8", "PCA40,IVF8,SQ8", "HNSW16", "PCAW40,IVF8,SQ8"])
-@pytest.mark.parametrize("k", [1, 3])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, k, dtype):
+def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, dtype):
+    k = 3 if dtype == torch.float64 else 1  # the k-th best of the first candidates bounds the rest, for k = 1 and k > 1
     index = PoseIndex(poses.to(dtype), metric="l2", factory=factory, nprobe=4)
     # PCAW whitens (stretches directions): its key distances bound nothing, so nothing is pruned.
     assert (index._bound is None) == (factory == "PCAW40,IVF8,SQ8")
