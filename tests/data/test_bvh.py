@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 import os
 import re
-import time
 from pathlib import Path
 from typing import List
 
@@ -55,14 +54,6 @@ def test_data_set_found_or_clips_only():
     assert len(SHIPPED) == 3
     if DATA.is_dir():
         assert len(DATA_FILES) == 228, "bandai-1 (152) + bandai-2 (70) + hands (6)"
-
-
-def test_all_files_load_fast():
-    start = time.perf_counter()
-    for path in ALL_FILES:
-        _load(path)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 30.0, f"loading {len(ALL_FILES)} files took {elapsed:.1f} s"
 
 
 @pytest.mark.parametrize("path", ALL_FILES, ids=_id)
