@@ -37,7 +37,7 @@ Other FAISS factory strings can be passed for comparison.
 Large databases (``settings=``, :class:`IndexSettings`): the flat search costs ``N`` key
 distances per query, so beyond a few hundred thousand poses an inverted-file index pays: the
 preset ``"large"`` is ``PCA80,IVF{nlist},SQ8`` (the keys projected on their 80 principal axes,
-then stored in 8 bits per dimension: a tenth of the float32 keys' memory, and a scan 2.5 times
+then stored in 8 bits per dimension: about a ninth of the float32 keys' memory, and a scan 2.5 times
 shorter), ``"large-sq8"`` ``IVF{nlist},SQ8`` (every key dimension in 8 bits, a quarter of the
 memory) and ``"large-flat"`` ``IVF{nlist},Flat``, with ``nlist`` the largest power of two at most
 ``4 sqrt(N)``, 64 of them probed per query, and the coarse quantizer trained by k-means on
