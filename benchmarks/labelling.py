@@ -52,7 +52,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--scales", type=int, nargs="+", default=[1, 100], help="database sizes in multiples of the pose set")
     parser.add_argument("--copy-sigma", type=float, default=0.1)
     parser.add_argument("--samples", type=int, default=16384, help="samples labelled per run")
-    parser.add_argument("--long", type=int, default=0, help="samples of one more run (last preset, largest database, most processes); 0: none")
+    parser.add_argument("--long", type=int, default=0, help="samples of one more run (last preset, largest database, last layout); 0: none")
     parser.add_argument("--chunk", type=int, default=2048, help="samples per chunk (the builder's unit of work)")
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--presets", nargs="+", default=["exact", "large"])

@@ -513,7 +513,7 @@ class PoseIndex:
         faiss_index: Optional["faiss.Index"],
         device: Union[str, torch.device, None],
         build_chunk: int = _FEATURE_CHUNK,
-        errors: Union[np.ndarray, None, object] = _MEASURE,
+        terms: Union[np.ndarray, None, object] = _MEASURE,
     ) -> None:
         """Shared by ``__init__`` and :meth:`load` (which passes the FAISS index it read)."""
         _check_poses(poses, None, "poses")
@@ -527,12 +527,12 @@ class PoseIndex:
         self.factory = self._settings_.factory_string(len(self.poses))
         self.nprobe, self.ef_search = self._settings_.nprobe, self._settings_.ef_search
         if faiss_index is None:
-            faiss_index, errors = self._build(build_chunk)
-        elif errors is _MEASURE:
-            errors = self._measure_errors(faiss_index, build_chunk)
+            faiss_index, terms = self._build(build_chunk)
+        elif terms is _MEASURE:
+            terms = self._add_keys(faiss_index, build_chunk, add=False)
         self._index = faiss_index
         # Only qqT key distances bound the pose distance (the raw keys' sign flips break it).
-        self._bound = torch.from_numpy(errors) if errors is not None and features == "qqT" else None
+        self._bound = None if terms is None or features != "qqT" else torch.from_numpy(terms)
         self._transforms = (_search_space(self._index) or ([], None))[0]
         self._ivf = faiss.try_extract_index_ivf(self._index)
         if self._ivf is not None:
@@ -542,17 +542,21 @@ class PoseIndex:
         if self.device.type == "cuda":
             self._search_index, self._gpu_resources = _to_gpu(self._index, self.device, self.factory, self.nprobe)
 
-    def _measure_errors(self, index: "faiss.Index", build_chunk: int) -> Optional[np.ndarray]:
-        """:func:`bound_terms` of every pose's key in ``index``, ``build_chunk`` poses at a time."""
-        if self.features != "qqT":
+    def _add_keys(self, index: "faiss.Index", build_chunk: int, add: bool = True) -> Optional[np.ndarray]:
+        """Every pose's key, ``build_chunk`` poses at a time: added to ``index`` (``add``) and
+        measured by :func:`bound_terms`, returned ``(N, 2)``; ``None`` when the key distances give
+        no bound (only qqT keys do: the raw keys' sign flips break it)."""
+        parts: Optional[list] = [] if self.features == "qqT" else None
+        if parts is None and not add:
             return None
-        parts = []
         for s in range(0, len(self.poses), build_chunk):
-            e = bound_terms(index, search_keys(self.poses[s : s + build_chunk], self.features).numpy())
-            if e is None:
-                return None
-            parts.append(e)
-        return np.concatenate(parts)
+            keys = search_keys(self.poses[s : s + build_chunk], self.features).numpy()
+            if add:
+                index.add(keys)
+            if parts is not None:
+                terms = bound_terms(index, keys)
+                parts = None if terms is None else parts + [terms]
+        return None if parts is None else np.concatenate(parts)
 
     def _build(self, build_chunk: int) -> Tuple["faiss.Index", Optional[np.ndarray]]:
         """Train (on a seeded sample) and fill the FAISS index, ``build_chunk`` poses of keys at a
@@ -590,14 +594,7 @@ class PoseIndex:
             except RuntimeError as exc:
                 raise ValueError(f"FAISS cannot train factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
             del sample
-        errors: Optional[list] = [] if self.features == "qqT" else None
-        for s in range(0, N, build_chunk):
-            keys = search_keys(self.poses[s : s + build_chunk], self.features).numpy()
-            index.add(keys)
-            if errors is not None:
-                e = bound_terms(index, keys)
-                errors = None if e is None else errors + [e]
-        return index, (None if errors is None else np.concatenate(errors))
+        return index, self._add_keys(index, build_chunk)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -727,7 +724,8 @@ class PoseIndex:
     def _rerank_pruned(
         self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int, metric: str, slack: float
     ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The ``k`` nearest of each query's candidates, evaluating only those the key bound
+        """The ``k`` nearest of each query's candidates under ``metric`` (``"l2"``, or ``"l1"``,
+        which the same bound holds for), evaluating only those the key bound
         (module docstring) cannot rule out: the first ``max(2k, 16)``, then each candidate whose
         lower bound is not above the k-th best distance so far. ``q (Q, K, 4)``, ``cand`` and
         ``key_d`` ``(Q, C)`` as FAISS returned them (ascending key distances), ``dropped (Q,)``
@@ -745,8 +743,6 @@ class PoseIndex:
         # 1e-4: the float32 rounding of the dropped lengths (keys of norm sqrt(K)).
         gap = ((dropped[:, None].double() - terms[..., 1]).abs() - 1e-4).clamp_min(0)
         bound = (root.square() + gap.square()).sqrt() / math.sqrt(2.0)
-        if metric == "mean":
-            bound = bound / self.K
         # A margin for the float32 rounding of the exact distances the bound is compared with.
         need = (bound <= kth[:, None] * (1 + 1e-5) + 1e-6) & (cand[:, m:] >= 0)
         r, c = need.nonzero(as_tuple=True)
@@ -864,12 +860,12 @@ class PoseIndex:
             value = int(arrays[name])
             return None if value < 0 else value
 
-        errors: Union[np.ndarray, None, object] = _MEASURE
+        terms: Union[np.ndarray, None, object] = _MEASURE
         if version >= 3:
-            errors = arrays["bound_terms"]
-            if errors.dtype != np.float32 or errors.shape not in ((0, 2), (poses.shape[0], 2)) or not bool(np.all(errors >= 0)):
-                raise fail(f"bound_terms should be (0, 2) or ({poses.shape[0]}, 2) non-negative float32, got {errors.dtype} {errors.shape}")
-            errors = errors if errors.size else None
+            terms = arrays["bound_terms"]
+            if terms.dtype != np.float32 or terms.shape not in ((0, 2), (poses.shape[0], 2)) or not bool(np.all(terms >= 0)):
+                raise fail(f"bound_terms should be (0, 2) or ({poses.shape[0]}, 2) non-negative float32, got {terms.dtype} {terms.shape}")
+            terms = terms.copy() if terms.size else None
 
         loaded = cls.__new__(cls)
         try:
@@ -883,7 +879,7 @@ class PoseIndex:
             if settings.factory_string(poses.shape[0]) != str(arrays["factory"]):
                 raise ValueError(f"factory {str(arrays['factory'])!r} does not match its settings {settings}")
             loaded._setup(torch.from_numpy(poses.copy()), str(arrays["metric"]), features, settings, index, device,
-                          errors=errors if not isinstance(errors, np.ndarray) else errors.copy())
+                          terms=terms)
         except FaissGpuError:
             raise
         except (PoseError, ValueError) as exc:
