@@ -24,6 +24,8 @@ few steps), each on top of ``finetuned``:
 * ``sharp``: the output Softplus sharpened to beta = 1000 (a flat zero set, a linear rise);
 * ``sharp-gradient-0.03`` / ``sharp-gradient-0.1``: both, the gradient term at weight 0.03 /
   0.1 on samples at least 0.3 rad from the data (nearer, the term lifts the clean poses off zero).
+* ``sharp-gradient-0.3-all``: a heavier term (0.3) on every noisy sample of the batch at least
+  0.3 rad from the data, not a quarter of them.
 
 Besides the validation error, each model is measured where RDFGrad needs it: the agreement of its
 gradient with the exact distance field's on the validation samples (share with |grad f| in
@@ -96,6 +98,7 @@ RUNS.update({
     "sharp": {**_FINETUNED, "train": {"output_beta": 1000.0}},
     "sharp-gradient-0.03": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
     "sharp-gradient-0.1": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.1, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
+    "sharp-gradient-0.3-all": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.3, "gradient_fraction": 1.0, "gradient_min_distance": 0.3}},
 })
 
 

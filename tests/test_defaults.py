@@ -66,10 +66,14 @@ def test_the_commands(custom, setup, tmp_path, capsys):
     assert "step rdfgrad, rgrad prop2, lr 0.7, tol 0.001, max 7 steps" in capsys.readouterr().out
     assert main(["generate", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
     assert PoseSet.load(tmp_path / "s.npz").provenance["generated"]["settings"] == custom.to_dict()
-    demo = tmp_path / "demo"
-    assert main(["demo", "--out", str(demo), "--poses", "3", "--generate", "2", "--hypotheses", "2", "--quiet"]) == 0
-    assert json.loads((demo / "results.json").read_text())["projection_settings"] == custom.to_dict()
     capsys.readouterr()
     with pytest.raises(SystemExit):
         main(["denoise", "--help"])
     assert "(default: rdfgrad)" in " ".join(capsys.readouterr().out.split())  # the help shows the shared default
+
+
+@pytest.mark.slow  # the whole demo (projection, generation, IK and its figures): seconds
+def test_the_demo(custom, tmp_path):
+    demo = tmp_path / "demo"
+    assert main(["demo", "--out", str(demo), "--poses", "3", "--generate", "2", "--hypotheses", "2", "--quiet"]) == 0
+    assert json.loads((demo / "results.json").read_text())["projection_settings"] == custom.to_dict()

@@ -18,7 +18,7 @@ import torch
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import project_tangent
 
-__all__ = ["GradientAgreement", "gradient_agreement", "UNIT_BAND"]
+__all__ = ["GradientAgreement", "compare_gradients", "gradient_agreement", "UNIT_BAND"]
 
 #: The band of gradient norms counted as "a distance field's" (an exact L2 field has 1).
 UNIT_BAND = (0.8, 1.25)
@@ -64,6 +64,26 @@ class GradientAgreement:
         }
 
 
+def compare_gradients(grad: torch.Tensor, exact: torch.Tensor, distances: torch.Tensor) -> GradientAgreement:
+    r"""Per-pose norm of ``grad (n, K, 4)`` and its cosine to ``exact (n, K, 4)``, both tangent
+    vectors at the same poses (the norm and inner product of the product of spheres: a sum over
+    the K joints' 4-vectors).
+
+    ``grad`` is usually a field's Riemannian gradient and ``exact`` the distance field's; any two
+    tangent fields compare the same way (the exact gradient towards one pose set against another's,
+    for instance). The cosine is NaN where either vector is zero.
+    """
+    if grad.shape != exact.shape or grad.dim() != 3 or grad.shape[-1] != 4:
+        raise ValueError(f"grad {tuple(grad.shape)} and exact {tuple(exact.shape)} must both be (n, K, 4)")
+    if distances.shape != grad.shape[:1]:
+        raise ValueError(f"distances {tuple(distances.shape)} must be ({grad.shape[0]},)")
+    n = torch.linalg.vector_norm(grad, dim=(-2, -1))
+    ne = torch.linalg.vector_norm(exact, dim=(-2, -1))
+    ok = (n > 0) & (ne > 0)
+    cos = (grad * exact).sum((-2, -1)) / torch.where(ok, n * ne, torch.ones_like(n))
+    return GradientAgreement(n, torch.where(ok, cos, torch.full_like(cos, float("nan"))), distances)
+
+
 def gradient_agreement(
     field: torch.nn.Module, poses: torch.Tensor, nearest: torch.Tensor, *, norm: str = "l2", batch: int = 4096
 ) -> GradientAgreement:
@@ -84,7 +104,7 @@ def gradient_agreement(
         raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
     if poses.shape != nearest.shape:
         raise ValueError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
-    norms, cosines, dists = [], [], []
+    parts: List[GradientAgreement] = []
     dtype = next(field.parameters()).dtype if any(True for _ in field.parameters()) else poses.dtype
     for i in range(0, poses.shape[0], batch):
         x = poses[i : i + batch].to(dtype).detach().requires_grad_(True)
@@ -92,12 +112,5 @@ def gradient_agreement(
         with torch.enable_grad():
             (g,) = torch.autograd.grad(field(x).sum(), x)
         x = x.detach()
-        rg = project_tangent(x, g)
-        exact = pose_distance_gradient(x, y, norm)
-        n = torch.linalg.vector_norm(rg, dim=(-2, -1))
-        ne = torch.linalg.vector_norm(exact, dim=(-2, -1))
-        cos = (rg * exact).sum((-2, -1)) / (n * ne)
-        cosines.append(torch.where((n > 0) & (ne > 0), cos, torch.full_like(cos, float("nan"))))
-        norms.append(n)
-        dists.append(pose_distance(x, y, norm))
-    return GradientAgreement(torch.cat(norms), torch.cat(cosines), torch.cat(dists))
+        parts.append(compare_gradients(project_tangent(x, g), pose_distance_gradient(x, y, norm), pose_distance(x, y, norm)))
+    return GradientAgreement(*(torch.cat([getattr(p, f) for p in parts]) for f in ("grad_norm", "cosine", "distances")))

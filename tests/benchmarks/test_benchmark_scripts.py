@@ -58,7 +58,7 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
     assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
-    for script in ("generate", "heldout_contents", "ik", "knn", "labelling", "sampler_histograms", "scale", "stream", "throughput"):
+    for script in ("field_gradient", "generate", "heldout_contents", "ik", "knn", "labelling", "sampler_histograms", "scale", "stream", "throughput"):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
 
@@ -79,6 +79,24 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     union, strict = TrainingSet.load(tmp_path / "work" / "val-union.npz"), TrainingSet.load(tmp_path / "work" / "val-train.npz")
     assert bool((union.labels() <= strict.labels() + 1e-6).all()) and float(union.labels().median()) < float(strict.labels().median())
     assert all(r["train_only"] > 0 for r in results.values())
+
+
+def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_path):
+    out = tmp_path / "fg.md"
+    results = _load("field_gradient")["main"](
+        ["--prior", "hand", "--samples", "400", "--candidates", "100", "--work", str(tmp_path / "work"), "--out", str(out)])
+    rows = results["hand"]
+    assert set(rows) == {"in distribution", "hand-val"}
+    memoriser = rows["hand-val"]["training poses' exact field vs all data's"]
+    assert memoriser["unit_share"] == 1.0  # an exact distance field: unit norm everywhere
+    for where in rows.values():
+        for r in where.values():
+            assert -1.0 <= r["median_cosine"] <= 1.0 and r["median_rel"] >= 0 and r["count"] > 0
+    # the training poses alone are never nearer than all the data: the memoriser overestimates
+    assert memoriser["median_rel"] > 0
+    text = out.read_text()
+    assert "| hand | hand-val | training poses' exact field | all data's | 100% |" in text
+    assert json.loads(out.with_suffix(".json").read_text())["results"]["hand"].keys() == rows.keys()
 
 
 SUMMARY_KEYS = {"default_steps", "sgd_steps", "ratio", "default_source_cm", "sgd_source_cm", "noisy_source_cm", "targets_met"}

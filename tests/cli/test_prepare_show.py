@@ -70,6 +70,7 @@ def test_show_rejects_out_of_range_indices(tmp_path, capsys):
     assert "out of range" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # starts `python -m nrdf_manifolds.cli` in a subprocess (seconds of imports)
 def test_console_script_help():
     done = subprocess.run([sys.executable, "-m", "nrdf_manifolds.cli", "prepare", "--help"], capture_output=True, text=True)
     assert done.returncode == 0 and "--recenter" in done.stdout and "--reference" in done.stdout

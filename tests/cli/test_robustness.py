@@ -403,6 +403,7 @@ def test_bad_input_or_output_is_one_error_line_and_writes_nothing(key, files, tm
     assert list(read_only.iterdir()) == []
 
 
+@pytest.mark.slow  # a real subprocess per command (seconds of imports); the in-process checks stay fast
 def test_errors_are_printed_on_one_line_by_the_command_line(files, tmp_path):
     """The console entry point itself, in a fresh process: no warning or progress text around it."""
     out = tmp_path / "x.bvh"

@@ -34,6 +34,7 @@ def sets(tmp_path_factory):
     return root / "train.npz", root / "val.npz"
 
 
+@pytest.mark.slow  # 5 s; the held-out variant below stays in the fast suite
 def test_a_small_model_beats_a_constant_predictor(sets, tmp_path):
     train_set, val_set = sets
     model = train(train_set, tmp_path / "m", TrainSettings(epochs=6, **SMALL), val_set=val_set, progress=False)
@@ -113,6 +114,7 @@ def test_resuming_with_another_validation_set_is_refused(sets, tmp_path):
     assert len(read_config(out)["metrics"]["history"]) == 2
 
 
+@pytest.mark.slow  # 5 s of training; resuming is also covered fast by the deterministic-resume test
 def test_finetune_mix_resumes_exactly_and_keeps_the_main_set_in_the_second_stage(sets, tmp_path):
     train_set, val_set = sets
     poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
@@ -346,6 +348,7 @@ def test_training_on_a_sharded_set_lowers_the_loss_and_saves_a_loadable_checkpoi
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow  # 4 s of training; the deterministic-resume test covers the .npz path fast
 def test_an_interrupted_streamed_run_resumes_to_the_same_weights(sharded, tmp_path):
     settings = TrainSettings(epochs=3, **TINY)
     full = train(sharded / "train.shards", tmp_path / "full", settings, progress=False)
