@@ -65,6 +65,7 @@ nav:
   - Stored results:
       - results/index.md
       - results/denoise.md
+      - results/field_gradient.md
       - results/fm_grad_loss.md
       - results/generate.md
       - results/heldout_contents.md

@@ -11,13 +11,18 @@ saw. This script separates the two reasons a field can miss there, on the same n
 * **generalisation**: the exact distance field of the training poses alone (a perfect memoriser:
   unit-norm gradient everywhere, towards the nearest *training* pose) scored against all the
   data's, as the prior is. No field that knows only the training poses has the held-out ones'
-  directions for free: this row is what exact knowledge of the training set gives.
+  directions for free: this row is what exact knowledge of the training set gives;
+* **how rough the exact field is**: in distribution, its gradient 0.1 rad away (nearest pose
+  searched again there) against its gradient at the pose (near 1: the field turns slowly at that
+  scale, so a smooth network can follow it, and a miss is the fit's).
 
 Rows per prior and set: share of samples at true distance >= 0.1 rad with |grad f| in
 [0.8, 1.25] and median cosine to the reference field's gradient (``nrdf_manifolds.model.diagnostics``),
-the median cosine per distance bin, and the median relative error of the values.
+the median cosine per distance bin, and the median relative error of the values; and what a user
+sees of it: ``project(prior, noisy)`` with the library's defaults on the held-out noise (steps, and
+the joint error to the held-out pose the noise was added to).
 
-    python benchmarks/field_gradient.py [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.md]
+    python benchmarks/field_gradient.py [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.md]
 """
 
 from __future__ import annotations
@@ -27,14 +32,20 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import torch
 
+from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path
+from nrdf_manifolds.labels.knn import PoseIndex
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
-from nrdf_manifolds.math import pose_distance_gradient
+from nrdf_manifolds.math import pose_distance, pose_distance_gradient
+from nrdf_manifolds.math.sphere import project_tangent, sphere_exp
 from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.optim.projection import project
+from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
 from nrdf_manifolds.model.diagnostics import GradientAgreement, compare_gradients, gradient_agreement
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
@@ -42,6 +53,8 @@ import _provenance  # noqa: E402
 
 RESULTS = Path("benchmark-results")
 BINS = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))
+#: How far (rad, L2) the roughness row moves each pose.
+ROUGHNESS_STEP = 0.1
 
 #: prior: its training poses and the held-out sets it is measured on (each labelled against the
 #: training poses, the val poses and itself together, as the priors' cards and train.py do).
@@ -70,10 +83,14 @@ def _row(a: GradientAgreement, values: torch.Tensor, labels: torch.Tensor, bins_
     return s
 
 
-def measure(prior: str, work: Path, samples: int, candidates: int) -> Dict[str, Any]:
+def measure(prior: str, work: Path, samples: int, candidates: int, model_path: Optional[Path] = None, denoise_n: int = 256) -> Dict[str, Any]:
     spec = SETS[prior]
-    model = NRDF.from_pretrained(prior)
+    model = NRDF.from_pretrained(prior) if model_path is None else NRDF.load(model_path)
+    train_poses = PoseSet.from_asset(spec["train"])
+    model.check_joints(train_poses.joint_names, f"the {prior} pose sets")
+    skeleton = train_poses.skeleton
     out: Dict[str, Any] = {}
+    denoising: Dict[str, Any] = {}
     train_name = spec["train"]
 
     def field_values(x: torch.Tensor) -> torch.Tensor:
@@ -83,7 +100,22 @@ def measure(prior: str, work: Path, samples: int, candidates: int) -> Dict[str, 
     own = _set(work, f"{prior}-in-distribution", train_name, [train_name], samples, 2, candidates)
     x = own.to_local(own.noisy)
     d = own.labels("l2")
-    out["in distribution"] = {"prior vs training poses' field": _row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d)}
+    # How fast the exact field turns: its gradient 0.1 rad away (a random tangent direction, the
+    # nearest training pose searched again there) against its gradient here. Near 1, the field
+    # turns slowly at that scale and a smooth network can follow it.
+    # (In the stored, re-centred frame: distances and cosines are the same in both.)
+    g = torch.Generator().manual_seed(0)
+    here, here_nearest = own.noisy, own.clean[own.nearest.long()]
+    v = project_tangent(here, torch.randn(here.shape, generator=g, dtype=here.dtype))
+    moved = sphere_exp(here, ROUGHNESS_STEP * v / torch.linalg.vector_norm(v, dim=(-2, -1), keepdim=True))
+    _, moved_index = PoseIndex(own.clean, metric="l2").query(moved, k=1, candidates=candidates)
+    moved_nearest = own.clean[moved_index[:, 0]]
+    out["in distribution"] = {
+        "prior vs training poses' field": _row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
+        f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": _row(
+            compare_gradients(pose_distance_gradient(moved, moved_nearest), pose_distance_gradient(here, here_nearest), d),
+            pose_distance(moved, moved_nearest), d, d),
+    }
     for held, others in spec["held_out"].items():
         union = _set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
         strict = _set(work, f"{held}-train", held, [train_name], samples, 1, candidates)
@@ -100,15 +132,41 @@ def measure(prior: str, work: Path, samples: int, candidates: int) -> Dict[str, 
                 compare_gradients(pose_distance_gradient(x, near_train), pose_distance_gradient(x, near_all), d_all), d_train, d_all, d_all),
         }
         out[held] = rows
-    return out
+        denoising[held] = _denoising(model, union, skeleton, denoise_n)
+    return {"agreement": out, "denoising": denoising}
+
+
+def _prior_of(path: Path, priors: Sequence[str]) -> str:
+    """The one of ``priors`` whose pose sets have the checkpoint's joints."""
+    joints = tuple(NRDF.load(path).joint_names)
+    for prior in priors:
+        if tuple(PoseSet.from_asset(SETS[prior]["train"]).joint_names) == joints:
+            return prior
+    raise SystemExit(f"{path}: its joints ({len(joints)}: {', '.join(joints[:3])}...) are none of {', '.join(priors)}'s")
+
+
+def _denoising(model: NRDF, ts: TrainingSet, skeleton, n: int) -> Dict[str, float]:
+    """``project(model, noisy)`` with the library's defaults on the first ``n`` noisy poses: mean
+    steps, share stopped before the cap, and the joint error (cm, root at the origin) to the
+    held-out pose each was drawn around, the pose denoising should give back."""
+    x = ts.to_local(ts.noisy[:n])
+    source = ts.to_local(ts.around[ts.source[:n].long()])
+    res = project(model, x)
+
+    def cm(poses: torch.Tensor) -> float:
+        names = model.joint_names
+        return float(mpjpe(positions_cm(skeleton, names, poses.double()), positions_cm(skeleton, names, source.double())).mean())
+
+    return {"n": int(x.shape[0]), "steps": float(res.steps.double().mean()), "stopped": float((res.steps < res.settings.max_steps).double().mean()),
+            "source_cm": cm(res.poses), "noisy_source_cm": cm(x)}
 
 
 def table(results: Dict[str, Any]) -> List[str]:
     head = "| prior | noisy poses around | field | reference field | |grad f| in [0.8, 1.25] | median cosine | " \
         + " | ".join(f"cos {lo:g}-{hi:g}" for lo, hi in zip(BINS[:-1], BINS[1:])) + " | median rel. error |"
     lines = [head, "|" + "---|" * (7 + len(BINS) - 1)]
-    for prior, sets in results.items():
-        for where, rows in sets.items():
+    for prior, measured in results.items():
+        for where, rows in measured["agreement"].items():
             for name, r in rows.items():
                 field, ref = name.split(" vs ")
                 by = {(b["lo"], b["hi"]): b["median_cosine"] for b in r["bins"]}
@@ -117,16 +175,40 @@ def table(results: Dict[str, Any]) -> List[str]:
     return lines
 
 
+def denoising_table(results: Dict[str, Any]) -> List[str]:
+    lines = ["| prior | held-out set | project() steps | stopped | source joint error (cm) | noisy input's (cm) |", "|---|---|---|---|---|---|"]
+    for prior, measured in results.items():
+        for where, r in measured["denoising"].items():
+            lines.append(f"| {prior} | {where} | {r['steps']:.2f} | {r['stopped']:.0%} | {r['source_cm']:.2f} | {r['noisy_source_cm']:.2f} |")
+    return lines
+
+
 def main(argv=None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--prior", nargs="+", choices=tuple(SETS), default=list(SETS))
     parser.add_argument("--samples", type=int, default=5000, help="noisy poses per set")
     parser.add_argument("--candidates", type=int, default=1000)
+    parser.add_argument("--denoise", type=int, default=256, help="noisy poses per held-out set that project() denoises")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-field-gradient"))
+    parser.add_argument("--model", nargs="+", default=[], metavar="NAME=CHECKPOINT",
+                        help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME")
     parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.md")
     args = parser.parse_args(argv)
+    extra: Dict[str, Path] = {}
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            parser.error(f"--model takes NAME=CHECKPOINT, got {item!r}")
+        extra[name] = Path(path)
     args.work.mkdir(parents=True, exist_ok=True)
-    results = {prior: measure(prior, args.work, args.samples, args.candidates) for prior in args.prior}
+    results = {prior: measure(prior, args.work, args.samples, args.candidates, denoise_n=args.denoise) for prior in args.prior}
+    # what each extra checkpoint is: its recorded training settings and sample count (not its path)
+    recipes: Dict[str, Any] = {}
+    for name, path in extra.items():
+        prior = _prior_of(path, args.prior)
+        results[f"{prior} ({name})"] = measure(prior, args.work, args.samples, args.candidates, path, args.denoise)
+        training = read_config(path)["provenance"].get("training") or {}
+        recipes[name] = {"settings": training.get("settings"), "samples": (training.get("train_set") or {}).get("samples")}
     lines = [
         f"{args.samples:,} Alg. 1 noisy poses per set. 'all data's field': the exact L2 distance to the nearest pose of the training and "
         "held-out sets together (the gradient targets of benchmarks/train.py); 'training poses' field': to the nearest training pose alone; "
@@ -134,6 +216,11 @@ def main(argv=None) -> Dict[str, Any]:
         "distance (in distribution: the training poses' distance).",
         "",
         *table(results),
+        "",
+        f"`project(prior, noisy)` with the library's defaults on the first {args.denoise:,} noisy poses of each held-out set: mean steps, "
+        "share stopped before the step cap, mean joint position error to the held-out pose each was drawn around (root at the origin).",
+        "",
+        *denoising_table(results),
     ]
     text = "\n".join(lines)
     print(text)
@@ -141,7 +228,8 @@ def main(argv=None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         tmp.write_text(text + "\n")
     with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "results": results}, indent=1))
+        tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": _provenance.portable({**vars(args), "model": list(extra)}),
+                                   "models": recipes, "results": results}, indent=1))
     return results
 
 

@@ -10,6 +10,8 @@ One script writes all of it:
     on every held-out set (``benchmarks/denoise.py``'s summary);
   * ``priors``: the shipped priors' validation (``nrdf_manifolds/assets/priors/*/config.json``);
   * ``train``: the training options and ablations (``benchmarks/train.py``);
+  * ``field-gradient``: the shipped priors' gradients in distribution, on held-out poses, and the
+    training set's exact field as a reference (``benchmarks/field_gradient.py``);
   * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
@@ -94,6 +96,53 @@ def train_table(results: Path = RESULTS) -> str:
         unit = f"{g['unit_share']:.0%}" if g else "-"
         cos = f"{g['median_cosine']:.2f}" if g else "-"
         rows.append(f"| {name} | {val['median_rel']:.3f} | {val['clean_median']:.4f} | {unit} | {cos} | {r['projection']['steps']:.1f} |")
+    return "\n".join(rows)
+
+
+def field_gradient_table(results: Path = RESULTS) -> str:
+    """The shipped priors' gradient against the exact fields of their training poses and of all
+    the data, and the training poses' exact field against all the data's (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    rows = [
+        "| prior | noisy poses around | field | against the exact field of | grad norm in [0.8, 1.25] | median cosine | median rel. error |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for prior, measured in data["results"].items():
+        if " (" in prior:  # another recipe's checkpoint: the trade-off table's
+            continue
+        for where, entries in measured["agreement"].items():
+            for name, r in entries.items():
+                field, ref = name.split(" vs ")
+                ref = {"all data's field": "all the data", "all data's": "all the data", "training poses' field": "the training poses"}.get(ref, ref)
+                rows.append(f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {r['median_rel']:.3f} |")
+    n = data["settings"]["samples"]
+    rows += ["", f"{int(n):,} Alg. 1 noisy poses per set; gradient columns at true distance >= 0.1 rad (the all-data distance)."]
+    return "\n".join(rows)
+
+
+def field_tradeoff_table(results: Path = RESULTS, prior: str = "body") -> str:
+    """Per recipe of ``prior`` (the shipped one and the others measured by ``field_gradient.py
+    --model``): the gradient's agreement in distribution and on each held-out set, the values'
+    error there, and ``project()``'s steps and source joint error (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    models = {k: v for k, v in data["results"].items() if k == prior or k.startswith(f"{prior} (")}
+    held = [w for w in models[prior]["agreement"] if w != "in distribution"]
+    rows = [
+        "| recipe | in distribution: median cosine | "
+        + " | ".join(f"{w}: grad norm in [0.8, 1.25] / median cosine / median rel. error | {w}: `project()` steps / source error (cm)" for w in held) + " |",
+        "|---|---|" + "---|---|" * len(held),
+    ]
+    for key, measured in models.items():
+        name = "shipped" if key == prior else key[len(prior) + 2 : -1]
+        own = measured["agreement"]["in distribution"]["prior vs training poses' field"]
+        cells = []
+        for w in held:
+            r, t = measured["agreement"][w]["prior vs all data's field"], measured["denoising"][w]
+            cells.append(f"{r['unit_share']:.0%} / {r['median_cosine']:.2f} / {r['median_rel']:.3f} | {t['steps']:.2f} / {t['source_cm']:.2f}")
+        rows.append(f"| {name} | {own['median_cosine']:.2f} | " + " | ".join(cells) + " |")
+    t = models[prior]["denoising"]
+    rows += ["", f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
+             + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held) + "."]
     return "\n".join(rows)
 
 
@@ -313,7 +362,7 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
 
 
 SECTIONS: Dict[str, Callable[[], str]] = {
-    "denoise": denoise_table, "priors": priors_table, "train": train_table, "generate": generate_table, "ik": ik_table,
+    "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
     "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
 }

@@ -26,6 +26,11 @@ few steps), each on top of ``finetuned``:
   0.1 on samples at least 0.3 rad from the data (nearer, the term lifts the clean poses off zero).
 * ``sharp-gradient-0.3-all``: a heavier term (0.3) on every noisy sample of the batch at least
   0.3 rad from the data, not a quarter of them.
+* ``sharp-gradient-0.03-noisy-stats``: the body recipe with the features standardised on the noisy
+  training samples instead of the data poses (on which many features barely vary, so their
+  scale is clamped at 0.01 and the network sees them magnified up to 100 times);
+* ``sharp-gradient-0.03-wide``: the body recipe's term in a wider network (per-joint encoders
+  64 hidden / 32 out, decoder 1024-512-256: about 4x the parameters).
 
 Besides the validation error, each model is measured where RDFGrad needs it: the agreement of its
 gradient with the exact distance field's on the validation samples (share with |grad f| in
@@ -99,6 +104,10 @@ RUNS.update({
     "sharp-gradient-0.03": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
     "sharp-gradient-0.1": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.1, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
     "sharp-gradient-0.3-all": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.3, "gradient_fraction": 1.0, "gradient_min_distance": 0.3}},
+    "sharp-gradient-0.03-noisy-stats": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25,
+                                                                "gradient_min_distance": 0.3, "feature_stats": "noisy"}},
+    "sharp-gradient-0.03-wide": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3,
+                                                         "encoder_hidden": 64, "encoder_out": 32, "decoder": (1024, 512, 256)}},
 })
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,11 @@ REPO = Path(__file__).resolve().parents[1]
 #: Bandai Namco Research Motion Datasets 1 and 2 and of ManipNet (``bandai-1/``, ``bandai-2/``, ``hands/``, as
 #: ``tools/build_pose_sets.py --data`` expects them). CI provides it; the tests that need it skip without it.
 MOCAP_DATA = REPO.parent / "shared" / "data"
+
+# Under pytest-xdist (setup.cfg runs one worker per core) each worker is one process on one core:
+# a second torch thread per worker would only oversubscribe the cores.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    torch.set_num_threads(1)
 
 DTYPES = [torch.float32, torch.float64]
 BATCH_SHAPES = [(), (3,), (2, 5)]

@@ -31,7 +31,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..labels.training_set import LABELS
-    from ..model.training import TrainSettings
+    from ..model.training import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
     p.add_argument("train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)")
@@ -68,6 +68,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--segment-fraction", type=float, default=d.segment_fraction,
         help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
     )
+    p.add_argument(
+        "--feature-stats", choices=FEATURE_STATS, default=d.feature_stats,
+        help="poses whose features fix the input standardisation: the data poses (clean) or the noisy training samples",
+    )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -85,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
         gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
         gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
-        output_beta=args.output_beta,
+        output_beta=args.output_beta, feature_stats=args.feature_stats,
     )
     model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
     if model is not None and not args.quiet:

@@ -57,6 +57,22 @@ class TrainingError(NRDFError, ValueError):
     """Training cannot start or resume: bad settings, mismatched files or checkpoint."""
 
 
+#: The poses the feature standardisation can be measured on (:attr:`TrainSettings.feature_stats`).
+FEATURE_STATS = ("clean", "noisy")
+#: At most this many noisy samples measure it (their first rows; a sharded set's first shard).
+FEATURE_STATS_ROWS = 200_000
+
+
+def standardisation_poses(ts: Any, stats: str) -> torch.Tensor:
+    """``(n, K, 4)`` poses of a training set (stored frame) whose features fix the network's
+    standardisation: the data poses (``"clean"``) or the first noisy samples (``"noisy"``)."""
+    if stats == "clean":
+        return ts.clean
+    if isinstance(ts, ShardedTrainingSet):
+        return torch.from_numpy(np.array(ts.shards.column(0, "noisy")))[:FEATURE_STATS_ROWS]
+    return ts.noisy[:FEATURE_STATS_ROWS]
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """Everything that determines a training run (recorded in the checkpoint)."""
@@ -82,10 +98,15 @@ class TrainSettings:
     gradient_min_distance: float = 0.0
     segment_fraction: float = 0.0
     output_beta: float = 1.0
+    #: which poses fix the per-feature standardisation (:data:`FEATURE_STATS`): ``"clean"``, the
+    #: data poses, or ``"noisy"``, the training samples the network is fitted on.
+    feature_stats: str = "clean"
 
     def __post_init__(self) -> None:
         if self.label not in LABELS:
             raise TrainingError(f"unknown label norm {self.label!r}; expected one of {LABELS}")
+        if self.feature_stats not in FEATURE_STATS:
+            raise TrainingError(f"unknown feature_stats {self.feature_stats!r}; expected one of {FEATURE_STATS}")
 
         def check(name: str, *bounds, **kind):
             option = {"eikonal_weight": "eikonal", "min_lr": None, "eikonal_fraction": None, "val_samples": None}.get(name, name)
@@ -346,7 +367,7 @@ def train(
         "world_size": world,
     }
     torch.manual_seed(settings.seed)
-    feats = pose_features(ts.clean)  # the stored (re-centred) frame, what the model sees
+    feats = pose_features(standardisation_poses(ts, settings.feature_stats))  # the stored (re-centred) frame, what the model sees
     config = NRDFConfig(
         joint_names=tuple(ts.joint_names),
         parents=tuple(_prior_parents(ts)),

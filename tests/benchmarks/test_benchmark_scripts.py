@@ -84,9 +84,13 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
 def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_path):
     out = tmp_path / "fg.md"
     results = _load("field_gradient")["main"](
-        ["--prior", "hand", "--samples", "400", "--candidates", "100", "--work", str(tmp_path / "work"), "--out", str(out)])
-    rows = results["hand"]
+        ["--prior", "hand", "--samples", "400", "--candidates", "100", "--denoise", "64", "--work", str(tmp_path / "work"), "--out", str(out)])
+    rows = results["hand"]["agreement"]
+    denoised = results["hand"]["denoising"]["hand-val"]
+    assert denoised["steps"] >= 1 and 0 <= denoised["stopped"] <= 1
+    assert denoised["source_cm"] < denoised["noisy_source_cm"]  # projection gives the held-out poses back, closer
     assert set(rows) == {"in distribution", "hand-val"}
+    assert len(rows["in distribution"]) == 2  # the prior, and the second-nearest pose's direction
     memoriser = rows["hand-val"]["training poses' exact field vs all data's"]
     assert memoriser["unit_share"] == 1.0  # an exact distance field: unit norm everywhere
     for where in rows.values():
@@ -96,7 +100,8 @@ def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_
     assert memoriser["median_rel"] > 0
     text = out.read_text()
     assert "| hand | hand-val | training poses' exact field | all data's | 100% |" in text
-    assert json.loads(out.with_suffix(".json").read_text())["results"]["hand"].keys() == rows.keys()
+    assert json.loads(out.with_suffix(".json").read_text())["results"]["hand"]["agreement"].keys() == rows.keys()
+    assert "| hand | hand-val |" in text.split("project(prior, noisy)")[1]
 
 
 SUMMARY_KEYS = {"default_steps", "sgd_steps", "ratio", "default_source_cm", "sgd_source_cm", "noisy_source_cm", "targets_met"}

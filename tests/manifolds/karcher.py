@@ -14,8 +14,8 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 if str(EXAMPLES) not in sys.path:
     sys.path.insert(0, str(EXAMPLES))
 
-import geoopt_karcher_mean  # noqa: E402  (the examples are the code under test here)
-import pymanopt_karcher_mean  # noqa: E402
+import geoopt_karcher_mean  # noqa: E402, F401  (re-exported: the examples are the code under test here)
+import pymanopt_karcher_mean  # noqa: E402, F401
 
 
 def rotations_within(n: int, K: int, max_deg: float, seed: int) -> torch.Tensor:

@@ -185,6 +185,30 @@ def test_scalar_kernels_are_twice_differentiable_at_zero():
     torch.autograd.gradgradcheck(Q.atan2_ratio, (t2, c))
 
 
+def _even_series_derivative(t: float, k: int, odd_factorial: bool) -> float:
+    """k-th derivative in t = theta^2 of cos(theta) (sum (-t)^n / (2n)!) or sinc (/(2n+1)!)."""
+    return sum((-1) ** n / math.factorial(2 * n + odd_factorial) * math.factorial(n) / math.factorial(n - k) * t ** (n - k)
+               for n in range(k, 40))
+
+
+@pytest.mark.parametrize("dtype, rtol", [(torch.float64, 1e-8), (torch.float32, 1e-3)])
+def test_cos_sinc_second_derivatives_are_accurate_on_both_sides_of_the_series_switch(dtype, rtol):
+    """The closed forms' second derivatives cancel like eps / theta^4 near 0: the series must take
+    over while they are still accurate (under the former float64 switch at 1e-7 the error at
+    theta^2 = 1e-6 was 0.4%)."""
+    switch = Q._COS_SINC_SERIES_BELOW[dtype]
+    for t in (1e-12, 1e-6, switch / 2, switch * 0.999, switch * 1.001, 2 * switch, 0.7):
+        for k, odd in ((0, False), (1, True)):
+            x = torch.tensor(t, dtype=dtype, requires_grad=True)
+            value = Q.cos_sinc(x)[k]
+            (d1,) = torch.autograd.grad(value, x, create_graph=True)
+            (d2,) = torch.autograd.grad(d1, x)
+            eps = torch.finfo(dtype).eps
+            assert abs(float(value.detach()) - _even_series_derivative(t, 0, odd)) < 4 * eps
+            assert float(d1.detach()) == pytest.approx(_even_series_derivative(t, 1, odd), rel=max(rtol / 100, 10 * eps))
+            assert float(d2) == pytest.approx(_even_series_derivative(t, 2, odd), rel=rtol), (t, k)
+
+
 def test_random_quaternion_is_uniform(gen):
     q = Q.random_quaternion(200_000, generator=gen, dtype=torch.float64)
     torch.testing.assert_close(q.norm(dim=-1), torch.ones(200_000, dtype=torch.float64))

@@ -293,6 +293,27 @@ def test_gradient_and_shape_settings_are_checked():
         TrainSettings(label="chord", gradient_weight=1.0)
     with pytest.raises(TrainingError, match="L2 labels only"):
         TrainSettings(label="l1", segment_fraction=0.5)
+    with pytest.raises(TrainingError, match="unknown feature_stats 'raw'"):
+        TrainSettings(feature_stats="raw")
+
+
+@pytest.mark.parametrize("stats", ["clean", "noisy"])
+def test_the_feature_standardisation_is_measured_on_the_poses_named(sets, tmp_path, stats):
+    from nrdf_manifolds.model.nrdf import pose_features
+    from nrdf_manifolds.model.training import standardisation_poses
+
+    train_set, _ = sets
+    ts = TrainingSet.load(train_set)
+    model = train(train_set, tmp_path / stats, TrainSettings(epochs=1, feature_stats=stats, **SMALL), progress=False)
+    poses = standardisation_poses(ts, stats)
+    assert poses.shape[1:] == ts.clean.shape[1:] and poses.shape[0] == (len(ts.clean) if stats == "clean" else len(ts))
+    feats = pose_features(poses)
+    torch.testing.assert_close(model.feature_mean, feats.mean(0))
+    torch.testing.assert_close(model.feature_scale, feats.std(0).clamp_min(1e-2))
+    assert read_config(tmp_path / stats)["provenance"]["training"]["settings"]["feature_stats"] == stats
+    # the data poses barely vary in some features; the noisy samples spread over all of them
+    if stats == "noisy":
+        assert float(model.feature_scale.min()) > float(pose_features(ts.clean).std(0).clamp_min(1e-2).min())
 
 
 @pytest.mark.slow

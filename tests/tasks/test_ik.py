@@ -54,6 +54,7 @@ def _check_result(r: IKResult, model: NRDF, H: int) -> None:
     torch.testing.assert_close(again, r.positions, atol=1e-3, rtol=0)
 
 
+@pytest.mark.slow  # two IK solves to a 0.5 cm stop (seconds); the 3 cm end-effector case below stays fast
 def test_all_joints_visible_recovers_a_held_out_pose(body, body_val):
     observed = body_val.positions(1000)[0]  # never trained on; root turned by the data's orientation
     visible = visibility_mask(body.skeleton, "all")
