@@ -541,7 +541,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         lines += [
             "Ablation models of the body prior (`benchmarks/train.py`, from " + f"`{args.ablations.name}/`): "
             + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
-            + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped prior's recipe.",
+            + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped body prior's recipe without its sharp output and gradient term (`sharp-gradient-0.03` there).",
             "",
         ]
     missing_ablations = [m for m in missing if m in ABLATIONS]

@@ -54,8 +54,9 @@ Every model is cached in ``--work``: a run with ``--only`` trains those rows, an
 all rows trains only what is missing (two ``--only`` halves can run side by side once the first
 has built the shared sets).
 
-With the defaults this is the shipped body prior's recipe (about 15 minutes of one core for the
-seven models and their training sets; the ``finetuned`` model comes out the shipped prior).
+With the defaults this is the shipped body prior's recipe at the scale of its ablations (63
+minutes of one core for the sixteen models and their training sets, measured; the
+``sharp-gradient-0.03`` row is the shipped body recipe).
 ``--samples 500000`` is the larger run that motivated it: more samples fit the training poses
 better and generalise worse to motions they do not contain (``build_priors.RECIPES``).
 """
