@@ -46,6 +46,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--index", choices=INDEX_CHOICES, default="exact",
                    help="nearest-neighbour index over the label poses: exact (FAISS flat) or large (PCA + IVF-SQ8 for millions of poses; "
                         "large-sq8, large-flat: other inverted files); candidates re-ranked exactly either way")
+    p.add_argument("--mirror", action="store_true",
+                   help="add the left-right mirror images of the poses (and of the --label-set poses): twice the poses, for a body "
+                        "skeleton with _L/_R (left_/right_, Left/Right) joint pairs")
     p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
     p.add_argument("--sharded", action="store_true", help="write the sharded layout (a folder, one shard per --chunk) whatever --out's name")
@@ -61,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     settings = BuildSettings(
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
         candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk, index=args.index,
+        mirror=args.mirror,
     )
     if args.sharded or args.out.suffix.lower() == ".shards":
         check_output_folder(args.out)

@@ -45,6 +45,7 @@ import torch
 from tqdm import tqdm
 
 from .._version import __version__
+from ..data.mirror import with_mirrored
 from ..data.poseset import PoseSet, load_pose_set
 from ..checks import check_finite
 from ..errors import NRDFError, PoseSetError
@@ -95,6 +96,11 @@ class BuildSettings:
     #: name: ``"exact"`` (FAISS flat, the default) or ``"large"`` (PCA + IVF-SQ8, for millions of poses;
     #: ``benchmarks/scale.py``); the candidates are re-ranked exactly either way.
     index: str = "exact"
+    #: also the left-right mirror images of the poses (:func:`~nrdf_manifolds.data.mirror.with_mirrored`):
+    #: samples are drawn around both and labelled against both (against the mirror images of a
+    #: given ``label_set`` too). Off by default, as in the shipped priors' recipes (the hand has no
+    #: left side; ``benchmarks/mirror.py`` measures it on the body).
+    mirror: bool = False
 
     def __post_init__(self) -> None:
         check_finite("--samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
@@ -176,6 +182,13 @@ def _distributed():
     return dist.get_rank(), dist.get_world_size(), dist
 
 
+def _mirrored(poses: PoseSet, what: str) -> PoseSet:
+    try:
+        return with_mirrored(poses)
+    except PoseSetError as e:
+        raise TrainingSetError(f"--mirror: {what}: {e}") from None
+
+
 def build_training_set(
     poses: Union[PoseSet, str, os.PathLike],
     out: Union[str, os.PathLike],
@@ -212,6 +225,8 @@ def build_training_set(
     def as_set(p):
         return p if isinstance(p, PoseSet) else load_pose_set(p)
 
+    if settings.mirror:
+        around = _mirrored(around, "the pose set")
     if label_set is None:
         source = around
     elif isinstance(label_set, (PoseSet, str, os.PathLike)):
@@ -221,6 +236,8 @@ def build_training_set(
             source = PoseSet.concatenate([as_set(p) for p in label_set])
         except PoseSetError as e:
             raise TrainingSetError(f"label sets: {e}") from None
+    if settings.mirror and label_set is not None:
+        source = _mirrored(source, "the label set")
     if around.joint_names != source.joint_names:
         def named(what, given, s):
             return f"{what}{'' if isinstance(given, PoseSet) else f' {given}'} ({s.num_joints} joints: {', '.join(s.joint_names[:3])}...)"

@@ -268,3 +268,25 @@ def test_repeated_label_set_option_and_mismatched_label_sets(poseset_file, tmp_p
     assert main(bad) == 2
     assert "label sets: cannot concatenate pose sets with different joints" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_mirror_adds_the_mirror_images_to_the_poses_and_the_labels(poseset_file, tmp_path, capsys):
+    """--mirror: samples around the poses and their mirror images, labelled against both."""
+    from nrdf_manifolds.data.mirror import mirror_pose_set
+
+    poses = PoseSet.load(poseset_file)
+    out = tmp_path / "m.npz"
+    assert main(["make-training-set", str(poseset_file), "--mirror", "--out", str(out), "--samples", "400", "--candidates", "300", "--quiet"]) == 0
+    ts = TrainingSet.load(out)
+    mirrored = mirror_pose_set(poses).quaternions
+    assert ts.meta["settings"]["mirror"] is True and ts.clean.shape[0] == 2 * len(poses)
+    torch.testing.assert_close(ts.clean, torch.cat([poses.quaternions, mirrored]), rtol=0, atol=0)
+    exhaustive = pose_distance(ts.noisy[:, None], ts.clean[None]).min(dim=1).values
+    torch.testing.assert_close(ts.labels(), exhaustive, atol=1e-5, rtol=1e-5)
+    # about half the samples are drawn around the mirror images, which are other poses
+    assert 0.3 < float((ts.source >= len(poses)).float().mean()) < 0.7
+    # a skeleton without sides is refused in one line, nothing written
+    bad = tmp_path / "h.npz"
+    assert main(["make-training-set", "hand-val", "--mirror", "--out", str(bad), "--samples", "10", "--quiet"]) == 2
+    assert "--mirror: the pose set: cannot mirror this skeleton" in capsys.readouterr().err
+    assert not bad.exists()
