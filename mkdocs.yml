@@ -72,6 +72,7 @@ nav:
       - results/ik.md
       - results/knn.md
       - results/labelling.md
+      - results/mirror.md
       - results/prop2_vs_exact.md
       - results/scale.md
       - results/stream.md

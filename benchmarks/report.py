@@ -12,6 +12,7 @@ One script writes all of it:
   * ``train``: the training options and ablations (``benchmarks/train.py``);
   * ``field-gradient``: the shipped priors' gradients in distribution, on held-out poses, and the
     training set's exact field as a reference (``benchmarks/field_gradient.py``);
+  * ``mirror``: the body prior trained with and without the mirror images of its poses (``benchmarks/mirror.py``);
   * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
@@ -144,6 +145,46 @@ def field_tradeoff_table(results: Path = RESULTS, prior: str = "body") -> str:
     rows += ["", f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
              + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held) + "."]
     return "\n".join(rows)
+
+
+def mirror_lines(results: Dict[str, Any]) -> List[str]:
+    """The tables of ``benchmarks/mirror.py`` from its ``results`` (held-out contents; the full recipe per seed)."""
+    h = results["heldout_contents"]
+    lines = [
+        f"Held-out contents ({', '.join(h['held_out'])}: {h['poses']['held_out']:,} poses out of body-train, trained on the other "
+        f"{h['poses']['train']:,}, no second stage): median relative error on noise around them, labelled against all of body-train.",
+        "",
+        "| training poses | last epoch | best epoch |",
+        "|---|---|---|",
+        *(f"| {v} | {h[v]['last']:.3f} | {h[v]['best']:.3f} |" for v in ("plain", "mirrored")),
+        "",
+        "The full body recipe (unmirrored: the shipped recipe), per seed: on noise around each held-out set, labelled against all the data, "
+        "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / source joint error (cm); "
+        "on the set's clean poses, median f (rad) / share with f > 0.05 rad.",
+        "",
+        "| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["summary"]:
+        cells = []
+        for where in ("body-val", "body-test"):
+            m = r[where]
+            cells += [f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}", f"{m['median_rel']:.3f}", f"{m['steps']:.2f} / {m['source_cm']:.2f}",
+                      f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}"]
+        lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+    m = results.get("memoriser")
+    if m:
+        lines += ["", "The exact distance field of each set of training poses (a memoriser) against all the data's, on the same noise: "
+                  "median cosine (true distance >= 0.1 rad) / median relative error.", "",
+                  "| training poses | body-val | body-test |", "|---|---|---|",
+                  *(f"| {v} | " + " | ".join(f"{m[v][w]['median_cosine']:.2f} / {m[v][w]['median_rel']:.3f}" for w in ("body-val", "body-test")) + " |"
+                    for v in ("plain", "mirrored"))]
+    return lines
+
+
+def mirror_table(results: Path = RESULTS) -> str:
+    """Mirroring the body training poses (``mirror.json``)."""
+    return "\n".join(mirror_lines(json.loads((results / "mirror.json").read_text())["results"]))
 
 
 def generate_table(results: Path = RESULTS, body: str = "body") -> str:
@@ -362,7 +403,7 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
 
 
 SECTIONS: Dict[str, Callable[[], str]] = {
-    "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "generate": generate_table, "ik": ik_table,
+    "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
     "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
 }
@@ -393,6 +434,7 @@ COMMANDS = {
     "fm_grad_loss": "python benchmarks/train_baselines.py --only fmgrad-body && python benchmarks/fm_grad_loss.py --out-dir benchmarks/results",
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
+    "mirror": "python benchmarks/mirror.py --out benchmarks/results/mirror.md",
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
     "labelling": "python benchmarks/labelling.py --out-dir benchmarks/results",
     "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",

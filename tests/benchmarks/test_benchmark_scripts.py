@@ -275,3 +275,31 @@ def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_
         assert all(torch.equal(g.nearest, group[0].nearest) for g in group)
     assert "| database poses | index | processes x threads |" in (tmp_path / "labelling.md").read_text()
 
+
+
+def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeypatch):
+    import sys
+
+    sys.path.insert(0, str(BENCH.parent))
+    from tools import build_priors
+
+    tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
+            "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2",
+                           "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
+    monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
+    out = tmp_path / "m.md"
+    results = _load("mirror")["main"](["--seeds", "0", "--samples", "200", "--work", str(tmp_path / "work"), "--out", str(out)])
+    h = results["heldout_contents"]
+    assert h["held_out"] == ["punch", "respond", "slash"] and all(h[v]["last"] > 0 for v in ("plain", "mirrored"))
+    assert [r["model"] for r in results["summary"]] == ["plain s0", "mirrored s0"]
+    for r in results["summary"]:
+        assert r["body-test"]["steps"] >= 1 and 0 < r["body-val"]["source_cm"]
+    # the mirrored training set holds twice the poses, and each memoriser is scored on both held-out sets
+    from nrdf_manifolds.labels.training_set import TrainingSet
+
+    assert len(TrainingSet.load(tmp_path / "work" / "body-train-mirrored.npz").clean) == 2 * 24128
+    m = results["memoriser"]
+    assert all(-1 <= m[v][w]["median_cosine"] <= 1 and m[v][w]["median_rel"] >= 0 for v in ("plain", "mirrored") for w in ("body-val", "body-test"))
+    text = out.read_text()
+    assert "| mirrored s0 |" in text and "| mirrored |" in text
+    assert json.loads(out.with_suffix(".json").read_text())["results"]["summary"] == results["summary"]
