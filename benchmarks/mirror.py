@@ -33,10 +33,17 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
+import torch
+
 from nrdf_manifolds.cli import main as nrdf
+from nrdf_manifolds.data.mirror import with_mirrored
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
+from nrdf_manifolds.labels.knn import PoseIndex
+from nrdf_manifolds.math import pose_distance, pose_distance_gradient
+from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.model.diagnostics import compare_gradients
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py and the other benchmarks
@@ -128,10 +135,6 @@ LIFTED = 0.05
 def clean_poses(model: Path) -> Dict[str, Dict[str, float]]:
     """Per held-out set: the median prediction on its clean poses and the share above :data:`LIFTED`
     (real poses of unseen styles or recordings, which a prior that generalises puts near 0)."""
-    import torch
-
-    from nrdf_manifolds.model import NRDF
-
     net = NRDF.load(model)
     out = {}
     for name in ("body-val", "body-test"):
@@ -146,11 +149,6 @@ def memoriser(work: Path, samples: int) -> Dict[str, Any]:
     """The exact distance field of the training poses alone, and of the training poses and their
     mirror images, scored against all the data's field on each held-out set (what exact knowledge
     of each training set gives, ``field_gradient.py``'s memoriser row)."""
-    from nrdf_manifolds.data.mirror import with_mirrored
-    from nrdf_manifolds.labels.knn import PoseIndex
-    from nrdf_manifolds.math import pose_distance, pose_distance_gradient
-    from nrdf_manifolds.model.diagnostics import compare_gradients
-
     train = PoseSet.from_asset("body-train")
     data = {"plain": train.quaternions, "mirrored": with_mirrored(train).quaternions}
     out: Dict[str, Any] = {}

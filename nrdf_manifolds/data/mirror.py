@@ -37,7 +37,7 @@ import torch
 
 from ..errors import PoseSetError
 from ..math.mean import karcher_mean
-from ..math.quaternion import canonicalize, from_matrix, to_matrix
+from ..math.quaternion import from_matrix, to_matrix
 from .poseset import PoseSet
 from .skeleton import Skeleton
 
@@ -221,7 +221,7 @@ def mirror_pose_set(pose_set: PoseSet, mirror: Optional[Mirror] = None) -> PoseS
     local = mirror.apply(pose_set.local_quaternions())
     return replace(
         pose_set,
-        quaternions=canonicalize(pose_set.to_stored(local)),
+        quaternions=pose_set.to_stored(local),  # canonical: to_stored and apply both give w >= 0
         clips=tuple(f"{c} (mirrored)" for c in pose_set.clips),
         provenance={"mirrored": dict(pose_set.provenance)},
     )
