@@ -74,6 +74,7 @@ nav:
       - results/labelling.md
       - results/mirror.md
       - results/prop2_vs_exact.md
+      - results/recipe_variants.md
       - results/scale.md
       - results/stream.md
       - results/throughput.md

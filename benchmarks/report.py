@@ -13,6 +13,7 @@ One script writes all of it:
   * ``field-gradient``: the shipped priors' gradients in distribution, on held-out poses, and the
     training set's exact field as a reference (``benchmarks/field_gradient.py``);
   * ``mirror``: the body prior trained with and without the mirror images of its poses (``benchmarks/mirror.py``);
+  * ``recipe-variants``: the body recipe with one setting changed, on held-out contents and in full (``benchmarks/recipe_variants.py``);
   * ``generate``: diverse pose generation, body (``benchmarks/generate.py``);
   * ``ik``: IK from partial joints, NRDF against the baselines (``benchmarks/ik.py``);
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
@@ -147,6 +148,25 @@ def field_tradeoff_table(results: Path = RESULTS, prior: str = "body") -> str:
     return "\n".join(rows)
 
 
+_BODY_MODELS_CAPTION = ("on noise around each held-out set, labelled against all the data, "
+                       "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / "
+                       "source joint error (cm); on the set's clean poses, median f (rad) / share with f > 0.05 rad.")
+
+
+def _body_models(summary: List[Dict[str, Any]]) -> List[str]:
+    """One row per body model of ``_body_recipe.summary_row``: gradient, error, ``project()`` and clean poses on body-val and body-test."""
+    lines = ["| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        cells = []
+        for where in ("body-val", "body-test"):
+            m = r[where]
+            cells += [f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}", f"{m['median_rel']:.3f}", f"{m['steps']:.2f} / {m['source_cm']:.2f}",
+                      f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}"]
+        lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def mirror_lines(results: Dict[str, Any]) -> List[str]:
     """The tables of ``benchmarks/mirror.py`` from its ``results`` (held-out contents; the full recipe per seed)."""
     h = results["heldout_contents"]
@@ -158,20 +178,10 @@ def mirror_lines(results: Dict[str, Any]) -> List[str]:
         "|---|---|---|",
         *(f"| {v} | {h[v]['last']:.3f} | {h[v]['best']:.3f} |" for v in ("plain", "mirrored")),
         "",
-        "The full body recipe (unmirrored: the shipped recipe), per seed: on noise around each held-out set, labelled against all the data, "
-        "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / source joint error (cm); "
-        "on the set's clean poses, median f (rad) / share with f > 0.05 rad.",
+        "The full body recipe (unmirrored: the shipped recipe), per seed: " + _BODY_MODELS_CAPTION,
         "",
-        "| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
-        "|---|---|---|---|---|---|---|---|---|",
+        *_body_models(results["summary"]),
     ]
-    for r in results["summary"]:
-        cells = []
-        for where in ("body-val", "body-test"):
-            m = r[where]
-            cells += [f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}", f"{m['median_rel']:.3f}", f"{m['steps']:.2f} / {m['source_cm']:.2f}",
-                      f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}"]
-        lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
     m = results.get("memoriser")
     if m:
         lines += ["", "The exact distance field of each set of training poses (a memoriser) against all the data's, on the same noise: "
@@ -185,6 +195,32 @@ def mirror_lines(results: Dict[str, Any]) -> List[str]:
 def mirror_table(results: Path = RESULTS) -> str:
     """Mirroring the body training poses (``mirror.json``)."""
     return "\n".join(mirror_lines(json.loads((results / "mirror.json").read_text())["results"]))
+
+
+def recipe_variants_lines(results: Dict[str, Any]) -> List[str]:
+    """The tables of ``benchmarks/recipe_variants.py`` from its ``results`` (held-out contents per variant; the full recipe)."""
+    h = results["heldout_contents"]
+    variants = h["variants"]
+    seeds = list(next(iter(variants.values()))["seeds"])
+    return [
+        f"Held-out contents ({', '.join(h['held_out'])}: {h['poses']['held_out']:,} poses out of body-train, trained on the other "
+        f"{h['poses']['train']:,}, no second stage): median relative error on noise around them, labelled against all of body-train, "
+        f"at the last epoch per seed, and the mean over seeds of the last and the best epoch's.",
+        "",
+        "| variant | change | " + " | ".join(f"last epoch, seed {s}" for s in seeds) + " | mean, last epoch | mean, best epoch |",
+        "|---|---|" + "---|" * (len(seeds) + 2),
+        *(f"| {name} | {results['variants'][name]} | " + " | ".join(f"{v['seeds'][s]['last']:.3f}" for s in seeds)
+          + f" | {v['last_mean']:.3f} | {v['best_mean']:.3f} |" for name, v in variants.items()),
+        "",
+        "The full body recipe of each variant: " + _BODY_MODELS_CAPTION,
+        "",
+        *_body_models(results["summary"]),
+    ]
+
+
+def recipe_variants_table(results: Path = RESULTS) -> str:
+    """Variants of the body recipe (``recipe_variants.json``)."""
+    return "\n".join(recipe_variants_lines(json.loads((results / "recipe_variants.json").read_text())["results"]))
 
 
 def generate_table(results: Path = RESULTS, body: str = "body") -> str:
@@ -403,7 +439,7 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
 
 
 SECTIONS: Dict[str, Callable[[], str]] = {
-    "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "generate": generate_table, "ik": ik_table,
+    "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "recipe-variants": recipe_variants_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
     "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
 }
@@ -435,6 +471,7 @@ COMMANDS = {
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
     "mirror": "python benchmarks/mirror.py --out benchmarks/results/mirror.md",
+    "recipe_variants": "python benchmarks/recipe_variants.py --out benchmarks/results/recipe_variants.md",
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
     "labelling": "python benchmarks/labelling.py --out-dir benchmarks/results",
     "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",

@@ -303,3 +303,52 @@ def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeyp
     text = out.read_text()
     assert "| mirrored s0 |" in text and "| mirrored |" in text
     assert json.loads(out.with_suffix(".json").read_text())["results"]["summary"] == results["summary"]
+
+
+def test_body_recipe_options_replace_and_remove_a_recipe_value():
+    import sys
+
+    sys.path.insert(0, str(BENCH))
+    from _body_recipe import option_value, with_option, without_options
+
+    args = ["--epochs", "12", "--gradient-weight", "0.03", "--finetune-epochs", "4", "--label", "l2"]
+    assert with_option(args, "--gradient-weight", "0") == ["--epochs", "12", "--finetune-epochs", "4", "--label", "l2", "--gradient-weight", "0"]
+    assert without_options(args) == ["--epochs", "12", "--gradient-weight", "0.03", "--label", "l2"]
+    assert with_option(["--label", "l2"], "--seed", "2") == ["--label", "l2", "--seed", "2"]
+    assert option_value([*args, "--epochs", "6"], "--epochs") == "6"
+    with pytest.raises(KeyError, match="--seed"):
+        option_value(args, "--seed")
+
+
+def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, monkeypatch):
+    import sys
+
+    sys.path.insert(0, str(BENCH.parent))
+    from tools import build_priors
+
+    tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
+            "train_args": ["--epochs", "2", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2", "--gradient-weight", "0.03",
+                           "--gradient-fraction", "0.25", "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
+    monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
+    out, work = tmp_path / "v.md", tmp_path / "work"
+    results = _load("recipe_variants")["main"](["--variants", "shipped", "weight-0", "--seeds", "0", "1", "--full-seeds", "0",
+                                                "--samples", "200", "--work", str(work), "--out", str(out)])
+    assert results["shipped"] == {"--gradient-weight": "0.03", "--epochs": "2"}
+    variants = results["heldout_contents"]["variants"]
+    assert list(variants) == ["shipped", "weight-0"]
+    for v in variants.values():
+        last = [r["last"] for r in v["seeds"].values()]
+        assert len(last) == 2 and v["last_mean"] == pytest.approx(sum(last) / 2)
+        assert all(len(r["curve"]) == 2 for r in v["seeds"].values())  # one validation point per epoch
+    # each model was trained with its variant's setting and seed; the held-out-contents ones without a second stage
+    from nrdf_manifolds.model.checkpoint import read_config
+
+    trained = read_config(work / "cv-model-weight-0-s1")["provenance"]["training"]["settings"]
+    assert (trained["gradient_weight"], trained["seed"], trained["finetune_epochs"]) == (0.0, 1, 0)
+    shipped = read_config(work / "model-shipped-s0")["provenance"]["training"]["settings"]
+    assert (shipped["gradient_weight"], shipped["finetune_epochs"]) == (0.03, 1)
+    assert [r["model"] for r in results["summary"]] == ["shipped s0", "weight-0 s0"]
+    assert all(r["body-test"]["steps"] >= 1 and 0 <= r["body-val"]["clean_lifted"] <= 1 for r in results["summary"])
+    text = out.read_text()
+    assert "| shipped | the shipped recipe: --gradient-weight 0.03, --epochs 2 |" in text and "| weight-0 s0 |" in text
+    assert json.loads(out.with_suffix(".json").read_text())["results"]["summary"] == results["summary"]
