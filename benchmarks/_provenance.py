@@ -25,6 +25,8 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional
 
+from nrdf_manifolds.files import atomic_path, json_safe
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The libraries whose versions a result depends on, by import name (faiss: the faiss-cpu wheel).
 LIBRARIES = ("torch", "geoopt", "pymanopt", "numpy", "faiss")
@@ -74,6 +76,16 @@ def portable(value: Any) -> Any:
     if isinstance(value, str) and os.path.isabs(value):
         return Path(value).name
     return value
+
+
+def write(out: Path, text: str, settings: Mapping[str, Any], results: Any) -> None:
+    """A benchmark's table ``text`` to ``out`` (``.md``) and its JSON beside it (``.json``: the
+    :func:`run_record`, the :func:`portable` ``settings`` and the ``results``), each written atomically."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        tmp.write_text(text + "\n")
+    with atomic_path(out.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps(json_safe({"run": run_record(), "settings": portable(settings), "results": results}), allow_nan=False, indent=1))
 
 
 def _pins() -> Dict[str, str]:

@@ -27,7 +27,6 @@ About 70 minutes of one core with the defaults (eight trainings).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -35,7 +34,6 @@ from typing import Any, Dict, List
 
 from nrdf_manifolds.data.mirror import with_mirrored
 from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex
 from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.model.diagnostics import compare_gradients
@@ -109,12 +107,7 @@ def main(argv=None) -> Dict[str, Any]:
     results["minutes"] = (time.perf_counter() - started) / 60
     text = "\n".join(mirror_lines(results))
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(text + "\n")
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "results": results}),
-                                  allow_nan=False, indent=1))
+    _provenance.write(args.out, text, vars(args), results)
     return results
 
 

@@ -26,10 +26,8 @@ minutes, ten full recipes of about 6 minutes, and their measurements, kept in ``
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -38,8 +36,6 @@ import _provenance  # noqa: E402
 from _body_recipe import (HELD_OUT, full_recipe_sets, heldout_contents_sets, measure, option_value, recipe,  # noqa: E402
                           summary_row, trained, training_set, validation_curve, with_option, without_options)
 from report import recipe_variants_lines  # noqa: E402
-
-from nrdf_manifolds.files import atomic_path, json_safe  # noqa: E402
 
 RESULTS = Path("benchmark-results")
 #: name: (what changes, the ``nrdf train`` options set on top of the shipped body recipe).
@@ -91,7 +87,6 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--out", type=Path, default=RESULTS / "recipe_variants.md")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
     shipped = {option: option_value(recipe()["train_args"], option) for option in ("--gradient-weight", "--epochs")}
     described = {name: VARIANTS[name][0] for name in args.variants}
     if "shipped" in described:
@@ -101,15 +96,9 @@ def main(argv=None) -> Dict[str, Any]:
     full = full_recipe(args.work, args.variants, args.full_seeds, args.samples)
     results["summary"] = [summary_row(name, m) for name, m in full.items()]
     results["full_recipe"] = full
-    results["minutes"] = (time.perf_counter() - started) / 60
     text = "\n".join(recipe_variants_lines(results))
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(text + "\n")
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "results": results}),
-                                  allow_nan=False, indent=1))
+    _provenance.write(args.out, text, vars(args), results)
     return results
 
 
