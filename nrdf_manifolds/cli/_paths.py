@@ -59,9 +59,11 @@ def check_output_file(path: Union[None, str, os.PathLike], what: str = "--out") 
 
 
 def check_output_folder(path: Union[str, os.PathLike], what: str = "--out") -> None:
-    """Refuse an output folder that is a file or read-only, or that is missing with a missing or
+    """Refuse an output folder that is a file, a broken symbolic link or read-only, or that is missing with a missing or
     read-only parent (a missing folder itself is fine: the command creates it)."""
     path = Path(path)
+    if path.is_symlink() and not path.exists():
+        raise OutputPathError(f"{what} {path} is a broken symbolic link (to {os.readlink(path)}); remove it or point it at a folder")
     if path.exists():
         if not path.is_dir():
             raise OutputPathError(f"{what} {path} exists and is not a folder")

@@ -224,6 +224,20 @@ def test_a_failed_run_leaves_no_folder_and_releases_its_lock(inputs, tmp_path, c
     assert main(["train", str(inputs["train.npz"]), "--out", str(run), "--epochs", "1", *TINY]) == 0  # resumed: done
 
 
+@pytest.mark.parametrize("kind", ["broken link", "file"])
+def test_an_out_that_is_not_a_folder_is_named_and_left_as_it_was(kind, inputs, tmp_path, capsys):
+    out = tmp_path / "run"
+    if kind == "file":
+        out.write_bytes(b"notes")
+    else:
+        out.symlink_to(tmp_path / "gone")
+    assert main(["train", str(inputs["train.npz"]), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    line = _one_error_line(capsys.readouterr().err, "train")
+    assert ("is a broken symbolic link" if kind == "broken link" else "exists and is not a folder") in line and str(out) in line
+    assert out.read_bytes() == b"notes" if kind == "file" else (out.is_symlink() and not out.exists())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
 # ---------------------------------------------------------------------------- item 2: a diverging run
 def test_a_run_whose_loss_turns_nan_stops_and_keeps_its_last_checkpoint(inputs, tmp_path, capsys, monkeypatch):
     import nrdf_manifolds.model.training as T
