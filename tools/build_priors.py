@@ -49,8 +49,8 @@ RECIPES: Dict[str, Dict[str, object]] = {
     # project() 4.3 steps against 2.7, both giving the source poses back 5.75 cm away, 5.97 for
     # the prior before), hand 0.1 (hand-val: relative error 0.047, gradient cosine 0.93).
     # Lighter body weights carry distances better to unseen motion (benchmarks/recipe_variants.py:
-    # held-out contents 0.106 at 0 against 0.128 at 0.03) but leave half of body-test's real poses
-    # above 0.05 rad, where 0.03 keeps them at 0.
+    # held-out contents 0.106 at 0 against 0.128 at 0.03) but leave about half of body-test's real
+    # poses above 0.05 rad, where 0.03 leaves 30% (median 0).
     "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
              "finetune_samples": 100_000, "check_samples": 10_000,
              "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--finetune-mix", "0.25", "--batch-size", "512", "--label", "l2",
