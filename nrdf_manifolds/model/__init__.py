@@ -1,10 +1,11 @@
 """The learned prior: the NRDF network, its checkpoints and its training.
 
 ``nrdf`` (the network, loading by name or folder) builds on ``checkpoint`` (the file format);
-``training`` and ``diagnostics`` use both.
+``training`` and ``diagnostics`` use both; ``official`` reads the paper's released prior.
 """
 
 from .checkpoint import CheckpointError, save_checkpoint
 from .nrdf import NRDF, NRDFConfig, load_checkpoint, load_prior, pose_features
+from .official import OfficialNRDF, load_official
 
-__all__ = ["CheckpointError", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features", "save_checkpoint"]
+__all__ = ["CheckpointError", "NRDF", "NRDFConfig", "OfficialNRDF", "load_checkpoint", "load_official", "load_prior", "pose_features", "save_checkpoint"]

@@ -365,11 +365,18 @@ def load_checkpoint(folder: Union[str, os.PathLike], *, with_extras: bool = Fals
 
 
 def load_prior(name_or_path: Union[str, os.PathLike]) -> NRDF:
-    """A shipped prior by name (``"body"``, ``"hand"``) or a checkpoint folder.
+    """A shipped prior by name (``"body"``, ``"hand"``), a checkpoint folder, or
+    ``"official:FOLDER"``: the paper's released prior, an official checkpoint folder
+    (:func:`~nrdf_manifolds.model.official.load_official`, an
+    :class:`~nrdf_manifolds.model.official.OfficialNRDF`).
 
     A name that is also an existing folder is read as the folder. Every command and example
     loads its model through this function.
     """
+    if isinstance(name_or_path, str) and name_or_path.startswith("official:"):
+        from .official import load_official
+
+        return load_official(name_or_path[len("official:"):])  # type: ignore[return-value]
     if isinstance(name_or_path, str) and name_or_path in PRETRAINED and not Path(name_or_path).exists():
         return NRDF.from_pretrained(name_or_path)
     folder = Path(name_or_path)
