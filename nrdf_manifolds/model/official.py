@@ -308,13 +308,20 @@ def _decoder_shapes(parents: Sequence[int]) -> Dict[str, Tuple[int, ...]]:
     return shapes
 
 
-def _global_name(message: str) -> str:
-    """The object a refused pickle asks for, from torch's weights-only error message."""
-    found = re.search(r"GLOBAL ([\w.]+)", message) or re.search(r"[Uu]nsupported (?:global|operand)[^\w]*([\w.]+)", message)
-    if found:
-        return found.group(1)
-    line = next((s.strip() for s in message.splitlines() if s.strip()), "an object")
-    return line[:200]
+def _refused_global(message: str) -> Optional[str]:
+    """The object a refused pickle asks for, from torch's weights-only error message (``None``
+    when the pickle is refused for another reason: not a pickle at all, a truncated one)."""
+    found = re.search(r"GLOBAL ([\w.]+)", message)
+    return found.group(1) if found else None
+
+
+def _first_line(message: str) -> str:
+    """The reason in a torch load error, one line: torch puts its advice first and the reason
+    after ``WeightsUnpickler error:``."""
+    if "WeightsUnpickler error:" in message:
+        message = message.split("WeightsUnpickler error:", 1)[1]
+    lines = [s.strip() for s in message.splitlines() if s.strip()]
+    return (lines[0] if lines else "")[:200]
 
 
 def _read_tar(path: Path) -> Mapping[str, Any]:
@@ -328,13 +335,14 @@ def _read_tar(path: Path) -> Mapping[str, Any]:
         raise CheckpointError(f"{path}: larger than {MAX_CHECKPOINT_BYTES >> 20} MiB; not an NRDF checkpoint")
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu")
-    except pickle.UnpicklingError as exc:
-        raise CheckpointError(
-            f"{path}: refused: its pickle needs {_global_name(str(exc))}, an object other than tensors (nothing in it was run)"
-        ) from None
-    except Exception as exc:  # a truncated or foreign file: torch raises many kinds
-        first = next((s.strip() for s in str(exc).splitlines() if s.strip()), type(exc).__name__)
-        raise CheckpointError(f"{path}: not a readable torch checkpoint ({first[:200]})") from None
+    except Exception as exc:  # a refused pickle, or a truncated or foreign file: torch raises many kinds
+        name = _refused_global(str(exc)) if isinstance(exc, pickle.UnpicklingError) else None
+        if name is not None:
+            raise CheckpointError(
+                f"{path}: refused: its pickle asks for {name!r}, which is not a tensor, number or container "
+                "(nothing in the file was run)"
+            ) from None
+        raise CheckpointError(f"{path}: not a readable torch checkpoint ({_first_line(str(exc)) or type(exc).__name__})") from None
     if not isinstance(payload, Mapping) or not isinstance(payload.get("model_state_dict"), Mapping):
         raise CheckpointError(f"{path}: no 'model_state_dict' (not a checkpoint saved by the official NRDF trainer)")
     return payload["model_state_dict"]

@@ -27,6 +27,7 @@ from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
 from ..errors import NRDFError, PoseError
 from ..model.nrdf import NRDF, load_prior
+from ..model.official import OfficialNRDF
 from ..optim.projection import project
 from ..optim.settings import ProjectionSettings
 
@@ -145,8 +146,8 @@ def denoise(
             rotation channels), a :class:`PoseSet` with exactly the prior's joints, a tensor
             ``(N, K, 4)`` of the prior's joints in the BVH rest-frame convention, or the path of
             a ``.bvh`` / ``.npz`` file.
-        prior: a shipped prior's name (``"body"``, ``"hand"``), a checkpoint folder
-            (:func:`~nrdf_manifolds.model.load_prior`) or a model.
+        prior: a shipped prior's name (``"body"``, ``"hand"``), a checkpoint folder,
+            ``"official:FOLDER"`` (:func:`~nrdf_manifolds.model.load_prior`) or a model.
         method, settings, lr, step, rgrad, per_joint, tol, stop_on_zero, max_steps, momentum:
             as for :func:`~nrdf_manifolds.optim.project` (``None``: the library's defaults).
         keep_best: keep each pose's iterate with the lowest predicted distance (default; it
@@ -161,7 +162,7 @@ def denoise(
     check_finite("batch_size", batch_size, 1, 1_000_000, integer=True)
     what = str(source) if isinstance(source, (str, os.PathLike)) else type(source).__name__
     data = _read(source)
-    model = prior if isinstance(prior, NRDF) else load_prior(prior)
+    model = prior if isinstance(prior, (NRDF, OfficialNRDF)) else load_prior(prior)
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
         raise NRDFError(f"{what}: no poses to denoise")

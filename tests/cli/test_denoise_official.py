@@ -1,0 +1,57 @@
+"""``nrdf denoise --model official:FOLDER`` on an AMASS-format clip (synthetic: no AMASS file may be
+shipped) with the reference fixture's weights: a valid AMASS file in which only the 21 body joints'
+axis-angle changed."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import write_amass_file
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data import load_amass
+from nrdf_manifolds.model import load_prior
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+FIXTURE = Path(__file__).resolve().parents[1] / "data" / "official"
+
+
+@pytest.mark.parametrize("model", ["smplh", "smplx"])
+def test_denoise_an_amass_clip_with_the_official_prior(tmp_path, capsys, model):
+    src = write_amass_file(tmp_path / "clip_poses.npz", model=model, frames=10, seed=7)
+    out = tmp_path / "denoised.npz"
+    assert main(["denoise", str(src), "--model", f"official:{FIXTURE}", "--out", str(out), "--quiet", "--max-steps", "20"]) == 0
+    assert "median f" in capsys.readouterr().out
+    before, after = np.load(src, allow_pickle=False), np.load(out, allow_pickle=False)
+    assert sorted(before.files) == sorted(after.files)
+    for name in before.files:
+        if name not in ("poses", "pose_body"):
+            assert before[name].tobytes() == after[name].tobytes() and before[name].dtype == after[name].dtype, name
+    p0, p1 = before["poses"], after["poses"]
+    assert p1.shape == p0.shape and p1.dtype == p0.dtype
+    assert p0[:, :3].tobytes() == p1[:, :3].tobytes()  # root orientation
+    assert p0[:, 66:].tobytes() == p1[:, 66:].tobytes()  # hands (SMPL-H), jaw, eyes and hands (SMPL-X)
+    assert not np.array_equal(p0[:, 3:66], p1[:, 3:66])
+    if model == "smplx":
+        assert np.array_equal(after["pose_body"], p1[:, 3:66])  # the release's copy kept consistent
+    with zipfile.ZipFile(out) as zf:
+        assert zf.testzip() is None
+    prior = load_prior(f"official:{FIXTURE}")
+    with torch.no_grad():
+        f0 = prior(prior.select(load_amass(src)))
+        f1 = prior(prior.select(load_amass(out)))
+    assert float(f1.median()) < 0.5 * float(f0.median())
+
+
+def test_a_bad_official_folder_is_one_error_line(tmp_path, capsys):
+    src = write_amass_file(tmp_path / "clip_poses.npz", model="smplh", frames=3, seed=1)
+    out = tmp_path / "denoised.npz"
+    assert main(["denoise", str(src), "--model", f"official:{tmp_path / 'missing'}", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("nrdf denoise: error:") and "no such folder" in err[0]
+    assert not out.exists()
