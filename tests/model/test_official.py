@@ -271,3 +271,15 @@ def test_rdfgrad_generate_denoise_and_ik_take_it(model, clip):
     visible[: 22] = True
     ik = solve_ik(observed, visible, model, clip.skeleton, hypotheses=2, max_iters=5, generator=torch.Generator().manual_seed(0))
     assert ik.poses.shape[0] == 2 and torch.isfinite(ik.mpjpe_cm).all()
+
+
+def test_the_papers_ik_settings_exist_for_smpl_skeletons(clip):
+    from nrdf_manifolds.tasks.ik import visibility_mask
+
+    names = clip.skeleton.names
+    arm = visibility_mask(clip.skeleton, "occluded-arm")
+    assert not arm[names.index("left_elbow")] and arm[names.index("right_elbow")]
+    ends = visibility_mask(clip.skeleton, "end-effectors")
+    assert [n for n, v in zip(names, ends) if v] == ["left_ankle", "right_ankle", "left_wrist", "right_wrist"]
+    legs = visibility_mask(clip.skeleton, "occluded-legs")
+    assert not legs[names.index("left_knee")] and legs[names.index("head")]

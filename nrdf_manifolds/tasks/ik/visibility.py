@@ -14,6 +14,9 @@ __all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "visibility_mask"]
 SETTINGS: Dict[str, Tuple[str, ...]] = {
     "body": ("all", "occluded-arm", "end-effectors", "occluded-legs"),
     "hand": ("all", "fingertips"),
+    # SMPL-family skeletons (AMASS clips; the paper's released prior): the body's settings, by
+    # SMPL names (:data:`~nrdf_manifolds.data.skeleton.SMPL_GROUPS`)
+    "smpl": ("all", "occluded-arm", "end-effectors", "occluded-legs"),
 }
 #: One line per setting, for help texts.
 SETTING_DESCRIPTIONS: Dict[str, str] = {
