@@ -49,6 +49,7 @@ nav:
   - Data: data.md
   - Training: training.md
   - Benchmarks: benchmarks.md
+  - The paper's released prior: official-prior.md
   - Command line: cli.md
   - API reference:
       - api/index.md

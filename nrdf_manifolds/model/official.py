@@ -65,9 +65,9 @@ from torch import nn
 
 from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
 from ..files import read_text_bounded
-from ..math.quaternion import hemisphere_sign
+from ..errors import PoseError
+from ..math.quaternion import canonicalize, hemisphere_sign
 from .checkpoint import CheckpointError
-from .nrdf import MAX_PARAMETERS, MAX_WIDTH, NRDF
 
 __all__ = [
     "CHECKPOINT",
@@ -96,6 +96,10 @@ DECODER_CODE = 4
 ACTIVATIONS = ("softplus", "relu", "lrelu")
 #: Largest ``.tar`` read (the released prior, with its optimiser state, is about 16 MiB).
 MAX_CHECKPOINT_BYTES = 1 << 30
+#: Largest layer width and weight count a ``config.yaml`` may ask for (the released prior: 1024
+#: and 1.37 M), so that an edited one is refused rather than allocated.
+MAX_WIDTH = 1 << 16
+MAX_PARAMETERS = 1 << 28
 
 
 @dataclass(frozen=True)
@@ -273,14 +277,50 @@ class OfficialNRDF(nn.Module):
     def extra_repr(self) -> str:
         return f"K={self.num_joints}, parameters={sum(p.numel() for p in self.parameters())}, act={self.config.act}"
 
-    # The interface the tasks call, the same code as NRDF's (shape checks, joint selection from
-    # clips and pose sets, identity re-centring, the gradient).
-    _check = NRDF._check
-    check_joints = NRDF.check_joints
-    select = NRDF.select
-    recenter = NRDF.recenter
-    uncenter = NRDF.uncenter
-    distance_and_grad = NRDF.distance_and_grad
+    def _check(self, poses: torch.Tensor) -> None:
+        K = self.num_joints
+        if not isinstance(poses, torch.Tensor) or not poses.is_floating_point():
+            got = f"a {poses.dtype} tensor" if isinstance(poses, torch.Tensor) else type(poses).__name__
+            raise PoseError(f"the official NRDF expects a floating-point tensor of poses (..., {K}, 4) (w, x, y, z), got {got}")
+        if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
+            raise PoseError(f"the official NRDF takes SMPL's {K} body joints: poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}")
+
+    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
+        """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``names`` are exactly
+        :data:`OFFICIAL_JOINTS`, in order."""
+        names = tuple(names)
+        if names != self.joint_names:
+            missing = [n for n in self.joint_names if n not in names]
+            raise PoseError(
+                f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the official prior takes SMPL's "
+                f"{self.num_joints} body joints ({', '.join(self.joint_names[:4])}...)"
+                + (f"; missing {missing[:5]}{'...' if len(missing) > 5 else ''}" if missing else "; same joints in another order")
+            )
+
+    def select(self, source) -> torch.Tensor:
+        """The 21 body joints ``(F or N, 21, 4)`` of a clip (an
+        :class:`~nrdf_manifolds.data.AmassMotion`: its SMPL local rotations, as they are) or a
+        pose set (re-centring undone), in :data:`OFFICIAL_JOINTS` order."""
+        from ..data.poseset import select_joints
+
+        return select_joints(source, self.joint_names)
+
+    def recenter(self, poses: torch.Tensor) -> torch.Tensor:
+        """Poses in the model's frame: the same poses (no re-centring), each joint at ``w >= 0``."""
+        return canonicalize(poses)
+
+    def uncenter(self, centred: torch.Tensor) -> torch.Tensor:
+        """The inverse of :meth:`recenter` (canonicalisation only)."""
+        return canonicalize(centred)
+
+    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(f (...), Euclidean gradient (..., 21, 4))`` of the field at ``poses``."""
+        self._check(poses)
+        with torch.enable_grad():
+            x = poses.detach().requires_grad_(True)
+            f = self(x)
+            (g,) = torch.autograd.grad(f.sum(), x)
+        return f.detach(), g
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         """Distances ``(...)`` of poses ``(..., 21, 4)`` (class docstring)."""

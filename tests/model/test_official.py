@@ -283,3 +283,19 @@ def test_the_papers_ik_settings_exist_for_smpl_skeletons(clip):
     assert [n for n, v in zip(names, ends) if v] == ["left_ankle", "right_ankle", "left_wrist", "right_wrist"]
     legs = visibility_mask(clip.skeleton, "occluded-legs")
     assert not legs[names.index("left_knee")] and legs[names.index("head")]
+
+
+def test_wrong_shapes_are_refused_and_w0_gradients_are_finite(model):
+    from nrdf_manifolds.errors import PoseError
+
+    with pytest.raises(PoseError, match=r"SMPL's 21 body joints: poses of shape \(\.\.\., 21, 4\)"):
+        model(torch.zeros(3, 20, 4))
+    with pytest.raises(PoseError, match="floating-point"):
+        model(torch.zeros(3, 21, 4, dtype=torch.int64))
+    with pytest.raises(PoseError, match="missing"):
+        model.check_joints(OFFICIAL_JOINTS[1:])
+    at_zero = torch.from_numpy(REFERENCE["official_input"][250:270]).float()  # w = 0 on every joint
+    assert (at_zero[..., 0] == 0).all()
+    f, g = model.distance_and_grad(at_zero)
+    assert f.shape == (20,) and g.shape == (20, 21, 4) and torch.isfinite(f).all() and torch.isfinite(g).all()
+    assert model.recenter(-at_zero[:, :, [1, 0, 2, 3]])[..., 0].min() >= 0
