@@ -426,7 +426,7 @@ def load_official(folder: Union[str, os.PathLike]) -> OfficialNRDF:
             never run), or its state dict lacks a key, has an unknown one or a wrong shape (named),
             or NaN weights.
     """
-    folder = Path(folder)
+    folder = Path(folder).expanduser()  # "official:~/x" reaches here unexpanded by the shell
     if not folder.is_dir():
         raise CheckpointError(f"{folder}: {'not a folder' if folder.exists() else 'no such folder'} (an official NRDF folder holds {CONFIG} and {CHECKPOINT})")
     config_path = folder / CONFIG
