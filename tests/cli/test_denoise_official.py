@@ -1,6 +1,6 @@
 """``nrdf denoise --model official:FOLDER`` on an AMASS-format clip (synthetic: no AMASS file may be
 shipped) with the reference fixture's weights: a valid AMASS file in which only the 21 body joints'
-axis-angle changed."""
+axis-angle changed; ``nrdf generate`` and ``nrdf ik`` with it."""
 
 from __future__ import annotations
 
@@ -55,3 +55,20 @@ def test_a_bad_official_folder_is_one_error_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("nrdf denoise: error:") and "no such folder" in err[0]
     assert not out.exists()
+
+
+def test_generate_and_ik_take_the_official_prior(tmp_path, capsys):
+    from nrdf_manifolds.data.poseset import PoseSet
+    from nrdf_manifolds.model.official import OFFICIAL_JOINTS
+
+    out = tmp_path / "generated.npz"
+    assert main(["generate", "--model", f"official:{FIXTURE}", "--init", "reference", "--n", "4", "--max-steps", "5", "--out", str(out), "--quiet"]) == 0
+    made = PoseSet.load(out)
+    assert made.joint_names == OFFICIAL_JOINTS and made.quaternions.shape == (4, 21, 4)
+    capsys.readouterr()
+    # IK needs joint positions; the prior records no SMPL offsets, so the command says so in one line
+    obs = tmp_path / "obs.npz"
+    np.savez(obs, positions=np.zeros((22, 3)), visible=np.ones(22, dtype=bool))
+    assert main(["ik", "--model", f"official:{FIXTURE}", "--observed", str(obs), "--out", str(tmp_path / "ik.npz"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("nrdf ik: error:") and "body model is required" in err[0]
