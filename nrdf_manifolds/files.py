@@ -35,24 +35,35 @@ NPZ_FLOOR = 256 << 20
 NPZ_RATIO = 64
 
 
-def read_text_bounded(path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT) -> str:
-    """The UTF-8 text of the regular file ``path``, refused (``error`` naming the file) when it is
-    not a regular file (a folder, ``/dev/zero``, a FIFO) or larger than ``limit`` bytes."""
+def read_text_bounded(
+    path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT, *,
+    encoding: str = "utf-8", errors: str = "strict",
+) -> str:
+    """The text of the regular file ``path`` (decoded with ``encoding`` and ``errors``), refused
+    (``error`` naming the file) when it is not a regular file (a folder, ``/dev/zero``, a FIFO)
+    or larger than ``limit`` bytes: the size is checked before anything is read, and no more
+    than ``limit + 1`` bytes are read whatever the file claims."""
     path = Path(path)
     try:
         info = os.stat(path)
         if not stat.S_ISREG(info.st_mode):
             raise error(f"{path}: not a regular file")
+        if info.st_size > limit:
+            raise error(f"{path}: larger than {_mib(limit)}; not a file this library reads")
         with open(path, "rb") as fh:
             data = fh.read(limit + 1)
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror or exc})") from exc
     if len(data) > limit:
-        raise error(f"{path}: larger than {limit >> 20} MiB; not a file this library wrote")
+        raise error(f"{path}: larger than {_mib(limit)}; not a file this library reads")
     try:
-        return data.decode("utf-8")
+        return data.decode(encoding, errors)
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text ({exc})") from exc
+
+
+def _mib(limit: int) -> str:
+    return f"{limit >> 20} MiB" if limit >= 1 << 20 else f"{limit >> 10} KiB"
 
 
 def loads_json(text: str, error: Type[Exception], where: str, what: str = "JSON") -> object:

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from ..errors import AmassError
+from ..checks import check_array
 from ..files import read_npy_member, read_npz_members, write_npz_members
 from ..math.quaternion import canonicalize, from_axis_angle, to_axis_angle
 from .bvh import Motion
@@ -96,6 +97,13 @@ _SLICES: Dict[str, Dict[str, Tuple[int, int]]] = {
     "smplx": {"root_orient": (0, 3), "pose_body": (3, 66), "pose_jaw": (66, 69), "pose_eye": (69, 75), "pose_hand": (75, 165)},
 }
 _FRAME_RATE_KEYS = ("mocap_framerate", "mocap_frame_rate")
+#: Largest magnitude of an axis-angle entry (rad): real clips stay within a few pi; beyond this
+#: a rotation's angle has no float precision left (1e308 makes the eigen-solvers fail).
+MAX_ANGLE = 1e4
+#: Largest magnitude of a translation or a body model's vertex, joint-regressor or shape entry (m).
+MAX_TRANSLATION = 1e6
+#: Largest magnitude of a shape coefficient (real betas are within a few units).
+MAX_BETA = 1e3
 _NEEDS_MODEL = "a body model is required for joint positions: load_amass(path, body_model='smpl_neutral.npz')"
 
 
@@ -171,6 +179,8 @@ def load_body_model(path: PathLike) -> BodyModel:
     for k, a in arrays.items():
         if not np.isfinite(a.astype(np.float64)).all():
             raise AmassError(f"{path}: body model array {k!r} has NaN or infinite values")
+        if k != "kintree_table":  # indices (the root's parent may be 2**32 - 1), checked below
+            check_array(f"{path}: body model array {k!r}", a, error=AmassError, bound=MAX_TRANSLATION)
     if list(tree[1].astype(np.int64)) != list(range(J)):
         raise AmassError(f"{path}: kintree_table[1] must list the joints 0..{J - 1} in order")
     # The root's parent is stored as -1 or as the uint32 4294967295.
@@ -391,11 +401,13 @@ def load_amass(path: PathLike, *, body_model: Union[None, PathLike, BodyModel] =
     if not np.isfinite(poses).all():
         bad = np.argwhere(~np.isfinite(poses))[0]
         raise AmassError(f"{path}: 'poses' has NaN or infinite values (first at frame {bad[0]}, column {bad[1]})")
+    check_array(f"{path}: 'poses'", poses, error=AmassError, bound=MAX_ANGLE)
     trans = read_npy_member(members, "trans", path, AmassError, "AMASS file")
     if trans.dtype.kind not in "fiu" or trans.shape != (frames, 3):
         raise AmassError(f"{path}: 'trans' must be numeric of shape ({frames}, 3), got shape {trans.shape}, dtype {trans.dtype}")
     if not np.isfinite(trans).all():
         raise AmassError(f"{path}: 'trans' has NaN or infinite values")
+    check_array(f"{path}: 'trans'", trans, error=AmassError, bound=MAX_TRANSLATION)
     rate_key = next((k for k in _FRAME_RATE_KEYS if f"{k}.npy" in members), None)
     if rate_key is None:
         raise AmassError(f"{path}: no frame rate: an AMASS file has 'mocap_framerate' or 'mocap_frame_rate'")
@@ -405,7 +417,7 @@ def load_amass(path: PathLike, *, body_model: Union[None, PathLike, BodyModel] =
         betas = read_npy_member(members, "betas", path, AmassError, "AMASS file")
         if betas.dtype.kind not in "fiu" or betas.ndim != 1 or not np.isfinite(betas).all():
             raise AmassError(f"{path}: 'betas' must be a finite vector (B,), got shape {betas.shape}, dtype {betas.dtype}")
-        betas = betas.astype(np.float64)
+        betas = check_array(f"{path}: 'betas'", betas, error=AmassError, bound=MAX_BETA).astype(np.float64)
 
     model, names, parents = SMPL_MODELS[poses.shape[1]]
     if body_model is None:

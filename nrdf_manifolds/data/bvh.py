@@ -34,7 +34,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ..errors import BvhError
-from ..files import atomic_path
+from ..files import atomic_path, read_text_bounded
 from ..math.quaternion import canonicalize, qconj, qrotate
 from .skeleton import JointRef, Skeleton
 
@@ -44,6 +44,12 @@ PathLike = Union[str, os.PathLike]
 _CHANNELS = {f"{axis}{kind}".lower(): f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation")}
 _WXYZ = [3, 0, 1, 2]  # scipy's (x, y, z, w) -> (w, x, y, z)
 _XYZW = [1, 2, 3, 0]
+#: Largest magnitude of an OFFSET or motion value (file units, degrees): far above any real clip
+#: (cm, or 1e6 degrees of wound-up rotation), far below float32's range, so nothing parsed is
+#: written back as inf.
+MAX_VALUE = 1e9
+#: Largest BVH file read (a million frames of a 60-joint body are about 1 GB; real clips are MBs).
+MAX_BYTES = 1 << 30
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,8 +197,8 @@ def _floats(tokens: Sequence[str], path: PathLike, line: int, what: str) -> List
             value = float(tok)
         except ValueError:
             value = None
-        if value is None or not np.isfinite(value):
-            kind = "non-numeric" if value is None else "non-finite"
+        if value is None or not abs(value) <= MAX_VALUE:
+            kind = "non-numeric" if value is None else "non-finite" if not np.isfinite(value) else f"out-of-range (|v| > {MAX_VALUE:g})"
             raise _fail(path, line, f"{kind} {what} {tok!r} (value {k + 1} of {len(tokens)})")
         values.append(value)
     return values
@@ -394,7 +400,7 @@ def _parse_values(lines: List[str], start: int, frames: int, width: int, path: P
         values = np.array(rows, dtype=np.float64).reshape(frames, width)
     except ValueError:
         values = None
-    if values is None or not np.isfinite(values).all():
+    if values is None or not (np.abs(values) <= MAX_VALUE).all():  # NaN fails too
         for k, row in enumerate(rows):
             _floats(row, path, start + k + 1, "motion value")
         raise _fail(path, start + 1, "unreadable motion values")  # unreachable: _floats raised
@@ -443,12 +449,11 @@ def load_bvh(path: PathLike) -> Motion:
 
     Raises:
         BvhError: the file is malformed; the message names the file and the line.
-        OSError: the file cannot be read.
+        BvhError: the file is missing, not a regular file, larger than :data:`MAX_BYTES`, or holds a value beyond :data:`MAX_VALUE`.
     """
     path = Path(path)
     # surrogateescape keeps undecodable bytes, so the writer can copy the header byte for byte.
-    with open(path, "r", encoding="utf-8-sig", errors="surrogateescape", newline="") as f:
-        text = f.read()
+    text = read_text_bounded(path, BvhError, MAX_BYTES, encoding="utf-8-sig", errors="surrogateescape")
     lines = text.splitlines(keepends=True)
     names, parents, nodes, end_sites, motion_index = _parse_hierarchy(lines, path)
     frames, frames_line, frame_time, data_start = _parse_motion_header(lines, motion_index, path)

@@ -23,6 +23,7 @@ and frame indices in range, a sane frame rate) are checked.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import numbers
 import os
@@ -35,8 +36,9 @@ import torch
 from tqdm import tqdm
 
 from .._version import __version__
+from ..checks import check_array
 from ..errors import PoseSetError
-from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
+from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
 from ..math.sphere import sphere_exp, sphere_log
@@ -52,6 +54,8 @@ _FORMAT_VERSION = 1
 _ASSET_DIR = Path(__file__).resolve().parents[1] / "assets"
 #: Highest frame rate a pose set (and ``nrdf prepare --fps``) accepts.
 MAX_FPS = 10_000.0
+#: Largest splits file read (``--splits``; AMASS's lists are tens of KB).
+SPLITS_LIMIT = 16 << 20
 #: Shipped pose sets, by name (see ``nrdf_manifolds/assets/README.md`` for how they were made).
 ASSETS: Tuple[str, ...] = ("body-train", "body-val", "body-test", "hand-train", "hand-val")
 
@@ -81,11 +85,11 @@ def resample(quaternions: torch.Tensor, fps: float, target_fps: float) -> torch.
 def read_splits(path: PathLike) -> Dict[str, str]:
     """``{file name: split}`` from a tab-separated file with ``file`` and ``split`` columns."""
     path = Path(path)
+    text = read_text_bounded(path, PoseSetError, SPLITS_LIMIT)  # a regular file of bounded size: /dev/zero is refused
     try:
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh, delimiter="\t"))
-    except OSError as exc:
-        raise PoseSetError(f"{path}: cannot read splits file ({exc.strerror or exc})") from exc
+        rows = list(csv.DictReader(io.StringIO(text, newline=""), delimiter="\t"))
+    except csv.Error as exc:  # e.g. a field over csv's limit of 128 KiB
+        raise PoseSetError(f"{path}: not a splits file ({exc})") from None
     if not rows or not {"file", "split"} <= set(rows[0]):
         raise PoseSetError(f"{path}: a splits file needs tab-separated 'file' and 'split' columns")
     return {row["file"]: row["split"] for row in rows}
@@ -133,6 +137,12 @@ class PoseSet:
     display_rotation: Optional[torch.Tensor] = None
 
     def __post_init__(self) -> None:
+        # Before any conversion: a cast to float32 or int32 would drop a complex array's imaginary
+        # part or turn NaN indices into arbitrary ones (with a mere warning).
+        for name in ("quaternions", "reference", "display_rotation", "clip_ids", "frame_ids"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, (np.ndarray, torch.Tensor)) or name.endswith("_ids")):
+                check_array(name, value, error=PoseSetError, integer=name.endswith("_ids"), finite=False)
         q = torch.as_tensor(self.quaternions, dtype=torch.float32)
         ref = (
             identity(len(self.joint_names))
@@ -194,8 +204,8 @@ class PoseSet:
             return "frame_ids must be non-negative"
         if not all(isinstance(c, str) for c in self.clips) or not isinstance(self.split, str):
             return "clips and split must be strings"
-        if self.display_rotation.shape != (4,) or abs(float(self.display_rotation.norm()) - 1) > 1e-3:
-            return f"display_rotation should be one unit quaternion (4,), got shape {tuple(self.display_rotation.shape)}"
+        if self.display_rotation.shape != (4,) or not abs(float(self.display_rotation.norm()) - 1) <= 1e-3:  # NaN fails
+            return f"display_rotation should be one finite unit quaternion (4,), got {self.display_rotation.tolist() if self.display_rotation.numel() <= 4 else tuple(self.display_rotation.shape)}"
         if not isinstance(self.fps, float) or not 0 < self.fps <= MAX_FPS:
             return f"fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}"
         return None

@@ -26,6 +26,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
+from ..checks import check_array
 from ..errors import PoseError
 from ..math.quaternion import qmul, qrotate
 
@@ -73,9 +74,15 @@ _NO_OFFSETS = (
 )
 
 
-def _as_numpy(x: Any) -> np.ndarray:
+#: Largest magnitude of a rest offset (file units: cm for the body): far above any real bone,
+#: far below where forward kinematics or a figure's axis limits overflow.
+MAX_OFFSET = 1e6
+
+
+def _as_numpy(x: Any, what: str = "skeleton offsets") -> np.ndarray:
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
+    check_array(what, np.asarray(x), error=ValueError, finite=False)  # not complex (np.array would drop the imaginary part), not text
     return np.array(x, dtype=np.float64)
 
 
@@ -119,14 +126,18 @@ class Skeleton:
         if not finite.all() and (finite.any() or not np.isnan(offsets).all()):
             # All NaN means "unknown" (see the module docstring); a partial NaN is a bug upstream.
             raise ValueError("offsets must be finite, or all NaN for a skeleton whose rest offsets are unknown")
+        if finite.all() and offsets.size and float(np.abs(offsets).max()) > MAX_OFFSET:
+            raise ValueError(f"skeleton offsets must be at most {MAX_OFFSET:g} in magnitude, got {float(np.abs(offsets).max()):.3g}")
         ends: Dict[int, np.ndarray] = {}
         for j, off in dict(self.end_sites).items():
             j = int(j)
             if not 0 <= j < count:
                 raise ValueError(f"end site parent {j} is not a joint index in [0, {count})")
-            arr = _as_numpy(off)
+            arr = _as_numpy(off, f"end site offset of joint {j}")
             if arr.shape != (3,):
                 raise ValueError(f"end site offset of joint {j} must have shape (3,), got {arr.shape}")
+            if not float(np.abs(arr).max()) <= MAX_OFFSET:  # NaN fails too
+                raise ValueError(f"end site offset of joint {j} must be finite and at most {MAX_OFFSET:g} in magnitude, got {arr.tolist()}")
             arr.setflags(write=False)
             ends[j] = arr
         offsets.setflags(write=False)
@@ -455,6 +466,8 @@ class Skeleton:
             ends = {int(e["parent"]): e["offset"] for e in data.get("end_sites", [])}
             names = tuple(data["names"])
             offsets = np.full((len(names), 3), np.nan) if data["offsets"] is None else np.array(data["offsets"])
+            if data["offsets"] is not None and offsets.dtype.kind == "f" and not np.isfinite(offsets).all():
+                raise ValueError("skeleton offsets must be finite numbers (unknown offsets are stored as null)")
             return cls(names, tuple(data["parents"]), offsets, ends)
-        except (KeyError, TypeError) as exc:
+        except (KeyError, TypeError, AttributeError) as exc:
             raise ValueError(f"malformed skeleton description: {exc!r}") from exc

@@ -47,9 +47,10 @@ from tqdm import tqdm
 from .._version import __version__
 from ..data.mirror import with_mirrored
 from ..data.poseset import PoseSet, load_pose_set
-from ..checks import check_finite
+from ..data.skeleton import Skeleton
+from ..checks import check_array, check_finite
 from ..errors import NRDFError, PoseSetError
-from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
+from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
 from .sampling import METHODS as SAMPLERS
@@ -273,7 +274,7 @@ def build_training_set(
             settings_file.unlink()  # nothing built under the old settings: nothing to lose
         if settings_file.exists():
             try:
-                previous = json.loads(settings_file.read_text())
+                previous = json.loads(read_text_bounded(settings_file, TrainingSetError))  # bounded: a TrainingSetError is a ValueError
             except (OSError, ValueError, RecursionError):
                 previous = None
             if previous != meta:
@@ -450,6 +451,9 @@ class TrainingSet(_SetFacts):
         odd = sorted(k for k, v in numeric.items() if not (np.issubdtype(v.dtype, np.number) or v.dtype == np.bool_))
         if odd:
             raise TrainingSetError(f"{path}: arrays {odd} are not numeric")
+        for key, v in numeric.items():  # real floats, integer indices: NaN indices and complex distances are refused here
+            check_array(f"{path}: {key}", v, error=TrainingSetError, integer=key in _INDICES, finite=False)
+        _check_skeleton(path, facts)
         t: Dict[str, torch.Tensor] = {k: torch.from_numpy(v) for k, v in numeric.items()}
         n, K = (t["noisy"].shape[0] if t["noisy"].dim() else -1), len(facts["joint_names"])
         shapes = {
@@ -474,6 +478,21 @@ class TrainingSet(_SetFacts):
         if problem:
             raise TrainingSetError(f"{path}: {problem}")
         return cls(meta=meta, **{k: t[k] for k in shapes}, clean=t["clean"], around=t.get("around"))
+
+
+#: The arrays of a training set that index others.
+_INDICES = ("nearest", "source")
+
+
+def _check_skeleton(path: Path, facts: Dict[str, Any]) -> None:
+    """Refuse a pose-set description whose skeleton is not one (training copies it into the checkpoint)."""
+    try:
+        skeleton = Skeleton.from_dict(facts["skeleton"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise TrainingSetError(f"{path}: corrupted metadata (poseset skeleton: {exc})") from None
+    missing = [n for n in facts["joint_names"] if not isinstance(n, str) or n not in skeleton.names]
+    if missing:
+        raise TrainingSetError(f"{path}: corrupted metadata (joint_names not in the skeleton: {missing[:5]})")
 
 
 def _invariant_problem(t: Dict[str, torch.Tensor]) -> Optional[str]:
@@ -565,13 +584,15 @@ class ShardedTrainingSet(_SetFacts):
             BuildSettings(**meta["settings"])
         except (TypeError, ValueError) as exc:
             raise TrainingSetError(f"{path}: corrupted metadata (settings: {exc})") from None
+        _check_skeleton(path, facts)
         K = len(facts["joint_names"])
         expected = {k: (np.dtype(dt), tuple(K if d == "K" else d for d in shape)) for k, (dt, shape) in _COLUMNS.items()}
         if store.columns != expected:
             raise TrainingSetError(f"{path}: columns {store.columns} should be {expected}")
         if not {"clean", "reference"} <= set(store.array_names):
             raise TrainingSetError(f"{path}: the clean and reference arrays are missing")
-        t = {k: torch.from_numpy(store.array(k)) for k in store.array_names}
+        # quaternions: real, finite, no component beyond 1
+        t = {k: torch.from_numpy(check_array(f"{path}: {k}", store.array(k), error=TrainingSetError, bound=1 + 1e-3)) for k in store.array_names}
         if t["reference"].shape != (K, 4) or t["clean"].dim() != 3 or t["clean"].shape[1:] != (K, 4):
             raise TrainingSetError(f"{path}: clean {tuple(t['clean'].shape)} or reference {tuple(t['reference'].shape)} is not (N, {K}, 4), ({K}, 4)")
         if "around" in t and (t["around"].dim() != 3 or t["around"].shape[1:] != (K, 4)):
