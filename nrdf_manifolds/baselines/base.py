@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import abc
 import json
+import math
 import os
 from pathlib import Path
 from dataclasses import dataclass
@@ -215,6 +216,9 @@ class PosePrior(nn.Module, abc.ABC):
             raise BaselineFileError(f"{folder}: tensor file {TENSORS} is missing")
         if file_sha256(path) != config.get("tensors_sha256"):
             raise BaselineFileError(f"{path}: does not match {CONFIG} (truncated, edited or from another prior)")
+        problem = _settings_problem(config.get("settings"))
+        if problem:
+            raise BaselineFileError(f"{folder / CONFIG}: invalid settings ({problem})")
         try:
             prior = kind._from_settings(config["joint_names"], config["settings"])
         except (KeyError, TypeError, ValueError) as exc:
@@ -232,6 +236,28 @@ class PosePrior(nn.Module, abc.ABC):
         prior.provenance = dict(config.get("provenance") or {})
         prior.eval()
         return prior
+
+
+#: Settings that size a network or a mixture: bounded like a model's widths before anything is
+#: allocated (a consistent config.json saying ``hidden: 1e9`` is refused, not built).
+_SIZES = ("hidden", "embed", "blocks", "latent_dim", "joint_features", "disc_hidden", "n_components")
+_MAX_SIZE = 1 << 16
+
+
+def _settings_problem(settings: Any) -> Optional[str]:
+    """What is wrong with a saved prior's ``settings`` before its constructor sees them: not an
+    object, a NaN or infinite number (JSON's ``NaN``/``Infinity``), a number beyond 2**62, or a
+    size beyond :data:`_MAX_SIZE`; ``None`` when they are in range."""
+    if not isinstance(settings, dict):
+        return "not an object"
+    for key, value in settings.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not (math.isfinite(value) and abs(value) <= 2**62):
+            return f"{key} must be a finite number, got {value!r}"
+        if key in _SIZES and not 0 <= value <= _MAX_SIZE:
+            return f"{key} must be in [0, {_MAX_SIZE}], got {value!r}"
+    return None
 
 
 def read_config(folder: PathLike) -> Dict[str, Any]:

@@ -31,7 +31,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ..checks import check_finite
+from ..checks import check_array, check_finite
 from ..errors import NRDFError
 from ..files import loads_json, read_text_bounded
 from ._help import HelpFormatter
@@ -82,7 +82,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
     add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
-    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most")
+    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most, >= 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
     p.add_argument("--overwrite", action="store_true", help="allow --out or --png to be the --observed file")
@@ -100,8 +100,7 @@ def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarra
         if given != names:
             raise NRDFError(f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)")
     positions, visible = arrays["positions"], arrays["visible"]
-    if not np.issubdtype(positions.dtype, np.number):
-        raise NRDFError(f"{path}: positions should be numbers, got dtype {positions.dtype}")
+    check_array(f"{path}: positions", positions, error=NRDFError, finite=False)  # real numbers (NaN allowed for invisible joints)
     return positions.astype(np.float64), visible
 
 
@@ -119,7 +118,7 @@ def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarr
         visible = np.zeros(J, dtype=bool)
         for name, xyz in given.items():
             row = np.asarray(xyz, dtype=object)
-            if row.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+            if row.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in row):
                 raise NRDFError(f"{path}: position of {name} should be three numbers, got {xyz!r}")
             positions[names.index(name)] = np.asarray(xyz, dtype=np.float64)
             visible[names.index(name)] = True
@@ -131,7 +130,7 @@ def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarr
     for j, xyz in enumerate(given):
         if xyz is None:
             continue
-        if not isinstance(xyz, list) or len(xyz) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xyz):
+        if not isinstance(xyz, list) or len(xyz) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in xyz):
             raise NRDFError(f"{path}: row {j} ({names[j]}) should be three numbers or null, got {xyz!r}")
         positions[j] = xyz
     visible = data["visible"]
@@ -171,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
         if args.observed is None or args.out is None:
             raise NRDFError("--observed and --out are required (or --list-joints)")
         check_finite("--hypotheses", args.hypotheses, 1, 10_000, integer=True)
-        check_finite("--max-iters", args.max_iters, 0, 1_000_000, integer=True)
+        check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)  # >= 1, as --max-steps
         check_finite("--stop-cm", args.stop_cm, 0)
         check_finite("--seed", args.seed, 0, 2**62, integer=True)
         if args.prior_weight is not None:

@@ -52,6 +52,10 @@ CHUNK = 32768
 #: and 0.36 M): a ``config.json`` saying ``encoder_hidden: 1e9`` is refused, not allocated.
 MAX_WIDTH = 1 << 16
 MAX_PARAMETERS = 1 << 28
+#: Smallest feature standardisation a configuration may hold (training clamps the scale at 1e-2).
+MIN_FEATURE_SCALE = 1e-6
+#: Largest output scale (training sets the median label, a distance in radians: a sum over K <= 1000 joints of at most pi/2).
+MAX_OUTPUT_SCALE = 1e4
 
 #: The per-joint input features (re-exported for users of the model).
 pose_features = outer_features
@@ -127,8 +131,18 @@ class NRDFConfig:
             value = getattr(self, name)
             if value is not None and not all(math.isfinite(c) for row in value for c in row):
                 raise ValueError(f"{name} must be finite")
-        object.__setattr__(self, "output_scale", check_finite("output_scale", self.output_scale, 0, lo_open=True))
-        object.__setattr__(self, "output_beta", check_finite("output_beta", self.output_beta, 0, lo_open=True))
+        # Ranges, not only finiteness: a consistent config.json with finite but absurd values
+        # would fail at run time (a zero scale divides by zero, 1e308 overflows float32).
+        if self.reference is not None:
+            off = max(abs(math.sqrt(sum(c * c for c in r)) - 1) for r in self.reference) if K else 0.0
+            if off > 1e-3:
+                raise ValueError(f"reference must hold unit quaternions (| |r| - 1 | up to {off:.3g})")
+        if self.feature_mean is not None and max((abs(c) for row in self.feature_mean for c in row), default=0.0) > 2:
+            raise ValueError("feature_mean must be within [-2, 2] (the features are entries of q q^T)")
+        if self.feature_scale is not None and not all(MIN_FEATURE_SCALE <= c <= 10 for row in self.feature_scale for c in row):
+            raise ValueError(f"feature_scale must be within [{MIN_FEATURE_SCALE:g}, 10] (standard deviations of features within [-2, 2])")
+        object.__setattr__(self, "output_scale", check_finite("output_scale", self.output_scale, 0, MAX_OUTPUT_SCALE, lo_open=True))
+        object.__setattr__(self, "output_beta", check_finite("output_beta", self.output_beta, 0, 1e6, lo_open=True))
         if self.parameter_count() > MAX_PARAMETERS:
             raise ValueError(f"the configuration asks for {self.parameter_count():,} parameters, more than {MAX_PARAMETERS:,}")
 

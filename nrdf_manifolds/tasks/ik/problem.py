@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ...checks import check_array
 from ...data.skeleton import Skeleton
 from ...errors import PoseError
 from ...math.quaternion import identity
@@ -52,6 +53,11 @@ def skeleton_scale(skeleton: Skeleton) -> float:
     return float(torch.linalg.vector_norm(rest - rest[root], dim=-1).mean())
 
 
+#: Largest magnitude of an observed position (skeleton units: cm for the body): beyond any real
+#: capture, below where float32 turns the fit's squared errors into inf.
+MAX_POSITION = 1e6
+
+
 def _visible_flags(visible: Any, J: int) -> np.ndarray:
     """``visible`` as a ``(J,)`` numpy bool array with a visible joint, or a :class:`PoseError`."""
     if isinstance(visible, torch.Tensor):
@@ -82,6 +88,9 @@ def validate_observations(observed: Any, visible: Any, J: int, names: Sequence[s
             visible row (named by joint).
     """
     vis = _visible_flags(visible, J)
+    if not isinstance(observed, torch.Tensor):
+        observed = np.asarray(observed)  # a list with a 400-digit integer becomes an object array, refused below
+    check_array("observed", observed, error=PoseError, finite=False)  # real: a complex array's imaginary part would be dropped
     obs = observed.detach().cpu().double() if isinstance(observed, torch.Tensor) else torch.as_tensor(np.asarray(observed, dtype=np.float64))
     if obs.dim() == 2:
         obs = obs[None]
@@ -95,6 +104,7 @@ def validate_observations(observed: Any, visible: Any, J: int, names: Sequence[s
     if bool(bad.any()):
         which = [names[j] for j, b in zip(np.flatnonzero(vis), bad.tolist()) if b]
         raise PoseError(f"observed has NaN or infinite positions for visible joints {which}")
+    check_array("observed positions of the visible joints", obs[:, vis_t], error=PoseError, bound=MAX_POSITION)
     obs = torch.where(vis_t[None, :, None], obs, torch.zeros_like(obs))
     return obs.float(), vis_t
 
