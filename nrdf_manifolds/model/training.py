@@ -118,7 +118,7 @@ class TrainSettings:
         check("batch_size", 1, 10_000_000, integer=True)
         check("clean_fraction", 0, 1)
         check("clean_weight", 0)
-        check("lr", 0, lo_open=True)
+        check("lr", 0, 1e3, lo_open=True)  # above, Adam's float32 step overflows (1e300 is not even a float32)
         check("min_lr", 0)
         check("seed", 0, 2**62, integer=True)
         check("encoder_hidden", 1, MAX_WIDTH, integer=True)
@@ -649,7 +649,12 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tenso
             raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
+        try:
+            opt.step()
+        except RuntimeError as exc:  # torch's "value cannot be converted to type float without overflow"
+            if "overflow" not in str(exc):
+                raise
+            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the optimiser step overflowed ({exc})", history) from None
         losses.append(float(loss.detach()))
         if b % 20 == 0:
             bar.set_postfix(loss=f"{losses[-1]:.4f}")

@@ -29,7 +29,7 @@ import geoopt
 import numpy as np
 import torch
 
-from ..errors import PoseError
+from ..errors import PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
@@ -82,7 +82,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     steps = torch.zeros(B, dtype=torch.long)
     f_all = best_f = best_x = None
     history: List[torch.Tensor] = []
-    for _ in range(max_steps + 1):
+    for it in range(max_steps + 1):
         idx = active.nonzero().squeeze(1)
         with torch.enable_grad():
             f_act = f_of(x if idx.numel() == B else x[idx])
@@ -98,7 +98,10 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         history.append(torch.where(active, f_all, torch.full_like(f_all, float("nan"))))
         bad = active & ~torch.isfinite(f_all)
         if bool(bad.any()):
-            raise ValueError(f"project(): the field returned non-finite values for poses {bad.nonzero().squeeze(1).tolist()[:5]}")
+            where = bad.nonzero().squeeze(1).tolist()[:5]
+            if it:  # the poses were finite before: the step overflowed
+                raise SettingError(f"project(): the poses {where} became non-finite after {it} steps: the step scale lr (--lr) is too large")
+            raise PoseError(f"project(): the field returned non-finite values for poses {where}")
         active = still_moving(active, prev, f_all, tol, stop_on_zero=stop_on_zero)
         if not bool(active.any()) or len(history) > max_steps:
             break

@@ -34,6 +34,7 @@ from typing import Callable, Iterable, List, Optional, Sequence, Union
 import torch
 from torch.optim import Optimizer
 
+from ..errors import PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternion
 from .settings import ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
@@ -132,7 +133,7 @@ class RDFGrad(Optimizer):
             state["steps"] = torch.zeros(p.shape[:-2], dtype=torch.long, device=p.device)
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
-        _check_finite(p, f, active)
+        _check_finite(p, f, active, group["lr"] if "prev_f" in state else None)
         active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
         state["active"] = active
         state["prev_f"] = f.clone()
@@ -166,19 +167,27 @@ def _group_settings(group: dict) -> ProjectionSettings:
         raise ValueError(f"RDFGrad param group: {exc}") from None
 
 
-def _check_finite(p: torch.Tensor, f: torch.Tensor, active: torch.Tensor) -> None:
+def _check_finite(p: torch.Tensor, f: torch.Tensor, active: torch.Tensor, lr: Optional[float] = None) -> None:
     """Refuse, naming the pose, what would silently turn a moving pose into NaN: a non-finite
-    distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros)."""
+    distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros). ``lr``: the
+    step scale of the steps already taken (``None`` before the first), blamed when a problem
+    appears after them (:class:`~nrdf_manifolds.errors.SettingError`; otherwise
+    :class:`~nrdf_manifolds.errors.PoseError`)."""
+    def fail(what: str) -> Exception:
+        if lr is not None:  # finite before the last step: the step overflowed
+            return SettingError(f"RDFGrad: {what} after a step of lr={lr:g}: the step scale is too large (nrdf denoise --lr, nrdf ik --prior-weight)")
+        return PoseError(f"RDFGrad: {what}")
+
     bad_f = active & ~torch.isfinite(f)
     if bool(bad_f.any()):
-        raise ValueError(f"RDFGrad: the closure returned non-finite distances for poses {_where(bad_f)}")
+        raise fail(f"the closure returned non-finite distances for poses {_where(bad_f)}")
     bad_g = active & ~torch.isfinite(p.grad).all(-1).all(-1)
     if bool(bad_g.any()):
-        raise ValueError(f"RDFGrad: non-finite gradients for poses {_where(bad_g)}")
+        raise fail(f"non-finite gradients for poses {_where(bad_g)}")
     n = torch.linalg.vector_norm(p.detach(), dim=-1)
     bad_q = (~torch.isfinite(n) | (n < 1e-6)).any(-1) & active
     if bool(bad_q.any()):
-        raise ValueError(f"RDFGrad: poses {_where(bad_q)} have a joint that is not a unit quaternion (zero, NaN or inf)")
+        raise fail(f"poses {_where(bad_q)} have a joint that is not a unit quaternion (zero, NaN or inf)")
 
 
 def _where(mask: torch.Tensor) -> str:
