@@ -22,8 +22,8 @@ if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it
 
 __all__ = [
     "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
-    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "write_json",
-    "write_npz_members",
+    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "staged_paths", "write_json",
+    "write_npz_members", "write_safetensors",
 ]
 
 #: Largest JSON file read (a checkpoint's ``config.json`` with its history is tens of KB).
@@ -193,9 +193,49 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
             os.fsync(fh.fileno())
         os.chmod(tmp_path, mode)
         os.replace(tmp_path, path)
+    except OSError as exc:
+        tmp_path.unlink(missing_ok=True)
+        if exc.filename in (None, str(tmp_path), tmp):  # a write's "No space left on device" names no file, or the hidden one
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def staged_paths(*paths: Union[None, str, os.PathLike]) -> Iterator[list]:
+    """Temporary paths beside each of ``paths`` (``None`` entries stay ``None``), for a command
+    that writes several outputs: all or none of them. The block writes every temporary path;
+    when it succeeds each replaces its path (:func:`atomic_path`, renamed one after the other
+    at the end, when all are written), on any exception none is renamed and every temporary file
+    is removed, so a failed second output (a full disk, a figure that cannot be drawn) leaves
+    no first one under its final name. Each temporary keeps its path's suffix (writers that
+    choose the format by it still do)."""
+    with contextlib.ExitStack() as stack:
+        yield [
+            None if p is None else stack.enter_context(atomic_path(p, suffix=Path(p).suffix or ".tmp")) for p in paths
+        ]
+
+
+def write_safetensors(path: Union[str, os.PathLike], tensors: Mapping[str, "torch.Tensor"]) -> Path:
+    """Write ``tensors`` as a safetensors file atomically (:func:`atomic_path`). The safetensors
+    library reports a failed write (a full disk) as a ``SafetensorError`` quoting the OS error;
+    it is raised as that ``OSError`` naming ``path``, as every other failed write is."""
+    import re
+
+    from safetensors import SafetensorError
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        try:
+            save_file(dict(tensors), str(tmp))
+        except SafetensorError as exc:
+            code = re.search(r"code: (\d+)", str(exc))
+            errno_ = int(code.group(1)) if code else None
+            raise OSError(errno_, os.strerror(errno_) if errno_ else str(exc), str(path)) from exc
+    return path
 
 
 def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], error: Type[Exception]) -> Dict:

@@ -33,12 +33,11 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, Union
 
 import torch
-from safetensors.torch import save_file
 from torch import nn
 
 from .._version import __version__
 from ..errors import NRDFError, PoseError
-from ..files import atomic_path, file_sha256, read_json_object, read_state
+from ..files import atomic_path, file_sha256, read_json_object, read_state, write_safetensors
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
 from ..math.validation import validate_pose
@@ -182,8 +181,7 @@ class PosePrior(nn.Module, abc.ABC):
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        with atomic_path(folder / TENSORS) as tmp:
-            save_file(tensors, str(tmp))
+        write_safetensors(folder / TENSORS, tensors)
         config = {
             "format": self.FORMAT,
             "version": self.VERSION,

@@ -153,10 +153,15 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str("plotting")
     args.out.mkdir(parents=True, exist_ok=True)
-    written = _plots(args.out, skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
     summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings,
                "projection_settings": results[rows[0]["method"]].settings.to_dict()}
-    write_json(args.out / "results.json", summary)  # NaN cells (not applicable) as null: strict JSON
+    from ..files import staged_paths
+
+    names = ("denoise.png", "convergence.png", "generated.png", "ik.png", "results.json")
+    with staged_paths(*(args.out / n for n in names)) as staged:  # all five or none
+        _plots(dict(zip(names, staged)), skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
+        write_json(staged[-1], summary)  # NaN cells (not applicable) as null: strict JSON
+    written = [args.out / n for n in names[:-1]]
     stages.update()
     stages.close()
 
@@ -185,7 +190,7 @@ def _print_table(rows: List[Dict[str, Any]], noisy_err: float, n: int, args: arg
 
 
 def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm):
-    """The demo's PNGs; poses are drawn turned by ``upright`` (the clips' mean orientation)."""
+    """The demo's PNGs, written to ``out[name]``; poses are drawn turned by ``upright`` (the clips' mean orientation)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,7 +208,7 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     rdf = next(iter(results.values()))
     fig = draw_poses(skeleton, pos(rdf.poses[show]), overlay=pos(noisy[show]),
                      titles=[f"RDFGrad: f {float(a):.2f} -> {float(b):.3f}\n(grey: noisy input)" for a, b in zip(rdf.distances_before[show], rdf.distances[show])])
-    written.append(save_figure(fig, out / "denoise.png"))
+    written.append(save_figure(fig, out["denoise.png"]))
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -217,16 +222,16 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     ax.set_ylabel("mean predicted distance f (rad)")
     ax.legend()
     fig.tight_layout()
-    written.append(save_figure(fig, out / "convergence.png"))
+    written.append(save_figure(fig, out["convergence.png"]))
     plt.close(fig)
 
     fig = draw_poses(skeleton, pos(generated), titles=[f"generated {i + 1}" for i in range(generated.shape[0])])
-    written.append(save_figure(fig, out / "generated.png"))
+    written.append(save_figure(fig, out["generated.png"]))
     plt.close(fig)
 
     fig = draw_poses(skeleton, pos(ik.poses, ik.root_rotations),
                      titles=[f"IK from wrists + ankles\nvisible MPJPE {float(m):.1f} cm" for m in ik.mpjpe_cm])
-    written.append(save_figure(fig, out / "ik.png"))
+    written.append(save_figure(fig, out["ik.png"]))
     plt.close(fig)
     return written
 

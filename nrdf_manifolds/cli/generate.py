@@ -135,11 +135,14 @@ def run(args: argparse.Namespace) -> int:
         count = min(args.png_count, args.n)
         f = result.distances
         fig = draw_poses(out.skeleton, out.positions(list(range(count))), titles=[f"#{i} f={float(f[i]):.3f}" for i in range(count)])
-    out.save(args.out)
-    if fig is not None:
-        from ..viz import save_figure
+    from ..files import staged_paths
 
-        save_figure(fig, args.png)
+    with staged_paths(args.out, args.png) as (out_tmp, png_tmp):  # both or neither
+        out.save(out_tmp)
+        if fig is not None:
+            from ..viz import save_figure
+
+            save_figure(fig, png_tmp)
     s = result.steps.float()
     print(
         f"sampled {args.n} poses with {args.method} ({describe_settings(result.settings)}) from init={args.init}: f median {float(result.distances.median()):.4f} "

@@ -250,13 +250,16 @@ def run(args: argparse.Namespace) -> int:
         provenance={"ik": info},
         display_rotation=result.root_rotations[0],
     )
-    out.save(args.out)
-    if args.png is not None:
-        from ..viz import draw_poses, save_figure
+    from ..files import staged_paths
 
-        titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
-        overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
-        save_figure(draw_poses(skeleton, result.positions, titles=titles, overlay=overlay, columns=min(H, 4)), args.png)
+    with staged_paths(args.out, args.png) as (out_tmp, png_tmp):  # both or neither
+        out.save(out_tmp)
+        if args.png is not None:
+            from ..viz import draw_poses, save_figure
+
+            titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
+            overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
+            save_figure(draw_poses(skeleton, result.positions, titles=titles, overlay=overlay, columns=min(H, 4)), png_tmp)
     e = result.mpjpe_cm
     f = "" if result.prior_values is None else f", prior f median {float(result.prior_values.median()):.3f}"
     print(

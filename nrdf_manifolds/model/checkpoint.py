@@ -29,11 +29,10 @@ from pathlib import Path
 from typing import Any, Callable, Dict, Mapping, Optional, Tuple, Union
 
 import torch
-from safetensors.torch import save_file
 
 from .._version import __version__
 from ..errors import NRDFError
-from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded
+from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded, write_safetensors
 
 __all__ = ["CONFIG", "PRETRAINED", "WEIGHTS", "CheckpointError", "config_digest", "pretrained_folder", "read_checkpoint", "read_config", "save_checkpoint"]
 
@@ -83,8 +82,7 @@ def save_checkpoint(
     tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     for k, v in (extra_tensors or {}).items():
         tensors[f"train/{k}"] = v.detach().contiguous().cpu()
-    with atomic_path(folder / WEIGHTS) as tmp:
-        save_file(tensors, str(tmp))
+    write_safetensors(folder / WEIGHTS, tensors)
     config = {
         "format": _FORMAT,
         "version": _FORMAT_VERSION,
