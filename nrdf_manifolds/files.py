@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it
     import torch
 
 __all__ = [
-    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
+    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "output_lock", "read_json_object", "read_npz",
     "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "staged_paths", "write_json",
     "write_npz_members", "write_safetensors",
 ]
@@ -236,6 +236,64 @@ def write_safetensors(path: Union[str, os.PathLike], tensors: Mapping[str, "torc
             errno_ = int(code.group(1)) if code else None
             raise OSError(errno_, os.strerror(errno_) if errno_ else str(exc), str(path)) from exc
     return path
+
+
+@contextlib.contextmanager
+def output_lock(path: Union[str, os.PathLike], error: Type[Exception], holder: str, *, folder: bool = False) -> Iterator[None]:
+    """Hold an exclusive lock on the output ``path`` while a command writes it: the one lock
+    policy of every writing command (``nrdf train``, ``make-training-set``, ``prepare``,
+    ``denoise``...). A second run on the same output is refused at once with ``error``
+    (``"{path} is being written by another {holder} ..."``) instead of racing the first one;
+    the first finishes as if alone. ``flock``, so a killed run's lock goes with it.
+
+    ``folder=True`` (an output folder written in place, a training run's): the lock is on the
+    folder itself, created if missing and removed again if it was created and is left empty (a
+    run that failed before writing anything leaves nothing). Otherwise (an output file, or a
+    folder replaced by a rename): on a hidden ``.NAME.lock`` beside it, removed when released
+    (a killed run's is reused by the next one). Without ``flock`` (Windows): no lock.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock (Windows): no lock
+        yield
+        return
+    path = Path(path)
+    refused = f"{path} is being written by another {holder} (it holds the lock); wait for it or choose another --out"
+    if folder:
+        created = not path.exists()
+        path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise error(refused) from None
+            yield
+        finally:
+            os.close(fd)
+            if created and path.is_dir() and not any(path.iterdir()):
+                path.rmdir()
+        return
+    lock = path.parent / f".{path.name}.lock"
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise error(refused) from None
+        try:  # the file locked must still be the one under the name (a finishing run unlinks it)
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)  # unlinked before the lock is released: a waiting run retries on a fresh file
+        os.close(fd)
 
 
 def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], error: Type[Exception]) -> Dict:

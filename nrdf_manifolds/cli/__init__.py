@@ -45,7 +45,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        from ._paths import output_locked
+
+        with output_locked(args.command, getattr(args, "out", None)):  # one run per output (see _paths)
+            return int(args.run(args) or 0)
     except (NRDFError, OSError) as exc:
         message = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
         message = " ".join(line.strip() for line in message.splitlines() if line.strip())  # one line, always

@@ -13,18 +13,24 @@ An output that is one of the command's inputs (the same file, however it is name
 hard link included) is refused unless ``--overwrite``: the input would be replaced by the output
 (a BVH clip by a pose set, 400 poses by 2). The output's format follows its extension; a name
 with another one is refused (:func:`check_suffix`).
+
+While a command writes its output it holds the output's lock (:func:`output_locked`, the policy
+of :func:`nrdf_manifolds.files.output_lock`): a second run on the same ``--out`` is refused with
+one line while the first goes on. ``train`` and ``make-training-set`` take theirs in the library
+(under torchrun, on rank 0 only).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 from pathlib import Path
-from typing import Iterable, Optional, Sequence, Union
+from typing import ContextManager, Iterable, Optional, Sequence, Union
 
 from ..errors import NRDFError
 
-__all__ = ["OutputPathError", "check_not_input", "check_output_file", "check_output_folder", "check_suffix"]
+__all__ = ["OutputPathError", "check_not_input", "check_output_file", "check_output_folder", "check_suffix", "output_locked"]
 
 
 class OutputPathError(NRDFError, ValueError):
@@ -105,3 +111,21 @@ def check_suffix(path: Union[None, str, os.PathLike], suffixes: Sequence[str], w
     path = Path(path)
     if path.suffix.lower() not in suffixes:
         raise OutputPathError(f"{what} {path}: {kind} is written, use a {' or '.join(suffixes)} name")
+
+
+#: Commands whose ``--out`` file :func:`output_locked` locks (the others lock in the library or write no file).
+LOCKED = ("prepare", "show", "denoise", "generate", "ik")
+
+
+def output_locked(command: str, out: Union[None, str, os.PathLike]) -> ContextManager[None]:
+    """The lock on ``command``'s output file ``out`` for the whole run (a no-op for other
+    commands, without an output, or when ``out``'s folder is missing, read-only or ``out`` is a
+    folder: the command's own checks then report it, and nothing is created there)."""
+    if command not in LOCKED or out is None:
+        return contextlib.nullcontext()
+    out = Path(out)
+    if out.is_dir() or _folder_problem(_parent(out)):
+        return contextlib.nullcontext()
+    from ..files import output_lock
+
+    return output_lock(out, OutputPathError, f"nrdf {command}")

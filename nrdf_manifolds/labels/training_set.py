@@ -31,6 +31,7 @@ array the training reads (poses and labels), and such sets take long to rebuild.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -50,7 +51,7 @@ from ..data.poseset import PoseSet, load_pose_set
 from ..data.skeleton import Skeleton
 from ..checks import check_array, check_finite
 from ..errors import NRDFError, PoseSetError
-from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
+from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
 from .sampling import METHODS as SAMPLERS
@@ -250,6 +251,14 @@ def build_training_set(
         raise TrainingSetError("the pose set and the label set are re-centred differently; prepare them with one --reference")
     if out.exists() and not overwrite:
         raise TrainingSetError(f"{out} exists; pass --overwrite to rebuild it")
+    # One build per output: a second one on the same out is refused (its parts are the first's).
+    with output_lock(out, TrainingSetError, "nrdf make-training-set") if rank == 0 else contextlib.nullcontext():
+        return _build(out, sharded, around, source, settings, rank, world, dist, progress)
+
+
+def _build(out: Path, sharded: bool, around: PoseSet, source: PoseSet, settings: BuildSettings, rank: int, world: int, dist: Any,
+           progress: bool) -> Optional[Path]:
+    """The body of :func:`build_training_set` once its inputs are checked and the output is locked."""
     parts = _parts_dir(out)
     meta = {
         "format": _FORMAT,

@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 from ..checks import check_device, check_finite
 from ..errors import NRDFError
+from ..files import output_lock
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import geodesic, project_tangent
 from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
@@ -388,29 +389,11 @@ def train(
         return _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress)
 
 
-@contextlib.contextmanager
 def _locked(out: Path):
-    """Hold an exclusive lock on the output folder (``flock`` on the folder itself, so no lock
-    file is left behind) while a run writes it; a folder this created and left empty is removed
-    again (a run that failed before its first checkpoint leaves nothing)."""
-    try:
-        import fcntl
-    except ImportError:  # no flock (Windows): no lock
-        yield
-        return
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out, os.O_RDONLY)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise TrainingError(f"{out} is being written by another nrdf train (it holds the folder's lock); wait for it or choose another --out") from None
-        yield
-    finally:
-        os.close(fd)
-        if created and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()
+    """The lock on the output folder while a run writes it (:func:`~nrdf_manifolds.files.output_lock`
+    on the folder itself: no lock file is left behind, and a folder this created and left empty
+    is removed again, so a run that failed before its first checkpoint leaves nothing)."""
+    return output_lock(out, TrainingError, "nrdf train", folder=True)
 
 
 @dataclass
