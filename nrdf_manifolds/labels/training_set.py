@@ -294,7 +294,11 @@ def _build(out: Path, sharded: bool, around: PoseSet, source: PoseSet, settings:
             for stale in [*parts.glob(".part-*.tmp"), *out.parent.glob(f".{out.name}.*.tmp"), *out.parent.glob(f".{out.name}.*.old")]:
                 shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
         else:
-            _write_json(settings_file, meta)
+            try:
+                _write_json(settings_file, meta)
+            except BaseException:  # e.g. a full disk: nothing built, so no .parts folder is left either
+                shutil.rmtree(parts, ignore_errors=True)
+                raise
     if dist is not None:
         dist.barrier()
 

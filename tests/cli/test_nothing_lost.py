@@ -11,6 +11,7 @@ console script calls (``sys.exit(main())``), with the same checks of the folder.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -28,7 +29,7 @@ from nrdf_manifolds.cli import main
 from nrdf_manifolds.data import PoseSet, load_bvh
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -395,3 +396,99 @@ def test_a_motion_whose_ground_marker_translates_is_observed_where_the_file_puts
     hips = load_bvh(moving).positions()[frame, 1].numpy()
     assert np.abs(root - hips).max() < 3.0 and hips[2] > 140
     capsys.readouterr()
+
+
+# ---------------------------------------------------------------------------- a full disk
+def _no_space(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as a write or fsync on a full disk raises it: no file name
+
+
+def _safetensors_no_space(*args, **kwargs):
+    from safetensors import SafetensorError
+
+    raise SafetensorError('Error while serializing: IoError(Os { code: 28, kind: StorageFull, message: "No space left on device" })')
+
+
+#: Every writing command, with the output its message must name: (argv, the output's name).
+WRITERS = {
+    "prepare": (["prepare", "{w1.bvh}", "--out", "{out}/p.npz", "--quiet"], "p.npz"),
+    "show": (["show", "{s.npz}", "--out", "{out}/s.png"], "s.png"),
+    "make-training-set": (["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.npz", "--quiet"], "t.npz"),
+    "train": (["train", "{train.npz}", "--out", "{out}/run", "--epochs", "1", *TINY], "run/model.safetensors"),
+    "denoise": (["denoise", "{s.npz}", "--out", "{out}/d.npz", "--max-steps", "2", "--quiet"], "d.npz"),
+    "generate": (["generate", "--n", "2", "--max-steps", "2", "--out", "{out}/g.npz", "--quiet"], "g.npz"),
+    "ik": (["ik", "--observed", "{o.npz}", "--hypotheses", "1", "--max-iters", "2", "--out", "{out}/h.npz", "--quiet"], "h.npz"),
+}
+
+
+@pytest.mark.parametrize("command, where", [(c, "fsync") for c in WRITERS] + [("train", "safetensors")])
+def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(command, where, inputs, tmp_path, capsys, monkeypatch):
+    """No space left: exit 2, one line naming the file that could not be written (the output,
+    or the build's state beside it; not a traceback, not a bare "[Errno 28]"), and no output,
+    temporary file or empty folder left."""
+    work = tmp_path / "work"
+    work.mkdir()
+    argv, name = WRITERS[command]
+    if where == "fsync":
+        monkeypatch.setattr(os, "fsync", _no_space)  # every output is written through files.atomic_path, which syncs it
+    else:
+        monkeypatch.setattr("safetensors.torch.save_file", _safetensors_no_space)
+    assert main(_fill(argv, {**inputs, "out": work})) == 2
+    line = _one_error_line(capsys.readouterr().err, command)
+    assert re.search(re.escape(str(work / name)) + r"(\.parts/[\w.-]+)?: No space left on device", line), line
+    assert list(work.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["ik", "generate"])
+def test_a_command_writing_several_outputs_writes_all_or_none(command, inputs, tmp_path, capsys, monkeypatch):
+    """--out and --png: a PNG that cannot be written leaves no pose set under its final name."""
+    import matplotlib.figure
+
+    work = tmp_path / "work"
+    work.mkdir()
+    argv = _fill(WRITERS[command][0], {**inputs, "out": work}) + ["--png", str(work / "y.png")]
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", _no_space)
+    assert main(argv) == 2
+    assert f"{work / 'y.png'}: No space left on device" in _one_error_line(capsys.readouterr().err, command)
+    assert list(work.iterdir()) == []
+    monkeypatch.undo()
+    assert main(argv) == 0
+    assert sorted(p.name for p in work.iterdir()) == sorted([Path(argv[argv.index("--out") + 1]).name, "y.png"])
+
+
+# ---------------------------------------------------------------------------- one lock policy
+#: Where each command is re-entered from inside its own run (the second run on the same --out).
+REENTRY = {
+    "prepare": ("nrdf_manifolds.data.poseset.PoseSet.save", "p.npz"),
+    "denoise": ("nrdf_manifolds.data.poseset.PoseSet.save", "d.npz"),
+    "make-training-set": ("nrdf_manifolds.labels.training_set._label_chunks", "t.npz"),
+}
+
+
+@pytest.mark.parametrize("command", list(REENTRY))
+def test_a_second_run_on_the_same_output_is_refused_and_the_first_finishes(command, inputs, tmp_path, capsys, monkeypatch):
+    """The policy of `nrdf train` (test_a_running_training_holds_its_folder) for every command
+    writing an output: the second run, started while the first writes, is refused with one
+    line; the first one's output is whole."""
+    work = tmp_path / "work"
+    work.mkdir()
+    argv = _fill(WRITERS[command][0], {**inputs, "out": work})
+    target, name = REENTRY[command]
+    module, attr = target.rsplit(".", 1)
+    owner = importlib.import_module(module.rsplit(".", 1)[0]) if attr == "save" else importlib.import_module(module)
+    owner = getattr(owner, "PoseSet") if attr == "save" else owner
+    original = getattr(owner, attr)
+    seen: List = []
+
+    def start_another_then_go_on(*args, **kwargs):
+        if not seen:
+            seen.append(main(argv))
+            seen.append(capsys.readouterr().err)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, attr, start_another_then_go_on)
+    assert main(argv) == 0
+    assert seen[0] == 2 and f"is being written by another nrdf {command}" in _one_error_line(seen[1], command)
+    loaded = (PoseSet.load if command != "make-training-set" else TrainingSet.load)(work / name)
+    assert len(loaded) > 0
+    assert sorted(p.name for p in work.iterdir()) == [name], "no lock file or temporary file left"

@@ -177,6 +177,53 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         lambda m: _edit_json(m / CONFIG, lambda c: c["model"]["reference"][0].__setitem__(0, 0.5)),
     )
 
+    # Crafted files whose checksums agree with their content: what refuses them is the loader's
+    # check of each array (real, finite, in its range) and of the skeleton description.
+    def crafted(src: Path, name: str, edit_arrays=None, edit_meta=None) -> Path:
+        arrays = _npz_arrays(src)
+        if edit_arrays:
+            edit_arrays(arrays)
+        if edit_meta:
+            meta = json.loads(str(arrays["meta"]))
+            edit_meta(meta)
+            arrays["meta"] = np.array(json.dumps(meta))
+        f[name] = d / name
+        np.savez(f[name], **_rehashed(arrays))
+        return f[name]
+
+    def offsets(value):
+        return lambda m: m["skeleton"].update(offsets=[[value] * 3 for _ in m["skeleton"]["offsets"]])
+
+    crafted(f["body.npz"], "complex.npz", lambda a: a.update(quaternions=a["quaternions"] * (1 + 0j) + 0.5j))
+    crafted(f["body.npz"], "nan-display.npz", lambda a: a.update(display_rotation=np.full(4, np.nan, np.float32)))
+    crafted(f["body.npz"], "float-clip-ids.npz", lambda a: a.update(clip_ids=np.where(np.arange(len(a["clip_ids"])) == 0, np.nan, a["clip_ids"])))
+    crafted(f["body.npz"], "nan-offsets.npz", edit_meta=offsets(float("nan")))
+    crafted(f["body.npz"], "huge-offsets.npz", edit_meta=offsets(1e300))
+    crafted(f["train.npz"], "float-nearest-train.npz", lambda a: a.update(nearest=np.where(np.arange(len(a["nearest"])) == 0, np.nan, a["nearest"])))
+    crafted(f["train.npz"], "complex-train.npz", lambda a: a.update(joint_distances=a["joint_distances"].astype(np.complex64)))
+    crafted(f["train.npz"], "bad-skeleton-train.npz", edit_meta=lambda m: m["poseset"]["skeleton"].update(parents=[3] * len(m["poseset"]["skeleton"]["parents"])))
+    values = lines[first].split()
+    values[0] = "1e250"  # the root's x position: parsed as float64, written back as float32 inf
+    f["huge.bvh"] = d / "huge.bvh"
+    f["huge.bvh"].write_text("".join(lines[:first] + [" ".join(values) + "\n"] + lines[first + 1 :]))
+    f["amass-huge.npz"] = d / "amass-huge.npz"
+    np.savez(f["amass-huge.npz"], poses=np.full((3, 156), 1e308), trans=np.zeros((3, 3)), mocap_framerate=np.array(30.0))
+    f["complex-observed.npz"] = d / "complex-observed.npz"
+    np.savez(f["complex-observed.npz"], positions=positions.astype(np.complex128), visible=np.ones(len(body), dtype=bool))
+    f["huge-observed.npz"] = d / "huge-observed.npz"
+    np.savez(f["huge-observed.npz"], positions=np.full(positions.shape, 1e200), visible=np.ones(len(body), dtype=bool))
+    f["bigint-observed.json"] = d / "bigint-observed.json"
+    f["bigint-observed.json"].write_text('{"positions": {"Hips": [1%s, 0, 0]}}' % ("0" * 400))
+    f["long-field.tsv"] = d / "long-field.tsv"
+    f["long-field.tsv"].write_text("file\tsplit\n" + "x" * 200_000 + "\ttrain\n")
+    for name, edit in (
+        ("feature-scale-0", lambda c: c.update(feature_scale=[[0.0] * 10 for _ in c["feature_scale"]])),
+        ("output-scale-1e308", lambda c: c.update(output_scale=1e308)),
+        ("output-beta-1e308", lambda c: c.update(output_beta=1e308)),
+        ("zero-reference", lambda c: c.update(reference=[[0.0] * 4 for _ in c["reference"]])),
+    ):
+        f[f"model-{name}"] = _checkpoint_copy(prior, d / f"model-{name}", lambda m, e=edit: (_edit_json(m / CONFIG, lambda c: e(c["model"])), _rehash_config(m)))
+
     # A checkpoint of `nrdf train`, resumed over after tampering with it.
     run = d / "run"
     assert main(["train", str(f["train.npz"]), "--out", str(run), "--epochs", "1", *TINY]) == 0
@@ -253,6 +300,11 @@ MODELS = [
     ("model-output-scale", lambda f: f["model-output-scale"], "configuration or skeleton was edited"),
     ("model-nan-weights", lambda f: f["model-nan-weights"], "NaN or infinite weights"),
     ("model-dev-zero", lambda f: f["model-dev-zero"], "not a regular file"),
+    # finite but absurd, the checksums consistent: refused at load, not at run time
+    ("model-feature-scale-0", lambda f: f["model-feature-scale-0"], "feature_scale must be within"),
+    ("model-output-scale-1e308", lambda f: f["model-output-scale-1e308"], "output_scale must be a finite number in (0, 10000]"),
+    ("model-output-beta-1e308", lambda f: f["model-output-beta-1e308"], "output_beta must be a finite number in (0, 1000000]"),
+    ("model-zero-reference", lambda f: f["model-zero-reference"], "reference must hold unit quaternions"),
 ]
 
 CASES: Dict[Tuple[str, str], Case] = {
@@ -331,6 +383,32 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("ik", "out-missing-folder"): Case("ik", lambda f, o: _ik(f, o, WALK), out="missing", expect="does not exist"),
     ("ik", "out-read-only"): Case("ik", lambda f, o: _ik(f, o, WALK), out="read-only", expect="read-only"),
     ("ik", "png-read-only"): Case("ik", lambda f, o: _ik(f, o, WALK, "--png", "{read-only}/x.png"), expect="--png"),
+    # every file a command reads is bounded: a device or an oversized field ends in one line
+    ("prepare", "splits-dev-zero"): Case("prepare", lambda f, o: [str(WALK), "--splits", "/dev/zero", "--split", "train", "--quiet", "--out", str(o)], expect="/dev/zero: not a regular file"),
+    ("prepare", "splits-long-field"): Case("prepare", lambda f, o: [str(WALK), "--splits", str(f["long-field.tsv"]), "--split", "train", "--quiet", "--out", str(o)], expect="field larger than field limit"),
+    # every array a loader reads is real, finite and in its range; a skeleton description is one
+    ("denoise", "complex-poses"): Case("denoise", lambda f, o: [str(f["complex.npz"]), *_quiet_denoise(f, o)], expect="quaternions must be real"),
+    ("make-training-set", "complex-poses"): Case("make-training-set", lambda f, o: _mts(f, o, f["complex.npz"]), expect="quaternions must be real"),
+    ("show", "nan-display-rotation"): Case("show", lambda f, o: [str(f["nan-display.npz"]), "--out", str(o)], suffix=".png", expect="display_rotation should be one finite unit quaternion"),
+    ("show", "float-clip-ids"): Case("show", lambda f, o: [str(f["float-clip-ids.npz"]), "--out", str(o)], suffix=".png", expect="clip_ids must be integers"),
+    ("show", "nan-offsets"): Case("show", lambda f, o: [str(f["nan-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be finite"),
+    ("denoise", "nan-offsets"): Case("denoise", lambda f, o: [str(f["nan-offsets.npz"]), *_quiet_denoise(f, o)], expect="offsets must be finite"),
+    ("show", "huge-offsets"): Case("show", lambda f, o: [str(f["huge-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be at most 1e+06"),
+    ("train", "float-nearest"): Case("train", lambda f, o: _train(f, o, f["float-nearest-train.npz"]), suffix="", expect="nearest must be integers"),
+    ("train", "complex-distances"): Case("train", lambda f, o: _train(f, o, f["complex-train.npz"]), suffix="", expect="joint_distances must be real"),
+    ("train", "malformed-skeleton"): Case("train", lambda f, o: _train(f, o, f["bad-skeleton-train.npz"]), suffix="", expect="poseset skeleton"),
+    ("prepare", "amass-huge-axis-angles"): Case("prepare", lambda f, o: [str(f["amass-huge.npz"]), "--quiet", "--out", str(o)], expect="'poses' has a value of magnitude 1e+308"),
+    ("prepare", "bvh-huge-root"): Case("prepare", lambda f, o: [str(f["huge.bvh"]), "--quiet", "--out", str(o)], expect="out-of-range"),
+    ("denoise", "bvh-huge-root"): Case("denoise", lambda f, o: [str(f["huge.bvh"]), *_quiet_denoise(f, o)], suffix=".bvh", expect="out-of-range"),
+    ("ik", "bvh-huge-root"): Case("ik", lambda f, o: _ik(f, o, f["huge.bvh"]), expect="out-of-range"),
+    ("ik", "complex-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["complex-observed.npz"]), expect="positions must be real"),
+    ("ik", "huge-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["huge-observed.npz"]), expect="beyond any real one"),
+    ("ik", "400-digit-observation"): Case("ik", lambda f, o: _ik_npz(f, o, f["bigint-observed.json"]), expect="should be three numbers"),
+    # values only judged at run time: a step that overflows names the option to blame
+    ("denoise", "lr-overflows"): Case("denoise", lambda f, o: [str(f["body.npz"]), "--out", str(o), "--quiet", "--lr", "1e300"], expect="--lr"),
+    ("generate", "lr-overflows"): Case("generate", lambda f, o: _sample(f, o, "--lr", "1e300"), expect="--lr"),
+    ("ik", "prior-weight-overflows"): Case("ik", lambda f, o: _ik(f, o, WALK, "--prior-weight", "1e300"), expect="--prior-weight"),
+    ("train", "lr-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--lr", "1e300"), suffix="", expect="--lr"),
     # demo: shipped data -> folder of PNGs
     ("demo", "out-missing-folder"): Case("demo", _demo, out="missing", suffix="", expect="does not exist"),
     ("demo", "out-read-only"): Case("demo", _demo, out="read-only", suffix="", expect="read-only"),
