@@ -63,7 +63,7 @@ def read_text_bounded(
 
 
 def _mib(limit: int) -> str:
-    return f"{limit >> 20} MiB" if limit >= 1 << 20 else f"{limit >> 10} KiB"
+    return f"{limit >> 20} MiB" if limit >= 1 << 20 else f"{limit >> 10} KiB" if limit >= 1 << 10 else f"{limit} bytes"
 
 
 def loads_json(text: str, error: Type[Exception], where: str, what: str = "JSON") -> object:

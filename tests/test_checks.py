@@ -1,4 +1,4 @@
-"""``check_finite`` and ``check_device``: the one check of numeric settings every layer uses."""
+"""``check_finite``, ``check_device`` and ``check_array``: the one check of numeric settings, and of numeric arrays read from files, every layer uses."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from nrdf_manifolds.checks import check_device, check_finite
+from nrdf_manifolds.checks import check_array, check_device, check_finite
 from nrdf_manifolds.errors import NRDFError, SettingError
 
 
@@ -31,7 +31,7 @@ from nrdf_manifolds.errors import NRDFError, SettingError
 def test_bad_values_are_refused_by_name(args, kwargs, message):
     with pytest.raises(SettingError) as info:
         check_finite(*args, **kwargs)
-    assert str(info.value) == message
+    assert str(info.value).startswith(message), str(info.value)
     assert isinstance(info.value, NRDFError) and isinstance(info.value, ValueError)
 
 
@@ -64,3 +64,35 @@ def test_a_device_this_machine_lacks_is_a_clear_error():
     else:
         with pytest.raises(SettingError, match="CUDA devices"):
             check_device(f"cuda:{torch.cuda.device_count()}")
+
+
+@pytest.mark.parametrize(
+    "value, kwargs, message",
+    [
+        (np.ones(3) + 0.5j, {}, "x must be real, got complex dtype complex128"),
+        (torch.ones(3, dtype=torch.complex64), {}, "x must be real, got complex dtype torch.complex64"),
+        (np.array(["a"]), {}, "x must be numbers, got dtype <U1"),
+        (np.array([0.0, np.nan]), {}, "x has 1 NaN or infinite values (first at index (1,))"),
+        (np.array([[0.0, -np.inf]]), {}, "x has 1 NaN or infinite values (first at index (0, 1))"),
+        (np.array([1.0, 1e200]), {"bound": 1e6}, "x has a value of magnitude 1e+200, beyond any real one (at most 1e+06)"),
+        (np.array([0.0, np.nan]), {"integer": True}, "x must be integers, got dtype float64"),
+        (np.array([-2, 3]), {"lo": -1, "integer": True}, "x must be >= -1, got -2"),
+        (np.array([0.5, 2.0]), {"hi": 1}, "x must be <= 1, got 2.0"),
+    ],
+)
+def test_check_array_refuses_what_no_real_file_holds(value, kwargs, message):
+    """What a crafted file may hold, refused before torch or numpy drop a part of it (a complex
+    array cast to float keeps its real part with a mere warning) or overflow on it."""
+    with pytest.raises(SettingError) as info:
+        check_array("x", value, **kwargs)
+    assert str(info.value).startswith(message), str(info.value)
+
+
+def test_check_array_passes_real_arrays_through_and_can_check_the_dtype_alone():
+    a = np.array([[1, 2], [3, 4]], dtype=np.int32)
+    assert check_array("x", a, integer=True, lo=0, hi=4, bound=10) is a
+    assert check_array("x", torch.tensor([0.5, -0.5]), bound=1).dtype == np.float32
+    assert check_array("x", np.array([np.nan]), finite=False).shape == (1,)  # the caller checks the values
+    assert check_array("x", np.zeros(0), integer=True).size == 0  # numpy's empty list is float
+    with pytest.raises(NRDFError):
+        check_array("x", np.ones(2) * 1j, finite=False)

@@ -5,6 +5,7 @@ that is a device, and strict JSON out (NaN as null)."""
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -18,7 +19,9 @@ import nrdf_manifolds.files as io_module
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.errors import PoseSetError
-from nrdf_manifolds.files import NPZ_FLOOR, json_safe, npz_sizes, read_npz, read_text_bounded, write_json
+from nrdf_manifolds.files import (
+    NPZ_FLOOR, atomic_path, json_safe, npz_sizes, output_lock, read_npz, read_text_bounded, staged_paths, write_json, write_safetensors,
+)
 
 
 def _npy_header(shape, dtype=np.float32) -> bytes:
@@ -104,3 +107,77 @@ def test_strict_json_out(tmp_path):
     path = write_json(tmp_path / "r.json", payload)
     assert "NaN" not in path.read_text() and "Infinity" not in path.read_text()
     assert json.loads(path.read_text(), parse_constant=pytest.fail)["a"] is None
+
+
+def test_a_file_too_large_is_refused_from_its_size_before_reading(tmp_path, monkeypatch):
+    """The size is checked before a byte is read (a sparse 20 MiB file costs nothing here)."""
+    big = tmp_path / "splits.tsv"
+    with open(big, "wb") as fh:
+        fh.truncate(20 << 20)
+    monkeypatch.setattr("builtins.open", lambda *a, **k: pytest.fail("read a file larger than the limit"))
+    with pytest.raises(PoseSetError, match=r"splits.tsv: larger than 16 MiB"):
+        read_text_bounded(big, PoseSetError)
+
+
+def test_a_write_that_runs_out_of_space_names_the_final_path(tmp_path, monkeypatch):
+    """A write's ENOSPC names no file (or the hidden temporary one): atomic_path names the output."""
+    out = tmp_path / "out.npz"
+
+    def no_space(*args):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", no_space)
+    with pytest.raises(OSError) as info:
+        with atomic_path(out) as tmp:
+            tmp.write_bytes(b"x")
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(out)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_in_safetensors_is_an_os_error_naming_the_file(tmp_path, monkeypatch):
+    import torch
+    from safetensors import SafetensorError
+
+    def no_space(*args, **kwargs):
+        raise SafetensorError('Error while serializing: IoError(Os { code: 28, kind: StorageFull, message: "No space left on device" })')
+
+    monkeypatch.setattr("safetensors.torch.save_file", no_space)
+    with pytest.raises(OSError) as info:
+        write_safetensors(tmp_path / "model.safetensors", {"w": torch.zeros(2)})
+    assert (info.value.errno, info.value.filename) == (errno.ENOSPC, str(tmp_path / "model.safetensors"))
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    write_safetensors(tmp_path / "model.safetensors", {"w": torch.zeros(2)})
+    assert [p.name for p in tmp_path.iterdir()] == ["model.safetensors"]
+
+
+def test_staged_paths_write_all_or_none(tmp_path):
+    a, b = tmp_path / "a.npz", tmp_path / "b.png"
+    a.write_text("old a")
+    with pytest.raises(RuntimeError):
+        with staged_paths(a, None, b) as (ta, none, tb):
+            assert none is None and ta.suffix == ".npz" and tb.suffix == ".png"
+            ta.write_text("new a")
+            raise RuntimeError("the figure failed")
+    assert a.read_text() == "old a" and not b.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]
+    with staged_paths(a, b) as (ta, tb):
+        ta.write_text("new a")
+        tb.write_text("b")
+        assert a.read_text() == "old a" and not b.exists()  # nothing under a final name before the end
+    assert (a.read_text(), b.read_text()) == ("new a", "b")
+
+
+@pytest.mark.parametrize("folder", [False, True])
+def test_output_lock_refuses_a_second_holder_and_leaves_nothing(tmp_path, folder):
+    out = tmp_path / ("run" if folder else "out.npz")
+    with output_lock(out, PoseSetError, "nrdf x", folder=folder):
+        with pytest.raises(PoseSetError, match=r"out.npz is being written by another nrdf x|run is being written by another nrdf x"):
+            with output_lock(out, PoseSetError, "nrdf x", folder=folder):
+                pass
+        if folder:
+            (out / "done").write_text("1")
+    with output_lock(out, PoseSetError, "nrdf x", folder=folder):  # released: taken again
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if folder else [])
+    if folder:
+        assert [p.name for p in out.iterdir()] == ["done"]

@@ -107,6 +107,12 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(BaselineFileError, match="shape"):
         GMMPrior.load(folder)
+    # Settings that would allocate without bound, or that JSON spells NaN: refused before anything is built.
+    for value, message in ((10**9, r"n_components must be in \[0, 65536\]"), (float("nan"), "n_components must be a finite number")):
+        config["settings"]["n_components"] = value
+        (folder / "config.json").write_text(json.dumps(config))
+        with pytest.raises(BaselineFileError, match=message):
+            GMMPrior.load(folder)
     (folder / "config.json").write_text("{not json")
     with pytest.raises(BaselineFileError, match="corrupted"):
         GMMPrior.load(folder)

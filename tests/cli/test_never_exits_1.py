@@ -1,7 +1,7 @@
 """Property (issue 14): no ``nrdf`` command ever ends in a traceback (exit status 1) on malformed
 arguments or files. Hypothesis draws a command, at least one bad thing (an option value out of
 range, NaN, infinite, not a number, huge; or an input that is garbage, empty, truncated, a folder,
-a device, JSON nested too deeply) and maybe more options; the command must end with status 2 and,
+a device, JSON nested too deeply, or well-formed with values no real file has) and maybe more options; the command must end with status 2 and,
 for errors past argument parsing, one ``nrdf <command>: error:`` line, having written nothing."""
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ OPTIONS: Dict[str, Dict[str, str]] = {
     "ik": {"--hypotheses": INT, "--prior-weight": FLOAT, "--stop-cm": FLOAT, "--max-iters": INT, "--seed": INT, "--frame": INT},
     "demo": {"--poses": INT, "--sigma": FLOAT, "--generate": INT, "--hypotheses": INT, "--max-steps": INT, "--seed": INT},
 }
-BAD_FILES = ["garbage", "empty", "truncated", "folder", "missing", "device", "deep-json", "text"]
+BAD_FILES = ["garbage", "empty", "truncated", "folder", "missing", "device", "deep-json", "text", "crafted"]
 
 
 def _bad_file(kind: str, folder: Path, suffix: str) -> Path:
@@ -69,7 +69,37 @@ def _bad_file(kind: str, folder: Path, suffix: str) -> Path:
         path.write_text("[" * 50_000 + "]" * 50_000)
     elif kind == "text":
         path.write_text("HIERARCHY\nROOT x\n{\n")
+    elif kind == "crafted":  # well-formed, consistent checksums, values no real file has
+        _crafted(path, suffix)
     return path
+
+
+def _crafted(path: Path, suffix: str) -> None:
+    """A BVH clip whose root is at 1e250 cm, a pose set of complex quaternions (its checksum
+    recomputed), or observations with a 400-digit coordinate."""
+    if suffix == ".bvh":
+        lines = WALK.read_text().splitlines(keepends=True)
+        first = next(i for i, line in enumerate(lines) if line.startswith("Frame Time")) + 1
+        values = lines[first].split()
+        values[0] = "1e250"
+        path.write_text("".join(lines[:first] + [" ".join(values) + "\n"] + lines[first + 1 :]))
+    elif suffix == ".json":
+        path.write_text('{"positions": {"WRIST": [1%s, 0, 0]}}' % ("0" * 400))
+    else:
+        import json
+
+        import numpy as np
+
+        from nrdf_manifolds.files import arrays_digest
+
+        good = PoseSet.from_asset("hand-val").subset(slice(0, 5)).save(path.with_name("good.npz"))
+        with np.load(good, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+        good.unlink()
+        arrays["quaternions"] = arrays["quaternions"] + 0.5j
+        meta = json.loads(str(arrays["meta"]))
+        meta["sha256"] = arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta)
+        np.savez(path, **{**arrays, "meta": np.array(json.dumps(meta))})
 
 
 def _argv(command: str, folder: Path, bad_file: str, options: List[tuple]) -> List[str]:
@@ -132,3 +162,16 @@ def test_no_command_exits_1_on_malformed_arguments_or_files(case):
             lines = err.getvalue().strip().splitlines()
             assert len(lines) == 1 and lines[0].startswith(f"nrdf {command}: error: "), (argv, err.getvalue())
         assert sorted(p.name for p in folder.iterdir()) == before, (argv, "wrote files")
+
+
+@pytest.mark.parametrize("command", ["prepare", "show", "make-training-set", "denoise", "generate", "ik"])
+def test_a_crafted_file_is_refused_with_one_line(command, tmp_path, capsys):
+    """The "crafted" kind, for every command that reads one, whatever Hypothesis draws: a file
+    every parser accepts, refused by the loader's check of its values (exit 2, one line)."""
+    argv = _argv(command, tmp_path, "crafted", [])
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"nrdf {command}: error: "), lines
+    assert any(word in lines[0] for word in ("must be real", "out-of-range", "should be three numbers")), lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before

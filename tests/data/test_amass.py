@@ -5,6 +5,7 @@ synthetic, written by the test (no AMASS or SMPL file may be shipped)."""
 from __future__ import annotations
 
 import pickle
+import re
 import zipfile
 
 import numpy as np
@@ -305,3 +306,17 @@ def test_denoising_an_amass_clip_gives_an_amass_clip_back(tmp_path):
     assert float(joint_distance(again.quaternions[:, 1:22], out.poses).max()) < 1e-5
     before, after = _members(src), _members(saved)
     assert all(after[k] == before[k] for k in before if k != "poses.npy")
+
+
+@pytest.mark.parametrize("array, value, message", [("poses", 1e308, "'poses' has a value of magnitude 1e+308"),
+                                                  ("trans", 1e300, "'trans' has a value of magnitude 1e+300"),
+                                                  ("betas", 1e30, "'betas' has a value of magnitude 1e+30")])
+def test_values_beyond_any_real_clip_are_refused_naming_the_array(tmp_path, array, value, message):
+    """Finite but absurd: 1e308 axis-angles made the eigen-solvers fail, 1e300 translations inf."""
+    path = write_amass_file(tmp_path / "clip.npz", model="smpl", frames=3)
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays[array] = np.full_like(arrays[array], value)
+    np.savez(path, **arrays)
+    with pytest.raises(AmassError, match=re.escape(message)):
+        load_amass(path)

@@ -448,3 +448,33 @@ def test_a_joint_without_three_rotation_channels_cannot_be_written(tmp_path):
     with pytest.raises(BvhError, match="joint 'B' has 1 rotation channels"):
         write_bvh(m, tmp_path / "out.bvh", quaternions=m.quaternions[:, 1:], joints=["B"])
     assert not (tmp_path / "out.bvh").exists()
+
+
+@pytest.mark.parametrize("value, where", [("1e250", "motion value"), ("-1e200", "motion value"), ("1e308", "OFFSET")])
+def test_a_value_beyond_any_real_clip_is_refused_at_parse(tmp_path, value, where):
+    """Root positions of 1e200 cm parse as float64 but are written back as float32 inf: refused
+    with the file and line, as NaN is."""
+    text = WALK_CLIP.read_text()
+    lines = text.splitlines(keepends=True)
+    if where == "OFFSET":
+        k = next(i for i, line in enumerate(lines) if line.strip().startswith("OFFSET"))
+        lines[k] = f"OFFSET {value} 0 0\n"
+    else:
+        k = next(i for i, line in enumerate(lines) if line.startswith("Frame Time")) + 1
+        lines[k] = " ".join([value] + lines[k].split()[1:]) + "\n"
+    path = tmp_path / "huge.bvh"
+    path.write_text("".join(lines))
+    with pytest.raises(BvhError, match=rf"huge.bvh, line {k + 1}: out-of-range \(\|v\| > 1e\+09\) {where}"):
+        load_bvh(path)
+
+
+def test_a_bvh_that_is_a_device_or_too_large_is_refused_before_reading(tmp_path, monkeypatch):
+    link = tmp_path / "zero.bvh"
+    link.symlink_to("/dev/zero")
+    with pytest.raises(BvhError, match="zero.bvh: not a regular file"):
+        load_bvh(link)
+    import nrdf_manifolds.data.bvh as bvh
+
+    monkeypatch.setattr(bvh, "MAX_BYTES", 1000)
+    with pytest.raises(BvhError, match="larger than 1000 bytes"):
+        load_bvh(WALK_CLIP)

@@ -288,3 +288,15 @@ def resample_set(s: PoseSet) -> PoseSet:
     from dataclasses import replace
 
     return replace(s, fps=s.fps / 2)
+
+
+def test_complex_poses_or_float_indices_are_refused_not_cast(body):
+    """A cast to float32 / int32 would keep the real part of complex rotations (with a mere
+    warning) and turn NaN clip ids into arbitrary ones."""
+    fields = {k: getattr(body, k) for k in ("skeleton", "joint_names", "clips", "clip_ids", "frame_ids", "fps")}
+    with pytest.raises(PoseSetError, match="quaternions must be real"):
+        PoseSet(quaternions=body.quaternions.numpy() + 0j, **fields)
+    with pytest.raises(PoseSetError, match="clip_ids must be integers"):
+        PoseSet(quaternions=body.quaternions, **{**fields, "clip_ids": body.clip_ids.astype(np.float64)})
+    with pytest.raises(PoseSetError, match="display_rotation should be one finite unit quaternion"):
+        PoseSet(quaternions=body.quaternions, **fields, display_rotation=torch.full((4,), float("nan")))

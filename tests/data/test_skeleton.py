@@ -236,3 +236,19 @@ def test_constructor_validates():
         Skeleton(("a",), (-1,), np.zeros((1, 3)), {3: [0, 0, 0]})
     sk = Skeleton(["a", "b"], [-1, 0], torch.ones(2, 3))
     assert sk.names == ("a", "b") and sk.offsets.dtype == np.float64 and not sk.offsets.flags.writeable
+
+
+def test_offsets_beyond_any_real_skeleton_complex_or_nan_in_a_description_are_refused():
+    """A description read from a file: offsets of 1e300 (forward kinematics and a figure's axis
+    limits overflow), complex offsets (a cast drops the imaginary part), and NaN offsets written
+    out as a list (unknown offsets are stored as null, which stays allowed)."""
+    good = Skeleton(("a", "b"), (-1, 0), np.array([[0.0, 0, 0], [0, 10, 0]]))
+    for offsets, message in (([[0, 0, 0], [0, 1e300, 0]], r"at most 1e\+06"), ([[0, 0, 0], [float("nan")] * 3], "finite")):
+        with pytest.raises(ValueError, match=message):
+            Skeleton.from_dict({**good.to_dict(), "offsets": offsets})
+    with pytest.raises(ValueError, match="must be real"):
+        Skeleton(("a", "b"), (-1, 0), np.zeros((2, 3)) + 1j)
+    with pytest.raises(ValueError, match="end site offset of joint 1"):
+        Skeleton(("a", "b"), (-1, 0), np.zeros((2, 3)), {1: [0, float("inf"), 0]})
+    unknown = Skeleton.from_dict({**good.to_dict(), "offsets": None})
+    assert not unknown.has_offsets and Skeleton.from_dict(good.to_dict()).offsets.tolist() == good.offsets.tolist()

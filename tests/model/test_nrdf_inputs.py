@@ -83,3 +83,19 @@ def test_batches_above_the_chunk_are_evaluated_in_chunks_to_the_same_values_and_
     hand(x).sum().backward()  # with autograd: each chunk recomputed in the backward pass
     torch.testing.assert_close(x.grad, whole_grad, atol=1e-6, rtol=1e-6)
     assert hand(poses[:0]).shape == (0,)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.update(feature_scale=[[0.0] * 10 for _ in c["feature_scale"]]), "feature_scale must be within"),
+    (lambda c: c.update(feature_mean=[[1e30] * 10 for _ in c["feature_mean"]]), "feature_mean must be within"),
+    (lambda c: c.update(output_scale=1e308), r"output_scale must be a finite number in \(0, 10000\]"),
+    (lambda c: c.update(output_beta=1e308), r"output_beta must be a finite number in \(0, 1000000\]"),
+    (lambda c: c.update(reference=[[0.0] * 4 for _ in c["reference"]]), "reference must hold unit quaternions"),
+])
+def test_a_configuration_finite_but_out_of_range_is_refused(edit, message):
+    """What a consistent config.json may hold that no training writes: refused when the model is
+    built (at load), not as inf in the first forward pass."""
+    config = NRDF.from_pretrained("body").config.to_dict()
+    edit(config)
+    with pytest.raises(ValueError, match=message):
+        nrdf_module.NRDFConfig.from_dict(config)

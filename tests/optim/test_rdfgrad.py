@@ -221,3 +221,24 @@ def test_steps_of_a_nan_free_run_at_identity_antipodes_and_w0():
         history = _run(x, opt, target, "l2", 3)
         assert all(bool(torch.isfinite(h).all()) for h in history)
         assert bool(torch.isfinite(x).all())
+
+
+def test_a_step_that_overflows_blames_the_step_scale():
+    """Finite before a step of lr = 1e300, non-finite after: a SettingError naming lr (the poses
+    were fine; at the first evaluation the same problem is the poses', a PoseError)."""
+    from nrdf_manifolds.errors import PoseError, SettingError
+
+    target = _rotations(3, 60, 22)
+    x = geoopt.ManifoldParameter(_rotations(3, 60, 23).float(), manifold=ProductQuaternionExact(K))
+    opt = RDFGrad([x], lr=1e300, step="rdfgrad")
+
+    def closure():
+        opt.zero_grad()
+        f = pose_distance(x, target.float(), "l2")
+        f.sum().backward()
+        return f
+
+    with pytest.raises(SettingError, match=r"after a step of lr=1e\+300: the step scale is too large"):
+        for _ in range(3):
+            opt.step(closure)
+    assert not issubclass(SettingError, PoseError) and issubclass(SettingError, ValueError)

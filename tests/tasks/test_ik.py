@@ -131,6 +131,14 @@ def test_bad_observations_and_masks_are_rejected(body, body_val):
         solve_ik(bad, visible, body)
     with pytest.raises(ValueError, match="hypotheses must be an integer >= 1, got 0"):
         solve_ik(observed, visible, body, hypotheses=0)
+    # complex positions (the imaginary part would be dropped), finite ones beyond any capture,
+    # a Python list holding a 400-digit integer (an object array)
+    with pytest.raises(PoseError, match="observed must be real"):
+        solve_ik(observed.numpy() + 1j, visible, body)
+    with pytest.raises(PoseError, match="beyond any real one"):
+        solve_ik(observed.double() * 1e200, visible, body)
+    with pytest.raises(PoseError, match="observed must be numbers, got dtype object"):
+        solve_ik([[10**400, 0, 0]] + observed[1:].tolist(), visible, body)
     # Issue 14, item 4: a NaN or infinite step would return NaN poses; it is refused by name.
     for options, message in (({"lr": float("inf")}, "lr must be a finite number > 0, got inf"),
                              ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
