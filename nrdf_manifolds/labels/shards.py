@@ -124,6 +124,11 @@ def write_shards(
         _fsync_dir(out.parent)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        if exc.filename is None or str(staging) in str(exc.filename):  # a full disk names no file, or the hidden staging one
+            raise OSError(exc.errno, exc.strerror or str(exc), str(out)) from exc
+        raise
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

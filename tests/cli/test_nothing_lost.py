@@ -414,6 +414,7 @@ WRITERS = {
     "prepare": (["prepare", "{w1.bvh}", "--out", "{out}/p.npz", "--quiet"], "p.npz"),
     "show": (["show", "{s.npz}", "--out", "{out}/s.png"], "s.png"),
     "make-training-set": (["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.npz", "--quiet"], "t.npz"),
+    "make-training-set (shards)": (["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.shards", "--quiet"], "t.shards"),
     "train": (["train", "{train.npz}", "--out", "{out}/run", "--epochs", "1", *TINY], "run/model.safetensors"),
     "denoise": (["denoise", "{s.npz}", "--out", "{out}/d.npz", "--max-steps", "2", "--quiet"], "d.npz"),
     "generate": (["generate", "--n", "2", "--max-steps", "2", "--out", "{out}/g.npz", "--quiet"], "g.npz"),
@@ -434,7 +435,7 @@ def test_a_full_disk_is_one_line_naming_the_output_and_leaves_nothing(command, w
     else:
         monkeypatch.setattr("safetensors.torch.save_file", _safetensors_no_space)
     assert main(_fill(argv, {**inputs, "out": work})) == 2
-    line = _one_error_line(capsys.readouterr().err, command)
+    line = _one_error_line(capsys.readouterr().err, argv[0])
     assert re.search(re.escape(str(work / name)) + r"(\.parts/[\w.-]+)?: No space left on device", line), line
     assert list(work.iterdir()) == []
 
