@@ -629,7 +629,7 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tenso
         nb = nb.to(run.dev) if use_gradient else None
         loss = _batch_loss(run, net, xb, yb, cb, nb, xb.shape[0])
         if not bool(torch.isfinite(loss)):
-            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
+            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history, s)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         try:
@@ -676,6 +676,9 @@ def _finish_epoch(run: _Run, ts: TrainingSet, record: Dict[str, Any], validation
         print(f"epoch {record['epoch']}/{total_epochs}: loss {record['train_loss']:.4f}{text} ({record['seconds']:.0f} s)", file=sys.stderr)
 
 
-def _diverged(out: Path, what: str, history: List[Dict[str, Any]]) -> TrainingError:
+def _diverged(out: Path, what: str, history: List[Dict[str, Any]], settings: Optional[TrainSettings] = None) -> TrainingError:
     kept = f"{out} keeps the checkpoint of epoch {len(history)}" if history else "no checkpoint was written"
-    return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower --lr)")
+    # the options to blame: --lr, and any loss weight far above what training uses (<= 10)
+    weights = {"--clean-weight": "clean_weight", "--eikonal": "eikonal_weight", "--gradient-weight": "gradient_weight"}
+    large = [f"{o} {getattr(settings, a):g}" for o, a in weights.items() if settings is not None and getattr(settings, a) > 1e3]
+    return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower {', '.join(large) if large else '--lr'})")

@@ -136,7 +136,14 @@ REAL = {
     # item 6: a training on a folder another one is writing (the lock is held below)
     "train-locked": (("train.npz",), ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
                      "is being written by another nrdf train"),
+    # the same policy for the other writing commands (their output's .NAME.lock is held below)
+    "make-training-set-locked": (("s.npz",), ["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{here}/t.npz", "--quiet"],
+                                 "is being written by another nrdf make-training-set"),
+    "prepare-locked": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{here}/p.npz", "--quiet"], "is being written by another nrdf prepare"),
+    "denoise-locked": (("s.npz",), ["denoise", "{s.npz}", "--out", "{here}/d.npz", "--quiet"], "is being written by another nrdf denoise"),
 }
+#: The lock files a running command holds, for the "-locked" cases (files.output_lock).
+HELD = {"make-training-set-locked": ".t.npz.lock", "prepare-locked": ".p.npz.lock", "denoise-locked": ".d.npz.lock"}
 
 
 @pytest.fixture(scope="module")
@@ -154,21 +161,24 @@ def real(inputs, tmp_path_factory):
     run = folders["train-locked"] / "run"
     run.mkdir()
     (run / "epoch-1-of-the-other-run").write_text("kept")
+    held = [os.open(folders[key] / name, os.O_RDWR | os.O_CREAT) for key, name in HELD.items()]  # what the other runs hold
     for key in REAL:
         before[key] = _snapshot(folders[key])
     fd = os.open(run, os.O_RDONLY)  # what a running `nrdf train --out run` holds
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        for lock in (fd, *held):
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         results = _run_together(commands)
     finally:
-        os.close(fd)
+        for lock in (fd, *held):
+            os.close(lock)
     return {k: (results[k], before[k], _snapshot(folders[k])) for k in REAL}
 
 
 @pytest.mark.slow  # every real command started at once: about 11 s of imports on 2 cores; CI runs it
 @pytest.mark.parametrize("key", list(REAL))
 def test_the_real_command_refuses_with_one_line_and_changes_nothing(real, key):
-    """Items 1, 4 and 6: exit status 2, one error line, the inputs and the folder as they were."""
+    """Items 1, 4 and 6 (and item 6 for every writing command): exit status 2, one error line, the inputs and the folder as they were."""
     done, before, after = real[key]
     assert done.returncode == 2 and done.stdout == "", done.stderr
     line = _one_error_line(done.stderr, REAL[key][1][0])
