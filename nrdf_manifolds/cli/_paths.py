@@ -16,8 +16,8 @@ with another one is refused (:func:`check_suffix`).
 
 While a command writes its output it holds the output's lock (:func:`output_locked`, the policy
 of :func:`nrdf_manifolds.files.output_lock`): a second run on the same ``--out`` is refused with
-one line while the first goes on. ``train`` and ``make-training-set`` take theirs in the library
-(under torchrun, on rank 0 only).
+one line while the first goes on (``demo``: its output folder). ``train`` and ``make-training-set``
+take theirs in the library (under torchrun, on rank 0 only).
 """
 
 from __future__ import annotations
@@ -113,19 +113,25 @@ def check_suffix(path: Union[None, str, os.PathLike], suffixes: Sequence[str], w
         raise OutputPathError(f"{what} {path}: {kind} is written, use a {' or '.join(suffixes)} name")
 
 
-#: Commands whose ``--out`` file :func:`output_locked` locks (the others lock in the library or write no file).
+#: Commands whose ``--out`` file :func:`output_locked` locks (``train`` and ``make-training-set``
+#: lock in the library), and those whose ``--out`` is a folder it locks.
 LOCKED = ("prepare", "show", "denoise", "generate", "ik")
+LOCKED_FOLDERS = ("demo",)
 
 
 def output_locked(command: str, out: Union[None, str, os.PathLike]) -> ContextManager[None]:
-    """The lock on ``command``'s output file ``out`` for the whole run (a no-op for other
-    commands, without an output, or when ``out``'s folder is missing, read-only or ``out`` is a
-    folder: the command's own checks then report it, and nothing is created there)."""
-    if command not in LOCKED or out is None:
+    """The lock on ``command``'s output ``out`` for the whole run; a no-op for other commands,
+    without an output, or for an output the command's own checks refuse (a missing or read-only
+    folder, a folder given as a file or the reverse, a broken link): they then report it, and
+    nothing is created there."""
+    if out is None or command not in LOCKED + LOCKED_FOLDERS:
         return contextlib.nullcontext()
     out = Path(out)
-    if out.is_dir() or _folder_problem(_parent(out)):
+    folder = command in LOCKED_FOLDERS
+    if _folder_problem(_parent(out)) or out.is_symlink() and not out.exists():
+        return contextlib.nullcontext()
+    if out.exists() and (not out.is_dir() or _folder_problem(out) if folder else out.is_dir()):
         return contextlib.nullcontext()
     from ..files import output_lock
 
-    return output_lock(out, OutputPathError, f"nrdf {command}")
+    return output_lock(out, OutputPathError, f"nrdf {command}", folder=folder)

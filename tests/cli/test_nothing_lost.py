@@ -141,9 +141,11 @@ REAL = {
                                  "is being written by another nrdf make-training-set"),
     "prepare-locked": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{here}/p.npz", "--quiet"], "is being written by another nrdf prepare"),
     "denoise-locked": (("s.npz",), ["denoise", "{s.npz}", "--out", "{here}/d.npz", "--quiet"], "is being written by another nrdf denoise"),
+    "demo-locked": ((), ["demo", "--out", "{here}/demo", "--quiet"], "is being written by another nrdf demo"),
 }
-#: The lock files a running command holds, for the "-locked" cases (files.output_lock).
-HELD = {"make-training-set-locked": ".t.npz.lock", "prepare-locked": ".p.npz.lock", "denoise-locked": ".d.npz.lock"}
+#: What a running command holds, for the "-locked" cases (files.output_lock): a lock file beside
+#: its output file, or its output folder itself.
+HELD = {"make-training-set-locked": ".t.npz.lock", "prepare-locked": ".p.npz.lock", "denoise-locked": ".d.npz.lock", "demo-locked": "demo"}
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +163,8 @@ def real(inputs, tmp_path_factory):
     run = folders["train-locked"] / "run"
     run.mkdir()
     (run / "epoch-1-of-the-other-run").write_text("kept")
-    held = [os.open(folders[key] / name, os.O_RDWR | os.O_CREAT) for key, name in HELD.items()]  # what the other runs hold
+    (folders["demo-locked"] / "demo").mkdir()
+    held = [os.open(folders[key] / name, os.O_RDONLY if name == "demo" else os.O_RDWR | os.O_CREAT) for key, name in HELD.items()]
     for key in REAL:
         before[key] = _snapshot(folders[key])
     fd = os.open(run, os.O_RDONLY)  # what a running `nrdf train --out run` holds
