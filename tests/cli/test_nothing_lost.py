@@ -181,7 +181,7 @@ def real(inputs, tmp_path_factory):
 @pytest.mark.slow  # every real command started at once: about 11 s of imports on 2 cores; CI runs it
 @pytest.mark.parametrize("key", list(REAL))
 def test_the_real_command_refuses_with_one_line_and_changes_nothing(real, key):
-    """Items 1, 4 and 6 (and item 6 for every writing command): exit status 2, one error line, the inputs and the folder as they were."""
+    """Items 1, 4 and 6: exit status 2, one error line, the inputs and the folder as they were."""
     done, before, after = real[key]
     assert done.returncode == 2 and done.stdout == "", done.stderr
     line = _one_error_line(done.stderr, REAL[key][1][0])
