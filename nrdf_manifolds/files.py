@@ -21,9 +21,9 @@ if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it
     import torch
 
 __all__ = [
-    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "read_json_object", "read_npz",
-    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "write_json",
-    "write_npz_members",
+    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "output_lock", "read_json_object", "read_npz",
+    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "staged_paths", "write_json",
+    "write_npz_members", "write_safetensors",
 ]
 
 #: Largest JSON file read (a checkpoint's ``config.json`` with its history is tens of KB).
@@ -35,24 +35,35 @@ NPZ_FLOOR = 256 << 20
 NPZ_RATIO = 64
 
 
-def read_text_bounded(path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT) -> str:
-    """The UTF-8 text of the regular file ``path``, refused (``error`` naming the file) when it is
-    not a regular file (a folder, ``/dev/zero``, a FIFO) or larger than ``limit`` bytes."""
+def read_text_bounded(
+    path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT, *,
+    encoding: str = "utf-8", errors: str = "strict",
+) -> str:
+    """The text of the regular file ``path`` (decoded with ``encoding`` and ``errors``), refused
+    (``error`` naming the file) when it is not a regular file (a folder, ``/dev/zero``, a FIFO)
+    or larger than ``limit`` bytes: the size is checked before anything is read, and no more
+    than ``limit + 1`` bytes are read whatever the file claims."""
     path = Path(path)
     try:
         info = os.stat(path)
         if not stat.S_ISREG(info.st_mode):
             raise error(f"{path}: not a regular file")
+        if info.st_size > limit:
+            raise error(f"{path}: larger than {_mib(limit)}; not a file this library reads")
         with open(path, "rb") as fh:
             data = fh.read(limit + 1)
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror or exc})") from exc
     if len(data) > limit:
-        raise error(f"{path}: larger than {limit >> 20} MiB; not a file this library wrote")
+        raise error(f"{path}: larger than {_mib(limit)}; not a file this library reads")
     try:
-        return data.decode("utf-8")
+        return data.decode(encoding, errors)
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text ({exc})") from exc
+
+
+def _mib(limit: int) -> str:
+    return f"{limit >> 20} MiB" if limit >= 1 << 20 else f"{limit >> 10} KiB" if limit >= 1 << 10 else f"{limit} bytes"
 
 
 def loads_json(text: str, error: Type[Exception], where: str, what: str = "JSON") -> object:
@@ -182,9 +193,107 @@ def atomic_path(path: Union[str, os.PathLike], suffix: str = ".tmp") -> Iterator
             os.fsync(fh.fileno())
         os.chmod(tmp_path, mode)
         os.replace(tmp_path, path)
+    except OSError as exc:
+        tmp_path.unlink(missing_ok=True)
+        if exc.filename in (None, str(tmp_path), tmp):  # a write's "No space left on device" names no file, or the hidden one
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def staged_paths(*paths: Union[None, str, os.PathLike]) -> Iterator[list]:
+    """Temporary paths beside each of ``paths`` (``None`` entries stay ``None``), for a command
+    that writes several outputs: all or none of them. The block writes every temporary path;
+    when it succeeds each replaces its path (:func:`atomic_path`, renamed one after the other
+    at the end, when all are written), on any exception none is renamed and every temporary file
+    is removed, so a failed second output (a full disk, a figure that cannot be drawn) leaves
+    no first one under its final name. Each temporary keeps its path's suffix (writers that
+    choose the format by it still do)."""
+    with contextlib.ExitStack() as stack:
+        yield [
+            None if p is None else stack.enter_context(atomic_path(p, suffix=Path(p).suffix or ".tmp")) for p in paths
+        ]
+
+
+def write_safetensors(path: Union[str, os.PathLike], tensors: Mapping[str, "torch.Tensor"]) -> Path:
+    """Write ``tensors`` as a safetensors file atomically (:func:`atomic_path`). The safetensors
+    library reports a failed write (a full disk) as a ``SafetensorError`` quoting the OS error;
+    it is raised as that ``OSError`` naming ``path``, as every other failed write is."""
+    import re
+
+    from safetensors import SafetensorError
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        try:
+            save_file(dict(tensors), str(tmp))
+        except SafetensorError as exc:
+            code = re.search(r"code: (\d+)", str(exc))
+            errno_ = int(code.group(1)) if code else None
+            raise OSError(errno_, os.strerror(errno_) if errno_ else str(exc), str(path)) from exc
+    return path
+
+
+@contextlib.contextmanager
+def output_lock(path: Union[str, os.PathLike], error: Type[Exception], holder: str, *, folder: bool = False) -> Iterator[None]:
+    """Hold an exclusive lock on the output ``path`` while a command writes it: the one lock
+    policy of every writing command (``nrdf train``, ``make-training-set``, ``prepare``,
+    ``denoise``...). A second run on the same output is refused at once with ``error``
+    (``"{path} is being written by another {holder} ..."``) instead of racing the first one;
+    the first finishes as if alone. ``flock``, so a killed run's lock goes with it.
+
+    ``folder=True`` (an output folder written in place, a training run's): the lock is on the
+    folder itself, created if missing and removed again if it was created and is left empty (a
+    run that failed before writing anything leaves nothing). Otherwise (an output file, or a
+    folder replaced by a rename): on a hidden ``.NAME.lock`` beside it, removed when released
+    (a killed run's is reused by the next one). Without ``flock`` (Windows): no lock.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock (Windows): no lock
+        yield
+        return
+    path = Path(path)
+    refused = f"{path} is being written by another {holder} (it holds the lock); wait for it or choose another --out"
+    if folder:
+        created = not path.exists()
+        path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise error(refused) from None
+            yield
+        finally:
+            os.close(fd)
+            if created and path.is_dir() and not any(path.iterdir()):
+                path.rmdir()
+        return
+    lock = path.parent / f".{path.name}.lock"
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise error(refused) from None
+        try:  # the file locked must still be the one under the name (a finishing run unlinks it)
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)  # unlinked before the lock is released: a waiting run retries on a fresh file
+        os.close(fd)
 
 
 def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], error: Type[Exception]) -> Dict:

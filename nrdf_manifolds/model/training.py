@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 from ..checks import check_device, check_finite
 from ..errors import NRDFError
+from ..files import output_lock
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import geodesic, project_tangent
 from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
@@ -118,7 +119,7 @@ class TrainSettings:
         check("batch_size", 1, 10_000_000, integer=True)
         check("clean_fraction", 0, 1)
         check("clean_weight", 0)
-        check("lr", 0, lo_open=True)
+        check("lr", 0, 1e3, lo_open=True)  # above, Adam's float32 step overflows (1e300 is not even a float32)
         check("min_lr", 0)
         check("seed", 0, 2**62, integer=True)
         check("encoder_hidden", 1, MAX_WIDTH, integer=True)
@@ -388,29 +389,11 @@ def train(
         return _train(out, ts, vs, fs, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress)
 
 
-@contextlib.contextmanager
 def _locked(out: Path):
-    """Hold an exclusive lock on the output folder (``flock`` on the folder itself, so no lock
-    file is left behind) while a run writes it; a folder this created and left empty is removed
-    again (a run that failed before its first checkpoint leaves nothing)."""
-    try:
-        import fcntl
-    except ImportError:  # no flock (Windows): no lock
-        yield
-        return
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out, os.O_RDONLY)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise TrainingError(f"{out} is being written by another nrdf train (it holds the folder's lock); wait for it or choose another --out") from None
-        yield
-    finally:
-        os.close(fd)
-        if created and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()
+    """The lock on the output folder while a run writes it (:func:`~nrdf_manifolds.files.output_lock`
+    on the folder itself: no lock file is left behind, and a folder this created and left empty
+    is removed again, so a run that failed before its first checkpoint leaves nothing)."""
+    return output_lock(out, TrainingError, "nrdf train", folder=True)
 
 
 @dataclass
@@ -646,10 +629,15 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tenso
         nb = nb.to(run.dev) if use_gradient else None
         loss = _batch_loss(run, net, xb, yb, cb, nb, xb.shape[0])
         if not bool(torch.isfinite(loss)):
-            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history)
+            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the loss is {float(loss.detach())}", history, s)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
+        try:
+            opt.step()
+        except RuntimeError as exc:  # torch's "value cannot be converted to type float without overflow"
+            if "overflow" not in str(exc):
+                raise
+            raise _diverged(run.out, f"epoch {epoch + 1}, batch {b + 1}: the optimiser step overflowed ({exc})", history) from None
         losses.append(float(loss.detach()))
         if b % 20 == 0:
             bar.set_postfix(loss=f"{losses[-1]:.4f}")
@@ -688,6 +676,9 @@ def _finish_epoch(run: _Run, ts: TrainingSet, record: Dict[str, Any], validation
         print(f"epoch {record['epoch']}/{total_epochs}: loss {record['train_loss']:.4f}{text} ({record['seconds']:.0f} s)", file=sys.stderr)
 
 
-def _diverged(out: Path, what: str, history: List[Dict[str, Any]]) -> TrainingError:
+def _diverged(out: Path, what: str, history: List[Dict[str, Any]], settings: Optional[TrainSettings] = None) -> TrainingError:
     kept = f"{out} keeps the checkpoint of epoch {len(history)}" if history else "no checkpoint was written"
-    return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower --lr)")
+    # the options to blame: --lr, and any loss weight far above what training uses (<= 10)
+    weights = {"--clean-weight": "clean_weight", "--eikonal": "eikonal_weight", "--gradient-weight": "gradient_weight"}
+    large = [f"{o} {getattr(settings, a):g}" for o, a in weights.items() if settings is not None and getattr(settings, a) > 1e3]
+    return TrainingError(f"{what} (not finite): training stopped; {kept} (try a lower {', '.join(large) if large else '--lr'})")
