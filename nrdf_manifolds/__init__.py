@@ -8,15 +8,22 @@ nearest neighbours, training sets) -> ``model`` (the network, checkpoints, train
 metrics) -> ``cli``. Beneath them all: ``errors``, ``checks`` and ``files``.
 """
 
-from . import data, math
 from ._version import __version__
-from .data import Motion, PoseSet, Skeleton, load_amass, load_bvh, write_amass, write_bvh
 from .errors import AmassError, BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
-from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
-from .model import NRDF, load_prior
-from .optim import ProjectionSettings, RDFGrad, project
 
-from .tasks import denoise, generate, solve_ik
+from typing import TYPE_CHECKING
+
+from ._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from . import data, math
+    from .data import Motion, PoseSet, Skeleton, load_amass, load_bvh, write_amass, write_bvh
+    from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
+    from .model import NRDF, load_prior
+    from .optim import ProjectionSettings, RDFGrad, project
+
+    from .tasks import denoise, generate, solve_ik
+
 
 __all__ = [
     "__version__",
@@ -47,3 +54,5 @@ __all__ = [
     "ProductQuaternion",
     "ProductQuaternionExact",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -16,12 +16,18 @@ has its own projection, ``joint_names`` / ``num_joints``, ``save`` / ``load``
 no class here.
 """
 
-from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
-from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
-from .gan import GANPrior, GANSettings, fit_gan
-from .gmm import GMMPrior, GMMSettings, fit_gmm
-from .score import ScorePrior, ScoreSettings, fit_gfpose_a, fit_gfpose_q, fit_score
-from .vae import VAEPrior, VAESettings, fit_vae
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
+    from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
+    from .gan import GANPrior, GANSettings, fit_gan
+    from .gmm import GMMPrior, GMMSettings, fit_gmm
+    from .score import ScorePrior, ScoreSettings, fit_gfpose_a, fit_gfpose_q, fit_score
+    from .vae import VAEPrior, VAESettings, fit_vae
+
 
 __all__ = [
     "BaselineFileError",
@@ -49,3 +55,5 @@ __all__ = [
     "load_baseline",
     "training_poses",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

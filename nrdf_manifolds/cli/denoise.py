@@ -13,7 +13,7 @@ from ._projection import add_projection_arguments, describe_settings, projection
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
-    from ..optim.projection import METHODS
+    from ..optim.settings import METHODS
 
     p = sub.add_parser(
         "denoise",

@@ -16,8 +16,8 @@ MAX_POSES = 10_000_000
 
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
-    from ..optim.projection import METHODS
-    from ..tasks.generation import INITS
+    from ..optim.settings import METHODS
+    from ..tasks.choices import INITS
 
     p = sub.add_parser(
         "generate",

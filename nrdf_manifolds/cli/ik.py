@@ -73,7 +73,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     needed.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
     p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
     p.add_argument("--frame", type=int, default=None, help="frame of a BVH input (0-based)")
-    from ..tasks.ik import SETTING_DESCRIPTIONS
+    from ..tasks.ik.visibility import SETTING_DESCRIPTIONS
 
     settings = "; ".join(f"{k}: {v}" for k, v in SETTING_DESCRIPTIONS.items() if k != "all")
     p.add_argument("--setting", default=None, help=f"hide joints by a named setting ({settings}); default: every joint the input has")

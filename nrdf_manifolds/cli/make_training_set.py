@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from ..labels.sampling import METHODS
+from ..labels.choices import SAMPLERS as METHODS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
 

@@ -6,8 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..checks import check_finite
-from ..data.amass import find_amass_files
-from ..data.poseset import MAX_FPS, PoseSet, load_pose_set, read_splits
+from ..data.choices import MAX_FPS
 from ..errors import PoseSetError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
@@ -52,6 +51,8 @@ def _files(inputs):
     """``(file, its name for --splits and the clip list)`` of every input, folders expanded: BVH
     clips by file name as before, AMASS clips by their path below the folder's parent (AMASS
     file names repeat across subjects)."""
+    from ..data.amass import find_amass_files
+
     files = []
     for path in inputs:
         if path.is_dir():
@@ -68,6 +69,8 @@ def _is_amass(path: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..data.poseset import PoseSet, load_pose_set, read_splits
+
     if args.fps is not None:
         check_finite("--fps", args.fps, 0, MAX_FPS, lo_open=True)
     check_suffix(args.out, (".npz",), "--out", "a pose set")

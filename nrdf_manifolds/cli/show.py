@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from ..checks import check_finite
-from ..data.poseset import load_pose_set
 from ..errors import PoseSetError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
@@ -31,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     check_suffix(args.out, (".png",), "--out", "a PNG image")
     check_output_file(args.out)
     check_not_input(args.out, [args.poseset])
+    from ..data.poseset import load_pose_set
     from ..viz import draw_poses, save_figure
 
     poses = load_pose_set(args.poseset)

@@ -30,8 +30,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..labels.training_set import LABELS
-    from ..model.training import FEATURE_STATS, TrainSettings
+    from ..labels.choices import LABELS
+    from ..model.settings import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
     p.add_argument("train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)")

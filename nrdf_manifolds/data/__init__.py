@@ -9,12 +9,18 @@ kinematics in torch; :class:`PoseSet` stacks clips into the pose sets priors are
 :func:`mirror_pose_set` gives a body's poses mirrored left to right.
 """
 
-from ..errors import AmassError, BvhError
-from .amass import AmassMotion, BodyModel, load_amass, load_body_model, write_amass
-from .bvh import Motion, load_bvh, write_bvh
-from .poseset import ASSETS, PoseSet, select_joints
-from .mirror import Mirror, mirror_partner, mirror_pose_set, with_mirrored
-from .skeleton import BODY_GROUPS, HAND_FINGERS, SMPL_BODY_JOINTS, SMPL_GROUPS, JointRef, Skeleton
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from ..errors import AmassError, BvhError
+    from .amass import AmassMotion, BodyModel, load_amass, load_body_model, write_amass
+    from .bvh import Motion, load_bvh, write_bvh
+    from .poseset import ASSETS, PoseSet, select_joints
+    from .mirror import Mirror, mirror_partner, mirror_pose_set, with_mirrored
+    from .skeleton import BODY_GROUPS, HAND_FINGERS, SMPL_BODY_JOINTS, SMPL_GROUPS, JointRef, Skeleton
+
 
 __all__ = [
     "ASSETS",
@@ -41,3 +47,5 @@ __all__ = [
     "write_amass",
     "write_bvh",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

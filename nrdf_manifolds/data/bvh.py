@@ -31,7 +31,6 @@ from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 from ..errors import BvhError
 from ..files import atomic_path
@@ -418,6 +417,8 @@ def _euler_to_quaternions(values: np.ndarray, channels: Sequence[Tuple[str, ...]
             cols.append([c for c, _ in rot])
     if frames == 0:
         return quats
+    from scipy.spatial.transform import Rotation  # scipy: loaded when a file is read, not on import
+
     for order, (joints, cols) in by_order.items():
         angles = values[:, np.array(cols)]  # (F, Jg, k)
         xyzw = Rotation.from_euler(order, angles.reshape(-1, len(order)), degrees=True).as_quat()
@@ -624,6 +625,8 @@ def _replace_rotations(motion: Motion, values: np.ndarray, quaternions, joints) 
     for k, j in enumerate(idx):
         rot = [(c, name[0]) for name, c in motion.channel_columns(j).items() if name.endswith("rotation")]
         order = "".join(axis for _, axis in rot)
+        from scipy.spatial.transform import Rotation  # scipy: loaded when a file is written, not on import
+
         with warnings.catch_warnings():
             # Gimbal lock only makes the angle triple non-unique; the rotation is still exact.
             warnings.filterwarnings("ignore", message="Gimbal lock")

@@ -41,6 +41,7 @@ from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
 from ..math.sphere import sphere_exp, sphere_log
 from .amass import BodyModel, load_amass, load_body_model
+from .choices import MAX_FPS
 from .bvh import Motion, load_bvh
 from .skeleton import SMPL_BODY_JOINTS, Skeleton
 
@@ -50,8 +51,6 @@ PathLike = Union[str, os.PathLike]
 _FORMAT = "nrdf_manifolds.PoseSet"
 _FORMAT_VERSION = 1
 _ASSET_DIR = Path(__file__).resolve().parents[1] / "assets"
-#: Highest frame rate a pose set (and ``nrdf prepare --fps``) accepts.
-MAX_FPS = 10_000.0
 #: Shipped pose sets, by name (see ``nrdf_manifolds/assets/README.md`` for how they were made).
 ASSETS: Tuple[str, ...] = ("body-train", "body-val", "body-test", "hand-train", "hand-val")
 

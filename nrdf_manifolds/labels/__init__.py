@@ -5,11 +5,19 @@ labelled training sets built from both (Eq. 15).
 Depends on ``math`` and ``data`` only; the model layer reads what it writes.
 """
 
-from .knn import IndexSettings, PoseIndex, exact_search
-from .sampling import Samples, sample
-from .training_set import BuildSettings, ShardedTrainingSet, TrainingSet, build_training_set, load_training_set
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .knn import IndexSettings, PoseIndex, exact_search
+    from .sampling import Samples, sample
+    from .training_set import BuildSettings, ShardedTrainingSet, TrainingSet, build_training_set, load_training_set
+
 
 __all__ = [
     "BuildSettings", "IndexSettings", "PoseIndex", "Samples", "ShardedTrainingSet", "TrainingSet", "build_training_set", "exact_search",
     "load_training_set", "sample",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -41,6 +41,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 import torch
 
 from ..errors import PoseError
+from .choices import SAMPLERS
 from ..math.distance import pose_distance
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
 from ..math.sphere import geodesic, project_tangent, sphere_exp
@@ -48,7 +49,7 @@ from ..math.validation import validate_pose
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "POSENDF_SIGMAS", "POSENDF_WEIGHTS", "Samples", "sample"]
 
-METHODS: Tuple[str, ...] = ("alg1", "posendf", "flow-matching", "gaussian")
+METHODS: Tuple[str, ...] = SAMPLERS
 DISTRIBUTIONS: Tuple[str, ...] = ("halfnormal", "exponential", "uniform")
 #: Pose-NDF's noise scales and their shares (garvita-tiwari/PoseNDF, data/create_data.py).
 POSENDF_SIGMAS: Tuple[float, ...] = (0.01, 0.05, 0.1, 0.25, 0.5)

@@ -52,14 +52,13 @@ from ..errors import NRDFError, PoseSetError
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
+from .choices import LABELS
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, draw_normalised, sample
 from .shards import Shards, epoch_batches, rank_share, write_shards
 
 if TYPE_CHECKING:
     from .knn import PoseIndex
-
-LABELS = POSE_NORMS + ("chord",)
 
 __all__ = [
     "LABELS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Tuple
+from typing import TYPE_CHECKING, Callable, Tuple
 
-import torch
-
-from ..math.sphere import project_tangent, prop2_direction
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["RGRAD_VARIANTS", "DEFAULT_RGRAD", "check_num_joints", "rgrad_function"]
 
@@ -21,11 +20,6 @@ RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
 #: ``benchmarks/prop2_vs_exact.py``.
 DEFAULT_RGRAD = "exact"
 
-_RGRAD: Dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
-    "prop2": prop2_direction,
-    "exact": project_tangent,
-}
-
 
 def check_num_joints(K: object) -> int:
     """``K`` as a positive ``int``, or a ``ValueError``/``TypeError`` naming it."""
@@ -36,9 +30,13 @@ def check_num_joints(K: object) -> int:
     return K
 
 
-def rgrad_function(rgrad: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+def rgrad_function(rgrad: str) -> Callable[["torch.Tensor", "torch.Tensor"], "torch.Tensor"]:
     """The ``(x, egrad) -> rgrad`` function for a variant name in :data:`RGRAD_VARIANTS`."""
+    # Imported here, not at the top: the variant names are read by ``nrdf --help`` without torch.
+    from ..math.sphere import project_tangent, prop2_direction
+
+    functions = {"prop2": prop2_direction, "exact": project_tangent}
     try:
-        return _RGRAD[rgrad]
+        return functions[rgrad]
     except (KeyError, TypeError):
         raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {rgrad!r}") from None

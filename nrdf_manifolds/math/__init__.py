@@ -3,49 +3,55 @@
 Nothing here knows about geoopt or pymanopt; both manifold adapters are thin wrappers over it.
 """
 
-from .distance import (
-    POSE_NORMS,
-    PoseNorm,
-    joint_distance,
-    joint_distance_squared,
-    pose_distance,
-    pose_distance_gradient,
-    pose_distance_squared,
-    reduce_joint_distances,
-)
-from .mean import chordal_mean, karcher_mean
-from .quaternion import (
-    canonicalize,
-    from_axis_angle,
-    from_matrix,
-    hemisphere_sign,
-    identity,
-    outer_features,
-    qconj,
-    qexp,
-    qlog,
-    recenter,
-    uncenter,
-    qmul,
-    qnormalize,
-    qrotate,
-    random_quaternion,
-    to_axis_angle,
-    to_matrix,
-)
-from .sphere import (
-    align,
-    geodesic,
-    midpoint,
-    project_tangent,
-    prop2_direction,
-    riemannian_hessian,
-    sphere_exp,
-    sphere_log,
-    sphere_retr,
-    transport_to_identity,
-)
-from .validation import validate_pose
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .distance import (
+        POSE_NORMS,
+        PoseNorm,
+        joint_distance,
+        joint_distance_squared,
+        pose_distance,
+        pose_distance_gradient,
+        pose_distance_squared,
+        reduce_joint_distances,
+    )
+    from .mean import chordal_mean, karcher_mean
+    from .quaternion import (
+        canonicalize,
+        from_axis_angle,
+        from_matrix,
+        hemisphere_sign,
+        identity,
+        outer_features,
+        qconj,
+        qexp,
+        qlog,
+        recenter,
+        uncenter,
+        qmul,
+        qnormalize,
+        qrotate,
+        random_quaternion,
+        to_axis_angle,
+        to_matrix,
+    )
+    from .sphere import (
+        align,
+        geodesic,
+        midpoint,
+        project_tangent,
+        prop2_direction,
+        riemannian_hessian,
+        sphere_exp,
+        sphere_log,
+        sphere_retr,
+        transport_to_identity,
+    )
+    from .validation import validate_pose
+
 
 __all__ = [
     "POSE_NORMS",
@@ -87,3 +93,5 @@ __all__ = [
     "transport_to_identity",
     "validate_pose",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -16,10 +16,11 @@ Pose distances over the K joints (the three used in the literature):
 
 from __future__ import annotations
 
-from typing import Literal, Tuple
+from typing import Tuple
 
 import torch
 
+from .choices import POSE_NORMS, PoseNorm
 from .quaternion import atan2_ratio
 from .sphere import dot, sphere_log
 from .validation import require_float
@@ -35,8 +36,6 @@ __all__ = [
     "reduce_joint_distances",
 ]
 
-PoseNorm = Literal["l1", "mean", "l2"]
-POSE_NORMS: Tuple[str, ...] = ("l1", "mean", "l2")
 
 
 def _sine_cosine(q: torch.Tensor, p: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -4,7 +4,15 @@
 ``training`` and ``diagnostics`` use both.
 """
 
-from .checkpoint import CheckpointError, save_checkpoint
-from .nrdf import NRDF, NRDFConfig, load_checkpoint, load_prior, pose_features
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .checkpoint import CheckpointError, save_checkpoint
+    from .nrdf import NRDF, NRDFConfig, load_checkpoint, load_prior, pose_features
+
 
 __all__ = ["CheckpointError", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features", "save_checkpoint"]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -41,6 +41,7 @@ from torch.utils.checkpoint import checkpoint
 from ..checks import check_device, check_finite
 from ..errors import PoseError
 from ..math.quaternion import outer_features, recenter, uncenter
+from .settings import MAX_WIDTH
 from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
 
 __all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features"]
@@ -48,9 +49,8 @@ __all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose
 #: Poses evaluated at a time by :meth:`NRDF.forward`: about 0.2 GB of activations without
 #: autograd, 0.6 GB with (measured: 5.9 KB and 17 KB per pose).
 CHUNK = 32768
-#: Largest layer width and parameter count a configuration may ask for (the shipped priors: 512
-#: and 0.36 M): a ``config.json`` saying ``encoder_hidden: 1e9`` is refused, not allocated.
-MAX_WIDTH = 1 << 16
+#: Largest parameter count a configuration may ask for (the shipped priors: 0.36 M; the largest
+#: width, :data:`~nrdf_manifolds.model.settings.MAX_WIDTH`, is checked with the training settings).
 MAX_PARAMETERS = 1 << 28
 
 #: The per-joint input features (re-exported for users of the model).

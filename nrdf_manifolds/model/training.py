@@ -43,7 +43,8 @@ from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import geodesic, project_tangent
 from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config, save_checkpoint
 from .diagnostics import gradient_agreement
-from .nrdf import MAX_WIDTH, NRDF, NRDFConfig, load_checkpoint, pose_features
+from .nrdf import NRDF, NRDFConfig, load_checkpoint, pose_features
+from .settings import EIKONAL_NORM, FEATURE_STATS, TrainingError, TrainSettings  # noqa: F401 (re-exported)
 from ..labels.training_set import LABELS, ShardedTrainingSet, TrainingSet, joint_labels, load_training_set
 from ..data.skeleton import Skeleton
 
@@ -51,15 +52,8 @@ __all__ = ["DISTANCE_BINS", "EIKONAL_NORM", "TrainSettings", "TrainingError", "e
 
 #: Edges (radians of the label norm) of the validation bins.
 DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, math.inf)
-
-
-class TrainingError(NRDFError, ValueError):
-    """Training cannot start or resume: bad settings, mismatched files or checkpoint."""
-
-
-#: The poses the feature standardisation can be measured on (:attr:`TrainSettings.feature_stats`).
-FEATURE_STATS = ("clean", "noisy")
-#: At most this many noisy samples measure it (their first rows; a sharded set's first shard).
+#: At most this many noisy samples measure the feature standardisation (``feature_stats="noisy"``;
+#: their first rows; a sharded set's first shard).
 FEATURE_STATS_ROWS = 200_000
 
 
@@ -71,88 +65,6 @@ def standardisation_poses(ts: Any, stats: str) -> torch.Tensor:
     if isinstance(ts, ShardedTrainingSet):
         return torch.from_numpy(np.array(ts.shards.column(0, "noisy")))[:FEATURE_STATS_ROWS]
     return ts.noisy[:FEATURE_STATS_ROWS]
-
-
-@dataclass(frozen=True)
-class TrainSettings:
-    """Everything that determines a training run (recorded in the checkpoint)."""
-
-    label: str = "l2"
-    epochs: int = 10
-    finetune_epochs: int = 0
-    batch_size: int = 2048
-    clean_fraction: float = 0.25
-    clean_weight: float = 0.2
-    lr: float = 1e-3
-    min_lr: float = 1e-5
-    seed: int = 0
-    encoder_hidden: int = 32
-    encoder_out: int = 16
-    decoder: Sequence[int] = (512, 256, 128)
-    val_samples: int = 20000
-    eikonal_weight: float = 0.0
-    eikonal_fraction: float = 0.25
-    finetune_mix: float = 0.0
-    gradient_weight: float = 0.0
-    gradient_fraction: float = 1.0
-    gradient_min_distance: float = 0.0
-    segment_fraction: float = 0.0
-    output_beta: float = 1.0
-    #: which poses fix the per-feature standardisation (:data:`FEATURE_STATS`): ``"clean"``, the
-    #: data poses, or ``"noisy"``, the training samples the network is fitted on.
-    feature_stats: str = "clean"
-
-    def __post_init__(self) -> None:
-        if self.label not in LABELS:
-            raise TrainingError(f"unknown label norm {self.label!r}; expected one of {LABELS}")
-        if self.feature_stats not in FEATURE_STATS:
-            raise TrainingError(f"unknown feature_stats {self.feature_stats!r}; expected one of {FEATURE_STATS}")
-
-        def check(name: str, *bounds, **kind):
-            option = {"eikonal_weight": "eikonal", "min_lr": None, "eikonal_fraction": None, "val_samples": None}.get(name, name)
-            label = f"{name} (--{option.replace('_', '-')})" if option else name
-            return check_finite(label, getattr(self, name), *bounds, error=TrainingError, **kind)
-
-        check("epochs", 1, 100_000, integer=True)
-        check("finetune_epochs", 0, 100_000, integer=True)
-        check("batch_size", 1, 10_000_000, integer=True)
-        check("clean_fraction", 0, 1)
-        check("clean_weight", 0)
-        check("lr", 0, lo_open=True)
-        check("min_lr", 0)
-        check("seed", 0, 2**62, integer=True)
-        check("encoder_hidden", 1, MAX_WIDTH, integer=True)
-        check("encoder_out", 1, MAX_WIDTH, integer=True)
-        check("val_samples", 1, integer=True)
-        check("eikonal_weight", 0)
-        check("eikonal_fraction", 0, 1, lo_open=True)
-        check("finetune_mix", 0, 1000)
-        if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
-            raise TrainingError(f"decoder (--decoder) must list 1 to 64 hidden widths, got {self.decoder!r}")
-        object.__setattr__(
-            self, "decoder", tuple(check_finite("decoder widths (--decoder)", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
-        )
-        if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
-            raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")
-        check("gradient_weight", 0)
-        check("gradient_fraction", 0, 1, lo_open=True)
-        check("gradient_min_distance", 0, 10)
-        check("segment_fraction", 0, 1)
-        check("output_beta", 0, 1e6, lo_open=True)
-        if self.segment_fraction > 0 and self.label != "l2":
-            raise TrainingError(f"segment samples are exact for L2 labels only, got label {self.label!r}")
-        if self.gradient_weight > 0 and self.label not in POSE_NORMS:
-            raise TrainingError(f"the gradient term needs a geodesic label norm {POSE_NORMS}, got {self.label!r}")
-
-    @property
-    def double_backward(self) -> bool:
-        """Whether a term of the loss differentiates the field's gradient (single-process only)."""
-        return self.eikonal_weight > 0 or self.gradient_weight > 0
-
-
-#: Riemannian gradient norm of the exact distance field, away from the data and its medial axis,
-#: as a function of K: each joint's distance has a unit gradient, and the pose norm combines them.
-EIKONAL_NORM = {"l2": lambda K: 1.0, "l1": lambda K: math.sqrt(K), "mean": lambda K: 1.0 / math.sqrt(K)}
 
 
 def eikonal_penalty(net: torch.nn.Module, x: torch.Tensor, target: float) -> torch.Tensor:

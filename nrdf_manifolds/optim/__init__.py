@@ -2,9 +2,17 @@
 stopping rule every projection shares, and the projection driver that runs RDFGrad and the
 baselines (Euclidean SGD + renormalisation, geoopt's and pymanopt's solvers) on a field."""
 
-from .projection import METHODS, Projection, project
-from .rdfgrad import RDFGrad
-from .settings import PRESETS, ProjectionSettings, default_settings
-from .stopping import still_moving
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .projection import METHODS, Projection, project
+    from .rdfgrad import RDFGrad
+    from .settings import PRESETS, ProjectionSettings, default_settings
+    from .stopping import still_moving
+
 
 __all__ = ["METHODS", "PRESETS", "Projection", "ProjectionSettings", "RDFGrad", "default_settings", "project", "still_moving"]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -34,12 +34,10 @@ from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
 from .rdfgrad import RDFGrad
-from .settings import BASELINE_LR, ProjectionSettings, default_settings, resolve_settings
+from .settings import BASELINE_LR, METHODS, ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
 
 __all__ = ["METHODS", "Projection", "project"]
-
-METHODS = ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg")
 
 
 @dataclass

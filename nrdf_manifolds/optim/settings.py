@@ -30,8 +30,11 @@ from typing import Dict, Mapping, Optional, Tuple
 from ..checks import check_finite
 from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
 
-__all__ = ["STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
+__all__ = ["METHODS", "STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
 
+#: The solvers of :func:`~nrdf_manifolds.optim.project` (its module docstring); here, without
+#: torch, so that the commands' ``--help`` lists them without importing the numerical stack.
+METHODS: Tuple[str, ...] = ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg")
 #: RDFGrad's step rules: ``"rdfgrad"`` (Eq. 8, moves ``lr * f``) and ``"polyak"`` (moves
 #: ``lr * f / |g|``, the same for a unit-gradient field, shorter where the field is steeper).
 STEP_RULES: Tuple[str, ...] = ("rdfgrad", "polyak")

@@ -5,8 +5,16 @@ Tasks build on the model, the projection and the data layers (and may use the ba
 priors); nothing below them imports them.
 """
 
-from .denoising import Denoised, denoise
-from .generation import INITS, Generated, generate
-from .ik import IKResult, solve_ik
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .denoising import Denoised, denoise
+    from .generation import INITS, Generated, generate
+    from .ik import IKResult, solve_ik
+
 
 __all__ = ["Denoised", "INITS", "Generated", "IKResult", "denoise", "generate", "solve_ik"]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -37,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from ..math.quaternion import canonicalize, random_quaternion
+from .choices import INITS
 from ..optim.settings import ProjectionSettings, resolve_settings
 from ..math.validation import validate_pose
 from ..optim.projection import project
@@ -44,8 +45,6 @@ from ..labels.sampling import sample
 
 __all__ = ["INITS", "Generated", "generate", "initial_poses"]
 
-#: Initial-pose schemes of :func:`generate` (module docstring).
-INITS = ("data", "reference", "uniform")
 _DEFAULT_SIGMA = {"data": math.pi / 4, "reference": 2.0}
 
 

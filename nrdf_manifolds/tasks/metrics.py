@@ -33,7 +33,6 @@ import torch
 
 from ..data.skeleton import Skeleton
 from ..errors import PoseError
-from ..labels.knn import exact_search
 from ..math.validation import validate_pose
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
@@ -195,6 +194,8 @@ def dnn(poses: torch.Tensor, data_poses: torch.Tensor, metric: str = "l2") -> to
         ``(N,)`` distances in the promoted dtype of the inputs; exact (exhaustive search,
         :func:`~nrdf_manifolds.labels.knn.exact_search`).
     """
+    from ..labels.knn import exact_search  # FAISS: loaded on first use, not on import
+
     distances, _ = exact_search(data_poses, poses, 1, metric=metric)
     return distances[:, 0]
 

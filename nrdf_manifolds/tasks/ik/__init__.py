@@ -80,11 +80,17 @@ Layout (each module's docstring says more):
   :mod:`.result`: :class:`IKResult`.
 """
 
-from .alignment import kabsch
-from .result import IKResult
-from .solve import solve_ik, solve_ik_batch
-from .strategies import CostPrior, LatentPrior, NoPrior, PriorStrategy, RDFGradPrior
-from .visibility import SETTING_DESCRIPTIONS, SETTINGS, visibility_mask
+from typing import TYPE_CHECKING
+
+from ..._lazy import lazy
+
+if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
+    from .alignment import kabsch
+    from .result import IKResult
+    from .solve import solve_ik, solve_ik_batch
+    from .strategies import CostPrior, LatentPrior, NoPrior, PriorStrategy, RDFGradPrior
+    from .visibility import SETTING_DESCRIPTIONS, SETTINGS, visibility_mask
+
 
 __all__ = [
     "SETTINGS",
@@ -100,3 +106,5 @@ __all__ = [
     "solve_ik_batch",
     "visibility_mask",
 ]
+
+__getattr__, __dir__ = lazy(__name__, __file__)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import TYPE_CHECKING, Dict, Tuple
 
 import numpy as np
 
-from ...data.skeleton import Skeleton
+if TYPE_CHECKING:  # not imported at run time: the setting names are read by ``nrdf ik --help`` without torch
+    from ...data.skeleton import Skeleton
 
 __all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "visibility_mask"]
 
