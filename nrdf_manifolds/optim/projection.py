@@ -3,7 +3,8 @@
 ``project(model, poses, method=...)`` runs every method through its standard solver on the same
 field and returns the same :class:`Projection`:
 
-* ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad` (Eq. 8, or its Polyak step) on a geoopt
+* ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad`'s step (Eq. 8, or its Polyak step;
+  its functional core :func:`~nrdf_manifolds.optim.rdfgrad.step_poses`) on a geoopt
   ``ManifoldParameter`` with exponential-map steps (``lr``, ``step``, ``per_joint``, ``rgrad``);
 * ``"sgd-renorm"``: Pose-NDF's projection, ``torch.optim.SGD`` on a plain tensor with the step
   ``lr f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
@@ -33,7 +34,7 @@ from ..errors import PoseError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
-from .rdfgrad import RDFGrad
+from .rdfgrad import step_poses
 from .settings import BASELINE_LR, METHODS, ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
 
@@ -219,20 +220,19 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
 
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
     if method == "rdfgrad":
-        opt = RDFGrad([x], lr=s.lr, step=s.step, per_joint=s.per_joint, tol=tol, stop_on_zero=s.stop_on_zero)
+        # RDFGrad's functional core, not the optimizer: building a torch.optim.Optimizer imports
+        # torch._dynamo the first time in a process, seconds the first projection would pay.
+        state: dict = {}
 
         def rdf_step(f_act, f_all, active, idx, moving):
-            def closure():
-                # The driver's forward pass is this step's: back-propagate it, no second one.
-                opt.zero_grad()
-                f_act.sum().backward()
-                return f_all
-
-            opt.step(closure)
+            # The driver's forward pass is this step's: back-propagate it, no second one.
+            (grad,) = torch.autograd.grad(f_act.sum(), x)
+            step_poses(x, grad, f_all.detach(), state, s)
 
         # RDFGrad applies the stopping rule (the same one the driver records the history with).
         f, _, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero)
-        return _result(x, f, opt.steps_taken(x), history, best, keep_best)
+        steps = state["steps"].long() if "steps" in state else torch.zeros(x.shape[0], dtype=torch.long)
+        return _result(x, f, steps, history, best, keep_best)
 
     if method == "rsgd":
         opt = geoopt.optim.RiemannianSGD([x], lr=s.lr, momentum=momentum)

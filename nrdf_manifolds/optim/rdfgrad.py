@@ -125,19 +125,31 @@ class RDFGrad(Optimizer):
         return distances
 
     def _step_param(self, p: torch.Tensor, f: torch.Tensor, group: dict) -> None:
-        settings = _group_settings(group)
-        state = self.state[p]
+        step_poses(p, p.grad, f, self.state[p], _group_settings(group))
+
+
+def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict, settings: ProjectionSettings) -> None:
+    """One RDFGrad step of the poses ``p (..., K, 4)`` (a ManifoldParameter on a
+    :class:`~nrdf_manifolds.ProductQuaternion`), in place, given their Euclidean gradient ``grad``
+    and distances ``f (...)``: the functional core of :meth:`RDFGrad.step`.
+
+    ``state`` holds the per-pose ``"active"``, ``"steps"`` and ``"prev_f"`` (created on the first
+    call; the optimizer keeps it in ``self.state[p]``). :func:`~nrdf_manifolds.optim.project` calls
+    this directly: constructing a ``torch.optim.Optimizer`` imports ``torch._dynamo`` the first time
+    in a process (seconds), which the projection, its callers and every command would pay.
+    """
+    with torch.no_grad():
         if not state:
             state["active"] = torch.ones(p.shape[:-2], dtype=torch.bool, device=p.device)
             state["steps"] = torch.zeros(p.shape[:-2], dtype=torch.long, device=p.device)
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
-        _check_finite(p, f, active)
+        _check_finite(p, grad, f, active)
         active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
         state["active"] = active
         state["prev_f"] = f.clone()
         manifold: ProductQuaternion = p.manifold  # type: ignore[attr-defined]
-        g = manifold.egrad2rgrad(p, p.grad)
+        g = manifold.egrad2rgrad(p, grad)
         if settings.per_joint:
             norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
         else:
@@ -166,13 +178,13 @@ def _group_settings(group: dict) -> ProjectionSettings:
         raise ValueError(f"RDFGrad param group: {exc}") from None
 
 
-def _check_finite(p: torch.Tensor, f: torch.Tensor, active: torch.Tensor) -> None:
+def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor) -> None:
     """Refuse, naming the pose, what would silently turn a moving pose into NaN: a non-finite
     distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros)."""
     bad_f = active & ~torch.isfinite(f)
     if bool(bad_f.any()):
         raise ValueError(f"RDFGrad: the closure returned non-finite distances for poses {_where(bad_f)}")
-    bad_g = active & ~torch.isfinite(p.grad).all(-1).all(-1)
+    bad_g = active & ~torch.isfinite(grad).all(-1).all(-1)
     if bool(bad_g.any()):
         raise ValueError(f"RDFGrad: non-finite gradients for poses {_where(bad_g)}")
     n = torch.linalg.vector_norm(p.detach(), dim=-1)

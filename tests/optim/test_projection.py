@@ -232,3 +232,24 @@ def test_every_method_stops_cleanly_on_a_flat_zero_set(method):
     result = project(field, x, method=method, max_steps=200, **({"lr": 0.05} if method in ("rsgd", "radam") else {}))
     assert bool(torch.isfinite(result.poses).all()) and bool(torch.isfinite(result.distances).all())
     assert float(result.distances.max()) < 1e-3
+
+
+def test_the_first_projection_builds_no_optimizer():
+    # A torch.optim.Optimizer's first construction imports torch._dynamo (seconds): project()
+    # with the defaults must not pay it. A fresh interpreter, as for a script or a command.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torch\n"
+        "from nrdf_manifolds import NRDF, project\n"
+        "prior = NRDF.from_pretrained('hand')\n"
+        "x = prior.uncenter(prior.reference.expand(3, -1, -1).clone())\n"
+        "x = torch.nn.functional.normalize(x + 0.3 * torch.randn(x.shape, generator=torch.Generator().manual_seed(0)), dim=-1)\n"
+        "r = project(prior, x)\n"
+        "print(int(r.steps.sum()), 'torch._dynamo' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    steps, dynamo = done.stdout.split()
+    assert int(steps) > 0 and dynamo == "False"

@@ -221,3 +221,23 @@ def test_steps_of_a_nan_free_run_at_identity_antipodes_and_w0():
         history = _run(x, opt, target, "l2", 3)
         assert all(bool(torch.isfinite(h).all()) for h in history)
         assert bool(torch.isfinite(x).all())
+
+
+@pytest.mark.parametrize("options", [{}, dict(step="rdfgrad", per_joint=True, lr=0.5), dict(step="rdfgrad", tol=1e-3)])
+def test_the_functional_core_is_the_optimizers_step(options):
+    # project() steps with step_poses (no torch.optim.Optimizer to build): the same iterates, bit for bit
+    from nrdf_manifolds.optim.rdfgrad import step_poses
+    from nrdf_manifolds.optim.settings import resolve_settings
+
+    target, start = _rotations(6, 40, 10), _rotations(6, 170, 11)
+    a = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
+    b = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
+    opt, state, settings = RDFGrad([a], **options), {}, resolve_settings(None, **options)
+    _run(a, opt, target, "l2", 6)
+    for _ in range(6):
+        with torch.enable_grad():
+            f = pose_distance(b, target, "l2")
+            (grad,) = torch.autograd.grad(f.sum(), b)
+        step_poses(b, grad, f.detach(), state, settings)
+    assert torch.equal(a.detach(), b.detach()) and torch.equal(opt.steps_taken(a), state["steps"])
+    assert int(state["steps"].max()) >= 1
