@@ -324,7 +324,10 @@ def outer_features(q: torch.Tensor) -> torch.Tensor:
     2 - 2\langle q, p\rangle^2 = 2\sin^2 d(q, p)` (docs/design.md, "Real data sits at the cut locus"): unchanged by
     ``q -> -q`` and monotone in the geodesic distance.
     """
-    return q[..., _TRIU_ROW] * q[..., _TRIU_COL] * _TRIU_SCALE.to(q)
+    # index_select, not q[..., rows]: the same gather, at a fraction of advanced indexing's cost
+    # (forward and backward), which showed in every network call.
+    rows, cols = _TRIU_ROW.to(q.device), _TRIU_COL.to(q.device)
+    return q.index_select(-1, rows) * q.index_select(-1, cols) * _TRIU_SCALE.to(q)
 
 
 def random_quaternion(

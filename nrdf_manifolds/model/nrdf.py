@@ -40,7 +40,7 @@ from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite
 from ..errors import PoseError
-from ..math.quaternion import outer_features, recenter, uncenter
+from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
 from .settings import MAX_WIDTH
 from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
 
@@ -168,6 +168,28 @@ def _depth_levels(parents: Sequence[int]) -> List[List[int]]:
     return [[j for j, d in enumerate(depth) if d == level] for level in range(max(depth) + 1)]
 
 
+def _level_plan(levels: List[List[int]], parents: Sequence[int]):
+    """How :meth:`NRDF._codes` walks the tree: ``(order, inverse, sizes, parent_rows)``.
+
+    ``order`` lists the joints level by level (``inverse`` puts them back), ``sizes[l]`` is the
+    number of joints of level ``l``, and ``parent_rows[l]`` the rows of its joints' parents within
+    level ``l - 1``: ``None`` for the roots (level 0), a ``slice`` where they are consecutive rows
+    (a view, no gather; the common case along limbs), else an index tensor.
+    """
+    order = [j for level in levels for j in level]
+    inverse = [0] * len(order)
+    for i, j in enumerate(order):
+        inverse[j] = i
+    parent_rows: List[Union[None, slice, torch.Tensor]] = [None]
+    for depth in range(1, len(levels)):
+        previous = levels[depth - 1]
+        rows = [previous.index(parents[j]) for j in levels[depth]]
+        consecutive = rows == list(range(rows[0], rows[0] + len(rows)))
+        parent_rows.append(slice(rows[0], rows[0] + len(rows)) if consecutive else torch.tensor(rows, dtype=torch.long))
+    sizes = [len(level) for level in levels]
+    return torch.tensor(order, dtype=torch.long), torch.tensor(inverse, dtype=torch.long), sizes, parent_rows
+
+
 class NRDF(nn.Module):
     """Neural Riemannian distance field for one skeleton (see the module docstring).
 
@@ -196,6 +218,7 @@ class NRDF(nn.Module):
         self.register_buffer("feature_mean", mean)
         self.register_buffer("feature_scale", scale)
         self.levels = _depth_levels(config.parents)
+        self._level_plan = _level_plan(self.levels, config.parents)
         # Per-joint encoder weights in stacked tensors, so that each depth level of the tree is a
         # single batched matmul instead of one small Linear per joint.
         self.enc_w1 = nn.Parameter(torch.empty(K, 10 + E, H))
@@ -250,21 +273,65 @@ class NRDF(nn.Module):
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
+        lead = poses.shape[:-2]
+        codes = self._codes(poses.reshape(-1, self.num_joints, 4))  # (K, N, E)
+        return codes.transpose(0, 1).reshape(lead + codes.shape[-3:-2] + codes.shape[-1:])
+
+    def _codes(self, poses: torch.Tensor) -> torch.Tensor:
+        """Per-joint codes ``(K, N, E)`` of checked poses ``(N, K, 4)``, joint-major.
+
+        The joints are taken in depth order (:func:`_level_plan`), so that every level of the tree
+        is one contiguous block of the stacked encoder weights and of the features, and each
+        level one batched matmul (``baddbmm``) per layer; the re-centring is one batched matmul by
+        each reference's left-multiplication matrix. A call costs a few dozen tensor operations
+        whatever the batch; with the weights indexed per level, ``einsum`` per layer and the
+        quaternion product written out it was four times as many, which dominated small batches.
+        """
+        order, inverse, sizes, parent_rows = self._level_plan
         poses = poses.to(self.enc_w1.dtype)
-        centred = recenter(poses, self.reference, canonical=False)  # the features are sign-invariant
-        feats = (pose_features(centred) - self.feature_mean) / self.feature_scale
-        K, E = self.num_joints, self.config.encoder_out
-        codes: List[Optional[torch.Tensor]] = [None] * K
-        parents = self.config.parents
-        zeros = feats.new_zeros(feats.shape[:-2] + (E,))
-        for level in self.levels:
-            parent_codes = torch.stack([codes[parents[j]] if parents[j] >= 0 else zeros for j in level], dim=-2)
-            x = torch.cat((feats[..., level, :], parent_codes), dim=-1)
-            h = nn.functional.silu(torch.einsum("...ji,jih->...jh", x, self.enc_w1[level]) + self.enc_b1[level])
-            out = nn.functional.silu(torch.einsum("...jh,jhe->...je", h, self.enc_w2[level]) + self.enc_b2[level])
-            for i, j in enumerate(level):
-                codes[j] = out[..., i, :]
-        return torch.stack(codes, dim=-2)  # type: ignore[arg-type]
+        left, mean, scale = self._input_maps(poses)
+        q = poses.transpose(0, 1).index_select(0, order.to(poses.device))  # (K, N, 4), depth order
+        centred = torch.bmm(q, left)  # q'_j = conj(r_j) (x) q_j; the features are sign-invariant
+        feats = ((pose_features(centred) - mean) / scale).split(sizes)
+        order = order.to(self.enc_w1.device)
+        F = feats[0].shape[-1]
+        w1 = self.enc_w1.index_select(0, order).split(sizes)
+        b1 = self.enc_b1.index_select(0, order).unsqueeze(1).split(sizes)
+        w2 = self.enc_w2.index_select(0, order).split(sizes)
+        b2 = self.enc_b2.index_select(0, order).unsqueeze(1).split(sizes)
+        outs: List[torch.Tensor] = []
+        for level, rows in enumerate(parent_rows):
+            if rows is None:  # the roots: their parent code is zeros, which adds nothing
+                pre = torch.baddbmm(b1[level], feats[level], w1[level][:, :F])
+            else:  # every parent is in the level before (depth = parent's depth + 1)
+                parent = outs[-1][rows] if isinstance(rows, slice) else outs[-1].index_select(0, rows.to(poses.device))
+                x = torch.cat((feats[level], parent), dim=-1)
+                pre = torch.baddbmm(b1[level], x, w1[level])
+            h = nn.functional.silu(pre)
+            outs.append(nn.functional.silu(torch.baddbmm(b2[level], h, w2[level])))
+        return torch.cat(outs).index_select(0, inverse.to(poses.device))
+
+    def _input_maps(self, like: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(left (K, 4, 4), mean (K, 1, 10), scale (K, 1, 10))`` in depth order, in ``like``'s
+        dtype and device: each reference's conjugate as a left-multiplication matrix (``q @ left``
+        is :func:`~nrdf_manifolds.math.qmul` ``(conj(r), q)``) and the feature standardisation.
+
+        Cached until a buffer changes (``load_state_dict`` copies into them in place, which bumps
+        their version) or another dtype or device asks.
+        """
+        key = (like.dtype, like.device) + tuple((b.data_ptr(), b._version) for b in (self.reference, self.feature_mean, self.feature_scale))
+        cached = self.__dict__.get("_input_cache")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        order = self._level_plan[0].to(like.device)
+        with torch.no_grad():
+            ref = qconj(self.reference.to(like)).index_select(0, order)
+            basis = torch.eye(4, dtype=like.dtype, device=like.device)
+            left = qmul(ref[:, None, :], basis[None])  # row c: conj(r) (x) e_c
+            mean = self.feature_mean.to(like).index_select(0, order).unsqueeze(1)
+            scale = self.feature_scale.to(like).index_select(0, order).unsqueeze(1)
+        self.__dict__["_input_cache"] = (key, (left, mean, scale))
+        return left, mean, scale
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         """Distances ``(...)`` of poses ``(..., K, 4)``, in the poses' dtype (see the module
@@ -285,11 +352,11 @@ class NRDF(nn.Module):
         return out.reshape(lead).to(poses.dtype)
 
     def _distances(self, poses: torch.Tensor) -> torch.Tensor:
-        codes = self.encode(poses)
+        codes = self._codes(poses)  # (K, N, E); the poses were checked by forward
         # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
         # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the
         # Softplus into its flat tail within an epoch and the model predicted 0 everywhere.
-        out = nn.functional.softplus(self.decoder(codes.flatten(-2)), beta=self.config.output_beta)
+        out = nn.functional.softplus(self.decoder(codes.transpose(0, 1).flatten(-2)), beta=self.config.output_beta)
         return self.config.output_scale * out.squeeze(-1)
 
     # ------------------------------------------------------------------ joints and files

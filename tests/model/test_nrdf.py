@@ -158,3 +158,46 @@ def test_isometry_of_recentering_keeps_the_field_equivariant(body):
     rotated.load_state_dict({k: v for k, v in model.state_dict().items() if k != "reference"} | {"reference": rotated.reference})
     x = body.local_quaternions()[:16]
     torch.testing.assert_close(rotated(qmul(r, x)), model(x), atol=1e-5, rtol=1e-5)
+
+
+def _reference_field(model: NRDF, poses: torch.Tensor) -> torch.Tensor:
+    """The network as the module docstring writes it, one joint at a time (no stacking, no depth
+    order, the quaternion product written out): what the batched forward must compute."""
+    q = qmul(model.reference.to(poses) * torch.tensor([1.0, -1.0, -1.0, -1.0]), poses)
+    feats = (pose_features(q) - model.feature_mean) / model.feature_scale
+    codes = {}
+    for j, p in enumerate(model.config.parents):  # parents precede their children
+        parent = codes[p] if p >= 0 else feats.new_zeros(poses.shape[0], model.config.encoder_out)
+        x = torch.cat((feats[:, j], parent), dim=-1)
+        h = torch.nn.functional.silu(x @ model.enc_w1[j] + model.enc_b1[j])
+        codes[j] = torch.nn.functional.silu(h @ model.enc_w2[j] + model.enc_b2[j])
+    z = model.decoder(torch.cat([codes[j] for j in range(model.num_joints)], dim=-1))
+    return model.config.output_scale * torch.nn.functional.softplus(z, beta=model.config.output_beta).squeeze(-1)
+
+
+@pytest.mark.parametrize("name", ["body", "hand"])
+@pytest.mark.parametrize("batch", [1, 3, 300])
+def test_the_batched_network_is_the_per_joint_one(name, batch, gen):
+    model = NRDF.from_pretrained(name)
+    poses = model.uncenter(random_quaternion(batch, model.num_joints, generator=gen) * 0.3 + identity(batch, model.num_joints))
+    poses = torch.nn.functional.normalize(poses, dim=-1)
+    x = poses.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(model(x).sum(), x)
+    y = poses.clone().requires_grad_(True)
+    (g_ref,) = torch.autograd.grad(_reference_field(model, y).sum(), y)
+    assert torch.allclose(model(poses), _reference_field(model, poses), rtol=1e-6, atol=1e-6)
+    assert torch.allclose(g, g_ref, rtol=1e-5, atol=1e-6 * float(g_ref.abs().max()))
+    assert torch.allclose(model.encode(poses[:1].expand(2, 2, -1, -1)), model.encode(poses[:1]).expand(2, 2, -1, -1))
+
+
+def test_a_changed_reference_is_used_at_once():
+    # the re-centring matrices are cached: load_state_dict copies into the buffers in place
+    model = NRDF.from_pretrained("body")
+    x = model.uncenter(identity(4, model.num_joints))
+    before = model(x)
+    state = model.state_dict()
+    state["reference"] = identity(model.num_joints)
+    model.load_state_dict(state)
+    assert torch.allclose(model(x), _reference_field(model, x), rtol=1e-6, atol=1e-6)
+    assert not torch.allclose(model(x), before)
+    assert torch.allclose(model.double()(x.double()), _reference_field(model, x.double()), rtol=1e-9, atol=1e-9)
