@@ -4,7 +4,7 @@
 field and returns the same :class:`Projection`:
 
 * ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad`'s step (Eq. 8, or its Polyak step;
-  its functional core :func:`~nrdf_manifolds.optim.rdfgrad.step_poses`) on a geoopt
+  its functional core :func:`~nrdf_manifolds.optim.rdfgrad.moved_poses`, on the poses still moving) on a geoopt
   ``ManifoldParameter`` with exponential-map steps (``lr``, ``step``, ``per_joint``, ``rgrad``);
 * ``"sgd-renorm"``: Pose-NDF's projection, ``torch.optim.SGD`` on a plain tensor with the step
   ``lr f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
@@ -34,7 +34,8 @@ from ..errors import PoseError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
-from .rdfgrad import step_poses
+from .rdfgrad import _check_finite as check_finite_step
+from .rdfgrad import moved_poses
 from .settings import BASELINE_LR, METHODS, ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
 
@@ -68,13 +69,15 @@ def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     return lambda x: model(x.to(dtype)).to(x.dtype)
 
 
-def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float, stop_on_zero: bool):
+def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float, stop_on_zero: bool, compact: bool = False):
     """Shared driver for the torch solvers: per-pose stopping, steps and history.
 
     Each step evaluates the field (forward and backward) on the poses still moving only, so
-    converged poses cost nothing more; ``step(f_active, f_all, active)`` gets that forward pass
-    (with its graph, rows ``active``) and the latest value of every pose. Also returns each
-    pose's lowest-valued iterate and its value.
+    converged poses cost nothing more; ``step(f_active, f_all, active, idx, moving, x_active)``
+    gets that forward pass (with its graph, rows ``idx``) and the latest value of every pose. With
+    ``compact`` the pass is of ``x_active``, a leaf copy of those rows (its gradient has their rows
+    only, not the whole batch's); else ``x_active`` is None and the graph reaches ``x``. Also
+    returns each pose's lowest-valued iterate and its value.
     """
     B = x.shape[0]
     active = torch.ones(B, dtype=torch.bool)
@@ -83,8 +86,13 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     history: List[torch.Tensor] = []
     for _ in range(max_steps + 1):
         idx = active.nonzero().squeeze(1)
+        x_act = None
         with torch.enable_grad():
-            f_act = f_of(x if idx.numel() == B else x[idx])
+            if compact:
+                x_act = (x if idx.numel() == B else x[idx]).detach().requires_grad_(True)
+                f_act = f_of(x_act)
+            else:
+                f_act = f_of(x if idx.numel() == B else x[idx])
         prev = f_all
         f_all = f_act.detach().clone() if prev is None else prev.clone().index_copy_(0, idx, f_act.detach())
         if best_f is None:
@@ -102,7 +110,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         if not bool(active.any()) or len(history) > max_steps:
             break
         moving = active[idx]
-        step(f_act, f_all, active, idx, moving)
+        step(f_act, f_all, active, idx, moving, x_act)
         steps += active.long()
     return f_all, steps, torch.stack(history), (best_x, best_f)
 
@@ -205,7 +213,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
         x = start.clone().requires_grad_(True)
         opt = torch.optim.SGD([x], lr=s.lr)
 
-        def sgd_step(f_act, f_all, active, idx, moving):
+        def sgd_step(f_act, f_all, active, idx, moving, x_act):
             opt.zero_grad()
             f_act.sum().backward()
             g = x.grad
@@ -220,18 +228,22 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
 
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
     if method == "rdfgrad":
-        # RDFGrad's functional core, not the optimizer: building a torch.optim.Optimizer imports
-        # torch._dynamo the first time in a process, seconds the first projection would pay.
-        state: dict = {}
+        # RDFGrad's step (optim.rdfgrad), not the optimizer: building a torch.optim.Optimizer
+        # imports torch._dynamo the first time in a process, seconds the first projection would
+        # pay. And only on the poses still moving: as the batch empties, the step and its
+        # gradient cost the few poses left, not the whole batch.
+        manifold = x.manifold
 
-        def rdf_step(f_act, f_all, active, idx, moving):
+        def rdf_step(f_act, f_all, active, idx, moving, x_act):
             # The driver's forward pass is this step's: back-propagate it, no second one.
-            (grad,) = torch.autograd.grad(f_act.sum(), x)
-            step_poses(x, grad, f_all.detach(), state, s)
+            (grad,) = torch.autograd.grad(f_act.sum(), x_act)
+            with torch.no_grad():
+                f_rows = f_act.detach()
+                check_finite_step(x_act.detach(), grad, f_rows, torch.ones_like(moving), rows=idx)
+                x[idx] = moved_poses(manifold, x_act.detach(), grad, f_rows, moving, s)
 
-        # RDFGrad applies the stopping rule (the same one the driver records the history with).
-        f, _, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero)
-        steps = state["steps"].long() if "steps" in state else torch.zeros(x.shape[0], dtype=torch.long)
+        # The driver applies RDFGrad's stopping rule (the one it records the history with).
+        f, steps, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero, compact=True)
         return _result(x, f, steps, history, best, keep_best)
 
     if method == "rsgd":
@@ -239,7 +251,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
     else:
         opt = geoopt.optim.RiemannianAdam([x], lr=s.lr)
 
-    def riemannian_step(f_act, f_all, active, idx, moving):
+    def riemannian_step(f_act, f_all, active, idx, moving, x_act):
         opt.zero_grad()
         (f_act * moving.to(f_act)).sum().backward()
         stopped = ~active

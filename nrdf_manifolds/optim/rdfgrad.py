@@ -148,24 +148,33 @@ def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict
         active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
         state["active"] = active
         state["prev_f"] = f.clone()
-        manifold: ProductQuaternion = p.manifold  # type: ignore[attr-defined]
-        g = manifold.egrad2rgrad(p, grad)
-        if settings.per_joint:
-            norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
-        else:
-            norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
-        power = 2 if settings.step == "polyak" else 1
-        # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
-        moving = (norm > 0) & active[..., None, None]
-        scale = torch.where(moving, settings.lr * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
-        # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
-        # projection onto the sphere, the only rounding left is the one cast back, so it does not
-        # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32
-        # they drifted 2.3e-6 in 60 steps). The (B, K, 4) step is negligible next to the network.
-        base = p.double()
-        base = base / torch.linalg.vector_norm(base, dim=-1, keepdim=True)
-        p.copy_(manifold.expmap(base, (-scale * g).double()).to(p.dtype))
+        p.copy_(moved_poses(p.manifold, p, grad, f, active, settings))  # type: ignore[attr-defined]
         state["steps"] = state["steps"].long() + active.long()
+
+
+def moved_poses(
+    manifold: ProductQuaternion, p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, settings: ProjectionSettings
+) -> torch.Tensor:
+    """The poses ``p (..., K, 4)`` after one RDFGrad step (the module docstring's formula), those
+    not ``active`` (or with a zero gradient) where they are; each pose's step depends on its own
+    rows only, so a caller may pass the moving poses alone (:func:`~nrdf_manifolds.optim.project`
+    does, as its batch empties)."""
+    g = manifold.egrad2rgrad(p, grad)
+    if settings.per_joint:
+        norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+    else:
+        norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
+    power = 2 if settings.step == "polyak" else 1
+    # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
+    moving = (norm > 0) & active[..., None, None]
+    scale = torch.where(moving, settings.lr * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
+    # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
+    # projection onto the sphere, the only rounding left is the one cast back, so it does not
+    # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32
+    # they drifted 2.3e-6 in 60 steps). The (B, K, 4) step is negligible next to the network.
+    base = p.double()
+    base = base / torch.linalg.vector_norm(base, dim=-1, keepdim=True)
+    return manifold.expmap(base, (-scale * g).double()).to(p.dtype)
 
 
 def _group_settings(group: dict) -> ProjectionSettings:
@@ -178,21 +187,23 @@ def _group_settings(group: dict) -> ProjectionSettings:
         raise ValueError(f"RDFGrad param group: {exc}") from None
 
 
-def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor) -> None:
+def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, rows: Optional[torch.Tensor] = None) -> None:
     """Refuse, naming the pose, what would silently turn a moving pose into NaN: a non-finite
-    distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros)."""
+    distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros). ``rows``:
+    each pose's index in the caller's batch, where ``p`` holds some of its poses."""
     bad_f = active & ~torch.isfinite(f)
     if bool(bad_f.any()):
-        raise ValueError(f"RDFGrad: the closure returned non-finite distances for poses {_where(bad_f)}")
+        raise ValueError(f"RDFGrad: the closure returned non-finite distances for poses {_where(bad_f, rows)}")
     bad_g = active & ~torch.isfinite(grad).all(-1).all(-1)
     if bool(bad_g.any()):
-        raise ValueError(f"RDFGrad: non-finite gradients for poses {_where(bad_g)}")
+        raise ValueError(f"RDFGrad: non-finite gradients for poses {_where(bad_g, rows)}")
     n = torch.linalg.vector_norm(p.detach(), dim=-1)
     bad_q = (~torch.isfinite(n) | (n < 1e-6)).any(-1) & active
     if bool(bad_q.any()):
-        raise ValueError(f"RDFGrad: poses {_where(bad_q)} have a joint that is not a unit quaternion (zero, NaN or inf)")
+        raise ValueError(f"RDFGrad: poses {_where(bad_q, rows)} have a joint that is not a unit quaternion (zero, NaN or inf)")
 
 
-def _where(mask: torch.Tensor) -> str:
-    idx = [tuple(i) if len(i) > 1 else i[0] for i in mask.nonzero().tolist()]
+def _where(mask: torch.Tensor, rows: Optional[torch.Tensor] = None) -> str:
+    found = mask.nonzero() if rows is None else rows[mask].unsqueeze(1)
+    idx = [tuple(i) if len(i) > 1 else i[0] for i in found.tolist()]
     return ", ".join(map(str, idx[:5])) + (f" and {len(idx) - 5} more" if len(idx) > 5 else "")
