@@ -27,16 +27,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Optional, Tuple
-
-import numpy as np
+from typing import TYPE_CHECKING, Optional, Tuple
 
 from ..checks import check_finite
 from ..errors import NRDFError
-from ..files import loads_json, read_text_bounded
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments
+
+if TYPE_CHECKING:  # numpy is imported by the functions that run, not by --help
+    import numpy as np
 
 _FORMATS = """Observation formats (--observed), positions in the skeleton's units (cm for the body,
 about 10 cm per unit for the hand), for the joints of the model's skeleton in its order
@@ -92,6 +92,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
+    import numpy as np
+
     from ..files import read_npz
 
     arrays = read_npz(path, NRDFError, "observation file", ("positions", "visible"))
@@ -106,6 +108,10 @@ def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarra
 
 
 def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
+    import numpy as np
+
+    from ..files import loads_json, read_text_bounded
+
     data = loads_json(read_text_bounded(path, NRDFError), NRDFError, str(path))
     if not isinstance(data, dict) or "positions" not in data:
         raise NRDFError(f"{path}: expected an object with 'positions' (see `nrdf ik --help`)")
@@ -161,6 +167,7 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
     import torch
 
     from ..data import PoseSet

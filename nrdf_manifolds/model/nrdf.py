@@ -293,16 +293,11 @@ class NRDF(nn.Module):
         q = poses.transpose(0, 1).index_select(0, order.to(poses.device))  # (K, N, 4), depth order
         centred = torch.bmm(q, left)  # q'_j = conj(r_j) (x) q_j; the features are sign-invariant
         feats = ((pose_features(centred) - mean) / scale).split(sizes)
-        order = order.to(self.enc_w1.device)
-        F = feats[0].shape[-1]
-        w1 = self.enc_w1.index_select(0, order).split(sizes)
-        b1 = self.enc_b1.index_select(0, order).unsqueeze(1).split(sizes)
-        w2 = self.enc_w2.index_select(0, order).split(sizes)
-        b2 = self.enc_b2.index_select(0, order).unsqueeze(1).split(sizes)
+        w1, b1, w2, b2, w1_roots = self._encoder_weights()
         outs: List[torch.Tensor] = []
         for level, rows in enumerate(parent_rows):
             if rows is None:  # the roots: their parent code is zeros, which adds nothing
-                pre = torch.baddbmm(b1[level], feats[level], w1[level][:, :F])
+                pre = torch.baddbmm(b1[level], feats[level], w1_roots)
             else:  # every parent is in the level before (depth = parent's depth + 1)
                 parent = outs[-1][rows] if isinstance(rows, slice) else outs[-1].index_select(0, rows.to(poses.device))
                 x = torch.cat((feats[level], parent), dim=-1)
@@ -310,6 +305,28 @@ class NRDF(nn.Module):
             h = nn.functional.silu(pre)
             outs.append(nn.functional.silu(torch.baddbmm(b2[level], h, w2[level])))
         return torch.cat(outs).index_select(0, inverse.to(poses.device))
+
+    def _encoder_weights(self) -> Tuple[Tuple[torch.Tensor, ...], ...]:
+        """The encoder weights in depth order, split by level: ``(w1, b1, w2, b2, w1 of the
+        roots' features)``. Gathered anew while autograd records (training), else cached until
+        a weight changes (an optimizer's in-place step bumps its version): a projection's calls
+        then skip the gathers."""
+        params = (self.enc_w1, self.enc_b1, self.enc_w2, self.enc_b2)
+        recording = torch.is_grad_enabled() and any(w.requires_grad for w in params)
+        key = tuple((w.data_ptr(), w._version, w.dtype, w.device) for w in params)
+        cached = self.__dict__.get("_weight_cache")
+        if not recording and cached is not None and cached[0] == key:
+            return cached[1]
+        order, _, sizes, _ = self._level_plan
+        order = order.to(self.enc_w1.device)
+        w1 = self.enc_w1.index_select(0, order).split(sizes)
+        b1 = self.enc_b1.index_select(0, order).unsqueeze(1).split(sizes)
+        w2 = self.enc_w2.index_select(0, order).split(sizes)
+        b2 = self.enc_b2.index_select(0, order).unsqueeze(1).split(sizes)
+        weights = (w1, b1, w2, b2, w1[0][:, :10])  # 10 features per joint (pose_features)
+        if not recording:
+            self.__dict__["_weight_cache"] = (key, weights)
+        return weights
 
     def _input_maps(self, like: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(left (K, 4, 4), mean (K, 1, 10), scale (K, 1, 10))`` in depth order, in ``like``'s
@@ -356,7 +373,14 @@ class NRDF(nn.Module):
         # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
         # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the
         # Softplus into its flat tail within an epoch and the model predicted 0 everywhere.
-        out = nn.functional.softplus(self.decoder(codes.transpose(0, 1).flatten(-2)), beta=self.config.output_beta)
+        z = codes.transpose(0, 1).flatten(-2)
+        # the decoder's layers (Linear, SiLU, ..., Linear) called as functions: the same
+        # operations as self.decoder(z), without a module call's overhead for each of them
+        layers = self.decoder
+        for i in range(0, len(layers) - 1, 2):
+            z = nn.functional.silu(nn.functional.linear(z, layers[i].weight, layers[i].bias))
+        z = nn.functional.linear(z, layers[-1].weight, layers[-1].bias)
+        out = nn.functional.softplus(z, beta=self.config.output_beta)
         return self.config.output_scale * out.squeeze(-1)
 
     # ------------------------------------------------------------------ joints and files

@@ -201,3 +201,19 @@ def test_a_changed_reference_is_used_at_once():
     assert torch.allclose(model(x), _reference_field(model, x), rtol=1e-6, atol=1e-6)
     assert not torch.allclose(model(x), before)
     assert torch.allclose(model.double()(x.double()), _reference_field(model, x.double()), rtol=1e-9, atol=1e-9)
+
+
+def test_frozen_weights_are_cached_until_they_change():
+    # a projection freezes the weights: their depth-order copies are kept, and an in-place
+    # update (an optimizer's step) must still reach the next call
+    model = NRDF.from_pretrained("hand")
+    for p in model.parameters():
+        p.requires_grad_(False)
+    x = model.uncenter(identity(3, model.num_joints))
+    before = model(x)
+    with torch.no_grad():
+        model.enc_w1.mul_(1.5)
+        model.enc_b2.add_(0.1)
+    after = model(x)
+    assert not torch.allclose(after, before)
+    assert torch.allclose(after, _reference_field(model, x), rtol=1e-6, atol=1e-6)

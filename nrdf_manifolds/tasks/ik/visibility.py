@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Dict, Tuple
 
-import numpy as np
+if TYPE_CHECKING:  # imported by visibility_mask, not here: ``nrdf ik --help`` reads the names alone
+    import numpy as np
 
-if TYPE_CHECKING:  # not imported at run time: the setting names are read by ``nrdf ik --help`` without torch
     from ...data.skeleton import Skeleton
 
 __all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "visibility_mask"]
@@ -45,6 +45,8 @@ def visibility_mask(skeleton: Skeleton, setting: str) -> np.ndarray:
     Raises:
         ValueError: unknown setting for this skeleton's kind, or its joints are missing.
     """
+    import numpy as np
+
     kind = skeleton.kind
     known = SETTINGS.get(kind, ("all",))
     if setting not in known:
