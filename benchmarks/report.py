@@ -19,6 +19,8 @@ One script writes all of it:
   * ``prop2-cosine`` / ``prop2-convergence``: Prop. 2 against the exact gradient (``benchmarks/prop2_vs_exact.py``);
   * ``scale``: nearest neighbours for millions of poses, per FAISS index type (``benchmarks/scale.py``);
   * ``stream``: training streamed from a sharded set against the in-memory ``.npz`` (``benchmarks/stream.py``);
+  * ``throughput``: start-up, the first call, the network's cost per call and the projection against their
+    references in the same run (``benchmarks/throughput.py``);
   * ``paper-table1`` / ``paper-table2``: the paper's Tables 1 and 2 (``benchmarks/reference/paper_tables.json``)
     next to ours, with the ranks of the rows both have (``denoise.json``, ``generate.json``);
 * ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
@@ -339,6 +341,49 @@ def stream_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+#: What each target of ``benchmarks/throughput.py`` compares, for the table.
+THROUGHPUT_TARGETS = {
+    "help_vs_import_torch": "`nrdf --help` and every `nrdf CMD --help` (the slowest) / `import torch`",
+    "import_vs_torch_geoopt": "`import nrdf_manifolds`, `from nrdf_manifolds import NRDF, project` (the slower) / `import torch, geoopt`",
+    "first_vs_second_call": "first `project()` of a fresh interpreter / the second",
+    "batch1_vs_batch256": "one forward+backward at batch 1 / at batch 256",
+    "batch256_vs_roofline": "forward+backward at batch 256 / its FLOPs at the 1024 matmul's rate",
+    "projection_wall_vs_pose_steps": "`project()` on noisy body-test poses / its pose-steps at the bare rate",
+    "projection_p99_steps": "`project()`: 99th percentile of the steps (noisy body-test poses)",
+}
+
+
+def throughput_table(results: Path = RESULTS) -> str:
+    """Start-up, first call, per-call cost, roofline and the projection against its pose-steps
+    (``throughput.json``): each target of ``benchmarks/throughput.py`` with the ratio measured."""
+    data = json.loads((results / "throughput.json").read_text())
+    r, s = data["results"], data["settings"]
+    rows = ["| ratio (one run) | measured | target | |", "|---|---|---|---|"]
+    for key, c in r["checks"].items():
+        sign = ">=" if key == "batch256_vs_roofline" else "<="
+        rows.append(f"| {THROUGHPUT_TARGETS.get(key, key)} | {c['measured']:.3g} | {sign} {c['target']:g} | {_ok(c['met'])} |")
+    calls = {row["batch"]: row for row in r["per_call"]}
+    o, p, f = r["roofline"], r["projection"], r["first_call"]
+    torch_s = next(row["s"] for row in r["startup"] if row["command"] == "python -c 'import torch'")
+    help_s = next(row["s"] for row in r["startup"] if row["command"] == "nrdf --help")
+    rows += [
+        "",
+        f"{s['threads']} torch thread(s), the shipped body prior; each timing the fastest of interleaved rounds (medians in the JSON). "
+        f"`import torch` {torch_s:.2f} s, `nrdf --help` {help_s:.2f} s; first `project()` {f['first_s']:.2f} s, the second {f['second_s']:.2f} s. "
+        "Forward+backward: " + ", ".join(f"batch {b} {row['ms_per_call']:.2f} ms" for b, row in calls.items()) + "; "
+        f"batch 256 runs {o['poses_per_s']:,.0f} poses/s ({o['network_gflops']:.1f} GFLOP/s of {o['network_mflop_per_pose']:.2f} MFLOP per pose; "
+        f"a 1024 matmul {o['peak_matmul_gflops']:.1f} GFLOP/s). `project()` on {p['poses']} noisy body-test poses: {p['wall_s']:.3f} s for "
+        f"{p['pose_evaluations']} pose evaluations in {p['iterations']} iterations (their time at the bare rate: {p['pose_steps_at_bare_rate_s']:.3f} s); "
+        f"source joint error {p['source_error_cm_noisy']:.2f} cm noisy, {p['source_error_cm_projected']:.2f} cm projected; steps on "
+        f"{p['tail_poses']:,} poses: median {p['steps_median']:g}, p90 {p['steps_p90']:g}, p99 {p['steps_p99']:.1f}, max {p['steps_max']:g}.",
+    ]
+    bound = [row for row in r["bound"] if row["method"] == "RDFGrad, the defaults"]
+    if bound:
+        rows += ["", "With every pose moving (" + f"{s['steps']} steps" + "), `project()` with the defaults runs at " + ", ".join(
+            f"{row['ratio']:.2f} (batch {row['batch']})" for row in bound) + " of a bare forward+backward pass of the prior on the same batch."]
+    return "\n".join(rows)
+
+
 def labelling_table(results: Path = RESULTS) -> str:
     """The training-set builder's labelling rate (``labelling.json``) per database size, index
     preset and process count, and the hours 10M samples would take at that rate."""
@@ -441,7 +486,7 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "recipe-variants": recipe_variants_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
-    "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
+    "stream": stream_table, "throughput": throughput_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
