@@ -81,11 +81,12 @@ def portable(value: Any) -> Any:
 def write(out: Path, text: str, settings: Mapping[str, Any], results: Any) -> None:
     """A benchmark's table ``text`` to ``out`` (``.md``) and its JSON beside it (``.json``: the
     :func:`run_record`, the :func:`portable` ``settings`` and the ``results``), each written atomically."""
+    record = run_record()  # before writing: the table itself would make the tree look dirty
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         tmp.write_text(text + "\n")
     with atomic_path(out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(json_safe({"run": run_record(), "settings": portable(settings), "results": results}), allow_nan=False, indent=1))
+        tmp.write_text(json.dumps(json_safe({"run": record, "settings": portable(settings), "results": results}), allow_nan=False, indent=1))
 
 
 def _pins() -> Dict[str, str]:
