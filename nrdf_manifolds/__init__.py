@@ -5,7 +5,8 @@ Layers, each importing only from the ones before it (``tests/test_layers.py`` ho
 -> ``data`` (BVH, AMASS, skeletons, pose sets) -> ``viz`` (figures) -> ``labels`` (Alg. 1 sampling,
 nearest neighbours, training sets) -> ``model`` (the network, checkpoints, training) -> ``optim``
 (RDFGrad, the projection driver) -> ``baselines`` -> ``tasks`` (denoising, generation, IK,
-metrics) -> ``cli``. Beneath them all: ``errors``, ``checks`` and ``files``.
+metrics) -> ``cli``. Beneath them all: ``errors``, ``checks``, ``files`` and ``_lazy`` (each package's
+public names are imported on first use, so that ``import nrdf_manifolds`` and ``nrdf --help`` cost no torch).
 """
 
 from ._version import __version__
