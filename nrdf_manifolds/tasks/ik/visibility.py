@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import TYPE_CHECKING, Dict, Tuple
 
-import numpy as np
+if TYPE_CHECKING:  # imported by visibility_mask, not here: ``nrdf ik --help`` reads the names alone
+    import numpy as np
 
-from ...data.skeleton import Skeleton
+    from ...data.skeleton import Skeleton
 
 __all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "visibility_mask"]
 
@@ -47,6 +48,8 @@ def visibility_mask(skeleton: Skeleton, setting: str) -> np.ndarray:
     Raises:
         ValueError: unknown setting for this skeleton's kind, or its joints are missing.
     """
+    import numpy as np
+
     kind = skeleton.kind
     known = SETTINGS.get(kind, ("all",))
     if setting not in known:
