@@ -20,7 +20,7 @@ from ...errors import PoseError
 from ...math.quaternion import identity
 from ..generation import initial_poses
 
-__all__ = ["IKProblem", "full_quaternions", "joint_index", "skeleton_scale", "validate_observations"]
+__all__ = ["IKProblem", "full_quaternions", "joint_error", "joint_index", "skeleton_scale", "validate_observations"]
 
 
 def joint_index(skeleton: Skeleton, names: Sequence[str]) -> List[int]:
@@ -50,6 +50,20 @@ def skeleton_scale(skeleton: Skeleton) -> float:
         rest = skeleton.forward_kinematics(identity(len(skeleton), dtype=torch.float64))
     root = skeleton.roots[0]
     return float(torch.linalg.vector_norm(rest - rest[root], dim=-1).mean())
+
+
+def joint_error(x: torch.Tensor, target: torch.Tensor, scale: float, weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+    r"""``(B,)`` the smoothed, normalised Eq. 17 of ``(B, V, 3)`` positions ``x`` against ``target``:
+    :math:`\frac{1}{s \sum_j w_j}\sum_j w_j \sqrt{\lVert x_j - o_j\rVert^2 + \epsilon^2}`,
+    :math:`\epsilon = 10^{-3} s` (differentiable at zero), ``s`` the skeleton's size
+    (:func:`skeleton_scale`); ``weights (B, V)`` default all ones (then the plain mean). The data
+    term of IK and of :class:`~nrdf_manifolds.tasks.fit.terms.Joints3D`."""
+    eps = 1e-3 * scale
+    dist = torch.linalg.vector_norm(x - target, dim=-1)  # (B, V)
+    err = torch.sqrt(dist * dist + eps * eps)
+    if weights is None:
+        return err.mean(-1) / scale
+    return (weights * err).sum(-1) / weights.sum(-1).clamp_min(1e-12) / scale
 
 
 def _visible_flags(visible: Any, J: int) -> np.ndarray:
@@ -169,5 +183,4 @@ class IKProblem:
     def data_term(self, visible_positions: torch.Tensor) -> torch.Tensor:
         r"""``(B,)`` smoothed Eq. 17 of ``(B, V, 3)`` visible-joint positions ``x``:
         :math:`\frac{1}{V s}\sum_j \sqrt{\lVert x_j - o_j\rVert^2 + \epsilon^2}`."""
-        dist = torch.linalg.vector_norm(visible_positions - self.target, dim=-1)  # (B, V)
-        return torch.sqrt(dist * dist + self.eps * self.eps).mean(-1) / self.scale
+        return joint_error(visible_positions, self.target, self.scale)

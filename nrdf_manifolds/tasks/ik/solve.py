@@ -9,9 +9,8 @@ every hypothesis has reached its stop or ``max_iters`` is spent.
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -27,7 +26,7 @@ from .alignment import align_root
 from .problem import IKProblem, joint_index, skeleton_scale, validate_observations
 from .result import IKResult
 from .state import IKState
-from .strategies import PriorSpec, PriorStrategy, frozen_parameters, resolve_prior
+from .strategies import PriorSpec, PriorStrategy, frozen, resolve_prior
 
 __all__ = ["solve_ik", "solve_ik_batch"]
 
@@ -150,7 +149,7 @@ def solve_ik_batch(
         max_iters=max_iters, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
         stage1_steps=stage1_steps, root_rotation=root_rotation, unit_cm=unit_cm, generator=generator,
     )
-    with _frozen(model, strategy.wrapped()):
+    with frozen(model, strategy.wrapped()):
         start_time = time.perf_counter()
         solution = _solve(problem, strategy, progress)
     P = problem.B // problem.hypotheses
@@ -198,20 +197,6 @@ def _root_rotation(root_rotation: Any) -> Optional[torch.Tensor]:
     if out.shape != (4,) or not bool(torch.isfinite(out).all()) or float(out.norm()) < 1e-6:
         raise PoseError(f"root_rotation should be one quaternion (4,) (w, x, y, z), got {tuple(out.shape)}")
     return out
-
-
-@contextmanager
-def _frozen(*objects: Any) -> Iterator[None]:
-    """Freeze the trainable parameters of the given modules for a solve (the gradients a solve
-    needs are of the poses only), restoring them afterwards."""
-    params = frozen_parameters(*objects)
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
 
 
 # ---------------------------------------------------------------------------------- stages

@@ -20,8 +20,9 @@ of solves.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from typing import Any, List, Optional, Tuple, Union
+from typing import Any, Iterator, List, Optional, Tuple, Union
 
 import geoopt
 import torch
@@ -38,7 +39,7 @@ from ...optim.settings import ProjectionSettings, resolve_settings
 from .problem import IKProblem
 from .state import IKState
 
-__all__ = ["CostPrior", "LatentPrior", "NoPrior", "PriorSpec", "PriorStrategy", "RDFGradPrior", "resolve_prior"]
+__all__ = ["CostPrior", "LatentPrior", "NoPrior", "PriorSpec", "PriorStrategy", "RDFGradPrior", "frozen", "resolve_prior"]
 
 
 class PriorStrategy:
@@ -396,3 +397,17 @@ def frozen_parameters(*objects: Any) -> List[torch.nn.Parameter]:
         if isinstance(obj, nn.Module):
             out += [p for p in obj.parameters() if p.requires_grad]
     return out
+
+
+@contextmanager
+def frozen(*objects: Any) -> Iterator[None]:
+    """Freeze the trainable parameters of the given modules for a solve (the gradients a solve
+    needs are of the poses only), restoring them afterwards."""
+    params = frozen_parameters(*objects)
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
