@@ -17,7 +17,7 @@ import torch  # noqa: E402
 from .data.skeleton import Skeleton  # noqa: E402
 from .files import atomic_path  # noqa: E402
 
-__all__ = ["draw_poses", "save_figure"]
+__all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "save_figure"]
 
 
 def save_figure(fig: "plt.Figure", path: Union[str, os.PathLike], dpi: int = 110) -> Path:
@@ -85,5 +85,96 @@ def draw_poses(
         ax.set_zticks([])
         if titles is not None:
             ax.set_title(titles[i], fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _nearest_drawn_parents(parents: Sequence[int], rows: Sequence[int]) -> list:
+    """For each of ``rows`` (skeleton joints), the position in ``rows`` of its nearest ancestor
+    among them (-1 if none): the bones to draw between a subset of a skeleton's joints."""
+    where = {int(r): i for i, r in enumerate(rows)}
+    out = []
+    for r in rows:
+        p = parents[int(r)]
+        while p >= 0 and p not in where:
+            p = parents[p]
+        out.append(where.get(p, -1))
+    return out
+
+
+def draw_keypoint_fit(
+    keypoints: Union[np.ndarray, torch.Tensor],
+    reprojected: Union[np.ndarray, torch.Tensor],
+    confidence: Union[np.ndarray, torch.Tensor],
+    parents: Sequence[int],
+    rows: Sequence[int],
+    *,
+    frames: Sequence[int],
+    image_size: Optional[Sequence[float]] = None,
+    titles: Optional[Sequence[str]] = None,
+) -> "plt.Figure":
+    """Observed 2-D keypoints (dots; hollow where the confidence is 0) against the reprojected
+    fit (a stick figure), one panel per frame of ``frames``.
+
+    Args:
+        keypoints, reprojected: ``(T, V, 2)`` pixels ``(u, v)`` (rows grow downwards, as in an image).
+        confidence: ``(T, V)``; parents: the skeleton's parent list; rows: the ``V`` skeleton
+            joints observed (bones join each to its nearest observed ancestor).
+        image_size: ``(width, height)`` pixels to frame the panels; default the points' extent.
+    """
+    kp, rp, conf = (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (keypoints, reprojected, confidence))
+    bones = _nearest_drawn_parents(parents, rows)
+    columns = max(1, min(4, len(frames)))
+    nrows = math.ceil(len(frames) / columns)
+    fig, axes = plt.subplots(nrows, columns, figsize=(3.6 * columns, 3.4 * nrows), squeeze=False)
+    for i, t in enumerate(frames):
+        ax = axes[i // columns][i % columns]
+        seen = conf[t] > 0
+        pts = np.concatenate([rp[t], kp[t][seen & np.isfinite(kp[t]).all(-1)]])
+        for v, p in enumerate(bones):
+            if p >= 0:
+                ax.plot(*zip(rp[t][p], rp[t][v]), color="C0", linewidth=1.6)
+        ax.scatter(*kp[t][seen].T, s=14, color="C3", zorder=3, label="keypoints")
+        ax.scatter(*rp[t][~seen].T, s=14, facecolors="none", edgecolors="0.5", zorder=3, label="missing")
+        lo, hi = pts.min(0), pts.max(0)
+        pad = 0.1 * float((hi - lo).max() or 1.0)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(hi[1] + pad, lo[1] - pad)  # image rows grow downwards
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        ax.set_title(titles[i] if titles else f"frame {t}", fontsize=9)
+    for j in range(len(frames), nrows * columns):
+        axes[j // columns][j % columns].axis("off")
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def draw_trajectories(
+    series: Sequence[Union[np.ndarray, torch.Tensor]],
+    labels: Sequence[str],
+    *,
+    unit: str,
+    fps: float,
+    title: str = "",
+) -> "plt.Figure":
+    """One joint's coordinates over time, for several versions of a clip (e.g. truth, per-frame
+    denoised, temporally denoised): three stacked panels (x, y, z), time in seconds.
+
+    Args:
+        series: each ``(T, 3)`` positions in ``unit``; labels: one per series.
+    """
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for s, label in zip(series, labels):
+        arr = s.detach().cpu().numpy() if isinstance(s, torch.Tensor) else np.asarray(s)
+        time = np.arange(arr.shape[0]) / fps
+        for a in range(3):
+            axes[a].plot(time, arr[:, a], linewidth=1.2, label=label)
+    for a, axis in enumerate("xyz"):
+        axes[a].set_ylabel(f"{axis} ({unit})")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8, loc="best")
+    if title:
+        axes[0].set_title(title, fontsize=10)
     fig.tight_layout()
     return fig

@@ -15,7 +15,7 @@ from typing import List, Optional
 from .._version import __version__
 from ..errors import NRDFError
 from . import denoise, generate, make_training_set, prepare, show, train
-from . import demo, ik
+from . import demo, fit, ik
 
 COMMANDS = {
     "prepare": prepare,
@@ -25,6 +25,7 @@ COMMANDS = {
     "denoise": denoise,
     "generate": generate,
     "ik": ik,
+    "fit": fit,
     "demo": demo,
 }
 

@@ -235,3 +235,33 @@ def mpjpe(pred: torch.Tensor, target: torch.Tensor, joints: Union[None, Sequence
         if len(set(int(j) for j in idx)) != len(idx):
             raise ValueError(f"joints has duplicates: {idx}")
     return err[..., [int(j) for j in idx]].mean(-1)
+
+
+def procrustes_aligned(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    r"""``pred (..., J, 3)`` moved onto ``target (..., J, 3)`` by the similarity transform
+    (rotation, uniform scale, translation) minimising :math:`\sum_j \lVert s R p_j + t - x_j\rVert^2`
+    (Umeyama's closed form; proper rotations). The alignment of PA-MPJPE."""
+    mp, mt = pred.mean(-2, keepdim=True), target.mean(-2, keepdim=True)
+    p, x = pred - mp, target - mt
+    cov = p.transpose(-1, -2) @ x  # sum_j p_j x_j^T
+    U, S, Vh = torch.linalg.svd(cov)
+    d = torch.sign(torch.linalg.det(Vh.transpose(-1, -2) @ U.transpose(-1, -2)))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    D = torch.ones_like(S)
+    D[..., -1] = d
+    R = Vh.transpose(-1, -2) @ torch.diag_embed(D) @ U.transpose(-1, -2)
+    var = (p * p).sum((-1, -2))
+    scale = (S * D).sum(-1) / var.clamp_min(1e-12)
+    return scale[..., None, None] * (p @ R.transpose(-1, -2)) + mt
+
+
+def pa_mpjpe(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``(...)`` MPJPE after :func:`procrustes_aligned` (PA-MPJPE), in the positions' unit."""
+    return mpjpe(procrustes_aligned(pred, target), target)
+
+
+def pck(pred: torch.Tensor, target: torch.Tensor, threshold: float) -> torch.Tensor:
+    """``(...)`` share of joints within ``threshold`` (the positions' unit) of the target after
+    :func:`procrustes_aligned` (PCK, as reported with PA-MPJPE)."""
+    err = torch.linalg.vector_norm(procrustes_aligned(pred, target) - target, dim=-1)
+    return (err <= threshold).to(pred.dtype).mean(-1)
