@@ -34,6 +34,10 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
     p.add_argument("--batch", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    p.add_argument("--temporal", type=float, default=None,
+                   help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
+                        "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "
+                        "frame projected on its own, as for a pose set)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -49,12 +53,18 @@ def run(args: argparse.Namespace) -> int:
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
+    if args.temporal is not None:
+        check_finite("--temporal", args.temporal, 0)
     result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch,
-                     progress=not args.quiet, **options)
+                     temporal=args.temporal, progress=not args.quiet, **options)
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()
+    how = f"{args.method} ({describe_settings(result.settings)})"
+    if result.temporal > 0:
+        how = f"the temporal term (weight {result.temporal:g}, {int(s.max())} iterations) and RDFGrad"
     print(
-        f"denoised {a.shape[0]} poses with {args.method} ({describe_settings(result.settings)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
-        f"(max {float(a.max()):.4f}), steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
+        f"denoised {a.shape[0]} poses with {how}: median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
+        f"(max {float(a.max()):.4f})"
+        + ("" if result.temporal > 0 else f", steps mean {float(s.mean()):.1f} max {int(s.max())}") + f"; wrote {args.out}"
     )
     return 0

@@ -410,24 +410,51 @@ class Skeleton:
                 f"{tuple(off.shape)}, root_positions/root_rotations {[tuple(s) for s in shapes[2:]]}"
             ) from exc
 
-        # Lists then stack: in-place writes into one tensor would break autograd.
-        rot: List[torch.Tensor] = []
-        pos: List[torch.Tensor] = []
-        for j, p in enumerate(self.parents):
-            q = quats[..., j, :]
-            if p < 0:
-                g = q if root_rotations is None else qmul(root_rotations, q)
-                x = off[..., j, :] if root_positions is None else root_positions
-                g, x = g.expand(*batch, 4), x.expand(*batch, 3)
-            else:
-                g = qmul(rot[p], q)
-                x = pos[p] + qrotate(rot[p], off[..., j, :].expand(*batch, 3))
-            rot.append(g)
-            pos.append(x)
-        positions = torch.stack(pos, dim=-2)
+        # One level of the tree at a time (every joint of a level at once: a chain's depth in
+        # small ops, not its joint count); tensors per level then one gather back to joint
+        # order, as in-place writes into one tensor would break autograd.
+        levels = self._levels()
+        root = levels[0][0][0]
+        q0 = quats[..., root, :]
+        g = q0 if root_rotations is None else qmul(root_rotations, q0)
+        x = off[..., root, :] if root_positions is None else root_positions
+        g_level, x_level = g.expand(*batch, 4)[..., None, :], x.expand(*batch, 3)[..., None, :]
+        rot_levels, pos_levels = [g_level], [x_level]
+        for joints, parents_in_level in levels[1:]:
+            gp, xp = g_level[..., parents_in_level, :], x_level[..., parents_in_level, :]
+            g_level = qmul(gp, quats[..., joints, :])
+            x_level = xp + qrotate(gp, off[..., joints, :].expand(*batch, len(joints), 3))
+            rot_levels.append(g_level)
+            pos_levels.append(x_level)
+        back = self._level_order()
+        positions = torch.cat(pos_levels, dim=-2)[..., back, :]
         if return_rotations:
-            return positions, torch.stack(rot, dim=-2)
+            return positions, torch.cat(rot_levels, dim=-2)[..., back, :]
         return positions
+
+    def _levels(self) -> List[Tuple[List[int], List[int]]]:
+        """The tree by depth: per level its joints and each one's parent's position in the level
+        above (cached; a skeleton is immutable)."""
+        cached = self.__dict__.get("_levels_cache")
+        if cached is None:
+            depth = [0] * len(self.parents)
+            for j, p in enumerate(self.parents):
+                depth[j] = 0 if p < 0 else depth[p] + 1
+            cached = []
+            for d in range(max(depth) + 1 if depth else 0):
+                joints = [j for j in range(len(self.parents)) if depth[j] == d]
+                above = cached[-1][0] if cached else []
+                cached.append((joints, [above.index(self.parents[j]) for j in joints] if d else []))
+            object.__setattr__(self, "_levels_cache", cached)
+        return cached
+
+    def _level_order(self) -> List[int]:
+        """Position of each joint in the levels concatenated (the gather back to joint order)."""
+        order = [j for joints, _ in self._levels() for j in joints]
+        where = [0] * len(order)
+        for k, j in enumerate(order):
+            where[j] = k
+        return where
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> Dict[str, Any]:

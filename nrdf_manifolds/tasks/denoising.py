@@ -25,7 +25,7 @@ from ..checks import check_finite
 from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
-from ..errors import NRDFError, PoseError
+from ..errors import NRDFError, PoseError, SettingError
 from ..model.nrdf import NRDF, load_prior
 from ..optim.projection import project
 from ..optim.settings import ProjectionSettings
@@ -56,6 +56,9 @@ class Denoised:
             inputs), NaN once a pose has stopped; batches that stopped early are padded with NaN.
         method, settings: the projection method and the settings it ran with.
         joint_names: the prior's ``K`` joints, the order of :attr:`poses`.
+        temporal: the temporal term's weight (0: every pose projected on its own; a clip denoised
+            with the temporal term: :func:`~nrdf_manifolds.tasks.fit.denoise_motion`, ``steps`` its
+            iterations, ``history`` the prior's value before and after).
     """
 
     output: Union[Motion, PoseSet, torch.Tensor]
@@ -67,6 +70,7 @@ class Denoised:
     method: str
     settings: ProjectionSettings
     joint_names: Tuple[str, ...]
+    temporal: float = 0.0
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write :attr:`output` atomically: a clip as ``.bvh`` (a copy of the input file with the
@@ -136,6 +140,7 @@ def denoise(
     momentum: Optional[float] = None,
     keep_best: bool = True,
     batch_size: int = 1024,
+    temporal: Optional[float] = None,
     progress: bool = False,
 ) -> Denoised:
     """Project every pose of ``source`` onto ``prior``'s zero set.
@@ -153,7 +158,13 @@ def denoise(
             differs from the last iterate only where a fixed step overshot).
         batch_size: poses per projection call (bounds memory; the pymanopt methods, one problem
             per pose, use at most :data:`PYMANOPT_BATCH`).
-        progress: a progress bar counting poses.
+        temporal: weight of the temporal term for a clip (BVH or AMASS with a body model): the
+            clip's frames are denoised together (:func:`~nrdf_manifolds.tasks.fit.denoise_motion`)
+            so that the result does not jitter; ``None`` (default): the measured-best weight
+            (:data:`~nrdf_manifolds.tasks.fit.DEFAULT_FIT`) for such clips, 0 for a pose set, a
+            tensor or a clip without joint positions, and 0 when ``method`` or a projection option
+            is given (they configure per-pose projection); 0: every pose projected on its own.
+        progress: a progress bar counting poses (iterations with the temporal term).
 
     Returns:
         :class:`Denoised`; an input without poses raises :class:`~nrdf_manifolds.errors.NRDFError`.
@@ -165,10 +176,19 @@ def denoise(
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
         raise NRDFError(f"{what}: no poses to denoise")
-    size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     options = dict(settings=settings, lr=lr, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol,
                    stop_on_zero=stop_on_zero, max_steps=max_steps, momentum=momentum)
     options = {k: v for k, v in options.items() if v is not None}
+    per_pose = method != "rdfgrad" or bool(options)  # projection options given: the user asks for per-pose projection
+    weight = _temporal_weight(0.0 if temporal is None and per_pose else temporal, data, model, what)
+    if weight > 0:
+        if method != "rdfgrad" or options:
+            raise SettingError(
+                f"temporal={weight:g} denoises the clip as a whole with RDFGrad; method and the projection options "
+                f"({', '.join(sorted(options)) or method}) apply to per-pose projection: pass temporal=0 with them"
+            )
+        return _denoise_temporal(data, model, poses, weight, progress)
+    size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
     used = None
     with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=not progress, leave=False) as bar:
@@ -192,6 +212,35 @@ def denoise(
         output = projected
     return Denoised(output, projected, torch.cat(before), torch.cat(after), torch.cat(steps), _stack_histories(history), method, used,
                     tuple(model.joint_names))
+
+
+def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> float:
+    """The temporal weight to use: ``temporal``, or the default for a clip with joint positions (else 0)."""
+    from .fit import DEFAULT_FIT
+    from .fit.motion import has_positions
+
+    clip = isinstance(data, Motion) and has_positions(data, model)
+    if temporal is None:
+        return float(DEFAULT_FIT.temporal_weight) if clip else 0.0
+    weight = check_finite("temporal", temporal, 0)
+    if weight > 0 and not clip:
+        kind = "a clip without joint positions (an AMASS clip needs a body model)" if isinstance(data, Motion) else "not a sequence (a pose set or a tensor of poses)"
+        raise SettingError(f"{what}: temporal={weight:g} needs a clip's joint positions, and this input is {kind}; pass temporal=0")
+    return weight
+
+
+def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, weight: float, progress: bool) -> Denoised:
+    """:func:`denoise` of a clip with the temporal term."""
+    from ..optim.settings import resolve_settings
+    from .fit.motion import denoise_motion
+
+    fit = denoise_motion(model, data, temporal_weight=weight, progress=progress)
+    with torch.no_grad():
+        before, after = model(poses), model(fit.poses)
+    output = data.with_rotations(fit.poses, list(model.joint_names))
+    steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
+    return Denoised(output, fit.poses, before.float(), after.float(), steps, torch.stack([before.float(), after.float()]), "rdfgrad",
+                    resolve_settings(None), tuple(model.joint_names), temporal=weight)
 
 
 def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:
