@@ -48,6 +48,7 @@ nav:
   - What differs from the paper: deviations.md
   - Data: data.md
   - Training: training.md
+  - Fitting: fitting.md
   - Benchmarks: benchmarks.md
   - Command line: cli.md
   - API reference:

@@ -438,10 +438,38 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
     return "\n".join(out)
 
 
+#: The paper's Table 4 rows and ours (``fit.json``'s keypoint table).
+TABLE4_ROWS = {"SMPLer-X": "initial prediction", "+ No prior": "no prior", "+ VPoser": "VAE (latent)", "+ Pose-NDF": "Pose-NDF-style",
+               "+ FM-Dis": "FM-Dis", "+ NRDF": "NRDF (hybrid)"}
+
+
+def fit_table(results: Path = RESULTS) -> str:
+    """The fitting benchmark's tables (``fit.json``: 2-D keypoints and motion denoising per set)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from fit import render as render_fit  # the benchmark owns its tables' layout
+
+    return render_fit(json.loads((results / "fit.json").read_text())["results"])
+
+
+def paper_table4(results: Path = RESULTS, set_name: str = "body-test") -> str:
+    """The paper's Table 4 next to ours (``fit.json``, ``set_name``'s keypoint table; PA-MPJPE in mm)."""
+    paper = json.loads(PAPER.read_text())["table4"]["rows"]
+    rows = {r["name"]: r["summary"] for r in json.loads((results / "fit.json").read_text())["results"]["keypoints"][set_name]}
+    ours = {}
+    for m, name in TABLE4_ROWS.items():
+        if name in rows:
+            ours[m] = {"_row": name, "pa_mpjpe_mm": 10 * rows[name]["pa_mpjpe_cm"]["mean"], "pck50": 100 * rows[name]["pck"]["mean"]}
+    out = _side_by_side(paper, ours, [("pa_mpjpe_mm", "pa_mpjpe_mm", "PA-MPJPE (mm)", False), ("pck50", "pck50", "PCK@50 mm (%)", True)])
+    out += ["", f"Ours: `fit.json`, {set_name}: held-out Bandai Namco motion through random cameras with synthetic detector noise and a "
+            "corrupted prediction (benchmarks/fit.py); the paper's: 3DPW with SMPLer-X predictions and real detections. Only the ranks compare."]
+    return "\n".join(out)
+
+
 SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "recipe-variants": recipe_variants_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
     "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
+    "fit": fit_table, "paper-table4": paper_table4,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
@@ -470,6 +498,7 @@ COMMANDS = {
     "fm_grad_loss": "python benchmarks/train_baselines.py --only fmgrad-body && python benchmarks/fm_grad_loss.py --out-dir benchmarks/results",
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
+    "fit": "python benchmarks/train_baselines.py && python benchmarks/train.py --only posendf-sampler fm-sampler && python benchmarks/fit.py --out benchmarks/results/fit.md",
     "mirror": "python benchmarks/mirror.py --out benchmarks/results/mirror.md",
     "recipe_variants": "python benchmarks/recipe_variants.py --out benchmarks/results/recipe_variants.md",
     "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",

@@ -53,7 +53,7 @@ def test_mkdocs_is_strict_and_uses_mkdocstrings():
     assert "mkdocstrings" in MKDOCS and "docs_dir: docs" in MKDOCS
 
 
-@pytest.mark.parametrize("page", ["usage.md", "data.md", "training.md"])
+@pytest.mark.parametrize("page", ["usage.md", "data.md", "training.md", "fitting.md"])
 def test_docs_python_snippets_run(page):
     blocks = re.findall(r"```python\n(.*?)```", (DOCS / page).read_text(), flags=re.S)
     assert blocks, page
