@@ -1,5 +1,6 @@
 """Downstream uses of a prior: pose denoising (paper Sec. 5.1), pose generation (Sec. 4.2 /
-5.2), inverse kinematics (Sec. 5.3), and the metrics they are measured with.
+5.2), inverse kinematics (Sec. 5.3), fitting to observations (2-D keypoints, 3-D joints, whole
+motions with a temporal term; Sec. 5.3, Table 4), and the metrics they are measured with.
 
 Tasks build on the model, the projection and the data layers (and may use the baselines as
 priors); nothing below them imports them.
@@ -7,6 +8,7 @@ priors); nothing below them imports them.
 
 from .denoising import Denoised, denoise
 from .generation import INITS, Generated, generate
+from .fit import FitResult, fit_motion
 from .ik import IKResult, solve_ik
 
-__all__ = ["Denoised", "INITS", "Generated", "IKResult", "denoise", "generate", "solve_ik"]
+__all__ = ["Denoised", "FitResult", "INITS", "Generated", "IKResult", "denoise", "fit_motion", "generate", "solve_ik"]

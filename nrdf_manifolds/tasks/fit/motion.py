@@ -31,15 +31,17 @@ def has_positions(motion: Motion, model: nn.Module) -> bool:
 
 
 def denoise_motion(model: nn.Module, motion: Motion, *, prior: Any = None, settings: Optional[FitSettings] = None,
-                   progress: bool = False, **overrides: Any) -> FitResult:
+                   temporal_weight: Optional[float] = None, prior_weight: Optional[float] = None, max_iters: Optional[int] = None,
+                   progress: bool = False) -> FitResult:
     """Denoise every frame of ``motion`` together: :func:`~.solve.fit_motion` of the clip's own
     rotations of the prior's joints (the observation and the start), root motion given, with the
-    temporal term (``temporal_weight`` of ``settings`` / ``overrides``) and the prior (default
-    ``model`` in the hybrid scheme).
+    temporal term (``temporal_weight``; ``None``: ``settings``', default :data:`~.solve.DEFAULT_FIT`)
+    and the prior (default ``model`` in the hybrid scheme; ``prior_weight`` its weight).
 
     Returns:
         :class:`~.result.FitResult` on ``model.skeleton``.
     """
     v = clip_variables(motion, model.skeleton, tuple(model.joint_names))
     return fit_motion(model, [Rotations.of(v.poses)], prior=prior, settings=settings, init_rotations=v.poses,
-                      root_rotations=v.root_rotations, root_positions=v.root_positions, progress=progress, **overrides)
+                      root_rotations=v.root_rotations, root_positions=v.root_positions, temporal_weight=temporal_weight, prior_weight=prior_weight, max_iters=max_iters,
+                      progress=progress)

@@ -35,7 +35,7 @@ from ..ik.strategies import CostPrior, LatentPrior, PriorSpec, PriorStrategy, RD
 from .result import FitResult
 from .terms import Joints3D, Keypoints2D, Rotations, Temporal, observation_array
 
-__all__ = ["FitSettings", "SCHEMES", "DEFAULT_FIT", "fit_motion"]
+__all__ = ["FitSettings", "SCHEMES", "DEFAULT_FIT", "fit_motion", "resolve_fit_settings"]
 
 #: How a prior enters a fit: ``"hybrid"`` (data steps alternating with RDFGrad steps onto the
 #: field's zero set; distance fields only) or ``"penalty"`` (``lambda * L_theta`` in the loss).
@@ -86,6 +86,16 @@ class FitSettings:
 DEFAULT_FIT = FitSettings()
 
 _PATIENCE = 10
+
+
+def resolve_fit_settings(settings: Optional[FitSettings] = None, **overrides: Any) -> FitSettings:
+    """``settings`` (default :data:`DEFAULT_FIT`) with the overrides that are not ``None``
+    (validated by :class:`FitSettings`)."""
+    base = settings if settings is not None else DEFAULT_FIT
+    if not isinstance(base, FitSettings):
+        raise SettingError(f"settings should be a FitSettings, got {type(base).__name__}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return replace(base, **given) if given else base
 
 
 @dataclass
@@ -195,8 +205,15 @@ def fit_motion(
     root_positions: Any = None,
     init_root_rotations: Any = None,
     init_root_positions: Any = None,
+    scheme: Optional[str] = None,
+    prior_weight: Optional[float] = None,
+    temporal_weight: Optional[float] = None,
+    velocity: Optional[float] = None,
+    acceleration: Optional[float] = None,
+    lr: Optional[float] = None,
+    max_iters: Optional[int] = None,
+    tol: Optional[float] = None,
     progress: bool = False,
-    **overrides: Any,
 ) -> FitResult:
     r"""Fit a clip's poses to observations with a prior (Eq. 16), all ``T`` frames at once.
 
@@ -210,8 +227,9 @@ def fit_motion(
         prior: as :func:`~nrdf_manifolds.solve_ik`'s: ``None``/``"nrdf"`` (``model``), ``"none"``,
             a cost prior (GMM, Pose-NDF-style, FM-Dis, GAN-S), a VAE (through its latent,
             initialised by encoding the start), or a strategy.
-        settings: :class:`FitSettings` (default :data:`DEFAULT_FIT`); ``**overrides`` replace
-            single fields (``temporal_weight=0``, ``scheme="penalty"``, ...).
+        settings: :class:`FitSettings` (default :data:`DEFAULT_FIT`).
+        scheme, prior_weight, temporal_weight, velocity, acceleration, lr, max_iters, tol: replace
+            that field of ``settings`` (``None``: keep it); see :class:`FitSettings`.
         init_rotations: ``(T, K, 4)`` starting poses (a prediction to refine; local, ``(w, x, y,
             z)``); default the model's reference rotations.
         root_rotations, root_positions: ``(T, 4)`` / ``(T, 3)`` known root rotation and position
@@ -226,7 +244,8 @@ def fit_motion(
         PoseError: bad observations, starts or roots (shapes, NaN, non-unit quaternions, frame
             counts that differ). SettingError: bad settings. TypeError: a prior that has no cost.
     """
-    settings = replace(settings or DEFAULT_FIT, **overrides) if overrides else (settings or DEFAULT_FIT)
+    settings = resolve_fit_settings(settings, scheme=scheme, prior_weight=prior_weight, temporal_weight=temporal_weight, velocity=velocity,
+                                    acceleration=acceleration, lr=lr, max_iters=max_iters, tol=tol)
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
         raise PoseError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
