@@ -35,7 +35,7 @@ from ..ik.strategies import CostPrior, LatentPrior, PriorSpec, PriorStrategy, RD
 from .result import FitResult
 from .terms import Joints3D, Keypoints2D, Rotations, Temporal, observation_array
 
-__all__ = ["FitSettings", "SCHEMES", "DEFAULT_FIT", "fit_motion", "resolve_fit_settings"]
+__all__ = ["FitSettings", "SCHEMES", "DEFAULT_FIT", "fit_motion"]
 
 #: How a prior enters a fit: ``"hybrid"`` (data steps alternating with RDFGrad steps onto the
 #: field's zero set; distance fields only) or ``"penalty"`` (``lambda * L_theta`` in the loss).
@@ -88,7 +88,7 @@ DEFAULT_FIT = FitSettings()
 _PATIENCE = 10
 
 
-def resolve_fit_settings(settings: Optional[FitSettings] = None, **overrides: Any) -> FitSettings:
+def _resolve_settings(settings: Optional[FitSettings] = None, **overrides: Any) -> FitSettings:
     """``settings`` (default :data:`DEFAULT_FIT`) with the overrides that are not ``None``
     (validated by :class:`FitSettings`)."""
     base = settings if settings is not None else DEFAULT_FIT
@@ -244,7 +244,7 @@ def fit_motion(
         PoseError: bad observations, starts or roots (shapes, NaN, non-unit quaternions, frame
             counts that differ). SettingError: bad settings. TypeError: a prior that has no cost.
     """
-    settings = resolve_fit_settings(settings, scheme=scheme, prior_weight=prior_weight, temporal_weight=temporal_weight, velocity=velocity,
+    settings = _resolve_settings(settings, scheme=scheme, prior_weight=prior_weight, temporal_weight=temporal_weight, velocity=velocity,
                                     acceleration=acceleration, lr=lr, max_iters=max_iters, tol=tol)
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
