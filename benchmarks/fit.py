@@ -248,7 +248,80 @@ def render(results: Dict[str, Any]) -> str:
             s = r["summary"]
             lines.append(f"| {r['name']} | {_cell(s['mpjpe_cm'])} | {_cell(s['accel_error_cm'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |")
         lines.append("")
+    if "long_clip" in results:
+        t = results["long_clip"]
+        lines += [f"A {t['frames']}-frame body-test clip with the defaults ({t['threads']} torch threads): keypoints fit "
+                  f"{t['keypoints_seconds']:.1f} s ({t['keypoints_iterations']} iterations), motion denoising {t['motion_seconds']:.1f} s.", ""]
     return "\n".join(lines).rstrip()
+
+
+def long_clip_timing(frames: int, threads: int) -> Dict[str, Any]:
+    """Wall time of both tasks on a ``frames``-frame body clip (held-out body-test clips end to end)
+    with the default settings and ``threads`` torch threads: the "a 1,000-frame clip in under a
+    minute" check."""
+    model = NRDF.from_pretrained("body")
+    parts: List[ClipVariables] = []
+    total = 0
+    for f in held_out_clips("body-test")[1]:
+        parts.append(clip_variables(load_bvh(f), model.skeleton, model.joint_names))
+        total += parts[-1].poses.shape[0]
+        if total >= frames:
+            break
+    cat = lambda name: torch.cat([getattr(v, name) for v in parts])[:frames]  # noqa: E731
+    seg = ClipVariables(cat("poses"), cat("root_rotations"), cat("root_positions"), cat("positions"), model.skeleton)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        out: Dict[str, Any] = {"frames": int(seg.poses.shape[0]), "threads": threads}
+        case = keypoint_case(model, seg, 0)
+        started = time.perf_counter()
+        kp = run_keypoints(model, seg, case, Row("NRDF (hybrid)", None, {}), {})
+        out["keypoints_seconds"] = time.perf_counter() - started
+        out["keypoints_iterations"] = kp["iterations"]
+        noisy = motion_case(seg, 0)
+        started = time.perf_counter()
+        run_motion(model, seg, noisy, Row("NRDF (hybrid)", None, {}), {})
+        out["motion_seconds"] = time.perf_counter() - started
+    finally:
+        torch.set_num_threads(previous)
+    return out
+
+
+def figures(out: Path, frames: int) -> List[str]:
+    """The three figures of docs/fitting.md, from the first body-test segment (seed 0): keypoints against
+    the reprojected NRDF fit, the fitted skeleton against the truth, one joint's trajectory denoised per frame
+    and with the temporal term."""
+    from nrdf_manifolds.viz import draw_keypoint_fit, draw_poses, draw_trajectories, save_figure
+
+    model = NRDF.from_pretrained("body")
+    seg = segments("body-test", model, 1, frames)[0]
+    sk = model.skeleton
+    case = keypoint_case(model, seg, 0)
+    term = Keypoints2D.of(case["camera"], range(len(sk)), case["keypoints"], case["confidence"])
+    fit = fit_motion(model, [term], init_rotations=case["init"], init_root_rotations=case["root_r"], init_root_positions=case["root_t"],
+                     temporal_weight=0.0)
+    T = seg.poses.shape[0]
+    shown = [0, T // 3, (2 * T) // 3, T - 1]
+    uv = term.camera.project(fit.positions.double())
+    names = []
+    save_figure(draw_keypoint_fit(case["keypoints"], uv, case["confidence"], sk.parents, range(len(sk)), frames=shown,
+                                  titles=[f"frame {t}" for t in shown]), out.with_name(out.stem + "-keypoints.png"))
+    init = sk.forward_kinematics(sk.fill_rotations(case["init"], model.joint_names), case["root_t"], case["root_r"])
+    both = torch.cat([init[shown], fit.positions[shown]])
+    truth = seg.positions[shown].float()
+    pa = [float(pa_mpjpe(x.double(), seg.positions[t].double())) for x, t in zip(both, shown + shown)]
+    titles = [f"prediction, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[:4])] + [f"NRDF fit, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[4:])]
+    save_figure(draw_poses(sk, both, titles=titles, overlay=torch.cat([truth, truth]), columns=4), out.with_name(out.stem + "-skeleton.png"))
+    noisy = motion_case(seg, 0)
+    per_frame = project(model, noisy).poses.float()
+    smooth = fit_motion(model, [Rotations.of(noisy)], init_rotations=noisy, root_rotations=seg.root_rotations, root_positions=seg.root_positions)
+    fk = lambda q: sk.forward_kinematics(sk.fill_rotations(q, model.joint_names), seg.root_positions, seg.root_rotations)  # noqa: E731
+    joint = sk.index("Hand_R")
+    series = [seg.positions[:, joint], fk(noisy)[:, joint], fk(per_frame)[:, joint], smooth.positions[:, joint]]
+    save_figure(draw_trajectories(series, ["clean", "noisy input", "per-frame projection", "temporal + NRDF"], unit="cm", fps=30.0,
+                                  title="Hand_R, body-test segment: rotation jitter 0.1 rad and dropouts"), out.with_name(out.stem + "-trajectory.png"))
+    names += [out.stem + s for s in ("-keypoints.png", "-skeleton.png", "-trajectory.png")]
+    return names
 
 
 # ----------------------------------------------------------------------------------------- main
@@ -283,6 +356,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"))
     parser.add_argument("--only", nargs="+", default=None, help="prior rows to run (default all)")
     parser.add_argument("--max-iters", type=int, default=None)
+    parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True, help="draw the docs' three figures beside OUT")
+    parser.add_argument("--long-clip", type=int, default=1000, help="frames of the whole-clip timing (0: skip)")
     parser.add_argument("--sweep", action="store_true", help="measure weights on body-val (how the defaults were chosen)")
     parser.add_argument("--out", type=Path, default=RESULTS / "fit.md")
     args = parser.parse_args(argv)
@@ -302,6 +377,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                 rows = [r for r in rows if r.name in args.only]
             for task in args.tasks:
                 results.setdefault(task, {})[setname] = _evaluate(task, setname, model, rows, args, settings, log)
+        if args.figures:
+            log("figures")
+            results["figures"] = figures(args.out, args.frames)
+        if args.long_clip:
+            log(f"timing a {args.long_clip}-frame clip")
+            results["long_clip"] = long_clip_timing(args.long_clip, threads=1)  # one thread: what 2 busy cores surely give
     results["notes"] = notes
     text = render(results) if not args.sweep else render_sweep(results)
     _provenance.write(args.out, text, vars(args), results)
