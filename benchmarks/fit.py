@@ -394,13 +394,16 @@ def sweep(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str, Any
     """The weights of the fit on body-val (the defaults' source)."""
     model = NRDF.from_pretrained("body")
     out: Dict[str, Any] = {"sweep": []}
-    grid = [("keypoints", {"scheme": s, "prior_weight": w}) for s, ws in (("hybrid", (0.25, 0.5, 1.0)), ("penalty", (0.1, 1.0, 10.0))) for w in ws]
-    grid += [("motion", {"scheme": "hybrid", "temporal_weight": t, "prior_weight": w}) for t in (0.0, 1.0, 10.0, 100.0) for w in (0.5, 1.0)]
+    grid = [("keypoints", {"scheme": "hybrid", "prior_weight": w}) for w in (0.5, 1.0)]
+    grid += [("keypoints", {"scheme": "penalty", "prior_weight": w}) for w in (0.03, 0.1, 0.3)]
+    grid += [("motion", {"scheme": "hybrid", "temporal_weight": 1.0, "prior_weight": w}) for w in (0.25, 0.5, 1.0)]
+    grid += [("motion", {"scheme": "hybrid", "temporal_weight": t, "prior_weight": 0.5}) for t in (0.3, 3.0)]
+    grid += [("motion", {"scheme": "penalty", "temporal_weight": 1.0, "prior_weight": 0.1})]
     for task, opts in grid:
         log(f"sweep {task} {opts}")
         row = Row("NRDF", None, opts)
         table = _evaluate(task, "body-val", model, [row], args, {} if args.max_iters is None else {"max_iters": args.max_iters}, log)
-        out["sweep"].append({"task": task, "options": opts, "summary": table[-1]["summary"]})
+        out["sweep"].append({"task": task, "options": opts, "summary": table[-1]["summary"], "baseline": table[0]})
     return out
 
 
