@@ -40,6 +40,7 @@ def noisy_clip(tmp_path_factory):
     return body, clean, path
 
 
+@pytest.mark.slow  # two denoisings of a 195-frame clip
 def test_the_temporal_term_is_the_default_for_a_clip_and_smooths_it(noisy_clip):
     body, clean, path = noisy_clip
     smooth = denoise(path, body)

@@ -53,6 +53,7 @@ def test_clip_variables_give_the_files_positions_back(body, clip):
     assert torch.allclose(back.abs(), motion.quaternions[:, motion.skeleton.index("Hips")].abs(), atol=1e-5)
 
 
+@pytest.mark.slow  # 400 iterations on two cameras (seconds)
 def test_clean_keypoints_recover_a_known_pose_without_a_prior(body, clip):
     T = 3
     truth = clip.positions[:T]
@@ -98,6 +99,7 @@ def train_poses(body):
     return body.select(PoseSet.from_asset("body-train"))[::20]
 
 
+@pytest.mark.slow  # trains a small GMM and VAE (seconds)
 def test_every_prior_kind_runs_or_is_refused(body, clip, train_poses):
     T = 4
     truth = clip.positions[:T]
