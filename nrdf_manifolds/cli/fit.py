@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
     seen = data.confidence > 0
     err = residuals[seen]
     print(
-        f"fit: {result.frames} frames, {len(data.joints)} keypoint joints ({int(seen.sum())} observed), prior {result.prior} "
-        f"({result.settings.scheme}), {result.iterations} iterations in {result.seconds:.1f} s: reprojection error median "
+        f"fit: {result.frames} frames, {len(data.joints)} keypoint joints ({int(seen.sum())} observed), prior {result.prior}"
+        f"{f' ({result.settings.scheme})' if result.prior == 'nrdf' else ''}, {result.iterations} iterations in {result.seconds:.1f} s: reprojection error median "
         f"{float(err.median()):.1f} px, p90 {float(err.quantile(0.9)):.1f} px; wrote {' and '.join(map(str, written))}"
     )
     return 0
