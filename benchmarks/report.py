@@ -451,6 +451,14 @@ def fit_table(results: Path = RESULTS) -> str:
     return render_fit(json.loads((results / "fit.json").read_text())["results"])
 
 
+def fit_sweep_table(results: Path = RESULTS) -> str:
+    """The fit's weights on body-val (``fit_sweep.json``), which chose :data:`~nrdf_manifolds.tasks.fit.DEFAULT_FIT`."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from fit import render_sweep
+
+    return render_sweep(json.loads((results / "fit_sweep.json").read_text())["results"])
+
+
 def paper_table4(results: Path = RESULTS, set_name: str = "body-test") -> str:
     """The paper's Table 4 next to ours (``fit.json``, ``set_name``'s keypoint table; PA-MPJPE in mm)."""
     paper = json.loads(PAPER.read_text())["table4"]["rows"]
@@ -469,7 +477,7 @@ SECTIONS: Dict[str, Callable[[], str]] = {
     "denoise": denoise_table, "priors": priors_table, "train": train_table, "field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "mirror": mirror_table, "recipe-variants": recipe_variants_table, "generate": generate_table, "ik": ik_table,
     "prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "scale": scale_table,
     "stream": stream_table, "labelling": labelling_table, "paper-table1": paper_table1, "paper-table2": paper_table2,
-    "fit": fit_table, "paper-table4": paper_table4,
+    "fit": fit_table, "fit-sweep": fit_sweep_table, "paper-table4": paper_table4,
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
@@ -498,6 +506,7 @@ COMMANDS = {
     "fm_grad_loss": "python benchmarks/train_baselines.py --only fmgrad-body && python benchmarks/fm_grad_loss.py --out-dir benchmarks/results",
     "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
     "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
+    "fit_sweep": "python benchmarks/fit.py --sweep --segments 6 --frames 60 --repeats 1 --out benchmarks/results/fit_sweep.md",
     "fit": "python benchmarks/train_baselines.py && python benchmarks/train.py --only posendf-sampler fm-sampler && python benchmarks/fit.py --out benchmarks/results/fit.md",
     "mirror": "python benchmarks/mirror.py --out benchmarks/results/mirror.md",
     "recipe_variants": "python benchmarks/recipe_variants.py --out benchmarks/results/recipe_variants.md",

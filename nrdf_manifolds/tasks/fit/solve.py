@@ -48,7 +48,7 @@ class FitSettings:
 
     Attributes:
         scheme: a :data:`SCHEMES` name for a distance-field prior (cost and latent priors are
-            always penalties).
+            always penalties); default ``"penalty"`` (measured best), the paper's is ``"hybrid"``.
         prior_weight: ``lambda``: RDFGrad's ``alpha`` per iteration (hybrid) or the penalty's
             weight; ``None``: the prior kind's own default (IK's: 1 for RDFGrad, 0.1 for a
             cost, 0.003 for a VAE's ``|z|^2``).
@@ -60,7 +60,7 @@ class FitSettings:
             iterations.
     """
 
-    scheme: str = "hybrid"
+    scheme: str = "penalty"
     prior_weight: Optional[float] = None
     temporal_weight: float = 1.0
     velocity: float = 0.0
@@ -82,7 +82,12 @@ class FitSettings:
         check_finite("tol", self.tol, 0)
 
 
-#: The measured-best fit settings (every layer reads them here).
+#: The measured-best fit settings (every layer reads them here): the ``penalty`` scheme (for NRDF
+#: ``0.1 f``, the cost strategy's weight) and a temporal weight of 1, measured on body-val clips by
+#: ``benchmarks/fit.py --sweep`` (``benchmarks/results/fit_sweep.json``; keypoints PA-MPJPE 6.72 cm
+#: against 6.88 for the paper's hybrid scheme at alpha 1, within the 95% intervals; motion denoising
+#: MPJPE 4.74 cm against 5.68 for the best hybrid, at an acceleration error of 1.50 cm/frame² against
+#: 13.3 for per-frame projection). The paper's hybrid scheme stays available as ``scheme="hybrid"``.
 DEFAULT_FIT = FitSettings()
 
 _PATIENCE = 10
