@@ -48,6 +48,7 @@ nav:
   - What differs from the paper: deviations.md
   - Data: data.md
   - Training: training.md
+  - Fitting: fitting.md
   - Benchmarks: benchmarks.md
   - The paper's released prior: official-prior.md
   - Command line: cli.md

@@ -23,7 +23,7 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
     from .model import NRDF, load_prior
     from .optim import ProjectionSettings, RDFGrad, project
 
-    from .tasks import denoise, generate, solve_ik
+    from .tasks import denoise, fit_motion, generate, solve_ik
 
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "load_bvh",
     "project",
     "denoise",
+    "fit_motion",
     "load_prior",
     "generate",
     "solve_ik",

@@ -115,7 +115,7 @@ def check_suffix(path: Union[None, str, os.PathLike], suffixes: Sequence[str], w
 
 #: Commands whose ``--out`` file :func:`output_locked` locks (``train`` and ``make-training-set``
 #: lock in the library), and those whose ``--out`` is a folder it locks.
-LOCKED = ("prepare", "show", "denoise", "generate", "ik")
+LOCKED = ("prepare", "show", "denoise", "generate", "ik", "fit")
 LOCKED_FOLDERS = ("demo",)
 
 
