@@ -30,11 +30,24 @@ from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS
 
 PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
 
-#: The distance-field options of both recipes (see RECIPES).
-GRADIENT_ARGS = ["--output-beta", "1000", "--gradient-fraction", "0.25", "--gradient-min-distance", "0.3"]
+def spelled_out(recipe: str) -> List[str]:
+    """The ``nrdf train`` options that spell out its defaults for a set taking ``recipe``
+    (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name), for the benchmarks that vary them;
+    this script passes none of them: ``nrdf train`` chooses them from the data."""
+    from nrdf_manifolds.model.recipes import SMALL_SET
+    from nrdf_manifolds.model.training import TrainSettings
 
-#: name: train and val pose sets, training / validation / fine-tuning / in-distribution check
-#: sample counts, and the ``nrdf train`` arguments.
+    s = TrainSettings(**(SMALL_SET if recipe == "small-set" else {}))
+    return ["--epochs", str(s.epochs), "--finetune-epochs", str(s.finetune_epochs), "--finetune-mix", f"{s.finetune_mix:g}",
+            "--batch-size", str(s.batch_size), "--label", s.label, "--output-beta", f"{s.output_beta:g}",
+            "--gradient-fraction", f"{s.gradient_fraction:g}", "--gradient-min-distance", f"{s.gradient_min_distance:g}",
+            "--gradient-weight", f"{s.gradient_weight:g}"]
+
+
+#: name: train and val pose sets, sample counts (training; validation, when not ``nrdf
+#: make-training-set``'s default for that many; the in-distribution check), the recipe ``nrdf
+#: train`` chooses for the set and, spelled out, the options it amounts to (``train_args``, for
+#: the benchmarks), and ``extra_args`` given to ``nrdf train`` (none for the shipped priors).
 RECIPES: Dict[str, Dict[str, object]] = {
     # "test": poses from other recordings, reported in the card, never used for training or selection
     # Body: 100k samples, not 500k. Measured with whole motion contents held out of body-train
@@ -51,41 +64,43 @@ RECIPES: Dict[str, Dict[str, object]] = {
     # Lighter body weights carry distances better to unseen motion (benchmarks/recipe_variants.py:
     # held-out contents 0.106 at 0 against 0.128 at 0.03) but leave about half of body-test's real
     # poses above 0.05 rad, where 0.03 leaves 30% (median 0).
+    # These are nrdf train's defaults (nrdf_manifolds/model/recipes.py; tests/test_defaults.py
+    # holds them to what the shipped checkpoints record), and make-training-set's defaults make
+    # the second-stage set (as many N(0, I) samples, at most 100k) and the validation set beside
+    # the training set.
     "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
-             "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--finetune-mix", "0.25", "--batch-size", "512", "--label", "l2",
-                            *GRADIENT_ARGS, "--gradient-weight", "0.03"]},
+             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "large-set", "train_args": spelled_out("large-set"), "extra_args": []},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
-             "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2", *GRADIENT_ARGS,
-                            "--gradient-weight", "0.1"]},
+             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "small-set", "train_args": spelled_out("small-set"), "extra_args": []},
 }
 
 
 def commands(name: str, work: Path) -> List[List[str]]:
+    from nrdf_manifolds.labels.companions import finetune_samples, val_samples
+
     r = RECIPES[name]
-    train_set, val_set = work / f"{name}-train.npz", work / f"{name}-val.npz"
-    finetune_set = work / f"{name}-gauss.npz"
+    train_set = work / f"{name}-train.npz"
+    sizes = [] if r["val_samples"] == val_samples(int(r["samples"])) else ["--val-samples", str(r["val_samples"])]  # type: ignore[arg-type]
+    if r["finetune_samples"] != finetune_samples(int(r["samples"])):  # type: ignore[arg-type]
+        sizes += ["--finetune-samples", str(r["finetune_samples"])]
+    card = ["--samples-only", "--quiet", "--overwrite"]
     return [
-        ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--quiet", "--overwrite"],
-        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
-         "--out", str(val_set), "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
-        ["make-training-set", str(r["train"]), "--out", str(finetune_set), "--samples", str(r["finetune_samples"]),
-         "--sampler", "gaussian", "--quiet", "--overwrite"],
+        # The training set, its second stage and its validation set (around r["val"], labelled against both sets).
+        ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--val-poses", str(r["val"]),
+         *sizes, "--quiet", "--overwrite"],
         # Trained in the work folder (resumable there) and copied into the package when done, so
         # a failed run never leaves a half-replaced shipped prior.
-        ["train", str(train_set), "--val", str(val_set), "--finetune", str(finetune_set), "--out", str(work / f"{name}-model"),
-         *r["train_args"]],  # type: ignore[list-item]
+        ["train", str(train_set), "--out", str(work / f"{name}-model"), *r.get("extra_args", [])],  # type: ignore[list-item]
         # The validation samples again, labelled against the training poses alone (the card's second table).
         ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
-         "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
+         "--samples", str(r["val_samples"]), "--seed", "1", *card],
         # Noise around the test poses, labelled against all the data (the card's generalisation check).
         *([["make-training-set", str(r["test"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
             "--label-set", str(r["test"]), "--out", str(work / f"{name}-test.npz"), "--samples", str(r["val_samples"]),
-            "--seed", "3", "--quiet", "--overwrite"]] if r.get("test") else []),
+            "--seed", "3", *card]] if r.get("test") else []),
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
-         "--seed", "2", "--quiet", "--overwrite"],
+         "--seed", "2", *card],
     ]
 
 

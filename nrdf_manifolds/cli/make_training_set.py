@@ -7,6 +7,7 @@ import math
 import time
 from pathlib import Path
 
+from ..errors import NRDFError
 from ..labels.sampling import METHODS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
@@ -52,6 +53,17 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed of the samples (chunk c draws from seed and c)")
     p.add_argument("--chunk", type=int, default=8192, help="samples per resumable chunk")
     p.add_argument("--sharded", action="store_true", help="write the sharded layout (a folder, one shard per --chunk) whatever --out's name")
+    p.add_argument("--val-poses", default=None,
+                   help="held-out poses (.npz or a shipped set's name) for the validation set beside --out (default: every 10th clip of "
+                        "the pose set, left out of the training samples; see --val-fraction)")
+    p.add_argument("--val-fraction", type=float, default=None,
+                   help="share of the pose set's clips held out for validation when no --val-poses is given (default 0.1; 0: no validation set)")
+    p.add_argument("--val-samples", type=int, default=None, help="validation samples (default: a fifth of --samples, at most 20,000)")
+    p.add_argument("--finetune-samples", type=int, default=None,
+                   help="second-stage samples, normalised N(0, I) poses (default: --samples, at most 100,000; 0: none)")
+    p.add_argument("--samples-only", action="store_true",
+                   help="write only the samples: no second-stage or validation set beside --out, no held-out clips (implied by "
+                        "--label-set and by a --sampler other than alg1)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file (even one of the inputs)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -73,10 +85,36 @@ def run(args: argparse.Namespace) -> int:
         check_output_file(args.out)
     check_not_input(args.out, [args.poseset, *(args.label_set or [])], args.overwrite)
     start = time.perf_counter()
+    if not (args.samples_only or args.label_set or args.sampler != "alg1"):
+        return _with_companions(args, settings, start)
+    if any(v is not None for v in (args.val_poses, args.val_fraction, args.val_samples, args.finetune_samples)):
+        raise NRDFError("--val-poses, --val-fraction, --val-samples and --finetune-samples make the sets beside --out, "
+                        "which --samples-only, --label-set and a --sampler other than alg1 leave out")
     out = build_training_set(
         args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite,
         sharded=True if args.sharded else None,
     )
     if out is not None and not args.quiet:
         print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.metric}) in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _with_companions(args: argparse.Namespace, settings, start: float) -> int:
+    """The training set with its second-stage and validation sets beside it (what ``nrdf train OUT`` finds by itself)."""
+    from ..labels.companions import build_training_bundle, companion_paths
+
+    for path in companion_paths(args.out).values():
+        check_output_file(path)
+        check_not_input(path, [args.poseset, args.val_poses], args.overwrite)
+    written = build_training_bundle(
+        args.poseset, args.out, settings, val_poses=args.val_poses, val_fraction=args.val_fraction, val_count=args.val_samples,
+        finetune_count=args.finetune_samples, progress=not args.quiet, overwrite=args.overwrite, sharded=True if args.sharded else None,
+    )
+    if written["train"] is not None:  # rank 0
+        seconds = time.perf_counter() - start
+        beside = [f"{written['finetune']} (second stage, N(0, I) poses)"] if written["finetune"] else []
+        beside += [f"{written['val']} ({written['held_out']})"] if written["val"] else []
+        print(f"wrote {written['train']}: {args.samples} samples ({args.sampler}, {args.metric})"
+              + (f"; beside it {' and '.join(beside)}" if beside else "")
+              + ("" if written["val"] else f"; {written['held_out']}") + f"; {seconds:.1f} s")
     return 0

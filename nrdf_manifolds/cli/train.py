@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..errors import NRDFError
 from ._help import HelpFormatter
 
 
@@ -31,17 +32,23 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..labels.training_set import LABELS
+    from ..model.recipes import LARGE_SET_POSES, SMALL_SET
     from ..model.training import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
     p.add_argument("train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
-    p.add_argument("--val", type=Path, default=None, help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN --label-set VAL)")
-    p.add_argument("--finetune", type=Path, default=None, help="second-stage set (normalised N(0, I) poses, --sampler gaussian)")
+    p.add_argument("--val", type=Path, default=None,
+                   help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN "
+                        "--label-set VAL; default: TRAIN.val.npz beside the training set, which make-training-set writes)")
+    p.add_argument("--finetune", type=Path, default=None,
+                   help="second-stage set (normalised N(0, I) poses, --sampler gaussian; default: TRAIN.finetune.npz beside the training set, "
+                        "which make-training-set writes)")
     p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs, help="epochs of the second stage (with --finetune)")
     p.add_argument(
-        "--finetune-mix", type=float, default=d.finetune_mix,
-        help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data)",
+        "--finetune-mix", type=float, default=None,
+        help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data; "
+             f"default: chosen by the data, {d.finetune_mix:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['finetune_mix']:g} below)",
     )
     p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
     p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
@@ -55,8 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
     p.add_argument("--eikonal", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
     p.add_argument(
-        "--gradient-weight", type=float, default=d.gradient_weight,
-        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose)",
+        "--gradient-weight", type=float, default=None,
+        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose; "
+             f"default: chosen by the data, {d.gradient_weight:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['gradient_weight']:g} below)",
     )
     p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
     p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
@@ -73,25 +81,80 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="poses whose features fix the input standardisation: the data poses (clean) or the noisy training samples",
     )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--quiet", action="store_true", help="no progress output (the recipe, the quality report, its warnings and the final line stay)")
+
+
+def _data_size(path: Path):
+    """``(data poses, joints)`` of the training set at ``path``, read without verifying it, or
+    ``None`` when it cannot be read (the training then names the problem)."""
+    import numpy as np
+
+    from ..labels.training_set import is_sharded, load_training_set
+
+    try:
+        if is_sharded(path):
+            clean = load_training_set(path, verify=False).clean
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                clean = z["clean"]
+        return int(clean.shape[0]), int(clean.shape[1])
+    except (OSError, ValueError, KeyError, IndexError, NRDFError, EOFError):
+        return None
+
+
+def _beside(given, found: Path, what: str, quiet: bool):
+    """The set the user gave, else the one make-training-set wrote beside the training set, if any."""
+    if given is not None:
+        return given
+    if found.is_file():
+        print(f"{what}: {found} (found beside the training set)")
+        return found
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..labels.companions import companion_paths
     from ..model.checkpoint import CONFIG, WEIGHTS
+    from ..model.recipes import choose_recipe
     from ..model.training import TrainSettings, train
     from ._paths import check_output_folder
 
     check_output_folder(args.out)
+    size = _data_size(args.train_set)
+    beside = companion_paths(args.train_set)
+    val = _beside(args.val, beside["val"], "validation set", args.quiet)
+    finetune = _beside(args.finetune, beside["finetune"], "second-stage set", args.quiet)
+    if finetune is None:
+        print(f"no second-stage set: training the main stage only (pass --finetune, or build the training set with "
+              f"nrdf make-training-set, which writes {beside['finetune'].name} beside it)")
+    if val is None:
+        print(f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
+              f"which writes {beside['val'].name} beside it)")
+    given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix}
+    recipe = choose_recipe(*size) if size else None
+    chosen = {**(recipe.overrides if recipe else {}), **{k: v for k, v in given.items() if v is not None}}
+    if recipe is not None:
+        own = [f"--{k.replace('_', '-')} {v:g}" for k, v in given.items() if v is not None]
+        print(f"recipe {recipe.name}: {recipe.reason}" + (f"; given: {', '.join(own)}" if own else ""))
+    d = TrainSettings()
     settings = TrainSettings(
-        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if args.finetune else 0, finetune_mix=args.finetune_mix,
+        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if finetune else 0,
+        finetune_mix=chosen.get("finetune_mix", d.finetune_mix),
         batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
         lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
         decoder=tuple(args.decoder), eikonal_weight=args.eikonal,
-        gradient_weight=args.gradient_weight, gradient_fraction=args.gradient_fraction,
+        gradient_weight=chosen.get("gradient_weight", d.gradient_weight), gradient_fraction=args.gradient_fraction,
         gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
         output_beta=args.output_beta, feature_stats=args.feature_stats,
     )
-    model = train(args.train_set, args.out, settings, val_set=args.val, finetune_set=args.finetune, device=args.device, progress=not args.quiet)
-    if model is not None and not args.quiet:
-        print(f"wrote {args.out}/{WEIGHTS} and {CONFIG}")
+    model = train(args.train_set, args.out, settings, val_set=val, finetune_set=finetune, device=args.device, progress=not args.quiet)
+    if model is None:  # not rank 0 under torchrun
+        return 0
+    if val is not None:
+        from ..tasks.quality import assess, report_lines, save_report
+
+        report = assess(model, args.train_set, val, progress=not args.quiet)
+        save_report(report, args.out)
+        print("\n".join(report_lines(report)))
+    print(f"wrote {args.out}/{WEIGHTS} and {CONFIG}" + (" and quality.json" if val is not None else ""))
     return 0

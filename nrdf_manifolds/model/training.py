@@ -78,9 +78,11 @@ class TrainSettings:
     """Everything that determines a training run (recorded in the checkpoint)."""
 
     label: str = "l2"
-    epochs: int = 10
-    finetune_epochs: int = 0
-    batch_size: int = 2048
+    # The defaults are the shipped body prior's recipe (model/recipes.py; tests/test_defaults.py
+    # holds them to the settings its checkpoint records).
+    epochs: int = 12
+    finetune_epochs: int = 4
+    batch_size: int = 512
     clean_fraction: float = 0.25
     clean_weight: float = 0.2
     lr: float = 1e-3
@@ -92,12 +94,12 @@ class TrainSettings:
     val_samples: int = 20000
     eikonal_weight: float = 0.0
     eikonal_fraction: float = 0.25
-    finetune_mix: float = 0.0
-    gradient_weight: float = 0.0
-    gradient_fraction: float = 1.0
-    gradient_min_distance: float = 0.0
+    finetune_mix: float = 0.25
+    gradient_weight: float = 0.03
+    gradient_fraction: float = 0.25
+    gradient_min_distance: float = 0.3
     segment_fraction: float = 0.0
-    output_beta: float = 1.0
+    output_beta: float = 1000.0
     #: which poses fix the per-feature standardisation (:data:`FEATURE_STATS`): ``"clean"``, the
     #: data poses, or ``"noisy"``, the training samples the network is fitted on.
     feature_stats: str = "clean"
