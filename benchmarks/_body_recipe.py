@@ -44,7 +44,7 @@ def run(args: List[str]) -> None:
 def training_set(out: Path, args: List[str]) -> Path:
     """``nrdf make-training-set ARGS --out OUT``, unless ``out`` exists."""
     if not out.exists():
-        run(["make-training-set", *args, "--out", str(out), "--quiet"])
+        run(["make-training-set", *args, "--out", str(out), "--samples-only", "--quiet"])  # the sets each benchmark names, nothing beside them
     return out
 
 

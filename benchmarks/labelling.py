@@ -87,7 +87,7 @@ def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Pat
 def _run(db: Path, out: Path, preset: str, processes: int, threads: int, args: argparse.Namespace, samples: int) -> Dict[str, Any]:
     """One ``nrdf make-training-set`` run of ``samples``; the first chunk file on disk gives the time of the first chunk."""
     command = ["make-training-set", str(db), "--out", str(out), "--samples", str(samples), "--chunk", str(args.chunk),
-               "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--overwrite", "--quiet"]
+               "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--samples-only", "--overwrite", "--quiet"]
     launch = [sys.executable, "-m", "nrdf_manifolds.cli"] if processes == 1 else [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
     parts = out.with_name(out.name + ".parts")

@@ -8,6 +8,7 @@ or stopping rule fails here.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import geoopt
 import pytest
@@ -77,3 +78,68 @@ def test_the_demo(custom, tmp_path):
     demo = tmp_path / "demo"
     assert main(["demo", "--out", str(demo), "--poses", "3", "--generate", "2", "--hypotheses", "2", "--quiet"]) == 0
     assert json.loads((demo / "results.json").read_text())["projection_settings"] == custom.to_dict()
+
+
+# ---------------------------------------------------------------- the training recipe
+# ``nrdf make-training-set POSES --samples N --out TRAIN`` and ``nrdf train TRAIN --out DIR`` with
+# no other options must train the shipped priors' recipes: the settings and the training sets
+# their checkpoints record. A default that drifts from them fails here.
+from dataclasses import asdict  # noqa: E402
+
+from nrdf_manifolds.labels.companions import companion_paths, finetune_samples, val_samples  # noqa: E402
+from nrdf_manifolds.labels.training_set import BuildSettings  # noqa: E402
+from nrdf_manifolds.model import training as T  # noqa: E402
+from nrdf_manifolds.model.checkpoint import pretrained_folder, read_config  # noqa: E402
+from nrdf_manifolds.model.recipes import choose_recipe  # noqa: E402
+from tools import build_priors  # noqa: E402
+
+
+def _recorded(name):
+    return read_config(pretrained_folder(name))["provenance"]["training"]
+
+
+@pytest.mark.parametrize("name", ["body", "hand"])
+def test_train_defaults_are_the_shipped_recipe(name, tmp_path, monkeypatch, capsys):
+    """``nrdf train TRAIN --out DIR`` (no options) on a set of the shipped prior's poses trains
+    with the settings its checkpoint records, the second stage included."""
+    recipe = build_priors.RECIPES[name]
+    facts = _recorded(name)
+    train_set = tmp_path / "train.npz"
+    assert main(["make-training-set", str(recipe["train"]), "--samples", "40", "--samples-only", "--out", str(train_set), "--quiet"]) == 0
+    for path in companion_paths(train_set).values():  # what make-training-set writes beside it (train is not run here)
+        path.write_bytes(b"")
+    seen = {}
+
+    def fake_train(train_set, out, settings, **kw):
+        seen.update(settings=settings, **kw)
+        return None  # as on a torchrun rank other than 0
+
+    monkeypatch.setattr(T, "train", fake_train)
+    assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    chosen = json.loads(json.dumps(asdict(seen["settings"])))
+    assert {k: chosen[k] for k in facts["settings"]} == facts["settings"]
+    assert chosen["feature_stats"] == "clean"  # added after the shipped priors: its default is what they used
+    assert seen["finetune_set"] == companion_paths(train_set)["finetune"] and seen["val_set"] == companion_paths(train_set)["val"]
+    assert f"recipe {recipe['recipe']}:" in capsys.readouterr().out
+    assert choose_recipe(len(PoseSet.from_asset(str(recipe["train"]))), 20).name == recipe["recipe"]
+
+
+@pytest.mark.parametrize("name", ["body", "hand"])
+def test_training_set_defaults_are_the_shipped_ones(name):
+    """make-training-set's defaults build the training, second-stage and validation sets the shipped
+    checkpoint records, and build_priors passes only paths and sizes."""
+    recipe, facts = build_priors.RECIPES[name], _recorded(name)
+    built = asdict(BuildSettings(samples=int(recipe["samples"])))
+    assert {k: built[k] for k in facts["train_set"]["build"]} == facts["train_set"]["build"]
+    assert facts["train_set"]["samples"] == recipe["samples"] and facts["val_set"]["samples"] == recipe["val_samples"]
+    assert finetune_samples(int(recipe["samples"])) == recipe["finetune_samples"] == 100_000
+    assert facts["finetune_set"].endswith("-gauss.npz") and facts["val_set"]["labels_split"] == "train+val"
+    make, train = build_priors.commands(name, Path("/w"))[:2]
+    assert train == ["train", "/w/" + f"{name}-train.npz", "--out", f"/w/{name}-model"]
+    options = [a for a in make if a.startswith("--")]
+    assert set(options) <= {"--out", "--samples", "--val-poses", "--val-samples", "--quiet", "--overwrite"}
+    assert ("--val-samples" in options) == (val_samples(int(recipe["samples"])) != recipe["val_samples"])
+    # the benchmarks' spelled-out copy of the recipe is the defaults, not a second definition
+    assert recipe["train_args"] == build_priors.spelled_out(str(recipe["recipe"]))
+    gw = float(recipe["train_args"][recipe["train_args"].index("--gradient-weight") + 1])
+    assert gw == facts["settings"]["gradient_weight"]

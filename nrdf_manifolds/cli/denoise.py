@@ -34,6 +34,13 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
     p.add_argument("--batch", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    p.add_argument("--add-noise", type=float, default=None, metavar="SIGMA",
+                   help="first add Alg. 1 noise to every pose (random direction, half-normal distance of scale SIGMA rad, e.g. 0.3), "
+                        "seeded by --seed: to try the prior on a clean clip")
+    p.add_argument("--seed", type=int, default=0, help="seed of --add-noise")
+    p.add_argument("--unit-cm", type=float, default=None,
+                   help="centimetres per skeleton unit, for the printed joint movements (default: known for the Bandai body, the "
+                        "ManipNet hand and AMASS, else estimated from the skeleton's size and printed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -49,12 +56,67 @@ def run(args: argparse.Namespace) -> int:
     if not args.input.is_file():
         raise NRDFError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
+    if args.unit_cm is not None:
+        check_finite("--unit-cm", args.unit_cm, 0, 1e6, lo_open=True)
     result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch,
-                     progress=not args.quiet, **options)
+                     progress=not args.quiet, add_noise=args.add_noise, seed=args.seed, **options)
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()
     print(
-        f"denoised {a.shape[0]} poses with {args.method} ({describe_settings(result.settings)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} "
-        f"(max {float(a.max()):.4f}), steps mean {float(s.mean()):.1f} max {int(s.max())}; wrote {args.out}"
+        f"denoised {a.shape[0]} poses with {args.method} ({describe_settings(result.settings)}): median f {float(b.median()):.4f} -> {float(a.median()):.4f} rad "
+        f"(max {float(a.max()):.4f} rad), steps mean {float(s.mean()):.1f} max {int(s.max())}"
     )
+    for line in movement_lines(result, args.model, args.unit_cm):
+        print(line)
+    print(f"wrote {args.out}")
     return 0
+
+
+#: ``nrdf denoise`` warns when input that looked clean moved a median of more than this (rad) and
+#: more than :data:`MOVED_PER_F` times its median predicted distance.
+MOVED_FAR = 0.1
+MOVED_PER_F = 2.0
+
+
+def movement_lines(result, model, unit_cm=None):
+    """How far the poses moved (median and max, rad and cm), the noise's effect with --add-noise,
+    and a warning when clean-looking input moved far."""
+    import torch
+
+    from ..data.units import length_unit
+    from ..math.distance import pose_distance
+    from ..model.nrdf import load_prior
+    from ..tasks.metrics import positions_cm
+
+    out = []
+    moved = result.moved()
+    skeleton = getattr(result.output, "skeleton", None)
+    prior = load_prior(model) if not hasattr(model, "skeleton") else model
+    if skeleton is None or not all(n in skeleton.names for n in result.joint_names) or not skeleton.has_offsets:
+        skeleton = prior.skeleton
+    try:
+        unit = length_unit(skeleton, unit_cm)
+    except ValueError as exc:
+        unit, cm_text = None, f" (joint movement unknown: {exc})"
+    if unit is not None:
+        def pos(x):
+            return positions_cm(skeleton, result.joint_names, x.to(torch.float64), unit_cm=unit.cm)
+
+        joints = (pos(result.inputs) - pos(result.poses)).norm(dim=-1).mean(-1)
+        cm_text = f"; joints a median {float(joints.median()):.2f} cm (max {float(joints.max()):.2f} cm, mean over the skeleton's joints)"
+        if unit.estimated or unit_cm is not None:
+            out.append(unit.describe())
+    out.append(f"moved the poses a median {float(moved.median()):.4f} rad (max {float(moved.max()):.4f} rad, L2 over the prior's "
+               f"{len(result.joint_names)} joints){cm_text}")
+    if result.clean is not None:
+        noise = pose_distance(result.clean, result.inputs, "l2")
+        left = pose_distance(result.clean, result.poses.to(result.clean.dtype), "l2")
+        out.append(f"the added noise put the poses a median {float(noise.median()):.4f} rad from the input; denoised, they are a median "
+                   f"{float(left.median()):.4f} rad from it (max {float(left.max()):.4f} rad)")
+    else:
+        f0 = float(result.distances_before.median())
+        if float(moved.median()) > max(MOVED_FAR, MOVED_PER_F * f0):
+            out.append(f"warning: the input looked clean to the prior (median f {f0:.4f} rad) but moved a median {float(moved.median()):.3f} rad: "
+                       "the prior does not know these motions and denoising changes real motion; check the output, and for a prior "
+                       "of your own check the quality report of nrdf train (train on more clips of such motions)")
+    return out

@@ -26,6 +26,8 @@ from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
 from ..errors import NRDFError, PoseError
+from ..labels.sampling import sample
+from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
 from ..optim.projection import project
 from ..optim.settings import ProjectionSettings
@@ -56,6 +58,9 @@ class Denoised:
             inputs), NaN once a pose has stopped; batches that stopped early are padded with NaN.
         method, settings: the projection method and the settings it ran with.
         joint_names: the prior's ``K`` joints, the order of :attr:`poses`.
+        inputs: ``(N, K, 4)`` the poses that were projected (the input's, with the noise of
+            ``add_noise`` when it was given), in :attr:`poses`' convention.
+        clean: ``(N, K, 4)`` the input's poses before that noise (``None`` without ``add_noise``).
     """
 
     output: Union[Motion, PoseSet, torch.Tensor]
@@ -67,6 +72,13 @@ class Denoised:
     method: str
     settings: ProjectionSettings
     joint_names: Tuple[str, ...]
+    inputs: Optional[torch.Tensor] = None
+    clean: Optional[torch.Tensor] = None
+
+    def moved(self) -> torch.Tensor:
+        """``(N,)`` how far each pose moved: the L2 pose distance (rad, over the prior's joints)
+        from :attr:`inputs` to :attr:`poses`."""
+        return pose_distance(self.inputs.to(self.poses.dtype), self.poses, "l2")
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write :attr:`output` atomically: a clip as ``.bvh`` (a copy of the input file with the
@@ -137,6 +149,8 @@ def denoise(
     keep_best: bool = True,
     batch_size: int = 1024,
     progress: bool = False,
+    add_noise: Optional[float] = None,
+    seed: int = 0,
 ) -> Denoised:
     """Project every pose of ``source`` onto ``prior``'s zero set.
 
@@ -154,6 +168,9 @@ def denoise(
         batch_size: poses per projection call (bounds memory; the pymanopt methods, one problem
             per pose, use at most :data:`PYMANOPT_BATCH`).
         progress: a progress bar counting poses.
+        add_noise: first move every pose by Alg. 1 noise (a random tangent direction, a
+            half-normal distance of this scale in rad; :func:`~nrdf_manifolds.labels.sampling.sample`),
+            drawn from ``seed``: to try a prior on clean data. The output holds the denoised noisy poses.
 
     Returns:
         :class:`Denoised`; an input without poses raises :class:`~nrdf_manifolds.errors.NRDFError`.
@@ -165,6 +182,13 @@ def denoise(
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
         raise NRDFError(f"{what}: no poses to denoise")
+    clean = None
+    if add_noise is not None:
+        check_finite("--add-noise", add_noise, 0, 10, lo_open=True)
+        check_finite("--seed", seed, 0, 2**62, integer=True)
+        clean, n = poses, poses.shape[0]
+        poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
+                       sigma=float(add_noise)).poses.to(clean.dtype)
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     options = dict(settings=settings, lr=lr, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol,
                    stop_on_zero=stop_on_zero, max_steps=max_steps, momentum=momentum)
@@ -191,7 +215,7 @@ def denoise(
     else:
         output = projected
     return Denoised(output, projected, torch.cat(before), torch.cat(after), torch.cat(steps), _stack_histories(history), method, used,
-                    tuple(model.joint_names))
+                    tuple(model.joint_names), poses, clean)
 
 
 def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from ..data.skeleton import Skeleton
+from ..data.units import length_unit
 from ..errors import PoseError
 from ..labels.knn import exact_search
 from ..math.validation import validate_pose
@@ -45,16 +46,13 @@ ArrayLike = Union[np.ndarray, torch.Tensor]
 
 
 def unit_cm(skeleton: Skeleton) -> float:
-    """Centimetres per offset unit of ``skeleton``: :data:`UNIT_CM` by its kind.
+    """Centimetres per offset unit of ``skeleton``: :data:`UNIT_CM` by its kind where its size
+    agrees, else estimated from its size (:func:`~nrdf_manifolds.data.units.length_unit`, which
+    also says how it decided).
 
-    Raises ``ValueError`` for a skeleton of unknown kind (pass ``unit_cm=`` explicitly then).
+    Raises ``ValueError`` when the offsets are unknown and the kind gives no unit (pass ``unit_cm=`` explicitly then).
     """
-    kind = skeleton.kind
-    if kind not in UNIT_CM:
-        raise ValueError(
-            f"unknown unit for a skeleton of kind {kind!r} ({skeleton!r}); pass unit_cm= explicitly"
-        )
-    return UNIT_CM[kind]
+    return length_unit(skeleton).cm
 
 
 def positions_cm(

@@ -50,8 +50,8 @@ def test_positions_cm_is_differentiable_and_checks_its_input(body):
     with pytest.raises(PoseError, match="20"):
         metrics.positions_cm(model.skeleton, model.joint_names, poses[:, :5])
     odd = Skeleton(("a", "b"), (-1, 0), np.array([[0, 0, 0], [1.0, 0, 0]]))
-    with pytest.raises(ValueError, match="unit_cm"):
-        metrics.positions_cm(odd, ("b",), torch.tensor([[[1.0, 0, 0, 0]]]))
+    # a skeleton of unknown kind: its unit is estimated from its size (a one-unit bone taken as a person's span)
+    assert metrics.unit_cm(odd) == pytest.approx(197.3)
     pos = metrics.positions_cm(odd, ("b",), torch.tensor([[[1.0, 0, 0, 0]]]), unit_cm=2.5)
     assert torch.allclose(pos[0, 1], torch.tensor([2.5, 0, 0]))
 
