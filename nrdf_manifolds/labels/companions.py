@@ -53,20 +53,21 @@ def companion_paths(out: Path) -> Dict[str, Path]:
 
 def split_held_out(clip_ids: np.ndarray, fraction: float = VAL_FRACTION) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     """``(train rows, held-out rows)`` of a pose set with per-pose ``clip_ids (N,)``: every
-    ``round(1 / fraction)``-th clip (at least one, never all) held out whole, so that held-out
-    poses are not neighbouring frames of training ones; a single clip gives its last ``fraction``
-    of frames. ``None`` when fewer than :data:`MIN_HELD_OUT` poses would be held out or ``fraction`` is 0."""
+    ``round(1 / fraction)``-th clip held out whole, so that held-out poses are not neighbouring
+    frames of training ones; with too few clips for that (or clips of very uneven lengths) the last
+    ``fraction`` of every clip's frames. ``None`` when fewer than :data:`MIN_HELD_OUT` poses would be held out or ``fraction`` is 0."""
     clip_ids = np.asarray(clip_ids)
     if fraction <= 0 or len(clip_ids) < 2:
         return None
     clips = np.unique(clip_ids)
-    if len(clips) >= 2:
-        every = max(2, int(round(1 / fraction)))
-        held_clips = clips[every - 1 :: every] if len(clips) >= every else clips[-1:]
-        held = np.isin(clip_ids, held_clips)
-    else:
+    every = max(2, int(round(1 / fraction)))
+    held = np.isin(clip_ids, clips[every - 1 :: every])
+    if not MIN_HELD_OUT <= held.sum() <= 2 * fraction * len(clip_ids):
+        # too few clips, or clips of very different lengths: the last frames of every clip instead
         held = np.zeros(len(clip_ids), dtype=bool)
-        held[len(clip_ids) - int(round(len(clip_ids) * fraction)) :] = True
+        for c in clips:
+            rows = np.flatnonzero(clip_ids == c)
+            held[rows[len(rows) - int(round(len(rows) * fraction)) :]] = True
     if held.sum() < MIN_HELD_OUT or held.all():
         return None
     return np.flatnonzero(~held), np.flatnonzero(held)
@@ -114,9 +115,10 @@ def build_training_bundle(
                     f"(at least {MIN_HELD_OUT}); pass --val-poses")
         else:
             train_poses, held, label_for_val = whole.subset(split[0]), whole.subset(split[1]), whole
-            clips = len(np.unique(whole.clip_ids[split[1]]))
-            note = (f"validation samples around {len(split[1]):,} held-out poses ({clips} of {len(np.unique(whole.clip_ids))} clips"
-                    f"{'' if clips > 1 or len(np.unique(whole.clip_ids)) > 1 else ': its last frames'}), "
+            clips, held_clips = np.unique(whole.clip_ids), np.unique(whole.clip_ids[split[1]])
+            whole_clips = np.isin(whole.clip_ids[split[0]], held_clips).sum() == 0
+            which = f"{len(held_clips)} of {len(clips)} clips" if whole_clips else f"the last {fraction:.0%} of each clip's frames"
+            note = (f"validation samples around {len(split[1]):,} held-out poses ({which}), "
                     f"left out of the training samples ({len(split[0]):,} poses)")
     else:
         note = "no validation set (--val-fraction 0)"

@@ -1,0 +1,44 @@
+"""The quality report of a trained prior: quiet on the shipped priors, warnings on a poor one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from nrdf_manifolds.cli import main
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.tasks.quality import QUALITY_FILE, assess, report_lines, warnings
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.mark.parametrize("name", ["body", "hand"])
+def test_the_shipped_priors_pass_every_check(name, tmp_path):
+    train, val = tmp_path / "t.npz", tmp_path / "v.npz"
+    # the shipped training poses (a few samples: assess reads the data poses) and noisy held-out poses labelled against all
+    assert main(["make-training-set", f"{name}-train", "--samples", "20", "--samples-only", "--out", str(train), "--quiet"]) == 0
+    assert main(["make-training-set", f"{name}-val", "--label-set", f"{name}-train", "--label-set", f"{name}-val",
+                 "--samples", "400", "--seed", "1", "--out", str(val), "--quiet"]) == 0
+    report = assess(NRDF.from_pretrained(name), train, val, poses=100)
+    assert warnings(report) == [], report_lines(report)
+    assert report["noisy_projection"]["steps_mean"] < 8 and report["clean_projection"]["moved_median"] < 0.01
+    assert report["noisy"]["median_rel_error"] < 0.15
+
+
+def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
+    """300 hand poses, one epoch of a tiny network: nrdf train's report says what is wrong and what to do."""
+    poses = PoseSet.from_asset("hand-train")
+    poses.subset(list(range(0, 3000, 10))).save(tmp_path / "few.npz")
+    train = tmp_path / "train.npz"
+    assert main(["make-training-set", str(tmp_path / "few.npz"), "--samples", "500", "--out", str(train), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["train", str(train), "--out", str(tmp_path / "prior"), "--epochs", "1", "--finetune-epochs", "1", "--batch-size", "64",
+                 "--encoder-hidden", "4", "--encoder-out", "4", "--decoder", "8", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "recipe small-set:" in out and "quality on 31 held-out poses (trained on 269)" in out
+    assert "warning: trained on only 269 data poses" in out and "nrdf make-training-set" in out
+    saved = json.loads((tmp_path / "prior" / QUALITY_FILE).read_text())
+    assert len(saved["warnings"]) >= 2 and any("clean held-out poses" in w or "steps" in w for w in saved["warnings"])
+    assert out.rstrip().splitlines()[-1].startswith("wrote ")
