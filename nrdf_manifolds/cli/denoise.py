@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
 #: ``nrdf denoise`` warns when input that looked clean moved a median of more than this (rad) and
 #: more than :data:`MOVED_PER_F` times its median predicted distance.
-MOVED_FAR = 0.1
+MOVED_FAR = 0.05
 MOVED_PER_F = 2.0
 
 

@@ -40,7 +40,7 @@ QUALITY_FILE = "quality.json"
 #: poses (median) by more than ``farther`` rad; noisy poses needing more than ``steps`` mean
 #: project() steps; a median relative distance error above ``relative_error``. The shipped priors
 #: are well inside all of them (their cards).
-LIMITS: Mapping[str, float] = {"poses": 2000, "clean_moved": 0.1, "farther": 0.02, "steps": 20, "relative_error": 0.3}
+LIMITS: Mapping[str, float] = {"poses": 2000, "clean_moved": 0.05, "farther": 0.02, "steps": 20, "relative_error": 0.3}
 
 #: Poses each projection check runs on (the first of a fixed, seeded draw).
 CHECK_POSES = 500

@@ -42,3 +42,22 @@ def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
     saved = json.loads((tmp_path / "prior" / QUALITY_FILE).read_text())
     assert len(saved["warnings"]) >= 2 and any("clean held-out poses" in w or "steps" in w for w in saved["warnings"])
     assert out.rstrip().splitlines()[-1].startswith("wrote ")
+
+
+def test_denoise_warns_when_a_poor_prior_moves_clean_input_far(tmp_path, capsys):
+
+    poses = PoseSet.from_asset("hand-train")
+    poses.subset(list(range(0, 3000, 10))).save(tmp_path / "few.npz")
+    train = tmp_path / "train.npz"
+    assert main(["make-training-set", str(tmp_path / "few.npz"), "--samples", "500", "--out", str(train), "--quiet"]) == 0
+    assert main(["train", str(train), "--out", str(tmp_path / "prior"), "--epochs", "1", "--finetune-epochs", "1", "--batch-size", "64",
+                 "--encoder-hidden", "4", "--encoder-out", "4", "--decoder", "8", "--quiet"]) == 0
+    capsys.readouterr()
+    clean = tmp_path / "clean.npz"
+    PoseSet.from_asset("hand-val").subset(list(range(0, 1000, 50))).save(clean)
+    assert main(["denoise", str(clean), "--model", str(tmp_path / "prior"), "--out", str(tmp_path / "d.npz"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: the input looked clean to the prior" in out and out.rstrip().splitlines()[-1].startswith("wrote ")
+    # the shipped prior leaves the same clean poses where they are, without a warning
+    assert main(["denoise", str(clean), "--model", "hand", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
+    assert "warning" not in capsys.readouterr().out
