@@ -82,6 +82,12 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
     add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
+    p.add_argument("--unit-cm", type=float, default=None,
+                   help="centimetres per skeleton unit (default: known for the Bandai body, the ManipNet hand and AMASS, else "
+                        "estimated from the skeleton's size and printed)")
+    p.add_argument("--joint-map", type=Path, default=None,
+                   help="JSON file naming this skeleton's joints for --setting: {\"Hand_L\": \"LeftHand\", ...} (the Bandai names of "
+                        "the settings) or {\"end_effectors\": [\"LeftHand\", ...]} (a group's joints)")
     p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
@@ -192,9 +198,14 @@ def run(args: argparse.Namespace) -> int:
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
         return 0
-    settings = SETTINGS.get(skeleton.kind, ("all",))
+    from ._ik_units import read_joint_map, skeleton_unit
+
+    joint_map = read_joint_map(args.joint_map)
+    unit = skeleton_unit(skeleton, args.unit_cm)
+    settings = SETTINGS.get(skeleton.kind, ("all",)) + (SETTINGS["body"] if joint_map else ())
     if args.setting is not None and args.setting not in settings:
-        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(settings)}")
+        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
+                        + ("" if joint_map else " (or name its joints with --joint-map)"))
     if not args.observed.is_file():
         raise NRDFError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
     suffix = args.observed.suffix.lower()
@@ -214,14 +225,18 @@ def run(args: argparse.Namespace) -> int:
     if args.setting is not None:
         if visible.dtype != np.bool_ or visible.shape != (len(names),):
             raise NRDFError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
-        visible = visible & visibility_mask(skeleton, args.setting)
+        try:
+            visible = visible & visibility_mask(skeleton, args.setting, joint_map)
+        except ValueError as exc:
+            raise NRDFError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
+                            '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}') from None
 
     if args.step is not None and args.prior != "nrdf":
         raise NRDFError("--step applies to --prior nrdf")
     prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
     result = solve_ik(
         positions, visible, model, prior=prior, hypotheses=args.hypotheses,
-        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm,
+        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
         generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
     )
     H = args.hypotheses

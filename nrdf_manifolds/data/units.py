@@ -4,9 +4,9 @@ BVH files do not state their unit, and AMASS clips are in metres. :func:`length_
 in this order:
 
 1. a unit the user gives (``--unit-cm``);
-2. the unit of a known source, when the skeleton's size agrees with it: SMPL-family skeletons
-   (AMASS) metres; the Bandai Namco body centimetres (its README); the ManipNet hand decimetres
-   (:mod:`nrdf_manifolds.tasks.metrics` explains why);
+2. the unit of a known source: SMPL-family skeletons (AMASS) metres, which that format is in;
+   when the skeleton's size agrees, the Bandai Namco body centimetres (its README), the ManipNet
+   hand decimetres (:mod:`nrdf_manifolds.tasks.metrics` explains why);
 3. otherwise an estimate from the skeleton's size: the longest path through its bones (for a
    person standing with arms down about hand to foot; for a hand thumb to little finger) is
    scaled to the Bandai Namco actors' 197 cm (a ManipNet hand's 36.7 cm for a hand skeleton).
@@ -31,7 +31,7 @@ REFERENCE_SPAN_CM: Dict[str, float] = {"body": 197.3, "smpl": 197.3, "unknown": 
 #: Centimetres per unit of the known sources, by skeleton kind, and the spans (cm) in which a
 #: skeleton of that kind is taken to be in that unit.
 KNOWN_UNITS: Dict[str, Tuple[float, str, Tuple[float, float]]] = {
-    "smpl": (100.0, "metres (SMPL/AMASS)", (100.0, 300.0)),
+    "smpl": (100.0, "metres (SMPL/AMASS, whose format is in metres)", (0.0, float("inf"))),
     "body": (1.0, "centimetres (the Bandai Namco body's unit)", (100.0, 300.0)),
     "hand": (10.0, "decimetres (the ManipNet hand's unit)", (15.0, 80.0)),
 }

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from ...data.skeleton import Skeleton
+from ...data.skeleton import BODY_GROUPS, Skeleton
 
-__all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "visibility_mask"]
+__all__ = ["SETTINGS", "SETTING_DESCRIPTIONS", "JointMap", "mapped_groups", "visibility_mask"]
 
 #: Named observation settings per skeleton kind (paper Tables 3 and 5; the hand's is ours).
 SETTINGS: Dict[str, Tuple[str, ...]] = {
@@ -33,7 +33,28 @@ _GROUPS: Dict[str, Tuple[str, ...]] = {
 }
 
 
-def visibility_mask(skeleton: Skeleton, setting: str) -> np.ndarray:
+#: A user's joint map: a reference joint name (the Bandai body's, as in the settings' descriptions)
+#: mapped to one of the skeleton's joints, or a group name mapped to a list of its joints.
+JointMap = Mapping[str, Union[str, Sequence[str]]]
+
+
+def mapped_groups(skeleton: Skeleton, joint_map: JointMap) -> Dict[str, Tuple[str, ...]]:
+    """:attr:`Skeleton.groups` completed by ``joint_map``: each body group's reference joints
+    renamed through it, and groups it lists outright. ``ValueError`` names mapped joints the
+    skeleton lacks."""
+    wrong = sorted({n for v in joint_map.values() for n in ([v] if isinstance(v, str) else v) if n not in skeleton.names})
+    if wrong:
+        raise ValueError(f"the joint map names {len(wrong)} joints this skeleton lacks: {', '.join(wrong)}")
+    groups = dict(skeleton.groups)
+    for group, names in BODY_GROUPS.items():
+        renamed = tuple(joint_map[n] for n in names if isinstance(joint_map.get(n), str))
+        if renamed:
+            groups[group] = renamed
+    groups.update({k: tuple(v) for k, v in joint_map.items() if not isinstance(v, str)})
+    return groups
+
+
+def visibility_mask(skeleton: Skeleton, setting: str, joint_map: Optional[JointMap] = None) -> np.ndarray:
     """``(J,)`` bool mask of the joints visible in a named setting of :data:`SETTINGS`.
 
     Body (Bandai names, :attr:`Skeleton.groups`): ``"occluded-arm"`` hides the ``left_arm`` group,
@@ -41,17 +62,20 @@ def visibility_mask(skeleton: Skeleton, setting: str) -> np.ndarray:
     ``"occluded-legs"`` hides ``left_leg`` and ``right_leg``. Hand: ``"fingertips"`` shows only
     the ``fingertips`` group. ``"all"``: every joint.
 
+    Any skeleton takes the body's settings with a ``joint_map`` (:func:`mapped_groups`), e.g.
+    ``{"Hand_L": "LeftHand", ...}`` or ``{"end_effectors": ["LeftHand", ...]}``.
+
     Raises:
         ValueError: unknown setting for this skeleton's kind, or its joints are missing.
     """
     kind = skeleton.kind
-    known = SETTINGS.get(kind, ("all",))
+    known = SETTINGS.get(kind, ("all",)) if joint_map is None else tuple(dict.fromkeys(SETTINGS.get(kind, ("all",)) + SETTINGS["body"]))
     if setting not in known:
         raise ValueError(f"unknown IK setting {setting!r} for a {kind} skeleton; expected one of {known}")
     J = len(skeleton)
     if setting == "all":
         return np.ones(J, dtype=bool)
-    groups = skeleton.groups
+    groups = skeleton.groups if joint_map is None else mapped_groups(skeleton, joint_map)
     needed = _GROUPS[setting]
     names = [n for g in needed for n in groups.get(g, ())]
     if not names:
