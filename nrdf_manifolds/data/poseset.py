@@ -418,8 +418,9 @@ class PoseSet:
         progress: bool = False,
         provenance: Optional[Mapping[str, Any]] = None,
     ) -> "PoseSet":
-        """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set."""
-        paths = [Path(p) for p in paths]
+        """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set;
+        ``paths`` is one path or several."""
+        paths = _path_list(paths)
         # leave=False: the bar clears itself, also when a file fails, so an error stays one line.
         with tqdm(paths, desc="reading BVH", unit="file", disable=not progress, leave=False) as bar:
             motions = [load_bvh(p) for p in bar]
@@ -450,9 +451,9 @@ class PoseSet:
         :class:`~nrdf_manifolds.data.amass.BodyModel`, of the clips' kind) gives the skeleton
         the first clip's rest offsets, which drawing the poses needs; without one the offsets
         are unknown and only rotations are stored. ``fps``, ``split``, ``recenter`` as
-        :meth:`from_bvh`; ``clip_names`` default the file stems.
+        :meth:`from_bvh`; ``clip_names`` default the file stems; ``paths`` is one path or several.
         """
-        paths = [Path(p) for p in paths]
+        paths = _path_list(paths)
         model = body_model
         if body_model is not None and not isinstance(body_model, BodyModel):
             model = load_body_model(body_model)  # read once, not once per clip
@@ -539,6 +540,13 @@ class PoseSet:
         if name not in ASSETS:
             raise PoseSetError(f"unknown pose set asset {name!r}; shipped: {', '.join(ASSETS)}")
         return cls.load(_ASSET_DIR / f"{name}.npz")
+
+
+def _path_list(paths: Union[PathLike, Iterable[PathLike]]) -> List[Path]:
+    """One path (a ``str`` or ``os.PathLike``) as a list of one, else every path of ``paths``."""
+    if isinstance(paths, (str, os.PathLike)):
+        return [Path(paths)]
+    return [Path(p) for p in paths]
 
 
 def load_pose_set(name_or_path: Union[str, os.PathLike]) -> PoseSet:

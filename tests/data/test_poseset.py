@@ -288,3 +288,16 @@ def resample_set(s: PoseSet) -> PoseSet:
     from dataclasses import replace
 
     return replace(s, fps=s.fps / 2)
+
+
+def test_the_readers_take_a_single_path(tmp_path):
+    """One path, as str or Path, is one file (not read character by character)."""
+    from conftest import write_amass_file
+
+    for given in (BODY_CLIPS[0], str(BODY_CLIPS[0])):
+        one = PoseSet.from_bvh(given)
+        assert one.clips == (BODY_CLIPS[0].stem,) and len(one) == load_bvh(BODY_CLIPS[0]).num_frames
+    clip = write_amass_file(tmp_path / "clip.npz", frames=5)
+    for given in (clip, str(clip)):
+        amass = PoseSet.from_amass(given)
+        assert amass.clips == ("clip",) and len(amass) == 5 and amass.num_joints == 21
