@@ -49,3 +49,15 @@ class SettingError(NRDFError, ValueError):
     """A numeric setting (an option of the API or of the command line) is NaN, infinite, of the
     wrong type or out of its range; the message names the setting (see
     :func:`nrdf_manifolds.checks.check_finite`)."""
+
+
+#: What a missing-joints message advises: a prior models one skeleton, so another needs its own.
+TRAIN_YOUR_OWN = ("a prior models one skeleton; for this one train your own: nrdf prepare CLIPS --recenter --out set.npz, "
+                  "nrdf make-training-set set.npz --samples 100000 --out train.npz, nrdf train train.npz --out prior "
+                  "(docs/training.md)")
+
+
+def missing_joints(missing, of: int, whose: str = "the prior's") -> str:
+    """``"lacks N of <whose> M joints: a, b, c; <advice>"``: every missing joint, their count and
+    :data:`TRAIN_YOUR_OWN` (the one wording of the missing-joints errors)."""
+    return f"lacks {len(missing)} of {whose} {of} joints: {', '.join(missing)}; {TRAIN_YOUR_OWN}"

@@ -32,7 +32,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ..checks import check_finite
-from ..errors import NRDFError
+from ..errors import NRDFError, missing_joints
 from ..files import loads_json, read_text_bounded
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
@@ -158,7 +158,7 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
         raise NRDFError(f"{path}: --frame {frame} out of range for {motion.num_frames} frames")
     missing = [n for n in skeleton.names if n not in motion.skeleton.names]
     if missing:
-        raise NRDFError(f"{path}: the clip lacks the model's joints {missing[:5]}")
+        raise NRDFError(f"{path}: the clip " + missing_joints(missing, len(skeleton.names), "the model skeleton's"))
     # The file's own forward kinematics, every joint's translation channels included: a joint the
     # model's skeleton drops (Bandai's joint_Root, which translates in some clips) moves the
     # joints below it, and the model's root position absorbs that.

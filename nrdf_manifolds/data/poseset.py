@@ -35,7 +35,7 @@ import torch
 from tqdm import tqdm
 
 from .._version import __version__
-from ..errors import PoseSetError
+from ..errors import PoseSetError, missing_joints
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
@@ -570,7 +570,7 @@ def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) ->
         if missing:
             has = ", ".join(source.joint_names[:4]) + ("..." if len(source.joint_names) > 4 else "")
             raise PoseSetError(
-                f"pose set has no joints {missing[:5]}{'...' if len(missing) > 5 else ''}; it has {len(source.joint_names)} ({has})"
+                f"pose set has {len(source.joint_names)} joints ({has}) and {missing_joints(missing, len(joint_names), 'the')}"
             )
         return source.local_quaternions()[:, [pos[n] for n in joint_names]]
     return source.quaternions[:, source.skeleton.indices(joint_names)]

@@ -39,7 +39,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite
-from ..errors import PoseError
+from ..errors import PoseError, missing_joints
 from ..math.quaternion import outer_features, recenter, uncenter
 from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
 
@@ -301,7 +301,7 @@ class NRDF(nn.Module):
             raise PoseError(
                 f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the model takes "
                 f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
-                + (f"; missing {missing[:5]}{'...' if len(missing) > 5 else ''}" if missing else "; same joints in another order")
+                + (f"; it {missing_joints(missing, self.num_joints, 'the model')}" if missing else "; same joints in another order")
             )
 
     def select(self, source) -> torch.Tensor:

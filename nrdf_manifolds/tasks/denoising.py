@@ -25,7 +25,7 @@ from ..checks import check_finite
 from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
-from ..errors import NRDFError, PoseError
+from ..errors import NRDFError, PoseError, missing_joints
 from ..labels.sampling import sample
 from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
@@ -125,7 +125,7 @@ def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str
     if isinstance(data, Motion):
         missing = [n for n in model.joint_names if n not in data.skeleton.names]
         if missing:
-            raise NRDFError(f"{what}: the skeleton lacks the prior's joints {missing[:5]}")
+            raise NRDFError(f"{what}: the skeleton {missing_joints(missing, len(model.joint_names))}")
         check_rotation_channels(data, model.joint_names)  # before the projection, not after it
     else:
         model.check_joints(data.joint_names, what=what)

@@ -41,7 +41,7 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
         (["--tol", "-1"], "--tol must be a finite number >= 0, got -1.0"),
         (["--init", "uniform", "--sigma", "1"], "not uniform"),
         (["--init", "reference", "--data", "hand-train"], "only used with --init data"),
-        (["--data", "body-train"], "pose set has no joints"),
+        (["--data", "body-train"], "pose set has 20 joints (Spine, Chest, Neck, Head...) and lacks 16 of the 16 joints: THUMB_CMC_FE"),
         (["--model", "/nonexistent/prior"], "no such checkpoint folder"),
         (["--png", "{dir}/grid.jpg"], "a PNG image is written, use a .png name"),
     ],

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from ...data.skeleton import Skeleton
-from ...errors import PoseError
+from ...errors import PoseError, missing_joints
 from ...math.quaternion import identity
 from ..generation import initial_poses
 
@@ -31,7 +31,7 @@ def joint_index(skeleton: Skeleton, names: Sequence[str]) -> List[int]:
     """
     missing = [n for n in names if n not in skeleton.names]
     if missing:
-        raise PoseError(f"the skeleton lacks the prior's joints {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        raise PoseError(f"the skeleton {missing_joints(missing, len(names))}")
     return skeleton.indices(names)
 
 
