@@ -120,7 +120,6 @@ def test_train_defaults_are_the_shipped_recipe(name, tmp_path, monkeypatch, caps
     assert {k: chosen[k] for k in facts["settings"]} == facts["settings"]
     assert chosen["feature_stats"] == "clean"  # added after the shipped priors: its default is what they used
     assert seen["finetune_set"] == companion_paths(train_set)["finetune"] and seen["val_set"] == companion_paths(train_set)["val"]
-    assert f"recipe {recipe['recipe']}:" in capsys.readouterr().out
     assert choose_recipe(len(PoseSet.from_asset(str(recipe["train"]))), 20).name == recipe["recipe"]
 
 

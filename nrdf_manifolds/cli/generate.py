@@ -56,7 +56,46 @@ def _data_set(args: argparse.Namespace):
     if args.model in PRETRAINED and not Path(args.model).exists():
         return PoseSet.from_asset(f"{args.model}-train")
     if args.init == "data":
-        raise NRDFError(f"--init data needs --data (a pose set) for the checkpoint {args.model}")
+        found = _training_poses(Path(args.model))
+        if found is not None:
+            print(f"data poses: the checkpoint's training set {found.provenance['training_set']} (found beside {args.model})")
+            return found
+        args.init = "reference"
+        print(f"no --data, and the checkpoint's training set is not beside {args.model}: starting from Alg. 1 noise around "
+              "the prior's reference pose (--init reference; pass --data POSES.npz for --init data)")
+    return None
+
+
+def _training_poses(folder: Path):
+    """The data poses of the training set a checkpoint was trained on, as a pose set, when that
+    set (the name its config records) lies beside the checkpoint folder or in it and is the same
+    set (its recorded fingerprint); else ``None``."""
+    import numpy as np
+
+    from ..data.poseset import PoseSet
+    from ..data.skeleton import Skeleton
+    from ..labels.training_set import load_training_set
+    from ..model.checkpoint import CheckpointError, read_config
+
+    try:
+        facts = read_config(folder)["provenance"]["training"]["train_set"]
+        name, fingerprint = Path(str(facts["path"])).name, facts["poseset"]
+    except (CheckpointError, KeyError, TypeError):
+        return None
+    for candidate in (folder.parent / name, folder / name):
+        if not candidate.exists():
+            continue
+        try:
+            ts = load_training_set(candidate, verify=False)
+        except NRDFError:
+            continue
+        meta = ts.meta["poseset"]
+        if meta.get("fingerprint") != fingerprint:
+            continue
+        n = int(ts.clean.shape[0])
+        return PoseSet(quaternions=ts.clean, skeleton=Skeleton.from_dict(meta["skeleton"]), joint_names=tuple(ts.joint_names),
+                       clips=("training poses",), clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32),
+                       fps=30.0, reference=ts.reference, recentered=bool(meta.get("recentered")), provenance={"training_set": str(candidate)})
     return None
 
 
@@ -96,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             data = model.select(source)  # a pose set without the prior's joints: PoseSetError naming them
         except NRDFError as exc:
-            raise type(exc)(f"{args.data or f'{args.model}-train'}: {exc}") from None
+            raise type(exc)(f"{args.data or source.provenance.get('training_set') or f'{args.model}-train'}: {exc}") from None
     try:
         result = generate(
             model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
@@ -122,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         provenance={
             "generated": {
                 "model": args.model, "n": args.n, "seed": args.seed, "init": args.init,
-                "data": args.data or (f"{args.model}-train" if source is not None else None), "sigma": args.sigma,
+                "data": args.data or (source.provenance.get("training_set", f"{args.model}-train") if source is not None else None), "sigma": args.sigma,
                 "method": args.method, "settings": result.settings.to_dict(),
             }
         },

@@ -44,7 +44,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     centre.add_argument("--recenter", action="store_true", help="re-centre each joint by its Karcher mean over the set")
     centre.add_argument("--reference", default=None, help="re-centre by the references stored in this pose set (.npz or a shipped set's name)")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be one of the inputs")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or report")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or report (the final line stays)")
     p.set_defaults(run=run)
 
 
@@ -109,5 +109,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         if poses.recentered:
             print(poses.angle_report())
-        print(f"wrote {args.out}: {poses}")
+        from ..data.units import length_unit
+
+        try:
+            print(length_unit(poses.skeleton).describe().replace("--unit-cm", "--unit-cm to nrdf denoise and nrdf ik"))
+        except ValueError as exc:
+            print(f"length unit: unknown ({exc})")
+    print(f"wrote {args.out}: {poses}")
     return 0

@@ -102,12 +102,12 @@ def _data_size(path: Path):
         return None
 
 
-def _beside(given, found: Path, what: str, quiet: bool):
+def _beside(given, found: Path, what: str, notes: list):
     """The set the user gave, else the one make-training-set wrote beside the training set, if any."""
     if given is not None:
         return given
     if found.is_file():
-        print(f"{what}: {found} (found beside the training set)")
+        notes.append(f"{what}: {found} (found beside the training set)")
         return found
     return None
 
@@ -122,20 +122,22 @@ def run(args: argparse.Namespace) -> int:
     check_output_folder(args.out)
     size = _data_size(args.train_set)
     beside = companion_paths(args.train_set)
-    val = _beside(args.val, beside["val"], "validation set", args.quiet)
-    finetune = _beside(args.finetune, beside["finetune"], "second-stage set", args.quiet)
+    # Printed once the training has run (an error before it stays the command's one line).
+    notes: list = []
+    val = _beside(args.val, beside["val"], "validation set", notes)
+    finetune = _beside(args.finetune, beside["finetune"], "second-stage set", notes)
     if finetune is None:
-        print(f"no second-stage set: training the main stage only (pass --finetune, or build the training set with "
+        notes.append(f"no second-stage set: training the main stage only (pass --finetune, or build the training set with "
               f"nrdf make-training-set, which writes {beside['finetune'].name} beside it)")
     if val is None:
-        print(f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
+        notes.append(f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
               f"which writes {beside['val'].name} beside it)")
     given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix}
     recipe = choose_recipe(*size) if size else None
     chosen = {**(recipe.overrides if recipe else {}), **{k: v for k, v in given.items() if v is not None}}
     if recipe is not None:
         own = [f"--{k.replace('_', '-')} {v:g}" for k, v in given.items() if v is not None]
-        print(f"recipe {recipe.name}: {recipe.reason}" + (f"; given: {', '.join(own)}" if own else ""))
+        notes.append(f"recipe {recipe.name}: {recipe.reason}" + (f"; given: {', '.join(own)}" if own else ""))
     d = TrainSettings()
     settings = TrainSettings(
         label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if finetune else 0,
@@ -150,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
     model = train(args.train_set, args.out, settings, val_set=val, finetune_set=finetune, device=args.device, progress=not args.quiet)
     if model is None:  # not rank 0 under torchrun
         return 0
+    print("\n".join(notes))
     if val is not None:
         from ..tasks.quality import assess, report_lines, save_report
 

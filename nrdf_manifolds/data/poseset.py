@@ -323,11 +323,14 @@ class PoseSet:
         return replace(self, quaternions=centred, reference=ref, recentered=True)
 
     def angle_report(self) -> str:
-        """Per-joint rotation-angle percentiles (50/90/100, degrees) of the stored and of the BVH
-        rotations: how far re-centring moved the data from the 180-degree cut locus."""
+        """Per-joint rotation-angle percentiles (50/90/100, degrees) of the stored and of the input
+        file's rotations (BVH or AMASS): how far re-centring moved the data from the 180-degree cut locus."""
         raw = angle_percentiles(self.local_quaternions())
         stored = angle_percentiles(self.quaternions)
-        lines = [f"{'joint':<16}{'BVH p50/p90/max':>22}{'stored p50/p90/max':>24}"]
+        source = str(self.provenance.get("format", "BVH"))
+        lines = [f"rotation angles in degrees: percentiles 50/90/max of each joint's rotation in the {source} files and as stored "
+                 "(re-centred: relative to the joint's mean rotation)",
+                 f"{'joint':<16}{source + ' p50/p90/max':>22}{'stored p50/p90/max':>24}"]
         for name, a, b in zip(self.joint_names, raw, stored):
             lines.append(
                 f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}"
