@@ -42,6 +42,10 @@ def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
     saved = json.loads((tmp_path / "prior" / QUALITY_FILE).read_text())
     assert len(saved["warnings"]) >= 2 and any("clean held-out poses" in w or "steps" in w for w in saved["warnings"])
     assert out.rstrip().splitlines()[-1].startswith("wrote ")
+    # the checkpoint knows its training set: generate needs no --data
+    assert main(["generate", "--model", str(tmp_path / "prior"), "--n", "3", "--max-steps", "3", "--out", str(tmp_path / "g.npz"), "--quiet"]) == 0
+    assert f"the checkpoint's training set {train}" in capsys.readouterr().out
+    assert PoseSet.load(tmp_path / "g.npz").provenance["generated"]["data"] == str(train)
 
 
 def test_denoise_warns_when_a_poor_prior_moves_clean_input_far(tmp_path, capsys):
