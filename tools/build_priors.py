@@ -3,14 +3,17 @@
 
     python tools/build_priors.py [--only body|hand] [--work /tmp/nrdf-priors]
 
-For each of ``body`` and ``hand``: Alg. 1 samples (half-normal, sigma = pi/4) around the train
-set labelled by their nearest train pose (L2 label, FAISS with 1000 exact re-ranked candidates),
-a validation set of Alg. 1 samples around the val set labelled against train and val together
-(the distance to the data manifold as all the data samples it; the same samples labelled
-against the train set alone are reported beside it), the paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
-``nrdf train`` with the settings in :data:`RECIPES`: 12 epochs on the Alg. 1 samples and 4 of
-fine-tuning on the N(0, I) ones (the body's with a quarter as many Alg. 1 samples mixed in; the
-fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
+For each of ``body`` and ``hand``, with the defaults of the commands (this script passes only
+paths and sample counts): ``nrdf make-training-set TRAIN --samples N --val-poses VAL`` writes
+Alg. 1 samples (half-normal, sigma = pi/4) around the train set labelled by their nearest train
+pose (L2 label, FAISS with 1000 exact re-ranked candidates) and, beside them, the paper's
+second-stage set (normalised N(0, I) poses, 100,000, labelled the same way) and a validation set
+of Alg. 1 samples around the val set labelled against train and val together (the distance to
+the data manifold as all the data samples it; the same samples labelled against the train set
+alone are reported beside it); then ``nrdf train`` with its defaults, the recipe it chooses by
+the data (:mod:`nrdf_manifolds.model.recipes`; spelled out in :data:`RECIPES`): 12 epochs on the
+Alg. 1 samples and 4 of fine-tuning on the N(0, I) ones (the body's with a quarter as many
+Alg. 1 samples mixed in; the fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
 only reported in the card, never used to choose anything. The checkpoints go to
 ``nrdf_manifolds/assets/priors/<name>/`` with a ``MODEL_CARD.md`` generated from their metrics.
 """
@@ -102,6 +105,14 @@ def commands(name: str, work: Path) -> List[List[str]]:
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
          "--seed", "2", *card],
     ]
+
+
+def _written_by(cmd: List[str]) -> List[Path]:
+    """The files a make-training-set command writes: its --out and, without --samples-only, the sets beside it."""
+    from nrdf_manifolds.labels.companions import companion_paths
+
+    out = Path(cmd[cmd.index("--out") + 1])
+    return [out] if "--samples-only" in cmd else [out, *companion_paths(out).values()]
 
 
 def _install(trained: Path, folder: Path) -> None:
@@ -270,7 +281,7 @@ def main(argv=None) -> int:
         seconds: Dict[str, float] = {}
         reused: List[str] = []
         for i, cmd in enumerate(commands(name, args.work)):
-            if cmd[0] == "make-training-set" and args.reuse_sets and Path(cmd[cmd.index("--out") + 1]).exists():
+            if cmd[0] == "make-training-set" and args.reuse_sets and all(p.exists() for p in _written_by(cmd)):
                 print(f"reusing {cmd[cmd.index('--out') + 1]}", flush=True)
                 reused.append(cmd[cmd.index("--out") + 1])
                 continue
