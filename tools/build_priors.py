@@ -30,6 +30,7 @@ from typing import Any, Dict, List, Sequence
 from nrdf_manifolds.cli import main as nrdf
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS
+from nrdf_manifolds.tasks.quality import QUALITY_FILE
 
 PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
 
@@ -118,7 +119,9 @@ def _written_by(cmd: List[str]) -> List[Path]:
 def _install(trained: Path, folder: Path) -> None:
     """Copy a finished checkpoint (weights, config, loss curve) into the package, each file atomically."""
     folder.mkdir(parents=True, exist_ok=True)
-    for name in (WEIGHTS, CONFIG, "loss.png"):
+    for name in (WEIGHTS, CONFIG, "loss.png", QUALITY_FILE):
+        if name == QUALITY_FILE and not (trained / name).exists():
+            continue
         with atomic_path(folder / name) as tmp:
             shutil.copyfile(trained / name, tmp)
 
@@ -143,6 +146,18 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
         far, _ = PoseIndex(strict.clean, metric="l2").query(test.around, candidates=200)
         out["test_clean_truth"] = float(far.median())
     return out
+
+
+def _quality_section(folder: Path) -> List[str]:
+    """The card's copy of the quality report ``nrdf train`` printed (its ``quality.json``)."""
+    from nrdf_manifolds.tasks.quality import report_lines
+
+    path = folder / QUALITY_FILE
+    if not path.exists():
+        return []
+    lines = report_lines(json.loads(path.read_text()))
+    return ["## Quality report (printed by `nrdf train`, in `quality.json`)", "", *[f"- {l.strip()}" for l in lines[1:]],
+            "", lines[0].rstrip(":") + " of the validation set.", ""]
 
 
 def _gradient_section(gradient: Any) -> List[str]:
@@ -244,6 +259,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         *_bin_table(val.get("bins", [])),
         "",
         *_gradient_section(val.get("gradient")),
+        *_quality_section(folder),
         "## The same samples labelled against the training poses alone",
         f"- Median relative error {strict['median_rel']:.3f}, median absolute error {strict['median_abs']:.4f} rad "
         f"(median label {strict['median_label']:.3f} rad).",

@@ -41,7 +41,7 @@ def test_regenerates_a_prior_with_its_card(tiny):
     for heading in ("train and val together", "labelled against the training poses alone", "Other recordings", "In distribution"):
         assert heading in card
     assert card.count("| true distance (rad) |") == 5 and "reused" not in card  # one more: the gradient table
-    assert "The field's gradient against the exact distance field's" in card
+    assert "The field's gradient against the exact distance field's" in card and "## Quality report" in card
     # a second run reuses the sets it is told to and says so
     assert build_priors.main(["--only", "hand", "--work", str(work), "--reuse-sets"]) == 0
     assert "(hand-train.npz, hand-val-train.npz, hand-test.npz" in (folder / "MODEL_CARD.md").read_text()
