@@ -38,3 +38,41 @@ def test_ci_runs_the_readme_main_job_command_prefix():
     assert len(commands) == 1
     install = commands[0].split(" && ")[0]
     assert install in (REPO / ".ci" / "run").read_text()
+
+
+def _command_lines():
+    block = README.split("## The command line", 1)[1]
+    block = re.search(r"```bash\n(.*?)```", block, flags=re.S).group(1)
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_the_command_lines_write_into_one_ignored_scratch_folder():
+    lines = _command_lines()
+    assert lines[0].startswith("mkdir -p nrdf-scratch && cd nrdf-scratch")
+    assert "nrdf-scratch/" in (REPO / ".gitignore").read_text().splitlines()
+    for line in lines[2:]:
+        assert line.startswith("nrdf ") and "../" not in line.split("#")[0].replace("$C", "")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.mark.slow  # the README's commands end to end (denoise, generate, IK, prepare, a training set, a 2-epoch training): about a minute
+def test_the_command_lines_run_in_a_scratch_folder(tmp_path, monkeypatch, capsys):
+    import shlex
+
+    from nrdf_manifolds.cli import main
+
+    lines = _command_lines()
+    clips = str(REPO / "tests" / "data" / "clips")
+    assert lines[1] == "C=../tests/data/clips"
+    monkeypatch.chdir(tmp_path)
+    for line in lines[2:]:
+        argv = shlex.split(line.replace("$C", clips), comments=True)
+        assert argv[0] == "nrdf" and main(argv[1:]) == 0, line
+    out = capsys.readouterr().out
+    assert "moved the poses a median" in out and "the added noise put the poses" in out  # denoising shows its effect
+    assert "quality on" in out and "warning: trained on only" in out  # the poor prior is reported as poor
+    written = sorted(p.name for p in tmp_path.iterdir())
+    for name in ("clean.bvh", "poses.npz", "grid.png", "hyps.npz", "ik.png", "mine.npz", "train.npz", "train.finetune.npz", "train.val.npz", "prior"):
+        assert name in written
