@@ -40,50 +40,72 @@ def draw_poses(
     up: int = 1,
     colors: Optional[Sequence[str]] = None,
     overlay: Optional[Union[np.ndarray, torch.Tensor]] = None,
+    truth: Optional[Union[np.ndarray, torch.Tensor]] = None,
+    targets: Optional[Union[np.ndarray, torch.Tensor]] = None,
+    target_mask: Optional[Union[np.ndarray, Sequence[bool]]] = None,
+    legend: Optional[str] = None,
 ) -> "plt.Figure":
-    """A grid of 3-D stick figures, one per pose.
+    """A grid of 3-D stick figures, one per pose, each panel centred on its own pose and all at
+    one scale (the largest pose's extent), without axes.
 
     Args:
         skeleton: the tree whose bones (joint to parent) are drawn.
         positions: ``(P, J, 3)`` joint positions (``up`` is the vertical axis, BVH's Y by default).
-        titles: one caption per pose.
+        titles: one caption per pose (wrapped to the panel's width).
         overlay: optional second ``(P, J, 3)`` set drawn in grey under each pose (e.g. the
             input of a denoising step).
+        truth: optional ``(P, J, 3)`` true poses, drawn dashed in green (e.g. the clean pose
+            noise was added to, or the pose IK targets were taken from).
+        targets: optional ``(P, J, 3)`` target positions, the joints of ``target_mask (J,)``
+            (default all) marked with red crosses (e.g. IK's visible joints).
+        legend: a line above the grid saying what the colours are.
     """
-    pos = positions.detach().cpu().numpy() if isinstance(positions, torch.Tensor) else np.asarray(positions)
+    import textwrap
+
+    def as_array(x):
+        return None if x is None else (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=float))
+
+    pos = as_array(positions)
     if pos.ndim != 3 or pos.shape[1:] != (len(skeleton), 3):
         raise ValueError(f"positions should have shape (P, J={len(skeleton)}, 3), got {pos.shape}")
-    under = None
-    if overlay is not None:
-        under = overlay.detach().cpu().numpy() if isinstance(overlay, torch.Tensor) else np.asarray(overlay)
+    under, true, marks = as_array(overlay), as_array(truth), as_array(targets)
+    for name, layer in (("overlay", under), ("truth", true), ("targets", marks)):
+        if layer is not None and layer.shape != pos.shape:
+            raise ValueError(f"{name} should have the shape of positions {pos.shape}, got {layer.shape}")
+    mask = np.ones(len(skeleton), dtype=bool) if target_mask is None else np.asarray(target_mask, dtype=bool)
     count = pos.shape[0]
     columns = max(1, min(columns, count))
     rows = math.ceil(count / columns)
-    fig = plt.figure(figsize=(2.6 * columns, 3.0 * rows))
+    top = 0.4 if legend else 0.0
+    fig = plt.figure(figsize=(2.6 * columns, 3.0 * rows + top))
     # Plot coordinates (x, depth, height) from the data's axes with ``up`` as height.
     order = [a for a in range(3) if a != up] + [up]
-    everything = pos if under is None else np.concatenate([pos, under])
-    centre = everything.reshape(-1, 3).mean(0)
-    radius = float(np.abs(everything.reshape(-1, 3) - centre).max()) or 1.0
+    layers = [x for x in (pos, under, true, marks) if x is not None]
+    per_pose = np.concatenate([x[:, mask] if x is marks else x for x in layers], axis=1)  # (P, joints of every layer, 3)
+    centres = (np.nanmax(per_pose, 1) + np.nanmin(per_pose, 1)) / 2
+    radius = float(np.nanmax(np.abs(per_pose - centres[:, None]))) or 1.0
     for i in range(count):
         ax = fig.add_subplot(rows, columns, i + 1, projection="3d")
-        for layer, color, width in ((under, "0.7", 1.0), (pos, None, 1.8)):
+        for layer, color, width, style in ((under, "0.7", 1.0, "-"), (true, "tab:green", 1.4, "--"), (pos, None, 1.8, "-")):
             if layer is None:
                 continue
             p = layer[i][:, order]
             for j, parent in enumerate(skeleton.parents):
                 if parent >= 0:
-                    ax.plot(*zip(p[parent], p[j]), color=color or (colors[i] if colors else "C0"), linewidth=width)
-        c = centre[order]
+                    ax.plot(*zip(p[parent], p[j]), color=color or (colors[i] if colors else "C0"), linewidth=width, linestyle=style)
+        if marks is not None:
+            m = marks[i][mask][:, order]
+            ax.scatter(m[:, 0], m[:, 1], m[:, 2], color="tab:red", marker="x", s=40, depthshade=False)
+        c = centres[i][order]
         ax.set_xlim(c[0] - radius, c[0] + radius)
         ax.set_ylim(c[1] - radius, c[1] + radius)
         ax.set_zlim(c[2] - radius, c[2] + radius)
-        ax.set_box_aspect((1, 1, 1))
+        ax.set_box_aspect((1, 1, 1), zoom=1.35)
         ax.view_init(elev=10, azim=-70)
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.set_zticks([])
+        ax.set_axis_off()
         if titles is not None:
-            ax.set_title(titles[i], fontsize=8)
-    fig.tight_layout()
+            ax.set_title(textwrap.fill(str(titles[i]), 34), fontsize=8, pad=0)
+    if legend:
+        fig.suptitle(legend, fontsize=9)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - (0.25 + top) / (3.0 * rows + top), wspace=0.02, hspace=0.15)
     return fig

@@ -153,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str("plotting")
     args.out.mkdir(parents=True, exist_ok=True)
-    written = _plots(args.out, skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
+    written = _plots(args.out, skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm,
+                     clean=clean, observed=observed, visible=visible)
     summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings,
                "projection_settings": results[rows[0]["method"]].settings.to_dict()}
     write_json(args.out / "results.json", summary)  # NaN cells (not applicable) as null: strict JSON
@@ -184,8 +185,10 @@ def _print_table(rows: List[Dict[str, Any]], noisy_err: float, n: int, args: arg
         print("  ".join(v.ljust(w) for v, w in zip(t, widths)))
 
 
-def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm):
-    """The demo's PNGs; poses are drawn turned by ``upright`` (the clips' mean orientation)."""
+def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm, *, clean, observed, visible):
+    """The demo's PNGs; poses are drawn turned by ``upright`` (the clips' mean orientation): the
+    denoised poses over their noisy inputs and the clean poses the noise was added to, the IK
+    hypotheses with their targets and the true pose."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -201,8 +204,12 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
 
     written = []
     rdf = next(iter(results.values()))
-    fig = draw_poses(skeleton, pos(rdf.poses[show]), overlay=pos(noisy[show]),
-                     titles=[f"RDFGrad: f {float(a):.2f} -> {float(b):.3f}\n(grey: noisy input)" for a, b in zip(rdf.distances_before[show], rdf.distances[show])])
+    out_cm, clean_cm = pos(rdf.poses[show]), pos(clean[show])
+    err = (out_cm - clean_cm).norm(dim=-1).mean(-1)
+    fig = draw_poses(skeleton, out_cm, overlay=pos(noisy[show]), truth=clean_cm,
+                     legend="RDFGrad denoising: blue result, grey noisy input, green dashed the clean pose the noise was added to",
+                     titles=[f"f {float(a):.2f} -> {float(b):.3f} rad; {float(e):.1f} cm from the clean pose"
+                             for a, b, e in zip(rdf.distances_before[show], rdf.distances[show], err)])
     written.append(save_figure(fig, out / "denoise.png"))
     plt.close(fig)
 
@@ -224,8 +231,11 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     written.append(save_figure(fig, out / "generated.png"))
     plt.close(fig)
 
-    fig = draw_poses(skeleton, pos(ik.poses, ik.root_rotations),
-                     titles=[f"IK from wrists + ankles\nvisible MPJPE {float(m):.1f} cm" for m in ik.mpjpe_cm])
+    H = ik.poses.shape[0]
+    true = torch.as_tensor(observed, dtype=torch.float32)[None].expand(H, -1, -1)
+    fig = draw_poses(skeleton, ik.positions, truth=true, targets=true, target_mask=visible,
+                     legend="IK from the wrists and ankles: blue hypotheses, red x the targets, green dashed the true pose",
+                     titles=[f"hypothesis {h + 1}: targets missed by {float(m):.1f} cm" for h, m in enumerate(ik.mpjpe_cm)])
     written.append(save_figure(fig, out / "ik.png"))
     plt.close(fig)
     return written

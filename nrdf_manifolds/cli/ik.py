@@ -272,7 +272,9 @@ def run(args: argparse.Namespace) -> int:
 
         titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
         overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
-        save_figure(draw_poses(skeleton, result.positions, titles=titles, overlay=overlay, columns=min(H, 4)), args.png)
+        marks = torch.from_numpy(np.asarray(positions, dtype=np.float32)).expand(H, -1, -1)
+        save_figure(draw_poses(skeleton, result.positions, titles=titles, truth=overlay, targets=marks, target_mask=visible, columns=min(H, 4),
+                               legend="blue: hypotheses; red x: the visible targets" + ("; green dashed: the true pose" if truth is not None else "")), args.png)
     e = result.mpjpe_cm
     f = "" if result.prior_values is None else f", prior f median {float(result.prior_values.median()):.3f}"
     print(
