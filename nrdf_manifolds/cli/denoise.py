@@ -98,6 +98,8 @@ def movement_lines(result, model, unit_cm=None):
         unit = length_unit(skeleton, unit_cm)
     except ValueError as exc:
         unit, cm_text = None, f" (joint movement unknown: {exc})"
+    if unit is not None and not skeleton.has_offsets:
+        unit, cm_text = None, " (joint movement unknown: the skeleton's offsets are unknown, e.g. an AMASS clip without its body model)"
     if unit is not None:
         def pos(x):
             return positions_cm(skeleton, result.joint_names, x.to(torch.float64), unit_cm=unit.cm)
