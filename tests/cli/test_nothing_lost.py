@@ -346,7 +346,7 @@ def test_help_shows_the_defaults(command, capsys):
     text = " ".join(_help(command, capsys).split())
     expected = {
         "prepare": [], "show": ["(default: 5)"], "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
-        "train": ["(default: 0.001)", "(default: 2048)", "(default: [512, 256, 128])"],
+        "train": ["(default: 0.001)", "(default: 512)", "(default: 12)", "(default: 1000.0)", "(default: [512, 256, 128])"],
         "denoise": ["(default: body)", "(default: rdfgrad)", "(default: polyak)", "(default: 1)", "(default: 100)", "(default: 1e-05)", "(default: 1024)", "(default: exact)"],
         "generate": ["(default: 500)", "(default: 100)", "(default: 1e-05)", "(default: data)"],
         "ik": ["(default: 8)", "(default: 3.0)", "(default: 1000)", "(default: nrdf)"],

@@ -460,12 +460,13 @@ def test_a_kill_between_the_weights_and_config_renames_loses_nothing(files, tmp_
     weights, and training resumes from them to the uninterrupted run's."""
     import nrdf_manifolds.model.training as T
 
-    args = [str(files["train.npz"]), "--epochs", "3", *TINY]
+    args = [str(files["train.npz"]), "--epochs", "3", "--gradient-weight", "0.03", "--finetune-mix", "0.25", *TINY]
     reference = tmp_path / "reference"
     assert main(["train", *args, "--out", str(reference)]) == 0
 
-    # The same run (the settings of `args`), stopped after its first and after its second epoch.
-    settings = T.TrainSettings(epochs=3, encoder_hidden=8, encoder_out=4, decoder=(16,), batch_size=64)
+    # The same run (the settings of `args`; no second-stage set beside the training set: no second stage),
+    # stopped after its first and after its second epoch.
+    settings = T.TrainSettings(epochs=3, finetune_epochs=0, encoder_hidden=8, encoder_out=4, decoder=(16,), batch_size=64)
     one, two = tmp_path / "one", tmp_path / "two"
     _stop_after_one_checkpoint(monkeypatch, files["train.npz"], one, settings)
     shutil.copytree(one, two)
