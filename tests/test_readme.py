@@ -51,7 +51,7 @@ def test_the_command_lines_write_into_one_ignored_scratch_folder():
     assert lines[0].startswith("mkdir -p nrdf-scratch && cd nrdf-scratch")
     assert "nrdf-scratch/" in (REPO / ".gitignore").read_text().splitlines()
     for line in lines[2:]:
-        assert line.startswith("nrdf ") and "../" not in line.split("#")[0].replace("$C", "")
+        assert line.startswith("nrdf ") and "../" not in line.split("#")[0]
 
 
 import pytest  # noqa: E402
@@ -64,11 +64,11 @@ def test_the_command_lines_run_in_a_scratch_folder(tmp_path, monkeypatch, capsys
     from nrdf_manifolds.cli import main
 
     lines = _command_lines()
-    clips = str(REPO / "tests" / "data" / "clips")
-    assert lines[1] == "C=../tests/data/clips"
+    assert lines[1] == "C=../tests/data/clips; H=../tests/data/held-out"
     monkeypatch.chdir(tmp_path)
     for line in lines[2:]:
-        argv = shlex.split(line.replace("$C", clips), comments=True)
+        line = line.replace("$C", str(REPO / "tests" / "data" / "clips")).replace("$H", str(REPO / "tests" / "data" / "held-out"))
+        argv = shlex.split(line, comments=True)
         assert argv[0] == "nrdf" and main(argv[1:]) == 0, line
     out = capsys.readouterr().out
     assert "moved the poses a median" in out and "the added noise put the poses" in out  # denoising shows its effect

@@ -87,6 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _data_size(path: Path):
     """``(data poses, joints)`` of the training set at ``path``, read without verifying it, or
     ``None`` when it cannot be read (the training then names the problem)."""
+    import zipfile
+
     import numpy as np
 
     from ..labels.training_set import is_sharded, load_training_set
@@ -98,7 +100,7 @@ def _data_size(path: Path):
             with np.load(path, allow_pickle=False) as z:
                 clean = z["clean"]
         return int(clean.shape[0]), int(clean.shape[1])
-    except (OSError, ValueError, KeyError, IndexError, NRDFError, EOFError):
+    except (OSError, ValueError, KeyError, IndexError, NRDFError, EOFError, zipfile.BadZipFile):
         return None
 
 

@@ -276,7 +276,7 @@ def test_mirror_adds_the_mirror_images_to_the_poses_and_the_labels(poseset_file,
 
     poses = PoseSet.load(poseset_file)
     out = tmp_path / "m.npz"
-    assert main(["make-training-set", str(poseset_file), "--mirror", "--out", str(out), "--samples", "400", "--candidates", "300", "--quiet"]) == 0
+    assert main(["make-training-set", str(poseset_file), "--mirror", "--out", str(out), "--samples", "400", "--candidates", "300", "--samples-only", "--quiet"]) == 0
     ts = TrainingSet.load(out)
     mirrored = mirror_pose_set(poses).quaternions
     assert ts.meta["settings"]["mirror"] is True and ts.clean.shape[0] == 2 * len(poses)
