@@ -28,6 +28,7 @@ from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import TrainSettings, train
+from nrdf_manifolds.model.recipes import BEFORE_RECIPE
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
 import _provenance  # noqa: E402
@@ -79,7 +80,7 @@ def main(argv=None) -> Dict[str, Any]:
             build_training_set(rest, sets, BuildSettings(samples=n, candidates=args.candidates), progress=not args.quiet)
         folder = args.work / f"model-{n}-{args.epochs}"
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs:
-            train(sets, folder, TrainSettings(epochs=args.epochs, batch_size=args.batch_size, label="l2"), val_set=val, progress=not args.quiet)
+            train(sets, folder, TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size, "label": "l2"}), val_set=val, progress=not args.quiet)
         curves[n] = [{"epoch": h["epoch"], "median_rel": h["val"]["median_rel"], "clean_median": h["val"]["clean_median"],
                       "train_loss": h["train_loss"]} for h in read_config(folder)["metrics"]["history"]]
 

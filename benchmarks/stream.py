@@ -88,12 +88,13 @@ def _worker(args: argparse.Namespace) -> None:
 
     from nrdf_manifolds.model.checkpoint import read_config
     from nrdf_manifolds.model.training import TrainSettings, train
+    from nrdf_manifolds.model.recipes import BEFORE_RECIPE
 
     torch.set_num_threads(args.threads)
     floor = _peak_rss()
     out = Path(tempfile.mkdtemp(dir=args.worker.parent, prefix="run-"))
     start = time.perf_counter()
-    train(args.worker, out / "m", TrainSettings(epochs=args.epochs, batch_size=args.batch_size), progress=False)
+    train(args.worker, out / "m", TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size}), progress=False)
     wall = time.perf_counter() - start
     history = read_config(out / "m")["metrics"]["history"]
     shutil.rmtree(out)

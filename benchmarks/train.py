@@ -76,6 +76,7 @@ from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
+from nrdf_manifolds.model.recipes import BEFORE_RECIPE
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
 import _provenance  # noqa: E402
@@ -210,8 +211,8 @@ def main(argv=None) -> Dict[str, Any]:
             if not finetune.exists():
                 build_training_set(train_name, finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
-        settings = TrainSettings(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
-                                 finetune_mix=recipe_mix if run.get("finetune") else 0.0, **run.get("train", {}))
+        settings = TrainSettings(**{**BEFORE_RECIPE, **dict(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
+                                 finetune_mix=recipe_mix if run.get("finetune") else 0.0), **run.get("train", {})})
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping
 
-__all__ = ["LARGE_SET_POSES", "SMALL_SET", "Recipe", "choose_recipe"]
+__all__ = ["BEFORE_RECIPE", "LARGE_SET_POSES", "SMALL_SET", "Recipe", "choose_recipe"]
 
 #: Data poses from which the body prior's recipe is taken (between the shipped hand set's 5,844
 #: and the body set's 24,128; no set between them has been measured).
@@ -25,6 +25,15 @@ LARGE_SET_POSES = 10_000
 #: The settings in which the recipe for fewer poses (the shipped hand prior's) differs from the
 #: defaults (the body prior's).
 SMALL_SET: Mapping[str, Any] = {"gradient_weight": 0.1, "finetune_mix": 0.0}
+
+
+#: The training settings that were the defaults before the recipe (the paper's loss and Softplus
+#: output, 10 epochs of batches of 2048, no gradient term, no second stage), which the training
+#: benchmarks' rows are defined against: ``TrainSettings(**{**BEFORE_RECIPE, ...})``.
+BEFORE_RECIPE: Mapping[str, Any] = {
+    "epochs": 10, "finetune_epochs": 0, "batch_size": 2048, "finetune_mix": 0.0, "gradient_weight": 0.0,
+    "gradient_fraction": 1.0, "gradient_min_distance": 0.0, "output_beta": 1.0,
+}
 
 
 @dataclass(frozen=True)
