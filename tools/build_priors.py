@@ -3,14 +3,17 @@
 
     python tools/build_priors.py [--only body|hand] [--work /tmp/nrdf-priors]
 
-For each of ``body`` and ``hand``: Alg. 1 samples (half-normal, sigma = pi/4) around the train
-set labelled by their nearest train pose (L2 label, FAISS with 1000 exact re-ranked candidates),
-a validation set of Alg. 1 samples around the val set labelled against train and val together
-(the distance to the data manifold as all the data samples it; the same samples labelled
-against the train set alone are reported beside it), the paper's second-stage set (normalised N(0, I) poses, 100,000, labelled the same way), then
-``nrdf train`` with the settings in :data:`RECIPES`: 12 epochs on the Alg. 1 samples and 4 of
-fine-tuning on the N(0, I) ones (the body's with a quarter as many Alg. 1 samples mixed in; the
-fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
+For each of ``body`` and ``hand``, with the defaults of the commands (this script passes only
+paths and sample counts): ``nrdf make-training-set TRAIN --samples N --val-poses VAL`` writes
+Alg. 1 samples (half-normal, sigma = pi/4) around the train set labelled by their nearest train
+pose (L2 label, FAISS with 1000 exact re-ranked candidates) and, beside them, the paper's
+second-stage set (normalised N(0, I) poses, 100,000, labelled the same way) and a validation set
+of Alg. 1 samples around the val set labelled against train and val together (the distance to
+the data manifold as all the data samples it; the same samples labelled against the train set
+alone are reported beside it); then ``nrdf train`` with its defaults, the recipe it chooses by
+the data (:mod:`nrdf_manifolds.model.recipes`; spelled out in :data:`RECIPES`): 12 epochs on the
+Alg. 1 samples and 4 of fine-tuning on the N(0, I) ones (the body's with a quarter as many
+Alg. 1 samples mixed in; the fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
 only reported in the card, never used to choose anything. The checkpoints go to
 ``nrdf_manifolds/assets/priors/<name>/`` with a ``MODEL_CARD.md`` generated from their metrics.
 """
@@ -27,14 +30,28 @@ from typing import Any, Dict, List, Sequence
 from nrdf_manifolds.cli import main as nrdf
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS
+from nrdf_manifolds.tasks.quality import QUALITY_FILE
 
 PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
 
-#: The distance-field options of both recipes (see RECIPES).
-GRADIENT_ARGS = ["--output-beta", "1000", "--gradient-fraction", "0.25", "--gradient-min-distance", "0.3"]
+def spelled_out(recipe: str) -> List[str]:
+    """The ``nrdf train`` options that spell out its defaults for a set taking ``recipe``
+    (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name), for the benchmarks that vary them;
+    this script passes none of them: ``nrdf train`` chooses them from the data."""
+    from nrdf_manifolds.model.recipes import SMALL_SET
+    from nrdf_manifolds.model.training import TrainSettings
 
-#: name: train and val pose sets, training / validation / fine-tuning / in-distribution check
-#: sample counts, and the ``nrdf train`` arguments.
+    s = TrainSettings(**(SMALL_SET if recipe == "small-set" else {}))
+    return ["--epochs", str(s.epochs), "--finetune-epochs", str(s.finetune_epochs), "--finetune-mix", f"{s.finetune_mix:g}",
+            "--batch-size", str(s.batch_size), "--label", s.label, "--output-beta", f"{s.output_beta:g}",
+            "--gradient-fraction", f"{s.gradient_fraction:g}", "--gradient-min-distance", f"{s.gradient_min_distance:g}",
+            "--gradient-weight", f"{s.gradient_weight:g}"]
+
+
+#: name: train and val pose sets, sample counts (training; validation, when not ``nrdf
+#: make-training-set``'s default for that many; the in-distribution check), the recipe ``nrdf
+#: train`` chooses for the set and, spelled out, the options it amounts to (``train_args``, for
+#: the benchmarks), and ``extra_args`` given to ``nrdf train`` (none for the shipped priors).
 RECIPES: Dict[str, Dict[str, object]] = {
     # "test": poses from other recordings, reported in the card, never used for training or selection
     # Body: 100k samples, not 500k. Measured with whole motion contents held out of body-train
@@ -51,48 +68,60 @@ RECIPES: Dict[str, Dict[str, object]] = {
     # Lighter body weights carry distances better to unseen motion (benchmarks/recipe_variants.py:
     # held-out contents 0.106 at 0 against 0.128 at 0.03) but leave about half of body-test's real
     # poses above 0.05 rad, where 0.03 leaves 30% (median 0).
+    # These are nrdf train's defaults (nrdf_manifolds/model/recipes.py; tests/test_defaults.py
+    # holds them to what the shipped checkpoints record), and make-training-set's defaults make
+    # the second-stage set (as many N(0, I) samples, at most 100k) and the validation set beside
+    # the training set.
     "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
-             "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--finetune-mix", "0.25", "--batch-size", "512", "--label", "l2",
-                            *GRADIENT_ARGS, "--gradient-weight", "0.03"]},
+             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "large-set", "train_args": spelled_out("large-set"), "extra_args": []},
     "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
-             "finetune_samples": 100_000, "check_samples": 10_000,
-             "train_args": ["--epochs", "12", "--finetune-epochs", "4", "--batch-size", "512", "--label", "l2", *GRADIENT_ARGS,
-                            "--gradient-weight", "0.1"]},
+             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "small-set", "train_args": spelled_out("small-set"), "extra_args": []},
 }
 
 
 def commands(name: str, work: Path) -> List[List[str]]:
+    from nrdf_manifolds.labels.companions import finetune_samples, val_samples
+
     r = RECIPES[name]
-    train_set, val_set = work / f"{name}-train.npz", work / f"{name}-val.npz"
-    finetune_set = work / f"{name}-gauss.npz"
+    train_set = work / f"{name}-train.npz"
+    sizes = [] if r["val_samples"] == val_samples(int(r["samples"])) else ["--val-samples", str(r["val_samples"])]  # type: ignore[arg-type]
+    if r["finetune_samples"] != finetune_samples(int(r["samples"])):  # type: ignore[arg-type]
+        sizes += ["--finetune-samples", str(r["finetune_samples"])]
+    card = ["--samples-only", "--quiet", "--overwrite"]
     return [
-        ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--quiet", "--overwrite"],
-        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
-         "--out", str(val_set), "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
-        ["make-training-set", str(r["train"]), "--out", str(finetune_set), "--samples", str(r["finetune_samples"]),
-         "--sampler", "gaussian", "--quiet", "--overwrite"],
+        # The training set, its second stage and its validation set (around r["val"], labelled against both sets).
+        ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--val-poses", str(r["val"]),
+         *sizes, "--quiet", "--overwrite"],
         # Trained in the work folder (resumable there) and copied into the package when done, so
         # a failed run never leaves a half-replaced shipped prior.
-        ["train", str(train_set), "--val", str(val_set), "--finetune", str(finetune_set), "--out", str(work / f"{name}-model"),
-         *r["train_args"]],  # type: ignore[list-item]
+        ["train", str(train_set), "--out", str(work / f"{name}-model"), *r.get("extra_args", [])],  # type: ignore[list-item]
         # The validation samples again, labelled against the training poses alone (the card's second table).
         ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
-         "--samples", str(r["val_samples"]), "--seed", "1", "--quiet", "--overwrite"],
+         "--samples", str(r["val_samples"]), "--seed", "1", *card],
         # Noise around the test poses, labelled against all the data (the card's generalisation check).
         *([["make-training-set", str(r["test"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
             "--label-set", str(r["test"]), "--out", str(work / f"{name}-test.npz"), "--samples", str(r["val_samples"]),
-            "--seed", "3", "--quiet", "--overwrite"]] if r.get("test") else []),
+            "--seed", "3", *card]] if r.get("test") else []),
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
         ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
-         "--seed", "2", "--quiet", "--overwrite"],
+         "--seed", "2", *card],
     ]
+
+
+def _written_by(cmd: List[str]) -> List[Path]:
+    """The files a make-training-set command writes: its --out and, without --samples-only, the sets beside it."""
+    from nrdf_manifolds.labels.companions import companion_paths
+
+    out = Path(cmd[cmd.index("--out") + 1])
+    return [out] if "--samples-only" in cmd else [out, *companion_paths(out).values()]
 
 
 def _install(trained: Path, folder: Path) -> None:
     """Copy a finished checkpoint (weights, config, loss curve) into the package, each file atomically."""
     folder.mkdir(parents=True, exist_ok=True)
-    for name in (WEIGHTS, CONFIG, "loss.png"):
+    for name in (WEIGHTS, CONFIG, "loss.png", QUALITY_FILE):
+        if name == QUALITY_FILE and not (trained / name).exists():
+            continue
         with atomic_path(folder / name) as tmp:
             shutil.copyfile(trained / name, tmp)
 
@@ -117,6 +146,18 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
         far, _ = PoseIndex(strict.clean, metric="l2").query(test.around, candidates=200)
         out["test_clean_truth"] = float(far.median())
     return out
+
+
+def _quality_section(folder: Path) -> List[str]:
+    """The card's copy of the quality report ``nrdf train`` printed (its ``quality.json``)."""
+    from nrdf_manifolds.tasks.quality import report_lines
+
+    path = folder / QUALITY_FILE
+    if not path.exists():
+        return []
+    lines = report_lines(json.loads(path.read_text()))
+    return ["## Quality report (printed by `nrdf train`, in `quality.json`)", "", *[f"- {l.strip()}" for l in lines[1:]],
+            "", lines[0].rstrip(":") + " of the validation set.", ""]
 
 
 def _gradient_section(gradient: Any) -> List[str]:
@@ -218,6 +259,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         *_bin_table(val.get("bins", [])),
         "",
         *_gradient_section(val.get("gradient")),
+        *_quality_section(folder),
         "## The same samples labelled against the training poses alone",
         f"- Median relative error {strict['median_rel']:.3f}, median absolute error {strict['median_abs']:.4f} rad "
         f"(median label {strict['median_label']:.3f} rad).",
@@ -255,7 +297,7 @@ def main(argv=None) -> int:
         seconds: Dict[str, float] = {}
         reused: List[str] = []
         for i, cmd in enumerate(commands(name, args.work)):
-            if cmd[0] == "make-training-set" and args.reuse_sets and Path(cmd[cmd.index("--out") + 1]).exists():
+            if cmd[0] == "make-training-set" and args.reuse_sets and all(p.exists() for p in _written_by(cmd)):
                 print(f"reusing {cmd[cmd.index('--out') + 1]}", flush=True)
                 reused.append(cmd[cmd.index("--out") + 1])
                 continue

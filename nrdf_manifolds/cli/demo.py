@@ -159,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
 
     names = ("denoise.png", "convergence.png", "generated.png", "ik.png", "results.json")
     with staged_paths(*(args.out / n for n in names)) as staged:  # all five or none
-        _plots(dict(zip(names, staged)), skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm)
+        _plots(dict(zip(names, staged)), skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm,
+               clean=clean, observed=observed, visible=visible)
         write_json(staged[-1], summary)  # NaN cells (not applicable) as null: strict JSON
     written = [args.out / n for n in names[:-1]]
     stages.update()
@@ -189,8 +190,10 @@ def _print_table(rows: List[Dict[str, Any]], noisy_err: float, n: int, args: arg
         print("  ".join(v.ljust(w) for v, w in zip(t, widths)))
 
 
-def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm):
-    """The demo's PNGs, written to ``out[name]``; poses are drawn turned by ``upright`` (the clips' mean orientation)."""
+def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm, *, clean, observed, visible):
+    """The demo's PNGs, written to ``out[name]``; poses are drawn turned by ``upright`` (the clips' mean orientation): the
+    denoised poses over their noisy inputs and the clean poses the noise was added to, the IK
+    hypotheses with their targets and the true pose."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -206,8 +209,12 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
 
     written = []
     rdf = next(iter(results.values()))
-    fig = draw_poses(skeleton, pos(rdf.poses[show]), overlay=pos(noisy[show]),
-                     titles=[f"RDFGrad: f {float(a):.2f} -> {float(b):.3f}\n(grey: noisy input)" for a, b in zip(rdf.distances_before[show], rdf.distances[show])])
+    out_cm, clean_cm = pos(rdf.poses[show]), pos(clean[show])
+    err = (out_cm - clean_cm).norm(dim=-1).mean(-1)
+    fig = draw_poses(skeleton, out_cm, overlay=pos(noisy[show]), truth=clean_cm,
+                     legend="RDFGrad denoising: blue result, grey noisy input, green dashed the clean pose the noise was added to",
+                     titles=[f"f {float(a):.2f} -> {float(b):.3f} rad; {float(e):.1f} cm from the clean pose"
+                             for a, b, e in zip(rdf.distances_before[show], rdf.distances[show], err)])
     written.append(save_figure(fig, out["denoise.png"]))
     plt.close(fig)
 
@@ -229,8 +236,11 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     written.append(save_figure(fig, out["generated.png"]))
     plt.close(fig)
 
-    fig = draw_poses(skeleton, pos(ik.poses, ik.root_rotations),
-                     titles=[f"IK from wrists + ankles\nvisible MPJPE {float(m):.1f} cm" for m in ik.mpjpe_cm])
+    H = ik.poses.shape[0]
+    true = torch.as_tensor(observed, dtype=torch.float32)[None].expand(H, -1, -1)
+    fig = draw_poses(skeleton, ik.positions, truth=true, targets=true, target_mask=visible,
+                     legend="IK from the wrists and ankles: blue hypotheses, red x the targets, green dashed the true pose",
+                     titles=[f"hypothesis {h + 1}: targets missed by {float(m):.1f} cm" for h, m in enumerate(ik.mpjpe_cm)])
     written.append(save_figure(fig, out["ik.png"]))
     plt.close(fig)
     return written

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Optional, Tuple
 
 from ..checks import check_array, check_finite
-from ..errors import NRDFError
+from ..errors import NRDFError, missing_joints
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments
@@ -82,6 +82,12 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
     add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
+    p.add_argument("--unit-cm", type=float, default=None,
+                   help="centimetres per skeleton unit (default: known for the Bandai body, the ManipNet hand and AMASS, else "
+                        "estimated from the skeleton's size and printed)")
+    p.add_argument("--joint-map", type=Path, default=None,
+                   help="JSON file naming this skeleton's joints for --setting: {\"Hand_L\": \"LeftHand\", ...} (the Bandai names of "
+                        "the settings) or {\"end_effectors\": [\"LeftHand\", ...]} (a group's joints)")
     p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most, >= 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
@@ -157,7 +163,7 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
         raise NRDFError(f"{path}: --frame {frame} out of range for {motion.num_frames} frames")
     missing = [n for n in skeleton.names if n not in motion.skeleton.names]
     if missing:
-        raise NRDFError(f"{path}: the clip lacks the model's joints {missing[:5]}")
+        raise NRDFError(f"{path}: the clip " + missing_joints(missing, len(skeleton.names), "the model skeleton's"))
     # The file's own forward kinematics, every joint's translation channels included: a joint the
     # model's skeleton drops (Bandai's joint_Root, which translates in some clips) moves the
     # joints below it, and the model's root position absorbs that.
@@ -198,9 +204,14 @@ def run(args: argparse.Namespace) -> int:
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
         return 0
-    settings = SETTINGS.get(skeleton.kind, ("all",))
+    from ._ik_units import read_joint_map, skeleton_unit
+
+    joint_map = read_joint_map(args.joint_map)
+    unit = skeleton_unit(skeleton, args.unit_cm)
+    settings = SETTINGS.get(skeleton.kind, ("all",)) + (SETTINGS["body"] if joint_map else ())
     if args.setting is not None and args.setting not in settings:
-        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(settings)}")
+        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
+                        + ("" if joint_map else " (or name its joints with --joint-map)"))
     if not args.observed.is_file():
         raise NRDFError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
     suffix = args.observed.suffix.lower()
@@ -220,14 +231,18 @@ def run(args: argparse.Namespace) -> int:
     if args.setting is not None:
         if visible.dtype != np.bool_ or visible.shape != (len(names),):
             raise NRDFError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
-        visible = visible & visibility_mask(skeleton, args.setting)
+        try:
+            visible = visible & visibility_mask(skeleton, args.setting, joint_map)
+        except ValueError as exc:
+            raise NRDFError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
+                            '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}') from None
 
     if args.step is not None and args.prior != "nrdf":
         raise NRDFError("--step applies to --prior nrdf")
     prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
     result = solve_ik(
         positions, visible, model, prior=prior, hypotheses=args.hypotheses,
-        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm,
+        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
         generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
     )
     H = args.hypotheses
@@ -266,7 +281,9 @@ def run(args: argparse.Namespace) -> int:
 
             titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
             overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
-            save_figure(draw_poses(skeleton, result.positions, titles=titles, overlay=overlay, columns=min(H, 4)), png_tmp)
+            marks = torch.from_numpy(np.asarray(positions, dtype=np.float32)).expand(H, -1, -1)
+            save_figure(draw_poses(skeleton, result.positions, titles=titles, truth=overlay, targets=marks, target_mask=visible, columns=min(H, 4),
+                                   legend="blue: hypotheses; red x: the visible targets" + ("; green dashed: the true pose" if truth is not None else "")), png_tmp)
     e = result.mpjpe_cm
     f = "" if result.prior_values is None else f", prior f median {float(result.prior_values.median()):.3f}"
     print(

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..checks import check_array
-from ..errors import PoseSetError
+from ..errors import PoseSetError, missing_joints
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
@@ -332,11 +332,14 @@ class PoseSet:
         return replace(self, quaternions=centred, reference=ref, recentered=True)
 
     def angle_report(self) -> str:
-        """Per-joint rotation-angle percentiles (50/90/100, degrees) of the stored and of the BVH
-        rotations: how far re-centring moved the data from the 180-degree cut locus."""
+        """Per-joint rotation-angle percentiles (50/90/100, degrees) of the stored and of the input
+        file's rotations (BVH or AMASS): how far re-centring moved the data from the 180-degree cut locus."""
         raw = angle_percentiles(self.local_quaternions())
         stored = angle_percentiles(self.quaternions)
-        lines = [f"{'joint':<16}{'BVH p50/p90/max':>22}{'stored p50/p90/max':>24}"]
+        source = str(self.provenance.get("format", "BVH"))
+        lines = [f"rotation angles in degrees: percentiles 50/90/max of each joint's rotation in the {source} files and as stored "
+                 "(re-centred: relative to the joint's mean rotation)",
+                 f"{'joint':<16}{source + ' p50/p90/max':>22}{'stored p50/p90/max':>24}"]
         for name, a, b in zip(self.joint_names, raw, stored):
             lines.append(
                 f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}"
@@ -427,8 +430,9 @@ class PoseSet:
         progress: bool = False,
         provenance: Optional[Mapping[str, Any]] = None,
     ) -> "PoseSet":
-        """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set."""
-        paths = [Path(p) for p in paths]
+        """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set;
+        ``paths`` is one path or several."""
+        paths = _path_list(paths)
         # leave=False: the bar clears itself, also when a file fails, so an error stays one line.
         with tqdm(paths, desc="reading BVH", unit="file", disable=not progress, leave=False) as bar:
             motions = [load_bvh(p) for p in bar]
@@ -459,9 +463,9 @@ class PoseSet:
         :class:`~nrdf_manifolds.data.amass.BodyModel`, of the clips' kind) gives the skeleton
         the first clip's rest offsets, which drawing the poses needs; without one the offsets
         are unknown and only rotations are stored. ``fps``, ``split``, ``recenter`` as
-        :meth:`from_bvh`; ``clip_names`` default the file stems.
+        :meth:`from_bvh`; ``clip_names`` default the file stems; ``paths`` is one path or several.
         """
-        paths = [Path(p) for p in paths]
+        paths = _path_list(paths)
         model = body_model
         if body_model is not None and not isinstance(body_model, BodyModel):
             model = load_body_model(body_model)  # read once, not once per clip
@@ -550,6 +554,13 @@ class PoseSet:
         return cls.load(_ASSET_DIR / f"{name}.npz")
 
 
+def _path_list(paths: Union[PathLike, Iterable[PathLike]]) -> List[Path]:
+    """One path (a ``str`` or ``os.PathLike``) as a list of one, else every path of ``paths``."""
+    if isinstance(paths, (str, os.PathLike)):
+        return [Path(paths)]
+    return [Path(p) for p in paths]
+
+
 def load_pose_set(name_or_path: Union[str, os.PathLike]) -> PoseSet:
     """A pose set from a file, or a shipped one by name (``"body-train"`` ...; a file of that
     name in the working folder comes first)."""
@@ -571,7 +582,7 @@ def select_joints(source: Union[Motion, PoseSet], joint_names: Sequence[str]) ->
         if missing:
             has = ", ".join(source.joint_names[:4]) + ("..." if len(source.joint_names) > 4 else "")
             raise PoseSetError(
-                f"pose set has no joints {missing[:5]}{'...' if len(missing) > 5 else ''}; it has {len(source.joint_names)} ({has})"
+                f"pose set has {len(source.joint_names)} joints ({has}) and {missing_joints(missing, len(joint_names), 'the')}"
             )
         return source.local_quaternions()[:, [pos[n] for n in joint_names]]
     return source.quaternions[:, source.skeleton.indices(joint_names)]

@@ -25,7 +25,9 @@ from ..checks import check_finite
 from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
-from ..errors import NRDFError, PoseError, SettingError
+from ..errors import NRDFError, PoseError, SettingError, missing_joints
+from ..labels.sampling import sample
+from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
 from ..model.official import OfficialNRDF
 from ..optim.projection import project
@@ -57,6 +59,9 @@ class Denoised:
             inputs), NaN once a pose has stopped; batches that stopped early are padded with NaN.
         method, settings: the projection method and the settings it ran with.
         joint_names: the prior's ``K`` joints, the order of :attr:`poses`.
+        inputs: ``(N, K, 4)`` the poses that were projected (the input's, with the noise of
+            ``add_noise`` when it was given), in :attr:`poses`' convention.
+        clean: ``(N, K, 4)`` the input's poses before that noise (``None`` without ``add_noise``).
         temporal: the temporal term's weight (0: every pose projected on its own; a clip denoised
             with the temporal term: :func:`~nrdf_manifolds.tasks.fit.denoise_motion`, ``steps`` its
             iterations, ``history`` the prior's value before and after).
@@ -71,6 +76,13 @@ class Denoised:
     method: str
     settings: ProjectionSettings
     joint_names: Tuple[str, ...]
+    inputs: Optional[torch.Tensor] = None
+    clean: Optional[torch.Tensor] = None
+
+    def moved(self) -> torch.Tensor:
+        """``(N,)`` how far each pose moved: the L2 pose distance (rad, over the prior's joints)
+        from :attr:`inputs` to :attr:`poses`."""
+        return pose_distance(self.inputs.to(self.poses.dtype), self.poses, "l2")
     temporal: float = 0.0
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
@@ -118,7 +130,7 @@ def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str
     if isinstance(data, Motion):
         missing = [n for n in model.joint_names if n not in data.skeleton.names]
         if missing:
-            raise NRDFError(f"{what}: the skeleton lacks the prior's joints {missing[:5]}")
+            raise NRDFError(f"{what}: the skeleton {missing_joints(missing, len(model.joint_names))}")
         check_rotation_channels(data, model.joint_names)  # before the projection, not after it
     else:
         model.check_joints(data.joint_names, what=what)
@@ -143,6 +155,8 @@ def denoise(
     batch_size: int = 1024,
     temporal: Optional[float] = None,
     progress: bool = False,
+    add_noise: Optional[float] = None,
+    seed: int = 0,
 ) -> Denoised:
     """Project every pose of ``source`` onto ``prior``'s zero set.
 
@@ -166,6 +180,9 @@ def denoise(
             tensor or a clip without joint positions, and 0 when ``method`` or a projection option
             is given (they configure per-pose projection); 0: every pose projected on its own.
         progress: a progress bar counting poses (iterations with the temporal term).
+        add_noise: first move every pose by Alg. 1 noise (a random tangent direction, a
+            half-normal distance of this scale in rad; :func:`~nrdf_manifolds.labels.sampling.sample`),
+            drawn from ``seed``: to try a prior on clean data. The output holds the denoised noisy poses.
 
     Returns:
         :class:`Denoised`; an input without poses raises :class:`~nrdf_manifolds.errors.NRDFError`.
@@ -177,6 +194,13 @@ def denoise(
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
         raise NRDFError(f"{what}: no poses to denoise")
+    clean = None
+    if add_noise is not None:
+        check_finite("--add-noise", add_noise, 0, 10, lo_open=True)
+        check_finite("--seed", seed, 0, 2**62, integer=True)
+        clean, n = poses, poses.shape[0]
+        poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
+                       sigma=float(add_noise)).poses.to(clean.dtype)
     options = dict(settings=settings, lr=lr, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol,
                    stop_on_zero=stop_on_zero, max_steps=max_steps, momentum=momentum)
     options = {k: v for k, v in options.items() if v is not None}
@@ -188,7 +212,7 @@ def denoise(
                 f"temporal={weight:g} denoises the clip as a whole with RDFGrad; method and the projection options "
                 f"({', '.join(sorted(options)) or method}) apply to per-pose projection: pass temporal=0 with them"
             )
-        return _denoise_temporal(data, model, poses, weight, progress)
+        return _denoise_temporal(data, model, poses, clean, weight, progress)
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
     used = None
@@ -212,7 +236,7 @@ def denoise(
     else:
         output = projected
     return Denoised(output, projected, torch.cat(before), torch.cat(after), torch.cat(steps), _stack_histories(history), method, used,
-                    tuple(model.joint_names))
+                    tuple(model.joint_names), poses, clean)
 
 
 def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> float:
@@ -230,18 +254,23 @@ def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, tor
     return weight
 
 
-def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, weight: float, progress: bool) -> Denoised:
-    """:func:`denoise` of a clip with the temporal term."""
+def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, clean: Optional[torch.Tensor], weight: float, progress: bool) -> Denoised:
+    """:func:`denoise` of a clip with the temporal term: its ``poses`` (the prior's joints, with any
+    added noise) are the observation and the start, its root motion is held
+    (:func:`~nrdf_manifolds.tasks.fit.fit_motion` with a :class:`~nrdf_manifolds.tasks.fit.Rotations` term)."""
     from ..optim.settings import resolve_settings
-    from .fit.motion import denoise_motion
+    from .fit import Rotations, fit_motion
+    from .fit.clips import clip_variables
 
-    fit = denoise_motion(model, data, temporal_weight=weight, progress=progress)
+    clip = clip_variables(data, model.skeleton, tuple(model.joint_names))
+    fit = fit_motion(model, [Rotations.of(poses)], init_rotations=poses, root_rotations=clip.root_rotations, root_positions=clip.root_positions,
+                     temporal_weight=weight, progress=progress)
     with torch.no_grad():
         before, after = model(poses), model(fit.poses)
     output = data.with_rotations(fit.poses, list(model.joint_names))
     steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
     return Denoised(output, fit.poses, before.float(), after.float(), steps, torch.stack([before.float(), after.float()]), "rdfgrad",
-                    resolve_settings(None), tuple(model.joint_names), temporal=weight)
+                    resolve_settings(None), tuple(model.joint_names), poses, clean, temporal=weight)
 
 
 def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:

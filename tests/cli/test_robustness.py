@@ -362,14 +362,14 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("denoise", "nan-poses"): Case("denoise", lambda f, o: [str(f["nan.npz"]), *_quiet_denoise(f, o)], expect="NaN"),
     ("denoise", "truncated-pose-set"): Case("denoise", lambda f, o: [str(f["trunc.npz"]), *_quiet_denoise(f, o)], expect="not a readable"),
     ("denoise", "other-skeleton-pose-set"): Case("denoise", lambda f, o: [str(f["hand.npz"]), *_quiet_denoise(f, o)], expect="the model takes 20"),
-    ("denoise", "other-skeleton-bvh"): Case("denoise", lambda f, o: [str(HAND_BVH), *_quiet_denoise(f, o)], suffix=".bvh", expect="lacks the prior's joints"),
+    ("denoise", "other-skeleton-bvh"): Case("denoise", lambda f, o: [str(HAND_BVH), *_quiet_denoise(f, o)], suffix=".bvh", expect="lacks 20 of the prior's 20 joints: "),
     ("denoise", "out-missing-folder"): Case("denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="missing", expect="does not exist"),
     ("denoise", "out-read-only"): Case("denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="read-only", expect="read-only"),
     ("denoise", "out-read-only-bvh"): Case("denoise", lambda f, o: [str(WALK), *_quiet_denoise(f, o)], out="read-only", suffix=".bvh", expect="read-only"),
     # sample: prior -> pose set (+ PNG)
     ("generate", "missing-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"),
     ("generate", "nan-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["nan.npz"])), expect="NaN"),
-    ("generate", "other-skeleton-data"): Case("generate", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has no joints"),
+    ("generate", "other-skeleton-data"): Case("generate", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has 16 joints"),
     ("generate", "out-missing-folder"): Case("generate", lambda f, o: _sample(f, o), out="missing", expect="does not exist"),
     ("generate", "out-read-only"): Case("generate", lambda f, o: _sample(f, o), out="read-only", expect="read-only"),
     ("generate", "png-missing-folder"): Case("generate", lambda f, o: _sample(f, o, "--png", str(o.parent / "missing" / "x.png")), expect="--png"),
@@ -377,7 +377,7 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("ik", "missing-input"): Case("ik", lambda f, o: _ik(f, o, f["body.npz"].parent / "none.bvh"), expect="no such observation"),
     ("ik", "malformed-bvh"): Case("ik", lambda f, o: _ik(f, o, f["trunc.bvh"]), expect="line"),
     ("ik", "nan-bvh"): Case("ik", lambda f, o: _ik(f, o, f["nan.bvh"]), expect="non-finite"),
-    ("ik", "other-skeleton-bvh"): Case("ik", lambda f, o: _ik(f, o, HAND_BVH), expect="lacks the model's joints"),
+    ("ik", "other-skeleton-bvh"): Case("ik", lambda f, o: _ik(f, o, HAND_BVH), expect="lacks 21 of the model skeleton's 21 joints: Hips, Spine"),
     ("ik", "nan-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["nan-observed.npz"]), expect="NaN"),
     ("ik", "pose-set-not-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["body.npz"]), expect="not an observation file"),
     ("ik", "out-missing-folder"): Case("ik", lambda f, o: _ik(f, o, WALK), out="missing", expect="does not exist"),
@@ -539,12 +539,13 @@ def test_a_kill_between_the_weights_and_config_renames_loses_nothing(files, tmp_
     weights, and training resumes from them to the uninterrupted run's."""
     import nrdf_manifolds.model.training as T
 
-    args = [str(files["train.npz"]), "--epochs", "3", *TINY]
+    args = [str(files["train.npz"]), "--epochs", "3", "--gradient-weight", "0.03", "--finetune-mix", "0.25", *TINY]
     reference = tmp_path / "reference"
     assert main(["train", *args, "--out", str(reference)]) == 0
 
-    # The same run (the settings of `args`), stopped after its first and after its second epoch.
-    settings = T.TrainSettings(epochs=3, encoder_hidden=8, encoder_out=4, decoder=(16,), batch_size=64)
+    # The same run (the settings of `args`; no second-stage set beside the training set: no second stage),
+    # stopped after its first and after its second epoch.
+    settings = T.TrainSettings(epochs=3, finetune_epochs=0, encoder_hidden=8, encoder_out=4, decoder=(16,), batch_size=64)
     one, two = tmp_path / "one", tmp_path / "two"
     _stop_after_one_checkpoint(monkeypatch, files["train.npz"], one, settings)
     shutil.copytree(one, two)
