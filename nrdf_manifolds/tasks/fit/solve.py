@@ -125,6 +125,12 @@ class _FitState:
 def _strategy(prior: PriorSpec, model: nn.Module, settings: FitSettings) -> PriorStrategy:
     """The prior's IK strategy in the fit's scheme, with the settings' weight."""
     strategy = resolve_prior(prior, model, None)
+    if isinstance(strategy, LatentPrior) and not callable(getattr(strategy.vae, "encode", None)):
+        # A generator without an encoder (GAN-S) cannot start from the given poses through its
+        # latent: its cost (the critic) enters as a penalty instead.
+        if not callable(getattr(strategy.vae, "cost", None)):
+            raise TypeError(f"{type(strategy.vae).__name__} has neither an encoder nor a cost, so it cannot refine given poses")
+        strategy = CostPrior(strategy.vae, name=strategy.name)
     if settings.scheme == "penalty" and isinstance(strategy, RDFGradPrior):
         strategy = CostPrior(strategy.field, name=strategy.name)  # the field's value as L_theta (Pose-NDF's use)
     if settings.prior_weight is not None:

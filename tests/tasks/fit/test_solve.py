@@ -9,6 +9,7 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet, load_bvh
 from nrdf_manifolds.baselines.direction import GradientPredictionPrior
+from nrdf_manifolds.baselines.gan import GANSettings, fit_gan
 from nrdf_manifolds.baselines.gmm import GMMSettings, fit_gmm
 from nrdf_manifolds.baselines.vae import VAESettings, fit_vae
 from nrdf_manifolds.errors import PoseError, SettingError
@@ -109,10 +110,13 @@ def test_every_prior_kind_runs_or_is_refused(body, clip, train_poses):
     kw = dict(init_rotations=start, root_rotations=clip.root_rotations[:T], root_positions=clip.root_positions[:T], max_iters=20)
     gmm = fit_gmm(train_poses, GMMSettings(n_components=2, max_iter=20), joint_names=body.joint_names)
     vae = fit_vae(train_poses, VAESettings(latent_dim=8, hidden=32, epochs=1), joint_names=body.joint_names, progress=False)
-    for prior, scheme, name in [("none", "hybrid", "none"), (None, "hybrid", "nrdf"), (None, "penalty", "nrdf"), (gmm, "hybrid", "gmmprior"), (vae, "hybrid", "vaeprior")]:
+    gan = fit_gan(train_poses, GANSettings(latent_dim=8, hidden=32, joint_features=8, disc_hidden=32, epochs=1), joint_names=body.joint_names,
+                  progress=False)
+    for prior, scheme, name in [("none", "hybrid", "none"), (None, "hybrid", "nrdf"), (None, "penalty", "nrdf"), (gmm, "hybrid", "gmmprior"),
+                                (vae, "hybrid", "vaeprior"), (gan, "hybrid", "ganprior")]:
         res = fit_motion(body, terms, prior=prior, scheme=scheme, **kw)
         assert res.prior == name and torch.isfinite(res.poses).all() and res.iterations == 20
-        assert (res.prior_values is None) == (name in ("none", "vaeprior"))
+        assert (res.prior_values is None) == (name in ("none", "vaeprior"))  # a GAN without an encoder enters by its critic's cost
     direction = GradientPredictionPrior(body.joint_names)
     with pytest.raises(TypeError, match="not a cost"):
         fit_motion(body, terms, prior=direction, **kw)
