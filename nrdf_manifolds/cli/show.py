@@ -32,7 +32,6 @@ def run(args: argparse.Namespace) -> int:
     check_suffix(args.out, (".png",), "--out", "a PNG image")
     check_output_file(args.out)
     check_not_input(args.out, [args.poseset])
-    from ..data.poseset import load_pose_set
     from ..viz import draw_poses, save_figure
 
     poses = _read(args)
@@ -49,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 def _read(args: argparse.Namespace):
     """The poses of a pose set, a BVH clip (every frame) or an AMASS clip."""
     from ..data.amass import is_amass_file
-    from ..data.poseset import PoseSet
+    from ..data.poseset import PoseSet, load_pose_set
 
     path = Path(args.poseset)
     if path.suffix.lower() == ".bvh":

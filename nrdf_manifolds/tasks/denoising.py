@@ -216,7 +216,8 @@ def denoise(
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
     used = None
-    with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=not progress, leave=False) as bar:
+    # mininterval 0: every finished batch is drawn (a batch takes far longer than a redraw)
+    with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=not progress, leave=False, mininterval=0) as bar:
         for start in range(0, poses.shape[0], size):
             batch = poses[start : start + size]
             with torch.no_grad():

@@ -505,4 +505,7 @@ def test_a_second_run_on_the_same_output_is_refused_and_the_first_finishes(comma
     assert seen[0] == 2 and f"is being written by another nrdf {command}" in _one_error_line(seen[1], command)
     loaded = (PoseSet.load if command != "make-training-set" else TrainingSet.load)(work / name)
     assert len(loaded) > 0
-    assert sorted(p.name for p in work.iterdir()) == [name], "no lock file or temporary file left"
+    left = sorted(p.name for p in work.iterdir())
+    # make-training-set also writes its second-stage and validation sets beside --out (t.finetune.npz, t.val.npz)
+    companions = [n for n in left if command == "make-training-set" and n in ("t.finetune.npz", "t.val.npz")]
+    assert left == sorted([name, *companions]), "no lock file or temporary file left"
