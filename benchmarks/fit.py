@@ -248,9 +248,12 @@ def render(results: Dict[str, Any]) -> str:
             s = r["summary"]
             lines.append(f"| {r['name']} | {_cell(s['mpjpe_cm'])} | {_cell(s['accel_error_cm'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |")
         lines.append("")
+    left_out = sorted({n.split(": ", 1)[1].split(" left out")[0] for n in results.get("notes", []) if " left out" in n})
+    if left_out:
+        lines += [f"Not measured in this run (their priors were not trained on this machine): {', '.join(left_out)}.", ""]
     if "long_clip" in results:
         t = results["long_clip"]
-        lines += [f"A {t['frames']}-frame body-test clip with the defaults ({t['threads']} torch threads): keypoints fit "
+        lines += [f"A {t['frames']}-frame body-test clip with the defaults ({t['threads']} torch thread{'s' if t['threads'] != 1 else ''}): keypoints fit "
                   f"{t['keypoints_seconds']:.1f} s ({t['keypoints_iterations']} iterations), motion denoising {t['motion_seconds']:.1f} s.", ""]
     return "\n".join(lines).rstrip()
 
