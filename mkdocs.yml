@@ -68,6 +68,8 @@ nav:
       - results/index.md
       - results/denoise.md
       - results/field_gradient.md
+      - results/fit.md
+      - results/fit_sweep.md
       - results/fm_grad_loss.md
       - results/generate.md
       - results/heldout_contents.md

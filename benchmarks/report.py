@@ -485,7 +485,7 @@ def paper_table2(results: Path = RESULTS, body: str = "body") -> str:
 
 #: The paper's Table 4 rows and ours (``fit.json``'s keypoint table).
 TABLE4_ROWS = {"SMPLer-X": "initial prediction", "+ No prior": "no prior", "+ VPoser": "VAE (latent)", "+ Pose-NDF": "Pose-NDF-style",
-               "+ FM-Dis": "FM-Dis", "+ NRDF": "NRDF (hybrid)"}
+               "+ FM-Dis": "FM-Dis", "+ NRDF": "NRDF (penalty)"}
 
 
 def fit_table(results: Path = RESULTS) -> str:
