@@ -137,7 +137,7 @@ def prior_rows(kind: str, model: NRDF, args: argparse.Namespace, notes: List[str
             field = name in ("Pose-NDF-style", "FM-Dis")  # distance fields: NRDF checkpoints, used as Pose-NDF does (a cost)
             rows.append(Row(name, NRDF.load(folder) if field else load_baseline(folder), {"scheme": "penalty"} if field else {}))
         else:
-            notes.append(f"{kind}: {name} left out: {folder} does not exist (benchmarks/train_baselines.py, benchmarks/train.py)")
+            notes.append(f"{kind}: {name} left out: no {folder.name} in the work folder (benchmarks/train_baselines.py, benchmarks/train.py)")
     if include_nrdf_penalty:
         rows.append(Row("NRDF (penalty)", None, {"scheme": "penalty"}))
     rows.append(Row("NRDF (hybrid)", None, {"scheme": "hybrid"}))
