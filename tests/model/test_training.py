@@ -174,6 +174,7 @@ def test_torchrun_ddp_with_two_processes_saves_a_loadable_checkpoint(sets, tmp_p
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
         "-m", "nrdf_manifolds.cli", "train", str(train_set), "--val", str(val_set), "--out", str(out), "--epochs", "2",
         "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "64", "32", "--quiet",
+        "--gradient-weight", "0",  # the default recipe's gradient term is single-process only
     ]
     done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -386,6 +387,7 @@ def test_torchrun_ddp_on_a_sharded_set(sharded, tmp_path):
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
         "-m", "nrdf_manifolds.cli", "train", str(sharded / "train.shards"), "--out", str(out), "--epochs", "2",
         "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "32", "--quiet",
+        "--gradient-weight", "0",  # the default recipe's gradient term is single-process only
     ]
     done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
