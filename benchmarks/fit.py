@@ -41,7 +41,7 @@ import torch
 
 from nrdf_manifolds.baselines import load_baseline
 from nrdf_manifolds.data import load_bvh
-from nrdf_manifolds.math.quaternion import qmul, qnormalize
+from nrdf_manifolds.math.quaternion import qnormalize
 from nrdf_manifolds.math.sphere import sphere_exp
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim import project

@@ -96,7 +96,7 @@ def length_unit(skeleton: Skeleton, unit_cm: Optional[float] = None) -> LengthUn
         if lo <= span * cm <= hi:
             return LengthUnit(cm, name)
     if not np.isfinite(span) or span <= 0:
-        raise ValueError(f"the skeleton's offsets are unknown or zero: its length unit cannot be estimated; pass --unit-cm")
+        raise ValueError("the skeleton's offsets are unknown or zero: its length unit cannot be estimated; pass --unit-cm")
     reference = REFERENCE_SPAN_CM.get(kind, REFERENCE_SPAN_CM["unknown"])
     what = "hand" if kind == "hand" else "person"
     return LengthUnit(reference / span, f"estimated from the skeleton's size (its longest bone path, {span:.3g} units, "

@@ -39,8 +39,9 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite
-from ..errors import PoseError, missing_joints
+from ..errors import PoseError
 from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
+from .field import JointField
 from .settings import MAX_WIDTH
 from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
 
@@ -204,7 +205,7 @@ def _level_plan(levels: List[List[int]], parents: Sequence[int]):
     return torch.tensor(order, dtype=torch.long), torch.tensor(inverse, dtype=torch.long), sizes, parent_rows
 
 
-class NRDF(nn.Module):
+class NRDF(JointField, nn.Module):
     """Neural Riemannian distance field for one skeleton (see the module docstring).
 
     ``forward(poses (..., K, 4)) -> (...)`` non-negative distances. Inputs need not be
@@ -398,24 +399,6 @@ class NRDF(nn.Module):
         return self.config.output_scale * out.squeeze(-1)
 
     # ------------------------------------------------------------------ joints and files
-    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
-        """Raise a clear error unless ``names`` are exactly this model's joints, in order."""
-        names = tuple(names)
-        if names != self.joint_names:
-            missing = [n for n in self.joint_names if n not in names]
-            raise PoseError(
-                f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the model takes "
-                f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
-                + (f"; it {missing_joints(missing, self.num_joints, 'the model')}" if missing else "; same joints in another order")
-            )
-
-    def select(self, source) -> torch.Tensor:
-        """This model's joints ``(N, K, 4)`` from a :class:`~nrdf_manifolds.data.Motion` or a
-        :class:`~nrdf_manifolds.data.PoseSet` (BVH rest-frame rotations), in the model's order."""
-        from ..data.poseset import select_joints
-
-        return select_joints(source, self.joint_names)
-
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         """BVH rest-frame poses ``(..., K, 4)`` in the model's re-centred frame (canonicalised;
         :func:`~nrdf_manifolds.math.recenter` by :attr:`reference`)."""
@@ -450,16 +433,6 @@ class NRDF(nn.Module):
         """A shipped prior: ``"body"`` (Bandai Namco, 20 joints) or ``"hand"`` (ManipNet right
         hand, 16 finger joints); see the model cards in ``nrdf_manifolds/assets/priors``."""
         return load_checkpoint(pretrained_folder(name))
-
-    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``."""
-        self._check(poses)
-        with torch.enable_grad():
-            x = poses.detach().requires_grad_(True)
-            f = self(x)
-            (g,) = torch.autograd.grad(f.sum(), x)
-        return f.detach(), g
-
 
 def load_checkpoint(folder: Union[str, os.PathLike], *, with_extras: bool = False) -> Union[NRDF, Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]]:
     """Rebuild the :class:`NRDF` saved in ``folder`` (validated by

@@ -68,6 +68,7 @@ from ..files import read_text_bounded
 from ..errors import PoseError
 from ..math.quaternion import canonicalize, hemisphere_sign
 from .checkpoint import CheckpointError
+from .field import JointField
 
 __all__ = [
     "CHECKPOINT",
@@ -240,7 +241,7 @@ class _DistanceNet(nn.Module):
         return x
 
 
-class OfficialNRDF(nn.Module):
+class OfficialNRDF(JointField, nn.Module):
     """The official NRDF network (module docstring), a distance field on SMPL's 21 body joints.
 
     ``forward(poses (..., 21, 4)) -> (...)`` non-negative distances (radians, the mean over joints
@@ -253,6 +254,8 @@ class OfficialNRDF(nn.Module):
     ``uncenter`` (canonicalisation only) and ``distance_and_grad``. Its ``state_dict`` keys are
     the official ones (``enc.net.{j}.net.{0,2}.*``, ``dfnet.lin{i}.*``).
     """
+
+    FIELD = "the official prior"
 
     def __init__(self, config: Optional[OfficialConfig] = None):
         super().__init__()
@@ -285,26 +288,6 @@ class OfficialNRDF(nn.Module):
         if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
             raise PoseError(f"the official NRDF takes SMPL's {K} body joints: poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}")
 
-    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
-        """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``names`` are exactly
-        :data:`OFFICIAL_JOINTS`, in order."""
-        names = tuple(names)
-        if names != self.joint_names:
-            missing = [n for n in self.joint_names if n not in names]
-            raise PoseError(
-                f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but the official prior takes SMPL's "
-                f"{self.num_joints} body joints ({', '.join(self.joint_names[:4])}...)"
-                + (f"; missing {missing[:5]}{'...' if len(missing) > 5 else ''}" if missing else "; same joints in another order")
-            )
-
-    def select(self, source) -> torch.Tensor:
-        """The 21 body joints ``(F or N, 21, 4)`` of a clip (an
-        :class:`~nrdf_manifolds.data.AmassMotion`: its SMPL local rotations, as they are) or a
-        pose set (re-centring undone), in :data:`OFFICIAL_JOINTS` order."""
-        from ..data.poseset import select_joints
-
-        return select_joints(source, self.joint_names)
-
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         """Poses in the model's frame: the same poses (no re-centring), each joint at ``w >= 0``."""
         return canonicalize(poses)
@@ -312,15 +295,6 @@ class OfficialNRDF(nn.Module):
     def uncenter(self, centred: torch.Tensor) -> torch.Tensor:
         """The inverse of :meth:`recenter` (canonicalisation only)."""
         return canonicalize(centred)
-
-    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """``(f (...), Euclidean gradient (..., 21, 4))`` of the field at ``poses``."""
-        self._check(poses)
-        with torch.enable_grad():
-            x = poses.detach().requires_grad_(True)
-            f = self(x)
-            (g,) = torch.autograd.grad(f.sum(), x)
-        return f.detach(), g
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         """Distances ``(...)`` of poses ``(..., 21, 4)`` (class docstring)."""

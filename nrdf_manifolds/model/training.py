@@ -31,13 +31,13 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..checks import check_device, check_finite
+from ..checks import check_device
 from ..errors import NRDFError
 from ..files import output_lock
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
@@ -46,7 +46,7 @@ from .checkpoint import CONFIG, PREVIOUS, WEIGHTS, CheckpointError, read_config,
 from .diagnostics import gradient_agreement
 from .nrdf import NRDF, NRDFConfig, load_checkpoint, pose_features
 from .settings import EIKONAL_NORM, FEATURE_STATS, TrainingError, TrainSettings  # noqa: F401 (re-exported)
-from ..labels.training_set import LABELS, ShardedTrainingSet, TrainingSet, joint_labels, load_training_set
+from ..labels.training_set import ShardedTrainingSet, TrainingSet, joint_labels, load_training_set
 from ..data.skeleton import Skeleton
 
 __all__ = ["DISTANCE_BINS", "EIKONAL_NORM", "TrainSettings", "TrainingError", "evaluate", "train"]

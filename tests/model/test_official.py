@@ -292,7 +292,7 @@ def test_wrong_shapes_are_refused_and_w0_gradients_are_finite(model):
         model(torch.zeros(3, 20, 4))
     with pytest.raises(PoseError, match="floating-point"):
         model(torch.zeros(3, 21, 4, dtype=torch.int64))
-    with pytest.raises(PoseError, match="missing"):
+    with pytest.raises(PoseError, match="lacks 1 of the official prior.s 21 joints: left_hip"):
         model.check_joints(OFFICIAL_JOINTS[1:])
     at_zero = torch.from_numpy(REFERENCE["official_input"][250:270]).float()  # w = 0 on every joint
     assert (at_zero[..., 0] == 0).all()

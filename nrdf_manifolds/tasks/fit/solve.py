@@ -17,7 +17,7 @@ instead follows each step by one RDFGrad step of the pose on the field alone wit
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, List, Optional, Sequence, Tuple
 
 import geoopt

@@ -1,0 +1,55 @@
+"""What every distance field of the library has besides its forward pass: the joints it takes,
+their selection from a clip or a pose set, and its value with its gradient.
+
+:class:`JointField` is the one copy of these for :class:`~nrdf_manifolds.model.NRDF` and
+:class:`~nrdf_manifolds.model.OfficialNRDF` (the tasks call them on either); a subclass defines
+``joint_names``, ``num_joints``, ``_check(poses)`` and ``forward``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence, Tuple
+
+import torch
+
+from ..errors import PoseError, missing_joints
+
+__all__ = ["JointField"]
+
+
+class JointField:
+    """Mixin of the joint interface shared by the library's distance fields (module docstring).
+
+    Attributes:
+        FIELD: how errors name the field (``"the model"``).
+    """
+
+    FIELD: str = "the model"
+
+    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
+        """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``names`` are exactly this
+        field's joints, in order (the message lists every missing joint)."""
+        names = tuple(names)
+        if names != tuple(self.joint_names):
+            missing = [n for n in self.joint_names if n not in names]
+            raise PoseError(
+                f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but {self.FIELD} takes "
+                f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
+                + (f"; it {missing_joints(missing, self.num_joints, self.FIELD + chr(39) + 's')}" if missing else "; same joints in another order")
+            )
+
+    def select(self, source) -> torch.Tensor:
+        """This field's joints ``(N, K, 4)`` from a :class:`~nrdf_manifolds.data.Motion` or a
+        :class:`~nrdf_manifolds.data.PoseSet` (a pose set's re-centring undone), in its order."""
+        from ..data.poseset import select_joints
+
+        return select_joints(source, self.joint_names)
+
+    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``."""
+        self._check(poses)
+        with torch.enable_grad():
+            x = poses.detach().requires_grad_(True)
+            f = self(x)
+            (g,) = torch.autograd.grad(f.sum(), x)
+        return f.detach(), g
