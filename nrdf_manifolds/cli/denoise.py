@@ -27,7 +27,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         formatter_class=HelpFormatter,
     )
     p.add_argument("input", type=Path, help="BVH file, AMASS clip or pose set (.npz)")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
+    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
     p.add_argument("--out", type=Path, required=True, help="output file, of the input's kind: .bvh for a BVH input, .npz for an AMASS clip or a pose set")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be the input file")
     add_projection_arguments(p, methods=METHODS)

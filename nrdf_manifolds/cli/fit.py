@@ -34,7 +34,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         formatter_class=HelpFormatter,
     )
     p.add_argument("keypoints", type=Path, help="keypoints file (.npz, format below)")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder: the skeleton and the default prior")
+    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder or official:FOLDER: the skeleton and the default prior")
     p.add_argument("--out", type=Path, required=True, help="fit file to write (.npz, format below)")
     p.add_argument("--prior", default="nrdf", help="nrdf (the model), none, or the folder of a baseline prior with a cost (GMM, VAE, Pose-NDF-style, GAN-S)")
     p.add_argument("--scheme", choices=("hybrid", "penalty"), default=None,

@@ -29,7 +29,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         ),
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
+    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
     p.add_argument("--n", type=int, default=500, help="number of poses")
     p.add_argument("--out", type=Path, required=True, help="pose set to write (.npz)")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be the --data file")

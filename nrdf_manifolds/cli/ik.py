@@ -71,7 +71,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     needed = p.add_argument_group("required (unless --list-joints)")
     needed.add_argument("--observed", type=Path, help="observations: .npz, .json or .bvh (with --frame); formats below")
     needed.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand) or a checkpoint folder")
+    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
     p.add_argument("--frame", type=int, default=None, help="frame of a BVH input (0-based)")
     from ..tasks.ik.visibility import SETTING_DESCRIPTIONS
 
@@ -82,6 +82,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
     add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
+    p.add_argument("--body-model", type=Path, default=None,
+                   help="SMPL-family body model (.npz) giving the bone offsets of a prior that records none (--model official:FOLDER)")
     p.add_argument("--unit-cm", type=float, default=None,
                    help="centimetres per skeleton unit (default: known for the Bandai body, the ManipNet hand and AMASS, else "
                         "estimated from the skeleton's size and printed)")
@@ -171,6 +173,25 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
     return world[motion.skeleton.indices(skeleton.names)]
 
 
+def _body_model_skeleton(path: Path, skeleton):
+    """The model's skeleton with bone offsets from an SMPL-family body model's mean-shape rest joints
+    (each joint's position minus its parent's), for a prior that records none."""
+    import numpy as np
+
+    from ..data.amass import load_body_model
+    from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
+
+    names = SMPL_BODY_JOINTS if skeleton is None else skeleton.names
+    if tuple(names) != tuple(SMPL_BODY_JOINTS):
+        raise NRDFError("--body-model gives SMPL's bone offsets; this model's skeleton is not SMPL's body")
+    model = load_body_model(path)
+    if model.num_joints < len(SMPL_BODY_JOINTS) or tuple(model.parents[: len(SMPL_BODY_JOINTS)]) != tuple(SMPL_BODY_PARENTS):
+        raise NRDFError(f"{path}: not an SMPL-family body model (its first {len(SMPL_BODY_JOINTS)} joints' tree is not SMPL's)")
+    rest = model.joint_positions()[: len(SMPL_BODY_JOINTS)]
+    offsets = np.array([rest[j] - (rest[p] if p >= 0 else 0.0) for j, p in enumerate(SMPL_BODY_PARENTS)])
+    return Skeleton(tuple(SMPL_BODY_JOINTS), tuple(SMPL_BODY_PARENTS), offsets)
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
@@ -198,8 +219,12 @@ def run(args: argparse.Namespace) -> int:
         check_not_input(args.png, [args.observed], args.overwrite, "--png")
     model = load_prior(args.model)
     skeleton = model.skeleton
+    if args.body_model is not None:
+        skeleton = _body_model_skeleton(args.body_model, skeleton)
     if skeleton is None:
         raise NRDFError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")
+    if not skeleton.has_offsets and not args.list_joints:
+        raise NRDFError(f"model {args.model}: its skeleton's bone offsets are unknown (SMPL's come with its body model): pass --body-model MODEL.npz")
     names = skeleton.names
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
@@ -241,7 +266,7 @@ def run(args: argparse.Namespace) -> int:
         raise NRDFError("--step applies to --prior nrdf")
     prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
     result = solve_ik(
-        positions, visible, model, prior=prior, hypotheses=args.hypotheses,
+        positions, visible, model, skeleton, prior=prior, hypotheses=args.hypotheses,
         prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
         generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
     )

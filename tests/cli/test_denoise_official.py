@@ -71,4 +71,18 @@ def test_generate_and_ik_take_the_official_prior(tmp_path, capsys):
     np.savez(obs, positions=np.zeros((22, 3)), visible=np.ones(22, dtype=bool))
     assert main(["ik", "--model", f"official:{FIXTURE}", "--observed", str(obs), "--out", str(tmp_path / "ik.npz"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("nrdf ik: error:") and "body model is required" in err[0]
+    assert len(err) == 1 and err[0].startswith("nrdf ik: error:") and "pass --body-model" in err[0]
+    # with an SMPL body model's offsets (a synthetic one: SMPL's cannot be shipped) IK solves
+    from conftest import write_body_model_file
+
+    from nrdf_manifolds.cli.ik import _body_model_skeleton
+    from nrdf_manifolds.math.quaternion import identity
+
+    body = write_body_model_file(tmp_path / "smpl.npz", model="smpl")
+    skeleton = _body_model_skeleton(body, None)
+    rest = skeleton.forward_kinematics(identity(len(skeleton), dtype=torch.float64)).numpy()
+    np.savez(obs, positions=rest, visible=np.ones(22, dtype=bool))
+    out = tmp_path / "ik.npz"
+    assert main(["ik", "--model", f"official:{FIXTURE}", "--body-model", str(body), "--observed", str(obs), "--out", str(out),
+                 "--hypotheses", "2", "--max-iters", "20", "--unit-cm", "100", "--quiet"]) == 0
+    assert PoseSet.load(out).quaternions.shape == (2, 21, 4)
