@@ -17,10 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Optional
 
-import numpy as np
 import torch
 
 from ...errors import PoseError
+from .arrays import observation_array
 
 __all__ = ["PinholeCamera", "MIN_DEPTH"]
 
@@ -30,17 +30,7 @@ MIN_DEPTH = 1e-3
 
 
 def _matrix(value: Any, shape: tuple, name: str) -> torch.Tensor:
-    try:
-        arr = np.asarray(value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value)
-    except (TypeError, ValueError) as exc:
-        raise PoseError(f"{name} should be a {shape[0]}x{shape[1]} matrix of numbers ({exc})") from None
-    if np.iscomplexobj(arr) or arr.dtype.kind not in "biuf":
-        raise PoseError(f"{name} should be a real {shape[0]}x{shape[1]} matrix, got dtype {arr.dtype}")
-    if arr.shape != shape:
-        raise PoseError(f"{name} should have shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise PoseError(f"{name} has NaN or infinite entries")
-    return torch.as_tensor(arr, dtype=torch.float64)
+    return observation_array(value, shape, name)
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ import torch
 from ...errors import PoseError
 from ...math.distance import joint_distance_squared
 from ..ik.problem import joint_error
+from .arrays import observation_array
 from .camera import PinholeCamera
 
 __all__ = ["Joints3D", "Keypoints2D", "Rotations", "Temporal", "gmof", "observation_array"]
@@ -46,26 +47,6 @@ def gmof(residual_squared: torch.Tensor, sigma: float) -> torch.Tensor:
     """
     s2 = float(sigma) ** 2
     return s2 * residual_squared / (s2 + residual_squared)
-
-
-def observation_array(value: Any, shape: Sequence[Optional[int]], name: str, *, allow_nan: bool = False) -> torch.Tensor:
-    """``value`` as a float64 tensor of ``shape`` (``None``: any size), real and finite (NaN
-    allowed with ``allow_nan``, for entries a zero weight masks), or a one-line
-    :class:`~nrdf_manifolds.errors.PoseError` naming ``name``."""
-    try:
-        arr = np.asarray(value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value)
-    except (TypeError, ValueError) as exc:
-        raise PoseError(f"{name} should be an array of numbers ({exc})") from None
-    if np.iscomplexobj(arr) or arr.dtype.kind not in "biuf":
-        raise PoseError(f"{name} should hold real numbers, got dtype {arr.dtype}")
-    want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
-        raise PoseError(f"{name} should have shape {want}, got {arr.shape}")
-    arr = arr.astype(np.float64)
-    bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
-    if bad.any():
-        raise PoseError(f"{name} has {'infinite' if allow_nan else 'NaN or infinite'} values")
-    return torch.from_numpy(arr)
 
 
 def _weights(value: Any, shape: Sequence[int], name: str) -> torch.Tensor:
