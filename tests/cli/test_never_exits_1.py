@@ -47,6 +47,7 @@ OPTIONS: Dict[str, Dict[str, str]] = {
     "generate": {"--n": INT, "--max-steps": INT, "--tol": FLOAT, "--png-count": INT, "--seed": INT, "--sigma": FLOAT},
     "ik": {"--hypotheses": INT, "--prior-weight": FLOAT, "--stop-cm": FLOAT, "--max-iters": INT, "--seed": INT, "--frame": INT},
     "demo": {"--poses": INT, "--sigma": FLOAT, "--generate": INT, "--hypotheses": INT, "--max-steps": INT, "--seed": INT},
+    "fit": {"--sigma": FLOAT, "--prior-weight": FLOAT, "--temporal": FLOAT, "--max-iters": INT},
 }
 BAD_FILES = ["garbage", "empty", "truncated", "folder", "missing", "device", "deep-json", "text", "crafted"]
 
@@ -120,6 +121,8 @@ def _argv(command: str, folder: Path, bad_file: str, options: List[tuple]) -> Li
         argv = ["generate", "--model", "hand", "--out", f"{out}.npz", "--quiet"] + (["--data", str(given)] if given else [])
     elif command == "ik":
         argv = ["ik", "--model", "hand", "--observed", str(given or WALK), "--out", f"{out}.npz", "--quiet"]
+    elif command == "fit":
+        argv = ["fit", str(given or folder / "no-keypoints.npz"), "--model", "hand", "--out", f"{out}.npz", "--quiet"]
     else:
         argv = ["demo", "--out", str(out), "--quiet"]
     for option, value in options:
