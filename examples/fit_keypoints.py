@@ -5,7 +5,7 @@ would give (5 px noise, 10% outliers, 10% missing), writes them as a keypoints f
 rotations into a rough "prediction" (0.15 rad per joint and frame), and refines that prediction with
 ``nrdf fit`` once with the NRDF prior and once without. Prints both fits' PA-MPJPE against the truth.
 
-    python examples/fit_keypoints.py [--clip CLIP.bvh] [--frames 30] [--out-dir fit-example] [--iters 200]
+    python examples/fit_keypoints.py [--clip CLIP.bvh] [--frames 30] [--out-dir nrdf-scratch/fit] [--iters 200]
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--iters", type=int, default=None, help="iterations at most (default: the library's)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out-dir", type=Path, default=Path("fit-example"))
+    parser.add_argument("--out-dir", type=Path, default=Path("nrdf-scratch") / "fit", help="where the keypoints, fits and figures go (ignored by git)")
     args = parser.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
 
