@@ -417,6 +417,9 @@ def render_sweep(results: Dict[str, Any]) -> str:
         main_err = s.get("pa_mpjpe_cm", s.get("mpjpe_cm"))
         acc = s.get("accel_error_cm")
         lines.append(f"| {r['task']} | {r['options']} | {_cell(main_err)} | {_cell(acc, '{:.3f}') if acc else '-'} | {s['ms_per_frame']['mean']:.1f} |")
+    first = results["sweep"][0]["summary"]["n"]
+    lines += ["", f"body-val, {first} segments of {results['settings_frames']} frames per row (keypoints: PA-MPJPE; motion: MPJPE to the clean "
+              "clip); the times come from a machine shared with other jobs and compare only within this table."]
     return "\n".join(lines)
 
 
