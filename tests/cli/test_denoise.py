@@ -20,6 +20,7 @@ CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 WALK = CLIPS / "dataset-1_walk_normal_001.bvh"
 
 
+@pytest.mark.slow  # seconds (a training or a whole clip's fit): CI runs it with -m slow
 def test_denoise_a_corrupted_bvh_clip(tmp_path, capsys):
     prior = NRDF.from_pretrained("body")
     motion = load_bvh(WALK)

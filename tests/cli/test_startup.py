@@ -47,6 +47,7 @@ def test_help_of_every_command_imports_no_torch():
     assert out["heavy"] == []
 
 
+@pytest.mark.slow  # a fresh interpreter importing the stack (seconds)
 def test_a_command_imports_the_numerical_stack_once_it_runs():
     # the check above could pass by never importing anything: a real command does import torch
     out = _loaded_after(
@@ -57,6 +58,7 @@ def test_a_command_imports_the_numerical_stack_once_it_runs():
     assert out["code"] == 0 and "torch" in out["heavy"]
 
 
+@pytest.mark.slow  # a fresh interpreter importing the stack (seconds)
 def test_import_nrdf_manifolds_loads_nothing_heavy_until_a_name_is_used():
     out = _loaded_after("import nrdf_manifolds\nout['version'] = nrdf_manifolds.__version__\n")
     assert out["heavy"] == [] and out["version"]

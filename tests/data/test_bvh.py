@@ -26,6 +26,9 @@ SHIPPED = sorted(CLIPS.glob("*.bvh"))
 # The full data set is used when it sits beside the repository; the shipped clips always.
 DATA_FILES = sorted(DATA.glob("*/*.bvh")) if DATA.is_dir() else []
 ALL_FILES = SHIPPED + DATA_FILES
+# Every file's own checks: the shipped clips and every 8th data file in the fast suite, the rest
+# with -m slow (CI runs both), so every clip is still read and checked by CI.
+EVERY_FILE = SHIPPED + [p if k % 8 == 0 else pytest.param(p, marks=pytest.mark.slow) for k, p in enumerate(DATA_FILES)]
 WALK_FILES = [WALK_CLIP] + [p for p in DATA_FILES if re.match(r"dataset-\d_walk", p.name)]
 BODY_FILES = [p for p in ALL_FILES if p.name.startswith("dataset-")]
 
@@ -56,7 +59,7 @@ def test_data_set_found_or_clips_only():
         assert len(DATA_FILES) == 228, "bandai-1 (152) + bandai-2 (70) + hands (6)"
 
 
-@pytest.mark.parametrize("path", ALL_FILES, ids=_id)
+@pytest.mark.parametrize("path", EVERY_FILE, ids=_id)
 def test_file_loads(path: Path):
     m = _load(path)
     frames = int(re.search(r"^Frames:\s*(\d+)", path.read_text(), re.M).group(1))
@@ -201,7 +204,7 @@ def test_fk_matches_independent_scipy_reference(path: Path):
 
 
 # ---------------------------------------------------------------------------- physical checks
-@pytest.mark.parametrize("path", ALL_FILES, ids=_id)
+@pytest.mark.parametrize("path", EVERY_FILE, ids=_id)
 def test_bone_lengths_constant_over_frames(path: Path):
     m = _load(path)
     sk = m.skeleton

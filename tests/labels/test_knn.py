@@ -260,6 +260,7 @@ def test_nlist_follows_the_size_rule():
     assert IndexSettings(factory="IVF{nlist},Flat", nlist=64).factory_string(10**6) == "IVF64,Flat"
 
 
+@pytest.mark.slow  # trains IVF indexes (seconds each)
 @pytest.mark.parametrize("preset", ["large", "large-sq8", "large-flat"])
 def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, body_reference, preset):
     # 12k real poses, 256 lists, 64 probed (a quarter of the keys scanned): benchmarks/scale.py

@@ -52,6 +52,7 @@ def test_a_small_model_beats_a_constant_predictor(sets, tmp_path):
     assert (tmp_path / "m" / "loss.png").stat().st_size > 0
 
 
+@pytest.mark.slow  # seconds (a training or a whole clip's fit): CI runs it with -m slow
 def test_a_small_model_beats_a_constant_predictor_around_held_out_poses(tmp_path):
     """Noise around poses it never saw (the last quarter of each clip), labelled against all the
     data: the prior generalises instead of memorising its training frames."""
@@ -77,6 +78,7 @@ def test_a_small_model_beats_a_constant_predictor_around_held_out_poses(tmp_path
     assert float(clean) < 0.3 * float(y.median())  # unseen poses sit near the zero set (measured 0.15)
 
 
+@pytest.mark.slow  # seconds (a training or a whole clip's fit): CI runs it with -m slow
 def test_training_is_deterministic_and_resumes_to_the_same_weights(sets, tmp_path):
     train_set, _ = sets
     full = train(train_set, tmp_path / "full", TrainSettings(epochs=3, **SMALL), progress=False)

@@ -32,6 +32,7 @@ def _corrupt(prior: NRDF, clean: torch.Tensor, seed: int = 0) -> torch.Tensor:
     return prior.uncenter(noisy.poses)
 
 
+@pytest.mark.slow  # seconds (a training or a whole clip's fit): CI runs it with -m slow
 def test_a_clip_comes_back_as_a_clip_with_only_the_prior_joints_changed(body, tmp_path):
     motion = load_bvh(WALK)
     noisy = _corrupt(body, body.select(motion)[:12])

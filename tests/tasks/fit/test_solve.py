@@ -70,6 +70,7 @@ def test_clean_keypoints_recover_a_known_pose_without_a_prior(body, clip):
     assert torch.equal(res.root_positions, clip.root_positions[:T])  # given: held
 
 
+@pytest.mark.slow  # seconds (a training or a whole clip's fit): CI runs it with -m slow
 def test_the_root_is_solved_from_a_shifted_start(body, clip):
     T = 3
     truth = clip.positions[:T]
