@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
+from .errors import InputError
 
 if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it is used
     import torch
@@ -355,13 +356,13 @@ def npz_sizes(path: Union[str, os.PathLike]) -> Dict[str, int]:
                 elif version == (2, 0):
                     shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
                 else:
-                    raise ValueError(f"array {name!r} has an unsupported .npy version {version}")
+                    raise InputError(f"array {name!r} has an unsupported .npy version {version}")
                 header = fh.tell()
             if dtype.hasobject:
-                raise ValueError(f"array {name!r} holds Python objects (pickles are never loaded)")
+                raise InputError(f"array {name!r} holds Python objects (pickles are never loaded)")
             nbytes = math.prod(shape) * dtype.itemsize
             if header + nbytes != info.file_size:
-                raise ValueError(f"array {name!r}: its header says {nbytes} bytes, the archive holds {info.file_size - header}")
+                raise InputError(f"array {name!r}: its header says {nbytes} bytes, the archive holds {info.file_size - header}")
             sizes[name] = nbytes
     return sizes
 

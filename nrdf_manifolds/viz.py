@@ -16,6 +16,7 @@ import torch  # noqa: E402
 
 from .data.skeleton import Skeleton  # noqa: E402
 from .files import atomic_path  # noqa: E402
+from .errors import InputError
 
 __all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "save_figure"]
 
@@ -67,11 +68,11 @@ def draw_poses(
 
     pos = as_array(positions)
     if pos.ndim != 3 or pos.shape[1:] != (len(skeleton), 3):
-        raise ValueError(f"positions should have shape (P, J={len(skeleton)}, 3), got {pos.shape}")
+        raise InputError(f"positions should have shape (P, J={len(skeleton)}, 3), got {pos.shape}")
     under, true, marks = as_array(overlay), as_array(truth), as_array(targets)
     for name, layer in (("overlay", under), ("truth", true), ("targets", marks)):
         if layer is not None and layer.shape != pos.shape:
-            raise ValueError(f"{name} should have the shape of positions {pos.shape}, got {layer.shape}")
+            raise InputError(f"{name} should have the shape of positions {pos.shape}, got {layer.shape}")
     mask = np.ones(len(skeleton), dtype=bool) if target_mask is None else np.asarray(target_mask, dtype=bool)
     count = pos.shape[0]
     columns = max(1, min(columns, count))

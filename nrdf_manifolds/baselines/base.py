@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from .._version import __version__
-from ..errors import NRDFError, PoseError
+from ..errors import BaselineFileError, InputError, PoseError
 from ..files import atomic_path, file_sha256, read_json_object, read_state, write_safetensors
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
@@ -48,9 +48,6 @@ TENSORS = "prior.safetensors"
 CONFIG = "config.json"
 PathLike = Union[str, os.PathLike]
 
-
-class BaselineFileError(NRDFError, ValueError):
-    """A saved baseline prior is missing, truncated, edited, or of another kind or shape."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +99,7 @@ class PosePrior(nn.Module, abc.ABC):
         super().__init__()
         names = tuple(str(n) for n in joint_names)
         if not names or len(set(names)) != len(names):
-            raise ValueError(f"joint_names should be unique and non-empty, got {list(names)}")
+            raise InputError(f"joint_names should be unique and non-empty, got {list(names)}")
         self._joint_names = names
         K = len(names)
         ref = torch.zeros(K, 4)
@@ -291,7 +288,7 @@ def training_poses(
             reference = poses.reference[[pos[n] for n in names]]
     else:
         if joint_names is None:
-            raise ValueError("fitting a prior on a tensor of poses needs joint_names")
+            raise InputError("fitting a prior on a tensor of poses needs joint_names")
         names = tuple(joint_names)
         local = poses
     if not isinstance(local, torch.Tensor):

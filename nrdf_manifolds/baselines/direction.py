@@ -60,6 +60,7 @@ from ..math.sphere import project_tangent, sphere_exp, sphere_log
 from .base import Denoising, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
+from ..errors import InputError
 
 __all__ = [
     "DirectionSettings",
@@ -117,20 +118,20 @@ class DirectionSettings:
         for name in ("hidden", "epochs", "batch_size", "samples", "time_steps", "candidates"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+                raise InputError(f"{name} must be a positive int, got {value!r}")
         if self.hidden % 32:
-            raise ValueError(f"hidden must be a multiple of 32 (GroupNorm groups), got {self.hidden}")
+            raise InputError(f"hidden must be a multiple of 32 (GroupNorm groups), got {self.hidden}")
         if self.blocks < 0 or self.embed < 1:
-            raise ValueError(f"blocks must be >= 0 and embed >= 1, got {self.blocks}, {self.embed}")
+            raise InputError(f"blocks must be >= 0 and embed >= 1, got {self.blocks}, {self.embed}")
         for name in ("sigma", "lr", "tau", "tol", "grad_clip"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
         if not 0 <= self.dropout < 1 or not 0 <= self.t0 < 1 or not 0 <= self.min_lr <= self.lr:
-            raise ValueError(f"need dropout in [0, 1), t0 in [0, 1), 0 <= min_lr <= lr; got {self.dropout}, {self.t0}, {self.min_lr}")
+            raise InputError(f"need dropout in [0, 1), t0 in [0, 1), 0 <= min_lr <= lr; got {self.dropout}, {self.t0}, {self.min_lr}")
         if self.loss is not None and self.loss not in LOSSES:
-            raise ValueError(f"unknown loss {self.loss!r}; expected one of {LOSSES} or None")
+            raise InputError(f"unknown loss {self.loss!r}; expected one of {LOSSES} or None")
         if self.max_steps is not None and (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1):
-            raise ValueError(f"max_steps must be a positive int or None, got {self.max_steps!r}")
+            raise InputError(f"max_steps must be a positive int or None, got {self.max_steps!r}")
 
     @classmethod
     def paper(cls) -> "DirectionSettings":
@@ -255,7 +256,7 @@ class _DirectionPrior(PosePrior):
         (``generator`` is unused). ``max_steps`` overrides the settings' cap."""
         self.check_poses(poses)
         if poses.dim() != 3:
-            raise ValueError(f"poses should be (B, {self.num_joints}, 4), got {tuple(poses.shape)}")
+            raise InputError(f"poses should be (B, {self.num_joints}, 4), got {tuple(poses.shape)}")
         cap = self.settings.step_cap if max_steps is None else int(max_steps)
         y, steps, hist = self._project(self.recenter(poses), self.settings.t0, cap)
         return Denoising(self.uncenter(y).to(poses.dtype), steps, hist, type(self).__name__, cap)
@@ -263,7 +264,7 @@ class _DirectionPrior(PosePrior):
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         """``(n, K, 4)``: the projection of Haar-uniform poses (FM-Grad's clock from ``t = 0``)."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n should be a non-negative int, got {n!r}")
+            raise InputError(f"n should be a non-negative int, got {n!r}")
         start = canonicalize(random_quaternion(n, self.num_joints, generator=generator))
         cap = self.settings.step_cap if not self.TIMED else self.settings.time_steps
         y, _, _ = self._project(start, 0.0, cap)

@@ -97,6 +97,7 @@ from ..math.quaternion import from_matrix, to_matrix
 from .base import PosePrior, training_poses
 from .fitting import cosine_lr, seeded_init
 from .vae import _mlp, sixd_to_matrix
+from ..errors import InputError, InputTypeError
 
 __all__ = ["GANSettings", "GANPrior", "fit_gan", "LOSSES"]
 
@@ -146,24 +147,24 @@ class GANSettings:
         for name in ("latent_dim", "hidden", "joint_features", "disc_hidden", "epochs", "batch_size"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+                raise InputError(f"{name} must be a positive int, got {value!r}")
         if self.latent_dim < 2:
-            raise ValueError(f"latent_dim must be >= 2 (the latent is a sphere S^(L-1)), got {self.latent_dim}")
+            raise InputError(f"latent_dim must be >= 2 (the latent is a sphere S^(L-1)), got {self.latent_dim}")
         if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+            raise InputError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         for name in ("lr_g", "lr_d"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"{name} must be positive and finite, got {getattr(self, name)}")
+                raise InputError(f"{name} must be positive and finite, got {getattr(self, name)}")
         if not (math.isfinite(self.min_lr) and 0 <= self.min_lr <= min(self.lr_g, self.lr_d)):
-            raise ValueError(f"min_lr must be in [0, min(lr_g, lr_d)], got {self.min_lr}")
+            raise InputError(f"min_lr must be in [0, min(lr_g, lr_d)], got {self.min_lr}")
         betas = tuple(self.betas)
         if len(betas) != 2 or not all(isinstance(b, (int, float)) and 0 <= b < 1 for b in betas):
-            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas!r}")
+            raise InputError(f"betas must be two numbers in [0, 1), got {self.betas!r}")
         object.__setattr__(self, "betas", (float(betas[0]), float(betas[1])))
         if not (isinstance(self.ema_decay, (int, float)) and 0 <= self.ema_decay < 1):
-            raise ValueError(f"ema_decay must be in [0, 1) (0: no averaging), got {self.ema_decay!r}")
+            raise InputError(f"ema_decay must be in [0, 1) (0: no averaging), got {self.ema_decay!r}")
         if self.device not in ("cpu", "cuda"):
-            raise ValueError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
+            raise InputError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
 
 
 class _Discriminator(nn.Module):
@@ -213,11 +214,11 @@ class GANPrior(PosePrior):
         sizes = {"latent_dim": latent_dim, "hidden": hidden, "joint_features": joint_features, "disc_hidden": disc_hidden}
         for name, value in sizes.items():
             if isinstance(value, bool) or int(value) != value or int(value) < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+                raise InputError(f"{name} must be a positive int, got {value!r}")
         if int(latent_dim) < 2:
-            raise ValueError(f"latent_dim must be >= 2 (the latent is a sphere S^(L-1)), got {latent_dim}")
+            raise InputError(f"latent_dim must be >= 2 (the latent is a sphere S^(L-1)), got {latent_dim}")
         if loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+            raise InputError(f"loss must be one of {LOSSES}, got {loss!r}")
         self.latent_dim = int(latent_dim)
         self.hidden = int(hidden)
         self.joint_features = int(joint_features)
@@ -261,7 +262,7 @@ class GANPrior(PosePrior):
         norms, drawn on the CPU with ``generator`` (so a seeded generator gives the same latents on
         any device), returned in the prior's dtype and on its device."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n should be a non-negative int, got {n!r}")
+            raise InputError(f"n should be a non-negative int, got {n!r}")
         eps = torch.randn(n, self.latent_dim, generator=generator, dtype=torch.float64)
         z = eps / torch.linalg.vector_norm(eps, dim=-1, keepdim=True).clamp_min(1e-12)
         p = self._param()
@@ -272,7 +273,7 @@ class GANPrior(PosePrior):
         ``(..., latent_dim)`` (trained on unit vectors; others are decoded as given)."""
         if not isinstance(z, torch.Tensor) or z.dim() < 1 or z.shape[-1] != self.latent_dim:
             shape = tuple(z.shape) if hasattr(z, "shape") else type(z).__name__
-            raise ValueError(f"latents should have shape (..., {self.latent_dim}), got {shape}")
+            raise InputError(f"latents should have shape (..., {self.latent_dim}), got {shape}")
         p = self._param()
         return self.uncenter(from_matrix(self._decode_matrices(z.to(device=p.device, dtype=p.dtype))))
 
@@ -340,7 +341,7 @@ def fit_gan(
     """
     settings = settings or GANSettings()
     if not isinstance(settings, GANSettings):
-        raise TypeError(f"settings should be GANSettings, got {type(settings).__name__}")
+        raise InputTypeError(f"settings should be GANSettings, got {type(settings).__name__}")
     check_device(settings.device, "settings.device")
     local, names, ref = training_poses(poses, joint_names, reference)
     s = settings

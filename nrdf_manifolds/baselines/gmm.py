@@ -34,7 +34,8 @@ import numpy as np
 import torch
 
 from ..math.quaternion import qexp, qlog
-from .base import BaselineFileError, PosePrior, training_poses
+from .base import PosePrior, training_poses
+from ..errors import BaselineFileError, InputError
 
 __all__ = ["GMMSettings", "GMMPrior", "fit_gmm", "rotation_vectors"]
 
@@ -51,9 +52,9 @@ class GMMSettings:
 
     def __post_init__(self) -> None:
         if self.n_components < 1 or self.max_iter < 1 or self.n_init < 1:
-            raise ValueError(f"n_components, max_iter and n_init must be positive, got {self}")
+            raise InputError(f"n_components, max_iter and n_init must be positive, got {self}")
         if not self.reg_covar > 0:
-            raise ValueError(f"reg_covar must be positive, got {self.reg_covar}")
+            raise InputError(f"reg_covar must be positive, got {self.reg_covar}")
 
 
 def rotation_vectors(centred: torch.Tensor) -> torch.Tensor:
@@ -75,7 +76,7 @@ class GMMPrior(PosePrior):
         super().__init__(joint_names, reference)
         C, D = int(n_components), 3 * self.num_joints
         if C < 1:
-            raise ValueError(f"n_components must be positive, got {n_components}")
+            raise InputError(f"n_components must be positive, got {n_components}")
         self.register_buffer("weights", torch.full((C,), 1.0 / C, dtype=torch.float64))
         self.register_buffer("means", torch.zeros(C, D, dtype=torch.float64))
         self.register_buffer("covariances", torch.eye(D, dtype=torch.float64).repeat(C, 1, 1))
@@ -105,7 +106,7 @@ class GMMPrior(PosePrior):
         for name, value in (("weights", weights), ("means", means), ("covariances", covariances)):
             value = torch.as_tensor(np.asarray(value) if not isinstance(value, torch.Tensor) else value, dtype=torch.float64)
             if value.shape != getattr(self, name).shape:
-                raise ValueError(f"{name} should have shape {tuple(getattr(self, name).shape)}, got {tuple(value.shape)}")
+                raise InputError(f"{name} should have shape {tuple(getattr(self, name).shape)}, got {tuple(value.shape)}")
             getattr(self, name).copy_(value)
         self._chol = None
 
@@ -144,7 +145,7 @@ class GMMPrior(PosePrior):
 
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n should be a non-negative int, got {n!r}")
+            raise InputError(f"n should be a non-negative int, got {n!r}")
         comp = torch.multinomial(self.weights, n, replacement=True, generator=generator) if n else torch.zeros(0, dtype=torch.long)
         z = torch.randn(n, self.means.shape[1], generator=generator, dtype=torch.float64)
         x = self.means[comp] + torch.einsum("nij,nj->ni", self._cholesky()[comp], z)
@@ -176,7 +177,7 @@ def fit_gmm(
     prior = GMMPrior(names, settings.n_components, reference=ref)
     x = prior.features(local).to(torch.float64).numpy()
     if x.shape[0] < settings.n_components:
-        raise ValueError(f"{x.shape[0]} poses cannot fit {settings.n_components} components")
+        raise InputError(f"{x.shape[0]} poses cannot fit {settings.n_components} components")
     start = time.perf_counter()
     gm = GaussianMixture(
         n_components=settings.n_components,

@@ -27,6 +27,7 @@ from typing import List, Optional
 
 import torch
 from torch import nn
+from ..errors import InputError
 
 __all__ = ["ResidualMLP", "timestep_embedding"]
 
@@ -59,9 +60,9 @@ class ResidualMLP(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, *, hidden: int = 512, blocks: int = 2, embed: int = 0, dropout: float = 0.0) -> None:
         super().__init__()
         if hidden < 32 or hidden % 32:
-            raise ValueError(f"hidden should be a positive multiple of 32 (the group count), got {hidden}")
+            raise InputError(f"hidden should be a positive multiple of 32 (the group count), got {hidden}")
         if blocks < 0 or embed < 0 or not 0 <= dropout < 1:
-            raise ValueError(f"blocks and embed should be >= 0 and dropout in [0, 1), got {blocks}, {embed}, {dropout}")
+            raise InputError(f"blocks and embed should be >= 0 and dropout in [0, 1), got {blocks}, {embed}, {dropout}")
         self.in_dim, self.out_dim, self.hidden, self.blocks, self.embed = int(in_dim), int(out_dim), int(hidden), int(blocks), int(embed)
         self.act = nn.SiLU()
         self.drop = nn.Dropout(dropout)
@@ -81,14 +82,14 @@ class ResidualMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, t: Optional[torch.Tensor] = None) -> torch.Tensor:
         if x.dim() != 2 or x.shape[-1] != self.in_dim:
-            raise ValueError(f"input should be (B, {self.in_dim}), got {tuple(x.shape)}")
+            raise InputError(f"input should be (B, {self.in_dim}), got {tuple(x.shape)}")
         temb = None
         if self.embed:
             if t is None or t.shape != x.shape[:1]:
-                raise ValueError(f"this network is time-conditioned: t should be ({x.shape[0]},), got {None if t is None else tuple(t.shape)}")
+                raise InputError(f"this network is time-conditioned: t should be ({x.shape[0]},), got {None if t is None else tuple(t.shape)}")
             temb = self.time(timestep_embedding(t.to(x.dtype), self.embed))
         elif t is not None:
-            raise ValueError("this network takes no time input")
+            raise InputError("this network takes no time input")
         h = self._layer(0, x, temb)
         for b in range(self.blocks):
             h = h + self._layer(2 + 2 * b, self._layer(1 + 2 * b, h, temb), temb)

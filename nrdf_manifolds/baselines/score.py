@@ -115,9 +115,9 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import torch
 
 from ..data.skeleton import Skeleton
-from ..errors import PoseError
+from ..errors import BaselineFileError, InputError, PoseError
 from ..math.quaternion import canonicalize, from_matrix, identity, qconj, qmul, qnormalize, qrotate
-from .base import BaselineFileError, Denoising, PosePrior, training_poses
+from .base import Denoising, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
 
@@ -198,38 +198,38 @@ class ScoreSettings:
 
     def __post_init__(self) -> None:
         if self.representation not in REPRESENTATIONS:
-            raise ValueError(f"representation should be one of {REPRESENTATIONS}, got {self.representation!r}")
+            raise InputError(f"representation should be one of {REPRESENTATIONS}, got {self.representation!r}")
         if self.standardise not in STANDARDISATIONS:
-            raise ValueError(f"standardise should be one of {STANDARDISATIONS}, got {self.standardise!r}")
+            raise InputError(f"standardise should be one of {STANDARDISATIONS}, got {self.standardise!r}")
         for name in ("hidden", "embed", "steps", "batch_size", "sample_steps", "denoise_steps"):
             v = getattr(self, name)
             if not _is_int(v) or v < 1:
-                raise ValueError(f"{name} must be a positive int, got {v!r}")
+                raise InputError(f"{name} must be a positive int, got {v!r}")
         if self.hidden % 32:
-            raise ValueError(f"hidden must be a multiple of 32 (the group-norm groups), got {self.hidden}")
+            raise InputError(f"hidden must be a multiple of 32 (the group-norm groups), got {self.hidden}")
         for name in ("blocks", "warmup", "seed"):
             v = getattr(self, name)
             if not _is_int(v) or v < 0:
-                raise ValueError(f"{name} must be a non-negative int, got {v!r}")
+                raise InputError(f"{name} must be a non-negative int, got {v!r}")
         if self.epochs is not None and (not _is_int(self.epochs) or self.epochs < 0):
-            raise ValueError(f"epochs must be None or a non-negative int, got {self.epochs!r}")
+            raise InputError(f"epochs must be None or a non-negative int, got {self.epochs!r}")
         if not 0 <= self.dropout < 1:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+            raise InputError(f"dropout must be in [0, 1), got {self.dropout}")
         if not 0 < self.beta_min < self.beta_max or not math.isfinite(self.beta_max):
-            raise ValueError(f"need 0 < beta_min < beta_max < inf, got {self.beta_min}, {self.beta_max}")
+            raise InputError(f"need 0 < beta_min < beta_max < inf, got {self.beta_min}, {self.beta_max}")
         for name in ("eps", "sampling_eps"):
             if not 0 < getattr(self, name) < 1:
-                raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
+                raise InputError(f"{name} must be in (0, 1), got {getattr(self, name)}")
         if not self.sampling_eps < self.denoise_t <= 1:
-            raise ValueError(f"denoise_t must be in (sampling_eps, 1] = ({self.sampling_eps}, 1], got {self.denoise_t}")
+            raise InputError(f"denoise_t must be in (sampling_eps, 1] = ({self.sampling_eps}, 1], got {self.denoise_t}")
         if not self.lr > 0 or not 0 <= self.min_lr <= self.lr:
-            raise ValueError(f"need lr > 0 and 0 <= min_lr <= lr, got lr={self.lr}, min_lr={self.min_lr}")
+            raise InputError(f"need lr > 0 and 0 <= min_lr <= lr, got lr={self.lr}, min_lr={self.min_lr}")
         if self.grad_clip is not None and not self.grad_clip > 0:
-            raise ValueError(f"grad_clip must be None or positive, got {self.grad_clip}")
+            raise InputError(f"grad_clip must be None or positive, got {self.grad_clip}")
         if self.ema_decay is not None and not 0 < self.ema_decay < 1:
-            raise ValueError(f"ema_decay must be None or in (0, 1), got {self.ema_decay}")
+            raise InputError(f"ema_decay must be None or in (0, 1), got {self.ema_decay}")
         if not isinstance(self.device, str) or not (self.device == "cpu" or self.device.split(":")[0] == "cuda"):
-            raise ValueError(f"device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
+            raise InputError(f"device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
 
     @classmethod
     def gfpose(cls, representation: str = "quaternion") -> "ScoreSettings":
@@ -422,24 +422,24 @@ class ScorePrior(PosePrior):
         super().__init__(joint_names, reference)
         settings = settings or ScoreSettings()
         if not isinstance(settings, ScoreSettings):
-            raise ValueError(f"settings should be a ScoreSettings, got {type(settings).__name__}")
+            raise InputError(f"settings should be a ScoreSettings, got {type(settings).__name__}")
         self.settings = settings
         self.skeleton = skeleton
         self.moving_joints: Tuple[int, ...] = ()
         if skeleton is not None:
             if not isinstance(skeleton, Skeleton):
-                raise ValueError(f"skeleton should be a Skeleton, got {type(skeleton).__name__}")
+                raise InputError(f"skeleton should be a Skeleton, got {type(skeleton).__name__}")
             self._prior_index = skeleton.indices(self.joint_names)  # raises naming a missing joint
             if len(skeleton.roots) != 1 or not skeleton.has_offsets:
-                raise ValueError("the skeleton needs a single root and known rest offsets")
+                raise InputError("the skeleton needs a single root and known rest offsets")
             prior = set(self._prior_index)
             # A joint moves when one of its strict ancestors is a prior joint.
             self.moving_joints = tuple(j for j in range(len(skeleton)) if prior & set(skeleton.ancestors(j)))
         if settings.representation == "positions":
             if skeleton is None:
-                raise ValueError("the positions representation (GFPose-A) needs the skeleton")
+                raise InputError("the positions representation (GFPose-A) needs the skeleton")
             if not self.moving_joints:
-                raise ValueError("no skeleton joint moves with the prior joints: nothing to model")
+                raise InputError("no skeleton joint moves with the prior joints: nothing to model")
             self.dim = 3 * len(self.moving_joints)
         else:
             self.dim = 4 * self.num_joints
@@ -463,7 +463,7 @@ class ScorePrior(PosePrior):
         given = dict(settings["score"])
         unknown = sorted(set(given) - known)
         if unknown:
-            raise ValueError(f"unknown score settings {unknown}")
+            raise InputError(f"unknown score settings {unknown}")
         skeleton = None if settings.get("skeleton") is None else Skeleton.from_dict(settings["skeleton"])
         return cls(joint_names, ScoreSettings(**given), skeleton=skeleton)
 
@@ -481,7 +481,7 @@ class ScorePrior(PosePrior):
         root and non-prior joints the identity) of poses ``(..., K, 4)`` (BVH convention,
         normalised per joint first); in ``poses``' dtype, differentiable."""
         if self.skeleton is None:
-            raise ValueError("this prior has no skeleton: positions need one")
+            raise InputError("this prior has no skeleton: positions need one")
         poses = qnormalize(self.check_poses(poses))
         full = self.skeleton.fill_rotations(poses, self._prior_index)
         root = torch.zeros(3, dtype=poses.dtype, device=poses.device)
@@ -507,7 +507,7 @@ class ScorePrior(PosePrior):
         """``(n, J, 3)`` joint positions (skeleton units, root at the origin) drawn by the reverse
         SDE (module docstring); GFPose-A only. ``steps`` overrides ``sample_steps``."""
         if self.representation != "positions":
-            raise ValueError("sample_positions is for the positions representation (GFPose-A); use sample()")
+            raise InputError("sample_positions is for the positions representation (GFPose-A); use sample()")
         return self._positions_from_x(self._reverse_sde(n, generator, steps))
 
     def _positions_from_x(self, x: torch.Tensor) -> torch.Tensor:
@@ -556,10 +556,10 @@ class ScorePrior(PosePrior):
 
     def _reverse_sde(self, n: int, generator: Optional[torch.Generator], steps: Optional[int]) -> torch.Tensor:
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n should be a non-negative int, got {n!r}")
+            raise InputError(f"n should be a non-negative int, got {n!r}")
         steps = self.settings.sample_steps if steps is None else steps
         if not _is_int(steps) or steps < 1:
-            raise ValueError(f"steps should be a positive int, got {steps!r}")
+            raise InputError(f"steps should be a positive int, got {steps!r}")
         s = self.settings
         grid = self._grid(1.0, steps)
         with torch.no_grad():
@@ -592,9 +592,9 @@ class ScorePrior(PosePrior):
         t0 = s.denoise_t if t0 is None else float(t0)
         steps = s.denoise_steps if steps is None else steps
         if not s.sampling_eps < t0 <= 1:
-            raise ValueError(f"t0 should be in (sampling_eps, 1] = ({s.sampling_eps}, 1], got {t0}")
+            raise InputError(f"t0 should be in (sampling_eps, 1] = ({s.sampling_eps}, 1], got {t0}")
         if not _is_int(steps) or steps < 1:
-            raise ValueError(f"steps should be a positive int, got {steps!r}")
+            raise InputError(f"steps should be a positive int, got {steps!r}")
         with torch.no_grad():
             x = self.encode(poses)
             B = x.shape[0]
@@ -644,7 +644,7 @@ class ScorePrior(PosePrior):
         """GFPose-A only: the joint positions ``(B, J, 3)`` (skeleton units, root at the origin)
         :meth:`denoise` fits its rotations to, on the prior's device."""
         if self.representation != "positions":
-            raise ValueError("denoise_positions is for the positions representation (GFPose-A); use denoise()")
+            raise InputError("denoise_positions is for the positions representation (GFPose-A); use denoise()")
         x, _, _ = self._flow(poses, t0, steps)
         with torch.no_grad():
             return self._positions_from_x(x)
@@ -677,15 +677,15 @@ def fit_score(
     """
     settings = settings or ScoreSettings()
     if not isinstance(settings, ScoreSettings):
-        raise ValueError(f"settings should be a ScoreSettings, got {type(settings).__name__}")
+        raise InputError(f"settings should be a ScoreSettings, got {type(settings).__name__}")
     local, names, ref = training_poses(poses, joint_names, reference)
     if skeleton is None:
         skeleton = getattr(poses, "skeleton", None)
     if settings.representation == "positions" and skeleton is None:
-        raise ValueError("the positions representation (GFPose-A) needs a skeleton: pass skeleton= or a PoseSet")
+        raise InputError("the positions representation (GFPose-A) needs a skeleton: pass skeleton= or a PoseSet")
     device = torch.device(settings.device)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"settings.device is {settings.device!r} but CUDA is not available")
+        raise InputError(f"settings.device is {settings.device!r} but CUDA is not available")
     prior = seeded_init(settings.seed, lambda: ScorePrior(names, settings, reference=ref, skeleton=skeleton))
     assert isinstance(prior, ScorePrior)
     prior.to(device)

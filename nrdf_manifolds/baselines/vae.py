@@ -46,6 +46,7 @@ from tqdm import tqdm
 
 from ..math.quaternion import from_matrix, to_matrix
 from .base import PosePrior, training_poses
+from ..errors import InputError
 
 __all__ = ["VAESettings", "VAEPrior", "fit_vae", "matrix_to_6d", "sixd_to_matrix"]
 
@@ -71,10 +72,10 @@ class VAESettings:
     def __post_init__(self) -> None:
         for name in ("latent_dim", "hidden", "epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)}")
+                raise InputError(f"{name} must be a positive int, got {getattr(self, name)}")
         for name in ("beta", "lr"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
 
 
 def matrix_to_6d(m: torch.Tensor) -> torch.Tensor:
@@ -123,7 +124,7 @@ class VAEPrior(PosePrior):
     ) -> None:
         super().__init__(joint_names, reference)
         if int(latent_dim) < 1 or int(hidden) < 1 or not beta > 0:
-            raise ValueError(f"latent_dim and hidden must be positive ints and beta positive, got {latent_dim}, {hidden}, {beta}")
+            raise InputError(f"latent_dim and hidden must be positive ints and beta positive, got {latent_dim}, {hidden}, {beta}")
         self.latent_dim = int(latent_dim)
         self.hidden = int(hidden)
         self.beta = float(beta)
@@ -162,7 +163,7 @@ class VAEPrior(PosePrior):
         """Poses ``(..., K, 4)`` (unit, ``w >= 0``, BVH convention) of latents ``(..., latent_dim)``."""
         if not isinstance(z, torch.Tensor) or z.dim() < 1 or z.shape[-1] != self.latent_dim:
             shape = tuple(z.shape) if hasattr(z, "shape") else type(z).__name__
-            raise ValueError(f"latents should have shape (..., {self.latent_dim}), got {shape}")
+            raise InputError(f"latents should have shape (..., {self.latent_dim}), got {shape}")
         return self.uncenter(from_matrix(self._decode_matrices(z)))
 
     def reconstruction_error(self, poses: torch.Tensor) -> torch.Tensor:
@@ -181,7 +182,7 @@ class VAEPrior(PosePrior):
 
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n should be a non-negative int, got {n!r}")
+            raise InputError(f"n should be a non-negative int, got {n!r}")
         z = torch.randn(n, self.latent_dim, generator=generator, dtype=next(self.parameters()).dtype)
         with torch.no_grad():
             return self.decode(z).to(torch.float32)

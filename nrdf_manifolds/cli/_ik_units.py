@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any, Dict, Optional
 
-from ..errors import NRDFError
+from ..errors import InputError
 
 
 def skeleton_unit(skeleton: Any, unit_cm: Optional[float]):
@@ -17,7 +17,7 @@ def skeleton_unit(skeleton: Any, unit_cm: Optional[float]):
     try:
         unit = length_unit(skeleton, unit_cm)
     except ValueError as exc:
-        raise NRDFError(str(exc)) from None
+        raise InputError(str(exc)) from None
     if unit.estimated or unit_cm is not None:
         print(unit.describe())
     return unit
@@ -30,11 +30,11 @@ def read_joint_map(path: Optional[Path]) -> Optional[Dict[str, Any]]:
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise NRDFError(f"--joint-map {path}: not a readable JSON file ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"--joint-map {path}: not a readable JSON file ({type(exc).__name__}: {exc})") from None
     ok = isinstance(data, dict) and data and all(
         isinstance(k, str) and (isinstance(v, str) or (isinstance(v, list) and v and all(isinstance(n, str) for n in v)))
         for k, v in data.items())
     if not ok:
-        raise NRDFError(f"--joint-map {path}: expected a JSON object of names to a joint name or to a list of joint names, "
+        raise InputError(f"--joint-map {path}: expected a JSON object of names to a joint name or to a list of joint names, "
                         'e.g. {"Hand_L": "LeftHand"} or {"end_effectors": ["LeftHand", "RightHand"]}')
     return data

@@ -28,13 +28,10 @@ import stat
 from pathlib import Path
 from typing import ContextManager, Iterable, Optional, Sequence, Union
 
-from ..errors import NRDFError
+from ..errors import OutputPathError
 
 __all__ = ["OutputPathError", "check_not_input", "check_output_file", "check_output_folder", "check_suffix", "output_locked"]
 
-
-class OutputPathError(NRDFError, ValueError):
-    """An output path cannot be written: its folder is missing, not a folder, or read-only."""
 
 
 def _folder_problem(folder: Path) -> Optional[str]:

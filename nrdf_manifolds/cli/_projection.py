@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, Dict, Iterable
 
-from ..errors import NRDFError
+from ..errors import InputError
 
 __all__ = ["add_projection_arguments", "projection_options", "describe_settings"]
 
@@ -54,13 +54,13 @@ def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
         check_finite("--max-steps", options["max_steps"], 1, 1_000_000, integer=True)
     method = getattr(args, "method", "rdfgrad")
     if method != "rdfgrad" and options["step"] is not None:
-        raise NRDFError(f"--step applies to --method rdfgrad, not {method}")
+        raise InputError(f"--step applies to --method rdfgrad, not {method}")
     if method == "sgd-renorm" and options["rgrad"] is not None:
-        raise NRDFError("--rgrad does not apply to --method sgd-renorm (it steps in R^4)")
+        raise InputError("--rgrad does not apply to --method sgd-renorm (it steps in R^4)")
     try:  # what is left to check is the combination (a preset with the options)
         resolve_settings(getattr(args, "preset", None), **options)
     except (TypeError, ValueError) as exc:
-        raise NRDFError(str(exc)) from None
+        raise InputError(str(exc)) from None
     return {"settings": getattr(args, "preset", None), **{k: v for k, v in options.items() if v is not None}}
 
 

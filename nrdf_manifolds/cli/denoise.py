@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..checks import check_finite
-from ..errors import NRDFError
+from ..errors import InputError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments, describe_settings, projection_options
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     check_suffix(args.out, (".bvh",) if is_bvh else (".npz",), "--out", "a BVH clip" if is_bvh else "a pose set")
     check_output_file(args.out)
     if not args.input.is_file():
-        raise NRDFError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
+        raise InputError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
     if args.temporal is not None:
         check_finite("--temporal", args.temporal, 0)

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from ..checks import check_finite
-from ..errors import NRDFError
+from ..errors import InputError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 
@@ -78,14 +78,14 @@ def run(args: argparse.Namespace) -> int:
     model = load_prior(args.model)
     skeleton = model.skeleton
     if skeleton is None:
-        raise NRDFError(f"model {args.model}: its checkpoint records no skeleton, which fitting needs")
+        raise InputError(f"model {args.model}: its checkpoint records no skeleton, which fitting needs")
     template = load_bvh(args.bvh_template) if args.bvh_template is not None else None
     prior = _prior(args.prior, model)
     term = data.term(skeleton, args.sigma)
     overrides = {k: v for k, v in (("scheme", args.scheme), ("prior_weight", args.prior_weight), ("temporal_weight", args.temporal),
                                     ("max_iters", args.max_iters)) if v is not None}
     if data.init_rotations is not None and data.init_rotations.shape[1] != model.num_joints:
-        raise NRDFError(f"{args.keypoints}: init_rotations has {data.init_rotations.shape[1]} joints, the prior {model.num_joints}")
+        raise InputError(f"{args.keypoints}: init_rotations has {data.init_rotations.shape[1]} joints, the prior {model.num_joints}")
     result = fit_motion(
         model, [term], prior=prior, init_rotations=data.init_rotations, root_rotations=data.root_rotation,
         root_positions=data.root_translation, progress=not args.quiet, settings=DEFAULT_FIT, **overrides,
@@ -120,7 +120,7 @@ def _prior(spec: str, model):
         return None if spec == "nrdf" else "none"
     folder = Path(spec)
     if not folder.is_dir():
-        raise NRDFError(f"--prior {spec}: not nrdf, none, or a baseline prior folder")
+        raise InputError(f"--prior {spec}: not nrdf, none, or a baseline prior folder")
     from ..baselines import load_baseline
 
     return load_baseline(folder)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..checks import check_finite
-from ..errors import NRDFError
+from ..errors import InputError, NRDFError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments, describe_settings, projection_options
@@ -117,18 +117,18 @@ def run(args: argparse.Namespace) -> int:
     if args.sigma is not None:
         check_finite("--sigma", args.sigma, 0, 1e6, lo_open=True)
     if args.sigma is not None and args.init == "uniform":
-        raise NRDFError("--sigma applies to --init data or reference, not uniform")
+        raise InputError("--sigma applies to --init data or reference, not uniform")
     check_suffix(args.out, (".npz",), "--out", "a pose set")
     check_suffix(args.png, (".png",), "--png", "a PNG image")
     if args.data is not None and args.init != "data":
-        raise NRDFError(f"--data is only used with --init data (got --init {args.init})")
+        raise InputError(f"--data is only used with --init data (got --init {args.init})")
     check_output_file(args.out)
     check_output_file(args.png, "--png")
     check_not_input(args.out, [args.data], args.overwrite)
     check_not_input(args.png, [args.data], args.overwrite, "--png")
     model = load_prior(args.model)
     if model.skeleton is None:
-        raise NRDFError(f"{args.model}: the checkpoint records no skeleton; cannot write a pose set")
+        raise InputError(f"{args.model}: the checkpoint records no skeleton; cannot write a pose set")
     source = _data_set(args)
     data = None
     if source is not None:
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.quiet, **options,
         )
     except ValueError as exc:
-        raise NRDFError(str(exc)) from exc
+        raise InputError(str(exc)) from exc
     display = source.display_rotation if source is not None else None
     ref = model.reference.detach().to(torch.float32)
     stored = model.recenter(result.poses).to(torch.float32)

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Optional, Tuple
 
 from ..checks import check_array, check_finite
-from ..errors import NRDFError, missing_joints
+from ..errors import InputError, NRDFError, missing_joints
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
 from ._projection import add_projection_arguments
@@ -108,7 +108,7 @@ def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarra
     if "joint_names" in arrays:
         given = tuple(str(n) for n in np.asarray(arrays["joint_names"]).reshape(-1))
         if given != names:
-            raise NRDFError(f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)")
+            raise InputError(f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)")
     positions, visible = arrays["positions"], arrays["visible"]
     check_array(f"{path}: positions", positions, error=NRDFError, finite=False)  # real numbers (NaN allowed for invisible joints)
     return positions.astype(np.float64), visible
@@ -121,35 +121,35 @@ def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarr
 
     data = loads_json(read_text_bounded(path, NRDFError), NRDFError, str(path))
     if not isinstance(data, dict) or "positions" not in data:
-        raise NRDFError(f"{path}: expected an object with 'positions' (see `nrdf ik --help`)")
+        raise InputError(f"{path}: expected an object with 'positions' (see `nrdf ik --help`)")
     J = len(names)
     given = data["positions"]
     positions = np.full((J, 3), np.nan)
     if isinstance(given, dict):
         unknown = [n for n in given if n not in names]
         if unknown:
-            raise NRDFError(f"{path}: unknown joints {unknown[:5]}; the skeleton's joints are {', '.join(names)}")
+            raise InputError(f"{path}: unknown joints {unknown[:5]}; the skeleton's joints are {', '.join(names)}")
         visible = np.zeros(J, dtype=bool)
         for name, xyz in given.items():
             row = np.asarray(xyz, dtype=object)
             if row.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in row):
-                raise NRDFError(f"{path}: position of {name} should be three numbers, got {xyz!r}")
+                raise InputError(f"{path}: position of {name} should be three numbers, got {xyz!r}")
             positions[names.index(name)] = np.asarray(xyz, dtype=np.float64)
             visible[names.index(name)] = True
         return positions, visible
     if not isinstance(given, list) or "visible" not in data:
-        raise NRDFError(f"{path}: 'positions' should be an object {{joint: [x, y, z]}}, or a list with a 'visible' list")
+        raise InputError(f"{path}: 'positions' should be an object {{joint: [x, y, z]}}, or a list with a 'visible' list")
     if len(given) != J:
-        raise NRDFError(f"{path}: 'positions' has {len(given)} rows, the skeleton has {J} joints")
+        raise InputError(f"{path}: 'positions' has {len(given)} rows, the skeleton has {J} joints")
     for j, xyz in enumerate(given):
         if xyz is None:
             continue
         if not isinstance(xyz, list) or len(xyz) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in xyz):
-            raise NRDFError(f"{path}: row {j} ({names[j]}) should be three numbers or null, got {xyz!r}")
+            raise InputError(f"{path}: row {j} ({names[j]}) should be three numbers or null, got {xyz!r}")
         positions[j] = xyz
     visible = data["visible"]
     if not isinstance(visible, list) or not all(isinstance(v, bool) for v in visible):
-        raise NRDFError(f"{path}: 'visible' should be a list of true/false")
+        raise InputError(f"{path}: 'visible' should be a list of true/false")
     return positions, np.asarray(visible, dtype=bool)
 
 
@@ -159,13 +159,13 @@ def _read_bvh(path: Path, frame: Optional[int], skeleton) -> np.ndarray:
     from ..data import load_bvh
 
     if frame is None:
-        raise NRDFError(f"{path}: a BVH input needs --frame (which frame's joint positions to observe)")
+        raise InputError(f"{path}: a BVH input needs --frame (which frame's joint positions to observe)")
     motion = load_bvh(path)
     if not 0 <= frame < motion.num_frames:
-        raise NRDFError(f"{path}: --frame {frame} out of range for {motion.num_frames} frames")
+        raise InputError(f"{path}: --frame {frame} out of range for {motion.num_frames} frames")
     missing = [n for n in skeleton.names if n not in motion.skeleton.names]
     if missing:
-        raise NRDFError(f"{path}: the clip " + missing_joints(missing, len(skeleton.names), "the model skeleton's"))
+        raise InputError(f"{path}: the clip " + missing_joints(missing, len(skeleton.names), "the model skeleton's"))
     # The file's own forward kinematics, every joint's translation channels included: a joint the
     # model's skeleton drops (Bandai's joint_Root, which translates in some clips) moves the
     # joints below it, and the model's root position absorbs that.
@@ -183,10 +183,10 @@ def _body_model_skeleton(path: Path, skeleton):
 
     names = SMPL_BODY_JOINTS if skeleton is None else skeleton.names
     if tuple(names) != tuple(SMPL_BODY_JOINTS):
-        raise NRDFError("--body-model gives SMPL's bone offsets; this model's skeleton is not SMPL's body")
+        raise InputError("--body-model gives SMPL's bone offsets; this model's skeleton is not SMPL's body")
     model = load_body_model(path)
     if model.num_joints < len(SMPL_BODY_JOINTS) or tuple(model.parents[: len(SMPL_BODY_JOINTS)]) != tuple(SMPL_BODY_PARENTS):
-        raise NRDFError(f"{path}: not an SMPL-family body model (its first {len(SMPL_BODY_JOINTS)} joints' tree is not SMPL's)")
+        raise InputError(f"{path}: not an SMPL-family body model (its first {len(SMPL_BODY_JOINTS)} joints' tree is not SMPL's)")
     rest = model.joint_positions()[: len(SMPL_BODY_JOINTS)]
     offsets = np.array([rest[j] - (rest[p] if p >= 0 else 0.0) for j, p in enumerate(SMPL_BODY_PARENTS)])
     return Skeleton(tuple(SMPL_BODY_JOINTS), tuple(SMPL_BODY_PARENTS), offsets)
@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.list_joints:  # before loading anything: a bad option or output path fails at once
         if args.observed is None or args.out is None:
-            raise NRDFError("--observed and --out are required (or --list-joints)")
+            raise InputError("--observed and --out are required (or --list-joints)")
         check_finite("--hypotheses", args.hypotheses, 1, 10_000, integer=True)
         check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)  # >= 1, as --max-steps
         check_finite("--stop-cm", args.stop_cm, 0)
@@ -222,9 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if args.body_model is not None:
         skeleton = _body_model_skeleton(args.body_model, skeleton)
     if skeleton is None:
-        raise NRDFError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")
+        raise InputError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")
     if not skeleton.has_offsets and not args.list_joints:
-        raise NRDFError(f"model {args.model}: its skeleton's bone offsets are unknown (SMPL's come with its body model): pass --body-model MODEL.npz")
+        raise InputError(f"model {args.model}: its skeleton's bone offsets are unknown (SMPL's come with its body model): pass --body-model MODEL.npz")
     names = skeleton.names
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
@@ -235,10 +235,10 @@ def run(args: argparse.Namespace) -> int:
     unit = skeleton_unit(skeleton, args.unit_cm)
     settings = SETTINGS.get(skeleton.kind, ("all",)) + (SETTINGS["body"] if joint_map else ())
     if args.setting is not None and args.setting not in settings:
-        raise NRDFError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
+        raise InputError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
                         + ("" if joint_map else " (or name its joints with --joint-map)"))
     if not args.observed.is_file():
-        raise NRDFError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
+        raise InputError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
     suffix = args.observed.suffix.lower()
     truth = None
     if suffix == ".bvh":
@@ -246,24 +246,24 @@ def run(args: argparse.Namespace) -> int:
         visible = np.ones(len(names), dtype=bool)
         truth = positions
     elif args.frame is not None:
-        raise NRDFError("--frame applies to a BVH input only")
+        raise InputError("--frame applies to a BVH input only")
     elif suffix == ".npz":
         positions, visible = _read_npz(args.observed, names)
     elif suffix == ".json":
         positions, visible = _read_json(args.observed, names)
     else:
-        raise NRDFError(f"{args.observed}: unknown observation format {suffix!r}; use .npz, .json or .bvh")
+        raise InputError(f"{args.observed}: unknown observation format {suffix!r}; use .npz, .json or .bvh")
     if args.setting is not None:
         if visible.dtype != np.bool_ or visible.shape != (len(names),):
-            raise NRDFError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
+            raise InputError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
         try:
             visible = visible & visibility_mask(skeleton, args.setting, joint_map)
         except ValueError as exc:
-            raise NRDFError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
+            raise InputError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
                             '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}') from None
 
     if args.step is not None and args.prior != "nrdf":
-        raise NRDFError("--step applies to --prior nrdf")
+        raise InputError("--step applies to --prior nrdf")
     prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
     result = solve_ik(
         positions, visible, model, skeleton, prior=prior, hypotheses=args.hypotheses,

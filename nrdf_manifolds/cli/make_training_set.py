@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from ..errors import NRDFError
+from ..errors import InputError
 from ..labels.choices import SAMPLERS as METHODS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.samples_only or args.label_set or args.sampler != "alg1"):
         return _with_companions(args, settings, start)
     if any(v is not None for v in (args.val_poses, args.val_fraction, args.val_samples, args.finetune_samples)):
-        raise NRDFError("--val-poses, --val-fraction, --val-samples and --finetune-samples make the sets beside --out, "
+        raise InputError("--val-poses, --val-fraction, --val-samples and --finetune-samples make the sets beside --out, "
                         "which --samples-only, --label-set and a --sampler other than alg1 leave out")
     out = build_training_set(
         args.poseset, args.out, settings, label_set=None if not args.label_set else (args.label_set[0] if len(args.label_set) == 1 else args.label_set), progress=not args.quiet, overwrite=args.overwrite,

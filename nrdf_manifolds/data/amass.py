@@ -38,7 +38,7 @@ from typing import ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple, Uni
 import numpy as np
 import torch
 
-from ..errors import AmassError
+from ..errors import AmassError, InputError
 from ..checks import check_array
 from ..files import read_npy_member, read_npz_members, write_npz_members
 from ..math.quaternion import canonicalize, from_axis_angle, to_axis_angle
@@ -258,13 +258,13 @@ class AmassMotion(Motion):
         else:
             quats = torch.as_tensor(quaternions).detach().to(torch.float64)
             if quats.shape != (self.num_frames, len(self.skeleton), 4):
-                raise ValueError(f"quaternions must have shape {(self.num_frames, len(self.skeleton), 4)}, got {tuple(quats.shape)}")
+                raise InputError(f"quaternions must have shape {(self.num_frames, len(self.skeleton), 4)}, got {tuple(quats.shape)}")
         if root_positions is None:
             root = torch.from_numpy(self.trans.astype(np.float64)) + torch.from_numpy(self.skeleton.offsets[0].copy())
         else:
             root = torch.as_tensor(root_positions).detach().to(torch.float64)
             if root.shape != (self.num_frames, 3):
-                raise ValueError(f"root_positions must have shape {(self.num_frames, 3)}, got {tuple(root.shape)}")
+                raise InputError(f"root_positions must have shape {(self.num_frames, 3)}, got {tuple(root.shape)}")
         return self.skeleton.forward_kinematics(quats, root_positions=root).to(dtype)
 
     def _file_quaternions(self) -> torch.Tensor:
@@ -291,9 +291,9 @@ class AmassMotion(Motion):
         q = np.asarray(quaternions, dtype=np.float64)
         expected = (self.num_frames, len(idx), 4)
         if q.shape != expected:
-            raise ValueError(f"quaternions must have shape {expected} (frames, joints, 4), got {q.shape}")
+            raise InputError(f"quaternions must have shape {expected} (frames, joints, 4), got {q.shape}")
         if not np.isfinite(q).all() or (np.linalg.norm(q, axis=-1) == 0).any():
-            raise ValueError("quaternions must be finite and non-zero")
+            raise InputError("quaternions must be finite and non-zero")
         aa = to_axis_angle(torch.from_numpy(q)).numpy()
         poses = np.array(self.poses)  # a writable copy in the file's dtype and layout
         for k, j in enumerate(idx):
@@ -496,5 +496,5 @@ def write_amass(
     if quaternions is not None:
         motion = motion.with_rotations(quaternions, joints)
     elif joints is not None:
-        raise ValueError("joints without quaternions: pass the rotations to write")
+        raise InputError("joints without quaternions: pass the rotations to write")
     return write_npz_members(out_path, motion.members)

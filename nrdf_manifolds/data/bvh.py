@@ -32,7 +32,7 @@ from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
-from ..errors import BvhError
+from ..errors import BvhError, InputError
 from ..files import atomic_path, read_text_bounded
 from ..math.quaternion import canonicalize, qconj, qrotate
 from .skeleton import JointRef, Skeleton
@@ -128,13 +128,13 @@ class Motion:
         else:
             quats = torch.as_tensor(quaternions).detach().to(torch.float64)
             if quats.shape != (self.num_frames, len(self.skeleton), 4):
-                raise ValueError(f"quaternions must have shape {(self.num_frames, len(self.skeleton), 4)}, got {tuple(quats.shape)}")
+                raise InputError(f"quaternions must have shape {(self.num_frames, len(self.skeleton), 4)}, got {tuple(quats.shape)}")
         translations = torch.from_numpy(self.local_translations())
         world = self.skeleton.forward_kinematics(quats, offsets=translations)
         if root_positions is not None:
             target = torch.as_tensor(root_positions).detach().to(torch.float64)
             if target.shape != (self.num_frames, 3):
-                raise ValueError(f"root_positions must have shape {(self.num_frames, 3)}, got {tuple(target.shape)}")
+                raise InputError(f"root_positions must have shape {(self.num_frames, 3)}, got {tuple(target.shape)}")
             below = torch.tensor(self._subtree(self.root_index))
             world[:, below] += (target - world[:, self.root_index])[:, None]
         return world.to(dtype)
@@ -594,7 +594,7 @@ def check_rotation_channels(motion: Motion, joints: Optional[Sequence[JointRef]]
 def _replace_root_positions(motion: Motion, values: np.ndarray, root_positions) -> None:
     target = torch.as_tensor(np.asarray(root_positions, dtype=np.float64))
     if target.shape != (motion.num_frames, 3) or not bool(torch.isfinite(target).all()):
-        raise ValueError(f"root_positions must be finite, of shape {(motion.num_frames, 3)}, got {tuple(target.shape)}")
+        raise InputError(f"root_positions must be finite, of shape {(motion.num_frames, 3)}, got {tuple(target.shape)}")
     root = motion.root_index
     cols = motion.channel_columns(root)
     names = [f"{axis}position" for axis in "XYZ"]
@@ -620,10 +620,10 @@ def _replace_rotations(motion: Motion, values: np.ndarray, quaternions, joints) 
     q = np.asarray(quaternions, dtype=np.float64)
     expected = (motion.num_frames, len(idx), 4)
     if q.shape != expected:
-        raise ValueError(f"quaternions must have shape {expected} (frames, joints, 4), got {q.shape}")
+        raise InputError(f"quaternions must have shape {expected} (frames, joints, 4), got {q.shape}")
     norms = np.linalg.norm(q, axis=-1)
     if not np.isfinite(q).all() or (norms == 0).any():
-        raise ValueError("quaternions must be finite and non-zero")
+        raise InputError("quaternions must be finite and non-zero")
     check_rotation_channels(motion, idx)
     if motion.num_frames == 0:
         return

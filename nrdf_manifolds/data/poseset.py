@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from .._version import __version__
 from ..checks import check_array
-from ..errors import PoseSetError, missing_joints
+from ..errors import InputError, PoseSetError, missing_joints
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
@@ -67,7 +67,7 @@ def resample(quaternions: torch.Tensor, fps: float, target_fps: float) -> torch.
     :math:`S^3/\{\pm1\}` (:math:`\operatorname{Exp}_{q_0}(s \operatorname{Log}_{q_0} q_1)`).
     """
     if fps <= 0 or target_fps <= 0:
-        raise ValueError(f"frame rates must be positive, got fps={fps}, target_fps={target_fps}")
+        raise InputError(f"frame rates must be positive, got fps={fps}, target_fps={target_fps}")
     frames = quaternions.shape[0]
     if frames == 0 or abs(fps - target_fps) < 1e-9 * fps:
         return quaternions

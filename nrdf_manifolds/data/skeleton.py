@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..checks import check_array
-from ..errors import PoseError
+from ..errors import InputError, PoseError
 from ..math.quaternion import qmul, qrotate
 
 __all__ = ["Skeleton", "JointRef", "BODY_GROUPS", "HAND_FINGERS", "SMPL_GROUPS", "SMPL_BODY_JOINTS", "SMPL_BODY_PARENTS"]
@@ -110,34 +110,34 @@ class Skeleton:
         count = len(names)
         if len(set(names)) != count:
             dup = sorted({n for n in names if names.count(n) > 1})
-            raise ValueError(f"joint names must be unique, duplicated: {dup}")
+            raise InputError(f"joint names must be unique, duplicated: {dup}")
         if len(parents) != count:
-            raise ValueError(f"parents must have {count} entries (one per name), got {len(parents)}")
+            raise InputError(f"parents must have {count} entries (one per name), got {len(parents)}")
         for j, p in enumerate(parents):
             # parent < child rules out cycles and lets FK run in one pass.
             if not -1 <= p < j:
-                raise ValueError(
+                raise InputError(
                     f"parents[{j}] = {p} ({names[j]!r}): each parent must precede its child "
                     "(-1 for a root)"
                 )
         if offsets.shape != (count, 3):
-            raise ValueError(f"offsets must have shape ({count}, 3), got {offsets.shape}")
+            raise InputError(f"offsets must have shape ({count}, 3), got {offsets.shape}")
         finite = np.isfinite(offsets)
         if not finite.all() and (finite.any() or not np.isnan(offsets).all()):
             # All NaN means "unknown" (see the module docstring); a partial NaN is a bug upstream.
-            raise ValueError("offsets must be finite, or all NaN for a skeleton whose rest offsets are unknown")
+            raise InputError("offsets must be finite, or all NaN for a skeleton whose rest offsets are unknown")
         if finite.all() and offsets.size and float(np.abs(offsets).max()) > MAX_OFFSET:
-            raise ValueError(f"skeleton offsets must be at most {MAX_OFFSET:g} in magnitude, got {float(np.abs(offsets).max()):.3g}")
+            raise InputError(f"skeleton offsets must be at most {MAX_OFFSET:g} in magnitude, got {float(np.abs(offsets).max()):.3g}")
         ends: Dict[int, np.ndarray] = {}
         for j, off in dict(self.end_sites).items():
             j = int(j)
             if not 0 <= j < count:
-                raise ValueError(f"end site parent {j} is not a joint index in [0, {count})")
+                raise InputError(f"end site parent {j} is not a joint index in [0, {count})")
             arr = _as_numpy(off, f"end site offset of joint {j}")
             if arr.shape != (3,):
-                raise ValueError(f"end site offset of joint {j} must have shape (3,), got {arr.shape}")
+                raise InputError(f"end site offset of joint {j} must have shape (3,), got {arr.shape}")
             if not float(np.abs(arr).max()) <= MAX_OFFSET:  # NaN fails too
-                raise ValueError(f"end site offset of joint {j} must be finite and at most {MAX_OFFSET:g} in magnitude, got {arr.tolist()}")
+                raise InputError(f"end site offset of joint {j} must be finite and at most {MAX_OFFSET:g} in magnitude, got {arr.tolist()}")
             arr.setflags(write=False)
             ends[j] = arr
         offsets.setflags(write=False)
@@ -175,12 +175,12 @@ class Skeleton:
         """Index of a joint given by name or index; ``ValueError`` if there is no such joint."""
         if isinstance(joint, (int, np.integer)) and not isinstance(joint, bool):
             if not 0 <= int(joint) < len(self):
-                raise ValueError(f"joint index {joint} out of range for {len(self)} joints")
+                raise InputError(f"joint index {joint} out of range for {len(self)} joints")
             return int(joint)
         try:
             return self.names.index(joint)
         except ValueError:
-            raise ValueError(f"unknown joint {joint!r}; joints are {list(self.names)}") from None
+            raise InputError(f"unknown joint {joint!r}; joints are {list(self.names)}") from None
 
     def indices(self, joints: Iterable[JointRef]) -> List[int]:
         """Indices of several joints, in the order given."""
@@ -225,7 +225,7 @@ class Skeleton:
         """
         keep = self.indices(joints)
         if len(set(keep)) != len(keep):
-            raise ValueError(f"select got duplicate joints: {list(joints)}")
+            raise InputError(f"select got duplicate joints: {list(joints)}")
         keep = sorted(keep)
         new_index = {old: new for new, old in enumerate(keep)}
         parents, offsets = [], []
@@ -344,7 +344,7 @@ class Skeleton:
         is also listed. A string names a group, e.g. ``chain_length('left_leg')``."""
         if isinstance(joints, str):
             if joints not in self.groups:
-                raise ValueError(f"unknown group {joints!r}; groups are {list(self.groups)}")
+                raise InputError(f"unknown group {joints!r}; groups are {list(self.groups)}")
             joints = self.groups[joints]
         idx = set(self.indices(joints))
         lengths = self.bone_lengths()
@@ -484,17 +484,17 @@ class Skeleton:
     def from_dict(cls, data: Mapping[str, Any]) -> "Skeleton":
         """Inverse of :meth:`to_dict`; ``ValueError`` on a foreign or newer format."""
         if data.get("format") != _FORMAT:
-            raise ValueError(
+            raise InputError(
                 f"not a skeleton description: format {data.get('format')!r}, expected {_FORMAT!r}"
             )
         if data.get("version") != _FORMAT_VERSION:
-            raise ValueError(f"unsupported skeleton format version {data.get('version')!r}")
+            raise InputError(f"unsupported skeleton format version {data.get('version')!r}")
         try:
             ends = {int(e["parent"]): e["offset"] for e in data.get("end_sites", [])}
             names = tuple(data["names"])
             offsets = np.full((len(names), 3), np.nan) if data["offsets"] is None else np.array(data["offsets"])
             if data["offsets"] is not None and offsets.dtype.kind == "f" and not np.isfinite(offsets).all():
-                raise ValueError("skeleton offsets must be finite numbers (unknown offsets are stored as null)")
+                raise InputError("skeleton offsets must be finite numbers (unknown offsets are stored as null)")
             return cls(names, tuple(data["parents"]), offsets, ends)
         except (KeyError, TypeError, AttributeError) as exc:
-            raise ValueError(f"malformed skeleton description: {exc!r}") from exc
+            raise InputError(f"malformed skeleton description: {exc!r}") from exc

@@ -86,7 +86,7 @@ import numpy as np
 import torch
 
 from ..checks import check_finite
-from ..errors import NRDFError, PoseError, SettingError
+from ..errors import FaissGpuError, IndexFileError, InputError, PoseError, SettingError
 from ..files import atomic_path, read_npz
 from ..math.distance import POSE_NORMS, pose_distance
 from ..math.quaternion import outer_features
@@ -124,13 +124,6 @@ _EXACT_STORAGE = ("IndexFlat", "IndexFlatL2", "IndexIVFFlat", "IndexHNSWFlat")
 _MEASURE = object()
 
 
-class IndexFileError(NRDFError, ValueError):
-    """A saved :class:`PoseIndex` file is missing pieces, corrupted, or inconsistent."""
-
-
-class FaissGpuError(NRDFError, RuntimeError):
-    """A CUDA device was requested for the FAISS search, but the installed FAISS has no GPU
-    support (the ``faiss-cpu`` wheel) or sees no GPU."""
 
 
 def _nlist_rule(n: int) -> int:
@@ -275,7 +268,7 @@ def _to_gpu(index: "faiss.Index", dev: torch.device, factory: str, nprobe: Optio
 
 def _check_metric(metric: str) -> str:
     if metric not in POSE_NORMS:
-        raise ValueError(f"unknown metric {metric!r}; expected one of {POSE_NORMS}")
+        raise InputError(f"unknown metric {metric!r}; expected one of {POSE_NORMS}")
     return metric
 
 
@@ -291,7 +284,7 @@ def _check_poses(x: torch.Tensor, K: Optional[int], name: str) -> torch.Tensor:
 
 def _positive_int(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"`{name}` should be a positive int, got {value!r}")
+        raise InputError(f"`{name}` should be a positive int, got {value!r}")
     return int(value)
 
 
@@ -305,7 +298,7 @@ def search_keys(poses: torch.Tensor, kind: str = "qqT") -> torch.Tensor:
     the input's dtype.
     """
     if kind not in FEATURES:
-        raise ValueError(f"unknown features {kind!r}; expected one of {FEATURES}")
+        raise InputError(f"unknown features {kind!r}; expected one of {FEATURES}")
     poses = poses.detach().cpu()
     N = poses.shape[0]
     if kind == "raw":
@@ -428,7 +421,7 @@ def exact_search(
     N, Q = poses.shape[0], queries.shape[0]
     k = _positive_int(k, "k")
     if k > N:
-        raise ValueError(f"k = {k} exceeds the number of database poses ({N})")
+        raise InputError(f"k = {k} exceeds the number of database poses ({N})")
     poses, queries = poses.detach(), queries.detach().to(poses.device)
     if chunk is None:
         chunk = max(1, _PAIR_BUDGET // N)
@@ -519,7 +512,7 @@ class PoseIndex:
         _check_poses(poses, None, "poses")
         self.metric = _check_metric(metric)
         if features not in FEATURES:
-            raise ValueError(f"unknown features {features!r}; expected one of {FEATURES}")
+            raise InputError(f"unknown features {features!r}; expected one of {FEATURES}")
         self.features = features
         self.device = _parse_device(device)
         self.poses = poses.detach().cpu().contiguous()
@@ -572,7 +565,7 @@ class PoseIndex:
         try:
             index = faiss.index_factory(dim, self.factory, faiss.METRIC_L2)
         except RuntimeError as exc:
-            raise ValueError(f"FAISS cannot build factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
+            raise InputError(f"FAISS cannot build factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
         if not index.is_trained:
             ivf = faiss.try_extract_index_ivf(index)
             size = self._settings_.train_size
@@ -592,7 +585,7 @@ class PoseIndex:
             try:
                 index.train(search_keys(sample, self.features).numpy())
             except RuntimeError as exc:
-                raise ValueError(f"FAISS cannot train factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
+                raise InputError(f"FAISS cannot train factory {self.factory!r}: {str(exc).splitlines()[0]}") from None
             del sample
         return index, self._add_keys(index, build_chunk)
 
@@ -664,7 +657,7 @@ class PoseIndex:
         N, Q = len(self), queries.shape[0]
         k = _positive_int(k, "k")
         if k > N:
-            raise ValueError(f"k = {k} exceeds the number of indexed poses ({N})")
+            raise InputError(f"k = {k} exceeds the number of indexed poses ({N})")
         C = min(max(_positive_int(candidates, "candidates"), k), N)
         chunk = _positive_int(chunk, "chunk")
         if exact:
@@ -877,7 +870,7 @@ class PoseIndex:
             else:
                 settings = IndexSettings(factory=str(arrays["factory"]), nprobe=opt("nprobe"), ef_search=opt("ef_search"))
             if settings.factory_string(poses.shape[0]) != str(arrays["factory"]):
-                raise ValueError(f"factory {str(arrays['factory'])!r} does not match its settings {settings}")
+                raise InputError(f"factory {str(arrays['factory'])!r} does not match its settings {settings}")
             loaded._setup(torch.from_numpy(poses.copy()), str(arrays["metric"]), features, settings, index, device,
                           terms=terms)
         except FaissGpuError:

@@ -40,7 +40,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
 import torch
 
-from ..errors import PoseError
+from ..errors import InputError, InputTypeError, PoseError
 from .choices import SAMPLERS
 from ..math.distance import pose_distance
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
@@ -101,7 +101,7 @@ class Samples:
 def _check_options(method: str, options: Dict[str, Any], allowed: Sequence[str]) -> None:
     unknown = sorted(set(options) - set(allowed))
     if unknown:
-        raise TypeError(
+        raise InputTypeError(
             f"sample(method={method!r}) does not take {unknown}; "
             f"it accepts {sorted(allowed) if allowed else 'none'}"
         )
@@ -111,9 +111,9 @@ def _positive(value: Any, name: str) -> float:
     try:
         value = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"`{name}` should be a positive number, got {value!r}") from None
+        raise InputError(f"`{name}` should be a positive number, got {value!r}") from None
     if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"`{name}` should be a positive finite number, got {value}")
+        raise InputError(f"`{name}` should be a positive finite number, got {value}")
     return value
 
 
@@ -129,12 +129,12 @@ def _sources(
         return torch.randint(N, (n,), generator=generator, device=device)
     sources = torch.as_tensor(sources, device=device)
     if sources.shape != (n,) or sources.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8):
-        raise ValueError(
+        raise InputError(
             f"`sources` should be an integer tensor of shape ({n},), "
             f"got {tuple(sources.shape)} {sources.dtype}"
         )
     if n and (int(sources.min()) < 0 or int(sources.max()) >= N):
-        raise ValueError(
+        raise InputError(
             f"`sources` should index the {N} data poses, got values in "
             f"[{int(sources.min())}, {int(sources.max())}]"
         )
@@ -153,7 +153,7 @@ def _h_sampler(
     """
     if isinstance(distribution, torch.distributions.Distribution):
         if distribution.batch_shape != torch.Size() or distribution.event_shape != torch.Size():
-            raise ValueError(
+            raise InputError(
                 "`distribution` should be a scalar distribution (batch_shape and event_shape ()), got "
                 f"batch_shape {tuple(distribution.batch_shape)}, "
                 f"event_shape {tuple(distribution.event_shape)}"
@@ -168,7 +168,7 @@ def _h_sampler(
             h = h.to(dtype=dtype, device=device)
             bad = ~torch.isfinite(h) | (h < 0)
             if bool(bad.any()):
-                raise ValueError(
+                raise InputError(
                     f"`distribution` {distribution!r} produced {int(bad.sum())} negative or non-finite "
                     "distances; P must be a distribution over [0, inf)"
                 )
@@ -187,7 +187,7 @@ def _h_sampler(
         return lambda m, dtype, device, gen: sigma * torch.rand(
             m, dtype=dtype, device=device, generator=gen
         )
-    raise ValueError(
+    raise InputError(
         f"unknown distribution {distribution!r}; expected one of {DISTRIBUTIONS} or a "
         "torch.distributions.Distribution instance"
     )
@@ -208,7 +208,7 @@ def _alg1(
     return_direction: bool = False,
 ) -> Samples:
     if sigma is not None and isinstance(distribution, torch.distributions.Distribution):
-        raise ValueError(
+        raise InputError(
             "`sigma` scales the named distributions only; set the scale of a torch.distributions "
             f"object on it, got sigma={sigma!r} with {distribution!r}"
         )
@@ -248,12 +248,12 @@ def _posendf(
     weights = torch.as_tensor([float(w) for w in weights], dtype=torch.float64)
     bad_weights = weights.shape != (sigmas.numel(),) or bool((weights < 0).any()) or float(weights.sum()) <= 0
     if sigmas.numel() == 0 or bad_weights:
-        raise ValueError(
+        raise InputError(
             f"`weights` should be {sigmas.numel()} non-negative numbers with a positive sum, one per sigma, "
             f"got {weights.tolist()}"
         )
     if noise not in ("uniform", "normal"):
-        raise ValueError(
+        raise InputError(
             f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}"
         )
     n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
@@ -410,9 +410,9 @@ def sample(
     if not poses.is_floating_point():
         raise PoseError(f"`poses` should be a floating-point tensor, got {poses.dtype}")
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise ValueError(f"`n` should be a non-negative int, got {n!r}")
+        raise InputError(f"`n` should be a non-negative int, got {n!r}")
     if method not in _OPTIONS:
-        raise ValueError(f"unknown sampling method {method!r}; expected one of {METHODS}")
+        raise InputError(f"unknown sampling method {method!r}; expected one of {METHODS}")
     given = {
         "sources": sources, "distribution": distribution, "sigma": sigma, "return_direction": return_direction,
         "sigmas": sigmas, "weights": weights, "noise": noise, "shared_noise": shared_noise, "return_start": return_start,

@@ -37,6 +37,7 @@ from typing import Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, 
 import numpy as np
 
 from ..files import arrays_digest, file_sha256, loads_json, read_text_bounded
+from ..errors import InputError
 
 __all__ = ["MANIFEST", "Shards", "epoch_batches", "rank_share", "write_shards"]
 
@@ -210,7 +211,7 @@ class Shards:
             store = cls(path, manifest, error)
             files = dict(manifest["files"])
             if not isinstance(store.meta, dict) or (store.rows < 0).any():
-                raise ValueError("bad metadata or row counts")
+                raise InputError("bad metadata or row counts")
         except (KeyError, TypeError, ValueError) as exc:
             raise error(f"{path / MANIFEST}: corrupted manifest ({type(exc).__name__}: {exc})") from None
         expected = {f"{k}.npy": (dt, shape) for k, (dt, shape) in store._whole.items()}
@@ -280,7 +281,7 @@ def epoch_batches(
     ``rows[s]`` rows (module docstring): a pure function of ``(seed, epoch)`` and the shard
     sizes, every row once per epoch (the last batch shorter unless ``drop_last``)."""
     if batch_size < 1 or window < 1:
-        raise ValueError("batch_size and window must be positive")
+        raise InputError("batch_size and window must be positive")
     rows = np.asarray(rows, dtype=np.int64)
     offsets = np.concatenate(([0], np.cumsum(rows)))
     gen = np.random.default_rng([int(seed), int(epoch)])

@@ -50,7 +50,7 @@ from ..data.mirror import with_mirrored
 from ..data.poseset import PoseSet, load_pose_set
 from ..data.skeleton import Skeleton
 from ..checks import check_array, check_finite
-from ..errors import NRDFError, PoseSetError
+from ..errors import PoseSetError, TrainingSetError
 from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
@@ -76,9 +76,6 @@ _ARRAYS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
 MAX_SAMPLES = 100_000_000
 MAX_CHUNKS = 100_000
 
-
-class TrainingSetError(NRDFError, ValueError):
-    """A training set, its parts folder or its settings are invalid or inconsistent."""
 
 
 @dataclass(frozen=True)

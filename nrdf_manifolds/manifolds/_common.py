@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Callable, Tuple
+from ..errors import InputError, InputTypeError
 
 if TYPE_CHECKING:
     import torch
@@ -24,9 +25,9 @@ DEFAULT_RGRAD = "exact"
 def check_num_joints(K: object) -> int:
     """``K`` as a positive ``int``, or a ``ValueError``/``TypeError`` naming it."""
     if isinstance(K, bool) or not isinstance(K, int):
-        raise TypeError(f"K (number of joints) must be a positive int, got {K!r}")
+        raise InputTypeError(f"K (number of joints) must be a positive int, got {K!r}")
     if K < 1:
-        raise ValueError(f"K (number of joints) must be a positive int, got {K}")
+        raise InputError(f"K (number of joints) must be a positive int, got {K}")
     return K
 
 
@@ -39,4 +40,4 @@ def rgrad_function(rgrad: str) -> Callable[["torch.Tensor", "torch.Tensor"], "to
     try:
         return functions[rgrad]
     except (KeyError, TypeError):
-        raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {rgrad!r}") from None
+        raise InputError(f"rgrad must be one of {RGRAD_VARIANTS}, got {rgrad!r}") from None

@@ -24,6 +24,7 @@ from .choices import POSE_NORMS, PoseNorm
 from .quaternion import atan2_ratio
 from .sphere import dot, sphere_log
 from .validation import require_float
+from ..errors import InputError
 
 __all__ = [
     "PoseNorm",
@@ -81,7 +82,7 @@ def reduce_joint_distances(d: torch.Tensor, norm: PoseNorm = "l2") -> torch.Tens
         return d.mean(-1)
     if norm == "l2":
         return torch.linalg.vector_norm(d, dim=-1)
-    raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+    raise InputError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
 
 
 def pose_distance(x: torch.Tensor, y: torch.Tensor, norm: PoseNorm = "l2") -> torch.Tensor:
@@ -125,4 +126,4 @@ def pose_distance_gradient(x: torch.Tensor, y: torch.Tensor, norm: PoseNorm = "l
         return unit
     if norm == "mean":
         return unit / x.shape[-2]
-    raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+    raise InputError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")

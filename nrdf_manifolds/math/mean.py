@@ -20,6 +20,7 @@ import torch
 from .quaternion import canonicalize
 from .sphere import sphere_exp, sphere_log
 from .validation import require_float
+from ..errors import InputError
 
 __all__ = ["chordal_mean", "karcher_mean"]
 
@@ -28,7 +29,7 @@ def _weights(q: torch.Tensor, weights: Optional[torch.Tensor]) -> torch.Tensor:
     if weights is None:
         return torch.full(q.shape[:1], 1.0 / q.shape[0], dtype=q.dtype, device=q.device)
     if weights.shape != q.shape[:1]:
-        raise ValueError(f"weights should have shape ({q.shape[0]},), got {tuple(weights.shape)}")
+        raise InputError(f"weights should have shape ({q.shape[0]},), got {tuple(weights.shape)}")
     return weights.to(q) / weights.sum()
 
 
@@ -40,7 +41,7 @@ def chordal_mean(q: torch.Tensor, weights: Optional[torch.Tensor] = None) -> tor
     """
     require_float(("q", q))
     if q.shape[0] == 0:
-        raise ValueError("chordal_mean needs at least one quaternion")
+        raise InputError("chordal_mean needs at least one quaternion")
     w = _weights(q, weights)
     work = q.double() if q.dtype != torch.float64 else q
     scatter = torch.einsum("n,n...i,n...j->...ij", w.to(work), work, work)

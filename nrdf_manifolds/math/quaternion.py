@@ -21,6 +21,7 @@ from typing import Dict, Optional, Tuple
 import torch
 
 from ..checks import check_device
+from ..errors import InputError
 
 __all__ = [
     "recenter",
@@ -195,7 +196,7 @@ def qexp(v: torch.Tensor) -> torch.Tensor:
     if v.shape[-1] == 4:
         v = v[..., 1:]
     elif v.shape[-1] != 3:
-        raise ValueError(f"qexp expects (..., 3) or (..., 4) input, got shape {tuple(v.shape)}")
+        raise InputError(f"qexp expects (..., 3) or (..., 4) input, got shape {tuple(v.shape)}")
     cos, sinc = cos_sinc((v * v).sum(-1, keepdim=True))
     return torch.cat((cos, sinc * v), dim=-1)
 
@@ -236,7 +237,7 @@ def from_axis_angle(v: torch.Tensor) -> torch.Tensor:
     ``w >= 0`` representative of the same rotation.
     """
     if v.shape[-1] != 3:
-        raise ValueError(f"from_axis_angle expects (..., 3) axis-angle vectors, got shape {tuple(v.shape)}")
+        raise InputError(f"from_axis_angle expects (..., 3) axis-angle vectors, got shape {tuple(v.shape)}")
     return qexp(v / 2)
 
 
@@ -252,7 +253,7 @@ def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
     are finite at the identity (series in :func:`atan2_ratio`) and at half turns.
     """
     if q.shape[-1] != 4:
-        raise ValueError(f"to_axis_angle expects (..., 4) quaternions, got shape {tuple(q.shape)}")
+        raise InputError(f"to_axis_angle expects (..., 4) quaternions, got shape {tuple(q.shape)}")
     return 2 * qlog(canonicalize(q))[..., 1:]
 
 
@@ -292,7 +293,7 @@ def from_matrix(m: torch.Tensor) -> torch.Tensor:
     rotation, 180 degree turns included.
     """
     if m.shape[-2:] != (3, 3):
-        raise ValueError(f"from_matrix expects (..., 3, 3) input, got shape {tuple(m.shape)}")
+        raise InputError(f"from_matrix expects (..., 3, 3) input, got shape {tuple(m.shape)}")
     m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]

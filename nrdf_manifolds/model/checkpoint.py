@@ -31,7 +31,7 @@ from typing import Any, Callable, Dict, Mapping, Optional, Tuple, Union
 import torch
 
 from .._version import __version__
-from ..errors import NRDFError
+from ..errors import CheckpointError
 from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded, write_safetensors
 
 __all__ = ["CONFIG", "PRETRAINED", "WEIGHTS", "CheckpointError", "config_digest", "pretrained_folder", "read_checkpoint", "read_config", "save_checkpoint"]
@@ -45,9 +45,6 @@ PREVIOUS = ".model.safetensors.previous"
 _PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
 PRETRAINED = ("body", "hand")
 
-
-class CheckpointError(NRDFError, ValueError):
-    """A checkpoint is missing, truncated, edited, or for another skeleton or K."""
 
 
 def config_digest(config: Mapping[str, Any]) -> str:

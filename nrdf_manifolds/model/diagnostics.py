@@ -17,6 +17,7 @@ import torch
 
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import project_tangent
+from ..errors import InputError
 
 __all__ = ["GradientAgreement", "compare_gradients", "gradient_agreement", "UNIT_BAND"]
 
@@ -74,9 +75,9 @@ def compare_gradients(grad: torch.Tensor, exact: torch.Tensor, distances: torch.
     for instance). The cosine is NaN where either vector is zero.
     """
     if grad.shape != exact.shape or grad.dim() != 3 or grad.shape[-1] != 4:
-        raise ValueError(f"grad {tuple(grad.shape)} and exact {tuple(exact.shape)} must both be (n, K, 4)")
+        raise InputError(f"grad {tuple(grad.shape)} and exact {tuple(exact.shape)} must both be (n, K, 4)")
     if distances.shape != grad.shape[:1]:
-        raise ValueError(f"distances {tuple(distances.shape)} must be ({grad.shape[0]},)")
+        raise InputError(f"distances {tuple(distances.shape)} must be ({grad.shape[0]},)")
     n = torch.linalg.vector_norm(grad, dim=(-2, -1))
     ne = torch.linalg.vector_norm(exact, dim=(-2, -1))
     ok = (n > 0) & (ne > 0)
@@ -101,9 +102,9 @@ def gradient_agreement(
     with ``distances`` the exact pose distance to ``nearest``.
     """
     if norm not in POSE_NORMS:
-        raise ValueError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+        raise InputError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
     if poses.shape != nearest.shape:
-        raise ValueError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
+        raise InputError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
     parts: List[GradientAgreement] = []
     dtype = next(field.parameters()).dtype if any(True for _ in field.parameters()) else poses.dtype
     for i in range(0, poses.shape[0], batch):

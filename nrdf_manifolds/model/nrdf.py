@@ -39,11 +39,11 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite
-from ..errors import PoseError
+from ..errors import CheckpointError, InputError, PoseError
 from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
 from .field import JointField
 from .settings import MAX_WIDTH
-from .checkpoint import PRETRAINED, CheckpointError, pretrained_folder, read_checkpoint, save_checkpoint
+from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 
 __all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features"]
 
@@ -104,48 +104,48 @@ class NRDFConfig:
         K = len(self.joint_names)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
         if not all(isinstance(n, str) for n in self.joint_names) or len(set(self.joint_names)) != K:
-            raise ValueError("joint_names must be unique strings")
+            raise InputError("joint_names must be unique strings")
         object.__setattr__(self, "parents", tuple(check_finite("parents[]", p, -1, integer=True) for p in self.parents))
         if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
-            raise ValueError(f"decoder must list 1 to 64 hidden widths, got {self.decoder!r}")
+            raise InputError(f"decoder must list 1 to 64 hidden widths, got {self.decoder!r}")
         for name in ("encoder_hidden", "encoder_out"):
             check_finite(name, getattr(self, name), 1, MAX_WIDTH, integer=True)
         object.__setattr__(self, "decoder", tuple(check_finite("decoder widths", w, 1, MAX_WIDTH, integer=True) for w in self.decoder))
         if len(self.parents) != K:
-            raise ValueError(f"parents has {len(self.parents)} entries for {K} joints")
+            raise InputError(f"parents has {len(self.parents)} entries for {K} joints")
         for j, p in enumerate(self.parents):
             if not -1 <= p < j:
-                raise ValueError(f"parents[{j}] = {p}: each parent must precede its child within the prior's joints")
+                raise InputError(f"parents[{j}] = {p}: each parent must precede its child within the prior's joints")
         if self.reference is not None:
             ref = tuple(tuple(float(c) for c in r) for r in self.reference)
             if len(ref) != K or any(len(r) != 4 for r in ref):
-                raise ValueError(f"reference must hold {K} quaternions")
+                raise InputError(f"reference must hold {K} quaternions")
             object.__setattr__(self, "reference", ref)
         for name in ("feature_mean", "feature_scale"):
             value = getattr(self, name)
             if value is not None:
                 value = tuple(tuple(float(c) for c in row) for row in value)
                 if len(value) != K or any(len(row) != 10 for row in value):
-                    raise ValueError(f"{name} must be ({K}, 10)")
+                    raise InputError(f"{name} must be ({K}, 10)")
                 object.__setattr__(self, name, value)
         for name in ("reference", "feature_mean", "feature_scale"):
             value = getattr(self, name)
             if value is not None and not all(math.isfinite(c) for row in value for c in row):
-                raise ValueError(f"{name} must be finite")
+                raise InputError(f"{name} must be finite")
         # Ranges, not only finiteness: a consistent config.json with finite but absurd values
         # would fail at run time (a zero scale divides by zero, 1e308 overflows float32).
         if self.reference is not None:
             off = max(abs(math.sqrt(sum(c * c for c in r)) - 1) for r in self.reference) if K else 0.0
             if off > 1e-3:
-                raise ValueError(f"reference must hold unit quaternions (| |r| - 1 | up to {off:.3g})")
+                raise InputError(f"reference must hold unit quaternions (| |r| - 1 | up to {off:.3g})")
         if self.feature_mean is not None and max((abs(c) for row in self.feature_mean for c in row), default=0.0) > 2:
-            raise ValueError("feature_mean must be within [-2, 2] (the features are entries of q q^T)")
+            raise InputError("feature_mean must be within [-2, 2] (the features are entries of q q^T)")
         if self.feature_scale is not None and not all(MIN_FEATURE_SCALE <= c <= 10 for row in self.feature_scale for c in row):
-            raise ValueError(f"feature_scale must be within [{MIN_FEATURE_SCALE:g}, 10] (standard deviations of features within [-2, 2])")
+            raise InputError(f"feature_scale must be within [{MIN_FEATURE_SCALE:g}, 10] (standard deviations of features within [-2, 2])")
         object.__setattr__(self, "output_scale", check_finite("output_scale", self.output_scale, 0, MAX_OUTPUT_SCALE, lo_open=True))
         object.__setattr__(self, "output_beta", check_finite("output_beta", self.output_beta, 0, 1e6, lo_open=True))
         if self.parameter_count() > MAX_PARAMETERS:
-            raise ValueError(f"the configuration asks for {self.parameter_count():,} parameters, more than {MAX_PARAMETERS:,}")
+            raise InputError(f"the configuration asks for {self.parameter_count():,} parameters, more than {MAX_PARAMETERS:,}")
 
     def parameter_count(self) -> int:
         """Number of weights the network of this configuration has."""
@@ -172,7 +172,7 @@ class NRDFConfig:
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"unknown model configuration keys {sorted(unknown)}")
+            raise InputError(f"unknown model configuration keys {sorted(unknown)}")
         return cls(**data)  # type: ignore[arg-type]
 
 

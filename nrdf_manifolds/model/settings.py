@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ..checks import check_finite
-from ..errors import NRDFError
+from ..errors import TrainingError
 from ..labels.choices import LABELS
 from ..math.choices import POSE_NORMS
 
@@ -22,9 +22,6 @@ __all__ = ["EIKONAL_NORM", "FEATURE_STATS", "MAX_WIDTH", "TrainSettings", "Train
 #: saying ``encoder_hidden: 1e9`` is refused, not allocated.
 MAX_WIDTH = 1 << 16
 
-
-class TrainingError(NRDFError, ValueError):
-    """Training cannot start or resume: bad settings, mismatched files or checkpoint."""
 
 
 #: The poses the feature standardisation can be measured on (:attr:`TrainSettings.feature_stats`).

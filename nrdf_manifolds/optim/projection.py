@@ -30,7 +30,7 @@ import geoopt
 import numpy as np
 import torch
 
-from ..errors import PoseError, SettingError
+from ..errors import InputError, InputTypeError, PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
@@ -161,18 +161,18 @@ def project(
     The model's parameters are frozen meanwhile (no gradient accumulates in them).
     """
     if method not in METHODS:
-        raise ValueError(f"unknown projection method {method!r}; expected one of {METHODS}")
+        raise InputError(f"unknown projection method {method!r}; expected one of {METHODS}")
     given = {"step": step, "per_joint": per_joint, "rgrad": rgrad, "momentum": momentum}
     for name, methods in _ONLY.items():
         if given[name] is not None and method not in methods:
-            raise TypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
+            raise InputTypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
     s = resolve_settings(settings, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero, max_steps=max_steps)
     if method == "rdfgrad":
         s = s.replace(lr=lr)
     else:
         s = s.replace(lr=BASELINE_LR.get(method, s.lr) if lr is None else lr)
     if momentum is not None and not (isinstance(momentum, (int, float)) and 0 <= momentum < 1):
-        raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
+        raise InputError(f"momentum must be a number in [0, 1), got {momentum!r}")
     frozen = [p for p in model.parameters() if p.requires_grad]
     for p in frozen:
         p.requires_grad_(False)

@@ -34,7 +34,7 @@ from typing import Callable, Iterable, List, Optional, Sequence, Union
 import torch
 from torch.optim import Optimizer
 
-from ..errors import PoseError, SettingError
+from ..errors import InputError, InputTypeError, PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternion
 from .settings import ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
@@ -88,7 +88,7 @@ class RDFGrad(Optimizer):
             _group_settings(group)  # a param group may override the defaults: check its values too
             for p in group["params"]:
                 if not isinstance(getattr(p, "manifold", None), ProductQuaternion):
-                    raise TypeError(
+                    raise InputTypeError(
                         "RDFGrad steps geoopt.ManifoldParameter s on nrdf_manifolds.ProductQuaternion; "
                         f"got a {type(p).__name__} of shape {tuple(p.shape)}"
                     )
@@ -106,13 +106,13 @@ class RDFGrad(Optimizer):
     @torch.no_grad()
     def step(self, closure: Optional[Callable[[], Distances]] = None) -> Distances:  # type: ignore[override]
         if closure is None:
-            raise ValueError("RDFGrad needs a closure that back-propagates and returns the per-pose distances f")
+            raise InputError("RDFGrad needs a closure that back-propagates and returns the per-pose distances f")
         with torch.enable_grad():
             distances = closure()
         params: List[torch.Tensor] = [p for g in self.param_groups for p in g["params"]]
         per_param = list(distances) if isinstance(distances, (list, tuple)) else [distances] * len(params)
         if len(per_param) != len(params):
-            raise ValueError(f"the closure returned {len(per_param)} distance tensors for {len(params)} parameters")
+            raise InputError(f"the closure returned {len(per_param)} distance tensors for {len(params)} parameters")
         i = 0
         for group in self.param_groups:
             for p in group["params"]:
@@ -121,7 +121,7 @@ class RDFGrad(Optimizer):
                 if p.grad is None:
                     continue
                 if f.shape != p.shape[:-2]:
-                    raise ValueError(f"distances should have shape {tuple(p.shape[:-2])} (one per pose), got {tuple(f.shape)}")
+                    raise InputError(f"distances should have shape {tuple(p.shape[:-2])} (one per pose), got {tuple(f.shape)}")
                 self._step_param(p, f, group)
         return distances
 
@@ -185,7 +185,7 @@ def _group_settings(group: dict) -> ProjectionSettings:
             lr=group["lr"], step=group["step"], per_joint=group["per_joint"], tol=group["tol"], stop_on_zero=group["stop_on_zero"]
         )
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"RDFGrad param group: {exc}") from None
+        raise InputError(f"RDFGrad param group: {exc}") from None
 
 
 def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, lr: Optional[float] = None,

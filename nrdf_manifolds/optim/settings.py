@@ -29,6 +29,7 @@ from typing import Dict, Mapping, Optional, Tuple
 
 from ..checks import check_finite
 from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
+from ..errors import InputError, InputTypeError
 
 __all__ = ["METHODS", "STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
 
@@ -67,15 +68,15 @@ class ProjectionSettings:
 
     def __post_init__(self) -> None:
         if self.step not in STEP_RULES:
-            raise ValueError(f"step must be one of {STEP_RULES}, got {self.step!r}")
+            raise InputError(f"step must be one of {STEP_RULES}, got {self.step!r}")
         if self.rgrad not in RGRAD_VARIANTS:
-            raise ValueError(f"rgrad must be one of {RGRAD_VARIANTS}, got {self.rgrad!r}")
+            raise InputError(f"rgrad must be one of {RGRAD_VARIANTS}, got {self.rgrad!r}")
         object.__setattr__(self, "lr", check_finite("lr (the step scale alpha)", self.lr, 0, lo_open=True))
         for flag in ("per_joint", "stop_on_zero"):
             if not isinstance(getattr(self, flag), bool):
-                raise TypeError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
+                raise InputTypeError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
         if self.per_joint and self.step != "rdfgrad":
-            raise ValueError("per_joint normalisation is defined for step='rdfgrad' only")
+            raise InputError("per_joint normalisation is defined for step='rdfgrad' only")
         object.__setattr__(self, "tol", check_finite("tol", self.tol, 0))
         object.__setattr__(self, "max_steps", check_finite("max_steps", self.max_steps, 0, integer=True))
 
@@ -90,7 +91,7 @@ class ProjectionSettings:
         try:
             return PRESETS[name]
         except KeyError:
-            raise ValueError(f"unknown projection preset {name!r}; expected one of {tuple(PRESETS)}") from None
+            raise InputError(f"unknown projection preset {name!r}; expected one of {tuple(PRESETS)}") from None
 
     def to_dict(self) -> Dict[str, object]:
         return dataclasses.asdict(self)
@@ -125,5 +126,5 @@ def resolve_settings(settings: Optional[object] = None, **overrides: object) -> 
     elif isinstance(settings, ProjectionSettings):
         base = settings
     else:
-        raise TypeError(f"settings must be a ProjectionSettings, a preset name {tuple(PRESETS)} or None, got {type(settings).__name__}")
+        raise InputTypeError(f"settings must be a ProjectionSettings, a preset name {tuple(PRESETS)} or None, got {type(settings).__name__}")
     return base.replace(**overrides)

@@ -25,7 +25,7 @@ from ..checks import check_finite
 from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
-from ..errors import NRDFError, PoseError, SettingError, missing_joints
+from ..errors import InputError, PoseError, SettingError, missing_joints
 from ..labels.sampling import sample
 from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
@@ -99,12 +99,12 @@ class Denoised:
         if isinstance(self.output, PoseSet):
             _check_suffix(path, ".npz", "a pose set")
             return self.output.save(path)
-        raise NRDFError("denoised poses of a tensor input have no file format; save `poses` yourself")
+        raise InputError("denoised poses of a tensor input have no file format; save `poses` yourself")
 
 
 def _check_suffix(path: Path, suffix: str, kind: str) -> None:
     if path.suffix.lower() != suffix:
-        raise NRDFError(f"{path}: the denoised input is {kind}, write it to a {suffix} file")
+        raise InputError(f"{path}: the denoised input is {kind}, write it to a {suffix} file")
 
 
 def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
@@ -112,13 +112,13 @@ def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
         return source
     path = Path(source)
     if not path.is_file():
-        raise NRDFError(f"{path}: {'not a regular file' if path.exists() else 'no such input file'}")
+        raise InputError(f"{path}: {'not a regular file' if path.exists() else 'no such input file'}")
     if path.suffix.lower() == ".bvh":
         return load_bvh(path)
     if path.suffix.lower() == ".npz":
         # Both are .npz: an AMASS clip has a `poses` array, a pose set has `quaternions`.
         return load_amass(path) if is_amass_file(path) else PoseSet.load(path)
-    raise NRDFError(f"{path}: denoise reads a BVH clip (.bvh) or a pose set (.npz), or an AMASS clip (.npz)")
+    raise InputError(f"{path}: denoise reads a BVH clip (.bvh) or a pose set (.npz), or an AMASS clip (.npz)")
 
 
 def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:
@@ -130,7 +130,7 @@ def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str
     if isinstance(data, Motion):
         missing = [n for n in model.joint_names if n not in data.skeleton.names]
         if missing:
-            raise NRDFError(f"{what}: the skeleton {missing_joints(missing, len(model.joint_names))}")
+            raise InputError(f"{what}: the skeleton {missing_joints(missing, len(model.joint_names))}")
         check_rotation_channels(data, model.joint_names)  # before the projection, not after it
     else:
         model.check_joints(data.joint_names, what=what)
@@ -193,7 +193,7 @@ def denoise(
     model = prior if isinstance(prior, (NRDF, OfficialNRDF)) else load_prior(prior)
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
-        raise NRDFError(f"{what}: no poses to denoise")
+        raise InputError(f"{what}: no poses to denoise")
     clean = None
     if add_noise is not None:
         check_finite("--add-noise", add_noise, 0, 10, lo_open=True)

@@ -42,6 +42,7 @@ from ..optim.settings import ProjectionSettings, resolve_settings
 from ..math.validation import validate_pose
 from ..optim.projection import project
 from ..labels.sampling import sample
+from ..errors import InputError
 
 __all__ = ["INITS", "Generated", "generate", "initial_poses"]
 
@@ -83,12 +84,12 @@ def initial_poses(
 ) -> torch.Tensor:
     """The ``(n, K, 4)`` starting poses of :func:`generate` (float32, BVH convention)."""
     if init not in INITS:
-        raise ValueError(f"unknown init {init!r}; expected one of {INITS}")
+        raise InputError(f"unknown init {init!r}; expected one of {INITS}")
     K = model.num_joints
     if sigma is not None and init == "uniform":
-        raise ValueError("init='uniform' takes no sigma")
+        raise InputError("init='uniform' takes no sigma")
     if data is not None and init != "data":
-        raise ValueError(f"init={init!r} takes no data (only init='data' perturbs data poses)")
+        raise InputError(f"init={init!r} takes no data (only init='data' perturbs data poses)")
     if init == "uniform":
         return random_quaternion(n, K, generator=generator)
     sigma = _DEFAULT_SIGMA[init] if sigma is None else sigma
@@ -96,13 +97,13 @@ def initial_poses(
         around = model.reference.detach().to(torch.float32)[None]
     else:
         if data is None:
-            raise ValueError(
+            raise InputError(
                 "init='data' perturbs data poses: pass data=(M, K, 4) local rotations, e.g. "
                 "model.select(PoseSet.from_asset('body-train')), or use init='reference' or 'uniform'"
             )
         validate_pose(data, K, name="data", atol=1e-3)
         if data.dim() != 3 or data.shape[0] == 0:
-            raise ValueError(f"data should be (M, {K}, 4) poses with M >= 1, got {tuple(data.shape)}")
+            raise InputError(f"data should be (M, {K}, 4) poses with M >= 1, got {tuple(data.shape)}")
         around = data.detach().to(torch.float32)
     return sample(around, n, generator=generator, sigma=sigma).poses
 
@@ -147,9 +148,9 @@ def generate(
         :class:`Generated` (poses canonical, ``w >= 0``).
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n should be a positive int, got {n!r}")
+        raise InputError(f"n should be a positive int, got {n!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"batch should be a positive int, got {batch!r}")
+        raise InputError(f"batch should be a positive int, got {batch!r}")
     options = dict(method=method, settings=settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)
     # Checked before any work: a bad option must not surface after the initial poses are drawn.
     resolve_settings(settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)

@@ -33,7 +33,7 @@ import torch
 
 from ..data.skeleton import Skeleton
 from ..data.units import length_unit
-from ..errors import PoseError
+from ..errors import InputError, PoseError
 from ..math.validation import validate_pose
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
@@ -83,7 +83,7 @@ def positions_cm(
     scale = _unit(skeleton, unit_cm)
     idx = skeleton.indices(joint_names)
     if len(set(idx)) != len(idx):
-        raise ValueError(f"joint_names has duplicates: {list(joint_names)}")
+        raise InputError(f"joint_names has duplicates: {list(joint_names)}")
     full = skeleton.fill_rotations(local, idx)
     root = torch.zeros(3, dtype=local.dtype, device=local.device)
     pos = skeleton.forward_kinematics(full, root_positions=root, root_rotations=root_rotation)
@@ -95,7 +95,7 @@ def _unit(skeleton: Skeleton, value: Optional[float]) -> float:
         return unit_cm(skeleton)
     value = float(value)
     if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"unit_cm should be a positive number, got {value}")
+        raise InputError(f"unit_cm should be a positive number, got {value}")
     return value
 
 
@@ -218,21 +218,21 @@ def mpjpe(pred: torch.Tensor, target: torch.Tensor, joints: Union[None, Sequence
         return err.mean(-1)
     if isinstance(joints, torch.Tensor) and joints.dtype == torch.bool:
         if joints.shape != (J,):
-            raise ValueError(f"a joint mask should have shape ({J},), got {tuple(joints.shape)}")
+            raise InputError(f"a joint mask should have shape ({J},), got {tuple(joints.shape)}")
         if not bool(joints.any()):
-            raise ValueError("the joint mask selects no joint")
+            raise InputError("the joint mask selects no joint")
         idx = joints.nonzero().flatten().tolist()
     else:
         idx = torch.as_tensor(joints).flatten().tolist() if isinstance(joints, torch.Tensor) else list(joints)
         if not idx:
-            raise ValueError("joints selects no joint")
+            raise InputError("joints selects no joint")
         if any(isinstance(j, bool) or not isinstance(j, (int, np.integer)) for j in idx):
-            raise ValueError(f"joints should be integer indices or a boolean mask, got {joints!r}")
+            raise InputError(f"joints should be integer indices or a boolean mask, got {joints!r}")
         bad = [int(j) for j in idx if not 0 <= int(j) < J]
         if bad:
-            raise ValueError(f"joint indices {bad} out of range for {J} joints")
+            raise InputError(f"joint indices {bad} out of range for {J} joints")
         if len(set(int(j) for j in idx)) != len(idx):
-            raise ValueError(f"joints has duplicates: {idx}")
+            raise InputError(f"joints has duplicates: {idx}")
     return err[..., [int(j) for j in idx]].mean(-1)
 
 

@@ -36,7 +36,7 @@ import torch
 
 from ...data.bvh import Motion, write_bvh
 from ...data.skeleton import Skeleton
-from ...errors import NRDFError, PoseError
+from ...errors import InputError, KeypointsError, PoseError
 from ...files import atomic_path, read_npz
 from .camera import PinholeCamera
 from .clips import local_root_rotation
@@ -47,10 +47,6 @@ __all__ = ["KeypointsError", "KeypointsFile", "read_keypoints", "write_fit", "wr
 
 PathLike = Union[str, os.PathLike]
 
-
-class KeypointsError(NRDFError, ValueError):
-    """A keypoints file is missing, unreadable or inconsistent; the message names the file and
-    the array."""
 
 
 @dataclass(frozen=True)
@@ -160,7 +156,7 @@ def write_fit(path: PathLike, result: FitResult, joints: Sequence[str], reprojec
 def _frames_header(header: str, frames: int) -> str:
     out, count = re.subn(r"(?m)^(\s*Frames:\s*)\d+", lambda m: f"{m.group(1)}{frames}", header, count=1)
     if count != 1:
-        raise NRDFError("the BVH template's header has no 'Frames:' line")
+        raise InputError("the BVH template's header has no 'Frames:' line")
     return out
 
 
@@ -176,10 +172,10 @@ def write_fit_bvh(path: PathLike, result: FitResult, template: Motion) -> Path:
     sk = result.skeleton
     missing = [n for n in sk.names if n not in template.skeleton.names]
     if missing:
-        raise NRDFError(f"{template.path}: the BVH template lacks {len(missing)} of the model's joints: {missing}")
+        raise InputError(f"{template.path}: the BVH template lacks {len(missing)} of the model's joints: {missing}")
     root = sk.names[sk.roots[0]]
     if template.names[template.root_index] != root:
-        raise NRDFError(f"{template.path}: the template's root motion drives {template.names[template.root_index]!r}, the model's root is {root!r}")
+        raise InputError(f"{template.path}: the template's root motion drives {template.names[template.root_index]!r}, the model's root is {root!r}")
     T = result.frames
     first = template.values[:1]
     motion = dataclasses.replace(

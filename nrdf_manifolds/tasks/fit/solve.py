@@ -26,7 +26,7 @@ from torch import nn
 
 from ...checks import check_finite
 from ...data.skeleton import Skeleton
-from ...errors import PoseError, SettingError
+from ...errors import InputTypeError, PoseError, SettingError
 from ...manifolds.product_quaternion import ProductQuaternionExact
 from ...math.quaternion import canonicalize, identity, qnormalize
 from ..ik.alignment import align_root
@@ -129,7 +129,7 @@ def _strategy(prior: PriorSpec, model: nn.Module, settings: FitSettings) -> Prio
         # A generator without an encoder (GAN-S) cannot start from the given poses through its
         # latent: its cost (the critic) enters as a penalty instead.
         if not callable(getattr(strategy.vae, "cost", None)):
-            raise TypeError(f"{type(strategy.vae).__name__} has neither an encoder nor a cost, so it cannot refine given poses")
+            raise InputTypeError(f"{type(strategy.vae).__name__} has neither an encoder nor a cost, so it cannot refine given poses")
         strategy = CostPrior(strategy.vae, name=strategy.name)
     if settings.scheme == "penalty" and isinstance(strategy, RDFGradPrior):
         strategy = CostPrior(strategy.field, name=strategy.name)  # the field's value as L_theta (Pose-NDF's use)

@@ -18,7 +18,7 @@ from torch import nn
 
 from ...checks import check_finite
 from ...data.skeleton import Skeleton
-from ...errors import PoseError
+from ...errors import InputError, PoseError
 from ...math.quaternion import canonicalize, qnormalize
 from ..metrics import mpjpe
 from ..metrics import unit_cm as skeleton_unit_cm
@@ -167,7 +167,7 @@ def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[S
     order, so that of several bad inputs the same one is always reported)."""
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
-        raise ValueError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
+        raise InputError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
     index = joint_index(skeleton, tuple(model.joint_names))
     obs, vis = validate_observations(observed, visible, len(skeleton), skeleton.names)
     check_finite("hypotheses", hypotheses, 1, integer=True)

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from ...checks import check_finite
-from ...errors import PoseError
+from ...errors import InputError, InputTypeError, PoseError
 from ...manifolds._common import DEFAULT_RGRAD
 from ...manifolds.product_quaternion import ProductQuaternionExact
 from ...math.quaternion import canonicalize, qnormalize
@@ -369,12 +369,12 @@ def _strategy(prior: PriorSpec, model: nn.Module) -> PriorStrategy:
         return RDFGradPrior(model)
     if isinstance(prior, str):
         if prior != "none":
-            raise ValueError(f"unknown prior {prior!r}; use None/'nrdf', 'none', or a prior object")
+            raise InputError(f"unknown prior {prior!r}; use None/'nrdf', 'none', or a prior object")
         return NoPrior()
     if isinstance(prior, PriorStrategy):
         return prior
     if getattr(prior, "HAS_COST", True) is False:  # a direction or score prior: nothing to minimise
-        raise TypeError(
+        raise InputTypeError(
             f"{type(prior).__name__} predicts a direction or a score, not a cost, so it cannot be an IK prior "
             "(the paper uses only distance fields for optimisation); use its denoise() or sample(), or pass an NRDF"
         )
@@ -384,7 +384,7 @@ def _strategy(prior: PriorSpec, model: nn.Module) -> PriorStrategy:
         return CostPrior(prior, name=type(prior).__name__.lower())
     if isinstance(prior, nn.Module):  # a distance field
         return RDFGradPrior(prior)
-    raise TypeError(
+    raise InputTypeError(
         f"prior should be None, 'nrdf', 'none', an NRDF, an object with cost(poses) or with "
         f"decode(z) and latent_dim, or a prior spec; got {type(prior).__name__}"
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Dict, Mapping, Optional, Sequence, Tuple, Union
+from ...errors import InputError
 
 if TYPE_CHECKING:  # imported by visibility_mask, not here: ``nrdf ik --help`` reads the names alone
     import numpy as np
@@ -48,7 +49,7 @@ def mapped_groups(skeleton: Skeleton, joint_map: JointMap) -> Dict[str, Tuple[st
     skeleton lacks."""
     wrong = sorted({n for v in joint_map.values() for n in ([v] if isinstance(v, str) else v) if n not in skeleton.names})
     if wrong:
-        raise ValueError(f"the joint map names {len(wrong)} joints this skeleton lacks: {', '.join(wrong)}")
+        raise InputError(f"the joint map names {len(wrong)} joints this skeleton lacks: {', '.join(wrong)}")
     from ...data.skeleton import BODY_GROUPS
 
     groups = dict(skeleton.groups)
@@ -79,7 +80,7 @@ def visibility_mask(skeleton: Skeleton, setting: str, joint_map: Optional[JointM
     kind = skeleton.kind
     known = SETTINGS.get(kind, ("all",)) if joint_map is None else tuple(dict.fromkeys(SETTINGS.get(kind, ("all",)) + SETTINGS["body"]))
     if setting not in known:
-        raise ValueError(f"unknown IK setting {setting!r} for a {kind} skeleton; expected one of {known}")
+        raise InputError(f"unknown IK setting {setting!r} for a {kind} skeleton; expected one of {known}")
     J = len(skeleton)
     if setting == "all":
         return np.ones(J, dtype=bool)
@@ -87,7 +88,7 @@ def visibility_mask(skeleton: Skeleton, setting: str, joint_map: Optional[JointM
     needed = _GROUPS[setting]
     names = [n for g in needed for n in groups.get(g, ())]
     if not names:
-        raise ValueError(f"setting {setting!r} needs the joint groups {needed}, which this skeleton lacks")
+        raise InputError(f"setting {setting!r} needs the joint groups {needed}, which this skeleton lacks")
     idx = skeleton.indices(names)
     if setting in ("occluded-arm", "occluded-legs"):
         mask = np.ones(J, dtype=bool)
