@@ -177,7 +177,7 @@ def score_positions(model: NRDF, pred: torch.Tensor, truth: torch.Tensor) -> Dic
 def run_keypoints(model: NRDF, seg: ClipVariables, case: Dict[str, Any], row: Row, settings: Dict[str, Any]) -> Dict[str, float]:
     term = Keypoints2D.of(case["camera"], range(len(model.skeleton)), case["keypoints"], case["confidence"])
     started = time.perf_counter()
-    res = fit_motion(model, [term], prior=row.prior, init_rotations=case["init"], init_root_rotations=case["root_r"],
+    res = fit_motion(model, [term], strategy=row.prior, init_rotations=case["init"], init_root_rotations=case["root_r"],
                      init_root_positions=case["root_t"], temporal_weight=0.0, **{**settings, **row.options})
     seconds = time.perf_counter() - started
     return {**score_positions(model, res.positions, seg.positions), "ms_per_frame": 1000 * seconds / seg.poses.shape[0], "iterations": res.iterations}
@@ -206,7 +206,7 @@ def run_motion(model: NRDF, seg: ClipVariables, noisy: torch.Tensor, row: Row, s
     if row.name == "per-frame projection":
         poses = project(model, noisy).poses.float()
     else:
-        res = fit_motion(model, [Rotations.of(noisy)], prior=row.prior, init_rotations=noisy, root_rotations=seg.root_rotations,
+        res = fit_motion(model, [Rotations.of(noisy)], strategy=row.prior, init_rotations=noisy, root_rotations=seg.root_rotations,
                          root_positions=seg.root_positions, **{**settings, **row.options})
         poses = res.poses
     seconds = time.perf_counter() - started
@@ -367,7 +367,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     torch.set_num_threads(1)
     notes: List[str] = []
     results: Dict[str, Any] = {"settings_frames": args.frames, "defaults": DEFAULT_FIT.__dict__}
-    settings: Dict[str, Any] = {} if args.max_iters is None else {"max_iters": args.max_iters}
+    settings: Dict[str, Any] = {} if args.max_iters is None else {"max_steps": args.max_iters}
     log = lambda m: print(f"[{time.strftime('%H:%M:%S')}] {m}", flush=True)  # noqa: E731
     if args.sweep:
         results.update(sweep(args, log))
@@ -405,7 +405,7 @@ def sweep(args: argparse.Namespace, log: Callable[[str], None]) -> Dict[str, Any
     for task, opts in grid:
         log(f"sweep {task} {opts}")
         row = Row("NRDF", None, opts)
-        table = _evaluate(task, "body-val", model, [row], args, {} if args.max_iters is None else {"max_iters": args.max_iters}, log)
+        table = _evaluate(task, "body-val", model, [row], args, {} if args.max_iters is None else {"max_steps": args.max_iters}, log)
         out["sweep"].append({"task": task, "options": opts, "summary": table[-1]["summary"], "baseline": table[0]})
     return out
 

@@ -139,7 +139,7 @@ def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: tor
     for name, row in rows.items():
         started = time.perf_counter()
         results = solve_ik_batch(
-            observed, visible, model, prior=row["prior"], hypotheses=args.hypotheses, max_iters=args.max_iters,
+            observed, visible, model, strategy=row["prior"], hypotheses=args.hypotheses, max_steps=args.max_iters,
             stop_mpjpe_cm=stop, generator=torch.Generator().manual_seed(args.seed), **row.get("options", {}),
         )
         seconds = (time.perf_counter() - started) / len(idx)

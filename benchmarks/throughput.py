@@ -62,7 +62,7 @@ import _provenance  # noqa: E402
 RESULTS = Path("benchmark-results")
 METHODS = {
     "RDFGrad, the defaults": ("rdfgrad", {}),
-    "RDFGrad Eq. 8, prop2": ("rdfgrad", dict(step="rdfgrad", rgrad="prop2")),
+    "RDFGrad Eq. 8, prop2": ("rdfgrad", dict(step_rule="rdfgrad", rgrad="prop2")),
     "Euclidean SGD + renorm": ("sgd-renorm", {}),
     "geoopt RSGD": ("rsgd", dict(lr=0.02)),
     "geoopt RAdam": ("radam", dict(lr=0.01)),

@@ -49,7 +49,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Dict[str, float]]:
     write_bvh(corrupted, args.out_dir / "corrupted.bvh")
     report: Dict[str, Dict[str, float]] = {}
     for name in ("rdfgrad", "sgd-renorm"):
-        result = denoise(corrupted, prior, method=name, max_steps=100, keep_best=False)
+        result = denoise(corrupted, prior, method=name, max_steps=100)
         result.save(args.out_dir / f"denoised-{name}.bvh")
         report[name] = {
             "mean steps": float(result.steps.double().mean()),

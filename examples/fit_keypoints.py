@@ -55,7 +55,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     out: Dict[str, float] = {}
     for prior in ("nrdf", "none"):
         fit = args.out_dir / f"fit-{prior}.npz"
-        extra = [] if args.iters is None else ["--max-iters", str(args.iters)]
+        extra = [] if args.iters is None else ["--max-steps", str(args.iters)]
         nrdf(["fit", str(src), "--out", str(fit), "--prior", prior, "--png", str(fit.with_suffix(".png")), "--quiet", *extra])
         with np.load(fit) as f:
             out[prior] = float(pa_mpjpe(torch.from_numpy(f["positions"]).double(), truth).mean())

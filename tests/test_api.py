@@ -12,9 +12,12 @@ import torch
 
 import nrdf_manifolds
 
-#: Catch-all keywords kept on purpose: torch's ``Module.to`` signature, and ``dataclasses.replace``
-#: style updates that refuse unknown names themselves.
-ALLOWED_VAR_KEYWORD = {"NRDF.to", "ProjectionSettings.replace", "resolve_settings"}
+#: Catch-all keywords kept on purpose: torch's ``Module.to`` signature, ``dataclasses.replace``
+#: style updates that refuse unknown names themselves, and the projection's entry points, whose
+#: ``**overrides`` are ProjectionSettings fields forwarded to ``resolve_settings`` (one list of
+#: options with one default each, not a copy per entry point; unknown names are refused:
+#: ``test_unknown_keywords_are_refused_by_the_entry_points``).
+ALLOWED_VAR_KEYWORD = {"NRDF.to", "ProjectionSettings.replace", "resolve_settings", "project", "projection_settings", "denoise", "generate"}
 
 
 def _modules():
@@ -75,6 +78,7 @@ def test_unknown_keywords_are_refused_by_the_entry_points():
         lambda: nrdf_manifolds.project(prior, poses, alhpa=5.0),
         lambda: nrdf_manifolds.denoise(poses, prior, alhpa=5.0),
         lambda: nrdf_manifolds.generate(prior, 2, alhpa=5.0),
+        lambda: nrdf_manifolds.optim.projection_settings("rdfgrad", alhpa=5.0),
         lambda: nrdf_manifolds.RDFGrad([torch.nn.Parameter(poses.clone())], alhpa=5.0),
     ):
         with pytest.raises(TypeError, match="alhpa"):

@@ -22,7 +22,7 @@ from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-CUSTOM = S.ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7)
+CUSTOM = S.ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7)
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def setup():
 
 def test_rdfgrad(custom):
     x = geoopt.ManifoldParameter(torch.nn.functional.normalize(torch.randn(2, 3, 4), dim=-1), manifold=ProductQuaternionExact(3))
-    assert RDFGrad([x]).defaults == dict(lr=custom.lr, step=custom.step, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False)
+    assert RDFGrad([x]).defaults == dict(lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False)
 
 
 def test_project_and_generate(custom, setup):
@@ -55,7 +55,7 @@ def test_project_and_generate(custom, setup):
 def test_solve_ik(custom, setup):
     prior, val, _ = setup
     positions = val.positions([0])[0].numpy()
-    result = solve_ik(positions, visibility_mask(prior.skeleton, "end-effectors"), prior, hypotheses=2, max_iters=2)
+    result = solve_ik(positions, visibility_mask(prior.skeleton, "end-effectors"), prior, hypotheses=2, max_steps=2)
     assert result.settings == custom
 
 

@@ -8,7 +8,7 @@
   (:mod:`.score`);
 
 All implement :class:`PosePrior`: ``sample(n, generator)``, ``cost(poses) -> (...)`` where the
-prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoising`` where it
+prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoised`` where it
 has its own projection, ``joint_names`` / ``num_joints``, ``save`` / ``load``
 (safetensors + JSON, validated, never pickled). The Pose-NDF-style baseline is an
 :class:`~nrdf_manifolds.model.NRDF` trained on Pose-NDF's sampler and projected with
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy
 
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
-    from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
+    from .base import BaselineFileError, Denoised, PosePrior, load_baseline, training_poses
     from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
     from .gan import GANPrior, GANSettings, fit_gan
     from .gmm import GMMPrior, GMMSettings, fit_gmm
@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
 
 __all__ = [
     "BaselineFileError",
-    "Denoising",
+    "Denoised",
     "DirectionSettings",
     "FlowMatchingPrior",
     "GradientPredictionPrior",

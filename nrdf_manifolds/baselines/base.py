@@ -9,7 +9,7 @@ rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
   lower = more plausible (each prior says what its cost is and whether it is ``>= 0``); also
   ``forward``. Priors that only predict a direction or a score (gradient prediction, flow
   matching, score models) have none and say so;
-* ``denoise(poses) -> Denoising``, where the prior has its own way of mapping a noisy pose to a
+* ``denoise(poses) -> Denoised`` (:class:`~nrdf_manifolds.optim.Denoised`), where the prior has its own way of mapping a noisy pose to a
   plausible one (``DENOISES``: a learned projection or a reverse diffusion);
 * ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
   model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
@@ -29,7 +29,6 @@ import json
 import math
 import os
 from pathlib import Path
-from dataclasses import dataclass
 from typing import Any, ClassVar, Dict, Mapping, Optional, Sequence, Tuple, Type, Union
 
 import torch
@@ -41,8 +40,9 @@ from ..files import atomic_path, file_sha256, read_json_object, read_state, writ
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
 from ..math.validation import validate_pose
+from ..optim.denoised import Denoised
 
-__all__ = ["BaselineFileError", "Denoising", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
+__all__ = ["BaselineFileError", "Denoised", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
 
 TENSORS = "prior.safetensors"
 CONFIG = "config.json"
@@ -50,24 +50,8 @@ PathLike = Union[str, os.PathLike]
 
 
 
-@dataclass(frozen=True, eq=False)
-class Denoising:
-    """What :meth:`PosePrior.denoise` returns.
-
-    Attributes:
-        poses: ``(B, K, 4)`` unit quaternions (``w >= 0``, BVH convention), the denoised poses.
-        steps: ``(B,)`` int64 network evaluations each pose took (its iterations).
-        history: ``(T, B)`` a per-step scalar the method monitors (its own stopping quantity:
-            e.g. the predicted field norm), NaN once a pose has stopped; ``None`` when it has none.
-        method: what ran (e.g. ``"direction-field"``, ``"probability-flow"``).
-        max_steps: the step cap it ran under (``steps == max_steps``: stopped by the cap).
-    """
-
-    poses: torch.Tensor
-    steps: torch.Tensor
-    history: Optional[torch.Tensor]
-    method: str
-    max_steps: int
+#: Until ``score.py`` is renamed too (at the merge): the old name of :class:`Denoised`, not exported.
+Denoising = Denoised
 
 
 #: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
@@ -146,7 +130,7 @@ class PosePrior(nn.Module, abc.ABC):
             "plausibility; use sample() or denoise()"
         )
 
-    def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoising":
+    def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoised":
         """Map noisy poses ``(B, K, 4)`` to plausible ones with the prior's own procedure.
 
         Raises ``NotImplementedError`` for priors without one (``DENOISES`` false); minimise

@@ -57,7 +57,7 @@ from tqdm import tqdm
 from ..labels.sampling import sample as draw_samples
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
 from ..math.sphere import project_tangent, sphere_exp, sphere_log
-from .base import Denoising, PosePrior, training_poses
+from .base import Denoised, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
 from ..errors import InputError
@@ -251,7 +251,7 @@ class _DirectionPrior(PosePrior):
         hist = torch.stack(history) if history else torch.empty(0, B, dtype=y.dtype)
         return y, steps, hist
 
-    def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None, max_steps: Optional[int] = None) -> Denoising:
+    def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None, max_steps: Optional[int] = None) -> Denoised:
         """Project noisy BVH-convention poses ``(B, K, 4)`` (module docstring); deterministic
         (``generator`` is unused). ``max_steps`` overrides the settings' cap."""
         self.check_poses(poses)
@@ -259,7 +259,7 @@ class _DirectionPrior(PosePrior):
             raise InputError(f"poses should be (B, {self.num_joints}, 4), got {tuple(poses.shape)}")
         cap = self.settings.step_cap if max_steps is None else int(max_steps)
         y, steps, hist = self._project(self.recenter(poses), self.settings.t0, cap)
-        return Denoising(self.uncenter(y).to(poses.dtype), steps, hist, type(self).__name__, cap)
+        return Denoised(self.uncenter(y).to(poses.dtype), steps, hist, type(self).__name__, cap)
 
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         """``(n, K, 4)``: the projection of Haar-uniform poses (FM-Grad's clock from ``t = 0``)."""

@@ -8,6 +8,7 @@ gives them, so the library resolves them in one place.
 from __future__ import annotations
 
 import argparse
+import re
 from typing import Any, Dict, Iterable
 
 from ..errors import InputError
@@ -16,7 +17,7 @@ __all__ = ["add_projection_arguments", "projection_options", "describe_settings"
 
 
 def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[str] = (), step_only: bool = False) -> None:
-    """Add ``--step``, and unless ``step_only`` ``--preset``, ``--lr`` (alias ``--alpha``),
+    """Add ``--step-rule``, and unless ``step_only`` ``--preset``, ``--lr`` (alias ``--alpha``),
     ``--rgrad``, ``--tol`` and ``--max-steps`` (and ``--method`` when ``methods`` is given) to
     ``p``."""
     from ..manifolds import RGRAD_VARIANTS
@@ -26,8 +27,8 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
     methods = tuple(methods)
     if methods:
         p.add_argument("--method", choices=methods, default=methods[0], help=f"projection method (default: {methods[0]})")
-    p.add_argument("--step", choices=STEP_RULES, default=None,
-                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step})")
+    p.add_argument("--step-rule", choices=STEP_RULES, default=None,
+                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step_rule})")
     if step_only:
         return
     p.add_argument("--preset", choices=tuple(PRESETS), default=None,
@@ -35,35 +36,36 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
     p.add_argument("--lr", "--alpha", dest="lr", type=float, default=None,
                    help=f"step scale, > 0: RDFGrad's alpha (default: {d.lr:g}) or a baseline's learning rate (default: its own)")
     p.add_argument("--rgrad", choices=RGRAD_VARIANTS, default=None, help=f"gradient variant (default: {d.rgrad})")
-    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most, >= 1 (default: {d.max_steps})")
+    p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most, >= 0 (default: {d.max_steps})")
     p.add_argument("--tol", type=float, default=None, help=f"a pose stops when f changes by less than this, or is below it, >= 0 (default: {d.tol:g})")
 
 
-def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
-    """The keyword arguments of :func:`~nrdf_manifolds.optim.projection.project` the user gave (checked
-    here, so that a bad value ends the command before any work with a message naming it)."""
-    from ..checks import check_finite
-    from ..optim.settings import resolve_settings
+#: The flag of each projection setting, for the messages of :func:`projection_options`.
+_FLAGS = {"step_rule": "--step-rule", "lr": "--lr", "rgrad": "--rgrad", "tol": "--tol", "max_steps": "--max-steps", "keep_best": "--keep-best"}
 
-    options = {k: getattr(args, k, None) for k in ("step", "lr", "rgrad", "tol", "max_steps")}
-    if options["lr"] is not None:
-        check_finite("--lr (--alpha)", options["lr"], 0, lo_open=True)
-    if options["tol"] is not None:
-        check_finite("--tol", options["tol"], 0)
-    if options["max_steps"] is not None:
-        check_finite("--max-steps", options["max_steps"], 1, 1_000_000, integer=True)
-    method = getattr(args, "method", "rdfgrad")
-    if method != "rdfgrad" and options["step"] is not None:
-        raise InputError(f"--step applies to --method rdfgrad, not {method}")
-    if method == "sgd-renorm" and options["rgrad"] is not None:
-        raise InputError("--rgrad does not apply to --method sgd-renorm (it steps in R^4)")
-    try:  # what is left to check is the combination (a preset with the options)
-        resolve_settings(getattr(args, "preset", None), **options)
+
+def projection_options(args: argparse.Namespace) -> Dict[str, Any]:
+    """The keyword arguments of :func:`~nrdf_manifolds.optim.projection.project` the user gave:
+    ``settings`` (``--preset``) and the overrides. The library checks them
+    (:func:`~nrdf_manifolds.optim.projection.projection_settings`), here once before any work, so
+    that a bad value ends the command with a message naming its flag."""
+    from ..optim.projection import projection_settings
+
+    options = {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}
+    try:
+        projection_settings(getattr(args, "method", "rdfgrad"), getattr(args, "preset", None), **options)
     except (TypeError, ValueError) as exc:
-        raise InputError(str(exc)) from None
-    return {"settings": getattr(args, "preset", None), **{k: v for k, v in options.items() if v is not None}}
+        raise InputError(_with_flags(str(exc))) from None
+    return {"settings": getattr(args, "preset", None), **options}
+
+
+def _with_flags(message: str) -> str:
+    """The library's message with its Python names (``step_rule=``, ``max_steps``) as the flags."""
+    for name, flag in _FLAGS.items():
+        message = re.sub(rf"\b{name}\b=?", flag, message)
+    return re.sub(r"\bmethod (?=')", "--method ", message)
 
 
 def describe_settings(settings: Any) -> str:
     """One line naming the settings a projection ran with (printed by the commands)."""
-    return f"step {settings.step}, rgrad {settings.rgrad}, lr {settings.lr:g}, tol {settings.tol:g}, max {settings.max_steps} steps"
+    return f"step {settings.step_rule}, rgrad {settings.rgrad}, lr {settings.lr:g}, tol {settings.tol:g}, max {settings.max_steps} steps"

@@ -94,10 +94,10 @@ def run(args: argparse.Namespace) -> int:
     for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
         denoise(noisy[:4], prior, method=method, max_steps=2)
     settings = default_settings()
-    for label, options in ((f"RDFGrad ({settings.step} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
+    for label, options in ((f"RDFGrad ({settings.step_rule} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
                            ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm"))):
         t = time.perf_counter()
-        res = denoise(noisy, prior, max_steps=args.max_steps, keep_best=False, **options)
+        res = denoise(noisy, prior, max_steps=args.max_steps, **options)
         wall = time.perf_counter() - t
         results[label] = res
         err = (positions_cm(skeleton, prior.joint_names, res.poses) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)

@@ -31,9 +31,12 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--out", type=Path, required=True, help="output file, of the input's kind: .bvh for a BVH input, .npz for an AMASS clip or a pose set")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be the input file")
     add_projection_arguments(p, methods=METHODS)
-    p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
-                   help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
-    p.add_argument("--batch", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    from ..optim.settings import default_settings
+
+    p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
+                   help="write each pose's iterate with the lowest predicted distance rather than the last one (they differ only where a "
+                        f"fixed step overshot; default: {'--keep-best' if default_settings().keep_best else '--no-keep-best'})")
+    p.add_argument("--batch-size", type=int, default=1024, help="poses per projection batch (bounds memory)")
     p.add_argument("--temporal", type=float, default=None,
                    help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
                         "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from ..tasks.denoising import denoise
 
     options = projection_options(args)
-    check_finite("--batch", args.batch, 1, 1_000_000, integer=True)
+    check_finite("--batch-size", args.batch_size, 1, 1_000_000, integer=True)
     is_bvh = args.input.suffix.lower() == ".bvh"
     check_suffix(args.out, (".bvh",) if is_bvh else (".npz",), "--out", "a BVH clip" if is_bvh else "a pose set")
     check_output_file(args.out)
@@ -64,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         check_finite("--temporal", args.temporal, 0)
     if args.unit_cm is not None:
         check_finite("--unit-cm", args.unit_cm, 0, 1e6, lo_open=True)
-    result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch,
+    result = denoise(args.input, args.model, method=args.method, batch_size=args.batch_size,
                      temporal=args.temporal, progress=not args.quiet, add_noise=args.add_noise, seed=args.seed, **options)
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()

@@ -42,7 +42,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--prior-weight", type=float, default=None, help="the prior's weight lambda (RDFGrad's alpha for hybrid); default: the prior kind's own")
     p.add_argument("--temporal", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
     p.add_argument("--sigma", type=float, default=100.0, help="Geman-McClure scale, pixels")
-    p.add_argument("--max-iters", type=int, default=None, help="iterations at most; default: the library's")
+    p.add_argument("--max-steps", type=int, default=None, help="iterations at most; default: the library's")
     p.add_argument("--png", type=Path, default=None, help="also draw keypoints against the reprojected fit into this PNG")
     p.add_argument("--bvh-template", type=Path, default=None, help="also write the fitted motion as a BVH of this clip's skeleton (next to --out, .bvh)")
     p.add_argument("--overwrite", action="store_true", help="allow an output to be an input file")
@@ -64,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
         check_finite("--prior-weight", args.prior_weight, 0)
     if args.temporal is not None:
         check_finite("--temporal", args.temporal, 0)
-    if args.max_iters is not None:
-        check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)
+    if args.max_steps is not None:
+        check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)
     check_suffix(args.out, (".npz",), "--out", "a fit file")
     check_suffix(args.png, (".png",), "--png", "a PNG image")
     check_output_file(args.out)
@@ -83,11 +83,11 @@ def run(args: argparse.Namespace) -> int:
     prior = _prior(args.prior, model)
     term = data.term(skeleton, args.sigma)
     overrides = {k: v for k, v in (("scheme", args.scheme), ("prior_weight", args.prior_weight), ("temporal_weight", args.temporal),
-                                    ("max_iters", args.max_iters)) if v is not None}
+                                    ("max_steps", args.max_steps)) if v is not None}
     if data.init_rotations is not None and data.init_rotations.shape[1] != model.num_joints:
         raise InputError(f"{args.keypoints}: init_rotations has {data.init_rotations.shape[1]} joints, the prior {model.num_joints}")
     result = fit_motion(
-        model, [term], prior=prior, init_rotations=data.init_rotations, root_rotations=data.root_rotation,
+        model, [term], strategy=prior, init_rotations=data.init_rotations, root_rotations=data.root_rotation,
         root_positions=data.root_translation, progress=not args.quiet, settings=DEFAULT_FIT, **overrides,
     )
     with torch.no_grad():

@@ -109,8 +109,6 @@ def run(args: argparse.Namespace) -> int:
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.
     check_finite("--n", args.n, 1, MAX_POSES, integer=True)
-    if args.max_steps is not None:
-        check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)
     options = projection_options(args)
     check_finite("--png-count", args.png_count, 1, 1000, integer=True)
     check_finite("--seed", args.seed, 0, 2**62, integer=True)

@@ -90,7 +90,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--joint-map", type=Path, default=None,
                    help="JSON file naming this skeleton's joints for --setting: {\"Hand_L\": \"LeftHand\", ...} (the Bandai names of "
                         "the settings) or {\"end_effectors\": [\"LeftHand\", ...]} (a group's joints)")
-    p.add_argument("--max-iters", type=int, default=1000, help="stage-2 iterations at most, >= 1")
+    p.add_argument("--max-steps", type=int, default=1000, help="stage-2 iterations at most, >= 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
     p.add_argument("--overwrite", action="store_true", help="allow --out or --png to be the --observed file")
@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
         if args.observed is None or args.out is None:
             raise InputError("--observed and --out are required (or --list-joints)")
         check_finite("--hypotheses", args.hypotheses, 1, 10_000, integer=True)
-        check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)  # >= 1, as --max-steps
+        check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)  # >= 1, as the projection's --max-steps
         check_finite("--stop-cm", args.stop_cm, 0)
         check_finite("--seed", args.seed, 0, 2**62, integer=True)
         if args.prior_weight is not None:
@@ -262,12 +262,12 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
                             '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}') from None
 
-    if args.step is not None and args.prior != "nrdf":
-        raise InputError("--step applies to --prior nrdf")
-    prior = "none" if args.prior == "none" else (RDFGradPrior(model, step=args.step) if args.step else None)
+    if args.step_rule is not None and args.prior != "nrdf":
+        raise InputError("--step-rule applies to --prior nrdf")
+    strategy = "none" if args.prior == "none" else (RDFGradPrior(model, step_rule=args.step_rule) if args.step_rule else None)
     result = solve_ik(
-        positions, visible, model, skeleton, prior=prior, hypotheses=args.hypotheses,
-        prior_weight=args.prior_weight, max_iters=args.max_iters, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
+        positions, visible, model, skeleton, strategy=strategy, hypotheses=args.hypotheses,
+        prior_weight=args.prior_weight, max_steps=args.max_steps, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
         generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
     )
     H = args.hypotheses

@@ -5,7 +5,7 @@ field and returns the same :class:`Projection`:
 
 * ``"rdfgrad"``: :class:`~nrdf_manifolds.optim.RDFGrad`'s step (Eq. 8, or its Polyak step;
   its functional core :func:`~nrdf_manifolds.optim.rdfgrad.moved_poses`, on the poses still moving) on a geoopt
-  ``ManifoldParameter`` with exponential-map steps (``lr``, ``step``, ``per_joint``, ``rgrad``);
+  ``ManifoldParameter`` with exponential-map steps (``lr``, ``step_rule``, ``per_joint``, ``rgrad``);
 * ``"sgd-renorm"``: Pose-NDF's projection, ``torch.optim.SGD`` on a plain tensor with the step
   ``lr f g_E / |g_E|``, then every joint renormalised and flipped to ``w >= 0``;
 * ``"rsgd"`` / ``"radam"``: geoopt's ``RiemannianSGD`` / ``RiemannianAdam`` on ``sum f``
@@ -23,8 +23,8 @@ benchmark measures best.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dataclass_field
-from typing import Callable, List, Optional, Union
+from dataclasses import dataclass
+from typing import Any, Callable, List, Union
 
 import geoopt
 import numpy as np
@@ -36,15 +36,15 @@ from ..math.quaternion import canonicalize, qnormalize
 from ..math.validation import validate_pose
 from .rdfgrad import _check_finite as check_finite_step
 from .rdfgrad import moved_poses
-from .settings import BASELINE_LR, METHODS, ProjectionSettings, default_settings, resolve_settings
+from .settings import BASELINE_LR, METHODS, ProjectionSettings, resolve_settings
 from .stopping import still_moving
 
-__all__ = ["METHODS", "Projection", "project"]
+__all__ = ["METHODS", "Projection", "project", "projection_settings"]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Projection:
-    """Result of :func:`project`.
+    """Result of :func:`project` (frozen: built once, by the solver that ran).
 
     Attributes:
         poses: ``(B, K, 4)`` projected poses.
@@ -60,8 +60,8 @@ class Projection:
     distances: torch.Tensor
     steps: torch.Tensor
     history: torch.Tensor
-    method: str = "rdfgrad"
-    settings: ProjectionSettings = dataclass_field(default_factory=default_settings)
+    method: str
+    settings: ProjectionSettings
 
 
 def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -118,21 +118,35 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     return f_all, steps, torch.stack(history), (best_x, best_f)
 
 
+def projection_settings(method: str = "rdfgrad", settings: Union[None, str, ProjectionSettings] = None, **overrides: Any) -> ProjectionSettings:
+    """The settings :func:`project` runs ``method`` with, given ``settings`` and ``overrides``
+    (checked, defaults filled in): what :attr:`Projection.settings` records.
+
+    The one resolution of a projection's options (:func:`~nrdf_manifolds.optim.settings.resolve_settings`
+    with the method's rules): an option that does not apply to ``method`` raises
+    :class:`~nrdf_manifolds.errors.InputTypeError` instead of being ignored, and a baseline
+    method's step scale is its own (:data:`~nrdf_manifolds.optim.settings.BASELINE_LR`) unless
+    ``lr`` is given.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown projection method {method!r}; expected one of {METHODS}")
+    for name, methods in _ONLY.items():
+        if overrides.get(name) is not None and method not in methods:
+            raise InputTypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
+    lr = overrides.pop("lr", None)
+    s = resolve_settings(settings, **overrides)
+    if method == "rdfgrad":
+        return s.replace(lr=lr)
+    return s.replace(lr=BASELINE_LR.get(method, s.lr) if lr is None else lr)
+
+
 def project(
     model: torch.nn.Module,
     poses: torch.Tensor,
     *,
     method: str = "rdfgrad",
     settings: Union[None, str, ProjectionSettings] = None,
-    lr: Optional[float] = None,
-    step: Optional[str] = None,
-    rgrad: Optional[str] = None,
-    per_joint: Optional[bool] = None,
-    tol: Optional[float] = None,
-    stop_on_zero: Optional[bool] = None,
-    max_steps: Optional[int] = None,
-    momentum: Optional[float] = None,
-    keep_best: bool = False,
+    **overrides: Any,
 ) -> Projection:
     """Project ``poses (B, K, 4)`` (the model's joints, BVH convention) onto the model's zero set.
 
@@ -142,59 +156,47 @@ def project(
         method: one of :data:`METHODS` (module docstring).
         settings: a :class:`~nrdf_manifolds.optim.settings.ProjectionSettings` or a preset name
             (``"paper"``...); ``None``: the library's defaults
-            (:func:`~nrdf_manifolds.optim.settings.default_settings`). The keywords below
-            override single settings.
-        lr: step scale: RDFGrad's alpha (default from ``settings``), Pose-NDF's SGD step scale,
-            geoopt's learning rate (defaults :data:`~nrdf_manifolds.optim.settings.BASELINE_LR`).
-        step, per_joint: RDFGrad's step rule (``"rdfgrad"``: Eq. 8, ``"polyak"``) and per-joint
-            normalisation (``method="rdfgrad"`` only).
-        rgrad: gradient variant of the manifold (every method but ``"sgd-renorm"``).
-        tol, stop_on_zero, max_steps: the stopping rule, for every method
-            (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
-        momentum: RiemannianSGD's momentum (``method="rsgd"`` only; default 0).
-        keep_best: return each pose's iterate with the lowest field value instead of its last one
-            (the same whenever the method descended; a safeguard on fields where fixed steps
-            overshoot, e.g. an under-trained prior; pymanopt's line searches only descend, so it
-            changes nothing there). ``steps`` and ``history`` are unchanged.
+            (:func:`~nrdf_manifolds.optim.settings.default_settings`).
+        **overrides: single settings replacing those of ``settings``, by their
+            :class:`~nrdf_manifolds.optim.settings.ProjectionSettings` names (``None``: not given):
 
-    An option that does not apply to ``method`` raises ``TypeError`` instead of being ignored.
-    The model's parameters are frozen meanwhile (no gradient accumulates in them).
+            * ``lr``: step scale: RDFGrad's alpha, Pose-NDF's SGD step scale, geoopt's learning
+              rate (a baseline's default: :data:`~nrdf_manifolds.optim.settings.BASELINE_LR`);
+            * ``step_rule``, ``per_joint``: RDFGrad's step rule (``"rdfgrad"``: Eq. 8,
+              ``"polyak"``) and per-joint normalisation (``method="rdfgrad"`` only);
+            * ``rgrad``: gradient variant of the manifold (every method but ``"sgd-renorm"``);
+            * ``tol``, ``stop_on_zero``, ``max_steps``: the stopping rule, for every method
+              (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
+            * ``momentum``: RiemannianSGD's momentum (``method="rsgd"`` only);
+            * ``keep_best``: return each pose's iterate with the lowest field value instead of its
+              last one (pymanopt's line searches only descend: no change there); ``steps`` and
+              ``history`` are unchanged.
+
+    Resolved by :func:`projection_settings` (an option that does not apply to ``method``, or an
+    unknown one, raises ``TypeError`` instead of being ignored). The model's parameters are
+    frozen meanwhile (no gradient accumulates in them).
     """
-    if method not in METHODS:
-        raise InputError(f"unknown projection method {method!r}; expected one of {METHODS}")
-    given = {"step": step, "per_joint": per_joint, "rgrad": rgrad, "momentum": momentum}
-    for name, methods in _ONLY.items():
-        if given[name] is not None and method not in methods:
-            raise InputTypeError(f"project(): {name}= applies to method {' or '.join(repr(m) for m in methods)}, not {method!r}")
-    s = resolve_settings(settings, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero, max_steps=max_steps)
-    if method == "rdfgrad":
-        s = s.replace(lr=lr)
-    else:
-        s = s.replace(lr=BASELINE_LR.get(method, s.lr) if lr is None else lr)
-    if momentum is not None and not (isinstance(momentum, (int, float)) and 0 <= momentum < 1):
-        raise InputError(f"momentum must be a number in [0, 1), got {momentum!r}")
+    s = projection_settings(method, settings, **overrides)
     frozen = [p for p in model.parameters() if p.requires_grad]
     for p in frozen:
         p.requires_grad_(False)
     try:
-        result = _project(model, poses, method, s, float(momentum or 0.0), keep_best)
+        return _project(model, poses, method, s)
     finally:
         for p in frozen:
             p.requires_grad_(True)
-    result.method, result.settings = method, s
-    return result
 
 
 #: Options that apply to some methods only.
 _ONLY = {
-    "step": ("rdfgrad",),
+    "step_rule": ("rdfgrad",),
     "per_joint": ("rdfgrad",),
     "rgrad": ("rdfgrad", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg"),
     "momentum": ("rsgd",),
 }
 
 
-def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: ProjectionSettings, momentum: float, keep_best: bool) -> Projection:
+def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: ProjectionSettings) -> Projection:
     if isinstance(poses, torch.Tensor) and not poses.is_floating_point():
         raise PoseError(f"`poses` should be a floating-point tensor of unit quaternions, got dtype {poses.dtype}")
     K = poses.shape[-2] if isinstance(poses, torch.Tensor) and poses.dim() >= 2 else None
@@ -207,10 +209,10 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
     max_steps, tol = s.max_steps, s.tol
     if start.shape[0] == 0:
         empty = start.new_zeros(0)
-        return Projection(start, empty, torch.zeros(0, dtype=torch.long), start.new_zeros(1, 0))
+        return Projection(start, empty, torch.zeros(0, dtype=torch.long), start.new_zeros(1, 0), method, s)
 
     if method.startswith("pymanopt"):
-        return _pymanopt(field, start, method, max_steps, tol, s.rgrad)
+        return _pymanopt(field, start, method, s)
 
     if method == "sgd-renorm":
         x = start.clone().requires_grad_(True)
@@ -227,7 +229,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
                 x[idx] = canonicalize(qnormalize(x[idx]))
 
         f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol, s.stop_on_zero)
-        return _result(x, f, steps, history, best, keep_best)
+        return _result(x, f, steps, history, best, method, s)
 
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
     if method == "rdfgrad":
@@ -247,10 +249,10 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
 
         # The driver applies RDFGrad's stopping rule (the one it records the history with).
         f, steps, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero, compact=True)
-        return _result(x, f, steps, history, best, keep_best)
+        return _result(x, f, steps, history, best, method, s)
 
     if method == "rsgd":
-        opt = geoopt.optim.RiemannianSGD([x], lr=s.lr, momentum=momentum)
+        opt = geoopt.optim.RiemannianSGD([x], lr=s.lr, momentum=s.momentum)
     else:
         opt = geoopt.optim.RiemannianAdam([x], lr=s.lr)
 
@@ -264,23 +266,23 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             x[stopped] = frozen  # momentum would otherwise keep moving stopped poses
 
     f, steps, history, best = _loop(x, field, riemannian_step, max_steps, tol, s.stop_on_zero)
-    return _result(x, f, steps, history, best, keep_best)
+    return _result(x, f, steps, history, best, method, s)
 
 
-def _result(x, f, steps, history, best, keep_best: bool) -> Projection:
-    if keep_best:
-        return Projection(best[0], best[1], steps, history)
-    return Projection(x.detach(), f, steps, history)
+def _result(x, f, steps, history, best, method: str, s: ProjectionSettings) -> Projection:
+    if s.keep_best:
+        return Projection(best[0], best[1], steps, history, method, s)
+    return Projection(x.detach(), f, steps, history, method, s)
 
 
-def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: float, rgrad: str) -> Projection:
+def _pymanopt(field, start: torch.Tensor, method: str, s: ProjectionSettings) -> Projection:
     import pymanopt
     from pymanopt.optimizers import ConjugateGradient, SteepestDescent
     from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher
 
     from ..manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
 
-    manifold = PymanoptPQ(start.shape[1], rgrad=rgrad)
+    manifold = PymanoptPQ(start.shape[1], rgrad=s.rgrad)
 
     # Every point pymanopt evaluated (cost calls) and every iterate (gradient calls, one per
     # iterate), so that a run pymanopt cannot finish still returns where it got to.
@@ -301,7 +303,7 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     problem = pymanopt.Problem(manifold, cost)
     solver_class = SteepestDescent if method == "pymanopt-sd" else ConjugateGradient
     solver = solver_class(
-        max_iterations=max_steps, min_step_size=tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1,
+        max_iterations=s.max_steps, min_step_size=s.tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1,
         line_searcher=_flat_safe(BackTrackingLineSearcher if method == "pymanopt-sd" else AdaptiveLineSearcher)(),
     )
     poses, dists, steps, costs = [], [], [], []
@@ -329,7 +331,7 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     history = torch.full((T, len(costs)), float("nan"), dtype=torch.float64)
     for b, c in enumerate(costs):
         history[: len(c), b] = torch.tensor(c, dtype=torch.float64)
-    return Projection(torch.stack(poses).to(start.dtype), torch.tensor(dists, dtype=start.dtype), torch.tensor(steps), history)
+    return Projection(torch.stack(poses).to(start.dtype), torch.tensor(dists, dtype=start.dtype), torch.tensor(steps), history, method, s)
 
 
 def _flat_safe(searcher: type) -> type:

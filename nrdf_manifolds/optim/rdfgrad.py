@@ -9,9 +9,9 @@ For a distance field ``f`` on :math:`(S^3/\{\pm1\})^K` and a batch of poses, eve
 with ``g`` the manifold's ``egrad2rgrad`` of the Euclidean gradient (the exact Riemannian
 gradient, or Prop. 2 when the parameter's :class:`~nrdf_manifolds.ProductQuaternion` was built
 with ``rgrad="prop2"``), :math:`\lVert g\rVert` the norm over that pose's K joints and ``lr`` the
-paper's :math:`\alpha`. ``step="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lVert g\rVert = 1`
+paper's :math:`\alpha`. ``step_rule="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lVert g\rVert = 1`
 (an exact L2 distance field) one step of ``lr = 1`` moves exactly the distance ``f`` and lands on
-the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
+the zero set. ``step_rule="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
 steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
 ``lr = 1`` diverges; docs/design.md, "The label norm decides whether RDFGrad works"). ``per_joint=True`` normalises each joint's gradient on its
 own (the variant of the official code, hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's
@@ -51,7 +51,8 @@ class RDFGrad(Optimizer):
         params: parameters ``(..., K, 4)`` (or param groups), each a ManifoldParameter on a
             ProductQuaternion manifold; every leading index is a pose that steps on its own.
         lr: step scale (the paper's alpha), finite and positive.
-        step: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``).
+        step_rule: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``);
+            not ``step``, the name of :meth:`step`.
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
         stop_on_zero: a pose also stops once its distance is below ``tol`` (on the zero set).
@@ -76,13 +77,13 @@ class RDFGrad(Optimizer):
         params: Iterable,
         lr: Optional[float] = None,
         *,
-        step: Optional[str] = None,
+        step_rule: Optional[str] = None,
         per_joint: Optional[bool] = None,
         tol: Optional[float] = None,
         stop_on_zero: Optional[bool] = None,
     ) -> None:
-        settings = resolve_settings(None, lr=lr, step=step, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero)
-        defaults = dict(lr=settings.lr, step=settings.step, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero)
+        settings = resolve_settings(None, lr=lr, step_rule=step_rule, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero)
+        defaults = dict(lr=settings.lr, step_rule=settings.step_rule, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero)
         super().__init__(params, defaults)
         for group in self.param_groups:
             _group_settings(group)  # a param group may override the defaults: check its values too
@@ -165,7 +166,7 @@ def moved_poses(
         norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
     else:
         norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
-    power = 2 if settings.step == "polyak" else 1
+    power = 2 if settings.step_rule == "polyak" else 1
     # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
     moving = (norm > 0) & active[..., None, None]
     scale = torch.where(moving, settings.lr * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
@@ -182,7 +183,7 @@ def _group_settings(group: dict) -> ProjectionSettings:
     """A param group's options as validated settings (a scheduler may have changed ``lr``)."""
     try:
         return default_settings().replace(
-            lr=group["lr"], step=group["step"], per_joint=group["per_joint"], tol=group["tol"], stop_on_zero=group["stop_on_zero"]
+            lr=group["lr"], step_rule=group["step_rule"], per_joint=group["per_joint"], tol=group["tol"], stop_on_zero=group["stop_on_zero"]
         )
     except (TypeError, ValueError) as exc:
         raise InputError(f"RDFGrad param group: {exc}") from None

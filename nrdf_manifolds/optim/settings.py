@@ -2,9 +2,10 @@ r"""How RDFGrad projects, defined once: the library's defaults and the paper's s
 
 Every layer that projects onto a field's zero set (:class:`~nrdf_manifolds.optim.RDFGrad`,
 :func:`~nrdf_manifolds.optim.project`, :func:`~nrdf_manifolds.tasks.generate`,
-:func:`~nrdf_manifolds.tasks.solve_ik`, the ``nrdf denoise / sample / ik / demo`` commands)
-takes the step rule, gradient variant, step scale and stopping rule it is not given from
-:func:`default_settings` at call time, so a user who passes no options gets the configuration the
+:func:`~nrdf_manifolds.tasks.denoise`, :func:`~nrdf_manifolds.tasks.solve_ik`, the
+``nrdf denoise / generate / ik / demo`` commands) takes every setting it is not given (step rule,
+gradient variant, step scale, stopping rule, ``keep_best``) from :func:`default_settings` at call
+time, through one :func:`resolve_settings` call, so a user who passes no options gets the configuration the
 denoising benchmark (``benchmarks/denoise.py``) measures best, and changing it here changes it
 everywhere.
 
@@ -31,7 +32,7 @@ from ..checks import check_finite
 from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
 from ..errors import InputError, InputTypeError
 
-__all__ = ["METHODS", "STEP_RULES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
+__all__ = ["METHODS", "STEP_RULES", "SETTING_NAMES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
 
 #: The solvers of :func:`~nrdf_manifolds.optim.project` (its module docstring); here, without
 #: torch, so that the commands' ``--help`` lists them without importing the numerical stack.
@@ -46,43 +47,57 @@ class ProjectionSettings:
     """One configuration of the projection onto a field's zero set.
 
     Attributes:
-        step: step rule, one of :data:`STEP_RULES`.
+        step_rule: RDFGrad's step rule, one of :data:`STEP_RULES`.
         rgrad: gradient variant of the manifold the poses move on (``"exact"`` or ``"prop2"``).
         lr: step scale (the paper's :math:`\\alpha`), finite and positive.
-        per_joint: normalise each joint's gradient on its own (``step="rdfgrad"`` only; the
+        per_joint: normalise each joint's gradient on its own (``step_rule="rdfgrad"`` only; the
             variant of the official code, hynann/NRDF at e7dadbc; docs/design.md, "The paper's official code").
         tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
         stop_on_zero: a pose also stops once :math:`f_k < \\mathrm{tol}` (it is on the zero set);
             the paper's rule is the first criterion alone
             (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
         max_steps: at most this many steps per pose (>= 0).
+        momentum: RiemannianSGD's momentum in ``[0, 1)`` (``method="rsgd"`` of
+            :func:`~nrdf_manifolds.optim.project` only).
+        keep_best: return each pose's iterate with the lowest field value instead of its last
+            one (the same whenever the method descended; a safeguard on fields where fixed steps
+            overshoot, e.g. an under-trained prior). Default ``False``: what the denoising
+            benchmark measures (its ``project()`` rows) and the demo reports.
     """
 
-    step: str = "polyak"
+    step_rule: str = "polyak"
     rgrad: str = DEFAULT_RGRAD
     lr: float = 1.0
     per_joint: bool = False
     tol: float = 1e-5
     stop_on_zero: bool = True
     max_steps: int = 100
+    momentum: float = 0.0
+    keep_best: bool = False
 
     def __post_init__(self) -> None:
-        if self.step not in STEP_RULES:
-            raise InputError(f"step must be one of {STEP_RULES}, got {self.step!r}")
+        if self.step_rule not in STEP_RULES:
+            raise InputError(f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}")
         if self.rgrad not in RGRAD_VARIANTS:
             raise InputError(f"rgrad must be one of {RGRAD_VARIANTS}, got {self.rgrad!r}")
         object.__setattr__(self, "lr", check_finite("lr (the step scale alpha)", self.lr, 0, lo_open=True))
-        for flag in ("per_joint", "stop_on_zero"):
+        for flag in ("per_joint", "stop_on_zero", "keep_best"):
             if not isinstance(getattr(self, flag), bool):
                 raise InputTypeError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
-        if self.per_joint and self.step != "rdfgrad":
-            raise InputError("per_joint normalisation is defined for step='rdfgrad' only")
+        if self.per_joint and self.step_rule != "rdfgrad":
+            raise InputError("per_joint normalisation is defined for step_rule='rdfgrad' only")
         object.__setattr__(self, "tol", check_finite("tol", self.tol, 0))
         object.__setattr__(self, "max_steps", check_finite("max_steps", self.max_steps, 0, integer=True))
+        if isinstance(self.momentum, bool) or not isinstance(self.momentum, (int, float)) or not 0 <= self.momentum < 1:
+            raise InputError(f"momentum must be a number in [0, 1), got {self.momentum!r}")
+        object.__setattr__(self, "momentum", float(self.momentum))
 
     def replace(self, **changes: object) -> "ProjectionSettings":
         """A copy with ``changes`` applied; ``None`` values keep the current setting, unknown
-        names raise ``TypeError``."""
+        names raise :class:`~nrdf_manifolds.errors.InputTypeError` (a ``TypeError``)."""
+        unknown = sorted(set(changes) - set(SETTING_NAMES))
+        if unknown:
+            raise InputTypeError(f"unknown projection setting{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; expected some of {SETTING_NAMES}")
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
     @classmethod
@@ -97,12 +112,16 @@ class ProjectionSettings:
         return dataclasses.asdict(self)
 
 
+#: The settings' names: the keywords :func:`resolve_settings` (and every entry point that forwards
+#: ``**overrides`` to it) accepts.
+SETTING_NAMES: Tuple[str, ...] = tuple(f.name for f in dataclasses.fields(ProjectionSettings))
+
 #: Named configurations; ``"default"`` is what every layer uses when given no options.
 PRESETS: Dict[str, ProjectionSettings] = {
     "default": ProjectionSettings(),
-    "paper": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=1.0, stop_on_zero=False),
-    "paper-generation": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, stop_on_zero=False),
-    "official-code": ProjectionSettings(step="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, stop_on_zero=False, max_steps=200),
+    "paper": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=1.0, stop_on_zero=False),
+    "paper-generation": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.01, stop_on_zero=False),
+    "official-code": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, stop_on_zero=False, max_steps=200),
 }
 
 #: Step scale of the baseline solvers of :func:`~nrdf_manifolds.optim.project`, each the best
@@ -118,7 +137,9 @@ def default_settings() -> ProjectionSettings:
 
 def resolve_settings(settings: Optional[object] = None, **overrides: object) -> ProjectionSettings:
     """``settings`` (a :class:`ProjectionSettings`, a preset name, or ``None`` for the default)
-    with every non-``None`` override applied."""
+    with every non-``None`` override applied: the one place a projection's settings are made
+    (:func:`~nrdf_manifolds.optim.project`, :func:`~nrdf_manifolds.tasks.denoise`,
+    :func:`~nrdf_manifolds.tasks.generate` forward their ``settings`` and ``**overrides`` here)."""
     if settings is None:
         base = default_settings()
     elif isinstance(settings, str):

@@ -14,24 +14,24 @@ untouched), or into a copy of the pose set in its stored (re-centred) frame.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Optional, Tuple, Union
+from typing import Any, Optional, Union
 
 import torch
 from tqdm import tqdm
 
 from ..checks import check_finite
-from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
-from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
+from ..data.amass import is_amass_file, load_amass
+from ..data.bvh import Motion, check_rotation_channels, load_bvh
 from ..data.poseset import PoseSet
 from ..errors import InputError, PoseError, SettingError, missing_joints
 from ..labels.sampling import sample
-from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
 from ..model.official import OfficialNRDF
-from ..optim.projection import project
-from ..optim.settings import ProjectionSettings
+from ..optim.denoised import Denoised
+from ..optim.projection import project, projection_settings
+from ..optim.settings import ProjectionSettings, resolve_settings
 
 __all__ = ["Denoised", "PYMANOPT_BATCH", "denoise"]
 
@@ -40,71 +40,6 @@ Source = Union[Motion, PoseSet, torch.Tensor, str, os.PathLike]
 #: Poses per projection call for the pymanopt methods, which solve one problem per pose: the
 #: progress bar then moves every few poses rather than once per batch.
 PYMANOPT_BATCH = 8
-
-
-@dataclass(frozen=True, eq=False)
-class Denoised:
-    """Result of :func:`denoise`.
-
-    Attributes:
-        output: the input with its poses replaced, of the input's kind: a :class:`Motion` (write
-            it with :meth:`save` or :func:`~nrdf_manifolds.data.write_bvh`), a :class:`PoseSet`,
-            or, for a tensor input, the ``(N, K, 4)`` projected poses.
-        poses: ``(N, K, 4)`` projected poses ``(w, x, y, z)``, the prior's joints in its order, in
-            the BVH rest-frame convention the prior takes.
-        distances_before: ``(N,)`` the prior's value at the input poses.
-        distances: ``(N,)`` its value at the projected poses.
-        steps: ``(N,)`` int64 steps each pose took.
-        history: ``(T, N)`` the prior's value before each step and after the last (row 0: the
-            inputs), NaN once a pose has stopped; batches that stopped early are padded with NaN.
-        method, settings: the projection method and the settings it ran with.
-        joint_names: the prior's ``K`` joints, the order of :attr:`poses`.
-        inputs: ``(N, K, 4)`` the poses that were projected (the input's, with the noise of
-            ``add_noise`` when it was given), in :attr:`poses`' convention.
-        clean: ``(N, K, 4)`` the input's poses before that noise (``None`` without ``add_noise``).
-        temporal: the temporal term's weight (0: every pose projected on its own; a clip denoised
-            with the temporal term: :func:`~nrdf_manifolds.tasks.fit.denoise_motion`, ``steps`` its
-            iterations, ``history`` the prior's value before and after).
-    """
-
-    output: Union[Motion, PoseSet, torch.Tensor]
-    poses: torch.Tensor
-    distances_before: torch.Tensor
-    distances: torch.Tensor
-    steps: torch.Tensor
-    history: torch.Tensor
-    method: str
-    settings: ProjectionSettings
-    joint_names: Tuple[str, ...]
-    inputs: Optional[torch.Tensor] = None
-    clean: Optional[torch.Tensor] = None
-
-    def moved(self) -> torch.Tensor:
-        """``(N,)`` how far each pose moved: the L2 pose distance (rad, over the prior's joints)
-        from :attr:`inputs` to :attr:`poses`."""
-        return pose_distance(self.inputs.to(self.poses.dtype), self.poses, "l2")
-    temporal: float = 0.0
-
-    def save(self, path: Union[str, os.PathLike]) -> Path:
-        """Write :attr:`output` atomically: a clip as ``.bvh`` (a copy of the input file with the
-        prior's joints replaced), an AMASS clip as ``.npz`` (:func:`~nrdf_manifolds.data.write_amass`:
-        a copy with those joints' axis-angle rewritten), a pose set as ``.npz``. Returns the path."""
-        path = Path(path)
-        if isinstance(self.output, AmassMotion):
-            _check_suffix(path, ".npz", "an AMASS clip")
-            return write_amass(self.output, path)
-        if isinstance(self.output, Motion):
-            _check_suffix(path, ".bvh", "a BVH clip")
-            return write_bvh(self.output, path)
-        if isinstance(self.output, PoseSet):
-            _check_suffix(path, ".npz", "a pose set")
-            return self.output.save(path)
-        raise InputError("denoised poses of a tensor input have no file format; save `poses` yourself")
-
-
-def _check_suffix(path: Path, suffix: str, kind: str) -> None:
-    if path.suffix.lower() != suffix:
-        raise InputError(f"{path}: the denoised input is {kind}, write it to a {suffix} file")
 
 
 def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
@@ -139,46 +74,39 @@ def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str
 
 def denoise(
     source: Source,
-    prior: Union[str, os.PathLike, NRDF] = "body",
+    model: Union[str, os.PathLike, NRDF] = "body",
     *,
     method: str = "rdfgrad",
     settings: Union[None, str, ProjectionSettings] = None,
-    lr: Optional[float] = None,
-    step: Optional[str] = None,
-    rgrad: Optional[str] = None,
-    per_joint: Optional[bool] = None,
-    tol: Optional[float] = None,
-    stop_on_zero: Optional[bool] = None,
-    max_steps: Optional[int] = None,
-    momentum: Optional[float] = None,
-    keep_best: bool = True,
     batch_size: int = 1024,
     temporal: Optional[float] = None,
     progress: bool = False,
     add_noise: Optional[float] = None,
     seed: int = 0,
+    **overrides: Any,
 ) -> Denoised:
-    """Project every pose of ``source`` onto ``prior``'s zero set.
+    """Project every pose of ``source`` onto ``model``'s zero set.
 
     Args:
         source: a :class:`Motion` (BVH clip; it must have the prior's joints, each with three
             rotation channels), a :class:`PoseSet` with exactly the prior's joints, a tensor
             ``(N, K, 4)`` of the prior's joints in the BVH rest-frame convention, or the path of
             a ``.bvh`` / ``.npz`` file.
-        prior: a shipped prior's name (``"body"``, ``"hand"``), a checkpoint folder,
+        model: the prior: a shipped prior's name (``"body"``, ``"hand"``), a checkpoint folder,
             ``"official:FOLDER"`` (:func:`~nrdf_manifolds.model.load_prior`) or a model.
-        method, settings, lr, step, rgrad, per_joint, tol, stop_on_zero, max_steps, momentum:
-            as for :func:`~nrdf_manifolds.optim.project` (``None``: the library's defaults).
-        keep_best: keep each pose's iterate with the lowest predicted distance (default; it
-            differs from the last iterate only where a fixed step overshot).
+        method, settings, **overrides: the projection, as for :func:`~nrdf_manifolds.optim.project`
+            (``settings``: a :class:`~nrdf_manifolds.optim.settings.ProjectionSettings` or a
+            preset name, ``None``: the library's defaults; ``overrides``: single settings by name,
+            ``lr``, ``step_rule``, ``max_steps``, ``keep_best``...), resolved once by
+            :func:`~nrdf_manifolds.optim.projection.projection_settings`.
         batch_size: poses per projection call (bounds memory; the pymanopt methods, one problem
             per pose, use at most :data:`PYMANOPT_BATCH`).
         temporal: weight of the temporal term for a clip (BVH or AMASS with a body model): the
             clip's frames are denoised together (:func:`~nrdf_manifolds.tasks.fit.denoise_motion`)
             so that the result does not jitter; ``None`` (default): the measured-best weight
             (:data:`~nrdf_manifolds.tasks.fit.DEFAULT_FIT`) for such clips, 0 for a pose set, a
-            tensor or a clip without joint positions, and 0 when ``method`` or a projection option
-            is given (they configure per-pose projection); 0: every pose projected on its own.
+            tensor or a clip without joint positions, and 0 when ``method``, ``settings`` or a
+            projection option is given (they configure per-pose projection); 0: every pose projected on its own.
         progress: a progress bar counting poses (iterations with the temporal term).
         add_noise: first move every pose by Alg. 1 noise (a random tangent direction, a
             half-normal distance of this scale in rad; :func:`~nrdf_manifolds.labels.sampling.sample`),
@@ -190,7 +118,10 @@ def denoise(
     check_finite("batch_size", batch_size, 1, 1_000_000, integer=True)
     what = str(source) if isinstance(source, (str, os.PathLike)) else type(source).__name__
     data = _read(source)
-    model = prior if isinstance(prior, (NRDF, OfficialNRDF)) else load_prior(prior)
+    # Checked before any work: a bad option must not surface after the input is read.
+    used = projection_settings(method, settings, **overrides)
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    model = model if isinstance(model, (NRDF, OfficialNRDF)) else load_prior(model)
     poses = _poses_of(data, model, what)
     if poses.shape[0] == 0:
         raise InputError(f"{what}: no poses to denoise")
@@ -201,9 +132,7 @@ def denoise(
         clean, n = poses, poses.shape[0]
         poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
                        sigma=float(add_noise)).poses.to(clean.dtype)
-    options = dict(settings=settings, lr=lr, step=step, rgrad=rgrad, per_joint=per_joint, tol=tol,
-                   stop_on_zero=stop_on_zero, max_steps=max_steps, momentum=momentum)
-    options = {k: v for k, v in options.items() if v is not None}
+    options = {**({"settings": settings} if settings is not None else {}), **overrides}
     per_pose = method != "rdfgrad" or bool(options)  # projection options given: the user asks for per-pose projection
     weight = _temporal_weight(0.0 if temporal is None and per_pose else temporal, data, model, what)
     if weight > 0:
@@ -215,15 +144,13 @@ def denoise(
         return _denoise_temporal(data, model, poses, clean, weight, progress)
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
-    used = None
     # mininterval 0: every finished batch is drawn (a batch takes far longer than a redraw)
     with tqdm(total=poses.shape[0], desc="denoising", unit="pose", disable=not progress, leave=False, mininterval=0) as bar:
         for start in range(0, poses.shape[0], size):
             batch = poses[start : start + size]
             with torch.no_grad():
                 before.append(model(batch))
-            result = project(model, batch, method=method, keep_best=keep_best, **options)
-            used = result.settings
+            result = project(model, batch, method=method, settings=settings, **overrides)
             out.append(result.poses.float())
             after.append(result.distances.float())
             steps.append(result.steps)
@@ -236,8 +163,9 @@ def denoise(
         output = replace(data, quaternions=data.to_stored(projected))
     else:
         output = projected
-    return Denoised(output, projected, torch.cat(before), torch.cat(after), torch.cat(steps), _stack_histories(history), method, used,
-                    tuple(model.joint_names), poses, clean)
+    return Denoised(projected, torch.cat(steps), _stack_histories(history), method, used.max_steps, settings=used,
+                    distances_before=torch.cat(before), distances=torch.cat(after), output=output,
+                    joint_names=tuple(model.joint_names), inputs=poses, clean=clean)
 
 
 def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> float:
@@ -259,7 +187,6 @@ def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, clean: Opt
     """:func:`denoise` of a clip with the temporal term: its ``poses`` (the prior's joints, with any
     added noise) are the observation and the start, its root motion is held
     (:func:`~nrdf_manifolds.tasks.fit.fit_motion` with a :class:`~nrdf_manifolds.tasks.fit.Rotations` term)."""
-    from ..optim.settings import resolve_settings
     from .fit import Rotations, fit_motion
     from .fit.clips import clip_variables
 
@@ -270,8 +197,9 @@ def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, clean: Opt
         before, after = model(poses), model(fit.poses)
     output = data.with_rotations(fit.poses, list(model.joint_names))
     steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
-    return Denoised(output, fit.poses, before.float(), after.float(), steps, torch.stack([before.float(), after.float()]), "rdfgrad",
-                    resolve_settings(None), tuple(model.joint_names), poses, clean, temporal=weight)
+    return Denoised(fit.poses, steps, torch.stack([before.float(), after.float()]), "rdfgrad", fit.settings.max_steps, settings=resolve_settings(None),
+                    distances_before=before.float(), distances=after.float(), output=output, joint_names=tuple(model.joint_names),
+                    inputs=poses, clean=clean, temporal=weight)
 
 
 def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:

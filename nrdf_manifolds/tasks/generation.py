@@ -31,16 +31,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional, Union
+from typing import Any, Optional, Union
 
 import torch
 from tqdm import tqdm
 
 from ..math.quaternion import canonicalize, random_quaternion
 from .choices import INITS
-from ..optim.settings import ProjectionSettings, resolve_settings
+from ..optim.settings import ProjectionSettings
 from ..math.validation import validate_pose
-from ..optim.projection import project
+from ..optim.projection import project, projection_settings
 from ..labels.sampling import sample
 from ..errors import InputError
 
@@ -49,9 +49,9 @@ __all__ = ["INITS", "Generated", "generate", "initial_poses"]
 _DEFAULT_SIGMA = {"data": math.pi / 4, "reference": 2.0}
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Generated:
-    """Result of :func:`generate`.
+    """Result of :func:`generate` (frozen: built once).
 
     Attributes:
         poses: ``(n, K, 4)`` generated poses, unit quaternions ``(w, x, y, z)`` with ``w >= 0``,
@@ -67,7 +67,7 @@ class Generated:
     distances: torch.Tensor
     steps: torch.Tensor
     initial: torch.Tensor
-    settings: Optional[ProjectionSettings] = None
+    settings: ProjectionSettings
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
@@ -118,13 +118,9 @@ def generate(
     sigma: Optional[float] = None,
     method: str = "rdfgrad",
     settings: Union[None, str, ProjectionSettings] = None,
-    lr: Optional[float] = None,
-    step: Optional[str] = None,
-    rgrad: Optional[str] = None,
-    tol: Optional[float] = None,
-    max_steps: Optional[int] = None,
-    batch: int = 1024,
+    batch_size: int = 1024,
     progress: bool = False,
+    **overrides: Any,
 ) -> Generated:
     r"""Generate ``n`` poses on the zero set of a distance field ``model`` (paper Sec. 4.2).
 
@@ -139,9 +135,13 @@ def generate(
             ``init="data"``.
         sigma: scale of Alg. 1's half-normal distance (default :math:`\pi/4` for ``"data"``,
             2 for ``"reference"``).
-        method, settings, lr, step, rgrad, tol, max_steps: the projection, as for
-            :func:`~nrdf_manifolds.optim.projection.project` (``None``: the library's defaults).
-        batch: poses projected at a time (bounds memory).
+        method, settings, **overrides: the projection, as for
+            :func:`~nrdf_manifolds.optim.projection.project` (``settings``: a
+            :class:`~nrdf_manifolds.optim.settings.ProjectionSettings` or a preset name, ``None``:
+            the library's defaults; ``overrides``: single settings by name, ``lr``,
+            ``step_rule``, ``max_steps``...), resolved once by
+            :func:`~nrdf_manifolds.optim.projection.projection_settings`.
+        batch_size: poses projected at a time (bounds memory).
         progress: show a tqdm bar over the poses.
 
     Returns:
@@ -149,20 +149,17 @@ def generate(
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise InputError(f"n should be a positive int, got {n!r}")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise InputError(f"batch should be a positive int, got {batch!r}")
-    options = dict(method=method, settings=settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise InputError(f"batch_size should be a positive int, got {batch_size!r}")
     # Checked before any work: a bad option must not surface after the initial poses are drawn.
-    resolve_settings(settings, lr=lr, step=step, rgrad=rgrad, tol=tol, max_steps=max_steps)
+    used = projection_settings(method, settings, **overrides)
     start = initial_poses(model, n, init=init, data=data, sigma=sigma, generator=generator)
     poses, dists, steps = [], [], []
-    used = None
     with tqdm(total=n, desc="generating", unit="pose", disable=not progress, leave=False) as bar:
-        for s in range(0, n, batch):
-            result = project(model, start[s : s + batch], **options)
+        for s in range(0, n, batch_size):
+            result = project(model, start[s : s + batch_size], method=method, settings=settings, **overrides)
             poses.append(canonicalize(result.poses.to(torch.float32)))
             dists.append(result.distances.to(torch.float32))
             steps.append(result.steps)
-            used = result.settings
             bar.update(result.poses.shape[0])
     return Generated(torch.cat(poses), torch.cat(dists), torch.cat(steps), start, used)

@@ -84,5 +84,5 @@ def test_generate_and_ik_take_the_official_prior(tmp_path, capsys):
     np.savez(obs, positions=rest, visible=np.ones(22, dtype=bool))
     out = tmp_path / "ik.npz"
     assert main(["ik", "--model", f"official:{FIXTURE}", "--body-model", str(body), "--observed", str(obs), "--out", str(out),
-                 "--hypotheses", "2", "--max-iters", "20", "--unit-cm", "100", "--quiet"]) == 0
+                 "--hypotheses", "2", "--max-steps", "20", "--unit-cm", "100", "--quiet"]) == 0
     assert PoseSet.load(out).quaternions.shape == (2, 21, 4)

@@ -46,7 +46,7 @@ def test_fit_writes_the_fit_a_bvh_and_a_figure(tmp_path, scene, capsys):
     body, clip, cam, kp, conf = scene
     src = _write(tmp_path / "kp.npz", body, clip, cam, kp, conf)
     out, png = tmp_path / "fit.npz", tmp_path / "fit.png"
-    assert main(["fit", str(src), "--out", str(out), "--png", str(png), "--bvh-template", str(WALK), "--max-iters", "40", "--quiet"]) == 0
+    assert main(["fit", str(src), "--out", str(out), "--png", str(png), "--bvh-template", str(WALK), "--max-steps", "40", "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "px" in printed and "wrote" in printed and str(out.with_suffix(".bvh")) in printed
     with np.load(out) as f:
@@ -91,5 +91,5 @@ def test_a_failing_figure_leaves_no_fit_behind(tmp_path, scene, monkeypatch, cap
         raise OSError(28, "No space left on device", str(tmp_path / "fit.png"))
 
     monkeypatch.setattr(viz, "save_figure", broken)
-    assert main(["fit", str(src), "--out", str(tmp_path / "fit.npz"), "--png", str(tmp_path / "fit.png"), "--max-iters", "2", "--quiet"]) == 2
+    assert main(["fit", str(src), "--out", str(tmp_path / "fit.npz"), "--png", str(tmp_path / "fit.png"), "--max-steps", "2", "--quiet"]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.npz"]

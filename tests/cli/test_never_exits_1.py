@@ -43,11 +43,11 @@ OPTIONS: Dict[str, Dict[str, str]] = {
     "train": {"--lr": FLOAT, "--epochs": INT, "--batch-size": INT, "--clean-fraction": FLOAT, "--clean-weight": FLOAT,
               "--encoder-hidden": INT, "--encoder-out": INT, "--decoder": INT, "--eikonal": FLOAT, "--finetune-mix": FLOAT,
               "--finetune-epochs": INT, "--seed": INT},
-    "denoise": {"--alpha": FLOAT, "--max-steps": INT, "--tol": FLOAT, "--batch": INT},
+    "denoise": {"--alpha": FLOAT, "--max-steps": INT, "--tol": FLOAT, "--batch-size": INT},
     "generate": {"--n": INT, "--max-steps": INT, "--tol": FLOAT, "--png-count": INT, "--seed": INT, "--sigma": FLOAT},
-    "ik": {"--hypotheses": INT, "--prior-weight": FLOAT, "--stop-cm": FLOAT, "--max-iters": INT, "--seed": INT, "--frame": INT},
+    "ik": {"--hypotheses": INT, "--prior-weight": FLOAT, "--stop-cm": FLOAT, "--max-steps": INT, "--seed": INT, "--frame": INT},
     "demo": {"--poses": INT, "--sigma": FLOAT, "--generate": INT, "--hypotheses": INT, "--max-steps": INT, "--seed": INT},
-    "fit": {"--sigma": FLOAT, "--prior-weight": FLOAT, "--temporal": FLOAT, "--max-iters": INT},
+    "fit": {"--sigma": FLOAT, "--prior-weight": FLOAT, "--temporal": FLOAT, "--max-steps": INT},
 }
 BAD_FILES = ["garbage", "empty", "truncated", "folder", "missing", "device", "deep-json", "text", "crafted"]
 

@@ -301,8 +301,8 @@ BAD = {
     "train --decoder 0": (["train", "{train.npz}", "--decoder", "0", "--out", "{out}"], "decoder widths (--decoder) must be an integer in [1, 65536], got 0"),
     "train --finetune-mix nan": (["train", "{train.npz}", "--finetune-mix", "nan", "--out", "{out}"], "finetune_mix (--finetune-mix) must be a finite number in [0, 1000], got nan"),
     "train an empty set": (["train", "{empty-train.npz}", "--out", "{out}"], "empty: 0 samples"),
-    "denoise --batch 0": (["denoise", "{s.npz}", "--batch", "0", "--out", "{out}.npz"], "--batch must be an integer in [1, 1000000], got 0"),
-    "denoise --batch -1": (["denoise", "{s.npz}", "--batch", "-1", "--out", "{out}.npz"], "--batch must be an integer in [1, 1000000], got -1"),
+    "denoise --batch-size 0": (["denoise", "{s.npz}", "--batch-size", "0", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got 0"),
+    "denoise --batch-size -1": (["denoise", "{s.npz}", "--batch-size", "-1", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got -1"),
     "denoise --max-steps -1": (["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"], "--max-steps must be an integer in [1, 1000000], got -1"),
     "denoise --alpha 0": (["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"], "--lr (--alpha) must be a finite number > 0, got 0.0"),
     "denoise --alpha -1": (["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"], "--lr (--alpha) must be a finite number > 0, got -1.0"),
@@ -315,7 +315,7 @@ BAD = {
     "generate --n 10**12": (["generate", "--n", str(10**12), "--out", "{out}.npz"], "--n must be an integer in [1, 10000000]"),
     "ik --prior-weight -1": (["ik", "--observed", "{o.npz}", "--prior-weight", "-1", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got -1.0"),
     "ik --prior-weight nan": (["ik", "--observed", "{o.npz}", "--prior-weight", "nan", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got nan"),
-    "ik --max-iters 0": (["ik", "--observed", "{o.npz}", "--max-iters", "0", "--out", "{out}.npz"], "--max-iters must be an integer in [1, 1000000], got 0"),
+    "ik --max-steps 0": (["ik", "--observed", "{o.npz}", "--max-steps", "0", "--out", "{out}.npz"], "--max-steps must be an integer in [1, 1000000], got 0"),
     "ik --png x.jpg": (["ik", "--observed", "{o.npz}", "--png", "{out}.jpg", "--out", "{out}.npz"], "a PNG image is written, use a .png name"),
     "show --out s.xyz": (["show", "{s.npz}", "--out", "{out}.xyz"], "a PNG image is written, use a .png name"),
 }
@@ -431,7 +431,7 @@ WRITERS = {
     "train": (["train", "{train.npz}", "--out", "{out}/run", "--epochs", "1", *TINY], "run/model.safetensors"),
     "denoise": (["denoise", "{s.npz}", "--out", "{out}/d.npz", "--max-steps", "2", "--quiet"], "d.npz"),
     "generate": (["generate", "--n", "2", "--max-steps", "2", "--out", "{out}/g.npz", "--quiet"], "g.npz"),
-    "ik": (["ik", "--observed", "{o.npz}", "--hypotheses", "1", "--max-iters", "2", "--out", "{out}/h.npz", "--quiet"], "h.npz"),
+    "ik": (["ik", "--observed", "{o.npz}", "--hypotheses", "1", "--max-steps", "2", "--out", "{out}/h.npz", "--quiet"], "h.npz"),
 }
 
 

@@ -270,11 +270,11 @@ def _sample(f, out, *more):
 
 
 def _ik(f, out, observed, *more):
-    return ["--observed", str(observed), "--frame", "0", "--hypotheses", "1", "--max-iters", "2", "--quiet", "--out", str(out), *more]
+    return ["--observed", str(observed), "--frame", "0", "--hypotheses", "1", "--max-steps", "2", "--quiet", "--out", str(out), *more]
 
 
 def _ik_npz(f, out, observed, *more):
-    return ["--observed", str(observed), "--hypotheses", "1", "--max-iters", "2", "--quiet", "--out", str(out), *more]
+    return ["--observed", str(observed), "--hypotheses", "1", "--max-steps", "2", "--quiet", "--out", str(out), *more]
 
 
 def _mts(f, out, poses, *more):

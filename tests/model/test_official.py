@@ -269,7 +269,7 @@ def test_rdfgrad_generate_denoise_and_ik_take_it(model, clip):
     observed = clip.positions()[0]
     visible = np.zeros(len(clip.skeleton.names), dtype=bool)
     visible[: 22] = True
-    ik = solve_ik(observed, visible, model, clip.skeleton, hypotheses=2, max_iters=5, generator=torch.Generator().manual_seed(0))
+    ik = solve_ik(observed, visible, model, clip.skeleton, hypotheses=2, max_steps=5, generator=torch.Generator().manual_seed(0))
     assert ik.poses.shape[0] == 2 and torch.isfinite(ik.mpjpe_cm).all()
 
 

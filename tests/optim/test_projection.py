@@ -38,7 +38,7 @@ def test_every_method_projects_onto_the_zero_set(setup, method):
 
 def test_polyak_rdfgrad_converges_in_few_steps(setup):
     prior, noisy = setup
-    result = project(prior, noisy, method="rdfgrad", step="polyak", max_steps=60)
+    result = project(prior, noisy, method="rdfgrad", step_rule="polyak", max_steps=60)
     assert float(result.distances.max()) < 0.01
     assert float(result.steps.float().mean()) < 15
 
@@ -59,9 +59,9 @@ def test_bad_input(setup):
 # never varies in (|grad f| up to ~10, feature standardisation), so they overshoot there:
 # checked while f > 0.1, at lr 0.002 (at 0.005 the shipped body prior overshoots on one pose).
 MONOTONE = [
-    ("rdfgrad", dict(step="polyak"), 0.02),
-    ("rdfgrad", dict(step="polyak", lr=0.5), 0.02),
-    ("rdfgrad", dict(step="rdfgrad", lr=0.2), 0.02),
+    ("rdfgrad", dict(step_rule="polyak"), 0.02),
+    ("rdfgrad", dict(step_rule="polyak", lr=0.5), 0.02),
+    ("rdfgrad", dict(step_rule="rdfgrad", lr=0.2), 0.02),
     ("sgd-renorm", dict(lr=0.2), 0.02),
     ("rsgd", dict(lr=0.002), 0.1),
     ("radam", dict(lr=0.002), 0.1),
@@ -96,7 +96,7 @@ def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, s
 
     prior, noisy = setup
     x = geoopt.ManifoldParameter(qnormalize(noisy.to(dtype)), manifold=ProductQuaternionExact(20, rgrad=rgrad))
-    opt = RDFGrad([x], step=step, tol=0.0)
+    opt = RDFGrad([x], step_rule=step, tol=0.0)
 
     def closure():
         opt.zero_grad()
@@ -116,7 +116,7 @@ def test_steps_differ_across_the_batch_and_converged_poses_stop(setup):
     prior, noisy = setup
     on_manifold = PoseSet.from_asset("body-train").local_quaternions()[:4]
     poses = torch.cat([noisy, on_manifold])
-    result = project(prior, poses, method="rdfgrad", step="polyak", max_steps=60)
+    result = project(prior, poses, method="rdfgrad", step_rule="polyak", max_steps=60)
     steps = result.steps
     assert len(set(steps.tolist())) > 2
     # a stopped pose has NaN history afterwards and its final distance is the last one recorded
@@ -150,7 +150,7 @@ def test_zero_field_and_zero_gradient_give_no_nan(setup):
         torch.testing.assert_close(result.poses.abs(), noisy.abs(), atol=1e-5, rtol=0)  # start normalised only
 
 
-@pytest.mark.parametrize("method,options", [("rdfgrad", dict(step="rdfgrad", lr=1.0)), ("rsgd", dict(lr=0.1)), ("sgd-renorm", {})])
+@pytest.mark.parametrize("method,options", [("rdfgrad", dict(step_rule="rdfgrad", lr=1.0)), ("rsgd", dict(lr=0.1)), ("sgd-renorm", {})])
 def test_keep_best_returns_each_poses_lowest_iterate(setup, method, options):
     prior, noisy = setup
     last = project(prior, noisy, method=method, max_steps=25, **options)
@@ -168,8 +168,8 @@ def test_an_option_with_a_typo_or_for_another_method_is_refused(setup):
     prior, noisy = setup
     with pytest.raises(TypeError, match="alhpa"):
         project(prior, noisy, method="rdfgrad", alhpa=5.0)
-    with pytest.raises(TypeError, match="step= applies to method 'rdfgrad'"):
-        project(prior, noisy, method="sgd-renorm", step="polyak")
+    with pytest.raises(TypeError, match="step_rule= applies to method 'rdfgrad'"):
+        project(prior, noisy, method="sgd-renorm", step_rule="polyak")
     with pytest.raises(TypeError, match="momentum= applies to method 'rsgd'"):
         project(prior, noisy, method="radam", momentum=0.9)
     with pytest.raises(TypeError, match="rgrad= applies"):

@@ -63,8 +63,8 @@ def test_l1_field_needs_the_polyak_step():
     start, target = _rotations(6, 90, 4), _rotations(6, 90, 5)
     eq8 = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
     polyak = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
-    h8 = _run(eq8, RDFGrad([eq8], lr=1.0, step="rdfgrad", tol=0), target, "l1", 30)
-    hp = _run(polyak, RDFGrad([polyak], step="polyak", tol=0), target, "l1", 200)
+    h8 = _run(eq8, RDFGrad([eq8], lr=1.0, step_rule="rdfgrad", tol=0), target, "l1", 30)
+    hp = _run(polyak, RDFGrad([polyak], step_rule="polyak", tol=0), target, "l1", 200)
     assert float(h8[-1].mean()) > 0.5 * float(h8[0].mean())  # Eq. 8 overshoots by sqrt(K)
     assert float(hp[-1].max()) < 1e-3
 
@@ -93,17 +93,17 @@ def test_converged_poses_stop_moving_and_count_their_steps():
 def test_zero_gradient_gives_no_nan():
     target = _rotations(2, 30, 8)
     x = geoopt.ManifoldParameter(target.clone(), manifold=ProductQuaternion(K, rgrad="prop2"))
-    _run(x, RDFGrad([x], step="rdfgrad", per_joint=True), target, "l2", 2)
+    _run(x, RDFGrad([x], step_rule="rdfgrad", per_joint=True), target, "l2", 2)
     assert torch.isfinite(x).all()
 
 
 def test_state_dict_round_trip():
     start, target = _rotations(3, 90, 9), _rotations(3, 90, 10)
     a = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternion(K, rgrad="exact"))
-    opt_a = RDFGrad([a], step="polyak", lr=0.5)
+    opt_a = RDFGrad([a], step_rule="polyak", lr=0.5)
     _run(a, opt_a, target, "l1", 3)
     b = geoopt.ManifoldParameter(a.detach().clone(), manifold=a.manifold)
-    opt_b = RDFGrad([b], step="polyak", lr=0.5)
+    opt_b = RDFGrad([b], step_rule="polyak", lr=0.5)
     opt_b.load_state_dict(copy.deepcopy(opt_a.state_dict()))
     _run(a, opt_a, target, "l1", 3)
     _run(b, opt_b, target, "l1", 3)
@@ -118,7 +118,7 @@ def test_bad_use_is_rejected():
     with pytest.raises(ValueError, match=r"lr \(the step scale alpha\) must be a finite number > 0"):
         RDFGrad([x], lr=0)
     with pytest.raises(ValueError, match="per_joint"):
-        RDFGrad([x], step="polyak", per_joint=True)
+        RDFGrad([x], step_rule="polyak", per_joint=True)
     with pytest.raises(ValueError, match="needs a closure"):
         RDFGrad([x]).step()
     opt = RDFGrad([x])
@@ -139,14 +139,14 @@ def test_defaults_come_from_the_shared_settings():
 
     x = geoopt.ManifoldParameter(_rotations(2, 30, 12), manifold=ProductQuaternion(K))
     d = default_settings()
-    assert RDFGrad([x]).defaults == dict(lr=d.lr, step=d.step, per_joint=d.per_joint, tol=d.tol, stop_on_zero=d.stop_on_zero)
+    assert RDFGrad([x]).defaults == dict(lr=d.lr, step_rule=d.step_rule, per_joint=d.per_joint, tol=d.tol, stop_on_zero=d.stop_on_zero)
 
 
 def test_lr_is_the_step_scale_and_a_scheduler_drives_it():
     """``lr`` scales Eq. 8's step, and ``torch.optim.lr_scheduler`` changes it between steps."""
     start, target = _rotations(3, 60, 13), _rotations(3, 60, 14)
     x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
-    opt = RDFGrad([x], lr=0.5, step="rdfgrad", tol=0)
+    opt = RDFGrad([x], lr=0.5, step_rule="rdfgrad", tol=0)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=0.5)
     d = [pose_distance(x.detach(), target, "l2")]
     for _ in range(3):
@@ -163,7 +163,7 @@ def test_param_groups_carry_their_own_options():
     a = geoopt.ManifoldParameter(_rotations(2, 60, 15), manifold=ProductQuaternionExact(K))
     b = geoopt.ManifoldParameter(_rotations(2, 60, 16), manifold=ProductQuaternionExact(K))
     target = _rotations(2, 60, 17)
-    opt = RDFGrad([{"params": [a], "lr": 1.0}, {"params": [b], "lr": 0.5}], step="rdfgrad", tol=0)
+    opt = RDFGrad([{"params": [a], "lr": 1.0}, {"params": [b], "lr": 0.5}], step_rule="rdfgrad", tol=0)
     d0 = pose_distance(b.detach(), target, "l2")
 
     def closure():
@@ -230,7 +230,7 @@ def test_a_step_that_overflows_blames_the_step_scale():
 
     target = _rotations(3, 60, 22)
     x = geoopt.ManifoldParameter(_rotations(3, 60, 23).float(), manifold=ProductQuaternionExact(K))
-    opt = RDFGrad([x], lr=1e300, step="rdfgrad")
+    opt = RDFGrad([x], lr=1e300, step_rule="rdfgrad")
 
     def closure():
         opt.zero_grad()
@@ -244,7 +244,7 @@ def test_a_step_that_overflows_blames_the_step_scale():
     assert not issubclass(SettingError, PoseError) and issubclass(SettingError, ValueError)
 
 
-@pytest.mark.parametrize("options", [{}, dict(step="rdfgrad", per_joint=True, lr=0.5), dict(step="rdfgrad", tol=1e-3)])
+@pytest.mark.parametrize("options", [{}, dict(step_rule="rdfgrad", per_joint=True, lr=0.5), dict(step_rule="rdfgrad", tol=1e-3)])
 def test_the_functional_core_is_the_optimizers_step(options):
     # project() steps with step_poses (no torch.optim.Optimizer to build): the same iterates, bit for bit
     from nrdf_manifolds.optim.rdfgrad import step_poses

@@ -54,7 +54,7 @@ def test_the_same_poses_as_project_with_the_defaults(body):
     clean = body.select(load_bvh(WALK))[:16]
     noisy = _corrupt(body, clean, seed=1)
     out = denoise(noisy, body)
-    ref = project(body, noisy, keep_best=True)
+    ref = project(body, noisy)
     assert torch.equal(out.poses, ref.poses.float())
     assert torch.equal(out.steps, ref.steps) and out.method == "rdfgrad" and out.settings == ref.settings
     assert isinstance(out.output, torch.Tensor)

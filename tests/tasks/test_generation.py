@@ -27,7 +27,7 @@ def _unit(poses: torch.Tensor) -> None:
 
 def test_generated_poses_lie_on_the_zero_set_of_the_shipped_prior(body):
     model, data = body
-    out = generate(model, 24, generator=torch.Generator().manual_seed(0), data=data, batch=10)
+    out = generate(model, 24, generator=torch.Generator().manual_seed(0), data=data, batch_size=10)
     assert isinstance(out, Generated) and len(out) == 24
     assert out.poses.shape == out.initial.shape == (24, 20, 4) and out.distances.shape == out.steps.shape == (24,)
     _unit(out.poses)

@@ -66,7 +66,7 @@ def test_all_joints_visible_recovers_a_held_out_pose(body, body_val):
     assert float(mpjpe(r.positions, observed).max()) < 1.0  # every joint, in cm
     # Joint positions do not fix the twist of a bone about its own axis; the prior does. Without
     # it the same stop leaves poses the prior rates implausible (measured f 0.8-0.9).
-    free = solve_ik(observed, visible, body, hypotheses=2, stop_mpjpe_cm=0.5, prior="none", generator=torch.Generator().manual_seed(0))
+    free = solve_ik(observed, visible, body, hypotheses=2, stop_mpjpe_cm=0.5, strategy="none", generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         f_free = body(free.poses.float())
     assert float(r.prior_values.max()) < 0.25 * float(f_free.min())
@@ -147,9 +147,9 @@ def test_bad_observations_and_masks_are_rejected(body, body_val):
                              ({"stop_mpjpe_cm": float("inf")}, "stop_mpjpe_cm must be a finite number >= 0"),
                              ({"init_sigma": 0.0}, "init_sigma must be a finite number > 0")):
         with pytest.raises(SettingError, match=re.escape(message)):
-            solve_ik(observed, visible, body, hypotheses=1, max_iters=1, **options)
+            solve_ik(observed, visible, body, hypotheses=1, max_steps=1, **options)
     with pytest.raises(ValueError, match="unknown prior"):
-        solve_ik(observed, visible, body, prior="vposer")
+        solve_ik(observed, visible, body, strategy="vposer")
 
 
 def test_kabsch_recovers_a_rigid_motion():
@@ -181,7 +181,7 @@ def test_cost_latent_and_no_prior_paths_run(body, body_val):
     gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
     cost = CostPrior(lambda x: (x[..., 0] - 1).pow(2).sum(-1), weight=0.1, name="toy")
     for prior in ("none", cost, CostPrior(body, weight=0.1, euclidean=True, stage1_method="sgd-renorm"), _ToyVAE(body.reference)):
-        r = solve_ik(observed, visible, body, prior=prior, hypotheses=2, max_iters=30, generator=gen())
+        r = solve_ik(observed, visible, body, strategy=prior, hypotheses=2, max_steps=30, generator=gen())
         _check_result(r, body, 2)
         assert (r.prior_values is None) == (prior == "none")
     assert isinstance(LatentPrior(_ToyVAE(body.reference)).vae, _ToyVAE)
@@ -214,7 +214,7 @@ def test_every_option_is_an_explicit_keyword():
 
     one, batch = inspect.signature(solve_ik), inspect.signature(solve_ik_batch)
     options = [p for p in one.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    assert {p.name for p in options} >= {"prior", "hypotheses", "prior_weight", "max_iters", "stop_mpjpe_cm", "lr", "init",
+    assert {p.name for p in options} >= {"prior", "hypotheses", "prior_weight", "max_steps", "stop_mpjpe_cm", "lr", "init",
                                           "init_sigma", "init_data", "stage1_steps", "root_rotation", "unit_cm", "generator", "progress"}
     assert all(p.annotation is not inspect.Parameter.empty for p in one.parameters.values())
     assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in one.parameters.values())
@@ -253,7 +253,7 @@ def _same_rotation(a: torch.Tensor, b: torch.Tensor, atol: float) -> None:
 @pytest.mark.parametrize("kind", ["body", "hand"])
 def test_the_root_is_aligned_on_the_rigid_joints_whatever_the_start(kind, body):
     """Every joint visible: the root and its children (4 on the body, 6 on the hand) fix the root
-    exactly, so with max_iters=0 every hypothesis' root is the truth, however far its start pose
+    exactly, so with max_steps=0 every hypothesis' root is the truth, however far its start pose
     (uniform random joints) is from the observed one. Aligning on all visible joints instead
     turns the root towards the wrong pose (measured: about 30-90 degrees off)."""
     model = body if kind == "body" else NRDF.from_pretrained("hand")
@@ -262,8 +262,8 @@ def test_the_root_is_aligned_on_the_rigid_joints_whatever_the_start(kind, body):
     R = qnormalize(torch.tensor([0.3, -0.5, 0.7, 0.2]))
     t = torch.tensor([10.0, -4.0, 95.0]) if kind == "body" else torch.tensor([0.5, 1.0, -0.2])
     observed = _posed(model, pose, R, t)
-    r = solve_ik(observed, np.ones(len(model.skeleton), dtype=bool), model, prior="none", init="uniform", hypotheses=6,
-                 max_iters=0, generator=torch.Generator().manual_seed(0))
+    r = solve_ik(observed, np.ones(len(model.skeleton), dtype=bool), model, strategy="none", init="uniform", hypotheses=6,
+                 max_steps=0, generator=torch.Generator().manual_seed(0))
     assert r.steps.tolist() == [0] * 6
     _same_rotation(r.root_rotations, R, atol=1e-4)
     torch.testing.assert_close(r.root_positions, t.expand(6, 3), atol=1e-4 * float(t.norm()), rtol=0)
@@ -280,7 +280,7 @@ def test_the_root_is_aligned_on_the_rigid_joints_of_a_partial_observation(body, 
     R, t = qnormalize(torch.tensor([0.9, 0.1, -0.3, 0.2])), torch.tensor([-20.0, 3.0, 90.0])
     observed = _posed(body, pose, R, t)
     visible = visibility_mask(body.skeleton, "occluded-arm")
-    r = solve_ik(observed, visible, body, hypotheses=4, max_iters=0, generator=torch.Generator().manual_seed(1))
+    r = solve_ik(observed, visible, body, hypotheses=4, max_steps=0, generator=torch.Generator().manual_seed(1))
     _same_rotation(r.root_rotations, R, atol=1e-4)
     torch.testing.assert_close(r.root_positions, t.expand(4, 3), atol=1e-2, rtol=0)
 

@@ -55,7 +55,7 @@ class FitSettings:
         temporal_weight: ``mu`` of the temporal term (0: frames independent).
         velocity, acceleration: the temporal term's mix (:class:`~.terms.Temporal`).
         lr: Adam step of pose and root rotation, radians; the root position's is ``lr * s``.
-        max_iters: iterations at most.
+        max_steps: iterations at most.
         tol: stop once the loss has changed by less than ``tol`` (relative) over 10
             iterations.
     """
@@ -66,7 +66,7 @@ class FitSettings:
     velocity: float = 0.0
     acceleration: float = 1.0
     lr: float = 0.02
-    max_iters: int = 200
+    max_steps: int = 200
     tol: float = 1e-4
 
     def __post_init__(self) -> None:
@@ -78,7 +78,7 @@ class FitSettings:
         check_finite("velocity", self.velocity, 0)
         check_finite("acceleration", self.acceleration, 0)
         check_finite("lr", self.lr, 0, 10, lo_open=True)
-        check_finite("max_iters", self.max_iters, 1, integer=True)
+        check_finite("max_steps", self.max_steps, 1, integer=True)
         check_finite("tol", self.tol, 0)
 
 
@@ -209,7 +209,7 @@ def fit_motion(
     terms: Sequence[Any],
     skeleton: Optional[Skeleton] = None,
     *,
-    prior: PriorSpec = None,
+    strategy: PriorSpec = None,
     settings: Optional[FitSettings] = None,
     init_rotations: Any = None,
     root_rotations: Any = None,
@@ -222,7 +222,7 @@ def fit_motion(
     velocity: Optional[float] = None,
     acceleration: Optional[float] = None,
     lr: Optional[float] = None,
-    max_iters: Optional[int] = None,
+    max_steps: Optional[int] = None,
     tol: Optional[float] = None,
     progress: bool = False,
 ) -> FitResult:
@@ -235,11 +235,11 @@ def fit_motion(
         skeleton: the ``J``-joint tree (default ``model.skeleton``).
 
     Keyword-only:
-        prior: as :func:`~nrdf_manifolds.solve_ik`'s: ``None``/``"nrdf"`` (``model``), ``"none"``,
+        strategy: how the prior enters, as :func:`~nrdf_manifolds.solve_ik`'s: ``None``/``"nrdf"`` (``model``), ``"none"``,
             a cost prior (GMM, Pose-NDF-style, FM-Dis, GAN-S), a VAE (through its latent,
             initialised by encoding the start), or a strategy.
         settings: :class:`FitSettings` (default :data:`DEFAULT_FIT`).
-        scheme, prior_weight, temporal_weight, velocity, acceleration, lr, max_iters, tol: replace
+        scheme, prior_weight, temporal_weight, velocity, acceleration, lr, max_steps, tol: replace
             that field of ``settings`` (``None``: keep it); see :class:`FitSettings`.
         init_rotations: ``(T, K, 4)`` starting poses (a prediction to refine; local, ``(w, x, y,
             z)``); default the model's reference rotations.
@@ -256,7 +256,7 @@ def fit_motion(
             counts that differ). SettingError: bad settings. TypeError: a prior that has no cost.
     """
     settings = _resolve_settings(settings, scheme=scheme, prior_weight=prior_weight, temporal_weight=temporal_weight, velocity=velocity,
-                                    acceleration=acceleration, lr=lr, max_iters=max_iters, tol=tol)
+                                    acceleration=acceleration, lr=lr, max_steps=max_steps, tol=tol)
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
         raise PoseError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
@@ -269,7 +269,7 @@ def fit_motion(
     for term in terms:
         if isinstance(term, Rotations) and term.target.shape[1] != len(names):
             raise PoseError(f"observed rotations have {term.target.shape[1]} joints, the prior {len(names)}")
-    strategy = _strategy(prior, model, settings)
+    strategy = _strategy(strategy, model, settings)
     scale = skeleton_scale(skeleton)
     start = _initial_poses(model, T, init_rotations)
     solve_r, solve_t = root_rotations is None, root_positions is None
@@ -344,9 +344,9 @@ def _solve(problem: _FitProblem, strategy: PriorStrategy, settings: FitSettings,
         groups.append({"params": [root_t], "lr": settings.lr * float(temporal.scale)})
     optimiser = geoopt.optim.RiemannianAdam(groups)
     losses: List[float] = []
-    bar = tqdm(total=settings.max_iters, desc="fit", unit="it", disable=not progress, leave=False)
+    bar = tqdm(total=settings.max_steps, desc="fit", unit="it", disable=not progress, leave=False)
     try:
-        for _ in range(settings.max_iters):
+        for _ in range(settings.max_steps):
             optimiser.zero_grad()
             poses = strategy.poses(problem, state)
             x = skeleton.forward_kinematics(skeleton.fill_rotations(poses, index), root_t, root_r[:, 0])

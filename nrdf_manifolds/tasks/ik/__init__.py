@@ -72,7 +72,7 @@ Layout (each module's docstring says more):
   observation, skeleton, options) and the data term;
 * :mod:`.strategies`: one class per kind of prior (:class:`NoPrior`, :class:`RDFGradPrior`,
   :class:`CostPrior`, :class:`LatentPrior`, all :class:`~.strategies.PriorStrategy`), the
-  hooks by which it enters stage 1 and stage 2, and the duck typing of ``prior=``;
+  hooks by which it enters stage 1 and stage 2, and the duck typing of ``strategy=``;
 * :mod:`.state`: :class:`~.state.IKState`, the hypotheses' variables, optimisers and
   per-hypothesis records (stop reached, steps, errors);
 * :mod:`.alignment`: :func:`kabsch` and the root alignment between the stages;

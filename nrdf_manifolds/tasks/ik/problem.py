@@ -134,7 +134,7 @@ class IKProblem:
         visible: ``(J,)`` bool mask of the observed joints (``V`` of them).
         target: ``(B, V, 3)`` observed positions of the visible joints, skeleton units; row
             ``b`` is observation ``b // H`` (each observation repeated for its ``H`` hypotheses).
-        hypotheses: ``H``. max_iters: stage-2 iterations at most.
+        hypotheses: ``H``. max_steps: stage-2 iterations at most.
         stop: the per-hypothesis stop on the visible-joint MPJPE, in skeleton units.
         lr: Adam step of pose and root rotation (radians); the root position's is ``lr * scale``.
         init, init_sigma, init_data: the starting poses,
@@ -153,7 +153,7 @@ class IKProblem:
     visible: torch.Tensor
     target: torch.Tensor
     hypotheses: int
-    max_iters: int
+    max_steps: int
     stop: float
     lr: float
     init: str = "reference"

@@ -27,7 +27,7 @@ class IKResult:
         positions: ``(H, J, 3)`` forward kinematics of every skeleton joint (skeleton units).
         mpjpe_cm: ``(H,)`` mean error over the visible joints, cm.
         converged: ``(H,)`` whether ``mpjpe_cm < stop_mpjpe_cm`` was reached.
-        steps: ``(H,)`` stage-2 steps until the stop (``max_iters`` if not reached).
+        steps: ``(H,)`` stage-2 steps until the stop (``max_steps`` if not reached).
         prior_values: ``(H,)`` the prior's value at the result (NRDF distance, cost, or
             ``|z|^2``); ``None`` without a prior.
         joint_names: the ``K`` pose joints; skeleton: the ``J``-joint tree; prior: its name.

@@ -3,7 +3,7 @@ r"""The IK solver: :func:`solve_ik` and :func:`solve_ik_batch` (the method: pack
 A solve validates its inputs into an :class:`~.problem.IKProblem`, resolves the prior into its
 strategy (:mod:`.strategies`), runs stage 1 (the strategy's starts), aligns each start's root
 (:func:`~.alignment.align_root`), then iterates stage 2 on an :class:`~.state.IKState` until
-every hypothesis has reached its stop or ``max_iters`` is spent.
+every hypothesis has reached its stop or ``max_steps`` is spent.
 """
 
 from __future__ import annotations
@@ -37,10 +37,10 @@ def solve_ik(
     model: nn.Module,
     skeleton: Optional[Skeleton] = None,
     *,
-    prior: PriorSpec = None,
+    strategy: PriorSpec = None,
     hypotheses: int = 8,
     prior_weight: Optional[float] = None,
-    max_iters: int = 1000,
+    max_steps: int = 1000,
     stop_mpjpe_cm: float = 3.0,
     lr: float = 0.02,
     init: str = "reference",
@@ -64,7 +64,8 @@ def solve_ik(
             keep the identity rotation, the root's rotation is ``R``.
 
     Keyword-only (see the package docstring for the method):
-        prior: ``None`` (default) or ``"nrdf"`` (``model`` with RDFGrad, :class:`RDFGradPrior`),
+        strategy: how the prior enters the solve: ``None`` (default) or ``"nrdf"`` (``model`` with
+            RDFGrad, :class:`RDFGradPrior`),
             ``"none"`` (:class:`NoPrior`), another distance field (RDFGrad), an object with
             ``cost(poses (B, K, 4)) -> (B,)`` (:class:`CostPrior`), one with
             ``decode(z (B, D)) -> (B, K, 4)`` and ``latent_dim`` (:class:`LatentPrior`), or a
@@ -72,7 +73,7 @@ def solve_ik(
         hypotheses: ``H``, the number of solutions (default 8).
         prior_weight: overrides the prior's weight (RDFGrad's ``alpha`` per iteration, or
             ``lambda`` of Eq. 16); ``None`` (default): the prior's own.
-        max_iters: stage-2 iterations at most (default 1000; measured: 2 of the benchmark's 1920
+        max_steps: stage-2 iterations at most (default 1000; measured: 2 of the benchmark's 1920
             NRDF body hypotheses needed 470-790).
         stop_mpjpe_cm: per-hypothesis stop on the visible-joint MPJPE, cm (default 3.0, the
             paper's).
@@ -102,8 +103,8 @@ def solve_ik(
             joints. ValueError / TypeError: bad options or prior, or an unknown keyword.
     """
     return solve_ik_batch(
-        observed, visible, model, skeleton, prior=prior, hypotheses=hypotheses, prior_weight=prior_weight,
-        max_iters=max_iters, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
+        observed, visible, model, skeleton, strategy=strategy, hypotheses=hypotheses, prior_weight=prior_weight,
+        max_steps=max_steps, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
         stage1_steps=stage1_steps, root_rotation=root_rotation, unit_cm=unit_cm, generator=generator, progress=progress,
     )[0]
 
@@ -114,10 +115,10 @@ def solve_ik_batch(
     model: nn.Module,
     skeleton: Optional[Skeleton] = None,
     *,
-    prior: PriorSpec = None,
+    strategy: PriorSpec = None,
     hypotheses: int = 8,
     prior_weight: Optional[float] = None,
-    max_iters: int = 1000,
+    max_steps: int = 1000,
     stop_mpjpe_cm: float = 3.0,
     lr: float = 0.02,
     init: str = "reference",
@@ -145,8 +146,8 @@ def solve_ik_batch(
         ``seconds`` is the batch's wall time divided by ``P``.
     """
     problem, strategy = _prepare(
-        observed, visible, model, skeleton, prior=prior, hypotheses=hypotheses, prior_weight=prior_weight,
-        max_iters=max_iters, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
+        observed, visible, model, skeleton, strategy=strategy, hypotheses=hypotheses, prior_weight=prior_weight,
+        max_steps=max_steps, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
         stage1_steps=stage1_steps, root_rotation=root_rotation, unit_cm=unit_cm, generator=generator,
     )
     with frozen(model, strategy.wrapped()):
@@ -159,8 +160,8 @@ def solve_ik_batch(
 
 
 # ---------------------------------------------------------------------------------- set-up
-def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[Skeleton], *, prior: PriorSpec,
-             hypotheses: int, prior_weight: Optional[float], max_iters: int, stop_mpjpe_cm: float, lr: float,
+def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[Skeleton], *, strategy: PriorSpec,
+             hypotheses: int, prior_weight: Optional[float], max_steps: int, stop_mpjpe_cm: float, lr: float,
              init: str, init_sigma: Optional[float], init_data: Optional[torch.Tensor], stage1_steps: int,
              root_rotation: Any, unit_cm: Optional[float], generator: Optional[torch.Generator]) -> Tuple[IKProblem, PriorStrategy]:
     """Validated inputs as an :class:`IKProblem` and the prior's strategy (checks in a fixed
@@ -171,22 +172,22 @@ def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[S
     index = joint_index(skeleton, tuple(model.joint_names))
     obs, vis = validate_observations(observed, visible, len(skeleton), skeleton.names)
     check_finite("hypotheses", hypotheses, 1, integer=True)
-    check_finite("max_iters", max_iters, 0, integer=True)
+    check_finite("max_steps", max_steps, 0, integer=True)
     check_finite("stop_mpjpe_cm", stop_mpjpe_cm, 0)
     check_finite("lr", lr, 0, lo_open=True)  # an infinite or NaN step makes every pose NaN
     check_finite("stage1_steps", stage1_steps, 0, integer=True)
     if init_sigma is not None:
         check_finite("init_sigma", init_sigma, 0, lo_open=True)
     unit = check_finite("unit_cm", unit_cm, 0, lo_open=True) if unit_cm is not None else skeleton_unit_cm(skeleton)
-    strategy = resolve_prior(prior, model, prior_weight)
+    resolved = resolve_prior(strategy, model, prior_weight)
     problem = IKProblem(
         model=model, skeleton=skeleton, index=index, visible=vis,
         target=obs.repeat_interleave(hypotheses, dim=0)[:, vis],  # (B, V, 3)
-        hypotheses=hypotheses, max_iters=max_iters, stop=stop_mpjpe_cm / unit, lr=lr,
+        hypotheses=hypotheses, max_steps=max_steps, stop=stop_mpjpe_cm / unit, lr=lr,
         init=init, init_sigma=init_sigma, init_data=init_data, stage1_steps=stage1_steps,
         root_rotation=_root_rotation(root_rotation), generator=generator, scale=skeleton_scale(skeleton), unit_cm=unit,
     )
-    return problem, strategy
+    return problem, resolved
 
 
 def _root_rotation(root_rotation: Any) -> Optional[torch.Tensor]:
@@ -210,13 +211,13 @@ def _solve(problem: IKProblem, strategy: PriorStrategy, progress: bool) -> _Solu
 
 
 def _stage2(problem: IKProblem, strategy: PriorStrategy, state: IKState, progress: bool) -> None:
-    """Iterate until every hypothesis has stopped or ``max_iters`` steps are taken; the ones that
-    never stopped are recorded at their last state with ``max_iters`` iterations."""
+    """Iterate until every hypothesis has stopped or ``max_steps`` steps are taken; the ones that
+    never stopped are recorded at their last state with ``max_steps`` iterations."""
     from tqdm import tqdm
 
-    bar = tqdm(total=problem.max_iters, desc="IK", unit="it", disable=not progress, leave=False)
+    bar = tqdm(total=problem.max_steps, desc="IK", unit="it", disable=not progress, leave=False)
     try:
-        for it in range(problem.max_iters + 1):
+        for it in range(problem.max_steps + 1):
             if _iteration(problem, strategy, state, it):
                 break
             bar.update(1)
@@ -225,7 +226,7 @@ def _stage2(problem: IKProblem, strategy: PriorStrategy, state: IKState, progres
         bar.close()
     rest = ~state.done
     if bool(rest.any()):
-        state.record(rest, problem.max_iters, strategy.value_at_stop(state))
+        state.record(rest, problem.max_steps, strategy.value_at_stop(state))
 
 
 def _iteration(problem: IKProblem, strategy: PriorStrategy, state: IKState, it: int) -> bool:
@@ -237,7 +238,7 @@ def _iteration(problem: IKProblem, strategy: PriorStrategy, state: IKState, it: 
     x = problem.positions(state.poses, state.root_position, state.root_rotation[:, 0])[:, problem.visible]
     state.errors = mpjpe(x.detach(), problem.target)  # (B,) over the visible joints
     state.mark_stops(problem.stop, it, strategy.value_at_stop)
-    if bool(state.done.all()) or it == problem.max_iters:
+    if bool(state.done.all()) or it == problem.max_steps:
         return True
     loss = problem.data_term(x)
     extra = strategy.prior_term(state, state.poses)

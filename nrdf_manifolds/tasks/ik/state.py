@@ -22,13 +22,13 @@ __all__ = ["IKRecords", "IKState"]
 
 @dataclass
 class IKRecords:
-    """Per hypothesis, its state at the iteration it stopped (or at ``max_iters``).
+    """Per hypothesis, its state at the iteration it stopped (or at ``max_steps``).
 
     Attributes:
         poses: ``(B, K, 4)`` local rotations (as optimised: not yet renormalised / canonical).
         root_positions: ``(B, 3)`` ``t``; root_rotations: ``(B, 4)`` ``R``, ``(w, x, y, z)``.
         errors: ``(B,)`` visible-joint MPJPE, skeleton units.
-        steps: ``(B,)`` stage-2 iteration of the record (``max_iters`` if never stopped).
+        steps: ``(B,)`` stage-2 iteration of the record (``max_steps`` if never stopped).
         reached: ``(B,)`` whether the stop ``errors < stop`` was reached.
         prior_values: ``(B,)`` the prior's value where a strategy keeps it at the stop
             (:meth:`~nrdf_manifolds.tasks.ik.strategies.PriorStrategy.value_at_stop`, the latent code's ``|z|^2``); else unused.
@@ -43,11 +43,11 @@ class IKRecords:
     prior_values: torch.Tensor
 
     @classmethod
-    def empty(cls, B: int, K: int, max_iters: int) -> IKRecords:
+    def empty(cls, B: int, K: int, max_steps: int) -> IKRecords:
         """Records of ``B`` hypotheses of ``K`` joints, none stopped yet."""
         return cls(
             poses=torch.empty(B, K, 4), root_positions=torch.empty(B, 3), root_rotations=torch.empty(B, 4),
-            errors=torch.empty(B), steps=torch.full((B,), max_iters, dtype=torch.long),
+            errors=torch.empty(B), steps=torch.full((B,), max_steps, dtype=torch.long),
             reached=torch.zeros(B, dtype=torch.bool), prior_values=torch.empty(B),
         )
 
@@ -100,7 +100,7 @@ class IKState:
         return cls(
             variable=variable, root_rotation=root_r, root_position=root_t,
             optimiser=geoopt.optim.RiemannianAdam(groups), prior_optimiser=prior_optimiser,
-            records=IKRecords.empty(problem.B, problem.K, problem.max_iters),
+            records=IKRecords.empty(problem.B, problem.K, problem.max_steps),
         )
 
     @property

@@ -131,7 +131,7 @@ class NoPrior(PriorStrategy):
 class RDFGradPrior(PriorStrategy):
     """A distance field (an :class:`~nrdf_manifolds.NRDF`) projected by RDFGrad.
 
-    Stage 1: ``project(field, starts)`` with the library's projection settings (``step`` and
+    Stage 1: ``project(field, starts)`` with the library's projection settings (``step_rule`` and
     ``rgrad`` override them). Stage 2: after each data step, one RDFGrad step of the pose with
     ``lr = weight`` (module docstring).
 
@@ -146,21 +146,21 @@ class RDFGradPrior(PriorStrategy):
             0.5 cm stop, alpha 0.5 converged on 4 of 4 held-out poses in 30-190 iterations,
             alpha 1 on 3 of 4 within 400 (the prior keeps pulling a pose it finds slightly
             implausible away from the data).
-        step: RDFGrad's step rule, ``"rdfgrad"`` (Eq. 8, moves ``weight * f``) or ``"polyak"``;
+        step_rule: RDFGrad's step rule, ``"rdfgrad"`` (Eq. 8, moves ``weight * f``) or ``"polyak"``;
             ``None``: :func:`~nrdf_manifolds.optim.settings.default_settings`'s.
         rgrad: gradient variant of the pose's manifold; ``None``: the default settings'.
     """
 
     field: nn.Module
     weight: float = 1.0
-    step: Optional[str] = None
+    step_rule: Optional[str] = None
     rgrad: Optional[str] = None
     name: str = "nrdf"
 
     @property
     def settings(self) -> ProjectionSettings:
         """The projection settings this prior runs with (defaults filled in)."""
-        return resolve_settings(None, step=self.step, rgrad=self.rgrad)
+        return resolve_settings(None, step_rule=self.step_rule, rgrad=self.rgrad)
 
     def wrapped(self) -> Any:
         return self.field
@@ -183,7 +183,7 @@ class RDFGradPrior(PriorStrategy):
         """:class:`~nrdf_manifolds.optim.RDFGrad` with ``lr = weight`` (none at weight 0); its
         own stop is off (``tol = 0``): the data term decides when a hypothesis stops."""
         if self.weight > 0:
-            return RDFGrad([variable], lr=self.weight, step=self.settings.step, tol=0.0)
+            return RDFGrad([variable], lr=self.weight, step_rule=self.settings.step_rule, tol=0.0)
         return None
 
     def after_step(self, state: IKState) -> None:

@@ -43,7 +43,7 @@ def _problem(body, seed: int = 0, stage1_steps: int = 5) -> IKProblem:
     visible = torch.from_numpy(visibility_mask(sk, "occluded-arm"))
     return IKProblem(
         model=body, skeleton=sk, index=joint_index(sk, body.joint_names), visible=visible,
-        target=observed.repeat_interleave(2, dim=0)[:, visible], hypotheses=2, max_iters=5, stop=3.0, lr=0.02,
+        target=observed.repeat_interleave(2, dim=0)[:, visible], hypotheses=2, max_steps=5, stop=3.0, lr=0.02,
         stage1_steps=stage1_steps, generator=torch.Generator().manual_seed(seed), scale=skeleton_scale(sk),
     )
 
@@ -83,7 +83,7 @@ def test_no_prior_starts_unprojected_and_adds_nothing(body, poses):
 def test_rdfgrad_prior_projects_the_starts_and_steps_alpha_of_the_distance(body, poses):
     problem = _problem(body)
     raw = problem.starting_poses()
-    strategy = RDFGradPrior(body, weight=0.5, step="rdfgrad")
+    strategy = RDFGradPrior(body, weight=0.5, step_rule="rdfgrad")
     start, variable = strategy.initial_poses(_problem(body))
     with torch.no_grad():
         assert float(body(start).max()) < 0.5 * float(body(raw).min())  # stage 1: towards the zero set
@@ -102,7 +102,7 @@ def test_rdfgrad_prior_projects_the_starts_and_steps_alpha_of_the_distance(body,
     torch.testing.assert_close(torch.linalg.vector_norm(state.variable.detach(), dim=-1), torch.ones(2, body.num_joints))
     assert strategy.prior_term(state, raw) is None  # the field is not in the loss
     torch.testing.assert_close(strategy.final_values(state, poses), body(poses).detach())
-    assert strategy.projection_settings().step == "rdfgrad"
+    assert strategy.projection_settings().step_rule == "rdfgrad"
     # At weight 0 there is no RDFGrad step at all.
     none = RDFGradPrior(body, weight=0.0)
     assert none.prior_optimiser(variable) is None
