@@ -80,7 +80,7 @@ def main(argv=None) -> Dict[str, Any]:
             build_training_set(rest, sets, BuildSettings(samples=n, candidates=args.candidates), progress=not args.quiet)
         folder = args.work / f"model-{n}-{args.epochs}"
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs:
-            train(sets, folder, TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size, "label": "l2"}), val_set=val, progress=not args.quiet)
+            train(sets, folder, TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size, "norm": "l2"}), val_set=val, progress=not args.quiet)
         curves[n] = [{"epoch": h["epoch"], "median_rel": h["val"]["median_rel"], "clean_median": h["val"]["clean_median"],
                       "train_loss": h["train_loss"]} for h in read_config(folder)["metrics"]["history"]]
 

@@ -211,7 +211,7 @@ def main(argv=None) -> Dict[str, Any]:
             if not finetune.exists():
                 build_training_set(train_name, finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
             finetune_epochs = max(1, args.epochs // 3)
-        settings = TrainSettings(**{**BEFORE_RECIPE, **dict(label=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
+        settings = TrainSettings(**{**BEFORE_RECIPE, **dict(norm=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
                                  finetune_mix=recipe_mix if run.get("finetune") else 0.0), **run.get("train", {})})
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)

@@ -87,7 +87,7 @@ def _posendf(body: str, folder: Path, work: Path, samples: int, epochs: int, can
         # Validation (it only monitors this baseline's training): Alg. 1 noise around held-out
         # poses, labelled against the training poses (benchmarks/train.py's train-only column).
         build_training_set(f"{body}-val", val_path, BuildSettings(samples=5000, seed=1, candidates=candidates), label_set=f"{body}-train")
-    train(train_path, folder, TrainSettings(**{**BEFORE_RECIPE, "label": "l2", "epochs": epochs, "batch_size": 512}), val_set=val_path)
+    train(train_path, folder, TrainSettings(**{**BEFORE_RECIPE, "norm": "l2", "epochs": epochs, "batch_size": 512}), val_set=val_path)
 
 
 def main(argv=None) -> Dict[str, Any]:

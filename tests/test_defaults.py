@@ -1,12 +1,14 @@
 """Every layer takes its projection settings from one place (``optim.settings``).
 
 The library's defaults are replaced by distinctive settings; each layer called without options
-must then run with them. A layer that hard-codes its own step rule, gradient variant, step scale
-or stopping rule fails here.
+must then run with them. A layer that hard-codes its own step rule, gradient variant, step scale,
+stopping rule or ``keep_best`` fails here, and so does an entry point that grows a projection
+keyword with a default of its own instead of forwarding ``settings`` and ``**overrides``.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 from pathlib import Path
 
@@ -14,15 +16,16 @@ import geoopt
 import pytest
 import torch
 
-from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, generate, project, solve_ik
+from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, denoise, generate, project, solve_ik
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.optim import settings as S
+from nrdf_manifolds.optim.projection import projection_settings
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-CUSTOM = S.ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7)
+CUSTOM = S.ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7, momentum=0.3, keep_best=True)
 
 
 @pytest.fixture
@@ -44,12 +47,46 @@ def test_rdfgrad(custom):
     assert RDFGrad([x]).defaults == dict(lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False)
 
 
-def test_project_and_generate(custom, setup):
+def test_project_denoise_and_generate(custom, setup):
     prior, val, noisy = setup
     result = project(prior, noisy)
     assert result.settings == custom and int(result.steps.max()) <= custom.max_steps
+    best = project(prior, noisy, keep_best=False)  # keep_best is the custom default: the lowest iterate
+    assert bool((result.distances <= best.distances + 1e-6).all())
     out = generate(prior, 3, generator=torch.Generator().manual_seed(1), data=val.local_quaternions())
     assert out.settings == custom
+    done = denoise(noisy, prior)
+    assert done.settings == custom and done.max_steps == custom.max_steps
+    # a baseline solver: its own step scale, every other setting the library's
+    rsgd = project(prior, noisy, method="rsgd")
+    assert rsgd.settings == custom.replace(lr=S.BASELINE_LR["rsgd"]) and rsgd.settings.momentum == custom.momentum
+
+
+ENTRY_POINTS = {"project": project, "projection_settings": projection_settings, "denoise": denoise, "generate": generate}
+
+
+@pytest.mark.parametrize("name", sorted(ENTRY_POINTS))
+def test_entry_points_have_no_projection_default_of_their_own(name):
+    """Every projection setting reaches project() through ``settings`` and ``**overrides``: none
+    is a keyword of its own (with a default that could drift from optim.settings)."""
+    params = inspect.signature(ENTRY_POINTS[name]).parameters
+    assert set(params) & set(S.SETTING_NAMES) == set()
+    assert params["settings"].default is None
+    assert [p.name for p in params.values() if p.kind is p.VAR_KEYWORD] == ["overrides"]
+
+
+def test_rdfgrad_and_the_cli_take_their_defaults_from_the_settings():
+    params = inspect.signature(RDFGrad.__init__).parameters
+    assert {n: params[n].default for n in params if n in S.SETTING_NAMES} == dict.fromkeys(("lr", "step_rule", "per_joint", "tol", "stop_on_zero"))
+    import argparse
+
+    from nrdf_manifolds.cli import _projection
+
+    parser = argparse.ArgumentParser()
+    _projection.add_projection_arguments(parser, methods=S.METHODS)
+    given = vars(parser.parse_args([]))
+    assert {k: given[k] for k in ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")} == dict.fromkeys(("step_rule", "lr", "rgrad", "tol", "max_steps", "preset"))
+    assert _projection.projection_options(parser.parse_args([])) == {"settings": None}
 
 
 def test_solve_ik(custom, setup):
@@ -117,7 +154,8 @@ def test_train_defaults_are_the_shipped_recipe(name, tmp_path, monkeypatch, caps
     monkeypatch.setattr(T, "train", fake_train)
     assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--quiet"]) == 0
     chosen = json.loads(json.dumps(asdict(seen["settings"])))
-    assert {k: chosen[k] for k in facts["settings"]} == facts["settings"]
+    recorded = json.loads(json.dumps(asdict(T.TrainSettings.from_dict(facts["settings"]))))  # old key names read too
+    assert recorded == chosen
     assert chosen["feature_stats"] == "clean"  # added after the shipped priors: its default is what they used
     assert seen["finetune_set"] == companion_paths(train_set)["finetune"] and seen["val_set"] == companion_paths(train_set)["val"]
     assert choose_recipe(len(PoseSet.from_asset(str(recipe["train"]))), 20).name == recipe["recipe"]
@@ -129,7 +167,7 @@ def test_training_set_defaults_are_the_shipped_ones(name):
     checkpoint records, and build_priors passes only paths and sizes."""
     recipe, facts = build_priors.RECIPES[name], _recorded(name)
     built = asdict(BuildSettings(samples=int(recipe["samples"])))
-    assert {k: built[k] for k in facts["train_set"]["build"]} == facts["train_set"]["build"]
+    assert asdict(BuildSettings.from_dict(facts["train_set"]["build"])) == built  # old key names read too
     assert facts["train_set"]["samples"] == recipe["samples"] and facts["val_set"]["samples"] == recipe["val_samples"]
     assert finetune_samples(int(recipe["samples"])) == recipe["finetune_samples"] == 100_000
     assert facts["finetune_set"].endswith("-gauss.npz") and facts["val_set"]["labels_split"] == "train+val"

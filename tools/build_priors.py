@@ -43,7 +43,7 @@ def spelled_out(recipe: str) -> List[str]:
 
     s = TrainSettings(**(SMALL_SET if recipe == "small-set" else {}))
     return ["--epochs", str(s.epochs), "--finetune-epochs", str(s.finetune_epochs), "--finetune-mix", f"{s.finetune_mix:g}",
-            "--batch-size", str(s.batch_size), "--label", s.label, "--output-beta", f"{s.output_beta:g}",
+            "--batch-size", str(s.batch_size), "--norm", s.norm, "--output-beta", f"{s.output_beta:g}",
             "--gradient-fraction", f"{s.gradient_fraction:g}", "--gradient-min-distance", f"{s.gradient_min_distance:g}",
             "--gradient-weight", f"{s.gradient_weight:g}"]
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..labels.choices import SAMPLERS as METHODS
+from ..math.choices import DEFAULT_POSE_NORM, POSE_NORMS
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_output_folder, check_suffix
 
@@ -43,7 +44,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--sigma", type=float, default=math.pi / 4, help="alg1: scale of the distance distribution (default pi/4 = 0.785)")
     p.add_argument("--distribution", choices=("halfnormal", "exponential", "uniform"), default="halfnormal", help="alg1: distribution of the distance h")
     p.add_argument("--candidates", type=int, default=1000, help="FAISS candidates re-ranked exactly per query")
-    p.add_argument("--metric", choices=("l2", "l1", "mean"), default="l2", help="pose distance defining the nearest pose")
+    p.add_argument("--norm", choices=POSE_NORMS, default=DEFAULT_POSE_NORM, help="pose norm defining the nearest pose and the labels")
     p.add_argument("--index", choices=INDEX_CHOICES, default="exact",
                    help="nearest-neighbour index over the label poses: exact (FAISS flat) or large (PCA + IVF-SQ8 for millions of poses; "
                         "large-sq8, large-flat: other inverted files); candidates re-ranked exactly either way")
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = BuildSettings(
         samples=args.samples, sampler=args.sampler, sigma=args.sigma, distribution=args.distribution,
-        candidates=args.candidates, metric=args.metric, seed=args.seed, chunk=args.chunk, index=args.index,
+        candidates=args.candidates, norm=args.norm, seed=args.seed, chunk=args.chunk, index=args.index,
         mirror=args.mirror,
     )
     if args.sharded or args.out.suffix.lower() == ".shards":
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         sharded=True if args.sharded else None,
     )
     if out is not None and not args.quiet:
-        print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.metric}) in {time.perf_counter() - start:.1f} s")
+        print(f"wrote {out}: {args.samples} samples ({args.sampler}, {args.norm}) in {time.perf_counter() - start:.1f} s")
     return 0
 
 
@@ -114,7 +115,7 @@ def _with_companions(args: argparse.Namespace, settings, start: float) -> int:
         seconds = time.perf_counter() - start
         beside = [f"{written['finetune']} (second stage, N(0, I) poses)"] if written["finetune"] else []
         beside += [f"{written['val']} ({written['held_out']})"] if written["val"] else []
-        print(f"wrote {written['train']}: {args.samples} samples ({args.sampler}, {args.metric})"
+        print(f"wrote {written['train']}: {args.samples} samples ({args.sampler}, {args.norm})"
               + (f"; beside it {' and '.join(beside)}" if beside else "")
               + ("" if written["val"] else f"; {written['held_out']}") + f"; {seconds:.1f} s")
     return 0

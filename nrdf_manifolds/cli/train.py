@@ -31,7 +31,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..labels.choices import LABELS
+    from ..labels.choices import LABEL_NORMS
     from ..model.settings import FEATURE_STATS, TrainSettings
     from ..model.recipes import LARGE_SET_POSES, SMALL_SET
 
@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data; "
              f"default: chosen by the data, {d.finetune_mix:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['finetune_mix']:g} below)",
     )
-    p.add_argument("--label", choices=LABELS, default=d.label, help="label: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
+    p.add_argument("--norm", choices=LABEL_NORMS, default=d.norm, help="label norm: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
     p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
     p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         notes.append(f"recipe {recipe.name}: {recipe.reason}" + (f"; given: {', '.join(own)}" if own else ""))
     d = TrainSettings()
     settings = TrainSettings(
-        label=args.label, epochs=args.epochs, finetune_epochs=args.finetune_epochs if finetune else 0,
+        norm=args.norm, epochs=args.epochs, finetune_epochs=args.finetune_epochs if finetune else 0,
         finetune_mix=chosen.get("finetune_mix", d.finetune_mix),
         batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
         lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,

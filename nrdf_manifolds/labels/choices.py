@@ -7,9 +7,10 @@ from typing import Tuple
 
 from ..math.choices import POSE_NORMS
 
-__all__ = ["LABELS", "SAMPLERS"]
+__all__ = ["LABEL_NORMS", "SAMPLERS"]
 
 #: The noise samplers of :func:`~nrdf_manifolds.labels.sampling.sample` (its ``METHODS``).
 SAMPLERS: Tuple[str, ...] = ("alg1", "posendf", "flow-matching", "gaussian")
-#: The label norms of a training set: the geodesic pose norms and ``"chord"`` (Euclidean quaternion distance).
-LABELS: Tuple[str, ...] = POSE_NORMS + ("chord",)
+#: The label norms of a training set (:attr:`~nrdf_manifolds.model.settings.TrainSettings.norm`): the
+#: geodesic pose norms and ``"chord"`` (Euclidean quaternion distance).
+LABEL_NORMS: Tuple[str, ...] = POSE_NORMS + ("chord",)

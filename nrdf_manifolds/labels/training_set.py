@@ -1,7 +1,7 @@
 r"""Training sets for distance fields: noisy poses labelled with their distance to the data.
 
 For each noisy pose :math:`\hat\theta` (from :func:`nrdf_manifolds.labels.sampling.sample`) the builder
-finds the nearest pose of the data set :math:`\mathcal D` under the chosen pose metric (FAISS
+finds the nearest pose of the data set :math:`\mathcal D` under the chosen pose norm (FAISS
 candidates re-ranked by the exact geodesic distance, :class:`nrdf_manifolds.labels.knn.PoseIndex`) and
 stores the per-joint distances :math:`d(\hat\theta_j, \theta^\star_j)` to it, so that any label
 norm (L2, L1 sum, mean; paper Eq. 15) can be derived later without a new search.
@@ -39,7 +39,7 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -52,9 +52,10 @@ from ..data.skeleton import Skeleton
 from ..checks import check_array, check_finite
 from ..errors import PoseSetError, TrainingSetError
 from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
+from ..math.choices import DEFAULT_POSE_NORM
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
-from .choices import LABELS
+from .choices import LABEL_NORMS
 from .sampling import METHODS as SAMPLERS
 from .sampling import Samples, draw_normalised, sample
 from .shards import Shards, epoch_batches, rank_share, write_shards
@@ -63,7 +64,7 @@ if TYPE_CHECKING:
     from .knn import PoseIndex
 
 __all__ = [
-    "LABELS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",
+    "LABEL_NORMS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",
     "joint_labels", "load_pose_set", "load_training_set",
 ]
 
@@ -75,6 +76,8 @@ _ARRAYS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
 #: sharded layout merges one chunk at a time).
 MAX_SAMPLES = 100_000_000
 MAX_CHUNKS = 100_000
+#: Settings renamed since training sets were first written: old key -> field.
+_RENAMED = {"metric": "norm"}
 
 
 
@@ -87,7 +90,10 @@ class BuildSettings:
     sigma: float = math.pi / 4
     distribution: str = "halfnormal"
     candidates: int = 1000
-    metric: str = "l2"
+    #: the pose norm (:data:`~nrdf_manifolds.math.choices.POSE_NORMS`) defining the nearest pose
+    #: and the labels; files written before it was named ``norm`` say ``metric``
+    #: (:meth:`from_dict` reads both).
+    norm: str = DEFAULT_POSE_NORM
     seed: int = 0
     chunk: int = 8192
     #: the nearest-neighbour index over the label poses, a :data:`~nrdf_manifolds.labels.knn.INDEX_PRESETS`
@@ -104,8 +110,8 @@ class BuildSettings:
         check_finite("--samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
         if self.sampler not in SAMPLERS:
             raise TrainingSetError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
-        if self.metric not in POSE_NORMS:
-            raise TrainingSetError(f"unknown metric {self.metric!r}; expected one of {POSE_NORMS}")
+        if self.norm not in POSE_NORMS:
+            raise TrainingSetError(f"unknown norm {self.norm!r}; expected one of {POSE_NORMS}")
         check_finite("--candidates", self.candidates, 1, 1_000_000, integer=True, error=TrainingSetError)
         check_finite("--chunk", self.chunk, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
         check_finite("--seed", self.seed, 0, 2**62, integer=True, error=TrainingSetError)
@@ -118,6 +124,11 @@ class BuildSettings:
             raise TrainingSetError(
                 f"--samples {self.samples} in chunks of {self.chunk} are {self.num_chunks} chunks, more than {MAX_CHUNKS}; use a larger --chunk"
             )
+
+    @classmethod
+    def from_dict(cls, recorded: Mapping[str, Any]) -> "BuildSettings":
+        """The settings a training set records (``meta["settings"]``), old key names included."""
+        return cls(**{_RENAMED.get(k, k): v for k, v in recorded.items()})
 
     @property
     def num_chunks(self) -> int:
@@ -351,7 +362,7 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         import faiss
 
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 1) // world))
-    index = PoseIndex(data, metric=settings.metric, settings=settings.index)
+    index = PoseIndex(data, metric=settings.norm, settings=settings.index)
     mine = [c for c in range(settings.num_chunks) if c % world == rank]
     todo = [c for c in mine if not (parts / f"part-{c:05d}.npz").exists()]
     bar = tqdm(
@@ -380,7 +391,7 @@ class _SetFacts:
 
     @property
     def settings(self) -> BuildSettings:
-        return BuildSettings(**self.meta["settings"])
+        return BuildSettings.from_dict(self.meta["settings"])
 
     @property
     def joint_names(self) -> List[str]:
@@ -400,7 +411,7 @@ class TrainingSet(_SetFacts):
     Attributes:
         noisy: ``(n, K, 4)`` float32 noisy poses, in the frame of the pose set's stored
             (re-centred, if it was) rotations.
-        nearest: ``(n,)`` index into :attr:`clean` of the nearest data pose under ``metric``.
+        nearest: ``(n,)`` index into :attr:`clean` of the nearest data pose under the set's ``norm``.
         joint_distances: ``(n, K)`` per-joint geodesic distances to that pose.
         source: ``(n,)`` the pose each sample was drawn around (``-1`` for none), an index into
             :attr:`around`.
@@ -453,7 +464,7 @@ class TrainingSet(_SetFacts):
         if "sha256" in meta and arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta) != meta["sha256"]:
             raise TrainingSetError(f"{path}: its arrays or metadata were edited (checksum does not match)")
         try:
-            BuildSettings(**meta["settings"])
+            BuildSettings.from_dict(meta["settings"])
         except (TypeError, ValueError) as exc:
             raise TrainingSetError(f"{path}: corrupted metadata (settings: {exc})") from None
         numeric = {k: v for k, v in arrays.items() if k != "meta"}
@@ -590,7 +601,7 @@ class ShardedTrainingSet(_SetFacts):
                 and isinstance(facts.get("skeleton"), dict) and "fingerprint" in facts):
             raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
         try:
-            BuildSettings(**meta["settings"])
+            BuildSettings.from_dict(meta["settings"])
         except (TypeError, ValueError) as exc:
             raise TrainingSetError(f"{path}: corrupted metadata (settings: {exc})") from None
         _check_skeleton(path, facts)

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 from ..checks import check_finite
 from ..errors import TrainingError
-from ..labels.choices import LABELS
-from ..math.choices import POSE_NORMS
+from ..labels.choices import LABEL_NORMS
+from ..math.choices import DEFAULT_POSE_NORM, POSE_NORMS
 
 __all__ = ["EIKONAL_NORM", "FEATURE_STATS", "MAX_WIDTH", "TrainSettings", "TrainingError"]
 
@@ -24,15 +24,23 @@ MAX_WIDTH = 1 << 16
 
 
 
+#: Settings renamed since checkpoints were first written: recorded key -> field.
+RENAMED = {"label": "norm"}
+
 #: The poses the feature standardisation can be measured on (:attr:`TrainSettings.feature_stats`).
 FEATURE_STATS = ("clean", "noisy")
 
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """Everything that determines a training run (recorded in the checkpoint)."""
+    """Everything that determines a training run (recorded in the checkpoint).
 
-    label: str = "l2"
+    ``norm`` is the label norm (:data:`~nrdf_manifolds.labels.choices.LABEL_NORMS`): the pose norm
+    the network learns the distance in, or ``"chord"``; checkpoints written before it was named
+    ``norm`` record it as ``label`` (:meth:`from_dict` reads both).
+    """
+
+    norm: str = DEFAULT_POSE_NORM
     # The defaults are the shipped body prior's recipe (model/recipes.py; tests/test_defaults.py
     # holds them to the settings its checkpoint records).
     epochs: int = 12
@@ -60,8 +68,8 @@ class TrainSettings:
     feature_stats: str = "clean"
 
     def __post_init__(self) -> None:
-        if self.label not in LABELS:
-            raise TrainingError(f"unknown label norm {self.label!r}; expected one of {LABELS}")
+        if self.norm not in LABEL_NORMS:
+            raise TrainingError(f"unknown label norm {self.norm!r}; expected one of {LABEL_NORMS}")
         if self.feature_stats not in FEATURE_STATS:
             raise TrainingError(f"unknown feature_stats {self.feature_stats!r}; expected one of {FEATURE_STATS}")
 
@@ -89,17 +97,27 @@ class TrainSettings:
         object.__setattr__(
             self, "decoder", tuple(check_finite("decoder widths (--decoder)", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
         )
-        if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
-            raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")
+        if self.eikonal_weight > 0 and self.norm not in EIKONAL_NORM:
+            raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.norm!r}")
         check("gradient_weight", 0)
         check("gradient_fraction", 0, 1, lo_open=True)
         check("gradient_min_distance", 0, 10)
         check("segment_fraction", 0, 1)
         check("output_beta", 0, 1e6, lo_open=True)
-        if self.segment_fraction > 0 and self.label != "l2":
-            raise TrainingError(f"segment samples are exact for L2 labels only, got label {self.label!r}")
-        if self.gradient_weight > 0 and self.label not in POSE_NORMS:
-            raise TrainingError(f"the gradient term needs a geodesic label norm {POSE_NORMS}, got {self.label!r}")
+        if self.segment_fraction > 0 and self.norm != "l2":
+            raise TrainingError(f"segment samples are exact for L2 labels only, got norm {self.norm!r}")
+        if self.gradient_weight > 0 and self.norm not in POSE_NORMS:
+            raise TrainingError(f"the gradient term needs a geodesic label norm {POSE_NORMS}, got {self.norm!r}")
+
+    @classmethod
+    def from_dict(cls, recorded: Mapping[str, Any]) -> "TrainSettings":
+        """The settings a checkpoint records (``provenance["training"]["settings"]``), old key names included."""
+        return cls(**{RENAMED.get(k, k): v for k, v in recorded.items()})
+
+    @property
+    def label(self) -> str:
+        """The old name of :attr:`norm`, read by the training loop until its modules are renamed too."""
+        return self.norm
 
     @property
     def double_backward(self) -> bool:

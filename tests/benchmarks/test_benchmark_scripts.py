@@ -284,7 +284,7 @@ def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeyp
     from tools import build_priors
 
     tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
-            "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2",
+            "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--norm", "l2",
                            "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
     out = tmp_path / "m.md"
@@ -311,10 +311,10 @@ def test_body_recipe_options_replace_and_remove_a_recipe_value():
     sys.path.insert(0, str(BENCH))
     from _body_recipe import option_value, with_option, without_options
 
-    args = ["--epochs", "12", "--gradient-weight", "0.03", "--finetune-epochs", "4", "--label", "l2"]
-    assert with_option(args, "--gradient-weight", "0") == ["--epochs", "12", "--finetune-epochs", "4", "--label", "l2", "--gradient-weight", "0"]
-    assert without_options(args) == ["--epochs", "12", "--gradient-weight", "0.03", "--label", "l2"]
-    assert with_option(["--label", "l2"], "--seed", "2") == ["--label", "l2", "--seed", "2"]
+    args = ["--epochs", "12", "--gradient-weight", "0.03", "--finetune-epochs", "4", "--norm", "l2"]
+    assert with_option(args, "--gradient-weight", "0") == ["--epochs", "12", "--finetune-epochs", "4", "--norm", "l2", "--gradient-weight", "0"]
+    assert without_options(args) == ["--epochs", "12", "--gradient-weight", "0.03", "--norm", "l2"]
+    assert with_option(["--norm", "l2"], "--seed", "2") == ["--norm", "l2", "--seed", "2"]
     assert option_value([*args, "--epochs", "6"], "--epochs") == "6"
     with pytest.raises(KeyError, match="--seed"):
         option_value(args, "--seed")
@@ -327,7 +327,7 @@ def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, m
     from tools import build_priors
 
     tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
-            "train_args": ["--epochs", "2", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2", "--gradient-weight", "0.03",
+            "train_args": ["--epochs", "2", "--finetune-epochs", "1", "--batch-size", "128", "--norm", "l2", "--gradient-weight", "0.03",
                            "--gradient-fraction", "0.25", "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
     out, work = tmp_path / "v.md", tmp_path / "work"
