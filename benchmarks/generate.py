@@ -159,7 +159,7 @@ def run_body(body: str, args: argparse.Namespace) -> Dict[str, Any]:
             rows[label]["apd"].append(metrics.apd(pos))
             if label != "held-out data":
                 rows[label]["fid"].append(metrics.fid(pos * scale, reference))
-            rows[label]["dnn"].append(float(metrics.dnn(poses, train, metric="l2").mean()))
+            rows[label]["dnn"].append(float(metrics.dnn(poses, train, norm="l2").mean()))
             if r == 0:
                 shown[label] = (poses[: args.show], generated[0][: args.show] * metrics.unit_cm(skeleton) if generated else None)
         print(f"{body} repeat {r + 1}/{args.repeats}: {time.perf_counter() - started:.1f} s", flush=True)

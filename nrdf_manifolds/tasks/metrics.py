@@ -35,6 +35,7 @@ from ..data.skeleton import Skeleton
 from ..data.units import length_unit
 from ..errors import InputError, PoseError
 from ..math.validation import validate_pose
+from ..math.choices import DEFAULT_POSE_NORM
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
 
@@ -177,14 +178,14 @@ def fid(positions_a: ArrayLike, positions_b: ArrayLike) -> float:
     return max(value, 0.0)
 
 
-def dnn(poses: torch.Tensor, data_poses: torch.Tensor, metric: str = "l2") -> torch.Tensor:
+def dnn(poses: torch.Tensor, data_poses: torch.Tensor, norm: str = DEFAULT_POSE_NORM) -> torch.Tensor:
     r""":math:`d_\mathrm{NN}`: geodesic distance of each pose to its nearest data pose (rad).
 
     Args:
         poses: ``(N, K, 4)`` unit quaternions ``(w, x, y, z)``, either sign.
         data_poses: ``(M, K, 4)`` the data set :math:`\mathcal D` (e.g. the training poses), in
             the same joint order and convention as ``poses``.
-        metric: pose distance, ``"l2"`` (default, :math:`\sqrt{\sum_j d_j^2}`, the Riemannian
+        norm: the pose norm, ``"l2"`` (default, :math:`\sqrt{\sum_j d_j^2}`, the Riemannian
             one), ``"l1"`` (:math:`\sum_j d_j`) or ``"mean"``, with
             :math:`d_j = \arccos|\langle q_j, p_j\rangle|`.
 
@@ -194,7 +195,7 @@ def dnn(poses: torch.Tensor, data_poses: torch.Tensor, metric: str = "l2") -> to
     """
     from ..labels.knn import exact_search  # FAISS: loaded on first use, not on import
 
-    distances, _ = exact_search(data_poses, poses, 1, metric=metric)
+    distances, _ = exact_search(data_poses, poses, 1, metric=norm)
     return distances[:, 0]
 
 

@@ -104,15 +104,15 @@ def test_dnn_is_zero_on_the_data_and_exact_elsewhere(body, gen):
     query = data[:1].clone()
     query[0, 5] = qmul(query[0, 5], turn)
     assert float(metrics.dnn(query, data)) == pytest.approx(0.05, abs=1e-7)
-    assert float(metrics.dnn(query, data, metric="mean")) == pytest.approx(0.05 / 20, abs=1e-7)
+    assert float(metrics.dnn(query, data, norm="mean")) == pytest.approx(0.05 / 20, abs=1e-7)
     # It agrees with the distance to the nearest of several poses computed by hand.
     q = random_quaternion(5, model.num_joints, generator=gen, dtype=torch.float64)
     manual = torch.stack([torch.stack([(torch.arccos((a * b).sum(-1).abs().clamp(max=1)) ** 2).sum().sqrt() for b in data]).min() for a in q])
     torch.testing.assert_close(metrics.dnn(q, data), manual)
     with pytest.raises(PoseError):
         metrics.dnn(q[:, :3], data)
-    with pytest.raises(ValueError, match="metric"):
-        metrics.dnn(q, data, metric="l3")
+    with pytest.raises(ValueError, match="'l3'"):
+        metrics.dnn(q, data, norm="l3")
 
 
 def test_mpjpe_closed_form_joint_selection_and_gradient(gen):
