@@ -14,9 +14,9 @@ from .problem import full_quaternions, joint_index
 __all__ = ["IKResult"]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class IKResult:
-    """Hypotheses of :func:`solve_ik` for one observation.
+    """Hypotheses of :func:`solve_ik` for one observation (frozen: built once).
 
     Attributes:
         poses: ``(H, K, 4)`` local rotations of the model's joints (BVH rest-frame convention,
