@@ -35,7 +35,7 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
     "extra, message",
     [
         (["--n", "0"], "--n must be an integer in [1, 10000000], got 0"),
-        (["--max-steps", "0"], "--max-steps"),
+        (["--max-steps", "-1"], "--max-steps must be an integer >= 0, got -1"),
         (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
         (["--tol", "nan"], "--tol must be a finite number >= 0, got nan"),
         (["--tol", "-1"], "--tol must be a finite number >= 0, got -1.0"),

@@ -132,7 +132,7 @@ REAL = {
     "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
     # item 4: the silent no-op
     "denoise-alpha-nan": (("s.npz",), ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
-                          "--lr (--alpha) must be a finite number > 0, got nan"),
+                          "--lr (the step scale alpha) must be a finite number > 0, got nan"),
     # item 6: a training on a folder another one is writing (the lock is held below)
     "train-locked": (("train.npz",), ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
                      "is being written by another nrdf train"),
@@ -303,10 +303,10 @@ BAD = {
     "train an empty set": (["train", "{empty-train.npz}", "--out", "{out}"], "empty: 0 samples"),
     "denoise --batch-size 0": (["denoise", "{s.npz}", "--batch-size", "0", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got 0"),
     "denoise --batch-size -1": (["denoise", "{s.npz}", "--batch-size", "-1", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got -1"),
-    "denoise --max-steps -1": (["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"], "--max-steps must be an integer in [1, 1000000], got -1"),
-    "denoise --alpha 0": (["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"], "--lr (--alpha) must be a finite number > 0, got 0.0"),
-    "denoise --alpha -1": (["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"], "--lr (--alpha) must be a finite number > 0, got -1.0"),
-    "denoise --alpha nan": (["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{out}.npz"], "--lr (--alpha) must be a finite number > 0, got nan"),
+    "denoise --max-steps -1": (["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"], "--max-steps must be an integer >= 0, got -1"),
+    "denoise --alpha 0": (["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got 0.0"),
+    "denoise --alpha -1": (["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got -1.0"),
+    "denoise --alpha nan": (["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got nan"),
     "denoise --tol -1": (["denoise", "{s.npz}", "--tol", "-1", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got -1.0"),
     "denoise one rotation channel": (["denoise", "{one-channel.bvh}", "--out", "{out}.bvh"], "joint 'Hand_L' has 1 rotation channels"),
     "denoise bvh to npz": (["denoise", "{w1.bvh}", "--out", "{out}.npz"], "a BVH clip is written, use a .bvh name"),

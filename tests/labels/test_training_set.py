@@ -48,7 +48,7 @@ def _assert_same_file(a: Path, b: Path):
 @pytest.mark.parametrize("metric", ["l2", "l1"])
 def test_labels_match_an_exhaustive_search(poseset_file, tmp_path, metric):
     out = tmp_path / "train.npz"
-    settings = BuildSettings(samples=1500, chunk=400, candidates=200, metric=metric, seed=3)
+    settings = BuildSettings(samples=1500, chunk=400, candidates=200, norm=metric, seed=3)
     build_training_set(poseset_file, out, settings, progress=False)
     ts = TrainingSet.load(out)
     assert len(ts) == 1500 and ts.noisy.shape[1:] == (20, 4) and ts.settings == settings

@@ -232,7 +232,7 @@ def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
 
 def test_eikonal_settings_are_checked():
     with pytest.raises(TrainingError, match="eikonal term needs a label norm"):
-        TrainSettings(label="chord", eikonal_weight=0.1)
+        TrainSettings(norm="chord", eikonal_weight=0.1)
     with pytest.raises(TrainingError, match=r"eikonal_weight \(--eikonal\) must be a finite number >= 0, got -1.0"):
         TrainSettings(eikonal_weight=-1.0)
 
@@ -293,9 +293,9 @@ def test_gradient_and_shape_settings_are_checked():
         with pytest.raises(TrainingError):
             TrainSettings(**bad)
     with pytest.raises(TrainingError, match="geodesic label norm"):
-        TrainSettings(label="chord", gradient_weight=1.0)
+        TrainSettings(norm="chord", gradient_weight=1.0)
     with pytest.raises(TrainingError, match="L2 labels only"):
-        TrainSettings(label="l1", segment_fraction=0.5)
+        TrainSettings(norm="l1", segment_fraction=0.5)
     with pytest.raises(TrainingError, match="unknown feature_stats 'raw'"):
         TrainSettings(feature_stats="raw")
 

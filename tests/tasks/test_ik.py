@@ -214,7 +214,7 @@ def test_every_option_is_an_explicit_keyword():
 
     one, batch = inspect.signature(solve_ik), inspect.signature(solve_ik_batch)
     options = [p for p in one.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    assert {p.name for p in options} >= {"prior", "hypotheses", "prior_weight", "max_steps", "stop_mpjpe_cm", "lr", "init",
+    assert {p.name for p in options} >= {"strategy", "hypotheses", "prior_weight", "max_steps", "stop_mpjpe_cm", "lr", "init",
                                           "init_sigma", "init_data", "stage1_steps", "root_rotation", "unit_cm", "generator", "progress"}
     assert all(p.annotation is not inspect.Parameter.empty for p in one.parameters.values())
     assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in one.parameters.values())
