@@ -138,12 +138,12 @@ def _check_metrics(name: str, work: Path) -> Dict[str, object]:
     out = evaluate(model, check.to_local(check.noisy), check.labels("l2"), check.to_local(check.clean[:5000]))
     strict = TrainingSet.load(work / f"{name}-val-train.npz")
     out["train_only"] = evaluate(model, strict.to_local(strict.noisy), strict.labels("l2"), strict.to_local(strict.around))
-    truth, _ = PoseIndex(strict.clean, metric="l2").query(strict.around, candidates=200)
+    truth, _ = PoseIndex(strict.clean, norm="l2").query(strict.around, candidates=200)
     out["val_clean_truth"] = float(truth.median())
     if RECIPES[name].get("test"):
         test = TrainingSet.load(work / f"{name}-test.npz")
         out["test"] = evaluate(model, test.to_local(test.noisy), test.labels("l2"), test.to_local(test.around))
-        far, _ = PoseIndex(strict.clean, metric="l2").query(test.around, candidates=200)
+        far, _ = PoseIndex(strict.clean, norm="l2").query(test.around, candidates=200)
         out["test_clean_truth"] = float(far.median())
     return out
 

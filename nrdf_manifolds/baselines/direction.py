@@ -308,7 +308,7 @@ def _nearest_training_poses(data: torch.Tensor, queries: torch.Tensor, candidate
     distance (FAISS candidates re-ranked exactly: :class:`~nrdf_manifolds.labels.knn.PoseIndex`)."""
     from ..labels.knn import PoseIndex  # FAISS: loaded only when a prior is fitted
 
-    index = PoseIndex(data, metric="l2")
+    index = PoseIndex(data, norm="l2")
     out = torch.empty(queries.shape[0], dtype=torch.int64)
     chunk = 4096
     for s in tqdm(range(0, queries.shape[0], chunk), desc="nearest training poses", unit="chunk", disable=not progress, leave=False):

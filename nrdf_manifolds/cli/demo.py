@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     gen = generate(prior, args.generate, generator=g, data=train.local_quaternions(), max_steps=args.max_steps)
     wall = time.perf_counter() - t
-    d_nn, _ = exact_search(train.local_quaternions(), gen.poses.float(), 1, metric="l2")
+    d_nn, _ = exact_search(train.local_quaternions(), gen.poses.float(), 1, norm="l2")
     rows.append({
         "task": "generate", "method": "RDFGrad from Alg. 1 starts",
         "steps (mean)": float(gen.steps.double().mean()),

@@ -52,6 +52,7 @@ from ..data.skeleton import Skeleton
 from ..checks import check_array, check_finite
 from ..errors import PoseSetError, TrainingSetError
 from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
+from ..math.choices import DEFAULT_NORM
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
 from .choices import LABELS
@@ -87,7 +88,7 @@ class BuildSettings:
     sigma: float = math.pi / 4
     distribution: str = "halfnormal"
     candidates: int = 1000
-    metric: str = "l2"
+    metric: str = DEFAULT_NORM
     seed: int = 0
     chunk: int = 8192
     #: the nearest-neighbour index over the label poses, a :data:`~nrdf_manifolds.labels.knn.INDEX_PRESETS`
@@ -351,7 +352,7 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         import faiss
 
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 1) // world))
-    index = PoseIndex(data, metric=settings.metric, settings=settings.index)
+    index = PoseIndex(data, norm=settings.metric, settings=settings.index)
     mine = [c for c in range(settings.num_chunks) if c % world == rank]
     todo = [c for c in mine if not (parts / f"part-{c:05d}.npz").exists()]
     bar = tqdm(

@@ -194,7 +194,7 @@ def dnn(poses: torch.Tensor, data_poses: torch.Tensor, metric: str = "l2") -> to
     """
     from ..labels.knn import exact_search  # FAISS: loaded on first use, not on import
 
-    distances, _ = exact_search(data_poses, poses, 1, metric=metric)
+    distances, _ = exact_search(data_poses, poses, 1, norm=metric)
     return distances[:, 0]
 
 

@@ -67,7 +67,7 @@ def assess(model: torch.nn.Module, train_set: Union[str, os.PathLike], val_set: 
     held = clean[_rows(clean.shape[0], poses, 1)]
     moved = project(model, held)
     travel = pose_distance(held, moved.poses.to(held.dtype), "l2")
-    index = PoseIndex(ts.to_local(ts.clean), metric="l2")
+    index = PoseIndex(ts.to_local(ts.clean), norm="l2")
     before, _ = index.query(held, candidates=200)
     after, _ = index.query(moved.poses.to(held.dtype), candidates=200)
     noisy = vs.to_local(noisy_all[_rows(noisy_all.shape[0], poses, 2)])

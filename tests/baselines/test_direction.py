@@ -49,7 +49,7 @@ def _held_out_cosine(prior, train, noisy) -> float:
     """Mean cosine between the predicted direction and the exact one to the nearest training pose."""
     data = prior.recenter(train.local_quaternions())
     y = prior.recenter(noisy)
-    exact = sphere_log(y, data[exact_search(data, y, 1, metric="l2")[1][:, 0]])
+    exact = sphere_log(y, data[exact_search(data, y, 1, norm="l2")[1][:, 0]])
     with torch.no_grad():
         v = prior(noisy)
     return float(torch.nn.functional.cosine_similarity(v.flatten(1), exact.flatten(1), dim=-1).mean())
@@ -76,8 +76,8 @@ def test_denoising_moves_noisy_poses_towards_the_data(fitted, data):
     assert int(out.steps.max()) <= out.max_steps == SETTINGS.step_cap == 800
     assert out.history.shape[1] == noisy.shape[0]
     local = train.local_quaternions()
-    before = exact_search(local, noisy, 1, metric="l2")[0].mean()
-    after = exact_search(local, out.poses, 1, metric="l2")[0].mean()
+    before = exact_search(local, noisy, 1, norm="l2")[0].mean()
+    after = exact_search(local, out.poses, 1, norm="l2")[0].mean()
     assert after < 0.6 * before, (name, float(before), float(after))
     capped = prior.denoise(noisy, max_steps=5)
     assert int(capped.steps.max()) <= 5

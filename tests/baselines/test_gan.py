@@ -38,7 +38,7 @@ def fitted():
 
 
 def _nearest(train: torch.Tensor, samples: torch.Tensor) -> float:
-    d, _ = exact_search(train, samples, 1, metric="l2")
+    d, _ = exact_search(train, samples, 1, norm="l2")
     return float(d.mean())
 
 

@@ -13,9 +13,11 @@ import pytest
 import torch
 
 from nrdf_manifolds.data import PoseSet, load_bvh
-from nrdf_manifolds.errors import PoseError, SettingError
+from nrdf_manifolds.errors import InputError, PoseError, SettingError
 from nrdf_manifolds.labels.knn import FaissGpuError, IndexFileError, IndexSettings, PoseIndex, bound_terms, exact_search, search_keys
+from nrdf_manifolds.labels.knn.index_file import checksum as index_file_checksum
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
+from nrdf_manifolds.math.choices import DEFAULT_NORM
 from nrdf_manifolds.labels.sampling import sample
 
 CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
@@ -49,7 +51,7 @@ def queries(poses) -> torch.Tensor:
 
 @pytest.fixture(scope="module")
 def reference(poses, queries):
-    return {m: exact_search(poses, queries, 5, metric=m) for m in ("l1", "l2", "mean")}
+    return {m: exact_search(poses, queries, 5, norm=m) for m in ("l1", "l2", "mean")}
 
 
 @pytest.fixture(scope="module")
@@ -70,35 +72,35 @@ def test_qqT_keys_measure_sine_squared_and_ignore_signs(poses):
 
 
 # ---------------------------------------------------------------------------------- search
-@pytest.mark.parametrize("metric", ["l1", "l2", "mean"])
-def test_index_matches_the_exhaustive_search(poses, queries, reference, metric):
-    index = PoseIndex(poses, metric=metric)
+@pytest.mark.parametrize("norm", ["l1", "l2", "mean"])
+def test_index_matches_the_exhaustive_search(poses, queries, reference, norm):
+    index = PoseIndex(poses, norm=norm)
     d, i = index.query(queries, k=5)
-    ref_d, ref_i = reference[metric]
+    ref_d, ref_i = reference[norm]
     assert d.shape == (1000, 5) and i.dtype == torch.int64
     assert torch.equal(d, ref_d)  # N < candidates: every pose is re-ranked, bit for bit
-    assert torch.equal(pose_distance(queries[:, None], poses[i], metric), d)
+    assert torch.equal(pose_distance(queries[:, None], poses[i], norm), d)
     # With 50 candidates of 333 poses the re-rank still finds the nearest almost always.
     d50, _, certified = index.query(queries, k=1, candidates=50, return_certified=True)
-    assert _recall(d50, ref_d[:, :1]) >= (0.995 if metric != "l2" else 0.999)
+    assert _recall(d50, ref_d[:, :1]) >= (0.995 if norm != "l2" else 0.999)
     assert torch.equal(d50[certified], ref_d[certified, :1])  # the certificate never lies
-    if metric == "l2":
+    if norm == "l2":
         assert certified.float().mean() > 0.9
 
 
 @pytest.mark.slow
 def test_index_matches_the_exhaustive_search_on_the_training_set(train_poses):
     queries = sample(train_poses, 300, generator=torch.Generator().manual_seed(2)).poses
-    ref_d, _ = exact_search(train_poses, queries, 1, metric="l1")
-    index = PoseIndex(train_poses)  # default: l1, qqT keys, 1000 candidates
+    ref_d, _ = exact_search(train_poses, queries, 1, norm="l1")
+    index = PoseIndex(train_poses, norm="l1")  # qqT keys, 1000 candidates
     d, i = index.query(queries)
     assert len(train_poses) > 20000
     assert _recall(d, ref_d) >= 0.999
     found = d == ref_d
     assert torch.equal(d[found], ref_d[found])
-    d_l2, _, certified = index.query(queries, metric="l2", return_certified=True)
+    d_l2, _, certified = index.query(queries, norm="l2", return_certified=True)
     assert certified.float().mean() > 0.95
-    assert _recall(d_l2, exact_search(train_poses, queries, 1, metric="l2")[0]) >= 0.999
+    assert _recall(d_l2, exact_search(train_poses, queries, 1, norm="l2")[0]) >= 0.999
 
 
 def test_flipping_any_joint_of_a_query_returns_the_same_neighbour(poses, queries):
@@ -118,7 +120,7 @@ def test_raw_quaternion_keys_miss_neighbours_across_w_zero(poses, queries, refer
     ref_d = reference["l1"][0][:, :1]
     recall = {}
     for feats in ("qqT", "raw"):
-        index = PoseIndex(poses, features=feats)
+        index = PoseIndex(poses, norm="l1", features=feats)
         recall[feats] = [_recall(index.query(queries, candidates=c)[0], ref_d) for c in (10, 50, 100)]
     for qqT, raw in zip(recall["qqT"], recall["raw"]):
         assert raw < qqT - 0.05, recall
@@ -127,34 +129,34 @@ def test_raw_quaternion_keys_miss_neighbours_across_w_zero(poses, queries, refer
 
 def test_exact_query_and_approximate_indexes(poses, queries, reference):
     ref_d, ref_i = reference["l1"]
-    d, i = PoseIndex(poses).query(queries, k=5, exact=True)
+    d, i = PoseIndex(poses, norm="l1").query(queries, k=5, exact=True)
     assert torch.equal(d, ref_d)
     # An IVF index probing one list returns fewer candidates than asked for some queries;
     # those fall back to the exhaustive search, so nothing is infinite or missing.
-    ivf = PoseIndex(poses, factory="IVF16,Flat", nprobe=1)
+    ivf = PoseIndex(poses, norm="l1", factory="IVF16,Flat", nprobe=1)
     d_ivf, i_ivf = ivf.query(queries, k=5, candidates=100)
     assert torch.isfinite(d_ivf).all() and (i_ivf >= 0).all()
     assert (d_ivf >= ref_d - 1e-6).all()
-    hnsw = PoseIndex(poses, factory="HNSW16", metric="l2")
+    hnsw = PoseIndex(poses, factory="HNSW16", norm="l2")
     d_h, _ = hnsw.query(queries, candidates=200)
     assert _recall(d_h, reference["l2"][0][:, :1]) > 0.95
 
 
 def test_exact_search_chunks_agree(poses, queries):
-    a = exact_search(poses, queries[:40], 3, metric="l2")
-    b = exact_search(poses, queries[:40], 3, metric="l2", chunk=7)
+    a = exact_search(poses, queries[:40], 3, norm="l2")
+    b = exact_search(poses, queries[:40], 3, norm="l2", chunk=7)
     assert torch.equal(a[0], b[0])
-    d64, _ = exact_search(poses.double(), queries[:40].double(), 3, metric="l2")
+    d64, _ = exact_search(poses.double(), queries[:40].double(), 3, norm="l2")
     assert torch.allclose(d64, a[0].double(), atol=1e-5)
 
 
 # ---------------------------------------------------------------------------------- persistence
 def test_save_load_round_trip(tmp_path, poses, queries):
-    index = PoseIndex(poses, metric="l2", features="qqT")
+    index = PoseIndex(poses, norm="l2", features="qqT")
     path = index.save(tmp_path / "sub" / "index.npz")
     assert path.is_file() and [p.name for p in path.parent.iterdir()] == ["index.npz"]  # no temp left
     loaded = PoseIndex.load(path)
-    settings = (loaded.metric, loaded.features, loaded.factory, len(loaded), loaded.K)
+    settings = (loaded.norm, loaded.features, loaded.factory, len(loaded), loaded.K)
     assert settings == ("l2", "qqT", "Flat", 333, 20)
     assert torch.equal(loaded.poses, index.poses)
     for a, b in zip(index.query(queries, k=3, candidates=50), loaded.query(queries, k=3, candidates=50)):
@@ -215,8 +217,8 @@ def test_bad_input_is_named(poses, queries):
         PoseIndex(torch.full((5, 20, 4), math.nan))
     with pytest.raises(ValueError, match="exceeds"):
         index.query(queries, k=334)
-    with pytest.raises(ValueError, match="metric"):
-        PoseIndex(poses, metric="linf")
+    with pytest.raises(ValueError, match="norm"):
+        PoseIndex(poses, norm="linf")
     with pytest.raises(ValueError, match="features"):
         PoseIndex(poses, features="euler")
     with pytest.raises(ValueError, match="factory"):
@@ -241,14 +243,26 @@ def body_queries(body_slice):
 
 @pytest.fixture(scope="module")
 def body_reference(body_slice, body_queries):
-    return exact_search(body_slice, body_queries, 1, metric="l2")[0]
+    return exact_search(body_slice, body_queries, 1, norm="l2")[0]
 
 
-def test_the_default_index_is_the_flat_one(poses):
+def test_the_default_index_is_the_flat_one_under_the_default_norm(poses, queries, reference):
     index = PoseIndex(poses)
+    assert index.norm == DEFAULT_NORM == "l2"  # the training-set build's labels
+    assert torch.equal(exact_search(poses, queries, 5)[0], reference["l2"][0])
     assert index.settings == IndexSettings() == IndexSettings.preset("exact") and index.factory == "Flat"
     assert index.is_flat and index.device == torch.device("cpu")
     assert PoseIndex(poses, factory="IVF8,Flat", nprobe=2).settings == IndexSettings(factory="IVF8,Flat", nprobe=2)
+
+
+def test_metric_is_the_deprecated_name_of_norm(poses, queries):
+    with pytest.warns(DeprecationWarning, match="norm="):
+        index = PoseIndex(poses, metric="l1")
+    with pytest.warns(DeprecationWarning, match="norm="):
+        d_old = index.query(queries[:20], metric="mean")[0]
+    assert index.norm == "l1" and torch.equal(d_old, index.query(queries[:20], norm="mean")[0])
+    with pytest.raises(InputError, match="norm='l2' and metric='l1'"):
+        exact_search(poses, queries[:5], 1, norm="l2", metric="l1")
 
 
 def test_nlist_follows_the_size_rule():
@@ -267,7 +281,7 @@ def test_large_index_matches_the_exhaustive_search(body_slice, body_queries, bod
     # measures recall@1 = 1.000 / 1.000 / 0.999 with 64 probes on 1000 queries at 24k, 241k and
     # 2.4M poses (512 to 4096 lists: smaller shares scanned than here); 0.99 leaves three misses
     # of these 300 queries, the share that 16 probes of 4096 lists lose (0.991).
-    index = PoseIndex(body_slice, metric="l2", settings=preset)
+    index = PoseIndex(body_slice, norm="l2", settings=preset)
     assert index.settings.nlist == 256 and index.factory == IndexSettings.preset(preset).factory_string(len(body_slice))
     assert not index.is_flat
     d, i = index.query(body_queries)
@@ -290,7 +304,7 @@ def test_chunked_build_gives_the_same_index(poses):
 
 def test_index_settings_are_saved_and_reloaded(tmp_path, poses, queries):
     settings = IndexSettings(factory="IVF{nlist},SQ8", nprobe=3, train_size=300, seed=5)
-    index = PoseIndex(poses, metric="l2", settings=settings)
+    index = PoseIndex(poses, norm="l2", settings=settings)
     assert index.settings == dataclasses.replace(settings, nlist=8)
     loaded = PoseIndex.load(index.save(tmp_path / "ivf.npz"))
     assert loaded.settings == index.settings and loaded.factory == "IVF8,SQ8" and loaded._ivf.nprobe == 3
@@ -300,13 +314,13 @@ def test_index_settings_are_saved_and_reloaded(tmp_path, poses, queries):
     with np.load(tmp_path / "ivf.npz", allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files if k not in ("factory_template", "nlist", "train_size", "seed")}
     arrays["version"] = np.array(1, dtype=np.int64)
-    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    arrays["checksum"] = np.array(index_file_checksum(arrays))
     np.savez(tmp_path / "v1.npz", **arrays)
     old = PoseIndex.load(tmp_path / "v1.npz")
     assert old.settings == IndexSettings(factory="IVF8,SQ8", nprobe=3) and old.factory == "IVF8,SQ8"
     assert torch.equal(old.query(queries, candidates=40)[0], index.query(queries, candidates=40)[0])
     arrays["version"] = np.array(2, dtype=np.int64)  # version 2 without its settings: refused by name
-    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    arrays["checksum"] = np.array(index_file_checksum(arrays))
     np.savez(tmp_path / "v2.npz", **arrays)
     with pytest.raises(IndexFileError, match=r"version 2 file, missing arrays \['factory_template'"):
         PoseIndex.load(tmp_path / "v2.npz")
@@ -360,7 +374,7 @@ def test_bad_settings_are_named(poses):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_pruned_rerank_equals_the_full_rerank(poses, queries, factory, dtype):
     k = 3 if dtype == torch.float64 else 1  # the k-th best of the first candidates bounds the rest, for k = 1 and k > 1
-    index = PoseIndex(poses.to(dtype), metric="l2", factory=factory, nprobe=4)
+    index = PoseIndex(poses.to(dtype), norm="l2", factory=factory, nprobe=4)
     # PCAW whitens (stretches directions): its key distances bound nothing, so nothing is pruned.
     assert (index._bound is None) == (factory == "PCAW40,IVF8,SQ8")
     pruned = index.query(queries, k=k, candidates=200)
@@ -374,7 +388,7 @@ def test_bound_terms_bound_the_key_distances(poses, queries):
     keys, qkeys = search_keys(poses).numpy(), search_keys(queries[:50]).numpy()
     true = ((qkeys[:, None] - keys[None]) ** 2).sum(-1)  # (50, N) exact squared key distances
     for factory in ("IVF8,SQ8", "PCA40,IVF8,SQ8", "PCA40,IVF8,Flat", "IVF8,SQ4"):
-        index = PoseIndex(poses, metric="l2", factory=factory, nprobe=8)
+        index = PoseIndex(poses, norm="l2", factory=factory, nprobe=8)
         terms = index._bound.numpy()
         assert terms.shape == (len(poses), 2) and (terms >= 0).all() and terms[:, 0].max() < 0.5
         assert (terms[:, 1] > 0).all() == factory.startswith("PCA")  # a PCA drops a part of every key
@@ -388,13 +402,13 @@ def test_bound_terms_bound_the_key_distances(poses, queries):
 
 
 def test_bound_terms_are_saved_and_measured_again_for_older_files(tmp_path, poses, queries):
-    index = PoseIndex(poses, metric="l2", settings=IndexSettings(factory="PCA60,IVF{nlist},SQ8", nprobe=3, train_size=300))
+    index = PoseIndex(poses, norm="l2", settings=IndexSettings(factory="PCA60,IVF{nlist},SQ8", nprobe=3, train_size=300))
     path = index.save(tmp_path / "ivf.npz")
     assert torch.equal(PoseIndex.load(path)._bound, index._bound)
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files if k != "bound_terms"}
     arrays["version"] = np.array(2, dtype=np.int64)
-    arrays["checksum"] = np.array(PoseIndex._checksum(arrays))
+    arrays["checksum"] = np.array(index_file_checksum(arrays))
     np.savez(tmp_path / "v2.npz", **arrays)
     old = PoseIndex.load(tmp_path / "v2.npz")
     assert torch.equal(old._bound, index._bound)
@@ -404,7 +418,7 @@ def test_bound_terms_are_saved_and_measured_again_for_older_files(tmp_path, pose
         broken = {**arrays, "version": np.array(3, dtype=np.int64)}
         if bad is not None:
             broken["bound_terms"] = bad
-        broken["checksum"] = np.array(PoseIndex._checksum(broken))
+        broken["checksum"] = np.array(index_file_checksum(broken))
         np.savez(tmp_path / "bad.npz", **broken)
         with pytest.raises(IndexFileError, match=match):
             PoseIndex.load(tmp_path / "bad.npz")

@@ -27,7 +27,7 @@ def test_shipped_prior_fits_its_data(name, K):
         assert float(model(model.select(val)).median()) < 0.05
         # Fresh noisy poses around the training data: distances within 15 % (median).
         noisy = sample(train.quaternions, 600, generator=torch.Generator().manual_seed(7))
-        labels, _ = PoseIndex(train.quaternions, metric="l2").query(noisy.poses, candidates=1000)
+        labels, _ = PoseIndex(train.quaternions, norm="l2").query(noisy.poses, candidates=1000)
 
         pred = model(train.to_local(noisy.poses))
         rel = ((pred - labels[:, 0]).abs() / labels[:, 0]).median()

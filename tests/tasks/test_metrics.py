@@ -111,7 +111,7 @@ def test_dnn_is_zero_on_the_data_and_exact_elsewhere(body, gen):
     torch.testing.assert_close(metrics.dnn(q, data), manual)
     with pytest.raises(PoseError):
         metrics.dnn(q[:, :3], data)
-    with pytest.raises(ValueError, match="metric"):
+    with pytest.raises(ValueError, match="unknown norm .l3."):
         metrics.dnn(q, data, metric="l3")
 
 
