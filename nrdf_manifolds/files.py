@@ -9,6 +9,7 @@ import io
 import json
 import math
 import os
+import shutil
 import stat
 import tempfile
 import zipfile
@@ -22,7 +23,7 @@ if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it
     import torch
 
 __all__ = [
-    "arrays_digest", "atomic_path", "file_sha256", "json_safe", "loads_json", "npz_sizes", "output_lock", "read_json_object", "read_npz",
+    "DIGEST_KEY", "arrays_digest", "atomic_path", "file_sha256", "previous_tensors", "tensor_file", "write_tensor_folder", "json_safe", "loads_json", "npz_sizes", "output_lock", "read_json_object", "read_npz",
     "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "staged_paths", "write_json",
     "write_npz_members", "write_safetensors",
 ]
@@ -237,6 +238,92 @@ def write_safetensors(path: Union[str, os.PathLike], tensors: Mapping[str, "torc
             errno_ = int(code.group(1)) if code else None
             raise OSError(errno_, os.strerror(errno_) if errno_ else str(exc), str(path)) from exc
     return path
+
+
+# ---------------------------------------------------------------------------- tensor folders
+#: The key of a tensor folder's ``config.json`` that holds the SHA-256 of its tensor file.
+DIGEST_KEY = "weights_sha256"
+#: Keys that held it in files written before it had one name (baseline priors'); read, never written.
+_OLD_DIGEST_KEYS = ("tensors_sha256",)
+
+
+def previous_tensors(folder: Union[str, os.PathLike], tensors: str) -> Path:
+    """``folder/.TENSORS.previous``: the tensor file of the folder being replaced, kept until its
+    new ``config.json`` is in place (:func:`write_tensor_folder`)."""
+    return Path(folder) / f".{tensors}.previous"
+
+
+def _digest(config: Mapping[str, object]) -> object:
+    for key in (DIGEST_KEY,) + _OLD_DIGEST_KEYS:
+        if key in config:
+            return config[key]
+    return None
+
+
+def write_tensor_folder(
+    folder: Union[str, os.PathLike], tensors: str, arrays: Mapping[str, "torch.Tensor"], config: Mapping[str, object],
+    *, config_name: str = "config.json",
+) -> Path:
+    """Write a tensor folder: ``folder/tensors`` (safetensors: never executes code) and
+    ``folder/config_name`` (``config`` plus :data:`DIGEST_KEY`, the SHA-256 of the tensor file,
+    so that a tensor file from another folder, a truncated or an edited one is refused). The one
+    format of NRDF checkpoints and baseline priors. Returns the folder (created if needed).
+
+    Both files are written atomically, the tensors first. While a folder is replaced, the tensor
+    file matching the old ``config.json`` is kept (hard-linked) as :func:`previous_tensors` until
+    the new ``config.json`` is in place, so a crash between the two renames (a killed training
+    run) still leaves a whole folder: :func:`tensor_file` then returns the previous tensors.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    _keep_previous(folder, tensors, config_name)
+    write_safetensors(folder / tensors, {k: v.detach().contiguous().cpu() for k, v in arrays.items()})
+    config = {**config, DIGEST_KEY: file_sha256(folder / tensors)}
+    with atomic_path(folder / config_name) as tmp:
+        tmp.write_text(json.dumps(config, indent=1))
+    previous_tensors(folder, tensors).unlink(missing_ok=True)
+    return folder
+
+
+def _keep_previous(folder: Path, tensors: str, config_name: str) -> None:
+    """Keep the tensor file that matches the folder's current ``config.json`` as :func:`previous_tensors`."""
+    previous = previous_tensors(folder, tensors)
+    try:
+        expected = _digest(loads_json(read_text_bounded(folder / config_name, InputError), InputError, config_name))  # type: ignore[arg-type]
+    except (InputError, AttributeError, TypeError):
+        return  # no whole folder to keep
+    if expected is None:
+        return
+    if previous.is_file() and file_sha256(previous) == expected:
+        return  # the last save was interrupted before its config.json: these are the whole ones
+    previous.unlink(missing_ok=True)
+    current = folder / tensors
+    if current.is_file() and file_sha256(current) == expected:
+        try:
+            os.link(current, previous)
+        except OSError:  # a file system without hard links
+            shutil.copyfile(current, previous)
+
+
+def tensor_file(
+    folder: Union[str, os.PathLike], tensors: str, config: Mapping[str, object], error: Type[Exception], what: str,
+    *, config_name: str = "config.json",
+) -> Path:
+    """The tensor file of a tensor folder whose ``config.json`` is ``config``, checked against its
+    digest (:data:`DIGEST_KEY`; the old ``tensors_sha256`` is read too): ``folder/tensors``, or the
+    :func:`previous_tensors` a save interrupted between its two renames left. Raises ``error``
+    when it is missing or matches no digest (truncated, edited, or from another ``what``)."""
+    folder = Path(folder)
+    path = folder / tensors
+    if not path.is_file():
+        raise error(f"{folder}: tensor file {tensors} is missing")
+    expected = _digest(config)
+    if file_sha256(path) == expected:
+        return path
+    previous = previous_tensors(folder, tensors)
+    if previous.is_file() and file_sha256(previous) == expected:
+        return previous  # a save was interrupted between the tensors and config.json
+    raise error(f"{path}: does not match {config_name} (truncated, edited or from another {what})")
 
 
 @contextlib.contextmanager

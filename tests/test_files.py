@@ -181,3 +181,44 @@ def test_output_lock_refuses_a_second_holder_and_leaves_nothing(tmp_path, folder
     assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if folder else [])
     if folder:
         assert [p.name for p in out.iterdir()] == ["done"]
+
+
+# ---------------------------------------------------------------------------- tensor folders
+def test_one_tensor_folder_format_digest_and_crash_recovery(tmp_path):
+    """Write, verify, and survive a kill between the tensor and config.json renames."""
+    import torch
+
+    from nrdf_manifolds.errors import FileFormatError
+    from nrdf_manifolds.files import DIGEST_KEY, file_sha256, previous_tensors, tensor_file, write_tensor_folder
+
+    folder = tmp_path / "f"
+    write_tensor_folder(folder, "t.safetensors", {"a": torch.arange(3.0)}, {"format": "x"})
+    config = json.loads((folder / "config.json").read_text())
+    assert config == {"format": "x", DIGEST_KEY: file_sha256(folder / "t.safetensors")} and DIGEST_KEY == "weights_sha256"
+    assert tensor_file(folder, "t.safetensors", config, FileFormatError, "thing") == folder / "t.safetensors"
+    # the old key name of the baseline priors is read too
+    old = {"format": "x", "tensors_sha256": config[DIGEST_KEY]}
+    assert tensor_file(folder, "t.safetensors", old, FileFormatError, "thing") == folder / "t.safetensors"
+    # a second save killed after its tensors: the first one's tensors were kept and are found
+    original = io_module.atomic_path
+    calls = []
+
+    def killed_at_the_config(path, *args, **kwargs):
+        calls.append(Path(path).name)
+        if Path(path).name == "config.json":
+            raise KeyboardInterrupt
+        return original(path, *args, **kwargs)
+
+    io_module.atomic_path = killed_at_the_config
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            write_tensor_folder(folder, "t.safetensors", {"a": torch.ones(3)}, {"format": "x"})
+    finally:
+        io_module.atomic_path = original
+    assert calls == ["t.safetensors", "config.json"]
+    assert tensor_file(folder, "t.safetensors", config, FileFormatError, "thing") == previous_tensors(folder, "t.safetensors")
+    # the next whole save removes the kept file; a mismatch names the file and the folder's kind
+    write_tensor_folder(folder, "t.safetensors", {"a": torch.ones(3)}, {"format": "x"})
+    assert not previous_tensors(folder, "t.safetensors").exists()
+    with pytest.raises(FileFormatError, match=r"t.safetensors: does not match config.json \(truncated, edited or from another thing\)"):
+        tensor_file(folder, "t.safetensors", config, FileFormatError, "thing")

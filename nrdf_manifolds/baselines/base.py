@@ -18,14 +18,16 @@ rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
 
 Files: a folder with ``prior.safetensors`` (the tensors; safetensors never executes code) and
 ``config.json`` (format and version, the prior's settings, joint names, provenance, metrics and
-the SHA-256 of the tensor file, so that a tensor file from another prior, a truncated or an
-edited one is refused). Both are written atomically, the tensors first. Never pickled.
+the SHA-256 of the tensor file, ``weights_sha256``, so that a tensor file from another prior, a
+truncated or an edited one is refused; folders written before it had that name hold it as
+``tensors_sha256`` and still load): the library's one tensor-folder format
+(:func:`~nrdf_manifolds.files.write_tensor_folder`, shared with NRDF checkpoints: atomic writes,
+the tensors first, the previous tensors kept until the new ``config.json`` is in place). Never pickled.
 """
 
 from __future__ import annotations
 
 import abc
-import json
 import math
 import os
 from pathlib import Path
@@ -37,7 +39,7 @@ from torch import nn
 
 from .._version import __version__
 from ..errors import BaselineFileError, InputError, PoseError
-from ..files import atomic_path, file_sha256, read_json_object, read_state, write_safetensors
+from ..files import read_json_object, read_state, tensor_file, write_tensor_folder
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
 from ..math.validation import validate_pose
@@ -175,10 +177,6 @@ class PosePrior(nn.Module, abc.ABC):
     # ------------------------------------------------------------------ files
     def save(self, folder: PathLike, *, metrics: Optional[Mapping[str, Any]] = None) -> Path:
         """Write the prior to ``folder`` (created if needed; see the module docstring)."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        write_safetensors(folder / TENSORS, tensors)
         config = {
             "format": self.FORMAT,
             "version": self.VERSION,
@@ -187,11 +185,8 @@ class PosePrior(nn.Module, abc.ABC):
             "settings": self._settings(),
             "provenance": dict(self.provenance),
             "metrics": dict(metrics or {}),
-            "tensors_sha256": file_sha256(folder / TENSORS),
         }
-        with atomic_path(folder / CONFIG) as tmp:
-            tmp.write_text(json.dumps(config, indent=1))
-        return folder
+        return write_tensor_folder(folder, TENSORS, self.state_dict(), config, config_name=CONFIG)
 
     @classmethod
     def load(cls, folder: PathLike) -> "PosePrior":
@@ -206,11 +201,7 @@ class PosePrior(nn.Module, abc.ABC):
             raise BaselineFileError(f"{folder}: holds a {kind.__name__} ({config['format']}), not a {cls.__name__}")
         if config.get("version") != kind.VERSION:
             raise BaselineFileError(f"{folder / CONFIG}: unsupported {kind.__name__} version {config.get('version')!r}")
-        path = folder / TENSORS
-        if not path.is_file():
-            raise BaselineFileError(f"{folder}: tensor file {TENSORS} is missing")
-        if file_sha256(path) != config.get("tensors_sha256"):
-            raise BaselineFileError(f"{path}: does not match {CONFIG} (truncated, edited or from another prior)")
+        path = tensor_file(folder, TENSORS, config, BaselineFileError, "prior", config_name=CONFIG)
         problem = _settings_problem(config.get("settings"))
         if problem:
             raise BaselineFileError(f"{folder / CONFIG}: invalid settings ({problem})")

@@ -5,7 +5,7 @@ A checkpoint is a folder with
 * ``model.safetensors``: the parameters and buffers (safetensors never executes code);
 * ``config.json``: format and version, the model configuration (joint names, parents, widths,
   re-centring rotations, output scale), the skeleton, the library version, data provenance,
-  metrics, the SHA-256 of the weights file (``weights_sha256``: a weights file from another
+  metrics, the SHA-256 of the weights file (``weights_sha256``, :data:`~nrdf_manifolds.files.DIGEST_KEY`: a weights file from another
   checkpoint, a truncated one or an edited one is refused) and the SHA-256 of everything else
   that changes what the model computes or where its joints are, the ``model`` and ``skeleton``
   entries (``config_sha256``, :func:`config_digest`: an edited output scale, parent, joint name
@@ -13,10 +13,12 @@ A checkpoint is a folder with
 
 Weights are checked to be finite on load: a checkpoint of a diverged run is refused.
 
-Both files are written atomically, the weights first. While a checkpoint is replaced, the weights
-matching the old ``config.json`` are kept (hard-linked) as ``.model.safetensors.previous`` until the
-new ``config.json`` is in place, so a crash between the two renames (a killed training run) still
-leaves a whole checkpoint: :func:`load_checkpoint` then reads the previous weights.
+The folder is the one tensor-folder format of the library (:func:`~nrdf_manifolds.files.write_tensor_folder`,
+shared with the baseline priors): both files are written atomically, the weights first, and while
+a checkpoint is replaced the weights matching the old ``config.json`` are kept as
+``.model.safetensors.previous`` until the new ``config.json`` is in place, so a crash between the
+two renames (a killed training run) still leaves a whole checkpoint: :func:`load_checkpoint` then
+reads the previous weights.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any, Callable, Dict, Mapping, Optional, Tuple, Union
 
@@ -32,7 +33,7 @@ import torch
 
 from .._version import __version__
 from ..errors import CheckpointError
-from ..files import atomic_path, file_sha256, loads_json, read_json_object, read_state, read_text_bounded, write_safetensors
+from ..files import previous_tensors, read_json_object, read_state, tensor_file, write_tensor_folder
 
 __all__ = ["CONFIG", "PRETRAINED", "WEIGHTS", "CheckpointError", "config_digest", "pretrained_folder", "read_checkpoint", "read_config", "save_checkpoint"]
 
@@ -41,7 +42,7 @@ _FORMAT_VERSION = 1
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 #: The weights of the checkpoint being replaced, kept until its new config.json is written.
-PREVIOUS = ".model.safetensors.previous"
+PREVIOUS = previous_tensors(".", WEIGHTS).name
 _PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
 PRETRAINED = ("body", "hand")
 
@@ -73,13 +74,9 @@ def save_checkpoint(
     ``extra_tensors`` (e.g. optimiser state for resuming) are stored beside the weights under a
     ``"train/"`` prefix and ignored by :func:`load_checkpoint`.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    _keep_previous(folder)
-    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    tensors = dict(model.state_dict())
     for k, v in (extra_tensors or {}).items():
-        tensors[f"train/{k}"] = v.detach().contiguous().cpu()
-    write_safetensors(folder / WEIGHTS, tensors)
+        tensors[f"train/{k}"] = v
     config = {
         "format": _FORMAT,
         "version": _FORMAT_VERSION,
@@ -88,31 +85,9 @@ def save_checkpoint(
         "skeleton": dict(skeleton) if skeleton is not None else None,
         "provenance": dict(provenance or {}),
         "metrics": dict(metrics or {}),
-        "weights_sha256": file_sha256(folder / WEIGHTS),
     }
     config["config_sha256"] = config_digest(config)
-    with atomic_path(folder / CONFIG) as tmp:
-        tmp.write_text(json.dumps(config, indent=1))
-    (folder / PREVIOUS).unlink(missing_ok=True)
-    return folder
-
-
-def _keep_previous(folder: Path) -> None:
-    """Keep the weights that match the folder's current ``config.json`` as :data:`PREVIOUS`."""
-    previous = folder / PREVIOUS
-    try:
-        expected = loads_json(read_text_bounded(folder / CONFIG, CheckpointError), CheckpointError, CONFIG).get("weights_sha256")
-    except (CheckpointError, AttributeError):
-        return  # no whole checkpoint to keep
-    if previous.is_file() and file_sha256(previous) == expected:
-        return  # the last save was interrupted before its config.json: these are the whole ones
-    previous.unlink(missing_ok=True)
-    weights = folder / WEIGHTS
-    if weights.is_file() and file_sha256(weights) == expected:
-        try:
-            os.link(weights, previous)
-        except OSError:  # a file system without hard links
-            shutil.copyfile(weights, previous)
+    return write_tensor_folder(folder, WEIGHTS, tensors, config, config_name=CONFIG)
 
 
 def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
@@ -147,14 +122,7 @@ def read_checkpoint(
     """
     folder = Path(folder)
     config = read_config(folder)
-    weights = folder / WEIGHTS
-    if not weights.is_file():
-        raise CheckpointError(f"{folder}: weights file {WEIGHTS} is missing")
-    if file_sha256(weights) != config.get("weights_sha256"):
-        previous = folder / PREVIOUS
-        if not (previous.is_file() and file_sha256(previous) == config.get("weights_sha256")):
-            raise CheckpointError(f"{weights}: does not match {CONFIG} (truncated, edited or from another checkpoint)")
-        weights = previous  # a save was interrupted between the weights and config.json
+    weights = tensor_file(folder, WEIGHTS, config, CheckpointError, "checkpoint", config_name=CONFIG)
     if not isinstance(config.get("model"), dict):
         raise CheckpointError(f"{folder / CONFIG}: invalid model configuration (no 'model' object)")
     try:

@@ -130,3 +130,13 @@ def test_bad_inputs(fitted):
         fit_gmm(train.local_quaternions())
     with pytest.raises(ValueError, match="n_components"):
         GMMSettings(n_components=0)
+
+
+def test_a_prior_folder_with_the_old_digest_key_loads(fitted, tmp_path):
+    """Priors saved before the tensor-folder format had one key name hold ``tensors_sha256``."""
+    prior, _, val = fitted
+    folder = prior.save(tmp_path / "old")
+    config = json.loads((folder / "config.json").read_text())
+    config["tensors_sha256"] = config.pop("weights_sha256")
+    (folder / "config.json").write_text(json.dumps(config, indent=1))
+    torch.testing.assert_close(GMMPrior.load(folder).cost(val[:5]), prior.cost(val[:5]))

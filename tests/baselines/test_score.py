@@ -268,7 +268,7 @@ def test_save_load_round_trip_and_refusals(fitted, data, tmp_path):
         tensors[key].view(-1)[0] = value
         save_file(tensors, str(folder / "prior.safetensors"))
         config = json.loads((folder / "config.json").read_text())
-        config["tensors_sha256"] = file_sha256(folder / "prior.safetensors")
+        config["weights_sha256"] = file_sha256(folder / "prior.safetensors")
         (folder / "config.json").write_text(json.dumps(config))
         with pytest.raises(BaselineFileError, match=message):
             ScorePrior.load(folder)

@@ -116,7 +116,7 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     config = json.loads((folder / "config.json").read_text())
     from nrdf_manifolds.files import file_sha256
 
-    config["tensors_sha256"] = file_sha256(folder / "prior.safetensors")
+    config["weights_sha256"] = file_sha256(folder / "prior.safetensors")
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(BaselineFileError, match="NaN"):
         VAEPrior.load(folder)
