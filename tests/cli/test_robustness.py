@@ -409,7 +409,7 @@ CASES: Dict[Tuple[str, str], Case] = {
     ("generate", "lr-overflows"): Case("generate", lambda f, o: _sample(f, o, "--lr", "1e300"), expect="--lr"),
     ("ik", "prior-weight-overflows"): Case("ik", lambda f, o: _ik(f, o, WALK, "--prior-weight", "1e300"), expect="--prior-weight"),
     ("train", "lr-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--lr", "1e300"), suffix="", expect="--lr"),
-    ("train", "clean-weight-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--clean-weight", "1e300"), suffix="", expect="try a lower --clean-weight"),
+    ("train", "clean-weight-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--clean-weight", "1e300"), suffix="", expect="try a lower clean_weight"),
     # demo: shipped data -> folder of PNGs
     ("demo", "out-missing-folder"): Case("demo", _demo, out="missing", suffix="", expect="does not exist"),
     ("demo", "out-read-only"): Case("demo", _demo, out="read-only", suffix="", expect="read-only"),

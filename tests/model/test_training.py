@@ -366,7 +366,7 @@ def test_training_on_a_sharded_set_lowers_the_loss_and_saves_a_loadable_checkpoi
     assert float(err) < float(constant)
     # the sharded validation set gives the .npz's validation poses and labels
     from nrdf_manifolds.labels.training_set import ShardedTrainingSet
-    from nrdf_manifolds.model.training import _validation
+    from nrdf_manifolds.model.training_data import validation as _validation
 
     a, b = _validation(ShardedTrainingSet.open(sharded / "val.shards"), settings := TrainSettings(**TINY)), _validation(vs, settings)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
@@ -408,6 +408,6 @@ def test_fine_tuning_after_a_streamed_stage_mixes_rows_read_from_the_shards(shar
     history = read_config(tmp_path / "m")["metrics"]["history"]
     assert [h["stage"] for h in history] == ["main", "finetune"]
     assert history[1]["samples_per_second"] > 0
-    with pytest.raises(TrainingError, match="finetune-mix needs a fine-tuning set in memory"):
+    with pytest.raises(TrainingError, match="finetune_mix needs a fine-tuning set in memory"):
         train(sharded / "train.shards", tmp_path / "m2", settings, finetune_set=tmp_path / "gauss.shards", progress=False)
     assert not (tmp_path / "m2").exists()
