@@ -32,16 +32,8 @@ before, 0.648 or more after for every ``t0`` in 0.02-0.3; 0.495 with one scale),
 samples were a little closer to the data (mean nearest-neighbour distance of 200 samples
 0.209, vs 0.247).
 
-SDE: the sub-VP SDE, :math:`\beta(t) = \beta_\min + t(\beta_\max - \beta_\min)`,
-:math:`B(t) = \int_0^t \beta = \beta_\min t + \tfrac12 t^2 (\beta_\max - \beta_\min)`,
-
-.. math::
-    dx = -\tfrac12 \beta(t)\, x\, dt + \sqrt{\beta(t)\,(1 - e^{-2B(t)})}\; dw,
-    \qquad x_t \mid x_0 \sim \mathcal N\big(m(t)\, x_0,\ \sigma(t)^2 I\big),
-
-with :math:`m(t) = e^{-B(t)/2}` and :math:`\sigma(t) = 1 - e^{-B(t)}` (a standard deviation,
-not a variance); at :math:`t = 1` (:math:`B = 10.05`) this is :math:`\mathcal N(0, I)` to within
-:math:`e^{-5}`.
+SDE: the sub-VP SDE of score-SDE (:mod:`~nrdf_manifolds.baselines.sde`: its drift, diffusion and
+perturbation kernel :math:`x_t \mid x_0 \sim \mathcal N(m(t)\, x_0, \sigma(t)^2 I)`).
 
 Network: GFPose's residual MLP (:class:`~nrdf_manifolds.baselines.nets.ResidualMLP`, positional
 time embedding) predicts the noise :math:`\epsilon_\theta(x, t)`; the score is
@@ -72,7 +64,7 @@ Denoising (:meth:`ScorePrior.denoise`, GFPose's): the noisy pose's own represent
 :math:`t_0` down to ``sampling_eps`` in ``denoise_steps`` equal steps.
 
 GFPose-A's rotations (:meth:`ScorePrior.sample`, :meth:`ScorePrior.denoise`) come from
-:func:`fit_rotations` anchored at the reference: positions carry neither a leaf joint's rotation
+:func:`~nrdf_manifolds.baselines.rotation_fit.fit_rotations` anchored at the reference: positions carry neither a leaf joint's rotation
 nor the twist about a single bone, and even the clean poses' own positions fit back to an L2
 geodesic distance of 0.59 (body-val) and 0.27 (hand-val) from the poses; use
 :meth:`ScorePrior.sample_positions` / :meth:`ScorePrior.denoise_positions` for position metrics
@@ -110,16 +102,18 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import torch
 
 from ..data.skeleton import Skeleton
 from ..errors import BaselineFileError, InputError, PoseError
-from ..math.quaternion import canonicalize, from_matrix, identity, qconj, qmul, qnormalize, qrotate
+from ..math.quaternion import identity, qnormalize
 from .base import Denoising, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
+from .rotation_fit import fit_rotations
+from .sde import perturb, subvp_marginal, subvp_sde
 
 __all__ = [
     "REPRESENTATIONS",
@@ -250,137 +244,6 @@ class ScoreSettings:
         if self.epochs is not None:
             return self.epochs
         return max(1, math.ceil(self.steps / math.ceil(n / self.batch_size)))
-
-
-# ---------------------------------------------------------------------- the SDE
-def _integral(t: torch.Tensor, beta_min: float, beta_max: float) -> torch.Tensor:
-    return beta_min * t + 0.5 * t * t * (beta_max - beta_min)
-
-
-def subvp_marginal(t: torch.Tensor, beta_min: float = 0.1, beta_max: float = 20.0) -> Tuple[torch.Tensor, torch.Tensor]:
-    r"""``(m(t), sigma(t))``, each of ``t``'s shape: the sub-VP perturbation kernel
-    :math:`x_t \sim \mathcal N(m(t) x_0, \sigma(t)^2 I)` with :math:`m = e^{-B/2}`,
-    :math:`\sigma = 1 - e^{-B}`, :math:`B(t) = \int_0^t \beta` (module docstring)."""
-    b = _integral(t, beta_min, beta_max)
-    return torch.exp(-0.5 * b), -torch.expm1(-b)
-
-
-def subvp_sde(x: torch.Tensor, t: torch.Tensor, beta_min: float = 0.1, beta_max: float = 20.0) -> Tuple[torch.Tensor, torch.Tensor]:
-    r"""``(drift (B, D), diffusion (B,))`` of the sub-VP SDE at states ``x (B, D)`` and times
-    ``t (B,)``: :math:`f = -\tfrac12\beta(t) x`, :math:`g = \sqrt{\beta(t)(1 - e^{-2B(t)})}`."""
-    beta = beta_min + t * (beta_max - beta_min)
-    g = torch.sqrt(beta * -torch.expm1(-2 * _integral(t, beta_min, beta_max)))
-    return -0.5 * beta[:, None] * x, g
-
-
-def perturb(
-    x0: torch.Tensor, t: torch.Tensor, z: torch.Tensor, beta_min: float = 0.1, beta_max: float = 20.0
-) -> Tuple[torch.Tensor, torch.Tensor]:
-    r"""``(x_t, target)``, each ``(B, D)``: the data ``x0 (B, D)`` perturbed to times ``t (B,)``
-    with noise ``z (B, D)``, :math:`x_t = m(t) x_0 + \sigma(t) z`, and the denoising score
-    matching target :math:`-z/\sigma(t)`, which is the exact score
-    :math:`\nabla \log \mathcal N(x_t; m(t) x_0, \sigma(t)^2 I) = -(x_t - m(t) x_0)/\sigma(t)^2`."""
-    m, s = subvp_marginal(t, beta_min, beta_max)
-    return m[:, None] * x0 + s[:, None] * z, -z / s[:, None]
-
-
-# ---------------------------------------------------------------------- positions -> rotations
-def _swing(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """The minimal rotation ``(..., 4)`` taking directions ``u`` to ``v`` (``(..., 3)``, any length)."""
-    u = u / torch.linalg.vector_norm(u, dim=-1, keepdim=True).clamp_min(1e-300)
-    v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
-    w = 1 + (u * v).sum(-1, keepdim=True)
-    q = torch.cat([w, torch.linalg.cross(u, v, dim=-1)], dim=-1)
-    # Opposite directions: a half turn about any axis perpendicular to u.
-    basis = torch.eye(3, dtype=u.dtype, device=u.device)[u.abs().argmin(-1)]
-    axis = torch.linalg.cross(u, basis, dim=-1)
-    half = torch.cat([torch.zeros_like(w), axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True)], dim=-1)
-    return qnormalize(torch.where(w < 1e-9, half, q))
-
-
-def _wahba(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    r"""The rotation ``(..., 4)`` minimising :math:`\sum_c |u_c|^2\, |\hat v_c - R \hat u_c|^2`
-    for rest offsets ``u (C, 3)`` and bone vectors ``v (..., C, 3)`` (Kabsch by SVD with the
-    determinant correction)."""
-    vn = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
-    vn = vn * torch.linalg.vector_norm(u, dim=-1, keepdim=True)
-    b = vn.transpose(-1, -2) @ u  # (..., 3, 3): sum_c v_c u_c^T
-    left, _, right = torch.linalg.svd(b)
-    d = torch.sign(torch.linalg.det(left @ right))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    diag = torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1)
-    return from_matrix((left * diag[..., None, :]) @ right)
-
-
-def fit_rotations(
-    skeleton: Skeleton, positions: torch.Tensor, joint_names: Sequence[str], anchor: Optional[torch.Tensor] = None
-) -> torch.Tensor:
-    r"""Local rotations ``(..., K, 4)`` (unit, ``w >= 0``, BVH convention) of ``joint_names``
-    that reproduce joint positions ``positions (..., J, 3)`` of ``skeleton`` (root at the origin,
-    every joint outside ``joint_names`` the identity) as closely as the rest offsets allow.
-
-    Root to leaves, each of the joints with a child of non-zero offset gets the rotation that
-    best aligns its children's rest offsets :math:`o_c`, turned by its parent's fitted global
-    rotation :math:`G_{p}`, with the bone vectors :math:`b_c = \bar G_p (x_c - x_j)`; then
-    :math:`G_j = G_p \otimes q_j`:
-
-    * two or more children: :math:`q_j` minimises
-      :math:`\sum_c |o_c|^2\, \lvert \hat b_c - q_j \hat o_c \rvert^2` (Wahba's problem, solved
-      by Kabsch: SVD with the determinant correction);
-    * one child: the bone fixes :math:`q_j` up to a twist about it; the fit is the rotation
-      nearest the anchor :math:`a_j` that points the bone, :math:`q_j = \mathrm{swing}(a_j o_c
-      \to b_c) \otimes a_j` (with the identity anchor: the minimal, swing rotation);
-    * no child (leaves, whose rotation moves no joint): the anchor.
-
-    Args:
-        skeleton: the full tree, one root, known offsets.
-        positions: ``(..., J, 3)``.
-        joint_names: the ``K`` joints to fit (the others are taken as the identity).
-        anchor: ``(..., K, 4)`` or ``(K, 4)`` rotations for what the positions leave open
-            (default the identity; :class:`ScorePrior` passes its re-centring reference, the
-            data's mean rotation: BVH rest rotations are far from the data, docs/design.md,
-            "Real data sits at the cut locus").
-
-    For positions made by forward kinematics, ``FK(fit_rotations(positions)) == positions``.
-    Computed in float64, returned in ``positions``' dtype.
-    """
-    if not isinstance(positions, torch.Tensor) or positions.dim() < 2 or tuple(positions.shape[-2:]) != (len(skeleton), 3):
-        shape = tuple(positions.shape) if isinstance(positions, torch.Tensor) else type(positions).__name__
-        raise PoseError(f"`positions` should have shape (..., {len(skeleton)}, 3), got {shape}")
-    idx = skeleton.indices(joint_names)
-    pos = positions.detach().to(torch.float64)
-    batch = pos.shape[:-2]
-    like = {"dtype": torch.float64, "device": pos.device}
-    ident = identity(*batch, **like)
-    anchors = {}
-    if anchor is not None:
-        a = torch.as_tensor(anchor).detach().to(**like)
-        if a.dim() < 2 or tuple(a.shape[-2:]) != (len(idx), 4):
-            raise PoseError(f"`anchor` should have shape (..., {len(idx)}, 4), got {tuple(a.shape)}")
-        a = qnormalize(a).expand(*batch, len(idx), 4)
-        anchors = {j: a[..., k, :] for k, j in enumerate(idx)}
-    fitted = set(idx)
-    off = torch.tensor(skeleton.offsets, **like)
-    local: List[torch.Tensor] = []
-    glob: List[torch.Tensor] = []
-    for j, p in enumerate(skeleton.parents):
-        gp = ident if p < 0 else glob[p]
-        q = ident
-        if j in fitted:
-            kids = [c for c in skeleton.children(j) if float(off[c].norm()) > 0]
-            a = anchors.get(j, ident)
-            if not kids:
-                q = a
-            else:
-                bones = pos[..., kids, :] - pos[..., j : j + 1, :]
-                b = qrotate(qconj(gp)[..., None, :].expand(*batch, len(kids), 4), bones)
-                if len(kids) == 1:
-                    q = qmul(_swing(qrotate(a, off[kids[0]].expand(*batch, 3)), b[..., 0, :]), a)
-                else:
-                    q = _wahba(off[kids], b)
-        local.append(q)
-        glob.append(gp if q is ident else qmul(gp, q))
-    return canonicalize(torch.stack([local[j] for j in idx], dim=-2)).to(positions.dtype)
 
 
 # ---------------------------------------------------------------------- the prior
@@ -651,6 +514,19 @@ class ScorePrior(PosePrior):
 
 
 # ---------------------------------------------------------------------- training
+@torch.no_grad()
+def _standardised(prior: ScorePrior, local: torch.Tensor, standardise: str) -> torch.Tensor:
+    """The training poses' representation, standardised (module docstring), after setting the
+    prior's ``mean`` and ``std`` buffers from it: ``(N, D)``."""
+    raw = prior._raw(local)
+    prior.mean.copy_(raw.double().mean(0))
+    std = raw.double().std(0)
+    rms = std.pow(2).mean().sqrt().clamp_min(1e-12)
+    std = rms.expand_as(std) if standardise == "global" else std.clamp_min(1e-2 * rms)
+    prior.std.copy_(std)
+    return (raw - prior.mean) / prior.std
+
+
 def fit_score(
     poses: Any,
     settings: Optional[ScoreSettings] = None,
@@ -689,14 +565,7 @@ def fit_score(
     prior = seeded_init(settings.seed, lambda: ScorePrior(names, settings, reference=ref, skeleton=skeleton))
     assert isinstance(prior, ScorePrior)
     prior.to(device)
-    with torch.no_grad():
-        raw = prior._raw(local.to(device))
-        prior.mean.copy_(raw.double().mean(0))
-        std = raw.double().std(0)
-        rms = std.pow(2).mean().sqrt().clamp_min(1e-12)
-        std = rms.expand_as(std) if settings.standardise == "global" else std.clamp_min(1e-2 * rms)
-        prior.std.copy_(std)
-        data = (raw - prior.mean) / prior.std
+    data = _standardised(prior, local.to(device), settings.standardise)
     N = data.shape[0]
     epochs = settings.training_epochs(N)
 
