@@ -178,6 +178,7 @@ class _DirectionPrior(PosePrior):
 
     HAS_COST = False
     DENOISES = True
+    OPTIMISED_AS = None  # no cost to minimise: denoise() and sample() only
     TIMED: bool = False
     DEFAULT_LOSS: str = ""
 

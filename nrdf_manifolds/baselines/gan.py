@@ -198,6 +198,7 @@ class GANPrior(PosePrior):
     FORMAT = "nrdf_manifolds.GANPrior"
     HAS_COST = True
     DENOISES = False
+    OPTIMISED_AS = "latent"  # its latent sphere is optimised (tasks without an encoder use the critic as a cost)
 
     def __init__(
         self,

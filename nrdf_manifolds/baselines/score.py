@@ -273,6 +273,7 @@ class ScorePrior(PosePrior):
     FORMAT = "nrdf_manifolds.ScorePrior"
     HAS_COST = False
     DENOISES = True
+    OPTIMISED_AS = None  # no cost to minimise: denoise() and sample() only
 
     def __init__(
         self,

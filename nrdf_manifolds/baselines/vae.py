@@ -112,6 +112,7 @@ class VAEPrior(PosePrior):
     """
 
     FORMAT = "nrdf_manifolds.VAEPrior"
+    OPTIMISED_AS = "latent"  # VPoser: IK and fitting optimise the code z
 
     def __init__(
         self,

@@ -1,5 +1,7 @@
 """What every distance field of the library has besides its forward pass: the joints it takes,
-their selection from a clip or a pose set, and its value with its gradient.
+their selection from a clip or a pose set, its value with its gradient, and the members of the
+prior protocol (:class:`~nrdf_manifolds.baselines.PosePrior`'s ``cost``, ``HAS_COST``,
+``DENOISES``, ``OPTIMISED_AS``) that the tasks dispatch on.
 
 :class:`JointField` is the one copy of these for :class:`~nrdf_manifolds.model.NRDF` and
 :class:`~nrdf_manifolds.model.OfficialNRDF` (the tasks call them on either); a subclass defines
@@ -8,7 +10,7 @@ their selection from a clip or a pose set, and its value with its gradient.
 
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import ClassVar, Optional, Sequence, Tuple
 
 import torch
 
@@ -22,9 +24,21 @@ class JointField:
 
     Attributes:
         FIELD: how errors name the field (``"the model"``).
+        HAS_COST, DENOISES, OPTIMISED_AS: the prior protocol's (:class:`~nrdf_manifolds.baselines.PosePrior`):
+            a distance field has a cost, its distance; no denoising procedure of its own (it is
+            projected: :func:`~nrdf_manifolds.project`); and optimisation tasks (IK, motion
+            fitting) project poses onto its zero set by RDFGrad (``"field"``).
     """
 
     FIELD: str = "the model"
+    HAS_COST: ClassVar[bool] = True
+    DENOISES: ClassVar[bool] = False
+    OPTIMISED_AS: ClassVar[Optional[str]] = "field"
+
+    def cost(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(...)`` the field's distances of poses ``(..., K, 4)`` (its forward pass): the prior
+        protocol's cost, ``>= 0``, lower = more plausible, differentiable."""
+        return self(poses)
 
     def check_joints(self, names: Sequence[str], what: str = "input") -> None:
         """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``names`` are exactly this

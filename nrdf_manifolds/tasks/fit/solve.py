@@ -26,12 +26,12 @@ from torch import nn
 
 from ...checks import check_finite
 from ...data.skeleton import Skeleton
-from ...errors import InputTypeError, PoseError, SettingError
+from ...errors import PoseError, SettingError
 from ...manifolds.product_quaternion import ProductQuaternionExact
 from ...math.quaternion import canonicalize, identity, qnormalize
 from ..ik.alignment import align_root
 from ..ik.problem import skeleton_scale
-from ..ik.strategies import CostPrior, LatentPrior, PriorSpec, PriorStrategy, RDFGradPrior, frozen, resolve_prior
+from ..ik.strategies import PriorSpec, PriorStrategy, frozen, resolve_prior
 from .result import FitResult
 from .terms import Joints3D, Keypoints2D, Rotations, Temporal, observation_array
 
@@ -124,15 +124,7 @@ class _FitState:
 
 def _strategy(prior: PriorSpec, model: nn.Module, settings: FitSettings) -> PriorStrategy:
     """The prior's IK strategy in the fit's scheme, with the settings' weight."""
-    strategy = resolve_prior(prior, model, None)
-    if isinstance(strategy, LatentPrior) and not callable(getattr(strategy.vae, "encode", None)):
-        # A generator without an encoder (GAN-S) cannot start from the given poses through its
-        # latent: its cost (the critic) enters as a penalty instead.
-        if not callable(getattr(strategy.vae, "cost", None)):
-            raise InputTypeError(f"{type(strategy.vae).__name__} has neither an encoder nor a cost, so it cannot refine given poses")
-        strategy = CostPrior(strategy.vae, name=strategy.name)
-    if settings.scheme == "penalty" and isinstance(strategy, RDFGradPrior):
-        strategy = CostPrior(strategy.field, name=strategy.name)  # the field's value as L_theta (Pose-NDF's use)
+    strategy = resolve_prior(prior, model, None).for_refinement(settings.scheme)
     if settings.prior_weight is not None:
         strategy = strategy.with_weight(settings.prior_weight)
     return strategy
@@ -316,10 +308,8 @@ def _with_pixel_scale(term: Any, t0: torch.Tensor, scale: float) -> Any:
 
 
 def _prior_values(strategy: PriorStrategy, poses: torch.Tensor) -> Optional[torch.Tensor]:
-    if isinstance(strategy, LatentPrior):
-        return None  # the code |z|^2 is not recoverable from the final pose
     state = _FitState(variable=poses)
-    values = strategy.final_values(state, poses)
+    values = strategy.refined_values(state, poses)
     return None if values is None else values.detach().float()
 
 
@@ -328,12 +318,7 @@ def _solve(problem: _FitProblem, strategy: PriorStrategy, settings: FitSettings,
            solve_r: bool, solve_t: bool, progress: bool) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, List[float]]:
     from tqdm import tqdm
 
-    if isinstance(strategy, LatentPrior):
-        with torch.no_grad():
-            z0 = strategy.vae.encode(start)[0].float()  # VPoser's z_init = f_VE(theta_hat)
-        variable = z0.clone().requires_grad_(True)
-    else:
-        variable = strategy.pose_variable(start, problem)
+    variable = strategy.refinement_variable(start, problem)
     state = _FitState(variable=variable, prior_optimiser=strategy.prior_optimiser(variable))
     groups: List[dict] = [{"params": [variable], "lr": strategy.variable_lr(problem)}]
     root_r = geoopt.ManifoldParameter(R0[:, None].clone(), manifold=ProductQuaternionExact(1), requires_grad=solve_r)

@@ -39,7 +39,7 @@ from ...optim.settings import ProjectionSettings, resolve_settings
 from .problem import IKProblem
 from .state import IKState
 
-__all__ = ["CostPrior", "LatentPrior", "NoPrior", "PriorSpec", "PriorStrategy", "RDFGradPrior", "frozen", "resolve_prior"]
+__all__ = ["CostPrior", "LatentPrior", "NoPrior", "PriorSpec", "PriorStrategy", "RDFGradPrior", "frozen", "prior_role", "resolve_prior"]
 
 
 class PriorStrategy:
@@ -114,6 +114,21 @@ class PriorStrategy:
         """``(B,)`` the prior's value at the final ``(B, K, 4)`` poses; ``None`` (default)
         without a prior."""
         return None
+
+    # ---- refining given poses (motion fitting, :func:`~nrdf_manifolds.tasks.fit.solve.fit_motion`)
+    def for_refinement(self, scheme: str) -> PriorStrategy:
+        """The strategy that refines given poses in the fit's ``scheme`` (``"penalty"``: the prior's
+        value as a loss term; otherwise its own update). Default: this one."""
+        return self
+
+    def refinement_variable(self, start: torch.Tensor, problem: Any) -> torch.Tensor:
+        """The leaf tensor a refinement of the ``(B, K, 4)`` poses ``start`` optimises (default:
+        :meth:`pose_variable`)."""
+        return self.pose_variable(start, problem)
+
+    def refined_values(self, state: Any, poses: torch.Tensor) -> Optional[torch.Tensor]:
+        """``(B,)`` the prior's value at refined poses (default: :meth:`final_values`)."""
+        return self.final_values(state, poses)
 
 
 class NoPrior(PriorStrategy):
@@ -204,6 +219,11 @@ class RDFGradPrior(PriorStrategy):
     def final_values(self, state: IKState, poses: torch.Tensor) -> Optional[torch.Tensor]:
         """The field's distances ``f(poses)``."""
         return self.field(poses).float()
+
+    def for_refinement(self, scheme: str) -> PriorStrategy:
+        r"""In the ``"penalty"`` scheme the field's value is the loss term :math:`L_\theta`
+        (Pose-NDF's use): a :class:`CostPrior` of the field."""
+        return CostPrior(self.field, name=self.name) if scheme == "penalty" else self
 
 
 @dataclass
@@ -338,6 +358,25 @@ class LatentPrior(PriorStrategy):
         """``|z|^2`` kept at each hypothesis' stop."""
         return state.records.prior_values
 
+    def for_refinement(self, scheme: str) -> PriorStrategy:
+        """Given poses enter through the encoder (:meth:`refinement_variable`); a generator without
+        one (GAN-S) cannot start from them, and its cost (the critic) enters as a penalty instead."""
+        if callable(getattr(self.vae, "encode", None)):
+            return self
+        if not callable(getattr(self.vae, "cost", None)):
+            raise InputTypeError(f"{type(self.vae).__name__} has neither an encoder nor a cost, so it cannot refine given poses")
+        return CostPrior(self.vae, name=self.name)
+
+    def refinement_variable(self, start: torch.Tensor, problem: Any) -> torch.Tensor:
+        r"""The code of the given poses, VPoser's :math:`z_{init} = f_{VE}(\hat\theta)` (the encoder's mean)."""
+        with torch.no_grad():
+            z0 = self.vae.encode(start)[0].float()
+        return z0.clone().requires_grad_(True)
+
+    def refined_values(self, state: Any, poses: torch.Tensor) -> Optional[torch.Tensor]:
+        """``None``: the code :math:`|z|^2` is not recoverable from the final pose."""
+        return None
+
 
 PriorSpec = Union[None, str, PriorStrategy, Any]
 
@@ -364,7 +403,7 @@ def resolve_prior(prior: PriorSpec, model: nn.Module, weight: Optional[float]) -
 
 
 def _strategy(prior: PriorSpec, model: nn.Module) -> PriorStrategy:
-    """Duck typing of ``prior``: a name, a strategy, a VAE, an object with ``cost``, a field."""
+    """``prior`` as a strategy: a name, a strategy as given, or a prior object by its role."""
     if prior is None or (isinstance(prior, str) and prior == "nrdf"):
         return RDFGradPrior(model)
     if isinstance(prior, str):
@@ -378,16 +417,36 @@ def _strategy(prior: PriorSpec, model: nn.Module) -> PriorStrategy:
             f"{type(prior).__name__} predicts a direction or a score, not a cost, so it cannot be an IK prior "
             "(the paper uses only distance fields for optimisation); use its denoise() or sample(), or pass an NRDF"
         )
+    role = prior_role(prior)
+    if role not in _BY_ROLE:
+        raise InputTypeError(
+            f"prior should be None, 'nrdf', 'none', an NRDF, an object with cost(poses) or with "
+            f"decode(z) and latent_dim, or a prior spec; got {type(prior).__name__}"
+        )
+    return _BY_ROLE[role](prior)
+
+
+#: The strategy of each prior role (the prior protocol's ``OPTIMISED_AS``).
+_BY_ROLE = {
+    "field": lambda prior: RDFGradPrior(prior),
+    "cost": lambda prior: CostPrior(prior, name=type(prior).__name__.lower()),
+    "latent": lambda prior: LatentPrior(prior, name=type(prior).__name__.lower()),
+}
+
+
+def prior_role(prior: Any) -> Optional[str]:
+    """How optimisation moves a pose towards ``prior``: its ``OPTIMISED_AS`` (the prior protocol:
+    :class:`~nrdf_manifolds.baselines.PosePrior`, and the library's distance fields). An object
+    outside the protocol is taken by what it has: ``decode(z)`` and ``latent_dim`` a latent
+    model (``"latent"``), a ``cost(poses)`` a cost (``"cost"``), a module mapping poses to
+    distances a field (``"field"``); ``None``: none of these."""
+    if hasattr(prior, "OPTIMISED_AS"):
+        return prior.OPTIMISED_AS
     if callable(getattr(prior, "decode", None)) and hasattr(prior, "latent_dim"):
-        return LatentPrior(prior, name=type(prior).__name__.lower())
+        return "latent"
     if callable(getattr(prior, "cost", None)):
-        return CostPrior(prior, name=type(prior).__name__.lower())
-    if isinstance(prior, nn.Module):  # a distance field
-        return RDFGradPrior(prior)
-    raise InputTypeError(
-        f"prior should be None, 'nrdf', 'none', an NRDF, an object with cost(poses) or with "
-        f"decode(z) and latent_dim, or a prior spec; got {type(prior).__name__}"
-    )
+        return "cost"
+    return "field" if isinstance(prior, nn.Module) else None
 
 
 def frozen_parameters(*objects: Any) -> List[torch.nn.Parameter]:

@@ -186,3 +186,20 @@ def test_resolve_prior_maps_each_spec_to_its_strategy(body):
 
     with pytest.raises(PoseError, match="must be the same, in order"):
         resolve_prior(Other(), body, None)
+
+
+def test_priors_dispatch_on_the_protocol(body, poses):
+    """A prior's role (``OPTIMISED_AS``) picks its strategy: the library's distance fields take part in
+    the baselines' protocol (a cost, no denoising of their own, projected by RDFGrad)."""
+    from nrdf_manifolds.baselines import FlowMatchingPrior, GANPrior, GMMPrior, GradientPredictionPrior, ScorePrior, VAEPrior
+    from nrdf_manifolds.model import OfficialNRDF
+    from nrdf_manifolds.tasks.ik.strategies import prior_role
+
+    assert (body.HAS_COST, body.DENOISES, prior_role(body)) == (True, False, "field")
+    assert torch.equal(body.cost(poses), body(poses)) and OfficialNRDF.OPTIMISED_AS == "field"
+    roles = {GMMPrior: "cost", VAEPrior: "latent", GANPrior: "latent", ScorePrior: None, GradientPredictionPrior: None, FlowMatchingPrior: None}
+    assert {kind: kind.OPTIMISED_AS for kind in roles} == roles
+    field = resolve_prior(body, body, None)
+    assert isinstance(field, RDFGradPrior) and field.field is body
+    # fitting given poses: the field's value as a penalty in that scheme, its projection otherwise
+    assert isinstance(field.for_refinement("penalty"), CostPrior) and field.for_refinement("hybrid") is field
