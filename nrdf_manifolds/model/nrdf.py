@@ -82,10 +82,12 @@ class NRDFConfig:
             median training label, so the decoder's target is O(1) for every label norm).
 
     Defaults: encoders 10+16 -> 32 -> 16 per joint and a 320 -> 512 -> 256 -> 128 -> 1 decoder
-    for K = 20, about 0.36 M parameters (1.4 MB): a forward and backward pass over a batch of
-    4096 poses takes tens of milliseconds on 2 CPU cores, so a million samples per epoch train in
-    minutes, while the validation error stops improving at widths above these (see the model
-    card). The official code's (hynann/NRDF at e7dadbc) 1024-wide decoder (1.36 M parameters) is 4x slower for no gain here.
+    for K = 20, about 0.36 M parameters (1.4 MB): small enough that an epoch of a million samples
+    trains in minutes on a CPU, while the validation error stops improving at widths above these
+    (see the model card; each recipe's samples per second and errors: docs/results/train.md,
+    "results", a wider decoder under "sharp-gradient-0.03-wide"). The official code's
+    (hynann/NRDF at e7dadbc) 1024-wide decoder (1.36 M parameters, about 4x the multiply-adds per
+    pose) gives no gain here.
     """
 
     joint_names: Tuple[str, ...]
