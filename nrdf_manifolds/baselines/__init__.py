@@ -5,7 +5,7 @@
   (:mod:`.direction`);
 * GAN-S, an adversarial prior with a spherical latent (:mod:`.gan`);
 * GFPose-Q and GFPose-A, score-based (diffusion) priors on quaternions and on joint positions
-  (:mod:`.score`);
+  (:mod:`.score`; the SDE in :mod:`.sde`, rotations fitted to positions in :mod:`.rotation_fit`);
 
 All implement :class:`PosePrior`: ``sample(n, generator)``, ``cost(poses) -> (...)`` where the
 prior has one (differentiable, lower = more plausible), ``denoise(poses) -> Denoising`` where it

@@ -1,7 +1,9 @@
 """The learned prior: the NRDF network, its checkpoints and its training.
 
 ``nrdf`` (the network, loading by name or folder) builds on ``checkpoint`` (the file format);
-``training`` and ``diagnostics`` use both; ``official`` reads the paper's released prior.
+``training`` (the loop) and ``diagnostics`` use both, ``training`` with ``losses`` (the loss
+terms), ``training_data`` (stages, batches, the validation subset) and ``run_folder`` (the lock,
+resuming, the loss curve); ``official`` reads the paper's released prior.
 """
 
 from typing import TYPE_CHECKING
