@@ -11,17 +11,17 @@ rest-frame convention, unit quaternions ``(w, x, y, z)``, either sign), like
   matching, score models) have none and say so;
 * ``denoise(poses) -> Denoising``, where the prior has its own way of mapping a noisy pose to a
   plausible one (``DENOISES``: a learned projection or a reverse diffusion);
+* ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
+  model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
+  locus, docs/design.md, "Real data sits at the cut locus");
+* ``save(folder)`` / ``load(folder)``;
 * ``OPTIMISED_AS``: how the optimisation tasks (IK, motion fitting) move a pose towards the prior:
   ``"cost"`` (its cost is minimised beside the data term), ``"latent"`` (a latent code ``z`` is
   optimised and decoded, ``decode(z)`` with ``latent_dim``), ``"field"`` (a distance field: the
   pose is projected onto its zero set by RDFGrad; the library's fields,
   :class:`~nrdf_manifolds.model.NRDF` and :class:`~nrdf_manifolds.model.OfficialNRDF`, take
   part in this protocol through :class:`~nrdf_manifolds.model.field.JointField`), or ``None``
-  (no cost: ``sample()`` and ``denoise()`` only);
-* ``joint_names``, ``num_joints``, ``reference`` (``(K, 4)`` re-centring rotations: the priors
-  model :math:`q'_j = \bar r_j \otimes q_j`, which moves the data away from the 180-degree cut
-  locus, docs/design.md, "Real data sits at the cut locus");
-* ``save(folder)`` / ``load(folder)``.
+  (no cost: ``sample()`` and ``denoise()`` only).
 
 Files: a folder with ``prior.safetensors`` (the tensors; safetensors never executes code) and
 ``config.json`` (format and version, the prior's settings, joint names, provenance, metrics and

@@ -27,7 +27,9 @@ class JointField:
         HAS_COST, DENOISES, OPTIMISED_AS: the prior protocol's (:class:`~nrdf_manifolds.baselines.PosePrior`):
             a distance field has a cost, its distance; no denoising procedure of its own (it is
             projected: :func:`~nrdf_manifolds.project`); and optimisation tasks (IK, motion
-            fitting) project poses onto its zero set by RDFGrad (``"field"``).
+            fitting) project poses onto its zero set by RDFGrad (``"field"``). The protocol's
+            ``sample`` is :func:`~nrdf_manifolds.generate` for a field (it needs the projection,
+            a later layer than this one).
     """
 
     FIELD: str = "the model"
