@@ -65,17 +65,17 @@ ties), measured at 3% of 1000 candidates evaluated for ``IVF1024,SQ8`` and 9% fo
 ``PCA80,IVF1024,SQ8`` at 241k poses (``benchmarks/scale.py`` gives the speed-ups). Indexes whose
 codes cannot be decoded (``sa_decode``), other transforms and ``raw`` keys re-rank every candidate.
 
-Modules: :mod:`.settings` (:class:`IndexSettings`, the presets), :mod:`.keys` (the FAISS keys
-and search), :mod:`.exact` (the exhaustive reference search and the input checks), :mod:`.bounds`
-(the bound terms of the pruned re-rank and of the certificate), :mod:`.gpu` (moving the search to
-a GPU), :mod:`.index` (:class:`PoseIndex`) and :mod:`.index_file` (its ``.npz`` file, format
-versions 1-3).
-
 Exactness certificate (``return_certified=True``, qqT keys, flat index): the key distance is
 :math:`F = 2\sum_j \sin^2 d_j \le 2 \sum_j d_j^2`, so every pose outside the candidate set,
 whose key distance is at least the last candidate's :math:`F_C`, has
 :math:`L_1 \ge L_2 \ge \sqrt{F_C/2}` (and ``mean`` :math:`\ge \sqrt{F_C/2}/K`). A query whose
 k-th re-ranked distance is below that bound has provably received its exact k nearest poses.
+
+Modules: :mod:`.settings` (:class:`IndexSettings`, the presets), :mod:`.keys` (the FAISS keys
+and search), :mod:`.exact` (the exhaustive reference search and the input checks), :mod:`.bounds`
+(the bound terms of the pruned re-rank and of the certificate), :mod:`.gpu` (moving the search to
+a GPU), :mod:`.index` (:class:`PoseIndex`) and :mod:`.index_file` (its ``.npz`` file, format
+versions 1-3).
 """
 
 from typing import TYPE_CHECKING
