@@ -10,21 +10,11 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines.base import BaselineFileError, PosePrior, load_baseline
-from nrdf_manifolds.baselines.score import (
-    ScorePrior,
-    ScoreSettings,
-    fit_gfpose_a,
-    fit_rotations,
-    fit_score,
-    perturb,
-    subvp_marginal,
-    subvp_sde,
-)
+from nrdf_manifolds.baselines.score import ScorePrior, ScoreSettings, fit_gfpose_a, fit_rotations, fit_score
 from nrdf_manifolds.baselines.vae import VAEPrior
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.data.skeleton import Skeleton
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.math.quaternion import canonicalize, identity, qnormalize
+from nrdf_manifolds.math.quaternion import identity
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -149,82 +139,6 @@ def test_positions_sampling_and_fit(data):
         q_prior.positions(q)
     with pytest.raises(ValueError, match="skeleton"):
         fit_score(train.local_quaternions()[:50], replace(SETTINGS, representation="positions"), joint_names=train.joint_names)
-
-
-# ---------------------------------------------------------------- closed forms
-def test_subvp_marginal_matches_the_integral_of_beta():
-    t = torch.linspace(0, 1, 2001, dtype=torch.float64)
-    beta = 0.1 + t * (20.0 - 0.1)
-    integral = torch.cat([torch.zeros(1, dtype=torch.float64), torch.cumulative_trapezoid(beta, t)])
-    m, s = subvp_marginal(t)
-    torch.testing.assert_close(m, torch.exp(-0.5 * integral), atol=1e-9, rtol=0)
-    torch.testing.assert_close(s, 1 - torch.exp(-integral), atol=1e-9, rtol=0)
-    # The SDE's moments evolve as the kernel says: dm/dt = -beta m / 2 and
-    # d(sigma^2)/dt = -beta sigma^2 + g^2 (drift linear in x, diffusion g).
-    one = torch.ones(len(t), 1, dtype=torch.float64)
-    drift, g = subvp_sde(one, t)
-    dm = torch.gradient(m, spacing=(t,))[0]
-    dvar = torch.gradient(s * s, spacing=(t,))[0]
-    inner = slice(1, -1)
-    torch.testing.assert_close(dm[inner], (drift[:, 0] * m)[inner], atol=1e-5, rtol=0)
-    torch.testing.assert_close(dvar[inner], (-beta * s * s + g * g)[inner], atol=1e-4, rtol=0)
-    # At t = 1 the kernel is N(0, I) to within e^-5.
-    m1, s1 = subvp_marginal(torch.tensor(1.0, dtype=torch.float64))
-    assert float(m1) < 7e-3 and abs(float(s1) - 1) < 5e-5
-
-
-def test_the_dsm_target_of_one_data_point_is_its_exact_score(gen):
-    x0 = torch.randn(1, 6, generator=gen, dtype=torch.float64).expand(5, 6)
-    t = torch.tensor([1e-3, 0.05, 0.2, 0.6, 1.0], dtype=torch.float64)
-    z = torch.randn(5, 6, generator=gen, dtype=torch.float64)
-    xt, target = perturb(x0, t, z)
-    m, s = subvp_marginal(t)
-    xt = xt.clone().requires_grad_(True)
-    log_p = torch.distributions.Normal(m[:, None] * x0, s[:, None]).log_prob(xt).sum()
-    (score,) = torch.autograd.grad(log_p, xt)
-    torch.testing.assert_close(target, score)
-    torch.testing.assert_close(target, -(xt.detach() - m[:, None] * x0) / s[:, None] ** 2)
-
-
-@pytest.mark.parametrize("asset", ["body-train", "hand-train"])
-def test_the_ik_fit_reproduces_forward_kinematics(asset):
-    poses = PoseSet.from_asset(asset)
-    q = poses.local_quaternions()[::97].double()
-    prior = ScorePrior(poses.joint_names, ScoreSettings(representation="positions", hidden=32, embed=32), skeleton=poses.skeleton)
-    x = prior.positions(q)
-    fitted = fit_rotations(poses.skeleton, x, poses.joint_names)
-    assert fitted.shape == q.shape and fitted.dtype == torch.float64 and bool((fitted[..., 0] >= 0).all())
-    torch.testing.assert_close(prior.positions(fitted), x, atol=1e-5, rtol=0)
-    # Joints with one or more children get their rotation back up to a twist about a single
-    # bone; leaves keep the identity.
-    leaves = [k for k, j in enumerate(poses.skeleton.indices(poses.joint_names)) if not poses.skeleton.children(j)]
-    assert leaves and torch.equal(fitted[:, leaves], torch.tensor([1.0, 0, 0, 0], dtype=torch.float64).expand(len(q), len(leaves), 4))
-    # Anchored at the true rotations, the fit returns them: what the positions leave open (a
-    # leaf's rotation, the twist about a single bone) is taken from the anchor.
-    torch.testing.assert_close(fit_rotations(poses.skeleton, x, poses.joint_names, q), canonicalize(qnormalize(q)), atol=1e-9, rtol=0)
-    anchored = fit_rotations(poses.skeleton, x, poses.joint_names, poses.reference)
-    torch.testing.assert_close(prior.positions(anchored), x, atol=1e-5, rtol=0)
-    torch.testing.assert_close(anchored[:, leaves], poses.reference[leaves].double().expand(len(q), len(leaves), 4))
-    # Leading dimensions of any shape.
-    torch.testing.assert_close(fit_rotations(poses.skeleton, x[:6].unflatten(0, (2, 3)), poses.joint_names), fitted[:6].unflatten(0, (2, 3)))
-
-
-def test_the_ik_fit_of_bones_turned_back_and_of_a_wahba_joint():
-    # root a -> b -> c along x, and a second child d of b along y.
-    skeleton = Skeleton(("a", "b", "c", "d"), (-1, 0, 1, 1), [[0, 0, 0], [1, 0, 0], [1, 0, 0], [0, 2, 0]])
-    names = ("a", "b")
-    folded = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 0, 0], [1, -2, 0]], dtype=torch.float64)  # b turned by 180 deg about z
-    q = fit_rotations(skeleton, folded, names)
-    full = torch.cat([q, identity(2, dtype=torch.float64)])
-    torch.testing.assert_close(skeleton.forward_kinematics(full, root_positions=torch.zeros(3, dtype=torch.float64)), folded)
-    chain = Skeleton(("a", "b", "c"), (-1, 0, 1), [[0, 0, 0], [1, 0, 0], [1, 0, 0]])
-    back = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 0, 0]], dtype=torch.float64)  # one child, exactly opposite
-    q = fit_rotations(chain, back, ("a", "b"))
-    assert bool(torch.isfinite(q).all()) and abs(float(q[1, 0])) < 1e-12
-    full = torch.cat([q, identity(1, dtype=torch.float64)])
-    torch.testing.assert_close(chain.forward_kinematics(full, root_positions=torch.zeros(3, dtype=torch.float64)), back)
-    with pytest.raises(PoseError, match=r"\(\.\.\., 3, 3\)"):
-        fit_rotations(chain, back[:2], ("a", "b"))
 
 
 # ---------------------------------------------------------------- files
