@@ -261,7 +261,7 @@ def test_metric_is_the_deprecated_name_of_norm(poses, queries):
     with pytest.warns(DeprecationWarning, match="norm="):
         d_old = index.query(queries[:20], metric="mean")[0]
     assert index.norm == "l1" and torch.equal(d_old, index.query(queries[:20], norm="mean")[0])
-    with pytest.raises(InputError, match="norm='l2' and metric='l1'"):
+    with pytest.raises(InputError, match="norm='l2' and metric='l1'"), pytest.warns(DeprecationWarning):
         exact_search(poses, queries[:5], 1, norm="l2", metric="l1")
 
 
