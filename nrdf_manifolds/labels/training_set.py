@@ -362,7 +362,7 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         import faiss
 
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 1) // world))
-    index = PoseIndex(data, metric=settings.norm, settings=settings.index)
+    index = PoseIndex(data, norm=settings.norm, settings=settings.index)
     mine = [c for c in range(settings.num_chunks) if c % world == rank]
     todo = [c for c in mine if not (parts / f"part-{c:05d}.npz").exists()]
     bar = tqdm(

@@ -195,7 +195,7 @@ def dnn(poses: torch.Tensor, data_poses: torch.Tensor, norm: str = DEFAULT_POSE_
     """
     from ..labels.knn import exact_search  # FAISS: loaded on first use, not on import
 
-    distances, _ = exact_search(data_poses, poses, 1, metric=norm)
+    distances, _ = exact_search(data_poses, poses, 1, norm=norm)
     return distances[:, 0]
 
 
