@@ -1,4 +1,8 @@
-"""Drawing skeletons with matplotlib (headless: the Agg backend, PNG files)."""
+"""Drawing skeletons with matplotlib (headless: the Agg backend, PNG files).
+
+Figures are :class:`matplotlib.figure.Figure` s on their own Agg canvas, not pyplot figures: drawing
+neither selects a backend (a notebook's stays as it is) nor registers a window that needs closing.
+"""
 
 from __future__ import annotations
 
@@ -7,28 +11,38 @@ import os
 from pathlib import Path
 from typing import Optional, Sequence, Union
 
-import matplotlib
+import sys
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-from .data.skeleton import Skeleton  # noqa: E402
-from .files import atomic_path  # noqa: E402
+from .data.skeleton import Skeleton
+from .files import atomic_path
 from .errors import InputError
 
-__all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "save_figure"]
+__all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "figure", "save_figure"]
 
 
-def save_figure(fig: "plt.Figure", path: Union[str, os.PathLike], dpi: int = 110) -> Path:
-    """Save ``fig`` to ``path`` atomically (temp file + rename) and close it."""
+def figure(**kwargs) -> Figure:
+    """A new :class:`~matplotlib.figure.Figure` (``kwargs`` as for it, e.g. ``figsize``) on an
+    Agg canvas of its own, outside pyplot: it renders to files whatever backend is selected."""
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig: Figure, path: Union[str, os.PathLike], dpi: int = 110) -> Path:
+    """Save ``fig`` to ``path`` atomically (temp file + rename); a pyplot figure is closed."""
     path = Path(path)
     try:
         with atomic_path(path, suffix=path.suffix or ".png") as tmp:
             fig.savefig(tmp, dpi=dpi, format=(path.suffix.lstrip(".") or "png"))
     finally:
-        plt.close(fig)
+        pyplot = sys.modules.get("matplotlib.pyplot")  # a pyplot figure (a caller's) stays open until closed
+        if pyplot is not None and getattr(fig.canvas, "manager", None) is not None:
+            pyplot.close(fig)
     return path
 
 
@@ -45,7 +59,7 @@ def draw_poses(
     targets: Optional[Union[np.ndarray, torch.Tensor]] = None,
     target_mask: Optional[Union[np.ndarray, Sequence[bool]]] = None,
     legend: Optional[str] = None,
-) -> "plt.Figure":
+) -> Figure:
     """A grid of 3-D stick figures, one per pose, each panel centred on its own pose and all at
     one scale (the largest pose's extent), without axes.
 
@@ -78,7 +92,7 @@ def draw_poses(
     columns = max(1, min(columns, count))
     rows = math.ceil(count / columns)
     top = 0.4 if legend else 0.0
-    fig = plt.figure(figsize=(2.6 * columns, 3.0 * rows + top))
+    fig = figure(figsize=(2.6 * columns, 3.0 * rows + top))
     # Plot coordinates (x, depth, height) from the data's axes with ``up`` as height.
     order = [a for a in range(3) if a != up] + [up]
     layers = [x for x in (pos, under, true, marks) if x is not None]
@@ -135,7 +149,7 @@ def draw_keypoint_fit(
     frames: Sequence[int],
     image_size: Optional[Sequence[float]] = None,
     titles: Optional[Sequence[str]] = None,
-) -> "plt.Figure":
+) -> Figure:
     """Observed 2-D keypoints (dots; hollow where the confidence is 0) against the reprojected
     fit (a stick figure), one panel per frame of ``frames``.
 
@@ -149,7 +163,8 @@ def draw_keypoint_fit(
     bones = _nearest_drawn_parents(parents, rows)
     columns = max(1, min(4, len(frames)))
     nrows = math.ceil(len(frames) / columns)
-    fig, axes = plt.subplots(nrows, columns, figsize=(3.6 * columns, 3.4 * nrows), squeeze=False)
+    fig = figure(figsize=(3.6 * columns, 3.4 * nrows))
+    axes = fig.subplots(nrows, columns, squeeze=False)
     for i, t in enumerate(frames):
         ax = axes[i // columns][i % columns]
         seen = conf[t] > 0
@@ -180,14 +195,15 @@ def draw_trajectories(
     unit: str,
     fps: float,
     title: str = "",
-) -> "plt.Figure":
+) -> Figure:
     """One joint's coordinates over time, for several versions of a clip (e.g. truth, per-frame
     denoised, temporally denoised): three stacked panels (x, y, z), time in seconds.
 
     Args:
         series: each ``(T, 3)`` positions in ``unit``; labels: one per series.
     """
-    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    fig = figure(figsize=(8, 6))
+    axes = fig.subplots(3, 1, sharex=True)
     for s, label in zip(series, labels):
         arr = s.detach().cpu().numpy() if isinstance(s, torch.Tensor) else np.asarray(s)
         time = np.arange(arr.shape[0]) / fps

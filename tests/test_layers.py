@@ -23,7 +23,7 @@ PACKAGE = Path(nrdf_manifolds.__file__).resolve().parent
 LAYERS: Tuple[Tuple[str, ...], ...] = (
     ("_version", "_lazy", "errors", "checks", "files", "assets"),
     ("math",),
-    ("manifolds", "pymanopt"),
+    ("manifolds", "geoopt", "pymanopt"),
     ("data",),
     ("viz",),
     ("labels",),

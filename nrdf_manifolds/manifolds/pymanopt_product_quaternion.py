@@ -28,7 +28,7 @@ from ..math.sphere import (
 from ..math.validation import shape_problem
 from ._common import DEFAULT_RGRAD, check_num_joints, rgrad_function
 
-__all__ = ["ProductQuaternion"]
+__all__ = ["ProductQuaternion", "ProductQuaternionExact"]
 
 
 def _torch_op(fn: Callable[..., torch.Tensor]) -> Callable[..., np.ndarray]:
@@ -145,3 +145,18 @@ class ProductQuaternion(Manifold):
 
     def zero_vector(self, point) -> np.ndarray:
         return np.zeros((self.K, 4))
+
+
+class ProductQuaternionExact(ProductQuaternion):
+    """:class:`ProductQuaternion` whose retraction is the exact exponential map.
+
+    pymanopt's solvers step with ``retraction``; with this variant they step along geodesics,
+    as geoopt's optimisers do on :class:`nrdf_manifolds.geoopt.ProductQuaternionExact`.
+    """
+
+    def __init__(self, K: int, *, rgrad: str = DEFAULT_RGRAD):
+        super().__init__(K, rgrad=rgrad)
+        self._name = f"ProductQuaternionExact(K={self.K}, rgrad={rgrad!r})"
+
+    def retraction(self, point, tangent_vector):
+        return self.exp(point, tangent_vector)

@@ -197,9 +197,10 @@ def _lr_at(step: int, total: int, s: TrainSettings) -> float:
 
 
 def _plot(history: List[Dict[str, Any]], path: Path) -> None:
-    from ..viz import plt, save_figure
+    from ..viz import figure, save_figure
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     epochs = [h["epoch"] for h in history]
     ax.semilogy(epochs, [h["train_loss"] for h in history], "o-", label="train loss")
     if history and "val" in history[0]:

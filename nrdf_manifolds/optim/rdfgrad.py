@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from typing import Callable, Iterable, List, Optional, Sequence, Union
 
+import geoopt
 import torch
 from torch.optim import Optimizer
 
@@ -45,11 +46,15 @@ Distances = Union[torch.Tensor, Sequence[torch.Tensor]]
 
 
 class RDFGrad(Optimizer):
-    """RDFGrad over ``geoopt.ManifoldParameter`` s on :class:`~nrdf_manifolds.ProductQuaternion`.
+    """RDFGrad over ``geoopt.ManifoldParameter`` s, on :class:`~nrdf_manifolds.ProductQuaternion`
+    or any other geoopt manifold.
 
     Args:
-        params: parameters ``(..., K, 4)`` (or param groups), each a ManifoldParameter on a
-            ProductQuaternion manifold; every leading index is a pose that steps on its own.
+        params: parameters (or param groups), each a ManifoldParameter on a geoopt manifold: on
+            a ProductQuaternion ``(..., K, 4)``; on any manifold, the last ``manifold.ndim``
+            dimensions are one point and every leading index is a pose that steps on its own.
+            The step goes through the manifold's ``egrad2rgrad``, ``norm``, ``projx`` and
+            ``expmap`` (Eq. 8's exponential map; ``retr`` where a manifold has no ``expmap``).
         lr: step scale (the paper's alpha), finite and positive.
         step: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``).
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
@@ -87,21 +92,24 @@ class RDFGrad(Optimizer):
         for group in self.param_groups:
             _group_settings(group)  # a param group may override the defaults: check its values too
             for p in group["params"]:
-                if not isinstance(getattr(p, "manifold", None), ProductQuaternion):
+                manifold = getattr(p, "manifold", None)
+                if not isinstance(manifold, geoopt.Manifold):
                     raise InputTypeError(
-                        "RDFGrad steps geoopt.ManifoldParameter s on nrdf_manifolds.ProductQuaternion; "
-                        f"got a {type(p).__name__} of shape {tuple(p.shape)}"
+                        "RDFGrad steps geoopt.ManifoldParameter s (on nrdf_manifolds.ProductQuaternion or any "
+                        f"geoopt manifold); got a {type(p).__name__} of shape {tuple(p.shape)}"
                     )
+                if group["per_joint"]:
+                    _check_per_joint(manifold)
 
     def active(self, param: torch.Tensor) -> torch.Tensor:
-        """Boolean mask ``param.shape[:-2]`` of the poses that still move."""
+        """Boolean mask ``param.shape[:-2]`` (on a ProductQuaternion) of the poses that still move."""
         state = self.state.get(param, {})
-        return state["active"].bool() if "active" in state else torch.ones(param.shape[:-2], dtype=torch.bool, device=param.device)
+        return state["active"].bool() if "active" in state else torch.ones(_pose_shape(param), dtype=torch.bool, device=param.device)
 
     def steps_taken(self, param: torch.Tensor) -> torch.Tensor:
-        """Steps each pose of ``param`` has moved, shape ``param.shape[:-2]``."""
+        """Steps each pose of ``param`` has moved, shape ``param.shape[:-2]`` (on a ProductQuaternion)."""
         state = self.state.get(param, {})
-        return state["steps"].long() if "steps" in state else torch.zeros(param.shape[:-2], dtype=torch.long, device=param.device)
+        return state["steps"].long() if "steps" in state else torch.zeros(_pose_shape(param), dtype=torch.long, device=param.device)
 
     @torch.no_grad()
     def step(self, closure: Optional[Callable[[], Distances]] = None) -> Distances:  # type: ignore[override]
@@ -120,8 +128,8 @@ class RDFGrad(Optimizer):
                 i += 1
                 if p.grad is None:
                     continue
-                if f.shape != p.shape[:-2]:
-                    raise InputError(f"distances should have shape {tuple(p.shape[:-2])} (one per pose), got {tuple(f.shape)}")
+                if f.shape != _pose_shape(p):
+                    raise InputError(f"distances should have shape {tuple(_pose_shape(p))} (one per pose), got {tuple(f.shape)}")
                 self._step_param(p, f, group)
         return distances
 
@@ -141,8 +149,8 @@ def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict
     """
     with torch.no_grad():
         if not state:
-            state["active"] = torch.ones(p.shape[:-2], dtype=torch.bool, device=p.device)
-            state["steps"] = torch.zeros(p.shape[:-2], dtype=torch.long, device=p.device)
+            state["active"] = torch.ones(_pose_shape(p), dtype=torch.bool, device=p.device)
+            state["steps"] = torch.zeros(_pose_shape(p), dtype=torch.long, device=p.device)
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
         _check_finite(p, grad, f, active, settings.lr if "prev_f" in state else None)
@@ -154,28 +162,52 @@ def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict
 
 
 def moved_poses(
-    manifold: ProductQuaternion, p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, settings: ProjectionSettings
+    manifold: geoopt.Manifold, p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, settings: ProjectionSettings
 ) -> torch.Tensor:
     """The poses ``p (..., K, 4)`` after one RDFGrad step (the module docstring's formula), those
     not ``active`` (or with a zero gradient) where they are; each pose's step depends on its own
     rows only, so a caller may pass the moving poses alone (:func:`~nrdf_manifolds.optim.project`
     does, as its batch empties)."""
     g = manifold.egrad2rgrad(p, grad)
+    point = (1,) * manifold.ndim  # the dimensions of one point, over which f and active broadcast
     if settings.per_joint:
+        _check_per_joint(manifold)
         norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
     else:
-        norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
+        norm = manifold.norm(p, g, keepdim=True)  # on a ProductQuaternion: the norm over the K joints
     power = 2 if settings.step == "polyak" else 1
     # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
-    moving = (norm > 0) & active[..., None, None]
-    scale = torch.where(moving, settings.lr * f[..., None, None] / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
+    moving = (norm > 0) & active.reshape(active.shape + point)
+    scale = torch.where(moving, settings.lr * f.reshape(f.shape + point) / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
     # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
-    # projection onto the sphere, the only rounding left is the one cast back, so it does not
+    # projection onto the sphere (projx), the only rounding left is the one cast back, so it does not
     # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32
     # they drifted 2.3e-6 in 60 steps). The (B, K, 4) step is negligible next to the network.
-    base = p.double()
-    base = base / torch.linalg.vector_norm(base, dim=-1, keepdim=True)
-    return manifold.expmap(base, (-scale * g).double()).to(p.dtype)
+    base = manifold.projx(p.double())
+    return _exp_or_retr(manifold, base, (-scale * g).double()).to(p.dtype)
+
+
+def _pose_shape(p: torch.Tensor) -> torch.Size:
+    """The batch shape of the poses ``p``: all but the last ``manifold.ndim`` dimensions (two,
+    ``(K, 4)``, on a ProductQuaternion or for a plain tensor)."""
+    manifold = getattr(p, "manifold", None)
+    ndim = 2 if manifold is None else manifold.ndim
+    return p.shape[: p.dim() - ndim]
+
+
+def _check_per_joint(manifold: geoopt.Manifold) -> None:
+    if not isinstance(manifold, ProductQuaternion):
+        raise InputError(
+            f"RDFGrad: per_joint=True normalises each joint of a ProductQuaternion pose; the parameter is on {manifold!r}"
+        )
+
+
+def _exp_or_retr(manifold: geoopt.Manifold, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Eq. 8's ``Exp_x(u)``: the manifold's ``expmap``, or its ``retr`` where it has none."""
+    try:
+        return manifold.expmap(x, u)
+    except NotImplementedError:
+        return manifold.retr(x, u)
 
 
 def _group_settings(group: dict) -> ProjectionSettings:
@@ -204,9 +236,18 @@ def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: 
     bad_f = active & ~torch.isfinite(f)
     if bool(bad_f.any()):
         raise fail(f"the closure returned non-finite distances for poses {_where(bad_f, rows)}")
-    bad_g = active & ~torch.isfinite(grad).all(-1).all(-1)
+    manifold = getattr(p, "manifold", None)
+    ndim = 2 if manifold is None else manifold.ndim  # the dimensions of one point
+    finite_g = torch.isfinite(grad)
+    bad_g = active & ~(finite_g.flatten(finite_g.dim() - ndim).all(-1) if ndim else finite_g)
     if bool(bad_g.any()):
         raise fail(f"non-finite gradients for poses {_where(bad_g, rows)}")
+    if manifold is not None and not isinstance(manifold, ProductQuaternion):
+        finite_p = torch.isfinite(p.detach())
+        bad_p = active & ~(finite_p.flatten(finite_p.dim() - ndim).all(-1) if ndim else finite_p)
+        if bool(bad_p.any()):
+            raise fail(f"poses {_where(bad_p, rows)} are not finite")
+        return
     n = torch.linalg.vector_norm(p.detach(), dim=-1)
     bad_q = (~torch.isfinite(n) | (n < 1e-6)).any(-1) & active
     if bool(bad_q.any()):

@@ -11,7 +11,8 @@ import torch
 
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact
 from nrdf_manifolds.math import pose_distance, qexp
-from nrdf_manifolds.optim import RDFGrad
+from nrdf_manifolds.optim import ProjectionSettings, RDFGrad
+from nrdf_manifolds.optim.rdfgrad import moved_poses
 
 K = 8
 
@@ -262,3 +263,55 @@ def test_the_functional_core_is_the_optimizers_step(options):
         step_poses(b, grad, f.detach(), state, settings)
     assert torch.equal(a.detach(), b.detach()) and torch.equal(opt.steps_taken(a), state["steps"])
     assert int(state["steps"].max()) >= 1
+
+
+# ------------------------------------------------------------------ any geoopt manifold
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_minimises_a_distance_on_a_sphere_through_the_manifolds_own_maps(dtype):
+    """On ``geoopt.Sphere`` RDFGrad steps with the sphere's egrad2rgrad, norm, projx and expmap: the
+    chord distance to a target (whose Riemannian gradient is shorter than 1, so the default Polyak
+    step overshoots a little) falls to 0 within a few steps, the iterates on the sphere."""
+    g = torch.Generator().manual_seed(5)
+    sphere = geoopt.Sphere()
+    target = torch.nn.functional.normalize(torch.randn(16, 5, generator=g, dtype=torch.float64), dim=-1).to(dtype)
+    # starts up to about 100 degrees away from their targets
+    start = sphere.projx(target + 1.2 * torch.randn(16, 5, generator=g, dtype=torch.float64).to(dtype))
+    x = geoopt.ManifoldParameter(start.clone(), manifold=sphere)
+    opt = RDFGrad([x])
+
+    def closure():
+        opt.zero_grad()
+        f = torch.linalg.vector_norm(x - target, dim=-1)
+        f.sum().backward()
+        return f
+
+    first = closure().detach()
+    assert float(first.min()) > 0.1
+    for _ in range(12):
+        opt.step(closure)
+    # each point stops once its distance changes by less than tol = 1e-5 (or falls below it)
+    assert float(torch.linalg.vector_norm(x.detach() - target, dim=-1).max()) < 1e-4
+    assert torch.allclose(x.detach().norm(dim=-1), torch.ones(16, dtype=dtype), atol=1e-6)
+    assert opt.active(x).shape == (16,) and not bool(opt.active(x).any())  # each point stopped on its own
+
+
+def test_one_step_lands_on_a_euclidean_distance_and_per_joint_needs_product_quaternions():
+    g = torch.Generator().manual_seed(6)
+    target = torch.randn(4, 3, 2, generator=g, dtype=torch.float64)
+    x = geoopt.ManifoldParameter(torch.randn(4, 3, 2, generator=g, dtype=torch.float64), manifold=geoopt.Euclidean(ndim=2))
+    opt = RDFGrad([x])
+
+    def closure():
+        opt.zero_grad()
+        f = torch.linalg.vector_norm(x - target, dim=(-2, -1))  # an exact distance: |grad f| = 1
+        f.sum().backward()
+        return f
+
+    opt.step(closure)
+    assert torch.allclose(x.detach(), target, atol=1e-12)
+    # the official code's per-joint normalisation has joints only on a ProductQuaternion
+    official = ProjectionSettings.preset("official-code")
+    assert official.per_joint
+    p = geoopt.Sphere().random_uniform(2, 4)
+    with pytest.raises(ValueError, match="per_joint=True normalises each joint of a ProductQuaternion"):
+        moved_poses(geoopt.Sphere(), p, torch.randn(2, 4), torch.ones(2), torch.ones(2, dtype=torch.bool), official)
