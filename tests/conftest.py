@@ -11,8 +11,25 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 #: The motion capture data folder beside the clone, which the repository does not ship: the raw clips of the
 #: Bandai Namco Research Motion Datasets 1 and 2 and of ManipNet (``bandai-1/``, ``bandai-2/``, ``hands/``, as
-#: ``tools/build_pose_sets.py --data`` expects them). CI provides it; the tests that need it skip without it.
-MOCAP_DATA = REPO.parent / "shared" / "data"
+#: ``tools/build_pose_sets.py --data`` expects them); ``NRDF_MOCAP_DATA`` names another folder. Without it
+#: the tests over every data clip (tests/data/test_bvh.py) check the repository's clips only, and the test
+#: report's header says so; CI (.ci/run sets ``NRDF_REQUIRE_MOCAP_DATA=1``) has it and fails without it.
+MOCAP_DATA = Path(os.environ.get("NRDF_MOCAP_DATA") or REPO.parent / "shared" / "data")
+
+
+def pytest_configure(config) -> None:
+    if os.environ.get("NRDF_REQUIRE_MOCAP_DATA") and not any(MOCAP_DATA.glob("*/*.bvh")):
+        raise pytest.UsageError(
+            f"NRDF_REQUIRE_MOCAP_DATA is set but {MOCAP_DATA} holds no */*.bvh clips: the data-clip tests "
+            "would run on the repository's clips only (set NRDF_MOCAP_DATA to the data folder)"
+        )
+
+
+def pytest_report_header(config) -> str:
+    clips = len(list(MOCAP_DATA.glob("*/*.bvh")))
+    if clips:
+        return f"motion capture data: {clips} clips in {MOCAP_DATA}"
+    return f"motion capture data: none at {MOCAP_DATA}: the data-clip tests check the repository's clips only"
 
 # Under pytest-xdist (setup.cfg runs one worker per core) each worker is one process on one core:
 # a second torch thread per worker would only oversubscribe the cores.

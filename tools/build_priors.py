@@ -156,7 +156,7 @@ def _quality_section(folder: Path) -> List[str]:
     if not path.exists():
         return []
     lines = report_lines(json.loads(path.read_text()))
-    return ["## Quality report (printed by `nrdf train`, in `quality.json`)", "", *[f"- {l.strip()}" for l in lines[1:]],
+    return ["## Quality report (printed by `nrdf train`, in `quality.json`)", "", *[f"- {line.strip()}" for line in lines[1:]],
             "", lines[0].rstrip(":") + " of the validation set.", ""]
 
 

@@ -159,7 +159,7 @@ class ProductQuaternion(geoopt.Manifold):
         return y, project_tangent(y, v)
 
     # ------------------------------------------------------------------ sampling
-    def _full_shape(self, size: Tuple[int, ...]) -> Tuple[int, ...]:
+    def _full_shape(self, size: Tuple[Union[int, Tuple[int, ...]], ...]) -> Tuple[int, ...]:
         shape = size2shape(*size)
         self._assert_check_shape(shape, "x")
         return shape

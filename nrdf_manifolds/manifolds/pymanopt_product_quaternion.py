@@ -8,7 +8,7 @@ without copying, calls :mod:`nrdf_manifolds.math`, and converts back. Tangent ve
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
@@ -134,13 +134,13 @@ class ProductQuaternion(Manifold):
     # ------------------------------------------------------------------ sampling
     def random_point(self, rng: Optional[np.random.Generator] = None) -> np.ndarray:
         """Uniform random pose ``(K, 4)`` (normal vectors normalised per joint)."""
-        rng = np.random if rng is None else rng
-        return _normalize(rng.normal(size=(self.K, 4)))
+        source: Any = np.random if rng is None else rng  # numpy's global generator, as pymanopt's manifolds
+        return _normalize(source.normal(size=(self.K, 4)))
 
     def random_tangent_vector(self, point, rng: Optional[np.random.Generator] = None) -> np.ndarray:
         """Random unit-norm tangent vector at ``point``."""
-        rng = np.random if rng is None else rng
-        vector = self.projection(point, rng.normal(size=(self.K, 4)))
+        source: Any = np.random if rng is None else rng
+        vector = self.projection(point, source.normal(size=(self.K, 4)))
         return vector / np.linalg.norm(vector)
 
     def zero_vector(self, point) -> np.ndarray:

@@ -118,7 +118,7 @@ class RDFGrad(Optimizer):
         with torch.enable_grad():
             distances = closure()
         params: List[torch.Tensor] = [p for g in self.param_groups for p in g["params"]]
-        per_param = list(distances) if isinstance(distances, (list, tuple)) else [distances] * len(params)
+        per_param = [distances] * len(params) if isinstance(distances, torch.Tensor) else list(distances)
         if len(per_param) != len(params):
             raise InputError(f"the closure returned {len(per_param)} distance tensors for {len(params)} parameters")
         i = 0
@@ -134,6 +134,7 @@ class RDFGrad(Optimizer):
         return distances
 
     def _step_param(self, p: torch.Tensor, f: torch.Tensor, group: dict) -> None:
+        assert p.grad is not None  # step() skips parameters without a gradient
         step_poses(p, p.grad, f, self.state[p], _group_settings(group))
 
 

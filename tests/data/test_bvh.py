@@ -55,8 +55,9 @@ def _same_rotation(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------------------- every file loads
 def test_data_set_found_or_clips_only():
     assert len(SHIPPED) == 3
-    if DATA.is_dir():
-        assert len(DATA_FILES) == 228, "bandai-1 (152) + bandai-2 (70) + hands (6)"
+    if not DATA_FILES:  # shown in the -ra summary: every data-clip test below checks the shipped clips only
+        pytest.skip(f"no motion capture data at {DATA} (tests/conftest.py, MOCAP_DATA): 228 data clips not checked")
+    assert len(DATA_FILES) == 228, "bandai-1 (152) + bandai-2 (70) + hands (6)"
 
 
 @pytest.mark.parametrize("path", EVERY_FILE, ids=_id)
