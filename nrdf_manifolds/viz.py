@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence, Tuple, Union
 
 import sys
 
@@ -25,10 +25,10 @@ from .errors import InputError
 __all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "figure", "save_figure"]
 
 
-def figure(**kwargs) -> Figure:
-    """A new :class:`~matplotlib.figure.Figure` (``kwargs`` as for it, e.g. ``figsize``) on an
-    Agg canvas of its own, outside pyplot: it renders to files whatever backend is selected."""
-    fig = Figure(**kwargs)
+def figure(figsize: Tuple[float, float]) -> Figure:
+    """A new :class:`~matplotlib.figure.Figure` of ``figsize`` (width, height) inches on an Agg
+    canvas of its own, outside pyplot: it renders to files whatever backend is selected."""
+    fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig
 
