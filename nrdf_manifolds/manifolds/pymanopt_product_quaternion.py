@@ -71,7 +71,7 @@ class ProductQuaternion(Manifold):
         self.K = check_num_joints(K)
         self._rgrad_fn = _torch_op(rgrad_function(rgrad))
         self.rgrad = rgrad
-        super().__init__(f"ProductQuaternion(K={self.K}, rgrad={rgrad!r})", 3 * self.K)
+        super().__init__(f"{type(self).__name__}(K={self.K}, rgrad={rgrad!r})", 3 * self.K)
 
     # ------------------------------------------------------------------ checks
     def _shape(self, array: np.ndarray, name: str) -> np.ndarray:
@@ -153,10 +153,6 @@ class ProductQuaternionExact(ProductQuaternion):
     pymanopt's solvers step with ``retraction``; with this variant they step along geodesics,
     as geoopt's optimisers do on :class:`nrdf_manifolds.geoopt.ProductQuaternionExact`.
     """
-
-    def __init__(self, K: int, *, rgrad: str = DEFAULT_RGRAD):
-        super().__init__(K, rgrad=rgrad)
-        self._name = f"ProductQuaternionExact(K={self.K}, rgrad={rgrad!r})"
 
     def retraction(self, point, tangent_vector):
         return self.exp(point, tangent_vector)

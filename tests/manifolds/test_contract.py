@@ -257,3 +257,17 @@ def test_gradients_are_finite_at_identity_antipodes_w0_and_zero_tangents(ad, pai
         assert _finite(*_grads(fn, x, u, dtype=ad.dtype)), name
     # the squared distance is the loss to use: smooth where x = y, x = -y, and a half turn apart
     assert _finite(*_grads(lambda a, b: m.dist2(a, b), x, y, dtype=ad.dtype)), "dist2"
+
+
+def test_both_entry_points_export_the_same_names():
+    import nrdf_manifolds
+
+    assert nrdf_geoopt.__all__ == nrdf_pymanopt.__all__ == ["RGRAD_VARIANTS", "ProductQuaternion", "ProductQuaternionExact"]
+    assert nrdf_geoopt.ProductQuaternion is nrdf_manifolds.ProductQuaternion  # the top-level name is the geoopt one
+    assert nrdf_geoopt.ProductQuaternionExact is nrdf_manifolds.ProductQuaternionExact
+    assert nrdf_geoopt.RGRAD_VARIANTS == nrdf_pymanopt.RGRAD_VARIANTS == ("prop2", "exact")
+    for module in (nrdf_geoopt, nrdf_pymanopt):
+        for rgrad in module.RGRAD_VARIANTS:
+            assert module.ProductQuaternionExact(K, rgrad=rgrad).rgrad == rgrad
+    assert issubclass(nrdf_pymanopt.ProductQuaternionExact, nrdf_pymanopt.ProductQuaternion)
+    assert str(nrdf_pymanopt.ProductQuaternionExact(K)) == f"ProductQuaternionExact(K={K}, rgrad='exact')"
