@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import textwrap
+from typing import List
 
 __all__ = ["HelpFormatter"]
 
@@ -21,14 +22,15 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         text = action.help or ""
         if action.default is None or action.default is False or action.default is argparse.SUPPRESS or "default" in text.lower():
             return text
-        return super()._get_help_string(action)
+        return super()._get_help_string(action) or ""
 
     def _fill_text(self, text: str, width: int, indent: str) -> str:
         out = []
         for paragraph in textwrap.dedent(text).strip().split("\n\n"):
             lines = paragraph.splitlines()
             if lines and lines[0].lstrip().startswith("* "):
-                items, current = [], []
+                items: List[str] = []
+                current: List[str] = []
                 for line in lines:
                     if line.lstrip().startswith("* ") and current:
                         items.append(" ".join(current))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import List, Tuple
 
 from ..checks import check_finite
 from ..data.choices import MAX_FPS
@@ -53,7 +54,7 @@ def _files(inputs):
     file names repeat across subjects)."""
     from ..data.amass import find_amass_files
 
-    files = []
+    files: List[Tuple[Path, str]] = []
     for path in inputs:
         if path.is_dir():
             files.extend((f, f.name) for f in sorted(path.glob("*.bvh")))
