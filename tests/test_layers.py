@@ -21,7 +21,7 @@ PACKAGE = Path(nrdf_manifolds.__file__).resolve().parent
 
 #: Layers, bottom first: a module may import from its own layer and the ones before it.
 LAYERS: Tuple[Tuple[str, ...], ...] = (
-    ("_version", "_lazy", "errors", "checks", "files", "assets"),
+    ("_version", "_scm_version", "_lazy", "errors", "checks", "files", "assets"),
     ("math",),
     ("manifolds", "geoopt", "pymanopt"),
     ("data",),

@@ -278,9 +278,9 @@ def _pymanopt(field, start: torch.Tensor, method: str, max_steps: int, tol: floa
     from pymanopt.optimizers import ConjugateGradient, SteepestDescent
     from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher
 
-    from .. import pymanopt as nrdf_pymanopt  # the pymanopt adapter, imported only for this method
+    from ..pymanopt import ProductQuaternion  # the pymanopt adapter, imported only for this method
 
-    manifold = nrdf_pymanopt.ProductQuaternion(start.shape[1], rgrad=rgrad)
+    manifold = ProductQuaternion(start.shape[1], rgrad=rgrad)
 
     # Every point pymanopt evaluated (cost calls) and every iterate (gradient calls, one per
     # iterate), so that a run pymanopt cannot finish still returns where it got to.

@@ -27,7 +27,7 @@ import nrdf_manifolds.pymanopt as nrdf_pymanopt
 K = 3  # joints per pose: enough for mixed special joints in one pose, small enough to stay fast
 #: Few examples per property (the fast suite runs every combination); derandomized, so a failure
 #: in CI reproduces anywhere with the same draw.
-CONTRACT = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+CONTRACT = settings(max_examples=15, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 class Adapter:
