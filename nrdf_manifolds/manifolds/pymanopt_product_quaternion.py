@@ -8,7 +8,7 @@ without copying, calls :mod:`nrdf_manifolds.math`, and converts back. Tangent ve
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
@@ -28,7 +28,7 @@ from ..math.sphere import (
 from ..math.validation import shape_problem
 from ._common import DEFAULT_RGRAD, check_num_joints, rgrad_function
 
-__all__ = ["ProductQuaternion"]
+__all__ = ["ProductQuaternion", "ProductQuaternionExact"]
 
 
 def _torch_op(fn: Callable[..., torch.Tensor]) -> Callable[..., np.ndarray]:
@@ -71,7 +71,7 @@ class ProductQuaternion(Manifold):
         self.K = check_num_joints(K)
         self._rgrad_fn = _torch_op(rgrad_function(rgrad))
         self.rgrad = rgrad
-        super().__init__(f"ProductQuaternion(K={self.K}, rgrad={rgrad!r})", 3 * self.K)
+        super().__init__(f"{type(self).__name__}(K={self.K}, rgrad={rgrad!r})", 3 * self.K)
 
     # ------------------------------------------------------------------ checks
     def _shape(self, array: np.ndarray, name: str) -> np.ndarray:
@@ -134,14 +134,25 @@ class ProductQuaternion(Manifold):
     # ------------------------------------------------------------------ sampling
     def random_point(self, rng: Optional[np.random.Generator] = None) -> np.ndarray:
         """Uniform random pose ``(K, 4)`` (normal vectors normalised per joint)."""
-        rng = np.random if rng is None else rng
-        return _normalize(rng.normal(size=(self.K, 4)))
+        source: Any = np.random if rng is None else rng  # numpy's global generator, as pymanopt's manifolds
+        return _normalize(source.normal(size=(self.K, 4)))
 
     def random_tangent_vector(self, point, rng: Optional[np.random.Generator] = None) -> np.ndarray:
         """Random unit-norm tangent vector at ``point``."""
-        rng = np.random if rng is None else rng
-        vector = self.projection(point, rng.normal(size=(self.K, 4)))
+        source: Any = np.random if rng is None else rng
+        vector = self.projection(point, source.normal(size=(self.K, 4)))
         return vector / np.linalg.norm(vector)
 
     def zero_vector(self, point) -> np.ndarray:
         return np.zeros((self.K, 4))
+
+
+class ProductQuaternionExact(ProductQuaternion):
+    """:class:`ProductQuaternion` whose retraction is the exact exponential map.
+
+    pymanopt's solvers step with ``retraction``; with this variant they step along geodesics,
+    as geoopt's optimisers do on :class:`nrdf_manifolds.geoopt.ProductQuaternionExact`.
+    """
+
+    def retraction(self, point, tangent_vector):
+        return self.exp(point, tangent_vector)

@@ -115,9 +115,10 @@ def diverged(out: Path, what: str, history: List[Dict[str, Any]], settings: Opti
 
 def plot_history(history: List[Dict[str, Any]], path: Path) -> None:
     """The loss curve: training loss, and with validation its mean error and clean-pose median, per epoch."""
-    from ..viz import plt, save_figure
+    from ..viz import figure, save_figure
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     epochs = [h["epoch"] for h in history]
     ax.semilogy(epochs, [h["train_loss"] for h in history], "o-", label="train loss")
     if history and "val" in history[0]:

@@ -280,9 +280,9 @@ def _pymanopt(field, start: torch.Tensor, method: str, s: ProjectionSettings) ->
     from pymanopt.optimizers import ConjugateGradient, SteepestDescent
     from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLineSearcher
 
-    from ..manifolds.pymanopt_product_quaternion import ProductQuaternion as PymanoptPQ
+    from ..pymanopt import ProductQuaternion  # the pymanopt adapter, imported only for this method
 
-    manifold = PymanoptPQ(start.shape[1], rgrad=s.rgrad)
+    manifold = ProductQuaternion(start.shape[1], rgrad=s.rgrad)
 
     # Every point pymanopt evaluated (cost calls) and every iterate (gradient calls, one per
     # iterate), so that a run pymanopt cannot finish still returns where it got to.
