@@ -805,5 +805,110 @@ def main(argv=None) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------
+# Sections of docs/deviations.md: where the library departs from the paper, measured. One block, to be folded
+# into the per-benchmark layout modules; each function reads one results JSON, as the tables above do.
+
+_DEFAULTS_ROW, _SGD_ROW, _PAPER_ROW = "project() defaults", "Euclidean SGD + renorm lr=1 (Pose-NDF)", "paper (Eq. 8, a=1, prop2)"
+
+
+def _denoise_rows(data: Dict[str, Any], set_name: str, frame: str) -> Dict[str, Dict[str, Any]]:
+    """``denoise.json``'s rows of one held-out set in one frame (``"recentred"`` or ``"raw"``), by name."""
+    return {r["name"]: r for r in data["tables"].get(set_name, {}).get(frame, [])}
+
+
+def paper_literal_table(results: Path = RESULTS) -> str:
+    """The paper's Table 1 settings (Eq. 8, alpha 1, Prop. 2, its stopping rule) on the file's own rotations and
+    re-centred, against Pose-NDF's projection and the noisy input (``denoise.json``); the step ratio of the
+    library's defaults and the cost of one step (``throughput.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    rows = [
+        "| held-out set | paper's settings on the file's rotations: steps | source joint error | paper's settings, re-centred: steps | source joint error | SGD + renorm: steps | source joint error | noisy input: source joint error |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in data["summary"].items():
+        raw, centred = _denoise_rows(data, name, "raw"), _denoise_rows(data, name, "recentred")
+        lit, pap, sgd = raw.get(_PAPER_ROW), centred[_PAPER_ROW], centred[_SGD_ROW]
+        lit_cells = f"{lit['steps_mean']:.1f} | {lit['source_position_cm']:.2f} cm" if lit else "- | -"
+        rows.append(
+            f"| {name} ({s['prior']}) | {lit_cells} | {pap['steps_mean']:.1f} | {pap['source_position_cm']:.2f} cm | "
+            f"{sgd['steps_mean']:.1f} | {sgd['source_position_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm |"
+        )
+    ratios = [s["ratio"] for s in data["summary"].values() if s["ratio"] is not None]
+    n = next(iter(data["summary"].values()))["n"]
+    rows += ["", f"{n} Alg. 1-noisy poses per set, at most {data['default_settings']['max_steps']} steps (-: a set measured re-centred only); SGD + renorm: Pose-NDF's "
+             f"projection (Euclidean SGD at lr 1, then renormalisation), the library's stopping rule. `project()` with the "
+             f"defaults takes {min(ratios):.1f}-{max(ratios):.1f}x fewer steps than SGD + renorm (the Denoising table)."]
+    tp = json.loads((results / "throughput.json").read_text())["results"].get("bound") or []
+    by = {(b["batch"], b["method"]): b for b in tp}
+    batch = min((b for b, _ in by), default=None)
+    ours, theirs = by.get((batch, "RDFGrad, the defaults")), by.get((batch, "Euclidean SGD + renorm"))
+    if ours and theirs:
+        rows[-1] += (f" One step costs about the same in both (`benchmarks/throughput.py`, batch {batch}: "
+                     f"{ours['pose_steps_per_s']:,.0f} pose-steps/s against {theirs['pose_steps_per_s']:,.0f}), so the step ratio is the speed ratio.")
+    return "\n".join(rows)
+
+
+def recentring_table(results: Path = RESULTS) -> str:
+    """RDFGrad with each gradient variant on re-centred rotations and on the file's own (``denoise.json``, the sets with both frames)."""
+    data = json.loads((results / "denoise.json").read_text())
+    methods = [("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
+               ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"), ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8")]
+    rows = ["| held-out set | RDFGrad, lr 1 | re-centred: steps | source joint error | file's rotations: steps | source joint error |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred, raw = _denoise_rows(data, name, "recentred"), _denoise_rows(data, name, "raw")
+        if not raw:
+            continue
+        for label, key in methods:
+            a, b = centred[key], raw[key]
+            rows.append(f"| {name} | {label} | {a['steps_mean']:.1f} | {a['source_position_cm']:.2f} cm | {b['steps_mean']:.1f} | {b['source_position_cm']:.2f} cm |")
+    return "\n".join(rows)
+
+
+def label_norm_table(results: Path = RESULTS) -> str:
+    """RDFGrad on the exact distance field of the training poses, per label norm and step rule (``denoise.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    cap = data["default_settings"]["max_steps"]
+    rows = [f"| held-out set | label norm | Eq. 8, lr 1: steps | stopped within {cap} | Polyak step: steps | stopped within {cap} |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred = _denoise_rows(data, name, "recentred")
+        for norm in ("l2", "l1", "mean"):
+            eq8, pol = centred.get(f"exact field {norm}, RDFGrad Eq. 8 lr=1"), centred.get(f"exact field {norm}, RDFGrad Polyak")
+            if eq8 and pol:
+                rows.append(f"| {name} | {norm} | {eq8['steps_mean']:.1f} | {eq8['converged']:.0%} | {pol['steps_mean']:.1f} | {pol['converged']:.0%} |")
+    return "\n".join(rows)
+
+
+def prop2_solvers_table(results: Path = RESULTS) -> str:
+    """Every geoopt and pymanopt solver with the exact gradient and with Prop. 2, per cost and start spread (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    s = data["settings"]
+    by = {(r["cost"], r["max_deg"], r["solver"], r["variant"]): r for r in data["solvers"]}
+
+    def cell(r: Dict[str, Any]) -> str:
+        out = f"{r['median_steps']} ({r['reached']}/{r['trials']}"
+        if r["reached"] < r["trials"]:
+            out += f"; largest final dist {r['max_final_dist']:.2g}"
+        return out + ")"
+
+    rows = [f"| cost | rotations within (deg) | solver | exact gradient: median steps (reached dist < {s['solver_tol']:g}) | Prop. 2 |",
+            "|---|---|---|---|---|"]
+    for cost, deg, solver, variant in by:
+        if variant == "exact" and (cost, deg, solver, "prop2") in by:
+            rows.append(f"| {cost} | {deg} | {solver} | {cell(by[(cost, deg, solver, 'exact')])} | {cell(by[(cost, deg, solver, 'prop2')])} |")
+    rows += ["", f"K = {s['joints']} joints, {s['solver_trials']} random problems per row, at most {s['max_steps']} steps; "
+             f"dist2: the squared distance to a random target; karcher: the Karcher cost of {s['karcher_poses']} poses."]
+    return "\n".join(rows)
+
+
+SECTIONS.update({
+    "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "prop2-solvers": prop2_solvers_table,
+})
+
+# ---------------------------------------------------------------------------------------------
+
+
 if __name__ == "__main__":
     sys.exit(main())

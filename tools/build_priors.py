@@ -169,7 +169,7 @@ def _gradient_section(gradient: Any) -> List[str]:
         "## The field's gradient against the exact distance field's (same samples)",
         "An exact L2 distance field has a unit-norm gradient pointing away from the nearest data pose, along which "
         "one step of RDFGrad (Eq. 8, alpha = 1) lands on the data "
-        "(docs/design.md, 'A field whose gradient is a distance field's').",
+        "(docs/deviations.md, 'A gradient term, away from the data').",
         "",
         f"- At true distance >= {gradient['min_distance']:g} rad: |grad f| in [0.8, 1.25] for {gradient['unit_share']:.0%} of the samples, "
         f"median cosine to the exact gradient {gradient['median_cosine']:.2f} (over all samples {gradient['median_cosine_all']:.2f}).",
@@ -232,7 +232,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "- Label: distance to the nearest training pose under the **L2 (Riemannian) pose norm**, FAISS over "
         "antipodally invariant keys with 1000 exactly re-ranked candidates. L2 is the norm for which the "
         "field's gradient has unit norm, so RDFGrad's step (Eq. 8) at alpha = 1 lands on the zero set "
-        "(docs/design.md, 'The label norm decides whether RDFGrad works': with the paper's L1 labels alpha = 1 diverges).",
+        "(docs/deviations.md, 'The label norm decides whether RDFGrad works': with the paper's L1 labels alpha = 1 diverges).",
         f"- License: derived from {'Bandai Namco Research Motion Dataset (CC BY-NC 4.0)' if name == 'body' else 'ManipNet (CC BY-NC)'}; "
         "non-commercial use only.",
         "",

@@ -6,12 +6,9 @@ carrying the global orientation and its fixed ancestors, see
 ``(N, K, 4)`` float32 ``(w, x, y, z)``, plus the skeleton, joint names, clip and frame of every
 pose, the frame rate and the split.
 
-Re-centring: with per-joint reference rotations :math:`r_j` (the Karcher
-mean of joint ``j`` over the set), the stored rotations are :math:`q'_j = \bar r_j \otimes q_j`.
-Left multiplication is an isometry, :math:`d(\bar r q, \bar r p) = d(q, p)`, so every distance and
-label is unchanged, while the data moves from the cut locus (raw BVH rotations reach 180 degrees)
-to small angles. The references are stored in the set; :meth:`PoseSet.local_quaternions` undoes
-the re-centring.
+Re-centring: a re-centred set stores :math:`q'_j = \bar r_j \otimes q_j` and its per-joint
+references :math:`r_j` (Karcher means), an isometry that :meth:`PoseSet.local_quaternions` undoes
+(why: docs/design.md, "Real data sits at the cut locus").
 
 Files are ``.npz`` archives read with ``allow_pickle=False`` (metadata as a JSON string),
 written atomically and validated on load: a SHA-256 over the arrays and the metadata

@@ -11,14 +11,11 @@ if TYPE_CHECKING:
 __all__ = ["RGRAD_VARIANTS", "DEFAULT_RGRAD", "check_num_joints", "rgrad_function"]
 
 #: The two egrad2rgrad conversions: the paper's Prop. 2 direction and the exact Riemannian
-#: gradient (orthogonal projection). docs/design.md, "Prop. 2 is not the Riemannian gradient", says why both exist.
+#: gradient (orthogonal projection). docs/deviations.md, "Prop. 2 is not the Riemannian gradient", says why both exist.
 RGRAD_VARIANTS: Tuple[str, ...] = ("prop2", "exact")
 
-#: The variant both adapters are built with by default: the exact Riemannian gradient. geoopt's
-#: RiemannianSGD / RiemannianAdam and pymanopt's steepest descent / conjugate gradient reach the
-#: minimiser with it from starts up to 180 degrees per joint, while Prop. 2 directions stall there
-#: (and, with RiemannianAdam's per-joint step sizes, already within 90 degrees): table 3 of
-#: ``benchmarks/prop2_vs_exact.py``.
+#: The variant both adapters are built with by default: the exact Riemannian gradient, with which
+#: geoopt's and pymanopt's solvers converge where Prop. 2 stalls (the same section).
 DEFAULT_RGRAD = "exact"
 
 

@@ -39,8 +39,8 @@ class ProductQuaternion(geoopt.Manifold):
               \Pi_{\hat q}(P g)` with :math:`\hat q` the ``w >= 0`` representative. Stepping
               along it with :meth:`expmap` is the paper's update
               :math:`\hat q \otimes \exp(-t\,\Pi_{\hat q}(P g))`. A descent direction, but not
-              the steepest one (docs/design.md, "Prop. 2 is not the Riemannian gradient"): RiemannianSGD and RiemannianAdam stall
-              with it once joints rotate by more than about 150 degrees.
+              the steepest one, with which geoopt's optimisers stall far from the identity
+              (docs/deviations.md, "Prop. 2 is not the Riemannian gradient").
 
     Geometry (per joint, then combined over joints):
 

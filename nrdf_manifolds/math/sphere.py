@@ -123,7 +123,7 @@ def prop2_direction(x: torch.Tensor, egrad: torch.Tensor) -> torch.Tensor:
     It has the norm of the Riemannian gradient :math:`P(x) g` (both maps are isometries) and a
     positive inner product with it wherever :math:`P(x) g \ne 0`, but it is *not* the gradient:
     it is rotated about ``e`` by an angle that grows with the rotation angle of ``x``
-    (docs/design.md, "Prop. 2 is not the Riemannian gradient"). Computing on :math:`\hat x` is what keeps it a descent direction for
+    (docs/deviations.md, "Prop. 2 is not the Riemannian gradient"). Computing on :math:`\hat x` is what keeps it a descent direction for
     ``w < 0`` and the division away from zero.
     """
     xc = canonicalize(x)

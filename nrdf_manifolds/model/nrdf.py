@@ -7,14 +7,12 @@ Architecture (the paper's hierarchical design, supplementary C.2, with two chang
 
 1. **Re-centring inside the model.** Inputs are local rotations in the convention of the data it
    was trained on (BVH rest frames, as :func:`~nrdf_manifolds.data.load_bvh` gives them); the
-   model applies the stored per-joint references, :math:`q'_j = \bar r_j \otimes q_j`, an
-   isometry that moves real data away from the cut locus (where BVH rest-frame rotations of
-   real data sit, near 180 degrees).
-2. **Antipodally invariant features.** Each joint enters as the 10 upper-triangle entries of
-   :math:`q' q'^\top` (off-diagonal ones scaled by :math:`\sqrt 2`, so that Euclidean feature
-   distance is :math:`\sqrt{2 - 2\langle q,p\rangle^2}`), standardised by a per-feature mean
-   and scale fixed from the training poses. Flipping any joint's sign leaves the output exactly
-   unchanged, by construction rather than by hoping the data is canonical.
+   model applies its stored per-joint references, :math:`q'_j = \bar r_j \otimes q_j`.
+2. **Antipodally invariant features.** Each joint enters as
+   :func:`~nrdf_manifolds.math.outer_features` of :math:`q'_j`, standardised by statistics fixed
+   from the training poses, so flipping any joint's sign leaves the output exactly unchanged.
+
+Why both: docs/design.md, "Real data sits at the cut locus".
 
 Per-joint encoders run along the kinematic tree: :math:`e_j = \mathrm{MLP}_j([\phi(q'_j),
 e_{p(j)}])` (roots get zeros for the parent code); the concatenated codes go through an MLP

@@ -9,11 +9,10 @@ For a distance field ``f`` on :math:`(S^3/\{\pm1\})^K` and a batch of poses, eve
 with ``g`` the manifold's ``egrad2rgrad`` of the Euclidean gradient (the exact Riemannian
 gradient, or Prop. 2 when the parameter's :class:`~nrdf_manifolds.ProductQuaternion` was built
 with ``rgrad="prop2"``), :math:`\lVert g\rVert` the norm over that pose's K joints and ``lr`` the
-paper's :math:`\alpha`. ``step="rdfgrad"`` is Eq. 8 (``p = 1``): when :math:`\lVert g\rVert = 1`
-(an exact L2 distance field) one step of ``lr = 1`` moves exactly the distance ``f`` and lands on
-the zero set. ``step="polyak"`` (``p = 2``) is the same there and shorter where the learned field is
-steeper than a distance field (an L1-sum field has :math:`\lVert g\rVert = \sqrt K`, where Eq. 8 at
-``lr = 1`` diverges; docs/design.md, "The label norm decides whether RDFGrad works"). ``per_joint=True`` normalises each joint's gradient on its
+paper's :math:`\alpha`. ``step_rule="rdfgrad"`` is Eq. 8 (``p = 1``); ``step_rule="polyak"``
+(``p = 2``) is the same on an L2 distance field (:math:`\lVert g\rVert = 1`) and shorter where the
+learned field is steeper (docs/deviations.md, "The label norm decides whether RDFGrad works").
+``per_joint=True`` normalises each joint's gradient on its
 own (the variant of the official code, hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's
 official code"). A pose stops moving once
 :math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``tol``

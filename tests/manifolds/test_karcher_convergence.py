@@ -1,7 +1,7 @@
 """geoopt's optimisers and pymanopt's solvers reach the Karcher mean (gradient norm < 1e-6, float64).
 
 Exact variant from uniformly random starts; Prop. 2 when every rotation is within 90 degrees of the
-identity (docs/design.md, "Prop. 2 is not the Riemannian gradient": beyond that the Prop. 2 field is discontinuous at w = 0).
+identity (docs/deviations.md, "Prop. 2 is not the Riemannian gradient": beyond that the Prop. 2 field is discontinuous at w = 0).
 """
 
 from __future__ import annotations

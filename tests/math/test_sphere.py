@@ -105,7 +105,7 @@ def test_prop2_is_a_descent_direction_of_gradient_norm(gen, hemisphere):
     torch.testing.assert_close(prop2.norm(dim=-1), exact.norm(dim=-1))
     cosine = S.dot(prop2, exact).squeeze(-1) / exact.norm(dim=-1) ** 2
     assert float(cosine.min()) > 0  # descent direction, also for w < 0 (hemisphere handled)
-    # ... but not the gradient: far from the identity it is far from steepest (docs/design.md, "Prop. 2 is not the Riemannian gradient").
+    # ... but not the gradient: far from the identity it is far from steepest (docs/deviations.md, "Prop. 2 is not the Riemannian gradient").
     assert float(cosine.min()) < 0.3
 
 
@@ -123,7 +123,7 @@ def test_prop2_step_is_the_papers_lie_form_update(gen):
 
 
 def test_prop2_cosine_degrades_with_the_rotation_angle(gen):
-    """The minimum cosines per angle bin of docs/design.md, "Prop. 2 is not the Riemannian gradient" (``python benchmarks/prop2_vs_exact.py``)."""
+    """The minimum cosines per angle bin of docs/deviations.md, "Prop. 2 is not the Riemannian gradient" (``python benchmarks/prop2_vs_exact.py``)."""
     g = torch.randn(20000, 4, generator=gen, dtype=torch.float64)
     for max_deg, bound in ((30, 0.96), (60, 0.86), (90, 0.70)):
         x = _rotation_within(20000, max_deg, gen)

@@ -1,4 +1,4 @@
-"""RDFGrad on exact distance fields (docs/design.md, "The label norm decides whether RDFGrad works"): one step on L2, Polyak on L1."""
+"""RDFGrad on exact distance fields (docs/deviations.md, "The label norm decides whether RDFGrad works"): one step on L2, Polyak on L1."""
 
 from __future__ import annotations
 
