@@ -1,4 +1,4 @@
-"""Reading files this library did not write, within bounds (issue 14, items 7 and 8): an ``.npz``
+"""Reading files this library did not write, within bounds: an ``.npz``
 whose arrays would decompress to far more than the file (a "zip bomb" of zeros) is refused from its
 headers before anything is decompressed; JSON nested deeper than Python's stack, a JSON "file"
 that is a device, and strict JSON out (NaN as null)."""

@@ -27,7 +27,7 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_the_readme_is_short():
-    """Issue 15: the README is for users (what it is, set-up, one example per entry point, the headline table);
+    """The README is for users (what it is, set-up, one example per entry point, the headline table);
     the long form lives in docs/."""
     size = len((REPO / "README.md").read_bytes())
     assert size <= 8500, f"README.md is {size} bytes; move long-form content to docs/"

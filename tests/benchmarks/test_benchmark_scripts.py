@@ -51,7 +51,7 @@ def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
 
 
 def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch):
-    """Issue 14, item 13: a run without --out leaves the committed benchmarks/results/ alone."""
+    """A run without --out leaves the committed benchmarks/results/ alone."""
     committed = {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()}
     monkeypatch.chdir(tmp_path)
     _load("prop2_vs_exact")["main"](["--samples", "200", "--trials", "1", "--joints", "3", "--max-steps", "5"])

@@ -1,4 +1,4 @@
-"""Property (issue 14): no ``nrdf`` command ever ends in a traceback (exit status 1) on malformed
+"""Property: no ``nrdf`` command ever ends in a traceback (exit status 1) on malformed
 arguments or files. Hypothesis draws a command, at least one bad thing (an option value out of
 range, NaN, infinite, not a number, huge; or an input that is garbage, empty, truncated, a folder,
 a device, JSON nested too deeply, or well-formed with values no real file has) and maybe more options; the command must end with status 2 and,

@@ -1,10 +1,10 @@
-"""Nothing lost, nothing silently wrong (issue 14): the cases a fuzz of bad inputs and a new user
+"""Nothing lost, nothing silently wrong: the cases a fuzz of bad inputs and a new user
 found, each through the command line.
 
 The cases where the exit status and the files on disk are the point run the real ``nrdf``
 command in subprocesses (all started together: each spends seconds importing torch), with the
-inputs' bytes and the folder compared before and after: an output that is an input (item 1),
-the silent no-op ``--alpha nan`` (item 4), a training on a folder another one holds (item 6).
+inputs' bytes and the folder compared before and after: an output that is an input,
+the silent no-op ``--alpha nan``, a training on a folder another one holds.
 The other cases run through :func:`nrdf_manifolds.cli.main` in-process, which is what the
 console script calls (``sys.exit(main())``), with the same checks of the folder.
 """
@@ -124,16 +124,16 @@ def _work(tmp_path: Path, inputs: Dict[str, Path], *names: str) -> Dict[str, Pat
 # ---------------------------------------------------------------------------- the real command
 #: Cases run by the real `nrdf`, each in its own folder: (files copied in, argv, the message).
 REAL = {
-    # item 1: an output that is an input
+    # an output that is an input
     "prepare-bvh": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "a pose set is written, use a .npz name"),
     "denoise-bvh": (("w1.bvh",), ["denoise", "{w1.bvh}", "--out", "{w1.bvh}", "--quiet"], "is the input"),
     "denoise-npz": (("s.npz",), ["denoise", "{s.npz}", "--out", "{s.npz}", "--quiet"], "is the input"),
     "generate": (("s.npz",), ["generate", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
     "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
-    # item 4: the silent no-op
+    # the silent no-op
     "denoise-alpha-nan": (("s.npz",), ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
                           "--lr (--alpha) must be a finite number > 0, got nan"),
-    # item 6: a training on a folder another one is writing (the lock is held below)
+    # a training on a folder another one is writing (the lock is held below)
     "train-locked": (("train.npz",), ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
                      "is being written by another nrdf train"),
     # the same policy for the other writing commands (their output's .NAME.lock is held below)
@@ -181,7 +181,7 @@ def real(inputs, tmp_path_factory):
 @pytest.mark.slow  # every real command started at once: about 11 s of imports on 2 cores; CI runs it
 @pytest.mark.parametrize("key", list(REAL))
 def test_the_real_command_refuses_with_one_line_and_changes_nothing(real, key):
-    """Items 1, 4 and 6: exit status 2, one error line, the inputs and the folder as they were."""
+    """Exit status 2, one error line, the inputs and the folder as they were."""
     done, before, after = real[key]
     assert done.returncode == 2 and done.stdout == "", done.stderr
     line = _one_error_line(done.stderr, REAL[key][1][0])
@@ -207,7 +207,7 @@ def test_an_input_under_another_name_is_the_input_too_and_overwrite_replaces_it(
     assert len(PoseSet.load(files["s.npz"])) == 40
 
 
-# ---------------------------------------------------------------------------- item 6: one training per folder
+# ---------------------------------------------------------------------------- one training per folder
 def test_a_running_training_holds_its_folder(inputs, tmp_path, capsys, monkeypatch):
     """A second `nrdf train` on the folder of one that is running (here: called from inside the
     first one's first checkpoint) is refused at once, and the first one goes on to the end."""
@@ -252,7 +252,7 @@ def test_an_out_that_is_not_a_folder_is_named_and_left_as_it_was(kind, inputs, t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
-# ---------------------------------------------------------------------------- item 2: a diverging run
+# ---------------------------------------------------------------------------- a diverging run
 def test_a_run_whose_loss_turns_nan_stops_and_keeps_its_last_checkpoint(inputs, tmp_path, capsys, monkeypatch):
     import nrdf_manifolds.model.training as T
 
@@ -269,7 +269,7 @@ def test_a_run_whose_loss_turns_nan_stops_and_keeps_its_last_checkpoint(inputs, 
     assert sorted(p.name for p in run.iterdir()) == ["config.json", "loss.png", "model.safetensors"]
 
 
-# ---------------------------------------------------------------------------- items 8 and 9: bad settings
+# ---------------------------------------------------------------------------- bad settings
 def _edit_train_set(inputs, tmp_path) -> Path:
     with np.load(inputs["train.npz"]) as data:
         arrays = {k: data[k] for k in data.files}
@@ -343,7 +343,7 @@ def test_a_bad_setting_is_one_error_line_and_writes_nothing(key, inputs, tmp_pat
     assert {n: p.read_bytes() for n, p in inputs.items()} == before
 
 
-# ---------------------------------------------------------------------------- item 13: a new user's first hour
+# ---------------------------------------------------------------------------- a new user's first hour
 def test_show_takes_a_shipped_set_by_name(tmp_path, capsys):
     out = tmp_path / "poses.png"
     assert main(["show", "body-train", "--index", "0", "5", "--out", str(out)]) == 0
@@ -391,7 +391,7 @@ def test_denoise_progress_counts_poses(inputs, tmp_path, capsys):
 
 
 def test_a_motion_whose_ground_marker_translates_is_observed_where_the_file_puts_it(inputs, tmp_path, capsys):
-    """Item 12: IK from a BVH frame takes every joint's translation channels: with Bandai's
+    """IK from a BVH frame takes every joint's translation channels: with Bandai's
     joint_Root walking 1.5 m away on its own, the observed joints are still the file's, and IK
     meets them."""
     motion = load_bvh(inputs["w1.bvh"])

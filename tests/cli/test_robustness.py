@@ -1,4 +1,4 @@
-"""Robustness sweep of every ``nrdf`` command (GitHub issue 8, item 4).
+"""Robustness sweep of every ``nrdf`` command.
 
 Each command, given a missing input, a malformed BVH, a pose set of another skeleton, NaN poses,
 a corrupted or edited checkpoint, or an output path in a missing or a read-only folder, exits with
@@ -137,7 +137,7 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         arrays[key][0, 0, 0] = np.nan
         f[target] = d / target
         np.savez(f[target], **_rehashed(arrays))
-    # issue 14, item 5: edited data files
+    # edited data files
     arrays = _npz_arrays(f["body.npz"])
     arrays["meta"] = np.array(str(arrays["meta"]).replace('"recentered": true', '"recentered": false'))
     f["flipped.npz"] = d / "flipped.npz"
@@ -163,7 +163,7 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         prior, d / "model-other-widths", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(decoder=[64, 32]))
     )
     f["model-other-widths-rehashed"] = _checkpoint_copy(f["model-other-widths"], d / "model-other-widths-rehashed", _rehash_config)
-    # issue 14, item 3: edits that change what the model computes without changing any shape
+    # edits that change what the model computes without changing any shape
     f["model-output-scale"] = _checkpoint_copy(
         prior, d / "model-output-scale", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(output_scale=c["model"]["output_scale"] * 1000))
     )

@@ -381,7 +381,7 @@ def test_malformed_file_raises_with_line_number(name, lines, line_no, tmp_path: 
 
 # ---------------------------------------------------------------------------- per-joint translations
 def test_non_root_position_channels_replace_the_offset_frame_by_frame(tmp_path):
-    """Issue 14, item 12: a joint with its own translation channels (Bandai's joint_Root, here B)
+    """A joint with its own translation channels (Bandai's joint_Root, here B)
     is where its channels put it, not at its OFFSET, in every frame."""
     text = (
         "HIERARCHY\nROOT A\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"

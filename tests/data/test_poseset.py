@@ -146,7 +146,7 @@ def _flip_recentered(m):
 
 
 def test_a_flipped_recentered_flag_or_a_missing_checksum_is_refused(body, tmp_path):
-    """Issue 14, item 5: with ``recentered`` flipped, the stored rotations would be read as BVH
+    """With ``recentered`` flipped, the stored rotations would be read as BVH
     rotations (every pose drawn and projected wrong)."""
     good = body.recenter().save(tmp_path / "good.npz")
     with pytest.raises(PoseSetError, match="edited .checksum does not match"):

@@ -1,4 +1,4 @@
-"""geoopt's and pymanopt's solvers converge on a default-built manifold (issue 13, part 3).
+"""geoopt's and pymanopt's solvers converge on a default-built manifold.
 
 ``ProductQuaternion(K)`` (geoopt) and ``nrdf_manifolds.pymanopt.ProductQuaternion(K)`` built with
 no ``rgrad`` argument take the exact Riemannian gradient; with it RiemannianSGD, RiemannianAdam,

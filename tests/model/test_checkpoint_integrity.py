@@ -1,5 +1,4 @@
-"""A checkpoint is refused when anything that changes what it computes was edited (issue 14,
-items 2, 3 and 8): its configuration and skeleton are covered by ``config_sha256``, its weights
+"""A checkpoint is refused when anything that changes what it computes was edited: its configuration and skeleton are covered by ``config_sha256``, its weights
 by ``weights_sha256`` and must be finite, and ``config.json`` is read with bounds."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What ``NRDF`` accepts (issue 14, items 10 and 11): any floating dtype, returned in the input's;
+"""What ``NRDF`` accepts: any floating dtype, returned in the input's;
 integer tensors, Python lists and missing devices refused by name; huge batches evaluated in
 chunks to the same values and gradients."""
 

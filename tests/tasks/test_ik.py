@@ -139,7 +139,7 @@ def test_bad_observations_and_masks_are_rejected(body, body_val):
         solve_ik(observed.double() * 1e200, visible, body)
     with pytest.raises(PoseError, match="observed must be numbers, got dtype object"):
         solve_ik([[10**400, 0, 0]] + observed[1:].tolist(), visible, body)
-    # Issue 14, item 4: a NaN or infinite step would return NaN poses; it is refused by name.
+    # A NaN or infinite step would return NaN poses; it is refused by name.
     for options, message in (({"lr": float("inf")}, "lr must be a finite number > 0, got inf"),
                              ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
                              ({"prior_weight": float("nan")}, "prior_weight must be a finite number >= 0, got nan"),
@@ -208,7 +208,7 @@ def test_benchmark_script_runs_and_reports(tmp_path):
 
 
 def test_every_option_is_an_explicit_keyword():
-    """Issue 15: the options are in the signature (help() lists them), keyword-only and typed;
+    """The options are in the signature (help() lists them), keyword-only and typed;
     a misspelt one is refused instead of being ignored."""
     import inspect
 
