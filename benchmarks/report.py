@@ -903,8 +903,67 @@ def prop2_solvers_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+def _span(values: List[float], fmt: str) -> str:
+    """``a-b`` (or ``a`` when they round alike) of ``values`` formatted with ``fmt``."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def field_gradient_findings(results: Path = RESULTS) -> str:
+    """What the field-gradient table says about the body and hand priors (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+
+    def cos(prior: str, where: str, name: str) -> float:
+        return r[prior]["agreement"][where][name]["median_cosine"]
+
+    own, away, alld, mem = ("prior vs training poses' field", "training poses' exact field 0.1 rad away vs training poses' field",
+                            "prior vs all data's field", "training poses' exact field vs all data's")
+    body_held = [w for w in r["body"]["agreement"] if w != "in distribution"]
+    hand_held = [w for w in r["hand"]["agreement"] if w != "in distribution"]
+    return "\n".join([
+        f"- **The exact field is smooth where it is measured.** Its gradient 0.1 rad away agrees with its gradient at the pose "
+        f"to a median cosine of {cos('body', 'in distribution', away):.2f} on the body and {cos('hand', 'in distribution', away):.2f} on the hand, "
+        f"so a smooth network could follow it: the body's {cos('body', body_held[0], alld):.2f} on {body_held[0]} is the fit, not a rough target.",
+        f"- **The body prior fits its own training poses' field no better than the held-out one** ({cos('body', 'in distribution', own):.2f} "
+        f"in distribution, {cos('body', body_held[0], alld):.2f} on {body_held[0]}), while the hand prior fits its own at "
+        f"{cos('hand', 'in distribution', own):.2f}.",
+        "- **Held-out poses cap what the training poses can teach.** The memoriser (the training poses' exact field) scores "
+        + " and ".join(f"{cos('body', w, mem):.2f} on {w}" for w in body_held)
+        + " against all the data's field (the hand's " + ", ".join(f"{cos('hand', w, mem):.2f}" for w in hand_held) + "), where the shipped "
+        "body prior scores " + " and ".join(f"{cos('body', w, alld):.2f}" for w in body_held)
+        + ": near a held-out pose the exact direction points at a pose no training sample shows.",
+    ])
+
+
+def field_tradeoff_findings(results: Path = RESULTS, prior: str = "body", other: str = "body-test") -> str:
+    """What the trade-off table says about the levers on the body field's fit (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+    fixed = {prior, f"{prior} (before-gradient-term)", f"{prior} (noisy-feature-stats)"}
+    levers = [v for k, v in r.items() if k.startswith(f"{prior} (") and k not in fixed]
+    shipped, before = r[prior], r[f"{prior} (before-gradient-term)"]
+    held = [w for w in shipped["agreement"] if w != "in distribution"]
+    val = held[0]
+
+    def a(m: Dict[str, Any], where: str, name: str = "prior vs all data's field") -> Dict[str, Any]:
+        return m["agreement"][where][name]
+
+    own = "prior vs training poses' field"
+    return (
+        f"Every lever that fits the body field's gradient better moves it towards the targets (in distribution from "
+        f"{a(shipped, 'in distribution', own)['median_cosine']:.2f} to {_span([a(m, 'in distribution', own)['median_cosine'] for m in levers], '.2f')}, "
+        f"on {val} up to {max(a(m, val)['unit_share'] for m in levers):.0%} of unit norm and a cosine of "
+        f"{max(a(m, val)['median_cosine'] for m in levers):.2f}) and away from the poses of another recording: the median relative "
+        f"error on {other} rises from {a(shipped, other)['median_rel']:.3f} to {_span([a(m, other)['median_rel'] for m in levers], '.3f')}, "
+        f"where the recipe before the gradient term had {a(before, other)['median_rel']:.3f}. The best median cosine on held-out poses "
+        f"is {max(a(m, w)['median_cosine'] for m in levers for w in held):.2f}, and no lever projects noisy {other} poses "
+        f"much closer to their sources than the shipped prior does ({_span([m['denoising'][other]['source_cm'] for m in levers], '.2f')} cm "
+        f"against {shipped['denoising'][other]['source_cm']:.2f} cm, on {shipped['denoising'][other]['n']} poses)."
+    )
+
+
 SECTIONS.update({
     "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "prop2-solvers": prop2_solvers_table,
+    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings,
 })
 
 # ---------------------------------------------------------------------------------------------
