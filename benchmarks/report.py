@@ -961,9 +961,26 @@ def field_tradeoff_findings(results: Path = RESULTS, prior: str = "body", other:
     )
 
 
+def knn_keys_table(results: Path = RESULTS) -> str:
+    """Recall@1 and speed-up over the exhaustive search of FAISS with q q^T keys and with raw quaternions (``knn.json``)."""
+    data = json.loads((results / "knn.json").read_text())
+    by = {(r["database"], r["N"], r["metric"], r["candidates"], r["features"]): r for r in data["runs"]}
+    rows = ["| database (poses) | norm | candidates re-ranked | q qᵀ keys: recall@1 / speed-up | raw-quaternion keys: recall@1 / speed-up |",
+            "|---|---|---|---|---|"]
+    for db, n, metric, cand, feats in by:
+        if feats == "qqT" and (db, n, metric, cand, "raw") in by:
+            a, b = by[(db, n, metric, cand, "qqT")], by[(db, n, metric, cand, "raw")]
+            rows.append(f"| {db} ({n:,}) | {metric} | {cand} | {a['recall@1']:.4f} / {a['speedup']:.0f}x | {b['recall@1']:.4f} / {b['speedup']:.0f}x |")
+    s = data["settings"]
+    checked = sorted({r["recall_queries"] for r in data["runs"]}, reverse=True)
+    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 against the exhaustive exact search on the first "
+             + " / ".join(f"{c:,}" for c in checked) + " of them, per database); speed-up: queries per second over the exhaustive search's, one thread."]
+    return "\n".join(rows)
+
+
 SECTIONS.update({
     "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "prop2-solvers": prop2_solvers_table,
-    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings,
+    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings, "knn-keys": knn_keys_table,
 })
 
 # ---------------------------------------------------------------------------------------------
