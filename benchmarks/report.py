@@ -973,8 +973,8 @@ def knn_keys_table(results: Path = RESULTS) -> str:
             rows.append(f"| {db} ({n:,}) | {metric} | {cand} | {a['recall@1']:.4f} / {a['speedup']:.0f}x | {b['recall@1']:.4f} / {b['speedup']:.0f}x |")
     s = data["settings"]
     checked = sorted({r["recall_queries"] for r in data["runs"]}, reverse=True)
-    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 against the exhaustive exact search on the first "
-             + " / ".join(f"{c:,}" for c in checked) + " of them, per database); speed-up: queries per second over the exhaustive search's, one thread."]
+    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 checked against the exhaustive exact search on "
+             + " / ".join(f"{c:,}" for c in checked) + " of them, the smaller database first); speed-up: queries per second over the exhaustive search's, one thread."]
     return "\n".join(rows)
 
 
