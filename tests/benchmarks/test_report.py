@@ -64,10 +64,13 @@ def test_check_fails_on_a_stale_or_stray_docs_page(tmp_path):
     assert report["main"](args[1:]) == 0 and report["main"](args) == 0  # rewriting restores it
     (docs / "results" / "gone.md").write_text("# a page whose JSON is gone\n")
     assert report["main"](args) == 1
-    design = docs / "design.md"
-    design.write_text(design.read_text().replace("| 0-30 |", "| 0-30 (typed) |"))
+    deviations = docs / "deviations.md"
+    typed = deviations.read_text().replace("| 0-30 |", "| 0-30 (typed) |")
+    assert "(typed)" in typed
+    deviations.write_text(typed)
+    assert report["main"](args) == 1
     assert report["main"](args[1:]) == 0 and not (docs / "results" / "gone.md").exists()
-    assert "(typed)" not in design.read_text()
+    assert "(typed)" not in deviations.read_text()
 
 
 def test_committed_results_record_their_run_and_no_machine_paths():
