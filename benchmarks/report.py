@@ -978,9 +978,27 @@ def knn_keys_table(results: Path = RESULTS) -> str:
     return "\n".join(rows)
 
 
+def recentring_angles_table(sets=("body-train", "hand-train")) -> str:
+    """Per shipped training set, the joints' median rotation angle in the file's frame and re-centred (the pose sets
+    in ``nrdf_manifolds/assets``, as :meth:`~nrdf_manifolds.data.PoseSet.angle_report` prints them)."""
+    from nrdf_manifolds.data.poseset import PoseSet, angle_percentiles
+
+    rows = ["| pose set | joints | joints with a median rotation over 90°: file's rotations | re-centred | largest median rotation (deg): file's rotations | that joint re-centred | largest re-centred |",
+            "|---|---|---|---|---|---|---|"]
+    for name in sets:
+        ps = PoseSet.from_asset(name)
+        raw, stored = angle_percentiles(ps.local_quaternions())[:, 0], angle_percentiles(ps.quaternions)[:, 0]
+        j = int(raw.argmax())
+        rows.append(f"| {name} | {ps.num_joints} | {int((raw > 90).sum())} | {int((stored > 90).sum())} | {raw[j]:.0f} ({ps.joint_names[j]}) | "
+                    f"{stored[j]:.0f} | {stored.max():.0f} |")
+    rows += ["", "The shipped pose sets' median rotation angle per joint, in the BVH rest frame and relative to the joint's Karcher mean "
+             "(`nrdf prepare --recenter` prints every joint's percentiles)."]
+    return "\n".join(rows)
+
+
 SECTIONS.update({
     "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "prop2-solvers": prop2_solvers_table,
-    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings, "knn-keys": knn_keys_table,
+    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings, "knn-keys": knn_keys_table, "recentring-angles": recentring_angles_table,
 })
 
 # ---------------------------------------------------------------------------------------------
