@@ -805,5 +805,204 @@ def main(argv=None) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------
+# Sections of docs/deviations.md: where the library departs from the paper, measured. One block, to be folded
+# into the per-benchmark layout modules; each function reads one results JSON, as the tables above do.
+
+_DEFAULTS_ROW, _SGD_ROW, _PAPER_ROW = "project() defaults", "Euclidean SGD + renorm lr=1 (Pose-NDF)", "paper (Eq. 8, a=1, prop2)"
+
+
+def _denoise_rows(data: Dict[str, Any], set_name: str, frame: str) -> Dict[str, Dict[str, Any]]:
+    """``denoise.json``'s rows of one held-out set in one frame (``"recentred"`` or ``"raw"``), by name."""
+    return {r["name"]: r for r in data["tables"].get(set_name, {}).get(frame, [])}
+
+
+def paper_literal_table(results: Path = RESULTS) -> str:
+    """The paper's Table 1 settings (Eq. 8, alpha 1, Prop. 2, its stopping rule) on the file's own rotations and
+    re-centred, against Pose-NDF's projection and the noisy input (``denoise.json``); the step ratio of the
+    library's defaults and the cost of one step (``throughput.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    rows = [
+        "| held-out set | paper's settings on the file's rotations: steps | source joint error | paper's settings, re-centred: steps | source joint error | SGD + renorm: steps | source joint error | noisy input: source joint error |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in data["summary"].items():
+        raw, centred = _denoise_rows(data, name, "raw"), _denoise_rows(data, name, "recentred")
+        lit, pap, sgd = raw.get(_PAPER_ROW), centred[_PAPER_ROW], centred[_SGD_ROW]
+        lit_cells = f"{lit['steps_mean']:.1f} | {lit['source_position_cm']:.2f} cm" if lit else "- | -"
+        rows.append(
+            f"| {name} ({s['prior']}) | {lit_cells} | {pap['steps_mean']:.1f} | {pap['source_position_cm']:.2f} cm | "
+            f"{sgd['steps_mean']:.1f} | {sgd['source_position_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm |"
+        )
+    ratios = [s["ratio"] for s in data["summary"].values() if s["ratio"] is not None]
+    n = next(iter(data["summary"].values()))["n"]
+    rows += ["", f"{n} Alg. 1-noisy poses per set, at most {data['default_settings']['max_steps']} steps (-: a set measured re-centred only); SGD + renorm: Pose-NDF's "
+             f"projection (Euclidean SGD at lr 1, then renormalisation), the library's stopping rule. `project()` with the "
+             f"defaults takes {min(ratios):.1f}-{max(ratios):.1f}x fewer steps than SGD + renorm (the Denoising table)."]
+    tp = json.loads((results / "throughput.json").read_text())["results"].get("bound") or []
+    by = {(b["batch"], b["method"]): b for b in tp}
+    batch = min((b for b, _ in by), default=None)
+    ours, theirs = by.get((batch, "RDFGrad, the defaults")), by.get((batch, "Euclidean SGD + renorm"))
+    if ours and theirs:
+        rows[-1] += (f" One step costs about the same in both (`benchmarks/throughput.py`, batch {batch}: "
+                     f"{ours['pose_steps_per_s']:,.0f} pose-steps/s against {theirs['pose_steps_per_s']:,.0f}), so the step ratio is the speed ratio.")
+    return "\n".join(rows)
+
+
+def recentring_table(results: Path = RESULTS) -> str:
+    """RDFGrad with each gradient variant on re-centred rotations and on the file's own (``denoise.json``, the sets with both frames)."""
+    data = json.loads((results / "denoise.json").read_text())
+    methods = [("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
+               ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"), ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8")]
+    rows = ["| held-out set | RDFGrad, lr 1 | re-centred: steps | source joint error | file's rotations: steps | source joint error |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred, raw = _denoise_rows(data, name, "recentred"), _denoise_rows(data, name, "raw")
+        if not raw:
+            continue
+        for label, key in methods:
+            a, b = centred[key], raw[key]
+            rows.append(f"| {name} | {label} | {a['steps_mean']:.1f} | {a['source_position_cm']:.2f} cm | {b['steps_mean']:.1f} | {b['source_position_cm']:.2f} cm |")
+    return "\n".join(rows)
+
+
+def label_norm_table(results: Path = RESULTS) -> str:
+    """RDFGrad on the exact distance field of the training poses, per label norm and step rule (``denoise.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    cap = data["default_settings"]["max_steps"]
+    rows = [f"| held-out set | label norm | Eq. 8, lr 1: steps | stopped within {cap} | Polyak step: steps | stopped within {cap} |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred = _denoise_rows(data, name, "recentred")
+        for norm in ("l2", "l1", "mean"):
+            eq8, pol = centred.get(f"exact field {norm}, RDFGrad Eq. 8 lr=1"), centred.get(f"exact field {norm}, RDFGrad Polyak")
+            if eq8 and pol:
+                rows.append(f"| {name} | {norm} | {eq8['steps_mean']:.1f} | {eq8['converged']:.0%} | {pol['steps_mean']:.1f} | {pol['converged']:.0%} |")
+    return "\n".join(rows)
+
+
+def prop2_solvers_table(results: Path = RESULTS) -> str:
+    """Every geoopt and pymanopt solver with the exact gradient and with Prop. 2, per cost and start spread (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    s = data["settings"]
+    by = {(r["cost"], r["max_deg"], r["solver"], r["variant"]): r for r in data["solvers"]}
+
+    def cell(r: Dict[str, Any]) -> str:
+        out = f"{r['median_steps']} ({r['reached']}/{r['trials']}"
+        if r["reached"] < r["trials"]:
+            out += f"; largest final dist {r['max_final_dist']:.2g}"
+        return out + ")"
+
+    rows = [f"| cost | rotations within (deg) | solver | exact gradient: median steps (reached dist < {s['solver_tol']:g}) | Prop. 2 |",
+            "|---|---|---|---|---|"]
+    for cost, deg, solver, variant in by:
+        if variant == "exact" and (cost, deg, solver, "prop2") in by:
+            rows.append(f"| {cost} | {deg} | {solver} | {cell(by[(cost, deg, solver, 'exact')])} | {cell(by[(cost, deg, solver, 'prop2')])} |")
+    rows += ["", f"K = {s['joints']} joints, {s['solver_trials']} random problems per row, at most {s['max_steps']} steps; "
+             f"dist2: the squared distance to a random target; karcher: the Karcher cost of {s['karcher_poses']} poses."]
+    return "\n".join(rows)
+
+
+def _span(values: List[float], fmt: str) -> str:
+    """``a-b`` (or ``a`` when they round alike) of ``values`` formatted with ``fmt``."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def field_gradient_findings(results: Path = RESULTS) -> str:
+    """What the field-gradient table says about the body and hand priors (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+
+    def cos(prior: str, where: str, name: str) -> float:
+        return r[prior]["agreement"][where][name]["median_cosine"]
+
+    own, away, alld, mem = ("prior vs training poses' field", "training poses' exact field 0.1 rad away vs training poses' field",
+                            "prior vs all data's field", "training poses' exact field vs all data's")
+    body_held = [w for w in r["body"]["agreement"] if w != "in distribution"]
+    hand_held = [w for w in r["hand"]["agreement"] if w != "in distribution"]
+    return "\n".join([
+        f"- **The exact field is smooth where it is measured.** Its gradient 0.1 rad away agrees with its gradient at the pose "
+        f"to a median cosine of {cos('body', 'in distribution', away):.2f} on the body and {cos('hand', 'in distribution', away):.2f} on the hand, "
+        f"so a smooth network could follow it: the body's {cos('body', body_held[0], alld):.2f} on {body_held[0]} is the fit, not a rough target.",
+        f"- **The body prior fits its own training poses' field no better than the held-out one** ({cos('body', 'in distribution', own):.2f} "
+        f"in distribution, {cos('body', body_held[0], alld):.2f} on {body_held[0]}), while the hand prior fits its own at "
+        f"{cos('hand', 'in distribution', own):.2f}.",
+        "- **Held-out poses cap what the training poses can teach.** The memoriser (the training poses' exact field) scores "
+        + " and ".join(f"{cos('body', w, mem):.2f} on {w}" for w in body_held)
+        + " against all the data's field (the hand's " + ", ".join(f"{cos('hand', w, mem):.2f}" for w in hand_held) + "), where the shipped "
+        "body prior scores " + " and ".join(f"{cos('body', w, alld):.2f}" for w in body_held)
+        + ": near a held-out pose the exact direction points at a pose no training sample shows.",
+    ])
+
+
+def field_tradeoff_findings(results: Path = RESULTS, prior: str = "body", other: str = "body-test") -> str:
+    """What the trade-off table says about the levers on the body field's fit (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+    fixed = {prior, f"{prior} (before-gradient-term)", f"{prior} (noisy-feature-stats)"}
+    levers = [v for k, v in r.items() if k.startswith(f"{prior} (") and k not in fixed]
+    shipped, before = r[prior], r[f"{prior} (before-gradient-term)"]
+    held = [w for w in shipped["agreement"] if w != "in distribution"]
+    val = held[0]
+
+    def a(m: Dict[str, Any], where: str, name: str = "prior vs all data's field") -> Dict[str, Any]:
+        return m["agreement"][where][name]
+
+    own = "prior vs training poses' field"
+    return (
+        f"Every lever that fits the body field's gradient better moves it towards the targets (in distribution from "
+        f"{a(shipped, 'in distribution', own)['median_cosine']:.2f} to {_span([a(m, 'in distribution', own)['median_cosine'] for m in levers], '.2f')}, "
+        f"on {val} up to {max(a(m, val)['unit_share'] for m in levers):.0%} of unit norm and a cosine of "
+        f"{max(a(m, val)['median_cosine'] for m in levers):.2f}) and away from the poses of another recording: the median relative "
+        f"error on {other} rises from {a(shipped, other)['median_rel']:.3f} to {_span([a(m, other)['median_rel'] for m in levers], '.3f')}, "
+        f"where the recipe before the gradient term had {a(before, other)['median_rel']:.3f}. The best median cosine on held-out poses "
+        f"is {max(a(m, w)['median_cosine'] for m in levers for w in held):.2f}, and no lever projects noisy {other} poses "
+        f"much closer to their sources than the shipped prior does ({_span([m['denoising'][other]['source_cm'] for m in levers], '.2f')} cm "
+        f"against {shipped['denoising'][other]['source_cm']:.2f} cm, on {shipped['denoising'][other]['n']} poses)."
+    )
+
+
+def knn_keys_table(results: Path = RESULTS) -> str:
+    """Recall@1 and speed-up over the exhaustive search of FAISS with q q^T keys and with raw quaternions (``knn.json``)."""
+    data = json.loads((results / "knn.json").read_text())
+    by = {(r["database"], r["N"], r["metric"], r["candidates"], r["features"]): r for r in data["runs"]}
+    rows = ["| database (poses) | norm | candidates re-ranked | q qᵀ keys: recall@1 / speed-up | raw-quaternion keys: recall@1 / speed-up |",
+            "|---|---|---|---|---|"]
+    for db, n, metric, cand, feats in by:
+        if feats == "qqT" and (db, n, metric, cand, "raw") in by:
+            a, b = by[(db, n, metric, cand, "qqT")], by[(db, n, metric, cand, "raw")]
+            rows.append(f"| {db} ({n:,}) | {metric} | {cand} | {a['recall@1']:.4f} / {a['speedup']:.0f}x | {b['recall@1']:.4f} / {b['speedup']:.0f}x |")
+    s = data["settings"]
+    checked = sorted({r["recall_queries"] for r in data["runs"]}, reverse=True)
+    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 checked against the exhaustive exact search on "
+             + " / ".join(f"{c:,}" for c in checked) + " of them, the smaller database first); speed-up: queries per second over the exhaustive search's, one thread."]
+    return "\n".join(rows)
+
+
+def recentring_angles_table(sets=("body-train", "hand-train")) -> str:
+    """Per shipped training set, the joints' median rotation angle in the file's frame and re-centred (the pose sets
+    in ``nrdf_manifolds/assets``, as :meth:`~nrdf_manifolds.data.PoseSet.angle_report` prints them)."""
+    from nrdf_manifolds.data.poseset import PoseSet, angle_percentiles
+
+    rows = ["| pose set | joints | joints with a median rotation over 90°: file's rotations | re-centred | largest median rotation (deg): file's rotations | that joint re-centred | largest re-centred |",
+            "|---|---|---|---|---|---|---|"]
+    for name in sets:
+        ps = PoseSet.from_asset(name)
+        raw, stored = angle_percentiles(ps.local_quaternions())[:, 0], angle_percentiles(ps.quaternions)[:, 0]
+        j = int(raw.argmax())
+        rows.append(f"| {name} | {ps.num_joints} | {int((raw > 90).sum())} | {int((stored > 90).sum())} | {raw[j]:.0f} ({ps.joint_names[j]}) | "
+                    f"{stored[j]:.0f} | {stored.max():.0f} |")
+    rows += ["", "The shipped pose sets' median rotation angle per joint, in the BVH rest frame and relative to the joint's Karcher mean "
+             "(`nrdf prepare --recenter` prints every joint's percentiles)."]
+    return "\n".join(rows)
+
+
+SECTIONS.update({
+    "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "prop2-solvers": prop2_solvers_table,
+    "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings, "knn-keys": knn_keys_table, "recentring-angles": recentring_angles_table,
+})
+
+# ---------------------------------------------------------------------------------------------
+
+
 if __name__ == "__main__":
     sys.exit(main())
