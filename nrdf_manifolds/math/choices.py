@@ -11,5 +11,5 @@ PoseNorm = Literal["l1", "mean", "l2"]
 POSE_NORMS: Tuple[str, ...] = ("l1", "mean", "l2")
 #: The pose norm every layer uses unless told otherwise (training sets' nearest poses and labels,
 #: the training label): L2, the Riemannian distance on the product manifold, whose gradient has
-#: unit norm (docs/design.md, "The label norm decides whether RDFGrad works").
+#: unit norm (docs/deviations.md, "The label norm decides whether RDFGrad works").
 DEFAULT_POSE_NORM: str = "l2"
