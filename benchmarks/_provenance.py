@@ -4,12 +4,12 @@ Every script in ``benchmarks/`` puts ``"run": run_record()`` into its JSON and i
 ``portable(vars(args))``, so a committed result says which commit and which library versions gave it,
 with how many threads, and never where on some machine its files were::
 
-    import _provenance                                      # benchmarks/ is on sys.path for a script
+    from benchmarks import _provenance
     payload = {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), ...}
 
 The committed results written before this module existed carry a record rebuilt from ``git log``
 (the commit that last wrote the file, versions from ``requirements-ci.txt``) marked
-``"backfilled": true`` (``python benchmarks/_provenance.py --backfill FILE...``).
+``"backfilled": true`` (``python -m benchmarks._provenance --backfill FILE...``).
 """
 
 from __future__ import annotations
@@ -78,14 +78,11 @@ def portable(value: Any) -> Any:
     return value
 
 
-def write(out: Path, text: str, settings: Mapping[str, Any], results: Any) -> None:
-    """A benchmark's table ``text`` to ``out`` (``.md``) and its JSON beside it (``.json``: the
-    :func:`run_record`, the :func:`portable` ``settings`` and the ``results``), each written atomically."""
-    record = run_record()  # before writing: the table itself would make the tree look dirty
-    out.parent.mkdir(parents=True, exist_ok=True)
+def write(out: Path, settings: Mapping[str, Any], results: Any) -> None:
+    """A benchmark's JSON to ``out``, atomically: the :func:`run_record`, the :func:`portable` ``settings``
+    and the ``results``. (Its tables are rendered from this JSON by ``python -m benchmarks.report``.)"""
+    record = run_record()
     with atomic_path(out) as tmp:
-        tmp.write_text(text + "\n")
-    with atomic_path(out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps(json_safe({"run": record, "settings": portable(settings), "results": results}), allow_nan=False, indent=1))
 
 

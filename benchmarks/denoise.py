@@ -44,8 +44,8 @@ the ``project() defaults`` rows and the preset row, which always run exactly as 
 
 Each set's table runs in the re-centred rotations (each joint's data near the identity); the body
 sets' also in the raw BVH-convention rotations, where real joints sit near w = 0 (the fields are
-the same, re-centring being an isometry; only what prop2 does differs). The summary (issue 13's
-targets, per held-out set) comes from the re-centred table: the exact-gradient default and SGD +
+the same, re-centring being an isometry; only what prop2 does differs). The summary (the denoising
+targets, per held-out set: ``MAX_STEPS_TARGET``, ``RATIO_TARGET``) comes from the re-centred table: the exact-gradient default and SGD +
 renorm are equivariant under the isometry, so they match the literal call on BVH-frame poses.
 
 Throughput: pose-steps per second of each torch method over the poses-per-second of one bare
@@ -63,13 +63,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import time
 import zlib
 from dataclasses import dataclass, field as dataclass_field
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 import torch
@@ -85,8 +84,7 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.labels.sampling import sample
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -96,7 +94,7 @@ ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels
 COMPARATORS = {"gradpred": "gradient prediction w/o time", "fmgrad": "FM-Grad (w/ time)", "gfposeq": "GFPose-Q"}
 BASELINE = "baseline"  # the `method` of a comparator row: prior.denoise(), not project()
 
-#: Held-out sets per prior, and the role each plays for issue 13's targets.
+#: Held-out sets per prior, and the role each plays for the denoising targets below.
 HELD_OUT = {"body": ("body-val", "body-test"), "hand": ("hand-val",)}
 ROLES = {"body-val": "reported", "body-test": "target", "hand-val": "target"}
 DESCRIPTIONS = {"body-val": "bandai-1 val split", "body-test": "bandai-2", "hand-val": "ManipNet val clip"}
@@ -108,7 +106,8 @@ SGD_ROW = "Euclidean SGD + renorm lr=1 (Pose-NDF)"
 POSENDF_ROW = "Pose-NDF-style: posendf-sampler field, SGD + renorm lr=1"
 PAPER_RULE = " (paper's stopping rule)"
 
-#: Issue 13's targets for ``project(prior, noisy)`` with no options.
+#: The denoising targets for ``project(prior, noisy)`` with no options: mean steps at most ``MAX_STEPS_TARGET``,
+#: at least ``RATIO_TARGET`` times fewer than Euclidean SGD + renormalisation, and a source joint error no worse than its.
 MAX_STEPS_TARGET, RATIO_TARGET = 5.0, 6.0
 
 
@@ -297,7 +296,7 @@ def _ffill(history: torch.Tensor, length: int) -> torch.Tensor:
 
 
 def _summary(rows: List[Dict[str, Any]], set_name: str, prior: str, n: int, noisy_source_cm: float) -> Dict[str, Any]:
-    """Issue 13's numbers on one held-out set, from its re-centred table."""
+    """The denoising targets' numbers on one held-out set, from its re-centred table."""
     by = {r["name"]: r for r in rows}
     d, s = by[DEFAULT_ROW], by[SGD_ROW]
     ratio = s["steps_mean"] / d["steps_mean"] if d["steps_mean"] > 0 else None
@@ -330,7 +329,7 @@ def _summary_line(set_name: str, s: Dict[str, Any]) -> str:
 
     met = s["targets_met"]
     ratio = "inf" if s["ratio"] is None else f"{s['ratio']:.1f}"
-    role = "issue 13 target set" if s["role"] == "target" else "reported, not a target set"
+    role = "a target set" if s["role"] == "target" else "reported, not a target set"
     return (
         f"- **{set_name}** ({s['prior']} prior, {s['n']} poses; {role}): `project()` defaults take "
         f"{s['default_steps']:.2f} steps on average (target <= {MAX_STEPS_TARGET:g}: {mark(met['steps_le_5'])}), "
@@ -432,7 +431,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"), help="Table 1 comparators (benchmarks/train_baselines.py)")
     parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
-    parser.add_argument("--out", type=Path, default=RESULTS / "denoise.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "denoise.json", help="the JSON (the .png beside it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     priors_wanted = list(dict.fromkeys(args.priors))
@@ -525,7 +524,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             "",
         ]
     lines += [
-        f"## Summary (issue 13: `project(prior, noisy)` with no options, mean steps <= {MAX_STEPS_TARGET:g}, >= {RATIO_TARGET:g}x fewer than Euclidean SGD + renorm, "
+        f"## Summary (the targets: `project(prior, noisy)` with no options, mean steps <= {MAX_STEPS_TARGET:g}, >= {RATIO_TARGET:g}x fewer than Euclidean SGD + renorm, "
         "source joint error no worse than its)",
         "",
     ]
@@ -565,8 +564,6 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                     "",
                 ] + _markdown(tables[set_name][frame]) + [""]
     lines += ["![convergence](denoise.png)", ""]
-    with atomic_path(args.out) as tmp:
-        Path(tmp).write_text("\n".join(lines))
     payload = {
         "run": _provenance.run_record(),
         "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
@@ -577,12 +574,37 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "comparators": {"found": {p: list(c) for p, c in comparators.items()}, "missing": missing_comparators},
         "tables": tables,
     }
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
+    with atomic_path(args.out) as tmp:
         Path(tmp).write_text(json.dumps(payload, indent=1))
     _plot(tables, args.out.with_suffix(".png"))
     if not args.quiet:
         print("\n".join(lines))
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# The README's and the docs' table of this benchmark (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def denoise_table(results: Path) -> str:
+    """The headline denoising table from ``denoise.json``'s per-set summary."""
+    data = json.loads((results / "denoise.json").read_text())
+    rows = [
+        "| held-out set (prior) | `project()` steps | SGD + renorm steps | fewer steps | source joint error: `project()` | SGD + renorm | noisy input | steps, paper's stopping rule alone (`project()` / SGD) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in data["summary"].items():
+        ratio = "-" if s["ratio"] is None else f"{s['ratio']:.1f}x"
+        rows.append(
+            f"| {name} ({s['prior']}) | {s['default_steps']:.1f} | {s['sgd_steps']:.1f} | {ratio} | {s['default_source_cm']:.2f} cm | "
+            f"{s['sgd_source_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm | {s['default_steps_paper_rule']:.1f} / {s['sgd_steps_paper_rule']:.1f} |"
+        )
+    n = next(iter(data["summary"].values()))["n"]
+    rows += ["", f"{n} Alg. 1-noisy poses per set; source error: mean joint position error against the held-out pose the noise was added to."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"denoise": denoise_table}
 
 
 if __name__ == "__main__":

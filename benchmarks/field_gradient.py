@@ -29,58 +29,35 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import torch
 
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.labels.knn import PoseIndex
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.labels.training_set import TrainingSet
 from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.math.sphere import project_tangent, sphere_exp
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
-from nrdf_manifolds.model.diagnostics import GradientAgreement, compare_gradients, gradient_agreement
+from nrdf_manifolds.model.diagnostics import compare_gradients, gradient_agreement
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import BINS, SETS, agreement_row, labelled_set
 
 RESULTS = Path("benchmark-results")
-BINS = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))
 #: How far (rad, L2) the roughness row moves each pose.
 ROUGHNESS_STEP = 0.1
 
-#: prior: its training poses and the held-out sets it is measured on (each labelled against the
-#: training poses, the val poses and itself together, as the priors' cards and train.py do).
-SETS: Dict[str, Dict[str, Any]] = {
-    "body": {"train": "body-train", "held_out": {"body-val": ["body-val"], "body-test": ["body-val", "body-test"]}},
-    "hand": {"train": "hand-train", "held_out": {"hand-val": ["hand-val"]}},
-}
-
-
-def _set(work: Path, name: str, around: str, against: Sequence[str], samples: int, seed: int, candidates: int) -> TrainingSet:
-    path = work / f"{name}.npz"
-    if not path.exists():
-        build_training_set(around, path, BuildSettings(samples=samples, seed=seed, candidates=candidates), label_set=list(against), progress=False)
-    return TrainingSet.load(path)
 
 
 def _nearest(ts: TrainingSet) -> torch.Tensor:
     return ts.to_local(ts.clean[ts.nearest.long()])
-
-
-def _row(a: GradientAgreement, values: torch.Tensor, labels: torch.Tensor, bins_by: torch.Tensor) -> Dict[str, Any]:
-    """The summary at true distance >= 0.1 (``bins_by``: the all-data distance, so rows share bins)."""
-    a = GradientAgreement(a.grad_norm, a.cosine, bins_by)
-    s = a.summary(min_distance=0.1, bins=BINS)
-    s["median_rel"] = float(((values - labels).abs() / labels.clamp_min(1e-6)).median())
-    return s
 
 
 def measure(prior: str, work: Path, samples: int, candidates: int, model_path: Optional[Path] = None, denoise_n: int = 256) -> Dict[str, Any]:
@@ -97,7 +74,7 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
         with torch.no_grad():
             return torch.cat([model(x[i : i + 8192]) for i in range(0, x.shape[0], 8192)])
 
-    own = _set(work, f"{prior}-in-distribution", train_name, [train_name], samples, 2, candidates)
+    own = labelled_set(work, f"{prior}-in-distribution", train_name, [train_name], samples, 2, candidates)
     x = own.to_local(own.noisy)
     d = own.labels("l2")
     # How fast the exact field turns: its gradient 0.1 rad away (a random tangent direction, the
@@ -111,14 +88,14 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
     _, moved_index = PoseIndex(own.clean, metric="l2").query(moved, k=1, candidates=candidates)
     moved_nearest = own.clean[moved_index[:, 0]]
     out["in distribution"] = {
-        "prior vs training poses' field": _row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
-        f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": _row(
+        "prior vs training poses' field": agreement_row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
+        f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": agreement_row(
             compare_gradients(pose_distance_gradient(moved, moved_nearest), pose_distance_gradient(here, here_nearest), d),
             pose_distance(moved, moved_nearest), d, d),
     }
     for held, others in spec["held_out"].items():
-        union = _set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
-        strict = _set(work, f"{held}-train", held, [train_name], samples, 1, candidates)
+        union = labelled_set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
+        strict = labelled_set(work, f"{held}-train", held, [train_name], samples, 1, candidates)
         if not torch.equal(union.noisy, strict.noisy):
             raise SystemExit(f"{held}: the two labellings drew different noisy poses (same seed expected)")
         x = union.to_local(union.noisy)
@@ -126,9 +103,9 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
         near_all, near_train = _nearest(union), _nearest(strict)
         f = field_values(x)
         rows = {
-            "prior vs all data's field": _row(gradient_agreement(model, x, near_all), f, d_all, d_all),
-            "prior vs training poses' field": _row(gradient_agreement(model, x, near_train), f, d_train, d_all),
-            "training poses' exact field vs all data's": _row(
+            "prior vs all data's field": agreement_row(gradient_agreement(model, x, near_all), f, d_all, d_all),
+            "prior vs training poses' field": agreement_row(gradient_agreement(model, x, near_train), f, d_train, d_all),
+            "training poses' exact field vs all data's": agreement_row(
                 compare_gradients(pose_distance_gradient(x, near_train), pose_distance_gradient(x, near_all), d_all), d_train, d_all, d_all),
         }
         out[held] = rows
@@ -192,7 +169,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-field-gradient"))
     parser.add_argument("--model", nargs="+", default=[], metavar="NAME=CHECKPOINT",
                         help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME")
-    parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.json", help="the JSON")
     args = parser.parse_args(argv)
     extra: Dict[str, Path] = {}
     for item in args.model:
@@ -224,13 +201,64 @@ def main(argv=None) -> Dict[str, Any]:
     ]
     text = "\n".join(lines)
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(text + "\n")
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": _provenance.portable({**vars(args), "model": list(extra)}),
                                    "models": recipes, "results": results}, indent=1))
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def field_gradient_table(results: Path) -> str:
+    """The shipped priors' gradient against the exact fields of their training poses and of all
+    the data, and the training poses' exact field against all the data's (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    rows = [
+        "| prior | noisy poses around | field | against the exact field of | grad norm in [0.8, 1.25] | median cosine | median rel. error |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for prior, measured in data["results"].items():
+        if " (" in prior:  # another recipe's checkpoint: the trade-off table's
+            continue
+        for where, entries in measured["agreement"].items():
+            for name, r in entries.items():
+                field, ref = name.split(" vs ")
+                ref = {"all data's field": "all the data", "all data's": "all the data", "training poses' field": "the training poses"}.get(ref, ref)
+                rows.append(f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {r['median_rel']:.3f} |")
+    n = data["settings"]["samples"]
+    rows += ["", f"{int(n):,} Alg. 1 noisy poses per set; gradient columns at true distance >= 0.1 rad (the all-data distance)."]
+    return "\n".join(rows)
+
+
+def field_tradeoff_table(results: Path, prior: str = "body") -> str:
+    """Per recipe of ``prior`` (the shipped one and the others measured by ``field_gradient.py
+    --model``): the gradient's agreement in distribution and on each held-out set, the values'
+    error there, and ``project()``'s steps and source joint error (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    models = {k: v for k, v in data["results"].items() if k == prior or k.startswith(f"{prior} (")}
+    held = [w for w in models[prior]["agreement"] if w != "in distribution"]
+    rows = [
+        "| recipe | in distribution: median cosine | "
+        + " | ".join(f"{w}: grad norm in [0.8, 1.25] / median cosine / median rel. error | {w}: `project()` steps / source error (cm)" for w in held) + " |",
+        "|---|---|" + "---|---|" * len(held),
+    ]
+    for key, measured in models.items():
+        name = "shipped" if key == prior else key[len(prior) + 2 : -1]
+        own = measured["agreement"]["in distribution"]["prior vs training poses' field"]
+        cells = []
+        for w in held:
+            r, t = measured["agreement"][w]["prior vs all data's field"], measured["denoising"][w]
+            cells.append(f"{r['unit_share']:.0%} / {r['median_cosine']:.2f} / {r['median_rel']:.3f} | {t['steps']:.2f} / {t['source_cm']:.2f}")
+        rows.append(f"| {name} | {own['median_cosine']:.2f} | " + " | ".join(cells) + " |")
+    t = models[prior]["denoising"]
+    rows += ["", f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
+             + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held) + "."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table}
 
 
 if __name__ == "__main__":

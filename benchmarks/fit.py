@@ -29,8 +29,8 @@ fit's weights on ``body-val`` clips (Bandai dataset 1, val split), which chose t
 from __future__ import annotations
 
 import argparse
+import json
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,8 +51,7 @@ from nrdf_manifolds.tasks.fit.synthetic import random_camera, synthetic_keypoint
 from nrdf_manifolds.tasks.ik.problem import skeleton_scale
 from nrdf_manifolds.tasks.metrics import mpjpe, pa_mpjpe, pck, unit_cm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -362,7 +361,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True, help="draw the docs' three figures beside OUT")
     parser.add_argument("--long-clip", type=int, default=1000, help="frames of the whole-clip timing (0: skip)")
     parser.add_argument("--sweep", action="store_true", help="measure weights on body-val (how the defaults were chosen)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "fit.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "fit.json", help="the JSON")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     notes: List[str] = []
@@ -388,7 +387,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             results["long_clip"] = long_clip_timing(args.long_clip, threads=1)  # one thread: what 2 busy cores surely give
     results["notes"] = notes
     text = render(results) if not args.sweep else render_sweep(results)
-    _provenance.write(args.out, text, vars(args), results)
+    _provenance.write(args.out, vars(args), results)
     print(text)
     return results
 
@@ -421,6 +420,23 @@ def render_sweep(results: Dict[str, Any]) -> str:
     lines += ["", f"body-val, {first} segments of {results['settings_frames']} frames per row (keypoints: PA-MPJPE; motion: MPJPE to the clean "
               "clip); the times come from a machine shared with other jobs and compare only within this table."]
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def fit_table(results: Path) -> str:
+    """The fitting benchmark's tables (``fit.json``: 2-D keypoints and motion denoising per set)."""
+    return render(json.loads((results / "fit.json").read_text())["results"])
+
+
+def fit_sweep_table(results: Path) -> str:
+    """The fit's weights on body-val (``fit_sweep.json``), which chose :data:`~nrdf_manifolds.tasks.fit.DEFAULT_FIT`."""
+    return render_sweep(json.loads((results / "fit_sweep.json").read_text())["results"])
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"fit": fit_table, "fit-sweep": fit_sweep_table}
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, Optional
@@ -41,8 +40,7 @@ from nrdf_manifolds.math.quaternion import canonicalize
 from nrdf_manifolds.math.sphere import sphere_log
 from nrdf_manifolds.model import NRDF
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 RESULTS = Path("benchmark-results")
 VARIANTS = {"cosine": "fmgrad-body", "eq40": "fmgrad-eq40-body"}
@@ -97,8 +95,6 @@ def main(argv: Optional[list] = None) -> Dict[str, Any]:
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out_dir / "fm_grad_loss.md") as tmp:
-        tmp.write_text(text)
     payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
                "seconds": time.perf_counter() - started, "rows": rows}
     with atomic_path(args.out_dir / "fm_grad_loss.json") as tmp:

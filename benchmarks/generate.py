@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import time
 from pathlib import Path
@@ -56,8 +55,7 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import generate
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -285,18 +283,37 @@ def main(argv=None) -> Dict[str, Any]:
             steps = "-" if s["steps"] is None else f"{s['steps']:.1f}"
             lines.append(f"| {label} | {_fmt(s['fid'], 4 if body == 'body' else 3)} | {_fmt(s['apd'], 2)} | {_fmt(s['dnn'], 3)} | {steps} | {s['seconds']:.1f} |")
         lines += [""] + [f"- {note}" for note in res["notes"]]
-        lines += ["Targets (issue 7):"] + _targets(res["summary"])
+        lines += ["Targets (NRDF more diverse than the VAE, more realistic than Pose-NDF-style):"] + _targets(res["summary"])
         lines += ["", f"![{body} samples](generate-{body}.png)"]
     lines += _caveats()
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out_dir / "generate.md") as tmp:
-        tmp.write_text(text)
     payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "minutes": total / 60, "results": results}
     with atomic_path(args.out_dir / "generate.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def generate_table(results: Path, body: str = "body") -> str:
+    """FID, APD and dNN per method with 95% intervals (``generate.json``)."""
+    data = json.loads((results / "generate.json").read_text())["results"][body]["summary"]
+
+    def cell(m, fmt):
+        return "-" if m is None else f"{m['mean']:{fmt}} ± {m['ci95']:{fmt}}"
+
+    rows = [f"| {body} | FID | APD (cm) | dNN (rad) | steps |", "|---|---|---|---|---|"]
+    for name, r in data.items():
+        steps = "-" if r.get("steps") is None else f"{r['steps']:.1f}"
+        rows.append(f"| {name} | {cell(r['fid'], '.3f')} | {cell(r['apd'], '.2f')} | {cell(r['dnn'], '.3f')} | {steps} |")
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"generate": generate_table}
 
 
 if __name__ == "__main__":

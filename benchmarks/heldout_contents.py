@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -30,25 +29,12 @@ from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import TrainSettings, train
 from nrdf_manifolds.model.recipes import BEFORE_RECIPE
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import content, split_by_content
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
 RESULTS = Path("benchmark-results")
-
-
-def content(clip: str) -> str:
-    """A Bandai clip's motion content: ``dataset-1_<content>_<style>_<take>``."""
-    return clip.split("_")[1]
-
-
-def split_by_content(poses: PoseSet, held_out: List[str]):
-    """``(rest, held)``: the poses of the other contents and of ``held_out``."""
-    held = np.array([content(poses.clips[c]) in held_out for c in poses.clip_ids])
-    if not held.any() or held.all():
-        raise SystemExit(f"--held-out {held_out} leaves no poses on one side (contents: {sorted({content(c) for c in poses.clips})})")
-    return poses.subset(np.nonzero(~held)[0]), poses.subset(np.nonzero(held)[0])
 
 
 def main(argv=None) -> Dict[str, Any]:
@@ -60,7 +46,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--held-out", nargs="+", default=None, help="contents to hold out (default: 3 at random, seed 0)")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-heldout"))
-    parser.add_argument("--out", type=Path, default=RESULTS / "heldout_contents.md", help="the table (.md; .json and .png beside it)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "heldout_contents.json", help="the JSON (the .png beside it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
@@ -103,8 +89,6 @@ def main(argv=None) -> Dict[str, Any]:
     table = "\n".join(lines)
     print(table)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(table)
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}), allow_nan=False, indent=1))
     _plot(curves, args.out.with_suffix(".png"))
     return {"held_out": held_out, "curves": curves}

@@ -39,11 +39,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 import torch
@@ -53,8 +52,7 @@ from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.tasks.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, RDFGradPrior, solve_ik_batch, visibility_mask
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -82,10 +80,7 @@ def _baseline(name: str, work: Path, notes: List[str]):
         return None
     if not (folder / "config.json").is_file():
         try:
-            import sys
-
-            sys.path.insert(0, str(Path(__file__).resolve().parent))
-            import train_baselines
+            from benchmarks import train_baselines
 
             train_baselines.main(["--work", str(work), "--only", name, "--quiet"])
         except Exception as exc:  # report the gap instead of failing the whole table
@@ -259,15 +254,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"))
     parser.add_argument("--posendf", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=RESULTS / "ik.md", help="the table (.md; .json and .png beside it)")
-    parser.add_argument("--render", action="store_true", help="only rewrite OUT from its saved .json (no solving)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "ik.json", help="the JSON (the .png beside it)")
+    parser.add_argument("--render", action="store_true", help="only print the tables of OUT (no solving)")
     args = parser.parse_args(argv)
     if args.render:
-        summary = json.loads(args.out.with_suffix(".json").read_text())
-        text = render(summary, args.out.with_suffix(".png").name)
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(text)
-        print(text)
+        summary = json.loads(args.out.read_text())
+        print(render(summary, args.out.with_suffix(".png").name))
         return summary
     args.figure = ("body-test", "end-effectors")
     args.figure_caption = f"{args.figure[0]}, {args.figure[1]}, first pose: 4 hypotheses each of NRDF (top) and the VAE (bottom), true pose in grey"
@@ -295,13 +287,32 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     total = time.perf_counter() - started
     summary = {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "weights": WEIGHTS,
                "seconds": total, "notes": notes, "cases": cases}
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
-    text = render(summary, args.out.with_suffix(".png").name)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(text)
-    print(text)
+        tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
+    print(render(summary, args.out.with_suffix(".png").name))
     return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def ik_table(results: Path) -> str:
+    """Per case, NRDF's stop rate, dNN and APD beside the other priors' (``ik.json``)."""
+    data = json.loads((results / "ik.json").read_text())
+    cases = data["cases"]
+    names = list(cases[0]["rows"])
+    rows = ["| case | " + " | ".join(f"{n}: dNN / stop" for n in names) + " |", "|---|" + "---|" * len(names)]
+    for c in cases:
+        cells = []
+        for n in names:
+            r = c["rows"].get(n)
+            cells.append("-" if r is None else f"{r['dnn_rad']:.3f} / {100 * r['reached_stop']:.0f}%")
+        rows.append(f"| {c['set']}, {c['setting']} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"ik": ik_table}
 
 
 if __name__ == "__main__":

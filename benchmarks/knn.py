@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -37,8 +36,7 @@ from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 REPO = Path(__file__).resolve().parents[1]
 # the motion capture data folder beside the clone (raw Bandai Namco Research Motion Dataset 1 clips and splits.tsv)
@@ -225,8 +223,6 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict:
     payload["total_s"] = time.perf_counter() - start
     table = render(payload)
     print(table)
-    with atomic_path(args.out_dir / "knn.md", suffix=".md") as tmp:
-        tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "knn.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload

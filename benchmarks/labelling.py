@@ -10,7 +10,7 @@ labels every P-th chunk) of ``T`` threads each (``OMP_NUM_THREADS``: torch's and
 process with every core is what ``nrdf make-training-set`` does by default).
 Recorded: the wall time of the whole command, the time to the first labelled chunk (index build,
 which every run pays once), and the labelling rate after it (samples per second), extrapolated to
-the issue's 10M samples (issue 16: 10M Alg. 1 samples against the 2.4M-pose database in at most
+10M samples (the target: 10M Alg. 1 samples labelled against the 2.4M-pose database in at most
 2 hours on 2 cores). ``--long N`` adds one run of ``N`` samples with the last preset on the
 largest database in the last layout, whose whole wall time checks the extrapolation.
 
@@ -31,17 +31,15 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py, scale.py
-import _provenance  # noqa: E402
-from scale import _databases  # noqa: E402
-
-from nrdf_manifolds.data import PoseSet  # noqa: E402
-from nrdf_manifolds.files import atomic_path, json_safe  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import databases
+from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.files import atomic_path, json_safe
 
 TARGET_SAMPLES = 10_000_000
 
@@ -77,7 +75,7 @@ def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Pat
     """``base``'s poses and ``scale - 1`` perturbed copies as a pose set file (the stored frame)."""
     path = work / f"db-x{scale}.npz"
     if not path.exists():
-        poses = _databases(base.quaternions, [scale], sigma, torch.Generator().manual_seed(seed))
+        poses = databases(base.quaternions, [scale], sigma, torch.Generator().manual_seed(seed))
         n = poses.shape[0]
         dataclasses.replace(base, quaternions=poses, clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32),
                             clips=("database",)).save(path)
@@ -159,11 +157,33 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     table = render(payload)
     print(table)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out_dir / "labelling.md", suffix=".md") as tmp:
-        tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "labelling.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def labelling_table(results: Path) -> str:
+    """The training-set builder's labelling rate (``labelling.json``) per database size, index
+    preset and process count, and the hours 10M samples would take at that rate."""
+    data = json.loads((results / "labelling.json").read_text())
+    s = data["settings"]
+    rows = ["| database poses | index | processes x threads | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
+            "|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
+                    f"| {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
+    long = [r for r in data["rows"] if r.get("long")]
+    rows += ["", f"Alg. 1 samples in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
+             "exactly (`nrdf make-training-set --index`, under torchrun for 2 processes; threads: `OMP_NUM_THREADS`)."
+             + "".join(f" The {r['samples']:,}-sample run took {r['wall_s'] / 60:.1f} minutes in all." for r in long)]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"labelling": labelling_table}
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ several repeats; the table prints ProductQuaternion / Sphere. Target: ratio <= 1
 has the operation. ``egrad2rgrad[prop2]`` has no Sphere counterpart (Sphere's egrad2rgrad is the
 projection) and is shown against it for scale only.
 
-    python benchmarks/manifold_ops.py [--batch 4096] [--joints 21] [--repeats 30] [--out FILE.md]
+    python -m benchmarks.manifold_ops [--batch 4096] [--joints 21] [--repeats 30] [--out-dir DIR]
+
+Writes manifold_ops.json (times, ratios and the run record) to --out-dir (default ``benchmark-results/``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Callable, Dict
 import geoopt
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact
 
 TARGET = 1.5
@@ -43,7 +46,7 @@ def main(argv=None) -> Dict[str, float]:
     parser.add_argument("--joints", type=int, default=21)
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    parser.add_argument("--out", type=Path, default=None, help="also write the table as markdown")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for manifold_ops.json")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -78,12 +81,15 @@ def main(argv=None) -> Dict[str, float]:
         "|---|---|---|---|---|",
     ]
     ratios = {}
+    operations = []
     with torch.no_grad():
         for name, (ours, theirs) in cases.items():
             t_ours = median_seconds(ours, args.repeats)
             t_theirs = median_seconds(theirs, args.repeats)
             ratio = t_ours / t_theirs
             ratios[name] = ratio
+            operations.append({"operation": name, "ours_ms": 1e3 * t_ours, "sphere_ms": 1e3 * t_theirs, "ratio": ratio,
+                               "met": None if "no Sphere" in name else ratio <= TARGET})
             verdict = "n/a" if "no Sphere" in name else ("yes" if ratio <= TARGET else "NO")
             lines.append(f"| {name} | {1e3 * t_ours:.3f} | {1e3 * t_theirs:.3f} | {ratio:.2f} | {verdict} |")
     # Why dist costs more: Sphere's is arccos of the clamped inner product. Measure both on pairs
@@ -105,9 +111,10 @@ def main(argv=None) -> Dict[str, float]:
     ]
     table = "\n".join(lines)
     print(table)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(table + "\n")
+    accuracy = {"distance_rad": d_true, "max_error_ours_rad": err_ours, "max_error_sphere_rad": err_sphere,
+                "antipode_ours_rad": anti_ours, "antipode_sphere_rad_per_joint": anti_sphere}
+    _provenance.write(args.out_dir / "manifold_ops.json", vars(args), {"threads": torch.get_num_threads(), "target": TARGET,
+                                                                      "operations": operations, "dist_accuracy": accuracy})
     return ratios
 
 

@@ -27,10 +27,10 @@ About 70 minutes of one core with the defaults (eight trainings).
 from __future__ import annotations
 
 import argparse
-import sys
+import json
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Callable, Dict, List
 
 from nrdf_manifolds.data.mirror import with_mirrored
 from nrdf_manifolds.data.poseset import PoseSet
@@ -38,12 +38,9 @@ from nrdf_manifolds.labels.knn import PoseIndex
 from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.model.diagnostics import compare_gradients
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py and the other benchmarks
-import _provenance  # noqa: E402
-from _body_recipe import (HELD_OUT, full_recipe_sets, heldout_contents_sets, measure, recipe, summary_row,  # noqa: E402
-                          trained, training_set, validation_curve, without_options)
-import field_gradient  # noqa: E402
-from report import mirror_lines  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import (BODY_MODELS_CAPTION, HELD_OUT, SETS, agreement_row, body_models_lines, full_recipe_sets, heldout_contents_sets,
+                               labelled_set, measure, recipe, summary_row, trained, training_set, validation_curve, without_options)
 
 RESULTS = Path("benchmark-results")
 
@@ -77,15 +74,15 @@ def memoriser(work: Path, samples: int) -> Dict[str, Any]:
     train = PoseSet.from_asset("body-train")
     data = {"plain": train.quaternions, "mirrored": with_mirrored(train).quaternions}
     out: Dict[str, Any] = {}
-    for held, others in field_gradient.SETS["body"]["held_out"].items():
-        union = field_gradient._set(work / "field", f"{held}-all", held, ["body-train", *others], samples, 1, 1000)
+    for held, others in SETS["body"]["held_out"].items():
+        union = labelled_set(work / "field", f"{held}-all", held, ["body-train", *others], samples, 1, 1000)
         x, d_all = union.noisy, union.labels("l2")
         toward_all = pose_distance_gradient(x, union.clean[union.nearest.long()])
         for variant, poses in data.items():
             _, index = PoseIndex(poses, metric="l2").query(x, k=1, candidates=1000)
             near = poses[index[:, 0]]
             a = compare_gradients(pose_distance_gradient(x, near), toward_all, d_all)
-            row = field_gradient._row(a, pose_distance(x, near), d_all, d_all)
+            row = agreement_row(a, pose_distance(x, near), d_all, d_all)
             out.setdefault(variant, {})[held] = {"median_cosine": row["median_cosine"], "median_rel": row["median_rel"]}
     return out
 
@@ -95,7 +92,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--samples", type=int, default=5000, help="noisy poses per held-out set for the field measurements")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-mirror"))
-    parser.add_argument("--out", type=Path, default=RESULTS / "mirror.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "mirror.json", help="the JSON")
     args = parser.parse_args(argv)
     (args.work / "field").mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -107,8 +104,45 @@ def main(argv=None) -> Dict[str, Any]:
     results["minutes"] = (time.perf_counter() - started) / 60
     text = "\n".join(mirror_lines(results))
     print(text)
-    _provenance.write(args.out, text, vars(args), results)
+    _provenance.write(args.out, vars(args), results)
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def mirror_lines(results: Dict[str, Any]) -> List[str]:
+    """The tables of ``benchmarks/mirror.py`` from its ``results`` (held-out contents; the full recipe per seed)."""
+    h = results["heldout_contents"]
+    lines = [
+        f"Held-out contents ({', '.join(h['held_out'])}: {h['poses']['held_out']:,} poses out of body-train, trained on the other "
+        f"{h['poses']['train']:,}, no second stage): median relative error on noise around them, labelled against all of body-train.",
+        "",
+        "| training poses | last epoch | best epoch |",
+        "|---|---|---|",
+        *(f"| {v} | {h[v]['last']:.3f} | {h[v]['best']:.3f} |" for v in ("plain", "mirrored")),
+        "",
+        "The full body recipe (unmirrored: the shipped recipe), per seed: " + BODY_MODELS_CAPTION,
+        "",
+        *body_models_lines(results["summary"]),
+    ]
+    m = results.get("memoriser")
+    if m:
+        lines += ["", "The exact distance field of each set of training poses (a memoriser) against all the data's, on the same noise: "
+                  "median cosine (true distance >= 0.1 rad) / median relative error.", "",
+                  "| training poses | body-val | body-test |", "|---|---|---|",
+                  *(f"| {v} | " + " | ".join(f"{m[v][w]['median_cosine']:.2f} / {m[v][w]['median_rel']:.3f}" for w in ("body-val", "body-test")) + " |"
+                    for v in ("plain", "mirrored"))]
+    return lines
+
+
+def mirror_table(results: Path) -> str:
+    """Mirroring the body training poses (``mirror.json``)."""
+    return "\n".join(mirror_lines(json.loads((results / "mirror.json").read_text())["results"]))
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"mirror": mirror_table}
 
 
 if __name__ == "__main__":

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import statistics
 from pathlib import Path
@@ -61,8 +60,7 @@ from nrdf_manifolds.math import (  # noqa: E402
     transport_to_identity,
 )
 from nrdf_manifolds.viz import save_figure  # noqa: E402
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 BINS = ((0, 30), (30, 60), (60, 90), (90, 180))
 RANGES = (90, 150, 179)
@@ -504,7 +502,6 @@ def main(argv=None) -> Dict[str, object]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, args.out_dir / "prop2_vs_exact.png", dpi=120)
-    write_atomic(args.out_dir / "prop2_vs_exact.md", table + "\n")
     payload = {
         "cosine": cos_rows,
         "convergence": conv_rows,
@@ -514,8 +511,42 @@ def main(argv=None) -> Dict[str, object]:
         "run": _provenance.run_record(),
     }
     write_atomic(args.out_dir / "prop2_vs_exact.json", json.dumps(json_safe(payload), allow_nan=False, indent=2, default=str) + "\n")
-    print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{md,json,png}}")
+    print(f"\nwrote {args.out_dir}/prop2_vs_exact.{{json,png}}")
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def prop2_cosine_table(results: Path) -> str:
+    """Cosine between the Prop. 2 direction and the exact Riemannian gradient per rotation angle (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    rows = ["| rotation angle (deg) | cos(prop2, exact) min | mean | literal formula at w<0: min |", "|---|---|---|---|"]
+    for r in data["cosine"]:
+        rows.append(f"| {r['bin']} | {r['min']:.3f} | {r['mean']:.3f} | {r['literal_w<0_min']:.3f} |")
+    return "\n".join(rows)
+
+
+def prop2_convergence_table(results: Path) -> str:
+    """RiemannianSGD steps to the target with each gradient variant (``prop2_vs_exact.json``)."""
+    data = json.loads((results / "prop2_vs_exact.json").read_text())
+    s = data["settings"]
+    by = {(r["max_deg"], r["rgrad"]): r for r in data["convergence"]}
+
+    def cell(r):
+        out = f"{r['median_steps']} ({r['reached']}/{r['trials']} reached"
+        if r["reached"] < r["trials"]:
+            out += f" in {s['max_steps']}; median final dist² {r['median_final_loss']:.2g}"
+        return out + ")"
+
+    rows = [f"| rotations within (deg) | RiemannianSGD steps to dist² < {s['tol']:g}, exact | prop2 |", "|---|---|---|"]
+    for deg in sorted({d for d, _ in by}):
+        rows.append(f"| {deg} | {cell(by[(deg, 'exact')])} | {cell(by[(deg, 'prop2')])} |")
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table}
 
 
 if __name__ == "__main__":

@@ -26,16 +26,14 @@ minutes, ten full recipes of about 6 minutes, and their measurements, kept in ``
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
-import sys
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Callable, Dict, List
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py and the other benchmarks
-import _provenance  # noqa: E402
-from _body_recipe import (HELD_OUT, full_recipe_sets, heldout_contents_sets, measure, option_value, recipe,  # noqa: E402
-                          summary_row, trained, training_set, validation_curve, with_option, without_options)
-from report import recipe_variants_lines  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import (BODY_MODELS_CAPTION, HELD_OUT, body_models_lines, full_recipe_sets, heldout_contents_sets, measure, option_value,
+                               recipe, summary_row, trained, training_set, validation_curve, with_option, without_options)
 
 RESULTS = Path("benchmark-results")
 #: name: (what changes, the ``nrdf train`` options set on top of the shipped body recipe).
@@ -84,7 +82,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--full-seeds", type=int, nargs="+", default=[0, 1], help="seeds of the full recipe")
     parser.add_argument("--samples", type=int, default=5000, help="noisy poses per held-out set for the field measurements")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-recipe-variants"))
-    parser.add_argument("--out", type=Path, default=RESULTS / "recipe_variants.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "recipe_variants.json", help="the JSON")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     shipped = {option: option_value(recipe()["train_args"], option) for option in ("--gradient-weight", "--epochs")}
@@ -98,8 +96,41 @@ def main(argv=None) -> Dict[str, Any]:
     results["full_recipe"] = full
     text = "\n".join(recipe_variants_lines(results))
     print(text)
-    _provenance.write(args.out, text, vars(args), results)
+    _provenance.write(args.out, vars(args), results)
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def recipe_variants_lines(results: Dict[str, Any]) -> List[str]:
+    """The tables of ``benchmarks/recipe_variants.py`` from its ``results`` (held-out contents per variant; the full recipe)."""
+    h = results["heldout_contents"]
+    variants = h["variants"]
+    seeds = list(next(iter(variants.values()))["seeds"])
+    return [
+        f"Held-out contents ({', '.join(h['held_out'])}: {h['poses']['held_out']:,} poses out of body-train, trained on the other "
+        f"{h['poses']['train']:,}, no second stage): median relative error on noise around them, labelled against all of body-train, "
+        f"at the last epoch per seed, and the mean over seeds of the last and the best epoch's.",
+        "",
+        "| variant | change | " + " | ".join(f"last epoch, seed {s}" for s in seeds) + " | mean, last epoch | mean, best epoch |",
+        "|---|---|" + "---|" * (len(seeds) + 2),
+        *(f"| {name} | {results['variants'][name]} | " + " | ".join(f"{v['seeds'][s]['last']:.3f}" for s in seeds)
+          + f" | {v['last_mean']:.3f} | {v['best_mean']:.3f} |" for name, v in variants.items()),
+        "",
+        "The full body recipe of each variant: " + BODY_MODELS_CAPTION,
+        "",
+        *body_models_lines(results["summary"]),
+    ]
+
+
+def recipe_variants_table(results: Path) -> str:
+    """Variants of the body recipe (``recipe_variants.json``)."""
+    return "\n".join(recipe_variants_lines(json.loads((results / "recipe_variants.json").read_text())["results"]))
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"recipe-variants": recipe_variants_table}
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ samples: histograms of the distance to the source pose and to the nearest data p
 qqT keys, 1000 candidates, exact re-rank), in the Riemannian L2 pose distance (top row, with the
 density of P for Alg. 1: Prop. 3) and in the paper's L1 (sum over joints, bottom row).
 
-    python benchmarks/sampler_histograms.py [--samples 20000] [--threads 1] [--out FILE.png]
+    python -m benchmarks.sampler_histograms [--samples 20000] [--threads 1] [--out-dir DIR]
+
+Writes sampler_histograms.png and sampler_histograms.json (the medians and shares, with the run record) to --out-dir.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import torch  # noqa: E402
 from scipy import stats  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from benchmarks import _provenance  # noqa: E402
 from nrdf_manifolds.data import load_bvh  # noqa: E402
 from nrdf_manifolds.labels.knn import PoseIndex  # noqa: E402
 from nrdf_manifolds.math import pose_distance  # noqa: E402
@@ -34,8 +37,7 @@ from nrdf_manifolds.labels.sampling import sample  # noqa: E402
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-#: Where results go unless --out says otherwise: a working folder, not the committed
-#: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
+#: Where results go unless --out-dir says otherwise: a working folder, not the committed benchmarks/results/.
 RESULTS = Path("benchmark-results")
 SIGMA = math.pi / 4
 SAMPLERS = {
@@ -65,7 +67,7 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
                         help="Bandai Namco Research Motion Dataset 1 clips with splits.tsv (default: the motion capture data folder beside the clone)")
     parser.add_argument("--clips", type=int, default=0, help="use only the first N train clips (0: all)")
     parser.add_argument("--samples", type=int, default=20000, help="samples per sampler")
-    parser.add_argument("--out", type=Path, default=RESULTS / "sampler_histograms.png", help="the PNG to write")
+    parser.add_argument("--out-dir", type=Path, default=RESULTS, help="folder for sampler_histograms.png and .json")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = parser.parse_args(argv)
     if args.threads:
@@ -108,14 +110,15 @@ def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
         fontsize=11,
     )
     fig.tight_layout()
-    save_figure(fig, args.out)
+    save_figure(fig, args.out_dir / "sampler_histograms.png")
+    _provenance.write(args.out_dir / "sampler_histograms.json", vars(args), {"poses": len(data), "samplers": summary})
     print("| sampler | median to source (L2) | median to nearest (L2) | median to source (L1) "
           "| median to nearest (L1) |")  # fmt: skip
     print("|---|---|---|---|---|")
     for title, row in summary.items():
         print(f"| {title} | {row['median_source_l2']:.3f} | {row['median_nearest_l2']:.3f} | "
               f"{row['median_source_l1']:.3f} | {row['median_nearest_l1']:.3f} |")  # fmt: skip
-    print(f"wrote {args.out} in {time.perf_counter() - start:.0f} s")
+    print(f"wrote {args.out_dir}/sampler_histograms.{{png,json}} in {time.perf_counter() - start:.0f} s")
     return summary
 
 

@@ -20,7 +20,7 @@ counts as recalled when its distance is within 1e-6 of the reference (ties may p
 The query cost per query (1 / queries/s) against N is drawn on log-log axes with the exponent
 fitted between the two largest databases.
 
-Targets (issue 16) at the largest database: recall@1 >= 0.999 at >= 200x the exhaustive
+Targets at the largest database: recall@1 >= 0.999 at >= 200x the exhaustive
 throughput, index memory <= 2x the raw keys, and a query cost exponent < 0.5.
 
     python benchmarks/scale.py [--scales 1 10 100] [--queries 1000] [--threads 1] [--out-dir DIR]
@@ -38,7 +38,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import faiss
 import torch
@@ -47,8 +47,8 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import databases
 
 TARGET_RECALL, TARGET_SPEEDUP, TARGET_MEMORY, TARGET_EXPONENT = 0.999, 200.0, 2.0, 0.5
 #: Distances within this of the reference count as the nearest pose (float32 re-rank of the same pose).
@@ -71,18 +71,6 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=1, help="torch and FAISS threads")
     parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for scale.md/.json/.png (the committed ones: benchmarks/results)")
     return parser.parse_args(argv)
-
-
-def _databases(base: torch.Tensor, scales: Sequence[int], sigma: float, gen: torch.Generator) -> torch.Tensor:
-    """``base`` followed by ``max(scales) - 1`` perturbed copies of it, one copy per draw (so each
-    smaller database is a prefix of the larger ones), (max(scales) N, K, 4) float32."""
-    copies = max(scales) - 1
-    out = torch.empty((copies + 1) * len(base), *base.shape[1:], dtype=base.dtype)
-    out[: len(base)] = base
-    sources = torch.arange(len(base))
-    for c in range(copies):
-        out[(c + 1) * len(base) : (c + 2) * len(base)] = sample(base, len(base), sigma=sigma, sources=sources, generator=gen).poses
-    return out
 
 
 def _reference(flat: PoseIndex, queries: torch.Tensor, candidates: int) -> Dict[str, Any]:
@@ -121,7 +109,7 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
     base = PoseSet.from_asset(args.asset).quaternions.float().contiguous()
     queries = sample(base, args.queries, generator=gen).poses  # alg1, half-normal, sigma pi/4
     start = time.perf_counter()
-    everything = _databases(base, args.scales, args.copy_sigma, gen)
+    everything = databases(base, args.scales, args.copy_sigma, gen)
     databases_s = time.perf_counter() - start
     print(f"databases: {len(everything):,} poses in {databases_s:.0f} s", flush=True)
 
@@ -311,11 +299,49 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     plot(payload, png, nprobe=64 if 64 in args.nprobe else args.nprobe[0], candidates=max(args.candidates))
     table = render(payload, png.name)
     print(table)
-    with atomic_path(args.out_dir / "scale.md", suffix=".md") as tmp:
-        tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "scale.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def scale_table(results: Path, candidates: int = 1000) -> str:
+    """PoseIndex per database size and preset at ``candidates`` and the presets' nprobe (``scale.json``):
+    recall@1, queries/s, speed-up, memory, the cost exponent between the two largest databases; then
+    recall@1 at the largest database for every nprobe measured."""
+    from nrdf_manifolds.labels.knn import INDEX_PRESETS
+
+    data = json.loads((results / "scale.json").read_text())
+    exhaustive = {r["N"]: r["qps"] for r in data["exhaustive"]}
+    fits = {(f["preset"], f["nprobe"]): f for f in data["fits"] if f["candidates"] == candidates}
+    rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | pruned re-rank gain | cost exponent |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in data["runs"]:
+        preset = INDEX_PRESETS.get(r["preset"])
+        if r["candidates"] != candidates or r["nprobe"] != (preset.nprobe if preset and r["nprobe"] else None):
+            continue
+        f = fits[r["preset"], r["nprobe"]]
+        exponent = f"{f['exponent']:.2f}" if r["N"] == f["N"] and f["exponent"] is not None else ""
+        rows.append(f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
+                    f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {r['pruning_gain']:.2f}x | {exponent} |")
+    top = max(exhaustive)
+    probes = sorted({r["nprobe"] for r in data["runs"] if r["nprobe"]})
+    ivf = [p for p in dict.fromkeys(r["preset"] for r in data["runs"] if r["nprobe"])]
+    rows += ["", f"| N = {top:,}, recall@1 / speed-up at nprobe | " + " | ".join(str(n) for n in probes) + " |",
+             "|---|" + "---|" * len(probes)]
+    by = {(r["preset"], r["nprobe"]): r for r in data["runs"] if r["N"] == top and r["candidates"] == candidates}
+    for p in ivf:
+        rows.append(f"| `{p}` | " + " | ".join(f"{by[p, n]['recall']:.4f} / {by[p, n]['speedup']:.0f}x" for n in probes) + " |")
+    ex = ", ".join(f"{q:.3g} q/s at {n:,}" for n, q in exhaustive.items())
+    rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}; "
+             "pruned re-rank gain: queries/s against the same query with every candidate evaluated exactly (`prune=False`, the same results)."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"scale": scale_table}
 
 
 if __name__ == "__main__":

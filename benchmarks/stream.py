@@ -18,7 +18,7 @@ reader-only pass (no model) gives the rows/s of one streamed epoch.
 Sizes above ``--npz-max`` (2M) are written and trained sharded only: the ``.npz`` would not fit
 in this machine's memory at 10M (its fitted line reaches 11.8 GB). The peak memory against the
 samples is fitted with a line per layout and extrapolated to 10M samples; a size of 10M or more
-measures the issue's target directly (issue 16: a 10M-sample set trained with a peak RSS under 4 GB).
+measures the target directly (a 10M-sample set trains with a peak RSS under 4 GiB, ``TARGET_RSS``).
 
     python benchmarks/stream.py [--base 20000] [--sizes 100000 1000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
 
@@ -36,12 +36,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 TARGET_SAMPLES, TARGET_RSS = 10_000_000, 4 << 30
 COLUMNS = ("noisy", "nearest", "joint_distances", "source", "source_distance")
@@ -219,7 +218,7 @@ def render(payload: Dict[str, Any]) -> str:
         verdict = "met (measured)" if measured else "not met (measured)"
     else:
         verdict = "met (extrapolated)" if met else "not met (extrapolated)" if met is not None else "not measured"
-    lines += ["", f"Target (issue 16): 10M samples under {TARGET_RSS / 2**30:.0f} GiB peak RSS: {verdict}"]
+    lines += ["", f"Target: 10M samples under {TARGET_RSS / 2**30:.0f} GiB peak RSS: {verdict}"]
     return "\n".join(lines)
 
 
@@ -244,11 +243,43 @@ def main(argv: Optional[Sequence[str]] = None) -> Optional[Dict[str, Any]]:
 
     table = render(payload)
     print(table)
-    with atomic_path(args.out_dir / "stream.md", suffix=".md") as tmp:
-        tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "stream.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def stream_table(results: Path) -> str:
+    """Streamed (sharded) against in-memory (.npz) training (``stream.json``): peak RSS and
+    samples/s per set size, and the peak RSS extrapolated to 10M samples."""
+    data = json.loads((results / "stream.json").read_text())
+    mib = 2**20
+    rows = ["| samples | layout | on disk (MiB) | peak RSS (MiB) | samples/s | reader alone (rows/s) |", "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        reader = f"{r['reader_rows_per_second']:,.0f}" if "reader_rows_per_second" in r else "-"
+        rows.append(f"| {r['samples']:,} | {'sharded (streamed)' if r['layout'] == 'sharded' else '.npz (in memory)'} | {r['disk_bytes'] / mib:.0f} "
+                    f"| {r['peak_rss'] / mib:.0f} | {r['samples_per_second']:,.0f} | {reader} |")
+    floor = min(r["floor_rss"] for r in data["rows"])
+    rows += ["", "| layout | peak RSS per sample (bytes, fitted) | peak RSS at 10M samples (MiB, extrapolated) |", "|---|---|---|"]
+    for layout, f in data["fit"].items():
+        if f:
+            rows.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['peak_rss_at_10M'] / mib:,.0f} |")
+    measured = data["target"].get("met_measured")
+    if measured is not None:
+        rows += ["", f"Measured at {max(r['samples'] for r in data['rows']):,} samples, streamed: peak RSS "
+                 f"{max(r['peak_rss'] for r in data['rows'] if r['layout'] == 'sharded' and r['samples'] >= data['target']['samples']) / mib:,.0f} MiB, "
+                 f"{'under' if measured else 'over'} the {data['target']['peak_rss_bytes'] / 2**30:.0f} GiB target."]
+    s = data["settings"]
+    rows += ["", f"{data['base']['samples']:,} real labelled samples repeated to each size; default network, batch {s['batch_size']}, "
+             f"{s['threads']} thread(s), {s['epochs']} epoch(s); the training process's peak RSS (VmHWM), of which {floor / mib:.0f} MiB "
+             "after importing torch and the library."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"stream": stream_table}
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ the bare rate, p99 steps <= 12.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import statistics
@@ -54,8 +55,7 @@ from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -233,8 +233,7 @@ def projection(prior: NRDF, n: int, repeats: int, tail_poses: int) -> Dict[str, 
 _FIRST = """
 import sys, time, torch
 torch.set_num_threads({threads})
-sys.path.insert(0, {here!r})
-from throughput import _noisy
+from benchmarks.throughput import _noisy
 from nrdf_manifolds import NRDF, project
 prior = NRDF.from_pretrained("body")
 _, x, _ = _noisy("body-test", {n}, 4)
@@ -248,10 +247,10 @@ print(times[0], times[1])
 
 
 def first_call(threads: int, n: int, fresh: int) -> Dict[str, Any]:
-    code = _FIRST.format(threads=threads, here=str(Path(__file__).resolve().parent), n=n)
+    code = _FIRST.format(threads=threads, n=n)
     runs = []
     for _ in range(fresh):
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600, cwd=Path(__file__).resolve().parents[1])
         first, second = map(float, out.stdout.split()[-2:])
         runs.append((first, second))
     ratios = [a / b for a, b in runs]
@@ -364,7 +363,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--tail-poses", type=int, default=1000, help="noisy body-test poses of the steps' distribution")
     parser.add_argument("--fresh", type=int, default=3, help="fresh interpreters of the first-call timing")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=RESULTS / "throughput.md", help="the table (.md; .json beside it)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "throughput.json", help="the JSON")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))  # the subprocesses' torch too
@@ -381,9 +380,63 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     r["bound"] = bound_rows(prior, args.batch, args.steps, args.repeats)
     r["checks"] = checks(r)
     text = report(r, args)
-    _provenance.write(args.out, text, vars(args), r)
+    _provenance.write(args.out, vars(args), r)
     print(text)
     return r
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def _ok(flag: bool) -> str:
+    return "yes" if flag else "**no**"
+
+
+#: What each target of ``benchmarks/throughput.py`` compares, for the table.
+THROUGHPUT_TARGETS = {
+    "help_vs_import_torch": "`nrdf --help` and every `nrdf CMD --help` (the slowest) / `import torch`",
+    "import_vs_torch_geoopt": "`import nrdf_manifolds`, `from nrdf_manifolds import NRDF, project` (the slower) / `import torch, geoopt`",
+    "first_vs_second_call": "first `project()` of a fresh interpreter / the second",
+    "batch1_vs_batch256": "one forward+backward at batch 1 / at batch 256",
+    "batch256_vs_roofline": "forward+backward at batch 256 / its FLOPs at the 1024 matmul's rate",
+    "projection_wall_vs_pose_steps": "`project()` on noisy body-test poses / its pose-steps at the bare rate",
+    "projection_p99_steps": "`project()`: 99th percentile of the steps (noisy body-test poses)",
+}
+
+
+def throughput_table(results: Path) -> str:
+    """Start-up, first call, per-call cost, roofline and the projection against its pose-steps
+    (``throughput.json``): each target of ``benchmarks/throughput.py`` with the ratio measured."""
+    data = json.loads((results / "throughput.json").read_text())
+    r, s = data["results"], data["settings"]
+    rows = ["| ratio (one run) | measured | target | |", "|---|---|---|---|"]
+    for key, c in r["checks"].items():
+        sign = ">=" if key == "batch256_vs_roofline" else "<="
+        rows.append(f"| {THROUGHPUT_TARGETS.get(key, key)} | {c['measured']:.3g} | {sign} {c['target']:g} | {_ok(c['met'])} |")
+    calls = {row["batch"]: row for row in r["per_call"]}
+    o, p, f = r["roofline"], r["projection"], r["first_call"]
+    torch_s = next(row["s"] for row in r["startup"] if row["command"] == "python -c 'import torch'")
+    help_s = next(row["s"] for row in r["startup"] if row["command"] == "nrdf --help")
+    rows += [
+        "",
+        f"{s['threads']} torch thread(s), the shipped body prior; each timing the fastest of interleaved rounds (medians in the JSON). "
+        f"`import torch` {torch_s:.2f} s, `nrdf --help` {help_s:.2f} s; first `project()` {f['first_s']:.2f} s, the second {f['second_s']:.2f} s. "
+        "Forward+backward: " + ", ".join(f"batch {b} {row['ms_per_call']:.2f} ms" for b, row in calls.items()) + "; "
+        f"batch 256 runs {o['poses_per_s']:,.0f} poses/s ({o['network_gflops']:.1f} GFLOP/s of {o['network_mflop_per_pose']:.2f} MFLOP per pose; "
+        f"a 1024 matmul {o['peak_matmul_gflops']:.1f} GFLOP/s). `project()` on {p['poses']} noisy body-test poses: {p['wall_s']:.3f} s for "
+        f"{p['pose_evaluations']} pose evaluations in {p['iterations']} iterations (their time at the bare rate: {p['pose_steps_at_bare_rate_s']:.3f} s); "
+        f"source joint error {p['source_error_cm_noisy']:.2f} cm noisy, {p['source_error_cm_projected']:.2f} cm projected; steps on "
+        f"{p['tail_poses']:,} poses: median {p['steps_median']:g}, p90 {p['steps_p90']:g}, p99 {p['steps_p99']:.1f}, max {p['steps_max']:g}.",
+    ]
+    bound = [row for row in r["bound"] if row["method"] == "RDFGrad, the defaults"]
+    if bound:
+        rows += ["", "With every pose moving (" + f"{s['steps']} steps" + "), `project()` with the defaults runs at " + ", ".join(
+            f"{row['ratio']:.2f} (batch {row['batch']})" for row in bound) + " of a bare forward+backward pass of the prior on the same batch."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"throughput": throughput_table}
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ changed factor, each the same way except for that factor:
   a quarter for the body, none for the hand): the priors' recipe before the field's gradient was
   measured.
 
-Options tried to make the field's gradient a distance field's (issue: RDFGrad converging in a
+Options tried to make the field's gradient a distance field's (the aim: RDFGrad converging in a
 few steps), each on top of ``finetuned``:
 
 * ``gradient``: the gradient (Sobolev) term, weight 1 on samples at least 0.1 rad from the data;
@@ -65,10 +65,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Callable, Dict, List
 
 import torch
 
@@ -78,8 +77,7 @@ from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
 from nrdf_manifolds.model.recipes import BEFORE_RECIPE
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -165,8 +163,7 @@ def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
 
 
 def main(argv=None) -> Dict[str, Any]:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tools/
-    from tools.build_priors import RECIPES
+    from benchmarks.common import RECIPES
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--prior", choices=tuple(RECIPES), default="body", help="whose pose sets and recipe (its sample counts and second-stage mix)")
@@ -178,7 +175,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS))
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-ablations"))
-    parser.add_argument("--out", type=Path, default=RESULTS / "train.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "train.json", help="the JSON")
     args = parser.parse_args(argv)
     recipe = RECIPES[args.prior]
     args.samples = args.samples or int(recipe["samples"])
@@ -276,10 +273,49 @@ def main(argv=None) -> Dict[str, Any]:
     table = "\n".join(lines)
     print(table)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(table + "\n")
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "results": results}, indent=1))
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables in the docs, and the shipped priors' validation (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+#: The shipped priors, whose checkpoints record their final validation.
+PRIORS = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
+
+
+def priors_table(priors: Path = PRIORS) -> str:
+    """The shipped priors' final validation, from their checkpoints' recorded metrics."""
+    rows = [
+        "| prior | val median relative error | clean held-out median f | grad norm in [0.8, 1.25] (true distance >= 0.1) | median cosine to the exact gradient |",
+        "|---|---|---|---|---|",
+    ]
+    for folder in sorted(p for p in priors.iterdir() if (p / "config.json").is_file()):
+        val = json.loads((folder / "config.json").read_text())["metrics"]["final"]["val"]
+        grad = val.get("gradient") or {}
+        unit = f"{grad['unit_share']:.0%}" if grad else "-"
+        cos = f"{grad['median_cosine']:.2f}" if grad else "-"
+        rows.append(f"| {folder.name} | {val['median_rel']:.3f} | {val['clean_median']:.4f} | {unit} | {cos} |")
+    return "\n".join(rows)
+
+
+def train_table(results: Path) -> str:
+    """Validation, gradient agreement and projection steps per training recipe (``train.json``)."""
+    data = json.loads((results / "train.json").read_text())
+    rows = [
+        "| recipe | val median rel. error | clean val median f | grad norm in [0.8, 1.25] | median cosine | `project()` steps |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in data["results"].items():
+        val, g = r["history"][-1]["val"], r.get("gradient") or {}
+        unit = f"{g['unit_share']:.0%}" if g else "-"
+        cos = f"{g['median_cosine']:.2f}" if g else "-"
+        rows.append(f"| {name} | {val['median_rel']:.3f} | {val['clean_median']:.4f} | {unit} | {cos} | {r['projection']['steps']:.1f} |")
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"priors": lambda results: priors_table(), "train": train_table}
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -54,8 +53,7 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 KINDS = ("gmm", "vae", "gradpred", "fmgrad", "gfposeq", "gfposea", "gans", "posendf")
 NAMES = tuple(f"{kind}-{body}" for kind in KINDS for body in ("body", "hand"))
@@ -182,8 +180,6 @@ def _report(args: argparse.Namespace, out_dir: Path) -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out_dir / "train_baselines.md") as tmp:
-        tmp.write_text(text)
     payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "rows": rows}
     with atomic_path(out_dir / "train_baselines.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))

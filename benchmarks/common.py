@@ -1,30 +1,82 @@
-"""Training and scoring variants of the shipped body recipe, shared by the benchmarks that vary it
-(``benchmarks/mirror.py``, ``benchmarks/recipe_variants.py``).
+"""What more than one benchmark uses, in one module (a benchmark imports this and ``_provenance``, never another benchmark).
 
-Every set and model is built with the ``nrdf`` command line into a work folder and reused from
-there: a training set that exists, or a model folder with a ``config.json``, is not rebuilt.
+* pose databases and content splits: :func:`databases` (``scale``, ``labelling``), :func:`split_by_content`
+  (``heldout_contents`` and the held-out-contents protocol below);
+* exact fields: :func:`labelled_set`, :func:`agreement_row` (``field_gradient``, ``mirror``);
+* training and scoring variants of the shipped body recipe (``mirror``, ``recipe_variants``): every set and
+  model is built with the ``nrdf`` command line into a work folder and reused from there (a training set that
+  exists, or a model folder with a ``config.json``, is not rebuilt), and their shared table rows
+  (:func:`body_models_lines`).
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
+import numpy as np
 import torch
 
 from nrdf_manifolds.cli import main as nrdf
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
+from nrdf_manifolds.labels.sampling import sample
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.model.diagnostics import GradientAgreement
+from tools.build_priors import RECIPES  # the shipped recipes, defined once where the shipped priors are built
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other benchmarks
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tools/build_priors.py: the shipped recipe
-import field_gradient  # noqa: E402
-from heldout_contents import split_by_content  # noqa: E402
-from tools.build_priors import RECIPES  # noqa: E402
+#: Distance bins (rad) of the gradient-agreement summaries.
+BINS = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))
+#: prior: its training poses and the held-out sets it is measured on (each labelled against the
+#: training poses, the val poses and itself together, as the priors' cards and train.py do).
+SETS: Dict[str, Dict[str, Any]] = {
+    "body": {"train": "body-train", "held_out": {"body-val": ["body-val"], "body-test": ["body-val", "body-test"]}},
+    "hand": {"train": "hand-train", "held_out": {"hand-val": ["hand-val"]}},
+}
+
+
+def databases(base: torch.Tensor, scales: Sequence[int], sigma: float, gen: torch.Generator) -> torch.Tensor:
+    """``base`` followed by ``max(scales) - 1`` perturbed copies of it, one copy per draw (so each
+    smaller database is a prefix of the larger ones), (max(scales) N, K, 4) float32."""
+    copies = max(scales) - 1
+    out = torch.empty((copies + 1) * len(base), *base.shape[1:], dtype=base.dtype)
+    out[: len(base)] = base
+    sources = torch.arange(len(base))
+    for c in range(copies):
+        out[(c + 1) * len(base) : (c + 2) * len(base)] = sample(base, len(base), sigma=sigma, sources=sources, generator=gen).poses
+    return out
+
+
+def content(clip: str) -> str:
+    """A Bandai clip's motion content: ``dataset-1_<content>_<style>_<take>``."""
+    return clip.split("_")[1]
+
+
+def split_by_content(poses: PoseSet, held_out: List[str]):
+    """``(rest, held)``: the poses of the other contents and of ``held_out``."""
+    held = np.array([content(poses.clips[c]) in held_out for c in poses.clip_ids])
+    if not held.any() or held.all():
+        raise SystemExit(f"--held-out {held_out} leaves no poses on one side (contents: {sorted({content(c) for c in poses.clips})})")
+    return poses.subset(np.nonzero(~held)[0]), poses.subset(np.nonzero(held)[0])
+
+
+def labelled_set(work: Path, name: str, around: str, against: Sequence[str], samples: int, seed: int, candidates: int) -> TrainingSet:
+    """``work/NAME.npz``: Alg. 1 noise around the pose set ``around`` labelled against ``against``, built once."""
+    path = work / f"{name}.npz"
+    if not path.exists():
+        build_training_set(around, path, BuildSettings(samples=samples, seed=seed, candidates=candidates), label_set=list(against), progress=False)
+    return TrainingSet.load(path)
+
+
+def agreement_row(a: GradientAgreement, values: torch.Tensor, labels: torch.Tensor, bins_by: torch.Tensor) -> Dict[str, Any]:
+    """The summary at true distance >= 0.1 (``bins_by``: the all-data distance, so rows share bins)."""
+    a = GradientAgreement(a.grad_norm, a.cosine, bins_by)
+    s = a.summary(min_distance=0.1, bins=BINS)
+    s["median_rel"] = float(((values - labels).abs() / labels.clamp_min(1e-6)).median())
+    return s
 
 #: The motion contents taken out of body-train in the held-out-contents protocol (three drawn at
 #: random with seed 0, as ``benchmarks/heldout_contents.py`` draws them).
@@ -154,6 +206,8 @@ def measure(model: Path, work: Path, samples: int) -> Dict[str, Any]:
     if cached.is_file():
         return json.loads(cached.read_text())
     (work / "field").mkdir(parents=True, exist_ok=True)
+    from benchmarks import field_gradient  # imported here: field_gradient imports this module
+
     measured = field_gradient.measure("body", work / "field", samples, 1000, model)
     measured["clean"] = clean_poses(model)
     measured = json.loads(json.dumps(json_safe(measured), allow_nan=False))
@@ -161,3 +215,22 @@ def measure(model: Path, work: Path, samples: int) -> Dict[str, Any]:
     with atomic_path(cached) as tmp:
         tmp.write_text(json.dumps(measured))
     return measured
+
+
+BODY_MODELS_CAPTION = ("on noise around each held-out set, labelled against all the data, "
+                       "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / "
+                       "source joint error (cm); on the set's clean poses, median f (rad) / share with f > 0.05 rad.")
+
+
+def body_models_lines(summary: List[Dict[str, Any]]) -> List[str]:
+    """One row per body model of :func:`summary_row`: gradient, error, ``project()`` and clean poses on body-val and body-test."""
+    lines = ["| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        cells = []
+        for where in ("body-val", "body-test"):
+            m = r[where]
+            cells += [f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}", f"{m['median_rel']:.3f}", f"{m['steps']:.2f} / {m['source_cm']:.2f}",
+                      f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}"]
+        lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+    return lines
