@@ -42,7 +42,7 @@ def _git(*args: str) -> Optional[str]:
 
 
 def run_record() -> Dict[str, Any]:
-    """The commit (and whether the work tree differed from it), library versions and thread counts of this run."""
+    """The command, the commit (and whether the work tree differed from it), library versions and thread counts of this run."""
     versions: Dict[str, Optional[str]] = {"python": platform.python_version()}
     for name in LIBRARIES:
         try:
@@ -56,6 +56,7 @@ def run_record() -> Dict[str, Any]:
         threads["faiss"] = sys.modules["faiss"].omp_get_max_threads()
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
+        "command": command(),
         "commit": _git("rev-parse", "HEAD"),
         "dirty": None if status is None else bool(status),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -63,6 +64,15 @@ def run_record() -> Dict[str, Any]:
         "threads": threads,
         "cpu_count": os.cpu_count(),
     }
+
+
+def command() -> Optional[str]:
+    """How this process was started, ``python -m benchmarks.NAME ARGS`` (paths as :func:`portable` gives them),
+    or None outside a ``python -m`` run (a test calling ``main``)."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is None or not spec.name.startswith("benchmarks."):
+        return None
+    return " ".join(["python", "-m", spec.name, *(str(portable(a)) for a in sys.argv[1:])])
 
 
 def portable(value: Any) -> Any:
