@@ -432,7 +432,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
     parser.add_argument("--out", type=Path, default=RESULTS / "denoise.json", help="the JSON (the .png beside it)")
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     priors_wanted = list(dict.fromkeys(args.priors))
     cap = {k: v for k, v in (("max_steps", args.max_steps), ("tol", args.tol)) if v is not None}
@@ -577,8 +577,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     with atomic_path(args.out) as tmp:
         Path(tmp).write_text(json.dumps(payload, indent=1))
     _plot(tables, args.out.with_suffix(".png"))
-    if not args.quiet:
-        print("\n".join(lines))
+    print("\n".join(lines))  # its tables; the JSON is what is stored (and rendered by python -m benchmarks.report)
     return payload
 
 

@@ -15,28 +15,83 @@ from typing import Any, Dict, List, Optional
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-#: The command that wrote each committed results JSON (its settings are in the JSON itself).
+#: The command that writes each committed results JSON, from the repository root (its settings are in the JSON itself;
+#: a run record written since this table also says the command that produced it).
 COMMANDS = {
-    "denoise": "python benchmarks/train_baselines.py && python benchmarks/denoise.py --ablations MODELS --out benchmarks/results/denoise.md",
-    "generate": "python benchmarks/train_baselines.py && python benchmarks/generate.py --repeats 10 --jobs 2 --out-dir benchmarks/results",
-    "train_baselines": "python benchmarks/train_baselines.py --out-dir benchmarks/results",
-    "fm_grad_loss": "python benchmarks/train_baselines.py --only fmgrad-body && python benchmarks/fm_grad_loss.py --out-dir benchmarks/results",
-    "heldout_contents": "python benchmarks/heldout_contents.py --out benchmarks/results/heldout_contents.md",
-    "ik": "python benchmarks/ik.py --out benchmarks/results/ik.md",
-    "fit_sweep": "python benchmarks/fit.py --sweep --segments 6 --frames 60 --repeats 1 --out benchmarks/results/fit_sweep.md",
-    "fit": "python benchmarks/train_baselines.py && python benchmarks/train.py --only posendf-sampler fm-sampler && python benchmarks/fit.py --out benchmarks/results/fit.md",
-    "mirror": "python benchmarks/mirror.py --out benchmarks/results/mirror.md",
-    "recipe_variants": "python benchmarks/recipe_variants.py --out benchmarks/results/recipe_variants.md",
-    "knn": "python benchmarks/knn.py --data-dir DATA/bandai-1 --out-dir benchmarks/results",
-    "labelling": "python benchmarks/labelling.py --out-dir benchmarks/results",
-    "prop2_vs_exact": "python benchmarks/prop2_vs_exact.py --out-dir benchmarks/results",
-    "scale": "python benchmarks/scale.py --out-dir benchmarks/results",
-    "stream": "python benchmarks/stream.py --out-dir benchmarks/results",
-    "throughput": "python benchmarks/throughput.py --out benchmarks/results/throughput.md",
-    "train": "python benchmarks/train.py --out benchmarks/results/train.md",
-    "train-500k": "python benchmarks/train.py --samples 500000 --only default posendf-sampler fm-sampler wo-dq l1-labels mean-labels finetuned --out benchmarks/results/train-500k.md",
-    "train-hand": "python benchmarks/train.py --prior hand --out benchmarks/results/train-hand.md",
+    "denoise": "python -m benchmarks.train_baselines && python -m benchmarks.denoise --ablations MODELS --out benchmarks/results/denoise.json",
+    "generate": "python -m benchmarks.train_baselines && python -m benchmarks.generate --repeats 10 --jobs 2 --out-dir benchmarks/results",
+    "train_baselines": "python -m benchmarks.train_baselines --out-dir benchmarks/results",
+    "field_gradient": "python -m benchmarks.field_gradient --model NAME=CHECKPOINT ... --out benchmarks/results/field_gradient.json",
+    "fm_grad_loss": "python -m benchmarks.train_baselines --only fmgrad-body && python -m benchmarks.fm_grad_loss --out-dir benchmarks/results",
+    "heldout_contents": "python -m benchmarks.heldout_contents --out benchmarks/results/heldout_contents.json",
+    "ik": "python -m benchmarks.ik --out benchmarks/results/ik.json",
+    "fit_sweep": "python -m benchmarks.fit --sweep --segments 6 --frames 60 --repeats 1 --out benchmarks/results/fit_sweep.json",
+    "fit": "python -m benchmarks.train_baselines && python -m benchmarks.train --only posendf-sampler fm-sampler && python -m benchmarks.fit --out benchmarks/results/fit.json",
+    "manifold_ops": "python -m benchmarks.manifold_ops --out-dir benchmarks/results",
+    "mirror": "python -m benchmarks.mirror --out benchmarks/results/mirror.json",
+    "recipe_variants": "python -m benchmarks.recipe_variants --out benchmarks/results/recipe_variants.json",
+    "knn": "python -m benchmarks.knn --data-dir DATA/bandai-1 --threads 1 --out-dir benchmarks/results",
+    "labelling": "python -m benchmarks.labelling --long 1000000 --out-dir benchmarks/results",
+    "prop2_vs_exact": "python -m benchmarks.prop2_vs_exact --out-dir benchmarks/results",
+    "sampler_histograms": "python -m benchmarks.sampler_histograms --data-dir DATA/bandai-1 --threads 1 --out-dir benchmarks/results",
+    "scale": "python -m benchmarks.scale --out-dir benchmarks/results",
+    "stream": "python -m benchmarks.stream --out-dir benchmarks/results",
+    "throughput": "python -m benchmarks.throughput --out benchmarks/results/throughput.json",
+    "train": "python -m benchmarks.train --out benchmarks/results/train.json",
+    "train-500k": "python -m benchmarks.train --samples 500000 --only default posendf-sampler fm-sampler wo-dq l1-labels mean-labels finetuned --out benchmarks/results/train-500k.json",
+    "train-hand": "python -m benchmarks.train --prior hand --out benchmarks/results/train-hand.json",
 }
+#: Results recorded on a dirty tree or with a backfilled run record, each with why and what a rerun takes
+#: (``python -m benchmarks.report --check`` fails on any other such record, and on an entry whose record is clean).
+PENDING = Path(__file__).resolve().parent / "PENDING.json"
+
+
+def command(name: str) -> str:
+    """The command that writes ``benchmarks/results/<name>.json``."""
+    return COMMANDS.get(name, f"python -m benchmarks.{name} --out-dir benchmarks/results")
+
+
+def pending(path: Optional[Path] = None) -> Dict[str, Dict[str, str]]:
+    """:data:`PENDING` (or ``path``): result name -> ``reason``, ``command`` and ``estimate`` of its rerun."""
+    path = PENDING if path is None else path
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def unclean(run: Optional[Dict[str, Any]]) -> Optional[str]:
+    """Why a run record does not certify its numbers (None when it does: a clean tree, recorded at the run)."""
+    if not run or run.get("backfilled"):
+        return "backfilled"
+    if run.get("dirty") is not False:
+        return "recorded on a dirty tree"
+    return None
+
+
+def pending_note(name: str, results: Path = RESULTS, full: bool = False) -> str:
+    """One line for a pending result's tables: what is wrong with its run record and that a rerun is pending;
+    ``full``: with the command and the time it takes (its results page)."""
+    entry = pending()[name]
+    status = unclean(json.loads((results / f"{name}.json").read_text()).get("run")) or "clean"
+    if not full:
+        return f"*`{name}.json` {status}: rerun pending (why, the command and its time: `docs/results/{name}.md`).*"
+    return f"*{status.capitalize()}: rerun pending.* Why: {entry['reason']} Rerun: `{command(name)}` ({entry['estimate']})."
+
+
+def record_problems(results: Path = RESULTS, listing: Optional[Path] = None) -> List[str]:
+    """Each results JSON whose run record does not certify it and is not in :data:`PENDING` (or ``listing``), each
+    entry there whose record is clean now (or whose JSON is gone), and each entry naming another command than :data:`COMMANDS`."""
+    listed, problems = pending(listing), []
+    for name in results_names(results):
+        why = unclean(json.loads((results / f"{name}.json").read_text()).get("run"))
+        if why and name not in listed:
+            problems.append(f"benchmarks/results/{name}.json: {why}; rerun it from a clean tree ({command(name)}) or list it in benchmarks/PENDING.json")
+        if not why and name in listed:
+            problems.append(f"benchmarks/PENDING.json lists {name}, whose run record is clean now: remove the entry")
+    for name, entry in listed.items():
+        if not (results / f"{name}.json").is_file():
+            problems.append(f"benchmarks/PENDING.json lists {name}, which has no benchmarks/results/{name}.json")
+        elif entry.get("command") != command(name):
+            problems.append(f"benchmarks/PENDING.json: {name}'s command is not {command(name)!r}")
+    return problems
 
 
 _MAX_LIST = 12  # lists of scalars up to this length are shown in one cell; longer ones (curves, raw runs) are left out
@@ -157,16 +212,19 @@ def results_page(name: str, results: Path = RESULTS) -> str:
         "",
         f"<!-- written by benchmarks/report.py from benchmarks/results/{name}.json: do not edit -->",
         "",
-        f"Every table of `benchmarks/results/{name}.json`, written by `python benchmarks/report.py`. "
+        f"Every table of `benchmarks/results/{name}.json`, written by `python -m benchmarks.report`. "
         "The JSON was produced by",
         "",
         "```bash",
-        COMMANDS.get(name, f"python benchmarks/{name}.py"),
+        command(name),
         "```",
         "",
-        f"and `benchmarks/results/{name}.md` is that script's own report (with its plots, where it draws any).",
-        "",
     ]
+    plots = sorted(p.name for p in [*results.glob(f"{name}.png"), *results.glob(f"{name}-*.png")])
+    if plots:
+        lines += ["Its plots are beside it: " + ", ".join(f"`benchmarks/results/{p}`" for p in plots) + ".", ""]
+    if name in pending():
+        lines += [pending_note(name, results, full=True), ""]
     if run:
         lines += ["## Run", ""]
         if run.get("backfilled"):
@@ -200,7 +258,7 @@ def benchmarks_index(results: Path = RESULTS) -> str:
              "One page per `benchmarks/results/*.json`, each with every table of the file, the command that wrote it and "
              "the run record (commit, library versions, threads). The discussion of the results is on "
              "[Benchmarks](../benchmarks.md).", ""]
-    lines += [f"- [{n}]({n}.md): `{COMMANDS.get(n, f'python benchmarks/{n}.py')}`" for n in results_names(results)]
+    lines += [f"- [{n}]({n}.md): `{command(n)}`" + (" (rerun pending)" if n in pending() else "") for n in results_names(results)]
     return "\n".join(lines) + "\n"
 
 
@@ -224,7 +282,7 @@ def cli_page() -> str:
         sub = next(a for a in parser._actions if isinstance(a, _argparse._SubParsersAction))
         lines = ["# Command line", "", "<!-- written by benchmarks/report.py from the argparse parsers: do not edit -->", "",
                  "`nrdf` is installed with the package (`pip install -e .`; also `python -m nrdf_manifolds.cli`). "
-                 "The text below is each command's `--help`, written by `python benchmarks/report.py`.", "",
+                 "The text below is each command's `--help`, written by `python -m benchmarks.report`.", "",
                  "## nrdf", "", "```text", _help(parser), "```", ""]
         for name, p in sub.choices.items():
             lines += [f"## nrdf {name}", "", "```text", _help(p), "```", ""]

@@ -12,6 +12,10 @@ One command writes all of it:
   command and the run record (commit, library versions, threads) that produced it (``benchmarks/pages.py``);
 * ``docs/cli.md``: the ``nrdf`` command's ``--help`` and every subcommand's, from the argparse parsers.
 
+A result whose run record does not certify it (recorded on a dirty tree, or backfilled after the run) must be
+listed in ``benchmarks/PENDING.json`` with why and what its rerun takes; its tables then say so. ``--check``
+fails on any other such record, and on a listed one that is clean now.
+
     python -m benchmarks.report            # rewrite the README and docs/ in place
     python -m benchmarks.report --check    # exit 1 if any of them is not what the results and parsers give
 """
@@ -23,11 +27,11 @@ import re
 import sys
 from functools import partial
 from pathlib import Path
-from typing import Callable, Dict
+from typing import Callable, Dict, List, Tuple
 
 from benchmarks import (denoise, field_gradient, fit, generate, ik, labelling, mirror, paper, prop2_vs_exact, recipe_variants, scale,
                         stream, throughput, train)
-from benchmarks.pages import RESULTS, benchmarks_index, cli_page, results_names, results_page
+from benchmarks.pages import RESULTS, benchmarks_index, cli_page, pending, pending_note, record_problems, results_names, results_page
 from nrdf_manifolds.files import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,19 +44,34 @@ SECTIONS: Dict[str, Callable[[], str]] = {
                    labelling, paper, fit)
     for name, make in module.SECTIONS.items()
 }
+#: The results JSONs each section is made from (its tables say so when one of them is pending a rerun).
+SOURCES: Dict[str, Tuple[str, ...]] = {
+    "denoise": ("denoise",), "priors": (), "train": ("train",), "field-gradient": ("field_gradient",), "field-tradeoff": ("field_gradient",),
+    "mirror": ("mirror",), "recipe-variants": ("recipe_variants",), "generate": ("generate",), "ik": ("ik",), "prop2-cosine": ("prop2_vs_exact",),
+    "prop2-convergence": ("prop2_vs_exact",), "scale": ("scale",), "stream": ("stream",), "throughput": ("throughput",),
+    "labelling": ("labelling",), "paper-table1": ("denoise",), "paper-table2": ("generate",), "fit": ("fit",), "fit-sweep": ("fit_sweep",),
+    "paper-table4": ("fit",),
+}
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
 
 
+def section(name: str) -> str:
+    """The generated section ``name``: its table, and a line for each of its results pending a rerun."""
+    if name not in SOURCES:
+        raise SystemExit(f"benchmarks/report.py: section {name} has no SOURCES entry (the results JSONs it is made from)")
+    return "\n\n".join([SECTIONS[name](), *(pending_note(r) for r in SOURCES[name] if r in pending())])
+
+
 def render(text: str, required=tuple(SECTIONS), where: str = "README") -> str:
     """``text`` with every generated section it has rebuilt; a ``required`` one that is missing is an error."""
-    for name, make in SECTIONS.items():
+    for name in SECTIONS:
         pattern = re.compile(rf"(<!-- generated:{re.escape(name)} -->\n)(?:.*?\n)?(<!-- /generated:{re.escape(name)} -->)", re.S)
         if not pattern.search(text):
             if name in required:
                 raise SystemExit(f"{where} has no generated:{name} section")
             continue
-        text = pattern.sub(lambda m: m.group(1) + make() + "\n" + m.group(2), text)
+        text = pattern.sub(lambda m: m.group(1) + section(name) + "\n" + m.group(2), text)
     return text
 
 
@@ -81,11 +100,14 @@ def main(argv=None) -> int:
     for path, make in whole.items():
         targets[path] = make()
     stale = sorted(p for p in args.docs.glob("results/*.md") if p not in whole)
+    problems: List[str] = record_problems()
+    for problem in problems:
+        print(problem, file=sys.stderr)
     if args.check:
         bad = [p for p, new in targets.items() if not p.is_file() or p.read_text() != new] + stale
         for p in bad:
-            print(f"{p} differs from the stored results or parsers; run python benchmarks/report.py", file=sys.stderr)
-        return 1 if bad else 0
+            print(f"{p} differs from the stored results or parsers; run python -m benchmarks.report", file=sys.stderr)
+        return 1 if bad or problems else 0
     for path, new in targets.items():
         if not path.is_file() or path.read_text() != new:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -93,7 +115,7 @@ def main(argv=None) -> int:
                 tmp.write_text(new)
     for p in stale:
         p.unlink()
-    return 0
+    return 1 if problems else 0
 
 
 if __name__ == "__main__":

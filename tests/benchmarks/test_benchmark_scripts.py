@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
 import json
-import runpy
 from pathlib import Path
 
 import pytest
@@ -16,14 +16,17 @@ BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
 def _load(name: str):
-    return runpy.run_path(str(BENCH / f"{name}.py"), run_name=f"bench_{name}")
+    """The benchmark module ``benchmarks.NAME``'s namespace (what ``python -m benchmarks.NAME`` runs)."""
+    return vars(importlib.import_module(f"benchmarks.{name}"))
 
 
 def test_manifold_ops_prints_a_ratio_per_operation(tmp_path, capsys):
-    ratios = _load("manifold_ops")["main"](["--batch", "64", "--joints", "5", "--repeats", "2", "--out", str(tmp_path / "ops.md")])
+    ratios = _load("manifold_ops")["main"](["--batch", "64", "--joints", "5", "--repeats", "2", "--out-dir", str(tmp_path)])
     assert {"expmap", "logmap", "dist", "retr", "egrad2rgrad[exact]"} <= set(ratios)
     assert all(r > 0 for r in ratios.values())
-    assert "| expmap |" in (tmp_path / "ops.md").read_text()
+    assert "| expmap |" in capsys.readouterr().out
+    saved = json.loads((tmp_path / "manifold_ops.json").read_text())
+    assert {r["operation"]: r["ratio"] for r in saved["results"]["operations"]} == ratios and "commit" in saved["run"]
 
 
 def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
@@ -45,32 +48,39 @@ def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
     conv = {(r["max_deg"], r["rgrad"]): r for r in out["convergence"]}
     assert conv[(90, "exact")]["reached"] == 1
     assert conv[(179, "exact")]["median_steps"] < conv[(179, "prop2")]["median_steps"]
-    for suffix in ("md", "json", "png"):
+    for suffix in ("json", "png"):
         assert (tmp_path / f"prop2_vs_exact.{suffix}").stat().st_size > 0
     json.loads((tmp_path / "prop2_vs_exact.json").read_text())
 
 
 def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch):
-    """Issue 14, item 13: a run without --out leaves the committed benchmarks/results/ alone."""
+    """A run without --out leaves the committed benchmarks/results/ alone; it writes JSON and PNG, never a second
+    rendering of its tables (python -m benchmarks.report renders them, into docs/results)."""
     committed = {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()}
     monkeypatch.chdir(tmp_path)
     _load("prop2_vs_exact")["main"](["--samples", "200", "--trials", "1", "--joints", "3", "--max-steps", "5"])
-    assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.md", "prop2_vs_exact.png"]
+    assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
     for script in ("field_gradient", "generate", "heldout_contents", "ik", "knn", "labelling", "sampler_histograms", "scale", "stream", "throughput"):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
+    for path in BENCH.glob("*.py"):  # a package: no module puts itself or another on sys.path
+        text = path.read_text()
+        assert "sys.path" not in text, path.name
+        if path.stem not in ("report", "pages"):  # the renderers, which write the docs pages
+            assert '.md")' not in text and '.md",' not in text, path.name
 
 
-def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
-    out = tmp_path / "train.md"
+def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path, capsys):
+    out = tmp_path / "train.json"
     results = _load("train")["main"](
         ["--samples", "1200", "--epochs", "1", "--batch-size", "256", "--val-samples", "300", "--candidates", "50",
          "--only", "default", "wo-dq", "--work", str(tmp_path / "work"), "--out", str(out)]
     )
     assert set(results) == {"default", "wo-dq"}
-    text = out.read_text()
+    assert json.loads(out.read_text())["results"].keys() == results.keys()
+    text = capsys.readouterr().out
     assert "| default | alg1 | l2 |" in text and "| wo-dq | alg1 | chord |" in text
     assert all(len(r["history"]) == 1 for r in results.values())
     # the validation labels reach the held-out poses too, so they are never above the train-only ones
@@ -81,8 +91,8 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path):
     assert all(r["train_only"] > 0 for r in results.values())
 
 
-def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_path):
-    out = tmp_path / "fg.md"
+def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_path, capsys):
+    out = tmp_path / "fg.json"
     results = _load("field_gradient")["main"](
         ["--prior", "hand", "--samples", "400", "--candidates", "100", "--denoise", "64", "--work", str(tmp_path / "work"), "--out", str(out)])
     rows = results["hand"]["agreement"]
@@ -98,19 +108,19 @@ def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_
             assert -1.0 <= r["median_cosine"] <= 1.0 and r["median_rel"] >= 0 and r["count"] > 0
     # the training poses alone are never nearer than all the data: the memoriser overestimates
     assert memoriser["median_rel"] > 0
-    text = out.read_text()
+    text = capsys.readouterr().out
     assert "| hand | hand-val | training poses' exact field | all data's | 100% |" in text
-    assert json.loads(out.with_suffix(".json").read_text())["results"]["hand"]["agreement"].keys() == rows.keys()
+    assert json.loads(out.read_text())["results"]["hand"]["agreement"].keys() == rows.keys()
     assert "| hand | hand-val |" in text.split("project(prior, noisy)")[1]
 
 
 SUMMARY_KEYS = {"default_steps", "sgd_steps", "ratio", "default_source_cm", "sgd_source_cm", "noisy_source_cm", "targets_met"}
 
 
-def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):
+def test_denoise_benchmark_writes_table_json_and_plot(tmp_path, capsys):
     from nrdf_manifolds.optim.settings import PRESETS, default_settings
 
-    out = tmp_path / "denoise.md"
+    out = tmp_path / "denoise.json"
     payload = _load("denoise")["main"](["--n", "4", "--max-steps", "5", "--quick", "--quiet", "--out", str(out)])
     # both priors by default, every number per held-out set; the raw BVH frame for the body only
     assert {s: set(t) for s, t in payload["tables"].items()} == {
@@ -141,29 +151,29 @@ def test_denoise_benchmark_writes_table_json_and_plot(tmp_path):
         assert summary["sgd_steps"] == rows["Euclidean SGD + renorm lr=1 (Pose-NDF)"]["steps_mean"]
         assert summary["noisy_source_cm"] > 0
     assert payload["summary"]["body-val"]["role"] == "reported" and payload["summary"]["hand-val"]["role"] == "target"
-    text = out.read_text()
+    text = capsys.readouterr().out
     assert "| project() defaults |" in text and "| RDFGrad lr=1 exact Polyak |" in text
     assert "### hand-val, re-centred rotations" in text and "### body-test, raw BVH rotations" in text and "hand-val, raw" not in text
-    assert "- **body-test** (body prior, 4 poses; issue 13 target set)" in text and "Development run" in text
-    saved = json.loads(out.with_suffix(".json").read_text())
+    assert "- **body-test** (body prior, 4 poses; a target set)" in text and "Development run" in text
+    saved = json.loads(out.read_text())
     assert out.with_suffix(".png").stat().st_size > 0 and saved["tables"] and set(saved["summary"]) == set(payload["summary"])
 
 
-def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path):
+def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path, capsys):
     import shutil
 
     from nrdf_manifolds.model.checkpoint import pretrained_folder
 
     # the shipped prior is the default-scale `finetuned` ablation model (same recipe, same weights)
     shutil.copytree(pretrained_folder("body"), tmp_path / "models" / "finetuned")
-    out = tmp_path / "denoise.md"
+    out = tmp_path / "denoise.json"
     payload = _load("denoise")["main"](["--priors", "body", "--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
                                         "--ablations", str(tmp_path / "models")])
     assert set(payload["tables"]) == {"body-val", "body-test"} and set(payload["summary"]) == {"body-val", "body-test"}
     rows = payload["tables"]["body-test"]["recentred"]
     names = [r["name"] for r in rows]
     assert "ablation finetuned, project() defaults" in names and "pymanopt CG" in names and "exact field l1, RDFGrad Polyak" in names
-    text = out.read_text()
+    text = capsys.readouterr().out
     assert "100,000 training samples, 12 epochs" in text and "not found" in text and "wo-dq" in text
     assert "source joint err (cm)" in text and "(source err) against the held-out pose" in text
     assert all(r["source_position_cm"] > 0 for r in rows)
@@ -187,9 +197,9 @@ def baselines(tmp_path_factory):
     return work
 
 
-def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines):
+def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines, capsys):
     _load("generate")["main"](["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(baselines), "--max-steps", "10", "--out-dir", str(tmp_path)])
-    text = (tmp_path / "generate.md").read_text()
+    text = capsys.readouterr().out
     for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |", "| GAN-S |", "| GFPose-Q |", "| GFPose-A |",
                 "| gradient prediction |", "| FM-Grad |"):
         assert row in text
@@ -198,32 +208,32 @@ def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines):
     assert (tmp_path / "generate-hand.png").stat().st_size > 0
 
 
-def test_denoise_benchmark_runs_the_table_1_comparators(tmp_path, baselines):
-    out = tmp_path / "denoise.md"
+def test_denoise_benchmark_runs_the_table_1_comparators(tmp_path, baselines, capsys):
+    out = tmp_path / "denoise.json"
     payload = _load("denoise")["main"](["--priors", "hand", "--n", "3", "--max-steps", "3", "--quiet", "--out", str(out), "--baselines", str(baselines)])
     rows = {r["name"]: r for r in payload["tables"]["hand-val"]["recentred"]}
     for name in ("gradient prediction w/o time", "FM-Grad (w/ time)", "GFPose-Q"):
         r = rows[name]
         assert r["method"] != "rdfgrad" and r["curve"] is None and r["position_cm"] >= 0 and r["steps_mean"] >= 1
     assert payload["comparators"]["found"] == {"hand": ["gradient prediction w/o time", "FM-Grad (w/ time)", "GFPose-Q"]}
-    assert "| GFPose-Q |" in out.read_text()
+    assert "| GFPose-Q |" in capsys.readouterr().out
 
 
-def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path):
-    out = tmp_path / "h.md"
+def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path, capsys):
+    out = tmp_path / "h.json"
     result = _load("heldout_contents")["main"](
         ["--samples", "600", "1200", "--epochs", "2", "--batch-size", "128", "--val-samples", "200", "--candidates", "50",
          "--held-out", "punch", "kick", "--work", str(tmp_path / "work"), "--out", str(out), "--quiet"]
     )
     assert result["held_out"] == ["punch", "kick"] and set(result["curves"]) == {600, 1200}
     assert all(len(c) == 2 and all(r["median_rel"] > 0 for r in c) for c in result["curves"].values())
-    text = out.read_text()
-    assert "| 2 |" in text and "1,200 samples" in text and out.with_suffix(".png").stat().st_size > 0
+    text = capsys.readouterr().out
+    assert "| 2 |" in text and "1,200 samples" in text and json.loads(out.read_text())["held_out"] == ["punch", "kick"] and out.with_suffix(".png").stat().st_size > 0
     with pytest.raises(SystemExit, match="leaves no poses"):
         _load("heldout_contents")["main"](["--held-out", "no-such-content", "--work", str(tmp_path / "w2"), "--quiet"])
 
 
-def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_path):
+def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_path, capsys):
     payload = _load("scale")["main"](
         ["--asset", "body-val", "--scales", "1", "2", "--queries", "60", "--exact-queries", "5", "--nprobe", "32",
          "--candidates", "100", "--repeats", "1", "--out-dir", str(tmp_path)]
@@ -237,12 +247,12 @@ def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_
     assert all(r["pruning_gain"] > 0 for r in payload["runs"])  # the pruned re-rank was checked against the full one
     assert {f["preset"] for f in payload["fits"]} == {"exact", "large-flat", "large-sq8", "large"}
     assert all(f["exponent"] is not None for f in payload["fits"])
-    for suffix in ("md", "json", "png"):
+    for suffix in ("json", "png"):
         assert (tmp_path / f"scale.{suffix}").stat().st_size > 0
-    assert "| index | nprobe | candidates | exponent |" in (tmp_path / "scale.md").read_text()
+    assert "| index | nprobe | candidates | exponent |" in capsys.readouterr().out
 
 
-def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path):
+def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path, capsys):
     payload = _load("stream")["main"](
         ["--asset", "body-val", "--base", "600", "--sizes", "3000", "6000", "12000", "--npz-max", "6000", "--shard", "1000",
          "--batch-size", "512", "--out-dir", str(tmp_path)]
@@ -252,11 +262,11 @@ def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path):
     assert payload["target"]["met_measured"] is None  # no size reached 10M
     assert all(r["peak_rss"] >= r["floor_rss"] > 0 and r["samples_per_second"] > 0 for r in payload["rows"])
     assert payload["fit"]["sharded"]["peak_rss_at_10M"] > 0 and payload["target"]["met_by_extrapolation"] in (True, False)
-    assert "| layout | bytes per sample |" in (tmp_path / "stream.md").read_text()
+    assert "| layout | bytes per sample |" in capsys.readouterr().out
     json.loads((tmp_path / "stream.json").read_text())
 
 
-def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_path):
+def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_path, capsys):
     payload = _load("labelling")["main"](
         ["--asset", "hand-val", "--scales", "1", "2", "--samples", "384", "--chunk", "128", "--candidates", "50",
          "--presets", "exact", "large", "--work", str(tmp_path / "work"), "--out-dir", str(tmp_path)]
@@ -273,21 +283,18 @@ def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_
     for scale in (1, 2):
         group = [TrainingSet.load(p) for p in sets if f"-x{scale}-" in p.name]
         assert all(torch.equal(g.nearest, group[0].nearest) for g in group)
-    assert "| database poses | index | processes x threads |" in (tmp_path / "labelling.md").read_text()
+    assert "| database poses | index | processes x threads |" in capsys.readouterr().out
 
 
 
-def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeypatch):
-    import sys
-
-    sys.path.insert(0, str(BENCH.parent))
+def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeypatch, capsys):
     from tools import build_priors
 
     tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
             "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2",
                            "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
-    out = tmp_path / "m.md"
+    out = tmp_path / "m.json"
     results = _load("mirror")["main"](["--seeds", "0", "--samples", "200", "--work", str(tmp_path / "work"), "--out", str(out)])
     h = results["heldout_contents"]
     assert h["held_out"] == ["punch", "respond", "slash"] and all(h[v]["last"] > 0 for v in ("plain", "mirrored"))
@@ -300,16 +307,13 @@ def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeyp
     assert len(TrainingSet.load(tmp_path / "work" / "body-train-mirrored.npz").clean) == 2 * 24128
     m = results["memoriser"]
     assert all(-1 <= m[v][w]["median_cosine"] <= 1 and m[v][w]["median_rel"] >= 0 for v in ("plain", "mirrored") for w in ("body-val", "body-test"))
-    text = out.read_text()
+    text = capsys.readouterr().out
     assert "| mirrored s0 |" in text and "| mirrored |" in text
-    assert json.loads(out.with_suffix(".json").read_text())["results"]["summary"] == results["summary"]
+    assert json.loads(out.read_text())["results"]["summary"] == results["summary"]
 
 
 def test_body_recipe_options_replace_and_remove_a_recipe_value():
-    import sys
-
-    sys.path.insert(0, str(BENCH))
-    from _body_recipe import option_value, with_option, without_options
+    from benchmarks.common import option_value, with_option, without_options
 
     args = ["--epochs", "12", "--gradient-weight", "0.03", "--finetune-epochs", "4", "--label", "l2"]
     assert with_option(args, "--gradient-weight", "0") == ["--epochs", "12", "--finetune-epochs", "4", "--label", "l2", "--gradient-weight", "0"]
@@ -320,17 +324,14 @@ def test_body_recipe_options_replace_and_remove_a_recipe_value():
         option_value(args, "--seed")
 
 
-def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, monkeypatch):
-    import sys
-
-    sys.path.insert(0, str(BENCH.parent))
+def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, monkeypatch, capsys):
     from tools import build_priors
 
     tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
             "train_args": ["--epochs", "2", "--finetune-epochs", "1", "--batch-size", "128", "--label", "l2", "--gradient-weight", "0.03",
                            "--gradient-fraction", "0.25", "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
-    out, work = tmp_path / "v.md", tmp_path / "work"
+    out, work = tmp_path / "v.json", tmp_path / "work"
     results = _load("recipe_variants")["main"](["--variants", "shipped", "weight-0", "--seeds", "0", "1", "--full-seeds", "0",
                                                 "--samples", "200", "--work", str(work), "--out", str(out)])
     assert results["shipped"] == {"--gradient-weight": "0.03", "--epochs": "2"}
@@ -349,6 +350,6 @@ def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, m
     assert (shipped["gradient_weight"], shipped["finetune_epochs"]) == (0.03, 1)
     assert [r["model"] for r in results["summary"]] == ["shipped s0", "weight-0 s0"]
     assert all(r["body-test"]["steps"] >= 1 and 0 <= r["body-val"]["clean_lifted"] <= 1 for r in results["summary"])
-    text = out.read_text()
+    text = capsys.readouterr().out
     assert "| shipped | the shipped recipe: --gradient-weight 0.03, --epochs 2 |" in text and "| weight-0 s0 |" in text
-    assert json.loads(out.with_suffix(".json").read_text())["results"]["summary"] == results["summary"]
+    assert json.loads(out.read_text())["results"]["summary"] == results["summary"]

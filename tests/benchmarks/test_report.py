@@ -4,38 +4,39 @@ from __future__ import annotations
 
 import json
 import re
-import runpy
 import shutil
 from pathlib import Path
 
 import pytest
 
+from benchmarks import _provenance, pages, paper, report
+
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
-report = runpy.run_path(str(BENCH / "report.py"), run_name="bench_report")
 
 
 def test_the_readme_tables_are_the_stored_results():
     """Fails when a number in a generated README or docs section, docs/cli.md or a docs/results page differs from
-    benchmarks/results, the shipped priors' checkpoints or the argparse parsers: rerun ``python benchmarks/report.py``
-    after a benchmark or a change to a command's options."""
-    assert report["main"](["--check"]) == 0
+    benchmarks/results, the shipped priors' checkpoints or the argparse parsers, or when a result's run record does not
+    certify it and benchmarks/PENDING.json does not list it: rerun ``python -m benchmarks.report`` after a benchmark or a
+    change to a command's options."""
+    assert report.main(["--check"]) == 0
 
 
 def test_render_replaces_only_the_generated_sections(tmp_path):
-    sections = "".join(f"<!-- generated:{name} -->\n<!-- /generated:{name} -->\nmiddle\n" for name in report["SECTIONS"])
+    sections = "".join(f"<!-- generated:{name} -->\n<!-- /generated:{name} -->\nmiddle\n" for name in report.SECTIONS)
     text = "intro\n<!-- generated:denoise -->\nstale 1.0\n<!-- /generated:denoise -->\n" + sections.split("\n", 2)[2] + "end\n"
-    out = report["render"](text)
+    out = report.render(text)
     assert out.startswith("intro\n") and "\nmiddle\n" in out and out.endswith("end\n") and "stale" not in out
     assert "| body |" in out and "| hand |" in out and "(body)" in out and "| sharp |" in out
     with pytest.raises(SystemExit, match="no generated:ik section"):
-        report["render"](out.replace("<!-- generated:ik -->", ""))
-    assert report["render"](out) == out  # idempotent
+        report.render(out.replace("<!-- generated:ik -->", ""))
+    assert report.render(out) == out  # idempotent
 
 
 def test_the_docs_pages_are_generated_from_every_results_json():
     """docs/results/<name>.md for every benchmarks/results/<name>.json, each with its run record, and docs/cli.md
     with every command's help: all written by report.py, checked by ``--check``."""
-    files = report["generated_files"]()
+    files = report.generated_files()
     names = sorted(p.stem for p in (BENCH / "results").glob("*.json"))
     docs = BENCH.parent / "docs"
     assert {docs / "results" / f"{n}.md" for n in names} | {docs / "cli.md", docs / "results" / "index.md"} == set(files)
@@ -57,16 +58,16 @@ def test_check_fails_on_a_stale_or_stray_docs_page(tmp_path):
     readme = tmp_path / "README.md"
     shutil.copy(BENCH.parent / "README.md", readme)
     args = ["--check", "--readme", str(readme), "--docs", str(docs)]
-    assert report["main"](args) == 0
+    assert report.main(args) == 0
     page = docs / "results" / "denoise.md"
     page.write_text(page.read_text().replace("| commit |", "| commit (edited) |"))
-    assert report["main"](args) == 1
-    assert report["main"](args[1:]) == 0 and report["main"](args) == 0  # rewriting restores it
+    assert report.main(args) == 1
+    assert report.main(args[1:]) == 0 and report.main(args) == 0  # rewriting restores it
     (docs / "results" / "gone.md").write_text("# a page whose JSON is gone\n")
-    assert report["main"](args) == 1
+    assert report.main(args) == 1
     design = docs / "design.md"
     design.write_text(design.read_text().replace("| 0-30 |", "| 0-30 (typed) |"))
-    assert report["main"](args[1:]) == 0 and not (docs / "results" / "gone.md").exists()
+    assert report.main(args[1:]) == 0 and not (docs / "results" / "gone.md").exists()
     assert "(typed)" not in design.read_text()
 
 
@@ -85,22 +86,44 @@ def test_committed_results_record_their_run_and_no_machine_paths():
 
 
 def test_run_record_and_portable_settings():
-    prov = runpy.run_path(str(BENCH / "_provenance.py"), run_name="bench_provenance")
-    run = prov["run_record"]()
+    run = _provenance.run_record()
     assert set(run["versions"]) >= {"python", "torch", "geoopt", "pymanopt", "numpy", "faiss"}
     assert run["versions"]["torch"] and "OMP_NUM_THREADS" in run["threads"]
     assert run["commit"] is None or re.fullmatch(r"[0-9a-f]{40}", run["commit"])
-    assert prov["portable"]({"out": Path("/some/where/x.md"), "data": "/abs/dir", "n": 3, "rel": "a/b", "l": [Path("/p/q")]}) == {
+    assert run["command"] is None  # called from a test, not as python -m benchmarks.NAME
+    assert _provenance.portable({"out": Path("/some/where/x.md"), "data": "/abs/dir", "n": 3, "rel": "a/b", "l": [Path("/p/q")]}) == {
         "out": "x.md", "data": "dir", "n": 3, "rel": "a/b", "l": ["q"]}
 
 
 def test_paper_comparison_ranks_and_counts_the_pairs_in_the_same_order():
-    ranks, concordance = report["_ranks"], report["_concordance"]
+    ranks, concordance = paper._ranks, paper._concordance
     assert ranks({"a": 3.0, "b": 1.0, "c": None, "d": 2.0}) == {"b": 1, "d": 2, "a": 3}
     assert ranks({"a": 3.0, "b": 1.0}, higher_better=True) == {"a": 1, "b": 2}
     assert concordance({"a": 1, "b": 2, "c": 3}, {"a": 1, "b": 3, "c": 2}) == "2 of 3 pairs in the same order"
-    paper = json.loads((BENCH / "reference" / "paper_tables.json").read_text())
+    tables = json.loads((BENCH / "reference" / "paper_tables.json").read_text())
     # every paper row we compare with has a counterpart named, or is marked as having none
-    assert set(report["TABLE1_ROWS"]) == set(paper["table1"]["rows"]) and set(report["TABLE2_ROWS"]) == set(paper["table2"]["rows"])
-    table = report["paper_table2"]()
+    assert set(paper.TABLE1_ROWS) == set(tables["table1"]["rows"]) and set(paper.TABLE2_ROWS) == set(tables["table2"]["rows"])
+    table = paper.paper_table2(pages.RESULTS)
     assert "| GAN-S | GAN-S |" in table and "| FM-Dis | n/a |" in table and "pairs in the same order" in table
+
+
+def test_check_fails_on_an_uncertified_record_unless_it_is_pending(tmp_path):
+    """A result recorded on a dirty tree or backfilled must be listed in benchmarks/PENDING.json (with its command);
+    a listed one whose record is clean is an error too, so the list cannot go stale."""
+    results, listing = tmp_path / "results", tmp_path / "PENDING.json"
+    results.mkdir()
+    clean = {"commit": "0" * 40, "dirty": False}
+    for name, run in {"knn": clean, "stream": {**clean, "dirty": True}, "scale": {"commit": "0" * 40, "backfilled": True}}.items():
+        (results / f"{name}.json").write_text(json.dumps({"run": run}))
+    assert [p.split(":")[0] for p in pages.record_problems(results, listing)] == ["benchmarks/results/scale.json", "benchmarks/results/stream.json"]
+    entry = {"reason": "r", "estimate": "minutes"}
+    listing.write_text(json.dumps({n: {**entry, "command": pages.command(n)} for n in ("knn", "scale", "stream")}))
+    assert pages.record_problems(results, listing) == ["benchmarks/PENDING.json lists knn, whose run record is clean now: remove the entry"]
+    listing.write_text(json.dumps({"scale": {**entry, "command": "python -m benchmarks.scale"}, "stream": {**entry, "command": pages.command("stream")}}))
+    assert pages.record_problems(results, listing) == ["benchmarks/PENDING.json: scale's command is not 'python -m benchmarks.scale --out-dir benchmarks/results'"]
+    # the committed list is exact: every uncertified record in it, nothing clean in it, and its tables say so
+    assert pages.record_problems() == []
+    for name in pages.pending():
+        assert "rerun pending" in pages.results_page(name), name
+    assert all("rerun pending" in report.section(s) for s, sources in report.SOURCES.items() if set(sources) & set(pages.pending()))
+    assert set(report.SOURCES) == set(report.SECTIONS)
