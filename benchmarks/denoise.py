@@ -51,11 +51,11 @@ renorm are equivariant under the isometry, so they match the literal call on BVH
 Throughput: pose-steps per second of each torch method over the poses-per-second of one bare
 forward+backward pass of the prior on the set's whole batch (the bound).
 
-    python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models] [--baselines /tmp/nrdf-baselines]
+    python -m benchmarks.denoise [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models] [--baselines /tmp/nrdf-baselines]
 
-Writes ``benchmark-results/denoise.md`` (``--out``), ``denoise.json`` (``summary`` per held-out set, every
+Writes ``benchmark-results/denoise.json`` (``--out``: ``summary`` per held-out set, every
 table) and ``denoise.png`` (mean predicted distance vs step, every method, one panel per set and
-frame). The ablation models come from ``python benchmarks/train.py`` (its work folder's
+frame). The ablation models come from ``python -m benchmarks.train`` (its work folder's
 ``models``; the table gives their scale, and leaves out, saying so, those that are missing).
 """
 
@@ -546,9 +546,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     missing_ablations = [m for m in missing if m in ABLATIONS]
     missing_comparators = [m for m in missing if m not in ABLATIONS]
     if missing_ablations:
-        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python benchmarks/train.py`.", ""]
+        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python -m benchmarks.train`.", ""]
     if missing_comparators:
-        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python benchmarks/train_baselines.py`.", ""]
+        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python -m benchmarks.train_baselines`.", ""]
     for prior_name in priors_wanted:
         lines += [f"## {prior_name} prior", ""]
         for frame in FRAMES:

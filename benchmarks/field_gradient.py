@@ -22,7 +22,7 @@ the median cosine per distance bin, and the median relative error of the values;
 sees of it: ``project(prior, noisy)`` with the library's defaults on the held-out noise (steps, and
 the joint error to the held-out pose the noise was added to).
 
-    python benchmarks/field_gradient.py [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.md]
+    python -m benchmarks.field_gradient [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.json]
 """
 
 from __future__ import annotations

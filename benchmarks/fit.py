@@ -21,9 +21,9 @@ Every row is a mean over segments x repeats with a 95% interval (1.96 standard e
 fit's weights on ``body-val`` clips (Bandai dataset 1, val split), which chose the defaults of
 :data:`nrdf_manifolds.tasks.fit.DEFAULT_FIT`; the reported sets are never used for choosing.
 
-    python benchmarks/fit.py [--segments 4] [--frames 60] [--repeats 2] [--baselines /tmp/nrdf-baselines]
-                             [--ablations /tmp/nrdf-ablations/models] [--out benchmarks/results/fit.md]
-    python benchmarks/fit.py --sweep --out benchmark-results/fit-sweep.md
+    python -m benchmarks.fit [--segments 4] [--frames 60] [--repeats 2] [--baselines /tmp/nrdf-baselines]
+                             [--ablations /tmp/nrdf-ablations/models] [--out benchmarks/results/fit.json]
+    python -m benchmarks.fit --sweep --out benchmark-results/fit-sweep.json
 """
 
 from __future__ import annotations

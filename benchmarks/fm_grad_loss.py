@@ -13,7 +13,7 @@ compared on held-out data (body-val):
 * denoising 128 Alg. 1-noisy body-val poses with each (the paper's projection): mean steps, L2
   distance to the nearest training pose and to the source pose.
 
-    python benchmarks/fm_grad_loss.py [--work /tmp/nrdf-baselines] [--out-dir benchmark-results]
+    python -m benchmarks.fm_grad_loss [--work /tmp/nrdf-baselines] [--out-dir benchmark-results]
 
 The cosine model is ``WORK/fmgrad-body`` when ``benchmarks/train_baselines.py`` made it (trained
 here otherwise); the printed-form model goes to ``WORK/fmgrad-eq40-body``.

@@ -32,8 +32,8 @@ skeleton with the root at the origin (21 body / 17 hand joints, the root include
 Intervals: mean +- 1.96 s / sqrt(R) over the R repeats (s the standard deviation of the
 per-repeat values, ddof 1; normal approximation). The baselines must be trained first:
 
-    python benchmarks/train_baselines.py --work /tmp/nrdf-baselines
-    python benchmarks/generate.py [--repeats 20] [--n 500] [--work /tmp/nrdf-baselines]
+    python -m benchmarks.train_baselines --work /tmp/nrdf-baselines
+    python -m benchmarks.generate [--repeats 20] [--n 500] [--work /tmp/nrdf-baselines]
 """
 
 from __future__ import annotations
@@ -266,8 +266,8 @@ def main(argv=None) -> Dict[str, Any]:
     lines = [
         f"Pose generation (paper Table 2) on our data: {args.repeats} repeats x {args.n} poses per method "
         f"(the paper: 20 x 500), projection at most {args.max_steps} steps; {total / 60:.1f} min on this 2-core machine "
-        f"(one torch thread{f' per process, {args.jobs} processes' if args.jobs > 1 else ''}). `python benchmarks/generate.py "
-        f"--repeats {args.repeats} --n {args.n}` after `python benchmarks/train_baselines.py`.",
+        f"(one torch thread{f' per process, {args.jobs} processes' if args.jobs > 1 else ''}). `python -m benchmarks.generate "
+        f"--repeats {args.repeats} --n {args.n}` after `python -m benchmarks.train_baselines`.",
         "",
         "± is the 95% interval of the mean over repeats (1.96 s / sqrt(R), normal approximation). FID: Fréchet "
         "distance of Gaussians fitted to the flattened joint positions (root at the origin, root joint included) "

@@ -8,9 +8,9 @@ median relative error and the held-out clean poses' median f per epoch, one colu
 of training samples: a recipe that memorises its training poses gets worse on the held-out
 motions as it trains on, while its error on the training distribution keeps falling.
 
-    python benchmarks/heldout_contents.py [--samples 100000 500000] [--epochs 12] [--work /tmp/nrdf-heldout]
+    python -m benchmarks.heldout_contents [--samples 100000 500000] [--epochs 12] [--work /tmp/nrdf-heldout]
 
-Writes ``heldout_contents.md``, ``.json`` and ``.png`` to ``benchmark-results/`` (``--out``; the committed ones are in ``benchmarks/results/``). About 15 minutes of one core
+Writes ``heldout_contents.json`` and ``.png`` to ``benchmark-results/`` (``--out``; the committed ones are in ``benchmarks/results/``). About 15 minutes of one core
 with the defaults (building the 500k set is most of it); everything is cached in ``--work``.
 """
 

@@ -30,7 +30,7 @@ against the true pose (cm), stage-2 iterations, and wall time per observation (a
 a setting run as one batch; the time is the batch's divided by the number of observations).
 ``+-`` is a 95% interval over observations (1.96 standard errors).
 
-    python benchmarks/ik.py [--poses 40] [--hypotheses 8] [--hand-poses 40] [--out benchmark-results/ik.md]
+    python -m benchmarks.ik [--poses 40] [--hypotheses 8] [--hand-poses 40] [--out benchmark-results/ik.json]
 
 About 8 minutes with the defaults on 2 CPU cores.
 """
@@ -212,7 +212,7 @@ def render(summary: Dict[str, Any], figure_name: str) -> str:
         f"IK from partial joints (paper Tables 3/5) on held-out poses: {a['poses']} body poses per set and setting, "
         f"{a['hand_poses']} hand poses, {a['hypotheses']} hypotheses each, stop at visible MPJPE < 3 cm (hand: "
         f"{a['hand_stop_cm']:g} cm) or {a['max_iters']} iterations; seed {a['seed']}; {summary['seconds']:.0f} s in all on 2 shared "
-        "CPU cores (one torch thread; other jobs ran alongside, so times are indicative). `python benchmarks/ik.py` (defaults).",
+        "CPU cores (one torch thread; other jobs ran alongside, so times are indicative). `python -m benchmarks.ik` (defaults).",
         "Prior weights chosen on body-val (see WEIGHTS in benchmarks/ik.py): body-val rows are the tuning set, body-test and hand-val are not.",
         "FID: joint positions in metres vs the whole held-out set; APD over the hypotheses of one observation (cm); dNN to the training poses "
         "(rad, L2); 'stop': share of hypotheses below the stop; 'hidden': error of the hidden joints against the true pose (cm); "

@@ -14,9 +14,9 @@ compares FAISS index types on the large database (how IndexFlatL2 was chosen).
 
 Target: recall@1 >= 0.999 at >= 20x the exhaustive throughput on the larger database.
 
-    python benchmarks/knn.py [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir DIR]
+    python -m benchmarks.knn [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir DIR]
 
-Writes knn.md and knn.json to --out-dir (atomically).
+Writes knn.json to --out-dir (atomically) and prints its tables.
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
         help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads next to "
         "another busy process, torch's many small parallel ops stall (measured 20x slower)",
     )
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.md and knn.json (the committed ones: benchmarks/results)")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.json (the committed ones: benchmarks/results)")
     return parser.parse_args(argv)
 
 

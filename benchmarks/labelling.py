@@ -14,9 +14,9 @@ which every run pays once), and the labelling rate after it (samples per second)
 2 hours on 2 cores). ``--long N`` adds one run of ``N`` samples with the last preset on the
 largest database in the last layout, whose whole wall time checks the extrapolation.
 
-    python benchmarks/labelling.py [--scales 1 100] [--samples 16384] [--presets exact large] [--runs 1x1 2x1 1x2] [--long 1000000] [--out-dir DIR]
+    python -m benchmarks.labelling [--scales 1 100] [--samples 16384] [--presets exact large] [--runs 1x1 2x1 1x2] [--long 1000000] [--out-dir DIR]
 
-Writes labelling.md and labelling.json to --out-dir (default ``benchmark-results/``; the committed
+Writes labelling.json to --out-dir (default ``benchmark-results/``; the committed
 ones are in ``benchmarks/results/``).
 """
 
@@ -135,7 +135,7 @@ def render(payload: Dict[str, Any]) -> str:
     lines = [
         "# Labelling throughput of the training-set builder",
         "",
-        f"`python benchmarks/labelling.py` (Alg. 1 samples, L2 labels, {s['candidates']} candidates re-ranked exactly, "
+        f"`python -m benchmarks.labelling` (Alg. 1 samples, L2 labels, {s['candidates']} candidates re-ranked exactly, "
         f"chunks of {s['chunk']:,}).",
         "",
         "| database poses | index | processes x threads | samples | wall (s) | first chunk (s) | samples/s after it | 10M samples (h) |",

@@ -19,7 +19,7 @@ prediction and the share above 0.05 rad. Beside them, the memoriser of each set
 of training poses (its exact distance field) scored as the priors are. Everything is cached in ``--work``: a model folder with a ``config.json`` is not
 retrained.
 
-    python benchmarks/mirror.py [--seeds 0 1 2] [--work /tmp/nrdf-mirror] [--out benchmark-results/mirror.md]
+    python -m benchmarks.mirror [--seeds 0 1 2] [--work /tmp/nrdf-mirror] [--out benchmark-results/mirror.json]
 
 About 70 minutes of one core with the defaults (eight trainings).
 """

@@ -21,9 +21,9 @@ Steps until the product distance to the minimiser is below --solver-tol (1e-3), 
 RiemannianAdam with a per-pose ``component_inner`` (one second-moment scalar per pose instead of
 one per joint), the override the geoopt adapter replaces.
 
-    python benchmarks/prop2_vs_exact.py [--trials 5] [--solver-trials 5] [--out-dir benchmark-results]
+    python -m benchmarks.prop2_vs_exact [--trials 5] [--solver-trials 5] [--out-dir benchmark-results]
 
-Writes prop2_vs_exact.md, prop2_vs_exact.json (every number of the three tables, with per-trial
+Writes prop2_vs_exact.json (every number of the three tables, with per-trial
 steps and final distances) and prop2_vs_exact.png (table 2's loss curves) to --out-dir.
 """
 

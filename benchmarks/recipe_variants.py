@@ -16,8 +16,8 @@ protocols (``benchmarks/mirror.py``'s, in ``benchmarks/_body_recipe.py``):
 Everything is cached in ``--work``: a set that exists, or a model folder with a ``config.json``,
 is not rebuilt.
 
-    python benchmarks/recipe_variants.py [--variants NAME ...] [--seeds 0 1 2] [--full-seeds 0 1]
-        [--work /tmp/nrdf-recipe-variants] [--out benchmark-results/recipe_variants.md]
+    python -m benchmarks.recipe_variants [--variants NAME ...] [--seeds 0 1 2] [--full-seeds 0 1]
+        [--work /tmp/nrdf-recipe-variants] [--out benchmark-results/recipe_variants.json]
 
 About 100 minutes of one core with the defaults (fifteen held-out-contents trainings of about 2.5
 minutes, ten full recipes of about 6 minutes, and their measurements, kept in ``--work`` too).

@@ -23,9 +23,9 @@ fitted between the two largest databases.
 Targets at the largest database: recall@1 >= 0.999 at >= 200x the exhaustive
 throughput, index memory <= 2x the raw keys, and a query cost exponent < 0.5.
 
-    python benchmarks/scale.py [--scales 1 10 100] [--queries 1000] [--threads 1] [--out-dir DIR]
+    python -m benchmarks.scale [--scales 1 10 100] [--queries 1000] [--threads 1] [--out-dir DIR]
 
-Writes scale.md, scale.json and scale.png to --out-dir (default ``benchmark-results/``; the
+Writes scale.json and scale.png to --out-dir (default ``benchmark-results/``; the
 committed ones are in ``benchmarks/results/``), atomically.
 """
 
@@ -69,7 +69,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=2, help="timed passes over the queries per setting (the fastest counts)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch and FAISS threads")
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for scale.md/.json/.png (the committed ones: benchmarks/results)")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for scale.json/.png (the committed ones: benchmarks/results)")
     return parser.parse_args(argv)
 
 

@@ -20,9 +20,9 @@ in this machine's memory at 10M (its fitted line reaches 11.8 GB). The peak memo
 samples is fitted with a line per layout and extrapolated to 10M samples; a size of 10M or more
 measures the target directly (a 10M-sample set trains with a peak RSS under 4 GiB, ``TARGET_RSS``).
 
-    python benchmarks/stream.py [--base 20000] [--sizes 100000 1000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
+    python -m benchmarks.stream [--base 20000] [--sizes 100000 1000000 10000000] [--epochs 1] [--work DIR] [--out-dir DIR]
 
-Writes stream.md and stream.json to --out-dir (default ``benchmark-results/``; the committed ones
+Writes stream.json to --out-dir (default ``benchmark-results/``; the committed ones
 are in ``benchmarks/results/``), atomically; the sets go to --work (default a temporary folder, removed).
 """
 
@@ -57,7 +57,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=2048)
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the training processes")
     parser.add_argument("--work", type=Path, default=None, help="folder for the sets (default: a temporary one, removed)")
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for stream.md/.json (the committed ones: benchmarks/results)")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for stream.json (the committed ones: benchmarks/results)")
     parser.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)  # one training run (internal)
     return parser.parse_args(argv)
 

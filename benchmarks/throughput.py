@@ -32,7 +32,7 @@ a median over fresh interpreters. Targets (ratios within this run): start-up <= 
 batch 256 >= 0.3 of the roofline (of the peak matmul); projection wall <= 1.5x its pose-steps at
 the bare rate, p99 steps <= 12.
 
-    python benchmarks/throughput.py [--batch 256 1024] [--steps 30] [--out benchmarks/results/throughput.md]
+    python -m benchmarks.throughput [--batch 256 1024] [--steps 30] [--out benchmarks/results/throughput.json]
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ validation error (when the shipped prior was validated on the same samples; else
 row's), and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
 
-    python benchmarks/train.py [--prior body|hand] [--samples N] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
+    python -m benchmarks.train [--prior body|hand] [--samples N] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
 
 Every model is cached in ``--work``: a run with ``--only`` trains those rows, and a later run of
 all rows trains only what is missing (two ``--only`` halves can run side by side once the first

@@ -21,7 +21,7 @@ Each network prior's default settings are sized to train in a few minutes on one
 ``--device cuda`` trains the network priors on a GPU (the saved priors are CPU tensors either way).
 ``summary.json`` records the seconds each took.
 
-    python benchmarks/train_baselines.py [--work /tmp/nrdf-baselines] [--only gmm-body vae-hand ...] [--device cpu]
+    python -m benchmarks.train_baselines [--work /tmp/nrdf-baselines] [--only gmm-body vae-hand ...] [--device cpu]
 """
 
 from __future__ import annotations

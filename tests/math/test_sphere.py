@@ -123,7 +123,7 @@ def test_prop2_step_is_the_papers_lie_form_update(gen):
 
 
 def test_prop2_cosine_degrades_with_the_rotation_angle(gen):
-    """The minimum cosines per angle bin of docs/design.md, "Prop. 2 is not the Riemannian gradient" (``python benchmarks/prop2_vs_exact.py``)."""
+    """The minimum cosines per angle bin of docs/design.md, "Prop. 2 is not the Riemannian gradient" (``python -m benchmarks.prop2_vs_exact``)."""
     g = torch.randn(20000, 4, generator=gen, dtype=torch.float64)
     for max_deg, bound in ((30, 0.96), (60, 0.86), (90, 0.70)):
         x = _rotation_within(20000, max_deg, gen)
