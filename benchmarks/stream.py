@@ -135,9 +135,9 @@ def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[st
 
 
 def _run(path: Path, args: argparse.Namespace) -> Dict[str, Any]:
-    cmd = [sys.executable, __file__, "--worker", str(path), "--epochs", str(args.epochs), "--batch-size", str(args.batch_size),
+    cmd = [sys.executable, "-m", "benchmarks.stream", "--worker", str(path), "--epochs", str(args.epochs), "--batch-size", str(args.batch_size),
            "--threads", str(args.threads)]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1])  # the repository root: benchmarks is a package
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
