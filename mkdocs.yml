@@ -79,6 +79,7 @@ nav:
       - results/mirror.md
       - results/prop2_vs_exact.md
       - results/recipe_variants.md
+      - results/sampler_histograms.md
       - results/scale.md
       - results/stream.md
       - results/throughput.md
