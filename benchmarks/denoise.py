@@ -44,18 +44,18 @@ the ``project() defaults`` rows and the preset row, which always run exactly as 
 
 Each set's table runs in the re-centred rotations (each joint's data near the identity); the body
 sets' also in the raw BVH-convention rotations, where real joints sit near w = 0 (the fields are
-the same, re-centring being an isometry; only what prop2 does differs). The summary (issue 13's
-targets, per held-out set) comes from the re-centred table: the exact-gradient default and SGD +
+the same, re-centring being an isometry; only what prop2 does differs). The summary (the denoising
+targets, per held-out set: ``MAX_STEPS_TARGET``, ``RATIO_TARGET``) comes from the re-centred table: the exact-gradient default and SGD +
 renorm are equivariant under the isometry, so they match the literal call on BVH-frame poses.
 
 Throughput: pose-steps per second of each torch method over the poses-per-second of one bare
 forward+backward pass of the prior on the set's whole batch (the bound).
 
-    python benchmarks/denoise.py [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models] [--baselines /tmp/nrdf-baselines]
+    python -m benchmarks.denoise [--priors body hand] [--n 128] [--ablations /tmp/nrdf-ablations/models] [--baselines /tmp/nrdf-baselines]
 
-Writes ``benchmark-results/denoise.md`` (``--out``), ``denoise.json`` (``summary`` per held-out set, every
+Writes ``benchmark-results/denoise.json`` (``--out``: ``summary`` per held-out set, every
 table) and ``denoise.png`` (mean predicted distance vs step, every method, one panel per set and
-frame). The ablation models come from ``python benchmarks/train.py`` (its work folder's
+frame). The ablation models come from ``python -m benchmarks.train`` (its work folder's
 ``models``; the table gives their scale, and leaves out, saying so, those that are missing).
 """
 
@@ -63,13 +63,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import time
 import zlib
 from dataclasses import dataclass, field as dataclass_field
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 import torch
@@ -85,8 +84,7 @@ from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.labels.sampling import sample
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -96,7 +94,7 @@ ABLATIONS = ("posendf-sampler", "fm-sampler", "wo-dq", "l1-labels", "mean-labels
 COMPARATORS = {"gradpred": "gradient prediction w/o time", "fmgrad": "FM-Grad (w/ time)", "gfposeq": "GFPose-Q"}
 BASELINE = "baseline"  # the `method` of a comparator row: prior.denoise(), not project()
 
-#: Held-out sets per prior, and the role each plays for issue 13's targets.
+#: Held-out sets per prior, and the role each plays for the denoising targets below.
 HELD_OUT = {"body": ("body-val", "body-test"), "hand": ("hand-val",)}
 ROLES = {"body-val": "reported", "body-test": "target", "hand-val": "target"}
 DESCRIPTIONS = {"body-val": "bandai-1 val split", "body-test": "bandai-2", "hand-val": "ManipNet val clip"}
@@ -108,7 +106,8 @@ SGD_ROW = "Euclidean SGD + renorm lr=1 (Pose-NDF)"
 POSENDF_ROW = "Pose-NDF-style: posendf-sampler field, SGD + renorm lr=1"
 PAPER_RULE = " (paper's stopping rule)"
 
-#: Issue 13's targets for ``project(prior, noisy)`` with no options.
+#: The denoising targets for ``project(prior, noisy)`` with no options: mean steps at most ``MAX_STEPS_TARGET``,
+#: at least ``RATIO_TARGET`` times fewer than Euclidean SGD + renormalisation, and a source joint error no worse than its.
 MAX_STEPS_TARGET, RATIO_TARGET = 5.0, 6.0
 
 
@@ -132,7 +131,7 @@ class ExactField(torch.nn.Module):
 
     def __init__(self, poses: torch.Tensor, norm: str):
         super().__init__()
-        self.index = PoseIndex(poses, metric=norm)
+        self.index = PoseIndex(poses, norm=norm)
         self.poses, self.norm, self.num_joints = poses, norm, poses.shape[1]
         self._dtype = torch.nn.Parameter(torch.zeros(()), requires_grad=False)  # project() reads it
 
@@ -140,7 +139,7 @@ class ExactField(torch.nn.Module):
         _, idx, ok = self.index.query(x.detach(), 1, candidates=1000, return_certified=True)
         idx = idx[:, 0]
         if not bool(ok.all()):
-            idx[~ok] = exact_search(self.poses, x.detach()[~ok], 1, metric=self.norm)[1][:, 0]
+            idx[~ok] = exact_search(self.poses, x.detach()[~ok], 1, norm=self.norm)[1][:, 0]
         return pose_distance(x, self.poses[idx].to(x), self.norm)
 
 
@@ -259,7 +258,7 @@ def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, A
         steps = res.steps.double()
         err = _errors(skeleton, joint_idx, prior.unit, local, ref_local)
         src = _errors(skeleton, joint_idx, prior.unit, local, src_local)
-        d_true, _ = exact_search(train_local, local.float(), 1, metric="l2")
+        d_true, _ = exact_search(train_local, local.float(), 1, norm="l2")
         # Pose-steps: pymanopt counts its own iterations (several cost calls each); torch methods
         # take one forward+backward per step.
         B = steps.numel()
@@ -297,7 +296,7 @@ def _ffill(history: torch.Tensor, length: int) -> torch.Tensor:
 
 
 def _summary(rows: List[Dict[str, Any]], set_name: str, prior: str, n: int, noisy_source_cm: float) -> Dict[str, Any]:
-    """Issue 13's numbers on one held-out set, from its re-centred table."""
+    """The denoising targets' numbers on one held-out set, from its re-centred table."""
     by = {r["name"]: r for r in rows}
     d, s = by[DEFAULT_ROW], by[SGD_ROW]
     ratio = s["steps_mean"] / d["steps_mean"] if d["steps_mean"] > 0 else None
@@ -330,7 +329,7 @@ def _summary_line(set_name: str, s: Dict[str, Any]) -> str:
 
     met = s["targets_met"]
     ratio = "inf" if s["ratio"] is None else f"{s['ratio']:.1f}"
-    role = "issue 13 target set" if s["role"] == "target" else "reported, not a target set"
+    role = "a target set" if s["role"] == "target" else "reported, not a target set"
     return (
         f"- **{set_name}** ({s['prior']} prior, {s['n']} poses; {role}): `project()` defaults take "
         f"{s['default_steps']:.2f} steps on average (target <= {MAX_STEPS_TARGET:g}: {mark(met['steps_le_5'])}), "
@@ -415,7 +414,7 @@ def _load_prior(name: str, n: int, seed: int) -> Prior:
         drawn = sample(ps.quaternions, n, method="alg1", sigma=math.pi / 4, generator=g)
         prior.noisy[set_name], prior.sources[set_name] = drawn.poses, ps.quaternions[drawn.source]
         # the reference pose of each noisy input: its nearest training pose (re-centred frame)
-        prior.refs[set_name] = train.quaternions[exact_search(train.quaternions, drawn.poses, 1, metric="l2")[1][:, 0]]
+        prior.refs[set_name] = train.quaternions[exact_search(train.quaternions, drawn.poses, 1, norm="l2")[1][:, 0]]
     return prior
 
 
@@ -432,8 +431,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"), help="Table 1 comparators (benchmarks/train_baselines.py)")
     parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
-    parser.add_argument("--out", type=Path, default=RESULTS / "denoise.md")
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--out", type=Path, default=RESULTS / "denoise.json", help="the JSON (the .png beside it)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     priors_wanted = list(dict.fromkeys(args.priors))
     cap = {k: v for k, v in (("max_steps", args.max_steps), ("tol", args.tol)) if v is not None}
@@ -525,7 +524,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             "",
         ]
     lines += [
-        f"## Summary (issue 13: `project(prior, noisy)` with no options, mean steps <= {MAX_STEPS_TARGET:g}, >= {RATIO_TARGET:g}x fewer than Euclidean SGD + renorm, "
+        f"## Summary (the targets: `project(prior, noisy)` with no options, mean steps <= {MAX_STEPS_TARGET:g}, >= {RATIO_TARGET:g}x fewer than Euclidean SGD + renorm, "
         "source joint error no worse than its)",
         "",
     ]
@@ -547,9 +546,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     missing_ablations = [m for m in missing if m in ABLATIONS]
     missing_comparators = [m for m in missing if m not in ABLATIONS]
     if missing_ablations:
-        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python benchmarks/train.py`.", ""]
+        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python -m benchmarks.train`.", ""]
     if missing_comparators:
-        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python benchmarks/train_baselines.py`.", ""]
+        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python -m benchmarks.train_baselines`.", ""]
     for prior_name in priors_wanted:
         lines += [f"## {prior_name} prior", ""]
         for frame in FRAMES:
@@ -565,8 +564,6 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                     "",
                 ] + _markdown(tables[set_name][frame]) + [""]
     lines += ["![convergence](denoise.png)", ""]
-    with atomic_path(args.out) as tmp:
-        Path(tmp).write_text("\n".join(lines))
     payload = {
         "run": _provenance.run_record(),
         "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
@@ -577,12 +574,126 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "comparators": {"found": {p: list(c) for p, c in comparators.items()}, "missing": missing_comparators},
         "tables": tables,
     }
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
+    with atomic_path(args.out) as tmp:
         Path(tmp).write_text(json.dumps(payload, indent=1))
     _plot(tables, args.out.with_suffix(".png"))
-    if not args.quiet:
-        print("\n".join(lines))
+    print("\n".join(lines))  # its tables; the JSON is what is stored (and rendered by python -m benchmarks.report)
     return payload
+
+
+# ---------------------------------------------------------------------------------------------
+# The README's and the docs' table of this benchmark (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def denoise_table(results: Path) -> str:
+    """The headline denoising table from ``denoise.json``'s per-set summary."""
+    data = json.loads((results / "denoise.json").read_text())
+    rows = [
+        "| held-out set (prior) | `project()` steps | SGD + renorm steps | fewer steps | source joint error: `project()` | SGD + renorm | noisy input | steps, paper's stopping rule alone (`project()` / SGD) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in data["summary"].items():
+        ratio = "-" if s["ratio"] is None else f"{s['ratio']:.1f}x"
+        rows.append(
+            f"| {name} ({s['prior']}) | {s['default_steps']:.1f} | {s['sgd_steps']:.1f} | {ratio} | {s['default_source_cm']:.2f} cm | "
+            f"{s['sgd_source_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm | {s['default_steps_paper_rule']:.1f} / {s['sgd_steps_paper_rule']:.1f} |"
+        )
+    n = next(iter(data["summary"].values()))["n"]
+    rows += ["", f"{n} Alg. 1-noisy poses per set; source error: mean joint position error against the held-out pose the noise was added to."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+_DEFAULTS_ROW, _SGD_ROW, _PAPER_ROW = "project() defaults", "Euclidean SGD + renorm lr=1 (Pose-NDF)", "paper (Eq. 8, a=1, prop2)"
+
+
+def _denoise_rows(data: Dict[str, Any], set_name: str, frame: str) -> Dict[str, Dict[str, Any]]:
+    """``denoise.json``'s rows of one held-out set in one frame (``"recentred"`` or ``"raw"``), by name."""
+    return {r["name"]: r for r in data["tables"].get(set_name, {}).get(frame, [])}
+
+
+def paper_literal_table(results: Path) -> str:
+    """The paper's Table 1 settings (Eq. 8, alpha 1, Prop. 2, its stopping rule) on the file's own rotations and
+    re-centred, against Pose-NDF's projection and the noisy input (``denoise.json``); the step ratio of the
+    library's defaults and the cost of one step (``throughput.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    rows = [
+        "| held-out set | paper's settings on the file's rotations: steps | source joint error | paper's settings, re-centred: steps | source joint error | SGD + renorm: steps | source joint error | noisy input: source joint error |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in data["summary"].items():
+        raw, centred = _denoise_rows(data, name, "raw"), _denoise_rows(data, name, "recentred")
+        lit, pap, sgd = raw.get(_PAPER_ROW), centred[_PAPER_ROW], centred[_SGD_ROW]
+        lit_cells = f"{lit['steps_mean']:.1f} | {lit['source_position_cm']:.2f} cm" if lit else "- | -"
+        rows.append(
+            f"| {name} ({s['prior']}) | {lit_cells} | {pap['steps_mean']:.1f} | {pap['source_position_cm']:.2f} cm | "
+            f"{sgd['steps_mean']:.1f} | {sgd['source_position_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm |"
+        )
+    ratios = [s["ratio"] for s in data["summary"].values() if s["ratio"] is not None]
+    n = next(iter(data["summary"].values()))["n"]
+    rows += ["", f"{n} Alg. 1-noisy poses per set, at most {data['default_settings']['max_steps']} steps (-: a set measured re-centred only); SGD + renorm: Pose-NDF's "
+             f"projection (Euclidean SGD at lr 1, then renormalisation), the library's stopping rule. `project()` with the "
+             f"defaults takes {min(ratios):.1f}-{max(ratios):.1f}x fewer steps than SGD + renorm (the Denoising table)."]
+    tp = json.loads((results / "throughput.json").read_text())["results"].get("bound") or []
+    by = {(b["batch"], b["method"]): b for b in tp}
+    batch = min((b for b, _ in by), default=None)
+    ours, theirs = by.get((batch, "RDFGrad, the defaults")), by.get((batch, "Euclidean SGD + renorm"))
+    if ours and theirs:
+        rows[-1] += (f" One step costs about the same in both (`benchmarks/throughput.py`, batch {batch}: "
+                     f"{ours['pose_steps_per_s']:,.0f} pose-steps/s against {theirs['pose_steps_per_s']:,.0f}), so the step ratio is the speed ratio.")
+    return "\n".join(rows)
+
+
+def recentring_table(results: Path) -> str:
+    """RDFGrad with each gradient variant on re-centred rotations and on the file's own (``denoise.json``, the sets with both frames)."""
+    data = json.loads((results / "denoise.json").read_text())
+    methods = [("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
+               ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"), ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8")]
+    rows = ["| held-out set | RDFGrad, lr 1 | re-centred: steps | source joint error | file's rotations: steps | source joint error |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred, raw = _denoise_rows(data, name, "recentred"), _denoise_rows(data, name, "raw")
+        if not raw:
+            continue
+        for label, key in methods:
+            a, b = centred[key], raw[key]
+            rows.append(f"| {name} | {label} | {a['steps_mean']:.1f} | {a['source_position_cm']:.2f} cm | {b['steps_mean']:.1f} | {b['source_position_cm']:.2f} cm |")
+    return "\n".join(rows)
+
+
+def label_norm_table(results: Path) -> str:
+    """RDFGrad on the exact distance field of the training poses, per label norm and step rule (``denoise.json``)."""
+    data = json.loads((results / "denoise.json").read_text())
+    cap = data["default_settings"]["max_steps"]
+    rows = [f"| held-out set | label norm | Eq. 8, lr 1: steps | stopped within {cap} | Polyak step: steps | stopped within {cap} |",
+            "|---|---|---|---|---|---|"]
+    for name in data["summary"]:
+        centred = _denoise_rows(data, name, "recentred")
+        for norm in ("l2", "l1", "mean"):
+            eq8, pol = centred.get(f"exact field {norm}, RDFGrad Eq. 8 lr=1"), centred.get(f"exact field {norm}, RDFGrad Polyak")
+            if eq8 and pol:
+                rows.append(f"| {name} | {norm} | {eq8['steps_mean']:.1f} | {eq8['converged']:.0%} | {pol['steps_mean']:.1f} | {pol['converged']:.0%} |")
+    return "\n".join(rows)
+
+
+def recentring_angles_table(sets=("body-train", "hand-train")) -> str:
+    """Per shipped training set, the joints' median rotation angle in the file's frame and re-centred (the pose sets
+    in ``nrdf_manifolds/assets``, as :meth:`~nrdf_manifolds.data.PoseSet.angle_report` prints them)."""
+    from nrdf_manifolds.data.poseset import PoseSet, angle_percentiles
+
+    rows = ["| pose set | joints | joints with a median rotation over 90°: file's rotations | re-centred | largest median rotation (deg): file's rotations | that joint re-centred | largest re-centred |",
+            "|---|---|---|---|---|---|---|"]
+    for name in sets:
+        ps = PoseSet.from_asset(name)
+        raw, stored = angle_percentiles(ps.local_quaternions())[:, 0], angle_percentiles(ps.quaternions)[:, 0]
+        j = int(raw.argmax())
+        rows.append(f"| {name} | {ps.num_joints} | {int((raw > 90).sum())} | {int((stored > 90).sum())} | {raw[j]:.0f} ({ps.joint_names[j]}) | "
+                    f"{stored[j]:.0f} | {stored.max():.0f} |")
+    rows += ["", "The shipped pose sets' median rotation angle per joint, in the BVH rest frame and relative to the joint's Karcher mean "
+             "(`nrdf prepare --recenter` prints every joint's percentiles)."]
+    return "\n".join(rows)
+
+
+SECTIONS: Dict[str, Callable[[Path], str]] = {"denoise": denoise_table, "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "recentring-angles": lambda results: recentring_angles_table()}
 
 
 if __name__ == "__main__":

@@ -22,65 +22,42 @@ the median cosine per distance bin, and the median relative error of the values;
 sees of it: ``project(prior, noisy)`` with the library's defaults on the held-out noise (steps, and
 the joint error to the held-out pose the noise was added to).
 
-    python benchmarks/field_gradient.py [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.md]
+    python -m benchmarks.field_gradient [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import torch
 
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.labels.knn import PoseIndex
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.labels.training_set import TrainingSet
 from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.math.sphere import project_tangent, sphere_exp
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
-from nrdf_manifolds.model.diagnostics import GradientAgreement, compare_gradients, gradient_agreement
+from nrdf_manifolds.model.diagnostics import compare_gradients, gradient_agreement
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
+from benchmarks.common import BINS, SETS, agreement_row, labelled_set
 
 RESULTS = Path("benchmark-results")
-BINS = (0.0, 0.1, 0.3, 0.6, 1.0, float("inf"))
 #: How far (rad, L2) the roughness row moves each pose.
 ROUGHNESS_STEP = 0.1
 
-#: prior: its training poses and the held-out sets it is measured on (each labelled against the
-#: training poses, the val poses and itself together, as the priors' cards and train.py do).
-SETS: Dict[str, Dict[str, Any]] = {
-    "body": {"train": "body-train", "held_out": {"body-val": ["body-val"], "body-test": ["body-val", "body-test"]}},
-    "hand": {"train": "hand-train", "held_out": {"hand-val": ["hand-val"]}},
-}
-
-
-def _set(work: Path, name: str, around: str, against: Sequence[str], samples: int, seed: int, candidates: int) -> TrainingSet:
-    path = work / f"{name}.npz"
-    if not path.exists():
-        build_training_set(around, path, BuildSettings(samples=samples, seed=seed, candidates=candidates), label_set=list(against), progress=False)
-    return TrainingSet.load(path)
 
 
 def _nearest(ts: TrainingSet) -> torch.Tensor:
     return ts.to_local(ts.clean[ts.nearest.long()])
-
-
-def _row(a: GradientAgreement, values: torch.Tensor, labels: torch.Tensor, bins_by: torch.Tensor) -> Dict[str, Any]:
-    """The summary at true distance >= 0.1 (``bins_by``: the all-data distance, so rows share bins)."""
-    a = GradientAgreement(a.grad_norm, a.cosine, bins_by)
-    s = a.summary(min_distance=0.1, bins=BINS)
-    s["median_rel"] = float(((values - labels).abs() / labels.clamp_min(1e-6)).median())
-    return s
 
 
 def measure(prior: str, work: Path, samples: int, candidates: int, model_path: Optional[Path] = None, denoise_n: int = 256) -> Dict[str, Any]:
@@ -97,7 +74,7 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
         with torch.no_grad():
             return torch.cat([model(x[i : i + 8192]) for i in range(0, x.shape[0], 8192)])
 
-    own = _set(work, f"{prior}-in-distribution", train_name, [train_name], samples, 2, candidates)
+    own = labelled_set(work, f"{prior}-in-distribution", train_name, [train_name], samples, 2, candidates)
     x = own.to_local(own.noisy)
     d = own.labels("l2")
     # How fast the exact field turns: its gradient 0.1 rad away (a random tangent direction, the
@@ -108,17 +85,17 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
     here, here_nearest = own.noisy, own.clean[own.nearest.long()]
     v = project_tangent(here, torch.randn(here.shape, generator=g, dtype=here.dtype))
     moved = sphere_exp(here, ROUGHNESS_STEP * v / torch.linalg.vector_norm(v, dim=(-2, -1), keepdim=True))
-    _, moved_index = PoseIndex(own.clean, metric="l2").query(moved, k=1, candidates=candidates)
+    _, moved_index = PoseIndex(own.clean, norm="l2").query(moved, k=1, candidates=candidates)
     moved_nearest = own.clean[moved_index[:, 0]]
     out["in distribution"] = {
-        "prior vs training poses' field": _row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
-        f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": _row(
+        "prior vs training poses' field": agreement_row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
+        f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": agreement_row(
             compare_gradients(pose_distance_gradient(moved, moved_nearest), pose_distance_gradient(here, here_nearest), d),
             pose_distance(moved, moved_nearest), d, d),
     }
     for held, others in spec["held_out"].items():
-        union = _set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
-        strict = _set(work, f"{held}-train", held, [train_name], samples, 1, candidates)
+        union = labelled_set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
+        strict = labelled_set(work, f"{held}-train", held, [train_name], samples, 1, candidates)
         if not torch.equal(union.noisy, strict.noisy):
             raise SystemExit(f"{held}: the two labellings drew different noisy poses (same seed expected)")
         x = union.to_local(union.noisy)
@@ -126,9 +103,9 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
         near_all, near_train = _nearest(union), _nearest(strict)
         f = field_values(x)
         rows = {
-            "prior vs all data's field": _row(gradient_agreement(model, x, near_all), f, d_all, d_all),
-            "prior vs training poses' field": _row(gradient_agreement(model, x, near_train), f, d_train, d_all),
-            "training poses' exact field vs all data's": _row(
+            "prior vs all data's field": agreement_row(gradient_agreement(model, x, near_all), f, d_all, d_all),
+            "prior vs training poses' field": agreement_row(gradient_agreement(model, x, near_train), f, d_train, d_all),
+            "training poses' exact field vs all data's": agreement_row(
                 compare_gradients(pose_distance_gradient(x, near_train), pose_distance_gradient(x, near_all), d_all), d_train, d_all, d_all),
         }
         out[held] = rows
@@ -192,7 +169,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-field-gradient"))
     parser.add_argument("--model", nargs="+", default=[], metavar="NAME=CHECKPOINT",
                         help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME")
-    parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.json", help="the JSON")
     args = parser.parse_args(argv)
     extra: Dict[str, Path] = {}
     for item in args.model:
@@ -224,13 +201,122 @@ def main(argv=None) -> Dict[str, Any]:
     ]
     text = "\n".join(lines)
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(text + "\n")
-    with atomic_path(args.out.with_suffix(".json")) as tmp:
         tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": _provenance.portable({**vars(args), "model": list(extra)}),
                                    "models": recipes, "results": results}, indent=1))
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def field_gradient_table(results: Path) -> str:
+    """The shipped priors' gradient against the exact fields of their training poses and of all
+    the data, and the training poses' exact field against all the data's (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    rows = [
+        "| prior | noisy poses around | field | against the exact field of | grad norm in [0.8, 1.25] | median cosine | median rel. error |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for prior, measured in data["results"].items():
+        if " (" in prior:  # another recipe's checkpoint: the trade-off table's
+            continue
+        for where, entries in measured["agreement"].items():
+            for name, r in entries.items():
+                field, ref = name.split(" vs ")
+                ref = {"all data's field": "all the data", "all data's": "all the data", "training poses' field": "the training poses"}.get(ref, ref)
+                rows.append(f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {r['median_rel']:.3f} |")
+    n = data["settings"]["samples"]
+    rows += ["", f"{int(n):,} Alg. 1 noisy poses per set; gradient columns at true distance >= 0.1 rad (the all-data distance)."]
+    return "\n".join(rows)
+
+
+def field_tradeoff_table(results: Path, prior: str = "body") -> str:
+    """Per recipe of ``prior`` (the shipped one and the others measured by ``field_gradient.py
+    --model``): the gradient's agreement in distribution and on each held-out set, the values'
+    error there, and ``project()``'s steps and source joint error (``field_gradient.json``)."""
+    data = json.loads((results / "field_gradient.json").read_text())
+    models = {k: v for k, v in data["results"].items() if k == prior or k.startswith(f"{prior} (")}
+    held = [w for w in models[prior]["agreement"] if w != "in distribution"]
+    rows = [
+        "| recipe | in distribution: median cosine | "
+        + " | ".join(f"{w}: grad norm in [0.8, 1.25] / median cosine / median rel. error | {w}: `project()` steps / source error (cm)" for w in held) + " |",
+        "|---|---|" + "---|---|" * len(held),
+    ]
+    for key, measured in models.items():
+        name = "shipped" if key == prior else key[len(prior) + 2 : -1]
+        own = measured["agreement"]["in distribution"]["prior vs training poses' field"]
+        cells = []
+        for w in held:
+            r, t = measured["agreement"][w]["prior vs all data's field"], measured["denoising"][w]
+            cells.append(f"{r['unit_share']:.0%} / {r['median_cosine']:.2f} / {r['median_rel']:.3f} | {t['steps']:.2f} / {t['source_cm']:.2f}")
+        rows.append(f"| {name} | {own['median_cosine']:.2f} | " + " | ".join(cells) + " |")
+    t = models[prior]["denoising"]
+    rows += ["", f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
+             + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held) + "."]
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+def _span(values: List[float], fmt: str) -> str:
+    """``a-b`` (or ``a`` when they round alike) of ``values`` formatted with ``fmt``."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def field_gradient_findings(results: Path) -> str:
+    """What the field-gradient table says about the body and hand priors (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+
+    def cos(prior: str, where: str, name: str) -> float:
+        return r[prior]["agreement"][where][name]["median_cosine"]
+
+    own, away, alld, mem = ("prior vs training poses' field", "training poses' exact field 0.1 rad away vs training poses' field",
+                            "prior vs all data's field", "training poses' exact field vs all data's")
+    body_held = [w for w in r["body"]["agreement"] if w != "in distribution"]
+    hand_held = [w for w in r["hand"]["agreement"] if w != "in distribution"]
+    return "\n".join([
+        f"- **The exact field is smooth where it is measured.** Its gradient 0.1 rad away agrees with its gradient at the pose "
+        f"to a median cosine of {cos('body', 'in distribution', away):.2f} on the body and {cos('hand', 'in distribution', away):.2f} on the hand, "
+        f"so a smooth network could follow it: the body's {cos('body', body_held[0], alld):.2f} on {body_held[0]} is the fit, not a rough target.",
+        f"- **The body prior fits its own training poses' field no better than the held-out one** ({cos('body', 'in distribution', own):.2f} "
+        f"in distribution, {cos('body', body_held[0], alld):.2f} on {body_held[0]}), while the hand prior fits its own at "
+        f"{cos('hand', 'in distribution', own):.2f}.",
+        "- **Held-out poses cap what the training poses can teach.** The memoriser (the training poses' exact field) scores "
+        + " and ".join(f"{cos('body', w, mem):.2f} on {w}" for w in body_held)
+        + " against all the data's field (the hand's " + ", ".join(f"{cos('hand', w, mem):.2f}" for w in hand_held) + "), where the shipped "
+        "body prior scores " + " and ".join(f"{cos('body', w, alld):.2f}" for w in body_held)
+        + ": near a held-out pose the exact direction points at a pose no training sample shows.",
+    ])
+
+
+def field_tradeoff_findings(results: Path, prior: str = "body", other: str = "body-test") -> str:
+    """What the trade-off table says about the levers on the body field's fit (``field_gradient.json``)."""
+    r = json.loads((results / "field_gradient.json").read_text())["results"]
+    fixed = {prior, f"{prior} (before-gradient-term)", f"{prior} (noisy-feature-stats)"}
+    levers = [v for k, v in r.items() if k.startswith(f"{prior} (") and k not in fixed]
+    shipped, before = r[prior], r[f"{prior} (before-gradient-term)"]
+    held = [w for w in shipped["agreement"] if w != "in distribution"]
+    val = held[0]
+
+    def a(m: Dict[str, Any], where: str, name: str = "prior vs all data's field") -> Dict[str, Any]:
+        return m["agreement"][where][name]
+
+    own = "prior vs training poses' field"
+    return (
+        f"Every lever that fits the body field's gradient better moves it towards the targets (in distribution from "
+        f"{a(shipped, 'in distribution', own)['median_cosine']:.2f} to {_span([a(m, 'in distribution', own)['median_cosine'] for m in levers], '.2f')}, "
+        f"on {val} up to {max(a(m, val)['unit_share'] for m in levers):.0%} of unit norm and a cosine of "
+        f"{max(a(m, val)['median_cosine'] for m in levers):.2f}) and away from the poses of another recording: the median relative "
+        f"error on {other} rises from {a(shipped, other)['median_rel']:.3f} to {_span([a(m, other)['median_rel'] for m in levers], '.3f')}, "
+        f"where the recipe before the gradient term had {a(before, other)['median_rel']:.3f}. The best median cosine on held-out poses "
+        f"is {max(a(m, w)['median_cosine'] for m in levers for w in held):.2f}, and no lever projects noisy {other} poses "
+        f"much closer to their sources than the shipped prior does ({_span([m['denoising'][other]['source_cm'] for m in levers], '.2f')} cm "
+        f"against {shipped['denoising'][other]['source_cm']:.2f} cm, on {shipped['denoising'][other]['n']} poses)."
+    )
+
+
+SECTIONS: Dict[str, Callable[[Path], str]] = {"field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings}
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ compared on held-out data (body-val):
 * denoising 128 Alg. 1-noisy body-val poses with each (the paper's projection): mean steps, L2
   distance to the nearest training pose and to the source pose.
 
-    python benchmarks/fm_grad_loss.py [--work /tmp/nrdf-baselines] [--out-dir benchmark-results]
+    python -m benchmarks.fm_grad_loss [--work /tmp/nrdf-baselines] [--out-dir benchmark-results]
 
 The cosine model is ``WORK/fmgrad-body`` when ``benchmarks/train_baselines.py`` made it (trained
 here otherwise); the printed-form model goes to ``WORK/fmgrad-eq40-body``.
@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, Optional
@@ -41,8 +40,7 @@ from nrdf_manifolds.math.quaternion import canonicalize
 from nrdf_manifolds.math.sphere import sphere_log
 from nrdf_manifolds.model import NRDF
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 RESULTS = Path("benchmark-results")
 VARIANTS = {"cosine": "fmgrad-body", "eq40": "fmgrad-eq40-body"}
@@ -84,8 +82,8 @@ def main(argv: Optional[list] = None) -> Dict[str, Any]:
             "val_cosine": float(cos.mean()),
             "output_norm_median": float(v.flatten(1).norm(dim=-1).median()),
             "steps_mean": float(out.steps.double().mean()),
-            "dnn_before": float(exact_search(train_l, noisy.poses, 1, metric="l2")[0].mean()),
-            "dnn_after": float(exact_search(train_l, out.poses, 1, metric="l2")[0].mean()),
+            "dnn_before": float(exact_search(train_l, noisy.poses, 1, norm="l2")[0].mean()),
+            "dnn_after": float(exact_search(train_l, out.poses, 1, norm="l2")[0].mean()),
             "source_before": float(pose_distance(noisy.poses, val_l[noisy.source]).mean()),
             "source_after": float(pose_distance(out.poses, val_l[noisy.source]).mean()),
         })
@@ -97,8 +95,6 @@ def main(argv: Optional[list] = None) -> Dict[str, Any]:
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out_dir / "fm_grad_loss.md") as tmp:
-        tmp.write_text(text)
     payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
                "seconds": time.perf_counter() - started, "rows": rows}
     with atomic_path(args.out_dir / "fm_grad_loss.json") as tmp:

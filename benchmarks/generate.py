@@ -32,15 +32,14 @@ skeleton with the root at the origin (21 body / 17 hand joints, the root include
 Intervals: mean +- 1.96 s / sqrt(R) over the R repeats (s the standard deviation of the
 per-repeat values, ddof 1; normal approximation). The baselines must be trained first:
 
-    python benchmarks/train_baselines.py --work /tmp/nrdf-baselines
-    python benchmarks/generate.py [--repeats 20] [--n 500] [--work /tmp/nrdf-baselines]
+    python -m benchmarks.train_baselines --work /tmp/nrdf-baselines
+    python -m benchmarks.generate [--repeats 20] [--n 500] [--work /tmp/nrdf-baselines]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import math
 import time
 from pathlib import Path
@@ -56,8 +55,7 @@ from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks import generate
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).
@@ -268,8 +266,8 @@ def main(argv=None) -> Dict[str, Any]:
     lines = [
         f"Pose generation (paper Table 2) on our data: {args.repeats} repeats x {args.n} poses per method "
         f"(the paper: 20 x 500), projection at most {args.max_steps} steps; {total / 60:.1f} min on this 2-core machine "
-        f"(one torch thread{f' per process, {args.jobs} processes' if args.jobs > 1 else ''}). `python benchmarks/generate.py "
-        f"--repeats {args.repeats} --n {args.n}` after `python benchmarks/train_baselines.py`.",
+        f"(one torch thread{f' per process, {args.jobs} processes' if args.jobs > 1 else ''}). `python -m benchmarks.generate "
+        f"--repeats {args.repeats} --n {args.n}` after `python -m benchmarks.train_baselines`.",
         "",
         "± is the 95% interval of the mean over repeats (1.96 s / sqrt(R), normal approximation). FID: Fréchet "
         "distance of Gaussians fitted to the flattened joint positions (root at the origin, root joint included) "
@@ -285,18 +283,37 @@ def main(argv=None) -> Dict[str, Any]:
             steps = "-" if s["steps"] is None else f"{s['steps']:.1f}"
             lines.append(f"| {label} | {_fmt(s['fid'], 4 if body == 'body' else 3)} | {_fmt(s['apd'], 2)} | {_fmt(s['dnn'], 3)} | {steps} | {s['seconds']:.1f} |")
         lines += [""] + [f"- {note}" for note in res["notes"]]
-        lines += ["Targets (issue 7):"] + _targets(res["summary"])
+        lines += ["Targets (NRDF more diverse than the VAE, more realistic than Pose-NDF-style):"] + _targets(res["summary"])
         lines += ["", f"![{body} samples](generate-{body}.png)"]
     lines += _caveats()
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out_dir / "generate.md") as tmp:
-        tmp.write_text(text)
     payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "minutes": total / 60, "results": results}
     with atomic_path(args.out_dir / "generate.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
+def generate_table(results: Path, body: str = "body") -> str:
+    """FID, APD and dNN per method with 95% intervals (``generate.json``)."""
+    data = json.loads((results / "generate.json").read_text())["results"][body]["summary"]
+
+    def cell(m, fmt):
+        return "-" if m is None else f"{m['mean']:{fmt}} ± {m['ci95']:{fmt}}"
+
+    rows = [f"| {body} | FID | APD (cm) | dNN (rad) | steps |", "|---|---|---|---|---|"]
+    for name, r in data.items():
+        steps = "-" if r.get("steps") is None else f"{r['steps']:.1f}"
+        rows.append(f"| {name} | {cell(r['fid'], '.3f')} | {cell(r['apd'], '.2f')} | {cell(r['dnn'], '.3f')} | {steps} |")
+    return "\n".join(rows)
+
+
+#: The generated sections of the README and docs pages this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"generate": generate_table}
 
 
 if __name__ == "__main__":

@@ -14,9 +14,9 @@ compares FAISS index types on the large database (how IndexFlatL2 was chosen).
 
 Target: recall@1 >= 0.999 at >= 20x the exhaustive throughput on the larger database.
 
-    python benchmarks/knn.py [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir DIR]
+    python -m benchmarks.knn [--threads 1] [--queries 10000] [--exact-queries 1000] [--out-dir DIR]
 
-Writes knn.md and knn.json to --out-dir (atomically).
+Writes knn.json to --out-dir (atomically) and prints its tables.
 """
 
 from __future__ import annotations
@@ -24,10 +24,9 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import faiss
 import torch
@@ -37,8 +36,7 @@ from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_provenance.py
-import _provenance  # noqa: E402
+from benchmarks import _provenance
 
 REPO = Path(__file__).resolve().parents[1]
 # the motion capture data folder beside the clone (raw Bandai Namco Research Motion Dataset 1 clips and splits.tsv)
@@ -65,14 +63,14 @@ def timed_exact(db: torch.Tensor, queries: torch.Tensor, metric: str, desc: str,
     dists = []
     start = time.perf_counter()
     for s in tqdm(range(0, len(queries), block), desc=desc, leave=False):
-        dists.append(exact_search(db, queries[s : s + block], 1, metric=metric)[0])
+        dists.append(exact_search(db, queries[s : s + block], 1, norm=metric)[0])
     seconds = time.perf_counter() - start
     return torch.cat(dists), len(queries) / seconds
 
 
 def timed_query(index: PoseIndex, queries: torch.Tensor, candidates: int, metric: str):
     start = time.perf_counter()
-    d, _ = index.query(queries, 1, candidates, metric=metric)
+    d, _ = index.query(queries, 1, candidates, norm=metric)
     return d, len(queries) / (time.perf_counter() - start)
 
 
@@ -99,7 +97,7 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
         help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads next to "
         "another busy process, torch's many small parallel ops stall (measured 20x slower)",
     )
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.md and knn.json (the committed ones: benchmarks/results)")
+    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.json (the committed ones: benchmarks/results)")
     return parser.parse_args(argv)
 
 
@@ -125,7 +123,7 @@ def measure(args: argparse.Namespace) -> Dict:
         exhaustive.append(dict(database=name, N=len(db), metric=metric, queries=len(ref), qps=exact_qps))
         for features in ("qqT", "raw"):
             start = time.perf_counter()
-            index = PoseIndex(db, metric=metric, features=features)
+            index = PoseIndex(db, norm=metric, features=features)
             build = time.perf_counter() - start
             for c in args.candidates:
                 d, qps = timed_query(index, queries, c, metric)
@@ -144,7 +142,7 @@ def measure(args: argparse.Namespace) -> Dict:
                  ("HNSW32", {})]  # fmt: skip
         for factory, kw in tqdm(kinds, desc="FAISS index types"):
             start = time.perf_counter()
-            index = PoseIndex(db, metric=metric, factory=factory, **kw)
+            index = PoseIndex(db, norm=metric, factory=factory, **kw)
             build = time.perf_counter() - start
             d, qps = timed_query(index, queries, 1000, metric)
             factories.append(dict(
@@ -225,11 +223,29 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict:
     payload["total_s"] = time.perf_counter() - start
     table = render(payload)
     print(table)
-    with atomic_path(args.out_dir / "knn.md", suffix=".md") as tmp:
-        tmp.write_text(table + "\n")
     with atomic_path(args.out_dir / "knn.json", suffix=".json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=2) + "\n")
     return payload
+
+
+def knn_keys_table(results: Path) -> str:
+    """Recall@1 and speed-up over the exhaustive search of FAISS with q q^T keys and with raw quaternions (``knn.json``)."""
+    data = json.loads((results / "knn.json").read_text())
+    by = {(r["database"], r["N"], r["metric"], r["candidates"], r["features"]): r for r in data["runs"]}
+    rows = ["| database (poses) | norm | candidates re-ranked | q qᵀ keys: recall@1 / speed-up | raw-quaternion keys: recall@1 / speed-up |",
+            "|---|---|---|---|---|"]
+    for db, n, metric, cand, feats in by:
+        if feats == "qqT" and (db, n, metric, cand, "raw") in by:
+            a, b = by[(db, n, metric, cand, "qqT")], by[(db, n, metric, cand, "raw")]
+            rows.append(f"| {db} ({n:,}) | {metric} | {cand} | {a['recall']:.4f} / {a['speedup']:.0f}x | {b['recall']:.4f} / {b['speedup']:.0f}x |")
+    s = data["settings"]
+    checked = sorted({r["recall_queries"] for r in data["runs"]}, reverse=True)
+    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 checked against the exhaustive exact search on "
+             + " / ".join(f"{c:,}" for c in checked) + " of them, the smaller database first); speed-up: queries per second over the exhaustive search's, one thread."]
+    return "\n".join(rows)
+
+
+SECTIONS: Dict[str, Callable[[Path], str]] = {"knn-keys": knn_keys_table}
 
 
 if __name__ == "__main__":
