@@ -259,7 +259,7 @@ def output_lock(path: Union[str, os.PathLike], error: Type[Exception], holder: s
         yield
         return
     path = Path(path)
-    refused = f"{path} is being written by another {holder} (it holds the lock); wait for it or choose another --out"
+    refused = f"{path} is being written by another {holder} (it holds the lock); wait for it or choose another output"
     if folder:
         created = not path.exists()
         path.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,7 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
+from ._errors import cli_message, command_parser
 from . import denoise, generate, make_training_set, prepare, show, train
 from . import demo, fit, ik
 
@@ -53,6 +54,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (NRDFError, OSError) as exc:
         message = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
         message = " ".join(line.strip() for line in message.splitlines() if line.strip())  # one line, always
+        message = cli_message(command_parser(parser, args.command), message)  # samples= -> --samples
         print(f"nrdf {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

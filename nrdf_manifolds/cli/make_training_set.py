@@ -58,8 +58,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
                         "the pose set, left out of the training samples; see --val-fraction)")
     p.add_argument("--val-fraction", type=float, default=None,
                    help="share of the pose set's clips held out for validation when no --val-poses is given (default 0.1; 0: no validation set)")
-    p.add_argument("--val-samples", type=int, default=None, help="validation samples (default: a fifth of --samples, at most 20,000)")
-    p.add_argument("--finetune-samples", type=int, default=None,
+    p.add_argument("--val-samples", dest="val_count", type=int, default=None, help="validation samples (default: a fifth of --samples, at most 20,000)")
+    p.add_argument("--finetune-samples", dest="finetune_count", type=int, default=None,
                    help="second-stage samples, normalised N(0, I) poses (default: --samples, at most 100,000; 0: none)")
     p.add_argument("--samples-only", action="store_true",
                    help="write only the samples: no second-stage or validation set beside --out, no held-out clips (implied by "
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     if not (args.samples_only or args.label_set or args.sampler != "alg1"):
         return _with_companions(args, settings, start)
-    if any(v is not None for v in (args.val_poses, args.val_fraction, args.val_samples, args.finetune_samples)):
+    if any(v is not None for v in (args.val_poses, args.val_fraction, args.val_count, args.finetune_count)):
         raise InputError("--val-poses, --val-fraction, --val-samples and --finetune-samples make the sets beside --out, "
                         "which --samples-only, --label-set and a --sampler other than alg1 leave out")
     out = build_training_set(
@@ -107,8 +107,8 @@ def _with_companions(args: argparse.Namespace, settings, start: float) -> int:
         check_output_file(path)
         check_not_input(path, [args.poseset, args.val_poses], args.overwrite)
     written = build_training_bundle(
-        args.poseset, args.out, settings, val_poses=args.val_poses, val_fraction=args.val_fraction, val_count=args.val_samples,
-        finetune_count=args.finetune_samples, progress=not args.quiet, overwrite=args.overwrite, sharded=True if args.sharded else None,
+        args.poseset, args.out, settings, val_poses=args.val_poses, val_fraction=args.val_fraction, val_count=args.val_count,
+        finetune_count=args.finetune_count, progress=not args.quiet, overwrite=args.overwrite, sharded=True if args.sharded else None,
     )
     if written["train"] is not None:  # rank 0
         seconds = time.perf_counter() - start

@@ -302,7 +302,7 @@ class PoseSet:
             if list(s.skeleton.names) != list(first.skeleton.names) or list(s.skeleton.parents) != list(first.skeleton.parents):
                 raise PoseSetError("cannot concatenate pose sets of different skeletons (joint trees differ)")
             if s.recentered != first.recentered or not torch.allclose(s.reference, first.reference, atol=1e-5):
-                raise PoseSetError("cannot concatenate pose sets re-centred differently; prepare them with one --reference")
+                raise PoseSetError("cannot concatenate pose sets re-centred differently; re-centre them by one reference (PoseSet.recenter)")
             if s.fps != first.fps:
                 raise PoseSetError(f"cannot concatenate pose sets at different frame rates ({first.fps:g} vs {s.fps:g})")
         offsets = np.cumsum([0] + [len(s.clips) for s in sets[:-1]])

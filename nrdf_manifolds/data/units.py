@@ -86,7 +86,7 @@ def length_unit(skeleton: Skeleton, unit_cm: Optional[float] = None) -> LengthUn
     if unit_cm is not None:
         value = float(unit_cm)
         if not np.isfinite(value) or value <= 0:
-            raise InputError(f"--unit-cm should be a positive number of centimetres per skeleton unit, got {unit_cm}")
+            raise InputError(f"unit_cm should be a positive number of centimetres per skeleton unit, got {unit_cm}")
         return LengthUnit(value, "given (--unit-cm)")
     kind = skeleton.kind
     span = bone_span(skeleton)
@@ -97,7 +97,7 @@ def length_unit(skeleton: Skeleton, unit_cm: Optional[float] = None) -> LengthUn
         if lo <= span * cm <= hi:
             return LengthUnit(cm, name)
     if not np.isfinite(span) or span <= 0:
-        raise InputError("the skeleton's offsets are unknown or zero: its length unit cannot be estimated; pass --unit-cm")
+        raise InputError("the skeleton's offsets are unknown or zero: its length unit cannot be estimated; pass unit_cm=")
     reference = REFERENCE_SPAN_CM.get(kind, REFERENCE_SPAN_CM["unknown"])
     what = "hand" if kind == "hand" else "person"
     return LengthUnit(reference / span, f"estimated from the skeleton's size (its longest bone path, {span:.3g} units, "

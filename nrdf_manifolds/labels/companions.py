@@ -96,12 +96,12 @@ def build_training_bundle(
     paths = companion_paths(out)
     fraction = VAL_FRACTION if val_fraction is None else float(val_fraction)
     if not 0 <= fraction < 1:
-        raise TrainingSetError(f"--val-fraction must be in [0, 1), got {fraction:g}")
+        raise TrainingSetError(f"val_fraction must be in [0, 1), got {fraction:g}")
     n_ft = finetune_samples(settings.samples) if finetune_count is None else int(finetune_count)
     n_val = val_samples(settings.samples) if val_count is None else int(val_count)
-    for name, n in (("--finetune-samples", n_ft), ("--val-samples", n_val)):
-        if n < 0 or (name == "--val-samples" and n == 0):
-            raise TrainingSetError(f"{name} must be {'>= 0' if name == '--finetune-samples' else '>= 1'}, got {n}")
+    for name, n in (("finetune_count", n_ft), ("val_count", n_val)):
+        if n < 0 or (name == "val_count" and n == 0):
+            raise TrainingSetError(f"{name} must be {'>= 0' if name == 'finetune_count' else '>= 1'}, got {n}")
     train_poses, label_for_val, held = poses, None, None
     if val_poses is not None:
         held = val_poses
@@ -112,7 +112,7 @@ def build_training_bundle(
         split = split_held_out(whole.clip_ids, fraction)
         if split is None:
             note = (f"no validation set: {len(whole)} poses are too few to hold out {fraction:.0%} of them "
-                    f"(at least {MIN_HELD_OUT}); pass --val-poses")
+                    f"(at least {MIN_HELD_OUT}); pass val_poses=")
         else:
             train_poses, held, label_for_val = whole.subset(split[0]), whole.subset(split[1]), whole
             clips, held_clips = np.unique(whole.clip_ids), np.unique(whole.clip_ids[split[1]])

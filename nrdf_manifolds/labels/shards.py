@@ -83,7 +83,7 @@ def write_shards(
     """
     out = Path(out)
     if out.exists() and not overwrite:
-        raise error(f"{out} exists; pass --overwrite to rebuild it")
+        raise error(f"{out} exists; pass overwrite=True to rebuild it")
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
     try:

@@ -101,22 +101,22 @@ class BuildSettings:
     mirror: bool = False
 
     def __post_init__(self) -> None:
-        check_finite("--samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
+        check_finite("samples", self.samples, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
         if self.sampler not in SAMPLERS:
             raise TrainingSetError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
         if self.metric not in POSE_NORMS:
             raise TrainingSetError(f"unknown metric {self.metric!r}; expected one of {POSE_NORMS}")
-        check_finite("--candidates", self.candidates, 1, 1_000_000, integer=True, error=TrainingSetError)
-        check_finite("--chunk", self.chunk, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
-        check_finite("--seed", self.seed, 0, 2**62, integer=True, error=TrainingSetError)
-        check_finite("--sigma", self.sigma, 0, 1e6, lo_open=True, error=TrainingSetError)
+        check_finite("candidates", self.candidates, 1, 1_000_000, integer=True, error=TrainingSetError)
+        check_finite("chunk", self.chunk, 1, MAX_SAMPLES, integer=True, error=TrainingSetError)
+        check_finite("seed", self.seed, 0, 2**62, integer=True, error=TrainingSetError)
+        check_finite("sigma", self.sigma, 0, 1e6, lo_open=True, error=TrainingSetError)
         from .knn import INDEX_PRESETS  # FAISS: loaded when a build is set up, not on import
 
         if self.index not in INDEX_PRESETS:
-            raise TrainingSetError(f"unknown --index {self.index!r}; expected one of {tuple(INDEX_PRESETS)}")
+            raise TrainingSetError(f"unknown index={self.index!r}; expected one of {tuple(INDEX_PRESETS)}")
         if self.num_chunks > MAX_CHUNKS:
             raise TrainingSetError(
-                f"--samples {self.samples} in chunks of {self.chunk} are {self.num_chunks} chunks, more than {MAX_CHUNKS}; use a larger --chunk"
+                f"samples={self.samples} in chunks of chunk={self.chunk} are {self.num_chunks} chunks, more than {MAX_CHUNKS}; use a larger chunk="
             )
 
     @property
@@ -184,7 +184,7 @@ def _mirrored(poses: PoseSet, what: str) -> PoseSet:
     try:
         return with_mirrored(poses)
     except PoseSetError as e:
-        raise TrainingSetError(f"--mirror: {what}: {e}") from None
+        raise TrainingSetError(f"mirror=True: {what}: {e}") from None
 
 
 def build_training_set(
@@ -244,9 +244,9 @@ def build_training_set(
             f"the pose set and the label set have different joints: {named('pose set', poses, around)}, {named('label set', label_set, source)}"
         )
     if source.recentered != around.recentered or not torch.allclose(source.reference, around.reference, atol=1e-5):
-        raise TrainingSetError("the pose set and the label set are re-centred differently; prepare them with one --reference")
+        raise TrainingSetError("the pose set and the label set are re-centred differently; re-centre both by one reference (PoseSet.recenter)")
     if out.exists() and not overwrite:
-        raise TrainingSetError(f"{out} exists; pass --overwrite to rebuild it")
+        raise TrainingSetError(f"{out} exists; pass overwrite=True to rebuild it")
     # One build per output: a second one on the same out is refused (its parts are the first's).
     with output_lock(out, TrainingSetError, "nrdf make-training-set") if rank == 0 else contextlib.nullcontext():
         return _build(out, sharded, around, source, settings, rank, world, dist, progress)

@@ -85,9 +85,9 @@ class TrainSettings:
         check("eikonal_fraction", 0, 1, lo_open=True)
         check("finetune_mix", 0, 1000)
         if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
-            raise TrainingError(f"decoder (--decoder) must list 1 to 64 hidden widths, got {self.decoder!r}")
+            raise TrainingError(f"decoder must list 1 to 64 hidden widths, got {self.decoder!r}")
         object.__setattr__(
-            self, "decoder", tuple(check_finite("decoder widths (--decoder)", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
+            self, "decoder", tuple(check_finite("decoder", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
         )
         if self.eikonal_weight > 0 and self.label not in EIKONAL_NORM:
             raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.label!r}")

@@ -107,7 +107,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         if bool(bad.any()):
             where = bad.nonzero().squeeze(1).tolist()[:5]
             if it:  # the poses were finite before: the step overflowed
-                raise SettingError(f"project(): the poses {where} became non-finite after {it} step{'s' if it > 1 else ''}: the step scale lr (--lr) is too large")
+                raise SettingError(f"project(): the poses {where} became non-finite after {it} step{'s' if it > 1 else ''}: the step scale (lr=) is too large")
             raise PoseError(f"project(): the field returned non-finite values for poses {where}")
         active = still_moving(active, prev, f_all, tol, stop_on_zero=stop_on_zero)
         if not bool(active.any()) or len(history) > max_steps:

@@ -196,8 +196,8 @@ def denoise(
         raise InputError(f"{what}: no poses to denoise")
     clean = None
     if add_noise is not None:
-        check_finite("--add-noise", add_noise, 0, 10, lo_open=True)
-        check_finite("--seed", seed, 0, 2**62, integer=True)
+        check_finite("add_noise", add_noise, 0, 10, lo_open=True)
+        check_finite("seed", seed, 0, 2**62, integer=True)
         clean, n = poses, poses.shape[0]
         poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
                        sigma=float(add_noise)).poses.to(clean.dtype)

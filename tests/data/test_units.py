@@ -38,7 +38,7 @@ def test_a_cmu_style_skeleton_is_estimated_and_says_so(tmp_path):
     assert "estimated" in unit.describe() and "--unit-cm" in unit.describe() and " cm" in unit.describe()
     given = length_unit(motion.skeleton, unit_cm=CMU_UNIT_CM)
     assert given.cm == CMU_UNIT_CM and not given.estimated
-    with pytest.raises(ValueError, match="--unit-cm"):
+    with pytest.raises(ValueError, match="unit_cm"):
         length_unit(motion.skeleton, unit_cm=-1)
     # a Bandai-sized skeleton scaled to metres is not taken for centimetres
     body = PoseSet.from_asset("body-train").skeleton

@@ -75,7 +75,7 @@ def test_the_large_index_gives_the_exact_labels(poseset_file, tmp_path, index):
     assert b.settings == settings and b.settings.index == index
     assert torch.equal(a.noisy, b.noisy) and torch.equal(a.nearest, b.nearest)
     torch.testing.assert_close(a.joint_distances, b.joint_distances, atol=0, rtol=0)
-    with pytest.raises(TrainingSetError, match=r"unknown --index 'hnsw'; expected one of \('exact', 'large'"):
+    with pytest.raises(TrainingSetError, match=r"unknown index='hnsw'; expected one of \('exact', 'large'"):
         BuildSettings(samples=10, index="hnsw")
 
 
