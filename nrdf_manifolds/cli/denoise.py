@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..checks import check_finite
-from ..errors import InputError
 from ._help import HelpFormatter
-from ._paths import check_not_input, check_output_file, check_suffix
+from ._paths import check_not_input, check_output_file
 from ._projection import add_projection_arguments, describe_settings, projection_options
 
 
@@ -33,7 +31,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     add_projection_arguments(p, methods=METHODS)
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
-    p.add_argument("--batch", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    p.add_argument("--batch", dest="batch_size", type=int, default=1024, help="poses per projection batch (bounds memory)")
     p.add_argument("--temporal", type=float, default=None,
                    help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
                         "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "
@@ -50,21 +48,18 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..tasks.denoising import denoise
+    from ..data.units import length_unit
+    from ..tasks.denoising import check_output, denoise
 
+    # Checked before any work by the library's own checks; denoise checks the rest (batch size,
+    # input file, temporal weight) before it projects.
     options = projection_options(args)
-    check_finite("--batch", args.batch, 1, 1_000_000, integer=True)
-    is_bvh = args.input.suffix.lower() == ".bvh"
-    check_suffix(args.out, (".bvh",) if is_bvh else (".npz",), "--out", "a BVH clip" if is_bvh else "a pose set")
+    check_output(args.input, args.out)
     check_output_file(args.out)
-    if not args.input.is_file():
-        raise InputError(f"{args.input}: {'not a regular file' if args.input.exists() else 'no such input file'}")
     check_not_input(args.out, [args.input], args.overwrite)
-    if args.temporal is not None:
-        check_finite("--temporal", args.temporal, 0)
     if args.unit_cm is not None:
-        check_finite("--unit-cm", args.unit_cm, 0, 1e6, lo_open=True)
-    result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch,
+        length_unit(None, args.unit_cm)  # a given unit needs no skeleton
+    result = denoise(args.input, args.model, method=args.method, keep_best=args.keep_best, batch_size=args.batch_size,
                      temporal=args.temporal, progress=not args.quiet, add_noise=args.add_noise, seed=args.seed, **options)
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()

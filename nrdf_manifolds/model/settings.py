@@ -65,10 +65,8 @@ class TrainSettings:
         if self.feature_stats not in FEATURE_STATS:
             raise TrainingError(f"unknown feature_stats {self.feature_stats!r}; expected one of {FEATURE_STATS}")
 
-        def check(name: str, *bounds, **kind):
-            option = {"eikonal_weight": "eikonal", "min_lr": None, "eikonal_fraction": None, "val_samples": None}.get(name, name)
-            label = f"{name} (--{option.replace('_', '-')})" if option else name
-            return check_finite(label, getattr(self, name), *bounds, error=TrainingError, **kind)
+        def check(name: str, *bounds, **kind):  # named as the argument; the command line maps it to its flag
+            return check_finite(name, getattr(self, name), *bounds, error=TrainingError, **kind)
 
         check("epochs", 1, 100_000, integer=True)
         check("finetune_epochs", 0, 100_000, integer=True)

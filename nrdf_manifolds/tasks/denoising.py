@@ -33,7 +33,7 @@ from ..model.official import OfficialNRDF
 from ..optim.projection import project
 from ..optim.settings import ProjectionSettings
 
-__all__ = ["Denoised", "PYMANOPT_BATCH", "denoise"]
+__all__ = ["Denoised", "PYMANOPT_BATCH", "check_output", "denoise"]
 
 Source = Union[Motion, PoseSet, torch.Tensor, str, os.PathLike]
 
@@ -90,21 +90,33 @@ class Denoised:
         prior's joints replaced), an AMASS clip as ``.npz`` (:func:`~nrdf_manifolds.data.write_amass`:
         a copy with those joints' axis-angle rewritten), a pose set as ``.npz``. Returns the path."""
         path = Path(path)
+        check_output(self.output, path)
         if isinstance(self.output, AmassMotion):
-            _check_suffix(path, ".npz", "an AMASS clip")
             return write_amass(self.output, path)
         if isinstance(self.output, Motion):
-            _check_suffix(path, ".bvh", "a BVH clip")
             return write_bvh(self.output, path)
-        if isinstance(self.output, PoseSet):
-            _check_suffix(path, ".npz", "a pose set")
-            return self.output.save(path)
+        return self.output.save(path)
+
+
+def check_output(source: Source, path: Union[str, os.PathLike]) -> None:
+    """Raise :class:`~nrdf_manifolds.errors.InputError` unless :meth:`Denoised.save` can write the
+    denoised ``source`` (a clip, a pose set, or a ``.bvh`` / ``.npz`` path) to ``path``: the format
+    follows the input, ``.bvh`` for a BVH clip, ``.npz`` for an AMASS clip or a pose set. Cheap: a
+    caller checks its output path before denoising. A path of another kind passes (:func:`denoise`
+    refuses it); a tensor has no file format."""
+    path = Path(path)
+    if isinstance(source, torch.Tensor):
         raise InputError("denoised poses of a tensor input have no file format; save `poses` yourself")
-
-
-def _check_suffix(path: Path, suffix: str, kind: str) -> None:
+    if isinstance(source, (str, os.PathLike)):
+        suffix = Path(source).suffix.lower()
+        if suffix not in (".bvh", ".npz"):
+            return
+        kind = "a BVH clip" if suffix == ".bvh" else "a pose set"
+    else:
+        kind = "an AMASS clip" if isinstance(source, AmassMotion) else "a BVH clip" if isinstance(source, Motion) else "a pose set"
+    suffix = ".bvh" if kind == "a BVH clip" else ".npz"
     if path.suffix.lower() != suffix:
-        raise InputError(f"{path}: the denoised input is {kind}, write it to a {suffix} file")
+        raise InputError(f"{path}: {kind} is written, use a {suffix} name")
 
 
 def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:

@@ -75,7 +75,7 @@ def test_an_edited_or_missing_shard_is_refused(built, tmp_path):
     (copy / "manifest.json").unlink()
     with pytest.raises(TrainingSetError, match="no manifest.json"):
         ShardedTrainingSet.open(copy)
-    with pytest.raises(TrainingSetError, match="exists; pass --overwrite"):
+    with pytest.raises(TrainingSetError, match="exists; pass overwrite=True"):
         build_training_set(PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh"], recenter=True), shards, SETTINGS, progress=False)
 
 

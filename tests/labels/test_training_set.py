@@ -87,7 +87,7 @@ def test_existing_output_and_foreign_parts_are_refused(poseset_file, tmp_path):
     out = tmp_path / "train.npz"
     settings = BuildSettings(samples=300, chunk=100, candidates=50)
     build_training_set(poseset_file, out, settings, progress=False)
-    with pytest.raises(TrainingSetError, match="exists; pass --overwrite"):
+    with pytest.raises(TrainingSetError, match="exists; pass overwrite=True"):
         build_training_set(poseset_file, out, settings, progress=False)
     other = tmp_path / "other.npz"
     _parts(other).mkdir()

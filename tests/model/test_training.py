@@ -193,7 +193,7 @@ def test_cli_errors(sets, tmp_path, capsys):
     assert main(["train", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m")]) == 2
     assert "no such training set" in capsys.readouterr().err
     assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--epochs", "0"]) == 2
-    assert "epochs (--epochs) must be an integer in [1, 100000], got 0" in capsys.readouterr().err
+    assert "--epochs must be an integer in [1, 100000], got 0" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
 
 
@@ -233,7 +233,7 @@ def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
 def test_eikonal_settings_are_checked():
     with pytest.raises(TrainingError, match="eikonal term needs a label norm"):
         TrainSettings(label="chord", eikonal_weight=0.1)
-    with pytest.raises(TrainingError, match=r"eikonal_weight \(--eikonal\) must be a finite number >= 0, got -1.0"):
+    with pytest.raises(TrainingError, match=r"eikonal_weight must be a finite number >= 0, got -1.0"):
         TrainSettings(eikonal_weight=-1.0)
 
 

@@ -69,7 +69,7 @@ def test_a_pose_set_comes_back_in_its_stored_frame(tmp_path):
     torch.testing.assert_close(out.output.local_quaternions(), canonicalize(out.poses), atol=2e-6, rtol=0)
     path = out.save(tmp_path / "d.npz")
     assert len(PoseSet.load(path)) == 20
-    with pytest.raises(NRDFError, match="write it to a .npz file"):
+    with pytest.raises(NRDFError, match="a pose set is written, use a .npz name"):
         out.save(tmp_path / "d.bvh")
 
 
