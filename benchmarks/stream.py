@@ -116,7 +116,7 @@ def _repeated(base: Any, n: int, shard: int) -> Iterator[Dict[str, np.ndarray]]:
 def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[str, Path]:
     from nrdf_manifolds.files import arrays_digest, atomic_path
     from nrdf_manifolds.labels.shards import write_shards
-    from nrdf_manifolds.labels.training_set import TrainingSetError
+    from nrdf_manifolds.errors import TrainingSetError
 
     meta = json.loads(json.dumps(base.meta))
     meta["settings"] = {**meta["settings"], "samples": n, "chunk": shard}

@@ -10,7 +10,12 @@ public names are imported on first use, so that ``import nrdf_manifolds`` and ``
 """
 
 from ._version import __version__
-from .errors import AmassError, BvhError, HessianUnavailableError, NRDFError, PoseError, PoseSetError
+from .checks import check_poses
+from .errors import (  # the whole hierarchy, exported here once (nrdf_manifolds/errors.py)
+    AmassError, BaselineFileError, BvhError, CheckpointError, FaissGpuError, FileFormatError, HessianUnavailableError,
+    IndexFileError, InputError, InputTypeError, KeypointsError, NRDFError, OutputPathError, PoseError, PoseSetError,
+    RunError, SettingError, TrainingError, TrainingSetError,
+)
 
 from typing import TYPE_CHECKING
 
@@ -30,15 +35,11 @@ __all__ = [
     "__version__",
     "data",
     "math",
-    "AmassError",
-    "BvhError",
-    "HessianUnavailableError",
     "Motion",
     "NRDF",
     "RDFGrad",
     "ProjectionSettings",
     "PoseSet",
-    "PoseSetError",
     "Skeleton",
     "load_amass",
     "load_bvh",
@@ -50,8 +51,26 @@ __all__ = [
     "solve_ik",
     "write_amass",
     "write_bvh",
+    "check_poses",
     "NRDFError",
+    "InputError",
+    "InputTypeError",
     "PoseError",
+    "SettingError",
+    "TrainingError",
+    "OutputPathError",
+    "FileFormatError",
+    "BvhError",
+    "AmassError",
+    "PoseSetError",
+    "KeypointsError",
+    "TrainingSetError",
+    "IndexFileError",
+    "CheckpointError",
+    "BaselineFileError",
+    "RunError",
+    "FaissGpuError",
+    "HessianUnavailableError",
     "RGRAD_VARIANTS",
     "ProductQuaternion",
     "ProductQuaternionExact",

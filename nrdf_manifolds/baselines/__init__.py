@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy
 
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
-    from .base import BaselineFileError, Denoising, PosePrior, load_baseline, training_poses
+    from .base import Denoising, PosePrior, load_baseline, training_poses
     from .direction import DirectionSettings, FlowMatchingPrior, GradientPredictionPrior, fit_flow_matching, fit_gradient_prediction
     from .gan import GANPrior, GANSettings, fit_gan
     from .gmm import GMMPrior, GMMSettings, fit_gmm
@@ -30,7 +30,6 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
 
 
 __all__ = [
-    "BaselineFileError",
     "Denoising",
     "DirectionSettings",
     "FlowMatchingPrior",

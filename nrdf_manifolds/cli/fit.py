@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..checks import check_finite
 from ..errors import InputError
 from ._help import HelpFormatter
 from ._paths import check_not_input, check_output_file, check_suffix
@@ -40,7 +39,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--scheme", choices=("hybrid", "penalty"), default=None,
                    help="how an NRDF prior enters: hybrid (data steps alternating with RDFGrad projections) or penalty (lambda f in the loss); default: the library's")
     p.add_argument("--prior-weight", type=float, default=None, help="the prior's weight lambda (RDFGrad's alpha for hybrid); default: the prior kind's own")
-    p.add_argument("--temporal", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
+    p.add_argument("--temporal", dest="temporal_weight", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
     p.add_argument("--sigma", type=float, default=100.0, help="Geman-McClure scale, pixels")
     p.add_argument("--max-iters", type=int, default=None, help="iterations at most; default: the library's")
     p.add_argument("--png", type=Path, default=None, help="also draw keypoints against the reprojected fit into this PNG")
@@ -59,13 +58,6 @@ def run(args: argparse.Namespace) -> int:
     from ..files import staged_paths
     from ..tasks.fit.files import read_keypoints, write_fit, write_fit_bvh
 
-    check_finite("--sigma", args.sigma, 0, lo_open=True)
-    if args.prior_weight is not None:
-        check_finite("--prior-weight", args.prior_weight, 0)
-    if args.temporal is not None:
-        check_finite("--temporal", args.temporal, 0)
-    if args.max_iters is not None:
-        check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)
     check_suffix(args.out, (".npz",), "--out", "a fit file")
     check_suffix(args.png, (".png",), "--png", "a PNG image")
     check_output_file(args.out)
@@ -82,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     template = load_bvh(args.bvh_template) if args.bvh_template is not None else None
     prior = _prior(args.prior, model)
     term = data.term(skeleton, args.sigma)
-    overrides = {k: v for k, v in (("scheme", args.scheme), ("prior_weight", args.prior_weight), ("temporal_weight", args.temporal),
+    overrides = {k: v for k, v in (("scheme", args.scheme), ("prior_weight", args.prior_weight), ("temporal_weight", args.temporal_weight),
                                     ("max_iters", args.max_iters)) if v is not None}
     if data.init_rotations is not None and data.init_rotations.shape[1] != model.num_joints:
         raise InputError(f"{args.keypoints}: init_rotations has {data.init_rotations.shape[1]} joints, the prior {model.num_joints}")

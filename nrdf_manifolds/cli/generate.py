@@ -75,7 +75,8 @@ def _training_poses(folder: Path):
     from ..data.poseset import PoseSet
     from ..data.skeleton import Skeleton
     from ..labels.training_set import load_training_set
-    from ..model.checkpoint import CheckpointError, read_config
+    from ..model.checkpoint import read_config
+    from ..errors import CheckpointError
 
     try:
         facts = read_config(folder)["provenance"]["training"]["train_set"]
@@ -108,19 +109,15 @@ def run(args: argparse.Namespace) -> int:
     from ..model.nrdf import load_prior
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.
-    check_finite("--n", args.n, 1, MAX_POSES, integer=True)
-    if args.max_steps is not None:
-        check_finite("--max-steps", args.max_steps, 1, 1_000_000, integer=True)
+    check_finite("--n", args.n, 1, MAX_POSES, integer=True)  # the library has no cap
     options = projection_options(args)
     check_finite("--png-count", args.png_count, 1, 1000, integer=True)
     check_finite("--seed", args.seed, 0, 2**62, integer=True)
     if args.sigma is not None:
         check_finite("--sigma", args.sigma, 0, 1e6, lo_open=True)
-    if args.sigma is not None and args.init == "uniform":
-        raise InputError("--sigma applies to --init data or reference, not uniform")
     check_suffix(args.out, (".npz",), "--out", "a pose set")
     check_suffix(args.png, (".png",), "--png", "a PNG image")
-    if args.data is not None and args.init != "data":
+    if args.data is not None and args.init != "data":  # the library never sees --data then
         raise InputError(f"--data is only used with --init data (got --init {args.init})")
     check_output_file(args.out)
     check_output_file(args.png, "--png")
@@ -136,14 +133,11 @@ def run(args: argparse.Namespace) -> int:
             data = model.select(source)  # a pose set without the prior's joints: PoseSetError naming them
         except NRDFError as exc:
             raise type(exc)(f"{args.data or source.provenance.get('training_set') or f'{args.model}-train'}: {exc}") from None
-    try:
-        result = generate(
-            model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
-            data=data if args.init == "data" else None, sigma=args.sigma, method=args.method,
-            progress=not args.quiet, **options,
-        )
-    except ValueError as exc:
-        raise InputError(str(exc)) from exc
+    result = generate(
+        model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
+        data=data if args.init == "data" else None, sigma=args.sigma, method=args.method,
+        progress=not args.quiet, **options,
+    )
     display = source.display_rotation if source is not None else None
     ref = model.reference.detach().to(torch.float32)
     stored = model.recenter(result.poses).to(torch.float32)

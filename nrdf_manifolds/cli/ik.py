@@ -207,8 +207,6 @@ def run(args: argparse.Namespace) -> int:
         check_finite("--max-iters", args.max_iters, 1, 1_000_000, integer=True)  # >= 1, as --max-steps
         check_finite("--stop-cm", args.stop_cm, 0)
         check_finite("--seed", args.seed, 0, 2**62, integer=True)
-        if args.prior_weight is not None:
-            check_finite("--prior-weight", args.prior_weight, 0)
         if args.frame is not None:
             check_finite("--frame", args.frame, 0, integer=True)
         check_suffix(args.out, (".npz",), "--out", "a pose set of the hypotheses")

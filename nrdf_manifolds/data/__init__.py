@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy
 
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
-    from ..errors import AmassError, BvhError
     from .amass import AmassMotion, BodyModel, load_amass, load_body_model, write_amass
     from .bvh import Motion, load_bvh, write_bvh
     from .poseset import ASSETS, PoseSet, select_joints
@@ -34,10 +33,8 @@ __all__ = [
     "HAND_FINGERS",
     "SMPL_BODY_JOINTS",
     "SMPL_GROUPS",
-    "AmassError",
     "AmassMotion",
     "BodyModel",
-    "BvhError",
     "JointRef",
     "Motion",
     "Skeleton",

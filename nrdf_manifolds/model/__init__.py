@@ -9,11 +9,11 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy
 
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
-    from .checkpoint import CheckpointError, save_checkpoint
+    from .checkpoint import save_checkpoint
     from .nrdf import NRDF, NRDFConfig, load_checkpoint, load_prior, pose_features
     from .official import OfficialNRDF, load_official
 
 
-__all__ = ["CheckpointError", "NRDF", "NRDFConfig", "OfficialNRDF", "load_checkpoint", "load_official", "load_prior", "pose_features", "save_checkpoint"]
+__all__ = ["NRDF", "NRDFConfig", "OfficialNRDF", "load_checkpoint", "load_official", "load_prior", "pose_features", "save_checkpoint"]
 
 __getattr__, __dir__ = lazy(__name__, __file__)

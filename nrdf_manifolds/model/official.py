@@ -45,7 +45,7 @@ forward pass never uses: its shapes are checked and its weights dropped.
 
 The ``.tar`` is read with ``torch.load(weights_only=True, map_location="cpu")`` only: a file whose
 pickle needs any object other than tensors, containers and numbers is refused before anything in
-it runs (:class:`~nrdf_manifolds.model.CheckpointError` naming the object).
+it runs (:class:`~nrdf_manifolds.errors.CheckpointError` naming the object).
 """
 
 from __future__ import annotations
@@ -65,9 +65,8 @@ from torch import nn
 
 from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
 from ..files import read_text_bounded
-from ..errors import PoseError
+from ..errors import CheckpointError, PoseError
 from ..math.quaternion import canonicalize, hemisphere_sign
-from .checkpoint import CheckpointError
 from .field import JointField
 
 __all__ = [
@@ -128,7 +127,7 @@ class OfficialConfig:
     @classmethod
     def from_yaml(cls, cfg: object, where: str = CONFIG) -> "OfficialConfig":
         """Validate a parsed ``config.yaml``; a bad or missing entry raises
-        :class:`~nrdf_manifolds.model.CheckpointError` naming its key."""
+        :class:`~nrdf_manifolds.errors.CheckpointError` naming its key."""
 
         def get(*keys: str) -> object:
             node = cfg

@@ -9,7 +9,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from nrdf_manifolds.baselines.base import BaselineFileError, PosePrior, load_baseline
+from nrdf_manifolds.baselines.base import PosePrior, load_baseline
+from nrdf_manifolds.errors import BaselineFileError, PoseError
 from nrdf_manifolds.baselines.score import (
     ScorePrior,
     ScoreSettings,
@@ -23,7 +24,6 @@ from nrdf_manifolds.baselines.score import (
 from nrdf_manifolds.baselines.vae import VAEPrior
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.data.skeleton import Skeleton
-from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math.quaternion import canonicalize, identity, qnormalize
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -39,7 +39,7 @@ def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
         (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
         (["--tol", "nan"], "--tol must be a finite number >= 0, got nan"),
         (["--tol", "-1"], "--tol must be a finite number >= 0, got -1.0"),
-        (["--init", "uniform", "--sigma", "1"], "not uniform"),
+        (["--init", "uniform", "--sigma", "1"], "--init 'uniform' takes no sigma"),
         (["--init", "reference", "--data", "hand-train"], "only used with --init data"),
         (["--data", "body-train"], "pose set has 20 joints (Spine, Chest, Neck, Head...) and lacks 16 of the 16 joints: THUMB_CMC_FE"),
         (["--model", "/nonexistent/prior"], "no such checkpoint folder"),

@@ -14,7 +14,8 @@ from conftest import MOCAP_DATA
 import torch
 from scipy.spatial.transform import Rotation
 
-from nrdf_manifolds.data import BvhError, Motion, load_bvh, write_bvh
+from nrdf_manifolds.data import Motion, load_bvh, write_bvh
+from nrdf_manifolds.errors import BvhError
 from nrdf_manifolds.math.quaternion import qrotate, random_quaternion
 
 CLIPS = Path(__file__).resolve().parent / "clips"

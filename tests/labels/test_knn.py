@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from nrdf_manifolds.data import PoseSet, load_bvh
-from nrdf_manifolds.errors import PoseError, SettingError
-from nrdf_manifolds.labels.knn import FaissGpuError, IndexFileError, IndexSettings, PoseIndex, bound_terms, exact_search, search_keys
+from nrdf_manifolds.errors import FaissGpuError, IndexFileError, PoseError, SettingError
+from nrdf_manifolds.labels.knn import IndexSettings, PoseIndex, bound_terms, exact_search, search_keys
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
 from nrdf_manifolds.labels.sampling import sample
 

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from nrdf_manifolds import PoseSet
-from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.errors import CheckpointError, PoseError
 from nrdf_manifolds.math import identity, qmul, random_quaternion
-from nrdf_manifolds.model import NRDF, CheckpointError, NRDFConfig, pose_features
+from nrdf_manifolds.model import NRDF, NRDFConfig, pose_features
 from nrdf_manifolds.model.checkpoint import config_digest
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest

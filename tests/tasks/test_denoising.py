@@ -11,10 +11,10 @@ import torch
 import nrdf_manifolds.tasks.denoising as denoising
 from nrdf_manifolds import denoise, load_prior
 from nrdf_manifolds.data import Motion, PoseSet, load_bvh, write_bvh
-from nrdf_manifolds.errors import NRDFError
+from nrdf_manifolds.errors import CheckpointError, NRDFError
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import canonicalize
-from nrdf_manifolds.model import NRDF, CheckpointError
+from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim import project
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
