@@ -1,5 +1,6 @@
 """One check for every numeric setting, used by every layer (API functions and the command line),
-and one for every numeric array read from a file (:func:`check_array`).
+one for every numeric array read from a file (:func:`check_array`) and one for every pose tensor
+a function accepts (:func:`check_poses`).
 
 A NaN step size, an infinite tolerance or a negative batch size does not fail loudly in torch:
 it makes a projection stop at once, a pose NaN or a loop empty. :func:`check_finite` turns each
@@ -11,14 +12,15 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import TYPE_CHECKING, Any, Optional, Type, Union
+from typing import TYPE_CHECKING, Any, Optional, Sequence, Type, Union
 
-if TYPE_CHECKING:  # numpy is imported where it is used: `nrdf --help` needs none of it
+if TYPE_CHECKING:  # numpy and torch are imported where they are used: `nrdf --help` needs neither
     import numpy as np
+    import torch
 
-from .errors import SettingError
+from .errors import PoseError, SettingError
 
-__all__ = ["check_array", "check_device", "check_finite"]
+__all__ = ["check_array", "check_device", "check_finite", "check_poses", "finite_problem", "shape_problem", "unit_problem"]
 
 Number = Union[int, float]
 
@@ -158,3 +160,103 @@ def check_array(
     if hi is not None and float(array.max()) > hi:
         raise error(f"{where} must be <= {_fmt(hi)}, got {array.max()}")
     return array
+
+
+def _expected(K: Optional[int], ndim: Optional[int] = None) -> str:
+    joints = f"K={K}" if K is not None else "K"
+    return f"(N, {joints}, 4)" if ndim == 3 else f"(..., {joints}, 4)"
+
+
+def shape_problem(shape: Sequence[int], K: Optional[int], name: str = "x") -> Optional[str]:
+    """Problem with a pose shape: it must be ``(..., K, 4)`` (quaternions w, x, y, z last); ``None`` if fine."""
+    shape = tuple(shape)
+    if len(shape) < 2 or shape[-1] != 4 or (K is not None and shape[-2] != K):
+        return f"`{name}` should have shape {_expected(K)} (unit quaternions w, x, y, z), got {shape}"
+    return None
+
+
+def finite_problem(x: "torch.Tensor", name: str = "x") -> Optional[str]:
+    """Problem if any entry of ``x`` is NaN or infinite; ``None`` if fine."""
+    import torch
+
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        return f"`{name}` contains {int(bad.sum())} NaN or infinite entries"
+    return None
+
+
+def unit_problem(x: "torch.Tensor", *, atol: float, rtol: float, name: str = "x") -> Optional[str]:
+    r"""Problem if some quaternion of ``x (..., 4)`` is not of unit norm within tolerance:
+    :math:`|\,\|q\| - 1| > atol + rtol`; ``None`` if fine."""
+    import torch
+
+    norm = torch.linalg.vector_norm(x, dim=-1)
+    off = (norm - 1).abs() > atol + rtol
+    if bool(off.any()):
+        worst = float((norm - 1).abs().max())
+        return (
+            f"`{name}` has {int(off.sum())} non-unit quaternions (largest | |q| - 1 | = {worst:.3g},"
+            f" atol={atol}, rtol={rtol}); project with `projx` or normalise first"
+        )
+    return None
+
+
+def check_poses(
+    poses: Any,
+    num_joints: Optional[int] = None,
+    *,
+    name: str = "poses",
+    ndim: Optional[int] = None,
+    min_count: int = 0,
+    finite: bool = True,
+    unit: bool = True,
+    atol: float = 1e-4,
+    rtol: float = 0.0,
+    error: Type[Exception] = PoseError,
+) -> "torch.Tensor":
+    r"""``poses`` if it is a pose tensor every function of the library can take, else raise.
+
+    A pose is ``K`` joint rotations as unit quaternions ``(w, x, y, z)`` (scalar first), in the
+    joint order of the skeleton or model it is for; a tensor of poses has shape ``(..., K, 4)``
+    (any leading batch shape, ``(N, K, 4)`` with ``ndim=3``). Both hemispheres are accepted
+    (``q`` and ``-q`` are one rotation). The checks, in this order, each with a one-line message
+    naming ``name``: a ``torch.Tensor``; floating point; the shape; at least ``min_count`` poses;
+    no NaN or inf (``finite``); every quaternion of unit norm, :math:`|\,\|q_j\| - 1| \le
+    atol + rtol` (``unit``).
+
+    Args:
+        poses: the tensor to check (not copied, not moved).
+        num_joints: ``K`` (``None``: any number of joints).
+        name: the argument as the caller's user knows it, put in the messages.
+        ndim: require exactly this many dimensions (3: a batch ``(N, K, 4)``; ``None``: any ``>= 2``).
+        min_count: require ``poses.shape[0] >= min_count`` (with ``ndim=3``: the number of poses).
+        finite, unit: also check the entries (``False`` skips the check: a model's forward pass,
+            called at every step, checks the shape alone).
+        atol, rtol: the unit-norm tolerance (stored float32 sets need about ``1e-3``).
+        error: the exception class (a :class:`~nrdf_manifolds.errors.PoseError` by default).
+
+    Returns:
+        ``poses`` itself, for chaining.
+
+    Raises:
+        ``error``: e.g. ``"`poses` should have shape (..., K=21, 4) (unit quaternions w, x, y, z), got (3, 20, 4)"``.
+    """
+    import torch
+
+    K, expected = num_joints, _expected(num_joints, ndim)
+    if not isinstance(poses, torch.Tensor):
+        raise error(f"`{name}` should be a torch.Tensor of shape {expected}, got {type(poses).__name__}")
+    if not poses.is_floating_point():
+        raise error(f"`{name}` should be a floating-point tensor of shape {expected}, got {poses.dtype} (convert with .float())")
+    problem = shape_problem(poses.shape, K, name)
+    if problem is None and ndim is not None and poses.dim() != ndim:
+        problem = f"`{name}` should have shape {expected} (unit quaternions w, x, y, z), got {tuple(poses.shape)}"
+    if problem is None and poses.shape[0] < min_count:
+        problem = f"`{name}` should hold at least {min_count} pose{'s' if min_count > 1 else ''}, got shape {tuple(poses.shape)}"
+    if problem is None and finite:
+        problem = finite_problem(poses, name)
+    if problem is None and unit:
+        problem = unit_problem(poses, atol=atol, rtol=rtol, name=name)
+    if problem is not None:
+        raise error(problem)
+    return poses

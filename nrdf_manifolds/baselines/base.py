@@ -40,7 +40,7 @@ from ..errors import BaselineFileError, InputError, PoseError
 from ..files import atomic_path, file_sha256, read_json_object, read_state, write_safetensors
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
-from ..math.validation import validate_pose
+from ..checks import check_poses
 
 __all__ = ["BaselineFileError", "Denoising", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
 
@@ -106,7 +106,7 @@ class PosePrior(nn.Module, abc.ABC):
         ref[:, 0] = 1
         if reference is not None:
             reference = torch.as_tensor(reference, dtype=torch.float32)
-            validate_pose(reference, K, name="reference", atol=1e-3)
+            check_poses(reference, K, name="reference", atol=1e-3)
             if reference.shape != (K, 4):
                 raise PoseError(f"reference should be ({K}, 4) unit quaternions, got {tuple(reference.shape)}")
             ref = canonicalize(qnormalize(reference))
@@ -126,7 +126,7 @@ class PosePrior(nn.Module, abc.ABC):
     def check_poses(self, poses: torch.Tensor, name: str = "poses") -> torch.Tensor:
         """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``poses`` is ``(..., K, 4)``
         finite unit quaternions (norms within 1e-3 of 1); returns it."""
-        return validate_pose(poses, self.num_joints, name=name, atol=1e-3)
+        return check_poses(poses, self.num_joints, name=name, atol=1e-3)
 
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         r""":math:`q'_j = \bar r_j \otimes q_j`, canonicalised to ``w >= 0`` (``(..., K, 4)``)."""
@@ -293,7 +293,7 @@ def training_poses(
         local = poses
     if not isinstance(local, torch.Tensor):
         raise PoseError(f"poses should be a PoseSet or a tensor (N, K, 4), got {type(local).__name__}")
-    validate_pose(local, len(names), name="poses", atol=1e-3)
+    check_poses(local, len(names), name="poses", atol=1e-3)
     if local.dim() != 3 or local.shape[0] < 2:
         raise PoseError(f"poses should be (N, {len(names)}, 4) with N >= 2, got {tuple(local.shape)}")
     local = qnormalize(local.detach().to(torch.float32))

@@ -40,12 +40,12 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
 import torch
 
-from ..errors import InputError, InputTypeError, PoseError
+from ..errors import InputError, InputTypeError
 from .choices import SAMPLERS
 from ..math.distance import pose_distance
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
 from ..math.sphere import geodesic, project_tangent, sphere_exp
-from ..math.validation import validate_pose
+from ..checks import check_poses
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "POSENDF_SIGMAS", "POSENDF_WEIGHTS", "Samples", "sample"]
 
@@ -404,11 +404,7 @@ def sample(
         PoseError: ``poses`` is not a non-empty ``(N, K, 4)`` tensor of finite unit quaternions.
         ValueError: bad ``n``, method or option value. TypeError: unknown option.
     """
-    validate_pose(poses, name="poses")
-    if poses.dim() != 3 or poses.shape[0] == 0:
-        raise PoseError(f"`poses` should have shape (N, K, 4) with N >= 1, got {tuple(poses.shape)}")
-    if not poses.is_floating_point():
-        raise PoseError(f"`poses` should be a floating-point tensor, got {poses.dtype}")
+    check_poses(poses, name="poses", ndim=3, min_count=1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise InputError(f"`n` should be a non-negative int, got {n!r}")
     if method not in _OPTIONS:

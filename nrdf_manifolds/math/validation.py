@@ -1,16 +1,18 @@
-"""Checks on pose tensors, shared by every entry point that accepts user poses.
+"""Checks on quaternion tensors for the math and manifold layers.
 
 Each ``*_problem`` function returns ``None`` when the input is fine and otherwise a one-line
-message that names what was expected and what was found; :func:`validate_pose` raises it as a
-:class:`~nrdf_manifolds.errors.PoseError`.
+message that names what was expected and what was found. The pose checks (shape, finite, unit
+norm) and the one pose validator, :func:`~nrdf_manifolds.checks.check_poses`, live in
+:mod:`nrdf_manifolds.checks`; they are re-exported here for the manifolds.
 """
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Tuple
 
 import torch
 
+from ..checks import check_poses, finite_problem, shape_problem, unit_problem
 from ..errors import PoseError
 
 __all__ = [
@@ -21,39 +23,6 @@ __all__ = [
     "tangent_problem",
     "validate_pose",
 ]
-
-
-def _expected(K: Optional[int]) -> str:
-    return f"(..., K={K}, 4)" if K is not None else "(..., K, 4)"
-
-
-def shape_problem(shape: Sequence[int], K: Optional[int], name: str = "x") -> Optional[str]:
-    """Problem with a pose shape: it must be ``(..., K, 4)`` (quaternions w, x, y, z last)."""
-    shape = tuple(shape)
-    if len(shape) < 2 or shape[-1] != 4 or (K is not None and shape[-2] != K):
-        return f"`{name}` should have shape {_expected(K)} (unit quaternions w, x, y, z), got {shape}"
-    return None
-
-
-def finite_problem(x: torch.Tensor, name: str = "x") -> Optional[str]:
-    """Problem if any entry of ``x`` is NaN or infinite."""
-    bad = ~torch.isfinite(x)
-    if bool(bad.any()):
-        return f"`{name}` contains {int(bad.sum())} NaN or infinite entries"
-    return None
-
-
-def unit_problem(x: torch.Tensor, *, atol: float, rtol: float, name: str = "x") -> Optional[str]:
-    """Problem if some quaternion of ``x (..., 4)`` is not of unit norm within tolerance."""
-    norm = torch.linalg.vector_norm(x, dim=-1)
-    off = (norm - 1).abs() > atol + rtol
-    if bool(off.any()):
-        worst = float((norm - 1).abs().max())
-        return (
-            f"`{name}` has {int(off.sum())} non-unit quaternions (largest | |q| - 1 | = {worst:.3g},"
-            f" atol={atol}, rtol={rtol}); project with `projx` or normalise first"
-        )
-    return None
 
 
 def tangent_problem(
@@ -90,15 +59,6 @@ def validate_pose(
     atol: float = 1e-4,
     rtol: float = 0.0,
 ) -> torch.Tensor:
-    """Raise :class:`PoseError` unless ``x`` is a finite floating-point ``(..., K, 4)`` tensor of
-    unit quaternions (``unit=False`` skips the norm check). Returns ``x`` for chaining."""
-    if not isinstance(x, torch.Tensor):
-        raise PoseError(f"`{name}` should be a torch.Tensor of shape {_expected(K)}, got {type(x).__name__}")
-    if not x.is_floating_point():
-        raise PoseError(f"`{name}` should be a floating-point tensor of shape {_expected(K)}, got {x.dtype} (convert with .float())")
-    problem = shape_problem(x.shape, K, name) or finite_problem(x, name)
-    if problem is None and unit:
-        problem = unit_problem(x, atol=atol, rtol=rtol, name=name)
-    if problem is not None:
-        raise PoseError(problem)
-    return x
+    """The former name of :func:`nrdf_manifolds.checks.check_poses` (the one pose validator),
+    with its former defaults (``name="x"``)."""
+    return check_poses(x, K, name=name, unit=unit, atol=atol, rtol=rtol)

@@ -38,8 +38,8 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from ..checks import check_device, check_finite
-from ..errors import CheckpointError, InputError, PoseError
+from ..checks import check_device, check_finite, check_poses
+from ..errors import CheckpointError, InputError
 from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
 from .field import JointField
 from .settings import MAX_WIDTH
@@ -276,14 +276,8 @@ class NRDF(JointField, nn.Module):
         return f"K={self.num_joints}, parameters={params}"
 
     def _check(self, poses: torch.Tensor) -> None:
-        K = self.num_joints
-        if not isinstance(poses, torch.Tensor) or not poses.is_floating_point():
-            got = f"a {poses.dtype} tensor" if isinstance(poses, torch.Tensor) else type(poses).__name__
-            raise PoseError(f"NRDF expects a floating-point tensor of poses (..., {K}, 4) (w, x, y, z), got {got}")
-        if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
-            raise PoseError(
-                f"NRDF for {K} joints expects poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}"
-            )
+        # the shape alone: the forward pass runs at every projection step, where a NaN check would sync
+        check_poses(poses, self.num_joints, name="poses", finite=False, unit=False)
 
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""

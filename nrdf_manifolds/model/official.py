@@ -65,6 +65,7 @@ from torch import nn
 
 from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
 from ..files import read_text_bounded
+from ..checks import check_poses
 from ..errors import CheckpointError, PoseError
 from ..math.quaternion import canonicalize, hemisphere_sign
 from .field import JointField
@@ -280,12 +281,10 @@ class OfficialNRDF(JointField, nn.Module):
         return f"K={self.num_joints}, parameters={sum(p.numel() for p in self.parameters())}, act={self.config.act}"
 
     def _check(self, poses: torch.Tensor) -> None:
-        K = self.num_joints
-        if not isinstance(poses, torch.Tensor) or not poses.is_floating_point():
-            got = f"a {poses.dtype} tensor" if isinstance(poses, torch.Tensor) else type(poses).__name__
-            raise PoseError(f"the official NRDF expects a floating-point tensor of poses (..., {K}, 4) (w, x, y, z), got {got}")
-        if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
-            raise PoseError(f"the official NRDF takes SMPL's {K} body joints: poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}")
+        try:  # the shape alone, as NRDF's
+            check_poses(poses, self.num_joints, name="poses", finite=False, unit=False)
+        except PoseError as exc:
+            raise PoseError(f"the official NRDF takes SMPL's {self.num_joints} body joints: {exc}") from None
 
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         """Poses in the model's frame: the same poses (no re-centring), each joint at ``w >= 0``."""

@@ -33,7 +33,7 @@ import torch
 from ..errors import InputError, InputTypeError, PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
-from ..math.validation import validate_pose
+from ..checks import check_poses
 from .rdfgrad import _check_finite as check_finite_step
 from .rdfgrad import moved_poses
 from .settings import BASELINE_LR, METHODS, ProjectionSettings, default_settings, resolve_settings
@@ -195,12 +195,7 @@ _ONLY = {
 
 
 def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: ProjectionSettings, momentum: float, keep_best: bool) -> Projection:
-    if isinstance(poses, torch.Tensor) and not poses.is_floating_point():
-        raise PoseError(f"`poses` should be a floating-point tensor of unit quaternions, got dtype {poses.dtype}")
-    K = poses.shape[-2] if isinstance(poses, torch.Tensor) and poses.dim() >= 2 else None
-    validate_pose(poses, getattr(model, "num_joints", K), name="poses")
-    if poses.dim() != 3:
-        raise PoseError(f"poses should be a batch (B, K, 4), got {tuple(poses.shape)}")
+    check_poses(poses, getattr(model, "num_joints", None), name="poses", ndim=3)
     field = _field(model)
     K = poses.shape[1]
     start = canonicalize(qnormalize(poses.detach().clone()))

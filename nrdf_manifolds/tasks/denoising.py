@@ -21,11 +21,11 @@ from typing import Optional, Tuple, Union
 import torch
 from tqdm import tqdm
 
-from ..checks import check_finite
+from ..checks import check_finite, check_poses
 from ..data.amass import AmassMotion, is_amass_file, load_amass, write_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh, write_bvh
 from ..data.poseset import PoseSet
-from ..errors import InputError, PoseError, SettingError, missing_joints
+from ..errors import InputError, SettingError, missing_joints
 from ..labels.sampling import sample
 from ..math.distance import pose_distance
 from ..model.nrdf import NRDF, load_prior
@@ -135,9 +135,7 @@ def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
 
 def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:
     if isinstance(data, torch.Tensor):
-        model._check(data)
-        if data.dim() != 3:
-            raise PoseError(f"{what}: denoise takes poses (N, {model.num_joints}, 4), got {tuple(data.shape)}")
+        check_poses(data, model.num_joints, name="source", ndim=3, finite=False, unit=False)
         return data
     if isinstance(data, Motion):
         missing = [n for n in model.joint_names if n not in data.skeleton.names]

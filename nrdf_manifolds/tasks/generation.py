@@ -39,7 +39,7 @@ from tqdm import tqdm
 from ..math.quaternion import canonicalize, random_quaternion
 from .choices import INITS
 from ..optim.settings import ProjectionSettings, resolve_settings
-from ..math.validation import validate_pose
+from ..checks import check_poses
 from ..optim.projection import project
 from ..labels.sampling import sample
 from ..errors import InputError
@@ -101,9 +101,7 @@ def initial_poses(
                 "init='data' perturbs data poses: pass data=(M, K, 4) local rotations, e.g. "
                 "model.select(PoseSet.from_asset('body-train')), or use init='reference' or 'uniform'"
             )
-        validate_pose(data, K, name="data", atol=1e-3)
-        if data.dim() != 3 or data.shape[0] == 0:
-            raise InputError(f"data should be (M, {K}, 4) poses with M >= 1, got {tuple(data.shape)}")
+        check_poses(data, K, name="data", ndim=3, min_count=1, atol=1e-3)
         around = data.detach().to(torch.float32)
     return sample(around, n, generator=generator, sigma=sigma).poses
 

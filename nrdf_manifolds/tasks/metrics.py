@@ -34,7 +34,7 @@ import torch
 from ..data.skeleton import Skeleton
 from ..data.units import length_unit
 from ..errors import InputError, PoseError
-from ..math.validation import validate_pose
+from ..checks import check_poses
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]
 
@@ -79,7 +79,7 @@ def positions_cm(
         ``local``.
     """
     joint_names = tuple(joint_names)
-    validate_pose(local, len(joint_names), name="local", atol=1e-3)
+    check_poses(local, len(joint_names), name="local", atol=1e-3)
     scale = _unit(skeleton, unit_cm)
     idx = skeleton.indices(joint_names)
     if len(set(idx)) != len(idx):

@@ -71,9 +71,9 @@ def test_values_and_gradients_are_finite(body, where):
 
 def test_bad_shapes_are_rejected(body):
     model = _model(body)
-    with pytest.raises(PoseError, match=r"\(\.\.\., 20, 4\).*\(3, 16, 4\)"):
+    with pytest.raises(PoseError, match=r"\(\.\.\., K=20, 4\).*\(3, 16, 4\)"):
         model(torch.randn(3, 16, 4))
-    with pytest.raises(PoseError, match="expects poses"):
+    with pytest.raises(PoseError, match=r"`poses` should have shape \(\.\.\., K=20, 4\)"):
         model(torch.randn(20, 3))
 
 

@@ -45,9 +45,9 @@ def test_integer_tensors_lists_and_missing_devices_are_clear_errors(hand, poses)
     ints = torch.zeros(3, 16, 4, dtype=torch.long)
     ints[..., 0] = 1
     for call in (lambda: hand(ints), lambda: hand.distance_and_grad(ints)):
-        with pytest.raises(PoseError, match="floating-point tensor .* got a torch.int64 tensor"):
+        with pytest.raises(PoseError, match=r"`poses` should be a floating-point tensor of shape \(\.\.\., K=16, 4\), got torch.int64"):
             call()
-    with pytest.raises(PoseError, match="floating-point tensor .* got list"):
+    with pytest.raises(PoseError, match=r"`poses` should be a torch.Tensor of shape \(\.\.\., K=16, 4\), got list"):
         hand(poses.tolist())
     # the other entry points that take poses name the argument and the fix
     for call, name in ((lambda: generate(hand, 2, data=ints), "data"), (lambda: sample(ints, 2), "poses"),

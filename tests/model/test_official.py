@@ -289,7 +289,7 @@ def test_the_papers_ik_settings_exist_for_smpl_skeletons(clip):
 def test_wrong_shapes_are_refused_and_w0_gradients_are_finite(model):
     from nrdf_manifolds.errors import PoseError
 
-    with pytest.raises(PoseError, match=r"SMPL's 21 body joints: poses of shape \(\.\.\., 21, 4\)"):
+    with pytest.raises(PoseError, match=r"SMPL's 21 body joints: `poses` should have shape \(\.\.\., K=21, 4\)"):
         model(torch.zeros(3, 20, 4))
     with pytest.raises(PoseError, match="floating-point"):
         model(torch.zeros(3, 21, 4, dtype=torch.int64))

@@ -24,7 +24,7 @@ import geoopt
 import torch
 from torch import nn
 
-from ...checks import check_finite
+from ...checks import check_finite, check_poses
 from ...data.skeleton import Skeleton
 from ...errors import InputTypeError, PoseError, SettingError
 from ...manifolds.product_quaternion import ProductQuaternionExact
@@ -152,10 +152,7 @@ def _initial_poses(model: nn.Module, T: int, init: Any) -> torch.Tensor:
         ref = getattr(model, "reference", None)
         start = ref.detach().float()[None].expand(T, K, 4) if ref is not None else identity(T, K)
         return canonicalize(qnormalize(start.clone()))
-    q = observation_array(init, (T, K, 4), "init_rotations")
-    n = torch.linalg.vector_norm(q, dim=-1)
-    if bool(((n - 1).abs() > 1e-3).any()):
-        raise PoseError("init_rotations should hold unit quaternions (w, x, y, z)")
+    q = check_poses(observation_array(init, (T, K, 4), "init_rotations"), K, name="init_rotations", atol=1e-3)
     return canonicalize(qnormalize(q.float()))
 
 
