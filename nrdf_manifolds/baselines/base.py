@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from .._version import __version__
-from ..errors import BaselineFileError, InputError, PoseError
+from ..errors import BaselineFileError, InputError, InputTypeError, PoseError
 from ..files import atomic_path, file_sha256, read_json_object, read_state, write_safetensors
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
@@ -140,8 +140,8 @@ class PosePrior(nn.Module, abc.ABC):
     def cost(self, poses: torch.Tensor) -> torch.Tensor:
         """``(...)`` differentiable cost of ``poses (..., K, 4)``; lower = more plausible.
 
-        Raises ``NotImplementedError`` for priors without one (``HAS_COST`` false)."""
-        raise NotImplementedError(
+        Raises :class:`~nrdf_manifolds.errors.InputTypeError` for priors without one (``HAS_COST`` false)."""
+        raise InputTypeError(
             f"{type(self).__name__} has no cost function: it predicts a direction or a score, not a "
             "plausibility; use sample() or denoise()"
         )
@@ -149,9 +149,9 @@ class PosePrior(nn.Module, abc.ABC):
     def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoising":
         """Map noisy poses ``(B, K, 4)`` to plausible ones with the prior's own procedure.
 
-        Raises ``NotImplementedError`` for priors without one (``DENOISES`` false); minimise
-        :meth:`cost` instead."""
-        raise NotImplementedError(f"{type(self).__name__} has no denoising procedure of its own; minimise its cost()")
+        Raises :class:`~nrdf_manifolds.errors.InputTypeError` for priors without one (``DENOISES``
+        false); minimise :meth:`cost` instead."""
+        raise InputTypeError(f"{type(self).__name__} has no denoising procedure of its own; minimise its cost()")
 
     @abc.abstractmethod
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:

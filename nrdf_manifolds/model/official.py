@@ -142,11 +142,11 @@ class OfficialConfig:
             value = get(*key)
             items = value.split(",") if isinstance(value, str) else value
             try:
-                if not isinstance(items, (list, tuple)) or any(isinstance(v, (bool, float)) for v in items):
-                    raise ValueError
-                return tuple(int(v) for v in items)
+                if isinstance(items, (list, tuple)) and not any(isinstance(v, (bool, float)) for v in items):
+                    return tuple(int(v) for v in items)
             except (TypeError, ValueError):
-                raise CheckpointError(f"{where}: {'.'.join(key)} must be a comma-separated list of integers, got {value!r}") from None
+                pass
+            raise CheckpointError(f"{where}: {'.'.join(key)} must be a comma-separated list of integers, got {value!r}")
 
         def act(key: Tuple[str, ...]) -> str:
             value = get(*key)

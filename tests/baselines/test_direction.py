@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines import PosePrior, VAEPrior, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, PoseError
+from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.baselines.direction import (
     DirectionSettings,
     FlowMatchingPrior,
@@ -95,7 +95,7 @@ def test_samples_are_unit_quaternions_and_reproducible(fitted):
 def test_no_cost_function_is_said_plainly(fitted, data):
     _, prior = fitted
     assert not prior.HAS_COST and prior.DENOISES
-    with pytest.raises(NotImplementedError, match="no cost function"):
+    with pytest.raises(InputTypeError, match="no cost function"):
         prior.cost(data[2][:2])
 
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines.base import PosePrior, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, PoseError
+from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.baselines.score import (
     ScorePrior,
     ScoreSettings,
@@ -94,7 +94,7 @@ def test_dimensions_of_the_two_representations(fitted):
     else:
         # The 17 hand joints less the wrist (origin) and its five children (fixed rest offsets).
         assert prior.dim == 3 * 11 and len(prior.moving_joints) == 11
-    with pytest.raises(NotImplementedError, match="no cost"):
+    with pytest.raises(InputTypeError, match="no cost"):
         prior.cost(prior.reference[None])
 
 
