@@ -1,4 +1,4 @@
-"""``check_finite``, ``check_device`` and ``check_array``: the one check of numeric settings, and of numeric arrays read from files, every layer uses."""
+"""``check_finite``, ``check_device``, ``check_array`` and ``check_poses``: the one check of numeric settings, of numeric arrays read from files and of pose tensors, every layer uses."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from nrdf_manifolds.checks import check_array, check_device, check_finite
-from nrdf_manifolds.errors import NRDFError, SettingError
+from nrdf_manifolds.checks import check_array, check_device, check_finite, check_poses
+from nrdf_manifolds.errors import NRDFError, PoseError, SettingError
 
 
 @pytest.mark.parametrize(
@@ -96,3 +96,71 @@ def test_check_array_passes_real_arrays_through_and_can_check_the_dtype_alone():
     assert check_array("x", np.zeros(0), integer=True).size == 0  # numpy's empty list is float
     with pytest.raises(NRDFError):
         check_array("x", np.ones(2) * 1j, finite=False)
+
+
+def _unit(*shape):
+    q = torch.randn(*shape, 4, generator=torch.Generator().manual_seed(0))
+    return q / q.norm(dim=-1, keepdim=True)
+
+
+@pytest.mark.parametrize(
+    "poses, K, kwargs, message",
+    [
+        (_unit(3, 5), 6, {}, r"^`poses` should have shape \(\.\.\., K=6, 4\) \(unit quaternions w, x, y, z\), got \(3, 5, 4\)$"),
+        (_unit(5), None, {"ndim": 3}, r"^`poses` should have shape \(N, K, 4\) \(unit quaternions w, x, y, z\), got \(5, 4\)$"),
+        (_unit(2, 3, 5), 5, {"ndim": 3}, r"^`poses` should have shape \(N, K=5, 4\) .*got \(2, 3, 5, 4\)$"),
+        (_unit(0, 5), 5, {"ndim": 3, "min_count": 1}, r"^`poses` should hold at least 1 pose, got shape \(0, 5, 4\)$"),
+        (torch.full((2, 5, 4), math.nan), 5, {}, r"^`poses` contains 40 NaN or infinite entries$"),
+        (_unit(2, 5) * 1.01, 5, {"name": "data", "atol": 1e-3}, r"^`data` has 10 non-unit quaternions \(largest \| \|q\| - 1 \| = 0\.01"),
+        (torch.zeros(2, 5, 4, dtype=torch.long), 5, {}, r"^`poses` should be a floating-point tensor of shape \(\.\.\., K=5, 4\), got torch\.int64 \(convert with \.float\(\)\)$"),
+        ([[1.0, 0.0, 0.0, 0.0]], None, {}, r"^`poses` should be a torch\.Tensor of shape \(\.\.\., K, 4\), got list$"),
+    ],
+    ids=["joints", "1 pose for a batch", "4-d for a batch", "empty", "NaN", "non-unit", "integers", "a list"],
+)
+def test_check_poses_names_the_argument_and_the_problem(poses, K, kwargs, message):
+    with pytest.raises(PoseError, match=message) as info:
+        check_poses(poses, K, **kwargs)
+    assert isinstance(info.value, ValueError) and "\n" not in str(info.value)
+
+
+def test_check_poses_returns_its_input_and_accepts_both_hemispheres():
+    q = _unit(4, 21).double()
+    assert check_poses(q, 21) is q
+    assert check_poses(-q, 21, ndim=3, min_count=4) is not None  # q and -q are one rotation
+    assert check_poses(_unit(7, 2, 21), 21) is not None  # any leading batch shape
+
+
+def test_check_poses_checks_only_what_it_is_asked():
+    far = _unit(2, 5) * 3
+    far[0, 0, 0] = math.inf
+    assert check_poses(far, 5, finite=False, unit=False) is far  # a forward pass checks the shape alone
+    with pytest.raises(PoseError, match="NaN or infinite"):
+        check_poses(far, 5, unit=False)
+    nearly = _unit(2, 5) * (1 + 5e-4)
+    with pytest.raises(PoseError, match="non-unit"):
+        check_poses(nearly, 5)
+    assert check_poses(nearly, 5, atol=1e-3) is nearly  # a stored float32 set's tolerance
+    with pytest.raises(SettingError, match="`poses` should have shape"):
+        check_poses(_unit(2, 4), 5, error=SettingError)
+
+
+def test_every_entry_point_reports_a_bad_pose_in_the_same_words():
+    from nrdf_manifolds import generate, project
+    from nrdf_manifolds.labels.sampling import sample
+    from nrdf_manifolds.model import load_prior
+
+    model = load_prior("hand")
+    K = model.num_joints
+    bad = _unit(2, K)
+    bad[0, 0] = math.nan
+    expected = "`poses` contains 4 NaN or infinite entries"
+    for call in (lambda: project(model, bad, max_steps=1), lambda: sample(bad, 2)):
+        with pytest.raises(PoseError) as info:
+            call()
+        assert str(info.value) == expected
+    with pytest.raises(PoseError) as info:
+        generate(model, 2, data=bad)
+    assert str(info.value) == expected.replace("`poses`", "`data`")
+    with pytest.raises(PoseError) as info:
+        model(_unit(2, K - 1))
+    assert str(info.value) == f"`poses` should have shape (..., K={K}, 4) (unit quaternions w, x, y, z), got (2, {K - 1}, 4)"

@@ -1,7 +1,10 @@
 """The ``nrdf`` command line: one module per subcommand, each with ``add_parser`` and ``run``.
 
 Errors the user can fix (missing or malformed files, bad arguments) end the command with a one-line
-``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback. Output paths
+``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback. The checks
+are the library's: :func:`main` catches :class:`~nrdf_manifolds.errors.NRDFError` once and writes
+the Python argument names of its message as the command's flags (:mod:`._errors`); a command
+checks by itself only what the library cannot see (combinations of flags, its own caps). Output paths
 are checked before any work (:mod:`._paths`): a missing or read-only folder is such an error, and a
 failed command leaves no output file and no temporary file behind.
 """

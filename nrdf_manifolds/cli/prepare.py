@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..checks import check_finite
 from ..data.choices import MAX_FPS
 from ..errors import PoseSetError
 from ._help import HelpFormatter
@@ -71,8 +70,6 @@ def _is_amass(path: Path) -> bool:
 def run(args: argparse.Namespace) -> int:
     from ..data.poseset import PoseSet, load_pose_set, read_splits
 
-    if args.fps is not None:
-        check_finite("--fps", args.fps, 0, MAX_FPS, lo_open=True)
     check_suffix(args.out, (".npz",), "--out", "a pose set")
     check_output_file(args.out)
     files = _files(args.clips)
@@ -86,10 +83,7 @@ def run(args: argparse.Namespace) -> int:
             raise PoseSetError(f"no input file is in split {args.split!r} of {args.splits}")
     if not files:
         raise PoseSetError("no BVH or AMASS files given")
-    amass = [_is_amass(f) for f, _ in files]
-    for f, _ in files:
-        if not f.is_file():
-            raise PoseSetError(f"{f}: no such {'AMASS' if _is_amass(f) else 'BVH'} file")
+    amass = [_is_amass(f) for f, _ in files]  # a missing file: the reader's error naming it
     if any(amass) and not all(amass):
         raise PoseSetError("the inputs mix BVH clips and AMASS files; one skeleton per pose set")
     if args.body_model is not None and not all(amass):

@@ -36,7 +36,7 @@ import torch
 from tqdm import tqdm
 
 from .._version import __version__
-from ..checks import check_array
+from ..checks import check_array, check_finite
 from ..errors import InputError, PoseSetError, missing_joints
 from ..files import arrays_digest, atomic_path, read_npz, read_npz_meta, read_text_bounded
 from ..math.mean import karcher_mean
@@ -433,6 +433,7 @@ class PoseSet:
         """Read BVH files (see :func:`~nrdf_manifolds.data.bvh.load_bvh`) into a pose set;
         ``paths`` is one path or several."""
         paths = _path_list(paths)
+        _check_fps(fps)
         # leave=False: the bar clears itself, also when a file fails, so an error stays one line.
         with tqdm(paths, desc="reading BVH", unit="file", disable=not progress, leave=False) as bar:
             motions = [load_bvh(p) for p in bar]
@@ -466,6 +467,7 @@ class PoseSet:
         :meth:`from_bvh`; ``clip_names`` default the file stems; ``paths`` is one path or several.
         """
         paths = _path_list(paths)
+        _check_fps(fps)
         model = body_model
         if body_model is not None and not isinstance(body_model, BodyModel):
             model = load_body_model(body_model)  # read once, not once per clip
@@ -552,6 +554,12 @@ class PoseSet:
         if name not in ASSETS:
             raise PoseSetError(f"unknown pose set asset {name!r}; shipped: {', '.join(ASSETS)}")
         return cls.load(_ASSET_DIR / f"{name}.npz")
+
+
+def _check_fps(fps: Optional[float]) -> None:
+    """A target frame rate, checked before any file is read (``None``: the clips' own)."""
+    if fps is not None:
+        check_finite("fps", fps, 0, MAX_FPS, lo_open=True, error=PoseSetError)
 
 
 def _path_list(paths: Union[PathLike, Iterable[PathLike]]) -> List[Path]:

@@ -44,7 +44,7 @@ def test_prepare_with_splits_and_reference(tmp_path):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["prepare", "missing.bvh", "--out", "{tmp}/x.npz"], "missing.bvh: no such BVH file"),
+        (["prepare", "missing.bvh", "--out", "{tmp}/x.npz"], "missing.bvh: cannot read (No such file or directory)"),
         (["prepare", "{bad}", "--out", "{tmp}/x.npz"], "line"),
         (["prepare", str(WALK), "--splits", "{tmp}/none.tsv", "--out", "{tmp}/x.npz"], "--splits needs --split"),
         (["show", "{tmp}/none.npz", "--out", "{tmp}/x.png"], "no such pose set"),

@@ -309,7 +309,7 @@ MODELS = [
 
 CASES: Dict[Tuple[str, str], Case] = {
     # prepare: BVH clips -> pose set
-    ("prepare", "missing-input"): Case("prepare", lambda f, o: [str(f["body.npz"].parent / "none.bvh"), "--quiet", "--out", str(o)], expect="no such BVH"),
+    ("prepare", "missing-input"): Case("prepare", lambda f, o: [str(f["body.npz"].parent / "none.bvh"), "--quiet", "--out", str(o)], expect="none.bvh: cannot read (No such file or directory)"),
     ("prepare", "malformed-bvh"): Case("prepare", lambda f, o: [str(f["trunc.bvh"]), "--quiet", "--out", str(o)], expect="line"),
     ("prepare", "nan-bvh"): Case("prepare", lambda f, o: [str(f["nan.bvh"]), "--quiet", "--out", str(o)], expect="non-finite"),
     ("prepare", "other-skeleton-clips"): Case("prepare", lambda f, o: [str(WALK), str(HAND_BVH), "--quiet", "--out", str(o)], expect="skeleton differs"),
