@@ -198,7 +198,7 @@ def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: 
     where ``p`` holds some of its poses."""
     def fail(what: str) -> Exception:
         if lr is not None:  # finite before the last step: the step overflowed
-            return SettingError(f"RDFGrad: {what} after a step of lr={lr:g}: the step scale is too large")
+            return SettingError(f"RDFGrad: {what} after a step of lr={lr:g}: the step scale is too large (lr=, or prior_weight= in IK and fitting)")
         return PoseError(f"RDFGrad: {what}")
 
     bad_f = active & ~torch.isfinite(f)
