@@ -11,13 +11,10 @@ from ..errors import InputError
 
 def skeleton_unit(skeleton: Any, unit_cm: Optional[float]):
     """The skeleton's :class:`~nrdf_manifolds.data.units.LengthUnit`, printed when it is estimated
-    or given; a bad ``--unit-cm`` or an unknowable unit is one error line."""
+    or given; a bad ``--unit-cm`` or an unknowable unit is the library's error (one line)."""
     from ..data.units import length_unit
 
-    try:
-        unit = length_unit(skeleton, unit_cm)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
+    unit = length_unit(skeleton, unit_cm)  # an InputError naming unit_cm (printed as --unit-cm)
     if unit.estimated or unit_cm is not None:
         print(unit.describe())
     return unit

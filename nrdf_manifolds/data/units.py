@@ -80,14 +80,17 @@ def bone_span(skeleton: Skeleton) -> float:
     return farthest(end)[1]
 
 
-def length_unit(skeleton: Skeleton, unit_cm: Optional[float] = None) -> LengthUnit:
+def length_unit(skeleton: Optional[Skeleton], unit_cm: Optional[float] = None) -> LengthUnit:
     """The length unit of ``skeleton``'s offsets (module docstring); ``unit_cm``, when given,
-    wins (``ValueError`` unless it is a positive finite number)."""
+    wins (an :class:`~nrdf_manifolds.errors.InputError`, a ``ValueError``, unless it is a positive
+    finite number; ``skeleton`` may then be ``None``: a caller checks a given unit before any work)."""
     if unit_cm is not None:
         value = float(unit_cm)
         if not np.isfinite(value) or value <= 0:
             raise InputError(f"unit_cm should be a positive number of centimetres per skeleton unit, got {unit_cm}")
         return LengthUnit(value, "given (--unit-cm)")
+    if skeleton is None:
+        raise InputError("no skeleton and no unit_cm: the length unit is unknown")
     kind = skeleton.kind
     span = bone_span(skeleton)
     if kind in KNOWN_UNITS:
