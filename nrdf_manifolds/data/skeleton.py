@@ -26,7 +26,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from ..checks import check_array
+from ..checks import check_array, check_poses
 from ..errors import InputError, PoseError
 from ..math.quaternion import qmul, qrotate
 
@@ -385,11 +385,7 @@ class Skeleton:
                 its offsets are unknown and none are given (a body model is required).
         """
         count = len(self)
-        if not isinstance(quats, torch.Tensor) or quats.ndim < 2 or tuple(quats.shape[-2:]) != (count, 4):
-            shape = tuple(quats.shape) if hasattr(quats, "shape") else type(quats).__name__
-            raise PoseError(f"quats must be a tensor of shape (..., {count}, 4), got {shape}")
-        if not quats.is_floating_point():
-            raise PoseError(f"quats must be a floating-point tensor, got {quats.dtype} (convert with .float())")
+        check_poses(quats, count, name="quats", finite=False, unit=False)  # the shape alone: the rotations are used as given
         if len(self.roots) != 1:
             raise PoseError(
                 f"forward_kinematics needs a single root, this skeleton has {len(self.roots)}: "

@@ -121,9 +121,9 @@ def test_fk_gradcheck_float64():
 
 def test_fk_shape_errors_name_the_expected_shape():
     sk = BODY.skeleton
-    with pytest.raises(PoseError, match=r"\(\.\.\., 22, 4\)"):
+    with pytest.raises(PoseError, match=r"`quats` should have shape \(\.\.\., K=22, 4\)"):
         sk.forward_kinematics(torch.zeros(5, 21, 4))
-    with pytest.raises(ValueError, match=r"\(\.\.\., 22, 4\)"):
+    with pytest.raises(ValueError, match=r"`quats` should be a torch.Tensor of shape \(\.\.\., K=22, 4\), got ndarray"):
         sk.forward_kinematics(np.zeros((22, 4)))
     with pytest.raises(ValueError, match=r"root_positions must have shape \(\.\.\., 3\)"):
         sk.forward_kinematics(identity(5, 22), root_positions=torch.zeros(5, 2))
