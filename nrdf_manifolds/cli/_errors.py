@@ -40,9 +40,10 @@ def cli_message(parser: Optional[argparse.ArgumentParser], message: str) -> str:
     """``message`` with every Python argument name of the command's options written as its flag.
 
     A name is taken as an argument where the library writes one: ``name=`` (``samples=0`` ->
-    ``--samples 0``, ``samples=`` -> ``--samples``, ``overwrite=True`` -> ``--overwrite``), or as the subject that opens the message or
-    a clause after ``": "`` and is followed by ``must`` or ``should`` (``"samples must be ..."``,
-    the form of :func:`~nrdf_manifolds.checks.check_finite`). Names that are no option of the
+    ``--samples 0``, ``samples=`` -> ``--samples``, ``overwrite=True`` -> ``--overwrite``), or
+    as the subject that opens the message or a clause after ``": "`` and is followed by ``must``
+    or ``should`` (``"samples must be ..."``, the form of
+    :func:`~nrdf_manifolds.checks.check_finite`). Names that are no option of the
     command (a positional argument, a word of the sentence, a tensor between backquotes) are
     left as they are.
     """
@@ -54,6 +55,6 @@ def cli_message(parser: Optional[argparse.ArgumentParser], message: str) -> str:
     alternatives = "|".join(sorted(map(re.escape, names), key=len, reverse=True))
 
     message = re.sub(rf"(?<![\w.-])({alternatives})=True\b", lambda m: names[m.group(1)], message)  # a flag: given, no value
-    message = re.sub(rf"(?<![\w.-])({alternatives})=(?=(\S)?)", lambda m: names[m.group(1)] + (" " if m.group(2) else ""), message)
+    message = re.sub(rf"(?<![\w.-])({alternatives})=(?=(\S)?)", lambda m: names[m.group(1)] + (" " if m.group(2) and m.group(2) not in ",;)" else ""), message)
     message = re.sub(rf"(^|: )({alternatives}) (must|should) ", lambda m: f"{m.group(1)}{names[m.group(2)]} {m.group(3)} ", message)
     return message

@@ -49,6 +49,7 @@ def test_only_argument_names_are_rewritten():
     assert cli_message(parser, "x.npz exists; pass overwrite=True to rebuild it") == "x.npz exists; pass --overwrite to rebuild it"
     assert cli_message(parser, "mirror=True: the pose set: no _L/_R joints") == "--mirror: the pose set: no _L/_R joints"
     assert cli_message(parser, "set.npz: seed must be >= 0, got -1") == "set.npz: --seed must be >= 0, got -1"
+    assert cli_message(parser, "too large (sigma=, or chunk=)") == "too large (--sigma, or --chunk)"
     # words of the sentence, names inside other names and names that are no option stay
     for text in ("the samples must be unit quaternions", "max_samples=3 is too many", "poseset=x", "`samples` has NaN"):
         assert cli_message(parser, text) == text
