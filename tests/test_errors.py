@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import builtins
 import inspect
+import re
 from pathlib import Path
 
 import pytest
@@ -102,6 +103,33 @@ def test_no_module_raises_a_bare_builtin_exception():
                         found.append(f"{name}:{node.lineno} raise {raised}")
     assert found == [], "raise an exception of nrdf_manifolds/errors.py (InputError for bad input)"
     assert used == ALLOWED_BUILTIN_RAISES, f"allowed but no longer raised (drop them): {ALLOWED_BUILTIN_RAISES - used}"
+
+
+#: Modules whose error messages still name command-line flags (to be rewritten as ``name=``;
+#: remove an entry once its messages name Python arguments).
+FLAG_MESSAGES_LEFT = {"model/training.py"}
+
+
+def test_library_messages_name_arguments_not_flags():
+    """A message raised outside ``cli/`` names ``samples=`` or ``samples``, never ``--samples``
+    (the command line maps names to its flags: ``nrdf_manifolds/cli/_errors.py``)."""
+    flag = re.compile(r"(?<![\w-])--[a-z][a-z-]*")
+    found = []
+    for name, tree in _modules():
+        if name.startswith("cli/") or name in FLAG_MESSAGES_LEFT:
+            continue
+        for node in ast.walk(tree):
+            message = None
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                message = node.exc
+            elif isinstance(node, ast.Call) and getattr(node.func, "id", None) == "check_finite" and node.args:
+                message = node.args[0]  # the setting's name, put in the message
+            elif isinstance(node, ast.Return) and isinstance(node.value, ast.Call) and getattr(node.value.func, "id", "").endswith("Error"):
+                message = node.value
+            for part in ast.walk(message) if message is not None else ():
+                if isinstance(part, ast.Constant) and isinstance(part.value, str) and flag.search(part.value):
+                    found.append(f"{name}:{node.lineno} {part.value!r}")
+    assert found == []
 
 
 def test_the_scan_sees_a_bare_raise():
