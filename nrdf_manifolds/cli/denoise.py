@@ -31,7 +31,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     add_projection_arguments(p, methods=METHODS)
     p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=True,
                    help="write each pose's iterate with the lowest predicted distance rather than the last one (default; they differ only where a fixed step overshot)")
-    p.add_argument("--batch", dest="batch_size", type=int, default=1024, help="poses per projection batch (bounds memory)")
+    p.add_argument("--batch", dest="batch_size", metavar="BATCH", type=int, default=1024, help="poses per projection batch (bounds memory)")
     p.add_argument("--temporal", type=float, default=None,
                    help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
                         "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "

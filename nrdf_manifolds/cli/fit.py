@@ -39,7 +39,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--scheme", choices=("hybrid", "penalty"), default=None,
                    help="how an NRDF prior enters: hybrid (data steps alternating with RDFGrad projections) or penalty (lambda f in the loss); default: the library's")
     p.add_argument("--prior-weight", type=float, default=None, help="the prior's weight lambda (RDFGrad's alpha for hybrid); default: the prior kind's own")
-    p.add_argument("--temporal", dest="temporal_weight", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
+    p.add_argument("--temporal", dest="temporal_weight", metavar="TEMPORAL", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
     p.add_argument("--sigma", type=float, default=100.0, help="Geman-McClure scale, pixels")
     p.add_argument("--max-iters", type=int, default=None, help="iterations at most; default: the library's")
     p.add_argument("--png", type=Path, default=None, help="also draw keypoints against the reprojected fit into this PNG")

@@ -58,8 +58,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
                         "the pose set, left out of the training samples; see --val-fraction)")
     p.add_argument("--val-fraction", type=float, default=None,
                    help="share of the pose set's clips held out for validation when no --val-poses is given (default 0.1; 0: no validation set)")
-    p.add_argument("--val-samples", dest="val_count", type=int, default=None, help="validation samples (default: a fifth of --samples, at most 20,000)")
-    p.add_argument("--finetune-samples", dest="finetune_count", type=int, default=None,
+    p.add_argument("--val-samples", dest="val_count", metavar="VAL_SAMPLES", type=int, default=None, help="validation samples (default: a fifth of --samples, at most 20,000)")
+    p.add_argument("--finetune-samples", dest="finetune_count", metavar="FINETUNE_SAMPLES", type=int, default=None,
                    help="second-stage samples, normalised N(0, I) poses (default: --samples, at most 100,000; 0: none)")
     p.add_argument("--samples-only", action="store_true",
                    help="write only the samples: no second-stage or validation set beside --out, no held-out clips (implied by "

@@ -60,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden, help="hidden width of each joint's encoder")
     p.add_argument("--encoder-out", type=int, default=d.encoder_out, help="code width of each joint's encoder")
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
-    p.add_argument("--eikonal", dest="eikonal_weight", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
+    p.add_argument("--eikonal", dest="eikonal_weight", metavar="EIKONAL", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
     p.add_argument(
         "--gradient-weight", type=float, default=None,
         help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose; "
