@@ -44,11 +44,11 @@ import torch
 from torch import nn
 
 from .._version import __version__
-from ..errors import BaselineFileError, InputError, PoseError
+from ..checks import check_poses
+from ..errors import BaselineFileError, InputError, InputTypeError, PoseError
 from ..files import read_json_object, read_state, tensor_file, write_tensor_folder
 from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, qnormalize, recenter, uncenter
-from ..math.validation import validate_pose
 from ..optim.denoised import Denoised
 
 __all__ = ["BaselineFileError", "Denoised", "PosePrior", "load_baseline", "training_poses", "TENSORS", "CONFIG"]
@@ -56,12 +56,6 @@ __all__ = ["BaselineFileError", "Denoised", "PosePrior", "load_baseline", "train
 TENSORS = "prior.safetensors"
 CONFIG = "config.json"
 PathLike = Union[str, os.PathLike]
-
-
-
-#: Until ``score.py`` is renamed too (at the merge): the old name of :class:`Denoised`, not exported.
-Denoising = Denoised
-
 
 #: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
 _REGISTRY: Dict[str, Type["PosePrior"]] = {}
@@ -101,7 +95,7 @@ class PosePrior(nn.Module, abc.ABC):
         ref[:, 0] = 1
         if reference is not None:
             reference = torch.as_tensor(reference, dtype=torch.float32)
-            validate_pose(reference, K, name="reference", atol=1e-3)
+            check_poses(reference, K, name="reference", atol=1e-3)
             if reference.shape != (K, 4):
                 raise PoseError(f"reference should be ({K}, 4) unit quaternions, got {tuple(reference.shape)}")
             ref = canonicalize(qnormalize(reference))
@@ -121,7 +115,7 @@ class PosePrior(nn.Module, abc.ABC):
     def check_poses(self, poses: torch.Tensor, name: str = "poses") -> torch.Tensor:
         """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``poses`` is ``(..., K, 4)``
         finite unit quaternions (norms within 1e-3 of 1); returns it."""
-        return validate_pose(poses, self.num_joints, name=name, atol=1e-3)
+        return check_poses(poses, self.num_joints, name=name, atol=1e-3)
 
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         r""":math:`q'_j = \bar r_j \otimes q_j`, canonicalised to ``w >= 0`` (``(..., K, 4)``)."""
@@ -135,8 +129,8 @@ class PosePrior(nn.Module, abc.ABC):
     def cost(self, poses: torch.Tensor) -> torch.Tensor:
         """``(...)`` differentiable cost of ``poses (..., K, 4)``; lower = more plausible.
 
-        Raises ``NotImplementedError`` for priors without one (``HAS_COST`` false)."""
-        raise NotImplementedError(
+        Raises :class:`~nrdf_manifolds.errors.InputTypeError` for priors without one (``HAS_COST`` false)."""
+        raise InputTypeError(
             f"{type(self).__name__} has no cost function: it predicts a direction or a score, not a "
             "plausibility; use sample() or denoise()"
         )
@@ -144,9 +138,9 @@ class PosePrior(nn.Module, abc.ABC):
     def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoised":
         """Map noisy poses ``(B, K, 4)`` to plausible ones with the prior's own procedure.
 
-        Raises ``NotImplementedError`` for priors without one (``DENOISES`` false); minimise
-        :meth:`cost` instead."""
-        raise NotImplementedError(f"{type(self).__name__} has no denoising procedure of its own; minimise its cost()")
+        Raises :class:`~nrdf_manifolds.errors.InputTypeError` for priors without one (``DENOISES``
+        false); minimise :meth:`cost` instead."""
+        raise InputTypeError(f"{type(self).__name__} has no denoising procedure of its own; minimise its cost()")
 
     @abc.abstractmethod
     def sample(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
@@ -277,7 +271,7 @@ def training_poses(
         local = poses
     if not isinstance(local, torch.Tensor):
         raise PoseError(f"poses should be a PoseSet or a tensor (N, K, 4), got {type(local).__name__}")
-    validate_pose(local, len(names), name="poses", atol=1e-3)
+    check_poses(local, len(names), name="poses", atol=1e-3)
     if local.dim() != 3 or local.shape[0] < 2:
         raise PoseError(f"poses should be (N, {len(names)}, 4) with N >= 2, got {tuple(local.shape)}")
     local = qnormalize(local.detach().to(torch.float32))

@@ -109,7 +109,7 @@ import torch
 from ..data.skeleton import Skeleton
 from ..errors import BaselineFileError, InputError, PoseError
 from ..math.quaternion import identity, qnormalize
-from .base import Denoising, PosePrior, training_poses
+from .base import Denoised, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
 from .rotation_fit import fit_rotations
@@ -480,12 +480,12 @@ class ScorePrior(PosePrior):
         generator: Optional[torch.Generator] = None,
         t0: Optional[float] = None,
         steps: Optional[int] = None,
-    ) -> Denoising:
+    ) -> Denoised:
         """GFPose's denoising (module docstring) of noisy poses ``(B, K, 4)``: the probability-flow
         ODE by Euler from ``t0`` (default ``denoise_t``) down to ``sampling_eps`` in ``steps``
         (default ``denoise_steps``) steps, started at the poses' own representation.
 
-        Returns a :class:`~nrdf_manifolds.baselines.base.Denoising`: ``poses (B, K, 4)`` (unit,
+        Returns a :class:`~nrdf_manifolds.optim.denoised.Denoised`: ``poses (B, K, 4)`` (unit,
         ``w >= 0``, BVH convention, float32; GFPose-A's by :func:`fit_rotations` anchored at the
         reference, as :meth:`sample`), ``steps`` = ``steps`` for every pose, ``history (steps,
         B)`` the norm of each Euler update in the standardised space, ``method``
@@ -496,7 +496,7 @@ class ScorePrior(PosePrior):
         with torch.no_grad():
             out = self._poses_from_x(x).to(torch.float32)
         B = x.shape[0]
-        return Denoising(
+        return Denoised(
             poses=out.to(poses.device),
             steps=torch.full((B,), steps, dtype=torch.int64, device=poses.device),
             history=history.to(poses.device),

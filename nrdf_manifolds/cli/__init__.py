@@ -1,7 +1,10 @@
 """The ``nrdf`` command line: one module per subcommand, each with ``add_parser`` and ``run``.
 
 Errors the user can fix (missing or malformed files, bad arguments) end the command with a one-line
-``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback. Output paths
+``nrdf <command>: error: ...`` message on stderr and exit status 2, never a traceback. The checks
+are the library's: :func:`main` catches :class:`~nrdf_manifolds.errors.NRDFError` once and writes
+the Python argument names of its message as the command's flags (:mod:`._errors`); a command
+checks by itself only what the library cannot see (combinations of flags, its own caps). Output paths
 are checked before any work (:mod:`._paths`): a missing or read-only folder is such an error, and a
 failed command leaves no output file and no temporary file behind.
 """
@@ -14,6 +17,7 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
+from ._errors import cli_message, command_parser
 from . import denoise, generate, make_training_set, prepare, show, train
 from . import demo, fit, ik
 
@@ -53,6 +57,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (NRDFError, OSError) as exc:
         message = str(exc) if not isinstance(exc, OSError) or not exc.filename else f"{exc.filename}: {exc.strerror}"
         message = " ".join(line.strip() for line in message.splitlines() if line.strip())  # one line, always
+        message = cli_message(command_parser(parser, args.command), message)  # samples= -> --samples
         print(f"nrdf {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -50,7 +50,6 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
         sphere_retr,
         transport_to_identity,
     )
-    from .validation import validate_pose
 
 
 __all__ = [
@@ -91,7 +90,6 @@ __all__ = [
     "to_axis_angle",
     "to_matrix",
     "transport_to_identity",
-    "validate_pose",
 ]
 
 __getattr__, __dir__ = lazy(__name__, __file__)

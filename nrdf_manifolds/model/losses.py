@@ -93,7 +93,7 @@ def batch_loss(net: torch.nn.Module, s: TrainSettings, gen: torch.Generator, eik
         loss = loss + s.clean_weight * pred[xb.shape[0] :].mean()
     if s.gradient_weight > 0:
         n_grad = max(1, int(round(rows * s.gradient_fraction)))
-        loss = loss + s.gradient_weight * gradient_penalty(net, xb[:n_grad], nb[:n_grad], s.label, s.gradient_min_distance)
+        loss = loss + s.gradient_weight * gradient_penalty(net, xb[:n_grad], nb[:n_grad], s.norm, s.gradient_min_distance)
     if s.eikonal_weight > 0:
         n_eik = max(1, int(round(xb.shape[0] * s.eikonal_fraction)))
         loss = loss + s.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)

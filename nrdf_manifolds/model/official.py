@@ -45,7 +45,7 @@ forward pass never uses: its shapes are checked and its weights dropped.
 
 The ``.tar`` is read with ``torch.load(weights_only=True, map_location="cpu")`` only: a file whose
 pickle needs any object other than tensors, containers and numbers is refused before anything in
-it runs (:class:`~nrdf_manifolds.model.CheckpointError` naming the object).
+it runs (:class:`~nrdf_manifolds.errors.CheckpointError` naming the object).
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ from torch import nn
 
 from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
 from ..files import read_text_bounded
-from ..errors import PoseError
+from ..checks import check_poses
+from ..errors import CheckpointError, PoseError
 from ..math.quaternion import canonicalize, hemisphere_sign
-from .checkpoint import CheckpointError
 from .field import JointField
 
 __all__ = [
@@ -128,7 +128,7 @@ class OfficialConfig:
     @classmethod
     def from_yaml(cls, cfg: object, where: str = CONFIG) -> "OfficialConfig":
         """Validate a parsed ``config.yaml``; a bad or missing entry raises
-        :class:`~nrdf_manifolds.model.CheckpointError` naming its key."""
+        :class:`~nrdf_manifolds.errors.CheckpointError` naming its key."""
 
         def get(*keys: str) -> object:
             node = cfg
@@ -142,11 +142,11 @@ class OfficialConfig:
             value = get(*key)
             items = value.split(",") if isinstance(value, str) else value
             try:
-                if not isinstance(items, (list, tuple)) or any(isinstance(v, (bool, float)) for v in items):
-                    raise ValueError
-                return tuple(int(v) for v in items)
+                if isinstance(items, (list, tuple)) and not any(isinstance(v, (bool, float)) for v in items):
+                    return tuple(int(v) for v in items)
             except (TypeError, ValueError):
-                raise CheckpointError(f"{where}: {'.'.join(key)} must be a comma-separated list of integers, got {value!r}") from None
+                pass
+            raise CheckpointError(f"{where}: {'.'.join(key)} must be a comma-separated list of integers, got {value!r}")
 
         def act(key: Tuple[str, ...]) -> str:
             value = get(*key)
@@ -281,12 +281,10 @@ class OfficialNRDF(JointField, nn.Module):
         return f"K={self.num_joints}, parameters={sum(p.numel() for p in self.parameters())}, act={self.config.act}"
 
     def _check(self, poses: torch.Tensor) -> None:
-        K = self.num_joints
-        if not isinstance(poses, torch.Tensor) or not poses.is_floating_point():
-            got = f"a {poses.dtype} tensor" if isinstance(poses, torch.Tensor) else type(poses).__name__
-            raise PoseError(f"the official NRDF expects a floating-point tensor of poses (..., {K}, 4) (w, x, y, z), got {got}")
-        if poses.dim() < 2 or poses.shape[-2:] != (K, 4):
-            raise PoseError(f"the official NRDF takes SMPL's {K} body joints: poses of shape (..., {K}, 4) (w, x, y, z), got {tuple(poses.shape)}")
+        try:  # the shape alone, as NRDF's
+            check_poses(poses, self.num_joints, name="poses", finite=False, unit=False)
+        except PoseError as exc:
+            raise PoseError(f"the official NRDF takes SMPL's {self.num_joints} body joints: {exc}") from None
 
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:
         """Poses in the model's frame: the same poses (no re-centring), each joint at ``w >= 0``."""

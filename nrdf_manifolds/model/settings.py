@@ -73,10 +73,8 @@ class TrainSettings:
         if self.feature_stats not in FEATURE_STATS:
             raise TrainingError(f"unknown feature_stats {self.feature_stats!r}; expected one of {FEATURE_STATS}")
 
-        def check(name: str, *bounds, **kind):
-            option = {"eikonal_weight": "eikonal", "min_lr": None, "eikonal_fraction": None, "val_samples": None}.get(name, name)
-            label = f"{name} (--{option.replace('_', '-')})" if option else name
-            return check_finite(label, getattr(self, name), *bounds, error=TrainingError, **kind)
+        def check(name: str, *bounds, **kind):  # named as the argument; the command line maps it to its flag
+            return check_finite(name, getattr(self, name), *bounds, error=TrainingError, **kind)
 
         check("epochs", 1, 100_000, integer=True)
         check("finetune_epochs", 0, 100_000, integer=True)
@@ -93,9 +91,9 @@ class TrainSettings:
         check("eikonal_fraction", 0, 1, lo_open=True)
         check("finetune_mix", 0, 1000)
         if isinstance(self.decoder, (str, bytes)) or not 1 <= len(tuple(self.decoder)) <= 64:
-            raise TrainingError(f"decoder (--decoder) must list 1 to 64 hidden widths, got {self.decoder!r}")
+            raise TrainingError(f"decoder must list 1 to 64 hidden widths, got {self.decoder!r}")
         object.__setattr__(
-            self, "decoder", tuple(check_finite("decoder widths (--decoder)", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
+            self, "decoder", tuple(check_finite("decoder", w, 1, MAX_WIDTH, integer=True, error=TrainingError) for w in self.decoder)
         )
         if self.eikonal_weight > 0 and self.norm not in EIKONAL_NORM:
             raise TrainingError(f"the eikonal term needs a label norm with a known gradient norm {tuple(EIKONAL_NORM)}, got {self.norm!r}")
@@ -113,11 +111,6 @@ class TrainSettings:
     def from_dict(cls, recorded: Mapping[str, Any]) -> "TrainSettings":
         """The settings a checkpoint records (``provenance["training"]["settings"]``), old key names included."""
         return cls(**{RENAMED.get(k, k): v for k, v in recorded.items()})
-
-    @property
-    def label(self) -> str:
-        """The old name of :attr:`norm`, read by the training loop until its modules are renamed too."""
-        return self.norm
 
     @property
     def double_backward(self) -> bool:

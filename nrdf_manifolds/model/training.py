@@ -171,7 +171,7 @@ def train(
     run_facts = _run_facts(settings, world, (train_set, ts), (val_set, vs), finetune_set)
     torch.manual_seed(settings.seed)
     model = NRDF(_model_config(ts, settings)).to(dev)
-    eikonal_target = EIKONAL_NORM[settings.label](len(ts.joint_names)) if settings.eikonal_weight > 0 else 0.0
+    eikonal_target = EIKONAL_NORM[settings.norm](len(ts.joint_names)) if settings.eikonal_weight > 0 else 0.0
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed + 1)
     run = _Run(out, settings, run_facts, model, opt, gen, eikonal_target, rank, world, dist, dev, device, progress)
@@ -224,7 +224,7 @@ def _model_config(ts: Any, settings: TrainSettings) -> NRDFConfig:
         reference=tuple(tuple(r) for r in ts.reference.tolist()),
         feature_mean=feats.mean(0).tolist(),
         feature_scale=feats.std(0).clamp_min(1e-2).tolist(),
-        output_scale=float(ts.labels(settings.label).median().clamp_min(1e-6)),
+        output_scale=float(ts.labels(settings.norm).median().clamp_min(1e-6)),
         output_beta=settings.output_beta,
     )
 
@@ -317,7 +317,7 @@ def _finish_epoch(run: _Run, ts: TrainingSet, record: Dict[str, Any], val: Optio
     s, dev = run.settings, run.dev
     if val is not None:
         record["val"] = evaluate(run.model, val["noisy"].to(dev), val["labels"].to(dev), val["clean"].to(dev),
-                                 nearest=val["nearest"].to(dev), norm=s.label if s.label in POSE_NORMS else None)
+                                 nearest=val["nearest"].to(dev), norm=s.norm if s.norm in POSE_NORMS else None)
     history.append(record)
     extras = {"epoch": torch.tensor(record["epoch"]), "rng": run.gen.get_state(), **optimizer_tensors(run.opt)}
     save_checkpoint(

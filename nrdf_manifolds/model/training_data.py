@@ -68,7 +68,7 @@ class StreamStage:
     fixed by ``(seed, e)`` (:meth:`ShardedTrainingSet.batches`), one batch in memory at a time."""
 
     data: ShardedTrainingSet
-    label: str
+    norm: str
     use_gradient: bool
     seed: int
     epochs: int
@@ -81,20 +81,20 @@ class StreamStage:
         ts = self.data
         for n, got in ts.batches(seed=self.seed, epoch=epoch, batch_size=batch_size, rank=rank, world=world):
             near = ts.to_local(ts.clean[got["nearest"]]) if self.use_gradient else None
-            yield n, ts.to_local(got["noisy"]), joint_labels(got["joint_distances"], self.label).float(), near
+            yield n, ts.to_local(got["noisy"]), joint_labels(got["joint_distances"], self.norm).float(), near
 
 
 def in_memory(ts: TrainingSet, settings: TrainSettings, use_gradient: bool, epochs: int) -> Stage:
     """A stage of ``ts``'s samples and labels in the BVH frame, with each sample's nearest data
     pose (for the gradient term's exact direction) when ``use_gradient``."""
     near = ts.to_local(ts.clean[ts.nearest.long()]) if use_gradient else None
-    return Stage(ts.to_local(ts.noisy), ts.labels(settings.label).float(), near, epochs)
+    return Stage(ts.to_local(ts.noisy), ts.labels(settings.norm).float(), near, epochs)
 
 
 def stage(ts: Any, settings: TrainSettings, use_gradient: bool, epochs: int) -> Any:
     """An in-memory stage of a :class:`TrainingSet`, a streamed one of a :class:`ShardedTrainingSet`."""
     if isinstance(ts, ShardedTrainingSet):
-        return StreamStage(ts, settings.label, use_gradient, settings.seed, epochs)
+        return StreamStage(ts, settings.norm, use_gradient, settings.seed, epochs)
     return in_memory(ts, settings, use_gradient, epochs)
 
 
@@ -128,6 +128,6 @@ def validation(vs: Any, settings: TrainSettings) -> Dict[str, torch.Tensor]:
     if isinstance(vs, ShardedTrainingSet):  # read just those rows
         vs, rows = vs.subset(rows), torch.arange(n_val)
     return {
-        "noisy": vs.to_local(vs.noisy[rows]), "labels": vs.labels(settings.label)[rows].float(),
+        "noisy": vs.to_local(vs.noisy[rows]), "labels": vs.labels(settings.norm)[rows].float(),
         "clean": vs.to_local(vs.around), "nearest": vs.to_local(vs.clean[vs.nearest[rows].long()]),
     }

@@ -21,19 +21,19 @@ from typing import Any, Optional, Union
 import torch
 from tqdm import tqdm
 
-from ..checks import check_finite
+from ..checks import check_finite, check_poses
 from ..data.amass import is_amass_file, load_amass
 from ..data.bvh import Motion, check_rotation_channels, load_bvh
 from ..data.poseset import PoseSet
-from ..errors import InputError, PoseError, SettingError, missing_joints
+from ..errors import InputError, SettingError, missing_joints
 from ..labels.sampling import sample
 from ..model.nrdf import NRDF, load_prior
 from ..model.official import OfficialNRDF
-from ..optim.denoised import Denoised
+from ..optim.denoised import Denoised, check_output
 from ..optim.projection import project, projection_settings
 from ..optim.settings import ProjectionSettings, resolve_settings
 
-__all__ = ["Denoised", "PYMANOPT_BATCH", "denoise"]
+__all__ = ["Denoised", "PYMANOPT_BATCH", "check_output", "denoise"]
 
 Source = Union[Motion, PoseSet, torch.Tensor, str, os.PathLike]
 
@@ -58,9 +58,7 @@ def _read(source: Source) -> Union[Motion, PoseSet, torch.Tensor]:
 
 def _poses_of(data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> torch.Tensor:
     if isinstance(data, torch.Tensor):
-        model._check(data)
-        if data.dim() != 3:
-            raise PoseError(f"{what}: denoise takes poses (N, {model.num_joints}, 4), got {tuple(data.shape)}")
+        check_poses(data, model.num_joints, name="source", ndim=3, finite=False, unit=False)
         return data
     if isinstance(data, Motion):
         missing = [n for n in model.joint_names if n not in data.skeleton.names]
@@ -127,8 +125,8 @@ def denoise(
         raise InputError(f"{what}: no poses to denoise")
     clean = None
     if add_noise is not None:
-        check_finite("--add-noise", add_noise, 0, 10, lo_open=True)
-        check_finite("--seed", seed, 0, 2**62, integer=True)
+        check_finite("add_noise", add_noise, 0, 10, lo_open=True)
+        check_finite("seed", seed, 0, 2**62, integer=True)
         clean, n = poses, poses.shape[0]
         poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
                        sigma=float(add_noise)).poses.to(clean.dtype)

@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from nrdf_manifolds.baselines import BaselineFileError, PosePrior, VAEPrior, load_baseline
+from nrdf_manifolds.baselines import PosePrior, VAEPrior, load_baseline
+from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.baselines.direction import (
     DirectionSettings,
     FlowMatchingPrior,
@@ -18,7 +19,6 @@ from nrdf_manifolds.baselines.direction import (
     flow_matching_target,
 )
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.labels.knn import exact_search
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import random_quaternion
@@ -95,7 +95,7 @@ def test_samples_are_unit_quaternions_and_reproducible(fitted):
 def test_no_cost_function_is_said_plainly(fitted, data):
     _, prior = fitted
     assert not prior.HAS_COST and prior.DENOISES
-    with pytest.raises(NotImplementedError, match="no cost function"):
+    with pytest.raises(InputTypeError, match="no cost function"):
         prior.cost(data[2][:2])
 
 

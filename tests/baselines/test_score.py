@@ -9,11 +9,11 @@ from dataclasses import replace
 import pytest
 import torch
 
-from nrdf_manifolds.baselines.base import BaselineFileError, PosePrior, load_baseline
+from nrdf_manifolds.baselines.base import PosePrior, load_baseline
 from nrdf_manifolds.baselines.score import ScorePrior, ScoreSettings, fit_gfpose_a, fit_rotations, fit_score
 from nrdf_manifolds.baselines.vae import VAEPrior
 from nrdf_manifolds.data import PoseSet
-from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.math.quaternion import identity
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -84,7 +84,7 @@ def test_dimensions_of_the_two_representations(fitted):
     else:
         # The 17 hand joints less the wrist (origin) and its five children (fixed rest offsets).
         assert prior.dim == 3 * 11 and len(prior.moving_joints) == 11
-    with pytest.raises(NotImplementedError, match="no cost"):
+    with pytest.raises(InputTypeError, match="no cost"):
         prior.cost(prior.reference[None])
 
 

@@ -13,9 +13,8 @@ import torch
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.labels.shards import epoch_batches, rank_share
-from nrdf_manifolds.labels.training_set import (
-    BuildSettings, ShardedTrainingSet, TrainingSet, TrainingSetError, build_training_set, load_training_set,
-)
+from nrdf_manifolds.labels.training_set import BuildSettings, ShardedTrainingSet, TrainingSet, build_training_set, load_training_set
+from nrdf_manifolds.errors import TrainingSetError
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -75,7 +74,7 @@ def test_an_edited_or_missing_shard_is_refused(built, tmp_path):
     (copy / "manifest.json").unlink()
     with pytest.raises(TrainingSetError, match="no manifest.json"):
         ShardedTrainingSet.open(copy)
-    with pytest.raises(TrainingSetError, match="exists; pass --overwrite"):
+    with pytest.raises(TrainingSetError, match="exists; pass overwrite=True"):
         build_training_set(PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh"], recenter=True), shards, SETTINGS, progress=False)
 
 

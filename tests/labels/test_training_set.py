@@ -18,7 +18,8 @@ import torch
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.math import pose_distance
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, TrainingSetError, build_training_set
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.errors import TrainingSetError
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 
@@ -75,7 +76,7 @@ def test_the_large_index_gives_the_exact_labels(poseset_file, tmp_path, index):
     assert b.settings == settings and b.settings.index == index
     assert torch.equal(a.noisy, b.noisy) and torch.equal(a.nearest, b.nearest)
     torch.testing.assert_close(a.joint_distances, b.joint_distances, atol=0, rtol=0)
-    with pytest.raises(TrainingSetError, match=r"unknown --index 'hnsw'; expected one of \('exact', 'large'"):
+    with pytest.raises(TrainingSetError, match=r"unknown index='hnsw'; expected one of \('exact', 'large'"):
         BuildSettings(samples=10, index="hnsw")
 
 
@@ -87,7 +88,7 @@ def test_existing_output_and_foreign_parts_are_refused(poseset_file, tmp_path):
     out = tmp_path / "train.npz"
     settings = BuildSettings(samples=300, chunk=100, candidates=50)
     build_training_set(poseset_file, out, settings, progress=False)
-    with pytest.raises(TrainingSetError, match="exists; pass --overwrite"):
+    with pytest.raises(TrainingSetError, match="exists; pass overwrite=True"):
         build_training_set(poseset_file, out, settings, progress=False)
     other = tmp_path / "other.npz"
     _parts(other).mkdir()

@@ -1,4 +1,4 @@
-"""Input checks name the expected shape or the failing check."""
+"""The one pose validator (:func:`nrdf_manifolds.checks.check_poses`) names the expected shape or the failing check."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import pytest
 import torch
 
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.math import qnormalize, validate_pose
+from nrdf_manifolds.checks import check_poses
+from nrdf_manifolds.math import qnormalize
 
 
 def test_valid_pose_passes_through():
     x = qnormalize(torch.randn(3, 5, 4))
-    assert validate_pose(x, 5) is x
+    assert check_poses(x, 5) is x
 
 
 @pytest.mark.parametrize(
@@ -28,14 +29,14 @@ def test_valid_pose_passes_through():
 )
 def test_bad_poses_raise_pose_error_naming_the_problem(x, K, message):
     with pytest.raises(PoseError, match=message):
-        validate_pose(x, K)
+        check_poses(x, K)
 
 
 def test_pose_error_is_a_value_error():
     with pytest.raises(ValueError):
-        validate_pose(torch.randn(2, 3), 3)
+        check_poses(torch.randn(2, 3), 3)
 
 
 def test_unit_check_can_be_skipped():
     x = torch.randn(2, 5, 4) * 3
-    assert validate_pose(x, 5, unit=False) is x
+    assert check_poses(x, 5, unit=False) is x

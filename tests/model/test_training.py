@@ -15,7 +15,8 @@ from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.model.training import TrainingError, TrainSettings, train
+from nrdf_manifolds.model.training import TrainSettings, train
+from nrdf_manifolds.errors import TrainingError
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
@@ -193,7 +194,7 @@ def test_cli_errors(sets, tmp_path, capsys):
     assert main(["train", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m")]) == 2
     assert "no such training set" in capsys.readouterr().err
     assert main(["train", str(train_set), "--out", str(tmp_path / "m"), "--epochs", "0"]) == 2
-    assert "epochs (--epochs) must be an integer in [1, 100000], got 0" in capsys.readouterr().err
+    assert "--epochs must be an integer in [1, 100000], got 0" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
 
 
@@ -233,7 +234,7 @@ def test_eikonal_penalty_vanishes_on_an_exact_field(norm, gen):
 def test_eikonal_settings_are_checked():
     with pytest.raises(TrainingError, match="eikonal term needs a label norm"):
         TrainSettings(norm="chord", eikonal_weight=0.1)
-    with pytest.raises(TrainingError, match=r"eikonal_weight \(--eikonal\) must be a finite number >= 0, got -1.0"):
+    with pytest.raises(TrainingError, match=r"eikonal_weight must be a finite number >= 0, got -1.0"):
         TrainSettings(eikonal_weight=-1.0)
 
 

@@ -11,10 +11,10 @@ import torch
 import nrdf_manifolds.tasks.denoising as denoising
 from nrdf_manifolds import denoise, load_prior
 from nrdf_manifolds.data import Motion, PoseSet, load_bvh, write_bvh
-from nrdf_manifolds.errors import NRDFError
+from nrdf_manifolds.errors import CheckpointError, NRDFError
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import canonicalize
-from nrdf_manifolds.model import NRDF, CheckpointError
+from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim import project
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -69,7 +69,7 @@ def test_a_pose_set_comes_back_in_its_stored_frame(tmp_path):
     torch.testing.assert_close(out.output.local_quaternions(), canonicalize(out.poses), atol=2e-6, rtol=0)
     path = out.save(tmp_path / "d.npz")
     assert len(PoseSet.load(path)) == 20
-    with pytest.raises(NRDFError, match="write it to a .npz file"):
+    with pytest.raises(NRDFError, match="a pose set is written, use a .npz name"):
         out.save(tmp_path / "d.bvh")
 
 

@@ -9,10 +9,10 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 
-from ...errors import InputError, PoseError
+from ...errors import InputError
 from ...math.choices import DEFAULT_POSE_NORM
 from ...math.distance import POSE_NORMS, pose_distance
-from ...math.validation import validate_pose
+from ...checks import check_poses as check_pose_batch
 
 __all__ = ["PAIR_BUDGET", "check_norm", "legacy_norm", "check_poses", "exact_search", "positive_int", "smallest"]
 
@@ -41,13 +41,8 @@ def legacy_norm(norm: Optional[str], metric: Optional[str], where: str) -> Optio
 
 
 def check_poses(x: torch.Tensor, K: Optional[int], name: str) -> torch.Tensor:
-    validate_pose(x, K, name=name)
-    if x.dim() != 3 or x.shape[0] == 0:
-        expected = f"(N, K={K}, 4)" if K is not None else "(N, K, 4)"
-        raise PoseError(f"`{name}` should have shape {expected} with N >= 1, got {tuple(x.shape)}")
-    if not x.is_floating_point():
-        raise PoseError(f"`{name}` should be a floating-point tensor, got {x.dtype}")
-    return x
+    """A non-empty batch ``(N, K, 4)`` of unit quaternions: :func:`nrdf_manifolds.checks.check_poses`."""
+    return check_pose_batch(x, K, name=name, ndim=3, min_count=1)
 
 
 def positive_int(value, name: str) -> int:
