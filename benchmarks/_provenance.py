@@ -93,7 +93,9 @@ def write(out: Path, settings: Mapping[str, Any], results: Any) -> None:
     and the ``results``. (Its tables are rendered from this JSON by ``python -m benchmarks.report``.)"""
     record = run_record()
     with atomic_path(out) as tmp:
-        tmp.write_text(json.dumps(json_safe({"run": record, "settings": portable(settings), "results": results}), allow_nan=False, indent=1))
+        tmp.write_text(
+            json.dumps(json_safe({"run": record, "settings": portable(settings), "results": results}), allow_nan=False, indent=1)
+        )
 
 
 def _pins() -> Dict[str, str]:

@@ -67,7 +67,9 @@ def labelled_set(work: Path, name: str, around: str, against: Sequence[str], sam
     """``work/NAME.npz``: Alg. 1 noise around the pose set ``around`` labelled against ``against``, built once."""
     path = work / f"{name}.npz"
     if not path.exists():
-        build_training_set(around, path, BuildSettings(samples=samples, seed=seed, candidates=candidates), label_set=list(against), progress=False)
+        build_training_set(
+            around, path, BuildSettings(samples=samples, seed=seed, candidates=candidates), label_set=list(against), progress=False
+        )
     return TrainingSet.load(path)
 
 
@@ -77,6 +79,7 @@ def agreement_row(a: GradientAgreement, values: torch.Tensor, labels: torch.Tens
     s = a.summary(min_distance=0.1, bins=BINS)
     s["median_rel"] = float(((values - labels).abs() / labels.clamp_min(1e-6)).median())
     return s
+
 
 #: The motion contents taken out of body-train in the held-out-contents protocol (three drawn at
 #: random with seed 0, as ``benchmarks/heldout_contents.py`` draws them).
@@ -96,7 +99,9 @@ def run(args: List[str]) -> None:
 def training_set(out: Path, args: List[str]) -> Path:
     """``nrdf make-training-set ARGS --out OUT``, unless ``out`` exists."""
     if not out.exists():
-        run(["make-training-set", *args, "--out", str(out), "--samples-only", "--quiet"])  # the sets each benchmark names, nothing beside them
+        run(
+            ["make-training-set", *args, "--out", str(out), "--samples-only", "--quiet"]
+        )  # the sets each benchmark names, nothing beside them
     return out
 
 
@@ -153,9 +158,15 @@ def summary_row(name: str, measured: Dict[str, Any]) -> Dict[str, Any]:
     row: Dict[str, Any] = {"model": name}
     for where in ("body-val", "body-test"):
         a, d = measured["agreement"][where]["prior vs all data's field"], measured["denoising"][where]
-        row[where] = {"unit_share": a["unit_share"], "median_cosine": a["median_cosine"], "median_rel": a["median_rel"],
-                      "steps": d["steps"], "source_cm": d["source_cm"], "clean_median": measured["clean"][where]["median"],
-                      "clean_lifted": measured["clean"][where]["lifted_share"]}
+        row[where] = {
+            "unit_share": a["unit_share"],
+            "median_cosine": a["median_cosine"],
+            "median_rel": a["median_rel"],
+            "steps": d["steps"],
+            "source_cm": d["source_cm"],
+            "clean_median": measured["clean"][where]["median"],
+            "clean_lifted": measured["clean"][where]["lifted_share"],
+        }
     return row
 
 
@@ -174,8 +185,10 @@ def heldout_contents_sets(work: Path) -> Tuple[Path, Path, Dict[str, int]]:
     if not rest_path.exists():
         rest.save(rest_path)
         held.save(held_path)
-    val = training_set(work / "cv-val.npz", [str(held_path), "--label-set", str(rest_path), "--label-set", str(held_path),
-                                             "--samples", "10000", "--seed", "1"])
+    val = training_set(
+        work / "cv-val.npz",
+        [str(held_path), "--label-set", str(rest_path), "--label-set", str(held_path), "--samples", "10000", "--seed", "1"],
+    )
     return rest_path, val, {"train": len(rest), "held_out": len(held)}
 
 
@@ -190,11 +203,14 @@ def full_recipe_sets(work: Path, name: str, flags: Sequence[str] = ()) -> Tuple[
     """The full recipe's sets in ``work``: Alg. 1 training samples and the second stage's N(0, I)
     ones around body-train (built with the extra ``make-training-set`` ``flags``, cached under
     ``name``), and the validation samples around body-val."""
-    val = training_set(work / "body-val.npz", ["body-val", "--label-set", "body-train", "--label-set", "body-val",
-                                               "--samples", str(recipe()["val_samples"]), "--seed", "1"])
+    val = training_set(
+        work / "body-val.npz",
+        ["body-val", "--label-set", "body-train", "--label-set", "body-val", "--samples", str(recipe()["val_samples"]), "--seed", "1"],
+    )
     train_set = training_set(work / f"body-train-{name}.npz", ["body-train", "--samples", str(recipe()["samples"]), *flags])
-    gauss = training_set(work / f"body-gauss-{name}.npz", ["body-train", "--samples", str(recipe()["finetune_samples"]),
-                                                           "--sampler", "gaussian", *flags])
+    gauss = training_set(
+        work / f"body-gauss-{name}.npz", ["body-train", "--samples", str(recipe()["finetune_samples"]), "--sampler", "gaussian", *flags]
+    )
     return train_set, gauss, val
 
 
@@ -217,20 +233,28 @@ def measure(model: Path, work: Path, samples: int) -> Dict[str, Any]:
     return measured
 
 
-BODY_MODELS_CAPTION = ("on noise around each held-out set, labelled against all the data, "
-                       "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / "
-                       "source joint error (cm); on the set's clean poses, median f (rad) / share with f > 0.05 rad.")
+BODY_MODELS_CAPTION = (
+    "on noise around each held-out set, labelled against all the data, "
+    "|grad f| in [0.8, 1.25] / median cosine (true distance >= 0.1 rad) / median relative error; `project()` mean steps / "
+    "source joint error (cm); on the set's clean poses, median f (rad) / share with f > 0.05 rad."
+)
 
 
 def body_models_lines(summary: List[Dict[str, Any]]) -> List[str]:
     """One row per body model of :func:`summary_row`: gradient, error, ``project()`` and clean poses on body-val and body-test."""
-    lines = ["| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| model | body-val: gradient | body-val: rel. error | body-val: steps / source cm | body-val: clean poses | body-test: gradient | body-test: rel. error | body-test: steps / source cm | body-test: clean poses |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in summary:
         cells = []
         for where in ("body-val", "body-test"):
             m = r[where]
-            cells += [f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}", f"{m['median_rel']:.3f}", f"{m['steps']:.2f} / {m['source_cm']:.2f}",
-                      f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}"]
+            cells += [
+                f"{m['unit_share']:.0%} / {m['median_cosine']:.2f}",
+                f"{m['median_rel']:.3f}",
+                f"{m['steps']:.2f} / {m['source_cm']:.2f}",
+                f"{m['clean_median']:.3f} / {m['clean_lifted']:.0%}",
+            ]
         lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
     return lines

@@ -160,8 +160,12 @@ class Prior:
         return self.train.reference
 
 
-def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: Dict[str, torch.nn.Module],
-          comparators: Optional[Dict[str, Any]] = None) -> List[Dict[str, Any]]:
+def _rows(
+    prior: torch.nn.Module,
+    exact: Dict[str, torch.nn.Module],
+    ablations: Dict[str, torch.nn.Module],
+    comparators: Optional[Dict[str, Any]] = None,
+) -> List[Dict[str, Any]]:
     """Every row: ``kwargs`` go to ``project`` as given; ``capped`` rows also take ``--max-steps``
     / ``--tol`` when those are set (the others run exactly as a user's call does)."""
 
@@ -203,6 +207,7 @@ def _rows(prior: torch.nn.Module, exact: Dict[str, torch.nn.Module], ablations: 
 
 def _errors(skeleton, joint_idx: List[int], unit: float, local_a: torch.Tensor, local_b: torch.Tensor) -> Dict[str, torch.Tensor]:
     """Per-pose geodesic error of the global joint frames (deg) and joint position error (cm)."""
+
     def fk(local):
         full = torch.zeros(local.shape[0], len(skeleton), 4, dtype=torch.float64)
         full[..., 0] = 1
@@ -263,26 +268,28 @@ def run_table(rows, prior: Prior, set_name: str, centred: bool, cap: Dict[str, A
         # take one forward+backward per step.
         B = steps.numel()
         pose_steps_per_s = float(steps.sum()) / wall if wall > 0 else float("nan")
-        out.append({
-            "name": row["name"],
-            "method": method,
-            "settings": settings,
-            "steps_mean": float(steps.mean()),
-            "steps_p95": float(torch.quantile(steps, 0.95)),
-            # a fixed-length integration (GFPose's probability flow) has no stopping rule to meet
-            "converged": float("nan") if method == "probability-flow" else float((res.steps < max_steps).double().mean()),
-            "ms_per_pose": 1000 * wall / B,
-            "geodesic_deg": float(err["geodesic_deg"].mean()),
-            "position_cm": float(err["position_cm"].mean()),
-            "source_geodesic_deg": float(src["geodesic_deg"].mean()),
-            "source_position_cm": float(src["position_cm"].mean()),
-            "true_distance_mean": float(d_true.mean()),
-            "true_distance_median": float(d_true.median()),
-            "predicted_median": float(f_final.median()),
-            "pose_steps_per_s": pose_steps_per_s,
-            "throughput_ratio": pose_steps_per_s / bound if not row["method"].startswith(("pymanopt", BASELINE)) else float("nan"),
-            "curve": curve,
-        })
+        out.append(
+            {
+                "name": row["name"],
+                "method": method,
+                "settings": settings,
+                "steps_mean": float(steps.mean()),
+                "steps_p95": float(torch.quantile(steps, 0.95)),
+                # a fixed-length integration (GFPose's probability flow) has no stopping rule to meet
+                "converged": float("nan") if method == "probability-flow" else float((res.steps < max_steps).double().mean()),
+                "ms_per_pose": 1000 * wall / B,
+                "geodesic_deg": float(err["geodesic_deg"].mean()),
+                "position_cm": float(err["position_cm"].mean()),
+                "source_geodesic_deg": float(src["geodesic_deg"].mean()),
+                "source_position_cm": float(src["position_cm"].mean()),
+                "true_distance_mean": float(d_true.mean()),
+                "true_distance_median": float(d_true.median()),
+                "predicted_median": float(f_final.median()),
+                "pose_steps_per_s": pose_steps_per_s,
+                "throughput_ratio": pose_steps_per_s / bound if not row["method"].startswith(("pymanopt", BASELINE)) else float("nan"),
+                "curve": curve,
+            }
+        )
     return out
 
 
@@ -422,13 +429,27 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--priors", nargs="+", choices=list(HELD_OUT), default=list(HELD_OUT), help="shipped priors to run (default both)")
     parser.add_argument("--n", type=int, default=128, help="noisy poses per held-out set")
-    parser.add_argument("--max-steps", type=int, default=None,
-                        help="development runs: cap every row but the project() defaults and preset rows (default: the library's, %d)" % default_settings().max_steps)
-    parser.add_argument("--tol", type=float, default=None,
-                        help="development runs: tolerance of every row but the project() defaults and preset rows (default: the library's, %g)" % default_settings().tol)
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="development runs: cap every row but the project() defaults and preset rows (default: the library's, %d)"
+        % default_settings().max_steps,
+    )
+    parser.add_argument(
+        "--tol",
+        type=float,
+        default=None,
+        help="development runs: tolerance of every row but the project() defaults and preset rows (default: the library's, %g)"
+        % default_settings().tol,
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"), help="body ablation models (benchmarks/train.py)")
-    parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"), help="Table 1 comparators (benchmarks/train_baselines.py)")
+    parser.add_argument(
+        "--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"), help="body ablation models (benchmarks/train.py)"
+    )
+    parser.add_argument(
+        "--baselines", type=Path, default=Path("/tmp/nrdf-baselines"), help="Table 1 comparators (benchmarks/train_baselines.py)"
+    )
     parser.add_argument("--only-recentred", action="store_true", help="skip the body's raw-frame tables")
     parser.add_argument("--quick", action="store_true", help="RDFGrad and baseline rows only, no exact field / pymanopt / ablations")
     parser.add_argument("--out", type=Path, default=RESULTS / "denoise.json", help="the JSON (the .png beside it)")
@@ -486,7 +507,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             for set_name in HELD_OUT[prior_name]:
                 if set_name not in sets:
                     y = prior.noisy[set_name]
-                    noisy_err = _errors(train.skeleton, train.joint_indices, prior.unit, qmul(reference, y), qmul(reference, prior.sources[set_name]))
+                    noisy_err = _errors(
+                        train.skeleton, train.joint_indices, prior.unit, qmul(reference, y), qmul(reference, prior.sources[set_name])
+                    )
                     sets[set_name] = {
                         "prior": prior_name,
                         "role": ROLES[set_name],
@@ -497,9 +520,13 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                         "noisy_source_deg": float(noisy_err["geodesic_deg"].mean()),
                         "bound_poses_per_s": _bound(prior.model, qmul(reference, y)),
                     }
-                tables.setdefault(set_name, {})[frame] = run_table(rows, prior, set_name, frame == "recentred", cap, sets[set_name]["bound_poses_per_s"], not args.quiet)
+                tables.setdefault(set_name, {})[frame] = run_table(
+                    rows, prior, set_name, frame == "recentred", cap, sets[set_name]["bound_poses_per_s"], not args.quiet
+                )
         for set_name in HELD_OUT[prior_name]:
-            summary[set_name] = _summary(tables[set_name]["recentred"], set_name, prior_name, sets[set_name]["n"], sets[set_name]["noisy_source_cm"])
+            summary[set_name] = _summary(
+                tables[set_name]["recentred"], set_name, prior_name, sets[set_name]["n"], sets[set_name]["noisy_source_cm"]
+            )
 
     lib = default_settings()
     set_list = "; ".join(f"{s} ({DESCRIPTIONS[s]}, {v['prior']} prior, trained on {v['train_set']})" for s, v in sets.items())
@@ -510,7 +537,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "Errors against the nearest training pose of each noisy input, and (source err) against the held-out pose its noise was added to, the pose denoising",
         "should give back; joint errors in cm (forward kinematics, root at the origin); true distance: exact search over the prior's training set (L2 pose norm, rad).",
         f"Stopping: `project()` defaults ({lib.step_rule} step, {lib.rgrad} gradient, lr {lib.lr:g}) stop a pose at |f_k - f_(k-1)| < {lib.tol:g} or f_k < {lib.tol:g},",
-        f"at most {lib.max_steps} steps; every row uses that rule but the preset row (`settings=\"paper\"`: the first criterion alone) and the rows marked",
+        f'at most {lib.max_steps} steps; every row uses that rule but the preset row (`settings="paper"`: the first criterion alone) and the rows marked',
         "\"(paper's stopping rule)\" (`stop_on_zero=False`). `conv`: the share of poses that stopped before the row's step cap.",
         "Throughput: pose-steps/s over one forward+backward pass of the prior on the set's whole batch (the bound, below); pose-steps/s here count only",
         "moving poses, whose batch shrinks as poses stop (small batches cost more per pose): the solvers' own overhead with the whole batch moving is",
@@ -520,7 +547,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     if cap:
         lines += [
             "**Development run**: every row but the `project()` defaults rows and the preset row runs with "
-            + ", ".join(f"{k} = {v:g}" for k, v in cap.items()) + " instead of the library's default; not the benchmark.",
+            + ", ".join(f"{k} = {v:g}" for k, v in cap.items())
+            + " instead of the library's default; not the benchmark.",
             "",
         ]
     lines += [
@@ -529,16 +557,23 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "",
     ]
     lines += [_summary_line(s, v) for s, v in summary.items()]
-    lines += ["", "From each set's re-centred table; the exact-gradient default and SGD + renorm do not depend on the frame (re-centring is an isometry they are equivariant under).", ""]
+    lines += [
+        "",
+        "From each set's re-centred table; the exact-gradient default and SGD + renorm do not depend on the frame (re-centring is an isometry they are equivariant under).",
+        "",
+    ]
     if ablations:
         from nrdf_manifolds.model.checkpoint import read_config
 
-        scales = sorted({
-            (f["train_set"]["samples"], f["settings"]["epochs"])
-            for f in (read_config(args.ablations / n)["provenance"]["training"] for n in ablations)
-        })
+        scales = sorted(
+            {
+                (f["train_set"]["samples"], f["settings"]["epochs"])
+                for f in (read_config(args.ablations / n)["provenance"]["training"] for n in ablations)
+            }
+        )
         lines += [
-            "Ablation models of the body prior (`benchmarks/train.py`, from " + f"`{args.ablations.name}/`): "
+            "Ablation models of the body prior (`benchmarks/train.py`, from "
+            + f"`{args.ablations.name}/`): "
             + "; ".join(f"{n:,} training samples, {e} epochs" for n, e in scales)
             + ". With `benchmarks/train.py`'s defaults (100,000 / 12) the `finetuned` one is the shipped body prior's recipe without its sharp output and gradient term (`sharp-gradient-0.03` there).",
             "",
@@ -546,9 +581,15 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     missing_ablations = [m for m in missing if m in ABLATIONS]
     missing_comparators = [m for m in missing if m not in ABLATIONS]
     if missing_ablations:
-        lines += [f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python -m benchmarks.train`.", ""]
+        lines += [
+            f"Ablation models not found in `{args.ablations.name}/` (left out): {', '.join(missing_ablations)}; build them with `python -m benchmarks.train`.",
+            "",
+        ]
     if missing_comparators:
-        lines += [f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python -m benchmarks.train_baselines`.", ""]
+        lines += [
+            f"Comparators not found in `{args.baselines.name}/` (left out): {', '.join(missing_comparators)}; build them with `python -m benchmarks.train_baselines`.",
+            "",
+        ]
     for prior_name in priors_wanted:
         lines += [f"## {prior_name} prior", ""]
         for frame in FRAMES:
@@ -556,13 +597,17 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
                 if frame not in tables[set_name]:
                     continue
                 info = sets[set_name]
-                lines += [
-                    f"### {set_name}, {FRAMES[frame]}",
-                    "",
-                    f"{info['n']} noisy poses, source joint error of the noisy inputs {info['noisy_source_cm']:.2f} cm ({info['noisy_source_deg']:.2f} deg); "
-                    f"bound {info['bound_poses_per_s']:,.0f} poses/s.",
-                    "",
-                ] + _markdown(tables[set_name][frame]) + [""]
+                lines += (
+                    [
+                        f"### {set_name}, {FRAMES[frame]}",
+                        "",
+                        f"{info['n']} noisy poses, source joint error of the noisy inputs {info['noisy_source_cm']:.2f} cm ({info['noisy_source_deg']:.2f} deg); "
+                        f"bound {info['bound_poses_per_s']:,.0f} poses/s.",
+                        "",
+                    ]
+                    + _markdown(tables[set_name][frame])
+                    + [""]
+                )
     lines += ["![convergence](denoise.png)", ""]
     payload = {
         "run": _provenance.run_record(),
@@ -584,6 +629,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # The README's and the docs' table of this benchmark (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def denoise_table(results: Path) -> str:
     """The headline denoising table from ``denoise.json``'s per-set summary."""
     data = json.loads((results / "denoise.json").read_text())
@@ -598,7 +644,10 @@ def denoise_table(results: Path) -> str:
             f"{s['sgd_source_cm']:.2f} cm | {s['noisy_source_cm']:.2f} cm | {s['default_steps_paper_rule']:.1f} / {s['sgd_steps_paper_rule']:.1f} |"
         )
     n = next(iter(data["summary"].values()))["n"]
-    rows += ["", f"{n} Alg. 1-noisy poses per set; source error: mean joint position error against the held-out pose the noise was added to."]
+    rows += [
+        "",
+        f"{n} Alg. 1-noisy poses per set; source error: mean joint position error against the held-out pose the noise was added to.",
+    ]
     return "\n".join(rows)
 
 
@@ -630,33 +679,45 @@ def paper_literal_table(results: Path) -> str:
         )
     ratios = [s["ratio"] for s in data["summary"].values() if s["ratio"] is not None]
     n = next(iter(data["summary"].values()))["n"]
-    rows += ["", f"{n} Alg. 1-noisy poses per set, at most {data['default_settings']['max_steps']} steps (-: a set measured re-centred only); SGD + renorm: Pose-NDF's "
-             f"projection (Euclidean SGD at lr 1, then renormalisation), the library's stopping rule. `project()` with the "
-             f"defaults takes {min(ratios):.1f}-{max(ratios):.1f}x fewer steps than SGD + renorm (the Denoising table)."]
+    rows += [
+        "",
+        f"{n} Alg. 1-noisy poses per set, at most {data['default_settings']['max_steps']} steps (-: a set measured re-centred only); SGD + renorm: Pose-NDF's "
+        f"projection (Euclidean SGD at lr 1, then renormalisation), the library's stopping rule. `project()` with the "
+        f"defaults takes {min(ratios):.1f}-{max(ratios):.1f}x fewer steps than SGD + renorm (the Denoising table).",
+    ]
     tp = json.loads((results / "throughput.json").read_text())["results"].get("bound") or []
     by = {(b["batch"], b["method"]): b for b in tp}
     batch = min((b for b, _ in by), default=None)
     ours, theirs = by.get((batch, "RDFGrad, the defaults")), by.get((batch, "Euclidean SGD + renorm"))
     if ours and theirs:
-        rows[-1] += (f" One step costs about the same in both (`benchmarks/throughput.py`, batch {batch}: "
-                     f"{ours['pose_steps_per_s']:,.0f} pose-steps/s against {theirs['pose_steps_per_s']:,.0f}), so the step ratio is the speed ratio.")
+        rows[-1] += (
+            f" One step costs about the same in both (`benchmarks/throughput.py`, batch {batch}: "
+            f"{ours['pose_steps_per_s']:,.0f} pose-steps/s against {theirs['pose_steps_per_s']:,.0f}), so the step ratio is the speed ratio."
+        )
     return "\n".join(rows)
 
 
 def recentring_table(results: Path) -> str:
     """RDFGrad with each gradient variant on re-centred rotations and on the file's own (``denoise.json``, the sets with both frames)."""
     data = json.loads((results / "denoise.json").read_text())
-    methods = [("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
-               ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"), ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8")]
-    rows = ["| held-out set | RDFGrad, lr 1 | re-centred: steps | source joint error | file's rotations: steps | source joint error |",
-            "|---|---|---|---|---|---|"]
+    methods = [
+        ("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
+        ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"),
+        ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8"),
+    ]
+    rows = [
+        "| held-out set | RDFGrad, lr 1 | re-centred: steps | source joint error | file's rotations: steps | source joint error |",
+        "|---|---|---|---|---|---|",
+    ]
     for name in data["summary"]:
         centred, raw = _denoise_rows(data, name, "recentred"), _denoise_rows(data, name, "raw")
         if not raw:
             continue
         for label, key in methods:
             a, b = centred[key], raw[key]
-            rows.append(f"| {name} | {label} | {a['steps_mean']:.1f} | {a['source_position_cm']:.2f} cm | {b['steps_mean']:.1f} | {b['source_position_cm']:.2f} cm |")
+            rows.append(
+                f"| {name} | {label} | {a['steps_mean']:.1f} | {a['source_position_cm']:.2f} cm | {b['steps_mean']:.1f} | {b['source_position_cm']:.2f} cm |"
+            )
     return "\n".join(rows)
 
 
@@ -664,14 +725,18 @@ def label_norm_table(results: Path) -> str:
     """RDFGrad on the exact distance field of the training poses, per label norm and step rule (``denoise.json``)."""
     data = json.loads((results / "denoise.json").read_text())
     cap = data["default_settings"]["max_steps"]
-    rows = [f"| held-out set | label norm | Eq. 8, lr 1: steps | stopped within {cap} | Polyak step: steps | stopped within {cap} |",
-            "|---|---|---|---|---|---|"]
+    rows = [
+        f"| held-out set | label norm | Eq. 8, lr 1: steps | stopped within {cap} | Polyak step: steps | stopped within {cap} |",
+        "|---|---|---|---|---|---|",
+    ]
     for name in data["summary"]:
         centred = _denoise_rows(data, name, "recentred")
         for norm in ("l2", "l1", "mean"):
             eq8, pol = centred.get(f"exact field {norm}, RDFGrad Eq. 8 lr=1"), centred.get(f"exact field {norm}, RDFGrad Polyak")
             if eq8 and pol:
-                rows.append(f"| {name} | {norm} | {eq8['steps_mean']:.1f} | {eq8['converged']:.0%} | {pol['steps_mean']:.1f} | {pol['converged']:.0%} |")
+                rows.append(
+                    f"| {name} | {norm} | {eq8['steps_mean']:.1f} | {eq8['converged']:.0%} | {pol['steps_mean']:.1f} | {pol['converged']:.0%} |"
+                )
     return "\n".join(rows)
 
 
@@ -680,20 +745,33 @@ def recentring_angles_table(sets=("body-train", "hand-train")) -> str:
     in ``nrdf_manifolds/assets``, as :meth:`~nrdf_manifolds.data.PoseSet.angle_report` prints them)."""
     from nrdf_manifolds.data.poseset import PoseSet, angle_percentiles
 
-    rows = ["| pose set | joints | joints with a median rotation over 90°: file's rotations | re-centred | largest median rotation (deg): file's rotations | that joint re-centred | largest re-centred |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| pose set | joints | joints with a median rotation over 90°: file's rotations | re-centred | largest median rotation (deg): file's rotations | that joint re-centred | largest re-centred |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name in sets:
         ps = PoseSet.from_asset(name)
         raw, stored = angle_percentiles(ps.local_quaternions())[:, 0], angle_percentiles(ps.quaternions)[:, 0]
         j = int(raw.argmax())
-        rows.append(f"| {name} | {ps.num_joints} | {int((raw > 90).sum())} | {int((stored > 90).sum())} | {raw[j]:.0f} ({ps.joint_names[j]}) | "
-                    f"{stored[j]:.0f} | {stored.max():.0f} |")
-    rows += ["", "The shipped pose sets' median rotation angle per joint, in the BVH rest frame and relative to the joint's Karcher mean "
-             "(`nrdf prepare --recenter` prints every joint's percentiles)."]
+        rows.append(
+            f"| {name} | {ps.num_joints} | {int((raw > 90).sum())} | {int((stored > 90).sum())} | {raw[j]:.0f} ({ps.joint_names[j]}) | "
+            f"{stored[j]:.0f} | {stored.max():.0f} |"
+        )
+    rows += [
+        "",
+        "The shipped pose sets' median rotation angle per joint, in the BVH rest frame and relative to the joint's Karcher mean "
+        "(`nrdf prepare --recenter` prints every joint's percentiles).",
+    ]
     return "\n".join(rows)
 
 
-SECTIONS: Dict[str, Callable[[Path], str]] = {"denoise": denoise_table, "paper-literal": paper_literal_table, "recentring": recentring_table, "label-norm": label_norm_table, "recentring-angles": lambda results: recentring_angles_table()}
+SECTIONS: Dict[str, Callable[[Path], str]] = {
+    "denoise": denoise_table,
+    "paper-literal": paper_literal_table,
+    "recentring": recentring_table,
+    "label-norm": label_norm_table,
+    "recentring-angles": lambda results: recentring_angles_table(),
+}
 
 
 if __name__ == "__main__":

@@ -55,12 +55,13 @@ RESULTS = Path("benchmark-results")
 ROUGHNESS_STEP = 0.1
 
 
-
 def _nearest(ts: TrainingSet) -> torch.Tensor:
     return ts.to_local(ts.clean[ts.nearest.long()])
 
 
-def measure(prior: str, work: Path, samples: int, candidates: int, model_path: Optional[Path] = None, denoise_n: int = 256) -> Dict[str, Any]:
+def measure(
+    prior: str, work: Path, samples: int, candidates: int, model_path: Optional[Path] = None, denoise_n: int = 256
+) -> Dict[str, Any]:
     spec = SETS[prior]
     model = NRDF.from_pretrained(prior) if model_path is None else NRDF.load(model_path)
     train_poses = PoseSet.from_asset(spec["train"])
@@ -91,7 +92,10 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
         "prior vs training poses' field": agreement_row(gradient_agreement(model, x, _nearest(own)), field_values(x), d, d),
         f"training poses' exact field {ROUGHNESS_STEP:g} rad away vs training poses' field": agreement_row(
             compare_gradients(pose_distance_gradient(moved, moved_nearest), pose_distance_gradient(here, here_nearest), d),
-            pose_distance(moved, moved_nearest), d, d),
+            pose_distance(moved, moved_nearest),
+            d,
+            d,
+        ),
     }
     for held, others in spec["held_out"].items():
         union = labelled_set(work, f"{held}-all", held, [train_name, *others], samples, 1, candidates)
@@ -106,7 +110,8 @@ def measure(prior: str, work: Path, samples: int, candidates: int, model_path: O
             "prior vs all data's field": agreement_row(gradient_agreement(model, x, near_all), f, d_all, d_all),
             "prior vs training poses' field": agreement_row(gradient_agreement(model, x, near_train), f, d_train, d_all),
             "training poses' exact field vs all data's": agreement_row(
-                compare_gradients(pose_distance_gradient(x, near_train), pose_distance_gradient(x, near_all), d_all), d_train, d_all, d_all),
+                compare_gradients(pose_distance_gradient(x, near_train), pose_distance_gradient(x, near_all), d_all), d_train, d_all, d_all
+            ),
         }
         out[held] = rows
         denoising[held] = _denoising(model, union, skeleton, denoise_n)
@@ -134,13 +139,21 @@ def _denoising(model: NRDF, ts: TrainingSet, skeleton, n: int) -> Dict[str, floa
         names = model.joint_names
         return float(mpjpe(positions_cm(skeleton, names, poses.double()), positions_cm(skeleton, names, source.double())).mean())
 
-    return {"n": int(x.shape[0]), "steps": float(res.steps.double().mean()), "stopped": float((res.steps < res.settings.max_steps).double().mean()),
-            "source_cm": cm(res.poses), "noisy_source_cm": cm(x)}
+    return {
+        "n": int(x.shape[0]),
+        "steps": float(res.steps.double().mean()),
+        "stopped": float((res.steps < res.settings.max_steps).double().mean()),
+        "source_cm": cm(res.poses),
+        "noisy_source_cm": cm(x),
+    }
 
 
 def table(results: Dict[str, Any]) -> List[str]:
-    head = "| prior | noisy poses around | field | reference field | |grad f| in [0.8, 1.25] | median cosine | " \
-        + " | ".join(f"cos {lo:g}-{hi:g}" for lo, hi in zip(BINS[:-1], BINS[1:])) + " | median rel. error |"
+    head = (
+        "| prior | noisy poses around | field | reference field | |grad f| in [0.8, 1.25] | median cosine | "
+        + " | ".join(f"cos {lo:g}-{hi:g}" for lo, hi in zip(BINS[:-1], BINS[1:]))
+        + " | median rel. error |"
+    )
     lines = [head, "|" + "---|" * (7 + len(BINS) - 1)]
     for prior, measured in results.items():
         for where, rows in measured["agreement"].items():
@@ -148,15 +161,22 @@ def table(results: Dict[str, Any]) -> List[str]:
                 field, ref = name.split(" vs ")
                 by = {(b["lo"], b["hi"]): b["median_cosine"] for b in r["bins"]}
                 cells = " | ".join(f"{by[(lo, hi)]:.2f}" if (lo, hi) in by else "-" for lo, hi in zip(BINS[:-1], BINS[1:]))
-                lines.append(f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {cells} | {r['median_rel']:.3f} |")
+                lines.append(
+                    f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {cells} | {r['median_rel']:.3f} |"
+                )
     return lines
 
 
 def denoising_table(results: Dict[str, Any]) -> List[str]:
-    lines = ["| prior | held-out set | project() steps | stopped | source joint error (cm) | noisy input's (cm) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| prior | held-out set | project() steps | stopped | source joint error (cm) | noisy input's (cm) |",
+        "|---|---|---|---|---|---|",
+    ]
     for prior, measured in results.items():
         for where, r in measured["denoising"].items():
-            lines.append(f"| {prior} | {where} | {r['steps']:.2f} | {r['stopped']:.0%} | {r['source_cm']:.2f} | {r['noisy_source_cm']:.2f} |")
+            lines.append(
+                f"| {prior} | {where} | {r['steps']:.2f} | {r['stopped']:.0%} | {r['source_cm']:.2f} | {r['noisy_source_cm']:.2f} |"
+            )
     return lines
 
 
@@ -167,8 +187,13 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--denoise", type=int, default=256, help="noisy poses per held-out set that project() denoises")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-field-gradient"))
-    parser.add_argument("--model", nargs="+", default=[], metavar="NAME=CHECKPOINT",
-                        help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME")
+    parser.add_argument(
+        "--model",
+        nargs="+",
+        default=[],
+        metavar="NAME=CHECKPOINT",
+        help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.json", help="the JSON")
     args = parser.parse_args(argv)
     extra: Dict[str, Path] = {}
@@ -202,13 +227,23 @@ def main(argv=None) -> Dict[str, Any]:
     text = "\n".join(lines)
     print(text)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": _provenance.portable({**vars(args), "model": list(extra)}),
-                                   "models": recipes, "results": results}, indent=1))
+        tmp.write_text(
+            json.dumps(
+                {
+                    "run": _provenance.run_record(),
+                    "settings": _provenance.portable({**vars(args), "model": list(extra)}),
+                    "models": recipes,
+                    "results": results,
+                },
+                indent=1,
+            )
+        )
     return results
 
 
 # ---------------------------------------------------------------------------------------------
 # Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def field_gradient_table(results: Path) -> str:
     """The shipped priors' gradient against the exact fields of their training poses and of all
@@ -224,8 +259,12 @@ def field_gradient_table(results: Path) -> str:
         for where, entries in measured["agreement"].items():
             for name, r in entries.items():
                 field, ref = name.split(" vs ")
-                ref = {"all data's field": "all the data", "all data's": "all the data", "training poses' field": "the training poses"}.get(ref, ref)
-                rows.append(f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {r['median_rel']:.3f} |")
+                ref = {"all data's field": "all the data", "all data's": "all the data", "training poses' field": "the training poses"}.get(
+                    ref, ref
+                )
+                rows.append(
+                    f"| {prior} | {where} | {field} | {ref} | {r['unit_share']:.0%} | {r['median_cosine']:.2f} | {r['median_rel']:.3f} |"
+                )
     n = data["settings"]["samples"]
     rows += ["", f"{int(n):,} Alg. 1 noisy poses per set; gradient columns at true distance >= 0.1 rad (the all-data distance)."]
     return "\n".join(rows)
@@ -240,7 +279,10 @@ def field_tradeoff_table(results: Path, prior: str = "body") -> str:
     held = [w for w in models[prior]["agreement"] if w != "in distribution"]
     rows = [
         "| recipe | in distribution: median cosine | "
-        + " | ".join(f"{w}: grad norm in [0.8, 1.25] / median cosine / median rel. error | {w}: `project()` steps / source error (cm)" for w in held) + " |",
+        + " | ".join(
+            f"{w}: grad norm in [0.8, 1.25] / median cosine / median rel. error | {w}: `project()` steps / source error (cm)" for w in held
+        )
+        + " |",
         "|---|---|" + "---|---|" * len(held),
     ]
     for key, measured in models.items():
@@ -249,11 +291,17 @@ def field_tradeoff_table(results: Path, prior: str = "body") -> str:
         cells = []
         for w in held:
             r, t = measured["agreement"][w]["prior vs all data's field"], measured["denoising"][w]
-            cells.append(f"{r['unit_share']:.0%} / {r['median_cosine']:.2f} / {r['median_rel']:.3f} | {t['steps']:.2f} / {t['source_cm']:.2f}")
+            cells.append(
+                f"{r['unit_share']:.0%} / {r['median_cosine']:.2f} / {r['median_rel']:.3f} | {t['steps']:.2f} / {t['source_cm']:.2f}"
+            )
         rows.append(f"| {name} | {own['median_cosine']:.2f} | " + " | ".join(cells) + " |")
     t = models[prior]["denoising"]
-    rows += ["", f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
-             + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held) + "."]
+    rows += [
+        "",
+        f"`project()` with the library's defaults on {next(iter(t.values()))['n']} noisy poses per set; their inputs' source error: "
+        + ", ".join(f"{w} {t[w]['noisy_source_cm']:.2f} cm" for w in held)
+        + ".",
+    ]
     return "\n".join(rows)
 
 
@@ -271,23 +319,32 @@ def field_gradient_findings(results: Path) -> str:
     def cos(prior: str, where: str, name: str) -> float:
         return r[prior]["agreement"][where][name]["median_cosine"]
 
-    own, away, alld, mem = ("prior vs training poses' field", "training poses' exact field 0.1 rad away vs training poses' field",
-                            "prior vs all data's field", "training poses' exact field vs all data's")
+    own, away, alld, mem = (
+        "prior vs training poses' field",
+        "training poses' exact field 0.1 rad away vs training poses' field",
+        "prior vs all data's field",
+        "training poses' exact field vs all data's",
+    )
     body_held = [w for w in r["body"]["agreement"] if w != "in distribution"]
     hand_held = [w for w in r["hand"]["agreement"] if w != "in distribution"]
-    return "\n".join([
-        f"- **The exact field is smooth where it is measured.** Its gradient 0.1 rad away agrees with its gradient at the pose "
-        f"to a median cosine of {cos('body', 'in distribution', away):.2f} on the body and {cos('hand', 'in distribution', away):.2f} on the hand, "
-        f"so a smooth network could follow it: the body's {cos('body', body_held[0], alld):.2f} on {body_held[0]} is the fit, not a rough target.",
-        f"- **The body prior fits its own training poses' field no better than the held-out one** ({cos('body', 'in distribution', own):.2f} "
-        f"in distribution, {cos('body', body_held[0], alld):.2f} on {body_held[0]}), while the hand prior fits its own at "
-        f"{cos('hand', 'in distribution', own):.2f}.",
-        "- **Held-out poses cap what the training poses can teach.** The memoriser (the training poses' exact field) scores "
-        + " and ".join(f"{cos('body', w, mem):.2f} on {w}" for w in body_held)
-        + " against all the data's field (the hand's " + ", ".join(f"{cos('hand', w, mem):.2f}" for w in hand_held) + "), where the shipped "
-        "body prior scores " + " and ".join(f"{cos('body', w, alld):.2f}" for w in body_held)
-        + ": near a held-out pose the exact direction points at a pose no training sample shows.",
-    ])
+    return "\n".join(
+        [
+            f"- **The exact field is smooth where it is measured.** Its gradient 0.1 rad away agrees with its gradient at the pose "
+            f"to a median cosine of {cos('body', 'in distribution', away):.2f} on the body and {cos('hand', 'in distribution', away):.2f} on the hand, "
+            f"so a smooth network could follow it: the body's {cos('body', body_held[0], alld):.2f} on {body_held[0]} is the fit, not a rough target.",
+            f"- **The body prior fits its own training poses' field no better than the held-out one** ({cos('body', 'in distribution', own):.2f} "
+            f"in distribution, {cos('body', body_held[0], alld):.2f} on {body_held[0]}), while the hand prior fits its own at "
+            f"{cos('hand', 'in distribution', own):.2f}.",
+            "- **Held-out poses cap what the training poses can teach.** The memoriser (the training poses' exact field) scores "
+            + " and ".join(f"{cos('body', w, mem):.2f} on {w}" for w in body_held)
+            + " against all the data's field (the hand's "
+            + ", ".join(f"{cos('hand', w, mem):.2f}" for w in hand_held)
+            + "), where the shipped "
+            "body prior scores "
+            + " and ".join(f"{cos('body', w, alld):.2f}" for w in body_held)
+            + ": near a held-out pose the exact direction points at a pose no training sample shows.",
+        ]
+    )
 
 
 def field_tradeoff_findings(results: Path, prior: str = "body", other: str = "body-test") -> str:
@@ -316,7 +373,12 @@ def field_tradeoff_findings(results: Path, prior: str = "body", other: str = "bo
     )
 
 
-SECTIONS: Dict[str, Callable[[Path], str]] = {"field-gradient": field_gradient_table, "field-tradeoff": field_tradeoff_table, "field-gradient-findings": field_gradient_findings, "field-tradeoff-findings": field_tradeoff_findings}
+SECTIONS: Dict[str, Callable[[Path], str]] = {
+    "field-gradient": field_gradient_table,
+    "field-tradeoff": field_tradeoff_table,
+    "field-gradient-findings": field_gradient_findings,
+    "field-tradeoff-findings": field_tradeoff_findings,
+}
 
 
 if __name__ == "__main__":

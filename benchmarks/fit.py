@@ -91,7 +91,7 @@ def segments(setname: str, model: NRDF, count: int, frames: int) -> List[ClipVar
     picks = long_enough[:: max(1, len(long_enough) // count)] if per_clip == 1 else long_enough
     for f, motion in picks:
         v = clip_variables(motion, model.skeleton, model.joint_names)
-        span = (v.poses.shape[0] // step)
+        span = v.poses.shape[0] // step
         for s in range(per_clip):
             first = (s * (span - frames)) // max(1, per_clip - 1) if per_clip > 1 else (span - frames) // 2
             rows = slice(first * step, (first + frames) * step, step)
@@ -115,7 +115,7 @@ def dropouts(q: torch.Tensor, share: float, g: torch.Generator, length: Tuple[in
     starts = torch.rand(T, K, generator=g) < share / ((length[0] + length[1]) / 2)
     for t, k in starts.nonzero().tolist():
         n = int(torch.randint(length[0], length[1] + 1, (), generator=g))
-        out[t:t + n, k] = out[t, k]
+        out[t : t + n, k] = out[t, k]
     return out
 
 
@@ -129,14 +129,20 @@ class Row:
 
 def prior_rows(kind: str, model: NRDF, args: argparse.Namespace, notes: List[str], include_nrdf_penalty: bool = True) -> List[Row]:
     rows = [Row("no prior", "none", {})]
-    for name, folder in (("GMM", args.baselines / f"gmm-{kind}"), ("VAE (latent)", args.baselines / f"vae-{kind}"),
-                         ("Pose-NDF-style", args.baselines / f"posendf-{kind}"), ("GAN-S", args.baselines / f"gans-{kind}"),
-                         ("FM-Dis", args.ablations / ("fm-sampler" if kind == "body" else "fm-sampler-hand"))):
+    for name, folder in (
+        ("GMM", args.baselines / f"gmm-{kind}"),
+        ("VAE (latent)", args.baselines / f"vae-{kind}"),
+        ("Pose-NDF-style", args.baselines / f"posendf-{kind}"),
+        ("GAN-S", args.baselines / f"gans-{kind}"),
+        ("FM-Dis", args.ablations / ("fm-sampler" if kind == "body" else "fm-sampler-hand")),
+    ):
         if folder.is_dir():
             field = name in ("Pose-NDF-style", "FM-Dis")  # distance fields: NRDF checkpoints, used as Pose-NDF does (a cost)
             rows.append(Row(name, NRDF.load(folder) if field else load_baseline(folder), {"scheme": "penalty"} if field else {}))
         else:
-            notes.append(f"{kind}: {name} left out: no {folder.name} in the work folder (benchmarks/train_baselines.py, benchmarks/train.py)")
+            notes.append(
+                f"{kind}: {name} left out: no {folder.name} in the work folder (benchmarks/train_baselines.py, benchmarks/train.py)"
+            )
     if include_nrdf_penalty:
         rows.append(Row("NRDF (penalty)", None, {"scheme": "penalty"}))
     rows.append(Row("NRDF (hybrid)", None, {"scheme": "hybrid"}))
@@ -164,7 +170,7 @@ def keypoint_case(model: NRDF, seg: ClipVariables, repeat: int) -> Dict[str, Any
 def score_positions(model: NRDF, pred: torch.Tensor, truth: torch.Tensor) -> Dict[str, float]:
     _, cm = _size_cm(model)
     root = model.skeleton.roots[0]
-    aligned = pred - pred[:, root:root + 1] + truth[:, root:root + 1]
+    aligned = pred - pred[:, root : root + 1] + truth[:, root : root + 1]
     threshold = 5.0 if model.skeleton.kind != "hand" else 1.0
     return {
         "pa_mpjpe_cm": float(pa_mpjpe(pred.double(), truth.double()).mean()) * cm,
@@ -176,10 +182,22 @@ def score_positions(model: NRDF, pred: torch.Tensor, truth: torch.Tensor) -> Dic
 def run_keypoints(model: NRDF, seg: ClipVariables, case: Dict[str, Any], row: Row, settings: Dict[str, Any]) -> Dict[str, float]:
     term = Keypoints2D.of(case["camera"], range(len(model.skeleton)), case["keypoints"], case["confidence"])
     started = time.perf_counter()
-    res = fit_motion(model, [term], strategy=row.prior, init_rotations=case["init"], init_root_rotations=case["root_r"],
-                     init_root_positions=case["root_t"], temporal_weight=0.0, **{**settings, **row.options})
+    res = fit_motion(
+        model,
+        [term],
+        strategy=row.prior,
+        init_rotations=case["init"],
+        init_root_rotations=case["root_r"],
+        init_root_positions=case["root_t"],
+        temporal_weight=0.0,
+        **{**settings, **row.options},
+    )
     seconds = time.perf_counter() - started
-    return {**score_positions(model, res.positions, seg.positions), "ms_per_frame": 1000 * seconds / seg.poses.shape[0], "iterations": res.iterations}
+    return {
+        **score_positions(model, res.positions, seg.positions),
+        "ms_per_frame": 1000 * seconds / seg.poses.shape[0],
+        "iterations": res.iterations,
+    }
 
 
 def init_scores(model: NRDF, seg: ClipVariables, case: Dict[str, Any]) -> Dict[str, float]:
@@ -205,15 +223,24 @@ def run_motion(model: NRDF, seg: ClipVariables, noisy: torch.Tensor, row: Row, s
     if row.name == "per-frame projection":
         poses = project(model, noisy).poses.float()
     else:
-        res = fit_motion(model, [Rotations.of(noisy)], strategy=row.prior, init_rotations=noisy, root_rotations=seg.root_rotations,
-                         root_positions=seg.root_positions, **{**settings, **row.options})
+        res = fit_motion(
+            model,
+            [Rotations.of(noisy)],
+            strategy=row.prior,
+            init_rotations=noisy,
+            root_rotations=seg.root_rotations,
+            root_positions=seg.root_positions,
+            **{**settings, **row.options},
+        )
         poses = res.poses
     seconds = time.perf_counter() - started
     x = sk.forward_kinematics(sk.fill_rotations(poses, model.joint_names), seg.root_positions, seg.root_rotations)
     _, cm = _size_cm(model)
-    return {"mpjpe_cm": float(mpjpe(x.double(), seg.positions.double()).mean()) * cm,
-            "accel_error_cm": acceleration_error_cm(model, x, seg.positions),
-            "ms_per_frame": 1000 * seconds / seg.poses.shape[0]}
+    return {
+        "mpjpe_cm": float(mpjpe(x.double(), seg.positions.double()).mean()) * cm,
+        "accel_error_cm": acceleration_error_cm(model, x, seg.positions),
+        "ms_per_frame": 1000 * seconds / seg.poses.shape[0],
+    }
 
 
 def summarise(values: Sequence[Dict[str, float]]) -> Dict[str, Any]:
@@ -233,27 +260,41 @@ def render(results: Dict[str, Any]) -> str:
     lines: List[str] = []
     for setname, rows in results.get("keypoints", {}).items():
         unit = "cm"
-        lines += [f"**2-D keypoints, {setname}** ({rows[0]['summary']['n']} segment x repeat fits of {results['settings_frames']} frames)", "",
-                  f"| prior | PA-MPJPE ({unit}) | MPJPE ({unit}) | PCK@{'5' if setname.startswith('body') else '1'} cm | time per frame (ms) |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            f"**2-D keypoints, {setname}** ({rows[0]['summary']['n']} segment x repeat fits of {results['settings_frames']} frames)",
+            "",
+            f"| prior | PA-MPJPE ({unit}) | MPJPE ({unit}) | PCK@{'5' if setname.startswith('body') else '1'} cm | time per frame (ms) |",
+            "|---|---|---|---|---|",
+        ]
         for r in rows:
             s = r["summary"]
-            lines.append(f"| {r['name']} | {_cell(s['pa_mpjpe_cm'])} | {_cell(s['mpjpe_cm'])} | {_cell(s['pck'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |")
+            lines.append(
+                f"| {r['name']} | {_cell(s['pa_mpjpe_cm'])} | {_cell(s['mpjpe_cm'])} | {_cell(s['pck'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |"
+            )
         lines.append("")
     for setname, rows in results.get("motion", {}).items():
-        lines += [f"**Motion denoising, {setname}** ({rows[0]['summary']['n']} segment x repeat clips of {results['settings_frames']} frames)", "",
-                  "| method | MPJPE to the clean clip (cm) | acceleration error (cm/frame²) | time per frame (ms) |", "|---|---|---|---|"]
+        lines += [
+            f"**Motion denoising, {setname}** ({rows[0]['summary']['n']} segment x repeat clips of {results['settings_frames']} frames)",
+            "",
+            "| method | MPJPE to the clean clip (cm) | acceleration error (cm/frame²) | time per frame (ms) |",
+            "|---|---|---|---|",
+        ]
         for r in rows:
             s = r["summary"]
-            lines.append(f"| {r['name']} | {_cell(s['mpjpe_cm'])} | {_cell(s['accel_error_cm'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |")
+            lines.append(
+                f"| {r['name']} | {_cell(s['mpjpe_cm'])} | {_cell(s['accel_error_cm'], '{:.3f}')} | {s['ms_per_frame']['mean']:.1f} |"
+            )
         lines.append("")
     left_out = sorted({n.split(": ", 1)[1].split(" left out")[0] for n in results.get("notes", []) if " left out" in n})
     if left_out:
         lines += [f"Not measured in this run (their priors were not trained on this machine): {', '.join(left_out)}.", ""]
     if "long_clip" in results:
         t = results["long_clip"]
-        lines += [f"A {t['frames']}-frame body-test clip with the defaults ({t['threads']} torch thread{'s' if t['threads'] != 1 else ''}): keypoints fit "
-                  f"{t['keypoints_seconds']:.1f} s ({t['keypoints_iterations']} iterations), motion denoising {t['motion_seconds']:.1f} s.", ""]
+        lines += [
+            f"A {t['frames']}-frame body-test clip with the defaults ({t['threads']} torch thread{'s' if t['threads'] != 1 else ''}): keypoints fit "
+            f"{t['keypoints_seconds']:.1f} s ({t['keypoints_iterations']} iterations), motion denoising {t['motion_seconds']:.1f} s.",
+            "",
+        ]
     return "\n".join(lines).rstrip()
 
 
@@ -300,35 +341,66 @@ def figures(out: Path, frames: int) -> List[str]:
     sk = model.skeleton
     case = keypoint_case(model, seg, 0)
     term = Keypoints2D.of(case["camera"], range(len(sk)), case["keypoints"], case["confidence"])
-    fit = fit_motion(model, [term], init_rotations=case["init"], init_root_rotations=case["root_r"], init_root_positions=case["root_t"],
-                     temporal_weight=0.0)
+    fit = fit_motion(
+        model,
+        [term],
+        init_rotations=case["init"],
+        init_root_rotations=case["root_r"],
+        init_root_positions=case["root_t"],
+        temporal_weight=0.0,
+    )
     T = seg.poses.shape[0]
     shown = [0, T // 3, (2 * T) // 3, T - 1]
     uv = term.camera.project(fit.positions.double())
     names = []
-    save_figure(draw_keypoint_fit(case["keypoints"], uv, case["confidence"], sk.parents, range(len(sk)), frames=shown,
-                                  titles=[f"frame {t}" for t in shown]), out.with_name(out.stem + "-keypoints.png"))
+    save_figure(
+        draw_keypoint_fit(
+            case["keypoints"], uv, case["confidence"], sk.parents, range(len(sk)), frames=shown, titles=[f"frame {t}" for t in shown]
+        ),
+        out.with_name(out.stem + "-keypoints.png"),
+    )
     init = sk.forward_kinematics(sk.fill_rotations(case["init"], model.joint_names), case["root_t"], case["root_r"])
     both = torch.cat([init[shown], fit.positions[shown]])
     truth = seg.positions[shown].float()
     pa = [float(pa_mpjpe(x.double(), seg.positions[t].double())) for x, t in zip(both, shown + shown)]
-    titles = [f"prediction, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[:4])] + [f"NRDF fit, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[4:])]
-    save_figure(draw_poses(sk, both, titles=titles, overlay=torch.cat([truth, truth]), columns=4), out.with_name(out.stem + "-skeleton.png"))
+    titles = [f"prediction, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[:4])] + [
+        f"NRDF fit, frame {t}: PA {e:.1f} cm" for t, e in zip(shown, pa[4:])
+    ]
+    save_figure(
+        draw_poses(sk, both, titles=titles, overlay=torch.cat([truth, truth]), columns=4), out.with_name(out.stem + "-skeleton.png")
+    )
     noisy = motion_case(seg, 0)
     per_frame = project(model, noisy).poses.float()
-    smooth = fit_motion(model, [Rotations.of(noisy)], init_rotations=noisy, root_rotations=seg.root_rotations, root_positions=seg.root_positions)
+    smooth = fit_motion(
+        model, [Rotations.of(noisy)], init_rotations=noisy, root_rotations=seg.root_rotations, root_positions=seg.root_positions
+    )
     fk = lambda q: sk.forward_kinematics(sk.fill_rotations(q, model.joint_names), seg.root_positions, seg.root_rotations)  # noqa: E731
     joint = sk.index("Hand_R")
     series = [seg.positions[:, joint], fk(noisy)[:, joint], fk(per_frame)[:, joint], smooth.positions[:, joint]]
-    save_figure(draw_trajectories(series, ["clean", "noisy input", "per-frame projection", "temporal + NRDF"], unit="cm", fps=30.0,
-                                  title="Hand_R, body-test segment: rotation jitter 0.1 rad and dropouts"), out.with_name(out.stem + "-trajectory.png"))
+    save_figure(
+        draw_trajectories(
+            series,
+            ["clean", "noisy input", "per-frame projection", "temporal + NRDF"],
+            unit="cm",
+            fps=30.0,
+            title="Hand_R, body-test segment: rotation jitter 0.1 rad and dropouts",
+        ),
+        out.with_name(out.stem + "-trajectory.png"),
+    )
     names += [out.stem + s for s in ("-keypoints.png", "-skeleton.png", "-trajectory.png")]
     return names
 
 
 # ----------------------------------------------------------------------------------------- main
-def _evaluate(task: str, setname: str, model: NRDF, rows: List[Row], args: argparse.Namespace, settings: Dict[str, Any],
-              progress: Callable[[str], None]) -> List[Dict[str, Any]]:
+def _evaluate(
+    task: str,
+    setname: str,
+    model: NRDF,
+    rows: List[Row],
+    args: argparse.Namespace,
+    settings: Dict[str, Any],
+    progress: Callable[[str], None],
+) -> List[Dict[str, Any]]:
     segs = segments(setname, model, args.segments, args.frames)
     table: List[Dict[str, Any]] = []
     cases = [(seg, r) for seg in segs for r in range(args.repeats)]
@@ -337,13 +409,29 @@ def _evaluate(task: str, setname: str, model: NRDF, rows: List[Row], args: argpa
         table.append({"name": "initial prediction", "summary": summarise([init_scores(model, seg, c) for seg, c in built])})
         for row in rows:
             progress(f"{setname} keypoints {row.name}")
-            table.append({"name": row.name, "options": row.options, "summary": summarise([run_keypoints(model, seg, c, row, settings) for seg, c in built])})
+            table.append(
+                {
+                    "name": row.name,
+                    "options": row.options,
+                    "summary": summarise([run_keypoints(model, seg, c, row, settings) for seg, c in built]),
+                }
+            )
     else:
         built_m = [(seg, motion_case(seg, r)) for seg, r in cases]
         for row in [Row("per-frame projection", None, {})] + rows:
             progress(f"{setname} motion {row.name}")
-            name = row.name if row.name == "per-frame projection" else ("temporal term only" if row.name == "no prior" else f"temporal + {row.name}")
-            table.append({"name": name, "options": row.options, "summary": summarise([run_motion(model, seg, n, row, settings) for seg, n in built_m])})
+            name = (
+                row.name
+                if row.name == "per-frame projection"
+                else ("temporal term only" if row.name == "no prior" else f"temporal + {row.name}")
+            )
+            table.append(
+                {
+                    "name": name,
+                    "options": row.options,
+                    "summary": summarise([run_motion(model, seg, n, row, settings) for seg, n in built_m]),
+                }
+            )
     return table
 
 
@@ -415,15 +503,21 @@ def render_sweep(results: Dict[str, Any]) -> str:
         s = r["summary"]
         main_err = s.get("pa_mpjpe_cm", s.get("mpjpe_cm"))
         acc = s.get("accel_error_cm")
-        lines.append(f"| {r['task']} | {r['options']} | {_cell(main_err)} | {_cell(acc, '{:.3f}') if acc else '-'} | {s['ms_per_frame']['mean']:.1f} |")
+        lines.append(
+            f"| {r['task']} | {r['options']} | {_cell(main_err)} | {_cell(acc, '{:.3f}') if acc else '-'} | {s['ms_per_frame']['mean']:.1f} |"
+        )
     first = results["sweep"][0]["summary"]["n"]
-    lines += ["", f"body-val, {first} segments of {results['settings_frames']} frames per row (keypoints: PA-MPJPE; motion: MPJPE to the clean "
-              "clip); the times come from a machine shared with other jobs and compare only within this table."]
+    lines += [
+        "",
+        f"body-val, {first} segments of {results['settings_frames']} frames per row (keypoints: PA-MPJPE; motion: MPJPE to the clean "
+        "clip); the times come from a machine shared with other jobs and compare only within this table.",
+    ]
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------------
 # Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def fit_table(results: Path) -> str:
     """The fitting benchmark's tables (``fit.json``: 2-D keypoints and motion denoising per set)."""

@@ -76,27 +76,37 @@ def main(argv: Optional[list] = None) -> Dict[str, Any]:
         cos = torch.nn.functional.cosine_similarity(v.flatten(1), target.flatten(1), dim=-1)
         noisy = sample(val_l, 128, method="alg1", sigma=math.pi / 4, generator=torch.Generator().manual_seed(args.seed + 1))
         out = prior.denoise(noisy.poses)
-        rows.append({
-            "loss": loss,
-            "train_final": prior.provenance.get("fit", {}).get("final"),
-            "val_cosine": float(cos.mean()),
-            "output_norm_median": float(v.flatten(1).norm(dim=-1).median()),
-            "steps_mean": float(out.steps.double().mean()),
-            "dnn_before": float(exact_search(train_l, noisy.poses, 1, norm="l2")[0].mean()),
-            "dnn_after": float(exact_search(train_l, out.poses, 1, norm="l2")[0].mean()),
-            "source_before": float(pose_distance(noisy.poses, val_l[noisy.source]).mean()),
-            "source_after": float(pose_distance(out.poses, val_l[noisy.source]).mean()),
-        })
-    lines = ["| loss | val cosine | output norm (median) | denoising steps | dNN before -> after (rad) | source distance before -> after (rad) |",
-             "|---|---|---|---|---|---|"]
+        rows.append(
+            {
+                "loss": loss,
+                "train_final": prior.provenance.get("fit", {}).get("final"),
+                "val_cosine": float(cos.mean()),
+                "output_norm_median": float(v.flatten(1).norm(dim=-1).median()),
+                "steps_mean": float(out.steps.double().mean()),
+                "dnn_before": float(exact_search(train_l, noisy.poses, 1, norm="l2")[0].mean()),
+                "dnn_after": float(exact_search(train_l, out.poses, 1, norm="l2")[0].mean()),
+                "source_before": float(pose_distance(noisy.poses, val_l[noisy.source]).mean()),
+                "source_after": float(pose_distance(out.poses, val_l[noisy.source]).mean()),
+            }
+        )
+    lines = [
+        "| loss | val cosine | output norm (median) | denoising steps | dNN before -> after (rad) | source distance before -> after (rad) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['loss']} | {r['val_cosine']:.3f} | {r['output_norm_median']:.3g} | {r['steps_mean']:.1f} | "
-                     f"{r['dnn_before']:.3f} -> {r['dnn_after']:.3f} | {r['source_before']:.3f} -> {r['source_after']:.3f} |")
+        lines.append(
+            f"| {r['loss']} | {r['val_cosine']:.3f} | {r['output_norm_median']:.3g} | {r['steps_mean']:.1f} | "
+            f"{r['dnn_before']:.3f} -> {r['dnn_after']:.3f} | {r['source_before']:.3f} -> {r['source_after']:.3f} |"
+        )
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
-               "seconds": time.perf_counter() - started, "rows": rows}
+    payload = {
+        "run": _provenance.run_record(),
+        "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
+        "seconds": time.perf_counter() - started,
+        "rows": rows,
+    }
     with atomic_path(args.out_dir / "fm_grad_loss.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return payload

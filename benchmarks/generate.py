@@ -68,7 +68,9 @@ FID_SCALE = {"body": 0.01, "hand": 1.0}  # positions are in cm; FID of positions
 SAMPLED = {"gmm": "GMM", "vae": "VAE", "gans": "GAN-S", "gfposeq": "GFPose-Q", "gradpred": "gradient prediction", "fmgrad": "FM-Grad"}
 
 
-def _methods(body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch.Tensor, max_steps: int) -> Tuple[Dict[str, Callable], List[str]]:
+def _methods(
+    body: str, work: Path, model: NRDF, train: torch.Tensor, val: torch.Tensor, max_steps: int
+) -> Tuple[Dict[str, Callable], List[str]]:
     """``{label: draw(n, generator) -> (poses, steps or None[, positions])}`` and notes on absent
     methods; ``positions (n, J, 3)`` in skeleton units, root at the origin, where a method
     generates positions rather than rotations (GFPose-A)."""
@@ -201,13 +203,17 @@ def _targets(summary: Dict[str, Any]) -> List[str]:
     nrdf, vae = summary.get("NRDF (init data)"), summary.get("VAE")
     if nrdf and vae:
         met = nrdf["apd"]["mean"] > vae["apd"]["mean"]
-        out.append(f"- APD of NRDF (init data) > VAE: {nrdf['apd']['mean']:.2f} vs {vae['apd']['mean']:.2f} cm: **{'met' if met else 'not met'}**")
+        out.append(
+            f"- APD of NRDF (init data) > VAE: {nrdf['apd']['mean']:.2f} vs {vae['apd']['mean']:.2f} cm: **{'met' if met else 'not met'}**"
+        )
     for init in ("data", "uniform"):
         a, b = summary.get(f"NRDF (init {init})"), summary.get(f"Pose-NDF-style (init {init})")
         if a and b:
             for key, name in (("dnn", "dNN"), ("fid", "FID")):
                 met = a[key]["mean"] < b[key]["mean"]
-                out.append(f"- {name} of NRDF < Pose-NDF-style, both from init {init}: {a[key]['mean']:.4g} vs {b[key]['mean']:.4g}: **{'met' if met else 'not met'}**")
+                out.append(
+                    f"- {name} of NRDF < Pose-NDF-style, both from init {init}: {a[key]['mean']:.4g} vs {b[key]['mean']:.4g}: **{'met' if met else 'not met'}**"
+                )
     return out
 
 
@@ -247,7 +253,9 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--show", type=int, default=5, help="samples per method drawn in the PNG")
     parser.add_argument("--jobs", type=int, default=1, help="processes: 2 runs the body and the hand side by side (one torch thread each)")
-    parser.add_argument("--out-dir", type=Path, default=RESULTS, help="folder for the table, JSON and PNGs (the committed ones: benchmarks/results)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=RESULTS, help="folder for the table, JSON and PNGs (the committed ones: benchmarks/results)"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.n < 2:
         parser.error("--repeats must be >= 1 and --n >= 2")
@@ -256,7 +264,12 @@ def main(argv=None) -> Dict[str, Any]:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(min(args.jobs, len(args.bodies)), mp_context=multiprocessing.get_context("spawn"), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+        with ProcessPoolExecutor(
+            min(args.jobs, len(args.bodies)),
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=torch.set_num_threads,
+            initargs=(1,),
+        ) as pool:
             futures = {body: pool.submit(run_body, body, args) for body in args.bodies}
             results = {body: f.result() for body, f in futures.items()}
     else:
@@ -281,7 +294,9 @@ def main(argv=None) -> Dict[str, Any]:
         lines += ["", f"### {body}", "", f"| method | FID ({unit}) ↓ | APD (cm) ↑ | dNN (rad) ↓ | steps | s |", "|---|---|---|---|---|---|"]
         for label, s in res["summary"].items():
             steps = "-" if s["steps"] is None else f"{s['steps']:.1f}"
-            lines.append(f"| {label} | {_fmt(s['fid'], 4 if body == 'body' else 3)} | {_fmt(s['apd'], 2)} | {_fmt(s['dnn'], 3)} | {steps} | {s['seconds']:.1f} |")
+            lines.append(
+                f"| {label} | {_fmt(s['fid'], 4 if body == 'body' else 3)} | {_fmt(s['apd'], 2)} | {_fmt(s['dnn'], 3)} | {steps} | {s['seconds']:.1f} |"
+            )
         lines += [""] + [f"- {note}" for note in res["notes"]]
         lines += ["Targets (NRDF more diverse than the VAE, more realistic than Pose-NDF-style):"] + _targets(res["summary"])
         lines += ["", f"![{body} samples](generate-{body}.png)"]
@@ -289,7 +304,12 @@ def main(argv=None) -> Dict[str, Any]:
     text = "\n".join(lines) + "\n"
     print(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    payload = {"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "minutes": total / 60, "results": results}
+    payload = {
+        "run": _provenance.run_record(),
+        "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
+        "minutes": total / 60,
+        "results": results,
+    }
     with atomic_path(args.out_dir / "generate.json") as tmp:
         tmp.write_text(json.dumps(json_safe(payload), allow_nan=False, indent=1))
     return results
@@ -297,6 +317,7 @@ def main(argv=None) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def generate_table(results: Path, body: str = "body") -> str:
     """FID, APD and dNN per method with 95% intervals (``generate.json``)."""

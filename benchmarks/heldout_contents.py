@@ -57,8 +57,13 @@ def main(argv=None) -> Dict[str, Any]:
     rest, held = split_by_content(poses, held_out)
     val = args.work / "cv-val.npz"
     if not val.exists():
-        build_training_set(held, val, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates),
-                           label_set=[rest, held], progress=not args.quiet)
+        build_training_set(
+            held,
+            val,
+            BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates),
+            label_set=[rest, held],
+            progress=not args.quiet,
+        )
     curves: Dict[int, List[Dict[str, float]]] = {}
     for n in args.samples:
         sets = args.work / f"cv-train-{n}.npz"
@@ -66,9 +71,22 @@ def main(argv=None) -> Dict[str, Any]:
             build_training_set(rest, sets, BuildSettings(samples=n, candidates=args.candidates), progress=not args.quiet)
         folder = args.work / f"model-{n}-{args.epochs}"
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs:
-            train(sets, folder, TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size, "norm": "l2"}), val_set=val, progress=not args.quiet)
-        curves[n] = [{"epoch": h["epoch"], "median_rel": h["val"]["median_rel"], "clean_median": h["val"]["clean_median"],
-                      "train_loss": h["train_loss"]} for h in read_config(folder)["metrics"]["history"]]
+            train(
+                sets,
+                folder,
+                TrainSettings(**{**BEFORE_RECIPE, "epochs": args.epochs, "batch_size": args.batch_size, "norm": "l2"}),
+                val_set=val,
+                progress=not args.quiet,
+            )
+        curves[n] = [
+            {
+                "epoch": h["epoch"],
+                "median_rel": h["val"]["median_rel"],
+                "clean_median": h["val"]["clean_median"],
+                "train_loss": h["train_loss"],
+            }
+            for h in read_config(folder)["metrics"]["history"]
+        ]
 
     lines = [
         f"Held-out motion contents: {', '.join(held_out)} ({len(held):,} poses) out of body-train; trained on the other "
@@ -80,16 +98,44 @@ def main(argv=None) -> Dict[str, Any]:
         "|---|" + "---|" * len(args.samples),
     ]
     for e in range(args.epochs):
-        lines.append(f"| {e + 1} | " + " | ".join(
-            f"{curves[n][e]['median_rel']:.3f} / {curves[n][e]['clean_median']:.4f} / {curves[n][e]['train_loss']:.4f}" for n in args.samples) + " |")
+        lines.append(
+            f"| {e + 1} | "
+            + " | ".join(
+                f"{curves[n][e]['median_rel']:.3f} / {curves[n][e]['clean_median']:.4f} / {curves[n][e]['train_loss']:.4f}"
+                for n in args.samples
+            )
+            + " |"
+        )
     best = {n: min(c, key=lambda r: r["median_rel"]) for n, c in curves.items()}
-    lines += ["", "Best and last epoch: " + "; ".join(
-        f"{n:,} samples: {best[n]['median_rel']:.3f} (epoch {best[n]['epoch']}), last {curves[n][-1]['median_rel']:.3f}" for n in args.samples) + ".",
-        "", f"![curves]({args.out.with_suffix('.png').name})", ""]
+    lines += [
+        "",
+        "Best and last epoch: "
+        + "; ".join(
+            f"{n:,} samples: {best[n]['median_rel']:.3f} (epoch {best[n]['epoch']}), last {curves[n][-1]['median_rel']:.3f}"
+            for n in args.samples
+        )
+        + ".",
+        "",
+        f"![curves]({args.out.with_suffix('.png').name})",
+        "",
+    ]
     table = "\n".join(lines)
     print(table)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps(json_safe({"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "held_out": held_out, "curves": {str(k): v for k, v in curves.items()}}), allow_nan=False, indent=1))
+        tmp.write_text(
+            json.dumps(
+                json_safe(
+                    {
+                        "run": _provenance.run_record(),
+                        "settings": _provenance.portable(vars(args)),
+                        "held_out": held_out,
+                        "curves": {str(k): v for k, v in curves.items()},
+                    }
+                ),
+                allow_nan=False,
+                indent=1,
+            )
+        )
     _plot(curves, args.out.with_suffix(".png"))
     return {"held_out": held_out, "curves": curves}
 

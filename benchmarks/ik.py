@@ -107,20 +107,34 @@ def _priors(kind: str, model: NRDF, train: torch.Tensor, args, notes: List[str])
         posendf_folder = args.posendf if kind == "body" else args.baselines / "posendf-hand"
         if (posendf_folder / "config.json").is_file():
             field = NRDF.load(posendf_folder)
-            rows["Pose-NDF-style"] = {"prior": CostPrior(field, weight=WEIGHTS["posendf"], euclidean=True, stage1_method="sgd-renorm", name="posendf")}
+            rows["Pose-NDF-style"] = {
+                "prior": CostPrior(field, weight=WEIGHTS["posendf"], euclidean=True, stage1_method="sgd-renorm", name="posendf")
+            }
         else:
             notes.append(f"Pose-NDF-style {kind} prior: no model at {posendf_folder}; row skipped")
     if wanted("NRDF (Adam on f)"):
         rows["NRDF (Adam on f)"] = {"prior": CostPrior(model, weight=WEIGHTS["nrdf-adam"], stage1_method="rdfgrad", name="nrdf-adam")}
     if wanted("NRDF, data starts"):
-        rows["NRDF, data starts"] = {"prior": RDFGradPrior(model, weight=WEIGHTS["nrdf"]), "options": {"init": "data", "init_data": train, "init_sigma": math.pi / 4}}
+        rows["NRDF, data starts"] = {
+            "prior": RDFGradPrior(model, weight=WEIGHTS["nrdf"]),
+            "options": {"init": "data", "init_data": train, "init_sigma": math.pi / 4},
+        }
     if wanted("NRDF"):
         rows["NRDF"] = {"prior": RDFGradPrior(model, weight=WEIGHTS["nrdf"])}
     return rows
 
 
-def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: torch.Tensor, reference_pos: torch.Tensor,
-              rows: Dict[str, Dict[str, Any]], count: int, args) -> Dict[str, Any]:
+def _evaluate(
+    setname: str,
+    setting: str,
+    model: NRDF,
+    data: PoseSet,
+    train: torch.Tensor,
+    reference_pos: torch.Tensor,
+    rows: Dict[str, Dict[str, Any]],
+    count: int,
+    args,
+) -> Dict[str, Any]:
     rng = np.random.default_rng(args.seed)
     idx = np.sort(rng.choice(len(data), size=min(count, len(data)), replace=False))
     observed = data.positions(idx)  # (P, J, 3) skeleton units, root at its rest offset
@@ -130,12 +144,26 @@ def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: tor
     hidden = torch.from_numpy(~visible)
     unit = unit_cm(skeleton)
     stop = args.hand_stop_cm if skeleton.kind == "hand" else 3.0
-    out: Dict[str, Any] = {"set": setname, "setting": setting, "poses": len(idx), "visible": int(visible.sum()), "stop_cm": stop, "rows": {}}
+    out: Dict[str, Any] = {
+        "set": setname,
+        "setting": setting,
+        "poses": len(idx),
+        "visible": int(visible.sum()),
+        "stop_cm": stop,
+        "rows": {},
+    }
     for name, row in rows.items():
         started = time.perf_counter()
         results = solve_ik_batch(
-            observed, visible, model, strategy=row["prior"], hypotheses=args.hypotheses, max_steps=args.max_iters,
-            stop_mpjpe_cm=stop, generator=torch.Generator().manual_seed(args.seed), **row.get("options", {}),
+            observed,
+            visible,
+            model,
+            strategy=row["prior"],
+            hypotheses=args.hypotheses,
+            max_steps=args.max_iters,
+            stop_mpjpe_cm=stop,
+            generator=torch.Generator().manual_seed(args.seed),
+            **row.get("options", {}),
         )
         seconds = (time.perf_counter() - started) / len(idx)
         poses = torch.cat([r.poses for r in results])
@@ -147,8 +175,10 @@ def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: tor
         per_hidden = [float(mpjpe(r.positions, o, hidden).mean()) * unit for r, o in zip(results, observed)] if bool(hidden.any()) else []
         out["rows"][name] = {
             "fid_m2": fid(shown, reference_pos),
-            "apd_cm": float(np.mean(per_apd)), "apd_ci": _ci(per_apd),
-            "dnn_rad": float(np.mean(per_dnn)), "dnn_ci": _ci(per_dnn),
+            "apd_cm": float(np.mean(per_apd)),
+            "apd_ci": _ci(per_apd),
+            "dnn_rad": float(np.mean(per_dnn)),
+            "dnn_ci": _ci(per_dnn),
             "mpjpe_visible_cm": float(np.mean(per_vis)),
             "reached_stop": float(torch.cat([r.converged for r in results]).float().mean()),
             "hidden_error_cm": float(np.mean(per_hidden)) if per_hidden else None,
@@ -156,10 +186,17 @@ def _evaluate(setname: str, setting: str, model: NRDF, data: PoseSet, train: tor
             "seconds_per_observation": seconds,
         }
         if args.figure and setname == args.figure[0] and setting == args.figure[1] and name in ("NRDF", "VAE"):
-            out.setdefault("figure", {})[name] = {"positions": results[0].positions[:4], "truth": observed[0], "mpjpe": results[0].mpjpe_cm[:4]}
+            out.setdefault("figure", {})[name] = {
+                "positions": results[0].positions[:4],
+                "truth": observed[0],
+                "mpjpe": results[0].mpjpe_cm[:4],
+            }
         r = out["rows"][name]
-        print(f"  {setname:9s} {setting:14s} {name:17s} FID {r['fid_m2']:.3f} APD {r['apd_cm']:6.2f} dNN {r['dnn_rad']:.3f} "
-              f"vis {r['mpjpe_visible_cm']:.2f} stop {r['reached_stop']:.3f} hidden {r['hidden_error_cm'] or 0:.1f} it {r['iterations']:.1f} {seconds:.2f}s", flush=True)
+        print(
+            f"  {setname:9s} {setting:14s} {name:17s} FID {r['fid_m2']:.3f} APD {r['apd_cm']:6.2f} dNN {r['dnn_rad']:.3f} "
+            f"vis {r['mpjpe_visible_cm']:.2f} stop {r['reached_stop']:.3f} hidden {r['hidden_error_cm'] or 0:.1f} it {r['iterations']:.1f} {seconds:.2f}s",
+            flush=True,
+        )
     # Reference: the held-out true poses themselves.
     out["truth_dnn_rad"] = float(dnn(truth_local, train).mean())
     return out
@@ -180,6 +217,7 @@ def _figure(cases: Dict[str, Any], skeleton, path: Path, title: str) -> None:
 
 def _findings(cases: List[Dict[str, Any]]) -> List[str]:
     """The comparisons the issue asks about, counted over the cases (so they follow the numbers)."""
+
     def count(test) -> str:
         hits = [f"{c['set']} {c['setting']}" for c in cases if test(c["rows"])]
         return f"{len(hits)} of {len(cases)}"
@@ -191,16 +229,24 @@ def _findings(cases: List[Dict[str, Any]]) -> List[str]:
     if all(have("NRDF", "none")(c["rows"]) for c in cases):
         out.append(f"- NRDF dNN below no prior's in {count(lambda r: r['NRDF']['dnn_rad'] < r['none']['dnn_rad'])} cases.")
     if all(have("NRDF", "VAE")(c["rows"]) for c in cases):
-        out.append(f"- NRDF APD above the VAE's in {count(lambda r: r['NRDF']['apd_cm'] > r['VAE']['apd_cm'])} cases, "
-                   f"dNN below the VAE's in {count(lambda r: r['NRDF']['dnn_rad'] < r['VAE']['dnn_rad'])}.")
+        out.append(
+            f"- NRDF APD above the VAE's in {count(lambda r: r['NRDF']['apd_cm'] > r['VAE']['apd_cm'])} cases, "
+            f"dNN below the VAE's in {count(lambda r: r['NRDF']['dnn_rad'] < r['VAE']['dnn_rad'])}."
+        )
     if all(have("NRDF, data starts", "VAE")(c["rows"]) for c in cases):
-        out.append(f"- NRDF with data starts: APD above the VAE's in {count(lambda r: r['NRDF, data starts']['apd_cm'] > r['VAE']['apd_cm'])} "
-                   f"cases, dNN below the VAE's in {count(lambda r: r['NRDF, data starts']['dnn_rad'] < r['VAE']['dnn_rad'])}.")
+        out.append(
+            f"- NRDF with data starts: APD above the VAE's in {count(lambda r: r['NRDF, data starts']['apd_cm'] > r['VAE']['apd_cm'])} "
+            f"cases, dNN below the VAE's in {count(lambda r: r['NRDF, data starts']['dnn_rad'] < r['VAE']['dnn_rad'])}."
+        )
     if all(have("NRDF", "NRDF (Adam on f)")(c["rows"]) for c in cases):
-        out.append(f"- The same field stepped by RDFGrad (split) rather than as an Adam cost: lower dNN in "
-                   f"{count(lambda r: r['NRDF']['dnn_rad'] < r['NRDF (Adam on f)']['dnn_rad'])} cases.")
+        out.append(
+            f"- The same field stepped by RDFGrad (split) rather than as an Adam cost: lower dNN in "
+            f"{count(lambda r: r['NRDF']['dnn_rad'] < r['NRDF (Adam on f)']['dnn_rad'])} cases."
+        )
     if all(have("NRDF", "Pose-NDF-style")(c["rows"]) for c in cases):
-        out.append(f"- NRDF dNN below the Pose-NDF-style prior's in {count(lambda r: r['NRDF']['dnn_rad'] < r['Pose-NDF-style']['dnn_rad'])} cases.")
+        out.append(
+            f"- NRDF dNN below the Pose-NDF-style prior's in {count(lambda r: r['NRDF']['dnn_rad'] < r['Pose-NDF-style']['dnn_rad'])} cases."
+        )
     return out
 
 
@@ -262,7 +308,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         print(render(summary, args.out.with_suffix(".png").name))
         return summary
     args.figure = ("body-test", "end-effectors")
-    args.figure_caption = f"{args.figure[0]}, {args.figure[1]}, first pose: 4 hypotheses each of NRDF (top) and the VAE (bottom), true pose in grey"
+    args.figure_caption = (
+        f"{args.figure[0]}, {args.figure[1]}, first pose: 4 hypotheses each of NRDF (top) and the VAE (bottom), true pose in grey"
+    )
     torch.set_num_threads(1)
     started = time.perf_counter()
     notes: List[str] = []
@@ -279,14 +327,22 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             data = PoseSet.from_asset(setname)
             reference_pos = positions_cm(model.skeleton, model.joint_names, model.select(data), root_rotation=data.display_rotation) / 100.0
             for setting in BODY_SETTINGS if kind == "body" else ("fingertips",):
-                case = _evaluate(setname, setting, model, data, train, reference_pos, rows, args.hand_poses if kind == "hand" else args.poses, args)
+                case = _evaluate(
+                    setname, setting, model, data, train, reference_pos, rows, args.hand_poses if kind == "hand" else args.poses, args
+                )
                 figure.update(case.pop("figure", {}))
                 cases.append(case)
         if figure and kind == "body":
             _figure(figure, model.skeleton, args.out.with_suffix(".png"), args.figure_caption)
     total = time.perf_counter() - started
-    summary = {"run": _provenance.run_record(), "settings": _provenance.portable(vars(args)), "weights": WEIGHTS,
-               "seconds": total, "notes": notes, "cases": cases}
+    summary = {
+        "run": _provenance.run_record(),
+        "settings": _provenance.portable(vars(args)),
+        "weights": WEIGHTS,
+        "seconds": total,
+        "notes": notes,
+        "cases": cases,
+    }
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(json_safe(summary), allow_nan=False, indent=1))
     print(render(summary, args.out.with_suffix(".png").name))
@@ -295,6 +351,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def ik_table(results: Path) -> str:
     """Per case, NRDF's stop rate, dNN and APD beside the other priors' (``ik.json``)."""

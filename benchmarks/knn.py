@@ -97,7 +97,9 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
         help="torch and FAISS threads (default: theirs). Use 1 on a shared machine: with 2 threads next to "
         "another busy process, torch's many small parallel ops stall (measured 20x slower)",
     )
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.json (the committed ones: benchmarks/results)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=Path("benchmark-results"), help="folder for knn.json (the committed ones: benchmarks/results)"
+    )
     return parser.parse_args(argv)
 
 
@@ -165,9 +167,7 @@ def render(payload: Dict) -> str:
     """The markdown tables of a :func:`measure` payload."""
     big = list(payload["databases"])[-1]
     th = payload["threads"]
-    exhaustive = ", ".join(
-        f"{r['queries']} queries ({r['database']}, {r['metric']})" for r in payload["exhaustive"]
-    )
+    exhaustive = ", ".join(f"{r['queries']} queries ({r['database']}, {r['metric']})" for r in payload["exhaustive"])
     lines = [
         f"PoseIndex vs exhaustive exact search: {payload['queries']} Alg. 1 queries (half-normal, "
         f"sigma pi/4) around bandai-1 train poses; {th['torch']} torch threads, {th['faiss']} FAISS threads, "
@@ -200,8 +200,7 @@ def render(payload: Dict) -> str:
             "|---|---|---|---|---|",
         ]
         lines += [
-            f"| {f['factory']} | {f['build_s']:.1f} | {f['recall']:.4f} | {f['qps']:.0f} "
-            f"| {f['speedup']:.1f}x |"
+            f"| {f['factory']} | {f['build_s']:.1f} | {f['recall']:.4f} | {f['qps']:.0f} | {f['speedup']:.1f}x |"
             for f in payload["factories"]
         ]
     lines += [
@@ -232,16 +231,24 @@ def knn_keys_table(results: Path) -> str:
     """Recall@1 and speed-up over the exhaustive search of FAISS with q q^T keys and with raw quaternions (``knn.json``)."""
     data = json.loads((results / "knn.json").read_text())
     by = {(r["database"], r["N"], r["metric"], r["candidates"], r["features"]): r for r in data["runs"]}
-    rows = ["| database (poses) | norm | candidates re-ranked | q qᵀ keys: recall@1 / speed-up | raw-quaternion keys: recall@1 / speed-up |",
-            "|---|---|---|---|---|"]
+    rows = [
+        "| database (poses) | norm | candidates re-ranked | q qᵀ keys: recall@1 / speed-up | raw-quaternion keys: recall@1 / speed-up |",
+        "|---|---|---|---|---|",
+    ]
     for db, n, metric, cand, feats in by:
         if feats == "qqT" and (db, n, metric, cand, "raw") in by:
             a, b = by[(db, n, metric, cand, "qqT")], by[(db, n, metric, cand, "raw")]
-            rows.append(f"| {db} ({n:,}) | {metric} | {cand} | {a['recall']:.4f} / {a['speedup']:.0f}x | {b['recall']:.4f} / {b['speedup']:.0f}x |")
+            rows.append(
+                f"| {db} ({n:,}) | {metric} | {cand} | {a['recall']:.4f} / {a['speedup']:.0f}x | {b['recall']:.4f} / {b['speedup']:.0f}x |"
+            )
     s = data["settings"]
     checked = sorted({r["recall_queries"] for r in data["runs"]}, reverse=True)
-    rows += ["", f"{s['queries']:,} Alg. 1 queries (recall@1 checked against the exhaustive exact search on "
-             + " / ".join(f"{c:,}" for c in checked) + " of them, the smaller database first); speed-up: queries per second over the exhaustive search's, one thread."]
+    rows += [
+        "",
+        f"{s['queries']:,} Alg. 1 queries (recall@1 checked against the exhaustive exact search on "
+        + " / ".join(f"{c:,}" for c in checked)
+        + " of them, the smaller database first); speed-up: queries per second over the exhaustive search's, one thread.",
+    ]
     return "\n".join(rows)
 
 

@@ -77,17 +77,38 @@ def _database_file(base: PoseSet, scale: int, sigma: float, seed: int, work: Pat
     if not path.exists():
         poses = databases(base.quaternions, [scale], sigma, torch.Generator().manual_seed(seed))
         n = poses.shape[0]
-        dataclasses.replace(base, quaternions=poses, clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32),
-                            clips=("database",)).save(path)
+        dataclasses.replace(
+            base, quaternions=poses, clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32), clips=("database",)
+        ).save(path)
     return path
 
 
 def _run(db: Path, out: Path, preset: str, processes: int, threads: int, args: argparse.Namespace, samples: int) -> Dict[str, Any]:
     """One ``nrdf make-training-set`` run of ``samples``; the first chunk file on disk gives the time of the first chunk."""
-    command = ["make-training-set", str(db), "--out", str(out), "--samples", str(samples), "--chunk", str(args.chunk),
-               "--candidates", str(args.candidates), "--index", preset, "--seed", str(args.seed), "--samples-only", "--overwrite", "--quiet"]
-    launch = [sys.executable, "-m", "nrdf_manifolds.cli"] if processes == 1 else [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
+    command = [
+        "make-training-set",
+        str(db),
+        "--out",
+        str(out),
+        "--samples",
+        str(samples),
+        "--chunk",
+        str(args.chunk),
+        "--candidates",
+        str(args.candidates),
+        "--index",
+        preset,
+        "--seed",
+        str(args.seed),
+        "--samples-only",
+        "--overwrite",
+        "--quiet",
+    ]
+    launch = (
+        [sys.executable, "-m", "nrdf_manifolds.cli"]
+        if processes == 1
+        else [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes), "-m", "nrdf_manifolds.cli"]
+    )
     parts = out.with_name(out.name + ".parts")
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     start = time.perf_counter()
@@ -104,8 +125,16 @@ def _run(db: Path, out: Path, preset: str, processes: int, threads: int, args: a
     chunks = -(-samples // args.chunk)
     # After the first chunk: the remaining chunks at the steady rate (each rank has built its index).
     steady = (samples - args.chunk * min(processes, chunks)) / max(wall - first, 1e-9)
-    return {"preset": preset, "processes": processes, "threads": threads, "samples": samples, "wall_s": wall, "first_chunk_s": first, "samples_per_s": steady,
-            "hours_for_10M": TARGET_SAMPLES / steady / 3600 + first / 3600}
+    return {
+        "preset": preset,
+        "processes": processes,
+        "threads": threads,
+        "samples": samples,
+        "wall_s": wall,
+        "first_chunk_s": first,
+        "samples_per_s": steady,
+        "hours_for_10M": TARGET_SAMPLES / steady / 3600 + first / 3600,
+    }
 
 
 def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
@@ -118,8 +147,11 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
                 out = work / f"set-x{scale}-{preset}-{processes}x{threads}.npz"
                 row = {"N": scale * len(base), **_run(db, out, preset, processes, threads, args, args.samples)}
                 rows.append(row)
-                print(f"N {row['N']:,} {preset} {processes}x{threads}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
-                      f"10M: {row['hours_for_10M']:.1f} h", flush=True)
+                print(
+                    f"N {row['N']:,} {preset} {processes}x{threads}: {row['samples_per_s']:.0f} samples/s after {row['first_chunk_s']:.0f} s; "
+                    f"10M: {row['hours_for_10M']:.1f} h",
+                    flush=True,
+                )
     if args.long:
         (scale, preset), (processes, threads) = (max(args.scales), args.presets[-1]), args.layouts[-1]
         out = work / f"long-x{scale}-{preset}-{processes}x{threads}.npz"
@@ -143,8 +175,10 @@ def render(payload: Dict[str, Any]) -> str:
     ]
     for r in payload["rows"]:
         n = r.get("samples", s["samples"])
-        lines.append(f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {n:,} | {r['wall_s']:.0f} | {r['first_chunk_s']:.0f} | "
-                     f"{r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |")
+        lines.append(
+            f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {n:,} | {r['wall_s']:.0f} | {r['first_chunk_s']:.0f} | "
+            f"{r['samples_per_s']:.0f} | {r['hours_for_10M']:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -165,20 +199,28 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def labelling_table(results: Path) -> str:
     """The training-set builder's labelling rate (``labelling.json``) per database size, index
     preset and process count, and the hours 10M samples would take at that rate."""
     data = json.loads((results / "labelling.json").read_text())
     s = data["settings"]
-    rows = ["| database poses | index | processes x threads | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| database poses | index | processes x threads | samples | index built, first chunk labelled (s) | samples/s after it | 10M samples (h) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in data["rows"]:
-        rows.append(f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
-                    f"| {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |")
+        rows.append(
+            f"| {r['N']:,} | {r['preset']} | {r['processes']}x{r.get('threads', 1)} | {r.get('samples', s['samples']):,} | {r['first_chunk_s']:.0f} "
+            f"| {r['samples_per_s']:,.0f} | {r['hours_for_10M']:.1f} |"
+        )
     long = [r for r in data["rows"] if r.get("long")]
-    rows += ["", f"Alg. 1 samples in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
-             "exactly (`nrdf make-training-set --index`, under torchrun for 2 processes; threads: `OMP_NUM_THREADS`)."
-             + "".join(f" The {r['samples']:,}-sample run took {r['wall_s'] / 60:.1f} minutes in all." for r in long)]
+    rows += [
+        "",
+        f"Alg. 1 samples in chunks of {s['chunk']:,}, L2 labels, {s['candidates']} candidates re-ranked "
+        "exactly (`nrdf make-training-set --index`, under torchrun for 2 processes; threads: `OMP_NUM_THREADS`)."
+        + "".join(f" The {r['samples']:,}-sample run took {r['wall_s'] / 60:.1f} minutes in all." for r in long),
+    ]
     return "\n".join(rows)
 
 

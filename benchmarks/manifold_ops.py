@@ -66,16 +66,13 @@ def main(argv=None) -> Dict[str, float]:
         "expmap": (lambda: pq.expmap(x, u), lambda: sphere.expmap(x, u)),
         "logmap": (lambda: pq.logmap(x, y), lambda: sphere.logmap(x, y)),
         "egrad2rgrad[exact]": (lambda: pq.egrad2rgrad(x, egrad), lambda: sphere.egrad2rgrad(x, egrad)),
-        "egrad2rgrad[prop2] (no Sphere op)": (
-            lambda: pq_prop2.egrad2rgrad(x, egrad), lambda: sphere.egrad2rgrad(x, egrad)
-        ),
+        "egrad2rgrad[prop2] (no Sphere op)": (lambda: pq_prop2.egrad2rgrad(x, egrad), lambda: sphere.egrad2rgrad(x, egrad)),
         "dist": (lambda: pq.dist(x, y), lambda: sphere.dist(x, y)),
         "retr": (lambda: pq.retr(x, u), lambda: sphere.retr(x, u)),
         "retr (Exact variant = expmap)": (lambda: pq_exact_retr.retr(x, u), lambda: geoopt.SphereExact().retr(x, u)),
     }
     lines = [
-        f"ProductQuaternion vs geoopt.Sphere, ({B}, {K}, 4) float32, {torch.get_num_threads()} threads, "
-        f"median of {args.repeats}",
+        f"ProductQuaternion vs geoopt.Sphere, ({B}, {K}, 4) float32, {torch.get_num_threads()} threads, median of {args.repeats}",
         "",
         "| operation | ProductQuaternion (ms) | Sphere (ms) | ratio | target <= 1.5 |",
         "|---|---|---|---|---|",
@@ -88,8 +85,15 @@ def main(argv=None) -> Dict[str, float]:
             t_theirs = median_seconds(theirs, args.repeats)
             ratio = t_ours / t_theirs
             ratios[name] = ratio
-            operations.append({"operation": name, "ours_ms": 1e3 * t_ours, "sphere_ms": 1e3 * t_theirs, "ratio": ratio,
-                               "met": None if "no Sphere" in name else ratio <= TARGET})
+            operations.append(
+                {
+                    "operation": name,
+                    "ours_ms": 1e3 * t_ours,
+                    "sphere_ms": 1e3 * t_theirs,
+                    "ratio": ratio,
+                    "met": None if "no Sphere" in name else ratio <= TARGET,
+                }
+            )
             verdict = "n/a" if "no Sphere" in name else ("yes" if ratio <= TARGET else "NO")
             lines.append(f"| {name} | {1e3 * t_ours:.3f} | {1e3 * t_theirs:.3f} | {ratio:.2f} | {verdict} |")
     # Why dist costs more: Sphere's is arccos of the clamped inner product. Measure both on pairs
@@ -111,10 +115,18 @@ def main(argv=None) -> Dict[str, float]:
     ]
     table = "\n".join(lines)
     print(table)
-    accuracy = {"distance_rad": d_true, "max_error_ours_rad": err_ours, "max_error_sphere_rad": err_sphere,
-                "antipode_ours_rad": anti_ours, "antipode_sphere_rad_per_joint": anti_sphere}
-    _provenance.write(args.out_dir / "manifold_ops.json", vars(args), {"threads": torch.get_num_threads(), "target": TARGET,
-                                                                      "operations": operations, "dist_accuracy": accuracy})
+    accuracy = {
+        "distance_rad": d_true,
+        "max_error_ours_rad": err_ours,
+        "max_error_sphere_rad": err_sphere,
+        "antipode_ours_rad": anti_ours,
+        "antipode_sphere_rad_per_joint": anti_sphere,
+    }
+    _provenance.write(
+        args.out_dir / "manifold_ops.json",
+        vars(args),
+        {"threads": torch.get_num_threads(), "target": TARGET, "operations": operations, "dist_accuracy": accuracy},
+    )
     return ratios
 
 

@@ -39,8 +39,23 @@ from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.model.diagnostics import compare_gradients
 
 from benchmarks import _provenance
-from benchmarks.common import (BODY_MODELS_CAPTION, HELD_OUT, SETS, agreement_row, body_models_lines, full_recipe_sets, heldout_contents_sets,
-                               labelled_set, measure, recipe, summary_row, trained, training_set, validation_curve, without_options)
+from benchmarks.common import (
+    BODY_MODELS_CAPTION,
+    HELD_OUT,
+    SETS,
+    agreement_row,
+    body_models_lines,
+    full_recipe_sets,
+    heldout_contents_sets,
+    labelled_set,
+    measure,
+    recipe,
+    summary_row,
+    trained,
+    training_set,
+    validation_curve,
+    without_options,
+)
 
 RESULTS = Path("benchmark-results")
 
@@ -51,7 +66,9 @@ def heldout_contents(work: Path) -> Dict[str, Any]:
     out: Dict[str, Any] = {"held_out": HELD_OUT, "poses": poses}
     for variant, flag in (("plain", []), ("mirrored", ["--mirror"])):
         train_set = training_set(work / f"cv-train-{variant}.npz", [str(rest_path), "--samples", str(recipe()["samples"]), *flag])
-        out[variant] = validation_curve(trained(work / f"cv-model-{variant}", [str(train_set), "--val", str(val), *without_options(recipe()["train_args"])]))
+        out[variant] = validation_curve(
+            trained(work / f"cv-model-{variant}", [str(train_set), "--val", str(val), *without_options(recipe()["train_args"])])
+        )
     return out
 
 
@@ -61,8 +78,10 @@ def full_recipe(work: Path, seeds: List[int], samples: int) -> Dict[str, Any]:
     for variant, flag in (("plain", []), ("mirrored", ["--mirror"])):
         train_set, gauss, val = full_recipe_sets(work, variant, flag)
         for seed in seeds:
-            model = trained(work / f"model-{variant}-s{seed}", [str(train_set), "--val", str(val), "--finetune", str(gauss),
-                                                                 *recipe()["train_args"], "--seed", str(seed)])
+            model = trained(
+                work / f"model-{variant}-s{seed}",
+                [str(train_set), "--val", str(val), "--finetune", str(gauss), *recipe()["train_args"], "--seed", str(seed)],
+            )
             out[f"{variant} s{seed}"] = measure(model, work, samples)
     return out
 
@@ -111,6 +130,7 @@ def main(argv=None) -> Dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Its tables (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def mirror_lines(results: Dict[str, Any]) -> List[str]:
     """The tables of ``benchmarks/mirror.py`` from its ``results`` (held-out contents; the full recipe per seed)."""
     h = results["heldout_contents"]
@@ -128,11 +148,20 @@ def mirror_lines(results: Dict[str, Any]) -> List[str]:
     ]
     m = results.get("memoriser")
     if m:
-        lines += ["", "The exact distance field of each set of training poses (a memoriser) against all the data's, on the same noise: "
-                  "median cosine (true distance >= 0.1 rad) / median relative error.", "",
-                  "| training poses | body-val | body-test |", "|---|---|---|",
-                  *(f"| {v} | " + " | ".join(f"{m[v][w]['median_cosine']:.2f} / {m[v][w]['median_rel']:.3f}" for w in ("body-val", "body-test")) + " |"
-                    for v in ("plain", "mirrored"))]
+        lines += [
+            "",
+            "The exact distance field of each set of training poses (a memoriser) against all the data's, on the same noise: "
+            "median cosine (true distance >= 0.1 rad) / median relative error.",
+            "",
+            "| training poses | body-val | body-test |",
+            "|---|---|---|",
+            *(
+                f"| {v} | "
+                + " | ".join(f"{m[v][w]['median_cosine']:.2f} / {m[v][w]['median_rel']:.3f}" for w in ("body-val", "body-test"))
+                + " |"
+                for v in ("plain", "mirrored")
+            ),
+        ]
     return lines
 
 

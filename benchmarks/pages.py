@@ -83,7 +83,9 @@ def record_problems(results: Path = RESULTS, listing: Optional[Path] = None) -> 
     for name in results_names(results):
         why = unclean(json.loads((results / f"{name}.json").read_text()).get("run"))
         if why and name not in listed:
-            problems.append(f"benchmarks/results/{name}.json: {why}; rerun it from a clean tree ({command(name)}) or list it in benchmarks/PENDING.json")
+            problems.append(
+                f"benchmarks/results/{name}.json: {why}; rerun it from a clean tree ({command(name)}) or list it in benchmarks/PENDING.json"
+            )
         if not why and name in listed:
             problems.append(f"benchmarks/PENDING.json lists {name}, whose run record is clean now: remove the entry")
     for name, entry in listed.items():
@@ -212,8 +214,7 @@ def results_page(name: str, results: Path = RESULTS) -> str:
         "",
         f"<!-- written by benchmarks/report.py from benchmarks/results/{name}.json: do not edit -->",
         "",
-        f"Every table of `benchmarks/results/{name}.json`, written by `python -m benchmarks.report`. "
-        "The JSON was produced by",
+        f"Every table of `benchmarks/results/{name}.json`, written by `python -m benchmarks.report`. The JSON was produced by",
         "",
         "```bash",
         command(name),
@@ -228,8 +229,11 @@ def results_page(name: str, results: Path = RESULTS) -> str:
     if run:
         lines += ["## Run", ""]
         if run.get("backfilled"):
-            lines += ["Backfilled after the run: commit from `git log` (the one that last wrote the file), "
-                      "library versions from that commit's `requirements-ci.txt`.", ""]
+            lines += [
+                "Backfilled after the run: commit from `git log` (the one that last wrote the file), "
+                "library versions from that commit's `requirements-ci.txt`.",
+                "",
+            ]
         versions = run.get("versions") or {}
         rows = {k: v for k, v in run.items() if k not in ("versions", "backfilled", "note")}
         rows.update({f"version: {k}": v for k, v in versions.items()})
@@ -254,10 +258,16 @@ def results_names(results: Path = RESULTS) -> List[str]:
 
 
 def benchmarks_index(results: Path = RESULTS) -> str:
-    lines = ["# Stored results", "", "<!-- written by benchmarks/report.py: do not edit -->", "",
-             "One page per `benchmarks/results/*.json`, each with every table of the file, the command that wrote it and "
-             "the run record (commit, library versions, threads). The discussion of the results is on "
-             "[Benchmarks](../benchmarks.md).", ""]
+    lines = [
+        "# Stored results",
+        "",
+        "<!-- written by benchmarks/report.py: do not edit -->",
+        "",
+        "One page per `benchmarks/results/*.json`, each with every table of the file, the command that wrote it and "
+        "the run record (commit, library versions, threads). The discussion of the results is on "
+        "[Benchmarks](../benchmarks.md).",
+        "",
+    ]
     lines += [f"- [{n}]({n}.md): `{command(n)}`" + (" (rerun pending)" if n in pending() else "") for n in results_names(results)]
     return "\n".join(lines) + "\n"
 
@@ -280,10 +290,21 @@ def cli_page() -> str:
 
         parser = build_parser()
         sub = next(a for a in parser._actions if isinstance(a, _argparse._SubParsersAction))
-        lines = ["# Command line", "", "<!-- written by benchmarks/report.py from the argparse parsers: do not edit -->", "",
-                 "`nrdf` is installed with the package (`pip install -e .`; also `python -m nrdf_manifolds.cli`). "
-                 "The text below is each command's `--help`, written by `python -m benchmarks.report`.", "",
-                 "## nrdf", "", "```text", _help(parser), "```", ""]
+        lines = [
+            "# Command line",
+            "",
+            "<!-- written by benchmarks/report.py from the argparse parsers: do not edit -->",
+            "",
+            "`nrdf` is installed with the package (`pip install -e .`; also `python -m nrdf_manifolds.cli`). "
+            "The text below is each command's `--help`, written by `python -m benchmarks.report`.",
+            "",
+            "## nrdf",
+            "",
+            "```text",
+            _help(parser),
+            "```",
+            "",
+        ]
         for name, p in sub.choices.items():
             lines += [f"## nrdf {name}", "", "```text", _help(p), "```", ""]
     finally:

@@ -24,14 +24,26 @@ TABLE1_ROWS = {
 
 #: Our row standing for each row of the paper's Table 2 (``generate.json``).
 TABLE2_ROWS = {
-    "GMM": "GMM", "VPoser": "VAE", "GAN-S": "GAN-S", "Pose-NDF": "Pose-NDF-style (init uniform)", "GFPose-A": "GFPose-A",
-    "GFPose-Q": "GFPose-Q", "FM-Dis": None, "NRDF (alpha = 0.01)": "NRDF (init data)",
+    "GMM": "GMM",
+    "VPoser": "VAE",
+    "GAN-S": "GAN-S",
+    "Pose-NDF": "Pose-NDF-style (init uniform)",
+    "GFPose-A": "GFPose-A",
+    "GFPose-Q": "GFPose-Q",
+    "FM-Dis": None,
+    "NRDF (alpha = 0.01)": "NRDF (init data)",
 }
 
 
 #: The paper's Table 4 rows and ours (``fit.json``'s keypoint table).
-TABLE4_ROWS = {"SMPLer-X": "initial prediction", "+ No prior": "no prior", "+ VPoser": "VAE (latent)", "+ Pose-NDF": "Pose-NDF-style",
-               "+ FM-Dis": "FM-Dis", "+ NRDF": "NRDF (penalty)"}
+TABLE4_ROWS = {
+    "SMPLer-X": "initial prediction",
+    "+ No prior": "no prior",
+    "+ VPoser": "VAE (latent)",
+    "+ Pose-NDF": "Pose-NDF-style",
+    "+ FM-Dis": "FM-Dis",
+    "+ NRDF": "NRDF (penalty)",
+}
 
 
 def _ranks(values: Dict[str, Optional[float]], higher_better: bool = False) -> Dict[str, int]:
@@ -43,7 +55,7 @@ def _ranks(values: Dict[str, Optional[float]], higher_better: bool = False) -> D
 
 def _concordance(a: Dict[str, int], b: Dict[str, int]) -> str:
     keys = [k for k in a if k in b]
-    pairs = [(i, j) for n, i in enumerate(keys) for j in keys[n + 1:]]
+    pairs = [(i, j) for n, i in enumerate(keys) for j in keys[n + 1 :]]
     same = sum((a[i] - a[j]) * (b[i] - b[j]) > 0 for i, j in pairs)
     return f"{same} of {len(pairs)} pairs in the same order"
 
@@ -61,8 +73,11 @@ def _side_by_side(paper: Dict[str, Dict[str, Any]], ours: Dict[str, Dict[str, An
         for key, ours_key, label, _ in metrics:
             pv, ov = paper[m].get(key), ours.get(m, {}).get(ours_key)
             rp, ro = ranks[label][0].get(m), ranks[label][1].get(m)
-            cells += ["-" if pv is None else f"{pv:.4g}", "-" if ov is None or ov != ov else f"{ov:.4g}",
-                      f"{rp} / {ro}" if rp and ro else "-"]
+            cells += [
+                "-" if pv is None else f"{pv:.4g}",
+                "-" if ov is None or ov != ov else f"{ov:.4g}",
+                f"{rp} / {ro}" if rp and ro else "-",
+            ]
         out.append("| " + " | ".join(cells) + " |")
     out += [""] + [f"- {label}: {_concordance(*ranks[label])} (rows with both numbers)." for _, _, label, _ in metrics]
     return out
@@ -79,8 +94,11 @@ def paper_table1(results: Path, set_name: str = "body-test") -> str:
             r = rows[name]
             ours[m] = {"_row": name, "steps": r["steps_mean"], "m2m_cm": r["position_cm"], "source_cm": r["source_position_cm"]}
     out = _side_by_side(paper, ours, [("steps", "steps", "steps", False), ("m2m_cm", "m2m_cm", "m2m (cm)", False)])
-    out += ["", f"Ours: {set_name}'s re-centred table; m2m = joint error against the nearest training pose of each noisy input (cm), as in the "
-            "paper. The paper's Delta q + m2m column has no counterpart here; the error to the source pose is in the full table."]
+    out += [
+        "",
+        f"Ours: {set_name}'s re-centred table; m2m = joint error against the nearest training pose of each noisy input (cm), as in the "
+        "paper. The paper's Delta q + m2m column has no counterpart here; the error to the source pose is in the full table.",
+    ]
     return "\n".join(out)
 
 
@@ -93,9 +111,14 @@ def paper_table2(results: Path, body: str = "body") -> str:
         if name and name in summary:
             s = summary[name]
             ours[m] = {"_row": name, "fid": s["fid"]["mean"] if s["fid"] else None, "apd_cm": s["apd"]["mean"], "dnn": s["dnn"]["mean"]}
-    out = _side_by_side(paper, ours, [("fid", "fid", "FID", False), ("apd_cm", "apd_cm", "APD (cm)", True), ("dnn", "dnn", "dNN (rad)", False)])
-    out += ["", f"Ours: `generate.json`, {body}; FID in m^2 against the held-out set (the paper's against AMASS). Ranks: FID and dNN lower is better, "
-            "APD higher is more diverse (the paper reads a very high APD with a high FID as unrealistic, not as better)."]
+    out = _side_by_side(
+        paper, ours, [("fid", "fid", "FID", False), ("apd_cm", "apd_cm", "APD (cm)", True), ("dnn", "dnn", "dNN (rad)", False)]
+    )
+    out += [
+        "",
+        f"Ours: `generate.json`, {body}; FID in m^2 against the held-out set (the paper's against AMASS). Ranks: FID and dNN lower is better, "
+        "APD higher is more diverse (the paper reads a very high APD with a high FID as unrealistic, not as better).",
+    ]
     return "\n".join(out)
 
 
@@ -108,8 +131,11 @@ def paper_table4(results: Path, set_name: str = "body-test") -> str:
         if name in rows:
             ours[m] = {"_row": name, "pa_mpjpe_mm": 10 * rows[name]["pa_mpjpe_cm"]["mean"], "pck50": 100 * rows[name]["pck"]["mean"]}
     out = _side_by_side(paper, ours, [("pa_mpjpe_mm", "pa_mpjpe_mm", "PA-MPJPE (mm)", False), ("pck50", "pck50", "PCK@50 mm (%)", True)])
-    out += ["", f"Ours: `fit.json`, {set_name}: held-out Bandai Namco motion through random cameras with synthetic detector noise and a "
-            "corrupted prediction (benchmarks/fit.py); the paper's: 3DPW with SMPLer-X predictions and real detections. Only the ranks compare."]
+    out += [
+        "",
+        f"Ours: `fit.json`, {set_name}: held-out Bandai Namco motion through random cameras with synthetic detector noise and a "
+        "corrupted prediction (benchmarks/fit.py); the paper's: 3DPW with SMPLer-X predictions and real detections. Only the ranks compare.",
+    ]
     return "\n".join(out)
 
 

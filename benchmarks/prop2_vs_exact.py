@@ -70,13 +70,9 @@ RANGES = (90, 150, 179)
 #: :class:`_StopWithin` to count steps.
 SOLVERS = {
     "RiemannianSGD lr 0.2": ("geoopt", geoopt.optim.RiemannianSGD, {"lr": 0.2}, False),
-    "RiemannianSGD lr 0.2, momentum 0.5": (
-        "geoopt", geoopt.optim.RiemannianSGD, {"lr": 0.2, "momentum": 0.5}, False
-    ),
+    "RiemannianSGD lr 0.2, momentum 0.5": ("geoopt", geoopt.optim.RiemannianSGD, {"lr": 0.2, "momentum": 0.5}, False),
     "RiemannianAdam lr 0.02": ("geoopt", geoopt.optim.RiemannianAdam, {"lr": 0.02}, False),
-    "RiemannianAdam lr 0.02, per-pose component_inner": (
-        "geoopt", geoopt.optim.RiemannianAdam, {"lr": 0.02}, True
-    ),
+    "RiemannianAdam lr 0.02, per-pose component_inner": ("geoopt", geoopt.optim.RiemannianAdam, {"lr": 0.02}, True),
     "SteepestDescent": ("pymanopt", SteepestDescent, {"line_searcher": BackTrackingLineSearcher}, False),
     "ConjugateGradient": ("pymanopt", ConjugateGradient, {"line_searcher": AdaptiveLineSearcher}, False),
 }
@@ -179,9 +175,7 @@ def solver_problem(cost: str, max_deg: float, seed: int, *, K: int, poses: int, 
 
     manifold = nrdf_pymanopt.ProductQuaternion(K)
     problem = pymanopt.Problem(manifold, pymanopt.function.pytorch(manifold)(karcher))
-    ref = TrustRegions(min_gradient_norm=1e-10, max_iterations=200, verbosity=0).run(
-        problem, initial_point=centre.numpy()
-    )
+    ref = TrustRegions(min_gradient_norm=1e-10, max_iterations=200, verbosity=0).run(problem, initial_point=centre.numpy())
     info = {
         "reference_grad_norm": float(ref.gradient_norm),
         "reference_cost": float(ref.cost),
@@ -210,9 +204,7 @@ class _StopWithin:
         return step_size, newx
 
 
-def run_solver(
-    name: str, variant: str, start, cost_fn, minimiser, *, tol: float, max_steps: int
-) -> Dict[str, object]:
+def run_solver(name: str, variant: str, start, cost_fn, minimiser, *, tol: float, max_steps: int) -> Dict[str, object]:
     """Steps until ``dist(x, minimiser) < tol`` (``max_steps`` if never), the final distance, and
     for pymanopt the reason the run ended."""
     library, cls, kwargs, per_pose = SOLVERS[name]
@@ -238,7 +230,10 @@ def run_solver(
     searcher = _StopWithin(kwargs["line_searcher"](), lambda p: manifold.dist(p, target), tol, max_steps)
     # Only the wrapper (or a failed line search) ends the run; max_iterations is a backstop.
     opt = cls(
-        line_searcher=searcher, min_gradient_norm=0.0, max_iterations=max_steps + 2, max_time=math.inf,
+        line_searcher=searcher,
+        min_gradient_norm=0.0,
+        max_iterations=max_steps + 2,
+        max_time=math.inf,
         verbosity=0,
     )
     result = opt.run(problem, initial_point=start.numpy())
@@ -272,25 +267,18 @@ def solver_table(args) -> tuple:
     """Rows of table 3 (one per cost, range, solver and variant) and the Karcher references."""
     problems = {
         (cost, deg): [
-            solver_problem(
-                cost, deg, seed, K=args.joints, poses=args.karcher_poses, spread=args.karcher_spread
-            )
+            solver_problem(cost, deg, seed, K=args.joints, poses=args.karcher_poses, spread=args.karcher_spread)
             for seed in range(args.solver_trials)
         ]
         for cost in COSTS
         for deg in SOLVER_RANGES
     }
-    references = {
-        f"{cost}/{deg}": [info for *_, info in trials]
-        for (cost, deg), trials in problems.items()
-        if cost == "karcher"
-    }
+    references = {f"{cost}/{deg}": [info for *_, info in trials] for (cost, deg), trials in problems.items() if cost == "karcher"}
     settings = [(c, d, s, v) for c in COSTS for d in SOLVER_RANGES for s in SOLVERS for v in VARIANTS]
     rows = []
     for cost, deg, solver, variant in tqdm(settings, desc="solver runs"):
         runs = [
-            {"trial": trial}
-            | run_solver(solver, variant, start, fn, minimiser, tol=args.solver_tol, max_steps=args.max_steps)
+            {"trial": trial} | run_solver(solver, variant, start, fn, minimiser, tol=args.solver_tol, max_steps=args.max_steps)
             for trial, (start, fn, minimiser, _) in enumerate(problems[(cost, deg)])
         ]
         steps = [r["steps"] for r in runs]
@@ -376,9 +364,7 @@ def solver_notes(rows) -> List[str]:
         solvers = "; ".join(name for name, _ in entries)
         grad = max(run["final_grad_norm"] for _, run in entries)
         costs = sorted({f"{run['final_cost']:.4f}" for _, run in entries})
-        local_min = all(
-            r["final_grad_norm"] < 1e-6 and r["final_cost"] > r["minimiser_cost"] + 1e-9 for _, r in entries
-        )
+        local_min = all(r["final_grad_norm"] < 1e-6 and r["final_cost"] > r["minimiser_cost"] + 1e-9 for _, r in entries)
         what = (
             "a spurious local minimum of the cost (a critical point above the minimiser), not a stall"
             if local_min
@@ -416,16 +402,21 @@ def main(argv=None) -> Dict[str, object]:
     parser.add_argument("--tol", type=float, default=1e-3)
     parser.add_argument("--max-steps", type=int, default=3000)
     parser.add_argument(
-        "--solver-trials", type=int, default=None,
+        "--solver-trials",
+        type=int,
+        default=None,
         help="random starts per setting of table 3 (default: --trials)",
     )
     parser.add_argument("--solver-tol", type=float, default=1e-3, help="table 3: distance to the minimiser")
     parser.add_argument("--karcher-poses", type=int, default=16, help="table 3: N, poses of the Karcher cost")
-    parser.add_argument(
-        "--karcher-spread", type=float, default=0.3, help="table 3: tangent noise of those poses (rad)"
-    )
+    parser.add_argument("--karcher-spread", type=float, default=0.3, help="table 3: tangent noise of those poses (rad)")
     parser.add_argument("--skip-solvers", action="store_true", help="leave out table 3")
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for the table, JSON and PNG (the committed ones: benchmarks/results)")
+    parser.add_argument(
+        "--out-dir",
+        type=Path,
+        default=Path("benchmark-results"),
+        help="folder for the table, JSON and PNG (the committed ones: benchmarks/results)",
+    )
     args = parser.parse_args(argv)
     if args.solver_trials is None:
         args.solver_trials = args.trials
@@ -436,10 +427,7 @@ def main(argv=None) -> Dict[str, object]:
     curves = {}
     settings = [(deg, rgrad) for deg in RANGES for rgrad in ("exact", "prop2")]
     for deg, rgrad in tqdm(settings, desc="RiemannianSGD runs"):
-        results = [
-            steps_to_target(rgrad, deg, seed, K=args.joints, tol=args.tol, max_steps=args.max_steps)
-            for seed in range(args.trials)
-        ]
+        results = [steps_to_target(rgrad, deg, seed, K=args.joints, tol=args.tol, max_steps=args.max_steps) for seed in range(args.trials)]
         steps = [s for s, _ in results]
         finals = [c[-1] for _, c in results]
         reached = sum(c[-1] < args.tol for _, c in results)
@@ -464,13 +452,10 @@ def main(argv=None) -> Dict[str, object]:
         "|---|---|---|---|---|",
     ]
     for r in cos_rows:
-        lines.append(
-            f"| {r['bin']} | {r['min']:.3f} | {r['mean']:.3f} | {r['literal_w<0_min']:.3f} | {r['literal_w<0_mean']:.3f} |"
-        )
+        lines.append(f"| {r['bin']} | {r['min']:.3f} | {r['mean']:.3f} | {r['literal_w<0_min']:.3f} | {r['literal_w<0_mean']:.3f} |")
     lines += [
         "",
-        f"### Convergence: geoopt RiemannianSGD (lr 0.05, momentum 0.5) to dist^2 < {args.tol:g}, "
-        f"K = {args.joints}, float64",
+        f"### Convergence: geoopt RiemannianSGD (lr 0.05, momentum 0.5) to dist^2 < {args.tol:g}, K = {args.joints}, float64",
         "",
         f"Median over {args.trials} start/target pairs; at most {args.max_steps} steps.",
         "",
@@ -518,6 +503,7 @@ def main(argv=None) -> Dict[str, object]:
 # ---------------------------------------------------------------------------------------------
 # Its tables in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def prop2_cosine_table(results: Path) -> str:
     """Cosine between the Prop. 2 direction and the exact Riemannian gradient per rotation angle (``prop2_vs_exact.json``)."""
     data = json.loads((results / "prop2_vs_exact.json").read_text())
@@ -558,17 +544,28 @@ def prop2_solvers_table(results: Path) -> str:
             out += f"; largest final dist {r['max_final_dist']:.2g}"
         return out + ")"
 
-    rows = [f"| cost | rotations within (deg) | solver | exact gradient: median steps (reached dist < {s['solver_tol']:g}) | Prop. 2 |",
-            "|---|---|---|---|---|"]
+    rows = [
+        f"| cost | rotations within (deg) | solver | exact gradient: median steps (reached dist < {s['solver_tol']:g}) | Prop. 2 |",
+        "|---|---|---|---|---|",
+    ]
     for cost, deg, solver, variant in by:
         if variant == "exact" and (cost, deg, solver, "prop2") in by:
-            rows.append(f"| {cost} | {deg} | {solver} | {cell(by[(cost, deg, solver, 'exact')])} | {cell(by[(cost, deg, solver, 'prop2')])} |")
-    rows += ["", f"K = {s['joints']} joints, {s['solver_trials']} random problems per row, at most {s['max_steps']} steps; "
-             f"dist2: the squared distance to a random target; karcher: the Karcher cost of {s['karcher_poses']} poses."]
+            rows.append(
+                f"| {cost} | {deg} | {solver} | {cell(by[(cost, deg, solver, 'exact')])} | {cell(by[(cost, deg, solver, 'prop2')])} |"
+            )
+    rows += [
+        "",
+        f"K = {s['joints']} joints, {s['solver_trials']} random problems per row, at most {s['max_steps']} steps; "
+        f"dist2: the squared distance to a random target; karcher: the Karcher cost of {s['karcher_poses']} poses.",
+    ]
     return "\n".join(rows)
 
 
-SECTIONS: Dict[str, Callable[[Path], str]] = {"prop2-cosine": prop2_cosine_table, "prop2-convergence": prop2_convergence_table, "prop2-solvers": prop2_solvers_table}
+SECTIONS: Dict[str, Callable[[Path], str]] = {
+    "prop2-cosine": prop2_cosine_table,
+    "prop2-convergence": prop2_convergence_table,
+    "prop2-solvers": prop2_solvers_table,
+}
 
 
 if __name__ == "__main__":

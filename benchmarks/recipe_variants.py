@@ -32,8 +32,22 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List
 
 from benchmarks import _provenance
-from benchmarks.common import (BODY_MODELS_CAPTION, HELD_OUT, body_models_lines, full_recipe_sets, heldout_contents_sets, measure, option_value,
-                               recipe, summary_row, trained, training_set, validation_curve, with_option, without_options)
+from benchmarks.common import (
+    BODY_MODELS_CAPTION,
+    HELD_OUT,
+    body_models_lines,
+    full_recipe_sets,
+    heldout_contents_sets,
+    measure,
+    option_value,
+    recipe,
+    summary_row,
+    trained,
+    training_set,
+    validation_curve,
+    with_option,
+    without_options,
+)
 
 RESULTS = Path("benchmark-results")
 #: name: (what changes, the ``nrdf train`` options set on top of the shipped body recipe).
@@ -62,8 +76,11 @@ def heldout_contents(work: Path, variants: List[str], seeds: List[int]) -> Dict[
     out: Dict[str, Any] = {"held_out": HELD_OUT, "poses": poses, "variants": {}}
     for name in variants:
         runs = {str(s): validation_curve(trained(work / f"cv-model-{name}-s{s}", _variant(base, name, s))) for s in seeds}
-        out["variants"][name] = {"seeds": runs, "last_mean": statistics.fmean(r["last"] for r in runs.values()),
-                                 "best_mean": statistics.fmean(r["best"] for r in runs.values())}
+        out["variants"][name] = {
+            "seeds": runs,
+            "last_mean": statistics.fmean(r["last"] for r in runs.values()),
+            "best_mean": statistics.fmean(r["best"] for r in runs.values()),
+        }
     return out
 
 
@@ -71,8 +88,11 @@ def full_recipe(work: Path, variants: List[str], seeds: List[int], samples: int)
     """Per variant and seed: :func:`_body_recipe.measure` of the full body recipe."""
     train_set, gauss, val = full_recipe_sets(work, "plain")
     base = [str(train_set), "--val", str(val), "--finetune", str(gauss), *recipe()["train_args"]]
-    return {f"{name} s{s}": measure(trained(work / f"model-{name}-s{s}", _variant(base, name, s)), work, samples)
-            for name in variants for s in seeds}
+    return {
+        f"{name} s{s}": measure(trained(work / f"model-{name}-s{s}", _variant(base, name, s)), work, samples)
+        for name in variants
+        for s in seeds
+    }
 
 
 def main(argv=None) -> Dict[str, Any]:
@@ -89,8 +109,11 @@ def main(argv=None) -> Dict[str, Any]:
     described = {name: VARIANTS[name][0] for name in args.variants}
     if "shipped" in described:
         described["shipped"] += ": " + ", ".join(f"{o} {v}" for o, v in shipped.items())
-    results: Dict[str, Any] = {"variants": described, "shipped": shipped,
-                               "heldout_contents": heldout_contents(args.work, args.variants, args.seeds)}
+    results: Dict[str, Any] = {
+        "variants": described,
+        "shipped": shipped,
+        "heldout_contents": heldout_contents(args.work, args.variants, args.seeds),
+    }
     full = full_recipe(args.work, args.variants, args.full_seeds, args.samples)
     results["summary"] = [summary_row(name, m) for name, m in full.items()]
     results["full_recipe"] = full
@@ -102,6 +125,7 @@ def main(argv=None) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # Its tables (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def recipe_variants_lines(results: Dict[str, Any]) -> List[str]:
     """The tables of ``benchmarks/recipe_variants.py`` from its ``results`` (held-out contents per variant; the full recipe)."""
@@ -115,8 +139,12 @@ def recipe_variants_lines(results: Dict[str, Any]) -> List[str]:
         "",
         "| variant | change | " + " | ".join(f"last epoch, seed {s}" for s in seeds) + " | mean, last epoch | mean, best epoch |",
         "|---|---|" + "---|" * (len(seeds) + 2),
-        *(f"| {name} | {results['variants'][name]} | " + " | ".join(f"{v['seeds'][s]['last']:.3f}" for s in seeds)
-          + f" | {v['last_mean']:.3f} | {v['best_mean']:.3f} |" for name, v in variants.items()),
+        *(
+            f"| {name} | {results['variants'][name]} | "
+            + " | ".join(f"{v['seeds'][s]['last']:.3f}" for s in seeds)
+            + f" | {v['last_mean']:.3f} | {v['best_mean']:.3f} |"
+            for name, v in variants.items()
+        ),
         "",
         "The full body recipe of each variant: " + BODY_MODELS_CAPTION,
         "",

@@ -29,8 +29,23 @@ from functools import partial
 from pathlib import Path
 from typing import Callable, Dict, List, Tuple
 
-from benchmarks import (denoise, field_gradient, fit, generate, ik, knn, labelling, mirror, paper, prop2_vs_exact, recipe_variants, scale,
-                        stream, throughput, train)
+from benchmarks import (
+    denoise,
+    field_gradient,
+    fit,
+    generate,
+    ik,
+    knn,
+    labelling,
+    mirror,
+    paper,
+    prop2_vs_exact,
+    recipe_variants,
+    scale,
+    stream,
+    throughput,
+    train,
+)
 from benchmarks.pages import RESULTS, benchmarks_index, cli_page, pending, pending_note, record_problems, results_names, results_page
 from nrdf_manifolds.files import atomic_path
 
@@ -40,19 +55,55 @@ DOCS = ROOT / "docs"
 #: Every generated section: its name -> the table, from the committed results (each benchmark's own ``SECTIONS``).
 SECTIONS: Dict[str, Callable[[], str]] = {
     name: partial(make, RESULTS)
-    for module in (denoise, train, field_gradient, mirror, recipe_variants, generate, ik, prop2_vs_exact, scale, stream, throughput,
-                   labelling, paper, fit, knn)
+    for module in (
+        denoise,
+        train,
+        field_gradient,
+        mirror,
+        recipe_variants,
+        generate,
+        ik,
+        prop2_vs_exact,
+        scale,
+        stream,
+        throughput,
+        labelling,
+        paper,
+        fit,
+        knn,
+    )
     for name, make in module.SECTIONS.items()
 }
 #: The results JSONs each section is made from (its tables say so when one of them is pending a rerun).
 SOURCES: Dict[str, Tuple[str, ...]] = {
-    "denoise": ("denoise",), "priors": (), "train": ("train",), "field-gradient": ("field_gradient",), "field-tradeoff": ("field_gradient",),
-    "mirror": ("mirror",), "recipe-variants": ("recipe_variants",), "generate": ("generate",), "ik": ("ik",), "prop2-cosine": ("prop2_vs_exact",),
-    "prop2-convergence": ("prop2_vs_exact",), "scale": ("scale",), "stream": ("stream",), "throughput": ("throughput",),
-    "labelling": ("labelling",), "paper-table1": ("denoise",), "paper-table2": ("generate",), "fit": ("fit",), "fit-sweep": ("fit_sweep",),
-    "paper-table4": ("fit",), "paper-literal": ("denoise", "throughput"), "recentring": ("denoise",), "label-norm": ("denoise",),
-    "recentring-angles": (), "prop2-solvers": ("prop2_vs_exact",), "field-gradient-findings": ("field_gradient",),
-    "field-tradeoff-findings": ("field_gradient",), "knn-keys": ("knn",),
+    "denoise": ("denoise",),
+    "priors": (),
+    "train": ("train",),
+    "field-gradient": ("field_gradient",),
+    "field-tradeoff": ("field_gradient",),
+    "mirror": ("mirror",),
+    "recipe-variants": ("recipe_variants",),
+    "generate": ("generate",),
+    "ik": ("ik",),
+    "prop2-cosine": ("prop2_vs_exact",),
+    "prop2-convergence": ("prop2_vs_exact",),
+    "scale": ("scale",),
+    "stream": ("stream",),
+    "throughput": ("throughput",),
+    "labelling": ("labelling",),
+    "paper-table1": ("denoise",),
+    "paper-table2": ("generate",),
+    "fit": ("fit",),
+    "fit-sweep": ("fit_sweep",),
+    "paper-table4": ("fit",),
+    "paper-literal": ("denoise", "throughput"),
+    "recentring": ("denoise",),
+    "label-norm": ("denoise",),
+    "recentring-angles": (),
+    "prop2-solvers": ("prop2_vs_exact",),
+    "field-gradient-findings": ("field_gradient",),
+    "field-tradeoff-findings": ("field_gradient",),
+    "knn-keys": ("knn",),
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
@@ -118,7 +169,6 @@ def main(argv=None) -> int:
     for p in stale:
         p.unlink()
     return 1 if problems else 0
-
 
 
 if __name__ == "__main__":

@@ -63,8 +63,12 @@ def _load_train(data_dir: Path, clips: int) -> torch.Tensor:
 @torch.no_grad()  # nothing here differentiates; and no global state left behind for the caller
 def main(argv: Sequence[str] = None) -> Dict[str, Dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data-dir", type=Path, default=REPO.parent / "shared" / "data" / "bandai-1",
-                        help="Bandai Namco Research Motion Dataset 1 clips with splits.tsv (default: the motion capture data folder beside the clone)")
+    parser.add_argument(
+        "--data-dir",
+        type=Path,
+        default=REPO.parent / "shared" / "data" / "bandai-1",
+        help="Bandai Namco Research Motion Dataset 1 clips with splits.tsv (default: the motion capture data folder beside the clone)",
+    )
     parser.add_argument("--clips", type=int, default=0, help="use only the first N train clips (0: all)")
     parser.add_argument("--samples", type=int, default=20000, help="samples per sampler")
     parser.add_argument("--out-dir", type=Path, default=RESULTS, help="folder for sampler_histograms.png and .json")

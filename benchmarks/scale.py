@@ -61,7 +61,9 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--scales", type=int, nargs="+", default=[1, 10, 100], help="database sizes in multiples of the pose set")
     parser.add_argument("--copy-sigma", type=float, default=0.1, help="Alg. 1 sigma of the perturbed copies")
     parser.add_argument("--queries", type=int, default=1000)
-    parser.add_argument("--exact-queries", type=int, default=20, help="queries the exhaustive search is timed (and the reference checked) on")
+    parser.add_argument(
+        "--exact-queries", type=int, default=20, help="queries the exhaustive search is timed (and the reference checked) on"
+    )
     parser.add_argument("--presets", nargs="+", default=["exact", "large-flat", "large-sq8", "large"])
     parser.add_argument("--nprobe", type=int, nargs="+", default=[16, 32, 64, 128], help="IVF probes measured")
     parser.add_argument("--candidates", type=int, nargs="+", default=[200, 1000])
@@ -69,7 +71,12 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=2, help="timed passes over the queries per setting (the fastest counts)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch and FAISS threads")
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for scale.json/.png (the committed ones: benchmarks/results)")
+    parser.add_argument(
+        "--out-dir",
+        type=Path,
+        default=Path("benchmark-results"),
+        help="folder for scale.json/.png (the committed ones: benchmarks/results)",
+    )
     return parser.parse_args(argv)
 
 
@@ -217,8 +224,11 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
         "| N | exhaustive q/s | reference certified | reference = exhaustive (checked queries) | peak RSS of the run so far (GB) |",
         "|---|---|---|---|---|",
     ]
-    lines += [f"| {n:,} | {r['qps']:.2f} | {r['reference_certified']:.3f} | {'yes' if r['reference_matches_exhaustive'] else 'NO'} "
-              f"({r['queries']}) | {r['peak_rss_bytes'] / 1e9:.1f} |" for n, r in ex.items()]
+    lines += [
+        f"| {n:,} | {r['qps']:.2f} | {r['reference_certified']:.3f} | {'yes' if r['reference_matches_exhaustive'] else 'NO'} "
+        f"({r['queries']}) | {r['peak_rss_bytes'] / 1e9:.1f} |"
+        for n, r in ex.items()
+    ]
     lines += [
         "",
         "| N | index | nprobe | candidates | build (s) | index memory (MB) | / raw keys | recall@1 | mean excess | max rel. | q/s | speed-up | pruning |",
@@ -235,7 +245,8 @@ def render(payload: Dict[str, Any], png: Optional[str]) -> str:
         f"Query cost exponent (log cost / log N between the two largest databases) and the targets at N = {top:,} "
         f"(recall >= {TARGET_RECALL}, speed-up >= {TARGET_SPEEDUP:.0f}x, memory <= {TARGET_MEMORY:.0f}x keys, "
         f"exponent < {TARGET_EXPONENT}); the exhaustive search's exponent: "
-        + ("-" if payload["exhaustive_exponent"] is None else f"{payload['exhaustive_exponent']:.2f}") + ".",
+        + ("-" if payload["exhaustive_exponent"] is None else f"{payload['exhaustive_exponent']:.2f}")
+        + ".",
         "",
         "| index | nprobe | candidates | exponent | recall@1 | speed-up | memory | targets met |",
         "|---|---|---|---|---|---|---|---|",
@@ -307,6 +318,7 @@ def main(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def scale_table(results: Path, candidates: int = 1000) -> str:
     """PoseIndex per database size and preset at ``candidates`` and the presets' nprobe (``scale.json``):
     recall@1, queries/s, speed-up, memory, the cost exponent between the two largest databases; then
@@ -316,27 +328,37 @@ def scale_table(results: Path, candidates: int = 1000) -> str:
     data = json.loads((results / "scale.json").read_text())
     exhaustive = {r["N"]: r["qps"] for r in data["exhaustive"]}
     fits = {(f["preset"], f["nprobe"]): f for f in data["fits"] if f["candidates"] == candidates}
-    rows = ["| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | pruned re-rank gain | cost exponent |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| index (`settings=`) | nprobe | N | build (s) | memory / raw keys | recall@1 | q/s | speed-up over exhaustive | pruned re-rank gain | cost exponent |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in data["runs"]:
         preset = INDEX_PRESETS.get(r["preset"])
         if r["candidates"] != candidates or r["nprobe"] != (preset.nprobe if preset and r["nprobe"] else None):
             continue
         f = fits[r["preset"], r["nprobe"]]
         exponent = f"{f['exponent']:.2f}" if r["N"] == f["N"] and f["exponent"] is not None else ""
-        rows.append(f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
-                    f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {r['pruning_gain']:.2f}x | {exponent} |")
+        rows.append(
+            f"| {r['factory']} (`{r['preset']}`) | {r['nprobe'] or '-'} | {r['N']:,} | {r['build_s']:.1f} | {r['memory_ratio']:.2f}x "
+            f"| {r['recall']:.4f} | {r['qps']:.0f} | {r['speedup']:.0f}x | {r['pruning_gain']:.2f}x | {exponent} |"
+        )
     top = max(exhaustive)
     probes = sorted({r["nprobe"] for r in data["runs"] if r["nprobe"]})
     ivf = [p for p in dict.fromkeys(r["preset"] for r in data["runs"] if r["nprobe"])]
-    rows += ["", f"| N = {top:,}, recall@1 / speed-up at nprobe | " + " | ".join(str(n) for n in probes) + " |",
-             "|---|" + "---|" * len(probes)]
+    rows += [
+        "",
+        f"| N = {top:,}, recall@1 / speed-up at nprobe | " + " | ".join(str(n) for n in probes) + " |",
+        "|---|" + "---|" * len(probes),
+    ]
     by = {(r["preset"], r["nprobe"]): r for r in data["runs"] if r["N"] == top and r["candidates"] == candidates}
     for p in ivf:
         rows.append(f"| `{p}` | " + " | ".join(f"{by[p, n]['recall']:.4f} / {by[p, n]['speedup']:.0f}x" for n in probes) + " |")
     ex = ", ".join(f"{q:.3g} q/s at {n:,}" for n, q in exhaustive.items())
-    rows += ["", f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}; "
-             "pruned re-rank gain: queries/s against the same query with every candidate evaluated exactly (`prune=False`, the same results)."]
+    rows += [
+        "",
+        f"{data['queries']} Alg. 1 queries, {candidates} candidates, L2, one thread; the exhaustive search: {ex}; "
+        "pruned re-rank gain: queries/s against the same query with every candidate evaluated exactly (`prune=False`, the same results).",
+    ]
     return "\n".join(rows)
 
 

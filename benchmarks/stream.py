@@ -57,7 +57,9 @@ def parse_args(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=2048)
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the training processes")
     parser.add_argument("--work", type=Path, default=None, help="folder for the sets (default: a temporary one, removed)")
-    parser.add_argument("--out-dir", type=Path, default=Path("benchmark-results"), help="folder for stream.json (the committed ones: benchmarks/results)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=Path("benchmark-results"), help="folder for stream.json (the committed ones: benchmarks/results)"
+    )
     parser.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)  # one training run (internal)
     return parser.parse_args(argv)
 
@@ -97,10 +99,17 @@ def _worker(args: argparse.Namespace) -> None:
     wall = time.perf_counter() - start
     history = read_config(out / "m")["metrics"]["history"]
     shutil.rmtree(out)
-    print(json.dumps({
-        "peak_rss": _peak_rss(), "floor_rss": floor, "wall_s": wall,
-        "epoch_s": [h["seconds"] for h in history], "samples_per_second": float(np.median([h["samples_per_second"] for h in history])),
-    }))
+    print(
+        json.dumps(
+            {
+                "peak_rss": _peak_rss(),
+                "floor_rss": floor,
+                "wall_s": wall,
+                "epoch_s": [h["seconds"] for h in history],
+                "samples_per_second": float(np.median([h["samples_per_second"] for h in history])),
+            }
+        )
+    )
 
 
 def _repeated(base: Any, n: int, shard: int) -> Iterator[Dict[str, np.ndarray]]:
@@ -121,7 +130,9 @@ def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[st
     meta["settings"] = {**meta["settings"], "samples": n, "chunk": shard}
     meta["benchmark"] = f"the {len(base)} samples of a real labelled set repeated to {n} (benchmarks/stream.py)"
     whole = {"clean": base.clean.numpy(), "reference": base.reference.numpy()}
-    sharded = write_shards(work / f"rep-{n}.shards", _repeated(base, n, shard), arrays=whole, meta=meta, error=TrainingSetError, overwrite=True)
+    sharded = write_shards(
+        work / f"rep-{n}.shards", _repeated(base, n, shard), arrays=whole, meta=meta, error=TrainingSetError, overwrite=True
+    )
     if not npz:
         return {"sharded": sharded}
     arrays = {k: np.concatenate([s[k] for s in _repeated(base, n, shard)]) for k in COLUMNS}
@@ -135,9 +146,22 @@ def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[st
 
 
 def _run(path: Path, args: argparse.Namespace) -> Dict[str, Any]:
-    cmd = [sys.executable, "-m", "benchmarks.stream", "--worker", str(path), "--epochs", str(args.epochs), "--batch-size", str(args.batch_size),
-           "--threads", str(args.threads)]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1])  # the repository root: benchmarks is a package
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.stream",
+        "--worker",
+        str(path),
+        "--epochs",
+        str(args.epochs),
+        "--batch-size",
+        str(args.batch_size),
+        "--threads",
+        str(args.threads),
+    ]
+    done = subprocess.run(
+        cmd, capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1]
+    )  # the repository root: benchmarks is a package
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -156,8 +180,11 @@ def _fit(points: List[Dict[str, Any]], layout: str) -> Optional[Dict[str, float]
     if len(xs) < 2:
         return None
     slope, intercept = np.polyfit(xs, ys, 1)
-    return {"bytes_per_sample": float(slope), "intercept_bytes": float(intercept),
-            "peak_rss_at_10M": float(intercept + slope * TARGET_SAMPLES)}
+    return {
+        "bytes_per_sample": float(slope),
+        "intercept_bytes": float(intercept),
+        "peak_rss_at_10M": float(intercept + slope * TARGET_SAMPLES),
+    }
 
 
 def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
@@ -165,7 +192,13 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
     from nrdf_manifolds.labels.training_set import BuildSettings, ShardedTrainingSet, build_training_set
 
     start = time.perf_counter()
-    base_path = build_training_set(PoseSet.from_asset(args.asset), work / "base.shards", BuildSettings(samples=args.base, chunk=args.shard), progress=False, overwrite=True)
+    base_path = build_training_set(
+        PoseSet.from_asset(args.asset),
+        work / "base.shards",
+        BuildSettings(samples=args.base, chunk=args.shard),
+        progress=False,
+        overwrite=True,
+    )
     label_s = time.perf_counter() - start
     base = ShardedTrainingSet.open(base_path)
     rows: List[Dict[str, Any]] = []
@@ -178,41 +211,66 @@ def measure(args: argparse.Namespace, work: Path) -> Dict[str, Any]:
         reader = _reader_rows_per_second(sets["sharded"], args.batch_size)
         for layout in sets:
             got = _run(sets[layout], args)
-            rows.append({"samples": n, "layout": layout, "disk_bytes": disk[layout], **got,
-                         **({"open_verify_s": verify_s, "reader_rows_per_second": reader} if layout == "sharded" else {})})
+            rows.append(
+                {
+                    "samples": n,
+                    "layout": layout,
+                    "disk_bytes": disk[layout],
+                    **got,
+                    **({"open_verify_s": verify_s, "reader_rows_per_second": reader} if layout == "sharded" else {}),
+                }
+            )
             print(f"{n} {layout}: peak RSS {got['peak_rss'] / 2**20:.0f} MiB, {got['samples_per_second']:.0f} samples/s", file=sys.stderr)
         for p in sets.values():
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     fits = {layout: _fit(rows, layout) for layout in ("sharded", "npz")}
     measured = [r for r in rows if r["layout"] == "sharded" and r["samples"] >= TARGET_SAMPLES]
     return {
-        "run": _provenance.run_record(), "settings": _provenance.portable({k: v for k, v in vars(args).items() if k != "worker"}),
+        "run": _provenance.run_record(),
+        "settings": _provenance.portable({k: v for k, v in vars(args).items() if k != "worker"}),
         "base": {"samples": args.base, "labelling_s": label_s},
-        "rows": rows, "fit": fits,
-        "target": {"samples": TARGET_SAMPLES, "peak_rss_bytes": TARGET_RSS,
-                   "met_by_extrapolation": None if fits["sharded"] is None else fits["sharded"]["peak_rss_at_10M"] < TARGET_RSS,
-                   "met_measured": None if not measured else all(r["peak_rss"] < TARGET_RSS for r in measured)},
+        "rows": rows,
+        "fit": fits,
+        "target": {
+            "samples": TARGET_SAMPLES,
+            "peak_rss_bytes": TARGET_RSS,
+            "met_by_extrapolation": None if fits["sharded"] is None else fits["sharded"]["peak_rss_at_10M"] < TARGET_RSS,
+            "met_measured": None if not measured else all(r["peak_rss"] < TARGET_RSS for r in measured),
+        },
     }
 
 
 def render(payload: Dict[str, Any]) -> str:
     mib = 2**20
-    lines = ["# Streamed training on sharded sets", "",
-             f"Repeated copies of {payload['base']['samples']} real labelled samples (labelled in {payload['base']['labelling_s']:.0f} s); "
-             f"default network, batch {payload['settings']['batch_size']}, {payload['settings']['threads']} thread(s), "
-             f"{payload['settings']['epochs']} epoch(s). Peak RSS of the whole training process.", "",
-             "| samples | layout | on disk (MiB) | peak RSS (MiB) | RSS after imports (MiB) | samples/s | wall (s) | reader rows/s | open + verify (s) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Streamed training on sharded sets",
+        "",
+        f"Repeated copies of {payload['base']['samples']} real labelled samples (labelled in {payload['base']['labelling_s']:.0f} s); "
+        f"default network, batch {payload['settings']['batch_size']}, {payload['settings']['threads']} thread(s), "
+        f"{payload['settings']['epochs']} epoch(s). Peak RSS of the whole training process.",
+        "",
+        "| samples | layout | on disk (MiB) | peak RSS (MiB) | RSS after imports (MiB) | samples/s | wall (s) | reader rows/s | open + verify (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in payload["rows"]:
         reader = f"{r['reader_rows_per_second']:.0f}" if "reader_rows_per_second" in r else "-"
         verify = f"{r['open_verify_s']:.1f}" if "open_verify_s" in r else "-"
-        lines.append(f"| {r['samples']} | {r['layout']} | {r['disk_bytes'] / mib:.0f} | {r['peak_rss'] / mib:.0f} | {r['floor_rss'] / mib:.0f} | "
-                     f"{r['samples_per_second']:.0f} | {r['wall_s']:.0f} | {reader} | {verify} |")
-    lines += ["", "Peak RSS fitted linearly in the samples, extrapolated to 10M:", "",
-              "| layout | bytes per sample | intercept (MiB) | peak RSS at 10M (MiB) |", "|---|---|---|---|"]
+        lines.append(
+            f"| {r['samples']} | {r['layout']} | {r['disk_bytes'] / mib:.0f} | {r['peak_rss'] / mib:.0f} | {r['floor_rss'] / mib:.0f} | "
+            f"{r['samples_per_second']:.0f} | {r['wall_s']:.0f} | {reader} | {verify} |"
+        )
+    lines += [
+        "",
+        "Peak RSS fitted linearly in the samples, extrapolated to 10M:",
+        "",
+        "| layout | bytes per sample | intercept (MiB) | peak RSS at 10M (MiB) |",
+        "|---|---|---|---|",
+    ]
     for layout, f in payload["fit"].items():
         if f:
-            lines.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['intercept_bytes'] / mib:.0f} | {f['peak_rss_at_10M'] / mib:.0f} |")
+            lines.append(
+                f"| {layout} | {f['bytes_per_sample']:.1f} | {f['intercept_bytes'] / mib:.0f} | {f['peak_rss_at_10M'] / mib:.0f} |"
+            )
     met, measured = payload["target"]["met_by_extrapolation"], payload["target"].get("met_measured")
     if measured is not None:
         verdict = "met (measured)" if measured else "not met (measured)"
@@ -251,6 +309,7 @@ def main(argv: Optional[Sequence[str]] = None) -> Optional[Dict[str, Any]]:
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
 
+
 def stream_table(results: Path) -> str:
     """Streamed (sharded) against in-memory (.npz) training (``stream.json``): peak RSS and
     samples/s per set size, and the peak RSS extrapolated to 10M samples."""
@@ -259,8 +318,10 @@ def stream_table(results: Path) -> str:
     rows = ["| samples | layout | on disk (MiB) | peak RSS (MiB) | samples/s | reader alone (rows/s) |", "|---|---|---|---|---|---|"]
     for r in data["rows"]:
         reader = f"{r['reader_rows_per_second']:,.0f}" if "reader_rows_per_second" in r else "-"
-        rows.append(f"| {r['samples']:,} | {'sharded (streamed)' if r['layout'] == 'sharded' else '.npz (in memory)'} | {r['disk_bytes'] / mib:.0f} "
-                    f"| {r['peak_rss'] / mib:.0f} | {r['samples_per_second']:,.0f} | {reader} |")
+        rows.append(
+            f"| {r['samples']:,} | {'sharded (streamed)' if r['layout'] == 'sharded' else '.npz (in memory)'} | {r['disk_bytes'] / mib:.0f} "
+            f"| {r['peak_rss'] / mib:.0f} | {r['samples_per_second']:,.0f} | {reader} |"
+        )
     floor = min(r["floor_rss"] for r in data["rows"])
     rows += ["", "| layout | peak RSS per sample (bytes, fitted) | peak RSS at 10M samples (MiB, extrapolated) |", "|---|---|---|"]
     for layout, f in data["fit"].items():
@@ -268,13 +329,19 @@ def stream_table(results: Path) -> str:
             rows.append(f"| {layout} | {f['bytes_per_sample']:.1f} | {f['peak_rss_at_10M'] / mib:,.0f} |")
     measured = data["target"].get("met_measured")
     if measured is not None:
-        rows += ["", f"Measured at {max(r['samples'] for r in data['rows']):,} samples, streamed: peak RSS "
-                 f"{max(r['peak_rss'] for r in data['rows'] if r['layout'] == 'sharded' and r['samples'] >= data['target']['samples']) / mib:,.0f} MiB, "
-                 f"{'under' if measured else 'over'} the {data['target']['peak_rss_bytes'] / 2**30:.0f} GiB target."]
+        rows += [
+            "",
+            f"Measured at {max(r['samples'] for r in data['rows']):,} samples, streamed: peak RSS "
+            f"{max(r['peak_rss'] for r in data['rows'] if r['layout'] == 'sharded' and r['samples'] >= data['target']['samples']) / mib:,.0f} MiB, "
+            f"{'under' if measured else 'over'} the {data['target']['peak_rss_bytes'] / 2**30:.0f} GiB target.",
+        ]
     s = data["settings"]
-    rows += ["", f"{data['base']['samples']:,} real labelled samples repeated to each size; default network, batch {s['batch_size']}, "
-             f"{s['threads']} thread(s), {s['epochs']} epoch(s); the training process's peak RSS (VmHWM), of which {floor / mib:.0f} MiB "
-             "after importing torch and the library."]
+    rows += [
+        "",
+        f"{data['base']['samples']:,} real labelled samples repeated to each size; default network, batch {s['batch_size']}, "
+        f"{s['threads']} thread(s), {s['epochs']} epoch(s); the training process's peak RSS (VmHWM), of which {floor / mib:.0f} MiB "
+        "after importing torch and the library.",
+    ]
     return "\n".join(rows)
 
 

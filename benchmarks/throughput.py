@@ -111,8 +111,10 @@ def bound_rows(prior: NRDF, batches: List[int], steps: int, repeats: int) -> Lis
     rows = []
     for B in batches:
         x = val.to_local(sample(val.quaternions, B, generator=torch.Generator().manual_seed(B)).poses)
-        runs = {name: (lambda method=method, options=options: project(prior, x, method=method, max_steps=steps, tol=0.0, **options))
-                for name, (method, options) in METHODS.items()}
+        runs = {
+            name: (lambda method=method, options=options: project(prior, x, method=method, max_steps=steps, tol=0.0, **options))
+            for name, (method, options) in METHODS.items()
+        }
         runs["bare"] = _fb(prior, x)
         times: Dict[str, List[float]] = {name: [] for name in runs}
         for fn in runs.values():
@@ -179,8 +181,14 @@ def per_call(prior: NRDF, rounds: int) -> List[Dict[str, Any]]:
     low = {B: min(v) for B, v in times.items()}
     med = {B: statistics.median(v) for B, v in times.items()}
     return [
-        {"batch": B, "ms_per_call": low[B] * 1e3, "us_per_pose": low[B] / B * 1e6, "vs_batch_256": low[B] / low[256],
-         "median_ms_per_call": med[B] * 1e3, "median_vs_batch_256": med[B] / med[256]}
+        {
+            "batch": B,
+            "ms_per_call": low[B] * 1e3,
+            "us_per_pose": low[B] / B * 1e6,
+            "vs_batch_256": low[B] / low[256],
+            "median_ms_per_call": med[B] * 1e3,
+            "median_vs_batch_256": med[B] / med[256],
+        }
         for B in CALL_BATCHES
     ]
 
@@ -250,7 +258,9 @@ def first_call(threads: int, n: int, fresh: int) -> Dict[str, Any]:
     code = _FIRST.format(threads=threads, n=n)
     runs = []
     for _ in range(fresh):
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600, cwd=Path(__file__).resolve().parents[1])
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600, cwd=Path(__file__).resolve().parents[1]
+        )
         first, second = map(float, out.stdout.split()[-2:])
         runs.append((first, second))
     ratios = [a / b for a, b in runs]
@@ -293,8 +303,14 @@ def startup(rounds: int) -> List[Dict[str, Any]]:
     mid = {k: statistics.median(v) for k, v in times.items()}
     torch_s, torch_geoopt_s = med["python -c 'import torch'"], med["python -c 'import torch, geoopt'"]
     return [
-        {"command": k, "s": v, "vs_import_torch": v / torch_s, "vs_import_torch_geoopt": v / torch_geoopt_s, "median_s": mid[k],
-         "median_vs_import_torch": mid[k] / mid["python -c 'import torch'"]}
+        {
+            "command": k,
+            "s": v,
+            "vs_import_torch": v / torch_s,
+            "vs_import_torch_geoopt": v / torch_geoopt_s,
+            "median_s": mid[k],
+            "median_vs_import_torch": mid[k] / mid["python -c 'import torch'"],
+        }
         for k, v in med.items()
     ]
 
@@ -327,29 +343,68 @@ def report(r: Dict[str, Any], args: argparse.Namespace) -> str:
         "",
         "| target | measured | target | |",
         "|---|---|---|---|",
-    ] + [f"| {k} | {c['measured']:.3g} | {'>=' if k == 'batch256_vs_roofline' else '<='} {c['target']:g} | {mark(c['met'])} |" for k, c in r["checks"].items()]
-    lines += ["", "Timings are the fastest of interleaved rounds (the others measure the machine's load; medians are in the JSON).",
-              "", "Start-up (fresh interpreters):", "", "| command | s | vs import torch | vs import torch, geoopt | median vs import torch |", "|---|---|---|---|---|"]
-    lines += [f"| `{row['command']}` | {row['s']:.3f} | {row['vs_import_torch']:.3f} | {row['vs_import_torch_geoopt']:.3f} | {row['median_vs_import_torch']:.3f} |" for row in r["startup"]]
+    ] + [
+        f"| {k} | {c['measured']:.3g} | {'>=' if k == 'batch256_vs_roofline' else '<='} {c['target']:g} | {mark(c['met'])} |"
+        for k, c in r["checks"].items()
+    ]
+    lines += [
+        "",
+        "Timings are the fastest of interleaved rounds (the others measure the machine's load; medians are in the JSON).",
+        "",
+        "Start-up (fresh interpreters):",
+        "",
+        "| command | s | vs import torch | vs import torch, geoopt | median vs import torch |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| `{row['command']}` | {row['s']:.3f} | {row['vs_import_torch']:.3f} | {row['vs_import_torch_geoopt']:.3f} | {row['median_vs_import_torch']:.3f} |"
+        for row in r["startup"]
+    ]
     f = r["first_call"]
-    lines += ["", f"First project() of a fresh interpreter ({f['poses']} noisy body-test poses, median of {f['interpreters']}): "
-              f"{f['first_s']:.3f} s, the second {f['second_s']:.3f} s ({f['first_vs_second']:.2f}x)."]
-    lines += ["", "One forward+backward (gradient to the poses) per batch:", "", "| batch | ms per call | us per pose | vs batch 256 | median vs batch 256 |", "|---|---|---|---|---|"]
-    lines += [f"| {row['batch']} | {row['ms_per_call']:.2f} | {row['us_per_pose']:.1f} | {row['vs_batch_256']:.3f} | {row['median_vs_batch_256']:.3f} |" for row in r["per_call"]]
+    lines += [
+        "",
+        f"First project() of a fresh interpreter ({f['poses']} noisy body-test poses, median of {f['interpreters']}): "
+        f"{f['first_s']:.3f} s, the second {f['second_s']:.3f} s ({f['first_vs_second']:.2f}x).",
+    ]
+    lines += [
+        "",
+        "One forward+backward (gradient to the poses) per batch:",
+        "",
+        "| batch | ms per call | us per pose | vs batch 256 | median vs batch 256 |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {row['batch']} | {row['ms_per_call']:.2f} | {row['us_per_pose']:.1f} | {row['vs_batch_256']:.3f} | {row['median_vs_batch_256']:.3f} |"
+        for row in r["per_call"]
+    ]
     o = r["roofline"]
-    lines += ["", f"Roofline at batch {o['batch']}: {o['network_mflop_per_pose']:.2f} MFLOP per pose (matmuls, forward and backward), "
-              f"{o['poses_per_s']:,.0f} poses/s = {o['network_gflops']:.1f} GFLOP/s; a 1024 matmul runs {o['peak_matmul_gflops']:.1f} GFLOP/s "
-              f"(roofline {o['roofline_poses_per_s']:,.0f} poses/s: {o['of_roofline']:.2f} of it), the network's largest layer at this batch "
-              f"{o['layer_matmul_gflops']:.1f} GFLOP/s ({o['of_layer_roofline']:.2f} of that)."]
+    lines += [
+        "",
+        f"Roofline at batch {o['batch']}: {o['network_mflop_per_pose']:.2f} MFLOP per pose (matmuls, forward and backward), "
+        f"{o['poses_per_s']:,.0f} poses/s = {o['network_gflops']:.1f} GFLOP/s; a 1024 matmul runs {o['peak_matmul_gflops']:.1f} GFLOP/s "
+        f"(roofline {o['roofline_poses_per_s']:,.0f} poses/s: {o['of_roofline']:.2f} of it), the network's largest layer at this batch "
+        f"{o['layer_matmul_gflops']:.1f} GFLOP/s ({o['of_layer_roofline']:.2f} of that).",
+    ]
     p = r["projection"]
-    lines += ["", f"project() with the defaults on {p['poses']} noisy body-test poses: {p['wall_s']:.3f} s, {p['iterations']} iterations, "
-              f"{p['pose_evaluations']} pose evaluations (mean {p['mean_steps']:.2f} steps); at the bare rate of the whole batch "
-              f"({p['bare_s_at_batch'] * 1e3:.1f} ms per pass) they take {p['pose_steps_at_bare_rate_s']:.3f} s: {p['wall_vs_pose_steps']:.2f}x. "
-              f"Source joint error {p['source_error_cm_noisy']:.2f} cm noisy, {p['source_error_cm_projected']:.2f} cm projected. "
-              f"Steps on {p['tail_poses']} poses: median {p['steps_median']:g}, p90 {p['steps_p90']:g}, p99 {p['steps_p99']:.1f}, max {p['steps_max']:g}."]
-    lines += ["", f"Projection throughput, {args.steps} steps with every pose active; bound: poses per second of one bare forward+backward pass on the same batch.",
-              "", "| batch | method | pose-steps/s | bound (poses/s) | ratio |", "|---|---|---|---|---|"]
-    lines += [f"| {row['batch']} | {row['method']} | {row['pose_steps_per_s']:,.0f} | {row['bound_poses_per_s']:,.0f} | {row['ratio']:.2f} |" for row in r["bound"]]
+    lines += [
+        "",
+        f"project() with the defaults on {p['poses']} noisy body-test poses: {p['wall_s']:.3f} s, {p['iterations']} iterations, "
+        f"{p['pose_evaluations']} pose evaluations (mean {p['mean_steps']:.2f} steps); at the bare rate of the whole batch "
+        f"({p['bare_s_at_batch'] * 1e3:.1f} ms per pass) they take {p['pose_steps_at_bare_rate_s']:.3f} s: {p['wall_vs_pose_steps']:.2f}x. "
+        f"Source joint error {p['source_error_cm_noisy']:.2f} cm noisy, {p['source_error_cm_projected']:.2f} cm projected. "
+        f"Steps on {p['tail_poses']} poses: median {p['steps_median']:g}, p90 {p['steps_p90']:g}, p99 {p['steps_p99']:.1f}, max {p['steps_max']:g}.",
+    ]
+    lines += [
+        "",
+        f"Projection throughput, {args.steps} steps with every pose active; bound: poses per second of one bare forward+backward pass on the same batch.",
+        "",
+        "| batch | method | pose-steps/s | bound (poses/s) | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {row['batch']} | {row['method']} | {row['pose_steps_per_s']:,.0f} | {row['bound_poses_per_s']:,.0f} | {row['ratio']:.2f} |"
+        for row in r["bound"]
+    ]
     return "\n".join(lines)
 
 
@@ -387,6 +442,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # Its table in the docs (collected by ``python -m benchmarks.report`` through :data:`SECTIONS`)
+
 
 def _ok(flag: bool) -> str:
     return "yes" if flag else "**no**"
@@ -430,8 +486,14 @@ def throughput_table(results: Path) -> str:
     ]
     bound = [row for row in r["bound"] if row["method"] == "RDFGrad, the defaults"]
     if bound:
-        rows += ["", "With every pose moving (" + f"{s['steps']} steps" + "), `project()` with the defaults runs at " + ", ".join(
-            f"{row['ratio']:.2f} (batch {row['batch']})" for row in bound) + " of a bare forward+backward pass of the prior on the same batch."]
+        rows += [
+            "",
+            "With every pose moving ("
+            + f"{s['steps']} steps"
+            + "), `project()` with the defaults runs at "
+            + ", ".join(f"{row['ratio']:.2f} (batch {row['batch']})" for row in bound)
+            + " of a bare forward+backward pass of the prior on the same batch.",
+        ]
     return "\n".join(rows)
 
 

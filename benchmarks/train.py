@@ -96,19 +96,48 @@ RUNS: Dict[str, Dict[str, str]] = {
 }
 _FINETUNED = RUNS["finetuned"]
 #: The options tried on the field's gradient (module docstring); extra TrainSettings per row.
-RUNS.update({
-    "gradient": {**_FINETUNED, "train": {"gradient_weight": 1.0, "gradient_fraction": 0.25, "gradient_min_distance": 0.1}},
-    "eikonal": {**_FINETUNED, "train": {"eikonal_weight": 0.1}},
-    "segments": {**_FINETUNED, "train": {"segment_fraction": 0.5}},
-    "sharp": {**_FINETUNED, "train": {"output_beta": 1000.0}},
-    "sharp-gradient-0.03": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
-    "sharp-gradient-0.1": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.1, "gradient_fraction": 0.25, "gradient_min_distance": 0.3}},
-    "sharp-gradient-0.3-all": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.3, "gradient_fraction": 1.0, "gradient_min_distance": 0.3}},
-    "sharp-gradient-0.03-noisy-stats": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25,
-                                                                "gradient_min_distance": 0.3, "feature_stats": "noisy"}},
-    "sharp-gradient-0.03-wide": {**_FINETUNED, "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3,
-                                                         "encoder_hidden": 64, "encoder_out": 32, "decoder": (1024, 512, 256)}},
-})
+RUNS.update(
+    {
+        "gradient": {**_FINETUNED, "train": {"gradient_weight": 1.0, "gradient_fraction": 0.25, "gradient_min_distance": 0.1}},
+        "eikonal": {**_FINETUNED, "train": {"eikonal_weight": 0.1}},
+        "segments": {**_FINETUNED, "train": {"segment_fraction": 0.5}},
+        "sharp": {**_FINETUNED, "train": {"output_beta": 1000.0}},
+        "sharp-gradient-0.03": {
+            **_FINETUNED,
+            "train": {"output_beta": 1000.0, "gradient_weight": 0.03, "gradient_fraction": 0.25, "gradient_min_distance": 0.3},
+        },
+        "sharp-gradient-0.1": {
+            **_FINETUNED,
+            "train": {"output_beta": 1000.0, "gradient_weight": 0.1, "gradient_fraction": 0.25, "gradient_min_distance": 0.3},
+        },
+        "sharp-gradient-0.3-all": {
+            **_FINETUNED,
+            "train": {"output_beta": 1000.0, "gradient_weight": 0.3, "gradient_fraction": 1.0, "gradient_min_distance": 0.3},
+        },
+        "sharp-gradient-0.03-noisy-stats": {
+            **_FINETUNED,
+            "train": {
+                "output_beta": 1000.0,
+                "gradient_weight": 0.03,
+                "gradient_fraction": 0.25,
+                "gradient_min_distance": 0.3,
+                "feature_stats": "noisy",
+            },
+        },
+        "sharp-gradient-0.03-wide": {
+            **_FINETUNED,
+            "train": {
+                "output_beta": 1000.0,
+                "gradient_weight": 0.03,
+                "gradient_fraction": 0.25,
+                "gradient_min_distance": 0.3,
+                "encoder_hidden": 64,
+                "encoder_out": 32,
+                "decoder": (1024, 512, 256),
+            },
+        },
+    }
+)
 
 
 def _relative_errors(model: NRDF, vs: TrainingSet, label: str) -> torch.Tensor:
@@ -138,8 +167,12 @@ def _shipped_target(vs: TrainingSet, prior: str = "body"):
 
     facts = read_config(pretrained_folder(prior))
     val_facts = facts["provenance"]["training"].get("val_set")
-    same = isinstance(val_facts, dict) and val_facts.get("samples") == len(vs) and val_facts.get("labels_against") == vs.meta["poseset"]["fingerprint"] \
+    same = (
+        isinstance(val_facts, dict)
+        and val_facts.get("samples") == len(vs)
+        and val_facts.get("labels_against") == vs.meta["poseset"]["fingerprint"]
         and val_facts.get("around") == (vs.meta["poseset"].get("around") or {}).get("fingerprint")
+    )
     return (facts["metrics"]["final"]["val"]["median_rel"], f"the shipped {prior} prior's") if same else (None, None)
 
 
@@ -150,7 +183,11 @@ def _projection(model: NRDF, vs: TrainingSet, n: int = 256) -> Dict[str, float]:
 
     x = vs.to_local(vs.noisy[:n])
     res = project(model, x, max_steps=100)
-    return {"steps": float(res.steps.double().mean()), "stopped": float((res.steps < 100).double().mean()), "median_f": float(res.distances.median())}
+    return {
+        "steps": float(res.steps.double().mean()),
+        "stopped": float((res.steps < 100).double().mean()),
+        "median_f": float(res.distances.median()),
+    }
 
 
 def _gradient(model: NRDF, vs: TrainingSet, n: int = 5000) -> Dict[str, Any]:
@@ -166,7 +203,9 @@ def main(argv=None) -> Dict[str, Any]:
     from benchmarks.common import RECIPES
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--prior", choices=tuple(RECIPES), default="body", help="whose pose sets and recipe (its sample counts and second-stage mix)")
+    parser.add_argument(
+        "--prior", choices=tuple(RECIPES), default="body", help="whose pose sets and recipe (its sample counts and second-stage mix)"
+    )
     parser.add_argument("--samples", type=int, default=None, help="training samples (default: the shipped recipe's)")
     parser.add_argument("--finetune-samples", type=int, default=100_000)
     parser.add_argument("--val-samples", type=int, default=None, help="validation samples (default: the shipped recipe's)")
@@ -188,7 +227,9 @@ def main(argv=None) -> Dict[str, Any]:
     val_path, strict_path = args.work / "val-union.npz", args.work / "val-train.npz"
     for path, against in ((val_path, [train_name, val_name]), (strict_path, train_name)):
         if not path.exists():
-            build_training_set(val_name, path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set=against)
+            build_training_set(
+                val_name, path, BuildSettings(samples=args.val_samples, seed=1, candidates=args.candidates), label_set=against
+            )
     sets: Dict[str, Path] = {}
     for name in args.only:
         sampler = RUNS[name]["sampler"]
@@ -206,16 +247,32 @@ def main(argv=None) -> Dict[str, Any]:
         if run.get("finetune"):
             finetune = args.work / f"finetune-{run['finetune']}.npz"
             if not finetune.exists():
-                build_training_set(train_name, finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates))
+                build_training_set(
+                    train_name, finetune, BuildSettings(samples=args.finetune_samples, sampler=run["finetune"], candidates=args.candidates)
+                )
             finetune_epochs = max(1, args.epochs // 3)
-        settings = TrainSettings(**{**BEFORE_RECIPE, **dict(norm=run["label"], epochs=args.epochs, finetune_epochs=finetune_epochs, batch_size=args.batch_size,
-                                 finetune_mix=recipe_mix if run.get("finetune") else 0.0), **run.get("train", {})})
+        settings = TrainSettings(
+            **{
+                **BEFORE_RECIPE,
+                **dict(
+                    norm=run["label"],
+                    epochs=args.epochs,
+                    finetune_epochs=finetune_epochs,
+                    batch_size=args.batch_size,
+                    finetune_mix=recipe_mix if run.get("finetune") else 0.0,
+                ),
+                **run.get("train", {}),
+            }
+        )
         if not (folder / "config.json").exists() or len(read_config(folder)["metrics"]["history"]) < args.epochs + finetune_epochs:
             train(sets[run["sampler"]], folder, settings, val_set=val_path, finetune_set=finetune)
         history = read_config(folder)["metrics"]["history"]
         model = NRDF.load(folder)
         results[name] = {
-            "run": run, "history": history, "bins": _binned(model, vs, run["label"]), "projection": _projection(model, vs),
+            "run": run,
+            "history": history,
+            "bins": _binned(model, vs, run["label"]),
+            "projection": _projection(model, vs),
             "train_only": float(_relative_errors(model, strict, run["label"]).median()),
             "gradient": _gradient(model, vs) if run["label"] in ("l2", "l1", "mean") else None,
         }
@@ -241,7 +298,8 @@ def main(argv=None) -> Dict[str, Any]:
         f"{train_name} and {val_name}; an exact L2 field has norm 1 and cosine 1): share of samples at true distance >= 0.1 rad with "
         "|grad f| in [0.8, 1.25], median cosine of grad f to the exact gradient there, and the median cosine per true-distance bin.",
         "",
-        "| model | |grad f| in [0.8, 1.25] | median cosine | " + " | ".join(f"cos {b['lo']:g}-{b['hi']:g}" for b in grad_bins)
+        "| model | |grad f| in [0.8, 1.25] | median cosine | "
+        + " | ".join(f"cos {b['lo']:g}-{b['hi']:g}" for b in grad_bins)
         + " | project() steps |",
         "|" + "---|" * (4 + len(grad_bins)),
     ]
@@ -273,7 +331,16 @@ def main(argv=None) -> Dict[str, Any]:
     table = "\n".join(lines)
     print(table)
     with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps({"run": _provenance.run_record(), "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()}, "results": results}, indent=1))
+        tmp.write_text(
+            json.dumps(
+                {
+                    "run": _provenance.run_record(),
+                    "settings": {k: str(v) for k, v in _provenance.portable(vars(args)).items()},
+                    "results": results,
+                },
+                indent=1,
+            )
+        )
     return results
 
 

@@ -100,7 +100,11 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--posendf-candidates", type=int, default=1000)
     parser.add_argument("--posendf-body-from", type=Path, default=Path("/tmp/nrdf-ablations/models/posendf-sampler"))
     parser.add_argument("--device", default="cpu", help="where the network priors train (cpu or cuda)")
-    parser.add_argument("--smoke", action="store_true", help="development runs only: tiny networks trained for a few steps (tests the pipeline, not the priors)")
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help="development runs only: tiny networks trained for a few steps (tests the pipeline, not the priors)",
+    )
     parser.add_argument("--out-dir", type=Path, default=None, help="also write train_baselines.{md,json} (training time per prior) there")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -129,8 +133,11 @@ def main(argv=None) -> Dict[str, Any]:
             fit = fit_gradient_prediction if kind == "gradpred" else fit_flow_matching
             fit(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
         elif kind in ("gfposeq", "gfposea"):
-            settings = ScoreSettings(representation="quaternion" if kind == "gfposeq" else "positions", device=args.device,
-                                     **(SMOKE["score"] if args.smoke else {}))
+            settings = ScoreSettings(
+                representation="quaternion" if kind == "gfposeq" else "positions",
+                device=args.device,
+                **(SMOKE["score"] if args.smoke else {}),
+            )
             fit_score(poses, settings, joint_names=joints, progress=not args.quiet).save(folder)
         elif kind == "gans":
             settings = GANSettings(device=args.device, **(SMOKE["gan"] if args.smoke else {}))
@@ -169,14 +176,24 @@ def _report(args: argparse.Namespace, out_dir: Path) -> None:
             continue
         c = json.loads(config.read_text())
         fit = (c.get("provenance") or {}).get("fit") or {}
-        rows.append({"prior": name, "format": c.get("format", "").rsplit(".", 1)[-1], "poses": fit.get("poses"),
-                     "seconds": fit.get("seconds"), "device": (fit.get("settings") or {}).get("device", "cpu")})
+        rows.append(
+            {
+                "prior": name,
+                "format": c.get("format", "").rsplit(".", 1)[-1],
+                "poses": fit.get("poses"),
+                "seconds": fit.get("seconds"),
+                "device": (fit.get("settings") or {}).get("device", "cpu"),
+            }
+        )
     lines = ["| prior | class | training poses | training (s) | device |", "|---|---|---|---|---|"]
     for r in rows:
         secs = "-" if r["seconds"] is None else f"{r['seconds']:.0f}"
         lines.append(f"| {r['prior']} | {r['format']} | {r['poses'] or '-'} | {secs} | {r['device']} |")
-    lines += ["", "Seconds from each prior's own provenance, one torch thread (other jobs may share the machine); "
-              "the Pose-NDF-style fields are NRDF checkpoints, timed in `benchmarks/train.py`'s results."]
+    lines += [
+        "",
+        "Seconds from each prior's own provenance, one torch thread (other jobs may share the machine); "
+        "the Pose-NDF-style fields are NRDF checkpoints, timed in `benchmarks/train.py`'s results.",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
     out_dir.mkdir(parents=True, exist_ok=True)

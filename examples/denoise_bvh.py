@@ -41,7 +41,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Dict[str, float]]:
     clean = prior.select(motion)  # (F, 20, 4), the file's local rotations
     F = clean.shape[0]
     # Alg. 1 works in the prior's re-centred frame (data near the identity); it is an isometry.
-    noisy_c = sample(prior.recenter(clean), F, generator=torch.Generator().manual_seed(args.seed), sources=torch.arange(F), sigma=args.sigma).poses
+    noisy_c = sample(
+        prior.recenter(clean), F, generator=torch.Generator().manual_seed(args.seed), sources=torch.arange(F), sigma=args.sigma
+    ).poses
     noisy = prior.uncenter(noisy_c)
     corrupted = motion.with_rotations(noisy, list(prior.joint_names))
 
@@ -57,8 +59,10 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Dict[str, float]]:
             "median f after": float(result.distances.median()),
             "median distance to the clean clip (rad)": float(pose_distance(result.poses, clean, "l2").median()),
         }
-    print(f"{args.clip.name}: {F} frames, noise sigma {args.sigma} rad; "
-          f"corrupted clip {float(pose_distance(noisy, clean, 'l2').median()):.3f} rad from the clean one (median)")
+    print(
+        f"{args.clip.name}: {F} frames, noise sigma {args.sigma} rad; "
+        f"corrupted clip {float(pose_distance(noisy, clean, 'l2').median()):.3f} rad from the clean one (median)"
+    )
     for name, row in report.items():
         print(f"  {name:10s} " + ", ".join(f"{k} {v:.4g}" for k, v in row.items()))
     print(f"wrote {args.out_dir}/corrupted.bvh and denoised-*.bvh")

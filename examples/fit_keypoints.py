@@ -34,7 +34,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--iters", type=int, default=None, help="iterations at most (default: the library's)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out-dir", type=Path, default=Path("nrdf-scratch") / "fit", help="where the keypoints, fits and figures go (ignored by git)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=Path("nrdf-scratch") / "fit", help="where the keypoints, fits and figures go (ignored by git)"
+    )
     args = parser.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
 
@@ -49,9 +51,17 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     v = v - (v * clip.poses[:T]).sum(-1, keepdim=True) * clip.poses[:T]
     prediction = qnormalize(sphere_exp(clip.poses[:T], v))
     src = args.out_dir / "keypoints.npz"
-    np.savez(src, keypoints=keypoints.numpy(), confidence=confidence.numpy(), joints=np.array(body.skeleton.names),
-             intrinsics=camera.intrinsics.numpy(), extrinsics=camera.extrinsics.numpy(), init_rotations=prediction.numpy(),
-             root_rotation=clip.root_rotations[:T].numpy(), root_translation=clip.root_positions[:T].numpy())
+    np.savez(
+        src,
+        keypoints=keypoints.numpy(),
+        confidence=confidence.numpy(),
+        joints=np.array(body.skeleton.names),
+        intrinsics=camera.intrinsics.numpy(),
+        extrinsics=camera.extrinsics.numpy(),
+        init_rotations=prediction.numpy(),
+        root_rotation=clip.root_rotations[:T].numpy(),
+        root_translation=clip.root_positions[:T].numpy(),
+    )
     out: Dict[str, float] = {}
     for prior in ("nrdf", "none"):
         fit = args.out_dir / f"fit-{prior}.npz"
@@ -59,10 +69,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
         nrdf(["fit", str(src), "--out", str(fit), "--prior", prior, "--png", str(fit.with_suffix(".png")), "--quiet", *extra])
         with np.load(fit) as f:
             out[prior] = float(pa_mpjpe(torch.from_numpy(f["positions"]).double(), truth).mean())
-    x = body.skeleton.forward_kinematics(body.skeleton.fill_rotations(prediction, body.joint_names), clip.root_positions[:T], clip.root_rotations[:T])
+    x = body.skeleton.forward_kinematics(
+        body.skeleton.fill_rotations(prediction, body.joint_names), clip.root_positions[:T], clip.root_rotations[:T]
+    )
     out["prediction"] = float(pa_mpjpe(x.double(), truth).mean())
-    print(f"PA-MPJPE over {T} frames: prediction {out['prediction']:.2f} cm, fit without a prior {out['none']:.2f} cm, "
-          f"with NRDF {out['nrdf']:.2f} cm (figures in {args.out_dir})")
+    print(
+        f"PA-MPJPE over {T} frames: prediction {out['prediction']:.2f} cm, fit without a prior {out['none']:.2f} cm, "
+        f"with NRDF {out['nrdf']:.2f} cm (figures in {args.out_dir})"
+    )
     return out
 
 

@@ -46,13 +46,19 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     hidden_err = (result.positions - observed).norm(dim=-1)[:, hidden].mean(-1) if bool(hidden.any()) else torch.zeros(args.hypotheses)
     print(f"body-test pose {args.index}, setting {args.setting}: {int(visible.sum())} of {len(skeleton)} joints visible")
     for h in range(args.hypotheses):
-        print(f"  hypothesis {h}: visible MPJPE {float(result.mpjpe_cm[h]):.2f} cm, hidden joints {float(hidden_err[h]):.1f} cm off the truth, "
-              f"prior f {float(result.prior_values[h]):.3f}, {int(result.steps[h])} steps")
+        print(
+            f"  hypothesis {h}: visible MPJPE {float(result.mpjpe_cm[h]):.2f} cm, hidden joints {float(hidden_err[h]):.1f} cm off the truth, "
+            f"prior f {float(result.prior_values[h]):.3f}, {int(result.steps[h])} steps"
+        )
     if args.png is not None:
         from nrdf_manifolds.viz import draw_poses, save_figure
 
-        fig = draw_poses(skeleton, result.positions, overlay=observed[None].expand_as(result.positions),
-                         titles=[f"MPJPE {float(m):.1f} cm" for m in result.mpjpe_cm])
+        fig = draw_poses(
+            skeleton,
+            result.positions,
+            overlay=observed[None].expand_as(result.positions),
+            titles=[f"MPJPE {float(m):.1f} cm" for m in result.mpjpe_cm],
+        )
         print(f"wrote {save_figure(fig, args.png)}")
     return {"visible_mpjpe_cm": float(result.mpjpe_cm.max()), "converged": float(result.converged.double().mean())}
 

@@ -67,9 +67,7 @@ def solve(
     problem = make_problem(poses, rgrad)
     if start is None:
         start = poses[0].numpy()
-    result = SOLVERS[solver](min_gradient_norm=tol, max_iterations=500, verbosity=0).run(
-        problem, initial_point=start
-    )
+    result = SOLVERS[solver](min_gradient_norm=tol, max_iterations=500, verbosity=0).run(problem, initial_point=start)
     return {"mean": result.point, "grad_norm": float(result.gradient_norm), "steps": result.iterations}
 
 

@@ -43,16 +43,23 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, float]:
     n_val = max(1, int(len(poses) * args.held_out))
     train_poses = poses.subset(slice(0, len(poses) - n_val))
     val_poses = poses.subset(slice(len(poses) - n_val, len(poses)))
-    print(f"{len(poses)} poses of {poses.num_joints} joints ({', '.join(poses.joint_names[:3])}, ...): "
-          f"{len(train_poses)} to train on, {len(val_poses)} held out")
+    print(
+        f"{len(poses)} poses of {poses.num_joints} joints ({', '.join(poses.joint_names[:3])}, ...): "
+        f"{len(train_poses)} to train on, {len(val_poses)} held out"
+    )
 
     args.out.mkdir(parents=True, exist_ok=True)
     # Labels: the distance to the nearest training pose (FAISS + exact re-ranking). The validation
     # samples are drawn around the held-out poses and labelled against training and held-out poses
     # together, so a held-out pose counts as plausible (distance 0), as a prior should treat it.
     build_training_set(train_poses, args.out / "train.npz", BuildSettings(samples=args.samples, candidates=200), progress=True)
-    build_training_set(val_poses, args.out / "val.npz", BuildSettings(samples=2000, candidates=200, seed=1),
-                       label_set=[train_poses, val_poses], progress=True)
+    build_training_set(
+        val_poses,
+        args.out / "val.npz",
+        BuildSettings(samples=2000, candidates=200, seed=1),
+        label_set=[train_poses, val_poses],
+        progress=True,
+    )
     settings = TrainSettings(epochs=args.epochs, batch_size=256, encoder_hidden=16, encoder_out=8, decoder=(128, 64), val_samples=2000)
     train(args.out / "train.npz", args.out / "model", settings, val_set=args.out / "val.npz", progress=True)
 

@@ -12,9 +12,25 @@ public names are imported on first use, so that ``import nrdf_manifolds`` and ``
 from ._version import __version__
 from .checks import check_poses
 from .errors import (  # the whole hierarchy, exported here once (nrdf_manifolds/errors.py)
-    AmassError, BaselineFileError, BvhError, CheckpointError, FaissGpuError, FileFormatError, HessianUnavailableError,
-    IndexFileError, InputError, InputTypeError, KeypointsError, NRDFError, OutputPathError, PoseError, PoseSetError,
-    RunError, SettingError, TrainingError, TrainingSetError,
+    AmassError,
+    BaselineFileError,
+    BvhError,
+    CheckpointError,
+    FaissGpuError,
+    FileFormatError,
+    HessianUnavailableError,
+    IndexFileError,
+    InputError,
+    InputTypeError,
+    KeypointsError,
+    NRDFError,
+    OutputPathError,
+    PoseError,
+    PoseSetError,
+    RunError,
+    SettingError,
+    TrainingError,
+    TrainingSetError,
 )
 
 from typing import TYPE_CHECKING

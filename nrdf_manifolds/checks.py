@@ -150,7 +150,9 @@ def check_array(
     if kind == "f":
         bad = ~np.isfinite(array)
         if bad.any():
-            raise error(f"{where} has {int(bad.sum())} NaN or infinite values (first at index {tuple(int(i) for i in np.argwhere(bad)[0])})")
+            raise error(
+                f"{where} has {int(bad.sum())} NaN or infinite values (first at index {tuple(int(i) for i in np.argwhere(bad)[0])})"
+            )
     if bound is not None:
         big = float(np.abs(array).max())
         if big > bound:

@@ -26,10 +26,26 @@ flags (:func:`nrdf_manifolds.cli._errors.cli_message`).
 from __future__ import annotations
 
 __all__ = [
-    "NRDFError", "InputError", "InputTypeError", "PoseError", "SettingError", "TrainingError", "OutputPathError",
-    "FileFormatError", "BvhError", "AmassError", "PoseSetError", "KeypointsError", "TrainingSetError",
-    "IndexFileError", "CheckpointError", "BaselineFileError", "RunError", "FaissGpuError",
-    "HessianUnavailableError", "missing_joints",
+    "NRDFError",
+    "InputError",
+    "InputTypeError",
+    "PoseError",
+    "SettingError",
+    "TrainingError",
+    "OutputPathError",
+    "FileFormatError",
+    "BvhError",
+    "AmassError",
+    "PoseSetError",
+    "KeypointsError",
+    "TrainingSetError",
+    "IndexFileError",
+    "CheckpointError",
+    "BaselineFileError",
+    "RunError",
+    "FaissGpuError",
+    "HessianUnavailableError",
+    "missing_joints",
 ]
 
 
@@ -129,9 +145,11 @@ class HessianUnavailableError(NRDFError, TypeError):
 
 
 #: What a missing-joints message advises: a prior models one skeleton, so another needs its own.
-TRAIN_YOUR_OWN = ("a prior models one skeleton; for this one train your own: nrdf prepare CLIPS --recenter --out set.npz, "
-                  "nrdf make-training-set set.npz --samples 100000 --out train.npz, nrdf train train.npz --out prior "
-                  "(docs/training.md)")
+TRAIN_YOUR_OWN = (
+    "a prior models one skeleton; for this one train your own: nrdf prepare CLIPS --recenter --out set.npz, "
+    "nrdf make-training-set set.npz --samples 100000 --out train.npz, nrdf train train.npz --out prior "
+    "(docs/training.md)"
+)
 
 
 def missing_joints(missing, of: int, whose: str = "the prior's") -> str:

@@ -23,9 +23,28 @@ if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it
     import torch
 
 __all__ = [
-    "DIGEST_KEY", "arrays_digest", "atomic_path", "file_sha256", "previous_tensors", "tensor_file", "write_tensor_folder", "json_safe", "loads_json", "npz_sizes", "output_lock", "read_json_object", "read_npz",
-    "read_npz_meta", "read_npz_members", "read_npy_member", "read_state", "read_text_bounded", "staged_paths", "write_json",
-    "write_npz_members", "write_safetensors",
+    "DIGEST_KEY",
+    "arrays_digest",
+    "atomic_path",
+    "file_sha256",
+    "previous_tensors",
+    "tensor_file",
+    "write_tensor_folder",
+    "json_safe",
+    "loads_json",
+    "npz_sizes",
+    "output_lock",
+    "read_json_object",
+    "read_npz",
+    "read_npz_meta",
+    "read_npz_members",
+    "read_npy_member",
+    "read_state",
+    "read_text_bounded",
+    "staged_paths",
+    "write_json",
+    "write_npz_members",
+    "write_safetensors",
 ]
 
 #: Largest JSON file read (a checkpoint's ``config.json`` with its history is tens of KB).
@@ -38,8 +57,12 @@ NPZ_RATIO = 64
 
 
 def read_text_bounded(
-    path: Union[str, os.PathLike], error: Type[Exception], limit: int = JSON_LIMIT, *,
-    encoding: str = "utf-8", errors: str = "strict",
+    path: Union[str, os.PathLike],
+    error: Type[Exception],
+    limit: int = JSON_LIMIT,
+    *,
+    encoding: str = "utf-8",
+    errors: str = "strict",
 ) -> str:
     """The text of the regular file ``path`` (decoded with ``encoding`` and ``errors``), refused
     (``error`` naming the file) when it is not a regular file (a folder, ``/dev/zero``, a FIFO)
@@ -215,9 +238,7 @@ def staged_paths(*paths: Union[None, str, os.PathLike]) -> Iterator[list]:
     no first one under its final name. Each temporary keeps its path's suffix (writers that
     choose the format by it still do)."""
     with contextlib.ExitStack() as stack:
-        yield [
-            None if p is None else stack.enter_context(atomic_path(p, suffix=Path(p).suffix or ".tmp")) for p in paths
-        ]
+        yield [None if p is None else stack.enter_context(atomic_path(p, suffix=Path(p).suffix or ".tmp")) for p in paths]
 
 
 def write_safetensors(path: Union[str, os.PathLike], tensors: Mapping[str, "torch.Tensor"]) -> Path:
@@ -261,8 +282,12 @@ def _digest(config: Mapping[str, object]) -> object:
 
 
 def write_tensor_folder(
-    folder: Union[str, os.PathLike], tensors: str, arrays: Mapping[str, "torch.Tensor"], config: Mapping[str, object],
-    *, config_name: str = "config.json",
+    folder: Union[str, os.PathLike],
+    tensors: str,
+    arrays: Mapping[str, "torch.Tensor"],
+    config: Mapping[str, object],
+    *,
+    config_name: str = "config.json",
 ) -> Path:
     """Write a tensor folder: ``folder/tensors`` (safetensors: never executes code) and
     ``folder/config_name`` (``config`` plus :data:`DIGEST_KEY`, the SHA-256 of the tensor file,
@@ -306,8 +331,13 @@ def _keep_previous(folder: Path, tensors: str, config_name: str) -> None:
 
 
 def tensor_file(
-    folder: Union[str, os.PathLike], tensors: str, config: Mapping[str, object], error: Type[Exception], what: str,
-    *, config_name: str = "config.json",
+    folder: Union[str, os.PathLike],
+    tensors: str,
+    config: Mapping[str, object],
+    error: Type[Exception],
+    what: str,
+    *,
+    config_name: str = "config.json",
 ) -> Path:
     """The tensor file of a tensor folder whose ``config.json`` is ``config``, checked against its
     digest (:data:`DIGEST_KEY`; the old ``tensors_sha256`` is read too): ``folder/tensors``, or the
@@ -396,9 +426,7 @@ def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], 
     return meta
 
 
-def read_npz(
-    path: Union[str, os.PathLike], error: Type[Exception], what: str, required: Iterable[str] = ()
-) -> Dict[str, np.ndarray]:
+def read_npz(path: Union[str, os.PathLike], error: Type[Exception], what: str, required: Iterable[str] = ()) -> Dict[str, np.ndarray]:
     """All arrays of an ``.npz`` file, read with ``allow_pickle=False`` (object arrays refused).
 
     A missing file, an unreadable one (truncated, not a zip), one whose arrays would decompress

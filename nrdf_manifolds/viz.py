@@ -159,7 +159,9 @@ def draw_keypoint_fit(
             joints observed (bones join each to its nearest observed ancestor).
         image_size: ``(width, height)`` pixels to frame the panels; default the points' extent.
     """
-    kp, rp, conf = (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (keypoints, reprojected, confidence))
+    kp, rp, conf = (
+        x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (keypoints, reprojected, confidence)
+    )
     bones = _nearest_drawn_parents(parents, rows)
     columns = max(1, min(4, len(frames)))
     nrows = math.ceil(len(frames) / columns)

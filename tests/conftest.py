@@ -31,6 +31,7 @@ def pytest_report_header(config) -> str:
         return f"motion capture data: {clips} clips in {MOCAP_DATA}"
     return f"motion capture data: none at {MOCAP_DATA}: the data-clip tests check the repository's clips only"
 
+
 # Under pytest-xdist (setup.cfg runs one worker per core) each worker is one process on one core:
 # a second torch thread per worker would only oversubscribe the cores.
 if os.environ.get("PYTEST_XDIST_WORKER"):
@@ -98,7 +99,9 @@ def write_amass_file(path, *, model="smplh", frames=12, seed=0, fps=120.0, rate_
     if model == "smplh":
         arrays["dmpls"] = rng.normal(size=(frames, 8))
     if model == "smplx":
-        arrays.update(root_orient=poses[:, :3], pose_body=poses[:, 3:66], pose_jaw=poses[:, 66:69], pose_eye=poses[:, 69:75], pose_hand=poses[:, 75:])
+        arrays.update(
+            root_orient=poses[:, :3], pose_body=poses[:, 3:66], pose_jaw=poses[:, 66:69], pose_eye=poses[:, 69:75], pose_hand=poses[:, 75:]
+        )
     arrays.update(extra or {})
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **arrays)
@@ -124,8 +127,12 @@ def write_body_model_file(path, *, model="smpl", vertices=300, betas=10, seed=0)
         regressor[j, picked] = weights / weights.sum()
     tree = np.array([[4294967295 if p < 0 else p for p in parents], list(range(J))], dtype=np.int64)
     np.savez(
-        path, J_regressor=regressor, v_template=template, shapedirs=rng.normal(scale=0.01, size=(vertices, 3, betas)),
-        kintree_table=tree, f=rng.integers(0, vertices, size=(10, 3)),
+        path,
+        J_regressor=regressor,
+        v_template=template,
+        shapedirs=rng.normal(scale=0.01, size=(vertices, 3, betas)),
+        kintree_table=tree,
+        f=rng.integers(0, vertices, size=(10, 3)),
     )
     return path
 

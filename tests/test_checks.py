@@ -112,7 +112,12 @@ def _unit(*shape):
         (_unit(0, 5), 5, {"ndim": 3, "min_count": 1}, r"^`poses` should hold at least 1 pose, got shape \(0, 5, 4\)$"),
         (torch.full((2, 5, 4), math.nan), 5, {}, r"^`poses` contains 40 NaN or infinite entries$"),
         (_unit(2, 5) * 1.01, 5, {"name": "data", "atol": 1e-3}, r"^`data` has 10 non-unit quaternions \(largest \| \|q\| - 1 \| = 0\.01"),
-        (torch.zeros(2, 5, 4, dtype=torch.long), 5, {}, r"^`poses` should be a floating-point tensor of shape \(\.\.\., K=5, 4\), got torch\.int64 \(convert with \.float\(\)\)$"),
+        (
+            torch.zeros(2, 5, 4, dtype=torch.long),
+            5,
+            {},
+            r"^`poses` should be a floating-point tensor of shape \(\.\.\., K=5, 4\), got torch\.int64 \(convert with \.float\(\)\)$",
+        ),
         ([[1.0, 0.0, 0.0, 0.0]], None, {}, r"^`poses` should be a torch\.Tensor of shape \(\.\.\., K, 4\), got list$"),
     ],
     ids=["joints", "1 pose for a batch", "4-d for a batch", "empty", "NaN", "non-unit", "integers", "a list"],

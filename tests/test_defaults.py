@@ -25,7 +25,9 @@ from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-CUSTOM = S.ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7, momentum=0.3, keep_best=True)
+CUSTOM = S.ProjectionSettings(
+    step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7, momentum=0.3, keep_best=True
+)
 
 
 @pytest.fixture
@@ -44,7 +46,9 @@ def setup():
 
 def test_rdfgrad(custom):
     x = geoopt.ManifoldParameter(torch.nn.functional.normalize(torch.randn(2, 3, 4), dim=-1), manifold=ProductQuaternionExact(3))
-    assert RDFGrad([x]).defaults == dict(lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False)
+    assert RDFGrad([x]).defaults == dict(
+        lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False
+    )
 
 
 def test_project_denoise_and_generate(custom, setup):
@@ -77,7 +81,9 @@ def test_entry_points_have_no_projection_default_of_their_own(name):
 
 def test_rdfgrad_and_the_cli_take_their_defaults_from_the_settings():
     params = inspect.signature(RDFGrad.__init__).parameters
-    assert {n: params[n].default for n in params if n in S.SETTING_NAMES} == dict.fromkeys(("lr", "step_rule", "per_joint", "tol", "stop_on_zero"))
+    assert {n: params[n].default for n in params if n in S.SETTING_NAMES} == dict.fromkeys(
+        ("lr", "step_rule", "per_joint", "tol", "stop_on_zero")
+    )
     import argparse
 
     from nrdf_manifolds.cli import _projection
@@ -85,7 +91,9 @@ def test_rdfgrad_and_the_cli_take_their_defaults_from_the_settings():
     parser = argparse.ArgumentParser()
     _projection.add_projection_arguments(parser, methods=S.METHODS)
     given = vars(parser.parse_args([]))
-    assert {k: given[k] for k in ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")} == dict.fromkeys(("step_rule", "lr", "rgrad", "tol", "max_steps", "preset"))
+    assert {k: given[k] for k in ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")} == dict.fromkeys(
+        ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")
+    )
     assert _projection.projection_options(parser.parse_args([])) == {"settings": None}
 
 

@@ -33,9 +33,7 @@ def _api_targets():
 def test_every_public_subpackage_and_module_is_in_the_api_reference():
     """A new public subpackage (or top-level module) needs its ``::: nrdf_manifolds.NAME`` on a page under docs/api/
     that mkdocs.yml's nav lists."""
-    public = {
-        m.name for m in pkgutil.iter_modules(nrdf_manifolds.__path__) if not m.name.startswith("_") and m.name not in NOT_API
-    }
+    public = {m.name for m in pkgutil.iter_modules(nrdf_manifolds.__path__) if not m.name.startswith("_") and m.name not in NOT_API}
     assert {"math", "manifolds", "data", "labels", "model", "optim", "tasks", "baselines"} <= public
     missing = {f"nrdf_manifolds.{name}" for name in public} - _api_targets()
     assert not missing, f"not in the API reference: {sorted(missing)}"

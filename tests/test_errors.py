@@ -50,9 +50,11 @@ def test_every_class_in_errors_derives_from_nrdf_error_and_is_exported():
 
 
 def test_bad_input_raises_an_input_error_which_is_a_value_error():
-    for call in (lambda: check_poses(torch.zeros(2, 3, 4), 3),  # not unit quaternions
-                 lambda: check_poses(torch.zeros(2, 3), 3),
-                 lambda: nrdf_manifolds.project(None, torch.zeros(2, 3, 4), method="no-such-method")):
+    for call in (
+        lambda: check_poses(torch.zeros(2, 3, 4), 3),  # not unit quaternions
+        lambda: check_poses(torch.zeros(2, 3), 3),
+        lambda: nrdf_manifolds.project(None, torch.zeros(2, 3, 4), method="no-such-method"),
+    ):
         with pytest.raises(InputError) as info:
             call()
         assert isinstance(info.value, ValueError) and isinstance(info.value, NRDFError)

@@ -20,7 +20,16 @@ from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.errors import PoseSetError
 from nrdf_manifolds.files import (
-    NPZ_FLOOR, atomic_path, json_safe, npz_sizes, output_lock, read_npz, read_text_bounded, staged_paths, write_json, write_safetensors,
+    NPZ_FLOOR,
+    atomic_path,
+    json_safe,
+    npz_sizes,
+    output_lock,
+    read_npz,
+    read_text_bounded,
+    staged_paths,
+    write_json,
+    write_safetensors,
 )
 
 
@@ -28,7 +37,9 @@ def _npy_header(shape, dtype=np.float32) -> bytes:
     import io
 
     buffer = io.BytesIO()
-    np.lib.format.write_array_header_1_0(buffer, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": shape})
+    np.lib.format.write_array_header_1_0(
+        buffer, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": shape}
+    )
     return buffer.getvalue()
 
 

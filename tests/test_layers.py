@@ -89,10 +89,7 @@ def test_every_top_level_module_has_a_layer():
 
 @pytest.mark.parametrize("module", sorted(m for m in GRAPH if m != "nrdf_manifolds"))
 def test_imports_point_down_the_pipeline(module):
-    upward = sorted(
-        dep for dep in GRAPH[module]
-        if dep != "nrdf_manifolds" and _layer(dep) > _layer(module)
-    )
+    upward = sorted(dep for dep in GRAPH[module] if dep != "nrdf_manifolds" and _layer(dep) > _layer(module))
     assert not upward, f"{module} (layer {LAYERS[_layer(module)]}) imports from a later layer: {upward}"
     # only the package's facade (nrdf_manifolds/__init__.py) may import the facade
     assert "nrdf_manifolds" not in GRAPH[module], f"{module} imports the top-level package; import the module it needs"
@@ -161,6 +158,5 @@ def test_no_attribute_hides_a_module(package):
             continue
         module = importlib.import_module(f"{package}.{info.name}")
         assert getattr(pkg, info.name) is module, (
-            f"{package}.{info.name} is {getattr(pkg, info.name)!r}, not the module {module.__name__}: "
-            "rename the module or the attribute"
+            f"{package}.{info.name} is {getattr(pkg, info.name)!r}, not the module {module.__name__}: rename the module or the attribute"
         )

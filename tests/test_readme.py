@@ -74,5 +74,16 @@ def test_the_command_lines_run_in_a_scratch_folder(tmp_path, monkeypatch, capsys
     assert "moved the poses a median" in out and "the added noise put the poses" in out  # denoising shows its effect
     assert "quality on" in out and "warning: trained on only" in out  # the poor prior is reported as poor
     written = sorted(p.name for p in tmp_path.iterdir())
-    for name in ("clean.bvh", "poses.npz", "grid.png", "hyps.npz", "ik.png", "mine.npz", "train.npz", "train.finetune.npz", "train.val.npz", "prior"):
+    for name in (
+        "clean.bvh",
+        "poses.npz",
+        "grid.png",
+        "hyps.npz",
+        "ik.png",
+        "mine.npz",
+        "train.npz",
+        "train.finetune.npz",
+        "train.val.npz",
+        "prior",
+    ):
         assert name in written

@@ -23,8 +23,9 @@ def test_layers_targets_and_tight_panels():
     mask = np.zeros(pos.shape[1], dtype=bool)
     mask[[5, 9]] = True
     long = "a title long enough that it has to be wrapped to fit over its panel"
-    fig = draw_poses(body.skeleton, pos, truth=pos + 1.0, overlay=pos - 1.0, targets=targets, target_mask=mask,
-                     titles=[long] * 3, legend="blue: result")
+    fig = draw_poses(
+        body.skeleton, pos, truth=pos + 1.0, overlay=pos - 1.0, targets=targets, target_mask=mask, titles=[long] * 3, legend="blue: result"
+    )
     axes = fig.axes
     assert len(axes) == 3 and fig._suptitle.get_text() == "blue: result"
     assert all("\n" in ax.get_title() for ax in axes) and not any(ax.axison for ax in axes)

@@ -38,7 +38,18 @@ def commands(data: Path, out: Path) -> List[List[str]]:
     return [
         ["prepare", str(b1), "--splits", splits, "--split", "train", "--recenter", "--out", body_ref],
         ["prepare", str(b1), "--splits", splits, "--split", "val", "--reference", body_ref, "--out", str(out / "body-val.npz")],
-        ["prepare", str(b2), "--splits", str(b2 / "splits.tsv"), "--split", "test", "--reference", body_ref, "--out", str(out / "body-test.npz")],
+        [
+            "prepare",
+            str(b2),
+            "--splits",
+            str(b2 / "splits.tsv"),
+            "--split",
+            "test",
+            "--reference",
+            body_ref,
+            "--out",
+            str(out / "body-test.npz"),
+        ],
         ["prepare", *hand_files(HAND_TRAIN), "--fps", "30", "--split", "train", "--recenter", "--out", hand_ref],
         ["prepare", *hand_files(HAND_VAL), "--fps", "30", "--split", "val", "--reference", hand_ref, "--out", str(out / "hand-val.npz")],
     ]

@@ -34,6 +34,7 @@ from nrdf_manifolds.tasks.quality import QUALITY_FILE
 
 PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" / "priors"
 
+
 def spelled_out(recipe: str) -> List[str]:
     """The ``nrdf train`` options that spell out its defaults for a set taking ``recipe``
     (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name), for the benchmarks that vary them;
@@ -42,10 +43,26 @@ def spelled_out(recipe: str) -> List[str]:
     from nrdf_manifolds.model.training import TrainSettings
 
     s = TrainSettings(**(SMALL_SET if recipe == "small-set" else {}))
-    return ["--epochs", str(s.epochs), "--finetune-epochs", str(s.finetune_epochs), "--finetune-mix", f"{s.finetune_mix:g}",
-            "--batch-size", str(s.batch_size), "--norm", s.norm, "--output-beta", f"{s.output_beta:g}",
-            "--gradient-fraction", f"{s.gradient_fraction:g}", "--gradient-min-distance", f"{s.gradient_min_distance:g}",
-            "--gradient-weight", f"{s.gradient_weight:g}"]
+    return [
+        "--epochs",
+        str(s.epochs),
+        "--finetune-epochs",
+        str(s.finetune_epochs),
+        "--finetune-mix",
+        f"{s.finetune_mix:g}",
+        "--batch-size",
+        str(s.batch_size),
+        "--norm",
+        s.norm,
+        "--output-beta",
+        f"{s.output_beta:g}",
+        "--gradient-fraction",
+        f"{s.gradient_fraction:g}",
+        "--gradient-min-distance",
+        f"{s.gradient_min_distance:g}",
+        "--gradient-weight",
+        f"{s.gradient_weight:g}",
+    ]
 
 
 #: name: train and val pose sets, sample counts (training; validation, when not ``nrdf
@@ -72,10 +89,29 @@ RECIPES: Dict[str, Dict[str, object]] = {
     # holds them to what the shipped checkpoints record), and make-training-set's defaults make
     # the second-stage set (as many N(0, I) samples, at most 100k) and the validation set beside
     # the training set.
-    "body": {"train": "body-train", "val": "body-val", "test": "body-test", "samples": 100_000, "val_samples": 20_000,
-             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "large-set", "train_args": spelled_out("large-set"), "extra_args": []},
-    "hand": {"train": "hand-train", "val": "hand-val", "samples": 200_000, "val_samples": 10_000,
-             "finetune_samples": 100_000, "check_samples": 10_000, "recipe": "small-set", "train_args": spelled_out("small-set"), "extra_args": []},
+    "body": {
+        "train": "body-train",
+        "val": "body-val",
+        "test": "body-test",
+        "samples": 100_000,
+        "val_samples": 20_000,
+        "finetune_samples": 100_000,
+        "check_samples": 10_000,
+        "recipe": "large-set",
+        "train_args": spelled_out("large-set"),
+        "extra_args": [],
+    },
+    "hand": {
+        "train": "hand-train",
+        "val": "hand-val",
+        "samples": 200_000,
+        "val_samples": 10_000,
+        "finetune_samples": 100_000,
+        "check_samples": 10_000,
+        "recipe": "small-set",
+        "train_args": spelled_out("small-set"),
+        "extra_args": [],
+    },
 }
 
 
@@ -90,21 +126,72 @@ def commands(name: str, work: Path) -> List[List[str]]:
     card = ["--samples-only", "--quiet", "--overwrite"]
     return [
         # The training set, its second stage and its validation set (around r["val"], labelled against both sets).
-        ["make-training-set", str(r["train"]), "--out", str(train_set), "--samples", str(r["samples"]), "--val-poses", str(r["val"]),
-         *sizes, "--quiet", "--overwrite"],
+        [
+            "make-training-set",
+            str(r["train"]),
+            "--out",
+            str(train_set),
+            "--samples",
+            str(r["samples"]),
+            "--val-poses",
+            str(r["val"]),
+            *sizes,
+            "--quiet",
+            "--overwrite",
+        ],
         # Trained in the work folder (resumable there) and copied into the package when done, so
         # a failed run never leaves a half-replaced shipped prior.
         ["train", str(train_set), "--out", str(work / f"{name}-model"), *r.get("extra_args", [])],  # type: ignore[list-item]
         # The validation samples again, labelled against the training poses alone (the card's second table).
-        ["make-training-set", str(r["val"]), "--label-set", str(r["train"]), "--out", str(work / f"{name}-val-train.npz"),
-         "--samples", str(r["val_samples"]), "--seed", "1", *card],
+        [
+            "make-training-set",
+            str(r["val"]),
+            "--label-set",
+            str(r["train"]),
+            "--out",
+            str(work / f"{name}-val-train.npz"),
+            "--samples",
+            str(r["val_samples"]),
+            "--seed",
+            "1",
+            *card,
+        ],
         # Noise around the test poses, labelled against all the data (the card's generalisation check).
-        *([["make-training-set", str(r["test"]), "--label-set", str(r["train"]), "--label-set", str(r["val"]),
-            "--label-set", str(r["test"]), "--out", str(work / f"{name}-test.npz"), "--samples", str(r["val_samples"]),
-            "--seed", "3", *card]] if r.get("test") else []),
+        *(
+            [
+                [
+                    "make-training-set",
+                    str(r["test"]),
+                    "--label-set",
+                    str(r["train"]),
+                    "--label-set",
+                    str(r["val"]),
+                    "--label-set",
+                    str(r["test"]),
+                    "--out",
+                    str(work / f"{name}-test.npz"),
+                    "--samples",
+                    str(r["val_samples"]),
+                    "--seed",
+                    "3",
+                    *card,
+                ]
+            ]
+            if r.get("test")
+            else []
+        ),
         # Fresh noisy poses around the training poses (another seed): the in-distribution check.
-        ["make-training-set", str(r["train"]), "--out", str(work / f"{name}-check.npz"), "--samples", str(r["check_samples"]),
-         "--seed", "2", *card],
+        [
+            "make-training-set",
+            str(r["train"]),
+            "--out",
+            str(work / f"{name}-check.npz"),
+            "--samples",
+            str(r["check_samples"]),
+            "--seed",
+            "2",
+            *card,
+        ],
     ]
 
 
@@ -156,8 +243,14 @@ def _quality_section(folder: Path) -> List[str]:
     if not path.exists():
         return []
     lines = report_lines(json.loads(path.read_text()))
-    return ["## Quality report (printed by `nrdf train`, in `quality.json`)", "", *[f"- {line.strip()}" for line in lines[1:]],
-            "", lines[0].rstrip(":") + " of the validation set.", ""]
+    return [
+        "## Quality report (printed by `nrdf train`, in `quality.json`)",
+        "",
+        *[f"- {line.strip()}" for line in lines[1:]],
+        "",
+        lines[0].rstrip(":") + " of the validation set.",
+        "",
+    ]
 
 
 def _gradient_section(gradient: Any) -> List[str]:
@@ -177,7 +270,10 @@ def _gradient_section(gradient: Any) -> List[str]:
         "| true distance (rad) | samples | |grad f| in [0.8, 1.25] | median |grad f| | median cosine |",
         "|---|---|---|---|---|",
     ]
-    rows += [f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['unit_share']:.0%} | {b['median_norm']:.2f} | {b['median_cosine']:.2f} |" for b in gradient["bins"]]
+    rows += [
+        f"| {b['lo']:g}-{b['hi']:g} | {b['count']} | {b['unit_share']:.0%} | {b['median_norm']:.2f} | {b['median_cosine']:.2f} |"
+        for b in gradient["bins"]
+    ]
     return rows + [""]
 
 
@@ -220,7 +316,7 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
     lines = [
         f"# NRDF prior: {name}",
         "",
-        f"`NRDF.from_pretrained(\"{name}\")`. Trained by `python tools/build_priors.py --only {name}`.",
+        f'`NRDF.from_pretrained("{name}")`. Trained by `python tools/build_priors.py --only {name}`.',
         "",
         "## Data",
         f"- Poses: shipped set `{r['train']}` ({facts['train_set']['samples']:,} Alg. 1 samples around its poses), "
@@ -228,7 +324,11 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         f"- Joints ({len(params['joint_names'])}): {', '.join(params['joint_names'])}.",
         "- Sampler: Alg. 1, half-normal distances with sigma = pi/4, directions uniform in the tangent space; "
         f"fine-tuning (the paper's second stage): {facts.get('finetune_set') or 'none'}, normalised N(0, I) poses labelled the same way"
-        + (f", with {facts['settings']['finetune_mix']:g} Alg. 1 samples per N(0, I) one mixed in." if facts["settings"].get("finetune_mix") else "."),
+        + (
+            f", with {facts['settings']['finetune_mix']:g} Alg. 1 samples per N(0, I) one mixed in."
+            if facts["settings"].get("finetune_mix")
+            else "."
+        ),
         "- Label: distance to the nearest training pose under the **L2 (Riemannian) pose norm**, FAISS over "
         "antipodally invariant keys with 1000 exactly re-ranked candidates. L2 is the norm for which the "
         "field's gradient has unit norm, so RDFGrad's step (Eq. 8) at alpha = 1 lands on the zero set "
@@ -244,7 +344,11 @@ def model_card(name: str, seconds: Dict[str, float], work: Path, reused: Sequenc
         "- Time on this 2-core machine (one thread per job, shared with other jobs): "
         + (f"building the training sets {seconds['data']:.0f} s, " if "data" in seconds else "")
         + f"training {seconds.get('train', float('nan')):.0f} s"
-        + (f" ({', '.join(Path(r).name for r in reused)} reused from an earlier build with the same settings; their build time not counted)." if reused else "."),
+        + (
+            f" ({', '.join(Path(r).name for r in reused)} reused from an earlier build with the same settings; their build time not counted)."
+            if reused
+            else "."
+        ),
         "",
         "## Validation (held-out poses; labels: distance to the nearest pose of train and val together)",
         f"Alg. 1 noise around `{r['val']}` (poses never trained on), each sample labelled by its distance to the "
@@ -288,7 +392,8 @@ def main(argv=None) -> int:
     parser.add_argument("--only", choices=sorted(RECIPES), default=None)
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-priors"), help="where the training sets and the training run go")
     parser.add_argument(
-        "--reuse-sets", action="store_true",
+        "--reuse-sets",
+        action="store_true",
         help="keep training sets already in --work instead of rebuilding them (they are deterministic for their settings)",
     )
     args = parser.parse_args(argv)

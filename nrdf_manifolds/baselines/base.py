@@ -131,8 +131,7 @@ class PosePrior(nn.Module, abc.ABC):
 
         Raises :class:`~nrdf_manifolds.errors.InputTypeError` for priors without one (``HAS_COST`` false)."""
         raise InputTypeError(
-            f"{type(self).__name__} has no cost function: it predicts a direction or a score, not a "
-            "plausibility; use sample() or denoise()"
+            f"{type(self).__name__} has no cost function: it predicts a direction or a score, not a plausibility; use sample() or denoise()"
         )
 
     def denoise(self, poses: torch.Tensor, *, generator: Optional[torch.Generator] = None) -> "Denoised":

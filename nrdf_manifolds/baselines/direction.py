@@ -182,7 +182,9 @@ class _DirectionPrior(PosePrior):
     TIMED: bool = False
     DEFAULT_LOSS: str = ""
 
-    def __init__(self, joint_names: Sequence[str], *, settings: Optional[DirectionSettings] = None, reference: Optional[torch.Tensor] = None) -> None:
+    def __init__(
+        self, joint_names: Sequence[str], *, settings: Optional[DirectionSettings] = None, reference: Optional[torch.Tensor] = None
+    ) -> None:
         super().__init__(joint_names, reference)
         self.settings = settings or DirectionSettings()
         s = self.settings
@@ -273,7 +275,7 @@ class _DirectionPrior(PosePrior):
 
 
 class GradientPredictionPrior(_DirectionPrior):
-    """"Gradient prediction w/o time" (module docstring): ``forward(poses) -> (B, K, 4)``."""
+    """ "Gradient prediction w/o time" (module docstring): ``forward(poses) -> (B, K, 4)``."""
 
     FORMAT = "nrdf_manifolds.GradientPredictionPrior"
     DEFAULT_LOSS = "mse"
@@ -298,8 +300,12 @@ def _build(kind: type, poses: Any, settings: DirectionSettings, joint_names, ref
 def _finish(prior: _DirectionPrior, history, started: float, extra: Dict[str, Any]) -> _DirectionPrior:
     prior.to("cpu").eval()
     prior.provenance = {
-        "fit": {"settings": asdict(prior.settings), "seconds": round(time.perf_counter() - started, 1),
-                "final": {k: round(v, 6) for k, v in history[-1].items()}, **extra},
+        "fit": {
+            "settings": asdict(prior.settings),
+            "seconds": round(time.perf_counter() - started, 1),
+            "final": {k: round(v, 6) for k, v in history[-1].items()},
+            **extra,
+        },
     }
     return prior
 
@@ -351,9 +357,20 @@ def fit_gradient_prediction(
             cos = _cosine(v, target[rows]).mean()
         return {"loss": loss, "cosine": cos}
 
-    history = fit_loop(prior, prior.parameters(), batch_loss, noisy.shape[0], epochs=settings.epochs, batch_size=settings.batch_size,
-                       lr=settings.lr, min_lr=settings.min_lr, seed=settings.seed + 1, desc="training gradient prediction",
-                       progress=progress, grad_clip=settings.grad_clip)
+    history = fit_loop(
+        prior,
+        prior.parameters(),
+        batch_loss,
+        noisy.shape[0],
+        epochs=settings.epochs,
+        batch_size=settings.batch_size,
+        lr=settings.lr,
+        min_lr=settings.min_lr,
+        seed=settings.seed + 1,
+        desc="training gradient prediction",
+        progress=progress,
+        grad_clip=settings.grad_clip,
+    )
     return _finish(prior, history, started, {"poses": int(data.shape[0]), "samples": int(noisy.shape[0])})
 
 
@@ -387,7 +404,18 @@ def fit_flow_matching(
             cos = _cosine(v, target).mean()
         return {"loss": loss, "cosine": cos}
 
-    history = fit_loop(prior, prior.parameters(), batch_loss, settings.samples, epochs=settings.epochs, batch_size=settings.batch_size,
-                       lr=settings.lr, min_lr=settings.min_lr, seed=settings.seed + 1, desc="training FM-Grad", progress=progress,
-                       grad_clip=settings.grad_clip)
+    history = fit_loop(
+        prior,
+        prior.parameters(),
+        batch_loss,
+        settings.samples,
+        epochs=settings.epochs,
+        batch_size=settings.batch_size,
+        lr=settings.lr,
+        min_lr=settings.min_lr,
+        seed=settings.seed + 1,
+        desc="training FM-Grad",
+        progress=progress,
+        grad_clip=settings.grad_clip,
+    )
     return _finish(prior, history, started, {"poses": int(N), "samples_per_epoch": settings.samples})

@@ -230,14 +230,24 @@ class GANPrior(PosePrior):
         self.discriminator = _Discriminator(K, self.joint_features, self.disc_hidden)
 
     def _settings(self) -> Dict[str, Any]:
-        return {"latent_dim": self.latent_dim, "hidden": self.hidden, "joint_features": self.joint_features,
-                "disc_hidden": self.disc_hidden, "loss": self.loss}
+        return {
+            "latent_dim": self.latent_dim,
+            "hidden": self.hidden,
+            "joint_features": self.joint_features,
+            "disc_hidden": self.disc_hidden,
+            "loss": self.loss,
+        }
 
     @classmethod
     def _from_settings(cls, joint_names: Sequence[str], settings: Mapping[str, Any]) -> "GANPrior":
-        return cls(joint_names, latent_dim=int(settings["latent_dim"]), hidden=int(settings["hidden"]),
-                   joint_features=int(settings["joint_features"]), disc_hidden=int(settings["disc_hidden"]),
-                   loss=str(settings["loss"]))
+        return cls(
+            joint_names,
+            latent_dim=int(settings["latent_dim"]),
+            hidden=int(settings["hidden"]),
+            joint_features=int(settings["joint_features"]),
+            disc_hidden=int(settings["disc_hidden"]),
+            loss=str(settings["loss"]),
+        )
 
     # ------------------------------------------------------------------ maps
     def _param(self) -> torch.Tensor:
@@ -346,8 +356,18 @@ def fit_gan(
     check_device(settings.device, "settings.device")
     local, names, ref = training_poses(poses, joint_names, reference)
     s = settings
-    prior = seeded_init(s.seed, lambda: GANPrior(names, latent_dim=s.latent_dim, hidden=s.hidden, joint_features=s.joint_features,
-                                                 disc_hidden=s.disc_hidden, loss=s.loss, reference=ref))
+    prior = seeded_init(
+        s.seed,
+        lambda: GANPrior(
+            names,
+            latent_dim=s.latent_dim,
+            hidden=s.hidden,
+            joint_features=s.joint_features,
+            disc_hidden=s.disc_hidden,
+            loss=s.loss,
+            reference=ref,
+        ),
+    )
     gen = torch.Generator().manual_seed(s.seed)
     with torch.no_grad():
         data = prior._matrices(local)  # (N, K, 3, 3), fixed: re-centring happens once
@@ -412,7 +432,11 @@ def fit_gan(
                 p.copy_(e)
     prior.cpu().eval()
     prior.provenance = {
-        "fit": {"settings": asdict(settings), "poses": N, "seconds": round(time.perf_counter() - start, 1),
-                "final": {k: round(v, 6) for k, v in history[-1].items()}},
+        "fit": {
+            "settings": asdict(settings),
+            "poses": N,
+            "seconds": round(time.perf_counter() - start, 1),
+            "final": {k: round(v, 6) for k, v in history[-1].items()},
+        },
     }
     return prior

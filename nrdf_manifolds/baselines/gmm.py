@@ -189,7 +189,12 @@ def fit_gmm(
     ).fit(x)
     prior.set_parameters(gm.weights_ / gm.weights_.sum(), gm.means_, gm.covariances_)
     prior.provenance = {
-        "fit": {"settings": asdict(settings), "poses": int(x.shape[0]), "converged": bool(gm.converged_),
-                "iterations": int(gm.n_iter_), "seconds": round(time.perf_counter() - start, 2)},
+        "fit": {
+            "settings": asdict(settings),
+            "poses": int(x.shape[0]),
+            "converged": bool(gm.converged_),
+            "iterations": int(gm.n_iter_),
+            "seconds": round(time.perf_counter() - start, 2),
+        },
     }
     return prior.eval()

@@ -86,7 +86,9 @@ class ResidualMLP(nn.Module):
         temb = None
         if self.embed:
             if t is None or t.shape != x.shape[:1]:
-                raise InputError(f"this network is time-conditioned: t should be ({x.shape[0]},), got {None if t is None else tuple(t.shape)}")
+                raise InputError(
+                    f"this network is time-conditioned: t should be ({x.shape[0]},), got {None if t is None else tuple(t.shape)}"
+                )
             temb = self.time(timestep_embedding(t.to(x.dtype), self.embed))
         elif t is not None:
             raise InputError("this network takes no time input")
@@ -96,5 +98,11 @@ class ResidualMLP(nn.Module):
         return self.out(h)
 
     def extra_repr(self) -> str:
-        parts: List[str] = [f"in={self.in_dim}", f"out={self.out_dim}", f"hidden={self.hidden}", f"blocks={self.blocks}", f"embed={self.embed}"]
+        parts: List[str] = [
+            f"in={self.in_dim}",
+            f"out={self.out_dim}",
+            f"hidden={self.hidden}",
+            f"blocks={self.blocks}",
+            f"embed={self.embed}",
+        ]
         return ", ".join(parts)

@@ -254,7 +254,11 @@ def fit_vae(
             bar.set_postfix(loss=f"{row['loss']:.4f}", recon=f"{row['recon']:.4f}", kl=f"{row['kl']:.1f}")
     prior.eval()
     prior.provenance = {
-        "fit": {"settings": asdict(settings), "poses": N, "seconds": round(time.perf_counter() - start, 1),
-                "final": {k: round(v, 6) for k, v in history[-1].items()}},
+        "fit": {
+            "settings": asdict(settings),
+            "poses": N,
+            "seconds": round(time.perf_counter() - start, 1),
+            "final": {k: round(v, 6) for k, v in history[-1].items()},
+        },
     }
     return prior

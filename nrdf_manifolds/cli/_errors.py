@@ -19,6 +19,8 @@ __all__ = ["cli_message", "flag_names", "command_parser"]
 
 def command_parser(parser: argparse.ArgumentParser, command: Optional[str]) -> Optional[argparse.ArgumentParser]:
     """The subparser of ``command`` in ``parser`` (``None`` when there is none)."""
+    if command is None:
+        return None
     for action in parser._actions:  # argparse keeps its subparsers there, and nowhere public
         if isinstance(action, argparse._SubParsersAction):
             return action.choices.get(command)
@@ -55,6 +57,10 @@ def cli_message(parser: Optional[argparse.ArgumentParser], message: str) -> str:
     alternatives = "|".join(sorted(map(re.escape, names), key=len, reverse=True))
 
     message = re.sub(rf"(?<![\w.-])({alternatives})=True\b", lambda m: names[m.group(1)], message)  # a flag: given, no value
-    message = re.sub(rf"(?<![\w.-])({alternatives})=(?=(\S)?)", lambda m: names[m.group(1)] + (" " if m.group(2) and m.group(2) not in ",;)" else ""), message)
+    message = re.sub(
+        rf"(?<![\w.-])({alternatives})=(?=(\S)?)",
+        lambda m: names[m.group(1)] + (" " if m.group(2) and m.group(2) not in ",;)" else ""),
+        message,
+    )
     message = re.sub(rf"(^|: )({alternatives}) (must|should) ", lambda m: f"{m.group(1)}{names[m.group(2)]} {m.group(3)} ", message)
     return message

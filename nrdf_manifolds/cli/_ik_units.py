@@ -28,10 +28,17 @@ def read_joint_map(path: Optional[Path]) -> Optional[Dict[str, Any]]:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(f"--joint-map {path}: not a readable JSON file ({type(exc).__name__}: {exc})") from None
-    ok = isinstance(data, dict) and data and all(
-        isinstance(k, str) and (isinstance(v, str) or (isinstance(v, list) and v and all(isinstance(n, str) for n in v)))
-        for k, v in data.items())
+    ok = (
+        isinstance(data, dict)
+        and data
+        and all(
+            isinstance(k, str) and (isinstance(v, str) or (isinstance(v, list) and v and all(isinstance(n, str) for n in v)))
+            for k, v in data.items()
+        )
+    )
     if not ok:
-        raise InputError(f"--joint-map {path}: expected a JSON object of names to a joint name or to a list of joint names, "
-                        'e.g. {"Hand_L": "LeftHand"} or {"end_effectors": ["LeftHand", "RightHand"]}')
+        raise InputError(
+            f"--joint-map {path}: expected a JSON object of names to a joint name or to a list of joint names, "
+            'e.g. {"Hand_L": "LeftHand"} or {"end_effectors": ["LeftHand", "RightHand"]}'
+        )
     return data

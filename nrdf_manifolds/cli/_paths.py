@@ -33,7 +33,6 @@ from ..errors import OutputPathError
 __all__ = ["OutputPathError", "check_not_input", "check_output_file", "check_output_folder", "check_suffix", "output_locked"]
 
 
-
 def _folder_problem(folder: Path) -> Optional[str]:
     if not folder.exists():
         return f"{folder} does not exist"

@@ -27,21 +27,44 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
     methods = tuple(methods)
     if methods:
         p.add_argument("--method", choices=methods, default=methods[0], help=f"projection method (default: {methods[0]})")
-    p.add_argument("--step-rule", choices=STEP_RULES, default=None,
-                   help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step_rule})")
+    p.add_argument(
+        "--step-rule",
+        choices=STEP_RULES,
+        default=None,
+        help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step_rule})",
+    )
     if step_only:
         return
-    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help="named projection settings ('paper': Eq. 8, alpha 1, Prop. 2, the paper's stopping rule; default: the library's defaults)")
-    p.add_argument("--lr", "--alpha", dest="lr", type=float, default=None,
-                   help=f"step scale, > 0: RDFGrad's alpha (default: {d.lr:g}) or a baseline's learning rate (default: its own)")
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="named projection settings ('paper': Eq. 8, alpha 1, Prop. 2, the paper's stopping rule; default: the library's defaults)",
+    )
+    p.add_argument(
+        "--lr",
+        "--alpha",
+        dest="lr",
+        type=float,
+        default=None,
+        help=f"step scale, > 0: RDFGrad's alpha (default: {d.lr:g}) or a baseline's learning rate (default: its own)",
+    )
     p.add_argument("--rgrad", choices=RGRAD_VARIANTS, default=None, help=f"gradient variant (default: {d.rgrad})")
     p.add_argument("--max-steps", type=int, default=None, help=f"projection steps at most, >= 0 (default: {d.max_steps})")
-    p.add_argument("--tol", type=float, default=None, help=f"a pose stops when f changes by less than this, or is below it, >= 0 (default: {d.tol:g})")
+    p.add_argument(
+        "--tol", type=float, default=None, help=f"a pose stops when f changes by less than this, or is below it, >= 0 (default: {d.tol:g})"
+    )
 
 
 #: The flag of each projection setting, for the messages of :func:`projection_options`.
-_FLAGS = {"step_rule": "--step-rule", "lr": "--lr", "rgrad": "--rgrad", "tol": "--tol", "max_steps": "--max-steps", "keep_best": "--keep-best"}
+_FLAGS = {
+    "step_rule": "--step-rule",
+    "lr": "--lr",
+    "rgrad": "--rgrad",
+    "tol": "--tol",
+    "max_steps": "--max-steps",
+    "keep_best": "--keep-best",
+}
 
 
 def projection_options(args: argparse.Namespace) -> Dict[str, Any]:

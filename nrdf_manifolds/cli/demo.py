@@ -30,7 +30,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         ),
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("nrdf-demo"), help="folder for the PNGs and results.json (created; files in it are replaced)")
+    p.add_argument(
+        "--out", type=Path, default=Path("nrdf-demo"), help="folder for the PNGs and results.json (created; files in it are replaced)"
+    )
     p.add_argument("--poses", type=int, default=64, help="held-out poses to corrupt and denoise")
     p.add_argument("--sigma", type=float, default=0.785, help="Alg. 1 noise scale in radians (the paper's pi/4)")
     p.add_argument("--generate", type=int, default=10, help="poses to generate")
@@ -94,21 +96,28 @@ def run(args: argparse.Namespace) -> int:
     for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
         denoise(noisy[:4], prior, method=method, max_steps=2)
     settings = default_settings()
-    for label, options in ((f"RDFGrad ({settings.step_rule} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
-                           ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm"))):
+    for label, options in (
+        (f"RDFGrad ({settings.step_rule} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
+        ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm")),
+    ):
         t = time.perf_counter()
         res = denoise(noisy, prior, max_steps=args.max_steps, **options)
         wall = time.perf_counter() - t
         results[label] = res
-        err = (positions_cm(skeleton, prior.joint_names, res.poses) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)
-        rows.append({
-            "task": "denoise", "method": label,
-            "steps (mean)": float(res.steps.double().mean()),
-            "f before -> after (median)": f"{float(res.distances_before.median()):.3f} -> {float(res.distances.median()):.4f}",
-            "to clean pose (rad, median)": float(pose_distance(res.poses, clean, "l2").median()),
-            "joint error vs clean (cm)": float(err.mean()),
-            "ms / pose": 1000 * wall / len(pick),
-        })
+        err = (
+            (positions_cm(skeleton, prior.joint_names, res.poses) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)
+        )
+        rows.append(
+            {
+                "task": "denoise",
+                "method": label,
+                "steps (mean)": float(res.steps.double().mean()),
+                "f before -> after (median)": f"{float(res.distances_before.median()):.3f} -> {float(res.distances.median()):.4f}",
+                "to clean pose (rad, median)": float(pose_distance(res.poses, clean, "l2").median()),
+                "joint error vs clean (cm)": float(err.mean()),
+                "ms / pose": 1000 * wall / len(pick),
+            }
+        )
     noisy_err = (positions_cm(skeleton, prior.joint_names, noisy) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)
     timings["denoise"] = sum(r["ms / pose"] for r in rows) * len(pick) / 1000
     stages.update()
@@ -118,15 +127,18 @@ def run(args: argparse.Namespace) -> int:
     gen = generate(prior, args.generate, generator=g, data=train.local_quaternions(), max_steps=args.max_steps)
     wall = time.perf_counter() - t
     d_nn, _ = exact_search(train.local_quaternions(), gen.poses.float(), 1, norm="l2")
-    rows.append({
-        "task": "generate", "method": "RDFGrad from Alg. 1 starts",
-        "steps (mean)": float(gen.steps.double().mean()),
-        "f before -> after (median)": f"-> {float(gen.distances.median()):.4f}",
-        "to clean pose (rad, median)": float("nan"),
-        "joint error vs clean (cm)": float("nan"),
-        "ms / pose": 1000 * wall / args.generate,
-        "dNN (rad, median)": float(d_nn.median()),
-    })
+    rows.append(
+        {
+            "task": "generate",
+            "method": "RDFGrad from Alg. 1 starts",
+            "steps (mean)": float(gen.steps.double().mean()),
+            "f before -> after (median)": f"-> {float(gen.distances.median()):.4f}",
+            "to clean pose (rad, median)": float("nan"),
+            "joint error vs clean (cm)": float("nan"),
+            "ms / pose": 1000 * wall / args.generate,
+            "dNN (rad, median)": float(d_nn.median()),
+        }
+    )
     timings["generate"] = wall
     stages.update()
 
@@ -139,28 +151,49 @@ def run(args: argparse.Namespace) -> int:
     ik = solve_ik(observed, visible, prior, skeleton, hypotheses=args.hypotheses, generator=g)
     wall = time.perf_counter() - t
     best = int(ik.mpjpe_cm.argmin())
-    rows.append({
-        "task": "IK (wrists + ankles)", "method": "RDFGrad prior + Adam",
-        "steps (mean)": float(ik.steps.double().mean()),
-        "f before -> after (median)": f"-> {float(ik.prior_values.median()):.4f}" if ik.prior_values is not None else "-",
-        "to clean pose (rad, median)": float(pose_distance(ik.poses, target_local[None].to(ik.poses), "l2").median()),
-        "joint error vs clean (cm)": float("nan"),
-        "ms / pose": 1000 * wall / args.hypotheses,
-        "visible MPJPE (cm, best)": float(ik.mpjpe_cm[best]),
-    })
+    rows.append(
+        {
+            "task": "IK (wrists + ankles)",
+            "method": "RDFGrad prior + Adam",
+            "steps (mean)": float(ik.steps.double().mean()),
+            "f before -> after (median)": f"-> {float(ik.prior_values.median()):.4f}" if ik.prior_values is not None else "-",
+            "to clean pose (rad, median)": float(pose_distance(ik.poses, target_local[None].to(ik.poses), "l2").median()),
+            "joint error vs clean (cm)": float("nan"),
+            "ms / pose": 1000 * wall / args.hypotheses,
+            "visible MPJPE (cm, best)": float(ik.mpjpe_cm[best]),
+        }
+    )
     timings["ik"] = wall
     stages.update()
 
     stages.set_postfix_str("plotting")
     args.out.mkdir(parents=True, exist_ok=True)
-    summary = {"rows": rows, "noisy joint error (cm)": float(noisy_err.mean()), "timings_s": timings,
-               "projection_settings": results[rows[0]["method"]].settings.to_dict()}
+    summary = {
+        "rows": rows,
+        "noisy joint error (cm)": float(noisy_err.mean()),
+        "timings_s": timings,
+        "projection_settings": results[rows[0]["method"]].settings.to_dict(),
+    }
     from ..files import staged_paths
 
     names = ("denoise.png", "convergence.png", "generated.png", "ik.png", "results.json")
     with staged_paths(*(args.out / n for n in names)) as staged:  # all five or none
-        _plots(dict(zip(names, staged)), skeleton, prior, test.display_rotation, noisy, results, gen.poses, ik, draw_poses, save_figure, positions_cm,
-               clean=clean, observed=observed, visible=visible)
+        _plots(
+            dict(zip(names, staged)),
+            skeleton,
+            prior,
+            test.display_rotation,
+            noisy,
+            results,
+            gen.poses,
+            ik,
+            draw_poses,
+            save_figure,
+            positions_cm,
+            clean=clean,
+            observed=observed,
+            visible=visible,
+        )
         write_json(staged[-1], summary)  # NaN cells (not applicable) as null: strict JSON
     written = [args.out / n for n in names[:-1]]
     stages.update()
@@ -172,9 +205,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print_table(rows: List[Dict[str, Any]], noisy_err: float, n: int, args: argparse.Namespace) -> None:
-    print(f"\n{n} held-out poses (body-test, Bandai Namco dataset 2) with Alg. 1 noise, sigma {args.sigma:g} rad: "
-          f"joint error of the noisy poses {noisy_err:.2f} cm")
-    cols = ["task", "method", "steps (mean)", "f before -> after (median)", "to clean pose (rad, median)", "joint error vs clean (cm)", "ms / pose"]
+    print(
+        f"\n{n} held-out poses (body-test, Bandai Namco dataset 2) with Alg. 1 noise, sigma {args.sigma:g} rad: "
+        f"joint error of the noisy poses {noisy_err:.2f} cm"
+    )
+    cols = [
+        "task",
+        "method",
+        "steps (mean)",
+        "f before -> after (median)",
+        "to clean pose (rad, median)",
+        "joint error vs clean (cm)",
+        "ms / pose",
+    ]
     extra = sorted({k for r in rows for k in r} - set(cols))
     cols += extra
 
@@ -190,7 +233,9 @@ def _print_table(rows: List[Dict[str, Any]], noisy_err: float, n: int, args: arg
         print("  ".join(v.ljust(w) for v, w in zip(t, widths)))
 
 
-def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm, *, clean, observed, visible):
+def _plots(
+    out, skeleton, prior, upright, noisy, results, generated, ik, draw_poses, save_figure, positions_cm, *, clean, observed, visible
+):
     """The demo's PNGs, written to ``out[name]``; poses are drawn turned by ``upright`` (the clips' mean orientation): the
     denoised poses over their noisy inputs and the clean poses the noise was added to, the IK
     hypotheses with their targets and the true pose."""
@@ -211,10 +256,17 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
     rdf = next(iter(results.values()))
     out_cm, clean_cm = pos(rdf.poses[show]), pos(clean[show])
     err = (out_cm - clean_cm).norm(dim=-1).mean(-1)
-    fig = draw_poses(skeleton, out_cm, overlay=pos(noisy[show]), truth=clean_cm,
-                     legend="RDFGrad denoising: blue result, grey noisy input, green dashed the clean pose the noise was added to",
-                     titles=[f"f {float(a):.2f} -> {float(b):.3f} rad; {float(e):.1f} cm from the clean pose"
-                             for a, b, e in zip(rdf.distances_before[show], rdf.distances[show], err)])
+    fig = draw_poses(
+        skeleton,
+        out_cm,
+        overlay=pos(noisy[show]),
+        truth=clean_cm,
+        legend="RDFGrad denoising: blue result, grey noisy input, green dashed the clean pose the noise was added to",
+        titles=[
+            f"f {float(a):.2f} -> {float(b):.3f} rad; {float(e):.1f} cm from the clean pose"
+            for a, b, e in zip(rdf.distances_before[show], rdf.distances[show], err)
+        ],
+    )
     written.append(save_figure(fig, out["denoise.png"]))
     plt.close(fig)
 
@@ -238,10 +290,15 @@ def _plots(out, skeleton, prior, upright, noisy, results, generated, ik, draw_po
 
     H = ik.poses.shape[0]
     true = torch.as_tensor(observed, dtype=torch.float32)[None].expand(H, -1, -1)
-    fig = draw_poses(skeleton, ik.positions, truth=true, targets=true, target_mask=visible,
-                     legend="IK from the wrists and ankles: blue hypotheses, red x the targets, green dashed the true pose",
-                     titles=[f"hypothesis {h + 1}: targets missed by {float(m):.1f} cm" for h, m in enumerate(ik.mpjpe_cm)])
+    fig = draw_poses(
+        skeleton,
+        ik.positions,
+        truth=true,
+        targets=true,
+        target_mask=visible,
+        legend="IK from the wrists and ankles: blue hypotheses, red x the targets, green dashed the true pose",
+        titles=[f"hypothesis {h + 1}: targets missed by {float(m):.1f} cm" for h, m in enumerate(ik.mpjpe_cm)],
+    )
     written.append(save_figure(fig, out["ik.png"]))
     plt.close(fig)
     return written
-

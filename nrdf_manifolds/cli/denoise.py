@@ -25,27 +25,51 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         formatter_class=HelpFormatter,
     )
     p.add_argument("input", type=Path, help="BVH file, AMASS clip or pose set (.npz)")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
-    p.add_argument("--out", type=Path, required=True, help="output file, of the input's kind: .bvh for a BVH input, .npz for an AMASS clip or a pose set")
+    p.add_argument(
+        "--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output file, of the input's kind: .bvh for a BVH input, .npz for an AMASS clip or a pose set",
+    )
     p.add_argument("--overwrite", action="store_true", help="allow --out to be the input file")
     add_projection_arguments(p, methods=METHODS)
     from ..optim.settings import default_settings
 
-    p.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
-                   help="write each pose's iterate with the lowest predicted distance rather than the last one (they differ only where a "
-                        f"fixed step overshot; default: {'--keep-best' if default_settings().keep_best else '--no-keep-best'})")
+    p.add_argument(
+        "--keep-best",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write each pose's iterate with the lowest predicted distance rather than the last one (they differ only where a "
+        f"fixed step overshot; default: {'--keep-best' if default_settings().keep_best else '--no-keep-best'})",
+    )
     p.add_argument("--batch-size", type=int, default=1024, help="poses per projection batch (bounds memory)")
-    p.add_argument("--temporal", type=float, default=None,
-                   help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
-                        "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "
-                        "frame projected on its own, as for a pose set)")
-    p.add_argument("--add-noise", type=float, default=None, metavar="SIGMA",
-                   help="first add Alg. 1 noise to every pose (random direction, half-normal distance of scale SIGMA rad, e.g. 0.3), "
-                        "seeded by --seed: to try the prior on a clean clip")
+    p.add_argument(
+        "--temporal",
+        type=float,
+        default=None,
+        help="weight of the temporal term for a clip: its frames denoised together so the result does not jitter "
+        "(default: the measured-best weight for a BVH clip or an AMASS clip with a body model; 0: every "
+        "frame projected on its own, as for a pose set)",
+    )
+    p.add_argument(
+        "--add-noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="first add Alg. 1 noise to every pose (random direction, half-normal distance of scale SIGMA rad, e.g. 0.3), "
+        "seeded by --seed: to try the prior on a clean clip",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of --add-noise")
-    p.add_argument("--unit-cm", type=float, default=None,
-                   help="centimetres per skeleton unit, for the printed joint movements (default: known for the Bandai body, the "
-                        "ManipNet hand and AMASS, else estimated from the skeleton's size and printed)")
+    p.add_argument(
+        "--unit-cm",
+        type=float,
+        default=None,
+        help="centimetres per skeleton unit, for the printed joint movements (default: known for the Bandai body, the "
+        "ManipNet hand and AMASS, else estimated from the skeleton's size and printed)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -62,8 +86,17 @@ def run(args: argparse.Namespace) -> int:
     check_not_input(args.out, [args.input], args.overwrite)
     if args.unit_cm is not None:
         length_unit(None, args.unit_cm)  # a given unit needs no skeleton
-    result = denoise(args.input, args.model, method=args.method, batch_size=args.batch_size,
-                     temporal=args.temporal, progress=not args.quiet, add_noise=args.add_noise, seed=args.seed, **options)
+    result = denoise(
+        args.input,
+        args.model,
+        method=args.method,
+        batch_size=args.batch_size,
+        temporal=args.temporal,
+        progress=not args.quiet,
+        add_noise=args.add_noise,
+        seed=args.seed,
+        **options,
+    )
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()
     how = f"{args.method} ({describe_settings(result.settings)})"
@@ -71,8 +104,7 @@ def run(args: argparse.Namespace) -> int:
         how = f"the temporal term (weight {result.temporal:g}, {int(s.max())} iterations) and RDFGrad"
     print(
         f"denoised {a.shape[0]} poses with {how}: median f {float(b.median()):.4f} -> {float(a.median()):.4f} rad "
-        f"(max {float(a.max()):.4f} rad)"
-        + ("" if result.temporal > 0 else f", steps mean {float(s.mean()):.1f} max {int(s.max())}")
+        f"(max {float(a.max()):.4f} rad)" + ("" if result.temporal > 0 else f", steps mean {float(s.mean()):.1f} max {int(s.max())}")
     )
     for line in movement_lines(result, args.model, args.unit_cm):
         print(line)
@@ -109,6 +141,7 @@ def movement_lines(result, model, unit_cm=None):
     if unit is not None and not skeleton.has_offsets:
         unit, cm_text = None, " (joint movement unknown: the skeleton's offsets are unknown, e.g. an AMASS clip without its body model)"
     if unit is not None:
+
         def pos(x):
             return positions_cm(skeleton, result.joint_names, x.to(torch.float64), unit_cm=unit.cm)
 
@@ -116,17 +149,23 @@ def movement_lines(result, model, unit_cm=None):
         cm_text = f"; joints a median {float(joints.median()):.2f} cm (max {float(joints.max()):.2f} cm, mean over the skeleton's joints)"
         if unit.estimated or unit_cm is not None:
             out.append(unit.describe())
-    out.append(f"moved the poses a median {float(moved.median()):.4f} rad (max {float(moved.max()):.4f} rad, L2 over the prior's "
-               f"{len(result.joint_names)} joints){cm_text}")
+    out.append(
+        f"moved the poses a median {float(moved.median()):.4f} rad (max {float(moved.max()):.4f} rad, L2 over the prior's "
+        f"{len(result.joint_names)} joints){cm_text}"
+    )
     if result.clean is not None:
         noise = pose_distance(result.clean, result.inputs, "l2")
         left = pose_distance(result.clean, result.poses.to(result.clean.dtype), "l2")
-        out.append(f"the added noise put the poses a median {float(noise.median()):.4f} rad from the input; denoised, they are a median "
-                   f"{float(left.median()):.4f} rad from it (max {float(left.max()):.4f} rad)")
+        out.append(
+            f"the added noise put the poses a median {float(noise.median()):.4f} rad from the input; denoised, they are a median "
+            f"{float(left.median()):.4f} rad from it (max {float(left.max()):.4f} rad)"
+        )
     else:
         f0 = float(result.distances_before.median())
         if float(moved.median()) > max(MOVED_FAR, MOVED_PER_F * f0):
-            out.append(f"warning: the input looked clean to the prior (median f {f0:.4f} rad) but moved a median {float(moved.median()):.3f} rad: "
-                       "the prior does not know these motions and denoising changes real motion; check the output, and for a prior "
-                       "of your own check the quality report of nrdf train (train on more clips of such motions)")
+            out.append(
+                f"warning: the input looked clean to the prior (median f {f0:.4f} rad) but moved a median {float(moved.median()):.3f} rad: "
+                "the prior does not know these motions and denoising changes real motion; check the output, and for a prior "
+                "of your own check the quality report of nrdf train (train on more clips of such motions)"
+            )
     return out

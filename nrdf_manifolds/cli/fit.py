@@ -33,17 +33,46 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         formatter_class=HelpFormatter,
     )
     p.add_argument("keypoints", type=Path, help="keypoints file (.npz, format below)")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder or official:FOLDER: the skeleton and the default prior")
+    p.add_argument(
+        "--model",
+        default="body",
+        help="shipped prior (body, hand), a checkpoint folder or official:FOLDER: the skeleton and the default prior",
+    )
     p.add_argument("--out", type=Path, required=True, help="fit file to write (.npz, format below)")
-    p.add_argument("--prior", default="nrdf", help="nrdf (the model), none, or the folder of a baseline prior with a cost (GMM, VAE, Pose-NDF-style, GAN-S)")
-    p.add_argument("--scheme", choices=("hybrid", "penalty"), default=None,
-                   help="how an NRDF prior enters: hybrid (data steps alternating with RDFGrad projections) or penalty (lambda f in the loss); default: the library's")
-    p.add_argument("--prior-weight", type=float, default=None, help="the prior's weight lambda (RDFGrad's alpha for hybrid); default: the prior kind's own")
-    p.add_argument("--temporal", dest="temporal_weight", metavar="TEMPORAL", type=float, default=None, help="weight of the temporal term (0: frames independent); default: the library's")
+    p.add_argument(
+        "--prior",
+        default="nrdf",
+        help="nrdf (the model), none, or the folder of a baseline prior with a cost (GMM, VAE, Pose-NDF-style, GAN-S)",
+    )
+    p.add_argument(
+        "--scheme",
+        choices=("hybrid", "penalty"),
+        default=None,
+        help="how an NRDF prior enters: hybrid (data steps alternating with RDFGrad projections) or penalty (lambda f in the loss); default: the library's",
+    )
+    p.add_argument(
+        "--prior-weight",
+        type=float,
+        default=None,
+        help="the prior's weight lambda (RDFGrad's alpha for hybrid); default: the prior kind's own",
+    )
+    p.add_argument(
+        "--temporal",
+        dest="temporal_weight",
+        metavar="TEMPORAL",
+        type=float,
+        default=None,
+        help="weight of the temporal term (0: frames independent); default: the library's",
+    )
     p.add_argument("--sigma", type=float, default=100.0, help="Geman-McClure scale, pixels")
     p.add_argument("--max-steps", type=int, default=None, help="iterations at most; default: the library's")
     p.add_argument("--png", type=Path, default=None, help="also draw keypoints against the reprojected fit into this PNG")
-    p.add_argument("--bvh-template", type=Path, default=None, help="also write the fitted motion as a BVH of this clip's skeleton (next to --out, .bvh)")
+    p.add_argument(
+        "--bvh-template",
+        type=Path,
+        default=None,
+        help="also write the fitted motion as a BVH of this clip's skeleton (next to --out, .bvh)",
+    )
     p.add_argument("--overwrite", action="store_true", help="allow an output to be an input file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -74,13 +103,28 @@ def run(args: argparse.Namespace) -> int:
     template = load_bvh(args.bvh_template) if args.bvh_template is not None else None
     prior = _prior(args.prior, model)
     term = data.term(skeleton, args.sigma)
-    overrides = {k: v for k, v in (("scheme", args.scheme), ("prior_weight", args.prior_weight), ("temporal_weight", args.temporal_weight),
-                                    ("max_steps", args.max_steps)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (
+            ("scheme", args.scheme),
+            ("prior_weight", args.prior_weight),
+            ("temporal_weight", args.temporal_weight),
+            ("max_steps", args.max_steps),
+        )
+        if v is not None
+    }
     if data.init_rotations is not None and data.init_rotations.shape[1] != model.num_joints:
         raise InputError(f"{args.keypoints}: init_rotations has {data.init_rotations.shape[1]} joints, the prior {model.num_joints}")
     result = fit_motion(
-        model, [term], strategy=prior, init_rotations=data.init_rotations, root_rotations=data.root_rotation,
-        root_positions=data.root_translation, progress=not args.quiet, settings=DEFAULT_FIT, **overrides,
+        model,
+        [term],
+        strategy=prior,
+        init_rotations=data.init_rotations,
+        root_rotations=data.root_rotation,
+        root_positions=data.root_translation,
+        progress=not args.quiet,
+        settings=DEFAULT_FIT,
+        **overrides,
     )
     with torch.no_grad():
         residuals = term.residuals(result.positions.double())
@@ -95,8 +139,14 @@ def run(args: argparse.Namespace) -> int:
             T = result.frames
             frames = sorted({0, T // 3, (2 * T) // 3, T - 1})
             uv = term.camera.project(result.positions.double())[:, list(term.index)]
-            titles = [f"frame {t}: median {float(residuals[t][data.confidence[t] > 0].median()) if bool((data.confidence[t] > 0).any()) else float('nan'):.1f} px" for t in frames]
-            save_figure(draw_keypoint_fit(data.keypoints, uv, data.confidence, skeleton.parents, term.index, frames=frames, titles=titles), staged[-1])
+            titles = [
+                f"frame {t}: median {float(residuals[t][data.confidence[t] > 0].median()) if bool((data.confidence[t] > 0).any()) else float('nan'):.1f} px"
+                for t in frames
+            ]
+            save_figure(
+                draw_keypoint_fit(data.keypoints, uv, data.confidence, skeleton.parents, term.index, frames=frames, titles=titles),
+                staged[-1],
+            )
     seen = data.confidence > 0
     err = residuals[seen]
     print(

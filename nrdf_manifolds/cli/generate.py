@@ -29,14 +29,18 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         ),
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
+    p.add_argument(
+        "--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)"
+    )
     p.add_argument("--n", type=int, default=500, help="number of poses")
     p.add_argument("--out", type=Path, required=True, help="pose set to write (.npz)")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be the --data file")
     p.add_argument("--png", type=Path, help="also draw the first --png-count poses into this PNG")
     p.add_argument("--png-count", type=int, default=10, help="poses drawn in the PNG")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--init", choices=INITS, default="data", help="initial poses: Alg. 1 around data poses, around the prior's reference, or uniform")
+    p.add_argument(
+        "--init", choices=INITS, default="data", help="initial poses: Alg. 1 around data poses, around the prior's reference, or uniform"
+    )
     p.add_argument(
         "--data",
         help="pose set (shipped name or .npz) whose poses init=data perturbs; default the shipped prior's training set (body-train, hand-train)",
@@ -61,8 +65,10 @@ def _data_set(args: argparse.Namespace):
             print(f"data poses: the checkpoint's training set {found.provenance['training_set']} (found beside {args.model})")
             return found
         args.init = "reference"
-        print(f"no --data, and the checkpoint's training set is not beside {args.model}: starting from Alg. 1 noise around "
-              "the prior's reference pose (--init reference; pass --data POSES.npz for --init data)")
+        print(
+            f"no --data, and the checkpoint's training set is not beside {args.model}: starting from Alg. 1 noise around "
+            "the prior's reference pose (--init reference; pass --data POSES.npz for --init data)"
+        )
     return None
 
 
@@ -94,9 +100,18 @@ def _training_poses(folder: Path):
         if meta.get("fingerprint") != fingerprint:
             continue
         n = int(ts.clean.shape[0])
-        return PoseSet(quaternions=ts.clean, skeleton=Skeleton.from_dict(meta["skeleton"]), joint_names=tuple(ts.joint_names),
-                       clips=("training poses",), clip_ids=np.zeros(n, dtype=np.int32), frame_ids=np.arange(n, dtype=np.int32),
-                       fps=30.0, reference=ts.reference, recentered=bool(meta.get("recentered")), provenance={"training_set": str(candidate)})
+        return PoseSet(
+            quaternions=ts.clean,
+            skeleton=Skeleton.from_dict(meta["skeleton"]),
+            joint_names=tuple(ts.joint_names),
+            clips=("training poses",),
+            clip_ids=np.zeros(n, dtype=np.int32),
+            frame_ids=np.arange(n, dtype=np.int32),
+            fps=30.0,
+            reference=ts.reference,
+            recentered=bool(meta.get("recentered")),
+            provenance={"training_set": str(candidate)},
+        )
     return None
 
 
@@ -134,9 +149,15 @@ def run(args: argparse.Namespace) -> int:
         except NRDFError as exc:
             raise type(exc)(f"{args.data or source.provenance.get('training_set') or f'{args.model}-train'}: {exc}") from None
     result = generate(
-        model, args.n, generator=torch.Generator().manual_seed(args.seed), init=args.init,
-        data=data if args.init == "data" else None, sigma=args.sigma, method=args.method,
-        progress=not args.quiet, **options,
+        model,
+        args.n,
+        generator=torch.Generator().manual_seed(args.seed),
+        init=args.init,
+        data=data if args.init == "data" else None,
+        sigma=args.sigma,
+        method=args.method,
+        progress=not args.quiet,
+        **options,
     )
     display = source.display_rotation if source is not None else None
     ref = model.reference.detach().to(torch.float32)
@@ -154,9 +175,14 @@ def run(args: argparse.Namespace) -> int:
         recentered=True,
         provenance={
             "generated": {
-                "model": args.model, "n": args.n, "seed": args.seed, "init": args.init,
-                "data": args.data or (source.provenance.get("training_set", f"{args.model}-train") if source is not None else None), "sigma": args.sigma,
-                "method": args.method, "settings": result.settings.to_dict(),
+                "model": args.model,
+                "n": args.n,
+                "seed": args.seed,
+                "init": args.init,
+                "data": args.data or (source.provenance.get("training_set", f"{args.model}-train") if source is not None else None),
+                "sigma": args.sigma,
+                "method": args.method,
+                "settings": result.settings.to_dict(),
             }
         },
         display_rotation=display,

@@ -71,7 +71,9 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     needed = p.add_argument_group("required (unless --list-joints)")
     needed.add_argument("--observed", type=Path, help="observations: .npz, .json or .bvh (with --frame); formats below")
     needed.add_argument("--out", type=Path, help="output pose set (.npz) of the hypotheses")
-    p.add_argument("--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)")
+    p.add_argument(
+        "--model", default="body", help="shipped prior (body, hand), a checkpoint folder, or official:FOLDER (the paper's released prior)"
+    )
     p.add_argument("--frame", type=int, default=None, help="frame of a BVH input (0-based)")
     from ..tasks.ik.visibility import SETTING_DESCRIPTIONS
 
@@ -79,17 +81,34 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--setting", default=None, help=f"hide joints by a named setting ({settings}); default: every joint the input has")
     p.add_argument("--hypotheses", type=int, default=8, help="number of solutions")
     p.add_argument("--prior", choices=("nrdf", "none"), default="nrdf", help="nrdf: the model with RDFGrad; none: no prior")
-    p.add_argument("--prior-weight", type=float, default=None, help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)")
+    p.add_argument(
+        "--prior-weight",
+        type=float,
+        default=None,
+        help="RDFGrad step scale alpha per iteration, >= 0 (default 1: a full projection after each data step)",
+    )
     add_projection_arguments(p, step_only=True)
     p.add_argument("--stop-cm", type=float, default=3.0, help="stop a hypothesis once its visible-joint MPJPE is below this (cm)")
-    p.add_argument("--body-model", type=Path, default=None,
-                   help="SMPL-family body model (.npz) giving the bone offsets of a prior that records none (--model official:FOLDER)")
-    p.add_argument("--unit-cm", type=float, default=None,
-                   help="centimetres per skeleton unit (default: known for the Bandai body, the ManipNet hand and AMASS, else "
-                        "estimated from the skeleton's size and printed)")
-    p.add_argument("--joint-map", type=Path, default=None,
-                   help="JSON file naming this skeleton's joints for --setting: {\"Hand_L\": \"LeftHand\", ...} (the Bandai names of "
-                        "the settings) or {\"end_effectors\": [\"LeftHand\", ...]} (a group's joints)")
+    p.add_argument(
+        "--body-model",
+        type=Path,
+        default=None,
+        help="SMPL-family body model (.npz) giving the bone offsets of a prior that records none (--model official:FOLDER)",
+    )
+    p.add_argument(
+        "--unit-cm",
+        type=float,
+        default=None,
+        help="centimetres per skeleton unit (default: known for the Bandai body, the ManipNet hand and AMASS, else "
+        "estimated from the skeleton's size and printed)",
+    )
+    p.add_argument(
+        "--joint-map",
+        type=Path,
+        default=None,
+        help='JSON file naming this skeleton\'s joints for --setting: {"Hand_L": "LeftHand", ...} (the Bandai names of '
+        'the settings) or {"end_effectors": ["LeftHand", ...]} (a group\'s joints)',
+    )
     p.add_argument("--max-steps", type=int, default=1000, help="stage-2 iterations at most, >= 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the starting poses")
     p.add_argument("--png", type=Path, default=None, help="also draw the hypotheses into this PNG")
@@ -108,7 +127,9 @@ def _read_npz(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarra
     if "joint_names" in arrays:
         given = tuple(str(n) for n in np.asarray(arrays["joint_names"]).reshape(-1))
         if given != names:
-            raise InputError(f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)")
+            raise InputError(
+                f"{path}: joint_names do not match the model's skeleton ({len(given)} given, {len(names)} expected: {', '.join(names[:4])}...)"
+            )
     positions, visible = arrays["positions"], arrays["visible"]
     check_array(f"{path}: positions", positions, error=NRDFError, finite=False)  # real numbers (NaN allowed for invisible joints)
     return positions.astype(np.float64), visible
@@ -144,7 +165,11 @@ def _read_json(path: Path, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarr
     for j, xyz in enumerate(given):
         if xyz is None:
             continue
-        if not isinstance(xyz, list) or len(xyz) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in xyz):
+        if (
+            not isinstance(xyz, list)
+            or len(xyz) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 1e300 for v in xyz)
+        ):
             raise InputError(f"{path}: row {j} ({names[j]}) should be three numbers or null, got {xyz!r}")
         positions[j] = xyz
     visible = data["visible"]
@@ -222,7 +247,9 @@ def run(args: argparse.Namespace) -> int:
     if skeleton is None:
         raise InputError(f"model {args.model}: its checkpoint records no skeleton, which IK needs")
     if not skeleton.has_offsets and not args.list_joints:
-        raise InputError(f"model {args.model}: its skeleton's bone offsets are unknown (SMPL's come with its body model): pass --body-model MODEL.npz")
+        raise InputError(
+            f"model {args.model}: its skeleton's bone offsets are unknown (SMPL's come with its body model): pass --body-model MODEL.npz"
+        )
     names = skeleton.names
     if args.list_joints:
         print("\n".join(f"{j}\t{n}" for j, n in enumerate(names)))
@@ -233,8 +260,10 @@ def run(args: argparse.Namespace) -> int:
     unit = skeleton_unit(skeleton, args.unit_cm)
     settings = SETTINGS.get(skeleton.kind, ("all",)) + (SETTINGS["body"] if joint_map else ())
     if args.setting is not None and args.setting not in settings:
-        raise InputError(f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
-                        + ("" if joint_map else " (or name its joints with --joint-map)"))
+        raise InputError(
+            f"--setting {args.setting!r} is not one for a {skeleton.kind} skeleton; choose from {', '.join(dict.fromkeys(settings))}"
+            + ("" if joint_map else " (or name its joints with --joint-map)")
+        )
     if not args.observed.is_file():
         raise InputError(f"{args.observed}: {'not a regular file' if args.observed.exists() else 'no such observation file'}")
     suffix = args.observed.suffix.lower()
@@ -253,20 +282,33 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.observed}: unknown observation format {suffix!r}; use .npz, .json or .bvh")
     if args.setting is not None:
         if visible.dtype != np.bool_ or visible.shape != (len(names),):
-            raise InputError(f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}")
+            raise InputError(
+                f"{args.observed}: visible should be a bool mask of shape ({len(names)},), got {visible.dtype} {visible.shape}"
+            )
         try:
             visible = visible & visibility_mask(skeleton, args.setting, joint_map)
         except ValueError as exc:
-            raise InputError(f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
-                            '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}') from None
+            raise InputError(
+                f"--setting {args.setting}: {exc}; name this skeleton's joints with --joint-map FILE.json, e.g. "
+                '{"Hand_L": "LeftHand", "Hand_R": "RightHand", "Foot_L": "LeftFoot", "Foot_R": "RightFoot"}'
+            ) from None
 
     if args.step_rule is not None and args.prior != "nrdf":
         raise InputError("--step-rule applies to --prior nrdf")
     strategy = "none" if args.prior == "none" else (RDFGradPrior(model, step_rule=args.step_rule) if args.step_rule else None)
     result = solve_ik(
-        positions, visible, model, skeleton, strategy=strategy, hypotheses=args.hypotheses,
-        prior_weight=args.prior_weight, max_steps=args.max_steps, stop_mpjpe_cm=args.stop_cm, unit_cm=unit.cm,
-        generator=torch.Generator().manual_seed(args.seed), progress=not args.quiet,
+        positions,
+        visible,
+        model,
+        skeleton,
+        strategy=strategy,
+        hypotheses=args.hypotheses,
+        prior_weight=args.prior_weight,
+        max_steps=args.max_steps,
+        stop_mpjpe_cm=args.stop_cm,
+        unit_cm=unit.cm,
+        generator=torch.Generator().manual_seed(args.seed),
+        progress=not args.quiet,
     )
     H = args.hypotheses
     info = {
@@ -305,8 +347,19 @@ def run(args: argparse.Namespace) -> int:
             titles = [f"{h}: {float(e):.1f} cm" for h, e in enumerate(result.mpjpe_cm)]
             overlay = None if truth is None else torch.from_numpy(truth).float().expand(H, -1, -1)
             marks = torch.from_numpy(np.asarray(positions, dtype=np.float32)).expand(H, -1, -1)
-            save_figure(draw_poses(skeleton, result.positions, titles=titles, truth=overlay, targets=marks, target_mask=visible, columns=min(H, 4),
-                                   legend="blue: hypotheses; red x: the visible targets" + ("; green dashed: the true pose" if truth is not None else "")), png_tmp)
+            save_figure(
+                draw_poses(
+                    skeleton,
+                    result.positions,
+                    titles=titles,
+                    truth=overlay,
+                    targets=marks,
+                    target_mask=visible,
+                    columns=min(H, 4),
+                    legend="blue: hypotheses; red x: the visible targets" + ("; green dashed: the true pose" if truth is not None else ""),
+                ),
+                png_tmp,
+            )
     e = result.mpjpe_cm
     f = "" if result.prior_values is None else f", prior f median {float(result.prior_values.median()):.3f}"
     print(

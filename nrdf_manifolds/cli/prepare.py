@@ -24,24 +24,35 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
         formatter_class=HelpFormatter,
     )
     p.add_argument(
-        "clips", nargs="+", type=Path, metavar="CLIP",
+        "clips",
+        nargs="+",
+        type=Path,
+        metavar="CLIP",
         help="BVH files or AMASS .npz files, or folders: searched for *.bvh, and recursively for AMASS *.npz (files with a 'poses' array)",
     )
     p.add_argument("--out", type=Path, required=True, help="pose set to write (.npz)")
-    p.add_argument("--fps", type=float, default=None, help=f"resample every clip to this frame rate, in (0, {MAX_FPS:g}] (default: the first clip's)")
     p.add_argument(
-        "--body-model", type=Path, default=None,
+        "--fps", type=float, default=None, help=f"resample every clip to this frame rate, in (0, {MAX_FPS:g}] (default: the first clip's)"
+    )
+    p.add_argument(
+        "--body-model",
+        type=Path,
+        default=None,
         help="AMASS only: an SMPL-family body model (.npz with J_regressor, v_template, shapedirs, kintree_table) for the "
         "skeleton's rest offsets (nrdf show needs them); without it only rotations are stored",
     )
     p.add_argument(
-        "--splits", type=Path, default=None,
+        "--splits",
+        type=Path,
+        default=None,
         help="tab-separated file with 'file' and 'split' columns ('file': the file name, or for AMASS also its path below the folder given)",
     )
     p.add_argument("--split", default=None, help="the split's name, recorded in the set; with --splits, keep only that split's files")
     centre = p.add_mutually_exclusive_group()
     centre.add_argument("--recenter", action="store_true", help="re-centre each joint by its Karcher mean over the set")
-    centre.add_argument("--reference", default=None, help="re-centre by the references stored in this pose set (.npz or a shipped set's name)")
+    centre.add_argument(
+        "--reference", default=None, help="re-centre by the references stored in this pose set (.npz or a shipped set's name)"
+    )
     p.add_argument("--overwrite", action="store_true", help="allow --out to be one of the inputs")
     p.add_argument("--quiet", action="store_true", help="no progress bar or report (the final line stays)")
     p.set_defaults(run=run)
@@ -92,8 +103,12 @@ def run(args: argparse.Namespace) -> int:
     ref = load_pose_set(args.reference) if args.reference is not None else None  # before the clips: fail fast
     if all(amass):
         poses = PoseSet.from_amass(
-            [f for f, _ in files], body_model=args.body_model, fps=args.fps, split=args.split or "all",
-            clip_names=[name[:-4] if name.lower().endswith(".npz") else name for _, name in files], progress=not args.quiet,
+            [f for f, _ in files],
+            body_model=args.body_model,
+            fps=args.fps,
+            split=args.split or "all",
+            clip_names=[name[:-4] if name.lower().endswith(".npz") else name for _, name in files],
+            progress=not args.quiet,
         )
     else:
         poses = PoseSet.from_bvh([f for f, _ in files], fps=args.fps, split=args.split or "all", progress=not args.quiet)

@@ -13,12 +13,18 @@ from ._paths import check_not_input, check_output_file, check_suffix
 
 def add_parser(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser(
-        "show", help="draw poses of a pose set, BVH clip or AMASS clip",
+        "show",
+        help="draw poses of a pose set, BVH clip or AMASS clip",
         description="Draw poses of a pose set, a BVH clip or an AMASS clip (with --body-model) as stick figures in a PNG grid.",
         formatter_class=HelpFormatter,
     )
-    p.add_argument("poseset", help="pose set (.npz), BVH clip (.bvh), AMASS clip (.npz) or a shipped set's name (body-train, body-val, body-test, hand-train, hand-val)")
-    p.add_argument("--body-model", type=Path, default=None, help="SMPL-family body model (.npz) of an AMASS clip, whose offsets drawing needs")
+    p.add_argument(
+        "poseset",
+        help="pose set (.npz), BVH clip (.bvh), AMASS clip (.npz) or a shipped set's name (body-train, body-val, body-test, hand-train, hand-val)",
+    )
+    p.add_argument(
+        "--body-model", type=Path, default=None, help="SMPL-family body model (.npz) of an AMASS clip, whose offsets drawing needs"
+    )
     p.add_argument("--index", type=int, nargs="+", default=[0], help="indices of the poses to draw")
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.add_argument("--columns", type=int, default=5, help="poses per row")
@@ -57,7 +63,9 @@ def _read(args: argparse.Namespace):
         return PoseSet.from_bvh(path)
     if path.suffix.lower() == ".npz" and path.is_file() and is_amass_file(path):
         if args.body_model is None:
-            raise PoseSetError(f"{path}: an AMASS clip stores rotations only; drawing it needs its body model's offsets: pass --body-model MODEL.npz")
+            raise PoseSetError(
+                f"{path}: an AMASS clip stores rotations only; drawing it needs its body model's offsets: pass --body-model MODEL.npz"
+            )
         return PoseSet.from_amass(path, body_model=args.body_model)
     if args.body_model is not None:
         raise PoseSetError("--body-model is for an AMASS clip")

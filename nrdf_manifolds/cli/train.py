@@ -36,21 +36,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..model.recipes import LARGE_SET_POSES, SMALL_SET
 
     d = TrainSettings()
-    p.add_argument("train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)")
+    p.add_argument(
+        "train_set", type=Path, help="training set from nrdf make-training-set: a .npz (read into memory) or a .shards folder (streamed)"
+    )
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder (resumed if it holds this run)")
-    p.add_argument("--val", type=Path, default=None,
-                   help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN "
-                        "--label-set VAL; default: TRAIN.val.npz beside the training set, which make-training-set writes)")
-    p.add_argument("--finetune", type=Path, default=None,
-                   help="second-stage set (normalised N(0, I) poses, --sampler gaussian; default: TRAIN.finetune.npz beside the training set, "
-                        "which make-training-set writes)")
+    p.add_argument(
+        "--val",
+        type=Path,
+        default=None,
+        help="validation set: noisy held-out poses (labelled against training and held-out poses: make-training-set --label-set TRAIN "
+        "--label-set VAL; default: TRAIN.val.npz beside the training set, which make-training-set writes)",
+    )
+    p.add_argument(
+        "--finetune",
+        type=Path,
+        default=None,
+        help="second-stage set (normalised N(0, I) poses, --sampler gaussian; default: TRAIN.finetune.npz beside the training set, "
+        "which make-training-set writes)",
+    )
     p.add_argument("--finetune-epochs", type=int, default=d.finetune_epochs, help="epochs of the second stage (with --finetune)")
     p.add_argument(
-        "--finetune-mix", type=float, default=None,
+        "--finetune-mix",
+        type=float,
+        default=None,
         help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data; "
-             f"default: chosen by the data, {d.finetune_mix:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['finetune_mix']:g} below)",
+        f"default: chosen by the data, {d.finetune_mix:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['finetune_mix']:g} below)",
     )
-    p.add_argument("--norm", choices=LABEL_NORMS, default=d.norm, help="label norm: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')")
+    p.add_argument(
+        "--norm",
+        choices=LABEL_NORMS,
+        default=d.norm,
+        help="label norm: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')",
+    )
     p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
     p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
@@ -60,28 +77,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoder-hidden", type=int, default=d.encoder_hidden, help="hidden width of each joint's encoder")
     p.add_argument("--encoder-out", type=int, default=d.encoder_out, help="code width of each joint's encoder")
     p.add_argument("--decoder", type=int, nargs="+", default=list(d.decoder), help="decoder hidden widths")
-    p.add_argument("--eikonal", dest="eikonal_weight", metavar="EIKONAL", type=float, default=d.eikonal_weight, help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)")
     p.add_argument(
-        "--gradient-weight", type=float, default=None,
-        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose; "
-             f"default: chosen by the data, {d.gradient_weight:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['gradient_weight']:g} below)",
+        "--eikonal",
+        dest="eikonal_weight",
+        metavar="EIKONAL",
+        type=float,
+        default=d.eikonal_weight,
+        help="weight of the eikonal term (|grad f| - c)^2 keeping the field's gradient norm that of an exact field (l2, l1, mean labels)",
     )
-    p.add_argument("--gradient-fraction", type=float, default=d.gradient_fraction, help="share of each batch's noisy poses the gradient term is evaluated on")
-    p.add_argument("--gradient-min-distance", type=float, default=d.gradient_min_distance, help="apply the gradient term only to samples at least this far from the data (rad)")
     p.add_argument(
-        "--output-beta", type=float, default=d.output_beta,
+        "--gradient-weight",
+        type=float,
+        default=None,
+        help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose; "
+        f"default: chosen by the data, {d.gradient_weight:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['gradient_weight']:g} below)",
+    )
+    p.add_argument(
+        "--gradient-fraction",
+        type=float,
+        default=d.gradient_fraction,
+        help="share of each batch's noisy poses the gradient term is evaluated on",
+    )
+    p.add_argument(
+        "--gradient-min-distance",
+        type=float,
+        default=d.gradient_min_distance,
+        help="apply the gradient term only to samples at least this far from the data (rad)",
+    )
+    p.add_argument(
+        "--output-beta",
+        type=float,
+        default=d.output_beta,
         help="sharpness of the output Softplus (1: the paper's; large: a flat zero set and a linear rise, as a distance field)",
     )
     p.add_argument(
-        "--segment-fraction", type=float, default=d.segment_fraction,
+        "--segment-fraction",
+        type=float,
+        default=d.segment_fraction,
         help="extra samples per noisy pose on the geodesic to its nearest data pose, labelled exactly (l2 labels)",
     )
     p.add_argument(
-        "--feature-stats", choices=FEATURE_STATS, default=d.feature_stats,
+        "--feature-stats",
+        choices=FEATURE_STATS,
+        default=d.feature_stats,
         help="poses whose features fix the input standardisation: the data poses (clean) or the noisy training samples",
     )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train")
-    p.add_argument("--quiet", action="store_true", help="no progress output (the recipe, the quality report, its warnings and the final line stay)")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress output (the recipe, the quality report, its warnings and the final line stay)"
+    )
 
 
 def _data_size(path: Path):
@@ -129,11 +173,15 @@ def run(args: argparse.Namespace) -> int:
     val = _beside(args.val, beside["val"], "validation set", notes)
     finetune = _beside(args.finetune, beside["finetune"], "second-stage set", notes)
     if finetune is None:
-        notes.append(f"no second-stage set: training the main stage only (pass --finetune, or build the training set with "
-              f"nrdf make-training-set, which writes {beside['finetune'].name} beside it)")
+        notes.append(
+            f"no second-stage set: training the main stage only (pass --finetune, or build the training set with "
+            f"nrdf make-training-set, which writes {beside['finetune'].name} beside it)"
+        )
     if val is None:
-        notes.append(f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
-              f"which writes {beside['val'].name} beside it)")
+        notes.append(
+            f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
+            f"which writes {beside['val'].name} beside it)"
+        )
     given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix}
     recipe = choose_recipe(*size) if size else None
     chosen = {**(recipe.overrides if recipe else {}), **{k: v for k, v in given.items() if v is not None}}
@@ -142,14 +190,25 @@ def run(args: argparse.Namespace) -> int:
         notes.append(f"recipe {recipe.name}: {recipe.reason}" + (f"; given: {', '.join(own)}" if own else ""))
     d = TrainSettings()
     settings = TrainSettings(
-        norm=args.norm, epochs=args.epochs, finetune_epochs=args.finetune_epochs if finetune else 0,
+        norm=args.norm,
+        epochs=args.epochs,
+        finetune_epochs=args.finetune_epochs if finetune else 0,
         finetune_mix=chosen.get("finetune_mix", d.finetune_mix),
-        batch_size=args.batch_size, clean_fraction=args.clean_fraction, clean_weight=args.clean_weight,
-        lr=args.lr, seed=args.seed, encoder_hidden=args.encoder_hidden, encoder_out=args.encoder_out,
-        decoder=tuple(args.decoder), eikonal_weight=args.eikonal_weight,
-        gradient_weight=chosen.get("gradient_weight", d.gradient_weight), gradient_fraction=args.gradient_fraction,
-        gradient_min_distance=args.gradient_min_distance, segment_fraction=args.segment_fraction,
-        output_beta=args.output_beta, feature_stats=args.feature_stats,
+        batch_size=args.batch_size,
+        clean_fraction=args.clean_fraction,
+        clean_weight=args.clean_weight,
+        lr=args.lr,
+        seed=args.seed,
+        encoder_hidden=args.encoder_hidden,
+        encoder_out=args.encoder_out,
+        decoder=tuple(args.decoder),
+        eikonal_weight=args.eikonal_weight,
+        gradient_weight=chosen.get("gradient_weight", d.gradient_weight),
+        gradient_fraction=args.gradient_fraction,
+        gradient_min_distance=args.gradient_min_distance,
+        segment_fraction=args.segment_fraction,
+        output_beta=args.output_beta,
+        feature_stats=args.feature_stats,
     )
     model = train(args.train_set, args.out, settings, val_set=val, finetune_set=finetune, device=args.device, progress=not args.quiet)
     if model is None:  # not rank 0 under torchrun

@@ -161,7 +161,9 @@ def load_body_model(path: PathLike) -> BodyModel:
     """
     path = Path(path)
     members = read_npz_members(path, AmassError, "body model")
-    arrays = {k: read_npy_member(members, k, path, AmassError, "body model") for k in ("J_regressor", "v_template", "shapedirs", "kintree_table")}
+    arrays = {
+        k: read_npy_member(members, k, path, AmassError, "body model") for k in ("J_regressor", "v_template", "shapedirs", "kintree_table")
+    }
     for k, a in arrays.items():
         if a.dtype.kind not in "fiu":
             raise AmassError(f"{path}: body model array {k!r} is not numeric (dtype {a.dtype})")
@@ -271,9 +273,7 @@ class AmassMotion(Motion):
         aa = torch.from_numpy(self.poses.astype(np.float64)).reshape(self.num_frames, -1, 3)
         return canonicalize(from_axis_angle(aa))
 
-    def with_rotations(
-        self, quaternions: Union[torch.Tensor, np.ndarray], joints: Optional[Sequence[JointRef]] = None
-    ) -> "AmassMotion":
+    def with_rotations(self, quaternions: Union[torch.Tensor, np.ndarray], joints: Optional[Sequence[JointRef]] = None) -> "AmassMotion":
         """A copy of the clip with the rotations of ``joints`` (default all) replaced.
 
         ``quaternions (F, K, 4)`` ``(w, x, y, z)``, either sign. Their axis-angle vectors

@@ -139,9 +139,7 @@ class Motion:
             world[:, below] += (target - world[:, self.root_index])[:, None]
         return world.to(dtype)
 
-    def with_rotations(
-        self, quaternions: Union[torch.Tensor, np.ndarray], joints: Optional[Sequence[JointRef]] = None
-    ) -> "Motion":
+    def with_rotations(self, quaternions: Union[torch.Tensor, np.ndarray], joints: Optional[Sequence[JointRef]] = None) -> "Motion":
         """A copy of the clip with the rotations of ``joints`` (default all) replaced.
 
         ``quaternions (F, K, 4)`` ``(w, x, y, z)``, either sign, one per frame and joint. The raw
@@ -153,7 +151,9 @@ class Motion:
         values = self.values.copy()
         _replace_rotations(self, values, quaternions, joints)
         idx = list(range(len(self.skeleton))) if joints is None else self.skeleton.indices(joints)
-        q = torch.as_tensor(np.asarray(quaternions.detach().cpu() if isinstance(quaternions, torch.Tensor) else quaternions), dtype=torch.float32)
+        q = torch.as_tensor(
+            np.asarray(quaternions.detach().cpu() if isinstance(quaternions, torch.Tensor) else quaternions), dtype=torch.float32
+        )
         rotations = self.quaternions.clone()
         rotations[:, idx] = canonicalize(q / torch.linalg.vector_norm(q, dim=-1, keepdim=True))
         return dataclasses.replace(self, quaternions=rotations, values=values)
@@ -243,9 +243,7 @@ def _parse_hierarchy(lines: List[str], path: PathLike):
             if head == "JOINT" and (not stack or stack[-1].joint < 0):
                 raise _fail(path, line, f"JOINT {name!r} outside of a joint block")
             if head == "ROOT" and stack:
-                raise _fail(
-                    path, line, f"ROOT {name!r} inside the block of {stack[-1].label} (missing '}}'?)"
-                )
+                raise _fail(path, line, f"ROOT {name!r} inside the block of {stack[-1].label} (missing '}}'?)")
             if name in first_line:
                 raise _fail(path, line, f"duplicate joint name {name!r} (first at line {first_line[name]})")
             first_line[name] = line
@@ -352,9 +350,7 @@ def _parse_motion_header(lines: List[str], motion_index: int, path: PathLike) ->
     i = _next_nonblank(lines, motion_index + 1)
     tokens = lines[i].split() if i < len(lines) else []
     if len(tokens) != 2 or tokens[0] != "Frames:":
-        raise _fail(
-            path, min(i, len(lines) - 1) + 1, f"expected 'Frames: N', got {_shorten(' '.join(tokens))!r}"
-        )
+        raise _fail(path, min(i, len(lines) - 1) + 1, f"expected 'Frames: N', got {_shorten(' '.join(tokens))!r}")
     try:
         frames = int(tokens[1])
     except ValueError:
@@ -365,9 +361,7 @@ def _parse_motion_header(lines: List[str], motion_index: int, path: PathLike) ->
     i = _next_nonblank(lines, i + 1)
     tokens = lines[i].split() if i < len(lines) else []
     if len(tokens) != 3 or tokens[:2] != ["Frame", "Time:"]:
-        raise _fail(
-            path, min(i, len(lines) - 1) + 1, f"expected 'Frame Time: T', got {_shorten(' '.join(tokens))!r}"
-        )
+        raise _fail(path, min(i, len(lines) - 1) + 1, f"expected 'Frame Time: T', got {_shorten(' '.join(tokens))!r}")
     (frame_time,) = _floats(tokens[2:], path, i + 1, "frame time")
     if frame_time <= 0:
         raise _fail(path, i + 1, f"frame time must be positive, got {frame_time}")
@@ -387,9 +381,7 @@ def _parse_values(lines: List[str], start: int, frames: int, width: int, path: P
             f"truncated motion: 'Frames: {frames}' (line {frames_line}) but only {len(rows)} frame lines",
         )
     if len(rows) > frames:
-        raise _fail(
-            path, start + frames + 1, f"more motion lines than 'Frames: {frames}' (line {frames_line})"
-        )
+        raise _fail(path, start + frames + 1, f"more motion lines than 'Frames: {frames}' (line {frames_line})")
     lengths = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows))
     bad = np.flatnonzero(lengths != width)
     if bad.size:

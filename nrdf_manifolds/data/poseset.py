@@ -140,18 +140,10 @@ class PoseSet:
             if value is not None and (isinstance(value, (np.ndarray, torch.Tensor)) or name.endswith("_ids")):
                 check_array(name, value, error=PoseSetError, integer=name.endswith("_ids"), finite=False)
         q = torch.as_tensor(self.quaternions, dtype=torch.float32)
-        ref = (
-            identity(len(self.joint_names))
-            if self.reference is None
-            else torch.as_tensor(self.reference, dtype=torch.float32)
-        )
+        ref = identity(len(self.joint_names)) if self.reference is None else torch.as_tensor(self.reference, dtype=torch.float32)
         object.__setattr__(self, "quaternions", q)
         object.__setattr__(self, "reference", ref)
-        shown = (
-            identity()
-            if self.display_rotation is None
-            else torch.as_tensor(self.display_rotation, dtype=torch.float32)
-        )
+        shown = identity() if self.display_rotation is None else torch.as_tensor(self.display_rotation, dtype=torch.float32)
         object.__setattr__(self, "display_rotation", shown)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
         object.__setattr__(self, "clips", tuple(self.clips))
@@ -176,9 +168,7 @@ class PoseSet:
         if q.numel() and float(off.max()) > 1e-3:
             return f"quaternions are not unit: {int((off > 1e-3).sum())} have | |q| - 1 | > 1e-3"
         ref = self.reference
-        if ref.shape != (K, 4) or (
-            K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3
-        ):
+        if ref.shape != (K, 4) or (K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3):
             return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(self.reference.shape)}"
         if not bool(torch.isfinite(ref).all()):
             return "reference contains NaN or infinite values"
@@ -257,15 +247,11 @@ class PoseSet:
         if index is not None:
             local = local[index] if not isinstance(index, int) else local[index : index + 1]
         full = self.full_quaternions(local)
-        return self.skeleton.forward_kinematics(
-            full, root_rotations=self.display_rotation.expand(full.shape[0], 4)
-        )
+        return self.skeleton.forward_kinematics(full, root_rotations=self.display_rotation.expand(full.shape[0], 4))
 
     def subset(self, index: Union[Sequence[int], np.ndarray, slice, torch.Tensor]) -> "PoseSet":
         """The poses at ``index``, everything else shared."""
-        idx = torch.as_tensor(
-            np.arange(len(self))[index] if isinstance(index, slice) else index, dtype=torch.long
-        )
+        idx = torch.as_tensor(np.arange(len(self))[index] if isinstance(index, slice) else index, dtype=torch.long)
         return replace(
             self,
             quaternions=self.quaternions[idx],
@@ -299,7 +285,9 @@ class PoseSet:
             if list(s.skeleton.names) != list(first.skeleton.names) or list(s.skeleton.parents) != list(first.skeleton.parents):
                 raise PoseSetError("cannot concatenate pose sets of different skeletons (joint trees differ)")
             if s.recentered != first.recentered or not torch.allclose(s.reference, first.reference, atol=1e-5):
-                raise PoseSetError("cannot concatenate pose sets re-centred differently; re-centre them by one reference (PoseSet.recenter)")
+                raise PoseSetError(
+                    "cannot concatenate pose sets re-centred differently; re-centre them by one reference (PoseSet.recenter)"
+                )
             if s.fps != first.fps:
                 raise PoseSetError(f"cannot concatenate pose sets at different frame rates ({first.fps:g} vs {s.fps:g})")
         offsets = np.cumsum([0] + [len(s.clips) for s in sets[:-1]])
@@ -318,11 +306,7 @@ class PoseSet:
         r"""A copy re-centred by ``reference (K, 4)`` (default: the per-joint Karcher mean of the
         set's un-centred rotations): :math:`q'_j = \bar r_j \otimes q_j`, canonicalised."""
         local = self.local_quaternions()
-        ref = (
-            karcher_mean(local)
-            if reference is None
-            else canonicalize(qnormalize(torch.as_tensor(reference, dtype=torch.float32)))
-        )
+        ref = karcher_mean(local) if reference is None else canonicalize(qnormalize(torch.as_tensor(reference, dtype=torch.float32)))
         if ref.shape != (self.num_joints, 4):
             raise PoseSetError(f"reference should have shape ({self.num_joints}, 4), got {tuple(ref.shape)}")
         centred = recenter(local, ref)
@@ -334,13 +318,13 @@ class PoseSet:
         raw = angle_percentiles(self.local_quaternions())
         stored = angle_percentiles(self.quaternions)
         source = str(self.provenance.get("format", "BVH"))
-        lines = [f"rotation angles in degrees: percentiles 50/90/max of each joint's rotation in the {source} files and as stored "
-                 "(re-centred: relative to the joint's mean rotation)",
-                 f"{'joint':<16}{source + ' p50/p90/max':>22}{'stored p50/p90/max':>24}"]
+        lines = [
+            f"rotation angles in degrees: percentiles 50/90/max of each joint's rotation in the {source} files and as stored "
+            "(re-centred: relative to the joint's mean rotation)",
+            f"{'joint':<16}{source + ' p50/p90/max':>22}{'stored p50/p90/max':>24}",
+        ]
         for name, a, b in zip(self.joint_names, raw, stored):
-            lines.append(
-                f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}"
-            )
+            lines.append(f"{name:<16}{a[0]:>8.0f}{a[1]:>7.0f}{a[2]:>7.0f}{b[0]:>10.0f}{b[1]:>7.0f}{b[2]:>7.0f}")
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ construction
@@ -369,9 +353,7 @@ class PoseSet:
         first = motions[0].skeleton
         for m in motions[1:]:
             if m.skeleton.names != first.names or m.skeleton.parents != first.parents:
-                raise PoseSetError(
-                    f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set"
-                )
+                raise PoseSetError(f"{m.path}: skeleton differs from {motions[0].path}'s; one skeleton per pose set")
         names = list(joint_names) if joint_names is not None else first.prior_joints()
         if not names:
             raise PoseSetError(
@@ -388,11 +370,7 @@ class PoseSet:
         fps = float(motions[0].fps if fps is None else fps)
         if not 0 < fps <= MAX_FPS:  # NaN too: every comparison with NaN is False
             raise PoseSetError(f"{where} must be in (0, {MAX_FPS:g}] frames per second, got {fps:g}")
-        clips = (
-            list(clip_names)
-            if clip_names is not None
-            else [Path(m.path).stem if m.path else f"clip{i}" for i, m in enumerate(motions)]
-        )
+        clips = list(clip_names) if clip_names is not None else [Path(m.path).stem if m.path else f"clip{i}" for i, m in enumerate(motions)]
         orient = first.index(first.orientation_joint) if first.orientation_joint else None
         quats, orients, clip_ids, frame_ids = [], [], [], []
         for c, m in enumerate(motions):
@@ -536,9 +514,7 @@ class PoseSet:
                 reference=torch.from_numpy(arrays["reference"]),
                 recentered=bool(meta["recentered"]),
                 provenance=meta.get("provenance", {}),
-                display_rotation=(
-                    torch.from_numpy(arrays["display_rotation"]) if "display_rotation" in arrays else None
-                ),
+                display_rotation=(torch.from_numpy(arrays["display_rotation"]) if "display_rotation" in arrays else None),
             )
         except PoseSetError as exc:
             raise PoseSetError(f"{path}: {exc}") from None

@@ -116,10 +116,7 @@ class Skeleton:
         for j, p in enumerate(parents):
             # parent < child rules out cycles and lets FK run in one pass.
             if not -1 <= p < j:
-                raise InputError(
-                    f"parents[{j}] = {p} ({names[j]!r}): each parent must precede its child "
-                    "(-1 for a root)"
-                )
+                raise InputError(f"parents[{j}] = {p} ({names[j]!r}): each parent must precede its child (-1 for a root)")
         if offsets.shape != (count, 3):
             raise InputError(f"offsets must have shape ({count}, 3), got {offsets.shape}")
         finite = np.isfinite(offsets)
@@ -151,9 +148,7 @@ class Skeleton:
         return len(self.names)
 
     def __repr__(self) -> str:
-        return (
-            f"Skeleton({len(self)} joints, kind={self.kind!r}, roots={[self.names[r] for r in self.roots]})"
-        )
+        return f"Skeleton({len(self)} joints, kind={self.kind!r}, roots={[self.names[r] for r in self.roots]})"
 
     @property
     def num_joints(self) -> int:
@@ -238,9 +233,7 @@ class Skeleton:
             parents.append(new_index[p] if p >= 0 else -1)
             offsets.append(off)
         ends = {new_index[j]: o for j, o in self.end_sites.items() if j in new_index}
-        return Skeleton(
-            tuple(self.names[k] for k in keep), tuple(parents), np.array(offsets).reshape(-1, 3), ends
-        )
+        return Skeleton(tuple(self.names[k] for k in keep), tuple(parents), np.array(offsets).reshape(-1, 3), ends)
 
     subset = select
 
@@ -312,9 +305,7 @@ class Skeleton:
         return [n for j, n in enumerate(self.names) if j not in left_out]
 
     # ------------------------------------------------------------------ lengths
-    def bone_lengths(
-        self, positions: Union[None, np.ndarray, torch.Tensor] = None
-    ) -> Union[np.ndarray, torch.Tensor]:
+    def bone_lengths(self, positions: Union[None, np.ndarray, torch.Tensor] = None) -> Union[np.ndarray, torch.Tensor]:
         """Length of the bone from each joint's parent to the joint, ``0`` for roots.
 
         Args:
@@ -388,8 +379,7 @@ class Skeleton:
         check_poses(quats, count, name="quats", finite=False, unit=False)  # the shape alone: the rotations are used as given
         if len(self.roots) != 1:
             raise PoseError(
-                f"forward_kinematics needs a single root, this skeleton has {len(self.roots)}: "
-                f"{[self.names[r] for r in self.roots]}"
+                f"forward_kinematics needs a single root, this skeleton has {len(self.roots)}: {[self.names[r] for r in self.roots]}"
             )
         if offsets is None and not self.has_offsets:
             raise PoseError(_NO_OFFSETS)
@@ -480,9 +470,7 @@ class Skeleton:
     def from_dict(cls, data: Mapping[str, Any]) -> "Skeleton":
         """Inverse of :meth:`to_dict`; ``ValueError`` on a foreign or newer format."""
         if data.get("format") != _FORMAT:
-            raise InputError(
-                f"not a skeleton description: format {data.get('format')!r}, expected {_FORMAT!r}"
-            )
+            raise InputError(f"not a skeleton description: format {data.get('format')!r}, expected {_FORMAT!r}")
         if data.get("version") != _FORMAT_VERSION:
             raise InputError(f"unsupported skeleton format version {data.get('version')!r}")
         try:

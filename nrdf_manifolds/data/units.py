@@ -103,5 +103,8 @@ def length_unit(skeleton: Optional[Skeleton], unit_cm: Optional[float] = None) -
         raise InputError("the skeleton's offsets are unknown or zero: its length unit cannot be estimated; pass unit_cm=")
     reference = REFERENCE_SPAN_CM.get(kind, REFERENCE_SPAN_CM["unknown"])
     what = "hand" if kind == "hand" else "person"
-    return LengthUnit(reference / span, f"estimated from the skeleton's size (its longest bone path, {span:.3g} units, "
-                      f"taken as a {what}'s {reference:g} cm)", estimated=True)
+    return LengthUnit(
+        reference / span,
+        f"estimated from the skeleton's size (its longest bone path, {span:.3g} units, taken as a {what}'s {reference:g} cm)",
+        estimated=True,
+    )

@@ -16,8 +16,16 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
 
 
 __all__ = [
-    "BuildSettings", "IndexSettings", "PoseIndex", "Samples", "ShardedTrainingSet", "TrainingSet", "build_training_set", "exact_search",
-    "load_training_set", "sample",
+    "BuildSettings",
+    "IndexSettings",
+    "PoseIndex",
+    "Samples",
+    "ShardedTrainingSet",
+    "TrainingSet",
+    "build_training_set",
+    "exact_search",
+    "load_training_set",
+    "sample",
 ]
 
 __getattr__, __dir__ = lazy(__name__, __file__)

@@ -74,8 +74,17 @@ def split_held_out(clip_ids: np.ndarray, fraction: float = VAL_FRACTION) -> Opti
 
 
 def build_training_bundle(
-    poses, out, settings, *, val_poses=None, val_fraction: Optional[float] = None, val_count: Optional[int] = None,
-    finetune_count: Optional[int] = None, progress: bool = True, overwrite: bool = False, sharded: Optional[bool] = None,
+    poses,
+    out,
+    settings,
+    *,
+    val_poses=None,
+    val_fraction: Optional[float] = None,
+    val_count: Optional[int] = None,
+    finetune_count: Optional[int] = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    sharded: Optional[bool] = None,
 ) -> Dict[str, object]:
     """Build the training set ``out`` around ``poses`` (a :class:`~nrdf_manifolds.data.poseset.PoseSet`,
     a path or a shipped set's name) with ``settings`` (:class:`~nrdf_manifolds.labels.training_set.BuildSettings`,
@@ -112,23 +121,31 @@ def build_training_bundle(
         whole = poses if isinstance(poses, PoseSet) else load_pose_set(poses)
         split = split_held_out(whole.clip_ids, fraction)
         if split is None:
-            note = (f"no validation set: {len(whole)} poses are too few to hold out {fraction:.0%} of them "
-                    f"(at least {MIN_HELD_OUT}); pass val_poses=")
+            note = (
+                f"no validation set: {len(whole)} poses are too few to hold out {fraction:.0%} of them "
+                f"(at least {MIN_HELD_OUT}); pass val_poses="
+            )
         else:
             train_poses, held, label_for_val = whole.subset(split[0]), whole.subset(split[1]), whole
             clips, held_clips = np.unique(whole.clip_ids), np.unique(whole.clip_ids[split[1]])
             whole_clips = np.isin(whole.clip_ids[split[0]], held_clips).sum() == 0
             which = f"{len(held_clips)} of {len(clips)} clips" if whole_clips else f"the last {fraction:.0%} of each clip's frames"
-            note = (f"validation samples around {len(split[1]):,} held-out poses ({which}), "
-                    f"left out of the training samples ({len(split[0]):,} poses)")
+            note = (
+                f"validation samples around {len(split[1]):,} held-out poses ({which}), "
+                f"left out of the training samples ({len(split[0]):,} poses)"
+            )
     else:
         note = "no validation set (--val-fraction 0)"
     written: Dict[str, object] = {"train": None, "finetune": None, "val": None, "held_out": note}
     written["train"] = build_training_set(train_poses, out, settings, progress=progress, overwrite=overwrite, sharded=sharded)
     if n_ft:
         gauss = replace(settings, samples=n_ft, sampler="gaussian")
-        written["finetune"] = build_training_set(train_poses, paths["finetune"], gauss, progress=progress, overwrite=overwrite, sharded=False)
+        written["finetune"] = build_training_set(
+            train_poses, paths["finetune"], gauss, progress=progress, overwrite=overwrite, sharded=False
+        )
     if held is not None:
         val = replace(settings, samples=n_val, seed=settings.seed + 1)
-        written["val"] = build_training_set(held, paths["val"], val, label_set=label_for_val, progress=progress, overwrite=overwrite, sharded=False)
+        written["val"] = build_training_set(
+            held, paths["val"], val, label_set=label_for_val, progress=progress, overwrite=overwrite, sharded=False
+        )
     return written

@@ -101,10 +101,7 @@ class Samples:
 def _check_options(method: str, options: Dict[str, Any], allowed: Sequence[str]) -> None:
     unknown = sorted(set(options) - set(allowed))
     if unknown:
-        raise InputTypeError(
-            f"sample(method={method!r}) does not take {unknown}; "
-            f"it accepts {sorted(allowed) if allowed else 'none'}"
-        )
+        raise InputTypeError(f"sample(method={method!r}) does not take {unknown}; it accepts {sorted(allowed) if allowed else 'none'}")
 
 
 def _positive(value: Any, name: str) -> float:
@@ -129,15 +126,9 @@ def _sources(
         return torch.randint(N, (n,), generator=generator, device=device)
     sources = torch.as_tensor(sources, device=device)
     if sources.shape != (n,) or sources.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8):
-        raise InputError(
-            f"`sources` should be an integer tensor of shape ({n},), "
-            f"got {tuple(sources.shape)} {sources.dtype}"
-        )
+        raise InputError(f"`sources` should be an integer tensor of shape ({n},), got {tuple(sources.shape)} {sources.dtype}")
     if n and (int(sources.min()) < 0 or int(sources.max()) >= N):
-        raise InputError(
-            f"`sources` should index the {N} data poses, got values in "
-            f"[{int(sources.min())}, {int(sources.max())}]"
-        )
+        raise InputError(f"`sources` should index the {N} data poses, got values in [{int(sources.min())}, {int(sources.max())}]")
     return sources.long()
 
 
@@ -176,20 +167,13 @@ def _h_sampler(
 
         return draw
     if distribution == "halfnormal":
-        return lambda m, dtype, device, gen: sigma * torch.randn(
-            m, dtype=dtype, device=device, generator=gen
-        ).abs()
+        return lambda m, dtype, device, gen: sigma * torch.randn(m, dtype=dtype, device=device, generator=gen).abs()
     if distribution == "exponential":
-        return lambda m, dtype, device, gen: sigma * torch.empty(
-            m, dtype=dtype, device=device
-        ).exponential_(generator=gen)
+        return lambda m, dtype, device, gen: sigma * torch.empty(m, dtype=dtype, device=device).exponential_(generator=gen)
     if distribution == "uniform":
-        return lambda m, dtype, device, gen: sigma * torch.rand(
-            m, dtype=dtype, device=device, generator=gen
-        )
+        return lambda m, dtype, device, gen: sigma * torch.rand(m, dtype=dtype, device=device, generator=gen)
     raise InputError(
-        f"unknown distribution {distribution!r}; expected one of {DISTRIBUTIONS} or a "
-        "torch.distributions.Distribution instance"
+        f"unknown distribution {distribution!r}; expected one of {DISTRIBUTIONS} or a torch.distributions.Distribution instance"
     )
 
 
@@ -249,13 +233,10 @@ def _posendf(
     bad_weights = weights.shape != (sigmas.numel(),) or bool((weights < 0).any()) or float(weights.sum()) <= 0
     if sigmas.numel() == 0 or bad_weights:
         raise InputError(
-            f"`weights` should be {sigmas.numel()} non-negative numbers with a positive sum, one per sigma, "
-            f"got {weights.tolist()}"
+            f"`weights` should be {sigmas.numel()} non-negative numbers with a positive sum, one per sigma, got {weights.tolist()}"
         )
     if noise not in ("uniform", "normal"):
-        raise InputError(
-            f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}"
-        )
+        raise InputError(f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}")
     n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
     # Fixed shares as in the reference (counts rint(n * weight)), rounding fixed so they sum to n;
     # the sigma labels are then shuffled so that any prefix of the samples is a mixture.
@@ -286,9 +267,7 @@ def _posendf_noise(shape, noise: str, dtype, device, gen) -> torch.Tensor:
     return torch.randn(shape, dtype=dtype, device=device, generator=gen)
 
 
-def _flow_matching(
-    poses: torch.Tensor, src: torch.Tensor, gen: Optional[torch.Generator], return_start: bool = False
-) -> Samples:
+def _flow_matching(poses: torch.Tensor, src: torch.Tensor, gen: Optional[torch.Generator], return_start: bool = False) -> Samples:
     n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
     out = torch.empty(n, K, 4, dtype=dtype, device=device)
     ts = torch.empty(n, dtype=dtype, device=device)
@@ -410,8 +389,15 @@ def sample(
     if method not in _OPTIONS:
         raise InputError(f"unknown sampling method {method!r}; expected one of {METHODS}")
     given = {
-        "sources": sources, "distribution": distribution, "sigma": sigma, "return_direction": return_direction,
-        "sigmas": sigmas, "weights": weights, "noise": noise, "shared_noise": shared_noise, "return_start": return_start,
+        "sources": sources,
+        "distribution": distribution,
+        "sigma": sigma,
+        "return_direction": return_direction,
+        "sigmas": sigmas,
+        "weights": weights,
+        "noise": noise,
+        "shared_noise": shared_noise,
+        "return_start": return_start,
     }
     options = {k: v for k, v in given.items() if v is not None}
     _check_options(method, options, _OPTIONS[method])
@@ -420,9 +406,7 @@ def sample(
     return draw_normalised(qnormalize(poses.detach()), n, method, generator, options)
 
 
-def draw_normalised(
-    poses: torch.Tensor, n: int, method: str, generator: Optional[torch.Generator], options: Dict[str, Any]
-) -> Samples:
+def draw_normalised(poses: torch.Tensor, n: int, method: str, generator: Optional[torch.Generator], options: Dict[str, Any]) -> Samples:
     """:func:`sample` after its checks: ``poses`` already validated and renormalised
     (``qnormalize``), ``options`` already checked for ``method``. For callers that draw many
     batches around the same large data set (the training-set builder), so the data are checked

@@ -107,8 +107,13 @@ def write_shards(
         if columns is None:
             raise error(f"{out}: no shards to write")
         manifest = {
-            "format": _FORMAT, "version": _FORMAT_VERSION, "rows": rows, "columns": columns, "arrays": whole,
-            "files": files, "meta": dict(meta),
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "rows": rows,
+            "columns": columns,
+            "arrays": whole,
+            "files": files,
+            "meta": dict(meta),
         }
         manifest["sha256"] = arrays_digest({}, manifest)
         with open(staging / MANIFEST, "w", encoding="utf-8") as fh:

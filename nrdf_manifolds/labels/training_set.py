@@ -64,8 +64,16 @@ if TYPE_CHECKING:
     from .knn import PoseIndex
 
 __all__ = [
-    "LABEL_NORMS", "BuildSettings", "ShardedTrainingSet", "TrainingSet", "TrainingSetError", "build_training_set", "is_sharded",
-    "joint_labels", "load_pose_set", "load_training_set",
+    "LABEL_NORMS",
+    "BuildSettings",
+    "ShardedTrainingSet",
+    "TrainingSet",
+    "TrainingSetError",
+    "build_training_set",
+    "is_sharded",
+    "joint_labels",
+    "load_pose_set",
+    "load_training_set",
 ]
 
 _FORMAT = "nrdf_manifolds.TrainingSet"
@@ -78,7 +86,6 @@ MAX_SAMPLES = 100_000_000
 MAX_CHUNKS = 100_000
 #: Settings renamed since training sets were first written: old key -> field.
 _RENAMED = {"metric": "norm"}
-
 
 
 @dataclass(frozen=True)
@@ -231,6 +238,7 @@ def build_training_set(
         sharded = is_sharded(out)
     rank, world, dist = _distributed()
     around = load_pose_set(poses) if not isinstance(poses, PoseSet) else poses
+
     def as_set(p):
         return p if isinstance(p, PoseSet) else load_pose_set(p)
 
@@ -248,6 +256,7 @@ def build_training_set(
     if settings.mirror and label_set is not None:
         source = _mirrored(source, "the label set")
     if around.joint_names != source.joint_names:
+
         def named(what, given, s):
             return f"{what}{'' if isinstance(given, PoseSet) else f' {given}'} ({s.num_joints} joints: {', '.join(s.joint_names[:3])}...)"
 
@@ -255,7 +264,9 @@ def build_training_set(
             f"the pose set and the label set have different joints: {named('pose set', poses, around)}, {named('label set', label_set, source)}"
         )
     if source.recentered != around.recentered or not torch.allclose(source.reference, around.reference, atol=1e-5):
-        raise TrainingSetError("the pose set and the label set are re-centred differently; re-centre both by one reference (PoseSet.recenter)")
+        raise TrainingSetError(
+            "the pose set and the label set are re-centred differently; re-centre both by one reference (PoseSet.recenter)"
+        )
     if out.exists() and not overwrite:
         raise TrainingSetError(f"{out} exists; pass overwrite=True to rebuild it")
     # One build per output: a second one on the same out is refused (its parts are the first's).
@@ -263,8 +274,9 @@ def build_training_set(
         return _build(out, sharded, around, source, settings, rank, world, dist, progress)
 
 
-def _build(out: Path, sharded: bool, around: PoseSet, source: PoseSet, settings: BuildSettings, rank: int, world: int, dist: Any,
-           progress: bool) -> Optional[Path]:
+def _build(
+    out: Path, sharded: bool, around: PoseSet, source: PoseSet, settings: BuildSettings, rank: int, world: int, dist: Any, progress: bool
+) -> Optional[Path]:
     """The body of :func:`build_training_set` once its inputs are checked and the output is locked."""
     parts = _parts_dir(out)
     meta = {
@@ -294,9 +306,7 @@ def _build(out: Path, sharded: bool, around: PoseSet, source: PoseSet, settings:
             except (OSError, ValueError, RecursionError):
                 previous = None
             if previous != meta:
-                raise TrainingSetError(
-                    f"{parts} holds parts of a build with other settings or data; delete it to start over"
-                )
+                raise TrainingSetError(f"{parts} holds parts of a build with other settings or data; delete it to start over")
             # temporary files of a build killed while writing a part or the output (atomic_path's)
             for stale in [*parts.glob(".part-*.tmp"), *out.parent.glob(f".{out.name}.*.tmp"), *out.parent.glob(f".{out.name}.*.old")]:
                 shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
@@ -457,8 +467,12 @@ class TrainingSet(_SetFacts):
             raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
         facts = meta.get("poseset")
         if not (
-            isinstance(meta.get("settings"), dict) and isinstance(facts, dict) and isinstance(facts.get("joint_names"), list)
-            and isinstance(facts.get("skeleton"), dict) and isinstance(facts.get("provenance"), dict) and "fingerprint" in facts
+            isinstance(meta.get("settings"), dict)
+            and isinstance(facts, dict)
+            and isinstance(facts.get("joint_names"), list)
+            and isinstance(facts.get("skeleton"), dict)
+            and isinstance(facts.get("provenance"), dict)
+            and "fingerprint" in facts
         ):
             raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
         if "sha256" in meta and arrays_digest({k: v for k, v in arrays.items() if k != "meta"}, meta) != meta["sha256"]:
@@ -477,8 +491,12 @@ class TrainingSet(_SetFacts):
         t: Dict[str, torch.Tensor] = {k: torch.from_numpy(v) for k, v in numeric.items()}
         n, K = (t["noisy"].shape[0] if t["noisy"].dim() else -1), len(facts["joint_names"])
         shapes = {
-            "noisy": (n, K, 4), "nearest": (n,), "joint_distances": (n, K), "source": (n,),
-            "source_distance": (n,), "reference": (K, 4),
+            "noisy": (n, K, 4),
+            "nearest": (n,),
+            "joint_distances": (n, K),
+            "source": (n,),
+            "source_distance": (n,),
+            "reference": (K, 4),
         }
         for key, shape in shapes.items():
             if tuple(t[key].shape) != shape:
@@ -544,8 +562,13 @@ def _invariant_problem(t: Dict[str, torch.Tensor]) -> Optional[str]:
 
 
 #: The row-aligned columns of a sharded training set: dtype and trailing shape (``K`` = joints).
-_COLUMNS = {"noisy": (np.float32, ("K", 4)), "nearest": (np.int64, ()), "joint_distances": (np.float32, ("K",)),
-            "source": (np.int64, ()), "source_distance": (np.float32, ())}
+_COLUMNS = {
+    "noisy": (np.float32, ("K", 4)),
+    "nearest": (np.int64, ()),
+    "joint_distances": (np.float32, ("K",)),
+    "source": (np.int64, ()),
+    "source_distance": (np.float32, ()),
+}
 
 
 def is_sharded(path: Union[str, os.PathLike]) -> bool:
@@ -573,7 +596,9 @@ class ShardedTrainingSet(_SetFacts):
         clean, reference, around, meta: as in :class:`TrainingSet`.
     """
 
-    def __init__(self, path: Path, shards: Shards, clean: torch.Tensor, reference: torch.Tensor, around: Optional[torch.Tensor], meta: Dict[str, Any]) -> None:
+    def __init__(
+        self, path: Path, shards: Shards, clean: torch.Tensor, reference: torch.Tensor, around: Optional[torch.Tensor], meta: Dict[str, Any]
+    ) -> None:
         self.path = path
         self.shards = shards
         self.clean = clean
@@ -597,8 +622,13 @@ class ShardedTrainingSet(_SetFacts):
         if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
             raise TrainingSetError(f"{path}: not a training set of this version ({meta.get('format')!r} v{meta.get('version')})")
         facts = meta.get("poseset")
-        if not (isinstance(meta.get("settings"), dict) and isinstance(facts, dict) and isinstance(facts.get("joint_names"), list)
-                and isinstance(facts.get("skeleton"), dict) and "fingerprint" in facts):
+        if not (
+            isinstance(meta.get("settings"), dict)
+            and isinstance(facts, dict)
+            and isinstance(facts.get("joint_names"), list)
+            and isinstance(facts.get("skeleton"), dict)
+            and "fingerprint" in facts
+        ):
             raise TrainingSetError(f"{path}: corrupted metadata (settings or pose-set facts missing)")
         try:
             BuildSettings.from_dict(meta["settings"])
@@ -612,9 +642,14 @@ class ShardedTrainingSet(_SetFacts):
         if not {"clean", "reference"} <= set(store.array_names):
             raise TrainingSetError(f"{path}: the clean and reference arrays are missing")
         # quaternions: real, finite, no component beyond 1
-        t = {k: torch.from_numpy(check_array(f"{path}: {k}", store.array(k), error=TrainingSetError, bound=1 + 1e-3)) for k in store.array_names}
+        t = {
+            k: torch.from_numpy(check_array(f"{path}: {k}", store.array(k), error=TrainingSetError, bound=1 + 1e-3))
+            for k in store.array_names
+        }
         if t["reference"].shape != (K, 4) or t["clean"].dim() != 3 or t["clean"].shape[1:] != (K, 4):
-            raise TrainingSetError(f"{path}: clean {tuple(t['clean'].shape)} or reference {tuple(t['reference'].shape)} is not (N, {K}, 4), ({K}, 4)")
+            raise TrainingSetError(
+                f"{path}: clean {tuple(t['clean'].shape)} or reference {tuple(t['reference'].shape)} is not (N, {K}, 4), ({K}, 4)"
+            )
         if "around" in t and (t["around"].dim() != 3 or t["around"].shape[1:] != (K, 4)):
             raise TrainingSetError(f"{path}: around should have shape (M, {K}, 4), got {tuple(t['around'].shape)}")
         N, M = t["clean"].shape[0], t.get("around", t["clean"]).shape[0]
@@ -628,18 +663,26 @@ class ShardedTrainingSet(_SetFacts):
 
     def labels(self, norm: str = "l2") -> torch.Tensor:
         """``(n,)`` float32 labels of every sample under ``norm`` (:meth:`TrainingSet.labels`), computed shard by shard."""
-        out = [joint_labels(torch.from_numpy(np.array(self.shards.column(s, "joint_distances"))), norm).float()
-               for s in range(self.shards.num_shards)]
+        out = [
+            joint_labels(torch.from_numpy(np.array(self.shards.column(s, "joint_distances"))), norm).float()
+            for s in range(self.shards.num_shards)
+        ]
         return torch.cat(out)
 
     def subset(self, rows: torch.Tensor) -> "TrainingSet":
         """The samples ``rows (m,)`` (global indices, in that order) as an in-memory :class:`TrainingSet`."""
         got = self.shards.gather(np.asarray(rows, dtype=np.int64), list(_COLUMNS))
-        return TrainingSet(meta=self.meta, clean=self.clean, reference=self.reference, around=self._around,
-                           **{k: torch.from_numpy(v) for k, v in got.items()})
+        return TrainingSet(
+            meta=self.meta,
+            clean=self.clean,
+            reference=self.reference,
+            around=self._around,
+            **{k: torch.from_numpy(v) for k, v in got.items()},
+        )
 
-    def batches(self, *, seed: int, epoch: int, batch_size: int, rank: int = 0, world: int = 1, window: int = 4,
-                drop_last: bool = False) -> Iterator[Tuple[int, Dict[str, torch.Tensor]]]:
+    def batches(
+        self, *, seed: int, epoch: int, batch_size: int, rank: int = 0, world: int = 1, window: int = 4, drop_last: bool = False
+    ) -> Iterator[Tuple[int, Dict[str, torch.Tensor]]]:
         """Epoch ``epoch``'s batches in their seeded order (:func:`~nrdf_manifolds.labels.shards.epoch_batches`):
         ``(rows of the global batch, {column: this rank's rows})``, the columns as in :class:`TrainingSet`
         (stored frame). Every sample comes once per epoch, across the ``world`` ranks (rows

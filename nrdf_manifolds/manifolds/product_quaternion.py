@@ -75,9 +75,7 @@ class ProductQuaternion(geoopt.Manifold):
         reason = shape_problem(shape, self.K, name)
         return reason is None, reason
 
-    def _check_point_on_manifold(
-        self, x: torch.Tensor, *, atol: float = 1e-5, rtol: float = 1e-5
-    ) -> Tuple[bool, Optional[str]]:
+    def _check_point_on_manifold(self, x: torch.Tensor, *, atol: float = 1e-5, rtol: float = 1e-5) -> Tuple[bool, Optional[str]]:
         reason = finite_problem(x, "x") or unit_problem(x, atol=atol, rtol=rtol, name="x")
         return reason is None, reason
 
@@ -88,9 +86,7 @@ class ProductQuaternion(geoopt.Manifold):
         return reason is None, reason
 
     # ------------------------------------------------------------------ metric
-    def inner(
-        self, x: torch.Tensor, u: torch.Tensor, v: Optional[torch.Tensor] = None, *, keepdim: bool = False
-    ) -> torch.Tensor:
+    def inner(self, x: torch.Tensor, u: torch.Tensor, v: Optional[torch.Tensor] = None, *, keepdim: bool = False) -> torch.Tensor:
         """:math:`\\sum_j \\langle u_j, v_j\\rangle`, shape ``(...)`` (``(..., 1, 1)`` with keepdim)."""
         if v is None:
             v = u
@@ -98,9 +94,7 @@ class ProductQuaternion(geoopt.Manifold):
         target = torch.broadcast_shapes(x.shape[:-2] + (1, 1) * keepdim, inner.shape)
         return inner.expand(target)
 
-    def component_inner(
-        self, x: torch.Tensor, u: torch.Tensor, v: Optional[torch.Tensor] = None
-    ) -> torch.Tensor:
+    def component_inner(self, x: torch.Tensor, u: torch.Tensor, v: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Per-joint inner products ``(..., K, 1)``: each joint is a factor of the product, so
         :class:`geoopt.optim.RiemannianAdam` adapts its step per joint (as for geoopt's
         ``ProductManifold``), which keeps the update tangent."""
@@ -146,15 +140,11 @@ class ProductQuaternion(geoopt.Manifold):
     def transp(self, x: torch.Tensor, y: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         return project_tangent(y, v)
 
-    def retr_transp(
-        self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+    def retr_transp(self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         y = self.retr(x, u)
         return y, project_tangent(y, v)
 
-    def expmap_transp(
-        self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+    def expmap_transp(self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         y = self.expmap(x, u)
         return y, project_tangent(y, v)
 
@@ -165,8 +155,11 @@ class ProductQuaternion(geoopt.Manifold):
         return shape
 
     def random_uniform(
-        self, *size: Union[int, Tuple[int, ...]], dtype: Optional[torch.dtype] = None,
-        device: Optional[torch.device] = None, generator: Optional[torch.Generator] = None,
+        self,
+        *size: Union[int, Tuple[int, ...]],
+        dtype: Optional[torch.dtype] = None,
+        device: Optional[torch.device] = None,
+        generator: Optional[torch.Generator] = None,
     ) -> geoopt.ManifoldTensor:
         """Uniform random poses of shape ``size = (..., K, 4)`` (Haar measure on each joint)."""
         shape = self._full_shape(size)
@@ -176,8 +169,11 @@ class ProductQuaternion(geoopt.Manifold):
     random = random_uniform
 
     def origin(
-        self, *size: Union[int, Tuple[int, ...]], dtype: Optional[torch.dtype] = None,
-        device: Optional[torch.device] = None, seed: Optional[int] = 42,
+        self,
+        *size: Union[int, Tuple[int, ...]],
+        dtype: Optional[torch.dtype] = None,
+        device: Optional[torch.device] = None,
+        seed: Optional[int] = 42,
     ) -> geoopt.ManifoldTensor:
         """The identity pose (every joint ``(1, 0, 0, 0)``) of shape ``size = (..., K, 4)``."""
         shape = self._full_shape(size)
@@ -201,4 +197,3 @@ class ProductQuaternionExact(ProductQuaternion):
 
     def extra_repr(self) -> str:
         return super().extra_repr() + ", exact"
-

@@ -38,7 +38,6 @@ __all__ = [
 ]
 
 
-
 def _sine_cosine(q: torch.Tensor, p: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     """``(v, c)``: the part of the nearer representative of ``p`` orthogonal to ``q`` and its
     cosine ``c = |<q, p>| >= 0``, so that ``|v| = sin d`` and ``c = cos d``."""
@@ -58,9 +57,7 @@ def joint_distance(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     subgradient.
     """
     require_float(("q", q), ("p", p))
-    chord = torch.minimum(
-        torch.linalg.vector_norm(q - p, dim=-1), torch.linalg.vector_norm(q + p, dim=-1)
-    )
+    chord = torch.minimum(torch.linalg.vector_norm(q - p, dim=-1), torch.linalg.vector_norm(q + p, dim=-1))
     return 2 * torch.asin((0.5 * chord).clamp(max=1))
 
 

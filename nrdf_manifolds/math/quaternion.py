@@ -63,9 +63,7 @@ def _series_threshold(dtype: torch.dtype, table: Dict[torch.dtype, float] = _SER
     return table.get(dtype, table[torch.float64])
 
 
-def identity(
-    *shape: int, dtype: Optional[torch.dtype] = None, device: Optional[torch.device] = None
-) -> torch.Tensor:
+def identity(*shape: int, dtype: Optional[torch.dtype] = None, device: Optional[torch.device] = None) -> torch.Tensor:
     """Identity quaternions ``(1, 0, 0, 0)`` of shape ``(*shape, 4)``."""
     check_device(device)
     out = torch.zeros(*shape, 4, dtype=dtype, device=device)

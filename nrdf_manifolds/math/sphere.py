@@ -130,9 +130,7 @@ def prop2_direction(x: torch.Tensor, egrad: torch.Tensor) -> torch.Tensor:
     return qmul(xc, transport_to_identity(xc, project_tangent(x, egrad)))
 
 
-def riemannian_hessian(
-    x: torch.Tensor, egrad: torch.Tensor, ehess: torch.Tensor, u: torch.Tensor
-) -> torch.Tensor:
+def riemannian_hessian(x: torch.Tensor, egrad: torch.Tensor, ehess: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     r"""Riemannian Hessian-vector product on the product of spheres, per joint.
 
     :math:`\operatorname{Hess} f(x)[u] = P(x)\,\nabla^2 f(x)[u] - \langle x, \nabla f(x)\rangle u`

@@ -24,9 +24,7 @@ __all__ = [
 ]
 
 
-def tangent_problem(
-    x: torch.Tensor, u: torch.Tensor, *, atol: float, rtol: float, name: str = "u"
-) -> Optional[str]:
+def tangent_problem(x: torch.Tensor, u: torch.Tensor, *, atol: float, rtol: float, name: str = "u") -> Optional[str]:
     """Problem if ``u`` is not tangent at ``x``: some joint has ``<x_j, u_j> != 0``."""
     inner = (x * u).sum(-1)
     off = inner.abs() > atol + rtol * torch.linalg.vector_norm(u, dim=-1)

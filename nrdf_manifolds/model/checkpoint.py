@@ -35,7 +35,17 @@ from .._version import __version__
 from ..errors import CheckpointError
 from ..files import previous_tensors, read_json_object, read_state, tensor_file, write_tensor_folder
 
-__all__ = ["CONFIG", "PRETRAINED", "WEIGHTS", "CheckpointError", "config_digest", "pretrained_folder", "read_checkpoint", "read_config", "save_checkpoint"]
+__all__ = [
+    "CONFIG",
+    "PRETRAINED",
+    "WEIGHTS",
+    "CheckpointError",
+    "config_digest",
+    "pretrained_folder",
+    "read_checkpoint",
+    "read_config",
+    "save_checkpoint",
+]
 
 _FORMAT = "nrdf_manifolds.NRDF"
 _FORMAT_VERSION = 1
@@ -45,7 +55,6 @@ CONFIG = "config.json"
 PREVIOUS = previous_tensors(".", WEIGHTS).name
 _PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
 PRETRAINED = ("body", "hand")
-
 
 
 def config_digest(config: Mapping[str, Any]) -> str:
@@ -148,7 +157,7 @@ def read_checkpoint(
             model.skeleton = Skeleton.from_dict(config["skeleton"])
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise CheckpointError(f"{folder / CONFIG}: invalid skeleton ({exc})") from exc
-    return model, config, {k[len("train/"):]: v for k, v in tensors.items() if k.startswith("train/")}
+    return model, config, {k[len("train/") :]: v for k, v in tensors.items() if k.startswith("train/")}
 
 
 def pretrained_folder(name: str) -> Path:

@@ -49,12 +49,16 @@ class GradientAgreement:
         for lo, hi in zip(bins[:-1], bins[1:]):
             m = (self.distances >= lo) & (self.distances < hi)
             if m.any():
-                rows.append({
-                    "lo": float(lo), "hi": float(hi), "count": int(m.sum()),
-                    "unit_share": float(in_band[m].double().mean()),
-                    "median_norm": float(self.grad_norm[m].median()),
-                    "median_cosine": float(self.cosine[m].nanmedian()),
-                })
+                rows.append(
+                    {
+                        "lo": float(lo),
+                        "hi": float(hi),
+                        "count": int(m.sum()),
+                        "unit_share": float(in_band[m].double().mean()),
+                        "median_norm": float(self.grad_norm[m].median()),
+                        "median_cosine": float(self.cosine[m].nanmedian()),
+                    }
+                )
         return {
             "min_distance": float(min_distance),
             "count": int(far.sum()),

@@ -51,7 +51,11 @@ class JointField:
             raise PoseError(
                 f"{what} has joints {len(names)} ({', '.join(names[:4])}...) but {self.FIELD} takes "
                 f"{self.num_joints} ({', '.join(self.joint_names[:4])}...)"
-                + (f"; it {missing_joints(missing, self.num_joints, self.FIELD + chr(39) + 's')}" if missing else "; same joints in another order")
+                + (
+                    f"; it {missing_joints(missing, self.num_joints, self.FIELD + chr(39) + 's')}"
+                    if missing
+                    else "; same joints in another order"
+                )
             )
 
     def select(self, source) -> torch.Tensor:

@@ -37,9 +37,7 @@ def eikonal_penalty(net: torch.nn.Module, x: torch.Tensor, target: float) -> tor
     return (torch.linalg.vector_norm(rg, dim=(-2, -1)) - target).square().mean()
 
 
-def gradient_penalty(
-    net: torch.nn.Module, x: torch.Tensor, nearest: torch.Tensor, norm: str, min_distance: float = 0.0
-) -> torch.Tensor:
+def gradient_penalty(net: torch.nn.Module, x: torch.Tensor, nearest: torch.Tensor, norm: str, min_distance: float = 0.0) -> torch.Tensor:
     r"""Mean of :math:`\lVert \operatorname{grad} f(x) - \operatorname{grad} d(x)\rVert^2` over the
     poses ``x (B, K, 4)`` whose true distance is at least ``min_distance``.
 
@@ -77,8 +75,17 @@ def segment_samples(
     return geodesic(x, nearest, tau[:, None, None]), (1 - tau) * labels
 
 
-def batch_loss(net: torch.nn.Module, s: TrainSettings, gen: torch.Generator, eikonal_target: float, xb: torch.Tensor,
-               yb: torch.Tensor, cb: torch.Tensor, nb: Optional[torch.Tensor], rows: int) -> torch.Tensor:
+def batch_loss(
+    net: torch.nn.Module,
+    s: TrainSettings,
+    gen: torch.Generator,
+    eikonal_target: float,
+    xb: torch.Tensor,
+    yb: torch.Tensor,
+    cb: torch.Tensor,
+    nb: Optional[torch.Tensor],
+    rows: int,
+) -> torch.Tensor:
     """The loss of one batch (module docstring): L1 of the predictions on the noisy poses ``xb
     (b, K, 4)`` to their labels ``yb (b,)``, the clean-pose term on ``cb``, and the optional
     segment, gradient and eikonal terms (those need the nearest data poses ``nb``, drawn from

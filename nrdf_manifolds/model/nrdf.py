@@ -428,7 +428,10 @@ class NRDF(JointField, nn.Module):
         hand, 16 finger joints); see the model cards in ``nrdf_manifolds/assets/priors``."""
         return load_checkpoint(pretrained_folder(name))
 
-def load_checkpoint(folder: Union[str, os.PathLike], *, with_extras: bool = False) -> Union[NRDF, Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]]:
+
+def load_checkpoint(
+    folder: Union[str, os.PathLike], *, with_extras: bool = False
+) -> Union[NRDF, Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]]:
     """Rebuild the :class:`NRDF` saved in ``folder`` (validated by
     :func:`~nrdf_manifolds.model.checkpoint.read_checkpoint`, never unpickled); with
     ``with_extras`` also return the config dict and the ``"train/"`` tensors."""
@@ -448,7 +451,7 @@ def load_prior(name_or_path: Union[str, os.PathLike]) -> NRDF:
     if isinstance(name_or_path, str) and name_or_path.startswith("official:"):
         from .official import load_official
 
-        return load_official(name_or_path[len("official:"):])  # type: ignore[return-value]
+        return load_official(name_or_path[len("official:") :])  # type: ignore[return-value]
     if isinstance(name_or_path, str) and name_or_path in PRETRAINED and not Path(name_or_path).exists():
         return NRDF.from_pretrained(name_or_path)
     folder = Path(name_or_path)

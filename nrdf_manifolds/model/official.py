@@ -313,10 +313,14 @@ def _decoder_shapes(parents: Sequence[int]) -> Dict[str, Tuple[int, ...]]:
     width = CODE + DECODER_CODE
     for j, p in enumerate(parents):
         first = CODE if p < 0 else width
-        shapes.update({
-            f"dec.net.{j}.net.0.weight": (width, first), f"dec.net.{j}.net.0.bias": (width,),
-            f"dec.net.{j}.net.2.weight": (DECODER_CODE, width), f"dec.net.{j}.net.2.bias": (DECODER_CODE,),
-        })
+        shapes.update(
+            {
+                f"dec.net.{j}.net.0.weight": (width, first),
+                f"dec.net.{j}.net.0.bias": (width,),
+                f"dec.net.{j}.net.2.weight": (DECODER_CODE, width),
+                f"dec.net.{j}.net.2.bias": (DECODER_CODE,),
+            }
+        )
     return shapes
 
 
@@ -351,8 +355,7 @@ def _read_tar(path: Path) -> Mapping[str, Any]:
         name = _refused_global(str(exc)) if isinstance(exc, pickle.UnpicklingError) else None
         if name is not None:
             raise CheckpointError(
-                f"{path}: refused: its pickle asks for {name!r}, which is not a tensor, number or container "
-                "(nothing in the file was run)"
+                f"{path}: refused: its pickle asks for {name!r}, which is not a tensor, number or container (nothing in the file was run)"
             ) from None
         raise CheckpointError(f"{path}: not a readable torch checkpoint ({_first_line(str(exc)) or type(exc).__name__})") from None
     if not isinstance(payload, Mapping) or not isinstance(payload.get("model_state_dict"), Mapping):
@@ -372,13 +375,12 @@ def _check_state(state: Mapping[str, Any], model: OfficialNRDF, path: Path, conf
         if not isinstance(value, torch.Tensor) or not value.is_floating_point():
             raise CheckpointError(f"{path}: model_state_dict[{key!r}] is not a floating-point tensor")
         if tuple(value.shape) != want:
-            raise CheckpointError(
-                f"{path}: model_state_dict[{key!r}] has shape {tuple(value.shape)}, {config_path.name} needs {want}"
-            )
+            raise CheckpointError(f"{path}: model_state_dict[{key!r}] has shape {tuple(value.shape)}, {config_path.name} needs {want}")
     missing = [k for k in expected if k not in state]
     if missing:
         raise CheckpointError(
-            f"{path}: model_state_dict lacks {missing[0]!r}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+            f"{path}: model_state_dict lacks {missing[0]!r}"
+            + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
             + f", which the network of {config_path.name} has"
         )
     bad = [k for k in expected if not bool(torch.isfinite(state[k]).all())]
@@ -400,7 +402,9 @@ def load_official(folder: Union[str, os.PathLike]) -> OfficialNRDF:
     """
     folder = Path(folder).expanduser()  # "official:~/x" reaches here unexpanded by the shell
     if not folder.is_dir():
-        raise CheckpointError(f"{folder}: {'not a folder' if folder.exists() else 'no such folder'} (an official NRDF folder holds {CONFIG} and {CHECKPOINT})")
+        raise CheckpointError(
+            f"{folder}: {'not a folder' if folder.exists() else 'no such folder'} (an official NRDF folder holds {CONFIG} and {CHECKPOINT})"
+        )
     config_path = folder / CONFIG
     text = read_text_bounded(config_path, CheckpointError)
     import yaml  # only here: nothing else needs it, and the commands should not pay its import

@@ -31,8 +31,14 @@ SMALL_SET: Mapping[str, Any] = {"gradient_weight": 0.1, "finetune_mix": 0.0}
 #: output, 10 epochs of batches of 2048, no gradient term, no second stage), which the training
 #: benchmarks' rows are defined against: ``TrainSettings(**{**BEFORE_RECIPE, ...})``.
 BEFORE_RECIPE: Mapping[str, Any] = {
-    "epochs": 10, "finetune_epochs": 0, "batch_size": 2048, "finetune_mix": 0.0, "gradient_weight": 0.0,
-    "gradient_fraction": 1.0, "gradient_min_distance": 0.0, "output_beta": 1.0,
+    "epochs": 10,
+    "finetune_epochs": 0,
+    "batch_size": 2048,
+    "finetune_mix": 0.0,
+    "gradient_weight": 0.0,
+    "gradient_fraction": 1.0,
+    "gradient_min_distance": 0.0,
+    "output_beta": 1.0,
 }
 
 
@@ -51,7 +57,14 @@ def choose_recipe(poses: int, joints: int) -> Recipe:
     joints: ``"large-set"`` (the shipped body prior's) for at least :data:`LARGE_SET_POSES`
     poses, ``"small-set"`` (the shipped hand prior's) below."""
     if poses >= LARGE_SET_POSES:
-        return Recipe("large-set", f"{poses:,} data poses of {joints} joints, at least {LARGE_SET_POSES:,}: the shipped body prior's "
-                      "recipe (gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage)")
-    return Recipe("small-set", f"{poses:,} data poses of {joints} joints, fewer than {LARGE_SET_POSES:,}: the shipped hand prior's "
-                  "recipe (gradient weight 0.1, no Alg. 1 samples mixed into the second stage)", dict(SMALL_SET))
+        return Recipe(
+            "large-set",
+            f"{poses:,} data poses of {joints} joints, at least {LARGE_SET_POSES:,}: the shipped body prior's "
+            "recipe (gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage)",
+        )
+    return Recipe(
+        "small-set",
+        f"{poses:,} data poses of {joints} joints, fewer than {LARGE_SET_POSES:,}: the shipped hand prior's "
+        "recipe (gradient weight 0.1, no Alg. 1 samples mixed into the second stage)",
+        dict(SMALL_SET),
+    )

@@ -66,8 +66,9 @@ def _same_run(out: Path, saved: Dict[str, Any], run_facts: Dict[str, Any]) -> No
         raise TrainingError(f"{out} holds a checkpoint of another training run; choose another out= folder or delete it")
 
 
-def resume(out: Path, run_facts: Dict[str, Any], model: torch.nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
-           announce: bool) -> Tuple[List[Dict[str, Any]], int]:
+def resume(
+    out: Path, run_facts: Dict[str, Any], model: torch.nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator, announce: bool
+) -> Tuple[List[Dict[str, Any]], int]:
     """``(history, epochs done)`` of the checkpoint in ``out``, its weights, optimiser and RNG
     state loaded into ``model``, ``opt`` and ``gen``; refuses a checkpoint of another run (other
     ``run_facts``) or an incomplete one. ``announce``: say on stderr that the run resumes."""
@@ -87,7 +88,9 @@ def resume(out: Path, run_facts: Dict[str, Any], model: torch.nn.Module, opt: to
         history = saved["metrics"]["history"]
         start_epoch = int(extras["epoch"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise TrainingError(f"cannot resume {out}: its training state is incomplete ({type(exc).__name__}: {exc}); delete the folder to start over") from exc
+        raise TrainingError(
+            f"cannot resume {out}: its training state is incomplete ({type(exc).__name__}: {exc}); delete the folder to start over"
+        ) from exc
     if not (isinstance(history, list) and len(history) == start_epoch >= 1 and all(isinstance(h, dict) for h in history)):
         raise TrainingError(f"cannot resume {out}: its history does not match its epoch {start_epoch}; delete the folder to start over")
     if announce:

@@ -23,7 +23,6 @@ __all__ = ["EIKONAL_NORM", "FEATURE_STATS", "MAX_WIDTH", "TrainSettings", "Train
 MAX_WIDTH = 1 << 16
 
 
-
 #: Settings renamed since checkpoints were first written: recorded key -> field.
 RENAMED = {"label": "norm"}
 

@@ -60,8 +60,14 @@ DISTANCE_BINS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, math.inf)
 
 # ---------------------------------------------------------------------------- evaluation
 def evaluate(
-    model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int = 8192, *,
-    nearest: Optional[torch.Tensor] = None, norm: Optional[str] = "l2",
+    model: NRDF,
+    noisy: torch.Tensor,
+    labels: torch.Tensor,
+    clean: torch.Tensor,
+    batch: int = 8192,
+    *,
+    nearest: Optional[torch.Tensor] = None,
+    norm: Optional[str] = "l2",
 ) -> Dict[str, Any]:
     """Validation metrics: per distance bin the count, median absolute and median relative error
     of the prediction on ``noisy`` (BVH-frame poses) against ``labels``; overall medians; the
@@ -88,7 +94,15 @@ def _evaluate_values(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, cle
     for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
         mask = (labels >= lo) & (labels < hi)
         if mask.any():
-            bins.append({"lo": lo, "hi": hi, "count": int(mask.sum()), "median_abs": float(err[mask].median()), "median_rel": float(rel[mask].median())})
+            bins.append(
+                {
+                    "lo": lo,
+                    "hi": hi,
+                    "count": int(mask.sum()),
+                    "median_abs": float(err[mask].median()),
+                    "median_rel": float(rel[mask].median()),
+                }
+            )
     clean_pred = predict(clean)
     return {
         "median_abs": float(err.median()) if err.numel() else float("nan"),
@@ -163,7 +177,9 @@ def train(
     rank, world, dist = _distributed(device)
     if world > 1 and settings.double_backward:
         # DDP's gradient hooks do not cover the double back-propagation of the gradient terms.
-        raise TrainingError("the eikonal and gradient terms are single-process only; train without torchrun or with eikonal_weight and gradient_weight 0")
+        raise TrainingError(
+            "the eikonal and gradient terms are single-process only; train without torchrun or with eikonal_weight and gradient_weight 0"
+        )
     if device == "cuda" and world > 1:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", rank)))
     dev = torch.device(device)
@@ -193,18 +209,33 @@ def _load_sets(train_set: os.PathLike, val_set: Optional[os.PathLike], finetune_
     return ts, vs, fs
 
 
-def _run_facts(settings: TrainSettings, world: int, train: Tuple[os.PathLike, Any], val: Tuple[Optional[os.PathLike], Any],
-               finetune_set: Optional[os.PathLike]) -> Dict[str, Any]:
+def _run_facts(
+    settings: TrainSettings,
+    world: int,
+    train: Tuple[os.PathLike, Any],
+    val: Tuple[Optional[os.PathLike], Any],
+    finetune_set: Optional[os.PathLike],
+) -> Dict[str, Any]:
     """What identifies a run (saved with its checkpoints; a resumed run must have the same)."""
     (train_set, ts), (val_set, vs) = train, val
     return {
         "settings": asdict(settings),
-        "train_set": {"path": Path(train_set).name, "samples": len(ts), "build": ts.meta["settings"], "poseset": ts.meta["poseset"]["fingerprint"]},
+        "train_set": {
+            "path": Path(train_set).name,
+            "samples": len(ts),
+            "build": ts.meta["settings"],
+            "poseset": ts.meta["poseset"]["fingerprint"],
+        },
         # What the validation numbers in the history mean: which poses the samples were drawn
         # around and which the labels refer to (a resumed run must not mix two validations).
-        "val_set": None if vs is None else {
-            "path": Path(val_set).name, "samples": len(vs), "labels_against": vs.meta["poseset"]["fingerprint"],
-            "labels_split": vs.meta["poseset"].get("split"), "around": (vs.meta["poseset"].get("around") or {}).get("fingerprint"),
+        "val_set": None
+        if vs is None
+        else {
+            "path": Path(val_set).name,
+            "samples": len(vs),
+            "labels_against": vs.meta["poseset"]["fingerprint"],
+            "labels_split": vs.meta["poseset"].get("split"),
+            "around": (vs.meta["poseset"].get("around") or {}).get("fingerprint"),
         },
         "finetune_set": Path(finetune_set).name if finetune_set else None,
         "world_size": world,
@@ -232,7 +263,9 @@ def _model_config(ts: Any, settings: TrainSettings) -> NRDFConfig:
 def _train(run: _Run, ts: Any, vs: Any, fs: Any) -> Optional[NRDF]:
     """The body of :func:`train` once its inputs are loaded and the output folder is locked."""
     out, model = run.out, run.model
-    history, start_epoch = resume(out, run.run_facts, model, run.opt, run.gen, run.rank == 0 and run.progress) if (out / CONFIG).exists() else ([], 0)
+    history, start_epoch = (
+        resume(out, run.run_facts, model, run.opt, run.gen, run.rank == 0 and run.progress) if (out / CONFIG).exists() else ([], 0)
+    )
     if run.rank == 0 and out.is_dir():
         remove_stale(out)
     net = model
@@ -258,8 +291,9 @@ def _train(run: _Run, ts: Any, vs: Any, fs: Any) -> Optional[NRDF]:
     return model.cpu().eval()
 
 
-def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tensor, epoch: int, steps_per_epoch: List[int],
-                 history: List[Dict[str, Any]]) -> Dict[str, Any]:
+def _train_epoch(
+    run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tensor, epoch: int, steps_per_epoch: List[int], history: List[Dict[str, Any]]
+) -> Dict[str, Any]:
     """One epoch over ``stage``'s samples; returns its record (loss, timing; no validation yet)."""
     s = run.settings
     run.model.train()
@@ -267,8 +301,13 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tenso
     step0, total_steps = sum(steps_per_epoch[:epoch]), sum(steps_per_epoch)
     losses: List[float] = []
     started = time.perf_counter()
-    bar = tqdm(range(steps_per_epoch[epoch]), desc=f"epoch {epoch + 1}/{len(steps_per_epoch)}", unit="batch",
-               disable=not run.progress or run.rank != 0, leave=False)
+    bar = tqdm(
+        range(steps_per_epoch[epoch]),
+        desc=f"epoch {epoch + 1}/{len(steps_per_epoch)}",
+        unit="batch",
+        disable=not run.progress or run.rank != 0,
+        leave=False,
+    )
     for b, (n_rows, xb, yb, nb) in zip(bar, batches):
         for group in run.opt.param_groups:
             group["lr"] = _lr_at(step0 + b, total_steps, s)
@@ -287,8 +326,17 @@ def _train_epoch(run: _Run, net: torch.nn.Module, stage: Any, clean: torch.Tenso
     }
 
 
-def _step(run: _Run, net: torch.nn.Module, clean: torch.Tensor, n_rows: int, xb: torch.Tensor, yb: torch.Tensor,
-          nb: Optional[torch.Tensor], where: str, history: List[Dict[str, Any]]) -> float:
+def _step(
+    run: _Run,
+    net: torch.nn.Module,
+    clean: torch.Tensor,
+    n_rows: int,
+    xb: torch.Tensor,
+    yb: torch.Tensor,
+    nb: Optional[torch.Tensor],
+    where: str,
+    history: List[Dict[str, Any]],
+) -> float:
     """One optimiser step on a batch (``n_rows`` rows of the global batch; this rank's noisy poses
     ``xb``, labels ``yb``, nearest poses ``nb``) and clean poses drawn from ``clean``; its loss."""
     s = run.settings
@@ -311,17 +359,30 @@ def _step(run: _Run, net: torch.nn.Module, clean: torch.Tensor, n_rows: int, xb:
     return float(loss.detach())
 
 
-def _finish_epoch(run: _Run, ts: TrainingSet, record: Dict[str, Any], val: Optional[Dict[str, torch.Tensor]],
-                  history: List[Dict[str, Any]], total_epochs: int) -> None:
+def _finish_epoch(
+    run: _Run,
+    ts: TrainingSet,
+    record: Dict[str, Any],
+    val: Optional[Dict[str, torch.Tensor]],
+    history: List[Dict[str, Any]],
+    total_epochs: int,
+) -> None:
     """Rank 0 after an epoch: validation, the checkpoint (with the state to resume), the loss curve."""
     s, dev = run.settings, run.dev
     if val is not None:
-        record["val"] = evaluate(run.model, val["noisy"].to(dev), val["labels"].to(dev), val["clean"].to(dev),
-                                 nearest=val["nearest"].to(dev), norm=s.norm if s.norm in POSE_NORMS else None)
+        record["val"] = evaluate(
+            run.model,
+            val["noisy"].to(dev),
+            val["labels"].to(dev),
+            val["clean"].to(dev),
+            nearest=val["nearest"].to(dev),
+            norm=s.norm if s.norm in POSE_NORMS else None,
+        )
     history.append(record)
     extras = {"epoch": torch.tensor(record["epoch"]), "rng": run.gen.get_state(), **optimizer_tensors(run.opt)}
     save_checkpoint(
-        run.model, run.out,
+        run.model,
+        run.out,
         skeleton=ts.meta["poseset"]["skeleton"],
         provenance={"training": run.run_facts, "data": ts.meta["poseset"]["provenance"]},
         metrics={"history": history, "final": history[-1]},

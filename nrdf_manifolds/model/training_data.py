@@ -14,7 +14,17 @@ from ..data.skeleton import Skeleton
 from ..labels.training_set import ShardedTrainingSet, TrainingSet, joint_labels
 from .settings import TrainingError, TrainSettings
 
-__all__ = ["FEATURE_STATS_ROWS", "Batch", "Stage", "StreamStage", "in_memory", "prior_parents", "stages", "standardisation_poses", "validation"]
+__all__ = [
+    "FEATURE_STATS_ROWS",
+    "Batch",
+    "Stage",
+    "StreamStage",
+    "in_memory",
+    "prior_parents",
+    "stages",
+    "standardisation_poses",
+    "validation",
+]
 
 #: At most this many noisy samples measure the feature standardisation (``feature_stats="noisy"``;
 #: their first rows; a sharded set's first shard).
@@ -128,6 +138,8 @@ def validation(vs: Any, settings: TrainSettings) -> Dict[str, torch.Tensor]:
     if isinstance(vs, ShardedTrainingSet):  # read just those rows
         vs, rows = vs.subset(rows), torch.arange(n_val)
     return {
-        "noisy": vs.to_local(vs.noisy[rows]), "labels": vs.labels(settings.norm)[rows].float(),
-        "clean": vs.to_local(vs.around), "nearest": vs.to_local(vs.clean[vs.nearest[rows].long()]),
+        "noisy": vs.to_local(vs.noisy[rows]),
+        "labels": vs.labels(settings.norm)[rows].float(),
+        "clean": vs.to_local(vs.around),
+        "nearest": vs.to_local(vs.clean[vs.nearest[rows].long()]),
     }

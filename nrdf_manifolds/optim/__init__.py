@@ -15,6 +15,17 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
     from .stopping import still_moving
 
 
-__all__ = ["METHODS", "PRESETS", "Denoised", "Projection", "ProjectionSettings", "RDFGrad", "default_settings", "project", "projection_settings", "still_moving"]
+__all__ = [
+    "METHODS",
+    "PRESETS",
+    "Denoised",
+    "Projection",
+    "ProjectionSettings",
+    "RDFGrad",
+    "default_settings",
+    "project",
+    "projection_settings",
+    "still_moving",
+]
 
 __getattr__, __dir__ = lazy(__name__, __file__)

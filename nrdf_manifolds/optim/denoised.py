@@ -81,15 +81,17 @@ class Denoised:
         prior's joints replaced), an AMASS clip as ``.npz`` (:func:`~nrdf_manifolds.data.write_amass`:
         a copy with those joints' axis-angle rewritten), a pose set as ``.npz``. Returns the path."""
         path = Path(path)
-        check_output(self.output, path)
-        if isinstance(self.output, AmassMotion):
-            return write_amass(self.output, path)
-        if isinstance(self.output, Motion):
-            return write_bvh(self.output, path)
-        return self.output.save(path)
+        output = self.output
+        check_output(output, path)  # refuses a tensor or no output: they have no file format
+        if isinstance(output, AmassMotion):
+            return write_amass(output, path)
+        if isinstance(output, Motion):
+            return write_bvh(output, path)
+        assert isinstance(output, PoseSet)
+        return output.save(path)
 
 
-def check_output(source: Union[Motion, PoseSet, torch.Tensor, str, os.PathLike], path: Union[str, os.PathLike]) -> None:
+def check_output(source: Union[Motion, PoseSet, torch.Tensor, str, os.PathLike, None], path: Union[str, os.PathLike]) -> None:
     """Raise :class:`~nrdf_manifolds.errors.InputError` unless :meth:`Denoised.save` can write the
     denoised ``source`` (a clip, a pose set, or a ``.bvh`` / ``.npz`` path) to ``path``: the format
     follows the input, ``.bvh`` for a BVH clip, ``.npz`` for an AMASS clip or a pose set. Cheap: a

@@ -107,7 +107,9 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
         if bool(bad.any()):
             where = bad.nonzero().squeeze(1).tolist()[:5]
             if it:  # the poses were finite before: the step overflowed
-                raise SettingError(f"project(): the poses {where} became non-finite after {it} step{'s' if it > 1 else ''}: the step scale (lr=) is too large")
+                raise SettingError(
+                    f"project(): the poses {where} became non-finite after {it} step{'s' if it > 1 else ''}: the step scale (lr=) is too large"
+                )
             raise PoseError(f"project(): the field returned non-finite values for poses {where}")
         active = still_moving(active, prev, f_all, tol, stop_on_zero=stop_on_zero)
         if not bool(active.any()) or len(history) > max_steps:
@@ -118,7 +120,9 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     return f_all, steps, torch.stack(history), (best_x, best_f)
 
 
-def projection_settings(method: str = "rdfgrad", settings: Union[None, str, ProjectionSettings] = None, **overrides: Any) -> ProjectionSettings:
+def projection_settings(
+    method: str = "rdfgrad", settings: Union[None, str, ProjectionSettings] = None, **overrides: Any
+) -> ProjectionSettings:
     """The settings :func:`project` runs ``method`` with, given ``settings`` and ``overrides``
     (checked, defaults filled in): what :attr:`Projection.settings` records.
 
@@ -298,7 +302,11 @@ def _pymanopt(field, start: torch.Tensor, method: str, s: ProjectionSettings) ->
     problem = pymanopt.Problem(manifold, cost)
     solver_class = SteepestDescent if method == "pymanopt-sd" else ConjugateGradient
     solver = solver_class(
-        max_iterations=s.max_steps, min_step_size=s.tol, min_gradient_norm=1e-8, verbosity=0, log_verbosity=1,
+        max_iterations=s.max_steps,
+        min_step_size=s.tol,
+        min_gradient_norm=1e-8,
+        verbosity=0,
+        log_verbosity=1,
         line_searcher=_flat_safe(BackTrackingLineSearcher if method == "pymanopt-sd" else AdaptiveLineSearcher)(),
     )
     poses, dists, steps, costs = [], [], [], []

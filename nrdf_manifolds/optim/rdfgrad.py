@@ -87,7 +87,9 @@ class RDFGrad(Optimizer):
         stop_on_zero: Optional[bool] = None,
     ) -> None:
         settings = resolve_settings(None, lr=lr, step_rule=step_rule, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero)
-        defaults = dict(lr=settings.lr, step_rule=settings.step_rule, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero)
+        defaults = dict(
+            lr=settings.lr, step_rule=settings.step_rule, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero
+        )
         super().__init__(params, defaults)
         for group in self.param_groups:
             _group_settings(group)  # a param group may override the defaults: check its values too
@@ -198,9 +200,7 @@ def _pose_shape(p: torch.Tensor) -> torch.Size:
 
 def _check_per_joint(manifold: geoopt.Manifold) -> None:
     if not isinstance(manifold, ProductQuaternion):
-        raise InputError(
-            f"RDFGrad: per_joint=True normalises each joint of a ProductQuaternion pose; the parameter is on {manifold!r}"
-        )
+        raise InputError(f"RDFGrad: per_joint=True normalises each joint of a ProductQuaternion pose; the parameter is on {manifold!r}")
 
 
 def _exp_or_retr(manifold: geoopt.Manifold, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -221,17 +221,26 @@ def _group_settings(group: dict) -> ProjectionSettings:
         raise InputError(f"RDFGrad param group: {exc}") from None
 
 
-def _check_finite(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, lr: Optional[float] = None,
-                  rows: Optional[torch.Tensor] = None) -> None:
+def _check_finite(
+    p: torch.Tensor,
+    grad: torch.Tensor,
+    f: torch.Tensor,
+    active: torch.Tensor,
+    lr: Optional[float] = None,
+    rows: Optional[torch.Tensor] = None,
+) -> None:
     """Refuse, naming the pose, what would silently turn a moving pose into NaN: a non-finite
     distance or gradient, or a joint that is not a unit quaternion (e.g. all zeros). ``lr``: the
     step scale of the steps already taken (``None`` before the first), blamed when a problem
     appears after them (:class:`~nrdf_manifolds.errors.SettingError`; otherwise
     :class:`~nrdf_manifolds.errors.PoseError`). ``rows``: each pose's index in the caller's batch,
     where ``p`` holds some of its poses."""
+
     def fail(what: str) -> Exception:
         if lr is not None:  # finite before the last step: the step overflowed
-            return SettingError(f"RDFGrad: {what} after a step of lr={lr:g}: the step scale is too large (lr=, or prior_weight= in IK and fitting)")
+            return SettingError(
+                f"RDFGrad: {what} after a step of lr={lr:g}: the step scale is too large (lr=, or prior_weight= in IK and fitting)"
+            )
         return PoseError(f"RDFGrad: {what}")
 
     bad_f = active & ~torch.isfinite(f)

@@ -97,7 +97,9 @@ class ProjectionSettings:
         names raise :class:`~nrdf_manifolds.errors.InputTypeError` (a ``TypeError``)."""
         unknown = sorted(set(changes) - set(SETTING_NAMES))
         if unknown:
-            raise InputTypeError(f"unknown projection setting{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; expected some of {SETTING_NAMES}")
+            raise InputTypeError(
+                f"unknown projection setting{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; expected some of {SETTING_NAMES}"
+            )
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
     @classmethod
@@ -121,7 +123,9 @@ PRESETS: Dict[str, ProjectionSettings] = {
     "default": ProjectionSettings(),
     "paper": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=1.0, stop_on_zero=False),
     "paper-generation": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.01, stop_on_zero=False),
-    "official-code": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, stop_on_zero=False, max_steps=200),
+    "official-code": ProjectionSettings(
+        step_rule="rdfgrad", rgrad="prop2", lr=0.01, per_joint=True, tol=0.0, stop_on_zero=False, max_steps=200
+    ),
 }
 
 #: Step scale of the baseline solvers of :func:`~nrdf_manifolds.optim.project`, each the best
@@ -147,5 +151,7 @@ def resolve_settings(settings: Optional[object] = None, **overrides: object) -> 
     elif isinstance(settings, ProjectionSettings):
         base = settings
     else:
-        raise InputTypeError(f"settings must be a ProjectionSettings, a preset name {tuple(PRESETS)} or None, got {type(settings).__name__}")
+        raise InputTypeError(
+            f"settings must be a ProjectionSettings, a preset name {tuple(PRESETS)} or None, got {type(settings).__name__}"
+        )
     return base.replace(**overrides)

@@ -128,8 +128,9 @@ def denoise(
         check_finite("add_noise", add_noise, 0, 10, lo_open=True)
         check_finite("seed", seed, 0, 2**62, integer=True)
         clean, n = poses, poses.shape[0]
-        poses = sample(clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n),
-                       sigma=float(add_noise)).poses.to(clean.dtype)
+        poses = sample(
+            clean, n, method="alg1", generator=torch.Generator().manual_seed(int(seed)), sources=torch.arange(n), sigma=float(add_noise)
+        ).poses.to(clean.dtype)
     options = {**({"settings": settings} if settings is not None else {}), **overrides}
     per_pose = method != "rdfgrad" or bool(options)  # projection options given: the user asks for per-pose projection
     weight = _temporal_weight(0.0 if temporal is None and per_pose else temporal, data, model, what)
@@ -161,9 +162,20 @@ def denoise(
         output = replace(data, quaternions=data.to_stored(projected))
     else:
         output = projected
-    return Denoised(projected, torch.cat(steps), _stack_histories(history), method, used.max_steps, settings=used,
-                    distances_before=torch.cat(before), distances=torch.cat(after), output=output,
-                    joint_names=tuple(model.joint_names), inputs=poses, clean=clean)
+    return Denoised(
+        projected,
+        torch.cat(steps),
+        _stack_histories(history),
+        method,
+        used.max_steps,
+        settings=used,
+        distances_before=torch.cat(before),
+        distances=torch.cat(after),
+        output=output,
+        joint_names=tuple(model.joint_names),
+        inputs=poses,
+        clean=clean,
+    )
 
 
 def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, torch.Tensor], model: NRDF, what: str) -> float:
@@ -176,12 +188,18 @@ def _temporal_weight(temporal: Optional[float], data: Union[Motion, PoseSet, tor
         return float(DEFAULT_FIT.temporal_weight) if clip else 0.0
     weight = check_finite("temporal", temporal, 0)
     if weight > 0 and not clip:
-        kind = "a clip without joint positions (an AMASS clip needs a body model)" if isinstance(data, Motion) else "not a sequence (a pose set or a tensor of poses)"
+        kind = (
+            "a clip without joint positions (an AMASS clip needs a body model)"
+            if isinstance(data, Motion)
+            else "not a sequence (a pose set or a tensor of poses)"
+        )
         raise SettingError(f"{what}: temporal={weight:g} needs a clip's joint positions, and this input is {kind}; pass temporal=0")
     return weight
 
 
-def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, clean: Optional[torch.Tensor], weight: float, progress: bool) -> Denoised:
+def _denoise_temporal(
+    data: Motion, model: NRDF, poses: torch.Tensor, clean: Optional[torch.Tensor], weight: float, progress: bool
+) -> Denoised:
     """:func:`denoise` of a clip with the temporal term: its ``poses`` (the prior's joints, with any
     added noise) are the observation and the start, its root motion is held
     (:func:`~nrdf_manifolds.tasks.fit.fit_motion` with a :class:`~nrdf_manifolds.tasks.fit.Rotations` term)."""
@@ -189,15 +207,34 @@ def _denoise_temporal(data: Motion, model: NRDF, poses: torch.Tensor, clean: Opt
     from .fit.clips import clip_variables
 
     clip = clip_variables(data, model.skeleton, tuple(model.joint_names))
-    fit = fit_motion(model, [Rotations.of(poses)], init_rotations=poses, root_rotations=clip.root_rotations, root_positions=clip.root_positions,
-                     temporal_weight=weight, progress=progress)
+    fit = fit_motion(
+        model,
+        [Rotations.of(poses)],
+        init_rotations=poses,
+        root_rotations=clip.root_rotations,
+        root_positions=clip.root_positions,
+        temporal_weight=weight,
+        progress=progress,
+    )
     with torch.no_grad():
         before, after = model(poses), model(fit.poses)
     output = data.with_rotations(fit.poses, list(model.joint_names))
     steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
-    return Denoised(fit.poses, steps, torch.stack([before.float(), after.float()]), "rdfgrad", fit.settings.max_steps, settings=resolve_settings(None),
-                    distances_before=before.float(), distances=after.float(), output=output, joint_names=tuple(model.joint_names),
-                    inputs=poses, clean=clean, temporal=weight)
+    return Denoised(
+        fit.poses,
+        steps,
+        torch.stack([before.float(), after.float()]),
+        "rdfgrad",
+        fit.settings.max_steps,
+        settings=resolve_settings(None),
+        distances_before=before.float(),
+        distances=after.float(),
+        output=output,
+        joint_names=tuple(model.joint_names),
+        inputs=poses,
+        clean=clean,
+        temporal=weight,
+    )
 
 
 def _stack_histories(parts: "list[torch.Tensor]") -> torch.Tensor:

@@ -50,8 +50,14 @@ def _rows(n: int, k: int, seed: int) -> torch.Tensor:
     return torch.randperm(n, generator=torch.Generator().manual_seed(seed))[: min(n, k)]
 
 
-def assess(model: torch.nn.Module, train_set: Union[str, os.PathLike], val_set: Union[str, os.PathLike], *,
-           poses: int = CHECK_POSES, progress: bool = False) -> Dict[str, Any]:
+def assess(
+    model: torch.nn.Module,
+    train_set: Union[str, os.PathLike],
+    val_set: Union[str, os.PathLike],
+    *,
+    poses: int = CHECK_POSES,
+    progress: bool = False,
+) -> Dict[str, Any]:
     """The quality report (module docstring) of ``model`` trained on ``train_set``, on ``val_set``
     (paths of :func:`~nrdf_manifolds.labels.training_set.load_training_set` sets); ``poses`` caps
     the poses each projection check runs on. Returns a JSON-ready dict; :func:`warnings` reads it."""
@@ -76,16 +82,27 @@ def assess(model: torch.nn.Module, train_set: Union[str, os.PathLike], val_set: 
     return {
         "data_poses": int(ts.clean.shape[0]),
         "held_out_poses": int(clean.shape[0]),
-        "noisy": {"samples": int(labels.numel()), "median_abs_error": err["median_abs"], "median_rel_error": err["median_rel"],
-                  "median_distance": err["median_label"], "clean_median_f": err["clean_median"]},
+        "noisy": {
+            "samples": int(labels.numel()),
+            "median_abs_error": err["median_abs"],
+            "median_rel_error": err["median_rel"],
+            "median_distance": err["median_label"],
+            "clean_median_f": err["clean_median"],
+        },
         "clean_projection": {
-            "poses": int(held.shape[0]), "moved_median": float(travel.median()), "moved_max": float(travel.max()),
-            "nearest_training_before": float(before.flatten().median()), "nearest_training_after": float(after.flatten().median()),
+            "poses": int(held.shape[0]),
+            "moved_median": float(travel.median()),
+            "moved_max": float(travel.max()),
+            "nearest_training_before": float(before.flatten().median()),
+            "nearest_training_after": float(after.flatten().median()),
             "farther_share": float((after.flatten() > before.flatten() + 1e-3).float().mean()),
         },
         "noisy_projection": {
-            "poses": int(noisy.shape[0]), "steps_mean": float(steps.steps.float().mean()), "steps_max": int(steps.steps.max()),
-            "at_cap_share": float((steps.steps >= cap).float().mean()), "max_steps": int(cap),
+            "poses": int(noisy.shape[0]),
+            "steps_mean": float(steps.steps.float().mean()),
+            "steps_max": int(steps.steps.max()),
+            "at_cap_share": float((steps.steps >= cap).float().mean()),
+            "max_steps": int(cap),
         },
         "limits": dict(LIMITS),
     }
@@ -94,26 +111,38 @@ def assess(model: torch.nn.Module, train_set: Union[str, os.PathLike], val_set: 
 def warnings(report: Mapping[str, Any]) -> List[str]:
     """Plain warnings, each with what to do, where ``report`` (:func:`assess`) passes a :data:`LIMITS` line."""
     lim, out = {**LIMITS, **report.get("limits", {})}, []
-    more = ("nrdf prepare MORE_CLIPS --recenter --out set.npz, then nrdf make-training-set set.npz --samples N --out train.npz "
-            "and nrdf train train.npz --out prior")
+    more = (
+        "nrdf prepare MORE_CLIPS --recenter --out set.npz, then nrdf make-training-set set.npz --samples N --out train.npz "
+        "and nrdf train train.npz --out prior"
+    )
     n, c, s, e = report["data_poses"], report["clean_projection"], report["noisy_projection"], report["noisy"]
     if n < lim["poses"]:
-        out.append(f"trained on only {n:,} data poses (fewer than {lim['poses']:,.0f}): the prior knows little more than those poses and "
-                   f"pulls others toward them; train on more clips of the motions it should accept ({more})")
+        out.append(
+            f"trained on only {n:,} data poses (fewer than {lim['poses']:,.0f}): the prior knows little more than those poses and "
+            f"pulls others toward them; train on more clips of the motions it should accept ({more})"
+        )
     if c["moved_median"] > lim["clean_moved"]:
-        out.append(f"projection moves clean held-out poses a median {c['moved_median']:.3f} rad (more than {lim['clean_moved']:g} rad): "
-                   "the prior does not accept plausible poses it was not trained on, and denoising will change real motion; "
-                   f"train on more poses ({more})")
+        out.append(
+            f"projection moves clean held-out poses a median {c['moved_median']:.3f} rad (more than {lim['clean_moved']:g} rad): "
+            "the prior does not accept plausible poses it was not trained on, and denoising will change real motion; "
+            f"train on more poses ({more})"
+        )
     if c["nearest_training_after"] > c["nearest_training_before"] + lim["farther"]:
-        out.append(f"projection makes clean held-out poses less plausible: their median distance to the nearest training pose grows "
-                   f"from {c['nearest_training_before']:.3f} to {c['nearest_training_after']:.3f} rad; train on more poses ({more})")
+        out.append(
+            f"projection makes clean held-out poses less plausible: their median distance to the nearest training pose grows "
+            f"from {c['nearest_training_before']:.3f} to {c['nearest_training_after']:.3f} rad; train on more poses ({more})"
+        )
     if s["steps_mean"] > lim["steps"]:
-        out.append(f"project() needs a mean {s['steps_mean']:.1f} steps on noisy held-out poses ({s['at_cap_share']:.0%} stopped at the "
-                   f"{s['max_steps']}-step cap; the shipped priors take 3-5): the field's gradient does not point at the data; "
-                   "train with the defaults (the second stage needs TRAIN.finetune.npz from nrdf make-training-set) and more --epochs")
+        out.append(
+            f"project() needs a mean {s['steps_mean']:.1f} steps on noisy held-out poses ({s['at_cap_share']:.0%} stopped at the "
+            f"{s['max_steps']}-step cap; the shipped priors take 3-5): the field's gradient does not point at the data; "
+            "train with the defaults (the second stage needs TRAIN.finetune.npz from nrdf make-training-set) and more --epochs"
+        )
     if e["median_rel_error"] > lim["relative_error"]:
-        out.append(f"the predicted distance of noisy held-out poses is off by a median {e['median_rel_error']:.0%} of the true distance "
-                   f"(more than {lim['relative_error']:.0%}): train longer (--epochs) or on more samples (make-training-set --samples)")
+        out.append(
+            f"the predicted distance of noisy held-out poses is off by a median {e['median_rel_error']:.0%} of the true distance "
+            f"(more than {lim['relative_error']:.0%}): train longer (--epochs) or on more samples (make-training-set --samples)"
+        )
     return out
 
 

@@ -25,9 +25,18 @@ K = 16
 
 def _untrained(train: PoseSet, settings: GANSettings) -> GANPrior:
     """The prior fit_gan starts from: the same seeded initialisation, no training."""
-    return seeded_init(settings.seed, lambda: GANPrior(
-        train.joint_names, latent_dim=settings.latent_dim, hidden=settings.hidden, joint_features=settings.joint_features,
-        disc_hidden=settings.disc_hidden, loss=settings.loss, reference=train.reference)).eval()
+    return seeded_init(
+        settings.seed,
+        lambda: GANPrior(
+            train.joint_names,
+            latent_dim=settings.latent_dim,
+            hidden=settings.hidden,
+            joint_features=settings.joint_features,
+            disc_hidden=settings.disc_hidden,
+            loss=settings.loss,
+            reference=train.reference,
+        ),
+    ).eval()
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +128,9 @@ def test_save_load_round_trip_and_refusals(fitted, tmp_path):
     assert back.provenance == json.loads(json.dumps(prior.provenance))
     with torch.no_grad():
         torch.testing.assert_close(back.cost(val[:10]), prior.cost(val[:10]), rtol=0, atol=0)
-    torch.testing.assert_close(back.sample(8, torch.Generator().manual_seed(5)), prior.sample(8, torch.Generator().manual_seed(5)), rtol=0, atol=0)
+    torch.testing.assert_close(
+        back.sample(8, torch.Generator().manual_seed(5)), prior.sample(8, torch.Generator().manual_seed(5)), rtol=0, atol=0
+    )
     with pytest.raises(BaselineFileError, match="not a VAEPrior"):
         VAEPrior.load(folder)
     config = json.loads((folder / "config.json").read_text())
@@ -163,10 +174,18 @@ def test_bad_inputs(fitted):
     with pytest.raises(PoseError, match="NaN"):
         prior.discriminate(nan)
     for bad, word in (
-        (dict(latent_dim=1), "latent_dim"), (dict(hidden=0), "hidden"), (dict(joint_features=0), "joint_features"),
-        (dict(disc_hidden=2.5), "disc_hidden"), (dict(epochs=0), "epochs"), (dict(batch_size=0), "batch_size"),
-        (dict(loss="wgan"), "loss"), (dict(lr_g=0), "lr_g"), (dict(lr_d=float("nan")), "lr_d"),
-        (dict(min_lr=1.0), "min_lr"), (dict(betas=(0.5, 1.0)), "betas"), (dict(betas=(0.5,)), "betas"),
+        (dict(latent_dim=1), "latent_dim"),
+        (dict(hidden=0), "hidden"),
+        (dict(joint_features=0), "joint_features"),
+        (dict(disc_hidden=2.5), "disc_hidden"),
+        (dict(epochs=0), "epochs"),
+        (dict(batch_size=0), "batch_size"),
+        (dict(loss="wgan"), "loss"),
+        (dict(lr_g=0), "lr_g"),
+        (dict(lr_d=float("nan")), "lr_d"),
+        (dict(min_lr=1.0), "min_lr"),
+        (dict(betas=(0.5, 1.0)), "betas"),
+        (dict(betas=(0.5,)), "betas"),
         (dict(ema_decay=1.0), "ema_decay"),
         (dict(device="tpu"), "device"),
     ):

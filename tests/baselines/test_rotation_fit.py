@@ -34,7 +34,9 @@ def test_the_ik_fit_reproduces_forward_kinematics(asset):
     torch.testing.assert_close(prior.positions(anchored), x, atol=1e-5, rtol=0)
     torch.testing.assert_close(anchored[:, leaves], poses.reference[leaves].double().expand(len(q), len(leaves), 4))
     # Leading dimensions of any shape.
-    torch.testing.assert_close(fit_rotations(poses.skeleton, x[:6].unflatten(0, (2, 3)), poses.joint_names), fitted[:6].unflatten(0, (2, 3)))
+    torch.testing.assert_close(
+        fit_rotations(poses.skeleton, x[:6].unflatten(0, (2, 3)), poses.joint_names), fitted[:6].unflatten(0, (2, 3))
+    )
 
 
 def test_the_ik_fit_of_bones_turned_back_and_of_a_wahba_joint():

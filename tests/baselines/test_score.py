@@ -18,7 +18,9 @@ from nrdf_manifolds.math.quaternion import identity
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-SETTINGS = ScoreSettings(hidden=128, embed=32, epochs=10, batch_size=128, lr=3e-3, warmup=10, ema_decay=0.9, sample_steps=25, denoise_steps=10, seed=0)
+SETTINGS = ScoreSettings(
+    hidden=128, embed=32, epochs=10, batch_size=128, lr=3e-3, warmup=10, ema_decay=0.9, sample_steps=25, denoise_steps=10, seed=0
+)
 REPS = ["quaternion", "positions"]
 
 
@@ -129,7 +131,9 @@ def test_positions_sampling_and_fit(data):
     val = PoseSet.from_asset("hand-val").local_quaternions()[:6]
     den = prior.denoise_positions(val, t0=0.3, steps=4)
     assert den.shape == (6, 17, 3)
-    torch.testing.assert_close(prior.denoise(val, t0=0.3, steps=4).poses, fit_rotations(prior.skeleton, den, prior.joint_names, prior.reference))
+    torch.testing.assert_close(
+        prior.denoise(val, t0=0.3, steps=4).poses, fit_rotations(prior.skeleton, den, prior.joint_names, prior.reference)
+    )
     q_prior = ScorePrior(prior.joint_names, ScoreSettings(hidden=32, embed=32))
     with pytest.raises(ValueError, match="positions representation"):
         q_prior.sample_positions(2)

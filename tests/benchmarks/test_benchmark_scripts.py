@@ -62,7 +62,18 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
     assert sorted(p.name for p in (tmp_path / "benchmark-results").iterdir()) == ["prop2_vs_exact.json", "prop2_vs_exact.png"]
     assert {p.name: p.stat().st_mtime_ns for p in (BENCH / "results").iterdir()} == committed
     # the other scripts' defaults name the same working folder
-    for script in ("field_gradient", "generate", "heldout_contents", "ik", "knn", "labelling", "sampler_histograms", "scale", "stream", "throughput"):
+    for script in (
+        "field_gradient",
+        "generate",
+        "heldout_contents",
+        "ik",
+        "knn",
+        "labelling",
+        "sampler_histograms",
+        "scale",
+        "stream",
+        "throughput",
+    ):
         text = (BENCH / f"{script}.py").read_text()
         assert 'Path("benchmark-results")' in text and 'parent / "results"' not in text and '"benchmarks" / "results"' not in text, script
     for path in BENCH.glob("*.py"):  # a package: no module puts itself or another on sys.path
@@ -75,8 +86,25 @@ def test_benchmarks_write_to_a_working_folder_unless_told(tmp_path, monkeypatch)
 def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path, capsys):
     out = tmp_path / "train.json"
     results = _load("train")["main"](
-        ["--samples", "1200", "--epochs", "1", "--batch-size", "256", "--val-samples", "300", "--candidates", "50",
-         "--only", "default", "wo-dq", "--work", str(tmp_path / "work"), "--out", str(out)]
+        [
+            "--samples",
+            "1200",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "256",
+            "--val-samples",
+            "300",
+            "--candidates",
+            "50",
+            "--only",
+            "default",
+            "wo-dq",
+            "--work",
+            str(tmp_path / "work"),
+            "--out",
+            str(out),
+        ]
     )
     assert set(results) == {"default", "wo-dq"}
     assert json.loads(out.read_text())["results"].keys() == results.keys()
@@ -94,7 +122,21 @@ def test_train_benchmark_runs_the_ablations_and_writes_a_table(tmp_path, capsys)
 def test_field_gradient_benchmark_separates_the_fit_from_the_held_out_poses(tmp_path, capsys):
     out = tmp_path / "fg.json"
     results = _load("field_gradient")["main"](
-        ["--prior", "hand", "--samples", "400", "--candidates", "100", "--denoise", "64", "--work", str(tmp_path / "work"), "--out", str(out)])
+        [
+            "--prior",
+            "hand",
+            "--samples",
+            "400",
+            "--candidates",
+            "100",
+            "--denoise",
+            "64",
+            "--work",
+            str(tmp_path / "work"),
+            "--out",
+            str(out),
+        ]
+    )
     rows = results["hand"]["agreement"]
     denoised = results["hand"]["denoising"]["hand-val"]
     assert denoised["steps"] >= 1 and 0 <= denoised["stopped"] <= 1
@@ -124,13 +166,20 @@ def test_denoise_benchmark_writes_table_json_and_plot(tmp_path, capsys):
     payload = _load("denoise")["main"](["--n", "4", "--max-steps", "5", "--quick", "--quiet", "--out", str(out)])
     # both priors by default, every number per held-out set; the raw BVH frame for the body only
     assert {s: set(t) for s, t in payload["tables"].items()} == {
-        "body-val": {"recentred", "raw"}, "body-test": {"recentred", "raw"}, "hand-val": {"recentred"}}
+        "body-val": {"recentred", "raw"},
+        "body-test": {"recentred", "raw"},
+        "hand-val": {"recentred"},
+    }
     assert {s: v["prior"] for s, v in payload["sets"].items()} == {"body-val": "body", "body-test": "body", "hand-val": "hand"}
     assert payload["sets"]["hand-val"]["unit_cm"] == 10.0 and payload["sets"]["body-test"]["unit_cm"] == 1.0
     for set_name, per_frame in payload["tables"].items():
         for rows in per_frame.values():
             by = {r["name"]: r for r in rows}
-            assert [r["name"] for r in rows[:3]] == ["project() defaults", "project() defaults (paper's stopping rule)", "paper (Eq. 8, a=1, prop2)"]
+            assert [r["name"] for r in rows[:3]] == [
+                "project() defaults",
+                "project() defaults (paper's stopping rule)",
+                "paper (Eq. 8, a=1, prop2)",
+            ]
             # the first row is project(field, x) with no options: the library's defaults, --max-steps not applied
             assert by["project() defaults"]["settings"] == default_settings().to_dict()
             assert by["project() defaults (paper's stopping rule)"]["settings"] == default_settings().replace(stop_on_zero=False).to_dict()
@@ -167,8 +216,22 @@ def test_denoise_benchmark_full_rows_with_an_ablation_model(tmp_path, capsys):
     # the shipped prior is the default-scale `finetuned` ablation model (same recipe, same weights)
     shutil.copytree(pretrained_folder("body"), tmp_path / "models" / "finetuned")
     out = tmp_path / "denoise.json"
-    payload = _load("denoise")["main"](["--priors", "body", "--n", "2", "--max-steps", "3", "--only-recentred", "--quiet", "--out", str(out),
-                                        "--ablations", str(tmp_path / "models")])
+    payload = _load("denoise")["main"](
+        [
+            "--priors",
+            "body",
+            "--n",
+            "2",
+            "--max-steps",
+            "3",
+            "--only-recentred",
+            "--quiet",
+            "--out",
+            str(out),
+            "--ablations",
+            str(tmp_path / "models"),
+        ]
+    )
     assert set(payload["tables"]) == {"body-val", "body-test"} and set(payload["summary"]) == {"body-val", "body-test"}
     rows = payload["tables"]["body-test"]["recentred"]
     names = [r["name"] for r in rows]
@@ -187,10 +250,29 @@ COMPARATORS = ("gradpred-hand", "fmgrad-hand", "gfposeq-hand", "gfposea-hand", "
 def baselines(tmp_path_factory):
     """Every baseline of the hand, the network comparators at toy size (``--smoke``)."""
     work = tmp_path_factory.mktemp("baselines")
-    summary = _load("train_baselines")["main"]([
-        "--work", str(work), "--only", "gmm-hand", "vae-hand", "posendf-hand", *COMPARATORS, "--vae-epochs", "1",
-        "--posendf-samples", "400", "--posendf-epochs", "1", "--posendf-candidates", "20", "--smoke", "--quiet",
-        "--out-dir", str(work / "report")])
+    summary = _load("train_baselines")["main"](
+        [
+            "--work",
+            str(work),
+            "--only",
+            "gmm-hand",
+            "vae-hand",
+            "posendf-hand",
+            *COMPARATORS,
+            "--vae-epochs",
+            "1",
+            "--posendf-samples",
+            "400",
+            "--posendf-epochs",
+            "1",
+            "--posendf-candidates",
+            "20",
+            "--smoke",
+            "--quiet",
+            "--out-dir",
+            str(work / "report"),
+        ]
+    )
     assert all(summary[name]["trained"] and summary[name]["seconds"] >= 0 for name in COMPARATORS)
     rows = {r["prior"]: r for r in json.loads((work / "report" / "train_baselines.json").read_text())["rows"]}
     assert all(rows[name]["seconds"] >= 0 and rows[name]["poses"] == 5844 for name in COMPARATORS)
@@ -198,10 +280,21 @@ def baselines(tmp_path_factory):
 
 
 def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines, capsys):
-    _load("generate")["main"](["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(baselines), "--max-steps", "10", "--out-dir", str(tmp_path)])
+    _load("generate")["main"](
+        ["--repeats", "2", "--n", "16", "--bodies", "hand", "--work", str(baselines), "--max-steps", "10", "--out-dir", str(tmp_path)]
+    )
     text = capsys.readouterr().out
-    for row in ("| NRDF (init data) |", "| GMM |", "| VAE |", "| training data |", "| GAN-S |", "| GFPose-Q |", "| GFPose-A |",
-                "| gradient prediction |", "| FM-Grad |"):
+    for row in (
+        "| NRDF (init data) |",
+        "| GMM |",
+        "| VAE |",
+        "| training data |",
+        "| GAN-S |",
+        "| GFPose-Q |",
+        "| GFPose-A |",
+        "| gradient prediction |",
+        "| FM-Grad |",
+    ):
         assert row in text
     saved = json.loads((tmp_path / "generate.json").read_text())["results"]["hand"]["summary"]
     assert saved["GFPose-A"]["fid"]["mean"] > 0 and saved["GAN-S"]["dnn"]["mean"] > 0
@@ -210,7 +303,9 @@ def test_generate_benchmark_trains_baselines_and_reports(tmp_path, baselines, ca
 
 def test_denoise_benchmark_runs_the_table_1_comparators(tmp_path, baselines, capsys):
     out = tmp_path / "denoise.json"
-    payload = _load("denoise")["main"](["--priors", "hand", "--n", "3", "--max-steps", "3", "--quiet", "--out", str(out), "--baselines", str(baselines)])
+    payload = _load("denoise")["main"](
+        ["--priors", "hand", "--n", "3", "--max-steps", "3", "--quiet", "--out", str(out), "--baselines", str(baselines)]
+    )
     rows = {r["name"]: r for r in payload["tables"]["hand-val"]["recentred"]}
     for name in ("gradient prediction w/o time", "FM-Grad (w/ time)", "GFPose-Q"):
         r = rows[name]
@@ -222,25 +317,68 @@ def test_denoise_benchmark_runs_the_table_1_comparators(tmp_path, baselines, cap
 def test_heldout_contents_benchmark_trains_per_size_and_writes_curves(tmp_path, capsys):
     out = tmp_path / "h.json"
     result = _load("heldout_contents")["main"](
-        ["--samples", "600", "1200", "--epochs", "2", "--batch-size", "128", "--val-samples", "200", "--candidates", "50",
-         "--held-out", "punch", "kick", "--work", str(tmp_path / "work"), "--out", str(out), "--quiet"]
+        [
+            "--samples",
+            "600",
+            "1200",
+            "--epochs",
+            "2",
+            "--batch-size",
+            "128",
+            "--val-samples",
+            "200",
+            "--candidates",
+            "50",
+            "--held-out",
+            "punch",
+            "kick",
+            "--work",
+            str(tmp_path / "work"),
+            "--out",
+            str(out),
+            "--quiet",
+        ]
     )
     assert result["held_out"] == ["punch", "kick"] and set(result["curves"]) == {600, 1200}
     assert all(len(c) == 2 and all(r["median_rel"] > 0 for r in c) for c in result["curves"].values())
     text = capsys.readouterr().out
-    assert "| 2 |" in text and "1,200 samples" in text and json.loads(out.read_text())["held_out"] == ["punch", "kick"] and out.with_suffix(".png").stat().st_size > 0
+    assert (
+        "| 2 |" in text
+        and "1,200 samples" in text
+        and json.loads(out.read_text())["held_out"] == ["punch", "kick"]
+        and out.with_suffix(".png").stat().st_size > 0
+    )
     with pytest.raises(SystemExit, match="leaves no poses"):
         _load("heldout_contents")["main"](["--held-out", "no-such-content", "--work", str(tmp_path / "w2"), "--quiet"])
 
 
 def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_path, capsys):
     payload = _load("scale")["main"](
-        ["--asset", "body-val", "--scales", "1", "2", "--queries", "60", "--exact-queries", "5", "--nprobe", "32",
-         "--candidates", "100", "--repeats", "1", "--out-dir", str(tmp_path)]
+        [
+            "--asset",
+            "body-val",
+            "--scales",
+            "1",
+            "2",
+            "--queries",
+            "60",
+            "--exact-queries",
+            "5",
+            "--nprobe",
+            "32",
+            "--candidates",
+            "100",
+            "--repeats",
+            "1",
+            "--out-dir",
+            str(tmp_path),
+        ]
     )
     assert [r["N"] for r in payload["exhaustive"]] == [payload["exhaustive"][0]["N"] * s for s in (1, 2)]
     assert all(r["reference_matches_exhaustive"] for r in payload["exhaustive"])
-    assert {(r["preset"], r["N"]) for r in payload["runs"]} == {(p, r["N"]) for p in ("exact", "large-flat", "large-sq8", "large") for r in payload["exhaustive"]}
+    assert {(r["preset"], r["N"]) for r in payload["runs"]} == {
+        (p, r["N"]) for p in ("exact", "large-flat", "large-sq8", "large") for r in payload["exhaustive"]
+    }
     flat = [r for r in payload["runs"] if r["preset"] == "exact"]
     assert all(r["recall"] == 1.0 and abs(r["memory_ratio"] - 1) < 0.01 for r in flat)  # 100 candidates of exact keys
     assert all(r["memory_ratio"] < 0.3 for r in payload["runs"] if r["preset"] in ("large", "large-sq8"))  # 8-bit keys
@@ -254,11 +392,32 @@ def test_scale_benchmark_measures_every_index_against_the_exhaustive_search(tmp_
 
 def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path, capsys):
     payload = _load("stream")["main"](
-        ["--asset", "body-val", "--base", "600", "--sizes", "3000", "6000", "12000", "--npz-max", "6000", "--shard", "1000",
-         "--batch-size", "512", "--out-dir", str(tmp_path)]
+        [
+            "--asset",
+            "body-val",
+            "--base",
+            "600",
+            "--sizes",
+            "3000",
+            "6000",
+            "12000",
+            "--npz-max",
+            "6000",
+            "--shard",
+            "1000",
+            "--batch-size",
+            "512",
+            "--out-dir",
+            str(tmp_path),
+        ]
     )
     assert [(r["samples"], r["layout"]) for r in payload["rows"]] == [
-        (3000, "sharded"), (3000, "npz"), (6000, "sharded"), (6000, "npz"), (12000, "sharded")]  # above --npz-max: sharded only
+        (3000, "sharded"),
+        (3000, "npz"),
+        (6000, "sharded"),
+        (6000, "npz"),
+        (12000, "sharded"),
+    ]  # above --npz-max: sharded only
     assert payload["target"]["met_measured"] is None  # no size reached 10M
     assert all(r["peak_rss"] >= r["floor_rss"] > 0 and r["samples_per_second"] > 0 for r in payload["rows"])
     assert payload["fit"]["sharded"]["peak_rss_at_10M"] > 0 and payload["target"]["met_by_extrapolation"] in (True, False)
@@ -268,12 +427,31 @@ def test_stream_benchmark_measures_both_layouts_and_extrapolates(tmp_path, capsy
 
 def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_path, capsys):
     payload = _load("labelling")["main"](
-        ["--asset", "hand-val", "--scales", "1", "2", "--samples", "384", "--chunk", "128", "--candidates", "50",
-         "--presets", "exact", "large", "--work", str(tmp_path / "work"), "--out-dir", str(tmp_path)]
+        [
+            "--asset",
+            "hand-val",
+            "--scales",
+            "1",
+            "2",
+            "--samples",
+            "384",
+            "--chunk",
+            "128",
+            "--candidates",
+            "50",
+            "--presets",
+            "exact",
+            "large",
+            "--work",
+            str(tmp_path / "work"),
+            "--out-dir",
+            str(tmp_path),
+        ]
     )
     rows = payload["rows"]
     assert {(r["N"] // rows[0]["N"], r["preset"], r["processes"], r["threads"]) for r in rows} == {
-        (s, p, n, t) for s in (1, 2) for p in ("exact", "large") for n, t in ((1, 1), (2, 1), (1, 2))}
+        (s, p, n, t) for s in (1, 2) for p in ("exact", "large") for n, t in ((1, 1), (2, 1), (1, 2))
+    }
     assert all(r["samples_per_s"] > 0 and 0 < r["first_chunk_s"] <= r["wall_s"] for r in rows)
     # every run labelled the same samples: the large index gives the exact labels on these sizes
     sets = sorted((tmp_path / "work").glob("set-*.npz"))
@@ -286,13 +464,31 @@ def test_labelling_benchmark_runs_the_real_builder_on_one_and_two_processes(tmp_
     assert "| database poses | index | processes x threads |" in capsys.readouterr().out
 
 
-
 def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeypatch, capsys):
     from tools import build_priors
 
-    tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
-            "train_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--norm", "l2",
-                           "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
+    tiny = {
+        **build_priors.RECIPES["body"],
+        "samples": 600,
+        "val_samples": 200,
+        "finetune_samples": 200,
+        "train_args": [
+            "--epochs",
+            "1",
+            "--finetune-epochs",
+            "1",
+            "--batch-size",
+            "128",
+            "--norm",
+            "l2",
+            "--encoder-hidden",
+            "8",
+            "--encoder-out",
+            "4",
+            "--decoder",
+            "16",
+        ],
+    }
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
     out = tmp_path / "m.json"
     results = _load("mirror")["main"](["--seeds", "0", "--samples", "200", "--work", str(tmp_path / "work"), "--out", str(out)])
@@ -306,7 +502,9 @@ def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeyp
 
     assert len(TrainingSet.load(tmp_path / "work" / "body-train-mirrored.npz").clean) == 2 * 24128
     m = results["memoriser"]
-    assert all(-1 <= m[v][w]["median_cosine"] <= 1 and m[v][w]["median_rel"] >= 0 for v in ("plain", "mirrored") for w in ("body-val", "body-test"))
+    assert all(
+        -1 <= m[v][w]["median_cosine"] <= 1 and m[v][w]["median_rel"] >= 0 for v in ("plain", "mirrored") for w in ("body-val", "body-test")
+    )
     text = capsys.readouterr().out
     assert "| mirrored s0 |" in text and "| mirrored |" in text
     assert json.loads(out.read_text())["results"]["summary"] == results["summary"]
@@ -316,7 +514,16 @@ def test_body_recipe_options_replace_and_remove_a_recipe_value():
     from benchmarks.common import option_value, with_option, without_options
 
     args = ["--epochs", "12", "--gradient-weight", "0.03", "--finetune-epochs", "4", "--norm", "l2"]
-    assert with_option(args, "--gradient-weight", "0") == ["--epochs", "12", "--finetune-epochs", "4", "--norm", "l2", "--gradient-weight", "0"]
+    assert with_option(args, "--gradient-weight", "0") == [
+        "--epochs",
+        "12",
+        "--finetune-epochs",
+        "4",
+        "--norm",
+        "l2",
+        "--gradient-weight",
+        "0",
+    ]
     assert without_options(args) == ["--epochs", "12", "--gradient-weight", "0.03", "--norm", "l2"]
     assert with_option(["--norm", "l2"], "--seed", "2") == ["--norm", "l2", "--seed", "2"]
     assert option_value([*args, "--epochs", "6"], "--epochs") == "6"
@@ -327,13 +534,52 @@ def test_body_recipe_options_replace_and_remove_a_recipe_value():
 def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, monkeypatch, capsys):
     from tools import build_priors
 
-    tiny = {**build_priors.RECIPES["body"], "samples": 600, "val_samples": 200, "finetune_samples": 200,
-            "train_args": ["--epochs", "2", "--finetune-epochs", "1", "--batch-size", "128", "--norm", "l2", "--gradient-weight", "0.03",
-                           "--gradient-fraction", "0.25", "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]}
+    tiny = {
+        **build_priors.RECIPES["body"],
+        "samples": 600,
+        "val_samples": 200,
+        "finetune_samples": 200,
+        "train_args": [
+            "--epochs",
+            "2",
+            "--finetune-epochs",
+            "1",
+            "--batch-size",
+            "128",
+            "--norm",
+            "l2",
+            "--gradient-weight",
+            "0.03",
+            "--gradient-fraction",
+            "0.25",
+            "--encoder-hidden",
+            "8",
+            "--encoder-out",
+            "4",
+            "--decoder",
+            "16",
+        ],
+    }
     monkeypatch.setitem(build_priors.RECIPES, "body", tiny)
     out, work = tmp_path / "v.json", tmp_path / "work"
-    results = _load("recipe_variants")["main"](["--variants", "shipped", "weight-0", "--seeds", "0", "1", "--full-seeds", "0",
-                                                "--samples", "200", "--work", str(work), "--out", str(out)])
+    results = _load("recipe_variants")["main"](
+        [
+            "--variants",
+            "shipped",
+            "weight-0",
+            "--seeds",
+            "0",
+            "1",
+            "--full-seeds",
+            "0",
+            "--samples",
+            "200",
+            "--work",
+            str(work),
+            "--out",
+            str(out),
+        ]
+    )
     assert results["shipped"] == {"--gradient-weight": "0.03", "--epochs": "2"}
     variants = results["heldout_contents"]["variants"]
     assert list(variants) == ["shipped", "weight-0"]

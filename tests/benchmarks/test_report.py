@@ -95,7 +95,12 @@ def test_run_record_and_portable_settings():
     assert run["commit"] is None or re.fullmatch(r"[0-9a-f]{40}", run["commit"])
     assert run["command"] is None  # called from a test, not as python -m benchmarks.NAME
     assert _provenance.portable({"out": Path("/some/where/x.md"), "data": "/abs/dir", "n": 3, "rel": "a/b", "l": [Path("/p/q")]}) == {
-        "out": "x.md", "data": "dir", "n": 3, "rel": "a/b", "l": ["q"]}
+        "out": "x.md",
+        "data": "dir",
+        "n": 3,
+        "rel": "a/b",
+        "l": ["q"],
+    }
 
 
 def test_paper_comparison_ranks_and_counts_the_pairs_in_the_same_order():
@@ -118,12 +123,19 @@ def test_check_fails_on_an_uncertified_record_unless_it_is_pending(tmp_path):
     clean = {"commit": "0" * 40, "dirty": False}
     for name, run in {"knn": clean, "stream": {**clean, "dirty": True}, "scale": {"commit": "0" * 40, "backfilled": True}}.items():
         (results / f"{name}.json").write_text(json.dumps({"run": run}))
-    assert [p.split(":")[0] for p in pages.record_problems(results, listing)] == ["benchmarks/results/scale.json", "benchmarks/results/stream.json"]
+    assert [p.split(":")[0] for p in pages.record_problems(results, listing)] == [
+        "benchmarks/results/scale.json",
+        "benchmarks/results/stream.json",
+    ]
     entry = {"reason": "r", "estimate": "minutes"}
     listing.write_text(json.dumps({n: {**entry, "command": pages.command(n)} for n in ("knn", "scale", "stream")}))
     assert pages.record_problems(results, listing) == ["benchmarks/PENDING.json lists knn, whose run record is clean now: remove the entry"]
-    listing.write_text(json.dumps({"scale": {**entry, "command": "python -m benchmarks.scale"}, "stream": {**entry, "command": pages.command("stream")}}))
-    assert pages.record_problems(results, listing) == ["benchmarks/PENDING.json: scale's command is not 'python -m benchmarks.scale --out-dir benchmarks/results'"]
+    listing.write_text(
+        json.dumps({"scale": {**entry, "command": "python -m benchmarks.scale"}, "stream": {**entry, "command": pages.command("stream")}})
+    )
+    assert pages.record_problems(results, listing) == [
+        "benchmarks/PENDING.json: scale's command is not 'python -m benchmarks.scale --out-dir benchmarks/results'"
+    ]
     # the committed list is exact: every uncertified record in it, nothing clean in it, and its tables say so
     assert pages.record_problems() == []
     for name in pages.pending():

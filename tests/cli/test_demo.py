@@ -31,12 +31,15 @@ def test_demo_prints_the_table_and_writes_every_png(tmp_path, capsys):
         assert after < 0.1 * before
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--poses", "0"], "--poses must be an integer in [1, 10000], got 0"),
-    (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
-    (["--sigma", "nan"], "--sigma must be a finite number in (0, 1000000], got nan"),
-    (["--max-steps", "-1"], "--max-steps must be an integer in [1, 1000000], got -1"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--poses", "0"], "--poses must be an integer in [1, 10000], got 0"),
+        (["--sigma", "-1"], "--sigma must be a finite number in (0, 1000000], got -1.0"),
+        (["--sigma", "nan"], "--sigma must be a finite number in (0, 1000000], got nan"),
+        (["--max-steps", "-1"], "--max-steps must be an integer in [1, 1000000], got -1"),
+    ],
+)
 def test_demo_rejects_bad_settings_in_one_line(tmp_path, capsys, argv, message):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), *argv]) == 2

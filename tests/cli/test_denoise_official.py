@@ -62,7 +62,25 @@ def test_generate_and_ik_take_the_official_prior(tmp_path, capsys):
     from nrdf_manifolds.model.official import OFFICIAL_JOINTS
 
     out = tmp_path / "generated.npz"
-    assert main(["generate", "--model", f"official:{FIXTURE}", "--init", "reference", "--n", "4", "--max-steps", "5", "--out", str(out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "--model",
+                f"official:{FIXTURE}",
+                "--init",
+                "reference",
+                "--n",
+                "4",
+                "--max-steps",
+                "5",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     made = PoseSet.load(out)
     assert made.joint_names == OFFICIAL_JOINTS and made.quaternions.shape == (4, 21, 4)
     capsys.readouterr()
@@ -83,6 +101,27 @@ def test_generate_and_ik_take_the_official_prior(tmp_path, capsys):
     rest = skeleton.forward_kinematics(identity(len(skeleton), dtype=torch.float64)).numpy()
     np.savez(obs, positions=rest, visible=np.ones(22, dtype=bool))
     out = tmp_path / "ik.npz"
-    assert main(["ik", "--model", f"official:{FIXTURE}", "--body-model", str(body), "--observed", str(obs), "--out", str(out),
-                 "--hypotheses", "2", "--max-steps", "20", "--unit-cm", "100", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "ik",
+                "--model",
+                f"official:{FIXTURE}",
+                "--body-model",
+                str(body),
+                "--observed",
+                str(obs),
+                "--out",
+                str(out),
+                "--hypotheses",
+                "2",
+                "--max-steps",
+                "20",
+                "--unit-cm",
+                "100",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert PoseSet.load(out).quaternions.shape == (2, 21, 4)

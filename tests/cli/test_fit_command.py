@@ -32,10 +32,16 @@ def scene():
 
 
 def _write(path: Path, body, clip, cam, kp, conf, **extra) -> Path:
-    arrays = {"keypoints": kp.numpy(), "confidence": conf.numpy(), "joints": np.array(body.skeleton.names),
-              "intrinsics": cam.intrinsics.numpy(), "extrinsics": cam.extrinsics.numpy(),
-              "root_rotation": clip.root_rotations[:T].numpy(), "root_translation": clip.root_positions[:T].numpy(),
-              "init_rotations": clip.poses[:T].numpy()}
+    arrays = {
+        "keypoints": kp.numpy(),
+        "confidence": conf.numpy(),
+        "joints": np.array(body.skeleton.names),
+        "intrinsics": cam.intrinsics.numpy(),
+        "extrinsics": cam.extrinsics.numpy(),
+        "root_rotation": clip.root_rotations[:T].numpy(),
+        "root_translation": clip.root_positions[:T].numpy(),
+        "init_rotations": clip.poses[:T].numpy(),
+    }
     arrays.update(extra)
     arrays = {k: v for k, v in arrays.items() if v is not None}
     np.savez(path, **arrays)
@@ -62,15 +68,18 @@ def test_fit_writes_the_fit_a_bvh_and_a_figure(tmp_path, scene, capsys):
         np.testing.assert_allclose(back.positions.numpy(), f["positions"], atol=1e-2)  # the BVH is the fit
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"confidence": np.full((T, 21), 1.5)}, r"confidence should lie in \[0, 1\]"),
-    ({"intrinsics": np.zeros((3, 3))}, "singular"),
-    ({"joints": np.array(["Hips"] + ["Nope"] * 20)}, "twice"),
-    ({"joints": np.array(["Hips", "Elbow_Z"] + [f"x{i}" for i in range(19)])}, "20 of the 21 keypoint joints are not in"),
-    ({"keypoints": np.full((T, 21, 3), 1.0)}, r"keypoints should have shape \(N, 21, 2\)"),
-    ({"root_rotation": np.zeros((T, 4))}, "unit quaternions"),
-    ({"extra": np.zeros(3)}, "unknown arrays"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"confidence": np.full((T, 21), 1.5)}, r"confidence should lie in \[0, 1\]"),
+        ({"intrinsics": np.zeros((3, 3))}, "singular"),
+        ({"joints": np.array(["Hips"] + ["Nope"] * 20)}, "twice"),
+        ({"joints": np.array(["Hips", "Elbow_Z"] + [f"x{i}" for i in range(19)])}, "20 of the 21 keypoint joints are not in"),
+        ({"keypoints": np.full((T, 21, 3), 1.0)}, r"keypoints should have shape \(N, 21, 2\)"),
+        ({"root_rotation": np.zeros((T, 4))}, "unit quaternions"),
+        ({"extra": np.zeros(3)}, "unknown arrays"),
+    ],
+)
 def test_bad_keypoint_files_are_refused_in_one_line_and_nothing_is_written(tmp_path, scene, capsys, change, message):
     body, clip, cam, kp, conf = scene
     src = _write(tmp_path / "kp.npz", body, clip, cam, kp, conf, **change)
@@ -91,5 +100,7 @@ def test_a_failing_figure_leaves_no_fit_behind(tmp_path, scene, monkeypatch, cap
         raise OSError(28, "No space left on device", str(tmp_path / "fit.png"))
 
     monkeypatch.setattr(viz, "save_figure", broken)
-    assert main(["fit", str(src), "--out", str(tmp_path / "fit.npz"), "--png", str(tmp_path / "fit.png"), "--max-steps", "2", "--quiet"]) == 2
+    assert (
+        main(["fit", str(src), "--out", str(tmp_path / "fit.npz"), "--png", str(tmp_path / "fit.png"), "--max-steps", "2", "--quiet"]) == 2
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.npz"]

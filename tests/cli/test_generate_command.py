@@ -14,7 +14,29 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def test_sample_writes_a_pose_set_and_a_png(tmp_path, capsys):
     out, png = tmp_path / "poses.npz", tmp_path / "grid.png"
-    assert main(["generate", "--model", "hand", "--n", "12", "--out", str(out), "--png", str(png), "--png-count", "4", "--seed", "3", "--max-steps", "60", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "--model",
+                "hand",
+                "--n",
+                "12",
+                "--out",
+                str(out),
+                "--png",
+                str(png),
+                "--png-count",
+                "4",
+                "--seed",
+                "3",
+                "--max-steps",
+                "60",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     summary = capsys.readouterr().out
     assert "sampled 12 poses" in summary and str(out) in summary
     poses = PoseSet.load(out)

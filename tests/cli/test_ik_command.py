@@ -24,7 +24,22 @@ WALK = CLIPS / "dataset-1_walk_normal_001.bvh"
 
 def test_ik_from_a_bvh_frame_with_hidden_joints(tmp_path, capsys):
     out, png = tmp_path / "hyp.npz", tmp_path / "hyp.png"
-    args = ["ik", "--observed", str(WALK), "--frame", "40", "--setting", "end-effectors", "--hypotheses", "3", "--out", str(out), "--png", str(png), "--quiet"]
+    args = [
+        "ik",
+        "--observed",
+        str(WALK),
+        "--frame",
+        "40",
+        "--setting",
+        "end-effectors",
+        "--hypotheses",
+        "3",
+        "--out",
+        str(out),
+        "--png",
+        str(png),
+        "--quiet",
+    ]
     assert main(args) == 0
     line = capsys.readouterr().out.strip()
     assert line.startswith("ik: 3 hypotheses from 4 of 21 joints visible (end-effectors)") and "3/3 below 3 cm" in line

@@ -101,7 +101,7 @@ def inputs(tmp_path_factory) -> Dict[str, Path]:
     hand = header.index("JOINT Hand_L")
     column = 6 * (header[:hand].count("JOINT") + 1)  # every joint before Hand_L has 6 channels
     start = header.index("CHANNELS", hand)
-    header = header[:start] + "CHANNELS 1 Zrotation" + header[header.index("\n", start):]
+    header = header[:start] + "CHANNELS 1 Zrotation" + header[header.index("\n", start) :]
     time_line, *rows = rest.splitlines()
     rows = [r.split() for r in rows if r.strip()]
     rows = [" ".join(r[:column] + [r[column + 3]] + r[column + 6 :]) for r in rows]
@@ -131,15 +131,28 @@ REAL = {
     "generate": (("s.npz",), ["generate", "--data", "{s.npz}", "--out", "{s.npz}", "--n", "2", "--quiet"], "is the input"),
     "ik": (("o.npz",), ["ik", "--observed", "{o.npz}", "--out", "{o.npz}", "--quiet"], "is the input"),
     # the silent no-op
-    "denoise-alpha-nan": (("s.npz",), ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
-                          "--lr (the step scale alpha) must be a finite number > 0, got nan"),
+    "denoise-alpha-nan": (
+        ("s.npz",),
+        ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{here}/d.npz"],
+        "--lr (the step scale alpha) must be a finite number > 0, got nan",
+    ),
     # a training on a folder another one is writing (the lock is held below)
-    "train-locked": (("train.npz",), ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
-                     "is being written by another nrdf train"),
+    "train-locked": (
+        ("train.npz",),
+        ["train", "{train.npz}", "--out", "{here}/run", "--epochs", "1", *TINY],
+        "is being written by another nrdf train",
+    ),
     # the same policy for the other writing commands (their output's .NAME.lock is held below)
-    "make-training-set-locked": (("s.npz",), ["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{here}/t.npz", "--quiet"],
-                                 "is being written by another nrdf make-training-set"),
-    "prepare-locked": (("w1.bvh",), ["prepare", "{w1.bvh}", "--out", "{here}/p.npz", "--quiet"], "is being written by another nrdf prepare"),
+    "make-training-set-locked": (
+        ("s.npz",),
+        ["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{here}/t.npz", "--quiet"],
+        "is being written by another nrdf make-training-set",
+    ),
+    "prepare-locked": (
+        ("w1.bvh",),
+        ["prepare", "{w1.bvh}", "--out", "{here}/p.npz", "--quiet"],
+        "is being written by another nrdf prepare",
+    ),
     "denoise-locked": (("s.npz",), ["denoise", "{s.npz}", "--out", "{here}/d.npz", "--quiet"], "is being written by another nrdf denoise"),
     "demo-locked": ((), ["demo", "--out", "{here}/demo", "--quiet"], "is being written by another nrdf demo"),
 }
@@ -284,39 +297,99 @@ def _edit_train_set(inputs, tmp_path) -> Path:
 
 BAD = {
     # key: (argv with {inputs} and {out}, the message)
-    "prepare --fps -30": (["prepare", "{w1.bvh}", "--fps", "-30", "--out", "{out}.npz"], "--fps must be a finite number in (0, 10000], got -30.0"),
-    "prepare --fps nan": (["prepare", "{w1.bvh}", "--fps", "nan", "--out", "{out}.npz"], "--fps must be a finite number in (0, 10000], got nan"),
+    "prepare --fps -30": (
+        ["prepare", "{w1.bvh}", "--fps", "-30", "--out", "{out}.npz"],
+        "--fps must be a finite number in (0, 10000], got -30.0",
+    ),
+    "prepare --fps nan": (
+        ["prepare", "{w1.bvh}", "--fps", "nan", "--out", "{out}.npz"],
+        "--fps must be a finite number in (0, 10000], got nan",
+    ),
     "prepare --fps 1e9": (["prepare", "{w1.bvh}", "--fps", "1e9", "--out", "{out}.npz"], "got 1000000000.0"),
     "prepare --fps 0": (["prepare", "{w1.bvh}", "--fps", "0", "--out", "{out}.npz"], "got 0.0"),
     "prepare Frames: 0": (["prepare", "{frames0.bvh}", "--out", "{out}.npz", "--quiet"], "frames0.bvh: no frames (Frames: 0)"),
-    "prepare a 1e9 fps clip": (["prepare", "{fast.bvh}", "--out", "{out}.npz", "--quiet"], "fast.bvh: its frame rate must be in (0, 10000] frames per second, got 1e+09"),
+    "prepare a 1e9 fps clip": (
+        ["prepare", "{fast.bvh}", "--out", "{out}.npz", "--quiet"],
+        "fast.bvh: its frame rate must be in (0, 10000] frames per second, got 1e+09",
+    ),
     "prepare ROOT only": (["prepare", "{root-only.bvh}", "--out", "{out}.npz", "--quiet"], "the skeleton has no joint below Hips"),
-    "make-training-set --sigma inf": (["make-training-set", "{s.npz}", "--samples", "10", "--sigma", "inf", "--out", "{out}.npz"], "--sigma must be a finite number"),
-    "make-training-set --samples 10**12": (["make-training-set", "{s.npz}", "--samples", str(10**12), "--out", "{out}.npz"], "--samples must be an integer in [1, 100000000]"),
+    "make-training-set --sigma inf": (
+        ["make-training-set", "{s.npz}", "--samples", "10", "--sigma", "inf", "--out", "{out}.npz"],
+        "--sigma must be a finite number",
+    ),
+    "make-training-set --samples 10**12": (
+        ["make-training-set", "{s.npz}", "--samples", str(10**12), "--out", "{out}.npz"],
+        "--samples must be an integer in [1, 100000000]",
+    ),
     "train --lr nan": (["train", "{train.npz}", "--lr", "nan", "--out", "{out}"], "--lr must be a finite number in (0, 1000], got nan"),
     "train --lr inf": (["train", "{train.npz}", "--lr", "inf", "--out", "{out}"], "--lr must be a finite number in (0, 1000], got inf"),
-    "train --lr 1e300": (["train", "{train.npz}", "--lr", "1e300", "--out", "{out}"], "--lr must be a finite number in (0, 1000], got 1e+300"),
-    "train --clean-weight nan": (["train", "{train.npz}", "--clean-weight", "nan", "--out", "{out}"], "--clean-weight must be a finite number >= 0, got nan"),
-    "train --encoder-hidden 0": (["train", "{train.npz}", "--encoder-hidden", "0", "--out", "{out}"], "--encoder-hidden must be an integer in [1, 65536], got 0"),
-    "train --decoder 0": (["train", "{train.npz}", "--decoder", "0", "--out", "{out}"], "--decoder must be an integer in [1, 65536], got 0"),
-    "train --finetune-mix nan": (["train", "{train.npz}", "--finetune-mix", "nan", "--out", "{out}"], "--finetune-mix must be a finite number in [0, 1000], got nan"),
+    "train --lr 1e300": (
+        ["train", "{train.npz}", "--lr", "1e300", "--out", "{out}"],
+        "--lr must be a finite number in (0, 1000], got 1e+300",
+    ),
+    "train --clean-weight nan": (
+        ["train", "{train.npz}", "--clean-weight", "nan", "--out", "{out}"],
+        "--clean-weight must be a finite number >= 0, got nan",
+    ),
+    "train --encoder-hidden 0": (
+        ["train", "{train.npz}", "--encoder-hidden", "0", "--out", "{out}"],
+        "--encoder-hidden must be an integer in [1, 65536], got 0",
+    ),
+    "train --decoder 0": (
+        ["train", "{train.npz}", "--decoder", "0", "--out", "{out}"],
+        "--decoder must be an integer in [1, 65536], got 0",
+    ),
+    "train --finetune-mix nan": (
+        ["train", "{train.npz}", "--finetune-mix", "nan", "--out", "{out}"],
+        "--finetune-mix must be a finite number in [0, 1000], got nan",
+    ),
     "train an empty set": (["train", "{empty-train.npz}", "--out", "{out}"], "empty: 0 samples"),
-    "denoise --batch-size 0": (["denoise", "{s.npz}", "--batch-size", "0", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got 0"),
-    "denoise --batch-size -1": (["denoise", "{s.npz}", "--batch-size", "-1", "--out", "{out}.npz"], "--batch-size must be an integer in [1, 1000000], got -1"),
-    "denoise --max-steps -1": (["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"], "--max-steps must be an integer >= 0, got -1"),
-    "denoise --alpha 0": (["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got 0.0"),
-    "denoise --alpha -1": (["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got -1.0"),
-    "denoise --alpha nan": (["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{out}.npz"], "--lr (the step scale alpha) must be a finite number > 0, got nan"),
+    "denoise --batch-size 0": (
+        ["denoise", "{s.npz}", "--batch-size", "0", "--out", "{out}.npz"],
+        "--batch-size must be an integer in [1, 1000000], got 0",
+    ),
+    "denoise --batch-size -1": (
+        ["denoise", "{s.npz}", "--batch-size", "-1", "--out", "{out}.npz"],
+        "--batch-size must be an integer in [1, 1000000], got -1",
+    ),
+    "denoise --max-steps -1": (
+        ["denoise", "{s.npz}", "--max-steps", "-1", "--out", "{out}.npz"],
+        "--max-steps must be an integer >= 0, got -1",
+    ),
+    "denoise --alpha 0": (
+        ["denoise", "{s.npz}", "--alpha", "0", "--out", "{out}.npz"],
+        "--lr (the step scale alpha) must be a finite number > 0, got 0.0",
+    ),
+    "denoise --alpha -1": (
+        ["denoise", "{s.npz}", "--alpha", "-1", "--out", "{out}.npz"],
+        "--lr (the step scale alpha) must be a finite number > 0, got -1.0",
+    ),
+    "denoise --alpha nan": (
+        ["denoise", "{s.npz}", "--method", "sgd-renorm", "--alpha", "nan", "--out", "{out}.npz"],
+        "--lr (the step scale alpha) must be a finite number > 0, got nan",
+    ),
     "denoise --tol -1": (["denoise", "{s.npz}", "--tol", "-1", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got -1.0"),
     "denoise one rotation channel": (["denoise", "{one-channel.bvh}", "--out", "{out}.bvh"], "joint 'Hand_L' has 1 rotation channels"),
     "denoise bvh to npz": (["denoise", "{w1.bvh}", "--out", "{out}.npz"], "a BVH clip is written, use a .bvh name"),
     "denoise npz to bvh": (["denoise", "{s.npz}", "--out", "{out}.bvh"], "a pose set is written, use a .npz name"),
     "generate --tol nan": (["generate", "--tol", "nan", "--out", "{out}.npz"], "--tol must be a finite number >= 0, got nan"),
     "generate --n 10**12": (["generate", "--n", str(10**12), "--out", "{out}.npz"], "--n must be an integer in [1, 10000000]"),
-    "ik --prior-weight -1": (["ik", "--observed", "{o.npz}", "--prior-weight", "-1", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got -1.0"),
-    "ik --prior-weight nan": (["ik", "--observed", "{o.npz}", "--prior-weight", "nan", "--out", "{out}.npz"], "--prior-weight must be a finite number >= 0, got nan"),
-    "ik --max-steps 0": (["ik", "--observed", "{o.npz}", "--max-steps", "0", "--out", "{out}.npz"], "--max-steps must be an integer in [1, 1000000], got 0"),
-    "ik --png x.jpg": (["ik", "--observed", "{o.npz}", "--png", "{out}.jpg", "--out", "{out}.npz"], "a PNG image is written, use a .png name"),
+    "ik --prior-weight -1": (
+        ["ik", "--observed", "{o.npz}", "--prior-weight", "-1", "--out", "{out}.npz"],
+        "--prior-weight must be a finite number >= 0, got -1.0",
+    ),
+    "ik --prior-weight nan": (
+        ["ik", "--observed", "{o.npz}", "--prior-weight", "nan", "--out", "{out}.npz"],
+        "--prior-weight must be a finite number >= 0, got nan",
+    ),
+    "ik --max-steps 0": (
+        ["ik", "--observed", "{o.npz}", "--max-steps", "0", "--out", "{out}.npz"],
+        "--max-steps must be an integer in [1, 1000000], got 0",
+    ),
+    "ik --png x.jpg": (
+        ["ik", "--observed", "{o.npz}", "--png", "{out}.jpg", "--out", "{out}.npz"],
+        "a PNG image is written, use a .png name",
+    ),
     "show --out s.xyz": (["show", "{s.npz}", "--out", "{out}.xyz"], "a PNG image is written, use a .png name"),
 }
 
@@ -361,9 +434,20 @@ def _help(command: str, capsys) -> str:
 def test_help_shows_the_defaults(command, capsys):
     text = " ".join(_help(command, capsys).split())
     expected = {
-        "prepare": [], "show": ["(default: 5)"], "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
+        "prepare": [],
+        "show": ["(default: 5)"],
+        "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
         "train": ["(default: 0.001)", "(default: 512)", "(default: 12)", "(default: 1000.0)", "(default: [512, 256, 128])"],
-        "denoise": ["(default: body)", "(default: rdfgrad)", "(default: polyak)", "(default: 1)", "(default: 100)", "(default: 1e-05)", "(default: 1024)", "(default: exact)"],
+        "denoise": [
+            "(default: body)",
+            "(default: rdfgrad)",
+            "(default: polyak)",
+            "(default: 1)",
+            "(default: 100)",
+            "(default: 1e-05)",
+            "(default: 1024)",
+            "(default: exact)",
+        ],
         "generate": ["(default: 500)", "(default: 100)", "(default: 1e-05)", "(default: data)"],
         "ik": ["(default: 8)", "(default: 3.0)", "(default: 1000)", "(default: nrdf)"],
         "demo": ["(default: 64)", "(default: nrdf-demo)", "(default: 0.785)"],
@@ -426,8 +510,14 @@ def _safetensors_no_space(*args, **kwargs):
 WRITERS = {
     "prepare": (["prepare", "{w1.bvh}", "--out", "{out}/p.npz", "--quiet"], "p.npz"),
     "show": (["show", "{s.npz}", "--out", "{out}/s.png"], "s.png"),
-    "make-training-set": (["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.npz", "--quiet"], "t.npz"),
-    "make-training-set (shards)": (["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.shards", "--quiet"], "t.shards"),
+    "make-training-set": (
+        ["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.npz", "--quiet"],
+        "t.npz",
+    ),
+    "make-training-set (shards)": (
+        ["make-training-set", "{s.npz}", "--samples", "20", "--candidates", "10", "--out", "{out}/t.shards", "--quiet"],
+        "t.shards",
+    ),
     "train": (["train", "{train.npz}", "--out", "{out}/run", "--epochs", "1", *TINY], "run/model.safetensors"),
     "denoise": (["denoise", "{s.npz}", "--out", "{out}/d.npz", "--max-steps", "2", "--quiet"], "d.npz"),
     "generate": (["generate", "--n", "2", "--max-steps", "2", "--out", "{out}/g.npz", "--quiet"], "g.npz"),

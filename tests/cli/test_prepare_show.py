@@ -35,7 +35,10 @@ def test_prepare_with_splits_and_reference(tmp_path):
     train = tmp_path / "train.npz"
     val = tmp_path / "val.npz"
     assert main(["prepare", str(CLIPS), "--splits", str(splits), "--split", "train", "--recenter", "--quiet", "--out", str(train)]) == 0
-    assert main(["prepare", str(CLIPS), "--splits", str(splits), "--split", "val", "--reference", str(train), "--quiet", "--out", str(val)]) == 0
+    assert (
+        main(["prepare", str(CLIPS), "--splits", str(splits), "--split", "val", "--reference", str(train), "--quiet", "--out", str(val)])
+        == 0
+    )
     a, b = PoseSet.load(train), PoseSet.load(val)
     assert a.clips == (WALK.stem,) and b.clips == (BOW.stem,)
     assert torch.allclose(a.reference, b.reference, atol=1e-6)

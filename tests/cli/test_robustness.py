@@ -165,15 +165,20 @@ def files(tmp_path_factory) -> Dict[str, Path]:
     f["model-other-widths-rehashed"] = _checkpoint_copy(f["model-other-widths"], d / "model-other-widths-rehashed", _rehash_config)
     # edits that change what the model computes without changing any shape
     f["model-output-scale"] = _checkpoint_copy(
-        prior, d / "model-output-scale", lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(output_scale=c["model"]["output_scale"] * 1000))
+        prior,
+        d / "model-output-scale",
+        lambda m: _edit_json(m / CONFIG, lambda c: c["model"].update(output_scale=c["model"]["output_scale"] * 1000)),
     )
     f["model-nan-weights"] = _checkpoint_copy(prior, d / "model-nan-weights", _nan_weights)
-    f["model-dev-zero"] = _checkpoint_copy(prior, d / "model-dev-zero", lambda m: ((m / CONFIG).unlink(), os.symlink("/dev/zero", m / CONFIG)))
+    f["model-dev-zero"] = _checkpoint_copy(
+        prior, d / "model-dev-zero", lambda m: ((m / CONFIG).unlink(), os.symlink("/dev/zero", m / CONFIG))
+    )
     f["model-other-joints"] = _checkpoint_copy(
         prior, d / "model-other-joints", lambda m: _edit_json(m / CONFIG, lambda c: c["model"]["joint_names"].pop())
     )
     f["model-edited-reference"] = _checkpoint_copy(
-        prior, d / "model-edited-reference",
+        prior,
+        d / "model-edited-reference",
         lambda m: _edit_json(m / CONFIG, lambda c: c["model"]["reference"][0].__setitem__(0, 0.5)),
     )
 
@@ -196,12 +201,24 @@ def files(tmp_path_factory) -> Dict[str, Path]:
 
     crafted(f["body.npz"], "complex.npz", lambda a: a.update(quaternions=a["quaternions"] * (1 + 0j) + 0.5j))
     crafted(f["body.npz"], "nan-display.npz", lambda a: a.update(display_rotation=np.full(4, np.nan, np.float32)))
-    crafted(f["body.npz"], "float-clip-ids.npz", lambda a: a.update(clip_ids=np.where(np.arange(len(a["clip_ids"])) == 0, np.nan, a["clip_ids"])))
+    crafted(
+        f["body.npz"],
+        "float-clip-ids.npz",
+        lambda a: a.update(clip_ids=np.where(np.arange(len(a["clip_ids"])) == 0, np.nan, a["clip_ids"])),
+    )
     crafted(f["body.npz"], "nan-offsets.npz", edit_meta=offsets(float("nan")))
     crafted(f["body.npz"], "huge-offsets.npz", edit_meta=offsets(1e300))
-    crafted(f["train.npz"], "float-nearest-train.npz", lambda a: a.update(nearest=np.where(np.arange(len(a["nearest"])) == 0, np.nan, a["nearest"])))
+    crafted(
+        f["train.npz"],
+        "float-nearest-train.npz",
+        lambda a: a.update(nearest=np.where(np.arange(len(a["nearest"])) == 0, np.nan, a["nearest"])),
+    )
     crafted(f["train.npz"], "complex-train.npz", lambda a: a.update(joint_distances=a["joint_distances"].astype(np.complex64)))
-    crafted(f["train.npz"], "bad-skeleton-train.npz", edit_meta=lambda m: m["poseset"]["skeleton"].update(parents=[3] * len(m["poseset"]["skeleton"]["parents"])))
+    crafted(
+        f["train.npz"],
+        "bad-skeleton-train.npz",
+        edit_meta=lambda m: m["poseset"]["skeleton"].update(parents=[3] * len(m["poseset"]["skeleton"]["parents"])),
+    )
     values = lines[first].split()
     values[0] = "1e250"  # the root's x position: parsed as float64, written back as float32 inf
     f["huge.bvh"] = d / "huge.bvh"
@@ -222,7 +239,9 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         ("output-beta-1e308", lambda c: c.update(output_beta=1e308)),
         ("zero-reference", lambda c: c.update(reference=[[0.0] * 4 for _ in c["reference"]])),
     ):
-        f[f"model-{name}"] = _checkpoint_copy(prior, d / f"model-{name}", lambda m, e=edit: (_edit_json(m / CONFIG, lambda c: e(c["model"])), _rehash_config(m)))
+        f[f"model-{name}"] = _checkpoint_copy(
+            prior, d / f"model-{name}", lambda m, e=edit: (_edit_json(m / CONFIG, lambda c: e(c["model"])), _rehash_config(m))
+        )
 
     # A checkpoint of `nrdf train`, resumed over after tampering with it.
     run = d / "run"
@@ -240,7 +259,8 @@ def files(tmp_path_factory) -> Dict[str, Path]:
         run, d / "run-other-sha", lambda m: _edit_json(m / CONFIG, lambda c: c.update(weights_sha256="0" * 64))
     )
     f["run-other-settings"] = _checkpoint_copy(
-        run, d / "run-other-settings",
+        run,
+        d / "run-other-settings",
         lambda m: _edit_json(m / CONFIG, lambda c: c["provenance"]["training"]["settings"].update(lr=0.5)),
     )
     return f
@@ -309,107 +329,230 @@ MODELS = [
 
 CASES: Dict[Tuple[str, str], Case] = {
     # prepare: BVH clips -> pose set
-    ("prepare", "missing-input"): Case("prepare", lambda f, o: [str(f["body.npz"].parent / "none.bvh"), "--quiet", "--out", str(o)], expect="none.bvh: cannot read (No such file or directory)"),
+    ("prepare", "missing-input"): Case(
+        "prepare",
+        lambda f, o: [str(f["body.npz"].parent / "none.bvh"), "--quiet", "--out", str(o)],
+        expect="none.bvh: cannot read (No such file or directory)",
+    ),
     ("prepare", "malformed-bvh"): Case("prepare", lambda f, o: [str(f["trunc.bvh"]), "--quiet", "--out", str(o)], expect="line"),
     ("prepare", "nan-bvh"): Case("prepare", lambda f, o: [str(f["nan.bvh"]), "--quiet", "--out", str(o)], expect="non-finite"),
-    ("prepare", "other-skeleton-clips"): Case("prepare", lambda f, o: [str(WALK), str(HAND_BVH), "--quiet", "--out", str(o)], expect="skeleton differs"),
-    ("prepare", "other-skeleton-reference"): Case("prepare", lambda f, o: [str(WALK), "--reference", str(f["hand.npz"]), "--quiet", "--out", str(o)], expect="joints differ"),
-    ("prepare", "nan-reference"): Case("prepare", lambda f, o: [str(WALK), "--reference", str(f["nan.npz"]), "--quiet", "--out", str(o)], expect="NaN"),
-    ("prepare", "out-missing-folder"): Case("prepare", lambda f, o: [str(WALK), "--quiet", "--out", str(o)], out="missing", expect="does not exist"),
-    ("prepare", "out-read-only"): Case("prepare", lambda f, o: [str(WALK), "--quiet", "--out", str(o)], out="read-only", expect="read-only"),
+    ("prepare", "other-skeleton-clips"): Case(
+        "prepare", lambda f, o: [str(WALK), str(HAND_BVH), "--quiet", "--out", str(o)], expect="skeleton differs"
+    ),
+    ("prepare", "other-skeleton-reference"): Case(
+        "prepare", lambda f, o: [str(WALK), "--reference", str(f["hand.npz"]), "--quiet", "--out", str(o)], expect="joints differ"
+    ),
+    ("prepare", "nan-reference"): Case(
+        "prepare", lambda f, o: [str(WALK), "--reference", str(f["nan.npz"]), "--quiet", "--out", str(o)], expect="NaN"
+    ),
+    ("prepare", "out-missing-folder"): Case(
+        "prepare", lambda f, o: [str(WALK), "--quiet", "--out", str(o)], out="missing", expect="does not exist"
+    ),
+    ("prepare", "out-read-only"): Case(
+        "prepare", lambda f, o: [str(WALK), "--quiet", "--out", str(o)], out="read-only", expect="read-only"
+    ),
     # show: pose set -> PNG
-    ("show", "missing-input"): Case("show", lambda f, o: [str(f["body.npz"].parent / "none.npz"), "--out", str(o)], suffix=".png", expect="no such pose set"),
+    ("show", "missing-input"): Case(
+        "show", lambda f, o: [str(f["body.npz"].parent / "none.npz"), "--out", str(o)], suffix=".png", expect="no such pose set"
+    ),
     ("show", "truncated-input"): Case("show", lambda f, o: [str(f["trunc.npz"]), "--out", str(o)], suffix=".png", expect="not a readable"),
     ("show", "nan-poses"): Case("show", lambda f, o: [str(f["nan.npz"]), "--out", str(o)], suffix=".png", expect="NaN"),
-    ("show", "flipped-recentered"): Case("show", lambda f, o: [str(f["flipped.npz"]), "--out", str(o)], suffix=".png", expect="checksum does not match"),
-    ("generate", "flipped-recentered"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["flipped.npz"])), expect="checksum does not match"),
+    ("show", "flipped-recentered"): Case(
+        "show", lambda f, o: [str(f["flipped.npz"]), "--out", str(o)], suffix=".png", expect="checksum does not match"
+    ),
+    ("generate", "flipped-recentered"): Case(
+        "generate", lambda f, o: _sample(f, o, "--data", str(f["flipped.npz"])), expect="checksum does not match"
+    ),
     ("train", "scaled-noisy"): Case("train", lambda f, o: _train(f, o, f["scaled-train.npz"]), suffix="", expect="checksum does not match"),
-    ("train", "negative-distances"): Case("train", lambda f, o: _train(f, o, f["negative-train.npz"]), suffix="", expect="joint_distances outside [0, pi/2]"),
+    ("train", "negative-distances"): Case(
+        "train", lambda f, o: _train(f, o, f["negative-train.npz"]), suffix="", expect="joint_distances outside [0, pi/2]"
+    ),
     ("show", "not-a-pose-set"): Case("show", lambda f, o: [str(f["train.npz"]), "--out", str(o)], suffix=".png", expect="not a pose set"),
-    ("show", "out-missing-folder"): Case("show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="missing", suffix=".png", expect="does not exist"),
-    ("show", "out-read-only"): Case("show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="read-only", suffix=".png", expect="read-only"),
+    ("show", "out-missing-folder"): Case(
+        "show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="missing", suffix=".png", expect="does not exist"
+    ),
+    ("show", "out-read-only"): Case(
+        "show", lambda f, o: [str(f["body.npz"]), "--out", str(o)], out="read-only", suffix=".png", expect="read-only"
+    ),
     # make-training-set: pose set -> training set (and OUT.parts/ while it runs)
-    ("make-training-set", "missing-input"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"].parent / "none.npz"), expect="no such pose set"),
-    ("make-training-set", "missing-label-set"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"], "--label-set", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"),
+    ("make-training-set", "missing-input"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["body.npz"].parent / "none.npz"), expect="no such pose set"
+    ),
+    ("make-training-set", "missing-label-set"): Case(
+        "make-training-set",
+        lambda f, o: _mts(f, o, f["body.npz"], "--label-set", str(f["body.npz"].parent / "none.npz")),
+        expect="no such pose set",
+    ),
     ("make-training-set", "nan-poses"): Case("make-training-set", lambda f, o: _mts(f, o, f["nan.npz"]), expect="NaN"),
-    ("make-training-set", "nan-label-set"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"], "--label-set", str(f["nan.npz"])), expect="NaN"),
-    ("make-training-set", "other-skeleton-label-set"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"], "--label-set", "hand-val"), expect="different joints"),
+    ("make-training-set", "nan-label-set"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["body.npz"], "--label-set", str(f["nan.npz"])), expect="NaN"
+    ),
+    ("make-training-set", "other-skeleton-label-set"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["body.npz"], "--label-set", "hand-val"), expect="different joints"
+    ),
     ("make-training-set", "not-a-pose-set"): Case("make-training-set", lambda f, o: _mts(f, o, f["train.npz"]), expect="not a pose set"),
-    ("make-training-set", "out-missing-folder"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"]), out="missing", expect="does not exist"),
-    ("make-training-set", "out-read-only"): Case("make-training-set", lambda f, o: _mts(f, o, f["body.npz"]), out="read-only", expect="read-only"),
+    ("make-training-set", "out-missing-folder"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["body.npz"]), out="missing", expect="does not exist"
+    ),
+    ("make-training-set", "out-read-only"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["body.npz"]), out="read-only", expect="read-only"
+    ),
     # train: training set -> checkpoint folder
-    ("train", "missing-input"): Case("train", lambda f, o: _train(f, o, f["body.npz"].parent / "none.npz"), suffix="", expect="no such training set"),
+    ("train", "missing-input"): Case(
+        "train", lambda f, o: _train(f, o, f["body.npz"].parent / "none.npz"), suffix="", expect="no such training set"
+    ),
     ("train", "truncated-input"): Case("train", lambda f, o: _train(f, o, f["trunc-train.npz"]), suffix="", expect="not a readable"),
     ("train", "nan-samples"): Case("train", lambda f, o: _train(f, o, f["nan-train.npz"]), suffix="", expect="NaN"),
     ("train", "nan-data-poses"): Case("train", lambda f, o: _train(f, o, f["nan-clean-train.npz"]), suffix="", expect="NaN"),
     ("train", "pose-set-not-training-set"): Case("train", lambda f, o: _train(f, o, f["body.npz"]), suffix="", expect="not a training set"),
-    ("train", "other-skeleton-val"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--val", str(f["hand-train.npz"])), suffix="", expect="other joints"),
-    ("train", "other-skeleton-finetune"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--finetune", str(f["hand-train.npz"]), "--finetune-epochs", "1"), suffix="", expect="other joints"),
-    ("train", "missing-val"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--val", str(f["body.npz"].parent / "none.npz")), suffix="", expect="no such training set"),
-    ("train", "resume-truncated-weights"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-truncated", expect="does not match"),
+    ("train", "other-skeleton-val"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"], "--val", str(f["hand-train.npz"])), suffix="", expect="other joints"
+    ),
+    ("train", "other-skeleton-finetune"): Case(
+        "train",
+        lambda f, o: _train(f, o, f["train.npz"], "--finetune", str(f["hand-train.npz"]), "--finetune-epochs", "1"),
+        suffix="",
+        expect="other joints",
+    ),
+    ("train", "missing-val"): Case(
+        "train",
+        lambda f, o: _train(f, o, f["train.npz"], "--val", str(f["body.npz"].parent / "none.npz")),
+        suffix="",
+        expect="no such training set",
+    ),
+    ("train", "resume-truncated-weights"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"]), out="run-truncated", expect="does not match"
+    ),
     ("train", "resume-corrupted-config"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-bad-json", expect="corrupted"),
-    ("train", "resume-other-weights-sha"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-other-sha", expect="does not match"),
+    ("train", "resume-other-weights-sha"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"]), out="run-other-sha", expect="does not match"
+    ),
     ("train", "resume-no-history"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-no-history", expect="incomplete"),
     ("train", "resume-short-history"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-short-history", expect="history"),
-    ("train", "resume-other-settings"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="run-other-settings", expect="another training run"),
-    ("train", "out-missing-folder"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="missing", suffix="", expect="does not exist"),
+    ("train", "resume-other-settings"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"]), out="run-other-settings", expect="another training run"
+    ),
+    ("train", "out-missing-folder"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"]), out="missing", suffix="", expect="does not exist"
+    ),
     ("train", "out-read-only"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="read-only", suffix="", expect="read-only"),
-    ("train", "out-is-read-only"): Case("train", lambda f, o: _train(f, o, f["train.npz"]), out="read-only-itself", suffix="", expect="read-only"),
+    ("train", "out-is-read-only"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"]), out="read-only-itself", suffix="", expect="read-only"
+    ),
     # denoise: BVH or pose set -> same kind
-    ("denoise", "missing-input"): Case("denoise", lambda f, o: [str(f["body.npz"].parent / "none.bvh"), *_quiet_denoise(f, o)], suffix=".bvh", expect="no such input"),
+    ("denoise", "missing-input"): Case(
+        "denoise", lambda f, o: [str(f["body.npz"].parent / "none.bvh"), *_quiet_denoise(f, o)], suffix=".bvh", expect="no such input"
+    ),
     ("denoise", "malformed-bvh"): Case("denoise", lambda f, o: [str(f["trunc.bvh"]), *_quiet_denoise(f, o)], suffix=".bvh", expect="line"),
     ("denoise", "nan-bvh"): Case("denoise", lambda f, o: [str(f["nan.bvh"]), *_quiet_denoise(f, o)], suffix=".bvh", expect="non-finite"),
     ("denoise", "nan-poses"): Case("denoise", lambda f, o: [str(f["nan.npz"]), *_quiet_denoise(f, o)], expect="NaN"),
     ("denoise", "truncated-pose-set"): Case("denoise", lambda f, o: [str(f["trunc.npz"]), *_quiet_denoise(f, o)], expect="not a readable"),
-    ("denoise", "other-skeleton-pose-set"): Case("denoise", lambda f, o: [str(f["hand.npz"]), *_quiet_denoise(f, o)], expect="the model takes 20"),
-    ("denoise", "other-skeleton-bvh"): Case("denoise", lambda f, o: [str(HAND_BVH), *_quiet_denoise(f, o)], suffix=".bvh", expect="lacks 20 of the prior's 20 joints: "),
-    ("denoise", "out-missing-folder"): Case("denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="missing", expect="does not exist"),
-    ("denoise", "out-read-only"): Case("denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="read-only", expect="read-only"),
-    ("denoise", "out-read-only-bvh"): Case("denoise", lambda f, o: [str(WALK), *_quiet_denoise(f, o)], out="read-only", suffix=".bvh", expect="read-only"),
+    ("denoise", "other-skeleton-pose-set"): Case(
+        "denoise", lambda f, o: [str(f["hand.npz"]), *_quiet_denoise(f, o)], expect="the model takes 20"
+    ),
+    ("denoise", "other-skeleton-bvh"): Case(
+        "denoise", lambda f, o: [str(HAND_BVH), *_quiet_denoise(f, o)], suffix=".bvh", expect="lacks 20 of the prior's 20 joints: "
+    ),
+    ("denoise", "out-missing-folder"): Case(
+        "denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="missing", expect="does not exist"
+    ),
+    ("denoise", "out-read-only"): Case(
+        "denoise", lambda f, o: [str(f["body.npz"]), *_quiet_denoise(f, o)], out="read-only", expect="read-only"
+    ),
+    ("denoise", "out-read-only-bvh"): Case(
+        "denoise", lambda f, o: [str(WALK), *_quiet_denoise(f, o)], out="read-only", suffix=".bvh", expect="read-only"
+    ),
     # sample: prior -> pose set (+ PNG)
-    ("generate", "missing-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"),
+    ("generate", "missing-data"): Case(
+        "generate", lambda f, o: _sample(f, o, "--data", str(f["body.npz"].parent / "none.npz")), expect="no such pose set"
+    ),
     ("generate", "nan-data"): Case("generate", lambda f, o: _sample(f, o, "--data", str(f["nan.npz"])), expect="NaN"),
-    ("generate", "other-skeleton-data"): Case("generate", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has 16 joints"),
+    ("generate", "other-skeleton-data"): Case(
+        "generate", lambda f, o: _sample(f, o, "--data", "hand-val"), expect="hand-val: pose set has 16 joints"
+    ),
     ("generate", "out-missing-folder"): Case("generate", lambda f, o: _sample(f, o), out="missing", expect="does not exist"),
     ("generate", "out-read-only"): Case("generate", lambda f, o: _sample(f, o), out="read-only", expect="read-only"),
-    ("generate", "png-missing-folder"): Case("generate", lambda f, o: _sample(f, o, "--png", str(o.parent / "missing" / "x.png")), expect="--png"),
+    ("generate", "png-missing-folder"): Case(
+        "generate", lambda f, o: _sample(f, o, "--png", str(o.parent / "missing" / "x.png")), expect="--png"
+    ),
     # ik: observations -> pose set of hypotheses (+ PNG)
     ("ik", "missing-input"): Case("ik", lambda f, o: _ik(f, o, f["body.npz"].parent / "none.bvh"), expect="no such observation"),
     ("ik", "malformed-bvh"): Case("ik", lambda f, o: _ik(f, o, f["trunc.bvh"]), expect="line"),
     ("ik", "nan-bvh"): Case("ik", lambda f, o: _ik(f, o, f["nan.bvh"]), expect="non-finite"),
-    ("ik", "other-skeleton-bvh"): Case("ik", lambda f, o: _ik(f, o, HAND_BVH), expect="lacks 21 of the model skeleton's 21 joints: Hips, Spine"),
+    ("ik", "other-skeleton-bvh"): Case(
+        "ik", lambda f, o: _ik(f, o, HAND_BVH), expect="lacks 21 of the model skeleton's 21 joints: Hips, Spine"
+    ),
     ("ik", "nan-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["nan-observed.npz"]), expect="NaN"),
     ("ik", "pose-set-not-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["body.npz"]), expect="not an observation file"),
     ("ik", "out-missing-folder"): Case("ik", lambda f, o: _ik(f, o, WALK), out="missing", expect="does not exist"),
     ("ik", "out-read-only"): Case("ik", lambda f, o: _ik(f, o, WALK), out="read-only", expect="read-only"),
     ("ik", "png-read-only"): Case("ik", lambda f, o: _ik(f, o, WALK, "--png", "{read-only}/x.png"), expect="--png"),
     # every file a command reads is bounded: a device or an oversized field ends in one line
-    ("prepare", "splits-dev-zero"): Case("prepare", lambda f, o: [str(WALK), "--splits", "/dev/zero", "--split", "train", "--quiet", "--out", str(o)], expect="/dev/zero: not a regular file"),
-    ("prepare", "splits-long-field"): Case("prepare", lambda f, o: [str(WALK), "--splits", str(f["long-field.tsv"]), "--split", "train", "--quiet", "--out", str(o)], expect="field larger than field limit"),
+    ("prepare", "splits-dev-zero"): Case(
+        "prepare",
+        lambda f, o: [str(WALK), "--splits", "/dev/zero", "--split", "train", "--quiet", "--out", str(o)],
+        expect="/dev/zero: not a regular file",
+    ),
+    ("prepare", "splits-long-field"): Case(
+        "prepare",
+        lambda f, o: [str(WALK), "--splits", str(f["long-field.tsv"]), "--split", "train", "--quiet", "--out", str(o)],
+        expect="field larger than field limit",
+    ),
     # every array a loader reads is real, finite and in its range; a skeleton description is one
-    ("denoise", "complex-poses"): Case("denoise", lambda f, o: [str(f["complex.npz"]), *_quiet_denoise(f, o)], expect="quaternions must be real"),
-    ("make-training-set", "complex-poses"): Case("make-training-set", lambda f, o: _mts(f, o, f["complex.npz"]), expect="quaternions must be real"),
-    ("show", "nan-display-rotation"): Case("show", lambda f, o: [str(f["nan-display.npz"]), "--out", str(o)], suffix=".png", expect="display_rotation should be one finite unit quaternion"),
-    ("show", "float-clip-ids"): Case("show", lambda f, o: [str(f["float-clip-ids.npz"]), "--out", str(o)], suffix=".png", expect="clip_ids must be integers"),
-    ("show", "nan-offsets"): Case("show", lambda f, o: [str(f["nan-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be finite"),
-    ("denoise", "nan-offsets"): Case("denoise", lambda f, o: [str(f["nan-offsets.npz"]), *_quiet_denoise(f, o)], expect="offsets must be finite"),
-    ("show", "huge-offsets"): Case("show", lambda f, o: [str(f["huge-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be at most 1e+06"),
-    ("train", "float-nearest"): Case("train", lambda f, o: _train(f, o, f["float-nearest-train.npz"]), suffix="", expect="nearest must be integers"),
-    ("train", "complex-distances"): Case("train", lambda f, o: _train(f, o, f["complex-train.npz"]), suffix="", expect="joint_distances must be real"),
-    ("train", "malformed-skeleton"): Case("train", lambda f, o: _train(f, o, f["bad-skeleton-train.npz"]), suffix="", expect="poseset skeleton"),
-    ("prepare", "amass-huge-axis-angles"): Case("prepare", lambda f, o: [str(f["amass-huge.npz"]), "--quiet", "--out", str(o)], expect="'poses' has a value of magnitude 1e+308"),
+    ("denoise", "complex-poses"): Case(
+        "denoise", lambda f, o: [str(f["complex.npz"]), *_quiet_denoise(f, o)], expect="quaternions must be real"
+    ),
+    ("make-training-set", "complex-poses"): Case(
+        "make-training-set", lambda f, o: _mts(f, o, f["complex.npz"]), expect="quaternions must be real"
+    ),
+    ("show", "nan-display-rotation"): Case(
+        "show",
+        lambda f, o: [str(f["nan-display.npz"]), "--out", str(o)],
+        suffix=".png",
+        expect="display_rotation should be one finite unit quaternion",
+    ),
+    ("show", "float-clip-ids"): Case(
+        "show", lambda f, o: [str(f["float-clip-ids.npz"]), "--out", str(o)], suffix=".png", expect="clip_ids must be integers"
+    ),
+    ("show", "nan-offsets"): Case(
+        "show", lambda f, o: [str(f["nan-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be finite"
+    ),
+    ("denoise", "nan-offsets"): Case(
+        "denoise", lambda f, o: [str(f["nan-offsets.npz"]), *_quiet_denoise(f, o)], expect="offsets must be finite"
+    ),
+    ("show", "huge-offsets"): Case(
+        "show", lambda f, o: [str(f["huge-offsets.npz"]), "--out", str(o)], suffix=".png", expect="offsets must be at most 1e+06"
+    ),
+    ("train", "float-nearest"): Case(
+        "train", lambda f, o: _train(f, o, f["float-nearest-train.npz"]), suffix="", expect="nearest must be integers"
+    ),
+    ("train", "complex-distances"): Case(
+        "train", lambda f, o: _train(f, o, f["complex-train.npz"]), suffix="", expect="joint_distances must be real"
+    ),
+    ("train", "malformed-skeleton"): Case(
+        "train", lambda f, o: _train(f, o, f["bad-skeleton-train.npz"]), suffix="", expect="poseset skeleton"
+    ),
+    ("prepare", "amass-huge-axis-angles"): Case(
+        "prepare", lambda f, o: [str(f["amass-huge.npz"]), "--quiet", "--out", str(o)], expect="'poses' has a value of magnitude 1e+308"
+    ),
     ("prepare", "bvh-huge-root"): Case("prepare", lambda f, o: [str(f["huge.bvh"]), "--quiet", "--out", str(o)], expect="out-of-range"),
-    ("denoise", "bvh-huge-root"): Case("denoise", lambda f, o: [str(f["huge.bvh"]), *_quiet_denoise(f, o)], suffix=".bvh", expect="out-of-range"),
+    ("denoise", "bvh-huge-root"): Case(
+        "denoise", lambda f, o: [str(f["huge.bvh"]), *_quiet_denoise(f, o)], suffix=".bvh", expect="out-of-range"
+    ),
     ("ik", "bvh-huge-root"): Case("ik", lambda f, o: _ik(f, o, f["huge.bvh"]), expect="out-of-range"),
     ("ik", "complex-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["complex-observed.npz"]), expect="positions must be real"),
     ("ik", "huge-observations"): Case("ik", lambda f, o: _ik_npz(f, o, f["huge-observed.npz"]), expect="beyond any real one"),
     ("ik", "400-digit-observation"): Case("ik", lambda f, o: _ik_npz(f, o, f["bigint-observed.json"]), expect="should be three numbers"),
     # values only judged at run time: a step that overflows names the option to blame
-    ("denoise", "lr-overflows"): Case("denoise", lambda f, o: [str(f["body.npz"]), "--out", str(o), "--quiet", "--lr", "1e300"], expect="--lr"),
+    ("denoise", "lr-overflows"): Case(
+        "denoise", lambda f, o: [str(f["body.npz"]), "--out", str(o), "--quiet", "--lr", "1e300"], expect="--lr"
+    ),
     ("generate", "lr-overflows"): Case("generate", lambda f, o: _sample(f, o, "--lr", "1e300"), expect="--lr"),
     ("ik", "prior-weight-overflows"): Case("ik", lambda f, o: _ik(f, o, WALK, "--prior-weight", "1e300"), expect="--prior-weight"),
     ("train", "lr-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--lr", "1e300"), suffix="", expect="--lr"),
-    ("train", "clean-weight-overflows"): Case("train", lambda f, o: _train(f, o, f["train.npz"], "--clean-weight", "1e300"), suffix="", expect="try a lower clean_weight"),
+    ("train", "clean-weight-overflows"): Case(
+        "train", lambda f, o: _train(f, o, f["train.npz"], "--clean-weight", "1e300"), suffix="", expect="try a lower clean_weight"
+    ),
     # demo: shipped data -> folder of PNGs
     ("demo", "out-missing-folder"): Case("demo", _demo, out="missing", suffix="", expect="does not exist"),
     ("demo", "out-read-only"): Case("demo", _demo, out="read-only", suffix="", expect="read-only"),

@@ -65,7 +65,9 @@ def test_parents_are_smpls_kintree():
 
 
 @pytest.mark.parametrize("key", ["mocap_framerate", "mocap_frame_rate"])
-@pytest.mark.parametrize("gender", [np.array("male"), np.array(b"male"), np.array(["male"]), np.array([b"male"])], ids=["str", "bytes", "str[1]", "bytes[1]"])
+@pytest.mark.parametrize(
+    "gender", [np.array("male"), np.array(b"male"), np.array(["male"]), np.array([b"male"])], ids=["str", "bytes", "str[1]", "bytes[1]"]
+)
 def test_frame_rate_keys_and_gender_as_str_or_bytes(tmp_path, key, gender):
     motion = load_amass(write_amass_file(tmp_path / "a.npz", rate_key=key, fps=59.94, gender=gender))
     assert motion.fps == 59.94 and motion.frame_time == pytest.approx(1 / 59.94) and motion.gender == "male"
@@ -308,9 +310,14 @@ def test_denoising_an_amass_clip_gives_an_amass_clip_back(tmp_path):
     assert all(after[k] == before[k] for k in before if k != "poses.npy")
 
 
-@pytest.mark.parametrize("array, value, message", [("poses", 1e308, "'poses' has a value of magnitude 1e+308"),
-                                                  ("trans", 1e300, "'trans' has a value of magnitude 1e+300"),
-                                                  ("betas", 1e30, "'betas' has a value of magnitude 1e+30")])
+@pytest.mark.parametrize(
+    "array, value, message",
+    [
+        ("poses", 1e308, "'poses' has a value of magnitude 1e+308"),
+        ("trans", 1e300, "'trans' has a value of magnitude 1e+300"),
+        ("betas", 1e30, "'betas' has a value of magnitude 1e+30"),
+    ],
+)
 def test_values_beyond_any_real_clip_are_refused_naming_the_array(tmp_path, array, value, message):
     """Finite but absurd: 1e308 axis-angles made the eigen-solvers fail, 1e300 translations inf."""
     path = write_amass_file(tmp_path / "clip.npz", model="smpl", frames=3)

@@ -193,9 +193,7 @@ def _reference_positions(path: Path, frames: List[int]) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize(
-    "path", [WALK_CLIP, BOW_CLIP, HAND_CLIP] + DATA_FILES[::40] + DATA_FILES[-1:], ids=_id
-)
+@pytest.mark.parametrize("path", [WALK_CLIP, BOW_CLIP, HAND_CLIP] + DATA_FILES[::40] + DATA_FILES[-1:], ids=_id)
 def test_fk_matches_independent_scipy_reference(path: Path):
     m = _load(path)
     frames = [0, m.num_frames // 2, m.num_frames - 1]

@@ -153,7 +153,12 @@ def test_a_flipped_recentered_flag_or_a_missing_checksum_is_refused(body, tmp_pa
         PoseSet.load(_edit(good, tmp_path / "flipped.npz", rehash=False, meta=_flip_recentered))
     with pytest.raises(PoseSetError, match="reference is not the identity but the set is not re-centred"):
         PoseSet.load(_edit(good, tmp_path / "flipped-rehashed.npz", meta=_flip_recentered))
-    no_sum = _edit(good, tmp_path / "old.npz", rehash=False, meta=lambda m: np.array(json.dumps({k: v for k, v in json.loads(str(m)).items() if k != "sha256"})))
+    no_sum = _edit(
+        good,
+        tmp_path / "old.npz",
+        rehash=False,
+        meta=lambda m: np.array(json.dumps({k: v for k, v in json.loads(str(m)).items() if k != "sha256"})),
+    )
     with pytest.raises(PoseSetError, match="no checksum"):
         PoseSet.load(no_sum)
     assert PoseSet.load(good).recentered
@@ -192,9 +197,7 @@ def test_resample_hand_clip():
     q = motion.quaternions
     quarter = resample(q, 120, 30)
     assert quarter.shape[0] == (q.shape[0] - 1) // 4 + 1
-    torch.testing.assert_close(
-        joint_distance(quarter, q[::4]), torch.zeros(quarter.shape[:2]), atol=1e-3, rtol=0
-    )
+    torch.testing.assert_close(joint_distance(quarter, q[::4]), torch.zeros(quarter.shape[:2]), atol=1e-3, rtol=0)
     doubled = resample(q[:10], 120, 240)
     assert doubled.shape[0] == 19
     mid = joint_distance(doubled[1::2], q[:9])

@@ -35,12 +35,8 @@ def test_identity_pose_gives_rest_offsets(motion):
     sk = motion.skeleton
     pos = sk.forward_kinematics(identity(len(sk), dtype=torch.float64))
     np.testing.assert_allclose(pos.numpy(), _cumulative_offsets(sk), atol=1e-12)
-    shifted = sk.forward_kinematics(
-        identity(len(sk), dtype=torch.float64), root_positions=torch.tensor([1.0, 2, 3])
-    )
-    np.testing.assert_allclose(
-        (shifted - pos).numpy(), np.broadcast_to(np.array([1.0, 2, 3]) - sk.offsets[0], pos.shape)
-    )
+    shifted = sk.forward_kinematics(identity(len(sk), dtype=torch.float64), root_positions=torch.tensor([1.0, 2, 3]))
+    np.testing.assert_allclose((shifted - pos).numpy(), np.broadcast_to(np.array([1.0, 2, 3]) - sk.offsets[0], pos.shape))
 
 
 def test_fill_rotations_puts_the_given_joints_in_place_and_the_identity_elsewhere():
@@ -69,9 +65,7 @@ def test_batched_fk_matches_per_pose_fk():
         for b in range(3):
             torch.testing.assert_close(batched[a, b], sk.forward_kinematics(quats[a, b], roots[a, b]))
     # A single root position broadcasts over the batch.
-    torch.testing.assert_close(
-        sk.forward_kinematics(quats, roots[0, 0])[1, 2], sk.forward_kinematics(quats[1, 2], roots[0, 0])
-    )
+    torch.testing.assert_close(sk.forward_kinematics(quats, roots[0, 0])[1, 2], sk.forward_kinematics(quats[1, 2], roots[0, 0]))
 
 
 def test_root_rotation_turns_the_body_about_its_root():
@@ -90,9 +84,7 @@ def test_bone_lengths_invariant_under_random_poses():
     for motion in (BODY, HAND):
         sk = motion.skeleton
         pos = sk.forward_kinematics(random_quaternion(16, len(sk), generator=_gen(5), dtype=torch.float64))
-        np.testing.assert_allclose(
-            sk.bone_lengths(pos).numpy(), np.broadcast_to(sk.bone_lengths(), (16, len(sk))), atol=1e-10
-        )
+        np.testing.assert_allclose(sk.bone_lengths(pos).numpy(), np.broadcast_to(sk.bone_lengths(), (16, len(sk))), atol=1e-10)
         np.testing.assert_allclose(sk.bone_lengths(pos.numpy()), sk.bone_lengths(pos).numpy())
 
 
@@ -158,9 +150,7 @@ def test_dropped_joint_offsets_compose():
     sub = sk.drop(["LowerLeg_L", "joint_Root"])
     foot = sub.index("Foot_L")
     assert sub.names[sub.parents[foot]] == "UpperLeg_L"
-    np.testing.assert_allclose(
-        sub.offsets[foot], sk.offsets[sk.index("Foot_L")] + sk.offsets[sk.index("LowerLeg_L")]
-    )
+    np.testing.assert_allclose(sub.offsets[foot], sk.offsets[sk.index("Foot_L")] + sk.offsets[sk.index("LowerLeg_L")])
     rest_full = _cumulative_offsets(sk)
     rest_sub = sub.forward_kinematics(identity(len(sub), dtype=torch.float64)).numpy()
     np.testing.assert_allclose(rest_sub, rest_full[sk.indices(sub.names)], atol=1e-12)

@@ -413,8 +413,11 @@ def test_bound_terms_are_saved_and_measured_again_for_older_files(tmp_path, pose
     old = PoseIndex.load(tmp_path / "v2.npz")
     assert torch.equal(old._bound, index._bound)
     assert torch.equal(old.query(queries, candidates=40)[0], index.query(queries, candidates=40)[0])
-    for bad, match in [(None, "missing array 'bound_terms'"), (-index._bound.numpy(), "non-negative float32"),
-                       (index._bound.numpy()[:5], r"\(333, 2\) non-negative")]:
+    for bad, match in [
+        (None, "missing array 'bound_terms'"),
+        (-index._bound.numpy(), "non-negative float32"),
+        (index._bound.numpy()[:5], r"\(333, 2\) non-negative"),
+    ]:
         broken = {**arrays, "version": np.array(3, dtype=np.int64)}
         if bad is not None:
             broken["bound_terms"] = bad

@@ -133,11 +133,42 @@ def test_streamed_batches_gather_the_samples_of_their_rows(built):
 def test_cli_writes_the_sharded_layout(tmp_path, capsys):
     poses = tmp_path / "walk.npz"
     PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh"], recenter=True).save(poses)
-    assert main(["make-training-set", str(poses), "--out", str(tmp_path / "t.shards"), "--samples", "120", "--chunk", "50",
-                 "--candidates", "20", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "make-training-set",
+                str(poses),
+                "--out",
+                str(tmp_path / "t.shards"),
+                "--samples",
+                "120",
+                "--chunk",
+                "50",
+                "--candidates",
+                "20",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert list(ShardedTrainingSet.open(tmp_path / "t.shards").shards.rows) == [50, 50, 20]
-    assert main(["make-training-set", str(poses), "--out", str(tmp_path / "t2"), "--sharded", "--samples", "60",
-                 "--candidates", "20", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "make-training-set",
+                str(poses),
+                "--out",
+                str(tmp_path / "t2"),
+                "--sharded",
+                "--samples",
+                "60",
+                "--candidates",
+                "20",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert len(load_training_set(tmp_path / "t2")) == 60
     assert main(["make-training-set", str(poses), "--out", str(tmp_path / "t.txt"), "--samples", "60", "--quiet"]) == 2
     assert ".shards" in capsys.readouterr().err

@@ -147,8 +147,18 @@ def test_torchrun_with_two_processes_gives_the_single_process_file(poseset_file,
     sharded = tmp_path / "sharded.npz"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1",
-        f"--master_port={_free_port()}", "-m", "nrdf_manifolds.cli", "make-training-set", *args, "--out", str(sharded),
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--nnodes=1",
+        f"--master_port={_free_port()}",
+        "-m",
+        "nrdf_manifolds.cli",
+        "make-training-set",
+        *args,
+        "--out",
+        str(sharded),
     ]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -183,9 +193,11 @@ def test_load_rejects_tampered_files(poseset_file, tmp_path):
     build_training_set(poseset_file, out, BuildSettings(samples=200, chunk=100, candidates=50), progress=False)
     assert "sha256" in json.loads(str(_arrays(out)["meta"]))
     # Any edit of a checksummed file: arrays or metadata.
-    for key, edit in (("noisy", lambda a: a.__setitem__("noisy", a["noisy"] * 5)),
-                      ("joint_distances", lambda a: a.__setitem__("joint_distances", -a["joint_distances"])),
-                      ("meta", lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace('"sigma": 0.78', '"sigma": 0.88'))))):
+    for key, edit in (
+        ("noisy", lambda a: a.__setitem__("noisy", a["noisy"] * 5)),
+        ("joint_distances", lambda a: a.__setitem__("joint_distances", -a["joint_distances"])),
+        ("meta", lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace('"sigma": 0.78', '"sigma": 0.88')))),
+    ):
         arrays = _arrays(out)
         edit(arrays)
         np.savez(tmp_path / f"edited-{key}.npz", **arrays)
@@ -259,13 +271,39 @@ def test_labels_against_several_sets_are_the_distance_to_their_union(tmp_path):
 
 def test_repeated_label_set_option_and_mismatched_label_sets(poseset_file, tmp_path, capsys):
     out = tmp_path / "u.npz"
-    args = ["make-training-set", "body-val", "--label-set", "body-train", "--label-set", "body-val", "--out", str(out),
-            "--samples", "200", "--candidates", "100", "--quiet"]
+    args = [
+        "make-training-set",
+        "body-val",
+        "--label-set",
+        "body-train",
+        "--label-set",
+        "body-val",
+        "--out",
+        str(out),
+        "--samples",
+        "200",
+        "--candidates",
+        "100",
+        "--quiet",
+    ]
     assert main(args) == 0
     ts = TrainingSet.load(out)
-    assert ts.meta["poseset"]["split"] == "train+val" and ts.clean.shape[0] == len(PoseSet.from_asset("body-train")) + len(PoseSet.from_asset("body-val"))
-    bad = ["make-training-set", "body-val", "--label-set", "body-train", "--label-set", "hand-val", "--out", str(tmp_path / "x.npz"),
-           "--samples", "10", "--quiet"]
+    assert ts.meta["poseset"]["split"] == "train+val" and ts.clean.shape[0] == len(PoseSet.from_asset("body-train")) + len(
+        PoseSet.from_asset("body-val")
+    )
+    bad = [
+        "make-training-set",
+        "body-val",
+        "--label-set",
+        "body-train",
+        "--label-set",
+        "hand-val",
+        "--out",
+        str(tmp_path / "x.npz"),
+        "--samples",
+        "10",
+        "--quiet",
+    ]
     assert main(bad) == 2
     assert "label sets: cannot concatenate pose sets with different joints" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
@@ -277,7 +315,24 @@ def test_mirror_adds_the_mirror_images_to_the_poses_and_the_labels(poseset_file,
 
     poses = PoseSet.load(poseset_file)
     out = tmp_path / "m.npz"
-    assert main(["make-training-set", str(poseset_file), "--mirror", "--out", str(out), "--samples", "400", "--candidates", "300", "--samples-only", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "make-training-set",
+                str(poseset_file),
+                "--mirror",
+                "--out",
+                str(out),
+                "--samples",
+                "400",
+                "--candidates",
+                "300",
+                "--samples-only",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     ts = TrainingSet.load(out)
     mirrored = mirror_pose_set(poses).quaternions
     assert ts.meta["settings"]["mirror"] is True and ts.clean.shape[0] == 2 * len(poses)

@@ -50,8 +50,14 @@ class Adapter:
         return np.asarray(a, dtype=torch.empty((), dtype=self.dtype).numpy().dtype)
 
     def call(self, name: str, *arrays: np.ndarray) -> torch.Tensor:
-        names = {"proju": "projection", "expmap": "exp", "retr": "retraction", "logmap": "log",
-                 "egrad2rgrad": "euclidean_to_riemannian_gradient", "transp": "transport"}
+        names = {
+            "proju": "projection",
+            "expmap": "exp",
+            "retr": "retraction",
+            "logmap": "log",
+            "egrad2rgrad": "euclidean_to_riemannian_gradient",
+            "transp": "transport",
+        }
         fn = getattr(self.m, name if self.library == "geoopt" else names.get(name, name))
         out = fn(*(self._in(a) for a in arrays))
         return torch.as_tensor(np.asarray(out) if not isinstance(out, torch.Tensor) else out).double()
@@ -65,8 +71,9 @@ class Adapter:
         return float(self.call("dist", a, b))
 
 
-ADAPTERS = [Adapter(lib, rgrad, dtype) for lib in ("geoopt", "pymanopt") for rgrad in ("prop2", "exact")
-            for dtype in (torch.float32, torch.float64)]
+ADAPTERS = [
+    Adapter(lib, rgrad, dtype) for lib in ("geoopt", "pymanopt") for rgrad in ("prop2", "exact") for dtype in (torch.float32, torch.float64)
+]
 each_adapter = pytest.mark.parametrize("ad", ADAPTERS, ids=repr)
 
 

@@ -61,9 +61,7 @@ def minimise(solver, cost, start, minimiser, *, rgrad=None, max_steps=MAX_STEPS)
     if solver in ("SteepestDescent", "ConjugateGradient"):
         manifold = nrdf_pymanopt.ProductQuaternion(K, **kwargs)
         problem = pymanopt.Problem(manifold, pymanopt.function.pytorch(manifold)(cost))
-        result = cls(max_iterations=max_steps, min_gradient_norm=1e-6, verbosity=0).run(
-            problem, initial_point=start.numpy()
-        )
+        result = cls(max_iterations=max_steps, min_gradient_norm=1e-6, verbosity=0).run(problem, initial_point=start.numpy())
         dist = float(metric.dist(torch.from_numpy(result.point), minimiser))
         if rgrad is None:  # the default must stop on the gradient, not on a cap or a failed search
             assert "min grad norm" in result.stopping_criterion, result.stopping_criterion

@@ -71,9 +71,7 @@ def test_agrees_with_the_geoopt_adapter(rgrad, rng):
     np.testing.assert_allclose(npm.retraction(x, u), tm.retr(xt, ut).numpy(), atol=1e-14)
     np.testing.assert_allclose(npm.log(x, y), tm.logmap(xt, yt).numpy(), atol=1e-14)
     np.testing.assert_allclose(npm.dist(x, y), float(tm.dist(xt, yt)), atol=1e-14)
-    np.testing.assert_allclose(
-        npm.euclidean_to_riemannian_gradient(x, g), tm.egrad2rgrad(xt, gt).numpy(), atol=1e-14
-    )
+    np.testing.assert_allclose(npm.euclidean_to_riemannian_gradient(x, g), tm.egrad2rgrad(xt, gt).numpy(), atol=1e-14)
 
 
 def test_bad_shapes_raise_pose_error(rng):

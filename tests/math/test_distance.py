@@ -113,9 +113,7 @@ def test_distance_gradients_are_finite_at_the_edges(norm, where, dtype):
     if where in ("equal", "antipodal"):
         assert float(value.detach().abs().max()) < 1e-3
     if where == "orthogonal":
-        torch.testing.assert_close(
-            D.joint_distance(x, y).detach(), torch.full((5, 4), math.pi / 2, dtype=dtype), atol=1e-3, rtol=0
-        )
+        torch.testing.assert_close(D.joint_distance(x, y).detach(), torch.full((5, 4), math.pi / 2, dtype=dtype), atol=1e-3, rtol=0)
 
 
 # ------------------------------------------------------------------ the exact field's gradient
@@ -147,7 +145,9 @@ def test_pose_distance_gradient_points_away_from_y_along_the_geodesic(gen):
 def test_pose_distance_gradient_is_finite_at_the_special_points(gen, dtype):
     x = Q.random_quaternion(4, 3, generator=gen, dtype=dtype)
     identity = Q.identity(4, 3, dtype=dtype)
-    w0 = torch.nn.functional.normalize(torch.cat((torch.zeros(4, 3, 1, dtype=dtype), torch.randn(4, 3, 3, generator=gen, dtype=dtype)), -1), dim=-1)
+    w0 = torch.nn.functional.normalize(
+        torch.cat((torch.zeros(4, 3, 1, dtype=dtype), torch.randn(4, 3, 3, generator=gen, dtype=dtype)), -1), dim=-1
+    )
     for norm in ("l2", "l1", "mean"):
         for a, b in ((x, x), (x, -x), (identity, identity), (identity, w0), (w0, w0), (w0, -w0)):
             g = D.pose_distance_gradient(a, b, norm)

@@ -140,11 +140,15 @@ def test_qlog_at_minus_one_is_a_valid_logarithm():
 
 @pytest.mark.parametrize("where", ["identity", "w=0", "near identity"])
 def test_exp_log_gradients_are_finite(where, dtype):
-    q = {
-        "identity": torch.tensor([1.0, 0, 0, 0]),
-        "w=0": torch.tensor([0.0, 0.6, 0.0, 0.8]),
-        "near identity": Q.qexp(torch.tensor([1e-5, -2e-5, 0.0])),
-    }[where].to(dtype).requires_grad_()
+    q = (
+        {
+            "identity": torch.tensor([1.0, 0, 0, 0]),
+            "w=0": torch.tensor([0.0, 0.6, 0.0, 0.8]),
+            "near identity": Q.qexp(torch.tensor([1e-5, -2e-5, 0.0])),
+        }[where]
+        .to(dtype)
+        .requires_grad_()
+    )
     Q.qlog(q).sum().backward()
     assert torch.isfinite(q.grad).all()
     v = torch.zeros(3, dtype=dtype, requires_grad=True)
@@ -187,8 +191,9 @@ def test_scalar_kernels_are_twice_differentiable_at_zero():
 
 def _even_series_derivative(t: float, k: int, odd_factorial: bool) -> float:
     """k-th derivative in t = theta^2 of cos(theta) (sum (-t)^n / (2n)!) or sinc (/(2n+1)!)."""
-    return sum((-1) ** n / math.factorial(2 * n + odd_factorial) * math.factorial(n) / math.factorial(n - k) * t ** (n - k)
-               for n in range(k, 40))
+    return sum(
+        (-1) ** n / math.factorial(2 * n + odd_factorial) * math.factorial(n) / math.factorial(n - k) * t ** (n - k) for n in range(k, 40)
+    )
 
 
 @pytest.mark.parametrize("dtype, rtol", [(torch.float64, 1e-8), (torch.float32, 1e-3)])
@@ -244,7 +249,9 @@ def _axis_angle_closed_form(angle, axis, dtype):
     return q.to(dtype), (angle * axis).to(dtype)
 
 
-@pytest.mark.parametrize("angle", [0.0, 1e-8, 1e-4, math.pi / 2, 2.0, math.pi - 1e-6, math.pi], ids=["0", "1e-8", "1e-4", "pi/2", "2", "pi-1e-6", "pi"])
+@pytest.mark.parametrize(
+    "angle", [0.0, 1e-8, 1e-4, math.pi / 2, 2.0, math.pi - 1e-6, math.pi], ids=["0", "1e-8", "1e-4", "pi/2", "2", "pi-1e-6", "pi"]
+)
 @pytest.mark.parametrize("axis", [(1, 0, 0), (0, 0, -1), (1, 2, -3)], ids=["x", "-z", "oblique"])
 def test_axis_angle_matches_the_closed_form(angle, axis, dtype):
     q, v = _axis_angle_closed_form(angle, axis, dtype)

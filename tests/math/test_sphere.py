@@ -159,8 +159,10 @@ def test_values_and_gradients_are_finite_at_special_points(fn, where, dtype):
         "zero tangent": torch.tensor([0.5, 0.5, 0.5, 0.5]),
     }[where].to(dtype)
     other = {"identity": x, "antipode": -x, "w=0": x, "zero tangent": x}[where]
-    u = torch.zeros(4, dtype=dtype) if where in ("zero tangent", "identity") else S.project_tangent(
-        x, torch.tensor([0.1, -0.2, 0.3, 0.4], dtype=dtype)
+    u = (
+        torch.zeros(4, dtype=dtype)
+        if where in ("zero tangent", "identity")
+        else S.project_tangent(x, torch.tensor([0.1, -0.2, 0.3, 0.4], dtype=dtype))
     )
     x = x.clone().requires_grad_()
     u = u.clone().requires_grad_()

@@ -29,6 +29,7 @@ def poses(hand):
     data = hand.select(PoseSet.from_asset("hand-val"))[:64]
     return sample(data, 64, generator=torch.Generator().manual_seed(0), sources=torch.arange(64)).poses
 
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float16, torch.bfloat16])
 def test_any_floating_dtype_in_the_same_dtype_out(hand, poses, dtype):
     with torch.no_grad():
@@ -50,10 +51,15 @@ def test_integer_tensors_lists_and_missing_devices_are_clear_errors(hand, poses)
     with pytest.raises(PoseError, match=r"`poses` should be a torch.Tensor of shape \(\.\.\., K=16, 4\), got list"):
         hand(poses.tolist())
     # the other entry points that take poses name the argument and the fix
-    for call, name in ((lambda: generate(hand, 2, data=ints), "data"), (lambda: sample(ints, 2), "poses"),
-                       (lambda: PoseIndex(ints), "poses"), (lambda: PoseIndex(poses).query(ints, k=1), "queries"),
-                       (lambda: pose_distance(ints, ints), "q"), (lambda: karcher_mean(ints), "q"),
-                       (lambda: hand.skeleton.forward_kinematics(torch.zeros(2, 17, 4, dtype=torch.long)), "quats")):
+    for call, name in (
+        (lambda: generate(hand, 2, data=ints), "data"),
+        (lambda: sample(ints, 2), "poses"),
+        (lambda: PoseIndex(ints), "poses"),
+        (lambda: PoseIndex(poses).query(ints, k=1), "queries"),
+        (lambda: pose_distance(ints, ints), "q"),
+        (lambda: karcher_mean(ints), "q"),
+        (lambda: hand.skeleton.forward_kinematics(torch.zeros(2, 17, 4, dtype=torch.long)), "quats"),
+    ):
         with pytest.raises(PoseError, match=f"{name}.* floating-point tensor.*int64"):
             call()
     with pytest.raises(PoseError, match="`poses` should be a torch.Tensor .* got list"):
@@ -85,13 +91,16 @@ def test_batches_above_the_chunk_are_evaluated_in_chunks_to_the_same_values_and_
     assert hand(poses[:0]).shape == (0,)
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda c: c.update(feature_scale=[[0.0] * 10 for _ in c["feature_scale"]]), "feature_scale must be within"),
-    (lambda c: c.update(feature_mean=[[1e30] * 10 for _ in c["feature_mean"]]), "feature_mean must be within"),
-    (lambda c: c.update(output_scale=1e308), r"output_scale must be a finite number in \(0, 10000\]"),
-    (lambda c: c.update(output_beta=1e308), r"output_beta must be a finite number in \(0, 1000000\]"),
-    (lambda c: c.update(reference=[[0.0] * 4 for _ in c["reference"]]), "reference must hold unit quaternions"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda c: c.update(feature_scale=[[0.0] * 10 for _ in c["feature_scale"]]), "feature_scale must be within"),
+        (lambda c: c.update(feature_mean=[[1e30] * 10 for _ in c["feature_mean"]]), "feature_mean must be within"),
+        (lambda c: c.update(output_scale=1e308), r"output_scale must be a finite number in \(0, 10000\]"),
+        (lambda c: c.update(output_beta=1e308), r"output_beta must be a finite number in \(0, 1000000\]"),
+        (lambda c: c.update(reference=[[0.0] * 4 for _ in c["reference"]]), "reference must hold unit quaternions"),
+    ],
+)
 def test_a_configuration_finite_but_out_of_range_is_refused(edit, message):
     """What a consistent config.json may hold that no training writes: refused when the model is
     built (at load), not as inf in the first forward pass."""

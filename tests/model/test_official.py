@@ -100,8 +100,11 @@ def test_a_full_size_checkpoint_with_the_unused_decoder_loads(tmp_path):
     built = OfficialNRDF(OfficialConfig())
     state = dict(built.state_dict())
     state.update({k: torch.randn(s) for k, s in _decoder_shapes(OFFICIAL_PARENTS).items()})
-    torch.save({"epoch": 3, "model_state_dict": state, "optimizer_state_dict": {"state": {}, "param_groups": [{"lr": 1e-4, "params": [0, 1]}]}},
-               folder / CHECKPOINT, _use_new_zipfile_serialization=False)
+    torch.save(
+        {"epoch": 3, "model_state_dict": state, "optimizer_state_dict": {"state": {}, "param_groups": [{"lr": 1e-4, "params": [0, 1]}]}},
+        folder / CHECKPOINT,
+        _use_new_zipfile_serialization=False,
+    )
     loaded = load_official(folder)
     assert sum(p.numel() for p in loaded.dfnet.parameters()) > 1_300_000
     assert not any(k.startswith("dec.") for k in loaded.state_dict())
@@ -269,7 +272,7 @@ def test_rdfgrad_generate_denoise_and_ik_take_it(model, clip):
 
     observed = clip.positions()[0]
     visible = np.zeros(len(clip.skeleton.names), dtype=bool)
-    visible[: 22] = True
+    visible[:22] = True
     ik = solve_ik(observed, visible, model, clip.skeleton, hypotheses=2, max_steps=5, generator=torch.Generator().manual_seed(0))
     assert ik.poses.shape[0] == 2 and torch.isfinite(ik.mpjpe_cm).all()
 

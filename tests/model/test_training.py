@@ -65,8 +65,13 @@ def test_a_small_model_beats_a_constant_predictor_around_held_out_poses(tmp_path
         last |= mine & (frames >= torch.quantile(frames[mine].double(), 0.75).long())
     train_poses, held_out = poses.subset(torch.nonzero(~last)[:, 0]), poses.subset(torch.nonzero(last)[:, 0])
     build_training_set(train_poses, tmp_path / "train.npz", BuildSettings(samples=6000, chunk=3000, candidates=100), progress=False)
-    build_training_set(held_out, tmp_path / "val.npz", BuildSettings(samples=1500, candidates=100, seed=1),
-                       label_set=[train_poses, held_out], progress=False)
+    build_training_set(
+        held_out,
+        tmp_path / "val.npz",
+        BuildSettings(samples=1500, candidates=100, seed=1),
+        label_set=[train_poses, held_out],
+        progress=False,
+    )
     model = train(tmp_path / "train.npz", tmp_path / "m", TrainSettings(epochs=6, **SMALL), progress=False)
     vs = TrainingSet.load(tmp_path / "val.npz")
 
@@ -134,7 +139,6 @@ def test_finetune_mix_resumes_exactly_and_keeps_the_main_set_in_the_second_stage
     assert [h["stage"] for h in read_config(tmp_path / "full")["metrics"]["history"]] == ["main", "finetune", "finetune"]
     ts = TrainingSet.load(train_set)
     with torch.no_grad():
-
         near = ts.to_local(ts.noisy[:2000])
         err = {k: float((m(near) - ts.labels()[:2000]).abs().mean()) for k, m in (("mixed", full), ("plain", plain))}
     assert err["mixed"] < err["plain"], err  # the main set's distances are not forgotten
@@ -174,10 +178,34 @@ def test_torchrun_ddp_with_two_processes_saves_a_loadable_checkpoint(sets, tmp_p
     train_set, val_set = sets
     out = tmp_path / "ddp"
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
-        "-m", "nrdf_manifolds.cli", "train", str(train_set), "--val", str(val_set), "--out", str(out), "--epochs", "2",
-        "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "64", "32", "--quiet",
-        "--gradient-weight", "0",  # the default recipe's gradient term is single-process only
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--nnodes=1",
+        f"--master_port={_free_port()}",
+        "-m",
+        "nrdf_manifolds.cli",
+        "train",
+        str(train_set),
+        "--val",
+        str(val_set),
+        "--out",
+        str(out),
+        "--epochs",
+        "2",
+        "--batch-size",
+        "128",
+        "--encoder-hidden",
+        "16",
+        "--encoder-out",
+        "8",
+        "--decoder",
+        "64",
+        "32",
+        "--quiet",
+        "--gradient-weight",
+        "0",  # the default recipe's gradient term is single-process only
     ]
     done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -289,8 +317,14 @@ def test_segment_samples_lie_on_the_geodesic_with_exact_labels(gen):
 
 
 def test_gradient_and_shape_settings_are_checked():
-    for bad in (dict(gradient_weight=-1.0), dict(gradient_weight=float("nan")), dict(gradient_fraction=0.0),
-                dict(gradient_min_distance=float("inf")), dict(segment_fraction=2.0), dict(output_beta=0.0)):
+    for bad in (
+        dict(gradient_weight=-1.0),
+        dict(gradient_weight=float("nan")),
+        dict(gradient_fraction=0.0),
+        dict(gradient_min_distance=float("inf")),
+        dict(segment_fraction=2.0),
+        dict(output_beta=0.0),
+    ):
         with pytest.raises(TrainingError):
             TrainSettings(**bad)
     with pytest.raises(TrainingError, match="geodesic label norm"):
@@ -387,10 +421,31 @@ def test_an_interrupted_streamed_run_resumes_to_the_same_weights(sharded, tmp_pa
 def test_torchrun_ddp_on_a_sharded_set(sharded, tmp_path):
     out = tmp_path / "ddp"
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--nnodes=1", f"--master_port={_free_port()}",
-        "-m", "nrdf_manifolds.cli", "train", str(sharded / "train.shards"), "--out", str(out), "--epochs", "2",
-        "--batch-size", "128", "--encoder-hidden", "16", "--encoder-out", "8", "--decoder", "32", "--quiet",
-        "--gradient-weight", "0",  # the default recipe's gradient term is single-process only
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--nnodes=1",
+        f"--master_port={_free_port()}",
+        "-m",
+        "nrdf_manifolds.cli",
+        "train",
+        str(sharded / "train.shards"),
+        "--out",
+        str(out),
+        "--epochs",
+        "2",
+        "--batch-size",
+        "128",
+        "--encoder-hidden",
+        "16",
+        "--encoder-out",
+        "8",
+        "--decoder",
+        "32",
+        "--quiet",
+        "--gradient-weight",
+        "0",  # the default recipe's gradient term is single-process only
     ]
     done = subprocess.run(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -402,8 +457,12 @@ def test_torchrun_ddp_on_a_sharded_set(sharded, tmp_path):
 
 def test_fine_tuning_after_a_streamed_stage_mixes_rows_read_from_the_shards(sharded, tmp_path):
     poses = PoseSet.from_bvh([CLIPS / "dataset-1_walk_normal_001.bvh", CLIPS / "dataset-1_bow_normal_001.bvh"], recenter=True)
-    build_training_set(poses, tmp_path / "gauss.npz", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False)
-    build_training_set(poses, tmp_path / "gauss.shards", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False)
+    build_training_set(
+        poses, tmp_path / "gauss.npz", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False
+    )
+    build_training_set(
+        poses, tmp_path / "gauss.shards", BuildSettings(samples=500, chunk=500, candidates=50, sampler="gaussian", seed=2), progress=False
+    )
     settings = TrainSettings(epochs=1, finetune_epochs=1, finetune_mix=0.5, **TINY)
     train(sharded / "train.shards", tmp_path / "m", settings, finetune_set=tmp_path / "gauss.npz", progress=False)
     history = read_config(tmp_path / "m")["metrics"]["history"]

@@ -124,7 +124,7 @@ def test_steps_differ_across_the_batch_and_converged_poses_stop(setup):
         col = result.history[:, b]
         seen = col[~torch.isnan(col)]
         assert len(seen) == int(steps[b]) + 1 or int(steps[b]) == 60
-        assert bool(torch.isnan(col[len(seen):]).all())
+        assert bool(torch.isnan(col[len(seen) :]).all())
     # training poses sit at f ~ 1e-4: they stop early, barely move (measured 0.004-0.021 rad)
     # and never produce NaN
     assert bool(torch.isfinite(result.poses).all()) and bool((steps[-4:] <= 20).all())
@@ -159,7 +159,9 @@ def test_keep_best_returns_each_poses_lowest_iterate(setup, method, options):
     torch.testing.assert_close(best.distances, lowest, atol=1e-6, rtol=0)
     with torch.no_grad():
         torch.testing.assert_close(prior(best.poses.float()).to(best.distances), best.distances, atol=1e-5, rtol=0)
-    assert bool((best.distances <= last.distances + 1e-7).all()) and bool((best.distances < last.history[0].to(best.distances) + 1e-7).all())
+    assert bool((best.distances <= last.distances + 1e-7).all()) and bool(
+        (best.distances < last.history[0].to(best.distances) + 1e-7).all()
+    )
     torch.testing.assert_close(best.steps, last.steps)
 
 
@@ -176,11 +178,18 @@ def test_an_option_with_a_typo_or_for_another_method_is_refused(setup):
         project(prior, noisy, method="sgd-renorm", rgrad="exact")
 
 
-@pytest.mark.parametrize("options,match", [
-    (dict(tol=float("nan")), "tol"), (dict(tol=-1.0), "tol"), (dict(max_steps=-1), "max_steps"),
-    (dict(lr=float("nan")), "lr"), (dict(method="rsgd", lr=float("nan")), "lr"), (dict(lr=float("inf")), "lr"),
-    (dict(method="rsgd", momentum=float("nan")), "momentum"),
-])
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        (dict(tol=float("nan")), "tol"),
+        (dict(tol=-1.0), "tol"),
+        (dict(max_steps=-1), "max_steps"),
+        (dict(lr=float("nan")), "lr"),
+        (dict(method="rsgd", lr=float("nan")), "lr"),
+        (dict(lr=float("inf")), "lr"),
+        (dict(method="rsgd", momentum=float("nan")), "momentum"),
+    ],
+)
 def test_non_finite_and_out_of_range_options_are_refused(setup, options, match):
     prior, noisy = setup
     with pytest.raises(ValueError, match=match):

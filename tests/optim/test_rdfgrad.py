@@ -181,9 +181,15 @@ def test_param_groups_carry_their_own_options():
         opt.step(closure)
 
 
-@pytest.mark.parametrize("options,match", [
-    (dict(lr=float("inf")), "lr"), (dict(lr=float("nan")), "lr"), (dict(tol=float("nan")), "tol"), (dict(tol=-1.0), "tol"),
-])
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        (dict(lr=float("inf")), "lr"),
+        (dict(lr=float("nan")), "lr"),
+        (dict(tol=float("nan")), "tol"),
+        (dict(tol=-1.0), "tol"),
+    ],
+)
 def test_non_finite_options_are_refused(options, match):
     x = geoopt.ManifoldParameter(_rotations(2, 30, 18), manifold=ProductQuaternion(K))
     with pytest.raises(ValueError, match=match):
@@ -215,7 +221,9 @@ def test_steps_of_a_nan_free_run_at_identity_antipodes_and_w0():
     """No NaN in the iterates at the identity, at antipodal targets and at w = 0."""
     ident = torch.zeros(3, K, 4, dtype=torch.float64)
     ident[..., 0] = 1
-    w0 = torch.nn.functional.normalize(torch.cat((torch.zeros(3, K, 1, dtype=torch.float64), torch.randn(3, K, 3, dtype=torch.float64)), -1), dim=-1)
+    w0 = torch.nn.functional.normalize(
+        torch.cat((torch.zeros(3, K, 1, dtype=torch.float64), torch.randn(3, K, 3, dtype=torch.float64)), -1), dim=-1
+    )
     for start, target in ((ident, ident), (ident, -ident), (w0, ident), (ident, w0), (w0, -w0)):
         x = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K))
         opt = RDFGrad([x], tol=0)

@@ -28,7 +28,13 @@ def body() -> NRDF:
 
 
 def _corrupt(prior: NRDF, clean: torch.Tensor, seed: int = 0) -> torch.Tensor:
-    noisy = sample(prior.recenter(clean), clean.shape[0], generator=torch.Generator().manual_seed(seed), sources=torch.arange(clean.shape[0]), sigma=0.3)
+    noisy = sample(
+        prior.recenter(clean),
+        clean.shape[0],
+        generator=torch.Generator().manual_seed(seed),
+        sources=torch.arange(clean.shape[0]),
+        sigma=0.3,
+    )
     return prior.uncenter(noisy.poses)
 
 

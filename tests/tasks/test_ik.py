@@ -140,12 +140,14 @@ def test_bad_observations_and_masks_are_rejected(body, body_val):
     with pytest.raises(PoseError, match="observed must be numbers, got dtype object"):
         solve_ik([[10**400, 0, 0]] + observed[1:].tolist(), visible, body)
     # A NaN or infinite step would return NaN poses; it is refused by name.
-    for options, message in (({"lr": float("inf")}, "lr must be a finite number > 0, got inf"),
-                             ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
-                             ({"prior_weight": float("nan")}, "prior_weight must be a finite number >= 0, got nan"),
-                             ({"prior_weight": -1.0}, "prior_weight must be a finite number >= 0, got -1.0"),
-                             ({"stop_mpjpe_cm": float("inf")}, "stop_mpjpe_cm must be a finite number >= 0"),
-                             ({"init_sigma": 0.0}, "init_sigma must be a finite number > 0")):
+    for options, message in (
+        ({"lr": float("inf")}, "lr must be a finite number > 0, got inf"),
+        ({"lr": float("nan")}, "lr must be a finite number > 0, got nan"),
+        ({"prior_weight": float("nan")}, "prior_weight must be a finite number >= 0, got nan"),
+        ({"prior_weight": -1.0}, "prior_weight must be a finite number >= 0, got -1.0"),
+        ({"stop_mpjpe_cm": float("inf")}, "stop_mpjpe_cm must be a finite number >= 0"),
+        ({"init_sigma": 0.0}, "init_sigma must be a finite number > 0"),
+    ):
         with pytest.raises(SettingError, match=re.escape(message)):
             solve_ik(observed, visible, body, hypotheses=1, max_steps=1, **options)
     with pytest.raises(ValueError, match="unknown prior"):
@@ -197,7 +199,22 @@ def test_benchmark_script_runs_and_reports(tmp_path):
     script = Path(__file__).resolve().parents[2] / "benchmarks" / "ik.py"
     out = tmp_path / "ik.md"
     summary = runpy.run_path(str(script), run_name="bench_ik")["main"](
-        ["--poses", "2", "--hand-poses", "2", "--hypotheses", "2", "--sets", "body-test", "hand-val", "--only", "none", "NRDF", "--out", str(out)]
+        [
+            "--poses",
+            "2",
+            "--hand-poses",
+            "2",
+            "--hypotheses",
+            "2",
+            "--sets",
+            "body-test",
+            "hand-val",
+            "--only",
+            "none",
+            "NRDF",
+            "--out",
+            str(out),
+        ]
     )
     assert [c["setting"] for c in summary["cases"]] == ["occluded-arm", "end-effectors", "occluded-legs", "fingertips"]
     assert all(set(c["rows"]) == {"none", "NRDF"} for c in summary["cases"])
@@ -214,8 +231,22 @@ def test_every_option_is_an_explicit_keyword():
 
     one, batch = inspect.signature(solve_ik), inspect.signature(solve_ik_batch)
     options = [p for p in one.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    assert {p.name for p in options} >= {"strategy", "hypotheses", "prior_weight", "max_steps", "stop_mpjpe_cm", "lr", "init",
-                                          "init_sigma", "init_data", "stage1_steps", "root_rotation", "unit_cm", "generator", "progress"}
+    assert {p.name for p in options} >= {
+        "strategy",
+        "hypotheses",
+        "prior_weight",
+        "max_steps",
+        "stop_mpjpe_cm",
+        "lr",
+        "init",
+        "init_sigma",
+        "init_data",
+        "stage1_steps",
+        "root_rotation",
+        "unit_cm",
+        "generator",
+        "progress",
+    }
     assert all(p.annotation is not inspect.Parameter.empty for p in one.parameters.values())
     assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in one.parameters.values())
     assert list(batch.parameters) == list(one.parameters)
@@ -262,8 +293,16 @@ def test_the_root_is_aligned_on_the_rigid_joints_whatever_the_start(kind, body):
     R = qnormalize(torch.tensor([0.3, -0.5, 0.7, 0.2]))
     t = torch.tensor([10.0, -4.0, 95.0]) if kind == "body" else torch.tensor([0.5, 1.0, -0.2])
     observed = _posed(model, pose, R, t)
-    r = solve_ik(observed, np.ones(len(model.skeleton), dtype=bool), model, strategy="none", init="uniform", hypotheses=6,
-                 max_steps=0, generator=torch.Generator().manual_seed(0))
+    r = solve_ik(
+        observed,
+        np.ones(len(model.skeleton), dtype=bool),
+        model,
+        strategy="none",
+        init="uniform",
+        hypotheses=6,
+        max_steps=0,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert r.steps.tolist() == [0] * 6
     _same_rotation(r.root_rotations, R, atol=1e-4)
     torch.testing.assert_close(r.root_positions, t.expand(6, 3), atol=1e-4 * float(t.norm()), rtol=0)
@@ -300,7 +339,9 @@ def test_align_root_on_the_rigid_joints_ignores_the_other_visible_ones(body, bod
     _same_rotation(R0, R, atol=1e-4)
     torch.testing.assert_close(t0, t.expand(3, 3), atol=1e-3, rtol=0)
     moved = target.clone()
-    moved[:, ~rigid_joints(sk)[visible]] += torch.randn(moved[:, ~rigid_joints(sk)[visible]].shape, generator=torch.Generator().manual_seed(0)) * 20
+    moved[:, ~rigid_joints(sk)[visible]] += (
+        torch.randn(moved[:, ~rigid_joints(sk)[visible]].shape, generator=torch.Generator().manual_seed(0)) * 20
+    )
     R1, t1 = align_root(starts, sk, index, visible, moved)
     torch.testing.assert_close(R1, R0)
     torch.testing.assert_close(t1, t0)
@@ -313,7 +354,9 @@ def test_align_root_falls_back_to_all_visible_joints(body, body_val):
     starts = body.select(body_val.subset([3, 1500]))
     visible = torch.from_numpy(visibility_mask(sk, "occluded-legs"))
     assert int(rigid_joints(sk)[visible].sum()) == 2
-    target = _posed(body, body.select(body_val.subset([9]))[0], qnormalize(torch.tensor([0.2, 0.4, -0.1, 0.9])), torch.tensor([1.0, 2.0, 80.0]))[visible]
+    target = _posed(
+        body, body.select(body_val.subset([9]))[0], qnormalize(torch.tensor([0.2, 0.4, -0.1, 0.9])), torch.tensor([1.0, 2.0, 80.0])
+    )[visible]
     R0, t0 = align_root(starts, sk, index, visible, target.expand(2, -1, 3))
     rest = sk.forward_kinematics(full_quaternions(starts, sk, index), torch.zeros(2, 3))[:, visible]
     Rk, tk = kabsch(rest.double(), target.double())
@@ -330,7 +373,10 @@ def test_align_root_with_fewer_than_three_visible_joints_matches_centroids(body,
     visible = torch.zeros(len(sk), dtype=torch.bool)
     visible[sk.indices(["Hips", "Hand_L"])] = True
     target = torch.tensor([[[0.0, 0.0, 90.0], [40.0, 10.0, 100.0]]]).expand(2, 2, 3)
-    for given, expected in ((None, torch.tensor([1.0, 0.0, 0.0, 0.0])), (torch.tensor([0.0, 0.0, 0.0, 2.0]), torch.tensor([0.0, 0.0, 0.0, 1.0]))):
+    for given, expected in (
+        (None, torch.tensor([1.0, 0.0, 0.0, 0.0])),
+        (torch.tensor([0.0, 0.0, 0.0, 2.0]), torch.tensor([0.0, 0.0, 0.0, 1.0])),
+    ):
         R0, t0 = align_root(starts, sk, index, visible, target, given)
         torch.testing.assert_close(R0, expected.expand(2, 4))
         posed = sk.forward_kinematics(full_quaternions(starts, sk, index), t0, R0)[:, visible]

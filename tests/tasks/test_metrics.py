@@ -78,7 +78,9 @@ def test_fid_closed_forms(body, gen):
     assert metrics.fid(pos, pos) == pytest.approx(0.0, abs=1e-8 * float(pos.reshape(len(pos), -1).var(0).sum()))
     shift = torch.randn(pos.shape[1], 3, generator=gen, dtype=torch.float64)
     assert metrics.fid(pos, pos + shift) == pytest.approx(float((shift**2).sum()), rel=1e-6, abs=1e-6)
-    other = metrics.positions_cm(model.skeleton, model.joint_names, random_quaternion(300, model.num_joints, generator=gen, dtype=torch.float64))
+    other = metrics.positions_cm(
+        model.skeleton, model.joint_names, random_quaternion(300, model.num_joints, generator=gen, dtype=torch.float64)
+    )
     assert metrics.fid(pos, other) > 100 * metrics.fid(pos, pos + 0.1 * shift)
 
 
@@ -107,7 +109,9 @@ def test_dnn_is_zero_on_the_data_and_exact_elsewhere(body, gen):
     assert float(metrics.dnn(query, data, norm="mean")) == pytest.approx(0.05 / 20, abs=1e-7)
     # It agrees with the distance to the nearest of several poses computed by hand.
     q = random_quaternion(5, model.num_joints, generator=gen, dtype=torch.float64)
-    manual = torch.stack([torch.stack([(torch.arccos((a * b).sum(-1).abs().clamp(max=1)) ** 2).sum().sqrt() for b in data]).min() for a in q])
+    manual = torch.stack(
+        [torch.stack([(torch.arccos((a * b).sum(-1).abs().clamp(max=1)) ** 2).sum().sqrt() for b in data]).min() for a in q]
+    )
     torch.testing.assert_close(metrics.dnn(q, data), manual)
     with pytest.raises(PoseError):
         metrics.dnn(q[:, :3], data)

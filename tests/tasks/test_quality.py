@@ -19,8 +19,26 @@ def test_the_shipped_priors_pass_every_check(name, tmp_path):
     train, val = tmp_path / "t.npz", tmp_path / "v.npz"
     # the shipped training poses (a few samples: assess reads the data poses) and noisy held-out poses labelled against all
     assert main(["make-training-set", f"{name}-train", "--samples", "20", "--samples-only", "--out", str(train), "--quiet"]) == 0
-    assert main(["make-training-set", f"{name}-val", "--label-set", f"{name}-train", "--label-set", f"{name}-val",
-                 "--samples", "400", "--seed", "1", "--out", str(val), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "make-training-set",
+                f"{name}-val",
+                "--label-set",
+                f"{name}-train",
+                "--label-set",
+                f"{name}-val",
+                "--samples",
+                "400",
+                "--seed",
+                "1",
+                "--out",
+                str(val),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     report = assess(NRDF.from_pretrained(name), train, val, poses=100)
     assert warnings(report) == [], report_lines(report)
     assert report["noisy_projection"]["steps_mean"] < 8 and report["clean_projection"]["moved_median"] < 0.01
@@ -34,8 +52,30 @@ def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
     train = tmp_path / "train.npz"
     assert main(["make-training-set", str(tmp_path / "few.npz"), "--samples", "500", "--out", str(train), "--quiet"]) == 0
     capsys.readouterr()
-    assert main(["train", str(train), "--out", str(tmp_path / "prior"), "--epochs", "1", "--finetune-epochs", "1", "--batch-size", "64",
-                 "--encoder-hidden", "4", "--encoder-out", "4", "--decoder", "8", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(train),
+                "--out",
+                str(tmp_path / "prior"),
+                "--epochs",
+                "1",
+                "--finetune-epochs",
+                "1",
+                "--batch-size",
+                "64",
+                "--encoder-hidden",
+                "4",
+                "--encoder-out",
+                "4",
+                "--decoder",
+                "8",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "recipe small-set:" in out and "quality on 31 held-out poses (trained on 269)" in out
     assert "warning: trained on only 269 data poses" in out and "nrdf make-training-set" in out
@@ -43,7 +83,10 @@ def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
     assert len(saved["warnings"]) >= 2 and any("clean held-out poses" in w or "steps" in w for w in saved["warnings"])
     assert out.rstrip().splitlines()[-1].startswith("wrote ")
     # the checkpoint knows its training set: generate needs no --data
-    assert main(["generate", "--model", str(tmp_path / "prior"), "--n", "3", "--max-steps", "3", "--out", str(tmp_path / "g.npz"), "--quiet"]) == 0
+    assert (
+        main(["generate", "--model", str(tmp_path / "prior"), "--n", "3", "--max-steps", "3", "--out", str(tmp_path / "g.npz"), "--quiet"])
+        == 0
+    )
     assert f"the checkpoint's training set {train}" in capsys.readouterr().out
     assert PoseSet.load(tmp_path / "g.npz").provenance["generated"]["data"] == str(train)
 
@@ -54,8 +97,30 @@ def test_denoise_warns_when_a_poor_prior_moves_clean_input_far(tmp_path, capsys)
     poses.subset(list(range(0, 3000, 10))).save(tmp_path / "few.npz")
     train = tmp_path / "train.npz"
     assert main(["make-training-set", str(tmp_path / "few.npz"), "--samples", "500", "--out", str(train), "--quiet"]) == 0
-    assert main(["train", str(train), "--out", str(tmp_path / "prior"), "--epochs", "1", "--finetune-epochs", "1", "--batch-size", "64",
-                 "--encoder-hidden", "4", "--encoder-out", "4", "--decoder", "8", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(train),
+                "--out",
+                str(tmp_path / "prior"),
+                "--epochs",
+                "1",
+                "--finetune-epochs",
+                "1",
+                "--batch-size",
+                "64",
+                "--encoder-hidden",
+                "4",
+                "--encoder-out",
+                "4",
+                "--decoder",
+                "8",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     clean = tmp_path / "clean.npz"
     PoseSet.from_asset("hand-val").subset(list(range(0, 1000, 50))).save(clean)

@@ -13,9 +13,30 @@ from nrdf_manifolds.labels.training_set import TrainingSet
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_torch_thread")]
 
 TINY = {
-    "train": "hand-train", "val": "hand-val", "test": "hand-val", "samples": 800, "val_samples": 300, "finetune_samples": 300, "check_samples": 300,
-    "recipe": "small-set", "extra_args": ["--epochs", "1", "--finetune-epochs", "1", "--batch-size", "128", "--norm", "l2",
-                   "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"],
+    "train": "hand-train",
+    "val": "hand-val",
+    "test": "hand-val",
+    "samples": 800,
+    "val_samples": 300,
+    "finetune_samples": 300,
+    "check_samples": 300,
+    "recipe": "small-set",
+    "extra_args": [
+        "--epochs",
+        "1",
+        "--finetune-epochs",
+        "1",
+        "--batch-size",
+        "128",
+        "--norm",
+        "l2",
+        "--encoder-hidden",
+        "8",
+        "--encoder-out",
+        "4",
+        "--decoder",
+        "16",
+    ],
 }
 
 

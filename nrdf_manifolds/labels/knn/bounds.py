@@ -12,7 +12,16 @@ import faiss
 import numpy as np
 import torch
 
-__all__ = ["CONTRACTIONS", "EXACT_STORAGE", "bound_terms", "certificate_bound", "dropped_lengths", "key_slack", "pruning_bound", "search_space"]
+__all__ = [
+    "CONTRACTIONS",
+    "EXACT_STORAGE",
+    "bound_terms",
+    "certificate_bound",
+    "dropped_lengths",
+    "key_slack",
+    "pruning_bound",
+    "search_space",
+]
 
 # FAISS transforms that never lengthen a difference vector (orthonormal rows or columns, or a
 # shift), so a key distance after them is a lower bound of the one before.

@@ -33,8 +33,9 @@ _HEAD = 16
 _Result = Tuple[torch.Tensor, torch.Tensor]
 
 
-def _index_settings(settings: Union[None, str, IndexSettings], factory: Optional[str], nprobe: Optional[int],
-                    ef_search: Optional[int]) -> IndexSettings:
+def _index_settings(
+    settings: Union[None, str, IndexSettings], factory: Optional[str], nprobe: Optional[int], ef_search: Optional[int]
+) -> IndexSettings:
     """The :class:`IndexSettings` of :class:`PoseIndex`'s ``settings`` or its shorthand arguments."""
     if settings is not None and (factory, nprobe, ef_search) != (None, None, None):
         raise SettingError("give either settings or factory / nprobe / ef_search, not both")
@@ -334,8 +335,7 @@ class PoseIndex:
             out_d[rs : rs + c.shape[0]], out_i[rs : rs + c.shape[0]] = best_d, c.gather(1, pos)
         return out_d, out_i
 
-    def _rerank_pruned(self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int,
-                       norm: str) -> _Result:
+    def _rerank_pruned(self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int, norm: str) -> _Result:
         """The ``k`` nearest of each query's candidates under ``norm`` (``"l2"``, or ``"l1"``,
         which the same bound holds for), evaluating only those the key bound
         (:func:`~.bounds.pruning_bound`) cannot rule out: the first ``max(2k, 16)``, then each

@@ -153,7 +153,9 @@ def _read_faiss(arrays: Dict[str, np.ndarray], features: str, fail: Callable[[st
     return index
 
 
-def _read_terms(arrays: Dict[str, np.ndarray], version: int, n: int, fail: Callable[[str], IndexFileError]) -> Union[np.ndarray, None, object]:
+def _read_terms(
+    arrays: Dict[str, np.ndarray], version: int, n: int, fail: Callable[[str], IndexFileError]
+) -> Union[np.ndarray, None, object]:
     if version < 3:
         return MEASURE
     terms = arrays["bound_terms"]

@@ -68,8 +68,9 @@ class PinholeCamera:
         return cls(K, E)
 
     @classmethod
-    def look_at(cls, eye: Any, target: Any, up: Any = (0.0, 1.0, 0.0), *, focal: float = 1000.0,
-                size: tuple = (1920, 1080)) -> PinholeCamera:
+    def look_at(
+        cls, eye: Any, target: Any, up: Any = (0.0, 1.0, 0.0), *, focal: float = 1000.0, size: tuple = (1920, 1080)
+    ) -> PinholeCamera:
         """A camera at ``eye (3,)`` looking at ``target (3,)`` with the world direction ``up`` at
         the top of the image, focal length ``focal`` pixels and the principal point at the
         centre of an image of ``size = (width, height)`` pixels."""

@@ -64,8 +64,11 @@ def clip_variables(motion: Motion, skeleton: Skeleton, joint_names: tuple) -> Cl
         R = qmul(quats[:, a], R)
     poses = quats[:, motion.skeleton.indices(joint_names)]
     return ClipVariables(
-        poses=canonicalize(poses.float()), root_rotations=canonicalize(R.float()), root_positions=world[:, skeleton.roots[0]].float(),
-        positions=world, skeleton=skeleton,
+        poses=canonicalize(poses.float()),
+        root_rotations=canonicalize(R.float()),
+        root_positions=world[:, skeleton.roots[0]].float(),
+        positions=world,
+        skeleton=skeleton,
     )
 
 

@@ -48,7 +48,6 @@ __all__ = ["KeypointsError", "KeypointsFile", "read_keypoints", "write_fit", "wr
 PathLike = Union[str, os.PathLike]
 
 
-
 @dataclass(frozen=True)
 class KeypointsFile:
     """A validated keypoints file (module docstring): the camera, the observed joints' names,
@@ -81,7 +80,17 @@ class KeypointsFile:
         return Keypoints2D.of(self.camera, skeleton.indices(self.joints), self.keypoints, self.confidence, self.joint_weights, sigma)
 
 
-_KNOWN = ("keypoints", "confidence", "joints", "intrinsics", "extrinsics", "joint_weights", "root_rotation", "root_translation", "init_rotations")
+_KNOWN = (
+    "keypoints",
+    "confidence",
+    "joints",
+    "intrinsics",
+    "extrinsics",
+    "joint_weights",
+    "root_rotation",
+    "root_translation",
+    "init_rotations",
+)
 
 
 def read_keypoints(path: PathLike) -> KeypointsFile:
@@ -175,12 +184,17 @@ def write_fit_bvh(path: PathLike, result: FitResult, template: Motion) -> Path:
         raise InputError(f"{template.path}: the BVH template lacks {len(missing)} of the model's joints: {missing}")
     root = sk.names[sk.roots[0]]
     if template.names[template.root_index] != root:
-        raise InputError(f"{template.path}: the template's root motion drives {template.names[template.root_index]!r}, the model's root is {root!r}")
+        raise InputError(
+            f"{template.path}: the template's root motion drives {template.names[template.root_index]!r}, the model's root is {root!r}"
+        )
     T = result.frames
     first = template.values[:1]
     motion = dataclasses.replace(
-        template, quaternions=template.quaternions[:1].expand(T, -1, -1).clone(), root_positions=template.root_positions[:1].expand(T, -1).clone(),
-        values=np.repeat(first, T, axis=0), header=_frames_header(template.header, T),
+        template,
+        quaternions=template.quaternions[:1].expand(T, -1, -1).clone(),
+        root_positions=template.root_positions[:1].expand(T, -1).clone(),
+        values=np.repeat(first, T, axis=0),
+        header=_frames_header(template.header, T),
     )
     full = sk.fill_rotations(result.poses, result.joint_names).clone()
     full[:, sk.roots[0]] = local_root_rotation(motion, root, result.root_rotations)

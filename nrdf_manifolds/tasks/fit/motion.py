@@ -30,9 +30,17 @@ def has_positions(motion: Motion, model: nn.Module) -> bool:
     return len(rows) == len(skeleton) and bool(__import__("numpy").isfinite(motion.skeleton.offsets[rows]).all())
 
 
-def denoise_motion(model: nn.Module, motion: Motion, *, strategy: Any = None, settings: Optional[FitSettings] = None,
-                   temporal_weight: Optional[float] = None, prior_weight: Optional[float] = None, max_steps: Optional[int] = None,
-                   progress: bool = False) -> FitResult:
+def denoise_motion(
+    model: nn.Module,
+    motion: Motion,
+    *,
+    strategy: Any = None,
+    settings: Optional[FitSettings] = None,
+    temporal_weight: Optional[float] = None,
+    prior_weight: Optional[float] = None,
+    max_steps: Optional[int] = None,
+    progress: bool = False,
+) -> FitResult:
     """Denoise every frame of ``motion`` together: :func:`~.solve.fit_motion` of the clip's own
     rotations of the prior's joints (the observation and the start), root motion given, with the
     temporal term (``temporal_weight``; ``None``: ``settings``', default :data:`~.solve.DEFAULT_FIT`)
@@ -43,6 +51,16 @@ def denoise_motion(model: nn.Module, motion: Motion, *, strategy: Any = None, se
         :class:`~.result.FitResult` on ``model.skeleton``.
     """
     v = clip_variables(motion, model.skeleton, tuple(model.joint_names))
-    return fit_motion(model, [Rotations.of(v.poses)], strategy=strategy, settings=settings, init_rotations=v.poses,
-                      root_rotations=v.root_rotations, root_positions=v.root_positions, temporal_weight=temporal_weight, prior_weight=prior_weight, max_steps=max_steps,
-                      progress=progress)
+    return fit_motion(
+        model,
+        [Rotations.of(v.poses)],
+        strategy=strategy,
+        settings=settings,
+        init_rotations=v.poses,
+        root_rotations=v.root_rotations,
+        root_positions=v.root_positions,
+        temporal_weight=temporal_weight,
+        prior_weight=prior_weight,
+        max_steps=max_steps,
+        progress=progress,
+    )

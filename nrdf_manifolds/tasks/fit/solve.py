@@ -160,8 +160,9 @@ def _frames(terms: Sequence[Any]) -> int:
     return T
 
 
-def _initial_root(terms: Sequence[Any], skeleton: Skeleton, index: List[int], poses: torch.Tensor,
-                  rotation: torch.Tensor, scale: float) -> torch.Tensor:
+def _initial_root(
+    terms: Sequence[Any], skeleton: Skeleton, index: List[int], poses: torch.Tensor, rotation: torch.Tensor, scale: float
+) -> torch.Tensor:
     """``(T, 3)`` a starting root position: Kabsch-free centroid matching on 3-D joints, else
     similar triangles on 2-D keypoints (depth = focal x 3-D spread / 2-D spread), else the rest
     offset of the root."""
@@ -244,8 +245,17 @@ def fit_motion(
         PoseError: bad observations, starts or roots (shapes, NaN, non-unit quaternions, frame
             counts that differ). SettingError: bad settings. TypeError: a prior that has no cost.
     """
-    settings = _resolve_settings(settings, scheme=scheme, prior_weight=prior_weight, temporal_weight=temporal_weight, velocity=velocity,
-                                    acceleration=acceleration, lr=lr, max_steps=max_steps, tol=tol)
+    settings = _resolve_settings(
+        settings,
+        scheme=scheme,
+        prior_weight=prior_weight,
+        temporal_weight=temporal_weight,
+        velocity=velocity,
+        acceleration=acceleration,
+        lr=lr,
+        max_steps=max_steps,
+        tol=tol,
+    )
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
         raise PoseError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
@@ -262,10 +272,16 @@ def fit_motion(
     scale = skeleton_scale(skeleton)
     start = _initial_poses(model, T, init_rotations)
     solve_r, solve_t = root_rotations is None, root_positions is None
-    R0 = _quaternions(root_rotations if not solve_r else init_root_rotations, T, "root_rotations") \
-        if (root_rotations is not None or init_root_rotations is not None) else None
-    t0 = observation_array(root_positions if not solve_t else init_root_positions, (T, 3), "root_positions").float() \
-        if (root_positions is not None or init_root_positions is not None) else None
+    R0 = (
+        _quaternions(root_rotations if not solve_r else init_root_rotations, T, "root_rotations")
+        if (root_rotations is not None or init_root_rotations is not None)
+        else None
+    )
+    t0 = (
+        observation_array(root_positions if not solve_t else init_root_positions, (T, 3), "root_positions").float()
+        if (root_positions is not None or init_root_positions is not None)
+        else None
+    )
     joints3d = [t for t in terms if isinstance(t, Joints3D)]
     if R0 is None and joints3d and solve_r:
         vis = torch.zeros(len(skeleton), dtype=torch.bool)
@@ -290,9 +306,19 @@ def fit_motion(
         data = sum(term.value(positions.double(), poses.double()) for term in terms)
         values = _prior_values(strategy, poses)
     return FitResult(
-        poses=poses, root_rotations=R, root_positions=t, positions=positions, data_values=data.float(),
-        prior_values=values, joint_names=names, skeleton=skeleton, prior=strategy.name, settings=settings,
-        iterations=len(losses), losses=tuple(losses), seconds=seconds,
+        poses=poses,
+        root_rotations=R,
+        root_positions=t,
+        positions=positions,
+        data_values=data.float(),
+        prior_values=values,
+        joint_names=names,
+        skeleton=skeleton,
+        prior=strategy.name,
+        settings=settings,
+        iterations=len(losses),
+        losses=tuple(losses),
+        seconds=seconds,
     )
 
 
@@ -310,9 +336,21 @@ def _prior_values(strategy: PriorStrategy, poses: torch.Tensor) -> Optional[torc
     return None if values is None else values.detach().float()
 
 
-def _solve(problem: _FitProblem, strategy: PriorStrategy, settings: FitSettings, terms: Sequence[Any], temporal: Temporal,
-           skeleton: Skeleton, index: List[int], start: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor,
-           solve_r: bool, solve_t: bool, progress: bool) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, List[float]]:
+def _solve(
+    problem: _FitProblem,
+    strategy: PriorStrategy,
+    settings: FitSettings,
+    terms: Sequence[Any],
+    temporal: Temporal,
+    skeleton: Skeleton,
+    index: List[int],
+    start: torch.Tensor,
+    R0: torch.Tensor,
+    t0: torch.Tensor,
+    solve_r: bool,
+    solve_t: bool,
+    progress: bool,
+) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, List[float]]:
     from tqdm import tqdm
 
     variable = strategy.refinement_variable(start, problem)

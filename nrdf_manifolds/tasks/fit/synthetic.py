@@ -15,9 +15,16 @@ from .camera import PinholeCamera
 __all__ = ["random_camera", "synthetic_keypoints"]
 
 
-def random_camera(positions: torch.Tensor, distance: Tuple[float, float], *, up: Tuple[float, float, float] = (0.0, 1.0, 0.0),
-                  height: Tuple[float, float] = (-0.1, 0.3), focal: float = 1000.0, size: Tuple[int, int] = (1920, 1080),
-                  generator: Optional[torch.Generator] = None) -> PinholeCamera:
+def random_camera(
+    positions: torch.Tensor,
+    distance: Tuple[float, float],
+    *,
+    up: Tuple[float, float, float] = (0.0, 1.0, 0.0),
+    height: Tuple[float, float] = (-0.1, 0.3),
+    focal: float = 1000.0,
+    size: Tuple[int, int] = (1920, 1080),
+    generator: Optional[torch.Generator] = None,
+) -> PinholeCamera:
     """A camera looking at the centre of ``positions (T, J, 3)`` from a uniformly random azimuth
     about ``up``, at a distance uniform in ``distance`` (the positions' units), raised by a
     fraction uniform in ``height`` of that distance, with ``focal`` pixels and an image of
@@ -26,7 +33,11 @@ def random_camera(positions: torch.Tensor, distance: Tuple[float, float], *, up:
     centre = positions.reshape(-1, 3).double().mean(0)
     up_t = torch.tensor(up, dtype=torch.float64)
     up_t = up_t / up_t.norm()
-    side = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64) if abs(float(up_t[0])) < 0.9 else torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    side = (
+        torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+        if abs(float(up_t[0])) < 0.9
+        else torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    )
     a = side - (side @ up_t) * up_t
     a = a / a.norm()
     b = torch.linalg.cross(up_t, a)
@@ -37,9 +48,16 @@ def random_camera(positions: torch.Tensor, distance: Tuple[float, float], *, up:
     return PinholeCamera.look_at(eye, centre, up_t, focal=focal, size=size)
 
 
-def synthetic_keypoints(positions: torch.Tensor, camera: PinholeCamera, *, noise_px: float = 5.0, outliers: float = 0.1,
-                        outlier_px: float = 100.0, missing: float = 0.1,
-                        generator: Optional[torch.Generator] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+def synthetic_keypoints(
+    positions: torch.Tensor,
+    camera: PinholeCamera,
+    *,
+    noise_px: float = 5.0,
+    outliers: float = 0.1,
+    outlier_px: float = 100.0,
+    missing: float = 0.1,
+    generator: Optional[torch.Generator] = None,
+) -> Tuple[torch.Tensor, torch.Tensor]:
     """``keypoints (T, J, 2)`` and ``confidence (T, J)`` of ``positions (T, J, 3)`` seen by
     ``camera``: Gaussian pixel noise of ``noise_px``; a fraction ``outliers`` of the keypoints
     displaced by a uniform direction and a distance uniform in ``[outlier_px / 2, 2 outlier_px]``

@@ -96,8 +96,9 @@ class Keypoints2D:
     pixel_scale: float = 1.0
 
     @classmethod
-    def of(cls, camera: PinholeCamera, index: Sequence[int], keypoints: Any, confidence: Any,
-           joint_weights: Any = None, sigma: float = 100.0) -> Keypoints2D:
+    def of(
+        cls, camera: PinholeCamera, index: Sequence[int], keypoints: Any, confidence: Any, joint_weights: Any = None, sigma: float = 100.0
+    ) -> Keypoints2D:
         """Validated: shapes ``(T, V, 2)`` / ``(T, V)`` / ``(V,)``, confidence in ``[0, 1]``,
         keypoints finite wherever the confidence is positive (NaN allowed where it is 0)."""
         V = len(index)
@@ -124,7 +125,7 @@ class Keypoints2D:
         uv = self.camera.project(positions[:, list(self.index)])
         r2 = ((uv - self.keypoints.to(uv)) ** 2).sum(-1)
         w = (self.confidence * self.joint_weights).to(uv)
-        return _weighted_mean(gmof(r2, self.sigma), w) / (self.pixel_scale ** 2)
+        return _weighted_mean(gmof(r2, self.sigma), w) / (self.pixel_scale**2)
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,11 @@ class Rotations:
     def of(cls, target: Any, weights: Any = None) -> Rotations:
         """Validated: unit quaternions where the weight is positive."""
         tgt = observation_array(target, (None, None, 4), "rotations", allow_nan=True)
-        w = torch.ones(tgt.shape[:2], dtype=torch.float64) if weights is None else _weights(weights, tuple(tgt.shape[:2]), "rotation weights")
+        w = (
+            torch.ones(tgt.shape[:2], dtype=torch.float64)
+            if weights is None
+            else _weights(weights, tuple(tgt.shape[:2]), "rotation weights")
+        )
         norm = torch.linalg.vector_norm(torch.nan_to_num(tgt), dim=-1)
         if bool(((((norm - 1).abs() > 1e-3) | torch.isnan(tgt).any(-1)) & (w > 0)).any()):
             raise PoseError("observed rotations should be unit quaternions (w, x, y, z) wherever their weight is positive")
@@ -224,4 +229,4 @@ class Temporal:
             out = out + self.velocity * ((positions[1:] - positions[:-1]) ** 2).sum()
         if positions.shape[0] >= 3 and self.acceleration:
             out = out + self.acceleration * ((positions[2:] - 2 * positions[1:-1] + positions[:-2]) ** 2).sum()
-        return out / (J * self.scale ** 2)
+        return out / (J * self.scale**2)

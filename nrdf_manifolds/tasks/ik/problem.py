@@ -105,7 +105,9 @@ def validate_observations(observed: Any, visible: Any, J: int, names: Sequence[s
     if not isinstance(observed, torch.Tensor):
         observed = np.asarray(observed)  # a list with a 400-digit integer becomes an object array, refused below
     check_array("observed", observed, error=PoseError, finite=False)  # real: a complex array's imaginary part would be dropped
-    obs = observed.detach().cpu().double() if isinstance(observed, torch.Tensor) else torch.as_tensor(np.asarray(observed, dtype=np.float64))
+    obs = (
+        observed.detach().cpu().double() if isinstance(observed, torch.Tensor) else torch.as_tensor(np.asarray(observed, dtype=np.float64))
+    )
     if obs.dim() == 2:
         obs = obs[None]
     if obs.dim() != 3 or obs.shape[1:] != (J, 3):

@@ -103,9 +103,24 @@ def solve_ik(
             joints. ValueError / TypeError: bad options or prior, or an unknown keyword.
     """
     return solve_ik_batch(
-        observed, visible, model, skeleton, strategy=strategy, hypotheses=hypotheses, prior_weight=prior_weight,
-        max_steps=max_steps, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
-        stage1_steps=stage1_steps, root_rotation=root_rotation, unit_cm=unit_cm, generator=generator, progress=progress,
+        observed,
+        visible,
+        model,
+        skeleton,
+        strategy=strategy,
+        hypotheses=hypotheses,
+        prior_weight=prior_weight,
+        max_steps=max_steps,
+        stop_mpjpe_cm=stop_mpjpe_cm,
+        lr=lr,
+        init=init,
+        init_sigma=init_sigma,
+        init_data=init_data,
+        stage1_steps=stage1_steps,
+        root_rotation=root_rotation,
+        unit_cm=unit_cm,
+        generator=generator,
+        progress=progress,
     )[0]
 
 
@@ -146,9 +161,23 @@ def solve_ik_batch(
         ``seconds`` is the batch's wall time divided by ``P``.
     """
     problem, strategy = _prepare(
-        observed, visible, model, skeleton, strategy=strategy, hypotheses=hypotheses, prior_weight=prior_weight,
-        max_steps=max_steps, stop_mpjpe_cm=stop_mpjpe_cm, lr=lr, init=init, init_sigma=init_sigma, init_data=init_data,
-        stage1_steps=stage1_steps, root_rotation=root_rotation, unit_cm=unit_cm, generator=generator,
+        observed,
+        visible,
+        model,
+        skeleton,
+        strategy=strategy,
+        hypotheses=hypotheses,
+        prior_weight=prior_weight,
+        max_steps=max_steps,
+        stop_mpjpe_cm=stop_mpjpe_cm,
+        lr=lr,
+        init=init,
+        init_sigma=init_sigma,
+        init_data=init_data,
+        stage1_steps=stage1_steps,
+        root_rotation=root_rotation,
+        unit_cm=unit_cm,
+        generator=generator,
     )
     with frozen(model, strategy.wrapped()):
         start_time = time.perf_counter()
@@ -160,10 +189,26 @@ def solve_ik_batch(
 
 
 # ---------------------------------------------------------------------------------- set-up
-def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[Skeleton], *, strategy: PriorSpec,
-             hypotheses: int, prior_weight: Optional[float], max_steps: int, stop_mpjpe_cm: float, lr: float,
-             init: str, init_sigma: Optional[float], init_data: Optional[torch.Tensor], stage1_steps: int,
-             root_rotation: Any, unit_cm: Optional[float], generator: Optional[torch.Generator]) -> Tuple[IKProblem, PriorStrategy]:
+def _prepare(
+    observed: Any,
+    visible: Any,
+    model: nn.Module,
+    skeleton: Optional[Skeleton],
+    *,
+    strategy: PriorSpec,
+    hypotheses: int,
+    prior_weight: Optional[float],
+    max_steps: int,
+    stop_mpjpe_cm: float,
+    lr: float,
+    init: str,
+    init_sigma: Optional[float],
+    init_data: Optional[torch.Tensor],
+    stage1_steps: int,
+    root_rotation: Any,
+    unit_cm: Optional[float],
+    generator: Optional[torch.Generator],
+) -> Tuple[IKProblem, PriorStrategy]:
     """Validated inputs as an :class:`IKProblem` and the prior's strategy (checks in a fixed
     order, so that of several bad inputs the same one is always reported)."""
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
@@ -181,11 +226,23 @@ def _prepare(observed: Any, visible: Any, model: nn.Module, skeleton: Optional[S
     unit = check_finite("unit_cm", unit_cm, 0, lo_open=True) if unit_cm is not None else skeleton_unit_cm(skeleton)
     resolved = resolve_prior(strategy, model, prior_weight)
     problem = IKProblem(
-        model=model, skeleton=skeleton, index=index, visible=vis,
+        model=model,
+        skeleton=skeleton,
+        index=index,
+        visible=vis,
         target=obs.repeat_interleave(hypotheses, dim=0)[:, vis],  # (B, V, 3)
-        hypotheses=hypotheses, max_steps=max_steps, stop=stop_mpjpe_cm / unit, lr=lr,
-        init=init, init_sigma=init_sigma, init_data=init_data, stage1_steps=stage1_steps,
-        root_rotation=_root_rotation(root_rotation), generator=generator, scale=skeleton_scale(skeleton), unit_cm=unit,
+        hypotheses=hypotheses,
+        max_steps=max_steps,
+        stop=stop_mpjpe_cm / unit,
+        lr=lr,
+        init=init,
+        init_sigma=init_sigma,
+        init_data=init_data,
+        stage1_steps=stage1_steps,
+        root_rotation=_root_rotation(root_rotation),
+        generator=generator,
+        scale=skeleton_scale(skeleton),
+        unit_cm=unit,
     )
     return problem, resolved
 
@@ -276,9 +333,18 @@ class _Solution:
     def result(self, rows: slice, problem: IKProblem, strategy: PriorStrategy, stop_mpjpe_cm: float, seconds: float) -> IKResult:
         """The :class:`IKResult` of the hypotheses ``rows`` (one observation's)."""
         return IKResult(
-            poses=self.poses[rows], root_positions=self.root_positions[rows], root_rotations=self.root_rotations[rows],
-            positions=self.positions[rows], mpjpe_cm=self.errors[rows] * problem.unit_cm, converged=self.reached[rows],
-            steps=self.steps[rows], prior_values=None if self.prior_values is None else self.prior_values[rows],
-            joint_names=tuple(problem.model.joint_names), skeleton=problem.skeleton, prior=strategy.name,
-            stop_mpjpe_cm=stop_mpjpe_cm, seconds=seconds, settings=strategy.projection_settings(),
+            poses=self.poses[rows],
+            root_positions=self.root_positions[rows],
+            root_rotations=self.root_rotations[rows],
+            positions=self.positions[rows],
+            mpjpe_cm=self.errors[rows] * problem.unit_cm,
+            converged=self.reached[rows],
+            steps=self.steps[rows],
+            prior_values=None if self.prior_values is None else self.prior_values[rows],
+            joint_names=tuple(problem.model.joint_names),
+            skeleton=problem.skeleton,
+            prior=strategy.name,
+            stop_mpjpe_cm=stop_mpjpe_cm,
+            seconds=seconds,
+            settings=strategy.projection_settings(),
         )

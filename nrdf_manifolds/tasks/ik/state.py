@@ -46,9 +46,13 @@ class IKRecords:
     def empty(cls, B: int, K: int, max_steps: int) -> IKRecords:
         """Records of ``B`` hypotheses of ``K`` joints, none stopped yet."""
         return cls(
-            poses=torch.empty(B, K, 4), root_positions=torch.empty(B, 3), root_rotations=torch.empty(B, 4),
-            errors=torch.empty(B), steps=torch.full((B,), max_steps, dtype=torch.long),
-            reached=torch.zeros(B, dtype=torch.bool), prior_values=torch.empty(B),
+            poses=torch.empty(B, K, 4),
+            root_positions=torch.empty(B, 3),
+            root_rotations=torch.empty(B, 4),
+            errors=torch.empty(B),
+            steps=torch.full((B,), max_steps, dtype=torch.long),
+            reached=torch.zeros(B, dtype=torch.bool),
+            prior_values=torch.empty(B),
         )
 
 
@@ -80,8 +84,15 @@ class IKState:
     errors: Optional[torch.Tensor] = None
 
     @classmethod
-    def begin(cls, problem: IKProblem, variable: torch.Tensor, variable_lr: float, root_rotations: torch.Tensor,
-              root_positions: torch.Tensor, prior_optimiser: Optional[torch.optim.Optimizer] = None) -> IKState:
+    def begin(
+        cls,
+        problem: IKProblem,
+        variable: torch.Tensor,
+        variable_lr: float,
+        root_rotations: torch.Tensor,
+        root_positions: torch.Tensor,
+        prior_optimiser: Optional[torch.optim.Optimizer] = None,
+    ) -> IKState:
         """The state at the start of stage 2.
 
         Args:
@@ -98,8 +109,11 @@ class IKState:
             {"params": [root_t], "lr": problem.lr * problem.scale},  # positions scale with the skeleton
         ]
         return cls(
-            variable=variable, root_rotation=root_r, root_position=root_t,
-            optimiser=geoopt.optim.RiemannianAdam(groups), prior_optimiser=prior_optimiser,
+            variable=variable,
+            root_rotation=root_r,
+            root_position=root_t,
+            optimiser=geoopt.optim.RiemannianAdam(groups),
+            prior_optimiser=prior_optimiser,
             records=IKRecords.empty(problem.B, problem.K, problem.max_steps),
         )
 

@@ -46,8 +46,9 @@ def _cameras(positions: torch.Tensor):
 
 
 def test_clip_variables_give_the_files_positions_back(body, clip):
-    x = body.skeleton.forward_kinematics(body.skeleton.fill_rotations(clip.poses, body.joint_names).double(),
-                                         clip.root_positions.double(), clip.root_rotations.double())
+    x = body.skeleton.forward_kinematics(
+        body.skeleton.fill_rotations(clip.poses, body.joint_names).double(), clip.root_positions.double(), clip.root_rotations.double()
+    )
     assert float((x - clip.positions).norm(dim=-1).max()) < 1e-3  # cm
     motion = load_bvh(CLIP)
     back = local_root_rotation(motion, body.skeleton.names[0], clip.root_rotations)
@@ -58,12 +59,33 @@ def test_clip_variables_give_the_files_positions_back(body, clip):
 def test_clean_keypoints_recover_a_known_pose_without_a_prior(body, clip):
     T = 3
     truth = clip.positions[:T]
-    terms = [Keypoints2D.of(cam, range(len(body.skeleton)), cam.project(truth), torch.ones(T, len(body.skeleton))) for cam in _cameras(truth)]
+    terms = [
+        Keypoints2D.of(cam, range(len(body.skeleton)), cam.project(truth), torch.ones(T, len(body.skeleton))) for cam in _cameras(truth)
+    ]
     start = _jitter(clip.poses[:T], 0.1, 0)
-    res = fit_motion(body, terms, strategy="none", init_rotations=start, root_rotations=clip.root_rotations[:T],
-                     root_positions=clip.root_positions[:T], max_steps=400, tol=0.0, lr=0.01)
-    before = (body.skeleton.forward_kinematics(body.skeleton.fill_rotations(start, body.joint_names).double(),
-                                                clip.root_positions[:T].double(), clip.root_rotations[:T].double()) - truth).norm(dim=-1).mean()
+    res = fit_motion(
+        body,
+        terms,
+        strategy="none",
+        init_rotations=start,
+        root_rotations=clip.root_rotations[:T],
+        root_positions=clip.root_positions[:T],
+        max_steps=400,
+        tol=0.0,
+        lr=0.01,
+    )
+    before = (
+        (
+            body.skeleton.forward_kinematics(
+                body.skeleton.fill_rotations(start, body.joint_names).double(),
+                clip.root_positions[:T].double(),
+                clip.root_rotations[:T].double(),
+            )
+            - truth
+        )
+        .norm(dim=-1)
+        .mean()
+    )
     after = (res.positions.double() - truth).norm(dim=-1).mean()
     assert float(before) > 3.0 and float(after) < 0.3  # cm
     assert res.poses.shape == (T, body.num_joints, 4) and res.iterations == 400
@@ -75,8 +97,16 @@ def test_the_root_is_solved_from_a_shifted_start(body, clip):
     T = 3
     truth = clip.positions[:T]
     terms = [Joints3D.of(range(len(body.skeleton)), truth)]
-    res = fit_motion(body, terms, strategy="none", init_rotations=clip.poses[:T], init_root_rotations=clip.root_rotations[:T],
-                     init_root_positions=clip.root_positions[:T] + torch.tensor([10.0, -5.0, 8.0]), max_steps=300, tol=0.0)
+    res = fit_motion(
+        body,
+        terms,
+        strategy="none",
+        init_rotations=clip.poses[:T],
+        init_root_rotations=clip.root_rotations[:T],
+        init_root_positions=clip.root_positions[:T] + torch.tensor([10.0, -5.0, 8.0]),
+        max_steps=300,
+        tol=0.0,
+    )
     assert float((res.root_positions - clip.root_positions[:T]).norm(dim=-1).max()) < 0.5
 
 
@@ -84,7 +114,9 @@ def test_the_temporal_term_smooths_a_jittered_clip(body, clip):
     T = 40
     noisy = _jitter(clip.poses[:T], 0.08, 1)
     obs = [Rotations.of(noisy)]
-    kw = dict(strategy="none", init_rotations=noisy, root_rotations=clip.root_rotations[:T], root_positions=clip.root_positions[:T], max_steps=150)
+    kw = dict(
+        strategy="none", init_rotations=noisy, root_rotations=clip.root_rotations[:T], root_positions=clip.root_positions[:T], max_steps=150
+    )
 
     def accel(x):
         return float((x[2:] - 2 * x[1:-1] + x[:-2]).norm(dim=-1).mean())
@@ -111,10 +143,20 @@ def test_every_prior_kind_runs_or_is_refused(body, clip, train_poses):
     kw = dict(init_rotations=start, root_rotations=clip.root_rotations[:T], root_positions=clip.root_positions[:T], max_steps=20)
     gmm = fit_gmm(train_poses, GMMSettings(n_components=2, max_iter=20), joint_names=body.joint_names)
     vae = fit_vae(train_poses, VAESettings(latent_dim=8, hidden=32, epochs=1), joint_names=body.joint_names, progress=False)
-    gan = fit_gan(train_poses, GANSettings(latent_dim=8, hidden=32, joint_features=8, disc_hidden=32, epochs=1), joint_names=body.joint_names,
-                  progress=False)
-    for prior, scheme, name in [("none", "hybrid", "none"), (None, "hybrid", "nrdf"), (None, "penalty", "nrdf"), (gmm, "hybrid", "gmmprior"),
-                                (vae, "hybrid", "vaeprior"), (gan, "hybrid", "ganprior")]:
+    gan = fit_gan(
+        train_poses,
+        GANSettings(latent_dim=8, hidden=32, joint_features=8, disc_hidden=32, epochs=1),
+        joint_names=body.joint_names,
+        progress=False,
+    )
+    for prior, scheme, name in [
+        ("none", "hybrid", "none"),
+        (None, "hybrid", "nrdf"),
+        (None, "penalty", "nrdf"),
+        (gmm, "hybrid", "gmmprior"),
+        (vae, "hybrid", "vaeprior"),
+        (gan, "hybrid", "ganprior"),
+    ]:
         res = fit_motion(body, terms, strategy=prior, scheme=scheme, **kw)
         assert res.prior == name and torch.isfinite(res.poses).all() and res.iterations == 20
         assert (res.prior_values is None) == (name in ("none", "vaeprior"))  # a GAN without an encoder enters by its critic's cost
@@ -131,9 +173,9 @@ def test_bad_inputs_are_refused_with_one_clear_error(body, clip):
     with pytest.raises(PoseError, match="at least one observation"):
         fit_motion(body, [])
     with pytest.raises(PoseError, match="different numbers of frames"):
-        fit_motion(body, [term, Rotations.of(clip.poses[:T + 1])])
+        fit_motion(body, [term, Rotations.of(clip.poses[: T + 1])])
     with pytest.raises(PoseError, match="init_rotations should have shape"):
-        fit_motion(body, [term], init_rotations=clip.poses[:T + 1])
+        fit_motion(body, [term], init_rotations=clip.poses[: T + 1])
     with pytest.raises(PoseError, match="root_rotations should hold unit"):
         fit_motion(body, [term], root_rotations=2 * clip.root_rotations[:T])
     with pytest.raises(SettingError, match="scheme"):

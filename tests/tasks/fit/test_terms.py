@@ -51,12 +51,15 @@ def test_points_behind_the_camera_project_finitely_with_finite_gradients():
     assert torch.isfinite(uv).all() and torch.isfinite(X.grad).all()
 
 
-@pytest.mark.parametrize("bad, message", [
-    ([[1000, 0, 960], [0, 0, 540], [0, 0, 1]], "singular"),
-    ([[1000, 0, 960], [0, 1000, 540], [0, 0, 2]], "last row"),
-    ([[1000, 0, float("nan")], [0, 1000, 540], [0, 0, 1]], "NaN"),
-    ([[1000, 0], [0, 1000]], "shape"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ([[1000, 0, 960], [0, 0, 540], [0, 0, 1]], "singular"),
+        ([[1000, 0, 960], [0, 1000, 540], [0, 0, 2]], "last row"),
+        ([[1000, 0, float("nan")], [0, 1000, 540], [0, 0, 1]], "NaN"),
+        ([[1000, 0], [0, 1000]], "shape"),
+    ],
+)
 def test_bad_intrinsics_are_refused_naming_the_problem(bad, message):
     with pytest.raises(PoseError, match=message):
         PinholeCamera.of(bad)
@@ -78,15 +81,15 @@ def test_gmof_value_and_gradient_match_the_closed_form(dtype):
     sigma = 7.0
     r = torch.tensor([0.0, 1.0, 7.0, 100.0, 1e6], dtype=dtype, requires_grad=True)
     rho = gmof(r * r, sigma)
-    expected = sigma ** 2 * r.detach() ** 2 / (sigma ** 2 + r.detach() ** 2)
+    expected = sigma**2 * r.detach() ** 2 / (sigma**2 + r.detach() ** 2)
     assert torch.allclose(rho, expected, rtol=1e-6)
     rho.sum().backward()
     # d rho / dr = 2 r sigma^4 / (sigma^2 + r^2)^2
-    grad = 2 * r.detach() * sigma ** 4 / (sigma ** 2 + r.detach() ** 2) ** 2
+    grad = 2 * r.detach() * sigma**4 / (sigma**2 + r.detach() ** 2) ** 2
     assert torch.allclose(r.grad, grad, rtol=1e-5, atol=1e-12)
     rho = rho.detach()
-    assert float(rho[2]) == pytest.approx(sigma ** 2 / 2)  # r = sigma: half the bound
-    assert float(rho[-1]) <= sigma ** 2  # outliers are bounded
+    assert float(rho[2]) == pytest.approx(sigma**2 / 2)  # r = sigma: half the bound
+    assert float(rho[-1]) <= sigma**2  # outliers are bounded
 
 
 def _keypoint_term(T=2, V=3, sigma=50.0):
@@ -105,17 +108,20 @@ def test_keypoint_term_is_the_weighted_gmof_mean_over_the_pixel_scale():
     term = Keypoints2D.of(cam, [0, 1, 2], shifted, conf, gamma, sigma=50.0)
     term = type(term)(**{**term.__dict__, "pixel_scale": 10.0})
     value = term.value(pts)
-    rho = 50.0 ** 2 * 30.0 ** 2 / (50.0 ** 2 + 30.0 ** 2)
+    rho = 50.0**2 * 30.0**2 / (50.0**2 + 30.0**2)
     assert float(value[0]) == pytest.approx(0.5 * 2 * rho / (1 + 0.5 * 2 + 1) / 100.0, rel=1e-9)
     assert float(value[1]) == pytest.approx(0.0, abs=1e-12)  # the only error has confidence 0
     assert torch.allclose(term.residuals(pts)[:, 1], torch.full((2,), 30.0, dtype=torch.float64), atol=1e-9)
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("confidence", 1.5, r"\[0, 1\]"),
-    ("confidence", -0.1, r"\[0, 1\]"),
-    ("keypoints", float("inf"), "infinite"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("confidence", 1.5, r"\[0, 1\]"),
+        ("confidence", -0.1, r"\[0, 1\]"),
+        ("keypoints", float("inf"), "infinite"),
+    ],
+)
 def test_keypoint_term_refuses_bad_values(field, value, message):
     cam, _, kp = _keypoint_term()
     conf = torch.ones(kp.shape[:2], dtype=torch.float64)
@@ -154,8 +160,8 @@ def test_joints3d_term_is_ik_data_term_with_weights():
     term = Joints3D.of([1, 3], target, w, scale=2.0)
     value = term.value(x)
     eps = 2e-3
-    assert float(value[0]) == pytest.approx((math.sqrt(9 + eps ** 2) + math.sqrt(16 + eps ** 2)) / 2 / 2.0)
-    assert float(value[1]) == pytest.approx(math.sqrt(9 + eps ** 2) / 2.0)
+    assert float(value[0]) == pytest.approx((math.sqrt(9 + eps**2) + math.sqrt(16 + eps**2)) / 2 / 2.0)
+    assert float(value[1]) == pytest.approx(math.sqrt(9 + eps**2) / 2.0)
     assert torch.allclose(value[:1], joint_error(x[:1, [1, 3]], target[:1], 2.0))
 
 
@@ -164,9 +170,9 @@ def test_rotation_term_is_the_mean_squared_geodesic_distance():
     q = torch.tensor([[[1.0, 0, 0, 0], [math.cos(angle / 2), math.sin(angle / 2), 0, 0]]], dtype=torch.float64)
     target = torch.tensor([[[1.0, 0, 0, 0], [1.0, 0, 0, 0]]], dtype=torch.float64)
     term = Rotations.of(-target)  # either sign
-    assert float(term.value(None, q)[0]) == pytest.approx(0.2 ** 2 / 2, rel=1e-9)
+    assert float(term.value(None, q)[0]) == pytest.approx(0.2**2 / 2, rel=1e-9)
     term = Rotations.of(target, torch.tensor([[0.0, 1.0]]))
-    assert float(term.value(None, q)[0]) == pytest.approx(0.2 ** 2, rel=1e-9)
+    assert float(term.value(None, q)[0]) == pytest.approx(0.2**2, rel=1e-9)
     with pytest.raises(PoseError, match="unit quaternions"):
         Rotations.of(2 * target)
 

@@ -21,8 +21,16 @@ def setup():
     sk = body.skeleton
     visible = torch.from_numpy(visibility_mask(sk, "end-effectors"))
     problem = IKProblem(
-        model=body, skeleton=sk, index=joint_index(sk, body.joint_names), visible=visible,
-        target=data.positions([0, 0])[:, visible], hypotheses=2, max_steps=7, stop=3.0, lr=0.02, scale=skeleton_scale(sk),
+        model=body,
+        skeleton=sk,
+        index=joint_index(sk, body.joint_names),
+        visible=visible,
+        target=data.positions([0, 0])[:, visible],
+        hypotheses=2,
+        max_steps=7,
+        stop=3.0,
+        lr=0.02,
+        scale=skeleton_scale(sk),
     )
     return problem, body.select(data.subset([5, 6]))
 

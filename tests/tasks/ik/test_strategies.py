@@ -42,9 +42,18 @@ def _problem(body, seed: int = 0, stage1_steps: int = 5) -> IKProblem:
     observed = PoseSet.from_asset("body-val").positions(42)
     visible = torch.from_numpy(visibility_mask(sk, "occluded-arm"))
     return IKProblem(
-        model=body, skeleton=sk, index=joint_index(sk, body.joint_names), visible=visible,
-        target=observed.repeat_interleave(2, dim=0)[:, visible], hypotheses=2, max_steps=5, stop=3.0, lr=0.02,
-        stage1_steps=stage1_steps, generator=torch.Generator().manual_seed(seed), scale=skeleton_scale(sk),
+        model=body,
+        skeleton=sk,
+        index=joint_index(sk, body.joint_names),
+        visible=visible,
+        target=observed.repeat_interleave(2, dim=0)[:, visible],
+        hypotheses=2,
+        max_steps=5,
+        stop=3.0,
+        lr=0.02,
+        stage1_steps=stage1_steps,
+        generator=torch.Generator().manual_seed(seed),
+        scale=skeleton_scale(sk),
     )
 
 
@@ -127,6 +136,7 @@ def test_cost_prior_adds_its_cost_and_renormalises_euclidean_steps(body, poses):
         variable.mul_(3.0)
     euclid.after_step(state)
     torch.testing.assert_close(variable.detach(), poses)
+
     # An object's cost() method wins over calling it.
     class WithCost:
         def cost(self, x):
@@ -149,8 +159,8 @@ def test_latent_prior_optimises_the_code(body, poses):
     assert strategy.variable_lr(problem) == 0.03
     state = _state(problem, strategy, z)
     torch.testing.assert_close(strategy.poses(problem, state), start)
-    torch.testing.assert_close(strategy.prior_term(state, start), (expected_z ** 2).sum(-1))
-    torch.testing.assert_close(strategy.value_at_stop(state), (expected_z ** 2).sum(-1))
+    torch.testing.assert_close(strategy.prior_term(state, start), (expected_z**2).sum(-1))
+    torch.testing.assert_close(strategy.value_at_stop(state), (expected_z**2).sum(-1))
     state.poses, state.errors = start, torch.tensor([1.0, 5.0])
     state.mark_stops(3.0, 4, strategy.value_at_stop)  # the first hypothesis stops: its |z|^2 is kept
     assert float(strategy.final_values(state, start)[0]) == pytest.approx(float((expected_z[0] ** 2).sum()))
@@ -197,7 +207,14 @@ def test_priors_dispatch_on_the_protocol(body, poses):
 
     assert (body.HAS_COST, body.DENOISES, prior_role(body)) == (True, False, "field")
     assert torch.equal(body.cost(poses), body(poses)) and OfficialNRDF.OPTIMISED_AS == "field"
-    roles = {GMMPrior: "cost", VAEPrior: "latent", GANPrior: "latent", ScorePrior: None, GradientPredictionPrior: None, FlowMatchingPrior: None}
+    roles = {
+        GMMPrior: "cost",
+        VAEPrior: "latent",
+        GANPrior: "latent",
+        ScorePrior: None,
+        GradientPredictionPrior: None,
+        FlowMatchingPrior: None,
+    }
     assert {kind: kind.OPTIMISED_AS for kind in roles} == roles
     field = resolve_prior(body, body, None)
     assert isinstance(field, RDFGradPrior) and field.field is body
