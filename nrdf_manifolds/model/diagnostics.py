@@ -90,7 +90,7 @@ def compare_gradients(grad: torch.Tensor, exact: torch.Tensor, distances: torch.
 
 
 def gradient_agreement(
-    field: torch.nn.Module, poses: torch.Tensor, nearest: torch.Tensor, *, norm: str = "l2", batch: int = 4096
+    field: torch.nn.Module, poses: torch.Tensor, nearest: torch.Tensor, *, norm: str = "l2", batch_size: int = 4096
 ) -> GradientAgreement:
     r"""Compare ``field``'s gradient at ``poses (n, K, 4)`` with the exact distance field's.
 
@@ -99,7 +99,7 @@ def gradient_agreement(
         poses: poses in the frame the field takes.
         nearest: ``(n, K, 4)`` each pose's nearest data pose, in the same frame.
         norm: the pose norm of the field's labels (``"l2"``, ``"l1"`` or ``"mean"``).
-        batch: poses per forward and backward pass (bounds memory).
+        batch_size: poses per forward and backward pass (bounds memory).
 
     The field's Riemannian gradient is :math:`P(\theta)\nabla f`; the exact one is
     :func:`~nrdf_manifolds.math.pose_distance_gradient`. Returns a :class:`GradientAgreement`
@@ -111,9 +111,9 @@ def gradient_agreement(
         raise InputError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
     parts: List[GradientAgreement] = []
     dtype = next(field.parameters()).dtype if any(True for _ in field.parameters()) else poses.dtype
-    for i in range(0, poses.shape[0], batch):
-        x = poses[i : i + batch].to(dtype).detach().requires_grad_(True)
-        y = nearest[i : i + batch].to(dtype)
+    for i in range(0, poses.shape[0], batch_size):
+        x = poses[i : i + batch_size].to(dtype).detach().requires_grad_(True)
+        y = nearest[i : i + batch_size].to(dtype)
         with torch.enable_grad():
             (g,) = torch.autograd.grad(field(x).sum(), x)
         x = x.detach()

@@ -64,7 +64,7 @@ def evaluate(
     noisy: torch.Tensor,
     labels: torch.Tensor,
     clean: torch.Tensor,
-    batch: int = 8192,
+    batch_size: int = 8192,
     *,
     nearest: Optional[torch.Tensor] = None,
     norm: Optional[str] = "l2",
@@ -75,17 +75,17 @@ def evaluate(
     geodesic label ``norm``, the agreement of the field's gradient with the exact one
     (:func:`~nrdf_manifolds.model.diagnostics.gradient_agreement`, under ``"gradient"``)."""
     model.eval()
-    out = _evaluate_values(model, noisy, labels, clean, batch)
+    out = _evaluate_values(model, noisy, labels, clean, batch_size)
     if nearest is not None and norm is not None:
-        out["gradient"] = gradient_agreement(model, noisy, nearest, norm=norm, batch=batch).summary()
+        out["gradient"] = gradient_agreement(model, noisy, nearest, norm=norm, batch_size=batch_size).summary()
     return out
 
 
 @torch.no_grad()
-def _evaluate_values(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch: int) -> Dict[str, Any]:
+def _evaluate_values(model: NRDF, noisy: torch.Tensor, labels: torch.Tensor, clean: torch.Tensor, batch_size: int) -> Dict[str, Any]:
 
     def predict(x):
-        return torch.cat([model(x[i : i + batch]) for i in range(0, x.shape[0], batch)]) if x.shape[0] else x.new_zeros(0)
+        return torch.cat([model(x[i : i + batch_size]) for i in range(0, x.shape[0], batch_size)]) if x.shape[0] else x.new_zeros(0)
 
     pred = predict(noisy)
     err = (pred - labels).abs()

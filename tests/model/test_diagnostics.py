@@ -28,13 +28,13 @@ def test_an_exact_field_has_unit_norm_and_cosine_one_and_its_negative_cosine_min
     y = random_quaternion(64, K, generator=g, dtype=dtype)
     x = random_quaternion(64, K, generator=g, dtype=dtype)
     tol = 1e-4 if dtype == torch.float32 else 1e-9
-    a = gradient_agreement(ExactField(y), x, y, batch=64)
+    a = gradient_agreement(ExactField(y), x, y, batch_size=64)
     assert torch.allclose(a.grad_norm, torch.ones(64, dtype=dtype), atol=tol)
     assert torch.allclose(a.cosine, torch.ones(64, dtype=dtype), atol=tol)
     assert torch.allclose(a.distances, pose_distance(x, y, "l2"))
     s = a.summary(min_distance=0.0)
     assert s["unit_share"] == 1.0 and s["median_cosine"] == pytest.approx(1.0, abs=tol)
-    b = gradient_agreement(ExactField(y, -1.0), x, y, batch=64)
+    b = gradient_agreement(ExactField(y, -1.0), x, y, batch_size=64)
     assert torch.allclose(b.cosine, -torch.ones(64, dtype=dtype), atol=tol)
 
 
