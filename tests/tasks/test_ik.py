@@ -190,15 +190,15 @@ def test_cost_latent_and_no_prior_paths_run(body, body_val):
 
 
 @pytest.mark.slow
-def test_benchmark_script_runs_and_reports(tmp_path):
-    """benchmarks/ik.py end to end at a tiny size (its full run is the results table)."""
+def test_benchmark_script_runs_and_reports(tmp_path, capsys):
+    """python -m benchmarks.ik end to end at a tiny size (its full run is the results table): it writes the
+    JSON and the figure, prints its tables, and the report's table is made from that JSON."""
     import json
-    import runpy
-    from pathlib import Path
 
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "ik.py"
-    out = tmp_path / "ik.md"
-    summary = runpy.run_path(str(script), run_name="bench_ik")["main"](
+    from benchmarks import ik as bench_ik
+
+    out = tmp_path / "ik.json"
+    summary = bench_ik.main(
         [
             "--poses",
             "2",
@@ -218,9 +218,10 @@ def test_benchmark_script_runs_and_reports(tmp_path):
     )
     assert [c["setting"] for c in summary["cases"]] == ["occluded-arm", "end-effectors", "occluded-legs", "fingertips"]
     assert all(set(c["rows"]) == {"none", "NRDF"} for c in summary["cases"])
-    text = out.read_text()
-    assert "### body-test, end-effectors" in text and "| NRDF |" in text and "Findings" in text
-    json.loads(out.with_suffix(".json").read_text())
+    printed = capsys.readouterr().out
+    assert "### body-test, end-effectors" in printed and "| NRDF |" in printed and "Findings" in printed
+    json.loads(out.read_text())
+    assert "NRDF: dNN / stop" in bench_ik.ik_table(tmp_path)
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
 
 
