@@ -75,6 +75,7 @@ nav:
       - results/heldout_contents.md
       - results/ik.md
       - results/knn.md
+      - results/manifold_ops.md
       - results/labelling.md
       - results/mirror.md
       - results/prop2_vs_exact.md

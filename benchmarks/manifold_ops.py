@@ -15,6 +15,7 @@ Writes manifold_ops.json (times, ratios and the run record) to --out-dir (defaul
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from pathlib import Path
@@ -29,15 +30,22 @@ from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact
 TARGET = 1.5
 
 
-def median_seconds(fn: Callable[[], object], repeats: int, inner: int = 5) -> float:
-    fn()  # warm up allocator and dispatch
-    samples = []
+def interleaved(ours: Callable[[], object], theirs: Callable[[], object], repeats: int, inner: int = 5) -> Dict[str, float]:
+    """Median seconds of each, and the median of the per-repeat ratios, with the two timed in turn in every
+    repeat: a slow spell of the machine then slows both sides of a ratio, not one of them."""
+    ours(), theirs()  # warm up allocator and dispatch
+    t_ours, t_theirs = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - start) / inner)
-    return statistics.median(samples)
+        for fn, samples in ((ours, t_ours), (theirs, t_theirs)):
+            start = time.perf_counter()
+            for _ in range(inner):
+                fn()
+            samples.append((time.perf_counter() - start) / inner)
+    return {
+        "ours": statistics.median(t_ours),
+        "theirs": statistics.median(t_theirs),
+        "ratio": statistics.median(a / b for a, b in zip(t_ours, t_theirs)),
+    }
 
 
 def main(argv=None) -> Dict[str, float]:
@@ -72,18 +80,17 @@ def main(argv=None) -> Dict[str, float]:
         "retr (Exact variant = expmap)": (lambda: pq_exact_retr.retr(x, u), lambda: geoopt.SphereExact().retr(x, u)),
     }
     lines = [
-        f"ProductQuaternion vs geoopt.Sphere, ({B}, {K}, 4) float32, {torch.get_num_threads()} threads, median of {args.repeats}",
+        f"ProductQuaternion vs geoopt.Sphere, ({B}, {K}, 4) float32, {torch.get_num_threads()} threads, medians of {args.repeats} interleaved repeats",
         "",
-        "| operation | ProductQuaternion (ms) | Sphere (ms) | ratio | target <= 1.5 |",
+        "| operation | ProductQuaternion (ms) | Sphere (ms) | ratio (median of the repeats' ratios) | target <= 1.5 |",
         "|---|---|---|---|---|",
     ]
     ratios = {}
     operations = []
     with torch.no_grad():
         for name, (ours, theirs) in cases.items():
-            t_ours = median_seconds(ours, args.repeats)
-            t_theirs = median_seconds(theirs, args.repeats)
-            ratio = t_ours / t_theirs
+            timed = interleaved(ours, theirs, args.repeats)
+            t_ours, t_theirs, ratio = timed["ours"], timed["theirs"], timed["ratio"]
             ratios[name] = ratio
             operations.append(
                 {
@@ -128,6 +135,33 @@ def main(argv=None) -> Dict[str, float]:
         {"threads": torch.get_num_threads(), "target": TARGET, "operations": operations, "dist_accuracy": accuracy},
     )
     return ratios
+
+
+def manifold_ops_table(results: Path) -> str:
+    """ProductQuaternion's operations against geoopt.Sphere's on the same tensor, and the distance's accuracy
+    (``manifold_ops.json``)."""
+    data = json.loads((results / "manifold_ops.json").read_text())
+    s, acc = data["settings"], data["dist_accuracy"]
+    rows = [
+        "| operation | ProductQuaternion (ms) | geoopt.Sphere (ms) | ratio | target <= 1.5 |",
+        "|---|---|---|---|---|",
+    ]
+    for r in data["operations"]:
+        verdict = "n/a" if r["met"] is None else ("yes" if r["met"] else "**no**")
+        rows.append(f"| {r['operation']} | {r['ours_ms']:.2f} | {r['sphere_ms']:.2f} | {r['ratio']:.2f} | {verdict} |")
+    rows += [
+        "",
+        f"({s['batch']}, {s['joints']}, 4) float32, {data['threads']} thread(s); each ratio is the median of {s['repeats']} "
+        f"repeats' ratios, the two timed in turn. Distance accuracy in float32, joints {acc['distance_rad']:g} rad apart: "
+        f"ProductQuaternion's largest error {acc['max_error_ours_rad']:.1e} rad, Sphere's {acc['max_error_sphere_rad']:.1e} rad; "
+        f"at y = -x (the same rotations) ProductQuaternion gives {acc['antipode_ours_rad']:.1e} rad, Sphere "
+        f"{acc['antipode_sphere_rad_per_joint']:.2f} rad per joint.",
+    ]
+    return "\n".join(rows)
+
+
+#: The generated sections this benchmark owns: name -> table from the results folder.
+SECTIONS: Dict[str, Callable[[Path], str]] = {"manifold-ops": manifold_ops_table}
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ from benchmarks import (
     ik,
     knn,
     labelling,
+    manifold_ops,
     mirror,
     paper,
     prop2_vs_exact,
@@ -71,6 +72,7 @@ SECTIONS: Dict[str, Callable[[], str]] = {
         paper,
         fit,
         knn,
+        manifold_ops,
     )
     for name, make in module.SECTIONS.items()
 }
@@ -104,6 +106,7 @@ SOURCES: Dict[str, Tuple[str, ...]] = {
     "field-gradient-findings": ("field_gradient",),
     "field-tradeoff-findings": ("field_gradient",),
     "knn-keys": ("knn",),
+    "manifold-ops": ("manifold_ops",),
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)
