@@ -141,17 +141,18 @@ def manifold_ops_table(results: Path) -> str:
     """ProductQuaternion's operations against geoopt.Sphere's on the same tensor, and the distance's accuracy
     (``manifold_ops.json``)."""
     data = json.loads((results / "manifold_ops.json").read_text())
-    s, acc = data["settings"], data["dist_accuracy"]
+    s, res = data["settings"], data["results"]
+    acc = res["dist_accuracy"]
     rows = [
         "| operation | ProductQuaternion (ms) | geoopt.Sphere (ms) | ratio | target <= 1.5 |",
         "|---|---|---|---|---|",
     ]
-    for r in data["operations"]:
+    for r in res["operations"]:
         verdict = "n/a" if r["met"] is None else ("yes" if r["met"] else "**no**")
         rows.append(f"| {r['operation']} | {r['ours_ms']:.2f} | {r['sphere_ms']:.2f} | {r['ratio']:.2f} | {verdict} |")
     rows += [
         "",
-        f"({s['batch']}, {s['joints']}, 4) float32, {data['threads']} thread(s); each ratio is the median of {s['repeats']} "
+        f"({s['batch']}, {s['joints']}, 4) float32, {res['threads']} thread(s); each ratio is the median of {s['repeats']} "
         f"repeats' ratios, the two timed in turn. Distance accuracy in float32, joints {acc['distance_rad']:g} rad apart: "
         f"ProductQuaternion's largest error {acc['max_error_ours_rad']:.1e} rad, Sphere's {acc['max_error_sphere_rad']:.1e} rad; "
         f"at y = -x (the same rotations) ProductQuaternion gives {acc['antipode_ours_rad']:.1e} rad, Sphere "
