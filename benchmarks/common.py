@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
@@ -20,7 +19,6 @@ import torch
 
 from nrdf_manifolds.cli import main as nrdf
 from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
@@ -212,25 +210,6 @@ def full_recipe_sets(work: Path, name: str, flags: Sequence[str] = ()) -> Tuple[
         work / f"body-gauss-{name}.npz", ["body-train", "--samples", str(recipe()["finetune_samples"]), "--sampler", "gaussian", *flags]
     )
     return train_set, gauss, val
-
-
-def measure(model: Path, work: Path, samples: int) -> Dict[str, Any]:
-    """``field_gradient.measure`` of a body model on body-val and body-test (its sets cached in
-    ``work / "field"``), with :func:`clean_poses` under ``"clean"``. Kept in
-    ``work / "measured"`` under the model's weights digest and ``samples``, and read back from there."""
-    cached = work / "measured" / f"{model.name}-{read_config(model)['weights_sha256'][:16]}-n{samples}.json"
-    if cached.is_file():
-        return json.loads(cached.read_text())
-    (work / "field").mkdir(parents=True, exist_ok=True)
-    from benchmarks import field_gradient  # imported here: field_gradient imports this module
-
-    measured = field_gradient.measure("body", work / "field", samples, 1000, model)
-    measured["clean"] = clean_poses(model)
-    measured = json.loads(json.dumps(json_safe(measured), allow_nan=False))
-    cached.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(cached) as tmp:
-        tmp.write_text(json.dumps(measured))
-    return measured
 
 
 BODY_MODELS_CAPTION = (

@@ -39,6 +39,7 @@ from nrdf_manifolds.math import pose_distance, pose_distance_gradient
 from nrdf_manifolds.model.diagnostics import compare_gradients
 
 from benchmarks import _provenance
+from benchmarks.field_measure import measure_body_model
 from benchmarks.common import (
     BODY_MODELS_CAPTION,
     HELD_OUT,
@@ -48,7 +49,6 @@ from benchmarks.common import (
     full_recipe_sets,
     heldout_contents_sets,
     labelled_set,
-    measure,
     recipe,
     summary_row,
     trained,
@@ -82,7 +82,7 @@ def full_recipe(work: Path, seeds: List[int], samples: int) -> Dict[str, Any]:
                 work / f"model-{variant}-s{seed}",
                 [str(train_set), "--val", str(val), "--finetune", str(gauss), *recipe()["train_args"], "--seed", str(seed)],
             )
-            out[f"{variant} s{seed}"] = measure(model, work, samples)
+            out[f"{variant} s{seed}"] = measure_body_model(model, work, samples)
     return out
 
 

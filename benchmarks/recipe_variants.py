@@ -32,13 +32,13 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List
 
 from benchmarks import _provenance
+from benchmarks.field_measure import measure_body_model
 from benchmarks.common import (
     BODY_MODELS_CAPTION,
     HELD_OUT,
     body_models_lines,
     full_recipe_sets,
     heldout_contents_sets,
-    measure,
     option_value,
     recipe,
     summary_row,
@@ -89,7 +89,7 @@ def full_recipe(work: Path, variants: List[str], seeds: List[int], samples: int)
     train_set, gauss, val = full_recipe_sets(work, "plain")
     base = [str(train_set), "--val", str(val), "--finetune", str(gauss), *recipe()["train_args"]]
     return {
-        f"{name} s{s}": measure(trained(work / f"model-{name}-s{s}", _variant(base, name, s)), work, samples)
+        f"{name} s{s}": measure_body_model(trained(work / f"model-{name}-s{s}", _variant(base, name, s)), work, samples)
         for name in variants
         for s in seeds
     }
