@@ -57,7 +57,11 @@ def _same_rotation(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def test_data_set_found_or_clips_only():
     assert len(SHIPPED) == 3
     if not DATA_FILES:  # shown in the -ra summary: every data-clip test below checks the shipped clips only
-        pytest.skip(f"no motion capture data at {DATA} (tests/conftest.py, MOCAP_DATA): 228 data clips not checked")
+        pytest.skip(
+            f"the motion capture data set is not on this machine ({DATA}): its 228 clips are not checked here, the repository's "
+            "3 are; put the data there or set NRDF_MOCAP_DATA=FOLDER (CI has it and sets NRDF_REQUIRE_MOCAP_DATA=1, which fails "
+            "instead of skipping)"
+        )
     assert len(DATA_FILES) == 228, "bandai-1 (152) + bandai-2 (70) + hands (6)"
 
 
