@@ -180,10 +180,12 @@ def _fit(points: List[Dict[str, Any]], layout: str) -> Optional[Dict[str, float]
     if len(xs) < 2:
         return None
     slope, intercept = np.polyfit(xs, ys, 1)
+    # A process never peaks below what it was measured at: over a few small, noisy sizes the line's
+    # slope can come out negative, and its value at 10M with it.
     return {
         "bytes_per_sample": float(slope),
         "intercept_bytes": float(intercept),
-        "peak_rss_at_10M": float(intercept + slope * TARGET_SAMPLES),
+        "peak_rss_at_10M": max(float(intercept + slope * TARGET_SAMPLES), float(max(ys))),
     }
 
 
