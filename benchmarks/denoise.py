@@ -66,7 +66,8 @@ import json
 import math
 import time
 import zlib
-from dataclasses import dataclass, field as dataclass_field
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional
 
@@ -74,17 +75,17 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from benchmarks import _provenance
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math.distance import joint_distance, pose_distance
 from nrdf_manifolds.math.quaternion import canonicalize, qmul
-from nrdf_manifolds.tasks.metrics import unit_cm
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.optim.settings import default_settings
 from nrdf_manifolds.optim.projection import project
-from nrdf_manifolds.labels.sampling import sample
-from benchmarks import _provenance
+from nrdf_manifolds.optim.settings import default_settings
+from nrdf_manifolds.tasks.metrics import unit_cm
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

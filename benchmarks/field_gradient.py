@@ -33,15 +33,13 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Sequence
 
-
+from benchmarks import _provenance
+from benchmarks.common import BINS, SETS
+from benchmarks.field_measure import measure
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-
-from benchmarks import _provenance
-from benchmarks.common import BINS, SETS
-from benchmarks.field_measure import measure
 
 RESULTS = Path("benchmark-results")
 

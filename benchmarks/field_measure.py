@@ -13,6 +13,7 @@ from typing import Any, Dict, Optional
 
 import torch
 
+from benchmarks.common import SETS, agreement_row, clean_poses, labelled_set
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex
@@ -24,8 +25,6 @@ from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.diagnostics import compare_gradients, gradient_agreement
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
-
-from benchmarks.common import SETS, agreement_row, clean_poses, labelled_set
 
 __all__ = ["ROUGHNESS_STEP", "measure", "measure_body_model"]
 

@@ -39,6 +39,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds.baselines import load_baseline
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.math.quaternion import qnormalize
@@ -50,8 +51,6 @@ from nrdf_manifolds.tasks.fit.clips import ClipVariables, clip_variables
 from nrdf_manifolds.tasks.fit.synthetic import random_camera, synthetic_keypoints
 from nrdf_manifolds.tasks.ik.problem import skeleton_scale
 from nrdf_manifolds.tasks.metrics import mpjpe, pa_mpjpe, pck, unit_cm
-
-from benchmarks import _provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"

@@ -30,6 +30,7 @@ from typing import Any, Dict, Optional
 
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds.baselines import DirectionSettings, fit_flow_matching, load_baseline
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
@@ -39,8 +40,6 @@ from nrdf_manifolds.math.distance import pose_distance
 from nrdf_manifolds.math.quaternion import canonicalize
 from nrdf_manifolds.math.sphere import sphere_log
 from nrdf_manifolds.model import NRDF
-
-from benchmarks import _provenance
 
 RESULTS = Path("benchmark-results")
 VARIANTS = {"cosine": "fmgrad-body", "eq40": "fmgrad-eq40-body"}

@@ -48,14 +48,13 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import numpy as np
 import torch
 
-from nrdf_manifolds.tasks import metrics
+from benchmarks import _provenance
 from nrdf_manifolds.baselines import load_baseline
 from nrdf_manifolds.baselines.score import fit_rotations
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.tasks import generate
-from benchmarks import _provenance
+from nrdf_manifolds.tasks import generate, metrics
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

@@ -23,14 +23,14 @@ from typing import Any, Dict, List
 
 import numpy as np
 
-from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.files import atomic_path, json_safe
-from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.model.training import TrainSettings, train
-from nrdf_manifolds.model.recipes import BEFORE_RECIPE
-from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
 from benchmarks import _provenance
 from benchmarks.common import content, split_by_content
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.files import atomic_path, json_safe
+from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+from nrdf_manifolds.model.checkpoint import read_config
+from nrdf_manifolds.model.recipes import BEFORE_RECIPE
+from nrdf_manifolds.model.training import TrainSettings, train
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

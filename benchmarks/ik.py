@@ -47,12 +47,12 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
-from nrdf_manifolds.tasks.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.tasks.ik import CostPrior, LatentPrior, RDFGradPrior, solve_ik_batch, visibility_mask
-from benchmarks import _provenance
+from nrdf_manifolds.tasks.metrics import apd, dnn, fid, mpjpe, positions_cm, unit_cm
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

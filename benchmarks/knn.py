@@ -32,11 +32,11 @@ import faiss
 import torch
 from tqdm import tqdm
 
+from benchmarks import _provenance
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
-from benchmarks import _provenance
 
 REPO = Path(__file__).resolve().parents[1]
 # the motion capture data folder beside the clone (raw Bandai Namco Research Motion Dataset 1 clips and splits.tsv)

@@ -32,14 +32,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List
 
-from nrdf_manifolds.data.mirror import with_mirrored
-from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.labels.knn import PoseIndex
-from nrdf_manifolds.math import pose_distance, pose_distance_gradient
-from nrdf_manifolds.model.diagnostics import compare_gradients
-
 from benchmarks import _provenance
-from benchmarks.field_measure import measure_body_model
 from benchmarks.common import (
     BODY_MODELS_CAPTION,
     HELD_OUT,
@@ -56,6 +49,12 @@ from benchmarks.common import (
     validation_curve,
     without_options,
 )
+from benchmarks.field_measure import measure_body_model
+from nrdf_manifolds.data.mirror import with_mirrored
+from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.labels.knn import PoseIndex
+from nrdf_manifolds.math import pose_distance, pose_distance_gradient
+from nrdf_manifolds.model.diagnostics import compare_gradients
 
 RESULTS = Path("benchmark-results")
 

@@ -49,6 +49,7 @@ from pymanopt.optimizers.line_search import AdaptiveLineSearcher, BackTrackingLi
 from tqdm import tqdm  # noqa: E402
 
 import nrdf_manifolds.pymanopt as nrdf_pymanopt  # noqa: E402
+from benchmarks import _provenance
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact  # noqa: E402
 from nrdf_manifolds.files import atomic_path, json_safe  # noqa: E402
 from nrdf_manifolds.math import (  # noqa: E402
@@ -60,7 +61,6 @@ from nrdf_manifolds.math import (  # noqa: E402
     transport_to_identity,
 )
 from nrdf_manifolds.viz import save_figure  # noqa: E402
-from benchmarks import _provenance
 
 BINS = ((0, 30), (30, 60), (60, 90), (90, 180))
 RANGES = (90, 150, 179)

@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List
 
 from benchmarks import _provenance
-from benchmarks.field_measure import measure_body_model
 from benchmarks.common import (
     BODY_MODELS_CAPTION,
     HELD_OUT,
@@ -48,6 +47,7 @@ from benchmarks.common import (
     with_option,
     without_options,
 )
+from benchmarks.field_measure import measure_body_model
 
 RESULTS = Path("benchmark-results")
 #: name: (what changes, the ``nrdf train`` options set on top of the shipped body recipe).

@@ -32,8 +32,8 @@ from tqdm import tqdm  # noqa: E402
 from benchmarks import _provenance  # noqa: E402
 from nrdf_manifolds.data import load_bvh  # noqa: E402
 from nrdf_manifolds.labels.knn import PoseIndex  # noqa: E402
-from nrdf_manifolds.math import pose_distance  # noqa: E402
 from nrdf_manifolds.labels.sampling import sample  # noqa: E402
+from nrdf_manifolds.math import pose_distance  # noqa: E402
 from nrdf_manifolds.viz import save_figure  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

@@ -43,12 +43,12 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import faiss
 import torch
 
+from benchmarks import _provenance
+from benchmarks.common import databases
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.labels.knn import PoseIndex, exact_search
 from nrdf_manifolds.labels.sampling import sample
-from benchmarks import _provenance
-from benchmarks.common import databases
 
 TARGET_RECALL, TARGET_SPEEDUP, TARGET_MEMORY, TARGET_EXPONENT = 0.999, 200.0, 2.0, 0.5
 #: Distances within this of the reference count as the nearest pose (float32 re-rank of the same pose).

@@ -88,8 +88,8 @@ def _worker(args: argparse.Namespace) -> None:
     import torch
 
     from nrdf_manifolds.model.checkpoint import read_config
-    from nrdf_manifolds.model.training import TrainSettings, train
     from nrdf_manifolds.model.recipes import BEFORE_RECIPE
+    from nrdf_manifolds.model.training import TrainSettings, train
 
     torch.set_num_threads(args.threads)
     floor = _peak_rss()
@@ -122,9 +122,9 @@ def _repeated(base: Any, n: int, shard: int) -> Iterator[Dict[str, np.ndarray]]:
 
 
 def _write_sets(base: Any, n: int, shard: int, work: Path, npz: bool) -> Dict[str, Path]:
+    from nrdf_manifolds.errors import TrainingSetError
     from nrdf_manifolds.files import arrays_digest, atomic_path
     from nrdf_manifolds.labels.shards import write_shards
-    from nrdf_manifolds.errors import TrainingSetError
 
     meta = json.loads(json.dumps(base.meta))
     meta["settings"] = {**meta["settings"], "samples": n, "chunk": shard}

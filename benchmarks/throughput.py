@@ -50,12 +50,11 @@ from typing import Any, Callable, Dict, List, Optional
 
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds import NRDF, PoseSet
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
-
-from benchmarks import _provenance
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

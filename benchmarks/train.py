@@ -71,13 +71,13 @@ from typing import Any, Callable, Dict, List
 
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds.files import atomic_path
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
 from nrdf_manifolds.model.recipes import BEFORE_RECIPE
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
-from benchmarks import _provenance
+from nrdf_manifolds.model.training import DISTANCE_BINS, TrainSettings, train
 
 #: Where results go unless --out says otherwise: a working folder, not the committed
 #: benchmarks/results/ (pass --out benchmarks/results/... to update those tables).

@@ -36,6 +36,7 @@ from typing import Any, Dict
 
 import torch
 
+from benchmarks import _provenance
 from nrdf_manifolds.baselines import (
     DirectionSettings,
     GANSettings,
@@ -52,8 +53,6 @@ from nrdf_manifolds.baselines import (
 from nrdf_manifolds.data import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
 from nrdf_manifolds.model import NRDF
-
-from benchmarks import _provenance
 
 KINDS = ("gmm", "vae", "gradpred", "fmgrad", "gfposeq", "gfposea", "gans", "posendf")
 NAMES = tuple(f"{kind}-{body}" for kind in KINDS for body in ("body", "hand"))
@@ -72,9 +71,9 @@ def _done(folder: Path) -> bool:
 
 
 def _posendf(body: str, folder: Path, work: Path, samples: int, epochs: int, candidates: int) -> None:
-    from nrdf_manifolds.model.training import TrainSettings, train
-    from nrdf_manifolds.model.recipes import BEFORE_RECIPE
     from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+    from nrdf_manifolds.model.recipes import BEFORE_RECIPE
+    from nrdf_manifolds.model.training import TrainSettings, train
 
     sets = work / "sets"
     sets.mkdir(parents=True, exist_ok=True)

@@ -24,8 +24,8 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet, project
 from nrdf_manifolds.labels.sampling import sample
-from nrdf_manifolds.model.training import TrainSettings, train
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+from nrdf_manifolds.model.training import TrainSettings, train
 
 CLIP = Path(__file__).resolve().parents[1] / "tests" / "data" / "clips" / "cube_med2_rightHand_first200.bvh"
 

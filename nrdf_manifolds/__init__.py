@@ -9,6 +9,9 @@ metrics) -> ``cli``. Beneath them all: ``errors``, ``checks``, ``files`` and ``_
 public names are imported on first use, so that ``import nrdf_manifolds`` and ``nrdf --help`` cost no torch).
 """
 
+from typing import TYPE_CHECKING
+
+from ._lazy import lazy
 from ._version import __version__
 from .checks import check_poses
 from .errors import (  # the whole hierarchy, exported here once (nrdf_manifolds/errors.py)
@@ -33,17 +36,12 @@ from .errors import (  # the whole hierarchy, exported here once (nrdf_manifolds
     TrainingSetError,
 )
 
-from typing import TYPE_CHECKING
-
-from ._lazy import lazy
-
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
     from . import data, math
     from .data import Motion, PoseSet, Skeleton, load_amass, load_bvh, write_amass, write_bvh
     from .manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
     from .model import NRDF, load_prior
     from .optim import ProjectionSettings, RDFGrad, project
-
     from .tasks import denoise, fit_motion, generate, solve_ik
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Dict, Iterable, Iterator, Mapping, Optional, Type, Union
 
 import numpy as np
+
 from .errors import InputError
 
 if TYPE_CHECKING:  # read_state's annotations; torch itself is imported where it is used

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Optional, Sequence, Tuple, Union
-
-import sys
 
 import numpy as np
 import torch
@@ -19,8 +18,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .data.skeleton import Skeleton
-from .files import atomic_path
 from .errors import InputError
+from .files import atomic_path
 
 __all__ = ["draw_keypoint_fit", "draw_poses", "draw_trajectories", "figure", "save_figure"]
 

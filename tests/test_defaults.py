@@ -18,9 +18,9 @@ import torch
 
 from nrdf_manifolds import NRDF, PoseSet, ProductQuaternionExact, RDFGrad, denoise, generate, project, solve_ik
 from nrdf_manifolds.cli import main
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.optim import settings as S
 from nrdf_manifolds.optim.projection import projection_settings
-from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.tasks.ik import visibility_mask
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -214,11 +214,10 @@ def _install(trained: Path, folder: Path) -> None:
 
 
 def _check_metrics(name: str, work: Path) -> Dict[str, object]:
+    from nrdf_manifolds.labels.knn import PoseIndex
+    from nrdf_manifolds.labels.training_set import TrainingSet
     from nrdf_manifolds.model import NRDF
     from nrdf_manifolds.model.training import evaluate
-    from nrdf_manifolds.labels.training_set import TrainingSet
-
-    from nrdf_manifolds.labels.knn import PoseIndex
 
     check = TrainingSet.load(work / f"{name}-check.npz")
     model = NRDF.load(PRIORS_DIR / name)

@@ -54,13 +54,13 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 import torch
 from tqdm import tqdm
 
+from ..errors import InputError
 from ..labels.sampling import sample as draw_samples
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
 from ..math.sphere import project_tangent, sphere_exp, sphere_log
 from .base import Denoised, PosePrior, training_poses
 from .fitting import fit_loop, seeded_init
 from .nets import ResidualMLP
-from ..errors import InputError
 
 __all__ = [
     "DirectionSettings",

@@ -93,11 +93,11 @@ from torch import nn
 from tqdm import tqdm
 
 from ..checks import check_device
+from ..errors import InputError, InputTypeError
 from ..math.quaternion import from_matrix, to_matrix
 from .base import PosePrior, training_poses
 from .fitting import cosine_lr, seeded_init
 from .vae import _mlp, sixd_to_matrix
-from ..errors import InputError, InputTypeError
 
 __all__ = ["GANSettings", "GANPrior", "fit_gan", "LOSSES"]
 

@@ -33,9 +33,9 @@ from typing import Any, Dict, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
+from ..errors import BaselineFileError, InputError
 from ..math.quaternion import qexp, qlog
 from .base import PosePrior, training_poses
-from ..errors import BaselineFileError, InputError
 
 __all__ = ["GMMSettings", "GMMPrior", "fit_gmm", "rotation_vectors"]
 

@@ -27,6 +27,7 @@ from typing import List, Optional
 
 import torch
 from torch import nn
+
 from ..errors import InputError
 
 __all__ = ["ResidualMLP", "timestep_embedding"]

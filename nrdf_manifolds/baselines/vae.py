@@ -44,9 +44,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from ..errors import InputError
 from ..math.quaternion import from_matrix, to_matrix
 from .base import PosePrior, training_poses
-from ..errors import InputError
 
 __all__ = ["VAESettings", "VAEPrior", "fit_vae", "matrix_to_6d", "sixd_to_matrix"]
 

@@ -17,9 +17,8 @@ from typing import List, Optional
 
 from .._version import __version__
 from ..errors import NRDFError
+from . import demo, denoise, fit, generate, ik, make_training_set, prepare, show, train
 from ._errors import cli_message, command_parser
-from . import denoise, generate, make_training_set, prepare, show, train
-from . import demo, fit, ik
 
 COMMANDS = {
     "prepare": prepare,

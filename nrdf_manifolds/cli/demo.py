@@ -63,13 +63,13 @@ def run(args: argparse.Namespace) -> int:
     from ..data import PoseSet
     from ..files import write_json
     from ..labels.knn import exact_search
+    from ..labels.sampling import sample
     from ..math import pose_distance
-    from ..tasks.metrics import positions_cm
     from ..model import load_prior
     from ..optim.settings import default_settings
-    from ..labels.sampling import sample
     from ..tasks import denoise, generate, solve_ik
     from ..tasks.ik import visibility_mask
+    from ..tasks.metrics import positions_cm
     from ..viz import draw_poses, save_figure
 
     torch.manual_seed(args.seed)

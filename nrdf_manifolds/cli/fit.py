@@ -82,9 +82,9 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..data import load_bvh
+    from ..files import staged_paths
     from ..model.nrdf import load_prior
     from ..tasks.fit import DEFAULT_FIT, fit_motion
-    from ..files import staged_paths
     from ..tasks.fit.files import read_keypoints, write_fit, write_fit_bvh
 
     check_suffix(args.out, (".npz",), "--out", "a fit file")

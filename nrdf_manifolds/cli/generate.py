@@ -80,9 +80,9 @@ def _training_poses(folder: Path):
 
     from ..data.poseset import PoseSet
     from ..data.skeleton import Skeleton
+    from ..errors import CheckpointError
     from ..labels.training_set import load_training_set
     from ..model.checkpoint import read_config
-    from ..errors import CheckpointError
 
     try:
         facts = read_config(folder)["provenance"]["training"]["train_set"]
@@ -120,8 +120,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..data.poseset import PoseSet
-    from ..tasks.generation import generate
     from ..model.nrdf import load_prior
+    from ..tasks.generation import generate
 
     # Every argument is checked before any work, so that a bad one leaves no output behind.
     check_finite("--n", args.n, 1, MAX_POSES, integer=True)  # the library has no cap

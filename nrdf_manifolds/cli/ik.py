@@ -222,8 +222,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..data import PoseSet
-    from ..tasks.ik import SETTINGS, RDFGradPrior, solve_ik, visibility_mask
     from ..model.nrdf import load_prior
+    from ..tasks.ik import SETTINGS, RDFGradPrior, solve_ik, visibility_mask
 
     if not args.list_joints:  # before loading anything: a bad option or output path fails at once
         if args.observed is None or args.out is None:

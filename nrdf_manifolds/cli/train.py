@@ -32,8 +32,8 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..labels.choices import LABEL_NORMS
-    from ..model.settings import FEATURE_STATS, TrainSettings
     from ..model.recipes import LARGE_SET_POSES, SMALL_SET
+    from ..model.settings import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
     p.add_argument(

@@ -16,8 +16,8 @@ from .._lazy import lazy
 if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
     from .amass import AmassMotion, BodyModel, load_amass, load_body_model, write_amass
     from .bvh import Motion, load_bvh, write_bvh
-    from .poseset import ASSETS, PoseSet, select_joints
     from .mirror import Mirror, mirror_partner, mirror_pose_set, with_mirrored
+    from .poseset import ASSETS, PoseSet, select_joints
     from .skeleton import BODY_GROUPS, HAND_FINGERS, SMPL_BODY_JOINTS, SMPL_GROUPS, JointRef, Skeleton
 
 

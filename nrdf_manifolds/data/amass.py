@@ -38,8 +38,8 @@ from typing import ClassVar, Dict, List, Mapping, Optional, Sequence, Tuple, Uni
 import numpy as np
 import torch
 
-from ..errors import AmassError, InputError
 from ..checks import check_array
+from ..errors import AmassError, InputError
 from ..files import read_npy_member, read_npz_members, write_npz_members
 from ..math.quaternion import canonicalize, from_axis_angle, to_axis_angle
 from .bvh import Motion

@@ -40,8 +40,8 @@ from ..math.mean import karcher_mean
 from ..math.quaternion import canonicalize, identity, qnormalize, recenter, uncenter
 from ..math.sphere import sphere_exp, sphere_log
 from .amass import BodyModel, load_amass, load_body_model
-from .choices import MAX_FPS
 from .bvh import Motion, load_bvh
+from .choices import MAX_FPS
 from .skeleton import SMPL_BODY_JOINTS, Skeleton
 
 __all__ = ["PoseSet", "ASSETS", "MAX_FPS", "load_pose_set", "resample", "read_splits", "angle_percentiles", "select_joints"]

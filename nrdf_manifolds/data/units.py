@@ -21,8 +21,8 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .skeleton import Skeleton
 from ..errors import InputError
+from .skeleton import Skeleton
 
 __all__ = ["LengthUnit", "length_unit", "bone_span"]
 

@@ -99,8 +99,8 @@ def build_training_bundle(
     from dataclasses import replace
 
     from ..data.poseset import PoseSet, load_pose_set
-    from .training_set import build_training_set
     from ..errors import TrainingSetError
+    from .training_set import build_training_set
 
     out = Path(out)
     paths = companion_paths(out)

@@ -40,12 +40,12 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
 import torch
 
+from ..checks import check_poses
 from ..errors import InputError, InputTypeError
-from .choices import SAMPLERS
 from ..math.distance import pose_distance
 from ..math.quaternion import canonicalize, qnormalize, random_quaternion
 from ..math.sphere import geodesic, project_tangent, sphere_exp
-from ..checks import check_poses
+from .choices import SAMPLERS
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "POSENDF_SIGMAS", "POSENDF_WEIGHTS", "Samples", "sample"]
 

@@ -36,8 +36,8 @@ from typing import Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, 
 
 import numpy as np
 
-from ..files import arrays_digest, file_sha256, loads_json, read_text_bounded
 from ..errors import InputError
+from ..files import arrays_digest, file_sha256, loads_json, read_text_bounded
 
 __all__ = ["MANIFEST", "Shards", "epoch_batches", "rank_share", "write_shards"]
 

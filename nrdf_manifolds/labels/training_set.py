@@ -46,10 +46,10 @@ import torch
 from tqdm import tqdm
 
 from .._version import __version__
+from ..checks import check_array, check_finite
 from ..data.mirror import with_mirrored
 from ..data.poseset import PoseSet, load_pose_set
 from ..data.skeleton import Skeleton
-from ..checks import check_array, check_finite
 from ..errors import PoseSetError, TrainingSetError
 from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
 from ..math.choices import DEFAULT_POSE_NORM

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Callable, Tuple
+
 from ..errors import InputError, InputTypeError
 
 if TYPE_CHECKING:

@@ -29,14 +29,14 @@ if TYPE_CHECKING:  # imported on first use (nrdf_manifolds/_lazy.py)
         qconj,
         qexp,
         qlog,
-        recenter,
-        uncenter,
         qmul,
         qnormalize,
         qrotate,
         random_quaternion,
+        recenter,
         to_axis_angle,
         to_matrix,
+        uncenter,
     )
     from .sphere import (
         align,

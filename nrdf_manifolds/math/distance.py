@@ -20,11 +20,11 @@ from typing import Tuple
 
 import torch
 
+from ..errors import InputError
 from .choices import POSE_NORMS, PoseNorm
 from .quaternion import atan2_ratio
 from .sphere import dot, sphere_log
 from .validation import require_float
-from ..errors import InputError
 
 __all__ = [
     "PoseNorm",

@@ -17,10 +17,10 @@ from typing import Optional
 
 import torch
 
+from ..errors import InputError
 from .quaternion import canonicalize
 from .sphere import sphere_exp, sphere_log
 from .validation import require_float
-from ..errors import InputError
 
 __all__ = ["chordal_mean", "karcher_mean"]
 

@@ -15,9 +15,9 @@ from typing import Dict, List, Sequence
 
 import torch
 
+from ..errors import InputError
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import project_tangent
-from ..errors import InputError
 
 __all__ = ["GradientAgreement", "compare_gradients", "gradient_agreement", "UNIT_BAND"]
 

@@ -39,9 +39,9 @@ from torch.utils.checkpoint import checkpoint
 from ..checks import check_device, check_finite, check_poses
 from ..errors import CheckpointError, InputError
 from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
+from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 from .field import JointField
 from .settings import MAX_WIDTH
-from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 
 __all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features"]
 

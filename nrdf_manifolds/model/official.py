@@ -63,10 +63,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
-from ..files import read_text_bounded
 from ..checks import check_poses
+from ..data.skeleton import SMPL_BODY_JOINTS, SMPL_BODY_PARENTS, Skeleton
 from ..errors import CheckpointError, PoseError
+from ..files import read_text_bounded
 from ..math.quaternion import canonicalize, hemisphere_sign
 from .field import JointField
 

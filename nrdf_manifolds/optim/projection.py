@@ -30,10 +30,10 @@ import geoopt
 import numpy as np
 import torch
 
+from ..checks import check_poses
 from ..errors import InputError, InputTypeError, PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternionExact
 from ..math.quaternion import canonicalize, qnormalize
-from ..checks import check_poses
 from .rdfgrad import _check_finite as check_finite_step
 from .rdfgrad import moved_poses
 from .settings import BASELINE_LR, METHODS, ProjectionSettings, resolve_settings

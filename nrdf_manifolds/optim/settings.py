@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from typing import Dict, Mapping, Optional, Tuple
 
 from ..checks import check_finite
-from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
 from ..errors import InputError, InputTypeError
+from ..manifolds._common import DEFAULT_RGRAD, RGRAD_VARIANTS
 
 __all__ = ["METHODS", "STEP_RULES", "SETTING_NAMES", "ProjectionSettings", "PRESETS", "BASELINE_LR", "default_settings", "resolve_settings"]
 

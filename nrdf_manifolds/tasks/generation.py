@@ -36,13 +36,13 @@ from typing import Any, Optional, Union
 import torch
 from tqdm import tqdm
 
-from ..math.quaternion import canonicalize, random_quaternion
-from .choices import INITS
-from ..optim.settings import ProjectionSettings
 from ..checks import check_poses
-from ..optim.projection import project, projection_settings
-from ..labels.sampling import sample
 from ..errors import InputError
+from ..labels.sampling import sample
+from ..math.quaternion import canonicalize, random_quaternion
+from ..optim.projection import project, projection_settings
+from ..optim.settings import ProjectionSettings
+from .choices import INITS
 
 __all__ = ["INITS", "Generated", "generate", "initial_poses"]
 

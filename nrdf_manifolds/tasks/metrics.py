@@ -31,10 +31,10 @@ from typing import Dict, Optional, Sequence, Union
 import numpy as np
 import torch
 
+from ..checks import check_poses
 from ..data.skeleton import Skeleton
 from ..data.units import length_unit
 from ..errors import InputError, PoseError
-from ..checks import check_poses
 from ..math.choices import DEFAULT_POSE_NORM
 
 __all__ = ["UNIT_CM", "unit_cm", "positions_cm", "apd", "fid", "dnn", "mpjpe"]

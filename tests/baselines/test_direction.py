@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines import PosePrior, VAEPrior, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.baselines.direction import (
     DirectionSettings,
     FlowMatchingPrior,
@@ -19,6 +18,7 @@ from nrdf_manifolds.baselines.direction import (
     flow_matching_target,
 )
 from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.errors import BaselineFileError, InputTypeError, PoseError
 from nrdf_manifolds.labels.knn import exact_search
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import random_quaternion

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines.base import PosePrior, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, PoseError, SettingError
 from nrdf_manifolds.baselines.fitting import seeded_init
 from nrdf_manifolds.baselines.gan import GANPrior, GANSettings, fit_gan
 from nrdf_manifolds.baselines.vae import VAEPrior
 from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.errors import BaselineFileError, PoseError, SettingError
 from nrdf_manifolds.labels.knn import exact_search
 from nrdf_manifolds.math import qmul, random_quaternion
 

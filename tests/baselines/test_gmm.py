@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines import GMMPrior, GMMSettings, PosePrior, VAEPrior, fit_gmm, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, PoseError
 from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.errors import BaselineFileError, PoseError
 from nrdf_manifolds.math import qmul, random_quaternion
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

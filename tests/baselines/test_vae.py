@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from nrdf_manifolds.baselines import GMMPrior, PosePrior, VAEPrior, VAESettings, fit_vae, load_baseline
-from nrdf_manifolds.errors import BaselineFileError, PoseError
 from nrdf_manifolds.baselines.vae import matrix_to_6d, sixd_to_matrix
 from nrdf_manifolds.data import PoseSet
+from nrdf_manifolds.errors import BaselineFileError, PoseError
 from nrdf_manifolds.math import qmul, random_quaternion, to_matrix
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -10,9 +10,9 @@ import torch
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data import PoseSet, load_bvh, write_bvh
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import qconj, qmul
 from nrdf_manifolds.model import NRDF
-from nrdf_manifolds.labels.sampling import sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

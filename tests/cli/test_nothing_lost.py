@@ -12,12 +12,12 @@ console script calls (``sys.exit(main())``), with the same checks of the folder.
 from __future__ import annotations
 
 import errno
+import importlib
 import json
 import os
+import re
 import shutil
 import subprocess
-import importlib
-import re
 import sys
 from pathlib import Path
 from typing import Dict, List
@@ -27,9 +27,9 @@ import pytest
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data import PoseSet, load_bvh
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

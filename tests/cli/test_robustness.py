@@ -32,10 +32,10 @@ import torch
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.files import arrays_digest
-from nrdf_manifolds.model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, config_digest, pretrained_folder, read_config
 from nrdf_manifolds.labels.training_set import BuildSettings, build_training_set
+from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.model.checkpoint import CONFIG, PREVIOUS, WEIGHTS, config_digest, pretrained_folder, read_config
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -10,8 +10,8 @@ from typing import List
 
 import numpy as np
 import pytest
-from conftest import MOCAP_DATA
 import torch
+from conftest import MOCAP_DATA
 from scipy.spatial.transform import Rotation
 
 from nrdf_manifolds.data import Motion, load_bvh, write_bvh

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MOCAP_DATA
 import torch
+from conftest import MOCAP_DATA
 
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.data.poseset import (

@@ -16,9 +16,9 @@ from nrdf_manifolds.data import PoseSet, load_bvh
 from nrdf_manifolds.errors import FaissGpuError, IndexFileError, InputError, PoseError, SettingError
 from nrdf_manifolds.labels.knn import IndexSettings, PoseIndex, bound_terms, exact_search, search_keys
 from nrdf_manifolds.labels.knn.index_file import checksum as index_file_checksum
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math import joint_distance, pose_distance, random_quaternion
 from nrdf_manifolds.math.choices import DEFAULT_POSE_NORM
-from nrdf_manifolds.labels.sampling import sample
 
 CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))

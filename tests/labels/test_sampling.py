@@ -11,8 +11,8 @@ from scipy import stats
 
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.errors import PoseError
-from nrdf_manifolds.math import pose_distance, qconj, qmul, qnormalize, sphere_log
 from nrdf_manifolds.labels.sampling import METHODS, POSENDF_SIGMAS, Samples, sample
+from nrdf_manifolds.math import pose_distance, qconj, qmul, qnormalize, sphere_log
 
 CLIPS = Path(__file__).resolve().parents[1] / "data" / "clips"
 BODY_CLIPS = sorted(CLIPS.glob("dataset-1_*.bvh"))

@@ -12,9 +12,9 @@ import torch
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.errors import TrainingSetError
 from nrdf_manifolds.labels.shards import epoch_batches, rank_share
 from nrdf_manifolds.labels.training_set import BuildSettings, ShardedTrainingSet, TrainingSet, build_training_set, load_training_set
-from nrdf_manifolds.errors import TrainingSetError
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

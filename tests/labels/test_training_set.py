@@ -17,9 +17,9 @@ import torch
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
-from nrdf_manifolds.math import pose_distance
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.errors import TrainingSetError
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
+from nrdf_manifolds.math import pose_distance
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 

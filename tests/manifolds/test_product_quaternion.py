@@ -11,7 +11,7 @@ import geoopt
 import pytest
 import torch
 
-from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact, RGRAD_VARIANTS
+from nrdf_manifolds import RGRAD_VARIANTS, ProductQuaternion, ProductQuaternionExact
 from nrdf_manifolds.math import qmul
 
 K = 6

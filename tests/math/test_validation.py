@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.checks import check_poses
+from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import qnormalize
 
 

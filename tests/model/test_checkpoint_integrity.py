@@ -13,9 +13,9 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from nrdf_manifolds import NRDF
+from nrdf_manifolds.errors import CheckpointError
 from nrdf_manifolds.files import file_sha256
 from nrdf_manifolds.model.checkpoint import CONFIG, WEIGHTS, config_digest, pretrained_folder
-from nrdf_manifolds.errors import CheckpointError
 
 
 @pytest.fixture

@@ -11,8 +11,8 @@ import nrdf_manifolds.model.nrdf as nrdf_module
 from nrdf_manifolds import NRDF, PoseSet
 from nrdf_manifolds.errors import PoseError, SettingError
 from nrdf_manifolds.labels.knn import PoseIndex
-from nrdf_manifolds.math import identity, karcher_mean, pose_distance, random_quaternion
 from nrdf_manifolds.labels.sampling import sample
+from nrdf_manifolds.math import identity, karcher_mean, pose_distance, random_quaternion
 from nrdf_manifolds.tasks import generate
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -13,8 +13,8 @@ import torch
 from conftest import write_amass_file, write_body_model_file
 
 from nrdf_manifolds.data import load_amass
-from nrdf_manifolds.model import OfficialNRDF, load_official, load_prior
 from nrdf_manifolds.errors import CheckpointError
+from nrdf_manifolds.model import OfficialNRDF, load_official, load_prior
 from nrdf_manifolds.model.official import CHECKPOINT, CONFIG, OFFICIAL_JOINTS, OFFICIAL_PARENTS, OfficialConfig
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

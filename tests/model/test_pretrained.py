@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-
 import pytest
 import torch
 
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.labels.knn import PoseIndex
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import pretrained_folder
-from nrdf_manifolds.labels.sampling import sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 

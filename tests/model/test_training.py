@@ -13,11 +13,11 @@ import torch
 
 from nrdf_manifolds.cli import main
 from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.errors import TrainingError
+from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 from nrdf_manifolds.model.training import TrainSettings, train
-from nrdf_manifolds.errors import TrainingError
-from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 

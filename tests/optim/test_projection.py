@@ -7,10 +7,10 @@ import torch
 
 from nrdf_manifolds import PoseSet, ProductQuaternion
 from nrdf_manifolds.errors import PoseError
+from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.math.distance import pose_distance
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.optim.projection import METHODS, project
-from nrdf_manifolds.labels.sampling import sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # small tensors; see conftest
 

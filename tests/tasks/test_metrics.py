@@ -7,11 +7,11 @@ import pytest
 import scipy.linalg
 import torch
 
-from nrdf_manifolds.tasks import metrics
 from nrdf_manifolds.data import PoseSet, Skeleton
 from nrdf_manifolds.errors import PoseError
 from nrdf_manifolds.math import qmul, qnormalize, random_quaternion
 from nrdf_manifolds.model import NRDF
+from nrdf_manifolds.tasks import metrics
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tools import build_priors
+from nrdf_manifolds.labels.training_set import TrainingSet
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
-from nrdf_manifolds.labels.training_set import TrainingSet
+from tools import build_priors
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_torch_thread")]
 

@@ -9,10 +9,10 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 
+from ...checks import check_poses as check_pose_batch
 from ...errors import InputError
 from ...math.choices import DEFAULT_POSE_NORM
 from ...math.distance import POSE_NORMS, pose_distance
-from ...checks import check_poses as check_pose_batch
 
 __all__ = ["PAIR_BUDGET", "check_norm", "legacy_norm", "check_poses", "exact_search", "positive_int", "smallest"]
 

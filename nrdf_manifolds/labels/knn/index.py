@@ -17,7 +17,7 @@ from ...checks import check_finite
 from ...errors import FaissGpuError, IndexFileError, InputError, PoseError, SettingError
 from ...math.choices import DEFAULT_POSE_NORM
 from ...math.distance import pose_distance
-from .bounds import certificate_bound, bound_terms, dropped_lengths, key_slack, pruning_bound, search_space
+from .bounds import bound_terms, certificate_bound, dropped_lengths, key_slack, pruning_bound, search_space
 from .exact import PAIR_BUDGET, check_norm, check_poses, exact_search, legacy_norm, positive_int, smallest
 from .gpu import GPU_MAX_K, parse_device, to_gpu
 from .index_file import MEASURE, IndexContents, read_index_file, write_index_file

@@ -19,7 +19,7 @@ import torch
 from ...data.bvh import Motion
 from ...data.skeleton import Skeleton
 from ...errors import PoseError
-from ...math.quaternion import canonicalize, qmul, qconj
+from ...math.quaternion import canonicalize, qconj, qmul
 
 __all__ = ["ClipVariables", "clip_variables", "local_root_rotation"]
 

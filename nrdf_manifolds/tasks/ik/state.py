@@ -16,7 +16,6 @@ import torch
 from ...manifolds.product_quaternion import ProductQuaternionExact
 from .problem import IKProblem
 
-
 __all__ = ["IKRecords", "IKState"]
 
 

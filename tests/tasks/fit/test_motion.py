@@ -73,6 +73,7 @@ def test_projection_options_mean_per_pose_projection_and_pose_sets_refuse_the_te
 
 def test_a_clip_without_joint_positions_has_no_temporal_term(noisy_clip, tmp_path):
     from conftest import write_amass_file
+
     from nrdf_manifolds.data import load_amass
 
     body, _, path = noisy_clip
