@@ -21,7 +21,7 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterable, List, Literal, Mapping, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import torch
@@ -342,6 +342,40 @@ class Skeleton:
         return float(sum(lengths[j] for j in idx if self.parents[j] in idx))
 
     # ------------------------------------------------------------------ kinematics
+    # Overloads so that a caller's type checker knows which of the two returns it gets.
+    @overload
+    def forward_kinematics(
+        self,
+        quats: torch.Tensor,
+        root_positions: Optional[torch.Tensor] = ...,
+        root_rotations: Optional[torch.Tensor] = ...,
+        *,
+        offsets: Optional[torch.Tensor] = ...,
+        return_rotations: Literal[False] = ...,
+    ) -> torch.Tensor: ...
+
+    @overload
+    def forward_kinematics(
+        self,
+        quats: torch.Tensor,
+        root_positions: Optional[torch.Tensor] = ...,
+        root_rotations: Optional[torch.Tensor] = ...,
+        *,
+        offsets: Optional[torch.Tensor] = ...,
+        return_rotations: Literal[True],
+    ) -> Tuple[torch.Tensor, torch.Tensor]: ...
+
+    @overload
+    def forward_kinematics(
+        self,
+        quats: torch.Tensor,
+        root_positions: Optional[torch.Tensor] = ...,
+        root_rotations: Optional[torch.Tensor] = ...,
+        *,
+        offsets: Optional[torch.Tensor] = ...,
+        return_rotations: bool,
+    ) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]: ...
+
     def forward_kinematics(
         self,
         quats: torch.Tensor,
