@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import TYPE_CHECKING, Any, Optional, Sequence, Type, Union
+from typing import TYPE_CHECKING, Any, Literal, Optional, Sequence, Type, Union, cast, overload
 
 if TYPE_CHECKING:  # numpy and torch are imported where they are used: `nrdf --help` needs neither
     import numpy as np
@@ -37,6 +37,49 @@ def _interval(lo: Optional[float], hi: Optional[float], lo_open: bool, hi_open: 
     if hi is not None:
         return f" {'<' if hi_open else '<='} {_fmt(hi)}"
     return ""
+
+
+# The return type follows `integer`: an int for integer=True, a float for integer=False.
+@overload
+def check_finite(
+    name: str,
+    value: object,
+    lo: Optional[float] = None,
+    hi: Optional[float] = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    integer: Literal[True],
+    error: Type[Exception] = SettingError,
+) -> int: ...
+
+
+@overload
+def check_finite(
+    name: str,
+    value: object,
+    lo: Optional[float] = None,
+    hi: Optional[float] = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    integer: Literal[False] = False,
+    error: Type[Exception] = SettingError,
+) -> float: ...
+
+
+@overload
+def check_finite(
+    name: str,
+    value: object,
+    lo: Optional[float] = None,
+    hi: Optional[float] = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    integer: bool = False,
+    error: Type[Exception] = SettingError,
+) -> Number: ...
 
 
 def check_finite(
@@ -71,7 +114,8 @@ def check_finite(
     bounds = _interval(lo, hi, lo_open, hi_open)
     ok = not isinstance(value, bool) and isinstance(value, (numbers.Integral if integer else numbers.Real))
     if ok:
-        number: Number = int(value) if integer else float(value)  # type: ignore[arg-type]
+        # ok says value is a numbers.Integral (integer=True) or numbers.Real; mypy cannot narrow through it
+        number: Number = int(cast(numbers.Integral, value)) if integer else float(cast(numbers.Real, value))
         ok = math.isfinite(number) and not (
             (lo is not None and (number <= lo if lo_open else number < lo))
             or (hi is not None and (number >= hi if hi_open else number > hi))
@@ -89,8 +133,9 @@ def check_device(device: object, name: str = "device") -> None:
         return
     import torch
 
+    spec: Any = device  # any object: torch's own TypeError for a non-device becomes the SettingError below
     try:
-        dev = torch.device(device)  # type: ignore[arg-type]
+        dev = torch.device(spec)
     except (RuntimeError, TypeError) as exc:
         raise SettingError(f"{name} {device!r} is not a torch device ({exc})") from None
     if dev.type == "cuda" and not torch.cuda.is_available():

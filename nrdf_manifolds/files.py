@@ -177,7 +177,7 @@ def arrays_digest(arrays: Mapping[str, np.ndarray], meta: Mapping[str, object], 
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         digest.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        digest.update(memoryview(a).cast("B") if a.size else b"")
+        digest.update(a.data.cast("B") if a.size else b"")
     text = json.dumps({k: v for k, v in meta.items() if k != skip}, sort_keys=True, separators=(",", ":"))
     digest.update(text.encode("utf-8"))
     return digest.hexdigest()
@@ -421,10 +421,10 @@ def read_npz_meta(arrays: Dict[str, np.ndarray], path: Union[str, os.PathLike], 
     meta = arrays["meta"]
     if meta.dtype.kind != "U" or meta.shape != ():
         raise error(f"{path}: corrupted metadata (not a JSON string)")
-    meta = loads_json(str(meta), error, str(path), "metadata")
-    if not isinstance(meta, dict):
+    obj = loads_json(str(meta), error, str(path), "metadata")
+    if not isinstance(obj, dict):
         raise error(f"{path}: corrupted metadata (not a JSON object)")
-    return meta
+    return obj
 
 
 def read_npz(path: Union[str, os.PathLike], error: Type[Exception], what: str, required: Iterable[str] = ()) -> Dict[str, np.ndarray]:

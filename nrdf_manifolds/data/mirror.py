@@ -205,7 +205,9 @@ class Mirror:
 def mirror_of(pose_set: PoseSet) -> Mirror:
     """The :class:`Mirror` of a pose set's skeleton, fitted with its mean pose (the re-centring
     reference when the set is re-centred, else the Karcher mean of its poses)."""
-    mean = pose_set.reference if pose_set.recentered else karcher_mean(pose_set.quaternions)
+    ref = pose_set.reference
+    assert ref is not None  # PoseSet.__post_init__ replaced None by the identity
+    mean = ref if pose_set.recentered else karcher_mean(pose_set.quaternions)
     return Mirror.fit(pose_set.skeleton, pose_set.joint_names, mean)
 
 

@@ -167,9 +167,10 @@ class PoseSet:
         off = (torch.linalg.vector_norm(q, dim=-1) - 1).abs()
         if q.numel() and float(off.max()) > 1e-3:
             return f"quaternions are not unit: {int((off > 1e-3).sum())} have | |q| - 1 | > 1e-3"
-        ref = self.reference
+        ref, shown = self.reference, self.display_rotation
+        assert ref is not None and shown is not None  # __post_init__ replaced None by the identity before this check
         if ref.shape != (K, 4) or (K and float((torch.linalg.vector_norm(ref, dim=-1) - 1).abs().max()) > 1e-3):
-            return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(self.reference.shape)}"
+            return f"reference should be (K={K}, 4) unit quaternions, got shape {tuple(ref.shape)}"
         if not bool(torch.isfinite(ref).all()):
             return "reference contains NaN or infinite values"
         if not self.recentered and float((ref[:, 0].abs() - 1).abs().max()) > 1e-6:
@@ -190,8 +191,8 @@ class PoseSet:
             return "frame_ids must be non-negative"
         if not all(isinstance(c, str) for c in self.clips) or not isinstance(self.split, str):
             return "clips and split must be strings"
-        if self.display_rotation.shape != (4,) or not abs(float(self.display_rotation.norm()) - 1) <= 1e-3:  # NaN fails
-            return f"display_rotation should be one finite unit quaternion (4,), got {self.display_rotation.tolist() if self.display_rotation.numel() <= 4 else tuple(self.display_rotation.shape)}"
+        if shown.shape != (4,) or not abs(float(shown.norm()) - 1) <= 1e-3:  # NaN fails
+            return f"display_rotation should be one finite unit quaternion (4,), got {shown.tolist() if shown.numel() <= 4 else tuple(shown.shape)}"
         if not isinstance(self.fps, float) or not 0 < self.fps <= MAX_FPS:
             return f"fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}"
         return None
@@ -224,12 +225,16 @@ class PoseSet:
         """``(..., K, 4)`` rotations in this set's stored frame -> the BVH rest-frame convention
         (:func:`~nrdf_manifolds.math.uncenter` by :attr:`reference`; unchanged when the set is
         not re-centred)."""
-        return uncenter(stored, self.reference) if self.recentered else stored
+        ref = self.reference
+        assert ref is not None  # __post_init__ replaced None by the identity
+        return uncenter(stored, ref) if self.recentered else stored
 
     def to_stored(self, local: torch.Tensor) -> torch.Tensor:
         """The inverse of :meth:`to_local`: BVH rest-frame rotations ``(..., K, 4)`` -> this set's
         stored frame, canonicalised (e.g. to save denoised poses back into a copy of the set)."""
-        return recenter(local, self.reference) if self.recentered else local
+        ref = self.reference
+        assert ref is not None  # __post_init__ replaced None by the identity
+        return recenter(local, ref) if self.recentered else local
 
     def full_quaternions(self, local: Optional[torch.Tensor] = None) -> torch.Tensor:
         """``(N, J, 4)`` rotations of every skeleton joint: the prior joints' from
@@ -247,7 +252,9 @@ class PoseSet:
         if index is not None:
             local = local[index] if not isinstance(index, int) else local[index : index + 1]
         full = self.full_quaternions(local)
-        return self.skeleton.forward_kinematics(full, root_rotations=self.display_rotation.expand(full.shape[0], 4))
+        shown = self.display_rotation
+        assert shown is not None  # __post_init__ replaced None by the identity
+        return self.skeleton.forward_kinematics(full, root_rotations=shown.expand(full.shape[0], 4))
 
     def subset(self, index: Union[Sequence[int], np.ndarray, slice, torch.Tensor]) -> "PoseSet":
         """The poses at ``index``, everything else shared."""
@@ -284,6 +291,7 @@ class PoseSet:
             # Bone offsets may differ between recordings (the root's does); the tree may not.
             if list(s.skeleton.names) != list(first.skeleton.names) or list(s.skeleton.parents) != list(first.skeleton.parents):
                 raise PoseSetError("cannot concatenate pose sets of different skeletons (joint trees differ)")
+            assert s.reference is not None and first.reference is not None  # __post_init__ replaced None by the identity
             if s.recentered != first.recentered or not torch.allclose(s.reference, first.reference, atol=1e-5):
                 raise PoseSetError(
                     "cannot concatenate pose sets re-centred differently; re-centre them by one reference (PoseSet.recenter)"
@@ -472,7 +480,9 @@ class PoseSet:
             "recentered": self.recentered,
             "provenance": dict(self.provenance),
         }
-        arrays = {
+        assert self.reference is not None and self.display_rotation is not None  # __post_init__ replaced None by the identity
+        # Any: np.savez_compressed's **arrays also matches its allow_pickle: bool, which mypy refuses for arrays
+        arrays: Dict[str, Any] = {
             "quaternions": self.quaternions.numpy(),
             "reference": self.reference.numpy(),
             "clip_ids": self.clip_ids,

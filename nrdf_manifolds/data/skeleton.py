@@ -417,7 +417,7 @@ class Skeleton:
             )
         if offsets is None and not self.has_offsets:
             raise PoseError(_NO_OFFSETS)
-        like = {"dtype": quats.dtype, "device": quats.device}
+        like: Dict[str, Any] = {"dtype": quats.dtype, "device": quats.device}
         # torch.tensor copies: the stored offsets are a read-only array torch cannot share.
         off = torch.tensor(self.offsets, **like) if offsets is None else torch.as_tensor(offsets, **like)
         if off.ndim < 2 or tuple(off.shape[-2:]) != (count, 3):

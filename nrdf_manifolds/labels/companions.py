@@ -18,7 +18,7 @@ were trained and validated with (``tools/build_priors.py``).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -112,6 +112,7 @@ def build_training_bundle(
     for name, n in (("finetune_count", n_ft), ("val_count", n_val)):
         if n < 0 or (name == "val_count" and n == 0):
             raise TrainingSetError(f"{name} must be {'>= 0' if name == 'finetune_count' else '>= 1'}, got {n}")
+    label_for_val: Union[None, PoseSet, List[Any]]
     train_poses, label_for_val, held = poses, None, None
     if val_poses is not None:
         held = val_poses

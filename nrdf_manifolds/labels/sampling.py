@@ -228,26 +228,26 @@ def _posendf(
     noise: str = "uniform",
     shared_noise: bool = False,
 ) -> Samples:
-    sigmas = torch.as_tensor([_positive(s, "sigmas") for s in sigmas], dtype=poses.dtype, device=poses.device)
-    weights = torch.as_tensor([float(w) for w in weights], dtype=torch.float64)
-    bad_weights = weights.shape != (sigmas.numel(),) or bool((weights < 0).any()) or float(weights.sum()) <= 0
-    if sigmas.numel() == 0 or bad_weights:
+    sigma_t = torch.as_tensor([_positive(s, "sigmas") for s in sigmas], dtype=poses.dtype, device=poses.device)
+    weight_t = torch.as_tensor([float(w) for w in weights], dtype=torch.float64)
+    bad_weights = weight_t.shape != (sigma_t.numel(),) or bool((weight_t < 0).any()) or float(weight_t.sum()) <= 0
+    if sigma_t.numel() == 0 or bad_weights:
         raise InputError(
-            f"`weights` should be {sigmas.numel()} non-negative numbers with a positive sum, one per sigma, got {weights.tolist()}"
+            f"`weights` should be {sigma_t.numel()} non-negative numbers with a positive sum, one per sigma, got {weight_t.tolist()}"
         )
     if noise not in ("uniform", "normal"):
         raise InputError(f"`noise` should be 'uniform' (Pose-NDF's code) or 'normal' (its paper), got {noise!r}")
     n, K, dtype, device = src.shape[0], poses.shape[1], poses.dtype, poses.device
     # Fixed shares as in the reference (counts rint(n * weight)), rounding fixed so they sum to n;
     # the sigma labels are then shuffled so that any prefix of the samples is a mixture.
-    share = weights / weights.sum() * n
+    share = weight_t / weight_t.sum() * n
     counts = share.floor().long()
     counts[torch.argsort(share - counts, descending=True)[: n - int(counts.sum())]] += 1
-    which = torch.repeat_interleave(torch.arange(sigmas.numel()), counts).to(device)
+    which = torch.repeat_interleave(torch.arange(sigma_t.numel()), counts).to(device)
     which = which[torch.randperm(n, generator=gen, device=device)]
     shared = None
     if shared_noise:
-        shared = _posendf_noise((sigmas.numel(), K, 4), noise, dtype, device, gen)
+        shared = _posendf_noise((sigma_t.numel(), K, 4), noise, dtype, device, gen)
     out = torch.empty(n, K, 4, dtype=dtype, device=device)
     dist = torch.empty(n, dtype=dtype, device=device)
     for s in _chunks(n):
@@ -256,9 +256,9 @@ def _posendf(
             eps = _posendf_noise(theta.shape, noise, dtype, device, gen)
         else:
             eps = shared[which[s]]
-        out[s] = canonicalize(qnormalize(theta + sigmas[which[s]][:, None, None] * eps))
+        out[s] = canonicalize(qnormalize(theta + sigma_t[which[s]][:, None, None] * eps))
         dist[s] = pose_distance(out[s], theta, "l2")
-    return Samples(out, src, dist, "posendf", sigma=sigmas[which])
+    return Samples(out, src, dist, "posendf", sigma=sigma_t[which])
 
 
 def _posendf_noise(shape, noise: str, dtype, device, gen) -> torch.Tensor:

@@ -95,7 +95,9 @@ def write_shards(
         rows: List[int] = []
         columns: Optional[Dict[str, Dict[str, object]]] = None
         for s, shard in enumerate(shards):
-            kinds = {k: {"dtype": np.asarray(v).dtype.str, "shape": list(np.shape(v)[1:])} for k, v in shard.items()}
+            kinds: Dict[str, Dict[str, object]] = {
+                k: {"dtype": np.asarray(v).dtype.str, "shape": list(np.shape(v)[1:])} for k, v in shard.items()
+            }
             lengths = {len(v) for v in shard.values()}
             if columns is None:
                 columns = kinds
@@ -280,17 +282,17 @@ class Shards:
 
 
 def epoch_batches(
-    rows: Sequence[int], *, seed: int, epoch: int, batch_size: int, window: int = 4, drop_last: bool = False
+    rows: Union[Sequence[int], np.ndarray], *, seed: int, epoch: int, batch_size: int, window: int = 4, drop_last: bool = False
 ) -> Iterator[np.ndarray]:
     """The global row ids ``(batch_size,)`` int64 of each batch of epoch ``epoch`` over shards of
     ``rows[s]`` rows (module docstring): a pure function of ``(seed, epoch)`` and the shard
     sizes, every row once per epoch (the last batch shorter unless ``drop_last``)."""
     if batch_size < 1 or window < 1:
         raise InputError("batch_size and window must be positive")
-    rows = np.asarray(rows, dtype=np.int64)
-    offsets = np.concatenate(([0], np.cumsum(rows)))
+    sizes = np.asarray(rows, dtype=np.int64)
+    offsets = np.concatenate(([0], np.cumsum(sizes)))
     gen = np.random.default_rng([int(seed), int(epoch)])
-    order = gen.permutation(len(rows))
+    order = gen.permutation(len(sizes))
     carry = np.zeros(0, dtype=np.int64)
     for start in range(0, len(order), window):
         ids = np.concatenate([np.arange(offsets[s], offsets[s + 1]) for s in order[start : start + window]])

@@ -39,7 +39,7 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union, cast
 
 import numpy as np
 import torch
@@ -52,7 +52,7 @@ from ..data.poseset import PoseSet, load_pose_set
 from ..data.skeleton import Skeleton
 from ..errors import PoseSetError, TrainingSetError
 from ..files import arrays_digest, atomic_path, output_lock, read_npz, read_npz_meta, read_text_bounded
-from ..math.choices import DEFAULT_POSE_NORM
+from ..math.choices import DEFAULT_POSE_NORM, PoseNorm
 from ..math.distance import POSE_NORMS, joint_distance, reduce_joint_distances
 from ..math.quaternion import qnormalize, uncenter
 from .choices import LABEL_NORMS
@@ -263,6 +263,7 @@ def build_training_set(
         raise TrainingSetError(
             f"the pose set and the label set have different joints: {named('pose set', poses, around)}, {named('label set', label_set, source)}"
         )
+    assert source.reference is not None and around.reference is not None  # PoseSet.__post_init__ replaced None by the identity
     if source.recentered != around.recentered or not torch.allclose(source.reference, around.reference, atol=1e-5):
         raise TrainingSetError(
             "the pose set and the label set are re-centred differently; re-centre both by one reference (PoseSet.recenter)"
@@ -330,21 +331,23 @@ def _build(
     if rank != 0:
         return None
     data, centres = source.quaternions, around.quaternions
+    reference = source.reference
+    assert reference is not None  # PoseSet.__post_init__ replaced None by the identity
     if sharded:
-        whole = {"clean": data.numpy(), "reference": source.reference.numpy()}
+        whole = {"clean": data.numpy(), "reference": reference.numpy()}
         if around is not source:
             whole["around"] = centres.numpy()
         write_shards(out, _read_parts(parts, settings), arrays=whole, meta=meta, error=TrainingSetError, overwrite=True)
         shutil.rmtree(parts)
         return out
-    merged = {k: [] for k in _ARRAYS}
+    merged: Dict[str, List[np.ndarray]] = {k: [] for k in _ARRAYS}
     for c in range(settings.num_chunks):
         with np.load(parts / f"part-{c:05d}.npz", allow_pickle=False) as part:
             for k in _ARRAYS:
                 merged[k].append(part[k])
     arrays = {k: np.concatenate(v) for k, v in merged.items()}
     arrays["clean"] = data.numpy()
-    arrays["reference"] = source.reference.numpy()
+    arrays["reference"] = reference.numpy()
     if around is not source:
         arrays["around"] = centres.numpy()
     final = {**meta, "sha256": arrays_digest(arrays, meta)}
@@ -387,7 +390,8 @@ def _label_chunks(source: PoseSet, around: PoseSet, parts: Path, settings: Build
         centres = qnormalize(centres.detach())
     with bar:
         for c in todo:
-            arrays = _label_chunk(index, data, _sample_chunk(centres, settings, c), settings)
+            # Any: np.savez's **arrays also matches its allow_pickle: bool, which mypy refuses for arrays
+            arrays: Dict[str, Any] = _label_chunk(index, data, _sample_chunk(centres, settings, c), settings)
             with atomic_path(parts / f"part-{c:05d}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
             bar.update(settings.chunk_size(c))
@@ -696,4 +700,4 @@ def joint_labels(joint_distances: torch.Tensor, norm: str) -> torch.Tensor:
     """Labels ``(...)`` from per-joint distances ``(..., K)`` under ``norm`` (:meth:`TrainingSet.labels`)."""
     if norm == "chord":
         return torch.linalg.vector_norm(2 * torch.sin(joint_distances / 2), dim=-1)
-    return reduce_joint_distances(joint_distances, norm)
+    return reduce_joint_distances(joint_distances, cast(PoseNorm, norm))  # which refuses any other norm (InputError)

@@ -4,14 +4,14 @@ input checks the index shares with it."""
 from __future__ import annotations
 
 import warnings
-from typing import Optional, Tuple
+from typing import Optional, Tuple, cast
 
 import numpy as np
 import torch
 
 from ...checks import check_poses as check_pose_batch
 from ...errors import InputError
-from ...math.choices import DEFAULT_POSE_NORM
+from ...math.choices import DEFAULT_POSE_NORM, PoseNorm
 from ...math.distance import POSE_NORMS, pose_distance
 
 __all__ = ["PAIR_BUDGET", "check_norm", "legacy_norm", "check_poses", "exact_search", "positive_int", "smallest"]
@@ -22,11 +22,11 @@ __all__ = ["PAIR_BUDGET", "check_norm", "legacy_norm", "check_poses", "exact_sea
 PAIR_BUDGET = 1 << 14
 
 
-def check_norm(norm: str) -> str:
+def check_norm(norm: str) -> PoseNorm:
     """``norm`` if it is one of :data:`~nrdf_manifolds.math.choices.POSE_NORMS`."""
     if norm not in POSE_NORMS:
         raise InputError(f"unknown norm {norm!r}; expected one of {POSE_NORMS}")
-    return norm
+    return cast(PoseNorm, norm)  # POSE_NORMS holds PoseNorm's values, which `in` does not narrow to
 
 
 def legacy_norm(norm: Optional[str], metric: Optional[str], where: str) -> Optional[str]:

@@ -7,7 +7,7 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import Optional, Tuple, Union
+from typing import Literal, Optional, Tuple, Union, overload
 
 import faiss
 import numpy as np
@@ -15,7 +15,7 @@ import torch
 
 from ...checks import check_finite
 from ...errors import FaissGpuError, IndexFileError, InputError, PoseError, SettingError
-from ...math.choices import DEFAULT_POSE_NORM
+from ...math.choices import DEFAULT_POSE_NORM, PoseNorm
 from ...math.distance import pose_distance
 from .bounds import bound_terms, certificate_bound, dropped_lengths, key_slack, pruning_bound, search_space
 from .exact import PAIR_BUDGET, check_norm, check_poses, exact_search, legacy_norm, positive_int, smallest
@@ -227,6 +227,52 @@ class PoseIndex:
         )
 
     # ------------------------------------------------------------------ search
+    # The result follows `return_certified`: (distances, indices), with it also the certified flags.
+    @overload
+    def query(
+        self,
+        queries: torch.Tensor,
+        k: int = 1,
+        candidates: int = 1000,
+        *,
+        chunk: int = 1024,
+        norm: Optional[str] = None,
+        exact: bool = False,
+        return_certified: Literal[False] = False,
+        prune: bool = True,
+        metric: Optional[str] = None,
+    ) -> _Result: ...
+
+    @overload
+    def query(
+        self,
+        queries: torch.Tensor,
+        k: int = 1,
+        candidates: int = 1000,
+        *,
+        chunk: int = 1024,
+        norm: Optional[str] = None,
+        exact: bool = False,
+        return_certified: Literal[True],
+        prune: bool = True,
+        metric: Optional[str] = None,
+    ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
+
+    @overload
+    def query(
+        self,
+        queries: torch.Tensor,
+        k: int = 1,
+        candidates: int = 1000,
+        *,
+        chunk: int = 1024,
+        norm: Optional[str] = None,
+        exact: bool = False,
+        return_certified: bool = False,
+        prune: bool = True,
+        metric: Optional[str] = None,
+    ) -> Union[_Result, Tuple[torch.Tensor, torch.Tensor, torch.Tensor]]: ...
+
     def query(
         self,
         queries: torch.Tensor,
@@ -297,7 +343,7 @@ class PoseIndex:
         return (out_d, out_i, certified) if return_certified else (out_d, out_i)
 
     def _query_chunk(
-        self, q: torch.Tensor, k: int, C: int, norm: str, prune: bool, can_certify: bool
+        self, q: torch.Tensor, k: int, C: int, norm: PoseNorm, prune: bool, can_certify: bool
     ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One FAISS search of ``C`` candidates for the queries ``q (n, K, 4)`` and their re-rank:
         ``(distances (n, k), indices (n, k), certified (n,))``."""
@@ -317,13 +363,13 @@ class PoseIndex:
             certified = d[:, -1].double() <= certificate_bound(key_d[:, -1], key_slack(self.K), norm, self.K)
         return d, i, certified
 
-    def _distances(self, q: torch.Tensor, cand: torch.Tensor, norm: str) -> torch.Tensor:
+    def _distances(self, q: torch.Tensor, cand: torch.Tensor, norm: PoseNorm) -> torch.Tensor:
         """Exact distances between queries ``q`` ``(*S, K, 4)`` and the poses ``cand`` ``(*S,)``
         point to; ``inf`` where FAISS returned no candidate (``-1``)."""
         d = pose_distance(q, self.poses[cand.clamp_min(0)], norm)
         return torch.where(cand >= 0, d, torch.full_like(d, math.inf))
 
-    def _rerank(self, q: torch.Tensor, cand: torch.Tensor, k: int, norm: str) -> _Result:
+    def _rerank(self, q: torch.Tensor, cand: torch.Tensor, k: int, norm: PoseNorm) -> _Result:
         """The ``k`` nearest of each query's candidates ``cand (Q, C)``, every one evaluated."""
         out_d = torch.empty(q.shape[0], k, dtype=self.poses.dtype)
         out_i = torch.empty(q.shape[0], k, dtype=torch.int64)
@@ -335,7 +381,9 @@ class PoseIndex:
             out_d[rs : rs + c.shape[0]], out_i[rs : rs + c.shape[0]] = best_d, c.gather(1, pos)
         return out_d, out_i
 
-    def _rerank_pruned(self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int, norm: str) -> _Result:
+    def _rerank_pruned(
+        self, q: torch.Tensor, cand: torch.Tensor, key_d: torch.Tensor, dropped: torch.Tensor, k: int, norm: PoseNorm
+    ) -> _Result:
         """The ``k`` nearest of each query's candidates under ``norm`` (``"l2"``, or ``"l1"``,
         which the same bound holds for), evaluating only those the key bound
         (:func:`~.bounds.pruning_bound`) cannot rule out: the first ``max(2k, 16)``, then each
@@ -350,7 +398,9 @@ class PoseIndex:
             c = cand[rs : rs + rows, :m]
             d[rs : rs + rows, :m] = self._distances(q[rs : rs + rows, None].expand(-1, m, -1, -1), c, norm)
         kth = smallest(d[:, :m], k)[0][:, -1].double()
-        bound = pruning_bound(key_d[:, m:], self._bound[cand[:, m:].clamp_min(0)], dropped, key_slack(self.K))
+        terms = self._bound
+        assert terms is not None  # _query_chunk prunes only where the index has bound terms
+        bound = pruning_bound(key_d[:, m:], terms[cand[:, m:].clamp_min(0)], dropped, key_slack(self.K))
         # A margin for the float32 rounding of the exact distances the bound is compared with.
         need = (bound <= kth[:, None] * (1 + 1e-5) + 1e-6) & (cand[:, m:] >= 0)
         r, c = need.nonzero(as_tuple=True)

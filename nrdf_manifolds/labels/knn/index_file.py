@@ -15,7 +15,7 @@ import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, Optional, Union
+from typing import Any, Callable, Dict, Optional, Union
 
 import faiss
 import numpy as np
@@ -67,7 +67,8 @@ def write_index_file(path: Union[str, os.PathLike], contents: IndexContents) -> 
     """Write ``contents`` to ``path`` (format version 3) atomically; returns the path."""
     path = Path(path)
     st, n = contents.settings, len(contents.poses)
-    arrays = {
+    # Any: np.savez's **arrays also matches its allow_pickle: bool, which mypy refuses for arrays
+    arrays: Dict[str, Any] = {
         "format": np.array(FORMAT),
         "version": np.array(FORMAT_VERSION, dtype=np.int64),
         "metric": np.array(contents.norm),
