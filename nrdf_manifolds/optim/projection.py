@@ -24,7 +24,7 @@ benchmark measures best.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, List, Union
+from typing import Any, Callable, List, Optional, Union
 
 import geoopt
 import numpy as np
@@ -82,7 +82,9 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     B = x.shape[0]
     active = torch.ones(B, dtype=torch.bool)
     steps = torch.zeros(B, dtype=torch.long)
-    f_all = best_f = best_x = None
+    f_all: Optional[torch.Tensor] = None
+    best_f: Optional[torch.Tensor] = None
+    best_x: Optional[torch.Tensor] = None
     history: List[torch.Tensor] = []
     for it in range(max_steps + 1):
         idx = active.nonzero().squeeze(1)
@@ -95,7 +97,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
                 f_act = f_of(x if idx.numel() == B else x[idx])
         prev = f_all
         f_all = f_act.detach().clone() if prev is None else prev.clone().index_copy_(0, idx, f_act.detach())
-        if best_f is None:
+        if best_f is None or best_x is None:  # both None until the first pass, then both set
             best_f, best_x = f_all.clone(), x.detach().clone()
         else:
             better = f_all < best_f
@@ -221,6 +223,9 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             opt.zero_grad()
             f_act.sum().backward()
             g = x.grad
+            # backward() just succeeded, so x.grad is set: f_act is a function of x, and the
+            # model's parameters are frozen, so x is what the graph requires grad of
+            assert g is not None
             norm = torch.linalg.vector_norm(g, dim=(-2, -1), keepdim=True)
             x.grad = torch.where((norm > 0) & active[:, None, None], f_all[:, None, None] * g / norm.clamp_min(1e-30), torch.zeros_like(g))
             opt.step()

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 from ..checks import check_finite
 from ..errors import InputError, InputTypeError
@@ -92,7 +92,7 @@ class ProjectionSettings:
             raise InputError(f"momentum must be a number in [0, 1), got {self.momentum!r}")
         object.__setattr__(self, "momentum", float(self.momentum))
 
-    def replace(self, **changes: object) -> "ProjectionSettings":
+    def replace(self, **changes: Any) -> "ProjectionSettings":
         """A copy with ``changes`` applied; ``None`` values keep the current setting, unknown
         names raise :class:`~nrdf_manifolds.errors.InputTypeError` (a ``TypeError``)."""
         unknown = sorted(set(changes) - set(SETTING_NAMES))
