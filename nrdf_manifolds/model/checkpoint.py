@@ -27,7 +27,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Mapping, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Mapping, Optional, Protocol, Tuple, TypeVar, Union
 
 import torch
 
@@ -57,6 +57,24 @@ _PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "assets" / "priors"
 PRETRAINED = ("body", "hand")
 
 
+class _ModelConfig(Protocol):
+    def to_dict(self) -> Dict[str, object]: ...
+
+
+class _SavedModel(Protocol):
+    """What :func:`save_checkpoint` uses of a model (an :class:`~nrdf_manifolds.model.NRDF`): its
+    ``config`` (written as the ``"model"`` entry) and its ``state_dict()`` (the weights)."""
+
+    @property
+    def config(self) -> _ModelConfig: ...
+
+    def state_dict(self) -> Mapping[str, torch.Tensor]: ...
+
+
+#: The model class a :func:`read_checkpoint` caller builds (it gets the same class back).
+_ModelT = TypeVar("_ModelT", bound=torch.nn.Module)
+
+
 def config_digest(config: Mapping[str, Any]) -> str:
     """Hex SHA-256 of the parts of a checkpoint's ``config.json`` that change what the model
     computes or how its output is used: the ``model`` configuration (joints, parents, widths,
@@ -69,7 +87,7 @@ def config_digest(config: Mapping[str, Any]) -> str:
 
 
 def save_checkpoint(
-    model: torch.nn.Module,
+    model: _SavedModel,
     folder: Union[str, os.PathLike],
     *,
     skeleton: Optional[Mapping[str, Any]] = None,
@@ -120,8 +138,8 @@ def read_config(folder: Union[str, os.PathLike]) -> Dict[str, Any]:
 
 
 def read_checkpoint(
-    folder: Union[str, os.PathLike], build: Callable[[Mapping[str, Any]], torch.nn.Module]
-) -> Tuple[torch.nn.Module, Dict[str, Any], Dict[str, torch.Tensor]]:
+    folder: Union[str, os.PathLike], build: Callable[[Mapping[str, Any]], _ModelT]
+) -> Tuple[_ModelT, Dict[str, Any], Dict[str, torch.Tensor]]:
     """Read and validate a checkpoint folder; ``build`` makes the (untrained) module from the
     ``"model"`` entry of ``config.json`` (so this module need not know the model class; see
     :func:`nrdf_manifolds.model.load_checkpoint`).
@@ -154,7 +172,7 @@ def read_checkpoint(
         from ..data.skeleton import Skeleton
 
         try:
-            model.skeleton = Skeleton.from_dict(config["skeleton"])
+            model.skeleton = Skeleton.from_dict(config["skeleton"])  # type: ignore[assignment]  # torch's stub of Module.__setattr__ takes Tensor | Module values only; any value sets a plain attribute
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise CheckpointError(f"{folder / CONFIG}: invalid skeleton ({exc})") from exc
     return model, config, {k[len("train/") :]: v for k, v in tensors.items() if k.startswith("train/")}

@@ -11,11 +11,12 @@ between its gradient and the exact one, per pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Sequence
+from typing import Dict, List, Sequence, cast
 
 import torch
 
 from ..errors import InputError
+from ..math.choices import PoseNorm
 from ..math.distance import POSE_NORMS, pose_distance, pose_distance_gradient
 from ..math.sphere import project_tangent
 
@@ -107,6 +108,7 @@ def gradient_agreement(
     """
     if norm not in POSE_NORMS:
         raise InputError(f"unknown pose norm {norm!r}; expected one of {POSE_NORMS}")
+    pose_norm = cast(PoseNorm, norm)  # one of POSE_NORMS, the values of PoseNorm (checked above)
     if poses.shape != nearest.shape:
         raise InputError(f"poses {tuple(poses.shape)} and nearest {tuple(nearest.shape)} must have the same shape")
     parts: List[GradientAgreement] = []
@@ -117,5 +119,5 @@ def gradient_agreement(
         with torch.enable_grad():
             (g,) = torch.autograd.grad(field(x).sum(), x)
         x = x.detach()
-        parts.append(compare_gradients(project_tangent(x, g), pose_distance_gradient(x, y, norm), pose_distance(x, y, norm)))
+        parts.append(compare_gradients(project_tangent(x, g), pose_distance_gradient(x, y, pose_norm), pose_distance(x, y, pose_norm)))
     return GradientAgreement(*(torch.cat([getattr(p, f) for p in parts]) for f in ("grad_norm", "cosine", "distances")))

@@ -10,13 +10,30 @@ prior protocol (:class:`~nrdf_manifolds.baselines.PosePrior`'s ``cost``, ``HAS_C
 
 from __future__ import annotations
 
-from typing import ClassVar, Optional, Sequence, Tuple
+from typing import ClassVar, Optional, Protocol, Sequence, Tuple
 
 import torch
 
 from ..errors import PoseError, missing_joints
 
 __all__ = ["JointField"]
+
+
+class _Field(Protocol):
+    """What :class:`JointField`'s methods use of the class they are mixed into (module docstring):
+    their ``self`` type, so that the mixin declares nothing that would shadow ``nn.Module``'s."""
+
+    FIELD: str
+
+    @property
+    def joint_names(self) -> Tuple[str, ...]: ...
+
+    @property
+    def num_joints(self) -> int: ...
+
+    def _check(self, poses: torch.Tensor) -> None: ...
+
+    def __call__(self, poses: torch.Tensor) -> torch.Tensor: ...
 
 
 class JointField:
@@ -37,12 +54,12 @@ class JointField:
     DENOISES: ClassVar[bool] = False
     OPTIMISED_AS: ClassVar[Optional[str]] = "field"
 
-    def cost(self, poses: torch.Tensor) -> torch.Tensor:
+    def cost(self: _Field, poses: torch.Tensor) -> torch.Tensor:
         """``(...)`` the field's distances of poses ``(..., K, 4)`` (its forward pass): the prior
         protocol's cost, ``>= 0``, lower = more plausible, differentiable."""
         return self(poses)
 
-    def check_joints(self, names: Sequence[str], what: str = "input") -> None:
+    def check_joints(self: _Field, names: Sequence[str], what: str = "input") -> None:
         """Raise :class:`~nrdf_manifolds.errors.PoseError` unless ``names`` are exactly this
         field's joints, in order (the message lists every missing joint)."""
         names = tuple(names)
@@ -58,14 +75,14 @@ class JointField:
                 )
             )
 
-    def select(self, source) -> torch.Tensor:
+    def select(self: _Field, source) -> torch.Tensor:
         """This field's joints ``(N, K, 4)`` from a :class:`~nrdf_manifolds.data.Motion` or a
         :class:`~nrdf_manifolds.data.PoseSet` (a pose set's re-centring undone), in its order."""
         from ..data.poseset import select_joints
 
         return select_joints(source, self.joint_names)
 
-    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def distance_and_grad(self: _Field, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``."""
         self._check(poses)
         with torch.enable_grad():

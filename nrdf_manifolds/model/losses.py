@@ -10,10 +10,12 @@ geodesics to the nearest data poses (:func:`segment_samples`). :func:`batch_loss
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, cast
 
 import torch
 
+from ..errors import InputTypeError
+from ..math.choices import PoseNorm
 from ..math.distance import pose_distance, pose_distance_gradient
 from ..math.sphere import geodesic, project_tangent
 from .settings import TrainSettings
@@ -37,7 +39,9 @@ def eikonal_penalty(net: torch.nn.Module, x: torch.Tensor, target: float) -> tor
     return (torch.linalg.vector_norm(rg, dim=(-2, -1)) - target).square().mean()
 
 
-def gradient_penalty(net: torch.nn.Module, x: torch.Tensor, nearest: torch.Tensor, norm: str, min_distance: float = 0.0) -> torch.Tensor:
+def gradient_penalty(
+    net: torch.nn.Module, x: torch.Tensor, nearest: torch.Tensor, norm: PoseNorm, min_distance: float = 0.0
+) -> torch.Tensor:
     r"""Mean of :math:`\lVert \operatorname{grad} f(x) - \operatorname{grad} d(x)\rVert^2` over the
     poses ``x (B, K, 4)`` whose true distance is at least ``min_distance``.
 
@@ -92,6 +96,8 @@ def batch_loss(
     ``gen``, and the eikonal norm ``eikonal_target``); ``rows`` is this rank's share of noisy poses."""
     n_seg = int(round(rows * s.segment_fraction))
     if n_seg:
+        if nb is None:
+            raise InputTypeError("batch_loss(): the segment samples (segment_fraction > 0) need the nearest data poses nb")
         xs, ys = segment_samples(xb[:n_seg], yb[:n_seg], nb[:n_seg], gen)
         xb, yb, nb = torch.cat((xb, xs)), torch.cat((yb, ys)), torch.cat((nb, nb[:n_seg]))
     pred = net(torch.cat((xb, cb)))
@@ -100,7 +106,10 @@ def batch_loss(
         loss = loss + s.clean_weight * pred[xb.shape[0] :].mean()
     if s.gradient_weight > 0:
         n_grad = max(1, int(round(rows * s.gradient_fraction)))
-        loss = loss + s.gradient_weight * gradient_penalty(net, xb[:n_grad], nb[:n_grad], s.norm, s.gradient_min_distance)
+        if nb is None:
+            raise InputTypeError("batch_loss(): the gradient term (gradient_weight > 0) needs the nearest data poses nb")
+        norm = cast(PoseNorm, s.norm)  # TrainSettings refuses a gradient term with a label norm not in POSE_NORMS
+        loss = loss + s.gradient_weight * gradient_penalty(net, xb[:n_grad], nb[:n_grad], norm, s.gradient_min_distance)
     if s.eikonal_weight > 0:
         n_eik = max(1, int(round(xb.shape[0] * s.eikonal_fraction)))
         loss = loss + s.eikonal_weight * eikonal_penalty(net, xb[:n_eik], eikonal_target)

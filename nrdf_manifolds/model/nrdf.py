@@ -30,7 +30,7 @@ import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Literal, Mapping, Optional, Sequence, Tuple, Union, cast, overload
 
 import torch
 from torch import nn
@@ -42,6 +42,9 @@ from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
 from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 from .field import JointField
 from .settings import MAX_WIDTH
+
+if TYPE_CHECKING:
+    from ..data.skeleton import Skeleton
 
 __all__ = ["CHUNK", "NRDF", "NRDFConfig", "load_checkpoint", "load_prior", "pose_features"]
 
@@ -168,12 +171,12 @@ class NRDFConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: Dict[str, object]) -> "NRDFConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> "NRDFConfig":
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(data) - known
         if unknown:
             raise InputError(f"unknown model configuration keys {sorted(unknown)}")
-        return cls(**data)  # type: ignore[arg-type]
+        return cls(**data)
 
 
 def _depth_levels(parents: Sequence[int]) -> List[List[int]]:
@@ -213,12 +216,17 @@ class NRDF(JointField, nn.Module):
     quaternions). ``model.joint_names`` says which joints it takes, in which order.
     """
 
+    # buffers (register_buffer in __init__), which nn.Module's attribute lookup types as Tensor | Module
+    reference: torch.Tensor
+    feature_mean: torch.Tensor
+    feature_scale: torch.Tensor
+
     def __init__(self, config: NRDFConfig):
         super().__init__()
         self.config = config
         #: The full :class:`~nrdf_manifolds.data.Skeleton` of the training data (for forward
         #: kinematics in the tasks), set by :meth:`load` when the checkpoint records it.
-        self.skeleton = None
+        self.skeleton: Optional[Skeleton] = None
         K, H, E = config.num_joints, config.encoder_hidden, config.encoder_out
         ref = torch.tensor(config.reference, dtype=torch.float32) if config.reference is not None else None
         if ref is None:
@@ -315,7 +323,9 @@ class NRDF(JointField, nn.Module):
             outs.append(nn.functional.silu(torch.baddbmm(b2[level], h, w2[level])))
         return torch.cat(outs).index_select(0, inverse.to(poses.device))
 
-    def _encoder_weights(self) -> Tuple[Tuple[torch.Tensor, ...], ...]:
+    def _encoder_weights(
+        self,
+    ) -> Tuple[Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], torch.Tensor]:
         """The encoder weights in depth order, split by level: ``(w1, b1, w2, b2, w1 of the
         roots' features)``. Gathered anew while autograd records (training), else cached until
         a weight changes (an optimizer's in-place step bumps its version): a projection's calls
@@ -387,8 +397,10 @@ class NRDF(JointField, nn.Module):
         # operations as self.decoder(z), without a module call's overhead for each of them
         layers = self.decoder
         for i in range(0, len(layers) - 1, 2):
-            z = nn.functional.silu(nn.functional.linear(z, layers[i].weight, layers[i].bias))
-        z = nn.functional.linear(z, layers[-1].weight, layers[-1].bias)
+            linear = cast(nn.Linear, layers[i])  # __init__ builds the decoder Linear, SiLU, ..., Linear
+            z = nn.functional.silu(nn.functional.linear(z, linear.weight, linear.bias))
+        last = cast(nn.Linear, layers[-1])
+        z = nn.functional.linear(z, last.weight, last.bias)
         out = nn.functional.softplus(z, beta=self.config.output_beta)
         return self.config.output_scale * out.squeeze(-1)
 
@@ -413,8 +425,9 @@ class NRDF(JointField, nn.Module):
         """Write a checkpoint folder (safetensors + JSON; see :mod:`nrdf_manifolds.model.checkpoint`):
         ``skeleton`` (a :meth:`~nrdf_manifolds.data.Skeleton.to_dict`; default the model's own),
         free-form ``provenance`` and ``metrics``. Returns the folder."""
-        if skeleton is None and getattr(self, "skeleton", None) is not None:
-            skeleton = self.skeleton.to_dict()
+        own: Optional[Skeleton] = getattr(self, "skeleton", None)
+        if skeleton is None and own is not None:
+            skeleton = own.to_dict()
         return save_checkpoint(self, folder, skeleton=skeleton, provenance=provenance, metrics=metrics)
 
     @classmethod
@@ -427,6 +440,22 @@ class NRDF(JointField, nn.Module):
         """A shipped prior: ``"body"`` (Bandai Namco, 20 joints) or ``"hand"`` (ManipNet right
         hand, 16 finger joints); see the model cards in ``nrdf_manifolds/assets/priors``."""
         return load_checkpoint(pretrained_folder(name))
+
+
+@overload
+def load_checkpoint(folder: Union[str, os.PathLike], *, with_extras: Literal[False] = False) -> NRDF: ...
+
+
+@overload
+def load_checkpoint(
+    folder: Union[str, os.PathLike], *, with_extras: Literal[True]
+) -> Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]: ...
+
+
+@overload
+def load_checkpoint(
+    folder: Union[str, os.PathLike], *, with_extras: bool = False
+) -> Union[NRDF, Tuple[NRDF, Dict[str, Any], Dict[str, torch.Tensor]]]: ...
 
 
 def load_checkpoint(

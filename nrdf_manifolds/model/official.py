@@ -225,6 +225,8 @@ class _StructureEncoder(nn.Module):
 class _DistanceNet(nn.Module):
     """``lin0 .. lin{L}``: the concatenated codes to one distance."""
 
+    lin0: nn.Linear  # set in __init__ with the others (setattr: the official parameter names), always there
+
     def __init__(self, config: OfficialConfig):
         super().__init__()
         widths = [CODE * config.num_joints, *config.dims, 1]

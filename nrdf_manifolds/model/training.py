@@ -229,7 +229,7 @@ def _run_facts(
         # What the validation numbers in the history mean: which poses the samples were drawn
         # around and which the labels refer to (a resumed run must not mix two validations).
         "val_set": None
-        if vs is None
+        if vs is None or val_set is None  # vs is None exactly when val_set is (_load_sets)
         else {
             "path": Path(val_set).name,
             "samples": len(vs),
@@ -253,8 +253,8 @@ def _model_config(ts: Any, settings: TrainSettings) -> NRDFConfig:
         encoder_out=settings.encoder_out,
         decoder=tuple(settings.decoder),
         reference=tuple(tuple(r) for r in ts.reference.tolist()),
-        feature_mean=feats.mean(0).tolist(),
-        feature_scale=feats.std(0).clamp_min(1e-2).tolist(),
+        feature_mean=tuple(tuple(r) for r in feats.mean(0).tolist()),
+        feature_scale=tuple(tuple(r) for r in feats.std(0).clamp_min(1e-2).tolist()),
         output_scale=float(ts.labels(settings.norm).median().clamp_min(1e-6)),
         output_beta=settings.output_beta,
     )
@@ -268,7 +268,7 @@ def _train(run: _Run, ts: Any, vs: Any, fs: Any) -> Optional[NRDF]:
     )
     if run.rank == 0 and out.is_dir():
         remove_stale(out)
-    net = model
+    net: torch.nn.Module = model
     if run.dist is not None:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[run.dev.index] if run.device == "cuda" else None)
 

@@ -126,7 +126,8 @@ def stages(ts: Any, fs: Any, settings: TrainSettings, use_gradient: bool) -> Lis
             if isinstance(main, StreamStage):  # read just those rows from the shards
                 main, keep = in_memory(ts.subset(keep), settings, use_gradient, 0), torch.arange(n_mix)
             ft.noisy, ft.labels = torch.cat((ft.noisy, main.noisy[keep])), torch.cat((ft.labels, main.labels[keep]))
-            ft.near = torch.cat((ft.near, main.near[keep])) if use_gradient else None
+            # ft.near is not None exactly when use_gradient (in_memory)
+            ft.near = torch.cat((ft.near, main.near[keep])) if ft.near is not None else None
         out.append(ft)
     return out
 
