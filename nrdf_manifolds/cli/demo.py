@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     train = PoseSet.from_asset("body-train")
     test = PoseSet.from_asset("body-test")
     skeleton = prior.skeleton
+    assert skeleton is not None  # the shipped body prior's checkpoint records its skeleton
     g = torch.Generator().manual_seed(args.seed)
     pick = torch.randperm(len(test), generator=g)[: args.poses]
     clean = test.local_quaternions()[pick]
@@ -96,14 +97,16 @@ def run(args: argparse.Namespace) -> int:
     for method in ("rdfgrad", "sgd-renorm"):  # first-call costs off the clock
         denoise(noisy[:4], prior, method=method, max_steps=2)
     settings = default_settings()
-    for label, options in (
-        (f"RDFGrad ({settings.step_rule} step, {settings.rgrad} gradient)", dict(method="rdfgrad")),
-        ("Euclidean SGD + renorm (Pose-NDF)", dict(method="sgd-renorm")),
+    for label, method in (
+        (f"RDFGrad ({settings.step_rule} step, {settings.rgrad} gradient)", "rdfgrad"),
+        ("Euclidean SGD + renorm (Pose-NDF)", "sgd-renorm"),
     ):
         t = time.perf_counter()
-        res = denoise(noisy, prior, max_steps=args.max_steps, **options)
+        res = denoise(noisy, prior, max_steps=args.max_steps, method=method)
         wall = time.perf_counter() - t
         results[label] = res
+        # denoise() projects onto the field, so it records the field's values
+        assert res.distances_before is not None and res.distances is not None
         err = (
             (positions_cm(skeleton, prior.joint_names, res.poses) - positions_cm(skeleton, prior.joint_names, clean)).norm(dim=-1).mean(-1)
         )
@@ -146,7 +149,9 @@ def run(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     target_local = test.local_quaternions()[int(pick[0])]
     # a real pose, turned upright as in its clip, seen only at its wrists and ankles
-    observed = skeleton.forward_kinematics(test.full_quaternions(target_local[None]), root_rotations=test.display_rotation[None])[0]
+    upright = test.display_rotation
+    assert upright is not None  # PoseSet.__post_init__ sets it (the identity when none is given)
+    observed = skeleton.forward_kinematics(test.full_quaternions(target_local[None]), root_rotations=upright[None])[0]
     visible = visibility_mask(skeleton, "end-effectors")
     ik = solve_ik(observed, visible, prior, skeleton, hypotheses=args.hypotheses, generator=g)
     wall = time.perf_counter() - t
@@ -168,11 +173,13 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str("plotting")
     args.out.mkdir(parents=True, exist_ok=True)
+    projected_with = results[rows[0]["method"]].settings
+    assert projected_with is not None  # denoise() by a projection method records its settings
     summary = {
         "rows": rows,
         "noisy joint error (cm)": float(noisy_err.mean()),
         "timings_s": timings,
-        "projection_settings": results[rows[0]["method"]].settings.to_dict(),
+        "projection_settings": projected_with.to_dict(),
     }
     from ..files import staged_paths
 

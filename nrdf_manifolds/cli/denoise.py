@@ -99,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     )
     result.save(args.out)
     b, a, s = result.distances_before, result.distances, result.steps.float()
+    assert b is not None and a is not None  # denoise() projects onto a field, whose values it records (tasks.denoising)
     how = f"{args.method} ({describe_settings(result.settings)})"
     if result.temporal > 0:
         how = f"the temporal term (weight {result.temporal:g}, {int(s.max())} iterations) and RDFGrad"
@@ -138,9 +139,11 @@ def movement_lines(result, model, unit_cm=None):
         unit = length_unit(skeleton, unit_cm)
     except ValueError as exc:
         unit, cm_text = None, f" (joint movement unknown: {exc})"
-    if unit is not None and not skeleton.has_offsets:
+    if unit is not None and skeleton is None:  # a given --unit-cm, and neither the output nor the prior has the skeleton
+        unit, cm_text = None, " (joint movement unknown: no skeleton of the prior's joints, in the input or the prior)"
+    if unit is not None and skeleton is not None and not skeleton.has_offsets:
         unit, cm_text = None, " (joint movement unknown: the skeleton's offsets are unknown, e.g. an AMASS clip without its body model)"
-    if unit is not None:
+    if unit is not None and skeleton is not None:
 
         def pos(x):
             return positions_cm(skeleton, result.joint_names, x.to(torch.float64), unit_cm=unit.cm)

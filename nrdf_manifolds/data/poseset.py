@@ -396,7 +396,7 @@ class PoseSet:
     @classmethod
     def from_bvh(
         cls,
-        paths: Iterable[PathLike],
+        paths: Union[PathLike, Iterable[PathLike]],
         *,
         fps: Optional[float] = None,
         split: str = "all",
@@ -420,7 +420,7 @@ class PoseSet:
     @classmethod
     def from_amass(
         cls,
-        paths: Iterable[PathLike],
+        paths: Union[PathLike, Iterable[PathLike]],
         *,
         body_model: Union[None, PathLike, BodyModel] = None,
         fps: Optional[float] = None,
