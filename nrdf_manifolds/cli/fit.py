@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from ..data import load_bvh
     from ..files import staged_paths
     from ..model.nrdf import load_prior
-    from ..tasks.fit import DEFAULT_FIT, fit_motion
+    from ..tasks.fit import DEFAULT_FIT, FitSettings, fit_motion
     from ..tasks.fit.files import read_keypoints, write_fit, write_fit_bvh
 
     check_suffix(args.out, (".npz",), "--out", "a fit file")
@@ -149,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
             )
     seen = data.confidence > 0
     err = residuals[seen]
+    # fit_motion records the FitSettings it ran with (FitResult types it object: its module is below solve's)
+    assert isinstance(result.settings, FitSettings)
     print(
         f"fit: {result.frames} frames, {len(data.joints)} keypoint joints ({int(seen.sum())} observed), prior {result.prior}"
         f"{f' ({result.settings.scheme})' if result.prior == 'nrdf' else ''}, {result.iterations} iterations in {result.seconds:.1f} s: reprojection error median "
