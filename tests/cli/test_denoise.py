@@ -69,3 +69,18 @@ def test_bvh_round_trip_changes_only_the_prior_joints_rotation_channels(tmp_path
     np.testing.assert_array_equal(after.values[:, fixed], motion.values[:, fixed])
     moved = np.abs(after.values[:, sorted(changeable)] - motion.values[:, sorted(changeable)]).max()
     assert moved > 1e-3  # the prior's joints were projected, not copied
+
+
+def test_a_given_unit_without_any_skeleton_says_the_joint_movement_is_unknown():
+    """--unit-cm with a tensor's poses (no skeleton) and a prior whose checkpoint records none:
+    the movement in rad is printed, the one in cm said unknown (was an AttributeError)."""
+    from nrdf_manifolds.cli.denoise import movement_lines
+    from nrdf_manifolds.tasks import denoise
+
+    prior = NRDF.from_pretrained("hand")
+    prior.skeleton = None  # as loaded from a checkpoint saved without its skeleton
+    poses = PoseSet.from_asset("hand-val").subset(slice(0, 8)).local_quaternions()
+    lines = movement_lines(denoise(poses, prior, max_steps=5), prior, unit_cm=1.0)
+    moved = [line for line in lines if line.startswith("moved the poses")]
+    assert len(moved) == 1 and " rad " in moved[0]
+    assert "joint movement unknown: no skeleton of the prior's joints" in moved[0] and " cm" not in moved[0].split("unknown")[0]

@@ -304,6 +304,25 @@ def test_gradient_penalty_vanishes_on_the_exact_field_and_measures_a_scaled_one(
     torch.testing.assert_close(gradient_penalty(Exact(3.0), x, nearest, "l2", min_distance=far), torch.tensor(4.0, dtype=torch.float64))
 
 
+def test_batch_loss_without_the_nearest_poses_names_the_term_that_needs_them(gen):
+    from nrdf_manifolds.errors import InputTypeError
+    from nrdf_manifolds.math import random_quaternion
+    from nrdf_manifolds.model.losses import batch_loss
+
+    K = 6
+    net = _scaled_distance_field(random_quaternion(K, generator=gen, dtype=torch.float64), "l2")(1.0)
+    x = random_quaternion(16, K, generator=gen, dtype=torch.float64)
+    y, clean = torch.ones(16, dtype=torch.float64), x[:0]
+    assert TrainSettings().gradient_weight > 0  # the default has the gradient term
+    with pytest.raises(InputTypeError, match="the gradient term .* needs the nearest data poses") as caught:
+        batch_loss(net, TrainSettings(), gen, 1.0, x, y, clean, None, 16)
+    assert isinstance(caught.value, TypeError)  # what indexing None raised before
+    with pytest.raises(InputTypeError, match="the segment samples .* need the nearest data poses"):
+        batch_loss(net, TrainSettings(gradient_weight=0.0, segment_fraction=0.5), gen, 1.0, x, y, clean, None, 16)
+    no_terms = TrainSettings(gradient_weight=0.0, segment_fraction=0.0, eikonal_weight=0.0)
+    assert torch.isfinite(batch_loss(net, no_terms, gen, 1.0, x, y, clean, None, 16))  # none needed: no error
+
+
 def test_segment_samples_lie_on_the_geodesic_with_exact_labels(gen):
     from nrdf_manifolds.math import pose_distance, random_quaternion
     from nrdf_manifolds.model.training import segment_samples
