@@ -78,6 +78,8 @@ class PosePrior(nn.Module, abc.ABC):
     DENOISES: ClassVar[bool] = False
     #: How optimisation tasks use the prior (module docstring): ``"cost"``, ``"latent"``, ``"field"`` or ``None``.
     OPTIMISED_AS: ClassVar[Optional[str]] = "cost"
+    #: ``(K, 4)`` re-centring rotations (a buffer, registered in ``__init__``).
+    reference: torch.Tensor
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -180,7 +182,7 @@ class PosePrior(nn.Module, abc.ABC):
         kind; ``GMMPrior.load`` / ``VAEPrior.load`` refuse a folder holding another kind."""
         folder = Path(folder)
         config = read_config(folder)
-        kind = _REGISTRY.get(config.get("format"))
+        kind = _REGISTRY.get(config.get("format", ""))
         if kind is None:
             raise BaselineFileError(f"{folder / CONFIG}: unknown prior format {config.get('format')!r}; known: {sorted(_REGISTRY)}")
         if cls is not PosePrior and kind is not cls:
@@ -262,6 +264,8 @@ def training_poses(
         local = select_joints(poses, names)
         if reference is None:
             pos = {n: i for i, n in enumerate(poses.joint_names)}
+            # PoseSet.__post_init__ sets the identity where no reference was given: never None here.
+            assert poses.reference is not None
             reference = poses.reference[[pos[n] for n in names]]
     else:
         if joint_names is None:

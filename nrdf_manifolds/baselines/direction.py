@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Type, TypeVar
 
 import torch
 from tqdm import tqdm
@@ -289,7 +289,10 @@ class FlowMatchingPrior(_DirectionPrior):
     DEFAULT_LOSS = "cosine"
 
 
-def _build(kind: type, poses: Any, settings: DirectionSettings, joint_names, reference):
+_PriorT = TypeVar("_PriorT", bound="_DirectionPrior")
+
+
+def _build(kind: Type[_PriorT], poses: Any, settings: DirectionSettings, joint_names, reference) -> Tuple[_PriorT, torch.Tensor]:
     local, names, ref = training_poses(poses, joint_names, reference)
     prior = seeded_init(settings.seed, lambda: kind(names, settings=settings, reference=ref))
     with torch.no_grad():
@@ -297,7 +300,7 @@ def _build(kind: type, poses: Any, settings: DirectionSettings, joint_names, ref
     return prior, data
 
 
-def _finish(prior: _DirectionPrior, history, started: float, extra: Dict[str, Any]) -> _DirectionPrior:
+def _finish(prior: _PriorT, history, started: float, extra: Dict[str, Any]) -> _PriorT:
     prior.to("cpu").eval()
     prior.provenance = {
         "fit": {
@@ -398,6 +401,7 @@ def fit_flow_matching(
         drawn = draw_samples(theta1, theta1.shape[0], method="flow-matching", generator=g, sources=torch.arange(theta1.shape[0]))
         theta_t = canonicalize(drawn.poses)
         target = flow_matching_target(theta_t, theta1).to(dev)
+        assert drawn.t is not None  # method="flow-matching" always returns the times
         v = prior.field(theta_t.to(dev), drawn.t.to(dev))
         loss = _direction_loss(kind, v, target).mean()
         with torch.no_grad():

@@ -12,7 +12,7 @@ of every logged value.
 from __future__ import annotations
 
 import math
-from typing import Callable, Dict, Iterable, List, Optional
+from typing import Callable, Dict, Iterable, List, Optional, TypeVar
 
 import torch
 from torch import nn
@@ -21,6 +21,7 @@ from tqdm import tqdm
 __all__ = ["cosine_lr", "fit_loop", "seeded_init"]
 
 BatchLoss = Callable[[torch.Tensor, torch.Generator], Dict[str, torch.Tensor]]
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
 def cosine_lr(step: int, total: int, lr: float, min_lr: float, warmup: int = 0) -> float:
@@ -32,7 +33,7 @@ def cosine_lr(step: int, total: int, lr: float, min_lr: float, warmup: int = 0) 
     return min_lr + 0.5 * (lr - min_lr) * (1 + math.cos(math.pi * min(step - warmup, span) / span))
 
 
-def seeded_init(seed: int, build: Callable[[], nn.Module]) -> nn.Module:
+def seeded_init(seed: int, build: Callable[[], ModuleT]) -> ModuleT:
     """``build()`` under a forked global RNG seeded with ``seed`` (weight initialisation is then
     reproducible and leaves the caller's RNG state alone)."""
     with torch.random.fork_rng(devices=[]):
@@ -64,6 +65,7 @@ def fit_loop(
     steps_per_epoch = math.ceil(n / batch_size)
     total = epochs * steps_per_epoch
     ema = [p.detach().clone() for p in params] if ema_decay else None
+    ema_weight = 1 - ema_decay if ema_decay else 0.0  # the new weights' share in each EMA step
     history: List[Dict[str, float]] = []
     module.train()
     step = 0
@@ -84,7 +86,7 @@ def fit_loop(
                 if ema is not None:
                     with torch.no_grad():
                         for e, p in zip(ema, params):
-                            e.lerp_(p.detach(), 1 - ema_decay)
+                            e.lerp_(p.detach(), ema_weight)
                 step += 1
                 for k, v in values.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach()) * rows.numel()

@@ -314,10 +314,12 @@ def _losses(d_real: Optional[torch.Tensor], d_fake: torch.Tensor, loss: str, gen
     if loss == "lsgan":
         if generator_step:
             return ((d_fake - 1) ** 2).sum(-1).mean()
+        assert d_real is not None  # the discriminator step (fit_gan) always passes the real poses' outputs
         return ((d_real - 1) ** 2).sum(-1).mean() + (d_fake**2).sum(-1).mean()
     sp = nn.functional.softplus
     if generator_step:
         return sp(-d_fake).sum(-1).mean()
+    assert d_real is not None  # as above
     return sp(-d_real).sum(-1).mean() + sp(d_fake).sum(-1).mean()
 
 

@@ -71,6 +71,9 @@ class GMMPrior(PosePrior):
     """
 
     FORMAT = "nrdf_manifolds.GMMPrior"
+    weights: torch.Tensor  # buffers, registered in __init__
+    means: torch.Tensor
+    covariances: torch.Tensor
 
     def __init__(self, joint_names: Sequence[str], n_components: int = 8, reference: Optional[torch.Tensor] = None) -> None:
         super().__init__(joint_names, reference)

@@ -82,17 +82,17 @@ def fit_rotations(
     idx = skeleton.indices(joint_names)
     pos = positions.detach().to(torch.float64)
     batch = pos.shape[:-2]
-    like = {"dtype": torch.float64, "device": pos.device}
-    ident = identity(*batch, **like)
+    dtype, device = torch.float64, pos.device
+    ident = identity(*batch, dtype=dtype, device=device)
     anchors = {}
     if anchor is not None:
-        a = torch.as_tensor(anchor).detach().to(**like)
+        a = torch.as_tensor(anchor).detach().to(dtype=dtype, device=device)
         if a.dim() < 2 or tuple(a.shape[-2:]) != (len(idx), 4):
             raise PoseError(f"`anchor` should have shape (..., {len(idx)}, 4), got {tuple(a.shape)}")
         a = qnormalize(a).expand(*batch, len(idx), 4)
         anchors = {j: a[..., k, :] for k, j in enumerate(idx)}
     fitted = set(idx)
-    off = torch.tensor(skeleton.offsets, **like)
+    off = torch.tensor(skeleton.offsets, dtype=dtype, device=device)
     local: List[torch.Tensor] = []
     glob: List[torch.Tensor] = []
     for j, p in enumerate(skeleton.parents):

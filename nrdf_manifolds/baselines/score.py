@@ -274,6 +274,8 @@ class ScorePrior(PosePrior):
     HAS_COST = False
     DENOISES = True
     OPTIMISED_AS = None  # no cost to minimise: denoise() and sample() only
+    mean: torch.Tensor  # buffers, registered in __init__
+    std: torch.Tensor
 
     def __init__(
         self,
@@ -387,7 +389,9 @@ class ScorePrior(PosePrior):
         if self.representation == "quaternion":
             q = (x * self.std + self.mean).unflatten(-1, (self.num_joints, 4))
             return self.uncenter(qnormalize(q))
-        return fit_rotations(self.skeleton, self._positions_from_x(x), self.joint_names, self.reference)
+        positions = self._positions_from_x(x)
+        assert self.skeleton is not None  # _positions_from_x went through positions(), which raises without one
+        return fit_rotations(self.skeleton, positions, self.joint_names, self.reference)
 
     # ------------------------------------------------------------------ score and dynamics
     def score(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
