@@ -140,6 +140,7 @@ def denoise(
                 f"temporal={weight:g} denoises the clip as a whole with RDFGrad; method and the projection options "
                 f"({', '.join(sorted(options)) or method}) apply to per-pose projection: pass temporal=0 with them"
             )
+        assert isinstance(data, Motion)  # _temporal_weight gives a weight > 0 to a clip only
         return _denoise_temporal(data, model, poses, clean, weight, progress)
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
@@ -206,7 +207,9 @@ def _denoise_temporal(
     from .fit import Rotations, fit_motion
     from .fit.clips import clip_variables
 
-    clip = clip_variables(data, model.skeleton, tuple(model.joint_names))
+    skeleton = model.skeleton
+    assert skeleton is not None  # has_positions(data, model) held (_temporal_weight)
+    clip = clip_variables(data, skeleton, tuple(model.joint_names))
     fit = fit_motion(
         model,
         [Rotations.of(poses)],

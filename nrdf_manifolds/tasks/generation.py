@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Optional, Union
+from typing import Any, Optional, Union, cast
 
 import torch
 from tqdm import tqdm
@@ -85,7 +85,8 @@ def initial_poses(
     """The ``(n, K, 4)`` starting poses of :func:`generate` (float32, BVH convention)."""
     if init not in INITS:
         raise InputError(f"unknown init {init!r}; expected one of {INITS}")
-    K = model.num_joints
+    # cast: the model is a prior-protocol module (NRDF, OfficialNRDF); nn.Module types its attributes Tensor | Module
+    K = cast(int, model.num_joints)
     if sigma is not None and init == "uniform":
         raise InputError("init='uniform' takes no sigma")
     if data is not None and init != "data":
@@ -94,7 +95,7 @@ def initial_poses(
         return random_quaternion(n, K, generator=generator)
     sigma = _DEFAULT_SIGMA[init] if sigma is None else sigma
     if init == "reference":
-        around = model.reference.detach().to(torch.float32)[None]
+        around = cast(torch.Tensor, model.reference).detach().to(torch.float32)[None]  # cast: as for K
     else:
         if data is None:
             raise InputError(

@@ -28,6 +28,7 @@ from ..files import atomic_path
 from ..labels.knn import PoseIndex
 from ..labels.training_set import ShardedTrainingSet, load_training_set
 from ..math.distance import pose_distance
+from ..model.nrdf import NRDF
 from ..model.training import evaluate
 from ..optim.projection import project
 
@@ -51,7 +52,7 @@ def _rows(n: int, k: int, seed: int) -> torch.Tensor:
 
 
 def assess(
-    model: torch.nn.Module,
+    model: NRDF,
     train_set: Union[str, os.PathLike],
     val_set: Union[str, os.PathLike],
     *,
@@ -67,15 +68,18 @@ def assess(
     if isinstance(vs, ShardedTrainingSet):  # read just those rows
         vs, rows = vs.subset(rows), torch.arange(rows.numel())
     noisy_all, labels = vs.noisy[rows], vs.labels("l2")[rows].float()
-    clean = vs.to_local(vs.around)
+    around = vs.around
+    assert around is not None  # both layouts fill it in (with the data poses when the set has no separate centres)
+    clean = vs.to_local(around)
     err = evaluate(model, vs.to_local(noisy_all), labels, clean)
 
     held = clean[_rows(clean.shape[0], poses, 1)]
     moved = project(model, held)
     travel = pose_distance(held, moved.poses.to(held.dtype), "l2")
     index = PoseIndex(ts.to_local(ts.clean), norm="l2")
-    before, _ = index.query(held, candidates=200)
-    after, _ = index.query(moved.poses.to(held.dtype), candidates=200)
+    # [0]: the distances; query() returns (distances, indices) without return_certified
+    before = index.query(held, candidates=200)[0]
+    after = index.query(moved.poses.to(held.dtype), candidates=200)[0]
     noisy = vs.to_local(noisy_all[_rows(noisy_all.shape[0], poses, 2)])
     steps = project(model, noisy)
     cap = steps.settings.max_steps

@@ -139,7 +139,7 @@ def read_keypoints(path: PathLike) -> KeypointsFile:
 def _npz_atomic(path: Path, arrays: Dict[str, np.ndarray]) -> Path:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub matches a ** dict against allow_pickle: bool
     return path
 
 

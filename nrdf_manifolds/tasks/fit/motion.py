@@ -6,11 +6,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any, Optional, Sequence, cast
 
 from torch import nn
 
 from ...data.bvh import Motion
+from ...data.skeleton import Skeleton
+from ...errors import PoseError
 from .clips import clip_variables
 from .result import FitResult
 from .solve import FitSettings, fit_motion
@@ -50,7 +52,11 @@ def denoise_motion(
     Returns:
         :class:`~.result.FitResult` on ``model.skeleton``.
     """
-    v = clip_variables(motion, model.skeleton, tuple(model.joint_names))
+    # cast: the model is a prior-protocol module (NRDF, OfficialNRDF); nn.Module types its attributes Tensor | Module
+    skeleton = cast(Optional[Skeleton], model.skeleton)
+    if skeleton is None:
+        raise PoseError("denoise_motion needs the model's skeleton (its checkpoint does not record one)")
+    v = clip_variables(motion, skeleton, tuple(cast(Sequence[str], model.joint_names)))
     return fit_motion(
         model,
         [Rotations.of(v.poses)],

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Any, List, Optional, Sequence, Tuple
+from typing import Any, List, Optional, Sequence, Tuple, cast
 
 import geoopt
 import torch
@@ -139,7 +139,7 @@ def _quaternions(value: Any, T: int, name: str) -> torch.Tensor:
 
 
 def _initial_poses(model: nn.Module, T: int, init: Any) -> torch.Tensor:
-    K = model.num_joints
+    K = cast(int, model.num_joints)  # cast: as in fit_motion
     if init is None:
         ref = getattr(model, "reference", None)
         start = ref.detach().float()[None].expand(T, K, 4) if ref is not None else identity(T, K)
@@ -259,7 +259,8 @@ def fit_motion(
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
         raise PoseError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
-    names = tuple(model.joint_names)
+    # cast: the model is a prior-protocol module (NRDF, OfficialNRDF, a PosePrior); nn.Module types its attributes Tensor | Module
+    names = tuple(cast(Sequence[str], model.joint_names))
     missing = [n for n in names if n not in skeleton.names]
     if missing:
         raise PoseError(f"the skeleton lacks {len(missing)} of the prior's {len(names)} joints: {missing}")
@@ -303,7 +304,8 @@ def fit_motion(
     poses, R, t, losses = out
     with torch.no_grad():
         positions = skeleton.forward_kinematics(skeleton.fill_rotations(poses, index), t, R)
-        data = sum(term.value(positions.double(), poses.double()) for term in terms)
+        # cast: terms is not empty (_frames), so the sum is a tensor, not sum()'s start 0
+        data = cast(torch.Tensor, sum(term.value(positions.double(), poses.double()) for term in terms))
         values = _prior_values(strategy, poses)
     return FitResult(
         poses=poses,
@@ -370,7 +372,7 @@ def _solve(
             optimiser.zero_grad()
             poses = strategy.poses(problem, state)
             x = skeleton.forward_kinematics(skeleton.fill_rotations(poses, index), root_t, root_r[:, 0])
-            loss = sum(term.value(x, poses).sum() for term in terms)
+            loss = cast(torch.Tensor, sum(term.value(x, poses).sum() for term in terms))  # cast: as in fit_motion
             if settings.temporal_weight > 0:
                 loss = loss + settings.temporal_weight * temporal.value(x)
             extra = strategy.prior_term(state, poses)

@@ -81,7 +81,7 @@ def _visible_flags(visible: Any, J: int) -> np.ndarray:
         arr = np.asarray(visible)
         dtype_ok = arr.dtype == np.bool_
         vis = arr if dtype_ok else None
-    if not dtype_ok:
+    if vis is None:  # None exactly when the dtype is not bool
         got = visible.dtype if hasattr(visible, "dtype") else type(visible).__name__
         raise PoseError(f"visible should be a boolean mask of shape ({J},), got dtype {got}")
     if vis.shape != (J,):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, List, Optional, Sequence, Tuple, Union
+from typing import Any, List, Optional, Sequence, Tuple, Union, cast
 
 import numpy as np
 import torch
@@ -214,7 +214,8 @@ def _prepare(
     skeleton = skeleton if skeleton is not None else getattr(model, "skeleton", None)
     if skeleton is None:
         raise InputError("no skeleton: pass skeleton= (the model's checkpoint does not record one)")
-    index = joint_index(skeleton, tuple(model.joint_names))
+    # cast: the model is a prior-protocol module (NRDF, OfficialNRDF); nn.Module types its attributes Tensor | Module
+    index = joint_index(skeleton, tuple(cast(Sequence[str], model.joint_names)))
     obs, vis = validate_observations(observed, visible, len(skeleton), skeleton.names)
     check_finite("hypotheses", hypotheses, 1, integer=True)
     check_finite("max_steps", max_steps, 0, integer=True)
@@ -341,7 +342,7 @@ class _Solution:
             converged=self.reached[rows],
             steps=self.steps[rows],
             prior_values=None if self.prior_values is None else self.prior_values[rows],
-            joint_names=tuple(problem.model.joint_names),
+            joint_names=tuple(cast(Sequence[str], problem.model.joint_names)),  # cast: as in _prepare
             skeleton=problem.skeleton,
             prior=strategy.name,
             stop_mpjpe_cm=stop_mpjpe_cm,

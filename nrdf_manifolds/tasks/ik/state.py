@@ -125,10 +125,12 @@ class IKState:
         """Keep the current poses, root and errors of the hypotheses in ``mask`` (``(B,)``
         bool) as their result, reached at ``iteration``."""
         rec = self.records
-        rec.poses[mask] = self.poses.detach()[mask]
+        poses, errors = self.poses, self.errors
+        assert poses is not None and errors is not None  # set by the iteration that records (solve._iteration)
+        rec.poses[mask] = poses.detach()[mask]
         rec.root_positions[mask] = self.root_position.detach()[mask]
         rec.root_rotations[mask] = self.root_rotation.detach()[mask, 0]
-        rec.errors[mask] = self.errors.detach()[mask]
+        rec.errors[mask] = errors.detach()[mask]
         rec.steps[mask] = iteration
         if prior_values is not None:
             rec.prior_values[mask] = prior_values[mask]
@@ -138,6 +140,7 @@ class IKState:
         ``iteration`` for the first time; from then on they are :attr:`done`. ``value_at_stop``
         (a strategy's :meth:`~nrdf_manifolds.tasks.ik.strategies.PriorStrategy.value_at_stop`)
         gives the prior values to keep with them."""
+        assert self.errors is not None  # set by the iteration that calls this (solve._iteration)
         newly = (self.errors < stop) & ~self.done
         if bool(newly.any()):
             self.record(newly, iteration, value_at_stop(self))

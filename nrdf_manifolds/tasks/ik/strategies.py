@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from typing import Any, Iterator, List, Optional, Tuple, Union
+from typing import Any, Iterator, List, Optional, Protocol, Sequence, Tuple, Union, cast
 
 import geoopt
 import torch
@@ -40,6 +40,31 @@ from .problem import IKProblem
 from .state import IKState
 
 __all__ = ["CostPrior", "LatentPrior", "NoPrior", "PriorSpec", "PriorStrategy", "RDFGradPrior", "frozen", "prior_role", "resolve_prior"]
+
+
+class StepProblem(Protocol):
+    """What the stage-2 hooks read of a solve: an :class:`IKProblem`'s ``B`` poses of ``K``
+    joints and ``lr``, or a motion fit's (:func:`~nrdf_manifolds.tasks.fit.solve.fit_motion`)."""
+
+    @property
+    def B(self) -> int: ...
+
+    @property
+    def K(self) -> int: ...
+
+    @property
+    def lr(self) -> float: ...
+
+
+class StepState(Protocol):
+    """What the stage-2 hooks read and step of a solve's state: an :class:`IKState`'s variable
+    and prior optimiser, or a motion fit's."""
+
+    @property
+    def variable(self) -> torch.Tensor: ...
+
+    @property
+    def prior_optimiser(self) -> Optional[torch.optim.Optimizer]: ...
 
 
 class PriorStrategy:
@@ -61,7 +86,8 @@ class PriorStrategy:
     def with_weight(self, weight: float) -> PriorStrategy:
         """A copy with :attr:`weight` replaced (``solve_ik``'s ``prior_weight``); by
         :func:`dataclasses.replace`, so a strategy that is not a dataclass overrides it."""
-        return replace(self, weight=float(weight))
+        # cast: the strategies that keep this default are dataclasses; replace() raises TypeError on any other
+        return replace(cast(Any, self), weight=float(weight))
 
     def projection_settings(self) -> Optional[ProjectionSettings]:
         """The projection settings reported in :attr:`IKResult.settings` (``None``: none)."""
@@ -84,7 +110,7 @@ class PriorStrategy:
         library's default Riemannian gradient."""
         return geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(problem.K, rgrad=DEFAULT_RGRAD))
 
-    def variable_lr(self, problem: IKProblem) -> float:
+    def variable_lr(self, problem: StepProblem) -> float:
         """Learning rate of the variable (default: the solve's ``lr``)."""
         return problem.lr
 
@@ -93,16 +119,16 @@ class PriorStrategy:
         return None
 
     # ---- stage 2
-    def poses(self, problem: IKProblem, state: IKState) -> torch.Tensor:
+    def poses(self, problem: StepProblem, state: StepState) -> torch.Tensor:
         """The current ``(B, K, 4)`` poses (default: the variable itself)."""
         return state.variable
 
-    def prior_term(self, state: IKState, poses: torch.Tensor) -> Optional[torch.Tensor]:
+    def prior_term(self, state: StepState, poses: torch.Tensor) -> Optional[torch.Tensor]:
         """The unweighted ``(B,)`` prior term added to the data term as ``weight * term``, or
         ``None`` (default) when the prior does not enter the loss."""
         return None
 
-    def after_step(self, state: IKState) -> None:
+    def after_step(self, state: StepState) -> None:
         """Work after the optimiser's step (renormalisation, a prior-only step). Default: none."""
 
     def value_at_stop(self, state: IKState) -> Optional[torch.Tensor]:
@@ -201,7 +227,7 @@ class RDFGradPrior(PriorStrategy):
             return RDFGrad([variable], lr=self.weight, step_rule=self.settings.step_rule, tol=0.0)
         return None
 
-    def after_step(self, state: IKState) -> None:
+    def after_step(self, state: StepState) -> None:
         """One RDFGrad step of the pose on the field alone (forward-backward splitting: RDFGrad's
         step length is tied to ``f``, so it cannot step ``L_data + weight * f`` as one loss)."""
         rdf = state.prior_optimiser
@@ -214,7 +240,7 @@ class RDFGradPrior(PriorStrategy):
             f.sum().backward()
             return f
 
-        rdf.step(closure)
+        rdf.step(closure)  # type: ignore[arg-type]  # torch types a closure's loss as float; RDFGrad's is the (B,) tensor f
 
     def final_values(self, state: IKState, poses: torch.Tensor) -> Optional[torch.Tensor]:
         """The field's distances ``f(poses)``."""
@@ -293,11 +319,11 @@ class CostPrior(PriorStrategy):
             return start.clone().requires_grad_(True)
         return super().pose_variable(start, problem)
 
-    def prior_term(self, state: IKState, poses: torch.Tensor) -> Optional[torch.Tensor]:
+    def prior_term(self, state: StepState, poses: torch.Tensor) -> Optional[torch.Tensor]:
         """The cost ``c(poses)``."""
         return self.value(poses).float()
 
-    def after_step(self, state: IKState) -> None:
+    def after_step(self, state: StepState) -> None:
         """With ``euclidean``: back onto unit quaternions, every joint."""
         if self.euclidean:
             with torch.no_grad():
@@ -338,14 +364,14 @@ class LatentPrior(PriorStrategy):
             start = self.vae.decode(z).reshape(problem.B, problem.K, 4).float()
         return start, z
 
-    def variable_lr(self, problem: IKProblem) -> float:
+    def variable_lr(self, problem: StepProblem) -> float:
         return self.lr
 
-    def poses(self, problem: IKProblem, state: IKState) -> torch.Tensor:
+    def poses(self, problem: StepProblem, state: StepState) -> torch.Tensor:
         """``decode(z)``."""
         return self.vae.decode(state.variable).reshape(problem.B, problem.K, 4).float()
 
-    def prior_term(self, state: IKState, poses: torch.Tensor) -> Optional[torch.Tensor]:
+    def prior_term(self, state: StepState, poses: torch.Tensor) -> Optional[torch.Tensor]:
         """``|z|^2``."""
         z = state.variable
         return (z * z).sum(-1)
@@ -394,11 +420,14 @@ def resolve_prior(prior: PriorSpec, model: nn.Module, weight: Optional[float]) -
         check_finite("prior_weight", weight, 0)
         out = out.with_weight(weight)
     names = getattr(out.wrapped(), "joint_names", None)
-    if names is not None and tuple(names) != tuple(model.joint_names):
-        raise PoseError(
-            f"the prior models the joints {list(names)[:4]}... ({len(names)}), the model "
-            f"{list(model.joint_names)[:4]}... ({len(model.joint_names)}): they must be the same, in order"
-        )
+    if names is not None:
+        # cast: the model is a prior-protocol module (NRDF, OfficialNRDF); nn.Module types its attributes Tensor | Module
+        own = cast(Sequence[str], model.joint_names)
+        if tuple(names) != tuple(own):
+            raise PoseError(
+                f"the prior models the joints {list(names)[:4]}... ({len(names)}), the model "
+                f"{list(own)[:4]}... ({len(own)}): they must be the same, in order"
+            )
     return out
 
 

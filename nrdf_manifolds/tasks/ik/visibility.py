@@ -55,7 +55,7 @@ def mapped_groups(skeleton: Skeleton, joint_map: JointMap) -> Dict[str, Tuple[st
 
     groups = dict(skeleton.groups)
     for group, names in BODY_GROUPS.items():
-        renamed = tuple(joint_map[n] for n in names if isinstance(joint_map.get(n), str))
+        renamed = tuple(m for m in (joint_map.get(n) for n in names) if isinstance(m, str))
         if renamed:
             groups[group] = renamed
     groups.update({k: tuple(v) for k, v in joint_map.items() if not isinstance(v, str)})
