@@ -204,7 +204,7 @@ def _denoise_temporal(
     """:func:`denoise` of a clip with the temporal term: its ``poses`` (the prior's joints, with any
     added noise) are the observation and the start, its root motion is held
     (:func:`~nrdf_manifolds.tasks.fit.fit_motion` with a :class:`~nrdf_manifolds.tasks.fit.Rotations` term)."""
-    from .fit import Rotations, fit_motion
+    from .fit import FitSettings, Rotations, fit_motion
     from .fit.clips import clip_variables
 
     skeleton = model.skeleton
@@ -223,12 +223,14 @@ def _denoise_temporal(
         before, after = model(poses), model(fit.poses)
     output = data.with_rotations(fit.poses, list(model.joint_names))
     steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
+    used = fit.settings
+    assert isinstance(used, FitSettings)  # what fit_motion records (FitResult types it object: result.py cannot import solve.py)
     return Denoised(
         fit.poses,
         steps,
         torch.stack([before.float(), after.float()]),
         "rdfgrad",
-        fit.settings.max_steps,
+        used.max_steps,
         settings=resolve_settings(None),
         distances_before=before.float(),
         distances=after.float(),

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Optional, Tuple
+from typing import Optional, Tuple
 
 import torch
 
 from ...data.skeleton import Skeleton
-
-if TYPE_CHECKING:  # solve.py imports this module
-    from .solve import FitSettings
 
 __all__ = ["FitResult"]
 
@@ -43,7 +40,7 @@ class FitResult:
     joint_names: Tuple[str, ...]
     skeleton: Skeleton
     prior: str
-    settings: FitSettings
+    settings: object
     iterations: int
     losses: Tuple[float, ...]
     seconds: float

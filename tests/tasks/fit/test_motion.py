@@ -80,3 +80,16 @@ def test_a_clip_without_joint_positions_has_no_temporal_term(noisy_clip, tmp_pat
     assert has_positions(load_bvh(path), body)
     amass = load_amass(write_amass_file(tmp_path / "clip.npz", model="smpl"))  # no body model: no offsets
     assert not has_positions(amass, body)
+
+
+def test_denoise_motion_names_a_model_without_a_skeleton(noisy_clip):
+    import copy
+
+    from nrdf_manifolds.errors import PoseError
+    from nrdf_manifolds.tasks.fit.motion import denoise_motion
+
+    body, _, path = noisy_clip
+    bare = copy.deepcopy(body)
+    bare.skeleton = None  # a checkpoint that records no skeleton
+    with pytest.raises(PoseError, match="needs the model's skeleton"):
+        denoise_motion(bare, load_bvh(path))
