@@ -404,7 +404,7 @@ class PoseSet:
     @classmethod
     def from_bvh(
         cls,
-        paths: Iterable[PathLike],
+        paths: Union[PathLike, Iterable[PathLike]],
         *,
         fps: Optional[float] = None,
         split: str = "all",
@@ -428,7 +428,7 @@ class PoseSet:
     @classmethod
     def from_amass(
         cls,
-        paths: Iterable[PathLike],
+        paths: Union[PathLike, Iterable[PathLike]],
         *,
         body_model: Union[None, PathLike, BodyModel] = None,
         fps: Optional[float] = None,

@@ -140,6 +140,7 @@ def denoise(
                 f"temporal={weight:g} denoises the clip as a whole with RDFGrad; method and the projection options "
                 f"({', '.join(sorted(options)) or method}) apply to per-pose projection: pass temporal=0 with them"
             )
+        assert isinstance(data, Motion)  # _temporal_weight gives a weight > 0 to a clip only
         return _denoise_temporal(data, model, poses, clean, weight, progress)
     size = min(batch_size, PYMANOPT_BATCH) if method.startswith("pymanopt") else batch_size
     out, before, after, steps, history = [], [], [], [], []
@@ -203,10 +204,12 @@ def _denoise_temporal(
     """:func:`denoise` of a clip with the temporal term: its ``poses`` (the prior's joints, with any
     added noise) are the observation and the start, its root motion is held
     (:func:`~nrdf_manifolds.tasks.fit.fit_motion` with a :class:`~nrdf_manifolds.tasks.fit.Rotations` term)."""
-    from .fit import Rotations, fit_motion
+    from .fit import FitSettings, Rotations, fit_motion
     from .fit.clips import clip_variables
 
-    clip = clip_variables(data, model.skeleton, tuple(model.joint_names))
+    skeleton = model.skeleton
+    assert skeleton is not None  # has_positions(data, model) held (_temporal_weight)
+    clip = clip_variables(data, skeleton, tuple(model.joint_names))
     fit = fit_motion(
         model,
         [Rotations.of(poses)],
@@ -220,12 +223,14 @@ def _denoise_temporal(
         before, after = model(poses), model(fit.poses)
     output = data.with_rotations(fit.poses, list(model.joint_names))
     steps = torch.full((poses.shape[0],), fit.iterations, dtype=torch.long)
+    used = fit.settings
+    assert isinstance(used, FitSettings)  # what fit_motion records (FitResult types it object: result.py cannot import solve.py)
     return Denoised(
         fit.poses,
         steps,
         torch.stack([before.float(), after.float()]),
         "rdfgrad",
-        fit.settings.max_steps,
+        used.max_steps,
         settings=resolve_settings(None),
         distances_before=before.float(),
         distances=after.float(),
