@@ -23,7 +23,7 @@ Rows, each on the prior of the set:
   (:func:`~nrdf_manifolds.optim.settings.default_settings`, recorded in the JSON), and the same
   under the paper's stopping rule alone (``stop_on_zero=False``);
 * ``paper (Eq. 8, a=1, prop2)``: ``settings="paper"``;
-* RDFGrad with lr in {1, 0.5, 0.01} x rgrad {prop2, exact} x step {Eq. 8, Polyak};
+* RDFGrad with lr in {1, 0.5, 0.01} x rgrad {prop2, exact} x step {Eq. 8, Polyak, Polyak-secant};
 * the exact field (the distance to the training poses, exhaustive nearest-neighbour search,
   differentiable through the arg-min) for each label norm with RDFGrad's Eq. 8 and Polyak steps;
 * Euclidean SGD + renormalisation (Pose-NDF, lr 1, also under the paper's stopping rule alone;
@@ -180,8 +180,8 @@ def _rows(
     ]
     for lr in (1.0, 0.5, 0.01):
         for rgrad in ("prop2", "exact"):
-            for step in ("rdfgrad", "polyak"):
-                label = "Eq. 8" if step == "rdfgrad" else "Polyak"
+            for step in ("rdfgrad", "polyak", "polyak-secant"):
+                label = {"rdfgrad": "Eq. 8", "polyak": "Polyak", "polyak-secant": "Polyak-secant"}[step]
                 rows.append(row(f"RDFGrad lr={lr:g} {rgrad} {label}", prior, lr=lr, rgrad=rgrad, step_rule=step))
     for norm, field in exact.items():
         rows.append(row(f"exact field {norm}, RDFGrad Eq. 8 lr=1", field, step_rule="rdfgrad", lr=1.0))
@@ -702,7 +702,7 @@ def recentring_table(results: Path) -> str:
     """RDFGrad with each gradient variant on re-centred rotations and on the file's own (``denoise.json``, the sets with both frames)."""
     data = json.loads((results / "denoise.json").read_text())
     methods = [
-        ("the defaults (exact gradient, Polyak step)", "RDFGrad lr=1 exact Polyak"),
+        ("exact gradient, Polyak step", "RDFGrad lr=1 exact Polyak"),
         ("Prop. 2, Polyak step", "RDFGrad lr=1 prop2 Polyak"),
         ("Prop. 2, Eq. 8", "RDFGrad lr=1 prop2 Eq. 8"),
     ]

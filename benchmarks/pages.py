@@ -7,9 +7,12 @@ from __future__ import annotations
 import io
 import json
 import os
+import subprocess
 from contextlib import redirect_stdout
 from pathlib import Path
 from typing import Any, Dict, List, Optional
+
+from benchmarks._provenance import ROOT as REPO
 
 #: The committed results.
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -66,11 +69,34 @@ def unclean(run: Optional[Dict[str, Any]]) -> Optional[str]:
     return None
 
 
+def stale(run: Optional[Dict[str, Any]], entry: Dict[str, Any]) -> Optional[str]:
+    """Why a clean run record no longer certifies its numbers: its :data:`PENDING` entry's ``stale_since``
+    names the commit that changed what it measures (a default, a shipped prior), and the run was recorded
+    before it. None when the run is that commit or later, or when git cannot tell (no repository)."""
+    since = entry.get("stale_since")
+    commit = (run or {}).get("commit")
+    if not since or not commit:
+        return None
+
+    def git(*args: str) -> Optional[int]:
+        try:
+            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, timeout=30).returncode
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    if git("cat-file", "-e", f"{since}^{{commit}}") != 0:
+        return None
+    if git("merge-base", "--is-ancestor", since, commit) == 0:  # recorded at or after the change
+        return None
+    return f"recorded at {commit[:10]}, before {since[:10]} changed what it measures"
+
+
 def pending_note(name: str, results: Path = RESULTS, full: bool = False) -> str:
     """One line for a pending result's tables: what is wrong with its run record and that a rerun is pending;
     ``full``: with the command and the time it takes (its results page)."""
     entry = pending()[name]
-    status = unclean(json.loads((results / f"{name}.json").read_text()).get("run")) or "clean"
+    run = json.loads((results / f"{name}.json").read_text()).get("run")
+    status = unclean(run) or stale(run, entry) or "clean"
     if not full:
         return f"*`{name}.json` {status}: rerun pending (why, the command and its time: `docs/results/{name}.md`).*"
     return f"*{status.capitalize()}: rerun pending.* Why: {entry['reason']} Rerun: `{command(name)}` ({entry['estimate']})."
@@ -78,7 +104,8 @@ def pending_note(name: str, results: Path = RESULTS, full: bool = False) -> str:
 
 def record_problems(results: Path = RESULTS, listing: Optional[Path] = None) -> List[str]:
     """Each results JSON whose run record does not certify it and is not in :data:`PENDING` (or ``listing``), each
-    entry there whose record is clean now (or whose JSON is gone), and each entry naming another command than :data:`COMMANDS`."""
+    entry there whose record is clean now (or whose JSON is gone), and each entry naming another command than :data:`COMMANDS`.
+    A clean record may be listed while it is :func:`stale`: recorded before the entry's ``stale_since`` commit."""
     listed, problems = pending(listing), []
     for name in results_names(results):
         why = unclean(json.loads((results / f"{name}.json").read_text()).get("run"))
@@ -86,7 +113,7 @@ def record_problems(results: Path = RESULTS, listing: Optional[Path] = None) -> 
             problems.append(
                 f"benchmarks/results/{name}.json: {why}; rerun it from a clean tree ({command(name)}) or list it in benchmarks/PENDING.json"
             )
-        if not why and name in listed:
+        if not why and name in listed and not stale(json.loads((results / f"{name}.json").read_text()).get("run"), listed[name]):
             problems.append(f"benchmarks/PENDING.json lists {name}, whose run record is clean now: remove the entry")
     for name, entry in listed.items():
         if not (results / f"{name}.json").is_file():

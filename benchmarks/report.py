@@ -6,7 +6,7 @@ One command writes all of it:
   ``<!-- /generated:NAME -->`` (:data:`SECTIONS`), rebuilt from ``benchmarks/results/*.json`` and the
   shipped priors' ``config.json``. Each benchmark module owns the layout of its tables (its own
   ``SECTIONS``: ``denoise``, ``train`` and ``priors``, ``field_gradient``, ``mirror``, ``recipe_variants``,
-  ``generate``, ``ik``, ``prop2_vs_exact``, ``scale``, ``stream``, ``throughput``, ``labelling``, ``fit``;
+  ``generate``, ``ik``, ``prop2_vs_exact``, ``scale``, ``stream``, ``throughput``, ``labelling``, ``fit``, ``step_rules``;
   the paper's Tables 1, 2 and 4 next to ours: ``benchmarks/paper.py``); this driver collects them;
 * ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
   command and the run record (commit, library versions, threads) that produced it (``benchmarks/pages.py``);
@@ -43,6 +43,7 @@ from benchmarks import (
     prop2_vs_exact,
     recipe_variants,
     scale,
+    step_rules,
     stream,
     throughput,
     train,
@@ -73,6 +74,7 @@ SECTIONS: Dict[str, Callable[[], str]] = {
         fit,
         knn,
         manifold_ops,
+        step_rules,
     )
     for name, make in module.SECTIONS.items()
 }
@@ -107,6 +109,7 @@ SOURCES: Dict[str, Tuple[str, ...]] = {
     "field-tradeoff-findings": ("field_gradient",),
     "knn-keys": ("knn",),
     "manifold-ops": ("manifold_ops",),
+    "step-rules": ("step_rules",),
 }
 #: The sections the README must have (the docs pages may hold any of :data:`SECTIONS`).
 README_SECTIONS = ("denoise",)

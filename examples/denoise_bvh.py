@@ -3,7 +3,7 @@
 Reads a Bandai Namco BVH clip, corrupts every frame's prior joints with the paper's Alg. 1 noise
 (geodesic distance half-normal with ``--sigma``, direction uniform in the tangent space), projects
 the corrupted clip onto the prior's zero set with :func:`nrdf_manifolds.denoise` (RDFGrad,
-``ManifoldParameter`` on ``ProductQuaternion`` and the Polyak step) and with Pose-NDF's Euclidean
+``ManifoldParameter`` on ``ProductQuaternion`` and the library's default step rule) and with Pose-NDF's Euclidean
 SGD + renormalisation, and writes the corrupted and the denoised clips (root motion and every
 other channel untouched). It prints steps and distances for both.
 

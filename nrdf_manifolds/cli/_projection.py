@@ -31,7 +31,7 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
         "--step-rule",
         choices=STEP_RULES,
         default=None,
-        help=f"RDFGrad step rule: Eq. 8 (rdfgrad) or the Polyak step f g/|g|^2 (default: {d.step_rule})",
+        help=f"RDFGrad step rule: Eq. 8 (rdfgrad), the Polyak step f g/|g|^2 (polyak), or the Polyak step with the secant gain (polyak-secant) (default: {d.step_rule})",
     )
     if step_only:
         return

@@ -24,7 +24,7 @@ benchmark measures best.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, List, Optional, Union
+from typing import Any, Callable, Dict, List, Optional, Union
 
 import geoopt
 import numpy as np
@@ -242,6 +242,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
         # pay. And only on the poses still moving: as the batch empties, the step and its
         # gradient cost the few poses left, not the whole batch.
         manifold = x.manifold
+        memory: Dict[str, torch.Tensor] = {}  # the step rule's per-pose state, whole batch
 
         def rdf_step(f_act, f_all, active, idx, moving, x_act):
             # The driver's forward pass is this step's: back-propagate it, no second one.
@@ -249,7 +250,12 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             with torch.no_grad():
                 f_rows = f_act.detach()
                 check_finite_step(x_act.detach(), grad, f_rows, torch.ones_like(moving), rows=idx)
-                x[idx] = moved_poses(manifold, x_act.detach(), grad, f_rows, moving, s)
+                rows = {k: v[idx] for k, v in memory.items()}
+                x[idx] = moved_poses(manifold, x_act.detach(), grad, f_rows, moving, s, memory=rows)
+                for k, v in rows.items():
+                    if k not in memory:
+                        memory[k] = torch.full((x.shape[0],) + v.shape[1:], float("inf"), dtype=v.dtype)
+                    memory[k][idx] = v
 
         # The driver applies RDFGrad's stopping rule (the one it records the history with).
         f, steps, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero, compact=True)

@@ -12,6 +12,10 @@ with ``rgrad="prop2"``), :math:`\lVert g\rVert` the norm over that pose's K join
 paper's :math:`\alpha`. ``step_rule="rdfgrad"`` is Eq. 8 (``p = 1``); ``step_rule="polyak"``
 (``p = 2``) is the same on an L2 distance field (:math:`\lVert g\rVert = 1`) and shorter where the
 learned field is steeper (docs/deviations.md, "The label norm decides whether RDFGrad works").
+``step_rule="polyak-secant"`` multiplies each pose's Polyak step by a gain :math:`\lambda_k`
+(:func:`secant_gain`): near the zero set a learned field is smooth, :math:`f \approx c\,d^{\,p}`
+with :math:`p` up to 2, where the Polyak step covers only :math:`d/p`; the gain is the secant
+estimate of :math:`p` along the pose's own path, and damps a step that overshot.
 ``per_joint=True`` normalises each joint's gradient on its
 own (the variant of the official code, hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's
 official code"). A pose stops moving once
@@ -36,10 +40,10 @@ from torch.optim import Optimizer
 
 from ..errors import InputError, InputTypeError, PoseError, SettingError
 from ..manifolds.product_quaternion import ProductQuaternion
-from .settings import ProjectionSettings, default_settings, resolve_settings
+from .settings import OVERSHOOT_GAIN, SECANT_BELOW, SECANT_GAIN, ProjectionSettings, default_settings, resolve_settings
 from .stopping import still_moving
 
-__all__ = ["RDFGrad"]
+__all__ = ["RDFGrad", "secant_gain"]
 
 Distances = Union[torch.Tensor, Sequence[torch.Tensor]]
 
@@ -55,8 +59,9 @@ class RDFGrad(Optimizer):
             The step goes through the manifold's ``egrad2rgrad``, ``norm``, ``projx`` and
             ``expmap`` (Eq. 8's exponential map; ``retr`` where a manifold has no ``expmap``).
         lr: step scale (the paper's alpha), finite and positive.
-        step_rule: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``) or ``"polyak"`` (``lr f g / |g|^2``);
-            not ``step``, the name of :meth:`step`.
+        step_rule: ``"rdfgrad"`` (Eq. 8, ``lr f g / |g|``), ``"polyak"`` (``lr f g / |g|^2``) or
+            ``"polyak-secant"`` (the Polyak step times :func:`secant_gain`); not ``step``, the
+            name of :meth:`step`.
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
         stop_on_zero: a pose also stops once its distance is below ``tol`` (on the zero set).
@@ -160,17 +165,58 @@ def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict
         active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
         state["active"] = active
         state["prev_f"] = f.clone()
-        p.copy_(moved_poses(p.manifold, p, grad, f, active, settings))  # type: ignore[attr-defined]
+        p.copy_(moved_poses(p.manifold, p, grad, f, active, settings, memory=state))  # type: ignore[attr-defined]
         state["steps"] = state["steps"].long() + active.long()
 
 
+def secant_gain(length: torch.Tensor, memory: dict) -> torch.Tensor:
+    r"""The gain :math:`\lambda_k` of ``step_rule="polyak-secant"`` for poses whose Polyak length
+    (the Polyak step's length at ``lr = 1``) is :math:`r_k = f_k / \lVert g_k\rVert` (``length``,
+    any shape); ``memory`` holds each pose's previous :math:`r_{k-1}` (``"polyak_length"``) and
+    the length it then moved, :math:`L_{k-1}` (``"moved_length"``), and is updated in place.
+
+    On :math:`f = c\,d^{\,p}` along the path, :math:`r = d/p`, so the step :math:`L_{k-1}` changed
+    :math:`r` by :math:`L_{k-1}/p`: :math:`\hat p = L_{k-1} / (r_{k-1} - r_k)`, and
+    :math:`\lambda_k = \hat p` moves the pose the whole :math:`d_k` (a secant step on :math:`r`):
+
+    * :math:`\lambda_k = \mathrm{clamp}(\hat p, 1, 2)` once :math:`r_{k-1} <` ``SECANT_BELOW``
+      (0.05 rad) and :math:`r_k < r_{k-1}`: far from the zero set a field is not of that form;
+    * :math:`\lambda_k =` ``OVERSHOOT_GAIN`` (0.8) where :math:`r_k \ge r_{k-1}`: the last step
+      overshot (poses zig-zag across a narrow valley of the field);
+    * :math:`\lambda_k = 1` (the Polyak step) otherwise, and on a pose's first step.
+
+    The constants live in :mod:`nrdf_manifolds.optim.settings`. The caller records the length
+    moved, :math:`\mathrm{lr}\,\lambda_k r_k`, as ``memory["moved_length"]``.
+    """
+    previous = memory.get("polyak_length")
+    gain = torch.ones_like(length)
+    if previous is not None:
+        moved = memory["moved_length"]
+        known = torch.isfinite(previous)
+        shrank = known & (length < previous)
+        estimate = moved / (previous - length).clamp_min(1e-30)
+        lo, hi = SECANT_GAIN
+        gain = torch.where(shrank & (previous < SECANT_BELOW), estimate.clamp(lo, hi), gain)
+        gain = torch.where(known & ~shrank, torch.full_like(gain, OVERSHOOT_GAIN), gain)
+    memory["polyak_length"] = length.clone()
+    return gain
+
+
 def moved_poses(
-    manifold: geoopt.Manifold, p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, active: torch.Tensor, settings: ProjectionSettings
+    manifold: geoopt.Manifold,
+    p: torch.Tensor,
+    grad: torch.Tensor,
+    f: torch.Tensor,
+    active: torch.Tensor,
+    settings: ProjectionSettings,
+    memory: Optional[dict] = None,
 ) -> torch.Tensor:
     """The poses ``p (..., K, 4)`` after one RDFGrad step (the module docstring's formula), those
     not ``active`` (or with a zero gradient) where they are; each pose's step depends on its own
     rows only, so a caller may pass the moving poses alone (:func:`~nrdf_manifolds.optim.project`
-    does, as its batch empties)."""
+    does, as its batch empties). ``step_rule="polyak-secant"`` needs ``memory``: a dict that
+    carries :func:`secant_gain`'s per-pose state from one step to the next (for the rows of ``p``;
+    empty before the first)."""
     g = manifold.egrad2rgrad(p, grad)
     point = (1,) * manifold.ndim  # the dimensions of one point, over which f and active broadcast
     if settings.per_joint:
@@ -178,10 +224,16 @@ def moved_poses(
         norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
     else:
         norm = manifold.norm(p, g, keepdim=True)  # on a ProductQuaternion: the norm over the K joints
-    power = 2 if settings.step_rule == "polyak" else 1
+    power = 1 if settings.step_rule == "rdfgrad" else 2
     # Poses with a zero gradient (or that have stopped) do not move, instead of dividing by 0.
     moving = (norm > 0) & active.reshape(active.shape + point)
     scale = torch.where(moving, settings.lr * f.reshape(f.shape + point) / norm.clamp_min(1e-30) ** power, torch.zeros_like(norm))
+    if settings.step_rule == "polyak-secant":
+        if memory is None:
+            raise InputTypeError("step_rule='polyak-secant' needs memory= (a dict carried from one step to the next)")
+        length = torch.where(moving, f.reshape(f.shape + point) / norm.clamp_min(1e-30), torch.full_like(norm, float("inf")))
+        scale = scale * secant_gain(length, memory)
+        memory["moved_length"] = scale * norm
     # The exp map keeps |q| as it is; evaluated in float64 from the base point's float64
     # projection onto the sphere (projx), the only rounding left is the one cast back, so it does not
     # accumulate over steps (float32 iterates stay within 2e-7 of |q| = 1; evaluated in float32

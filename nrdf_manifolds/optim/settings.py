@@ -6,14 +6,16 @@ Every layer that projects onto a field's zero set (:class:`~nrdf_manifolds.optim
 ``nrdf denoise / generate / ik / demo`` commands) takes every setting it is not given (step rule,
 gradient variant, step scale, stopping rule, ``keep_best``) from :func:`default_settings` at call
 time, through one :func:`resolve_settings` call, so a user who passes no options gets the configuration the
-denoising benchmark (``benchmarks/denoise.py``) measures best, and changing it here changes it
-everywhere.
+denoising benchmark (``benchmarks/denoise.py``) measures best (the step rule: ``benchmarks/step_rules.py``),
+and changing it here changes it everywhere.
 
 Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
 
-* ``"default"``: the Polyak step :math:`\operatorname{Exp}_\theta(-\mathrm{lr}\, f\, g /
-  \lVert g\rVert^2)` along the exact Riemannian gradient, ``lr = 1``, stop at
+* ``"default"``: the Polyak step :math:`\operatorname{Exp}_\theta(-\mathrm{lr}\,\lambda_k f\, g /
+  \lVert g\rVert^2)` along the exact Riemannian gradient, with the per-pose secant gain
+  :math:`\lambda_k` (``step_rule="polyak-secant"``, optim/rdfgrad.py), ``lr = 1``, stop at
   :math:`|f_k - f_{k-1}| < 10^{-5}` or :math:`f_k < 10^{-5}`, at most 100 steps;
+* ``"polyak"``: the same with :math:`\lambda_k = 1`, the default before the secant gain;
 * ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, stop at
   :math:`|f_k - f_{k-1}| < 10^{-5}` alone);
 * ``"paper-generation"``: its Table 2 (Eq. 8, :math:`\alpha = 0.01`, Prop. 2);
@@ -37,9 +39,19 @@ __all__ = ["METHODS", "STEP_RULES", "SETTING_NAMES", "ProjectionSettings", "PRES
 #: The solvers of :func:`~nrdf_manifolds.optim.project` (its module docstring); here, without
 #: torch, so that the commands' ``--help`` lists them without importing the numerical stack.
 METHODS: Tuple[str, ...] = ("rdfgrad", "sgd-renorm", "rsgd", "radam", "pymanopt-sd", "pymanopt-cg")
-#: RDFGrad's step rules: ``"rdfgrad"`` (Eq. 8, moves ``lr * f``) and ``"polyak"`` (moves
-#: ``lr * f / |g|``, the same for a unit-gradient field, shorter where the field is steeper).
-STEP_RULES: Tuple[str, ...] = ("rdfgrad", "polyak")
+#: RDFGrad's step rules: ``"rdfgrad"`` (Eq. 8, moves ``lr * f``), ``"polyak"`` (moves
+#: ``lr * f / |g|``, the same for a unit-gradient field, shorter where the field is steeper) and
+#: ``"polyak-secant"`` (the Polyak step times a per-pose gain, optim/rdfgrad.py's ``secant_gain``).
+STEP_RULES: Tuple[str, ...] = ("rdfgrad", "polyak", "polyak-secant")
+
+#: ``"polyak-secant"``'s constants (optim/rdfgrad.py, ``secant_gain``; docs/benchmarks.md,
+#: "Step rules"): the secant gain is used once the previous Polyak length is below
+#: ``SECANT_BELOW`` rad and is clamped to ``SECANT_GAIN``; a pose whose Polyak length grew takes
+#: ``OVERSHOOT_GAIN`` of it. Chosen on noisy body-val poses (benchmarks/step_rules.py), checked on
+#: body-test, hand-val and random starts.
+SECANT_BELOW: float = 0.05
+SECANT_GAIN: Tuple[float, float] = (1.0, 2.0)
+OVERSHOOT_GAIN: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -65,7 +77,7 @@ class ProjectionSettings:
             benchmark measures (its ``project()`` rows) and the demo reports.
     """
 
-    step_rule: str = "polyak"
+    step_rule: str = "polyak-secant"
     rgrad: str = DEFAULT_RGRAD
     lr: float = 1.0
     per_joint: bool = False
@@ -121,6 +133,7 @@ SETTING_NAMES: Tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Projec
 #: Named configurations; ``"default"`` is what every layer uses when given no options.
 PRESETS: Dict[str, ProjectionSettings] = {
     "default": ProjectionSettings(),
+    "polyak": ProjectionSettings(step_rule="polyak"),
     "paper": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=1.0, stop_on_zero=False),
     "paper-generation": ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=0.01, stop_on_zero=False),
     "official-code": ProjectionSettings(

@@ -29,6 +29,25 @@ def test_manifold_ops_prints_a_ratio_per_operation(tmp_path, capsys):
     assert {r["operation"]: r["ratio"] for r in saved["results"]["operations"]} == ratios and "commit" in saved["run"]
 
 
+def test_step_rules_compares_every_rule_on_each_set(tmp_path, capsys):
+    out = _load("step_rules")["main"](["--poses", "24", "--repeats", "1", "--out-dir", str(tmp_path)])
+    rows = {(r["set"], r["rule"]): r for r in out["rows"]}
+    assert {s for s, _ in rows} == {"body-val", "body-test", "hand-val", "random"} and {r for _, r in rows} == {
+        "rdfgrad",
+        "polyak",
+        "polyak-secant",
+    }
+    assert [r["rule"] for r in out["rows"] if r["default"]] == ["polyak-secant"] * 4
+    for (name, rule), r in rows.items():
+        assert r["evaluations"] >= 24 and 0 <= r["steps_median"] <= r["steps_p99"] <= r["steps_max"] <= 100
+        if name != "random":  # projected poses are nearer their sources than the noisy ones
+            assert r["source_error_cm"] < r["noisy_error_cm"], (name, rule)
+    assert rows[("random", "polyak")]["source_error_cm"] is None
+    saved = json.loads((tmp_path / "step_rules.json").read_text())
+    assert saved["rows"] == json.loads(json.dumps(out["rows"])) and "commit" in saved["run"]
+    assert "**polyak-secant** (default)" in capsys.readouterr().out
+
+
 def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):
     out = _load("prop2_vs_exact")["main"](
         ["--samples", "4000", "--trials", "1", "--joints", "6", "--max-steps", "150", "--karcher-poses", "4", "--out-dir", str(tmp_path)]

@@ -138,6 +138,27 @@ def test_check_fails_on_an_uncertified_record_unless_it_is_pending(tmp_path):
     ]
     # the committed list is exact: every uncertified record in it, nothing clean in it, and its tables say so
     assert pages.record_problems() == []
+
+
+def test_a_clean_record_stays_listed_only_while_it_predates_the_change_it_waits_for(tmp_path):
+    """``stale_since``: the commit that changed what a clean result measures; listed is right until a run at or
+    after that commit replaces the record."""
+    import subprocess
+
+    def rev(ref: str) -> str:
+        return subprocess.run(["git", "rev-parse", ref], cwd=pages.REPO, capture_output=True, text=True, check=True).stdout.strip()
+
+    head, older = rev("HEAD"), rev("HEAD~1")
+    results, listing = tmp_path / "results", tmp_path / "PENDING.json"
+    results.mkdir()
+    entry = {"reason": "r", "estimate": "minutes", "command": pages.command("knn"), "stale_since": head}
+    listing.write_text(json.dumps({"knn": entry}))
+    (results / "knn.json").write_text(json.dumps({"run": {"commit": older, "dirty": False}}))
+    assert pages.record_problems(results, listing) == []
+    assert "before" in pages.stale({"commit": older}, entry)
+    (results / "knn.json").write_text(json.dumps({"run": {"commit": head, "dirty": False}}))  # rerun at the change
+    assert pages.record_problems(results, listing) == ["benchmarks/PENDING.json lists knn, whose run record is clean now: remove the entry"]
+    assert pages.stale({"commit": older}, {**entry, "stale_since": "f" * 40}) is None  # a commit git does not know: cannot tell
     for name in pages.pending():
         assert "rerun pending" in pages.results_page(name), name
     assert all("rerun pending" in report.section(s) for s, sources in report.SOURCES.items() if set(sources) & set(pages.pending()))

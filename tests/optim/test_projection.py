@@ -36,11 +36,39 @@ def test_every_method_projects_onto_the_zero_set(setup, method):
     assert all(p.grad is None and p.requires_grad for p in prior.parameters())
 
 
-def test_polyak_rdfgrad_converges_in_few_steps(setup):
+@pytest.mark.parametrize("rule", ["polyak", "polyak-secant"])
+def test_polyak_rdfgrad_converges_in_few_steps(setup, rule):
     prior, noisy = setup
-    result = project(prior, noisy, method="rdfgrad", step_rule="polyak", max_steps=60)
+    result = project(prior, noisy, method="rdfgrad", step_rule=rule, max_steps=60)
     assert float(result.distances.max()) < 0.01
     assert float(result.steps.float().mean()) < 15
+
+
+@pytest.mark.parametrize("rule", ["polyak", "polyak-secant"])
+def test_project_takes_the_optimizers_steps_as_its_batch_empties(setup, rule):
+    """project() steps only the poses still moving (its per-pose state gathered and scattered by
+    row); RDFGrad steps every pose of the batch: the same iterates and step counts."""
+    import geoopt
+
+    from nrdf_manifolds import ProductQuaternionExact, RDFGrad
+    from nrdf_manifolds.math import canonicalize, qnormalize
+
+    prior, noisy = setup
+    result = project(prior, noisy, step_rule=rule, max_steps=12)
+    x = geoopt.ManifoldParameter(canonicalize(qnormalize(noisy.clone())), manifold=ProductQuaternionExact(20))
+    opt = RDFGrad([x], step_rule=rule)
+
+    def closure():
+        opt.zero_grad()
+        f = prior(x)
+        f.sum().backward()
+        return f
+
+    for _ in range(12):
+        opt.step(closure)
+    assert int(result.steps.max()) > 3 and len(set(result.steps.tolist())) > 2  # poses stop at different steps
+    assert torch.equal(opt.steps_taken(x), result.steps)
+    torch.testing.assert_close(x.detach(), result.poses, atol=1e-5, rtol=0)
 
 
 def test_bad_input(setup):
@@ -84,7 +112,7 @@ def test_each_method_descends_within_its_rule(setup, method, options, floor):
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 @pytest.mark.parametrize("rgrad", ["exact", "prop2"])
-@pytest.mark.parametrize("step", ["rdfgrad", "polyak"])
+@pytest.mark.parametrize("step", ["rdfgrad", "polyak", "polyak-secant"])
 def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, step):
     """Exp-map steps keep |q| = 1 over 60 steps (tol 0: no pose stops): float64 to 1e-12, float32
     to 3e-7, a few roundings of one cast (RDFGrad evaluates the step in float64 from the projected

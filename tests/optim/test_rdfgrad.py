@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from nrdf_manifolds import ProductQuaternion, ProductQuaternionExact
-from nrdf_manifolds.math import pose_distance, qexp
+from nrdf_manifolds.math import pose_distance, qexp, qmul
 from nrdf_manifolds.optim import ProjectionSettings, RDFGrad
 from nrdf_manifolds.optim.rdfgrad import moved_poses
 
@@ -91,20 +91,22 @@ def test_converged_poses_stop_moving_and_count_their_steps():
     torch.testing.assert_close(y.detach(), x.detach(), atol=1e-9, rtol=0)
 
 
-def test_zero_gradient_gives_no_nan():
+@pytest.mark.parametrize("options", [dict(step_rule="rdfgrad", per_joint=True), dict(step_rule="polyak-secant")])
+def test_zero_gradient_gives_no_nan(options):
     target = _rotations(2, 30, 8)
     x = geoopt.ManifoldParameter(target.clone(), manifold=ProductQuaternion(K, rgrad="prop2"))
-    _run(x, RDFGrad([x], step_rule="rdfgrad", per_joint=True), target, "l2", 2)
+    _run(x, RDFGrad([x], **options), target, "l2", 3)
     assert torch.isfinite(x).all()
 
 
-def test_state_dict_round_trip():
+@pytest.mark.parametrize("rule", ["polyak", "polyak-secant"])
+def test_state_dict_round_trip(rule):
     start, target = _rotations(3, 90, 9), _rotations(3, 90, 10)
     a = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternion(K, rgrad="exact"))
-    opt_a = RDFGrad([a], step_rule="polyak", lr=0.5)
+    opt_a = RDFGrad([a], step_rule=rule, lr=0.5)
     _run(a, opt_a, target, "l1", 3)
     b = geoopt.ManifoldParameter(a.detach().clone(), manifold=a.manifold)
-    opt_b = RDFGrad([b], step_rule="polyak", lr=0.5)
+    opt_b = RDFGrad([b], step_rule=rule, lr=0.5)
     opt_b.load_state_dict(copy.deepcopy(opt_a.state_dict()))
     _run(a, opt_a, target, "l1", 3)
     _run(b, opt_b, target, "l1", 3)
@@ -253,7 +255,9 @@ def test_a_step_that_overflows_blames_the_step_scale():
     assert not issubclass(SettingError, PoseError) and issubclass(SettingError, ValueError)
 
 
-@pytest.mark.parametrize("options", [{}, dict(step_rule="rdfgrad", per_joint=True, lr=0.5), dict(step_rule="rdfgrad", tol=1e-3)])
+@pytest.mark.parametrize(
+    "options", [{}, dict(step_rule="polyak"), dict(step_rule="rdfgrad", per_joint=True, lr=0.5), dict(step_rule="rdfgrad", tol=1e-3)]
+)
 def test_the_functional_core_is_the_optimizers_step(options):
     # project() steps with step_poses (no torch.optim.Optimizer to build): the same iterates, bit for bit
     from nrdf_manifolds.optim.rdfgrad import step_poses
@@ -271,6 +275,62 @@ def test_the_functional_core_is_the_optimizers_step(options):
         step_poses(b, grad, f.detach(), state, settings)
     assert torch.equal(a.detach(), b.detach()) and torch.equal(opt.steps_taken(a), state["steps"])
     assert int(state["steps"].max()) >= 1
+
+
+# ------------------------------------------------------------------ the secant gain
+def _squared_distance_run(rule: str, steps: int) -> torch.Tensor:
+    # f = d^2 (p = 2 in f = c d^p): the Polyak step covers d / 2, the secant gain the rest
+    target = _rotations(4, 30, 12)
+    axis = torch.nn.functional.normalize(torch.randn(4, K, 3, generator=torch.Generator().manual_seed(13), dtype=torch.float64), dim=-1)
+    start = qmul(target, qexp(axis * 0.08 / math.sqrt(K)))  # each pose 0.08 rad (L2) from its target
+    x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K))
+    opt = RDFGrad([x], step_rule=rule, tol=0.0)
+
+    def closure():
+        opt.zero_grad()
+        f = pose_distance(x, target, "l2") ** 2
+        f.sum().backward()
+        return f
+
+    for _ in range(steps):
+        opt.step(closure)
+    return pose_distance(x.detach(), target, "l2")
+
+
+def test_the_secant_gain_lands_on_a_field_quadratic_in_the_distance():
+    polyak, secant = _squared_distance_run("polyak", 2), _squared_distance_run("polyak-secant", 2)
+    torch.testing.assert_close(polyak, torch.full_like(polyak, 0.02), atol=1e-6, rtol=0)  # 0.08 halved twice
+    assert float(secant.max()) < 1e-6  # the second step's gain is 2: it covers the whole distance
+
+
+def test_the_secant_gain_damps_an_overshoot_and_keeps_the_polyak_step_far_away():
+    from nrdf_manifolds.optim.rdfgrad import secant_gain
+    from nrdf_manifolds.optim.settings import OVERSHOOT_GAIN, SECANT_BELOW
+
+    first: dict = {}
+    assert torch.equal(secant_gain(torch.tensor([0.01, 0.3]), first), torch.ones(2))  # no previous step: Polyak
+    memory = {"polyak_length": torch.tensor([0.04, 0.04, 0.3, float("inf")]), "moved_length": torch.tensor([0.04, 0.04, 0.3, 0.0])}
+    gain = secant_gain(torch.tensor([0.02, 0.05, 0.2, 0.01]), memory)
+    # shrank below SECANT_BELOW: L / (r_prev - r) = 0.04 / 0.02 = 2; grew: damped; shrank far away, or no
+    # previous length (a pose that did not move): the Polyak step
+    assert SECANT_BELOW > 0.04
+    torch.testing.assert_close(gain, torch.tensor([2.0, OVERSHOOT_GAIN, 1.0, 1.0]))
+    assert torch.equal(memory["polyak_length"], torch.tensor([0.02, 0.05, 0.2, 0.01]))
+
+
+def test_polyak_secant_needs_its_memory():
+    from nrdf_manifolds.errors import InputTypeError
+
+    x = _rotations(2, 30, 14)
+    with pytest.raises(InputTypeError, match="memory="):
+        moved_poses(
+            ProductQuaternionExact(K),
+            x,
+            torch.ones_like(x),
+            torch.ones(2, dtype=x.dtype),
+            torch.ones(2, dtype=torch.bool),
+            ProjectionSettings(step_rule="polyak-secant"),
+        )
 
 
 # ------------------------------------------------------------------ any geoopt manifold

@@ -12,11 +12,20 @@ from nrdf_manifolds.optim.settings import PRESETS, ProjectionSettings, default_s
 
 def test_the_default_is_the_measured_best_and_the_manifolds_default_gradient():
     d = default_settings()
-    assert (d.step_rule, d.rgrad, d.lr, d.tol, d.max_steps, d.per_joint, d.stop_on_zero) == ("polyak", "exact", 1.0, 1e-5, 100, False, True)
+    assert (d.step_rule, d.rgrad, d.lr, d.tol, d.max_steps, d.per_joint, d.stop_on_zero) == (
+        "polyak-secant",
+        "exact",
+        1.0,
+        1e-5,
+        100,
+        False,
+        True,
+    )
     assert d.rgrad == ProductQuaternion(3).rgrad  # one default gradient variant for manifold and optimiser
 
 
 def test_the_papers_settings_stay_available_by_name():
+    assert PRESETS["polyak"] == default_settings().replace(step_rule="polyak")  # the default before the secant gain
     assert PRESETS["paper"] == ProjectionSettings(step_rule="rdfgrad", rgrad="prop2", lr=1.0, tol=1e-5, stop_on_zero=False)
     assert PRESETS["paper-generation"].lr == 0.01 and PRESETS["paper-generation"].step_rule == "rdfgrad"
     official = PRESETS["official-code"]

@@ -187,7 +187,8 @@ class RDFGradPrior(PriorStrategy):
             0.5 cm stop, alpha 0.5 converged on 4 of 4 held-out poses in 30-190 iterations,
             alpha 1 on 3 of 4 within 400 (the prior keeps pulling a pose it finds slightly
             implausible away from the data).
-        step_rule: RDFGrad's step rule, ``"rdfgrad"`` (Eq. 8, moves ``weight * f``) or ``"polyak"``;
+        step_rule: RDFGrad's step rule, ``"rdfgrad"`` (Eq. 8, moves ``weight * f``), ``"polyak"`` or
+            ``"polyak-secant"`` (stage 1 only; its stage-2 steps are ``"polyak"``);
             ``None``: :func:`~nrdf_manifolds.optim.settings.default_settings`'s.
         rgrad: gradient variant of the pose's manifold; ``None``: the default settings'.
     """
@@ -224,7 +225,10 @@ class RDFGradPrior(PriorStrategy):
         """:class:`~nrdf_manifolds.optim.RDFGrad` with ``lr = weight`` (none at weight 0); its
         own stop is off (``tol = 0``): the data term decides when a hypothesis stops."""
         if self.weight > 0:
-            return RDFGrad([variable], lr=self.weight, step_rule=self.settings.step_rule, tol=0.0)
+            # The secant gain reads the field's shape off a path of field steps alone; between
+            # stage 2's data steps the path is not that, so those steps are plain Polyak ones.
+            rule = "polyak" if self.settings.step_rule == "polyak-secant" else self.settings.step_rule
+            return RDFGrad([variable], lr=self.weight, step_rule=rule, tol=0.0)
         return None
 
     def after_step(self, state: StepState) -> None:

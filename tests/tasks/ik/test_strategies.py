@@ -117,6 +117,18 @@ def test_rdfgrad_prior_projects_the_starts_and_steps_alpha_of_the_distance(body,
     assert none.prior_optimiser(variable) is None
 
 
+def test_rdfgrad_prior_stage_2_takes_polyak_steps_under_the_secant_default(body):
+    """The secant gain reads the field's shape off a path of field steps alone: stage 1 (project) uses
+    the default rule, stage 2's after-steps between data steps the plain Polyak one."""
+    from nrdf_manifolds.optim.settings import default_settings
+
+    strategy = RDFGradPrior(body)
+    assert strategy.projection_settings().step_rule == default_settings().step_rule == "polyak-secant"
+    variable = geoopt.ManifoldParameter(torch.zeros(1, body.num_joints, 4) + torch.tensor([1.0, 0, 0, 0]), manifold=geoopt.Sphere())
+    assert strategy.prior_optimiser(variable).param_groups[0]["step_rule"] == "polyak"
+    assert RDFGradPrior(body, step_rule="rdfgrad").prior_optimiser(variable).param_groups[0]["step_rule"] == "rdfgrad"
+
+
 def test_cost_prior_adds_its_cost_and_renormalises_euclidean_steps(body, poses):
     problem = _problem(body)
     toy = CostPrior(lambda x: (x[..., 0] - 1).pow(2).sum(-1), weight=0.1)
