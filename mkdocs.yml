@@ -82,6 +82,7 @@ nav:
       - results/recipe_variants.md
       - results/sampler_histograms.md
       - results/scale.md
+      - results/step_rules.md
       - results/stream.md
       - results/throughput.md
       - results/train.md
