@@ -441,7 +441,7 @@ def test_help_shows_the_defaults(command, capsys):
         "denoise": [
             "(default: body)",
             "(default: rdfgrad)",
-            "(default: polyak)",
+            "(default: polyak-secant)",
             "(default: 1)",
             "(default: 100)",
             "(default: 1e-05)",

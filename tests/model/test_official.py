@@ -227,12 +227,12 @@ def test_amass_poses_go_in_without_conversion(model, clip):
     assert float(joint_distance(poses.double(), from_axis_angle(aa)).max()) < 1e-3
 
 
-@pytest.mark.parametrize("preset", ["default", "paper", "paper-generation", "official-code"])
+@pytest.mark.parametrize("preset", ["default", "polyak", "paper", "paper-generation", "official-code"])
 def test_project_runs_with_every_preset(model, clip, preset):
     from nrdf_manifolds.optim import project
     from nrdf_manifolds.optim.settings import PRESETS
 
-    assert set(PRESETS) == {"default", "paper", "paper-generation", "official-code"}
+    assert set(PRESETS) == {"default", "polyak", "paper", "paper-generation", "official-code"}
     poses = model.select(clip)
     result = project(model, poses, settings=preset, max_steps=20)
     with torch.no_grad():
