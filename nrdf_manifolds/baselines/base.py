@@ -35,6 +35,7 @@ the tensors first, the previous tensors kept until the new ``config.json`` is in
 from __future__ import annotations
 
 import abc
+import importlib
 import math
 import os
 from pathlib import Path
@@ -59,6 +60,10 @@ PathLike = Union[str, os.PathLike]
 
 #: format string -> class, filled by subclasses (see ``PosePrior.__init_subclass__``).
 _REGISTRY: Dict[str, Type["PosePrior"]] = {}
+#: The modules that define the kinds: :meth:`PosePrior.load` imports them when a folder's format is not
+#: registered yet (``nrdf_manifolds.baselines`` imports its names on first use, so a fresh process that
+#: only loads a prior has imported none of them).
+_KIND_MODULES = ("direction", "gan", "gmm", "score", "vae")
 
 
 class PosePrior(nn.Module, abc.ABC):
@@ -183,6 +188,10 @@ class PosePrior(nn.Module, abc.ABC):
         folder = Path(folder)
         config = read_config(folder)
         kind = _REGISTRY.get(config.get("format", ""))
+        if kind is None:
+            for module in _KIND_MODULES:
+                importlib.import_module(f"{__package__}.{module}")
+            kind = _REGISTRY.get(config.get("format", ""))
         if kind is None:
             raise BaselineFileError(f"{folder / CONFIG}: unknown prior format {config.get('format')!r}; known: {sorted(_REGISTRY)}")
         if cls is not PosePrior and kind is not cls:
