@@ -28,6 +28,10 @@ from typing import Any, Dict, Mapping, Optional
 from nrdf_manifolds.files import atomic_path, json_safe
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Where benchmarks write what they measured (results and plots, and the pages generated from them):
+#: changes there do not change the code a run measures, so they do not make its tree dirty (a benchmark
+#: that plots before it records its run, or one that ran beside it in the same checkout, would otherwise).
+OUTPUTS = ("benchmarks/results", "docs/results")
 #: The libraries whose versions a result depends on, by import name (faiss: the faiss-cpu wheel).
 LIBRARIES = ("torch", "geoopt", "pymanopt", "numpy", "faiss")
 _PINNED = {"torch": "torch", "geoopt": "geoopt", "pymanopt": "pymanopt", "numpy": "numpy", "faiss": "faiss-cpu"}
@@ -42,7 +46,8 @@ def _git(*args: str) -> Optional[str]:
 
 
 def run_record() -> Dict[str, Any]:
-    """The command, the commit (and whether the work tree differed from it), library versions and thread counts of this run."""
+    """The command, the commit (and whether the work tree's code differed from it: any tracked file outside
+    :data:`OUTPUTS`), library versions and thread counts of this run."""
     versions: Dict[str, Optional[str]] = {"python": platform.python_version()}
     for name in LIBRARIES:
         try:
@@ -54,7 +59,7 @@ def run_record() -> Dict[str, Any]:
         threads["torch"] = sys.modules["torch"].get_num_threads()
     if "faiss" in sys.modules:
         threads["faiss"] = sys.modules["faiss"].omp_get_max_threads()
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", *(f":(exclude){p}" for p in OUTPUTS))
     return {
         "command": command(),
         "commit": _git("rev-parse", "HEAD"),

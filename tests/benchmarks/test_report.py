@@ -163,3 +163,31 @@ def test_a_clean_record_stays_listed_only_while_it_predates_the_change_it_waits_
         assert "rerun pending" in pages.results_page(name), name
     assert all("rerun pending" in report.section(s) for s, sources in report.SOURCES.items() if set(sources) & set(pages.pending()))
     assert set(report.SOURCES) == set(report.SECTIONS)
+
+
+def test_a_run_record_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
+    """A benchmark that wrote its plot before recording its run, or ran beside another in the same checkout,
+    changed only benchmarks/results: its record stays clean; a changed source file makes it dirty."""
+    import subprocess
+
+    from benchmarks import _provenance
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "x.json").write_text("{}")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", "-A")
+    git("-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "init")
+    old = _provenance.ROOT
+    try:
+        _provenance.ROOT = tmp_path
+        assert _provenance.run_record()["dirty"] is False
+        (tmp_path / "benchmarks" / "results" / "x.json").write_text('{"a": 1}')
+        assert _provenance.run_record()["dirty"] is False
+        (tmp_path / "code.py").write_text("x = 2\n")
+        assert _provenance.run_record()["dirty"] is True
+    finally:
+        _provenance.ROOT = old
