@@ -22,8 +22,12 @@ fit's weights on ``body-val`` clips (Bandai dataset 1, val split), which chose t
 :data:`nrdf_manifolds.tasks.fit.DEFAULT_FIT`; the reported sets are never used for choosing.
 
     python -m benchmarks.fit [--segments 4] [--frames 60] [--repeats 2] [--baselines /tmp/nrdf-baselines]
-                             [--ablations /tmp/nrdf-ablations/models] [--out benchmarks/results/fit.json]
+                             [--ablations /tmp/nrdf-ablations/models] [--hand-ablations /tmp/nrdf-ablations-hand/models]
+                             [--out benchmarks/results/fit.json]
     python -m benchmarks.fit --sweep --out benchmark-results/fit-sweep.json
+
+The FM-Dis rows need ``python -m benchmarks.train --only fm-sampler`` (body) and ``python -m benchmarks.train
+--prior hand --only fm-sampler`` (hand) first; the Pose-NDF-style rows ``python -m benchmarks.train_baselines``.
 """
 
 from __future__ import annotations
@@ -133,14 +137,14 @@ def prior_rows(kind: str, model: NRDF, args: argparse.Namespace, notes: List[str
         ("VAE (latent)", args.baselines / f"vae-{kind}"),
         ("Pose-NDF-style", args.baselines / f"posendf-{kind}"),
         ("GAN-S", args.baselines / f"gans-{kind}"),
-        ("FM-Dis", args.ablations / ("fm-sampler" if kind == "body" else "fm-sampler-hand")),
+        ("FM-Dis", (args.ablations if kind == "body" else args.hand_ablations) / "fm-sampler"),
     ):
         if folder.is_dir():
             field = name in ("Pose-NDF-style", "FM-Dis")  # distance fields: NRDF checkpoints, used as Pose-NDF does (a cost)
             rows.append(Row(name, NRDF.load(folder) if field else load_baseline(folder), {"scheme": "penalty"} if field else {}))
         else:
             notes.append(
-                f"{kind}: {name} left out: no {folder.name} in the work folder (benchmarks/train_baselines.py, benchmarks/train.py)"
+                f"{kind}: {name} left out: no {folder.name} in {folder.parent.name} (benchmarks/train_baselines.py, benchmarks/train.py)"
             )
     if include_nrdf_penalty:
         rows.append(Row("NRDF (penalty)", None, {"scheme": "penalty"}))
@@ -442,7 +446,10 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--frames", type=int, default=60, help="frames per segment (30 fps)")
     parser.add_argument("--repeats", type=int, default=2, help="noise draws per segment")
     parser.add_argument("--baselines", type=Path, default=Path("/tmp/nrdf-baselines"))
-    parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"))
+    parser.add_argument("--ablations", type=Path, default=Path("/tmp/nrdf-ablations/models"), help="benchmarks.train's models (body)")
+    parser.add_argument(
+        "--hand-ablations", type=Path, default=Path("/tmp/nrdf-ablations-hand/models"), help="benchmarks.train --prior hand's models"
+    )
     parser.add_argument("--only", nargs="+", default=None, help="prior rows to run (default all)")
     parser.add_argument("--max-iters", type=int, default=None)
     parser.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True, help="draw the docs' three figures beside OUT")

@@ -29,7 +29,7 @@ COMMANDS = {
     "heldout_contents": "python -m benchmarks.heldout_contents --out benchmarks/results/heldout_contents.json",
     "ik": "python -m benchmarks.ik --out benchmarks/results/ik.json",
     "fit_sweep": "python -m benchmarks.fit --sweep --segments 6 --frames 60 --repeats 1 --out benchmarks/results/fit_sweep.json",
-    "fit": "python -m benchmarks.train_baselines && python -m benchmarks.train --only posendf-sampler fm-sampler && python -m benchmarks.fit --out benchmarks/results/fit.json",
+    "fit": "python -m benchmarks.train_baselines && python -m benchmarks.train --only posendf-sampler fm-sampler && python -m benchmarks.train --prior hand --only fm-sampler && python -m benchmarks.fit --out benchmarks/results/fit.json",
     "manifold_ops": "python -m benchmarks.manifold_ops --out-dir benchmarks/results",
     "mirror": "python -m benchmarks.mirror --out benchmarks/results/mirror.json",
     "recipe_variants": "python -m benchmarks.recipe_variants --out benchmarks/results/recipe_variants.json",

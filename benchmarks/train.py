@@ -48,7 +48,7 @@ validation error (when the shipped prior was validated on the same samples; else
 row's), and the validation error by distance bin (the L2 distance of the same samples, so rows
 are comparable). Every set and model is cached in ``--work`` and resumed.
 
-    python -m benchmarks.train [--prior body|hand] [--samples N] [--epochs 12] [--work /tmp/nrdf-ablations] [--only NAME ...]
+    python -m benchmarks.train [--prior body|hand] [--samples N] [--epochs 12] [--work FOLDER] [--only NAME ...]
 
 Every model is cached in ``--work``: a run with ``--only`` trains those rows, and a later run of
 all rows trains only what is missing (two ``--only`` halves can run side by side once the first
@@ -213,9 +213,13 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--batch-size", type=int, default=512)
     parser.add_argument("--candidates", type=int, default=1000)
     parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS))
-    parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-ablations"))
+    parser.add_argument(
+        "--work", type=Path, default=None, help="sets and models (default /tmp/nrdf-ablations, /tmp/nrdf-ablations-hand for the hand)"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "train.json", help="the JSON")
     args = parser.parse_args(argv)
+    # one folder per prior: the cached validation and training sets are the prior's
+    args.work = args.work or Path("/tmp/nrdf-ablations" if args.prior == "body" else "/tmp/nrdf-ablations-hand")
     recipe = RECIPES[args.prior]
     args.samples = args.samples or int(recipe["samples"])
     args.val_samples = args.val_samples or int(recipe["val_samples"])
