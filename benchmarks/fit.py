@@ -118,7 +118,7 @@ def dropouts(q: torch.Tensor, share: float, g: torch.Generator, length: Tuple[in
     starts = torch.rand(T, K, generator=g) < share / ((length[0] + length[1]) / 2)
     for t, k in starts.nonzero().tolist():
         n = int(torch.randint(length[0], length[1] + 1, (), generator=g))
-        out[t : t + n, k] = out[t, k]
+        out[t : t + n, k] = out[t, k].clone()  # the slice holds row t itself
     return out
 
 
