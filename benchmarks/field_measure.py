@@ -26,7 +26,7 @@ from nrdf_manifolds.model.diagnostics import compare_gradients, gradient_agreeme
 from nrdf_manifolds.optim.projection import project
 from nrdf_manifolds.tasks.metrics import mpjpe, positions_cm
 
-__all__ = ["ROUGHNESS_STEP", "measure", "measure_body_model"]
+__all__ = ["ROUGHNESS_STEP", "denoising", "measure", "measure_body_model"]
 
 #: How far (rad, L2) the roughness row moves each pose.
 ROUGHNESS_STEP = 0.1
@@ -45,7 +45,7 @@ def measure(
     model.check_joints(train_poses.joint_names, f"the {prior} pose sets")
     skeleton = train_poses.skeleton
     out: Dict[str, Any] = {}
-    denoising: Dict[str, Any] = {}
+    denoised: Dict[str, Any] = {}
     train_name = spec["train"]
 
     def field_values(x: torch.Tensor) -> torch.Tensor:
@@ -91,11 +91,11 @@ def measure(
             ),
         }
         out[held] = rows
-        denoising[held] = _denoising(model, union, skeleton, denoise_n)
-    return {"agreement": out, "denoising": denoising}
+        denoised[held] = denoising(model, union, skeleton, denoise_n)
+    return {"agreement": out, "denoising": denoised}
 
 
-def _denoising(model: NRDF, ts: TrainingSet, skeleton, n: int) -> Dict[str, float]:
+def denoising(model: NRDF, ts: TrainingSet, skeleton, n: int) -> Dict[str, float]:
     """``project(model, noisy)`` with the library's defaults on the first ``n`` noisy poses: mean
     steps, share stopped before the cap, and the joint error (cm, root at the origin) to the
     held-out pose each was drawn around, the pose denoising should give back."""

@@ -166,7 +166,8 @@ def test_train_defaults_are_the_shipped_recipe(name, tmp_path, monkeypatch, caps
     assert recorded == chosen
     assert chosen["feature_stats"] == "clean"  # added after the shipped priors: its default is what they used
     assert seen["finetune_set"] == companion_paths(train_set)["finetune"] and seen["val_set"] == companion_paths(train_set)["val"]
-    assert choose_recipe(len(PoseSet.from_asset(str(recipe["train"]))), 20).name == recipe["recipe"]
+    poses = PoseSet.from_asset(str(recipe["train"]))
+    assert choose_recipe(len(poses), poses.num_joints, poses.skeleton.kind).name == recipe["recipe"]
 
 
 @pytest.mark.parametrize("name", ["body", "hand"])

@@ -11,7 +11,7 @@ second-stage set (normalised N(0, I) poses, 100,000, labelled the same way) and 
 of Alg. 1 samples around the val set labelled against train and val together (the distance to
 the data manifold as all the data samples it; the same samples labelled against the train set
 alone are reported beside it); then ``nrdf train`` with its defaults, the recipe it chooses by
-the data (:mod:`nrdf_manifolds.model.recipes`; spelled out in :data:`RECIPES`): 12 epochs on the
+the skeleton (:mod:`nrdf_manifolds.model.recipes`; spelled out in :data:`RECIPES`): 12 epochs on the
 Alg. 1 samples and 4 of fine-tuning on the N(0, I) ones (the body's with a quarter as many
 Alg. 1 samples mixed in; the fine-tuning lets RDFGrad stop in a few steps). Poses of other recordings (``body-test``) are
 only reported in the card, never used to choose anything. The checkpoints go to
@@ -39,10 +39,10 @@ def spelled_out(recipe: str) -> List[str]:
     """The ``nrdf train`` options that spell out its defaults for a set taking ``recipe``
     (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name), for the benchmarks that vary them;
     this script passes none of them: ``nrdf train`` chooses them from the data."""
-    from nrdf_manifolds.model.recipes import SMALL_SET
+    from nrdf_manifolds.model.recipes import RECIPES as TRAIN_RECIPES
     from nrdf_manifolds.model.training import TrainSettings
 
-    s = TrainSettings(**(SMALL_SET if recipe == "small-set" else {}))
+    s = TrainSettings(**TRAIN_RECIPES[recipe])
     return [
         "--epochs",
         str(s.epochs),
@@ -97,8 +97,8 @@ RECIPES: Dict[str, Dict[str, object]] = {
         "val_samples": 20_000,
         "finetune_samples": 100_000,
         "check_samples": 10_000,
-        "recipe": "large-set",
-        "train_args": spelled_out("large-set"),
+        "recipe": "body",
+        "train_args": spelled_out("body"),
         "extra_args": [],
     },
     "hand": {
@@ -108,8 +108,8 @@ RECIPES: Dict[str, Dict[str, object]] = {
         "val_samples": 10_000,
         "finetune_samples": 100_000,
         "check_samples": 10_000,
-        "recipe": "small-set",
-        "train_args": spelled_out("small-set"),
+        "recipe": "hand",
+        "train_args": spelled_out("hand"),
         "extra_args": [],
     },
 }

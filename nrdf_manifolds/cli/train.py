@@ -32,7 +32,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..labels.choices import LABEL_NORMS
-    from ..model.recipes import LARGE_SET_POSES, SMALL_SET
+    from ..model.recipes import RECIPES
     from ..model.settings import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
@@ -60,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="main-set samples mixed into the second stage, per N(0, I) sample (e.g. 1: as many; keeps the accuracy near the data; "
-        f"default: chosen by the data, {d.finetune_mix:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['finetune_mix']:g} below)",
+        f"default: chosen by the skeleton, {d.finetune_mix:g} for a body or any other skeleton, {RECIPES['hand']['finetune_mix']:g} for a hand)",
     )
     p.add_argument(
         "--norm",
@@ -90,7 +90,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="weight of the gradient term |grad f - grad d|^2 against the exact distance field's gradient (direction to each sample's nearest data pose; "
-        f"default: chosen by the data, {d.gradient_weight:g} for {LARGE_SET_POSES:,} data poses or more, {SMALL_SET['gradient_weight']:g} below)",
+        f"default: chosen by the skeleton, {d.gradient_weight:g} for a body or any other skeleton, {RECIPES['hand']['gradient_weight']:g} for a hand)",
     )
     p.add_argument(
         "--gradient-fraction",
@@ -128,23 +128,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _data_size(path: Path):
-    """``(data poses, joints)`` of the training set at ``path``, read without verifying it, or
-    ``None`` when it cannot be read (the training then names the problem)."""
+def _data_facts(path: Path):
+    """``(data poses, joints, skeleton kind)`` of the training set at ``path``, read without
+    verifying it, or ``None`` when it cannot be read (the training then names the problem)."""
+    import json
     import zipfile
 
     import numpy as np
 
+    from ..data.skeleton import Skeleton
     from ..labels.training_set import is_sharded, load_training_set
 
     try:
         if is_sharded(path):
-            clean = load_training_set(path, verify=False).clean
+            ts = load_training_set(path, verify=False)
+            clean, meta = ts.clean, ts.meta
         else:
             with np.load(path, allow_pickle=False) as z:
-                clean = z["clean"]
-        return int(clean.shape[0]), int(clean.shape[1])
-    except (OSError, ValueError, KeyError, IndexError, NRDFError, EOFError, zipfile.BadZipFile):
+                clean, meta = z["clean"], json.loads(str(z["meta"]))
+        kind = Skeleton.from_dict(meta["poseset"]["skeleton"]).kind
+        return int(clean.shape[0]), int(clean.shape[1]), kind
+    except (OSError, ValueError, KeyError, IndexError, TypeError, NRDFError, EOFError, zipfile.BadZipFile):
         return None
 
 
@@ -166,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     from ._paths import check_output_folder
 
     check_output_folder(args.out)
-    size = _data_size(args.train_set)
+    facts = _data_facts(args.train_set)
     beside = companion_paths(args.train_set)
     # Printed once the training has run (an error before it stays the command's one line).
     notes: list = []
@@ -183,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
             f"which writes {beside['val'].name} beside it)"
         )
     given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix}
-    recipe = choose_recipe(*size) if size else None
+    recipe = choose_recipe(*facts) if facts else None
     chosen = {**(recipe.overrides if recipe else {}), **{k: v for k, v in given.items() if v is not None}}
     if recipe is not None:
         own = [f"--{k.replace('_', '-')} {v:g}" for k, v in given.items() if v is not None]

@@ -7,8 +7,12 @@ output Softplus sharpened to beta = 1000, the gradient term (weight 0.03) on a q
 batch, on samples at least 0.3 rad from the data. The shipped hand prior (5,844 poses of 16
 joints) was measured best with a heavier gradient term (0.1) and no mix (its card; the choice on
 each prior's validation set is recorded in ``tools/build_priors.py``). One recipe does not serve
-both, so the recipe follows the number of data poses: :data:`LARGE_SET_POSES` or more take the
-body's, fewer the hand's (:data:`SMALL_SET`), and :func:`choose_recipe` says which and why.
+both, and what tells them apart is the skeleton, not the number of poses: a body set of 4,043
+poses (body-val's clips) or of a few hundred trains a better prior with the body's recipe than
+with the hand's (``benchmarks/own_prior.py``: body-test source joint error within 3% of the
+shipped prior's, against 11% worse). So hands (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind`
+``"hand"``) take :data:`RECIPES` ``["hand"]`` and every other skeleton (Bandai, SMPL-family, any
+other) the body's, and :func:`choose_recipe` says which and why.
 """
 
 from __future__ import annotations
@@ -16,15 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping
 
-__all__ = ["BEFORE_RECIPE", "LARGE_SET_POSES", "SMALL_SET", "Recipe", "choose_recipe"]
+__all__ = ["BEFORE_RECIPE", "RECIPES", "Recipe", "choose_recipe"]
 
-#: Data poses from which the body prior's recipe is taken (between the shipped hand set's 5,844
-#: and the body set's 24,128; no set between them has been measured).
-LARGE_SET_POSES = 10_000
-
-#: The settings in which the recipe for fewer poses (the shipped hand prior's) differs from the
-#: defaults (the body prior's).
-SMALL_SET: Mapping[str, Any] = {"gradient_weight": 0.1, "finetune_mix": 0.0}
+#: Recipe name -> the settings in which it differs from the defaults (which are the body's).
+RECIPES: Mapping[str, Mapping[str, Any]] = {"body": {}, "hand": {"gradient_weight": 0.1, "finetune_mix": 0.0}}
 
 
 #: The training settings that were the defaults before the recipe (the paper's loss and Softplus
@@ -52,19 +51,21 @@ class Recipe:
     overrides: Dict[str, Any] = field(default_factory=dict)
 
 
-def choose_recipe(poses: int, joints: int) -> Recipe:
-    """The recipe for a training set whose data (label) poses number ``poses``, of ``joints``
-    joints: ``"large-set"`` (the shipped body prior's) for at least :data:`LARGE_SET_POSES`
-    poses, ``"small-set"`` (the shipped hand prior's) below."""
-    if poses >= LARGE_SET_POSES:
+def choose_recipe(poses: int, joints: int, kind: str) -> Recipe:
+    """The recipe for a training set of ``poses`` data poses of ``joints`` joints on a skeleton of
+    ``kind`` (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind`): ``"hand"`` (the shipped hand
+    prior's) for a hand, ``"body"`` (the shipped body prior's) for any other skeleton."""
+    if kind == "hand":
         return Recipe(
-            "large-set",
-            f"{poses:,} data poses of {joints} joints, at least {LARGE_SET_POSES:,}: the shipped body prior's "
-            "recipe (gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage)",
+            "hand",
+            f"{poses:,} data poses of a hand ({joints} joints): the shipped hand prior's recipe "
+            "(gradient weight 0.1, no Alg. 1 samples mixed into the second stage)",
+            dict(RECIPES["hand"]),
         )
+    what = "a body" if kind in ("body", "smpl") else "a skeleton that is not a hand"
     return Recipe(
-        "small-set",
-        f"{poses:,} data poses of {joints} joints, fewer than {LARGE_SET_POSES:,}: the shipped hand prior's "
-        "recipe (gradient weight 0.1, no Alg. 1 samples mixed into the second stage)",
-        dict(SMALL_SET),
+        "body",
+        f"{poses:,} data poses of {what} ({joints} joints): the shipped body prior's recipe "
+        "(gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage)",
+        dict(RECIPES["body"]),
     )

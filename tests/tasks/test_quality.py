@@ -77,7 +77,7 @@ def test_a_poor_prior_is_reported_as_poor(tmp_path, capsys):
         == 0
     )
     out = capsys.readouterr().out
-    assert "recipe small-set:" in out and "quality on 31 held-out poses (trained on 269)" in out
+    assert "recipe hand:" in out and "quality on 31 held-out poses (trained on 269)" in out
     assert "warning: trained on only 269 data poses" in out and "nrdf make-training-set" in out
     saved = json.loads((tmp_path / "prior" / QUALITY_FILE).read_text())
     assert len(saved["warnings"]) >= 2 and any("clean held-out poses" in w or "steps" in w for w in saved["warnings"])

@@ -20,7 +20,7 @@ TINY = {
     "val_samples": 300,
     "finetune_samples": 300,
     "check_samples": 300,
-    "recipe": "small-set",
+    "recipe": "hand",
     "extra_args": [
         "--epochs",
         "1",
