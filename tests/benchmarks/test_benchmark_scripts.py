@@ -618,3 +618,44 @@ def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, m
     text = capsys.readouterr().out
     assert "| shipped | the shipped recipe: --gradient-weight 0.03, --epochs 2 |" in text and "| weight-0 s0 |" in text
     assert json.loads(out.read_text())["results"]["summary"] == results["summary"]
+
+
+def test_own_prior_benchmark_trains_each_recipe_and_marks_the_default(tmp_path, monkeypatch, capsys):
+    from nrdf_manifolds.model.checkpoint import read_config
+
+    module = importlib.import_module("benchmarks.own_prior")
+    real = module.spelled_out
+    tiny = [
+        "--epochs",
+        "1",
+        "--finetune-epochs",
+        "1",
+        "--batch-size",
+        "128",
+        "--encoder-hidden",
+        "8",
+        "--encoder-out",
+        "4",
+        "--decoder",
+        "16",
+    ]
+    monkeypatch.setattr(module, "spelled_out", lambda recipe: [*real(recipe), *tiny])
+    work, out = tmp_path / "work", tmp_path / "own.json"
+    results = module.main(["--samples", "600", "--sets", "3 body-train clips", "--work", str(work), "--out", str(out)])
+    rows = results["rows"]
+    assert [(r["set"], r["recipe"]) for r in rows] == [
+        ("shipped body prior", "body"),
+        ("3 body-train clips", "body"),
+        ("3 body-train clips", "hand"),
+    ]
+    assert all(r["chooses"] == "body" and r["clips"] == 3 and 0 < r["poses"] < 1000 for r in rows[1:])
+    for r in rows:
+        for where in ("body-test", "body-train"):
+            assert r[where]["n"] == 500 and r[where]["source_cm"] > 0 and r[where]["clean_moved_median"] >= 0
+    # each recipe trained what it says: the hand's heavier gradient term and no mix
+    recorded = {rec: read_config(work / f"3-body-train-clips-{rec}")["provenance"]["training"]["settings"] for rec in ("body", "hand")}
+    assert (recorded["body"]["gradient_weight"], recorded["hand"]["gradient_weight"]) == (0.03, 0.1)
+    assert (recorded["body"]["finetune_mix"], recorded["hand"]["finetune_mix"]) == (0.25, 0.0)
+    text = capsys.readouterr().out
+    assert text.count("(the default)") == 1 and "| shipped body prior (24,128 poses) | body |" in text
+    assert json.loads(out.read_text())["results"]["rows"] == json.loads(json.dumps(rows))
