@@ -8,10 +8,10 @@ What a new user runs on their own clips (README, docs/training.md)::
 
 here on two sets of Bandai Namco clips that are not the shipped prior's training set: body-val's 22
 clips (about 4,000 poses, one actor set's styles) and three body-train clips (a few hundred poses).
-Each is trained twice, once per recipe :func:`nrdf_manifolds.model.recipes.choose_recipe` can
+Each is trained with each recipe :func:`nrdf_manifolds.model.recipes.choose_recipe` can
 choose (``body``: gradient weight 0.03, a quarter of Alg. 1 samples in the second stage; ``hand``:
 0.1, none), spelled out so both are measured whatever the rule picks, and the run records which one
-``nrdf train`` takes for that set. The shipped body prior is measured beside them.
+``nrdf train`` takes for that set; two seeds each (``--seeds``). The shipped body prior is measured beside them.
 
 Measured on poses of other recordings (body-test) and on body-train (which neither own set
 contains): ``project()`` with the library's defaults from Alg. 1 noise around the poses (500 per
@@ -23,7 +23,7 @@ at <= 6 mean steps on body-test.
 
     python -m benchmarks.own_prior [--work /tmp/nrdf-own-prior] [--samples 100000] [--out benchmarks/results/own_prior.json]
 
-About 35 minutes of one core (four trainings of about 6 minutes, their sets, the measurements).
+About 45 minutes of one core (eight trainings of about 3 minutes, their sets, the measurements).
 """
 
 from __future__ import annotations
@@ -80,9 +80,9 @@ OWN_SETS: Dict[str, tuple] = {
 }
 
 
-def _own_prior(work: Path, name: str, recipe: str, samples: int) -> Dict[str, Any]:
-    """The three commands for set ``name`` with ``recipe`` spelled out; the folder, the set's size
-    and the recipe ``nrdf train`` chooses for it."""
+def _own_prior(work: Path, name: str, recipe: str, samples: int, seed: int) -> Dict[str, Any]:
+    """The three commands for set ``name`` with ``recipe`` spelled out (``nrdf train --seed``
+    ``seed``); the folder, the set's size and the recipe ``nrdf train`` chooses for it."""
     slug = name.replace(" ", "-")
     poses = work / f"{slug}.npz"
     if not poses.exists():
@@ -90,9 +90,9 @@ def _own_prior(work: Path, name: str, recipe: str, samples: int) -> Dict[str, An
     train_set = work / f"{slug}-train.npz"
     if not train_set.exists():
         run(["make-training-set", str(poses), "--samples", str(samples), "--out", str(train_set), "--quiet"])
-    folder = work / f"{slug}-{recipe}"
+    folder = work / (f"{slug}-{recipe}" if seed == 0 else f"{slug}-{recipe}-s{seed}")
     if not (folder / "config.json").exists():
-        run(["train", str(train_set), "--out", str(folder), *spelled_out(recipe), "--quiet"])
+        run(["train", str(train_set), "--out", str(folder), *spelled_out(recipe), "--seed", str(seed), "--quiet"])
     data, quality = PoseSet.load(poses), json.loads((folder / QUALITY_FILE).read_text())
     return {
         "folder": folder,
@@ -121,6 +121,7 @@ def main(argv=None) -> Dict[str, Any]:
     parser.add_argument("--samples", type=int, default=100_000, help="make-training-set --samples of each own set")
     parser.add_argument("--sets", nargs="+", choices=tuple(OWN_SETS), default=list(OWN_SETS))
     parser.add_argument("--recipes", nargs="+", choices=tuple(RECIPES), default=list(RECIPES))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="nrdf train --seed of each own prior")
     parser.add_argument("--work", type=Path, default=Path("/tmp/nrdf-own-prior"))
     parser.add_argument("--out", type=Path, default=RESULTS / "own_prior.json", help="the JSON")
     args = parser.parse_args(argv)
@@ -136,9 +137,11 @@ def main(argv=None) -> Dict[str, Any]:
     ]
     for name in args.sets:
         for recipe in args.recipes:
-            own = _own_prior(args.work, name, recipe, args.samples)
-            folder = own.pop("folder")
-            rows.append({"set": name, "about": OWN_SETS[name][0], "recipe": recipe, **own, **_measure(NRDF.load(folder), args.work)})
+            for seed in args.seeds:
+                own = _own_prior(args.work, name, recipe, args.samples, seed)
+                folder = own.pop("folder")
+                row = {"set": name, "about": OWN_SETS[name][0], "recipe": recipe, "seed": seed, **own}
+                rows.append({**row, **_measure(NRDF.load(folder), args.work)})
             print(json.dumps(rows[-1]), flush=True)
     results = {"rows": rows, "minutes": (time.perf_counter() - started) / 60}
     print("\n".join(own_prior_lines(results)))
@@ -163,12 +166,29 @@ def own_prior_lines(results: Dict[str, Any]) -> List[str]:
         ratio = test["source_cm"] / shipped["body-test"]["source_cm"] - 1
         own = "chooses" in r
         recipe = f"{r['recipe']}{' (the default)' if own and r['chooses'] == r['recipe'] else ''}"
-        name = f"{r['set']} ({r['poses']:,} poses)"
+        seed = f", seed {r['seed']}" if own else ""
+        name = f"{r['set']} ({r['poses']:,} poses{seed})"
         minutes = f"{r['train_minutes']:.1f}" if own else "-"
         lines.append(
             f"| {name} | {recipe} | {test['steps']:.2f} / {test['source_cm']:.2f}{f' ({ratio:+.1%})' if own else ''} "
             f"| {test['clean_moved_median']:.3f} | {train['steps']:.2f} / {train['source_cm']:.2f}{'' if own else ' (trained on)'} "
             f"| {train['clean_moved_median']:.3f} | {len(r['warnings']) if own else '-'} | {minutes} |"
+        )
+    groups: Dict[tuple, List[Dict[str, Any]]] = {}
+    for r in results["rows"][1:]:
+        groups.setdefault((r["set"], r["poses"], r["recipe"], r["chooses"] == r["recipe"]), []).append(r["body-test"])
+    lines += [
+        "",
+        "Mean over the seeds, on body-test: the source joint error against the shipped prior's (the target: within 5%) and `project()` steps (the target: at most 6).",
+        "",
+        "| training poses | recipe | seeds | source cm (vs shipped) | steps |",
+        "|---|---|---|---|---|",
+    ]
+    for (name, poses, recipe, default), ms in groups.items():
+        cm, steps = sum(m["source_cm"] for m in ms) / len(ms), sum(m["steps"] for m in ms) / len(ms)
+        lines.append(
+            f"| {name} ({poses:,} poses) | {recipe}{' (the default)' if default else ''} | {len(ms)} "
+            f"| {cm:.2f} ({cm / shipped['body-test']['source_cm'] - 1:+.1%}) | {steps:.2f} |"
         )
     return lines
 

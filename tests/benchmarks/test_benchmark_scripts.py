@@ -641,12 +641,11 @@ def test_own_prior_benchmark_trains_each_recipe_and_marks_the_default(tmp_path, 
     ]
     monkeypatch.setattr(module, "spelled_out", lambda recipe: [*real(recipe), *tiny])
     work, out = tmp_path / "work", tmp_path / "own.json"
-    results = module.main(["--samples", "600", "--sets", "3 body-train clips", "--work", str(work), "--out", str(out)])
+    results = module.main(["--samples", "600", "--sets", "3 body-train clips", "--seeds", "0", "1", "--work", str(work), "--out", str(out)])
     rows = results["rows"]
-    assert [(r["set"], r["recipe"]) for r in rows] == [
-        ("shipped body prior", "body"),
-        ("3 body-train clips", "body"),
-        ("3 body-train clips", "hand"),
+    assert [(r["set"], r["recipe"], r.get("seed")) for r in rows] == [
+        ("shipped body prior", "body", None),
+        *(("3 body-train clips", recipe, seed) for recipe in ("body", "hand") for seed in (0, 1)),
     ]
     assert all(r["chooses"] == "body" and r["clips"] == 3 and 0 < r["poses"] < 1000 for r in rows[1:])
     for r in rows:
@@ -656,6 +655,8 @@ def test_own_prior_benchmark_trains_each_recipe_and_marks_the_default(tmp_path, 
     recorded = {rec: read_config(work / f"3-body-train-clips-{rec}")["provenance"]["training"]["settings"] for rec in ("body", "hand")}
     assert (recorded["body"]["gradient_weight"], recorded["hand"]["gradient_weight"]) == (0.03, 0.1)
     assert (recorded["body"]["finetune_mix"], recorded["hand"]["finetune_mix"]) == (0.25, 0.0)
+    assert read_config(work / "3-body-train-clips-body-s1")["provenance"]["training"]["settings"]["seed"] == 1
     text = capsys.readouterr().out
-    assert text.count("(the default)") == 1 and "| shipped body prior (24,128 poses) | body |" in text
+    # two seeds of the default recipe, and their mean
+    assert text.count("(the default)") == 3 and "| shipped body prior (24,128 poses) | body |" in text
     assert json.loads(out.read_text())["results"]["rows"] == json.loads(json.dumps(rows))
