@@ -33,6 +33,7 @@ COMMANDS = {
     "manifold_ops": "python -m benchmarks.manifold_ops --out-dir benchmarks/results",
     "mirror": "python -m benchmarks.mirror --out benchmarks/results/mirror.json",
     "recipe_variants": "python -m benchmarks.recipe_variants --out benchmarks/results/recipe_variants.json",
+    "own_prior": "python -m benchmarks.own_prior --out benchmarks/results/own_prior.json",
     "knn": "python -m benchmarks.knn --data-dir DATA/bandai-1 --threads 1 --out-dir benchmarks/results",
     "labelling": "python -m benchmarks.labelling --long 1000000 --out-dir benchmarks/results",
     "prop2_vs_exact": "python -m benchmarks.prop2_vs_exact --out-dir benchmarks/results",

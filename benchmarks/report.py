@@ -5,7 +5,7 @@ One command writes all of it:
 * the README's and the docs pages' tables, each between ``<!-- generated:NAME -->`` and
   ``<!-- /generated:NAME -->`` (:data:`SECTIONS`), rebuilt from ``benchmarks/results/*.json`` and the
   shipped priors' ``config.json``. Each benchmark module owns the layout of its tables (its own
-  ``SECTIONS``: ``denoise``, ``train`` and ``priors``, ``field_gradient``, ``mirror``, ``recipe_variants``,
+  ``SECTIONS``: ``denoise``, ``train`` and ``priors``, ``field_gradient``, ``mirror``, ``recipe_variants``, ``own_prior``,
   ``generate``, ``ik``, ``prop2_vs_exact``, ``scale``, ``stream``, ``throughput``, ``labelling``, ``fit``, ``step_rules``;
   the paper's Tables 1, 2 and 4 next to ours: ``benchmarks/paper.py``); this driver collects them;
 * ``docs/results/<name>.md``: every table of every ``benchmarks/results/<name>.json``, with the
@@ -39,6 +39,7 @@ from benchmarks import (
     labelling,
     manifold_ops,
     mirror,
+    own_prior,
     paper,
     prop2_vs_exact,
     recipe_variants,
@@ -63,6 +64,7 @@ SECTIONS: Dict[str, Callable[[], str]] = {
         field_gradient,
         mirror,
         recipe_variants,
+        own_prior,
         generate,
         ik,
         prop2_vs_exact,
@@ -87,6 +89,7 @@ SOURCES: Dict[str, Tuple[str, ...]] = {
     "field-tradeoff": ("field_gradient",),
     "mirror": ("mirror",),
     "recipe-variants": ("recipe_variants",),
+    "own-prior": ("own_prior",),
     "generate": ("generate",),
     "ik": ("ik",),
     "prop2-cosine": ("prop2_vs_exact",),

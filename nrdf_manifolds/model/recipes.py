@@ -7,12 +7,13 @@ output Softplus sharpened to beta = 1000, the gradient term (weight 0.03) on a q
 batch, on samples at least 0.3 rad from the data. The shipped hand prior (5,844 poses of 16
 joints) was measured best with a heavier gradient term (0.1) and no mix (its card; the choice on
 each prior's validation set is recorded in ``tools/build_priors.py``). One recipe does not serve
-both, and what tells them apart is the skeleton, not the number of poses: a body set of 4,043
-poses (body-val's clips) or of a few hundred trains a better prior with the body's recipe than
-with the hand's (``benchmarks/own_prior.py``: body-test source joint error within 3% of the
-shipped prior's, against 11% worse). So hands (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind`
-``"hand"``) take :data:`RECIPES` ``["hand"]`` and every other skeleton (Bandai, SMPL-family, any
-other) the body's, and :func:`choose_recipe` says which and why.
+both, and what tells them apart is the skeleton, not the number of poses: body sets of 4,043
+poses (body-val's clips) and of 488 train a better prior with the body's recipe than with the
+hand's, at every seed measured, on poses of other recordings and on poses of the same one
+(``benchmarks/own_prior.py``; docs/benchmarks.md, "A user's own body prior"). So hands
+(:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind` ``"hand"``) take :data:`RECIPES`
+``["hand"]`` and every other skeleton (Bandai, SMPL-family, any other) the body's, and
+:func:`choose_recipe` says which and why.
 """
 
 from __future__ import annotations
