@@ -78,6 +78,7 @@ nav:
       - results/manifold_ops.md
       - results/labelling.md
       - results/mirror.md
+      - results/own_prior.md
       - results/prop2_vs_exact.md
       - results/recipe_variants.md
       - results/sampler_histograms.md
