@@ -33,6 +33,7 @@ __all__ = [
     "write_tensor_folder",
     "json_safe",
     "loads_json",
+    "npz_shapes",
     "npz_sizes",
     "output_lock",
     "read_json_object",
@@ -456,12 +457,11 @@ def read_npz(path: Union[str, os.PathLike], error: Type[Exception], what: str, r
     return arrays
 
 
-def npz_sizes(path: Union[str, os.PathLike]) -> Dict[str, int]:
-    """Bytes each array of an ``.npz`` holds, from its ``.npy`` headers alone (each member's first
-    bytes are decompressed, nothing more). Raises ``ValueError`` for a member that is not an
-    array this library writes (no ``.npy`` header, object dtype, or a header that does not match
-    the member's size) and the zip module's errors for a file that is not a zip."""
-    sizes: Dict[str, int] = {}
+def _npz_headers(path: Union[str, os.PathLike]) -> Dict[str, "tuple[tuple[int, ...], np.dtype, int]"]:
+    """``{array name: (shape, dtype, bytes after its header in the archive)}`` of an ``.npz``,
+    from each member's ``.npy`` header alone; ``InputError`` for a member whose header this library
+    does not write (an unsupported version)."""
+    headers: Dict[str, "tuple[tuple[int, ...], np.dtype, int]"] = {}
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
             name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
@@ -473,13 +473,29 @@ def npz_sizes(path: Union[str, os.PathLike]) -> Dict[str, int]:
                     shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
                 else:
                     raise InputError(f"array {name!r} has an unsupported .npy version {version}")
-                header = fh.tell()
-            if dtype.hasobject:
-                raise InputError(f"array {name!r} holds Python objects (pickles are never loaded)")
-            nbytes = math.prod(shape) * dtype.itemsize
-            if header + nbytes != info.file_size:
-                raise InputError(f"array {name!r}: its header says {nbytes} bytes, the archive holds {info.file_size - header}")
-            sizes[name] = nbytes
+                headers[name] = (tuple(shape), dtype, info.file_size - fh.tell())
+    return headers
+
+
+def npz_shapes(path: Union[str, os.PathLike]) -> Dict[str, "tuple[int, ...]"]:
+    """The shape of each array of an ``.npz`` file, from its ``.npy`` headers alone (nothing is
+    decompressed beyond them)."""
+    return {name: shape for name, (shape, _, _) in _npz_headers(path).items()}
+
+
+def npz_sizes(path: Union[str, os.PathLike]) -> Dict[str, int]:
+    """Bytes each array of an ``.npz`` holds, from its ``.npy`` headers alone (each member's first
+    bytes are decompressed, nothing more). Raises ``ValueError`` for a member that is not an
+    array this library writes (no ``.npy`` header, object dtype, or a header that does not match
+    the member's size) and the zip module's errors for a file that is not a zip."""
+    sizes: Dict[str, int] = {}
+    for name, (shape, dtype, stored) in _npz_headers(path).items():
+        if dtype.hasobject:
+            raise InputError(f"array {name!r} holds Python objects (pickles are never loaded)")
+        nbytes = math.prod(shape) * dtype.itemsize
+        if nbytes != stored:
+            raise InputError(f"array {name!r}: its header says {nbytes} bytes, the archive holds {stored}")
+        sizes[name] = nbytes
     return sizes
 
 

@@ -167,7 +167,9 @@ def test_train_defaults_are_the_shipped_recipe(name, tmp_path, monkeypatch, caps
     assert chosen["feature_stats"] == "clean"  # added after the shipped priors: its default is what they used
     assert seen["finetune_set"] == companion_paths(train_set)["finetune"] and seen["val_set"] == companion_paths(train_set)["val"]
     poses = PoseSet.from_asset(str(recipe["train"]))
-    assert choose_recipe(len(poses), poses.num_joints, poses.skeleton.kind).name == recipe["recipe"]
+    chosen = choose_recipe(len(poses), poses.num_joints, poses.skeleton.kind, int(recipe["samples"]))
+    # the recipe nrdf train takes for the shipped set at its sample count, the main stage's epochs included
+    assert chosen.name == recipe["recipe"] and chosen.overrides.get("epochs", recorded["epochs"]) == recorded["epochs"]
 
 
 @pytest.mark.parametrize("name", ["body", "hand"])

@@ -32,7 +32,7 @@ def add_parser(sub: "argparse._SubParsersAction") -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..labels.choices import LABEL_NORMS
-    from ..model.recipes import RECIPES
+    from ..model.recipes import BODY_MIN_EPOCHS, BODY_VISITS_PER_POSE, RECIPES
     from ..model.settings import FEATURE_STATS, TrainSettings
 
     d = TrainSettings()
@@ -68,7 +68,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=d.norm,
         help="label norm: l2 (Riemannian), l1 (paper), mean (official code), chord (Euclidean quaternion distance, 'w/o dq')",
     )
-    p.add_argument("--epochs", type=int, default=d.epochs, help="epochs of the main stage")
+    p.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help=f"epochs of the main stage (default: chosen by the data, {d.epochs} for a hand; for any other skeleton "
+        f"{BODY_VISITS_PER_POSE} x data poses / samples, between {BODY_MIN_EPOCHS} and {d.epochs})",
+    )
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="noisy poses per batch (plus clean ones)")
     p.add_argument("--clean-fraction", type=float, default=d.clean_fraction, help="clean poses per noisy pose in a batch, in [0, 1]")
     p.add_argument("--clean-weight", type=float, default=d.clean_weight, help="weight of the mean prediction on clean poses")
@@ -129,25 +135,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _data_facts(path: Path):
-    """``(data poses, joints, skeleton kind)`` of the training set at ``path``, read without
-    verifying it, or ``None`` when it cannot be read (the training then names the problem)."""
+    """``(data poses, joints, skeleton kind, samples)`` of the training set at ``path``, read
+    without verifying it (the samples from the ``.npy`` header alone), or ``None`` when it cannot be
+    read (the training then names the problem)."""
     import json
     import zipfile
 
     import numpy as np
 
     from ..data.skeleton import Skeleton
+    from ..files import npz_shapes
     from ..labels.training_set import is_sharded, load_training_set
 
     try:
         if is_sharded(path):
             ts = load_training_set(path, verify=False)
-            clean, meta = ts.clean, ts.meta
+            clean, meta, samples = ts.clean, ts.meta, len(ts)
         else:
             with np.load(path, allow_pickle=False) as z:
                 clean, meta = z["clean"], json.loads(str(z["meta"]))
+            samples = npz_shapes(path)["noisy"][0]
         kind = Skeleton.from_dict(meta["poseset"]["skeleton"]).kind
-        return int(clean.shape[0]), int(clean.shape[1]), kind
+        return int(clean.shape[0]), int(clean.shape[1]), kind, int(samples)
     except (OSError, ValueError, KeyError, IndexError, TypeError, NRDFError, EOFError, zipfile.BadZipFile):
         return None
 
@@ -186,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
             f"no validation set: no quality report (pass --val, or build the training set with nrdf make-training-set, "
             f"which writes {beside['val'].name} beside it)"
         )
-    given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix}
+    given = {"gradient_weight": args.gradient_weight, "finetune_mix": args.finetune_mix, "epochs": args.epochs}
     recipe = choose_recipe(*facts) if facts else None
     chosen = {**(recipe.overrides if recipe else {}), **{k: v for k, v in given.items() if v is not None}}
     if recipe is not None:
@@ -195,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     d = TrainSettings()
     settings = TrainSettings(
         norm=args.norm,
-        epochs=args.epochs,
+        epochs=chosen.get("epochs", d.epochs),
         finetune_epochs=args.finetune_epochs if finetune else 0,
         finetune_mix=chosen.get("finetune_mix", d.finetune_mix),
         batch_size=args.batch_size,

@@ -14,6 +14,15 @@ hand's, at every seed measured, on poses of other recordings and on poses of the
 (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind` ``"hand"``) take :data:`RECIPES`
 ``["hand"]`` and every other skeleton (Bandai, SMPL-family, any other) the body's, and
 :func:`choose_recipe` says which and why.
+
+The body's main stage is sized to the data: a set of few poses for its samples is seen too often
+in 12 epochs and the prior memorises it. Its epochs are ``BODY_VISITS_PER_POSE * poses /
+samples`` (rounded), between :data:`BODY_MIN_EPOCHS` and the shipped 12: 12 for the shipped body
+set (24,128 poses, 100,000 samples), 6 for body-val's clips (4,043 poses, 100,000 samples), 3
+for a few hundred poses. On body-val's clips 6 epochs give body-test's noisy poses back closer to
+their sources than 12 at both seeds measured, in fewer ``project()`` steps, and on three clips 3
+beat 6 and 12 (``benchmarks/own_prior.py``). The hand's recipe keeps its 12 epochs, which its
+validation set chose.
 """
 
 from __future__ import annotations
@@ -21,10 +30,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping
 
-__all__ = ["BEFORE_RECIPE", "RECIPES", "Recipe", "choose_recipe"]
+__all__ = ["BEFORE_RECIPE", "BODY_MIN_EPOCHS", "BODY_VISITS_PER_POSE", "RECIPES", "Recipe", "body_epochs", "choose_recipe"]
 
 #: Recipe name -> the settings in which it differs from the defaults (which are the body's).
 RECIPES: Mapping[str, Mapping[str, Any]] = {"body": {}, "hand": {"gradient_weight": 0.1, "finetune_mix": 0.0}}
+
+#: The body's main stage: samples times epochs per data pose it aims at, and its fewest epochs.
+BODY_VISITS_PER_POSE = 150
+BODY_MIN_EPOCHS = 3
+#: The body's most epochs: the shipped body prior's (TrainSettings' default, kept here so this module stays torch-free).
+BODY_MAX_EPOCHS = 12
 
 
 #: The training settings that were the defaults before the recipe (the paper's loss and Softplus
@@ -52,10 +67,19 @@ class Recipe:
     overrides: Dict[str, Any] = field(default_factory=dict)
 
 
-def choose_recipe(poses: int, joints: int, kind: str) -> Recipe:
-    """The recipe for a training set of ``poses`` data poses of ``joints`` joints on a skeleton of
-    ``kind`` (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind`): ``"hand"`` (the shipped hand
-    prior's) for a hand, ``"body"`` (the shipped body prior's) for any other skeleton."""
+def body_epochs(poses: int, samples: int) -> int:
+    """The body recipe's main-stage epochs for ``poses`` data poses and ``samples`` training samples:
+    ``round(BODY_VISITS_PER_POSE * poses / samples)`` clamped to [:data:`BODY_MIN_EPOCHS`, 12]."""
+    if samples <= 0:
+        return BODY_MAX_EPOCHS
+    return int(min(BODY_MAX_EPOCHS, max(BODY_MIN_EPOCHS, round(BODY_VISITS_PER_POSE * poses / samples))))
+
+
+def choose_recipe(poses: int, joints: int, kind: str, samples: int) -> Recipe:
+    """The recipe for a training set of ``samples`` samples around ``poses`` data poses of
+    ``joints`` joints on a skeleton of ``kind`` (:attr:`~nrdf_manifolds.data.skeleton.Skeleton.kind`):
+    ``"hand"`` (the shipped hand prior's) for a hand, ``"body"`` (the shipped body prior's, its
+    main stage sized by :func:`body_epochs`) for any other skeleton."""
     if kind == "hand":
         return Recipe(
             "hand",
@@ -64,9 +88,15 @@ def choose_recipe(poses: int, joints: int, kind: str) -> Recipe:
             dict(RECIPES["hand"]),
         )
     what = "a body" if kind in ("body", "smpl") else "a skeleton that is not a hand"
+    epochs = body_epochs(poses, samples)
+    sized = (
+        f"{epochs} epochs of the main stage"
+        if epochs == BODY_MAX_EPOCHS
+        else f"{epochs} epochs of the main stage, not {BODY_MAX_EPOCHS}: {samples:,} samples over only {poses:,} poses"
+    )
     return Recipe(
         "body",
         f"{poses:,} data poses of {what} ({joints} joints): the shipped body prior's recipe "
-        "(gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage)",
-        dict(RECIPES["body"]),
+        f"(gradient weight 0.03, a quarter as many Alg. 1 samples mixed into the second stage, {sized})",
+        {**RECIPES["body"], "epochs": epochs},
     )

@@ -620,43 +620,40 @@ def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, m
     assert json.loads(out.read_text())["results"]["summary"] == results["summary"]
 
 
-def test_own_prior_benchmark_trains_each_recipe_and_marks_the_default(tmp_path, monkeypatch, capsys):
+def test_own_prior_benchmark_trains_each_variant_and_labels_the_default(tmp_path, monkeypatch, capsys):
     from nrdf_manifolds.model.checkpoint import read_config
 
     module = importlib.import_module("benchmarks.own_prior")
-    real = module.spelled_out
-    tiny = [
-        "--epochs",
-        "1",
-        "--finetune-epochs",
-        "1",
-        "--batch-size",
-        "128",
-        "--encoder-hidden",
-        "8",
-        "--encoder-out",
-        "4",
-        "--decoder",
-        "16",
-    ]
-    monkeypatch.setattr(module, "spelled_out", lambda recipe: [*real(recipe), *tiny])
+    net = ["--finetune-epochs", "1", "--batch-size", "128", "--encoder-hidden", "8", "--encoder-out", "4", "--decoder", "16"]
+    tiny = {
+        "default": lambda: net,
+        "body": lambda: [*module.spelled_out("body"), *net, "--epochs", "1"],
+        "hand": lambda: [*module.spelled_out("hand"), *net, "--epochs", "1"],
+    }
+    monkeypatch.setattr(module, "VARIANTS", tiny)
     work, out = tmp_path / "work", tmp_path / "own.json"
     results = module.main(["--samples", "600", "--sets", "3 body-train clips", "--seeds", "0", "1", "--work", str(work), "--out", str(out)])
     rows = results["rows"]
     assert [(r["set"], r["recipe"], r.get("seed")) for r in rows] == [
-        ("shipped body prior", "body", None),
-        *(("3 body-train clips", recipe, seed) for recipe in ("body", "hand") for seed in (0, 1)),
+        ("shipped body prior", "body, 12 epochs", None),
+        *(("3 body-train clips", variant, seed) for variant in ("default", "body", "hand") for seed in (0, 1)),
     ]
     assert all(r["chooses"] == "body" and r["clips"] == 3 and 0 < r["poses"] < 1000 for r in rows[1:])
     for r in rows:
         for where in ("body-test", "body-train"):
             assert r[where]["n"] == 500 and r[where]["source_cm"] > 0 and r[where]["clean_moved_median"] >= 0
-    # each recipe trained what it says: the hand's heavier gradient term and no mix
-    recorded = {rec: read_config(work / f"3-body-train-clips-{rec}")["provenance"]["training"]["settings"] for rec in ("body", "hand")}
-    assert (recorded["body"]["gradient_weight"], recorded["hand"]["gradient_weight"]) == (0.03, 0.1)
-    assert (recorded["body"]["finetune_mix"], recorded["hand"]["finetune_mix"]) == (0.25, 0.0)
+    # each variant trained what it says: the default sized to 600 samples over a few hundred poses, the hand's heavier gradient term and no mix
+    recorded = {v: read_config(work / f"3-body-train-clips-{v}")["provenance"]["training"]["settings"] for v in ("default", "body", "hand")}
+    assert recorded["default"]["epochs"] == rows[1]["chosen"]["epochs"] == rows[1]["settings"]["epochs"] == 12
+    assert (recorded["default"]["gradient_weight"], recorded["body"]["gradient_weight"], recorded["hand"]["gradient_weight"]) == (
+        0.03,
+        0.03,
+        0.1,
+    )
+    assert (recorded["default"]["finetune_mix"], recorded["hand"]["finetune_mix"]) == (0.25, 0.0)
     assert read_config(work / "3-body-train-clips-body-s1")["provenance"]["training"]["settings"]["seed"] == 1
     text = capsys.readouterr().out
-    # two seeds of the default recipe, and their mean
-    assert text.count("(the default)") == 3 and "| shipped body prior (24,128 poses) | body |" in text
+    # two seeds of the default, and their mean
+    assert text.count("| the default: body, 12 epochs |") == 3 and "| shipped body prior (24,128 poses) | body, 12 epochs |" in text
+    assert "| hand, spelled out (1 epochs) |" in text
     assert json.loads(out.read_text())["results"]["rows"] == json.loads(json.dumps(rows))
