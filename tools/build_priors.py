@@ -37,8 +37,10 @@ PRIORS_DIR = Path(__file__).resolve().parents[1] / "nrdf_manifolds" / "assets" /
 
 def spelled_out(recipe: str) -> List[str]:
     """The ``nrdf train`` options that spell out its defaults for a set taking ``recipe``
-    (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name), for the benchmarks that vary them;
-    this script passes none of them: ``nrdf train`` chooses them from the data."""
+    (:func:`nrdf_manifolds.model.recipes.choose_recipe`'s name) at the shipped sets' sizes (12
+    epochs of the main stage, which :func:`~nrdf_manifolds.model.recipes.body_epochs` gives the
+    body set at its 100,000 samples), for the benchmarks that vary them; this script passes none
+    of them: ``nrdf train`` chooses them from the data."""
     from nrdf_manifolds.model.recipes import RECIPES as TRAIN_RECIPES
     from nrdf_manifolds.model.training import TrainSettings
 
