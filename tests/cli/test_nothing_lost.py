@@ -437,7 +437,13 @@ def test_help_shows_the_defaults(command, capsys):
         "prepare": [],
         "show": ["(default: 5)"],
         "make-training-set": ["(default: alg1)", "(default: 1000)", "(default: 8192)"],
-        "train": ["(default: 0.001)", "(default: 512)", "(default: 12)", "(default: 1000.0)", "(default: [512, 256, 128])"],
+        "train": [
+            "(default: 0.001)",
+            "(default: 512)",
+            "(default: chosen by the data, 12 for a hand",
+            "(default: 1000.0)",
+            "(default: [512, 256, 128])",
+        ],
         "denoise": [
             "(default: body)",
             "(default: rdfgrad)",
