@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from nrdf_manifolds.cli import main as nrdf
-from nrdf_manifolds.data.poseset import PoseSet
+from nrdf_manifolds.data.poseset import PoseSet, read_splits
 from nrdf_manifolds.labels.sampling import sample
 from nrdf_manifolds.labels.training_set import BuildSettings, TrainingSet, build_training_set
 from nrdf_manifolds.model import NRDF
@@ -46,6 +46,11 @@ def databases(base: torch.Tensor, scales: Sequence[int], sigma: float, gen: torc
     for c in range(copies):
         out[(c + 1) * len(base) : (c + 2) * len(base)] = sample(base, len(base), sigma=sigma, sources=sources, generator=gen).poses
     return out
+
+
+def split_files(folder: Path, split: str) -> List[Path]:
+    """The clip files of ``split`` in a data folder, in its ``splits.tsv``'s order."""
+    return [folder / name for name, which in read_splits(folder / "splits.tsv").items() if which.strip() == split]
 
 
 def content(clip: str) -> str:

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from benchmarks import _provenance
+from benchmarks.common import split_files
 from nrdf_manifolds.baselines import load_baseline
 from nrdf_manifolds.data import load_bvh
 from nrdf_manifolds.math.quaternion import qnormalize
@@ -62,17 +63,12 @@ RESULTS = ROOT / "benchmark-results"
 
 
 # ----------------------------------------------------------------------------------------- data
-def _split_files(folder: Path, split: str) -> List[Path]:
-    rows = [line.split("\t") for line in (folder / "splits.tsv").read_text().splitlines()[1:] if line.strip()]
-    return [folder / r[0] for r in rows if r[-1].strip() == split]
-
-
 def held_out_clips(setname: str) -> Tuple[str, List[Path], int]:
     """The prior's kind, the clip files and the frame step (to 30 fps) of a held-out set."""
     if setname == "body-test":
-        return "body", _split_files(DATA / "bandai-2", "test"), 1
+        return "body", split_files(DATA / "bandai-2", "test"), 1
     if setname == "body-val":
-        return "body", _split_files(DATA / "bandai-1", "val"), 1
+        return "body", split_files(DATA / "bandai-1", "val"), 1
     if setname == "hand-val":
         return "hand", [DATA / "hands" / "mug3_rightHand.bvh"], 4
     raise SystemExit(f"unknown set {setname}")

@@ -39,7 +39,7 @@ from typing import Any, Callable, Dict, List
 import torch
 
 from benchmarks import _provenance
-from benchmarks.common import labelled_set, run
+from benchmarks.common import content, labelled_set, run, split_files
 from benchmarks.field_measure import denoising
 from nrdf_manifolds.data.poseset import PoseSet
 from nrdf_manifolds.math import pose_distance
@@ -59,20 +59,12 @@ MEASURED_ON = ("body-test", "body-train")
 POSES, NOISY_SEED, CLEAN_SEED = 500, 3, 4
 
 
-def _clips(split: str, per_content: bool = False, limit: int = 0) -> List[Path]:
-    """Bandai Namco set 1's clips of ``split`` (its ``splits.tsv``), or the first clip of each of the
-    first ``limit`` contents."""
-    folder = DATA / "bandai-1"
-    rows = [line.split("\t") for line in (folder / "splits.tsv").read_text().splitlines()[1:] if line.strip()]
-    files, contents = [], []
-    for row in rows:
-        if row[4] != split or (per_content and row[1] in contents):
-            continue
-        contents.append(row[1])
-        files.append(folder / row[0])
-        if limit and len(files) == limit:
-            break
-    return files
+def _first_of_each_content(files: List[Path], contents: int) -> List[Path]:
+    """The first clip of each of the first ``contents`` motion contents in ``files``."""
+    seen: Dict[str, Path] = {}
+    for f in files:
+        seen.setdefault(content(f.name), f)
+    return list(seen.values())[:contents]
 
 
 #: The ``nrdf train`` options of each row: none (what a user gets, ``default``), or a recipe spelled
@@ -86,8 +78,11 @@ VARIANTS: Dict[str, Callable[[], List[str]]] = {
 
 #: name: (what it is, its clips).
 OWN_SETS: Dict[str, tuple] = {
-    "body-val clips": ("body-val's 22 clips (set 1, 10 contents in 2 styles)", lambda: _clips("val")),
-    "3 body-train clips": ("the first clip of three contents of body-train", lambda: _clips("train", per_content=True, limit=3)),
+    "body-val clips": ("body-val's 22 clips (set 1, 10 contents in 2 styles)", lambda: split_files(DATA / "bandai-1", "val")),
+    "3 body-train clips": (
+        "the first clip of three contents of body-train",
+        lambda: _first_of_each_content(split_files(DATA / "bandai-1", "train"), 3),
+    ),
 }
 
 
@@ -107,7 +102,8 @@ def _own_prior(work: Path, name: str, variant: str, samples: int, seed: int) -> 
         run(["train", str(train_set), "--out", str(folder), *VARIANTS[variant](), "--seed", str(seed), "--quiet"])
     data, quality = PoseSet.load(poses), json.loads((folder / QUALITY_FILE).read_text())
     chosen = choose_recipe(quality["data_poses"], data.num_joints, data.skeleton.kind, samples)
-    trained = read_config(folder)["provenance"]["training"]["settings"]
+    config = read_config(folder)
+    trained = config["provenance"]["training"]["settings"]
     return {
         "folder": folder,
         "poses": quality["data_poses"],  # the training poses: the set less make-training-set's held-out clip frames
@@ -116,7 +112,7 @@ def _own_prior(work: Path, name: str, variant: str, samples: int, seed: int) -> 
         "chooses": chosen.name,
         "chosen": chosen.overrides,
         "settings": {k: trained[k] for k in ("epochs", "finetune_epochs", "gradient_weight", "finetune_mix")},
-        "train_minutes": sum(h["seconds"] for h in read_config(folder)["metrics"]["history"]) / 60,
+        "train_minutes": sum(h["seconds"] for h in config["metrics"]["history"]) / 60,
         "warnings": quality["warnings"],
     }
 
@@ -158,7 +154,7 @@ def main(argv=None) -> Dict[str, Any]:
                 folder = own.pop("folder")
                 row = {"set": name, "about": OWN_SETS[name][0], "recipe": variant, "seed": seed, **own}
                 rows.append({**row, **_measure(NRDF.load(folder), args.work)})
-            print(json.dumps(rows[-1]), flush=True)
+                print(json.dumps(rows[-1]), flush=True)
     results = {"rows": rows, "minutes": (time.perf_counter() - started) / 60}
     print("\n".join(own_prior_lines(results)))
     _provenance.write(args.out, vars(args), results)

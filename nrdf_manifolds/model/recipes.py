@@ -21,7 +21,7 @@ samples`` (rounded), between :data:`BODY_MIN_EPOCHS` and the shipped 12: 12 for 
 set (24,128 poses, 100,000 samples), 6 for body-val's clips (4,043 poses, 100,000 samples), 3
 for a few hundred poses. On body-val's clips 6 epochs give body-test's noisy poses back closer to
 their sources than 12 at both seeds measured, in fewer ``project()`` steps, and on three clips 3
-beat 6 and 12 (``benchmarks/own_prior.py``). The hand's recipe keeps its 12 epochs, which its
+beat 12 (``benchmarks/own_prior.py``). The hand's recipe keeps its 12 epochs, which its
 validation set chose.
 """
 
@@ -30,7 +30,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping
 
-__all__ = ["BEFORE_RECIPE", "BODY_MIN_EPOCHS", "BODY_VISITS_PER_POSE", "RECIPES", "Recipe", "body_epochs", "choose_recipe"]
+__all__ = [
+    "BEFORE_RECIPE",
+    "BODY_MAX_EPOCHS",
+    "BODY_MIN_EPOCHS",
+    "BODY_VISITS_PER_POSE",
+    "RECIPES",
+    "Recipe",
+    "body_epochs",
+    "choose_recipe",
+]
 
 #: Recipe name -> the settings in which it differs from the defaults (which are the body's).
 RECIPES: Mapping[str, Mapping[str, Any]] = {"body": {}, "hand": {"gradient_weight": 0.1, "finetune_mix": 0.0}}
