@@ -30,7 +30,7 @@ import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, List, Literal, Mapping, Optional, Sequence, Tuple, Union, cast, overload
+from typing import TYPE_CHECKING, Any, Dict, List, Literal, Mapping, Optional, Tuple, Union, overload
 
 import torch
 from torch import nn
@@ -38,9 +38,10 @@ from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_device, check_finite, check_poses
 from ..errors import CheckpointError, InputError
-from ..math.quaternion import outer_features, qconj, qmul, recenter, uncenter
+from ..math.quaternion import outer_features, recenter, uncenter
 from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 from .field import JointField
+from .network import Folded, FrozenField, depth_levels, distances, encode, fold, level_plan
 from .settings import MAX_WIDTH
 
 if TYPE_CHECKING:
@@ -179,33 +180,10 @@ class NRDFConfig:
         return cls(**data)
 
 
-def _depth_levels(parents: Sequence[int]) -> List[List[int]]:
-    depth: List[int] = []
-    for p in parents:
-        depth.append(0 if p < 0 else depth[p] + 1)
-    return [[j for j, d in enumerate(depth) if d == level] for level in range(max(depth) + 1)]
-
-
-def _level_plan(levels: List[List[int]], parents: Sequence[int]):
-    """How :meth:`NRDF._codes` walks the tree: ``(order, inverse, sizes, parent_rows)``.
-
-    ``order`` lists the joints level by level (``inverse`` puts them back), ``sizes[l]`` is the
-    number of joints of level ``l``, and ``parent_rows[l]`` the rows of its joints' parents within
-    level ``l - 1``: ``None`` for the roots (level 0), a ``slice`` where they are consecutive rows
-    (a view, no gather; the common case along limbs), else an index tensor.
-    """
-    order = [j for level in levels for j in level]
-    inverse = [0] * len(order)
-    for i, j in enumerate(order):
-        inverse[j] = i
-    parent_rows: List[Union[None, slice, torch.Tensor]] = [None]
-    for depth in range(1, len(levels)):
-        previous = levels[depth - 1]
-        rows = [previous.index(parents[j]) for j in levels[depth]]
-        consecutive = rows == list(range(rows[0], rows[0] + len(rows)))
-        parent_rows.append(slice(rows[0], rows[0] + len(rows)) if consecutive else torch.tensor(rows, dtype=torch.long))
-    sizes = [len(level) for level in levels]
-    return torch.tensor(order, dtype=torch.long), torch.tensor(inverse, dtype=torch.long), sizes, parent_rows
+def _functorch_active() -> bool:
+    """Whether a ``torch.func`` transform (grad, vmap, jacrev...) is running (private in torch)."""
+    active = getattr(torch._C, "_are_functorch_transforms_active", None)
+    return bool(active()) if active is not None else False
 
 
 class NRDF(JointField, nn.Module):
@@ -240,8 +218,8 @@ class NRDF(JointField, nn.Module):
         scale = torch.tensor(config.feature_scale, dtype=torch.float32) if config.feature_scale is not None else torch.ones(K, 10)
         self.register_buffer("feature_mean", mean)
         self.register_buffer("feature_scale", scale)
-        self.levels = _depth_levels(config.parents)
-        self._level_plan = _level_plan(self.levels, config.parents)
+        self.levels = depth_levels(config.parents)
+        self._level_plan = level_plan(config.parents)
         # Per-joint encoder weights in stacked tensors, so that each depth level of the tree is a
         # single batched matmul instead of one small Linear per joint.
         self.enc_w1 = nn.Parameter(torch.empty(K, 10 + E, H))
@@ -254,6 +232,8 @@ class NRDF(JointField, nn.Module):
             layers += [nn.Linear(a, b), nn.SiLU()]
         layers.append(nn.Linear(widths[-1], 1))
         self.decoder = nn.Sequential(*layers)
+        # the Linears (the same modules, not registered twice): the fold's cache key reads them every call
+        self.__dict__["_linears"] = tuple(layer for layer in layers if isinstance(layer, nn.Linear))
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -291,90 +271,45 @@ class NRDF(JointField, nn.Module):
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
         lead = poses.shape[:-2]
-        codes = self._codes(poses.reshape(-1, self.num_joints, 4))  # (K, N, E)
+        plan = self._level_plan
+        flat = poses.reshape(-1, self.num_joints, 4).to(self.enc_w1.dtype)
+        q = flat.transpose(0, 1).index_select(0, plan.order.to(flat.device))
+        codes = encode(self._folded()[0], q).index_select(0, plan.inverse.to(flat.device))  # (K, N, E)
         return codes.transpose(0, 1).reshape(lead + codes.shape[-3:-2] + codes.shape[-1:])
 
-    def _codes(self, poses: torch.Tensor) -> torch.Tensor:
-        """Per-joint codes ``(K, N, E)`` of checked poses ``(N, K, 4)``, joint-major.
-
-        The joints are taken in depth order (:func:`_level_plan`), so that every level of the tree
-        is one contiguous block of the stacked encoder weights and of the features, and each
-        level one batched matmul (``baddbmm``) per layer; the re-centring is one batched matmul by
-        each reference's left-multiplication matrix. A call costs a few dozen tensor operations
-        whatever the batch; with the weights indexed per level, ``einsum`` per layer and the
-        quaternion product written out it was four times as many, which dominated small batches.
-        """
-        order, inverse, sizes, parent_rows = self._level_plan
-        poses = poses.to(self.enc_w1.dtype)
-        left, mean, scale = self._input_maps(poses)
-        q = poses.transpose(0, 1).index_select(0, order.to(poses.device))  # (K, N, 4), depth order
-        centred = torch.bmm(q, left)  # q'_j = conj(r_j) (x) q_j; the features are sign-invariant
-        feats = ((pose_features(centred) - mean) / scale).split(sizes)
-        w1, b1, w2, b2, w1_roots = self._encoder_weights()
-        outs: List[torch.Tensor] = []
-        for level, rows in enumerate(parent_rows):
-            if rows is None:  # the roots: their parent code is zeros, which adds nothing
-                pre = torch.baddbmm(b1[level], feats[level], w1_roots)
-            else:  # every parent is in the level before (depth = parent's depth + 1)
-                parent = outs[-1][rows] if isinstance(rows, slice) else outs[-1].index_select(0, rows.to(poses.device))
-                x = torch.cat((feats[level], parent), dim=-1)
-                pre = torch.baddbmm(b1[level], x, w1[level])
-            h = nn.functional.silu(pre)
-            outs.append(nn.functional.silu(torch.baddbmm(b2[level], h, w2[level])))
-        return torch.cat(outs).index_select(0, inverse.to(poses.device))
-
-    def _encoder_weights(
-        self,
-    ) -> Tuple[Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], Tuple[torch.Tensor, ...], torch.Tensor]:
-        """The encoder weights in depth order, split by level: ``(w1, b1, w2, b2, w1 of the
-        roots' features)``. Gathered anew while autograd records (training), else cached until
-        a weight changes (an optimizer's in-place step bumps its version): a projection's calls
-        then skip the gathers."""
-        params = (self.enc_w1, self.enc_b1, self.enc_w2, self.enc_b2)
-        recording = torch.is_grad_enabled() and any(w.requires_grad for w in params)
-        key = tuple((w.data_ptr(), w._version, w.dtype, w.device) for w in params)
-        cached = self.__dict__.get("_weight_cache")
+    def _folded(self) -> Tuple[Folded, bool]:
+        """``(weights, recording)``: the :func:`~nrdf_manifolds.model.network.fold` of the weights
+        and buffers, and whether autograd records it (training). Folded anew while it records,
+        else cached until a weight or buffer changes (an optimizer's in-place step and
+        ``load_state_dict`` bump their versions) or their dtype or device does."""
+        linears: Tuple[nn.Linear, ...] = self.__dict__["_linears"]
+        # the tensors from the modules' dicts: attribute lookups through nn.Module.__getattr__
+        # would take a tenth of a small call
+        tensors = (*self._parameters.values(), *(t for layer in linears for t in layer._parameters.values()), *self._buffers.values())
+        recording = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in tensors)
+        key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in tensors if t is not None)
+        cached = self.__dict__.get("_fold_cache")
         if not recording and cached is not None and cached[0] == key:
-            return cached[1]
-        order, _, sizes, _ = self._level_plan
-        order = order.to(self.enc_w1.device)
-        w1 = self.enc_w1.index_select(0, order).split(sizes)
-        b1 = self.enc_b1.index_select(0, order).unsqueeze(1).split(sizes)
-        w2 = self.enc_w2.index_select(0, order).split(sizes)
-        b2 = self.enc_b2.index_select(0, order).unsqueeze(1).split(sizes)
-        weights = (w1, b1, w2, b2, w1[0][:, :10])  # 10 features per joint (pose_features)
+            return cached[1], False
+        folded = fold(
+            self._level_plan,
+            (self.enc_w1, self.enc_b1, self.enc_w2, self.enc_b2),
+            (self.reference, self.feature_mean, self.feature_scale),
+            [(layer.weight, layer.bias) for layer in linears],
+            self.config.output_scale,
+            self.config.output_beta,
+        )
         if not recording:
-            self.__dict__["_weight_cache"] = (key, weights)
-        return weights
-
-    def _input_maps(self, like: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(left (K, 4, 4), mean (K, 1, 10), scale (K, 1, 10))`` in depth order, in ``like``'s
-        dtype and device: each reference's conjugate as a left-multiplication matrix (``q @ left``
-        is :func:`~nrdf_manifolds.math.qmul` ``(conj(r), q)``) and the feature standardisation.
-
-        Cached until a buffer changes (``load_state_dict`` copies into them in place, which bumps
-        their version) or another dtype or device asks.
-        """
-        key = (like.dtype, like.device) + tuple((b.data_ptr(), b._version) for b in (self.reference, self.feature_mean, self.feature_scale))
-        cached = self.__dict__.get("_input_cache")
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        order = self._level_plan[0].to(like.device)
-        with torch.no_grad():
-            ref = qconj(self.reference.to(like)).index_select(0, order)
-            basis = torch.eye(4, dtype=like.dtype, device=like.device)
-            left = qmul(ref[:, None, :], basis[None])  # row c: conj(r) (x) e_c
-            mean = self.feature_mean.to(like).index_select(0, order).unsqueeze(1)
-            scale = self.feature_scale.to(like).index_select(0, order).unsqueeze(1)
-        self.__dict__["_input_cache"] = (key, (left, mean, scale))
-        return left, mean, scale
+            self.__dict__["_fold_cache"] = (key, folded)
+        return folded, recording
 
     def forward(self, poses: torch.Tensor) -> torch.Tensor:
         """Distances ``(...)`` of poses ``(..., K, 4)``, in the poses' dtype (see the module
         docstring for dtypes and memory)."""
         self._check(poses)
         lead = poses.shape[:-2]
-        flat = poses.reshape(-1, self.num_joints, 4)
+        # no reshape or cast that would change nothing: under autograd each is a node to replay
+        flat = poses if poses.dim() == 3 else poses.reshape(-1, self.num_joints, 4)
         n = flat.shape[0]
         if n <= CHUNK:
             out = self._distances(flat)
@@ -385,24 +320,24 @@ class NRDF(JointField, nn.Module):
                 out = torch.cat([checkpoint(self._distances, part, use_reentrant=False) for part in parts])
             else:
                 out = torch.cat([self._distances(part) for part in parts])
-        return out.reshape(lead).to(poses.dtype)
+        if out.shape != lead:
+            out = out.reshape(lead)
+        return out if out.dtype == poses.dtype else out.to(poses.dtype)
 
     def _distances(self, poses: torch.Tensor) -> torch.Tensor:
-        codes = self._codes(poses)  # (K, N, E); the poses were checked by forward
+        # the poses were checked by forward
         # output_scale (the training labels' median) keeps the decoder's target O(1) whatever the
         # label norm: unscaled, the official code's mean-over-joints labels (~0.03 rad) drove the
         # Softplus into its flat tail within an epoch and the model predicted 0 everywhere.
-        z = codes.transpose(0, 1).flatten(-2)
-        # the decoder's layers (Linear, SiLU, ..., Linear) called as functions: the same
-        # operations as self.decoder(z), without a module call's overhead for each of them
-        layers = self.decoder
-        for i in range(0, len(layers) - 1, 2):
-            linear = cast(nn.Linear, layers[i])  # __init__ builds the decoder Linear, SiLU, ..., Linear
-            z = nn.functional.silu(nn.functional.linear(z, linear.weight, linear.bias))
-        last = cast(nn.Linear, layers[-1])
-        z = nn.functional.linear(z, last.weight, last.bias)
-        out = nn.functional.softplus(z, beta=self.config.output_beta)
-        return self.config.output_scale * out.squeeze(-1)
+        folded, recording = self._folded()
+        dtype = folded.feature.dtype
+        if poses.dtype != dtype:
+            poses = poses.to(dtype)
+        if poses.requires_grad and not recording and torch.is_grad_enabled() and not _functorch_active():
+            # frozen weights, gradient to the poses: one node with a hand-written backward
+            # (torch.func's transforms differentiate the recorded pass instead)
+            return FrozenField.apply(poses, folded)
+        return distances(folded, poses)
 
     # ------------------------------------------------------------------ joints and files
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:

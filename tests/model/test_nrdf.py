@@ -187,7 +187,8 @@ def test_the_batched_network_is_the_per_joint_one(name, batch, gen):
     (g_ref,) = torch.autograd.grad(_reference_field(model, y).sum(), y)
     assert torch.allclose(model(poses), _reference_field(model, poses), rtol=1e-6, atol=1e-6)
     assert torch.allclose(g, g_ref, rtol=1e-5, atol=1e-6 * float(g_ref.abs().max()))
-    assert torch.allclose(model.encode(poses[:1].expand(2, 2, -1, -1)), model.encode(poses[:1]).expand(2, 2, -1, -1))
+    # leading shapes are flattened and restored (not bitwise: BLAS takes other kernels at batch 1)
+    assert torch.allclose(model.encode(poses[:1].expand(2, 2, -1, -1)), model.encode(poses[:1]).expand(2, 2, -1, -1), atol=1e-5)
 
 
 def test_a_changed_reference_is_used_at_once():
