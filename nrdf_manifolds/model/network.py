@@ -38,7 +38,19 @@ from torch.nn import functional as F
 
 from ..math.quaternion import outer_features, qconj, qmul
 
-__all__ = ["Folded", "FrozenField", "Plan", "decode", "distances", "encode", "fold", "input_gradient", "level_plan"]
+__all__ = [
+    "Folded",
+    "FrozenField",
+    "Inputs",
+    "Plan",
+    "decode",
+    "distances",
+    "encode",
+    "fold",
+    "fold_inputs",
+    "input_gradient",
+    "level_plan",
+]
 
 #: A parent's rows within the level above: ``None`` (roots), a ``slice`` or an index tensor.
 ParentRows = Union[None, slice, torch.Tensor]
@@ -91,9 +103,10 @@ class Folded(NamedTuple):
     w2: Tuple[torch.Tensor, ...]  #: per level (n, H, E)
     b2: Tuple[torch.Tensor, ...]  #: per level (n, 1, E)
     #: the backward's ``2 feature^T (K, H, 16)`` and per level ``parent^T (n, H, E)`` and ``w2^T (n, E, H)``,
-    #: contiguous (detached: :func:`input_gradient` runs with frozen weights). The decoder's
-    #: backward reads its weights as they are: transposed copies would double what a call reads.
-    transposed: Tuple[torch.Tensor, Tuple[Optional[torch.Tensor], ...], Tuple[torch.Tensor, ...]]
+    #: contiguous (detached: :func:`input_gradient` runs with frozen weights; ``None`` while
+    #: training records the fold). The decoder's backward reads its weights as they are:
+    #: transposed copies would double what a call reads.
+    transposed: Optional[Tuple[torch.Tensor, Tuple[Optional[torch.Tensor], ...], Tuple[torch.Tensor, ...]]]
     #: (weight, bias) per Linear: the first's columns in depth order, the last's times output_scale
     decoder: Tuple[Tuple[torch.Tensor, torch.Tensor], ...]
     beta: float  #: the output Softplus's sharpness over output_scale
@@ -110,21 +123,21 @@ def feature_map(left: torch.Tensor) -> torch.Tensor:
     return form.flatten(-3, -2)
 
 
-def fold(
-    plan: Plan,
-    enc: Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-    buffers: Tuple[torch.Tensor, torch.Tensor, torch.Tensor],
-    decoder: Sequence[Tuple[torch.Tensor, torch.Tensor]],
-    scale: float,
-    beta: float,
-) -> Folded:
-    r"""The :class:`Folded` weights of an :class:`~nrdf_manifolds.model.NRDF`: ``enc`` its
-    ``(enc_w1 (K, 10+E, H), enc_b1 (K, H), enc_w2 (K, H, E), enc_b2 (K, E))``, ``buffers`` its
-    ``(reference (K, 4), feature_mean (K, 10), feature_scale (K, 10))``, ``decoder`` its Linears'
-    ``(weight, bias)``, ``scale`` and ``beta`` its output's (:math:`s\,\mathrm{softplus}_\beta(z)
-    = \mathrm{softplus}_{\beta/s}(s z)`, so the scale goes into the last Linear). Differentiable
-    in the weights (training records it)."""
-    device = enc[0].device
+class Inputs(NamedTuple):
+    """What :func:`fold` takes from the buffers alone (:func:`fold_inputs`), depth order: kept
+    while only the weights change (every training step)."""
+
+    plan: Plan  #: on the buffers' device
+    features: torch.Tensor  #: (K, 16, 10): :func:`feature_map` of each joint's re-centring
+    centre: torch.Tensor  #: (K, 1, 4, 4): -M, minus the outer product whose features are the mean
+    inverse_scale: torch.Tensor  #: (K, 10, 1): one over the feature standardisation
+    gather: Tuple[Optional[torch.Tensor], ...]  #: per level (n_above, n): 0/1, the parents' rows where not a slice
+
+
+def fold_inputs(plan: Plan, buffers: Tuple[torch.Tensor, torch.Tensor, torch.Tensor], dtype: torch.dtype) -> Inputs:
+    """The :class:`Inputs` of an :class:`~nrdf_manifolds.model.NRDF`'s ``(reference (K, 4),
+    feature_mean (K, 10), feature_scale (K, 10))``, in ``dtype`` (computed in float64)."""
+    device = buffers[0].device
     order = plan.order.to(device)
     plan = Plan(
         order,
@@ -132,39 +145,70 @@ def fold(
         plan.sizes,
         tuple(r if r is None or isinstance(r, slice) else r.to(device) for r in plan.parent_rows),
     )
-    w1, b1, w2, b2 = (t.index_select(0, order) for t in enc)
-    reference, mean, std = (b.index_select(0, order) for b in buffers)
-    with torch.no_grad():  # buffers only, in float64: q' = q @ left, row c of left being conj(r) (x) e_c
-        left = qmul(qconj(reference.double())[:, None, :], torch.eye(4, dtype=torch.float64, device=device)[None])
-        features = feature_map(left)  # (K, 16, 10)
-        # the minimum-norm solution of vec(M) @ features = mean is symmetric, as the columns are
-        centre = -(mean.double().unsqueeze(1) @ torch.linalg.pinv(features)).to(w1).unflatten(-1, (4, 4))
-        features = features.to(w1)
-    feature = features @ (w1[:, :10] / std.to(w1).unsqueeze(-1))  # rows of the feature weights over their scales
-    sizes = list(plan.sizes)
-    parent = (None,) + tuple(w1[:, 10:].split(sizes)[1:])
+    reference, mean, std = (b.detach().double().index_select(0, order) for b in buffers)
+    # q' = q @ left, row c of left being conj(r) (x) e_c
+    left = qmul(qconj(reference)[:, None, :], torch.eye(4, dtype=torch.float64, device=device)[None])
+    features = feature_map(left)
+    # the minimum-norm solution of vec(M) @ features = mean is symmetric, as the columns are
+    centre = -(mean.unsqueeze(1) @ torch.linalg.pinv(features)).unflatten(-1, (4, 4))
+    sizes = plan.sizes
     gather: List[Optional[torch.Tensor]] = [None]
     for level in range(1, len(sizes)):
         rows = plan.parent_rows[level]
         if isinstance(rows, torch.Tensor):  # a dense 0/1 matrix: the backward's scatter is one matmul
-            select = torch.zeros(sizes[level - 1], sizes[level], dtype=w1.dtype, device=device)
+            select = torch.zeros(sizes[level - 1], sizes[level], dtype=dtype, device=device)
             select[rows, torch.arange(sizes[level], device=device)] = 1
             gather.append(select)
         else:
             gather.append(None)
+    return Inputs(plan, features.to(dtype), centre.to(dtype), (1 / std).unsqueeze(-1).to(dtype), tuple(gather))
+
+
+def fold(
+    inputs: Inputs,
+    enc: Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    decoder: Sequence[Tuple[torch.Tensor, torch.Tensor]],
+    scale: float,
+    beta: float,
+    frozen: bool,
+) -> Folded:
+    r"""The :class:`Folded` weights of an :class:`~nrdf_manifolds.model.NRDF`: ``inputs`` from
+    its buffers (:func:`fold_inputs`), ``enc`` its ``(enc_w1 (K, 10+E, H), enc_b1 (K, H), enc_w2
+    (K, H, E), enc_b2 (K, E))``, ``decoder`` its Linears' ``(weight, bias)``, ``scale`` and
+    ``beta`` its output's (:math:`s\,\mathrm{softplus}_\beta(z) = \mathrm{softplus}_{\beta/s}(s z)`,
+    so the scale goes into the last Linear). Differentiable in the weights (training records it);
+    ``frozen``: also the transposed copies :func:`input_gradient` needs (``None`` otherwise)."""
+    plan = inputs.plan
+    order = plan.order
+    w1, b1, w2, b2 = (t.index_select(0, order) for t in enc)
+    feature = inputs.features @ (w1[:, :10] * inputs.inverse_scale)  # rows of the feature weights over their scales
+    sizes = list(plan.sizes)
+    parent = (None,) + tuple(w1[:, 10:].split(sizes)[1:])
     (first_w, first_b), *middle, (last_w, last_b) = decoder
     K, E = w2.shape[0], w2.shape[2]
     first_w = first_w.reshape(first_w.shape[0], K, E).index_select(1, order).flatten(1)
     layers = ((first_w, first_b), *middle, (scale * last_w, scale * last_b))  # at least one hidden layer (NRDFConfig)
     w2s = w2.split(sizes)
-    with torch.no_grad():
-        transposed = (
-            (2 * feature).transpose(1, 2).contiguous(),  # 2: d vec(q q^T)/dq = 2 G q (input_gradient)
-            tuple(None if p is None else p.transpose(1, 2).contiguous() for p in parent),
-            tuple(w.transpose(1, 2).contiguous() for w in w2s),
-        )
+    transposed = None
+    if frozen:
+        with torch.no_grad():
+            transposed = (
+                (2 * feature).transpose(1, 2).contiguous(),  # 2: d vec(q q^T)/dq = 2 G q (input_gradient)
+                tuple(None if p is None else p.transpose(1, 2).contiguous() for p in parent),
+                tuple(w.transpose(1, 2).contiguous() for w in w2s),
+            )
     return Folded(
-        plan, feature, centre, b1.unsqueeze(1), parent, tuple(gather), w2s, b2.unsqueeze(1).split(sizes), transposed, layers, beta / scale
+        plan,
+        feature,
+        inputs.centre,
+        b1.unsqueeze(1),
+        parent,
+        inputs.gather,
+        w2s,
+        b2.unsqueeze(1).split(sizes),
+        transposed,
+        layers,
+        beta / scale,
     )
 
 
@@ -227,6 +271,7 @@ def input_gradient(w: Folded, saved: Sequence[torch.Tensor], grad: torch.Tensor)
     plan = w.plan
     levels = len(plan.sizes)
     q, enc, dec = saved[0], saved[1 : 1 + 2 * levels], saved[1 + 2 * levels :]
+    assert w.transposed is not None, "input_gradient needs weights folded frozen"
     feature_t, parent_t, w2_t = w.transposed
     g = _softplus_backward(grad.unsqueeze(-1), dec[-1], w.beta, 20.0)  # F.softplus's threshold
     last = w.decoder[-1][0]

@@ -41,7 +41,7 @@ from ..errors import CheckpointError, InputError
 from ..math.quaternion import outer_features, recenter, uncenter
 from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 from .field import JointField
-from .network import Folded, FrozenField, depth_levels, distances, encode, fold, level_plan
+from .network import Folded, FrozenField, depth_levels, distances, encode, fold, fold_inputs, level_plan
 from .settings import MAX_WIDTH
 
 if TYPE_CHECKING:
@@ -285,19 +285,26 @@ class NRDF(JointField, nn.Module):
         linears: Tuple[nn.Linear, ...] = self.__dict__["_linears"]
         # the tensors from the modules' dicts: attribute lookups through nn.Module.__getattr__
         # would take a tenth of a small call
-        tensors = (*self._parameters.values(), *(t for layer in linears for t in layer._parameters.values()), *self._buffers.values())
-        recording = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in tensors)
-        key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in tensors if t is not None)
+        params = (*self._parameters.values(), *(t for layer in linears for t in layer._parameters.values()))
+        recording = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in params)
+        buffers = (self.reference, self.feature_mean, self.feature_scale)
+        dtype = self.enc_w1.dtype
+        inputs_key = (dtype,) + tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in buffers)
+        key = inputs_key + tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in params if t is not None)
         cached = self.__dict__.get("_fold_cache")
         if not recording and cached is not None and cached[0] == key:
             return cached[1], False
+        inputs_cached = self.__dict__.get("_inputs_cache")
+        if inputs_cached is None or inputs_cached[0] != inputs_key:
+            inputs_cached = (inputs_key, fold_inputs(self._level_plan, buffers, dtype))
+            self.__dict__["_inputs_cache"] = inputs_cached
         folded = fold(
-            self._level_plan,
+            inputs_cached[1],
             (self.enc_w1, self.enc_b1, self.enc_w2, self.enc_b2),
-            (self.reference, self.feature_mean, self.feature_scale),
             [(layer.weight, layer.bias) for layer in linears],
             self.config.output_scale,
             self.config.output_beta,
+            frozen=not recording,
         )
         if not recording:
             self.__dict__["_fold_cache"] = (key, folded)
