@@ -2,8 +2,8 @@ r"""How :class:`~nrdf_manifolds.model.NRDF` evaluates: its weights folded into t
 uses, the forward pass, and that pass's gradient to the poses written out by hand.
 
 A projection, IK and fitting call the network thousands of times on a few poses each, where the
-cost of a call is its number of tensor operations, not their arithmetic (about 3 microseconds
-each on one CPU thread). Three things keep that number small:
+cost of a call is its number of tensor operations (each has a fixed dispatch cost), not their
+arithmetic. Three things keep that number small:
 
 1. **Folded first layer.** The re-centring :math:`q'_j = \bar r_j \otimes q_j` is linear in
    :math:`q_j`, the features :math:`\phi(q'_j)` (:func:`~nrdf_manifolds.math.outer_features`)

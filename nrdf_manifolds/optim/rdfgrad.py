@@ -295,22 +295,32 @@ def _check_finite(
             )
         return PoseError(f"RDFGrad: {what}")
 
+    manifold = getattr(p, "manifold", None)
+    quaternions = manifold is None or isinstance(manifold, ProductQuaternion)
+    # One test of every row for the usual case (all is well): a projection runs this every step,
+    # and the per-pose analysis below (which skips inactive rows) is a dozen operations more.
+    fine = torch.isfinite(f).all() & torch.isfinite(grad).all()
+    if quaternions:
+        n = torch.linalg.vector_norm(p.detach(), dim=-1)
+        fine = fine & (n >= 1e-6).all() & torch.isfinite(n).all()
+    else:
+        fine = fine & torch.isfinite(p.detach()).all()
+    if bool(fine):
+        return
     bad_f = active & ~torch.isfinite(f)
     if bool(bad_f.any()):
         raise fail(f"the closure returned non-finite distances for poses {_where(bad_f, rows)}")
-    manifold = getattr(p, "manifold", None)
     ndim = 2 if manifold is None else manifold.ndim  # the dimensions of one point
     finite_g = torch.isfinite(grad)
     bad_g = active & ~(finite_g.flatten(finite_g.dim() - ndim).all(-1) if ndim else finite_g)
     if bool(bad_g.any()):
         raise fail(f"non-finite gradients for poses {_where(bad_g, rows)}")
-    if manifold is not None and not isinstance(manifold, ProductQuaternion):
+    if not quaternions:
         finite_p = torch.isfinite(p.detach())
         bad_p = active & ~(finite_p.flatten(finite_p.dim() - ndim).all(-1) if ndim else finite_p)
         if bool(bad_p.any()):
             raise fail(f"poses {_where(bad_p, rows)} are not finite")
         return
-    n = torch.linalg.vector_norm(p.detach(), dim=-1)
     bad_q = (~torch.isfinite(n) | (n < 1e-6)).any(-1) & active
     if bool(bad_q.any()):
         raise fail(f"poses {_where(bad_q, rows)} have a joint that is not a unit quaternion (zero, NaN or inf)")
