@@ -26,7 +26,7 @@ from nrdf_manifolds.tasks.ik import visibility_mask
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 CUSTOM = S.ProjectionSettings(
-    step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, max_steps=7, momentum=0.3, keep_best=True
+    step_rule="rdfgrad", rgrad="prop2", lr=0.7, tol=1e-3, stop_on_zero=False, zero_tol=2e-3, max_steps=7, momentum=0.3, keep_best=True
 )
 
 
@@ -47,7 +47,7 @@ def setup():
 def test_rdfgrad(custom):
     x = geoopt.ManifoldParameter(torch.nn.functional.normalize(torch.randn(2, 3, 4), dim=-1), manifold=ProductQuaternionExact(3))
     assert RDFGrad([x]).defaults == dict(
-        lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False
+        lr=custom.lr, step_rule=custom.step_rule, per_joint=custom.per_joint, tol=custom.tol, stop_on_zero=False, zero_tol=custom.zero_tol
     )
 
 
@@ -82,7 +82,7 @@ def test_entry_points_have_no_projection_default_of_their_own(name):
 def test_rdfgrad_and_the_cli_take_their_defaults_from_the_settings():
     params = inspect.signature(RDFGrad.__init__).parameters
     assert {n: params[n].default for n in params if n in S.SETTING_NAMES} == dict.fromkeys(
-        ("lr", "step_rule", "per_joint", "tol", "stop_on_zero")
+        ("lr", "step_rule", "per_joint", "tol", "stop_on_zero", "zero_tol")
     )
     import argparse
 
@@ -91,8 +91,8 @@ def test_rdfgrad_and_the_cli_take_their_defaults_from_the_settings():
     parser = argparse.ArgumentParser()
     _projection.add_projection_arguments(parser, methods=S.METHODS)
     given = vars(parser.parse_args([]))
-    assert {k: given[k] for k in ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")} == dict.fromkeys(
-        ("step_rule", "lr", "rgrad", "tol", "max_steps", "preset")
+    assert {k: given[k] for k in ("step_rule", "lr", "rgrad", "tol", "zero_tol", "max_steps", "preset")} == dict.fromkeys(
+        ("step_rule", "lr", "rgrad", "tol", "zero_tol", "max_steps", "preset")
     )
     assert _projection.projection_options(parser.parse_args([])) == {"settings": None}
 
@@ -109,7 +109,7 @@ def test_the_commands(custom, setup, tmp_path, capsys):
     poses = tmp_path / "poses.npz"
     val.subset(list(range(3))).save(poses)
     assert main(["denoise", str(poses), "--out", str(tmp_path / "d.npz"), "--quiet"]) == 0
-    assert "step rdfgrad, rgrad prop2, lr 0.7, tol 0.001, max 7 steps" in capsys.readouterr().out
+    assert "step rdfgrad, rgrad prop2, lr 0.7, tol 0.001, zero below 0.002 rad, max 7 steps" in capsys.readouterr().out
     assert main(["generate", "--n", "2", "--out", str(tmp_path / "s.npz"), "--quiet"]) == 0
     assert PoseSet.load(tmp_path / "s.npz").provenance["generated"]["settings"] == custom.to_dict()
     capsys.readouterr()

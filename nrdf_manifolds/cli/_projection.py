@@ -54,6 +54,12 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
     p.add_argument(
         "--tol", type=float, default=None, help=f"a pose stops when f changes by less than this, or is below it, >= 0 (default: {d.tol:g})"
     )
+    p.add_argument(
+        "--zero-tol",
+        type=float,
+        default=None,
+        help="rad, >= 0: a pose stops once f is below this instead of --tol (default: --tol)",
+    )
 
 
 #: The flag of each projection setting, for the messages of :func:`projection_options`.
@@ -62,6 +68,7 @@ _FLAGS = {
     "lr": "--lr",
     "rgrad": "--rgrad",
     "tol": "--tol",
+    "zero_tol": "--zero-tol",
     "max_steps": "--max-steps",
     "keep_best": "--keep-best",
 }
@@ -91,4 +98,7 @@ def _with_flags(message: str) -> str:
 
 def describe_settings(settings: Any) -> str:
     """One line naming the settings a projection ran with (printed by the commands)."""
-    return f"step {settings.step_rule}, rgrad {settings.rgrad}, lr {settings.lr:g}, tol {settings.tol:g}, max {settings.max_steps} steps"
+    zero = "" if settings.zero_tol is None else f", zero below {settings.zero_tol:g} rad"
+    return (
+        f"step {settings.step_rule}, rgrad {settings.rgrad}, lr {settings.lr:g}, tol {settings.tol:g}{zero}, max {settings.max_steps} steps"
+    )

@@ -232,7 +232,9 @@ def encode(w: Folded, q: torch.Tensor, saved: Optional[List[torch.Tensor]] = Non
             pre1 = pre[level]
         else:
             parent = codes[-1][rows] if isinstance(rows, slice) else codes[-1].index_select(0, rows)
-            pre1 = torch.baddbmm(pre[level], parent, w.parent[level])
+            weight = w.parent[level]
+            assert weight is not None  # every level below the roots has parents
+            pre1 = torch.baddbmm(pre[level], parent, weight)
         pre2 = torch.baddbmm(w.b2[level], _silu(pre1), w.w2[level])
         codes.append(_silu(pre2))
         if saved is not None:

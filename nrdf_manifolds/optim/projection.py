@@ -69,7 +69,7 @@ def _field(model: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     return lambda x: model(x.to(dtype)).to(x.dtype)
 
 
-def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: float, stop_on_zero: bool, compact: bool = False):
+def _loop(x: torch.Tensor, f_of: Callable, step: Callable, s: ProjectionSettings, compact: bool = False):
     """Shared driver for the torch solvers: per-pose stopping, steps and history.
 
     Each step evaluates the field (forward and backward) on the poses still moving only, so
@@ -80,6 +80,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
     returns each pose's lowest-valued iterate and its value.
     """
     B = x.shape[0]
+    max_steps = s.max_steps
     active = torch.ones(B, dtype=torch.bool)
     steps = torch.zeros(B, dtype=torch.long)
     f_all: Optional[torch.Tensor] = None
@@ -113,7 +114,7 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, max_steps: int, tol: 
                     f"project(): the poses {where} became non-finite after {it} step{'s' if it > 1 else ''}: the step scale (lr=) is too large"
                 )
             raise PoseError(f"project(): the field returned non-finite values for poses {where}")
-        active = still_moving(active, prev, f_all, tol, stop_on_zero=stop_on_zero)
+        active = still_moving(active, prev, f_all, s.tol, stop_on_zero=s.stop_on_zero, zero_tol=s.zero_tol)
         if not bool(active.any()) or len(history) > max_steps:
             break
         moving = active[idx]
@@ -171,7 +172,7 @@ def project(
             * ``step_rule``, ``per_joint``: RDFGrad's step rule (``"rdfgrad"``: Eq. 8,
               ``"polyak"``) and per-joint normalisation (``method="rdfgrad"`` only);
             * ``rgrad``: gradient variant of the manifold (every method but ``"sgd-renorm"``);
-            * ``tol``, ``stop_on_zero``, ``max_steps``: the stopping rule, for every method
+            * ``tol``, ``stop_on_zero``, ``zero_tol``, ``max_steps``: the stopping rule, for every method
               (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
             * ``momentum``: RiemannianSGD's momentum (``method="rsgd"`` only);
             * ``keep_best``: return each pose's iterate with the lowest field value instead of its
@@ -207,7 +208,6 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
     field = _field(model)
     K = poses.shape[1]
     start = canonicalize(qnormalize(poses.detach().clone()))
-    max_steps, tol = s.max_steps, s.tol
     if start.shape[0] == 0:
         empty = start.new_zeros(0)
         return Projection(start, empty, torch.zeros(0, dtype=torch.long), start.new_zeros(1, 0), method, s)
@@ -232,7 +232,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
             with torch.no_grad():
                 x[idx] = canonicalize(qnormalize(x[idx]))
 
-        f, steps, history, best = _loop(x, field, sgd_step, max_steps, tol, s.stop_on_zero)
+        f, steps, history, best = _loop(x, field, sgd_step, s)
         return _result(x, f, steps, history, best, method, s)
 
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K, rgrad=s.rgrad))
@@ -258,7 +258,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
                     memory[k][idx] = v
 
         # The driver applies RDFGrad's stopping rule (the one it records the history with).
-        f, steps, history, best = _loop(x, field, rdf_step, max_steps, tol, s.stop_on_zero, compact=True)
+        f, steps, history, best = _loop(x, field, rdf_step, s, compact=True)
         return _result(x, f, steps, history, best, method, s)
 
     if method == "rsgd":
@@ -275,7 +275,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
         with torch.no_grad():
             x[stopped] = frozen  # momentum would otherwise keep moving stopped poses
 
-    f, steps, history, best = _loop(x, field, riemannian_step, max_steps, tol, s.stop_on_zero)
+    f, steps, history, best = _loop(x, field, riemannian_step, s)
     return _result(x, f, steps, history, best, method, s)
 
 

@@ -64,7 +64,8 @@ class RDFGrad(Optimizer):
             name of :meth:`step`.
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
-        stop_on_zero: a pose also stops once its distance is below ``tol`` (on the zero set).
+        stop_on_zero: a pose also stops once its distance is below ``zero_tol`` (on the zero set).
+        zero_tol: that distance, >= 0 (``None``: ``tol``).
 
     Options left ``None`` come from :func:`~nrdf_manifolds.optim.settings.default_settings`.
 
@@ -90,10 +91,18 @@ class RDFGrad(Optimizer):
         per_joint: Optional[bool] = None,
         tol: Optional[float] = None,
         stop_on_zero: Optional[bool] = None,
+        zero_tol: Optional[float] = None,
     ) -> None:
-        settings = resolve_settings(None, lr=lr, step_rule=step_rule, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero)
+        settings = resolve_settings(
+            None, lr=lr, step_rule=step_rule, per_joint=per_joint, tol=tol, stop_on_zero=stop_on_zero, zero_tol=zero_tol
+        )
         defaults = dict(
-            lr=settings.lr, step_rule=settings.step_rule, per_joint=settings.per_joint, tol=settings.tol, stop_on_zero=settings.stop_on_zero
+            lr=settings.lr,
+            step_rule=settings.step_rule,
+            per_joint=settings.per_joint,
+            tol=settings.tol,
+            stop_on_zero=settings.stop_on_zero,
+            zero_tol=settings.zero_tol,
         )
         super().__init__(params, defaults)
         for group in self.param_groups:
@@ -162,7 +171,7 @@ def step_poses(p: torch.Tensor, grad: torch.Tensor, f: torch.Tensor, state: dict
         # load_state_dict casts every state tensor to the parameter's dtype: restore the kinds.
         active = state["active"].bool()
         _check_finite(p, grad, f, active, settings.lr if "prev_f" in state else None)
-        active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero)
+        active = still_moving(active, state.get("prev_f"), f, settings.tol, stop_on_zero=settings.stop_on_zero, zero_tol=settings.zero_tol)
         state["active"] = active
         state["prev_f"] = f.clone()
         p.copy_(moved_poses(p.manifold, p, grad, f, active, settings, memory=state))  # type: ignore[attr-defined]
@@ -267,7 +276,12 @@ def _group_settings(group: dict) -> ProjectionSettings:
     """A param group's options as validated settings (a scheduler may have changed ``lr``)."""
     try:
         return default_settings().replace(
-            lr=group["lr"], step_rule=group["step_rule"], per_joint=group["per_joint"], tol=group["tol"], stop_on_zero=group["stop_on_zero"]
+            lr=group["lr"],
+            step_rule=group["step_rule"],
+            per_joint=group["per_joint"],
+            tol=group["tol"],
+            stop_on_zero=group["stop_on_zero"],
+            zero_tol=group.get("zero_tol"),
         )
     except (TypeError, ValueError) as exc:
         raise InputError(f"RDFGrad param group: {exc}") from None

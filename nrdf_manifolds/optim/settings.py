@@ -65,9 +65,13 @@ class ProjectionSettings:
         per_joint: normalise each joint's gradient on its own (``step_rule="rdfgrad"`` only; the
             variant of the official code, hynann/NRDF at e7dadbc; docs/design.md, "The paper's official code").
         tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
-        stop_on_zero: a pose also stops once :math:`f_k < \\mathrm{tol}` (it is on the zero set);
+        stop_on_zero: a pose also stops once :math:`f_k <` ``zero_tol`` (it is on the zero set);
             the paper's rule is the first criterion alone
             (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
+        zero_tol: the distance (rad) below which ``stop_on_zero`` stops a pose, >= 0; ``None``:
+            ``tol``. Larger values end the slow last steps: on noisy body-val poses a threshold
+            of 1e-2 rad, below the learned field's own error, gave the same source error in
+            fewer evaluations and a shorter tail (docs/benchmarks.md, "Step rules").
         max_steps: at most this many steps per pose (>= 0).
         momentum: RiemannianSGD's momentum in ``[0, 1)`` (``method="rsgd"`` of
             :func:`~nrdf_manifolds.optim.project` only).
@@ -83,6 +87,7 @@ class ProjectionSettings:
     per_joint: bool = False
     tol: float = 1e-5
     stop_on_zero: bool = True
+    zero_tol: Optional[float] = None
     max_steps: int = 100
     momentum: float = 0.0
     keep_best: bool = False
@@ -99,6 +104,8 @@ class ProjectionSettings:
         if self.per_joint and self.step_rule != "rdfgrad":
             raise InputError("per_joint normalisation is defined for step_rule='rdfgrad' only")
         object.__setattr__(self, "tol", check_finite("tol", self.tol, 0))
+        if self.zero_tol is not None:
+            object.__setattr__(self, "zero_tol", check_finite("zero_tol", self.zero_tol, 0))
         object.__setattr__(self, "max_steps", check_finite("max_steps", self.max_steps, 0, integer=True))
         if isinstance(self.momentum, bool) or not isinstance(self.momentum, (int, float)) or not 0 <= self.momentum < 1:
             raise InputError(f"momentum must be a number in [0, 1), got {self.momentum!r}")

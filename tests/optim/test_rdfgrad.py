@@ -142,7 +142,9 @@ def test_defaults_come_from_the_shared_settings():
 
     x = geoopt.ManifoldParameter(_rotations(2, 30, 12), manifold=ProductQuaternion(K))
     d = default_settings()
-    assert RDFGrad([x]).defaults == dict(lr=d.lr, step_rule=d.step_rule, per_joint=d.per_joint, tol=d.tol, stop_on_zero=d.stop_on_zero)
+    assert RDFGrad([x]).defaults == dict(
+        lr=d.lr, step_rule=d.step_rule, per_joint=d.per_joint, tol=d.tol, stop_on_zero=d.stop_on_zero, zero_tol=d.zero_tol
+    )
 
 
 def test_lr_is_the_step_scale_and_a_scheduler_drives_it():

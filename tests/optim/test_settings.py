@@ -48,6 +48,8 @@ def test_overrides_apply_and_none_keeps_the_setting():
         (dict(lr=-1.0), r"lr \(the step scale alpha\)"),
         (dict(tol=math.nan), "tol must be a finite number"),
         (dict(tol=-1.0), "tol must be a finite number"),
+        (dict(zero_tol=-1e-3), "zero_tol must be a finite number"),
+        (dict(zero_tol=math.inf), "zero_tol must be a finite number"),
         (dict(max_steps=-1), "max_steps must be an integer"),
         (dict(max_steps=2.5), "max_steps must be an integer"),
         (dict(max_steps=True), "max_steps must be an integer"),
