@@ -76,8 +76,8 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, s: ProjectionSettings
     converged poses cost nothing more; ``step(f_active, f_all, active, idx, moving, x_active)``
     gets that forward pass (with its graph, rows ``idx``) and the latest value of every pose. With
     ``compact`` the pass is of ``x_active``, a leaf copy of those rows (its gradient has their rows
-    only, not the whole batch's); else ``x_active`` is None and the graph reaches ``x``. Also
-    returns each pose's lowest-valued iterate and its value.
+    only, not the whole batch's); else ``x_active`` is None and the graph reaches ``x``. With
+    ``s.keep_best`` also returns each pose's lowest-valued iterate and its value (else ``(None, None)``).
     """
     B = x.shape[0]
     max_steps = s.max_steps
@@ -98,7 +98,9 @@ def _loop(x: torch.Tensor, f_of: Callable, step: Callable, s: ProjectionSettings
                 f_act = f_of(x if idx.numel() == B else x[idx])
         prev = f_all
         f_all = f_act.detach().clone() if prev is None else prev.clone().index_copy_(0, idx, f_act.detach())
-        if best_f is None or best_x is None:  # both None until the first pass, then both set
+        if not s.keep_best:
+            pass  # no lowest iterate to keep: a (B, K, 4) gather and scatter fewer per step
+        elif best_f is None or best_x is None:  # both None until the first pass, then both set
             best_f, best_x = f_all.clone(), x.detach().clone()
         else:
             better = f_all < best_f
