@@ -281,7 +281,7 @@ def input_gradient(w: Folded, saved: Sequence[torch.Tensor], grad: torch.Tensor)
     for i in range(len(w.decoder) - 2, -1, -1):
         g = torch.mm(_silu_backward(g, dec[i]), w.decoder[i][0])
     K, N = q.shape[0], q.shape[1]
-    g_codes = g.reshape(N, K, -1).transpose(0, 1).contiguous().split(list(plan.sizes))
+    g_codes = g.reshape(N, K, w.w2[0].shape[-1]).transpose(0, 1).contiguous().split(list(plan.sizes))
     g_pre1: List[torch.Tensor] = [g] * levels
     for level in range(levels - 1, -1, -1):
         pre1, pre2 = enc[2 * level], enc[2 * level + 1]

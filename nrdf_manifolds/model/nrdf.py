@@ -41,7 +41,7 @@ from ..errors import CheckpointError, InputError
 from ..math.quaternion import outer_features, recenter, uncenter
 from .checkpoint import PRETRAINED, pretrained_folder, read_checkpoint, save_checkpoint
 from .field import JointField
-from .network import Folded, FrozenField, depth_levels, distances, encode, fold, fold_inputs, level_plan
+from .network import Folded, FrozenField, depth_levels, distances, encode, fold, fold_inputs, input_gradient, level_plan
 from .settings import MAX_WIDTH
 
 if TYPE_CHECKING:
@@ -345,6 +345,26 @@ class NRDF(JointField, nn.Module):
             # (torch.func's transforms differentiate the recorded pass instead)
             return FrozenField.apply(poses, folded)
         return distances(folded, poses)
+
+    def distance_and_grad(self, poses: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(f (...), Euclidean gradient (..., K, 4))`` of the field at ``poses``, detached: the
+        pass and :func:`~nrdf_manifolds.model.network.input_gradient` without autograd's graph
+        (what a projection step needs; inside a ``torch.func`` transform, through autograd)."""
+        self._check(poses)
+        if _functorch_active():
+            return super().distance_and_grad(poses)
+        flat = poses.reshape(-1, self.num_joints, 4)
+        with torch.no_grad():
+            folded, _ = self._folded()
+            chunks = []
+            for i in range(0, max(flat.shape[0], 1), CHUNK):  # memory bounded as in forward
+                part = flat[i : i + CHUNK].to(folded.feature.dtype)
+                saved: List[torch.Tensor] = []
+                f = distances(folded, part, saved)
+                chunks.append((f, input_gradient(folded, saved, torch.ones_like(f))))
+        f = torch.cat([c[0] for c in chunks]) if len(chunks) > 1 else chunks[0][0]
+        g = torch.cat([c[1] for c in chunks]) if len(chunks) > 1 else chunks[0][1]
+        return f.reshape(poses.shape[:-2]).to(poses.dtype), g.reshape(poses.shape).to(poses.dtype)
 
     # ------------------------------------------------------------------ joints and files
     def recenter(self, poses: torch.Tensor) -> torch.Tensor:

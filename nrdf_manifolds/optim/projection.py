@@ -245,10 +245,20 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
         # gradient cost the few poses left, not the whole batch.
         manifold = x.manifold
         memory: Dict[str, torch.Tensor] = {}  # the step rule's per-pose state, whole batch
+        # A field with its own value and gradient (the library's: model.field.JointField) gives
+        # both from one pass without autograd's graph; any other module is back-propagated.
+        value_and_grad = getattr(model, "distance_and_grad", None)
+        gradient: Dict[str, torch.Tensor] = {}
+        f_of = field
+        if value_and_grad is not None:
+
+            def f_of(x_act: torch.Tensor) -> torch.Tensor:
+                f_act, gradient["g"] = value_and_grad(x_act)
+                return f_act
 
         def rdf_step(f_act, f_all, active, idx, moving, x_act):
-            # The driver's forward pass is this step's: back-propagate it, no second one.
-            (grad,) = torch.autograd.grad(f_act.sum(), x_act)
+            # The driver's forward pass is this step's: its gradient, no second pass.
+            grad = gradient.pop("g") if value_and_grad is not None else torch.autograd.grad(f_act.sum(), x_act)[0]
             with torch.no_grad():
                 f_rows = f_act.detach()
                 check_finite_step(x_act.detach(), grad, f_rows, torch.ones_like(moving), rows=idx)
@@ -260,7 +270,7 @@ def _project(model: torch.nn.Module, poses: torch.Tensor, method: str, s: Projec
                     memory[k][idx] = v
 
         # The driver applies RDFGrad's stopping rule (the one it records the history with).
-        f, steps, history, best = _loop(x, field, rdf_step, s, compact=True)
+        f, steps, history, best = _loop(x, f_of, rdf_step, s, compact=True)
         return _result(x, f, steps, history, best, method, s)
 
     if method == "rsgd":

@@ -141,3 +141,20 @@ def test_torch_func_transforms_differentiate_the_recorded_pass(model):
     (expected,) = torch.autograd.grad(model(x).sum(), x)
     torch.testing.assert_close(torch.func.grad(lambda y: model(y).sum())(poses), expected, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(torch.func.vmap(model)(poses[:, None]), model(poses)[:, None], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("where", ["random", "antipodes", "w=0"])
+def test_distance_and_grad_is_the_autograd_pair_without_a_graph(model, where, monkeypatch):
+    import nrdf_manifolds.model.nrdf as nrdf_module
+
+    poses = _poses(model, where, 5).reshape(5, 1, model.num_joints, 4)  # leading shapes kept
+    x = poses.clone().requires_grad_(True)
+    expected_f = model(x)
+    (expected_g,) = torch.autograd.grad(expected_f.sum(), x)
+    monkeypatch.setattr(nrdf_module, "CHUNK", 2)  # three chunks: the gradient per chunk, concatenated
+    f, g = model.distance_and_grad(poses)
+    assert f.shape == (5, 1) and g.shape == poses.shape and f.grad_fn is None and g.grad_fn is None
+    torch.testing.assert_close(f, expected_f.detach(), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(g, expected_g, rtol=1e-10, atol=1e-12)
+    empty_f, empty_g = model.distance_and_grad(poses[:0])
+    assert empty_f.shape == (0, 1) and empty_g.shape == (0, 1, model.num_joints, 4)
