@@ -129,7 +129,9 @@ def test_the_folded_layer_is_the_recentred_standardised_features(model):
     order = folded.plan.order
     q = poses.transpose(0, 1).index_select(0, order)
     centred = qmul(qconj(model.reference.index_select(0, order))[:, None], q)
-    feats = (outer_features(centred) - model.feature_mean.index_select(0, order)[:, None]) / model.feature_scale.index_select(0, order)[:, None]
+    feats = (outer_features(centred) - model.feature_mean.index_select(0, order)[:, None]) / model.feature_scale.index_select(0, order)[
+        :, None
+    ]
     expected = feats @ model.enc_w1.index_select(0, order)[:, :10] + model.enc_b1.index_select(0, order)[:, None]
     outer = torch.addcmul(folded.mean, q.unsqueeze(-1), q.unsqueeze(-2)).flatten(-2)
     torch.testing.assert_close(torch.baddbmm(folded.bias1, outer, folded.feature), expected, rtol=1e-9, atol=1e-9)
