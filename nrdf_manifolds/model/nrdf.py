@@ -271,10 +271,10 @@ class NRDF(JointField, nn.Module):
         """Per-joint codes ``(..., K, E)`` after re-centring and invariant features."""
         self._check(poses)
         lead = poses.shape[:-2]
-        plan = self._level_plan
-        flat = poses.reshape(-1, self.num_joints, 4).to(self.enc_w1.dtype)
-        q = flat.transpose(0, 1).index_select(0, plan.order.to(flat.device))
-        codes = encode(self._folded()[0], q).index_select(0, plan.inverse.to(flat.device))  # (K, N, E)
+        folded = self._folded()[0]  # its plan is on the weights' device
+        flat = poses.reshape(-1, self.num_joints, 4).to(folded.feature.dtype)
+        q = flat.transpose(0, 1).index_select(0, folded.plan.order)
+        codes = encode(folded, q).index_select(0, folded.plan.inverse)  # (K, N, E)
         return codes.transpose(0, 1).reshape(lead + codes.shape[-3:-2] + codes.shape[-1:])
 
     def _folded(self) -> Tuple[Folded, bool]:
