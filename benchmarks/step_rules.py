@@ -6,9 +6,9 @@
   chosen on), ``body-test`` and ``hand-val`` (held out from that choice): the denoising case;
 * uniformly random poses (``random``, the body prior): the generation case, far from the zero set.
 
-Besides, the default rule with a zero-set threshold of its own (``zero_tol``, ``--zero-tols``): a
-pose stops once its distance is below it instead of below ``tol`` (1e-5), which ends the slow last
-steps of the poses that converge linearly.
+Besides, the default rule with other zero-set thresholds (``zero_tol``, ``--zero-tols``): a pose
+stops once its distance is below the threshold. The default (``ZERO_TOL``, 1e-2 rad) ends the slow
+last steps of the poses that converge linearly; 1e-5 (``tol``) is the rule before it.
 
 Per rule and set: steps per pose (median, p90, p99, max), network evaluations (pose-steps, the
 projection's cost; what the stopping evaluation adds included), the mean joint error to the source
@@ -50,7 +50,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument("--rules", nargs="+", choices=STEP_RULES, default=list(STEP_RULES))
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument(
-        "--zero-tols", type=float, nargs="*", default=[1e-3, 1e-2], help="zero-set thresholds (rad) measured with the default rule"
+        "--zero-tols", type=float, nargs="*", default=[1e-5, 1e-3], help="other zero-set thresholds (rad) measured with the default rule"
     )
     parser.add_argument("--out-dir", type=Path, default=RESULTS)
     return parser.parse_args(argv)
@@ -77,8 +77,8 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
         if source is not None and skeleton is not None:
             target = positions_cm(skeleton, prior.joint_names, source.double())
             error = lambda a: float(mpjpe(positions_cm(skeleton, prior.joint_names, a.double()), target).mean())  # noqa: E731
-        default_rule = default_settings().step_rule
-        variants = [(rule, None) for rule in args.rules] + [(default_rule, z) for z in args.zero_tols]
+        default = default_settings()
+        variants = [(rule, None) for rule in args.rules] + [(default.step_rule, z) for z in args.zero_tols if z != default.zero_tol]
         results = {v: project(prior, x, step_rule=v[0], zero_tol=v[1]) for v in variants}
         walls: Dict[tuple, List[float]] = {v: [] for v in variants}
         for _ in range(args.repeats):  # in turn, so that load hits every variant alike
@@ -86,7 +86,7 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                 t = time.perf_counter()
                 project(prior, x, step_rule=v[0], zero_tol=v[1])
                 walls[v].append(time.perf_counter() - t)
-        for (rule, zero_tol), r in results.items():
+        for (rule, other_zero_tol), r in results.items():
             steps = r.steps.double()
             q = lambda p: float(torch.quantile(steps, p))  # noqa: E731
             rows.append(
@@ -94,8 +94,9 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                     "set": set_name,
                     "prior": prior_name,
                     "rule": rule,
-                    "zero_tol": zero_tol,
-                    "default": rule == default_rule and zero_tol is None,
+                    "zero_tol": r.settings.zero_tol,
+                    "other_zero_tol": other_zero_tol is not None,
+                    "default": rule == default.step_rule and other_zero_tol is None,
                     "steps_median": q(0.5),
                     "steps_p90": q(0.9),
                     "steps_p99": q(0.99),
@@ -104,11 +105,11 @@ def measure(args: argparse.Namespace) -> Dict[str, Any]:
                     "source_error_cm": None if error is None else error(r.poses),
                     "noisy_error_cm": None if error is None else error(x),
                     "final_f_p99_rad": float(torch.quantile(r.distances.double(), 0.99)),
-                    "wall_s": statistics.median(walls[(rule, zero_tol)]),
+                    "wall_s": statistics.median(walls[(rule, other_zero_tol)]),
                 }
             )
             print(
-                f"{set_name:9s} {rule:14s} {'' if zero_tol is None else f'zero below {zero_tol:g} rad ':22s}steps median {q(0.5):g} p99 {q(0.99):.1f} max {int(steps.max())}, "
+                f"{set_name:9s} {rule:14s} {'' if other_zero_tol is None else f'zero below {other_zero_tol:g} rad ':22s}steps median {q(0.5):g} p99 {q(0.99):.1f} max {int(steps.max())}, "
                 f"{rows[-1]['evaluations']} evaluations, {rows[-1]['wall_s']:.2f} s",
                 flush=True,
             )
@@ -124,19 +125,21 @@ def table(payload: Dict[str, Any]) -> str:
     for r in payload["rows"]:
         err = "-" if r["source_error_cm"] is None else f"{r['source_error_cm']:.3f}"
         rule = f"**{r['rule']}** (default)" if r["default"] else r["rule"]
-        if r.get("zero_tol") is not None:
+        if r["other_zero_tol"]:
             rule += f", stop below {r['zero_tol']:g} rad"
         lines.append(
             f"| {r['set']} | {rule} | {r['steps_median']:g} / {r['steps_p90']:g} / {r['steps_p99']:.0f} / {r['steps_max']} | "
             f"{r['evaluations']:,} | {err} | {r['final_f_p99_rad']:.1e} | {r['wall_s']:.2f} |"
         )
     s = payload["settings"]
+    default_zero = next(r["zero_tol"] for r in payload["rows"] if r["default"])
     lines += [
         "",
         f"{s['poses']} poses per set: Alg. 1 noise (sigma pi/4) around the named set, or uniformly random (`random`, the body "
         "prior); every other setting the library's default. `polyak-secant`'s constants were chosen on body-val; the other "
-        'sets are held out. "Stop below": the default rule with a zero-set threshold of its own (`zero_tol=`; the '
-        "default stops below `tol`, 1e-5 rad). Source error: mean joint error to the pose the noise was drawn around. "
+        'sets are held out. "Stop below": the default rule with another zero-set threshold (`zero_tol=`; the '
+        f"default stops below {default_zero:g} rad; the rule before it stopped below `tol`, 1e-5 rad). Source error: mean joint error "
+        "to the pose the noise was drawn around. "
         f"Wall: median of {s['repeats']} runs, one thread, the variants in turn.",
     ]
     return "\n".join(lines)

@@ -58,7 +58,7 @@ def add_projection_arguments(p: argparse.ArgumentParser, *, methods: Iterable[st
         "--zero-tol",
         type=float,
         default=None,
-        help="rad, >= 0: a pose stops once f is below this instead of --tol (default: --tol)",
+        help=f"rad, >= 0: a pose stops once f is below this (default: {d.zero_tol:g})",
     )
 
 

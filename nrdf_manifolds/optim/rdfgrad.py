@@ -65,7 +65,7 @@ class RDFGrad(Optimizer):
         per_joint: normalise each joint's gradient separately (``"rdfgrad"`` only).
         tol: a pose stops once its distance changes by less than ``tol`` between steps.
         stop_on_zero: a pose also stops once its distance is below ``zero_tol`` (on the zero set).
-        zero_tol: that distance, >= 0 (``None``: ``tol``).
+        zero_tol: that distance (rad), >= 0.
 
     Options left ``None`` come from :func:`~nrdf_manifolds.optim.settings.default_settings`.
 

@@ -14,7 +14,7 @@ Presets (:data:`PRESETS`, ``ProjectionSettings.preset(name)``):
 * ``"default"``: the Polyak step :math:`\operatorname{Exp}_\theta(-\mathrm{lr}\,\lambda_k f\, g /
   \lVert g\rVert^2)` along the exact Riemannian gradient, with the per-pose secant gain
   :math:`\lambda_k` (``step_rule="polyak-secant"``, optim/rdfgrad.py), ``lr = 1``, stop at
-  :math:`|f_k - f_{k-1}| < 10^{-5}` or :math:`f_k < 10^{-5}`, at most 100 steps;
+  :math:`|f_k - f_{k-1}| < 10^{-5}` or :math:`f_k < 10^{-2}` rad (:data:`ZERO_TOL`), at most 100 steps;
 * ``"polyak"``: the same with :math:`\lambda_k = 1`, the default before the secant gain;
 * ``"paper"``: the paper's Table 1 (Eq. 8, :math:`\alpha = 1`, Prop. 2 directions, stop at
   :math:`|f_k - f_{k-1}| < 10^{-5}` alone);
@@ -53,6 +53,13 @@ SECANT_BELOW: float = 0.05
 SECANT_GAIN: Tuple[float, float] = (1.0, 2.0)
 OVERSHOOT_GAIN: float = 0.8
 
+#: The default zero-set threshold (rad): a pose stops once the field is below it. Chosen on noisy
+#: body-val poses (``benchmarks/step_rules.py``, docs/benchmarks.md, "Step rules"): 1e-2 rad, below
+#: the learned field's own error, ends the slow last steps of the poses that converge linearly at
+#: the same source error as stopping below ``tol`` (1e-5), in fewer network evaluations and with a
+#: shorter tail; checked on body-test, hand-val and random starts.
+ZERO_TOL: float = 1e-2
+
 
 @dataclass(frozen=True)
 class ProjectionSettings:
@@ -64,14 +71,12 @@ class ProjectionSettings:
         lr: step scale (the paper's :math:`\\alpha`), finite and positive.
         per_joint: normalise each joint's gradient on its own (``step_rule="rdfgrad"`` only; the
             variant of the official code, hynann/NRDF at e7dadbc; docs/design.md, "The paper's official code").
-        tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: never stops early).
+        tol: a pose stops once :math:`|f_k - f_{k-1}| < \\mathrm{tol}` (0: this criterion never stops a pose).
         stop_on_zero: a pose also stops once :math:`f_k <` ``zero_tol`` (it is on the zero set);
             the paper's rule is the first criterion alone
             (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
         zero_tol: the distance (rad) below which ``stop_on_zero`` stops a pose, >= 0; ``None``:
-            ``tol``. Larger values end the slow last steps: on noisy body-val poses a threshold
-            of 1e-2 rad, below the learned field's own error, gave the same source error in
-            fewer evaluations and a shorter tail (docs/benchmarks.md, "Step rules").
+            ``tol`` (the rule before :data:`ZERO_TOL` became the default).
         max_steps: at most this many steps per pose (>= 0).
         momentum: RiemannianSGD's momentum in ``[0, 1)`` (``method="rsgd"`` of
             :func:`~nrdf_manifolds.optim.project` only).
@@ -87,7 +92,7 @@ class ProjectionSettings:
     per_joint: bool = False
     tol: float = 1e-5
     stop_on_zero: bool = True
-    zero_tol: Optional[float] = None
+    zero_tol: Optional[float] = ZERO_TOL
     max_steps: int = 100
     momentum: float = 0.0
     keep_best: bool = False

@@ -31,7 +31,7 @@ def test_manifold_ops_prints_a_ratio_per_operation(tmp_path, capsys):
 
 def test_step_rules_compares_every_rule_on_each_set(tmp_path, capsys):
     out = _load("step_rules")["main"](["--poses", "24", "--repeats", "1", "--out-dir", str(tmp_path)])
-    rows = {(r["set"], r["rule"]): r for r in out["rows"] if r["zero_tol"] is None}
+    rows = {(r["set"], r["rule"]): r for r in out["rows"] if not r["other_zero_tol"]}
     assert {s for s, _ in rows} == {"body-val", "body-test", "hand-val", "random"} and {r for _, r in rows} == {
         "rdfgrad",
         "polyak",
@@ -43,16 +43,17 @@ def test_step_rules_compares_every_rule_on_each_set(tmp_path, capsys):
         if name != "random":  # projected poses are nearer their sources than the noisy ones
             assert r["source_error_cm"] < r["noisy_error_cm"], (name, rule)
     assert rows[("random", "polyak")]["source_error_cm"] is None
-    # the default rule with each zero-set threshold: never more steps than stopping below tol
-    for r in (r for r in out["rows"] if r["zero_tol"] is not None):
-        assert r["rule"] == "polyak-secant" and not r["default"] and r["zero_tol"] in (1e-3, 1e-2)
-        assert r["steps_max"] <= rows[(r["set"], "polyak-secant")]["steps_max"]
-        assert r["evaluations"] <= rows[(r["set"], "polyak-secant")]["evaluations"]
+    assert all(r["zero_tol"] == 1e-2 for r in rows.values())
+    # the default rule with each lower zero-set threshold: never fewer steps than the default's
+    for r in (r for r in out["rows"] if r["other_zero_tol"]):
+        assert r["rule"] == "polyak-secant" and not r["default"] and r["zero_tol"] in (1e-5, 1e-3)
+        assert r["steps_max"] >= rows[(r["set"], "polyak-secant")]["steps_max"]
+        assert r["evaluations"] >= rows[(r["set"], "polyak-secant")]["evaluations"]
     assert len(out["rows"]) == 4 * 5
     saved = json.loads((tmp_path / "step_rules.json").read_text())
     assert saved["rows"] == json.loads(json.dumps(out["rows"])) and "commit" in saved["run"]
     printed = capsys.readouterr().out
-    assert "**polyak-secant** (default)" in printed and "polyak-secant, stop below 0.01 rad" in printed
+    assert "**polyak-secant** (default)" in printed and "polyak-secant, stop below 1e-05 rad" in printed
 
 
 def test_prop2_vs_exact_reproduces_the_design_findings(tmp_path):

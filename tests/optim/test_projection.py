@@ -124,7 +124,7 @@ def test_rdfgrad_iterates_stay_unit_without_renormalising(setup, dtype, rgrad, s
 
     prior, noisy = setup
     x = geoopt.ManifoldParameter(qnormalize(noisy.to(dtype)), manifold=ProductQuaternionExact(20, rgrad=rgrad))
-    opt = RDFGrad([x], step_rule=step, tol=0.0)
+    opt = RDFGrad([x], step_rule=step, tol=0.0, zero_tol=0.0)
 
     def closure():
         opt.zero_grad()

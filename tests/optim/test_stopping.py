@@ -34,9 +34,9 @@ def test_a_larger_zero_threshold_ends_projections_sooner_below_it(rgrad):
     prior = NRDF.from_pretrained("hand")
     val = PoseSet.from_asset("hand-val")
     x = val.to_local(sample(val.quaternions, 64, generator=torch.Generator().manual_seed(4)).poses)
-    fine = project(prior, x, rgrad=rgrad)
-    coarse = project(prior, x, rgrad=rgrad, zero_tol=1e-2)
-    assert coarse.settings.zero_tol == 1e-2 and fine.settings.zero_tol is None
+    fine = project(prior, x, rgrad=rgrad, zero_tol=1e-5)
+    coarse = project(prior, x, rgrad=rgrad)  # the default threshold
+    assert coarse.settings.zero_tol == 1e-2 and fine.settings.zero_tol == 1e-5
     assert bool((coarse.steps <= fine.steps).all()) and int(coarse.steps.sum()) < int(fine.steps.sum())
     stopped_on_zero = coarse.steps < fine.steps
     assert bool((coarse.distances[stopped_on_zero] < 1e-2).all())
