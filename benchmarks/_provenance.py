@@ -71,6 +71,14 @@ def run_record() -> Dict[str, Any]:
     }
 
 
+def clean_commit() -> Optional[str]:
+    """The commit whose code this run measures, when the work tree's code is that commit's
+    (:func:`run_record`'s ``dirty`` is false); ``None`` otherwise. A key for caches of measurements:
+    a measurement is only as current as the code that made it."""
+    record = run_record()
+    return record["commit"] if record["commit"] and record["dirty"] is False else None
+
+
 def command() -> Optional[str]:
     """How this process was started, ``python -m benchmarks.NAME ARGS`` (paths as :func:`portable` gives them),
     or None outside a ``python -m`` run (a test calling ``main``)."""

@@ -13,6 +13,7 @@ from typing import Any, Dict, Optional
 
 import torch
 
+from benchmarks import _provenance
 from benchmarks.common import SETS, agreement_row, clean_poses, labelled_set
 from nrdf_manifolds import PoseSet
 from nrdf_manifolds.files import atomic_path, json_safe
@@ -119,15 +120,18 @@ def denoising(model: NRDF, ts: TrainingSet, skeleton, n: int) -> Dict[str, float
 def measure_body_model(model: Path, work: Path, samples: int) -> Dict[str, Any]:
     """:func:`measure` of a body model on body-val and body-test (its sets cached in
     ``work / "field"``), with :func:`clean_poses` under ``"clean"``. Kept in
-    ``work / "measured"`` under the model's weights digest and ``samples``, and read back from there."""
-    cached = work / "measured" / f"{model.name}-{read_config(model)['weights_sha256'][:16]}-n{samples}.json"
-    if cached.is_file():
+    ``work / "measured"`` under the model's weights digest, ``samples`` and the commit of the code that
+    measured it, and read back from there; a run from a dirty tree neither reads nor keeps one."""
+    commit = _provenance.clean_commit()
+    cached = work / "measured" / f"{model.name}-{read_config(model)['weights_sha256'][:16]}-n{samples}-{(commit or 'dirty')[:12]}.json"
+    if commit and cached.is_file():
         return json.loads(cached.read_text())
     (work / "field").mkdir(parents=True, exist_ok=True)
     measured = measure("body", work / "field", samples, 1000, model)
     measured["clean"] = clean_poses(model)
     measured = json.loads(json.dumps(json_safe(measured), allow_nan=False))
-    cached.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(cached) as tmp:
-        tmp.write_text(json.dumps(measured))
+    if commit:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(cached) as tmp:
+            tmp.write_text(json.dumps(measured))
     return measured

@@ -266,7 +266,7 @@ def test_every_method_stops_cleanly_on_a_flat_zero_set(method):
     y = torch.nn.functional.normalize(torch.randn(6, 4, generator=g, dtype=torch.float64), dim=-1)
     field = _FlatZeroSet(y).double()
     x = torch.nn.functional.normalize(y + 0.6 * torch.randn(4, 6, 4, generator=g, dtype=torch.float64), dim=-1)
-    result = project(field, x, method=method, max_steps=200, **({"lr": 0.05} if method in ("rsgd", "radam") else {}))
+    result = project(field, x, method=method, max_steps=200, zero_tol=1e-5, **({"lr": 0.05} if method in ("rsgd", "radam") else {}))
     assert bool(torch.isfinite(result.poses).all()) and bool(torch.isfinite(result.distances).all())
     assert float(result.distances.max()) < 1e-3
 

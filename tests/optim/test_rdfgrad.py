@@ -64,8 +64,8 @@ def test_l1_field_needs_the_polyak_step():
     start, target = _rotations(6, 90, 4), _rotations(6, 90, 5)
     eq8 = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
     polyak = geoopt.ManifoldParameter(start.clone(), manifold=ProductQuaternionExact(K, rgrad="exact"))
-    h8 = _run(eq8, RDFGrad([eq8], lr=1.0, step_rule="rdfgrad", tol=0), target, "l1", 30)
-    hp = _run(polyak, RDFGrad([polyak], step_rule="polyak", tol=0), target, "l1", 200)
+    h8 = _run(eq8, RDFGrad([eq8], lr=1.0, step_rule="rdfgrad", tol=0, zero_tol=0), target, "l1", 30)
+    hp = _run(polyak, RDFGrad([polyak], step_rule="polyak", tol=0, zero_tol=0), target, "l1", 200)
     assert float(h8[-1].mean()) > 0.5 * float(h8[0].mean())  # Eq. 8 overshoots by sqrt(K)
     assert float(hp[-1].max()) < 1e-3
 
@@ -286,7 +286,7 @@ def _squared_distance_run(rule: str, steps: int) -> torch.Tensor:
     axis = torch.nn.functional.normalize(torch.randn(4, K, 3, generator=torch.Generator().manual_seed(13), dtype=torch.float64), dim=-1)
     start = qmul(target, qexp(axis * 0.08 / math.sqrt(K)))  # each pose 0.08 rad (L2) from its target
     x = geoopt.ManifoldParameter(start, manifold=ProductQuaternionExact(K))
-    opt = RDFGrad([x], step_rule=rule, tol=0.0)
+    opt = RDFGrad([x], step_rule=rule, tol=0.0, zero_tol=0.0)
 
     def closure():
         opt.zero_grad()
@@ -347,7 +347,7 @@ def test_minimises_a_distance_on_a_sphere_through_the_manifolds_own_maps(dtype):
     # starts up to about 100 degrees away from their targets
     start = sphere.projx(target + 1.2 * torch.randn(16, 5, generator=g, dtype=torch.float64).to(dtype))
     x = geoopt.ManifoldParameter(start.clone(), manifold=sphere)
-    opt = RDFGrad([x])
+    opt = RDFGrad([x], zero_tol=1e-5)  # below the default threshold, to test the steps' precision
 
     def closure():
         opt.zero_grad()
@@ -359,7 +359,7 @@ def test_minimises_a_distance_on_a_sphere_through_the_manifolds_own_maps(dtype):
     assert float(first.min()) > 0.1
     for _ in range(12):
         opt.step(closure)
-    # each point stops once its distance changes by less than tol = 1e-5 (or falls below it)
+    # each point stops once its distance changes by less than tol = 1e-5 (or falls below zero_tol)
     assert float(torch.linalg.vector_norm(x.detach() - target, dim=-1).max()) < 1e-4
     assert torch.allclose(x.detach().norm(dim=-1), torch.ones(16, dtype=dtype), atol=1e-6)
     assert opt.active(x).shape == (16,) and not bool(opt.active(x).any())  # each point stopped on its own
