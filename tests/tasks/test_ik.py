@@ -382,3 +382,26 @@ def test_align_root_with_fewer_than_three_visible_joints_matches_centroids(body,
         torch.testing.assert_close(R0, expected.expand(2, 4))
         posed = sk.forward_kinematics(full_quaternions(starts, sk, index), t0, R0)[:, visible]
         torch.testing.assert_close(posed.mean(1), target.mean(1), atol=1e-4, rtol=0)
+
+
+def test_stage_two_field_steps_never_stop_on_their_own(body):
+    """Between data steps a pose is pulled back onto the zero set however near it is: the field
+    optimiser has no stopping rule (the default zero-set stop would switch the prior off for good)."""
+    import geoopt
+
+    from nrdf_manifolds import ProductQuaternionExact
+    from nrdf_manifolds.tasks.ik.strategies import RDFGradPrior
+
+    x = geoopt.ManifoldParameter(qnormalize(torch.randn(3, body.num_joints, 4)), manifold=ProductQuaternionExact(body.num_joints))
+    opt = RDFGradPrior(body).prior_optimiser(x)
+    assert opt.defaults["tol"] == 0 and opt.defaults["stop_on_zero"] is False
+    for _ in range(2):
+        opt.step(lambda: _field_closure(opt, body, x))
+    assert bool(opt.active(x).all())
+
+
+def _field_closure(opt, field, x):
+    opt.zero_grad()
+    f = field(x)
+    f.sum().backward()
+    return f

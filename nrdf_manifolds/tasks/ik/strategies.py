@@ -223,12 +223,13 @@ class RDFGradPrior(PriorStrategy):
 
     def prior_optimiser(self, variable: torch.Tensor) -> Optional[torch.optim.Optimizer]:
         """:class:`~nrdf_manifolds.optim.RDFGrad` with ``lr = weight`` (none at weight 0); its
-        own stop is off (``tol = 0``): the data term decides when a hypothesis stops."""
+        own stop is off (``tol = 0``, no zero-set stop): the data term decides when a hypothesis
+        stops, and a pose the data step moves off the zero set is pulled back however near it was."""
         if self.weight > 0:
             # The secant gain reads the field's shape off a path of field steps alone; between
             # stage 2's data steps the path is not that, so those steps are plain Polyak ones.
             rule = "polyak" if self.settings.step_rule == "polyak-secant" else self.settings.step_rule
-            return RDFGrad([variable], lr=self.weight, step_rule=rule, tol=0.0)
+            return RDFGrad([variable], lr=self.weight, step_rule=rule, tol=0.0, stop_on_zero=False)
         return None
 
     def after_step(self, state: StepState) -> None:
