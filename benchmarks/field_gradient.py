@@ -22,13 +22,22 @@ the median cosine per distance bin, and the median relative error of the values;
 sees of it: ``project(prior, noisy)`` with the library's defaults on the held-out noise (steps, and
 the joint error to the held-out pose the noise was added to).
 
-    python -m benchmarks.field_gradient [--prior body hand] [--model NAME=CHECKPOINT ...] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.json]
+    python -m benchmarks.field_gradient [--prior body hand] [--model NAME=CHECKPOINT ...] [--levers] [--samples 5000] [--work /tmp/nrdf-field-gradient] [--out benchmarks/results/field_gradient.json]
+
+``--levers`` also measures the trade-off table's body models (:data:`LEVERS`), each made once and
+kept: the recipe before the gradient term is the body prior this repository shipped at commit
+``e47fb70`` (read from git; its config gains the digest later versions check); the others are
+models of ``benchmarks/train.py``'s recipes, trained by it where ``--train-work`` (that script's
+``--work``) has none (3x the samples and 3x the epochs in folders of their own under ``--work``).
+About 40 minutes of one core for the two trainings that are not in ``--train-work``, 10 for the
+measurements.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Sequence
@@ -41,7 +50,53 @@ from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 
-RESULTS = Path("benchmark-results")
+RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+#: The trade-off table's body models: name -> ``benchmarks.train`` row and its extra arguments (the
+#: row's folder under ``--train-work`` when there are none, else under ``--work``), or the commit
+#: whose shipped body prior it is.
+LEVERS: Dict[str, Dict[str, Any]] = {
+    "before-gradient-term": {"commit": "e47fb70"},
+    "3x-samples": {"row": "sharp-gradient-0.03", "args": ["--samples", "300000"]},
+    "3x-epochs": {"row": "sharp-gradient-0.03", "args": ["--epochs", "36"]},
+    "gradient-0.3-every-sample": {"row": "sharp-gradient-0.3-all"},
+    "4x-parameters": {"row": "sharp-gradient-0.03-wide"},
+    "noisy-feature-stats": {"row": "sharp-gradient-0.03-noisy-stats"},
+}
+
+
+def lever_models(work: Path, train_work: Path) -> Dict[str, Path]:
+    """The checkpoint folder of each of :data:`LEVERS`, made where missing."""
+    from benchmarks import train as train_benchmark
+    from nrdf_manifolds.model.checkpoint import config_digest
+
+    out: Dict[str, Path] = {}
+    for name, lever in LEVERS.items():
+        if "commit" in lever:
+            folder = work / "models" / name
+            if not (folder / "config.json").is_file():
+                folder.mkdir(parents=True, exist_ok=True)
+                where = f"{lever['commit']}:nrdf_manifolds/assets/priors/body"
+                weights = subprocess.run(["git", "show", f"{where}/model.safetensors"], cwd=ROOT, capture_output=True, check=True).stdout
+                config = json.loads(
+                    subprocess.run(["git", "show", f"{where}/config.json"], cwd=ROOT, capture_output=True, check=True).stdout
+                )
+                config["config_sha256"] = config_digest(config)  # this repository's own file, from before the digest
+                (folder / "model.safetensors").write_bytes(weights)
+                with atomic_path(folder / "config.json") as tmp:
+                    tmp.write_text(json.dumps(config, indent=1))
+            out[name] = folder
+            continue
+        extra = list(lever.get("args", []))
+        base = work / ("train-" + "-".join(a.strip("-") for a in extra)) if extra else train_work
+        folder = base / "models" / lever["row"]
+        if not (folder / "config.json").is_file():
+            print(f"training {name}: python -m benchmarks.train --only {lever['row']} {' '.join(extra)} --work {base}", flush=True)
+            train_benchmark.main(["--only", lever["row"], *extra, "--work", str(base), "--out", str(base / "train.json")])
+        out[name] = folder
+    return out
 
 
 def _prior_of(path: Path, priors: Sequence[str]) -> str:
@@ -99,9 +154,13 @@ def main(argv=None) -> Dict[str, Any]:
         metavar="NAME=CHECKPOINT",
         help="also measure these checkpoint folders (other recipes of a --prior, told by their joints), each under its NAME",
     )
+    parser.add_argument("--levers", action="store_true", help="also measure the trade-off table's body models (LEVERS), made where missing")
+    parser.add_argument(
+        "--train-work", type=Path, default=Path("/tmp/nrdf-ablations"), help="benchmarks.train's --work, whose models --levers reuses"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "field_gradient.json", help="the JSON")
     args = parser.parse_args(argv)
-    extra: Dict[str, Path] = {}
+    extra: Dict[str, Path] = lever_models(args.work, args.train_work) if args.levers else {}
     for item in args.model:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:

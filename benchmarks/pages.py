@@ -24,7 +24,7 @@ COMMANDS = {
     "denoise": "python -m benchmarks.train_baselines && python -m benchmarks.denoise --ablations MODELS --out benchmarks/results/denoise.json",
     "generate": "python -m benchmarks.train_baselines && python -m benchmarks.generate --repeats 10 --jobs 2 --out-dir benchmarks/results",
     "train_baselines": "python -m benchmarks.train_baselines --out-dir benchmarks/results",
-    "field_gradient": "python -m benchmarks.field_gradient --model NAME=CHECKPOINT ... --out benchmarks/results/field_gradient.json",
+    "field_gradient": "python -m benchmarks.train && python -m benchmarks.field_gradient --levers --out benchmarks/results/field_gradient.json",
     "fm_grad_loss": "python -m benchmarks.train_baselines --only fmgrad-body && python -m benchmarks.fm_grad_loss --out-dir benchmarks/results",
     "heldout_contents": "python -m benchmarks.heldout_contents --out benchmarks/results/heldout_contents.json",
     "ik": "python -m benchmarks.ik --out benchmarks/results/ik.json",

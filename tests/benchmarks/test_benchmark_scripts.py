@@ -665,3 +665,21 @@ def test_own_prior_benchmark_trains_each_variant_and_labels_the_default(tmp_path
     assert text.count("| the default: body, 12 epochs |") == 3 and "| shipped body prior (24,128 poses) | body, 12 epochs |" in text
     assert "| hand, spelled out (1 epochs) |" in text
     assert json.loads(out.read_text())["results"]["rows"] == json.loads(json.dumps(rows))
+
+
+def test_field_gradient_reads_the_shipped_prior_of_an_older_commit(tmp_path, monkeypatch):
+    """``--levers``' recipe before the gradient term: the body prior of commit e47fb70, from git,
+    loadable by today's checkpoint reader (it gains the config digest it lacked)."""
+    import subprocess
+
+    from nrdf_manifolds import NRDF
+
+    module = importlib.import_module("benchmarks.field_gradient")
+    commit = module.LEVERS["before-gradient-term"]["commit"]
+    if subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=module.ROOT, capture_output=True).returncode:
+        pytest.skip(f"commit {commit} is not in this clone's history (a shallow clone)")
+    monkeypatch.setattr(module, "LEVERS", {"before-gradient-term": module.LEVERS["before-gradient-term"]})
+    folders = module.lever_models(tmp_path, tmp_path / "unused")
+    model = NRDF.load(folders["before-gradient-term"])
+    assert model.num_joints == 20 and model.joint_names == NRDF.from_pretrained("body").joint_names
+    assert module.lever_models(tmp_path, tmp_path / "unused") == folders  # made once, then reused
