@@ -50,7 +50,7 @@ from nrdf_manifolds.files import atomic_path
 from nrdf_manifolds.model import NRDF
 from nrdf_manifolds.model.checkpoint import read_config
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path("benchmark-results")
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -523,7 +523,7 @@ def test_mirror_benchmark_trains_both_variants_and_scores_them(tmp_path, monkeyp
     assert h["held_out"] == ["punch", "respond", "slash"] and all(h[v]["last"] > 0 for v in ("plain", "mirrored"))
     assert [r["model"] for r in results["summary"]] == ["plain s0", "mirrored s0"]
     for r in results["summary"]:
-        assert r["body-test"]["steps"] >= 1 and 0 < r["body-val"]["source_cm"]
+        assert r["body-test"]["steps"] > 0 and 0 < r["body-val"]["source_cm"]
     # the mirrored training set holds twice the poses, and each memoriser is scored on both held-out sets
     from nrdf_manifolds.labels.training_set import TrainingSet
 
@@ -622,7 +622,7 @@ def test_recipe_variants_benchmark_trains_each_variant_and_scores_it(tmp_path, m
     shipped = read_config(work / "model-shipped-s0")["provenance"]["training"]["settings"]
     assert (shipped["gradient_weight"], shipped["finetune_epochs"]) == (0.03, 1)
     assert [r["model"] for r in results["summary"]] == ["shipped s0", "weight-0 s0"]
-    assert all(r["body-test"]["steps"] >= 1 and 0 <= r["body-val"]["clean_lifted"] <= 1 for r in results["summary"])
+    assert all(r["body-test"]["steps"] > 0 and 0 <= r["body-val"]["clean_lifted"] <= 1 for r in results["summary"])
     text = capsys.readouterr().out
     assert "| shipped | the shipped recipe: --gradient-weight 0.03, --epochs 2 |" in text and "| weight-0 s0 |" in text
     assert json.loads(out.read_text())["results"]["summary"] == results["summary"]
