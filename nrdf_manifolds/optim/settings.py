@@ -76,7 +76,9 @@ class ProjectionSettings:
             the paper's rule is the first criterion alone
             (:func:`~nrdf_manifolds.optim.stopping.still_moving`).
         zero_tol: the distance (rad) below which ``stop_on_zero`` stops a pose, >= 0; ``None``:
-            ``tol`` (the rule before :data:`ZERO_TOL` became the default).
+            ``tol`` (the rule before :data:`ZERO_TOL` became the default). A value of the field, so
+            in its units: the L2 pose distance for the shipped priors (a field trained on
+            mean-over-joints labels reaches it at a pose about sqrt(K) times farther away).
         max_steps: at most this many steps per pose (>= 0).
         momentum: RiemannianSGD's momentum in ``[0, 1)`` (``method="rsgd"`` of
             :func:`~nrdf_manifolds.optim.project` only).
