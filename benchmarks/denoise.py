@@ -537,7 +537,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         f"{args.n} Alg. 1 noisy poses (half-normal distances, sigma pi/4) around each held-out set: {set_list}.",
         "Errors against the nearest training pose of each noisy input, and (source err) against the held-out pose its noise was added to, the pose denoising",
         "should give back; joint errors in cm (forward kinematics, root at the origin); true distance: exact search over the prior's training set (L2 pose norm, rad).",
-        f"Stopping: `project()` defaults ({lib.step_rule} step, {lib.rgrad} gradient, lr {lib.lr:g}) stop a pose at |f_k - f_(k-1)| < {lib.tol:g} or f_k < {lib.tol:g},",
+        f"Stopping: `project()` defaults ({lib.step_rule} step, {lib.rgrad} gradient, lr {lib.lr:g}) stop a pose at |f_k - f_(k-1)| < {lib.tol:g} or f_k < {lib.zero_tol:g} rad,",
         f'at most {lib.max_steps} steps; every row uses that rule but the preset row (`settings="paper"`: the first criterion alone) and the rows marked',
         "\"(paper's stopping rule)\" (`stop_on_zero=False`). `conv`: the share of poses that stopped before the row's step cap.",
         "Throughput: pose-steps/s over one forward+backward pass of the prior on the set's whole batch (the bound, below); pose-steps/s here count only",

@@ -19,7 +19,7 @@ estimate of :math:`p` along the pose's own path, and damps a step that overshot.
 ``per_joint=True`` normalises each joint's gradient on its
 own (the variant of the official code, hynann/NRDF at commit e7dadbc; docs/design.md, "The paper's
 official code"). A pose stops moving once
-:math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``tol``
+:math:`|f_k - f_{k-1}| <` ``tol``, or with ``stop_on_zero`` once :math:`f_k <` ``zero_tol``
 (:func:`~nrdf_manifolds.optim.stopping.still_moving`);
 ``optimizer.active(param)`` says which poses still move, so a caller can skip evaluating the others.
 
