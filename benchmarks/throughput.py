@@ -111,13 +111,18 @@ def bound_rows(prior: NRDF, batches: List[int], steps: int, repeats: int) -> Lis
     for B in batches:
         x = val.to_local(sample(val.quaternions, B, generator=torch.Generator().manual_seed(B)).poses)
         runs = {
-            name: (lambda method=method, options=options: project(prior, x, method=method, max_steps=steps, tol=0.0, **options))
+            name: (
+                lambda method=method, options=options: project(prior, x, method=method, max_steps=steps, tol=0.0, zero_tol=0.0, **options)
+            )
             for name, (method, options) in METHODS.items()
         }
         runs["bare"] = _fb(prior, x)
         times: Dict[str, List[float]] = {name: [] for name in runs}
-        for fn in runs.values():
-            fn()  # warm-up
+        for name, fn in runs.items():
+            warm = fn()  # warm-up
+            # every pose must take every step, or the pose-steps counted below were not made
+            if name != "bare" and int(warm.steps.min()) != steps:
+                raise RuntimeError(f"{name}: a pose stopped before {steps} steps; the bound table needs every pose moving")
         for _ in range(repeats):  # in turn, so that load hits the bound and every method alike
             for name, fn in runs.items():
                 for _ in range(5 if name == "bare" else 1):
