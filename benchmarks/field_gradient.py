@@ -67,27 +67,41 @@ LEVERS: Dict[str, Dict[str, Any]] = {
 }
 
 
+def save_older_checkpoint(folder: Path, weights: bytes, config: Dict[str, Any]) -> Path:
+    """An NRDF checkpoint this repository wrote before checkpoints carried ``config_sha256``
+    (``weights``: its ``model.safetensors``, ``config``: its ``config.json``), saved in ``folder``
+    with the digest today's reader checks; the config last, so a half-written folder is redone."""
+    from nrdf_manifolds.model.checkpoint import config_digest
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(folder / "model.safetensors") as tmp:
+        tmp.write_bytes(weights)
+    with atomic_path(folder / "config.json") as tmp:
+        tmp.write_text(json.dumps({**config, "config_sha256": config_digest(config)}, indent=1))
+    return folder
+
+
+def _shipped_body_prior(commit: str, folder: Path) -> Path:
+    """The body prior shipped at ``commit``, read from git into ``folder``."""
+
+    def show(name: str) -> bytes:
+        done = subprocess.run(["git", "show", f"{commit}:nrdf_manifolds/assets/priors/body/{name}"], cwd=ROOT, capture_output=True)
+        if done.returncode:
+            raise SystemExit(f"--levers reads the body prior of commit {commit} from git, which this clone lacks (git fetch --unshallow)")
+        return done.stdout
+
+    return save_older_checkpoint(folder, show("model.safetensors"), json.loads(show("config.json")))
+
+
 def lever_models(work: Path, train_work: Path) -> Dict[str, Path]:
     """The checkpoint folder of each of :data:`LEVERS`, made where missing."""
     from benchmarks import train as train_benchmark
-    from nrdf_manifolds.model.checkpoint import config_digest
 
     out: Dict[str, Path] = {}
     for name, lever in LEVERS.items():
         if "commit" in lever:
             folder = work / "models" / name
-            if not (folder / "config.json").is_file():
-                folder.mkdir(parents=True, exist_ok=True)
-                where = f"{lever['commit']}:nrdf_manifolds/assets/priors/body"
-                weights = subprocess.run(["git", "show", f"{where}/model.safetensors"], cwd=ROOT, capture_output=True, check=True).stdout
-                config = json.loads(
-                    subprocess.run(["git", "show", f"{where}/config.json"], cwd=ROOT, capture_output=True, check=True).stdout
-                )
-                config["config_sha256"] = config_digest(config)  # this repository's own file, from before the digest
-                (folder / "model.safetensors").write_bytes(weights)
-                with atomic_path(folder / "config.json") as tmp:
-                    tmp.write_text(json.dumps(config, indent=1))
-            out[name] = folder
+            out[name] = folder if (folder / "config.json").is_file() else _shipped_body_prior(lever["commit"], folder)
             continue
         extra = list(lever.get("args", []))
         base = work / ("train-" + "-".join(a.strip("-") for a in extra)) if extra else train_work

@@ -667,19 +667,23 @@ def test_own_prior_benchmark_trains_each_variant_and_labels_the_default(tmp_path
     assert json.loads(out.read_text())["results"]["rows"] == json.loads(json.dumps(rows))
 
 
-def test_field_gradient_reads_the_shipped_prior_of_an_older_commit(tmp_path, monkeypatch):
-    """``--levers``' recipe before the gradient term: the body prior of commit e47fb70, from git,
-    loadable by today's checkpoint reader (it gains the config digest it lacked)."""
-    import subprocess
-
+def test_field_gradient_saves_an_older_checkpoint_for_todays_reader(tmp_path):
+    """``--levers``' recipe before the gradient term is the body prior of an older commit, whose
+    config has no ``config_sha256``: saved again with it, today's reader loads the same model."""
     from nrdf_manifolds import NRDF
+    from nrdf_manifolds.errors import CheckpointError
+    from nrdf_manifolds.model.checkpoint import pretrained_folder
 
     module = importlib.import_module("benchmarks.field_gradient")
-    commit = module.LEVERS["before-gradient-term"]["commit"]
-    if subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=module.ROOT, capture_output=True).returncode:
-        pytest.skip(f"commit {commit} is not in this clone's history (a shallow clone)")
-    monkeypatch.setattr(module, "LEVERS", {"before-gradient-term": module.LEVERS["before-gradient-term"]})
-    folders = module.lever_models(tmp_path, tmp_path / "unused")
-    model = NRDF.load(folders["before-gradient-term"])
-    assert model.num_joints == 20 and model.joint_names == NRDF.from_pretrained("body").joint_names
-    assert module.lever_models(tmp_path, tmp_path / "unused") == folders  # made once, then reused
+    shipped = pretrained_folder("body")
+    older = json.loads((shipped / "config.json").read_text())
+    del older["config_sha256"]
+    (tmp_path / "as-shipped").mkdir()
+    (tmp_path / "as-shipped" / "config.json").write_text(json.dumps(older))
+    (tmp_path / "as-shipped" / "model.safetensors").write_bytes((shipped / "model.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match="no config_sha256"):
+        NRDF.load(tmp_path / "as-shipped")
+    folder = module.save_older_checkpoint(tmp_path / "saved", (shipped / "model.safetensors").read_bytes(), older)
+    x = torch.nn.functional.normalize(torch.randn(5, 20, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
+    with torch.no_grad():
+        assert torch.equal(NRDF.load(folder)(x), NRDF.from_pretrained("body")(x))
